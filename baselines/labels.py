@@ -1,0 +1,338 @@
+"""Exact lexicographic route optimum by label setting (A* over labels with dominance).
+
+What is solved
+--------------
+Among elementary routes A -> stations -> B that satisfy rules 1-5 of PROBLEM.md (and,
+optionally, ``P(success) >= p_min`` under the ``exact`` or ``paper`` model), find the
+lexicographic optimum of (station count, length) (``count-first``, the seed paper's
+hierarchy) or of (length, station count) (``length-first``).
+
+Why it is exact
+---------------
+*Labels.* A label is a partial route ending at a node, summarised by what its future
+depends on: the nominal errors ``(v, h)`` after the correction there (one of them is 0
+at a station), the probability state of the chance-constraint model, and the set of
+*critical* stations it has visited (see below). Its partial objective is ``(k, L)``
+(count, length) or ``(L, k)``.
+
+*Search order.* Labels are popped from a priority queue by ``g + h`` where ``g`` is the
+partial objective and ``h`` is a componentwise lower bound on what is still to come: a
+hop bound (fewest stations from the node to B in a relaxed leg graph, by BFS) and the
+straight-line distance to B. Both bounds are consistent (they satisfy the triangle
+inequality along every leg), so ``g + h`` never decreases along a route, in the
+lexicographic order too; hence the first label at B that is popped is optimal for the
+search space (A* with a consistent heuristic).
+
+*Dominance.* A label ``a`` at a node dominates ``b`` at the same node when (i) ``a`` was
+popped first, so ``g(a) <=_lex g(b)``, which the lexicographic sum preserves under any
+common completion; (ii) ``a``'s nominal errors are <= ``b``'s on both axes, so every
+completion feasible for ``b`` is feasible for ``a``; (iii) ``a``'s probability state is at
+least as good under every completion (exact model: the per-axis distributions of the
+current error stochastically dominate ``b``'s, and the future success of an axis is a
+non-increasing function of its error; paper model: no more stations already counted as
+breaking, and each pending lone-failure scenario has no larger error); and (iv) ``a``'s
+visited critical stations are a subset of ``b``'s. A dominated label is discarded: some
+optimal route survives.
+
+*Elementarity (rule 5), by decremental state-space relaxation.* Carrying the full
+visited set would make dominance almost never apply. Instead the search forbids
+revisits only of a *critical set* Theta (initially empty), so its space is a relaxation
+that contains every elementary route. If the optimum it returns is elementary, it is
+optimal for the elementary problem; if it revisits stations, those stations join Theta
+and the search runs again. Theta only grows and is bounded by the station count, so
+this terminates with a proven elementary optimum (or a proof of infeasibility, since an
+infeasible relaxation means an infeasible problem). Revisits are never "hoped away":
+they are detected on the returned route and excluded exactly.
+
+Chance constraint
+-----------------
+The success probability can only fall along a route (failure patterns only die), so a
+label below ``p_min`` is pruned. Exact model: per axis the distribution of the current
+error over surviving failure patterns, as atoms (:mod:`baselines.probability`). Paper
+model: the number ``b`` of stations whose lone failure already broke the route, and per
+axis the error of the pending lone-failure scenario of the last correction on that axis
+(after the next successful correction of that axis the scenario coincides with the
+nominal one, so only one pending scenario per axis exists).
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+import time
+from typing import Any
+
+import numpy as np
+
+from uavgbs_env.instance import Instance
+from uavgbs_env.rules import H_AXIS, TOL, V_AXIS, Rules
+
+from .plan import ORDERS, Plan, make_plan
+from .probability import MODELS, atoms_correct, atoms_dominate, atoms_leg, atoms_mass
+
+EPS_P = 1e-12  # probability comparisons: 0.8 ** 2 is 0.6400000000000001
+
+
+def hop_lower_bounds(rules: Rules) -> np.ndarray:
+    """Fewest stations still to visit after each node before B (``inf``: B unreachable).
+
+    Relaxed leg graph: ``i -> j`` whenever the leg's own growth fits ``j``'s arrival limits
+    (both errors are at least ``delta * d(i, j)`` on arrival, whatever the state at ``i``).
+    """
+    n = rules.n
+    lim = np.minimum(rules.lim_v, rules.lim_h)
+    reach = rules.growth <= lim[None, :]  # reach[i, j]: leg i -> j possible in the relaxation
+    reach[:, rules.start] = False
+    np.fill_diagonal(reach, False)
+    hop = np.full(n, np.inf)
+    frontier = np.zeros(n, dtype=bool)
+    frontier[rules.dest] = True
+    level = -1
+    while frontier.any():
+        hop[frontier & np.isinf(hop)] = level
+        # predecessors of the frontier not yet labelled
+        pred = reach[:, frontier].any(axis=1) & np.isinf(hop)
+        pred[rules.dest] = False
+        frontier = pred
+        level += 1
+    hop[rules.dest] = 0
+    return hop
+
+
+class _Deterministic:
+    """No chance constraint: no probability state."""
+
+    initial = None
+
+    def step(self, extra, i, j, va, ha, nv, nh):
+        return None, True
+
+    def dominates(self, a, b, nva, nha, nvb, nhb) -> bool:
+        return True
+
+
+class _Exact:
+    """Probability state: per-axis atoms of the current error (exact model)."""
+
+    def __init__(self, rules: Rules, p_min: float):
+        self.rules, self.p_min = rules, p_min
+        self.initial = (((0.0, 1.0),), ((0.0, 1.0),))
+
+    def step(self, extra, i, j, va, ha, nv, nh):
+        r = self.rules
+        g = float(r.growth[i, j])
+        av = atoms_leg(extra[0], g, float(r.lim_v[j]))
+        ah = atoms_leg(extra[1], g, float(r.lim_h[j]))
+        axis = r.corr_axis[j]
+        if axis == V_AXIS:
+            av = atoms_correct(av, r, j)
+        elif axis == H_AXIS:
+            ah = atoms_correct(ah, r, j)
+        if atoms_mass(av) * atoms_mass(ah) < self.p_min - EPS_P:
+            return None, False
+        return (av, ah), True
+
+    def dominates(self, a, b, nva, nha, nvb, nhb) -> bool:
+        return atoms_dominate(a[0], b[0]) and atoms_dominate(a[1], b[1])
+
+    def probability(self, extra) -> float:
+        return atoms_mass(extra[0]) * atoms_mass(extra[1])
+
+
+class _Paper:
+    """Probability state ``(pending_v, pending_h, b)`` of the paper model; a pending
+    value < 0 means no pending lone-failure scenario on that axis."""
+
+    def __init__(self, rules: Rules, p_min: float):
+        self.rules, self.p_min = rules, p_min
+        p = rules.p
+        # the largest number of breaking stations p ** b >= p_min allows
+        if p >= 1.0 or p_min <= 0:
+            self.max_b = math.inf
+        elif p <= 0.0:
+            self.max_b = 0
+        else:
+            self.max_b = math.floor(math.log(p_min) / math.log(p) + 1e-9) if p_min < 1 else 0
+        self.initial = (-1.0, -1.0, 0)
+
+    def step(self, extra, i, j, va, ha, nv, nh):
+        r = self.rules
+        g = float(r.growth[i, j])
+        pv, ph, b = extra
+        if pv >= 0:
+            pv += g
+            if pv > r.lim_v[j]:
+                b, pv = b + 1, -1.0
+        if ph >= 0:
+            ph += g
+            if ph > r.lim_h[j]:
+                b, ph = b + 1, -1.0
+        if b > self.max_b:
+            return None, False
+        axis = r.corr_axis[j]
+        if axis == V_AXIS:
+            pv = float(r.residual(va)) if r.can_fail(j) else -1.0
+        elif axis == H_AXIS:
+            ph = float(r.residual(ha)) if r.can_fail(j) else -1.0
+        return (pv, ph, b), True
+
+    def dominates(self, a, b, nva, nha, nvb, nhb) -> bool:
+        if a[2] > b[2]:
+            return False
+        return ((a[0] if a[0] >= 0 else nva) <= (b[0] if b[0] >= 0 else nvb)
+                and (a[1] if a[1] >= 0 else nha) <= (b[1] if b[1] >= 0 else nhb))
+
+
+def _search(rules: Rules, order: str, model, critical: dict[int, int], hop: np.ndarray,
+            deadline: float, stats: dict[str, int]) -> list[int] | None | str:
+    """One A* run over the relaxation that forbids revisiting ``critical`` stations.
+    Returns the optimal node-index route, ``None`` if there is none, ``"time"`` on timeout."""
+    n, start, dest = rules.n, rules.start, rules.dest
+    growth, dist = rules.growth, rules.dist
+    lim_v, lim_h, corr = rules.lim_v, rules.lim_h, rules.corr_axis
+    d_to_b = dist[:, dest]
+    usable = np.isfinite(hop) & rules.target  # nodes from which B is reachable at all
+    is_station = corr >= 0
+    count_first = order == "count-first"
+    deterministic = isinstance(model, _Deterministic) and not critical
+    crit_nodes = np.zeros(n, dtype=bool)
+    for c in critical:
+        crit_nodes[c] = True
+    crit_list = sorted(critical, key=critical.get)
+
+    # label store: parallel lists indexed by label id
+    L_node, L_k, L_len, L_v, L_h, L_extra, L_mask, L_parent = [], [], [], [], [], [], [], []
+
+    def add(node, k, length, v, h, extra, mask, parent):
+        L_node.append(node); L_k.append(k); L_len.append(length); L_v.append(v); L_h.append(h)
+        L_extra.append(extra); L_mask.append(mask); L_parent.append(parent)
+        return len(L_node) - 1
+
+    def key(node, k, length):
+        hk = 0 if node == dest else hop[node]
+        return (k + hk, length + d_to_b[node]) if count_first else (length + d_to_b[node], k + hk)
+
+    settled: list[list[int]] = [[] for _ in range(n)]  # label ids popped and kept, per node
+    best_other = np.full(n, np.inf)  # deterministic fast path: least "other" error settled per node
+    heap: list = []
+    seq = 0
+    root = add(start, 0, 0.0, 0.0, 0.0, model.initial, 0, -1)
+    heapq.heappush(heap, (*key(start, 0, 0.0), seq, root))
+    pops = 0
+    while heap:
+        _, _, _, lid = heapq.heappop(heap)
+        node = L_node[lid]
+        pops += 1
+        if pops & 1023 == 0 and time.perf_counter() > deadline:
+            stats["pops"] = stats.get("pops", 0) + pops
+            return "time"
+        if node == dest:
+            route = []
+            while lid >= 0:
+                route.append(L_node[lid])
+                lid = L_parent[lid]
+            stats["pops"] = stats.get("pops", 0) + pops
+            stats["labels"] = stats.get("labels", 0) + len(L_node)
+            return route[::-1]
+        v, h, extra, mask = L_v[lid], L_h[lid], L_extra[lid], L_mask[lid]
+        if deterministic:
+            if node != start:
+                other = h if corr[node] == V_AXIS else v
+                if other >= best_other[node]:
+                    continue
+                best_other[node] = other
+        else:
+            dominated = False
+            for sid in reversed(settled[node]):
+                if (L_v[sid] <= v and L_h[sid] <= h and (L_mask[sid] & ~mask) == 0
+                        and model.dominates(L_extra[sid], extra, L_v[sid], L_h[sid], v, h)):
+                    dominated = True
+                    break
+            if dominated:
+                continue
+            settled[node].append(lid)
+        # expand: every node whose arrival condition holds (rules 1-4), vectorised
+        g = growth[node]
+        va = v + g
+        ha = h + g
+        cand = (va <= lim_v) & (ha <= lim_h) & usable
+        cand[node] = False
+        if mask:
+            for b, c in enumerate(crit_list):
+                if mask >> b & 1:
+                    cand[c] = False
+        js = np.flatnonzero(cand)
+        if js.size == 0:
+            continue
+        # nominal errors after a successful correction at each candidate (rules 2-3)
+        nv = np.where(corr[js] == V_AXIS, 0.0, va[js])
+        nh = np.where(corr[js] == H_AXIS, 0.0, ha[js])
+        if deterministic:
+            other = np.where(corr[js] == V_AXIS, nh, nv)
+            keep = (other < best_other[js]) | ~is_station[js]
+            js, nv, nh = js[keep], nv[keep], nh[keep]
+        k0, len0 = L_k[lid], L_len[lid]
+        dl = dist[node, js]
+        for t in range(js.size):
+            j = int(js[t])
+            vj, hj = float(nv[t]), float(nh[t])
+            new_extra, ok = model.step(extra, node, j, float(va[j]), float(ha[j]), vj, hj)
+            if not ok:
+                continue
+            kj = k0 + (1 if is_station[j] else 0)
+            lj = len0 + float(dl[t])
+            m = mask
+            if crit_nodes[j]:
+                m |= 1 << critical[j]
+            nid = add(j, kj, lj, vj, hj, new_extra, m, lid)
+            seq += 1
+            heapq.heappush(heap, (*key(j, kj, lj), seq, nid))
+    stats["pops"] = stats.get("pops", 0) + pops
+    stats["labels"] = stats.get("labels", 0) + len(L_node)
+    return None
+
+
+def solve(instance: Instance, order: str = "count-first", p_min: float | None = None,
+          prob_model: str = "exact", time_limit: float | None = None) -> Plan:
+    """The exact lexicographic optimum (see the module docstring).
+
+    ``order``: ``count-first`` (fewest stations, then shortest) or ``length-first``.
+    ``p_min``: optional chance constraint on the success probability under
+    ``prob_model`` (``exact`` or ``paper``). ``time_limit`` in seconds (``None``: none).
+    """
+    if order not in ORDERS:
+        raise ValueError(f"unknown order {order!r}; expected one of {ORDERS}")
+    if prob_model not in MODELS:
+        raise ValueError(f"unknown probability model {prob_model!r}; expected one of {MODELS}")
+    if p_min is not None and not (isinstance(p_min, (int, float)) and 0.0 <= p_min <= 1.0):
+        raise ValueError(f"p_min={p_min!r} must be a probability in [0, 1]")
+    t0 = time.perf_counter()
+    deadline = t0 + time_limit if time_limit is not None else math.inf
+    rules = instance.rules
+    if p_min is None or p_min <= 0:
+        model: Any = _Deterministic()
+    elif prob_model == "exact":
+        model = _Exact(rules, float(p_min))
+    else:
+        model = _Paper(rules, float(p_min))
+    hop = hop_lower_bounds(rules)
+    critical: dict[int, int] = {}
+    stats: dict[str, Any] = {"dssr_iterations": 0}
+    common = dict(order=order, p_min=p_min, prob_model=prob_model)
+    while True:
+        stats["dssr_iterations"] += 1
+        result = _search(rules, order, model, critical, hop, deadline, stats)
+        if isinstance(result, str):
+            stats["critical"] = instance.ids_of(sorted(critical))
+            return make_plan(instance, None, "time_limit", "labels", time.perf_counter() - t0, stats=stats, **common)
+        if result is None:
+            stats["critical"] = instance.ids_of(sorted(critical))
+            return make_plan(instance, None, "infeasible", "labels", time.perf_counter() - t0, stats=stats, **common)
+        seen: set[int] = set()
+        repeated = {j for j in result if j in seen or seen.add(j)}
+        if not repeated:
+            break
+        for j in sorted(repeated):
+            critical[j] = len(critical)
+    stats["critical"] = instance.ids_of(sorted(critical))
+    return make_plan(instance, result, "optimal", "labels", time.perf_counter() - t0, stats=stats, **common)

@@ -1,0 +1,97 @@
+"""The plan object every solver and heuristic returns, re-checked by the route checker."""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass, field
+from typing import Any, Sequence
+
+from uavgbs_env.instance import Instance
+from uavgbs_env.route import simulate
+
+from .probability import exact_probability, paper_probability
+
+ORDERS = ("count-first", "length-first")
+STATUSES = ("optimal", "infeasible", "time_limit", "feasible")
+
+
+class SolverBug(AssertionError):
+    """A solver produced a route the route checker rejects: a bug, never a user error."""
+
+
+@dataclass
+class Plan:
+    """A route and what it achieves.
+
+    ``status``: ``optimal`` (proven), ``infeasible`` (proven: no route satisfies the
+    constraints), ``time_limit`` (stopped early; ``route`` is the incumbent, possibly
+    empty), ``feasible`` (a heuristic's route, no optimality claim).
+    ``route`` holds node ids as in the file, A first and B last.
+    """
+
+    status: str
+    route: list[int]
+    count: int | None
+    length: float | None
+    success_probability: float | None  # exact model
+    paper_probability: float | None
+    seconds: float
+    method: str
+    order: str = "count-first"
+    p_min: float | None = None
+    prob_model: str = "exact"
+    instance: str = ""
+    bound: float | None = None
+    gap: float | None = None
+    stats: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def found(self) -> bool:
+        return bool(self.route)
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        for k, v in list(d.items()):
+            if isinstance(v, float) and not math.isfinite(v):
+                d[k] = None
+        return d
+
+    def to_json(self, **kw: Any) -> str:
+        return json.dumps(self.to_dict(), **kw)
+
+    def summary(self) -> str:
+        head = f"{self.method} [{self.order}"
+        if self.p_min is not None:
+            head += f", p_min={self.p_min:g} ({self.prob_model} model)"
+        head += f"] on {self.instance}: {self.status}"
+        if not self.found:
+            return f"{head}, no route ({self.seconds:.3f} s)"
+        lines = [f"{head} in {self.seconds:.3f} s",
+                 f"  stations: {self.count}   length: {self.length:.2f} m",
+                 f"  success probability: exact {self.success_probability:.6g}, paper {self.paper_probability:.6g}",
+                 "  route: " + " ".join(map(str, self.route))]
+        if self.bound is not None:
+            lines.insert(2, f"  bound: {self.bound:.6g}   gap: {self.gap if self.gap is not None else float('nan'):.3g}")
+        return "\n".join(lines)
+
+
+def make_plan(instance: Instance, route: Sequence[int] | None, status: str, method: str, seconds: float,
+              ids: bool = False, **kw: Any) -> Plan:
+    """Build a plan, re-simulating ``route`` with the rules: the length, count and both
+    probabilities come from the route checker and the evaluators, not from the solver.
+    A route the checker rejects raises :class:`SolverBug`."""
+    if status not in STATUSES:
+        raise ValueError(f"unknown status {status!r}")
+    if not route:
+        return Plan(status, [], None, None, None, None, seconds, method, instance=instance.name, **kw)
+    idx = instance.indices_of(route) if ids else [int(i) for i in route]
+    trace = simulate(instance, idx, ids=False)
+    if not trace.feasible:
+        raise SolverBug(f"{method} returned a route the rules reject ({trace.reason}): {instance.ids_of(idx)}")
+    expect = kw.pop("expected_length", None)
+    if expect is not None and abs(expect - trace.length) > 1e-6 * max(1.0, trace.length):
+        raise SolverBug(f"{method}: claimed length {expect} but the route flies {trace.length}")
+    return Plan(status, instance.ids_of(idx), trace.count, trace.length,
+                exact_probability(instance, idx, ids=False), paper_probability(instance, idx, ids=False),
+                seconds, method, instance=instance.name, **kw)

@@ -1,0 +1,89 @@
+"""Seeded random instances shaped like the contest data.
+
+The contest boxes are 100 km x 100 km x 10 km, A sits at the middle of the x = 0 face,
+B on the far face, about half the stations correct v and about a quarter are problem
+stations; :func:`generate` reproduces that by default at any size. Randomness comes only
+from ``numpy.random.default_rng(seed)`` (PCG64), so the same seed gives the same
+instance on any machine and NumPy version that keeps PCG64's stream.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .instance import Instance
+from .params import Params, get_preset
+
+DEFAULT_STATIONS = 200
+DEFAULT_SEED = 0
+
+
+@dataclass(frozen=True)
+class GeneratorConfig:
+    """How to draw an instance. ``box`` is (x, y, z) in metres; A is at
+    ``(0, a_y * y, a_z * z)``, B at ``(x, U(b_y) * y, a_z * z)``."""
+
+    n_stations: int = DEFAULT_STATIONS
+    box: tuple[float, float, float] = (100_000.0, 100_000.0, 10_000.0)
+    v_ratio: float = 0.5
+    problem_ratio: float = 0.24
+    a_y: float = 0.5
+    a_z: float = 0.5
+    b_y: tuple[float, float] = (0.5, 0.8)
+
+    def __post_init__(self) -> None:
+        if int(self.n_stations) != self.n_stations or self.n_stations < 0:
+            raise ValueError(f"n_stations={self.n_stations!r} must be a non-negative integer")
+        if len(self.box) != 3 or min(self.box) <= 0:
+            raise ValueError(f"box={self.box!r} must be three positive lengths (x, y, z) in metres")
+        for name in ("v_ratio", "problem_ratio", "a_y", "a_z"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"{name}={getattr(self, name)!r} must be in [0, 1]")
+        lo, hi = self.b_y
+        if not 0.0 <= lo <= hi <= 1.0:
+            raise ValueError(f"b_y={self.b_y!r} must satisfy 0 <= lo <= hi <= 1")
+
+
+def sample(config: GeneratorConfig, rng: np.random.Generator, params: Params, name: str) -> Instance:
+    """One instance drawn from ``rng`` (the generator used by the env at each reset)."""
+    n = int(config.n_stations)
+    bx, by, bz = config.box
+    stations = rng.uniform(0.0, 1.0, size=(n, 3)) * np.array([bx, by, bz])
+    a = np.array([0.0, config.a_y * by, config.a_z * bz])
+    b = np.array([bx, rng.uniform(*config.b_y) * by, config.a_z * bz])
+    is_v = rng.uniform(size=n) < config.v_ratio
+    problem = rng.uniform(size=n) < config.problem_ratio
+    xyz = np.vstack([a, stations, b])
+    kinds = np.array(["A"] + ["V" if x else "H" for x in is_v] + ["B"])
+    flags = np.concatenate([[False], problem, [False]])
+    return Instance(np.arange(n + 2), xyz, kinds, flags, params, name=name)
+
+
+def generate(n_stations: int = DEFAULT_STATIONS, seed: int = DEFAULT_SEED, params: Params | None = None,
+             config: GeneratorConfig | None = None, require_feasible: bool = False,
+             max_tries: int = 100) -> Instance:
+    """A seeded instance with ``n_stations`` stations (A = id 0, B = id n+1).
+
+    With ``require_feasible`` the instance is redrawn from the same random stream until
+    the exact solver finds a deterministic route to B (at most ``max_tries`` draws).
+    """
+    cfg = config if config is not None else GeneratorConfig(n_stations=n_stations)
+    if config is not None and n_stations != cfg.n_stations and n_stations != DEFAULT_STATIONS:
+        raise ValueError("give the station count either as n_stations or in config, not both")
+    params = params if params is not None else get_preset("ds1")
+    rng = np.random.default_rng(seed)
+    name = f"generated:{cfg.n_stations}:{seed}"
+    for _ in range(max_tries):
+        inst = sample(cfg, rng, params, name)
+        if not require_feasible or _feasible(inst):
+            return inst
+    raise RuntimeError(f"{name}: no instance with a feasible route in {max_tries} draws; "
+                       f"use more stations, a smaller box or looser limits")
+
+
+def _feasible(inst: Instance) -> bool:
+    from baselines.labels import solve  # the exact solver decides reachability
+
+    return solve(inst).status == "optimal"

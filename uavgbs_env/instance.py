@@ -1,0 +1,152 @@
+"""The immutable problem instance: nodes (A, B, V and H stations) and parameters."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import cached_property
+from typing import Iterable, Sequence
+
+import numpy as np
+
+from .params import Params
+
+KINDS = ("A", "B", "V", "H")
+
+
+class InstanceError(ValueError):
+    """An instance is malformed (raised with the file, row and column when loaded from a file)."""
+
+
+def _readonly(a: np.ndarray) -> np.ndarray:
+    a = np.ascontiguousarray(a)
+    a.setflags(write=False)
+    return a
+
+
+@dataclass(frozen=True, eq=False)
+class Instance:
+    """Nodes and parameters of one routing problem.
+
+    Nodes are addressed two ways: by *index* ``0..n-1`` (arrays, solvers, the env's
+    actions) and by *id*, the node number exactly as in the source file (routes shown
+    to users, the CLI). ``ids[index]`` maps one way, :meth:`index_of` the other.
+    The distance matrix is computed once and shared by :meth:`with_params` copies.
+    """
+
+    ids: np.ndarray  # (n,) int64, unique
+    xyz: np.ndarray  # (n, 3) float64, metres
+    kinds: np.ndarray  # (n,) '<U1' in KINDS
+    problem: np.ndarray  # (n,) bool
+    params: Params
+    name: str = "instance"
+    source: str | None = None
+    _dist: np.ndarray | None = field(default=None, repr=False)
+
+    def __post_init__(self) -> None:
+        ids = np.asarray(self.ids)
+        if ids.ndim != 1 or not np.issubdtype(ids.dtype, np.integer):
+            raise InstanceError(f"{self.name}: node ids must be a 1-D integer array")
+        n = len(ids)
+        xyz = np.asarray(self.xyz, dtype=np.float64)
+        kinds = np.asarray(self.kinds, dtype="<U1")
+        problem = np.asarray(self.problem, dtype=bool)
+        if xyz.shape != (n, 3) or kinds.shape != (n,) or problem.shape != (n,):
+            raise InstanceError(f"{self.name}: ids, xyz (n, 3), kinds and problem must have n={n} rows")
+        if not np.isfinite(xyz).all():
+            bad = int(np.flatnonzero(~np.isfinite(xyz).all(axis=1))[0])
+            raise InstanceError(f"{self.name}: node id {ids[bad]} has a non-finite coordinate")
+        unknown = sorted(set(kinds.tolist()) - set(KINDS))
+        if unknown:
+            raise InstanceError(f"{self.name}: unknown node kind(s) {unknown}; expected one of {KINDS}")
+        uniq, counts = np.unique(ids, return_counts=True)
+        if (counts > 1).any():
+            raise InstanceError(f"{self.name}: duplicate node id(s) {uniq[counts > 1].tolist()}")
+        for k in ("A", "B"):
+            c = int((kinds == k).sum())
+            if c != 1:
+                raise InstanceError(f"{self.name}: expected exactly one {k} node, found {c}")
+        if problem[(kinds == "A") | (kinds == "B")].any():
+            raise InstanceError(f"{self.name}: A and B cannot be problem stations")
+        if not isinstance(self.params, Params):
+            raise InstanceError(f"{self.name}: params must be a Params object")
+        object.__setattr__(self, "ids", _readonly(ids.astype(np.int64)))
+        object.__setattr__(self, "xyz", _readonly(xyz))
+        object.__setattr__(self, "kinds", _readonly(kinds))
+        object.__setattr__(self, "problem", _readonly(problem))
+        if self._dist is None:
+            diff = xyz[:, None, :] - xyz[None, :, :]
+            object.__setattr__(self, "_dist", _readonly(np.sqrt(np.einsum("ijk,ijk->ij", diff, diff))))
+
+    # -- basic facts -------------------------------------------------------------
+    @property
+    def n(self) -> int:
+        """Number of nodes (A, B and stations)."""
+        return len(self.ids)
+
+    @property
+    def n_stations(self) -> int:
+        return self.n - 2
+
+    @property
+    def dist(self) -> np.ndarray:
+        """(n, n) Euclidean distances in metres, read-only."""
+        assert self._dist is not None
+        return self._dist
+
+    @cached_property
+    def start(self) -> int:
+        """Index of A."""
+        return int(np.flatnonzero(self.kinds == "A")[0])
+
+    @cached_property
+    def dest(self) -> int:
+        """Index of B."""
+        return int(np.flatnonzero(self.kinds == "B")[0])
+
+    @cached_property
+    def is_v(self) -> np.ndarray:
+        return _readonly(self.kinds == "V")
+
+    @cached_property
+    def is_h(self) -> np.ndarray:
+        return _readonly(self.kinds == "H")
+
+    @cached_property
+    def is_station(self) -> np.ndarray:
+        return _readonly(self.is_v | self.is_h)
+
+    @cached_property
+    def _index(self) -> dict[int, int]:
+        return {int(i): k for k, i in enumerate(self.ids)}
+
+    def index_of(self, node_id: int) -> int:
+        """Index of the node with this file id (``KeyError`` with a clear message)."""
+        try:
+            return self._index[int(node_id)]
+        except KeyError:
+            raise KeyError(f"{self.name}: no node with id {node_id}") from None
+
+    def indices_of(self, node_ids: Iterable[int]) -> list[int]:
+        return [self.index_of(i) for i in node_ids]
+
+    def ids_of(self, indices: Sequence[int]) -> list[int]:
+        return [int(self.ids[i]) for i in indices]
+
+    @cached_property
+    def rules(self):  # -> rules.Rules (import here: rules imports this module)
+        """The correction rules bound to this instance (see :mod:`uavgbs_env.rules`)."""
+        from .rules import Rules
+
+        return Rules(self)
+
+    def with_params(self, params: Params) -> "Instance":
+        """The same nodes under other parameters (the distance matrix is shared)."""
+        return Instance(self.ids, self.xyz, self.kinds, self.problem, params, self.name, self.source, self._dist)
+
+    def summary(self) -> str:
+        nv, nh, npb = int(self.is_v.sum()), int(self.is_h.sum()), int(self.problem.sum())
+        return (f"{self.name}: {self.n_stations} stations ({nv} V, {nh} H, {npb} problem), "
+                f"A={self.ids[self.start]} B={self.ids[self.dest]}, |AB|={self.dist[self.start, self.dest]:.1f} m")
+
+    def __repr__(self) -> str:
+        return f"Instance({self.summary()})"

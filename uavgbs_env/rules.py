@@ -1,0 +1,164 @@
+"""The correction rules of PROBLEM.md (rules 1-6): the single implementation.
+
+Everything that flies a route calls this module: the route checker, the probability
+evaluators, the exact solvers, the MILP's pruning, the Gymnasium environment and the
+heuristics. Scalar and array arguments are both accepted where it makes sense, so a
+batch of Monte Carlo states and a single env state run through the same code.
+
+Rules, for a leg from node ``i`` to node ``j`` with errors ``(v, h)`` on leaving ``i``:
+
+1. the leg adds ``delta * d(i, j)`` to both errors;
+2. arriving at a V station needs ``v <= alpha1`` and ``h <= alpha2``; it sets ``v := 0``;
+3. arriving at an H station needs ``v <= beta1`` and ``h <= beta2``; it sets ``h := 0``;
+4. arriving at B needs ``v <= theta`` and ``h <= theta``;
+5. a station is visited at most once (``visited`` masks);
+6. at a problem station the correction succeeds with probability ``p``; a failed
+   correction leaves the corrected axis at ``min(e, cap)``.
+
+Limits are inclusive with a tolerance of ``TOL = 1e-9``.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from .instance import Instance
+
+TOL = 1e-9
+V_AXIS, H_AXIS = 0, 1
+AXIS_NAMES = ("v", "h")
+NO_AXIS = -1
+
+
+class Violation(NamedTuple):
+    """An arrival condition that does not hold."""
+
+    node: int  # index
+    axis: str  # "v" or "h"
+    value: float
+    limit: float
+    limit_name: str  # alpha1, alpha2, beta1, beta2 or theta
+
+    def describe(self, node_id: int | None = None) -> str:
+        where = f"node {node_id if node_id is not None else self.node}"
+        return f"{where}: {self.axis} = {self.value:.6g} > {self.limit_name} = {self.limit:g}"
+
+
+class Rules:
+    """The rules bound to one instance: per-node limits, correction axes and leg growth.
+
+    Attributes are read-only arrays indexed by node: ``lim`` (n, 2) arrival limits of
+    (v, h) (``inf`` at A, which can never be arrived at), ``corr_axis`` (the axis a
+    node corrects: 0 = v at V, 1 = h at H, -1 at A and B), ``problem``, ``growth``
+    (n, n) = ``delta * dist``, ``target`` (nodes one may fly to: all but A).
+    """
+
+    def __init__(self, instance: Instance) -> None:
+        pr = instance.params
+        n = instance.n
+        self.instance = instance
+        self.n = n
+        self.delta, self.p, self.cap = pr.delta, pr.p, pr.cap
+        lim = np.full((n, 2), np.inf)
+        names = np.full((n, 2), "", dtype="<U6")
+        lim[instance.is_v] = (pr.alpha1, pr.alpha2)
+        names[instance.is_v] = ("alpha1", "alpha2")
+        lim[instance.is_h] = (pr.beta1, pr.beta2)
+        names[instance.is_h] = ("beta1", "beta2")
+        lim[instance.dest] = (pr.theta, pr.theta)
+        names[instance.dest] = ("theta", "theta")
+        self.lim = _ro(lim)
+        self.lim_v = _ro(lim[:, 0] + TOL)  # tolerance folded in: compare with <=
+        self.lim_h = _ro(lim[:, 1] + TOL)
+        self.limit_names = names
+        corr = np.full(n, NO_AXIS, dtype=np.int8)
+        corr[instance.is_v] = V_AXIS
+        corr[instance.is_h] = H_AXIS
+        self.corr_axis = _ro(corr)
+        self.problem = instance.problem
+        self.dist = instance.dist
+        self.growth = _ro(pr.delta * instance.dist)
+        target = np.ones(n, dtype=bool)
+        target[instance.start] = False
+        self.target = _ro(target)
+        self.start, self.dest = instance.start, instance.dest
+
+    # -- rule 1 ------------------------------------------------------------------
+    def leg(self, i: int, j: int, v, h):
+        """Errors on arrival at ``j`` after flying from ``i`` with ``(v, h)``."""
+        g = self.growth[i, j]
+        return v + g, h + g
+
+    # -- rules 2-4 ---------------------------------------------------------------
+    def admissible(self, j: int, v, h):
+        """Whether arriving at ``j`` with errors ``(v, h)`` is allowed (arrays broadcast)."""
+        return (v <= self.lim_v[j]) & (h <= self.lim_h[j]) & self.target[j]
+
+    def violation(self, j: int, v: float, h: float) -> Violation | None:
+        """The first arrival condition at ``j`` that ``(v, h)`` breaks, or ``None``."""
+        if not self.target[j]:
+            return Violation(j, "v", float(v), -np.inf, "start (A cannot be revisited)")
+        if v > self.lim_v[j]:
+            return Violation(j, "v", float(v), float(self.lim[j, 0]), str(self.limit_names[j, 0]))
+        if h > self.lim_h[j]:
+            return Violation(j, "h", float(h), float(self.lim[j, 1]), str(self.limit_names[j, 1]))
+        return None
+
+    # -- rules 2, 3 and 6 --------------------------------------------------------
+    def residual(self, e):
+        """Rule 6: the corrected error after a failed correction."""
+        return np.minimum(e, self.cap)
+
+    def correct(self, j: int, v, h, failed=False):
+        """Errors after the correction at ``j`` (no-op at A and B; ``failed`` may be an array)."""
+        axis = self.corr_axis[j]
+        if axis == NO_AXIS:
+            return v, h
+        e = v if axis == V_AXIS else h
+        if np.ndim(failed) == 0:
+            out = self.residual(e) if failed else 0.0 * e
+        else:
+            out = np.where(failed, self.residual(e), 0.0)
+        return (out, h) if axis == V_AXIS else (v, out)
+
+    def can_fail(self, j: int) -> bool:
+        return bool(self.problem[j]) and self.p < 1.0
+
+    def draw_failure(self, j: int, u):
+        """Rule 6 sampling convention shared by the env and Monte Carlo: with ``u`` uniform
+        on [0, 1), the correction at ``j`` fails iff ``j`` is a problem station and ``u >= p``."""
+        return self.problem[j] & (u >= self.p)
+
+    # -- one whole leg -----------------------------------------------------------
+    def step(self, i: int, j: int, v: float, h: float, failed: bool = False):
+        """Fly ``i -> j``, check arrival, correct. Returns ``(v_arr, h_arr, v_out, h_out, violation)``;
+        on a violation the errors out are the arrival errors."""
+        va, ha = self.leg(i, j, v, h)
+        bad = self.violation(j, va, ha)
+        if bad is not None:
+            return va, ha, va, ha, bad
+        vo, ho = self.correct(j, va, ha, failed)
+        return va, ha, float(vo), float(ho), None
+
+    # -- vectorised next-node mask (rule 5 through ``visited``) ------------------
+    def arrival_errors(self, i: int, v: float, h: float) -> tuple[np.ndarray, np.ndarray]:
+        """Errors on arrival at every node when leaving ``i`` with ``(v, h)``."""
+        g = self.growth[i]
+        return v + g, h + g
+
+    def next_mask(self, i: int, v: float, h: float, visited: np.ndarray | None = None) -> np.ndarray:
+        """Boolean (n,) mask of the nodes one may fly to next from ``i`` with errors ``(v, h)``:
+        the arrival condition holds, the node is not A, not ``i`` and not in ``visited``."""
+        g = self.growth[i]
+        m = (g <= self.lim_v - v) & (g <= self.lim_h - h) & self.target
+        m[i] = False
+        if visited is not None:
+            m &= ~visited
+        return m
+
+
+def _ro(a: np.ndarray) -> np.ndarray:
+    a.setflags(write=False)
+    return a
