@@ -1,0 +1,406 @@
+"""Heuristic baselines: greedy, slack-keeping greedy, random feasible, beam search,
+and a closed-loop runner that flies any of them under sampled correction failures.
+
+Every heuristic is a *choice rule* on the true flight state (node, errors, visited set),
+so the same rule builds an open-loop route (no failures) and flies a closed-loop mission
+(it sees a failed correction's residual error and decides again). Feasibility is always
+``instance.rules.next_mask`` (rules 1-5); nothing here re-implements a rule.
+
+- :func:`greedy`: fly to B when feasible, else to the feasible station nearest to B.
+- :func:`slack_greedy`: fly to B when feasible, else to the feasible station whose
+  *shortfall* ``d(j, B) - range(j)`` is smallest, where ``range(j)`` is how far the UAV can
+  still fly after correcting at ``j`` before its uncorrected error reaches the limit at
+  which that axis is corrected (``alpha1`` for v at a V station, ``beta2`` for h at an H
+  station): it trades progress toward B for error slack.
+- :func:`random_feasible`: a uniformly random feasible next node (B included).
+- :func:`beam_search`: breadth-synchronous beam over partial routes ordered by the
+  lexicographic key ``(count + hop bound, length + distance to B)`` (the label solver's
+  A* key), with per-node dominance pruning; ``width`` labels survive each depth.
+
+Each returns a :class:`baselines.plan.Plan` (``status="feasible"`` with a re-simulated
+route, or ``"infeasible"`` when the rule dead-ends: no claim that no route exists).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Protocol, Sequence
+
+import numpy as np
+
+from uavgbs_env.instance import Instance
+
+from .labels import hop_lower_bounds
+from .plan import ORDERS, Plan, make_plan
+
+__all__ = [
+    "FlightState", "ChoiceRule", "start_state", "greedy_choice", "SlackChoice", "RandomChoice", "BeamChoice",
+    "route_from", "greedy", "slack_greedy", "random_feasible", "beam_search", "beam_route",
+    "Episode", "failure_draws", "fly_closed_loop", "fly_route", "HEURISTICS",
+]
+
+
+# -- flight state ------------------------------------------------------------------------------
+@dataclass
+class FlightState:
+    """Where the UAV is and what it knows: node index, current errors, visited mask, route so far."""
+
+    node: int
+    v: float
+    h: float
+    visited: np.ndarray  # (n,) bool, A and every node flown to
+    route: list[int] = field(default_factory=list)  # node indices, A first
+    length: float = 0.0
+
+    def copy(self) -> "FlightState":
+        return FlightState(self.node, self.v, self.h, self.visited.copy(), list(self.route), self.length)
+
+
+def start_state(instance: Instance) -> FlightState:
+    visited = np.zeros(instance.n, dtype=bool)
+    visited[instance.start] = True
+    return FlightState(instance.start, 0.0, 0.0, visited, [instance.start], 0.0)
+
+
+def feasible_next(instance: Instance, s: FlightState) -> np.ndarray:
+    """Indices of the nodes one may fly to next (rules 1-5, via ``Rules.next_mask``)."""
+    return np.flatnonzero(instance.rules.next_mask(s.node, s.v, s.h, s.visited))
+
+
+def advance(instance: Instance, s: FlightState, j: int, failed: bool = False) -> FlightState:
+    """Fly ``s.node -> j`` and correct there (``failed``: the correction at ``j`` fails).
+    Raises ``ValueError`` if the arrival condition breaks (callers choose feasible nodes)."""
+    _, _, vo, ho, bad = instance.rules.step(s.node, j, s.v, s.h, failed)
+    if bad is not None:
+        raise ValueError(f"infeasible move to node {instance.ids[j]}: {bad.describe(int(instance.ids[j]))}")
+    visited = s.visited.copy()
+    visited[j] = True
+    return FlightState(j, float(vo), float(ho), visited, s.route + [j], s.length + float(instance.dist[s.node, j]))
+
+
+class ChoiceRule(Protocol):
+    """A heuristic policy: the next node index from a flight state, or ``None`` at a dead end."""
+
+    name: str
+
+    def __call__(self, instance: Instance, s: FlightState) -> int | None: ...
+
+
+# -- choice rules ------------------------------------------------------------------------------
+class GreedyChoice:
+    """B when feasible, else the feasible station nearest to B."""
+
+    name = "greedy"
+
+    def __call__(self, instance: Instance, s: FlightState) -> int | None:
+        js = feasible_next(instance, s)
+        if js.size == 0:
+            return None
+        dest = instance.dest
+        if np.any(js == dest):
+            return dest
+        return int(js[np.argmin(instance.dist[js, dest])])
+
+
+greedy_choice = GreedyChoice()
+
+
+class SlackChoice:
+    """B when feasible, else the feasible station with the smallest shortfall
+    ``d(j, B) - weight * range(j)`` (see the module docstring)."""
+
+    name = "slack_greedy"
+
+    def __init__(self, weight: float = 1.0):
+        self.weight = float(weight)
+
+    def __call__(self, instance: Instance, s: FlightState) -> int | None:
+        js = feasible_next(instance, s)
+        if js.size == 0:
+            return None
+        dest = instance.dest
+        if np.any(js == dest):
+            return dest
+        rules, pr = instance.rules, instance.params
+        va, ha = rules.arrival_errors(s.node, s.v, s.h)
+        va, ha = va[js], ha[js]
+        corr = rules.corr_axis[js]
+        # errors after a successful correction (the planner's nominal view)
+        vo = np.where(corr == 0, 0.0, va)
+        ho = np.where(corr == 1, 0.0, ha)
+        if pr.delta > 0:
+            reach = np.minimum(pr.alpha1 - vo, pr.beta2 - ho) / pr.delta
+        else:
+            reach = np.full(js.size, np.inf)
+        d_b = instance.dist[js, dest]
+        score = d_b - self.weight * np.minimum(reach, 1e12)
+        # lexsort: primary score, tie-break by distance to B
+        return int(js[np.lexsort((d_b, score))[0]])
+
+
+class RandomChoice:
+    """A uniformly random feasible next node (B included when feasible)."""
+
+    name = "random"
+
+    def __init__(self, seed: int | np.random.Generator | None = 0):
+        self.rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+
+    def __call__(self, instance: Instance, s: FlightState) -> int | None:
+        js = feasible_next(instance, s)
+        if js.size == 0:
+            return None
+        return int(js[self.rng.integers(js.size)])
+
+
+class BeamChoice:
+    """Closed-loop beam search: plans a whole route with :func:`beam_route` and follows it,
+    re-planning from the true state whenever the state differs from the planned one (a
+    failed correction). After a success the state is the planned one, so the rest of the
+    plan stays feasible and re-planning would only repeat the search."""
+
+    name = "beam"
+
+    def __init__(self, width: int = 64, order: str = "count-first"):
+        self.width, self.order = int(width), order
+        self._plan: list[int] | None = None
+        self._expect: tuple[int, float, float] | None = None
+        self._planned: dict[tuple, list[int]] = {}
+        self._instance: Instance | None = None
+
+    def reset(self) -> None:
+        self._plan, self._expect = None, None
+
+    def __call__(self, instance: Instance, s: FlightState) -> int | None:
+        if instance is not self._instance:
+            self._instance, self._planned = instance, {}
+            self.reset()
+        here = (s.node, s.v, s.h)
+        if self._plan is None or self._expect is None or not _same_state(here, self._expect) \
+                or s.route[: len(self._plan)] != self._plan[: len(s.route)]:
+            key = (tuple(s.route), round(s.v, 9), round(s.h, 9))
+            if key not in self._planned:  # the same failure history gives the same plan: cache it
+                self._planned[key] = beam_route(instance, s, self.width, self.order) or []
+            self._plan = self._planned[key]
+        if not self._plan or len(self._plan) <= len(s.route):
+            self._plan = None
+            return None
+        j = self._plan[len(s.route)]
+        # what the state will be after a successful correction at j
+        _, _, vo, ho, bad = instance.rules.step(s.node, j, s.v, s.h)
+        self._expect = (j, vo, ho)
+        return j
+
+
+def _same_state(a: tuple[int, float, float], b: tuple[int, float, float]) -> bool:
+    return a[0] == b[0] and abs(a[1] - b[1]) <= 1e-9 and abs(a[2] - b[2]) <= 1e-9
+
+
+# -- open-loop routes ------------------------------------------------------------------------
+def route_from(instance: Instance, choose: Callable[[Instance, FlightState], int | None],
+               state: FlightState | None = None) -> tuple[list[int], str]:
+    """Follow a choice rule without failures. Returns (node-index route, reason) where
+    reason is ``""`` when B was reached."""
+    s = start_state(instance) if state is None else state.copy()
+    for _ in range(instance.n):
+        j = choose(instance, s)
+        if j is None:
+            return s.route, f"dead end at node {instance.ids[s.node]}"
+        s = advance(instance, s, j)
+        if j == instance.dest:
+            return s.route, ""
+    return s.route, "step limit"
+
+
+def _plan(instance: Instance, route: list[int], reason: str, method: str, t0: float, **stats) -> Plan:
+    if reason:
+        return make_plan(instance, None, "infeasible", method, time.perf_counter() - t0,
+                         stats={"reason": reason, "partial_route": instance.ids_of(route), **stats})
+    return make_plan(instance, route, "feasible", method, time.perf_counter() - t0, stats=stats)
+
+
+def greedy(instance: Instance) -> Plan:
+    """Greedy: B when feasible, else the feasible station nearest to B."""
+    t0 = time.perf_counter()
+    route, reason = route_from(instance, greedy_choice)
+    return _plan(instance, route, reason, "greedy", t0)
+
+
+def slack_greedy(instance: Instance, weight: float = 1.0) -> Plan:
+    """Slack-keeping greedy (see :class:`SlackChoice`)."""
+    t0 = time.perf_counter()
+    route, reason = route_from(instance, SlackChoice(weight))
+    return _plan(instance, route, reason, "slack_greedy", t0, weight=weight)
+
+
+def random_feasible(instance: Instance, seed: int = 0) -> Plan:
+    """One rollout of the uniformly random feasible policy."""
+    t0 = time.perf_counter()
+    route, reason = route_from(instance, RandomChoice(seed))
+    return _plan(instance, route, reason, "random", t0, seed=seed)
+
+
+# -- beam search -------------------------------------------------------------------------------
+def beam_route(instance: Instance, state: FlightState | None = None, width: int = 64,
+               order: str = "count-first", stats: dict | None = None) -> list[int] | None:
+    """The best complete route (node indices, from A) the beam finds from ``state``
+    (default: the start), or ``None``. Keys are lexicographic lower bounds of the final
+    objective (consistent, as in the label solver), so the search stops once the best
+    complete route is no worse than every surviving partial route."""
+    if width < 1:
+        raise ValueError(f"beam width must be >= 1, got {width}")
+    if order not in ORDERS:
+        raise ValueError(f"unknown order {order!r}; expected one of {ORDERS}")
+    rules = instance.rules
+    hop = _hop_cache(instance)
+    dest = instance.dest
+    d_b = instance.dist[:, dest]
+    usable = np.isfinite(hop)
+    count_first = order == "count-first"
+
+    def key(k: float, length: float) -> tuple[float, float]:
+        return (k, length) if count_first else (length, k)
+
+    s0 = start_state(instance) if state is None else state
+    k0 = sum(1 for j in s0.route if rules.corr_axis[j] >= 0)
+    # a label: (key, count, length, node, v, h, route tuple)
+    beam = [(key(k0 + hop[s0.node] if s0.node != dest else k0, s0.length + d_b[s0.node]),
+             k0, s0.length, s0.node, s0.v, s0.h, tuple(s0.route))]
+    best: tuple | None = None
+    seen: dict[int, list[tuple[int, float, float, float]]] = {}  # node -> (k, length, v, h) kept
+    expanded = 0
+    for _ in range(instance.n):
+        if not beam:
+            break
+        if best is not None and best[0] <= beam[0][0]:
+            break
+        children = []
+        for _, k, length, node, v, h, route in beam:
+            expanded += 1
+            visited = np.zeros(instance.n, dtype=bool)
+            visited[list(route)] = True
+            m = rules.next_mask(node, v, h, visited) & usable
+            js = np.flatnonzero(m)
+            if js.size == 0:
+                continue
+            va, ha = rules.arrival_errors(node, v, h)
+            corr = rules.corr_axis[js]
+            vo = np.where(corr == 0, 0.0, va[js])
+            ho = np.where(corr == 1, 0.0, ha[js])
+            lens = length + instance.dist[node, js]
+            for t, j in enumerate(js.tolist()):
+                if j == dest:
+                    cand = (key(k, float(lens[t])), k, float(lens[t]), j, 0.0, 0.0, route + (j,))
+                    if best is None or cand[0] < best[0]:
+                        best = cand
+                    continue
+                kj = k + 1
+                children.append((key(kj + hop[j], float(lens[t]) + d_b[j]), kj, float(lens[t]), j,
+                                 float(vo[t]), float(ho[t]), route + (j,)))
+        children.sort(key=lambda c: c[0])
+        beam = []
+        for c in children:
+            if best is not None and best[0] <= c[0]:
+                break  # sorted: no later child can beat the incumbent
+            _, k, length, j, v, h, _ = c
+            kept = seen.setdefault(j, [])
+            if any(k2 <= k and l2 <= length + 1e-9 and v2 <= v + 1e-12 and h2 <= h + 1e-12
+                   for k2, l2, v2, h2 in kept):
+                continue
+            kept.append((k, length, v, h))
+            beam.append(c)
+            if len(beam) >= width:
+                break
+    if stats is not None:
+        stats["expanded"] = expanded
+    return list(best[6]) if best is not None else None
+
+
+_HOP: dict[int, tuple[Instance, np.ndarray]] = {}
+
+
+def _hop_cache(instance: Instance) -> np.ndarray:
+    hit = _HOP.get(id(instance))
+    if hit is None or hit[0] is not instance:
+        if len(_HOP) > 32:
+            _HOP.clear()
+        hit = (instance, hop_lower_bounds(instance.rules))
+        _HOP[id(instance)] = hit
+    return hit[1]
+
+
+def beam_search(instance: Instance, width: int = 64, order: str = "count-first") -> Plan:
+    """Beam search over partial routes (see :func:`beam_route`)."""
+    t0 = time.perf_counter()
+    stats: dict = {"width": width}
+    route = beam_route(instance, None, width, order, stats)
+    if route is None:
+        return make_plan(instance, None, "infeasible", "beam", time.perf_counter() - t0, order=order, stats=stats)
+    return make_plan(instance, route, "feasible", "beam", time.perf_counter() - t0, order=order, stats=stats)
+
+
+HEURISTICS: dict[str, Callable[..., Plan]] = {
+    "greedy": greedy, "slack_greedy": slack_greedy, "random": random_feasible, "beam": beam_search,
+}
+
+
+# -- closed loop under failures --------------------------------------------------------------
+@dataclass(frozen=True)
+class Episode:
+    """One flown mission: ``success`` means B was reached with every arrival condition held."""
+
+    success: bool
+    route: list[int]  # node ids flown, A first
+    length: float
+    count: int
+    failed: list[int]  # ids of the stations whose correction failed
+    reason: str
+
+
+def failure_draws(instance: Instance, episodes: int, seed: int = 0) -> np.ndarray:
+    """Common random numbers: ``u[e, j]`` uniform on [0, 1) for episode ``e`` and node ``j``;
+    the correction at ``j`` fails iff ``Rules.draw_failure(j, u[e, j])``. A station is
+    visited at most once, so every policy and plan flown on episode ``e`` meets the same
+    outcome at the same station."""
+    return np.random.default_rng(seed).random((episodes, instance.n))
+
+
+def fly_closed_loop(instance: Instance, choose: Callable[[Instance, FlightState], int | None],
+                    u: np.ndarray | None) -> Episode:
+    """Fly a choice rule under the failures drawn by ``u`` (``None``: no failures); the rule
+    sees the true errors after each correction and decides again."""
+    rules = instance.rules
+    if hasattr(choose, "reset"):
+        choose.reset()
+    s = start_state(instance)
+    failed: list[int] = []
+    for _ in range(instance.n):
+        j = choose(instance, s)
+        if j is None:
+            return Episode(False, instance.ids_of(s.route), s.length, _count(instance, s.route), failed,
+                           f"dead end at node {instance.ids[s.node]}")
+        fail = bool(rules.draw_failure(j, u[j])) if u is not None else False
+        s = advance(instance, s, j, fail)
+        if fail:
+            failed.append(int(instance.ids[j]))
+        if j == instance.dest:
+            return Episode(True, instance.ids_of(s.route), s.length, _count(instance, s.route), failed, "reached B")
+    return Episode(False, instance.ids_of(s.route), s.length, _count(instance, s.route), failed, "step limit")
+
+
+def fly_route(instance: Instance, route: Sequence[int], u: np.ndarray | None, ids: bool = True) -> Episode:
+    """Fly a fixed (open-loop) route under the failures drawn by ``u``; it fails at the first
+    arrival whose condition breaks."""
+    from uavgbs_env.route import simulate
+
+    idx = instance.indices_of(route) if ids else [int(i) for i in route]
+    fails = [j for j in idx[1:] if u is not None and bool(instance.rules.draw_failure(j, u[j]))]
+    tr = simulate(instance, idx, failed=fails, ids=False)
+    flown = instance.ids_of(idx[: len(tr.legs) + 1])
+    done = [r.node_id for r in tr.legs if r.failed]
+    return Episode(tr.feasible, flown, tr.length, tr.count, done, "reached B" if tr.feasible else tr.reason)
+
+
+def _count(instance: Instance, route: Sequence[int]) -> int:
+    return int(sum(1 for j in route if instance.rules.corr_axis[j] >= 0))
