@@ -14,3 +14,18 @@ __all__ = [
     "load_instance", "resolve_instance", "save_instance", "PRESETS", "ParameterError", "Params",
     "get_preset", "RouteError", "RouteTrace", "simulate",
 ]
+
+ENV_ID = "UAVGBS-v0"
+
+
+def _register_env() -> None:
+    """Register ``UAVGBS-v0`` with Gymnasium (once, even if this module is re-imported)."""
+    try:
+        import gymnasium
+    except ImportError:  # the solvers and the CLI work without Gymnasium
+        return
+    if ENV_ID not in gymnasium.registry:
+        gymnasium.register(id=ENV_ID, entry_point="uavgbs_env.env:UAVGBSEnv")
+
+
+_register_env()
