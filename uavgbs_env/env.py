@@ -1,0 +1,670 @@
+"""The Gymnasium environment ``UAVGBS-v0``: fly from A to B choosing correction stations.
+
+Every rule (error growth, arrival limits, corrections, failures) is applied through
+:class:`uavgbs_env.rules.Rules`; this module only keeps the state, builds observations
+and hands out rewards. See :class:`UAVGBSEnv` for the full specification.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass
+from typing import Any, Mapping
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from .generator import DEFAULT_STATIONS, GeneratorConfig, sample
+from .instance import Instance
+from .params import Params, get_preset
+from .rules import H_AXIS, TOL, V_AXIS
+
+FEATURE_NAMES: tuple[str, ...] = (
+    "dx", "dy", "dz",            # position relative to the current node / L
+    "dist",                      # distance from the current node / L
+    "dist_to_b",                 # distance to B / L
+    "is_v", "is_h", "is_b",      # kind one-hot (A is all zeros)
+    "problem",                   # problem station (its correction may fail)
+    "feasible",                  # in the action mask now
+    "v_arr_ratio", "h_arr_ratio",  # errors on arrival / that node's arrival limits
+    "slack_v", "slack_h",        # (limit - arrival error) / E; >= 0 iff that axis is admissible
+    "v_after", "h_after",        # errors after a successful correction there / E
+    "b_margin_after",            # (theta - max(v_after, h_after) - growth to B) / E: >= 0 iff B is then reachable
+    "fail_residual",             # corrected error after a failed correction there / E (0 if it cannot fail)
+    "detour",                    # (d(cur, j) + d(j, B) - d(cur, B)) / L: extra length of the detour via j
+    "visited",                   # already on the route
+    "is_current",                # the node the UAV is at
+)
+
+GLOBAL_NAMES: tuple[str, ...] = (
+    "v", "h",                    # current errors / E
+    "dist_to_b",                 # distance from the current node to B / L
+    "b_margin",                  # (theta - max(v, h) - growth to B) / E: >= 0 iff B is reachable now
+    "steps",                     # steps taken / max_steps
+    "count",                     # stations visited / (|AB| / L)
+    "length",                    # metres flown / |AB|
+    "n_feasible",                # min(feasible next nodes, max_candidates) / max_candidates
+    "truncated",                 # more feasible nodes than max_candidates
+    "slack_v_at_v", "slack_h_at_v",  # (alpha1 - v) / E, (alpha2 - h) / E
+    "slack_v_at_h", "slack_h_at_h",  # (beta1 - v) / E, (beta2 - h) / E
+    "slack_v_at_b", "slack_h_at_b",  # (theta - v) / E, (theta - h) / E
+    "p",                         # success probability of a problem correction (0 effective if failures off)
+    "cap",                       # residual after a failed correction / E
+    "last_failed",               # the last correction failed
+)
+
+assert len(FEATURE_NAMES) == 21 and FEATURE_NAMES[20] == "is_current" and FEATURE_NAMES[9] == "feasible"
+
+COMPACT_KEYS = ("position", "errors", "candidates", "candidate_mask", "candidate_features", "global")
+FULL_KEYS = ("position", "errors", "visited", "nodes", "candidates", "candidate_mask", "candidate_features", "global")
+
+
+@dataclass(frozen=True)
+class RewardWeights:
+    """Reward weights (see :class:`UAVGBSEnv`, "Rewards"). ``None`` means the proven automatic value."""
+
+    station: float = 1.0            # penalty per station visited
+    length: float | None = None     # penalty per metre; None: 1 / route-length bound of the instance
+    success: float = 0.0            # bonus on reaching B
+    failure: float | None = None    # penalty on a dead end / invalid action; None: max_steps + 1
+    shaping: float = 0.0            # potential-based shaping weight toward B (Phi = -shaping * d(., B) / |AB|)
+
+
+class _Static:
+    """What the env precomputes once per instance (pure function of the instance)."""
+
+    def __init__(self, inst: Instance) -> None:
+        r = inst.rules
+        n = inst.n
+        pr = inst.params
+        self.inst, self.rules, self.n = inst, r, n
+        self.start, self.dest = inst.start, inst.dest
+        self.ids = inst.ids
+        lims = np.array([pr.alpha1, pr.alpha2, pr.beta1, pr.beta2, pr.theta], dtype=float)
+        # E: error scale; L: the distance that grows the errors by E (so d / L = growth / E).
+        self.E = float(lims.max())
+        diam = float(inst.dist.max())
+        self.L = self.E / pr.delta if pr.delta > 0 else max(diam, 1.0)
+        self.ab = max(float(inst.dist[self.start, self.dest]), 1e-9)
+        self.legs_needed = max(1.0, self.ab / self.L)
+        self.theta_tol = pr.theta + TOL
+        self.dist = inst.dist
+        self.growth = r.growth
+        self.dist_b = np.ascontiguousarray(inst.dist[:, self.dest])
+        self.growth_b = np.ascontiguousarray(r.growth[:, self.dest])
+        self.dist_b_s = self.dist_b / self.L
+        self.xyz_s_t = np.ascontiguousarray((inst.xyz / self.L).T)  # (3, n)
+        lo = inst.xyz.min(axis=0)
+        span = max(float(np.ptp(inst.xyz, axis=0).max()), 1e-9)
+        self.pos01 = (inst.xyz - lo) / span  # (n, 3) in [0, 1]
+        lim = np.where(np.isfinite(r.lim), r.lim, 0.0)  # A: never admissible; 0 keeps the features finite
+        self.lim2 = np.ascontiguousarray(lim.T)  # (2, n)
+        self.inv_lim2 = np.where(self.lim2 > 0, 1.0 / np.where(self.lim2 > 0, self.lim2, 1.0), 0.0)
+        # (2, n): 0 on the axis a node corrects, 1 elsewhere
+        keep = np.ones((2, n))
+        keep[V_AXIS, r.corr_axis == V_AXIS] = 0.0
+        keep[H_AXIS, r.corr_axis == H_AXIS] = 0.0
+        self.keep2 = keep
+        corr = np.zeros((2, n))
+        corr[V_AXIS, r.corr_axis == V_AXIS] = 1.0
+        corr[H_AXIS, r.corr_axis == H_AXIS] = 1.0
+        self.corr2 = corr * r.problem[None, :]  # 1 on the corrected axis of problem stations
+        self.is_station = inst.is_station
+        # Candidates are listed closest to B first, B itself first of all.
+        order = np.argsort(self.dist_b, kind="stable")
+        self.order_b = np.concatenate([[self.dest], order[order != self.dest]])
+        static = np.zeros((len(FEATURE_NAMES), n), dtype=np.float32)
+        f = {k: i for i, k in enumerate(FEATURE_NAMES)}
+        static[f["dist_to_b"]] = self.dist_b_s
+        static[f["is_v"]] = inst.is_v
+        static[f["is_h"]] = inst.is_h
+        static[f["is_b"]][self.dest] = 1.0
+        static[f["problem"]] = inst.problem
+        self.static = static
+        self.param_globals = np.array([pr.p, pr.cap / self.E])
+        self.lims = lims
+        # Longest leg any route can fly: both errors start >= 0 and grow by the same amount,
+        # so a leg i -> j needs growth <= min(limit_v(j), limit_h(j)).
+        reach = np.minimum(r.lim_v, r.lim_h)
+        ok = (r.growth <= reach[None, :]) & r.target[None, :]
+        np.fill_diagonal(ok, False)
+        self.max_leg = float(inst.dist[ok].max()) if ok.any() else 0.0
+        # An elementary route has at most n_stations + 1 legs.
+        self.length_bound = max((inst.n_stations + 1) * self.max_leg, 1.0)
+
+
+class UAVGBSEnv(gym.Env):
+    """Fly a UAV from A to B through error-correction stations (PROBLEM.md's rules).
+
+    ## Description
+
+    The UAV's navigation drifts: each metre flown adds ``delta`` to its vertical error
+    ``v`` and its horizontal error ``h``. At each step the agent picks the next node
+    (a V station resets ``v``, an H station resets ``h``, or B ends the mission); the
+    leg must satisfy the arrival limits of that node (rules 2-4), each station is used
+    at most once (rule 5), and at a *problem* station the correction fails with
+    probability ``1 - p``, leaving ``min(e, cap)`` (rule 6), drawn from
+    ``self.np_random``. The lexicographic goal: reach B with the fewest stations, then
+    the shortest length. All rules go through ``instance.rules``.
+
+    ## Action Space
+
+    ``Discrete(n)``: the index of the next node (B included; A and visited stations are
+    never valid). :meth:`action_masks` returns the boolean (n,) mask of valid actions,
+    exactly ``instance.rules.next_mask(current, v, h, visited)`` on the true state
+    (failure residuals included); it is what sb3-contrib's ``MaskablePPO`` calls. An
+    action outside the mask raises ``ValueError`` (``invalid_action="raise"``) naming
+    the node and why, or ends the episode with the failure penalty (``"terminate"``).
+
+    ## Observation Space
+
+    A ``Dict`` (float32 unless noted). ``E`` = the largest error limit (``max(alpha1,
+    alpha2, beta1, beta2, theta)``), ``L = E / delta`` (metres that grow an error by
+    ``E``), ``|AB|`` = the distance from A to B; with these scales values are O(1).
+
+    - ``position`` (3,): the current node's coordinates, min-max scaled by the
+      instance's bounding box (largest side = 1), in [0, 1].
+    - ``errors`` (2,): ``(v, h) / E``.
+    - ``visited`` (n,) ``MultiBinary`` (int8): 1 for A and the stations flown to ("full" only).
+    - ``nodes`` (n, F): per-node features, columns named by :attr:`feature_names`
+      ("full" only):
+
+      ========================  ============================================================
+      ``dx, dy, dz``            position relative to the current node / L
+      ``dist``                  distance from the current node / L
+      ``dist_to_b``             distance to B / L
+      ``is_v, is_h, is_b``      kind one-hot (A: all zeros)
+      ``problem``               1 at problem stations
+      ``feasible``              1 where the action mask is true
+      ``v_arr_ratio``           v on arrival / that node's v limit (0 at A)
+      ``h_arr_ratio``           h on arrival / that node's h limit (0 at A)
+      ``slack_v, slack_h``      (limit - arrival error) / E; >= 0 iff that axis admits
+      ``v_after, h_after``      errors after a *successful* correction there / E
+      ``b_margin_after``        (theta - max(v_after, h_after) - delta d(j, B)) / E: >= 0 iff
+                                B is reachable straight from j after a successful correction
+      ``fail_residual``         the corrected axis after a *failed* correction / E (0 if j cannot fail)
+      ``detour``                (d(cur, j) + d(j, B) - d(cur, B)) / L
+      ``visited``               1 for nodes already on the route
+      ``is_current``            1 for the current node
+      ========================  ============================================================
+
+    - ``candidates`` (K,) int64, ``K = max_candidates``: the feasible next nodes (node
+      indices, i.e. actions), closest to B first (B first when feasible), padded with 0.
+      When more than K are feasible the K closest to B are kept and
+      ``info["candidates_truncated"]`` is True; the action mask stays exact.
+    - ``candidate_mask`` (K,) ``MultiBinary`` (int8): 1 on real candidates.
+    - ``candidate_features`` (K, F): ``nodes[candidates]``, zeros on padding.
+    - ``global`` (G,): context, names in :attr:`global_names`: errors / E, distance to B
+      / L, the margin of flying straight to B now, steps / max_steps, stations /
+      (|AB| / L), metres / |AB|, number of candidates / K, the truncation flag, the
+      slacks ``(limit - error) / E`` of the six limits, ``p`` (1 when ``failures=False``),
+      ``cap / E`` and whether the last correction failed.
+
+    ``observation="compact"`` keeps only ``position, errors, candidates,
+    candidate_mask, candidate_features, global`` (small rollout buffers on 613 nodes).
+    Unbounded features use ``Box(-inf, inf)``; they are finite.
+
+    ## Rewards
+
+    Per leg ``i -> j``: ``-w_station * [j is a station] - w_length * d(i, j)``, plus
+    potential shaping ``Phi(j) - Phi(i)`` with ``Phi(k) = -w_shaping * d(k, B) / |AB|``
+    (off by default). On reaching B: ``+w_success``. On a dead end or an invalid action
+    (``"terminate"``): ``-w_failure``. Truncation adds nothing.
+
+    Defaults (:class:`RewardWeights`): ``w_station = 1``, ``w_length = 1 / Lbound``,
+    ``w_success = 0``, ``w_failure = max_steps + 1``, where ``Lbound =
+    (n_stations + 1) * (longest leg any state can fly)`` bounds the length of every
+    elementary route (a route has at most ``n_stations + 1`` legs).
+
+    *Ranking (count-first lexicographic).* Undiscounted return of an episode with
+    ``c`` stations and length ``l``: shaping telescopes to ``Phi(end) - Phi(A)``, the
+    same constant ``S = w_shaping * d(A, B) / |AB|`` for every success (``Phi(B) = 0``),
+    at most ``S`` for any episode (``Phi <= 0``). So a success returns ``R = S - c -
+    l / Lbound`` with ``0 < l / Lbound <= 1``. (i) Two successes with ``c1 < c2``:
+    ``R1 - R2 = (c2 - c1) - (l1 - l2) / Lbound >= 1 - l1 / Lbound + l2 / Lbound > 0``
+    because ``l1 <= Lbound`` and ``l2 >= |AB| > 0``. (ii) Same count: the shorter one
+    has the larger return. (iii) A success has ``c <= max_steps - 1`` stations, so
+    ``R > S - max_steps``; a failure returns at most ``S - w_failure = -max_steps - 1``,
+    smaller. Per-step rewards are O(1) except the one failure penalty. Rescaling all
+    weights by one positive factor keeps the ranking; weights set by hand carry no
+    such guarantee (``reward_ranking_holds()`` checks the three conditions above).
+
+    ## Starting State
+
+    At A with ``v = h = 0``; only A is visited. With ``generator``, a fresh instance is
+    drawn at each reset from ``self.np_random`` (redrawn, at most 100 times, until some
+    station is reachable from A).
+
+    ## Episode End
+
+    Terminated: B reached (``info["is_success"] = True``, reason ``"success"``); no
+    feasible next node (``"dead_end"``: e.g. after a failed correction); invalid action
+    in ``"terminate"`` mode (``"invalid_action"``). Truncated: ``max_steps`` legs
+    flown (default ``n_stations + 1``, the longest elementary route, so by default an
+    episode always terminates). ``info`` always has ``route`` (node ids, A first),
+    ``length`` (m), ``count`` (stations), ``errors`` ``(v, h)``, ``failed`` (ids of the
+    failed corrections), ``is_success``, ``reason`` (``""`` while flying, or
+    ``"max_steps"``), ``action_mask`` and ``candidates_truncated``.
+
+    ## Arguments
+
+    - ``instance``: an :class:`Instance`, a path or ``"generated[:N[:SEED]]"`` (via
+      ``resolve_instance``), or ``None`` for the seeded default ``generated``.
+    - ``preset``, ``params``, ``overrides``: mission parameters (as ``resolve_instance``;
+      ``params`` wins over ``preset``). ``preset=None`` keeps a JSON file's own
+      parameters (otherwise ``"ds1"`` applies to generated, CSV and XLSX instances).
+    - ``generator``: ``True`` or a :class:`GeneratorConfig`: a new instance per reset
+      (fixed ``n_stations``, so the spaces are fixed). Excludes ``instance``.
+    - ``failures``: draw failures at problem stations (default True); False flies
+      every correction as a success.
+    - ``invalid_action``: ``"raise"`` (default) or ``"terminate"``.
+    - ``max_steps``: truncation (default ``n_stations + 1``).
+    - ``reward``: a :class:`RewardWeights` or a mapping of its fields.
+    - ``max_candidates``: ``K`` (default 64).
+    - ``observation``: ``"full"`` (default) or ``"compact"``.
+    - ``render_mode``: ``None``, ``"human"``, ``"rgb_array"`` or ``"ansi"``.
+
+    ## Version History
+
+    - v0: initial version.
+    """
+
+    metadata = {"render_modes": ["human", "rgb_array", "ansi"], "render_fps": 4}
+
+    feature_names: tuple[str, ...] = FEATURE_NAMES
+    global_names: tuple[str, ...] = GLOBAL_NAMES
+
+    def __init__(self, instance: Instance | str | os.PathLike | None = None, preset: str | None = "ds1",
+                 params: Params | None = None, overrides: Mapping[str, float] | None = None,
+                 generator: bool | GeneratorConfig | None = None, failures: bool = True,
+                 invalid_action: str = "raise", max_steps: int | None = None,
+                 reward: RewardWeights | Mapping[str, float] | None = None, max_candidates: int = 64,
+                 observation: str = "full", render_mode: str | None = None) -> None:
+        from .loaders import resolve_instance
+
+        if invalid_action not in ("raise", "terminate"):
+            raise ValueError(f"invalid_action={invalid_action!r}: expected 'raise' or 'terminate'")
+        if observation not in ("full", "compact"):
+            raise ValueError(f"observation={observation!r}: expected 'full' or 'compact'")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode={render_mode!r}: expected None or one of {self.metadata['render_modes']}")
+        if int(max_candidates) != max_candidates or max_candidates < 1:
+            raise ValueError(f"max_candidates={max_candidates!r} must be a positive integer")
+        if reward is None:
+            reward = RewardWeights()
+        elif isinstance(reward, Mapping):
+            unknown = sorted(set(reward) - set(RewardWeights.__dataclass_fields__))
+            if unknown:
+                raise ValueError(f"reward: unknown weight(s) {unknown}; known: "
+                                 f"{sorted(RewardWeights.__dataclass_fields__)}")
+            reward = RewardWeights(**reward)
+        elif not isinstance(reward, RewardWeights):
+            raise ValueError(f"reward={reward!r}: expected a RewardWeights or a mapping of its fields")
+        self.weights = reward
+        self.failures = bool(failures)
+        self.invalid_action = invalid_action
+        self.observation_mode = observation
+        self.render_mode = render_mode
+        self.max_candidates = int(max_candidates)
+
+        if generator is not None and generator is not False:
+            if instance is not None:
+                raise ValueError("give either instance or generator, not both")
+            self.generator_config = generator if isinstance(generator, GeneratorConfig) else GeneratorConfig()
+            if params is None:
+                params = get_preset(preset or "ds1")
+            if overrides:
+                params = params.with_overrides(overrides)
+            self._params = params
+            first = sample(self.generator_config, np.random.default_rng(0), params, "generated:reset")
+        else:
+            self.generator_config = None
+            self._params = None
+            # A JSON file carries its own parameters: preset=None keeps them; else ds1 by default.
+            if preset is None and not (isinstance(instance, (str, os.PathLike))
+                                       and str(instance).lower().endswith(".json")):
+                preset = "ds1"
+            first = resolve_instance(instance, preset=preset, overrides=overrides, params=params)
+        self._set_instance(first)
+        if self.generator_config is None and not self._s.rules.next_mask(first.start, 0.0, 0.0).any():
+            raise ValueError(f"{first.name}: no node is reachable from A; the instance has no route")
+        n = first.n
+        self._max_steps_arg = max_steps
+        if max_steps is not None and (int(max_steps) != max_steps or max_steps < 1):
+            raise ValueError(f"max_steps={max_steps!r} must be a positive integer")
+        self.max_steps = int(max_steps) if max_steps is not None else first.n_stations + 1
+
+        F, G, K = len(FEATURE_NAMES), len(GLOBAL_NAMES), self.max_candidates
+        inf = np.float32(np.inf)
+        space = {
+            "position": spaces.Box(0.0, 1.0, (3,), np.float32),
+            "errors": spaces.Box(0.0, inf, (2,), np.float32),
+            "visited": spaces.MultiBinary(n),
+            "nodes": spaces.Box(-inf, inf, (n, F), np.float32),
+            "candidates": spaces.Box(0, n - 1, (K,), np.int64),
+            "candidate_mask": spaces.MultiBinary(K),
+            "candidate_features": spaces.Box(-inf, inf, (K, F), np.float32),
+            "global": spaces.Box(-inf, inf, (G,), np.float32),
+        }
+        keys = FULL_KEYS if observation == "full" else COMPACT_KEYS
+        self.observation_space = spaces.Dict({k: space[k] for k in keys})
+        self.action_space = spaces.Discrete(n)
+        self._renderer = None
+        self._reset_state()
+
+    # -- instance and weights ------------------------------------------------------------
+    def _set_instance(self, inst: Instance) -> None:
+        if getattr(self, "_s", None) is not None and self._s.n != inst.n:
+            raise ValueError(f"{inst.name}: {inst.n} nodes, the env's spaces are for {self._s.n}")
+        self.instance = inst
+        self._s = _Static(inst)
+        self._renderer = None
+
+    @property
+    def length_weight(self) -> float:
+        """Penalty per metre in use (the automatic value is ``1 / length_bound``)."""
+        w = self.weights.length
+        return 1.0 / self._s.length_bound if w is None else float(w)
+
+    @property
+    def failure_penalty(self) -> float:
+        w = self.weights.failure
+        return float(self.max_steps + 1) if w is None else float(w)
+
+    @property
+    def length_bound(self) -> float:
+        """Metres no elementary route of the current instance can exceed."""
+        return self._s.length_bound
+
+    def reward_ranking_holds(self) -> bool:
+        """Whether the weights in use provably rank complete episodes count-first
+        lexicographically with every success above every failure (see "Rewards")."""
+        w = self.weights
+        if w.station <= 0 or self.length_weight <= 0 or w.shaping < 0:
+            return False
+        # (i): a whole route's length term is below one station's penalty
+        if self.length_weight * self._s.length_bound > w.station + 1e-12:
+            return False
+        # (iii): worst success (max_steps - 1 stations, full length) above best failure
+        worst_success = w.success + w.shaping * self._s.dist_b[self._s.start] / self._s.ab \
+            - w.station * (self.max_steps - 1) - self.length_weight * self._s.length_bound
+        best_failure = w.shaping * self._s.dist_b[self._s.start] / self._s.ab - self.failure_penalty
+        return bool(worst_success > best_failure)
+
+    # -- Gymnasium API -------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        if self.generator_config is not None:
+            for attempt in range(100):
+                inst = sample(self.generator_config, self.np_random, self._params,
+                              f"generated:{self.generator_config.n_stations}:reset")
+                if inst.rules.next_mask(inst.start, 0.0, 0.0).any():
+                    break
+            else:
+                raise RuntimeError("generator: 100 instances in a row with no station reachable from A; "
+                                   "use more stations, a smaller box or looser limits")
+            self._set_instance(inst)
+        self._reset_state()
+        obs = self._observe()
+        info = self._info()
+        if self.render_mode == "human":
+            self.render()
+        return obs, info
+
+    def _reset_state(self) -> None:
+        s = self._s
+        self.current = s.start
+        self.v = 0.0
+        self.h = 0.0
+        self.visited = np.zeros(s.n, dtype=bool)
+        self.visited[s.start] = True
+        self.route = [s.start]
+        self.failed: list[int] = []
+        self.length = 0.0
+        self.count = 0
+        self.steps = 0
+        self.done = False
+        self.is_success = False
+        self.reason = ""
+        self.last_failed = False
+        self.last_invalid: int | None = None
+        self._mask = s.rules.next_mask(self.current, self.v, self.h, self.visited)
+        self._cand_truncated = False
+
+    def action_masks(self) -> np.ndarray:
+        """Boolean (n,) mask of the valid next nodes (all False once the episode is over)."""
+        if self.done:
+            return np.zeros(self._s.n, dtype=bool)
+        return self._mask.copy()
+
+    def step(self, action):
+        s = self._s
+        if self.done:
+            raise RuntimeError("step() called on a finished episode; call reset()")
+        try:
+            j = int(action)
+        except (TypeError, ValueError):
+            raise ValueError(f"action {action!r} is not a node index") from None
+        if not 0 <= j < s.n:
+            raise ValueError(f"action {j} out of range: expected a node index in 0..{s.n - 1}")
+        i = self.current
+        w = self.weights
+        if not self._mask[j]:
+            if self.invalid_action == "raise":
+                raise ValueError(self._why_invalid(j))
+            self.steps += 1
+            self.last_invalid = j
+            self.done, self.reason = True, "invalid_action"
+            return self._observe(), -self.failure_penalty, True, False, self._info()
+        va, ha = s.rules.leg(i, j, self.v, self.h)
+        failed = False
+        if self.failures and s.rules.can_fail(j):
+            failed = bool(s.rules.draw_failure(j, self.np_random.random()))
+        v, h = s.rules.correct(j, va, ha, failed)
+        self.v, self.h = float(v), float(h)
+        d = float(s.dist[i, j])
+        self.length += d
+        self.steps += 1
+        self.current = j
+        self.visited[j] = True
+        self.route.append(j)
+        self.last_failed = failed
+        if failed:
+            self.failed.append(j)
+        reward = -self.length_weight * d
+        if s.is_station[j]:
+            self.count += 1
+            reward -= w.station
+        if w.shaping:
+            reward += w.shaping * (s.dist_b[i] - s.dist_b[j]) / s.ab
+        terminated = truncated = False
+        if j == s.dest:
+            self._mask = np.zeros(s.n, dtype=bool)
+            terminated, self.is_success, self.reason = True, True, "success"
+            reward += w.success
+        else:
+            self._mask = s.rules.next_mask(j, self.v, self.h, self.visited)
+            if not self._mask.any():
+                terminated, self.reason = True, "dead_end"
+                reward -= self.failure_penalty
+            elif self.steps >= self.max_steps:
+                truncated, self.reason = True, "max_steps"
+        self.done = terminated or truncated
+        obs = self._observe()
+        if self.render_mode == "human":
+            self.render()
+        return obs, float(reward), terminated, truncated, self._info()
+
+    def _why_invalid(self, j: int) -> str:
+        s = self._s
+        ids = s.ids
+        where = f"action {j} (node id {ids[j]}, kind {s.inst.kinds[j]}) from node id {ids[self.current]}"
+        if j == s.start:
+            why = "A cannot be flown to"
+        elif j == self.current:
+            why = "it is the current node"
+        elif self.visited[j]:
+            why = "the station was already visited (rule 5)"
+        else:
+            va, ha = s.rules.leg(self.current, j, self.v, self.h)
+            bad = s.rules.violation(j, va, ha)
+            why = ("arrival limit broken: " + bad.describe(int(ids[j]))) if bad else "not in the action mask"
+        return f"invalid {where}: {why}; use env.action_masks() to pick a valid node"
+
+    # -- observation ---------------------------------------------------------------------
+    def _features(self, idx: np.ndarray | None) -> np.ndarray:
+        """(F, m) float32 features of the nodes ``idx`` (all nodes when ``None``)."""
+        s = self._s
+        i, v, h = self.current, self.v, self.h
+        E, L = s.E, s.L
+        if idx is None:
+            out = s.static.copy()
+            g = s.growth[i]
+            dist = s.dist[i]
+            xyz = s.xyz_s_t
+            lim2, inv2, keep2, corr2 = s.lim2, s.inv_lim2, s.keep2, s.corr2
+            gb, db = s.growth_b, s.dist_b_s
+            feas, vis = self._mask, self.visited
+        else:
+            out = s.static[:, idx]
+            g = s.growth[i, idx]
+            dist = s.dist[i, idx]
+            xyz = s.xyz_s_t[:, idx]
+            lim2, inv2, keep2, corr2 = s.lim2[:, idx], s.inv_lim2[:, idx], s.keep2[:, idx], s.corr2[:, idx]
+            gb, db = s.growth_b[idx], s.dist_b_s[idx]
+            feas, vis = self._mask[idx], self.visited[idx]
+        np.subtract(xyz, s.xyz_s_t[:, i:i + 1], out=out[0:3])
+        np.multiply(dist, 1.0 / L, out=out[3])
+        out[9] = feas
+        arr = np.empty((2, len(g)))
+        np.add(g, v, out=arr[0])
+        np.add(g, h, out=arr[1])
+        np.multiply(arr, inv2, out=out[10:12])
+        np.subtract(lim2, arr, out=out[12:14])
+        out[12:14] *= 1.0 / E
+        after = arr * keep2
+        np.multiply(after, 1.0 / E, out=out[14:16])
+        m = np.maximum(after[0], after[1])
+        m += gb
+        np.subtract(s.theta_tol, m, out=out[16])
+        out[16] *= 1.0 / E
+        np.minimum(arr, s.rules.cap, out=arr)
+        arr *= corr2
+        np.add(arr[0], arr[1], out=out[17])
+        out[17] *= 1.0 / E
+        np.add(out[3], db, out=out[18])
+        out[18] -= s.dist_b_s[i]
+        out[19] = vis
+        if idx is None:
+            out[20, i] = 1.0
+        else:
+            out[20] = idx == i
+        return out
+
+    def _observe(self) -> dict[str, np.ndarray]:
+        s = self._s
+        K = self.max_candidates
+        mask = self._mask
+        cand_all = s.order_b[mask[s.order_b]]
+        n_feas = len(cand_all)
+        self._cand_truncated = n_feas > K
+        cand = cand_all[:K]
+        k = len(cand)
+        candidates = np.zeros(K, dtype=np.int64)
+        candidates[:k] = cand
+        cmask = np.zeros(K, dtype=np.int8)
+        cmask[:k] = 1
+        cfeat = np.zeros((K, len(FEATURE_NAMES)), dtype=np.float32)
+        obs: dict[str, np.ndarray] = {}
+        if self.observation_mode == "full":
+            nodes = np.ascontiguousarray(self._features(None).T)
+            if k:
+                cfeat[:k] = nodes[cand]
+            obs["nodes"] = nodes
+            obs["visited"] = self.visited.astype(np.int8)
+        elif k:
+            cfeat[:k] = self._features(cand).T
+        obs["position"] = s.pos01[self.current].astype(np.float32)
+        obs["errors"] = np.array([self.v / s.E, self.h / s.E], dtype=np.float32)
+        obs["candidates"] = candidates
+        obs["candidate_mask"] = cmask
+        obs["candidate_features"] = cfeat
+        obs["global"] = self._global(n_feas)
+        return {key: obs[key] for key in self.observation_space.spaces}
+
+    def _global(self, n_feas: int) -> np.ndarray:
+        s = self._s
+        v, h, E = self.v, self.h, s.E
+        a1, a2, b1, b2, th = s.lims
+        K = self.max_candidates
+        return np.array([
+            v / E, h / E, s.dist_b_s[self.current],
+            (s.theta_tol - max(v, h) - s.growth_b[self.current]) / E,
+            self.steps / self.max_steps, self.count / s.legs_needed, self.length / s.ab,
+            min(n_feas, K) / K, float(n_feas > K),
+            (a1 - v) / E, (a2 - h) / E, (b1 - v) / E, (b2 - h) / E, (th - v) / E, (th - h) / E,
+            s.param_globals[0] if self.failures else 1.0, s.param_globals[1], float(self.last_failed),
+        ], dtype=np.float32)
+
+    def _info(self) -> dict[str, Any]:
+        ids = self._s.ids
+        return {
+            "route": [int(ids[k]) for k in self.route],
+            "length": self.length,
+            "count": self.count,
+            "errors": (self.v, self.h),
+            "failed": [int(ids[k]) for k in self.failed],
+            "is_success": self.is_success,
+            "reason": self.reason,
+            "action_mask": self.action_masks(),
+            "candidates_truncated": self._cand_truncated,
+        }
+
+    # -- rendering ---------------------------------------------------------------------------
+    def trace(self):
+        """The route flown so far, re-simulated by the route checker with the failures drawn."""
+        from .route import simulate
+
+        ids = self._s.ids
+        return simulate(self.instance, [int(ids[k]) for k in self.route], failed=[int(ids[k]) for k in self.failed])
+
+    def _title(self) -> str:
+        t = f"{self.instance.name}: step {self.steps}"
+        if self.reason:
+            t += f", {self.reason}"
+        if self.last_invalid is not None:
+            t += f" (node {self._s.ids[self.last_invalid]})"
+        return t
+
+    def render(self):
+        if self.render_mode is None:
+            gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array', 'human' or 'ansi'")
+            return None
+        if self.render_mode == "ansi":
+            return self._ansi()
+        if self._renderer is None or self._renderer.instance is not self.instance:
+            from .render import FrameRenderer
+
+            self._renderer = FrameRenderer(self.instance)
+        if self.render_mode == "rgb_array":
+            return self._renderer.frame(self.trace(), self._title())
+        self._renderer.show(self.trace(), self._title())
+        return None
+
+    def _ansi(self) -> str:
+        s = self._s
+        ids = s.ids
+        head = (f"{self._title()}\nat node {ids[self.current]} ({s.inst.kinds[self.current]}), "
+                f"v = {self.v:.3f}, h = {self.h:.3f}, {self.count} stations, {self.length:.1f} m, "
+                f"{int(self._mask.sum())} feasible next nodes"
+                + (f", failed corrections: {', '.join(str(ids[k]) for k in self.failed)}" if self.failed else ""))
+        if len(self.route) == 1:
+            return head + "\n"
+        return head + "\n" + self.trace().table() + "\n"
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
