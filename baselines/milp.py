@@ -1,0 +1,815 @@
+"""The seed paper's method: a mixed-integer linear programme, solved lexicographically.
+
+The model (Pyomo, any MILP solver; HiGHS by default) finds the same optimum as the
+label solver (:mod:`baselines.labels`) and is kept as the paper's reference formulation
+and an independent certificate. Every constant comes from ``instance.rules``.
+
+Variables (on a pruned arc set ``E``, see below)
+------------------------------------------------
+``x[e]`` binary: arc ``e = (i, j)`` is flown. Every station is entered and left at most
+once (``in(j) = out(j) = y(j) <= 1``), A is left once, B entered once.
+
+Errors, as arc flows. A station corrects one axis (``corr``: v at V, h at H) and
+*carries* the other (``carried``): after a correction the corrected axis is 0 and the
+carried one keeps its arrival value. ``w[e]`` (arcs out of a station) is the carried
+error of the tail times ``x[e]``; arcs out of A carry nothing. The arrival errors per
+axis at a node ``j`` are then linear (the ``arr_v``/``arr_h`` expressions)::
+
+    arr_a(j) = sum_{e=(i,j): carried(i)=a} w[e] + sum_{e=(i,j)} g[e] x[e]
+
+because the tail either carries axis ``a`` (its carried error arrives plus the leg's
+growth ``g = rules.growth``) or has just corrected it (only the growth arrives). The
+carried error leaves ``j`` on its out-arc: ``sum_out w = arr_carried(j)(j)``
+(the ``out_v``/``out_h`` expressions are the errors after correction). Arrival limits
+are per arc, which is the tightest big-M the limits allow (one constant per arc, no
+blanket M): ``lo(i) x[e] <= w[e] <= (min(hi(i), lim_a(j)) - g[e]) x[e]`` with ``a =
+carried(i)``; the other axis arrives with ``g[e]`` alone, checked once in the pruning.
+``lo``/``hi`` are bounds on the carried error at ``i`` (below).
+
+Elementary routes, no subtours. A second flow ``q[e]`` counts the stations flown so
+far (Gavish-Graves): ``sum_out q - sum_in q = y(j)`` at every station, ``q = 0`` out of
+A, ``hopsA(i) x[e] <= q[e] <= (K - hopsB(j)) x[e]``. A disconnected cycle ``C`` would
+need ``sum_{j in C} (out - in) = |C| > 0``, but every arc with ``x = 1`` touching ``C``
+lies inside ``C`` (in = out = 1 at each of its nodes, and arcs with ``x = 0`` carry
+``q = 0``), so the left side sums to 0: no integer solution has a cycle. (The error
+flow alone does not suffice: it rules out cycles of one kind of station only, since
+a V-H-V cycle resets each axis on the way round.)
+
+Chance constraint (``paper`` model)
+-----------------------------------
+For every problem station ``s`` (corrected axis ``a``): binary ``t[s]`` "its lone
+failure is tolerated" (``t <= y``). The failed correction leaves ``r(s) = min(e, cap)``
+where ``e = arr_a(s)``; exactly, with a binary ``z[s]`` choosing the branch of the min:
+``R(s) >= e - E(1 - t) - (E - cap) z`` and ``R(s) >= cap (t + z - 1)`` with ``E`` the
+arrival limit of ``a`` at ``s`` (both branches are lower bounds on ``r``, and the
+solver may take the smaller; ``z`` is dropped when ``E <= cap`` or the arrival error
+is provably ``>= cap``). ``R(s) = sum_out rho_emit`` is the *pending residual* sent on
+axis ``a``; it is passed on (``rho_pass``, conservation ``out >= in``) through the
+stations carrying ``a`` and absorbed by the next station correcting ``a``, and on every
+arc it sits on, the nominal error plus it must fit the head's limit:
+``rho_pass + w + g x <= lim_a(j) x`` and ``rho_emit + g x <= lim_a(j) x``, with
+``rho <= cap x``. Between two corrections of an axis there is one pending scenario at
+most, so one pair of flows suffices. Then ``sum_s (y(s) - t(s)) log p >= log p_min``
+is the log of ``prod p >= p_min`` over the stations whose lone failure breaks the
+route. The ``exact`` model is not linear in this form: ``--method labels`` handles it.
+
+Lexicographic solve
+-------------------
+``count-first``: stage 1 minimises the station count (``K*``), stage 2 fixes ``count =
+K*`` and minimises the length. ``length-first``: stage 1 minimises the length ``L*``,
+stage 2 requires ``length <= L* (1 + 1e-9)`` and minimises the count. Stage 2 is
+warm-started from stage 1's route, which also bounds it (below). Every route goes
+through :func:`baselines.plan.make_plan` (re-simulated by the route checker).
+
+Arc pruning (each rule removes only arcs no feasible route of the stage can use)
+------------------------------------------------------------------------------
+1. *Leg limits*: on arrival at ``j`` both errors are at least ``g(i, j)``, so an arc
+   with ``g(i, j)`` above either arrival limit of ``j`` is infeasible. No arc enters A
+   or leaves B; no self-loops.
+2. *Carried error*: the carried error at a station ``i`` is its arrival error on that
+   axis, at least ``lo(i) = min over in-arcs (k, i) of g(k, i) + [k carries the same
+   axis] lo(k)`` and at most ``hi(i) = min(lim(i), max over in-arcs of g(k, i) + [same]
+   hi(k))`` (fixed-point iterations from 0 and from the limit; every iterate is a valid
+   bound by induction along the route). Arc ``(i, j)`` needs ``lo(i) + g(i, j) <=
+   lim_carried(i)(j)``.
+3. *A-B paths*: an arc lies on a route only if its tail is reachable from A and B is
+   reachable from its head in the pruned graph (forward and backward BFS; the BFS levels
+   give ``hopsA(i)``, the fewest stations from A to ``i`` with ``i``, and ``hopsB(j)``,
+   the fewest from ``j`` to B with ``j``, as ``baselines.labels.hop_lower_bounds``).
+4. *Count bound* ``K``: a route using ``(i, j)`` has at least ``hopsA(i) + hopsB(j)``
+   stations; with ``count <= K`` (stage 2 of count-first: ``K = K*``; stage 2 of
+   length-first and any warm-started stage: the incumbent's count, since a worse route
+   cannot be optimal) arcs above ``K`` go.
+5. *Length bound* ``L``: a route using ``(i, j)`` is at least ``dA(i) + d(i, j) + dB(j)``
+   long (shortest-path distances in the pruned graph, Dijkstra); with ``length <= L``
+   (stage 2 of length-first: ``L*(1 + 1e-9)``; stage 2 of count-first: the stage-1 route's
+   length, which is feasible for stage 2; a warm-started length-first stage 1: the
+   incumbent's) longer arcs go.
+Removing arcs changes the bounds, so rules 2-5 repeat until nothing changes.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any, Sequence
+
+import numpy as np
+
+from uavgbs_env.instance import Instance
+from uavgbs_env.rules import H_AXIS, V_AXIS, Rules
+
+from .plan import ORDERS, Plan, SolverBug, make_plan
+from .probability import MODELS, breaking_stations
+
+LENGTH_TOL = 1e-9  # stage 2 of length-first: length <= L* (1 + LENGTH_TOL)
+HIGHS_NAMES = ("highs", "appsi_highs")
+LOG_P_TOL = 1e-9  # 0.8 ** 2 is 0.6400000000000001: log-space comparisons get this slack
+
+# Option names of other Pyomo solvers for the time limit, relative MIP gap and threads.
+_OPTION_NAMES: dict[str, tuple[str | None, str | None, str | None]] = {
+    "gurobi": ("TimeLimit", "MIPGap", "Threads"),
+    "gurobi_direct": ("TimeLimit", "MIPGap", "Threads"),
+    "gurobi_persistent": ("TimeLimit", "MIPGap", "Threads"),
+    "cplex": ("timelimit", "mip_tolerances_mipgap", "threads"),
+    "cplex_direct": ("timelimit", "mip_tolerances_mipgap", "threads"),
+    "cplex_persistent": ("timelimit", "mip_tolerances_mipgap", "threads"),
+    "cbc": ("sec", "ratio", "threads"),
+    "scip": ("limits/time", "limits/gap", "parallel/maxnthreads"),
+    "glpk": ("tmlim", "mipgap", None),
+    "xpress": ("maxtime", "miprelstop", "threads"),
+}
+
+
+class SolverUnavailable(ValueError):
+    """The requested MILP solver is not installed or not known to Pyomo."""
+
+
+# -- arc pruning ------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ArcSet:
+    """The pruned arcs of one stage and the bounds the pruning proved (indices, not ids)."""
+
+    tail: np.ndarray  # (E,)
+    head: np.ndarray  # (E,)
+    carry_lo: np.ndarray  # (n,) lower bound of the carried error at each station
+    carry_hi: np.ndarray  # (n,) upper bound of the carried error at each station
+    hops_from_a: np.ndarray  # (n,) fewest stations from A to the node, the node included
+    hops_to_b: np.ndarray  # (n,) fewest stations from the node to B, the node included
+    dist_from_a: np.ndarray  # (n,) shortest route length from A
+    dist_to_b: np.ndarray  # (n,) shortest route length to B
+    max_count: float
+    max_length: float
+    removed: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def size(self) -> int:
+        return len(self.tail)
+
+
+def _bfs_levels(adj: np.ndarray, source: int, weight: np.ndarray) -> np.ndarray:
+    """Fewest-weight (0/1 node weights) path levels from ``source`` along ``adj[i, j]``."""
+    n = len(adj)
+    level = np.full(n, np.inf)
+    level[source] = 0.0
+    # 0-1 BFS: weights are 0 or 1 per entered node; a deque-free version by repeated relaxation
+    frontier = np.zeros(n, dtype=bool)
+    frontier[source] = True
+    while frontier.any():
+        cand = np.where(adj[frontier], level[frontier][:, None] + weight[None, :], np.inf).min(axis=0)
+        better = cand < level
+        level[better] = cand[better]
+        frontier = better
+    return level
+
+
+def _dijkstra(adj: np.ndarray, dist: np.ndarray, source: int) -> np.ndarray:
+    """Shortest path lengths from ``source`` along ``adj`` (dense, O(n^2))."""
+    n = len(adj)
+    d = np.full(n, np.inf)
+    d[source] = 0.0
+    done = np.zeros(n, dtype=bool)
+    for _ in range(n):
+        masked = np.where(done, np.inf, d)
+        u = int(np.argmin(masked))
+        if not math.isfinite(masked[u]):
+            break
+        done[u] = True
+        row = np.where(adj[u], d[u] + dist[u], np.inf)
+        np.minimum(d, row, out=d)
+    return d
+
+
+def prune_arcs(rules: Rules, max_count: float | None = None, max_length: float | None = None) -> ArcSet:
+    """The arcs that can lie on a feasible route with ``count <= max_count`` and
+    ``length <= max_length`` (rules 1-5 of the module docstring)."""
+    n, s, b = rules.n, rules.start, rules.dest
+    g, dist = rules.growth, rules.dist
+    corr = rules.corr_axis.astype(int)
+    station = corr >= 0
+    carried = np.where(station, 1 - corr, -1)
+    lim = np.stack([rules.lim_v, rules.lim_h], axis=1)  # tolerance included
+    kmax = math.inf if max_count is None else float(max_count)
+    lmax = math.inf if max_length is None else float(max_length)
+    removed: dict[str, int] = {}
+
+    ok = (g <= rules.lim_v[None, :]) & (g <= rules.lim_h[None, :])
+    ok[:, s] = False
+    ok[b, :] = False
+    np.fill_diagonal(ok, False)
+    removed["leg limits"] = int(n * (n - 1) - ok.sum())
+    # same[k, i]: k carries the axis i carries (k and i are stations of the same kind)
+    same = station[:, None] & station[None, :] & (corr[:, None] == corr[None, :])
+    lim_carried_head = np.where(station[:, None], lim[:, np.clip(carried, 0, 1)].T, np.inf)  # [i, j]
+    node_w = station.astype(float)
+    lo = np.zeros(n)
+    hi = np.where(station, lim[np.arange(n), np.clip(carried, 0, 1)], 0.0)
+    while True:
+        before = int(ok.sum())
+        for _ in range(100):  # carried-error bounds, fixed point (each iterate is valid)
+            lo_new = np.where(ok, g + np.where(same, lo[:, None], 0.0), np.inf).min(axis=0)
+            lo_new = np.where(station, np.maximum(lo, lo_new), 0.0)
+            hi_new = np.where(ok, g + np.where(same, hi[:, None], 0.0), -np.inf).max(axis=0)
+            hi_new = np.where(station, np.minimum(hi, hi_new), 0.0)
+            if np.array_equal(lo_new, lo) and np.array_equal(hi_new, hi):
+                break
+            lo, hi = lo_new, hi_new
+        bad = ok & (lo[:, None] + g > lim_carried_head)
+        removed["carried error"] = removed.get("carried error", 0) + int(bad.sum())
+        ok &= ~bad
+        hops_a = _bfs_levels(ok, s, node_w)
+        hops_b = _bfs_levels(ok.T, b, node_w)
+        bad = ok & ~(np.isfinite(hops_a)[:, None] & np.isfinite(hops_b)[None, :])
+        removed["not on an A-B path"] = removed.get("not on an A-B path", 0) + int(bad.sum())
+        ok &= ~bad
+        if math.isfinite(kmax):
+            bad = ok & (hops_a[:, None] + hops_b[None, :] > kmax + 1e-9)
+            removed["count bound"] = removed.get("count bound", 0) + int(bad.sum())
+            ok &= ~bad
+        dist_a = _dijkstra(ok, dist, s)
+        dist_b = _dijkstra(ok.T, dist.T, b)
+        if math.isfinite(lmax):
+            bad = ok & (dist_a[:, None] + dist + dist_b[None, :] > lmax * (1 + 1e-12))
+            removed["length bound"] = removed.get("length bound", 0) + int(bad.sum())
+            ok &= ~bad
+        if int(ok.sum()) == before:
+            break
+    tail, head = np.nonzero(ok)
+    return ArcSet(tail, head, lo, hi, hops_a, hops_b, dist_a, dist_b, kmax, lmax, removed)
+
+
+# -- the model ----------------------------------------------------------------------------
+@dataclass
+class _Built:
+    """A Pyomo model and the index maps needed to read and seed it."""
+
+    model: Any
+    arcs: ArcSet
+    arc_index: dict[tuple[int, int], int]
+    w_arcs: np.ndarray  # arc ids with a carried-error / count flow (tail is a station)
+    emit_arcs: np.ndarray  # arc ids with rho_emit (tail is a problem station)
+    pass_arcs: np.ndarray  # arc ids with rho_pass
+    problem_nodes: list[int]
+    z_nodes: list[int]
+    objective: str
+    chance: bool
+
+
+def _chance_active(rules: Rules, p_min: float | None) -> bool:
+    return p_min is not None and p_min > 0 and rules.p < 1.0 and bool(rules.problem.any())
+
+
+def build_model(instance: Instance, arcs: ArcSet, objective: str, p_min: float | None = None,
+                fix_count: int | None = None, max_length: float | None = None) -> _Built:
+    """The Pyomo model on ``arcs``: minimise ``objective`` (``count`` or ``length``),
+    optionally with ``count == fix_count`` and ``length <= max_length``; the paper
+    chance constraint when ``p_min`` is in (0, 1] (see the module docstring)."""
+    import pyomo.environ as pyo
+
+    rules = instance.rules
+    n, s, b = rules.n, rules.start, rules.dest
+    corr = rules.corr_axis.astype(int)
+    station = corr >= 0
+    carried = np.where(station, 1 - corr, -1)
+    lim = np.stack([rules.lim_v, rules.lim_h], axis=1)
+    tail, head = arcs.tail, arcs.head
+    E = arcs.size
+    g = rules.growth[tail, head]
+    d = rules.dist[tail, head]
+    is_st_head = station[head]
+    chance = _chance_active(rules, p_min)
+    cap = float(rules.cap)
+
+    out_arcs: list[list[int]] = [[] for _ in range(n)]
+    in_arcs: list[list[int]] = [[] for _ in range(n)]
+    for e in range(E):
+        out_arcs[tail[e]].append(e)
+        in_arcs[head[e]].append(e)
+    nodes = [j for j in range(n) if station[j] and (out_arcs[j] or in_arcs[j])]
+    kmax = arcs.max_count if math.isfinite(arcs.max_count) else float(len(nodes))
+    if fix_count is not None:
+        kmax = min(kmax, float(fix_count))
+
+    w_arcs = np.flatnonzero(station[tail])
+    problem_nodes = [j for j in nodes if chance and rules.can_fail(j)]
+    emit_arcs = np.flatnonzero(rules.problem[tail] & station[tail]) if chance else np.zeros(0, dtype=int)
+    pass_arcs = w_arcs if chance else np.zeros(0, dtype=int)
+
+    m = pyo.ConcreteModel(name=f"uavgbs_milp_{instance.name}")
+    m.x = pyo.Var(range(E), domain=pyo.Binary)
+    m.w = pyo.Var([int(e) for e in w_arcs], domain=pyo.NonNegativeReals)
+    m.q = pyo.Var([int(e) for e in w_arcs], domain=pyo.NonNegativeReals)
+    x, w, q = m.x, m.w, m.q
+
+    def lin(coefs: Sequence[float], vars_: Sequence[Any], const: float = 0.0):
+        return pyo.quicksum((c * v for c, v in zip(coefs, vars_)), start=const)
+
+    # flow: A left once, B entered once, stations in = out <= 1
+    m.leave_a = pyo.Constraint(expr=lin([1.0] * len(out_arcs[s]), [x[e] for e in out_arcs[s]]) == 1)
+    m.enter_b = pyo.Constraint(expr=lin([1.0] * len(in_arcs[b]), [x[e] for e in in_arcs[b]]) == 1)
+    m.flow = pyo.Constraint(nodes, rule=lambda _m, j: lin([1.0] * len(in_arcs[j]) + [-1.0] * len(out_arcs[j]),
+                                                          [x[e] for e in in_arcs[j]] + [x[e] for e in out_arcs[j]]) == 0)
+    m.once = pyo.Constraint(nodes, rule=lambda _m, j: lin([1.0] * len(in_arcs[j]), [x[e] for e in in_arcs[j]]) <= 1)
+
+    # errors: per-arc limits (tight per-arc big-M) and propagation through each station
+    w_hi = {int(e): float(min(arcs.carry_hi[tail[e]], lim[head[e], carried[tail[e]]] - g[e])) for e in w_arcs}
+    w_lo = {int(e): float(arcs.carry_lo[tail[e]]) for e in w_arcs}
+    m.w_ub = pyo.Constraint([int(e) for e in w_arcs], rule=lambda _m, e: w[e] - w_hi[e] * x[e] <= 0)
+    m.w_lb = pyo.Constraint([int(e) for e in w_arcs if w_lo[int(e)] > 0],
+                            rule=lambda _m, e: w[e] - w_lo[e] * x[e] >= 0)
+
+    def arrival(j: int, axis: int):
+        """Arrival error on ``axis`` at ``j`` as a linear expression of the arc variables."""
+        coefs, vars_ = [], []
+        for e in in_arcs[j]:
+            coefs.append(float(g[e]))
+            vars_.append(x[e])
+            if station[tail[e]] and carried[tail[e]] == axis:
+                coefs.append(1.0)
+                vars_.append(w[e])
+        return lin(coefs, vars_)
+
+    def carried_out(j: int):
+        return lin([1.0] * len(out_arcs[j]), [w[e] for e in out_arcs[j]])
+
+    m.carry = pyo.Constraint(nodes, rule=lambda _m, j: carried_out(j) - arrival(j, int(carried[j])) == 0)
+    m.arr_v = pyo.Expression(range(n), rule=lambda _m, j: arrival(j, V_AXIS) if in_arcs[j] else 0.0)
+    m.arr_h = pyo.Expression(range(n), rule=lambda _m, j: arrival(j, H_AXIS) if in_arcs[j] else 0.0)
+    m.out_v = pyo.Expression(range(n), rule=lambda _m, j: carried_out(j) if station[j] and carried[j] == V_AXIS
+                             else (m.arr_v[j] if j == b else 0.0))
+    m.out_h = pyo.Expression(range(n), rule=lambda _m, j: carried_out(j) if station[j] and carried[j] == H_AXIS
+                             else (m.arr_h[j] if j == b else 0.0))
+
+    # no subtours: station-count flow (Gavish-Graves), bounded by hops
+    q_hi = {int(e): float(kmax - arcs.hops_to_b[head[e]]) for e in w_arcs}
+    q_lo = {int(e): float(arcs.hops_from_a[tail[e]]) for e in w_arcs}
+    m.q_ub = pyo.Constraint([int(e) for e in w_arcs], rule=lambda _m, e: q[e] - q_hi[e] * x[e] <= 0)
+    m.q_lb = pyo.Constraint([int(e) for e in w_arcs], rule=lambda _m, e: q[e] - q_lo[e] * x[e] >= 0)
+    m.order = pyo.Constraint(nodes, rule=lambda _m, j: lin(
+        [1.0] * len(out_arcs[j]) + [-1.0] * sum(1 for e in in_arcs[j] if station[tail[e]]) + [-1.0] * len(in_arcs[j]),
+        [q[e] for e in out_arcs[j]] + [q[e] for e in in_arcs[j] if station[tail[e]]] + [x[e] for e in in_arcs[j]]) == 0)
+
+    count_expr = lin([1.0] * int(is_st_head.sum()), [x[int(e)] for e in np.flatnonzero(is_st_head)])
+    length_expr = lin([float(v) for v in d], [x[e] for e in range(E)])
+    m.count = pyo.Expression(expr=count_expr)
+    m.length = pyo.Expression(expr=length_expr)
+    # valid inequalities from the pruning's bounds (they help the first LP bound)
+    m.count_lb = pyo.Constraint(expr=m.count >= float(arcs.hops_from_a[b]))
+    m.length_lb = pyo.Constraint(expr=m.length >= float(arcs.dist_from_a[b]) * (1 - 1e-12))
+    if fix_count is not None:
+        m.count_fix = pyo.Constraint(expr=m.count == float(fix_count))
+    if max_length is not None and math.isfinite(max_length):
+        m.length_max = pyo.Constraint(expr=m.length <= float(max_length))
+
+    z_nodes: list[int] = []
+    if chance:
+        m.t = pyo.Var(problem_nodes, domain=pyo.Binary)
+        m.rho_emit = pyo.Var([int(e) for e in emit_arcs], domain=pyo.NonNegativeReals)
+        m.rho_pass = pyo.Var([int(e) for e in pass_arcs], domain=pyo.NonNegativeReals)
+        re, rp = m.rho_emit, m.rho_pass
+        emit_hi = {int(e): float(min(cap, lim[head[e], corr[tail[e]]] - g[e])) for e in emit_arcs}
+        pass_hi = {int(e): float(min(cap, lim[head[e], carried[tail[e]]] - g[e] - w_lo[int(e)])) for e in pass_arcs}
+        pass_lim = {int(e): float(lim[head[e], carried[tail[e]]] - g[e]) for e in pass_arcs}
+        m.emit_ub = pyo.Constraint([int(e) for e in emit_arcs], rule=lambda _m, e: re[e] - emit_hi[e] * x[e] <= 0)
+        m.pass_cap = pyo.Constraint([int(e) for e in pass_arcs], rule=lambda _m, e: rp[e] - pass_hi[e] * x[e] <= 0)
+        m.pass_lim = pyo.Constraint([int(e) for e in pass_arcs],
+                                    rule=lambda _m, e: rp[e] + w[e] - pass_lim[e] * x[e] <= 0)
+
+        def pass_in(j: int):
+            terms_c, terms_v = [], []
+            for e in in_arcs[j]:
+                i = tail[e]
+                if not station[i]:
+                    continue
+                if carried[i] == carried[j]:
+                    terms_c.append(1.0)
+                    terms_v.append(rp[e])
+                elif rules.problem[i]:  # i corrected the axis j carries: its pending residual arrives
+                    terms_c.append(1.0)
+                    terms_v.append(re[e])
+            return lin(terms_c, terms_v)
+
+        m.pass_flow = pyo.Constraint(nodes, rule=lambda _m, j: lin([1.0] * len(out_arcs[j]),
+                                                                    [rp[e] for e in out_arcs[j]]) - pass_in(j) >= 0)
+        m.tol_visit = pyo.Constraint(problem_nodes, rule=lambda _m, j: m.t[j] - lin(
+            [1.0] * len(in_arcs[j]), [x[e] for e in in_arcs[j]]) <= 0)
+        # the residual min(e, cap) of a tolerated failure, exactly
+        e_hi, e_lo = {}, {}
+        for j in problem_nodes:
+            a = int(corr[j])
+            e_hi[j] = float(lim[j, a])
+            e_lo[j] = min(float(rules.growth[tail[e], j] + (arcs.carry_lo[tail[e]] if station[tail[e]]
+                                                            and carried[tail[e]] == a else 0.0))
+                          for e in in_arcs[j])
+        z_nodes = [j for j in problem_nodes if e_hi[j] > cap and e_lo[j] < cap]
+        m.z = pyo.Var(z_nodes, domain=pyo.Binary)
+
+        def emitted(j: int):
+            return lin([1.0] * len(out_arcs[j]), [re[e] for e in out_arcs[j]])
+
+        def res_e(_m, j):
+            a = int(corr[j])
+            rhs = arrival(j, a) - e_hi[j] * (1 - m.t[j])
+            if j in m.z:
+                rhs = rhs - (e_hi[j] - cap) * m.z[j]
+            return emitted(j) - rhs >= 0
+
+        def res_cap(_m, j):
+            if j in m.z:
+                return emitted(j) - cap * (m.t[j] + m.z[j] - 1) >= 0
+            if e_lo[j] >= cap:
+                return emitted(j) - cap * m.t[j] >= 0
+            return pyo.Constraint.Skip
+
+        m.residual_e = pyo.Constraint([j for j in problem_nodes if not e_lo[j] >= cap], rule=res_e)
+        m.residual_cap = pyo.Constraint(problem_nodes, rule=res_cap)
+        m.z_t = pyo.Constraint(z_nodes, rule=lambda _m, j: m.z[j] - m.t[j] <= 0)
+        logp = math.log(rules.p) if rules.p > 0 else -1e6  # p = 0: no breaking station allowed
+        m.chance = pyo.Constraint(expr=lin(
+            [logp] * sum(len(in_arcs[j]) for j in problem_nodes) + [-logp] * len(problem_nodes),
+            [x[e] for j in problem_nodes for e in in_arcs[j]] + [m.t[j] for j in problem_nodes])
+            >= math.log(p_min) - LOG_P_TOL)
+
+    m.obj = pyo.Objective(expr=m.count if objective == "count" else m.length, sense=pyo.minimize)
+    arc_index = {(int(tail[e]), int(head[e])): e for e in range(E)}
+    return _Built(m, arcs, arc_index, w_arcs, emit_arcs, pass_arcs, problem_nodes, z_nodes, objective, chance)
+
+
+# -- values of a given route (warm start, and the tests' "the optimum fits the model") --
+def route_values(built: _Built, instance: Instance, route: Sequence[int]) -> dict[str, dict[Any, float]]:
+    """The value of every model variable for ``route`` (node indices): the route's arcs,
+    carried errors, station counts, and under the chance constraint its tolerated
+    failures and pending residuals. Raises :class:`SolverBug` if an arc was pruned."""
+    rules = instance.rules
+    corr = rules.corr_axis.astype(int)
+    station = corr >= 0
+    carried = np.where(station, 1 - corr, -1)
+    m = built.model
+    vals: dict[str, dict[Any, float]] = {"x": {}, "w": {}, "q": {}, "t": {}, "z": {}, "rho_emit": {}, "rho_pass": {}}
+    breaking = set(breaking_stations(instance, list(route), ids=False)) if built.chance else set()
+    v = h = 0.0
+    count = 0
+    pending = [0.0, 0.0]  # pending residual per axis (0: none or not tolerated)
+    for i, j in zip(route, route[1:]):
+        e = built.arc_index.get((int(i), int(j)))
+        if e is None:
+            raise SolverBug(f"milp: arc {instance.ids[i]} -> {instance.ids[j]} of a feasible route was pruned")
+        vals["x"][e] = 1.0
+        if station[i]:
+            count += 1
+            vals["w"][e] = v if carried[i] == V_AXIS else h
+            vals["q"][e] = float(count)
+            if built.chance:
+                vals["rho_pass"][e] = pending[carried[i]]
+                if e in m.rho_emit:
+                    vals["rho_emit"][e] = pending[corr[i]]
+        va, ha, v, h, bad = rules.step(int(i), int(j), v, h)
+        if bad is not None:
+            raise ValueError(f"milp: the warm-start route is infeasible: {bad.describe(int(instance.ids[j]))}")
+        if built.chance and station[j]:
+            a = int(corr[j])
+            pending[a] = 0.0
+            if j in m.t:
+                tol = j not in breaking
+                vals["t"][j] = float(tol)
+                e_arr = va if a == V_AXIS else ha
+                if tol:
+                    pending[a] = float(rules.residual(e_arr))
+                if j in m.z:
+                    vals["z"][j] = float(tol and e_arr > rules.cap)
+    return vals
+
+
+def set_values(built: _Built, vals: dict[str, dict[Any, float]]) -> None:
+    """Load ``vals`` (from :func:`route_values`) into the model, every other variable 0."""
+    m = built.model
+    for name in ("x", "w", "q", "t", "z", "rho_emit", "rho_pass"):
+        comp = getattr(m, name, None)
+        if comp is None:
+            continue
+        given = vals.get(name, {})
+        for k in comp:
+            comp[k].set_value(given.get(k, 0.0), skip_validation=True)
+
+
+def max_violation(built: _Built) -> float:
+    """The largest violation of any constraint at the model's current values."""
+    import pyomo.environ as pyo
+
+    worst = 0.0
+    for c in built.model.component_data_objects(pyo.Constraint, active=True):
+        body = pyo.value(c.body)
+        if c.has_lb():
+            worst = max(worst, pyo.value(c.lower) - body)
+        if c.has_ub():
+            worst = max(worst, body - pyo.value(c.upper))
+    return worst
+
+
+def _extract_route(built: _Built, instance: Instance) -> list[int]:
+    """The A-B path of the model's values (node indices); every used arc must be on it."""
+    x = built.model.x
+    tail, head = built.arcs.tail, built.arcs.head
+    used = [e for e in range(built.arcs.size) if (x[e].value or 0.0) > 0.5]
+    nxt = {int(tail[e]): int(head[e]) for e in used}
+    route = [instance.start]
+    while route[-1] != instance.dest and route[-1] in nxt and len(route) <= instance.n:
+        route.append(nxt[route[-1]])
+    if route[-1] != instance.dest or len(route) - 1 != len(used):
+        raise SolverBug(f"milp: the solution is not one A-B path ({len(used)} arcs, path {instance.ids_of(route)})")
+    return route
+
+
+# -- solvers -------------------------------------------------------------------------------
+@dataclass
+class StageResult:
+    status: str  # optimal, infeasible, time_limit, feasible (gap left)
+    objective: float | None
+    bound: float | None
+    gap: float | None
+    seconds: float
+    has_solution: bool
+    termination: str
+
+
+def _quiet_pyomo():
+    """Pyomo logs a warning before we can say the solver is missing: silence it briefly."""
+    logger = logging.getLogger("pyomo")
+
+    class _Ctx:
+        def __enter__(self):
+            self.level = logger.level
+            logger.setLevel(logging.CRITICAL)
+
+        def __exit__(self, *a):
+            logger.setLevel(self.level)
+
+    return _Ctx()
+
+
+def check_solver(solver: str) -> None:
+    """Raise :class:`SolverUnavailable` with a clear message unless ``solver`` can run."""
+    if solver in HIGHS_NAMES:
+        from pyomo.contrib.appsi.solvers import Highs
+
+        if not Highs().available():
+            raise SolverUnavailable("MILP solver 'highs' is not available: pip install highspy")
+        return
+    from pyomo.environ import SolverFactory
+
+    with _quiet_pyomo():
+        try:
+            opt = SolverFactory(solver)
+            ok = opt is not None and bool(opt.available(exception_flag=False))
+        except Exception:  # noqa: BLE001 - any failure here means "cannot run it"
+            ok = False
+    if not ok:
+        raise SolverUnavailable(f"MILP solver {solver!r} is not available to Pyomo (not installed, not on PATH, "
+                                f"or no licence); the default 'highs' needs only `pip install highspy`")
+
+
+def _gap(obj: float | None, bound: float | None) -> float | None:
+    if obj is None or bound is None or not math.isfinite(bound):
+        return None
+    return max(0.0, obj - bound) / max(abs(obj), 1e-10)
+
+
+def _proven(objective: str, obj: float | None, bound: float | None) -> bool:
+    """Optimality claimed only when the bound meets the incumbent (counts are integers)."""
+    if obj is None or bound is None:
+        return False
+    if objective == "count":
+        return math.ceil(bound - 1e-6) >= round(obj)
+    return obj - bound <= 1e-6 * max(1.0, abs(obj))
+
+
+def _run_highs(built: _Built, time_limit: float | None, mip_gap: float | None, threads: int | None,
+               warm: bool, log: bool) -> StageResult:
+    from pyomo.contrib.appsi.base import TerminationCondition as TC
+    from pyomo.contrib.appsi.solvers import Highs
+
+    opt = Highs()
+    opt.config.stream_solver = bool(log)
+    opt.config.load_solution = False
+    opt.config.warmstart = bool(warm)
+    if time_limit is not None:
+        opt.config.time_limit = max(0.01, float(time_limit))
+    opt.config.mip_gap = 0.0 if mip_gap is None else float(mip_gap)
+    opts: dict[str, Any] = {}
+    if threads is not None:
+        opts["threads"] = int(threads)
+    opt.highs_options = opts
+    t0 = time.perf_counter()
+    res = opt.solve(built.model)
+    secs = time.perf_counter() - t0
+    tc = res.termination_condition
+    obj, bound = res.best_feasible_objective, res.best_objective_bound
+    has = obj is not None
+    if has:
+        res.solution_loader.load_vars()
+    if bound is not None and not math.isfinite(bound):
+        bound = None
+    if tc == TC.optimal:
+        status = "optimal" if _proven(built.objective, obj, bound) else "feasible"
+    elif tc in (TC.infeasible, TC.infeasibleOrUnbounded):
+        status = "infeasible"
+    elif tc in (TC.maxTimeLimit, TC.interrupted, TC.maxIterations):
+        status = "time_limit"
+    else:
+        raise RuntimeError(f"milp: HiGHS stopped with {tc.name}")
+    return StageResult(status, obj, bound, _gap(obj, bound), secs, has, tc.name)
+
+
+def _run_pyomo(built: _Built, solver: str, time_limit: float | None, mip_gap: float | None,
+               threads: int | None, warm: bool, log: bool) -> StageResult:
+    """Any solver Pyomo's ``SolverFactory`` knows (legacy interface)."""
+    from pyomo.environ import SolverFactory, value
+    from pyomo.opt import SolutionStatus, TerminationCondition as TC
+
+    with _quiet_pyomo():
+        opt = SolverFactory(solver)
+    names = _OPTION_NAMES.get(solver, (None, None, None))
+    options: dict[str, Any] = {}
+    for key, val in zip(names, (time_limit, 0.0 if mip_gap is None else mip_gap, threads)):
+        if key is not None and val is not None:
+            options[key] = val
+    kw: dict[str, Any] = {"tee": bool(log), "load_solutions": False}
+    if hasattr(opt, "set_instance"):
+        opt.set_instance(built.model)
+    if warm and getattr(opt, "warm_start_capable", lambda: False)():
+        kw["warmstart"] = True
+    if options:
+        kw["options"] = options
+    t0 = time.perf_counter()
+    res = opt.solve(built.model, **kw) if not hasattr(opt, "set_instance") else opt.solve(**kw)
+    secs = time.perf_counter() - t0
+    tc = res.solver.termination_condition
+    has = len(getattr(res, "solution", [])) > 0 and res.solution(0).status in (
+        SolutionStatus.optimal, SolutionStatus.feasible, SolutionStatus.stoppedByLimit, SolutionStatus.locallyOptimal)
+    if has:
+        built.model.solutions.load_from(res)
+    obj = float(value(built.model.obj)) if has else None
+    lb = getattr(res.problem, "lower_bound", None)
+    bound = float(lb) if lb is not None and math.isfinite(float(lb)) else None
+    if tc == TC.optimal:
+        status = "optimal" if bound is None or _proven(built.objective, obj, bound) else "feasible"
+    elif tc in (TC.infeasible, TC.infeasibleOrUnbounded):
+        status = "infeasible"
+    elif tc in (TC.maxTimeLimit, TC.maxIterations, TC.maxEvaluations, TC.userInterrupt):
+        status = "time_limit"
+    else:
+        raise RuntimeError(f"milp: solver {solver!r} stopped with {tc}")
+    return StageResult(status, obj, bound, _gap(obj, bound), secs, has, str(tc))
+
+
+def export_model(built: _Built, path: str) -> None:
+    """Write the model as ``.lp`` or ``.mps`` with readable names."""
+    if not (path.endswith(".lp") or path.endswith(".mps")):
+        raise ValueError(f"--export {path!r}: the file name must end in .lp or .mps")
+    built.model.write(path, io_options={"symbolic_solver_labels": True})
+
+
+# -- the lexicographic solve -----------------------------------------------------------------
+def solve_milp(instance: Instance, order: str = "count-first", p_min: float | None = None,
+               prob_model: str = "paper", solver: str = "highs", time_limit: float | None = None,
+               mip_gap: float | None = None, threads: int | None = None, warm_start: bool = False,
+               log: bool = False, export: str | None = None) -> Plan:
+    """The lexicographic optimum by the MILP (two stages, see the module docstring).
+
+    ``solver``: ``highs`` (default, via Pyomo's APPSI HiGHS interface) or any Pyomo solver
+    name. ``time_limit`` (s) covers the whole call; ``mip_gap`` (default 0: proven optimum);
+    ``warm_start``: seed stage 1 with the label solver's route (and prune by its
+    objective); ``export``: write the stage-1 model (``.lp`` / ``.mps``; stage 2 goes to
+    ``<stem>.stage2.<ext>``). Returns a :class:`~baselines.plan.Plan` with ``method="milp"``,
+    the last stage's ``bound`` and ``gap``, and ``stats["stages"]``.
+    """
+    if order not in ORDERS:
+        raise ValueError(f"unknown order {order!r}; expected one of {ORDERS}")
+    if prob_model not in MODELS:
+        raise ValueError(f"unknown probability model {prob_model!r}; expected one of {MODELS}")
+    if p_min is not None and not (isinstance(p_min, (int, float)) and 0.0 <= p_min <= 1.0):
+        raise ValueError(f"p_min={p_min!r} must be a probability in [0, 1]")
+    if prob_model == "exact" and p_min is not None and p_min > 0:
+        raise ValueError("the MILP models the paper probability only (use --prob-model paper); "
+                         "--method labels handles the exact model")
+    if mip_gap is not None and not mip_gap >= 0:
+        raise ValueError(f"mip_gap={mip_gap!r} must be >= 0")
+    if threads is not None and threads < 1:
+        raise ValueError(f"threads={threads!r} must be >= 1")
+    if time_limit is not None and not time_limit > 0:
+        raise ValueError(f"time_limit={time_limit!r} must be > 0 seconds")
+    if export is not None and not (export.endswith(".lp") or export.endswith(".mps")):
+        raise ValueError(f"export={export!r}: the file name must end in .lp or .mps")
+    check_solver(solver)
+    t0 = time.perf_counter()
+    deadline = t0 + time_limit if time_limit is not None else math.inf
+    rules = instance.rules
+    chance_p = p_min if p_min is not None and p_min > 0 else None
+    count_first = order == "count-first"
+    common = dict(order=order, p_min=p_min, prob_model=prob_model)
+    stats: dict[str, Any] = {"solver": solver, "stages": [], "warm_start": bool(warm_start)}
+
+    def remaining() -> float | None:
+        return None if not math.isfinite(deadline) else deadline - time.perf_counter()
+
+    def run(built: _Built, warm: bool) -> StageResult:
+        rem = remaining()
+        if solver in HIGHS_NAMES:
+            return _run_highs(built, rem, mip_gap, threads, warm, log)
+        return _run_pyomo(built, solver, rem, mip_gap, threads, warm, log)
+
+    def finish(route, status, bound=None, gap=None) -> Plan:
+        stats["seconds_total"] = time.perf_counter() - t0
+        return make_plan(instance, route, status, "milp", time.perf_counter() - t0, bound=bound, gap=gap,
+                         stats=stats, **common)
+
+    incumbent: list[int] | None = None
+    if warm_start:
+        from .labels import solve as labels_solve
+
+        tw = time.perf_counter()
+        lab = labels_solve(instance, order=order, p_min=chance_p, prob_model="paper", time_limit=remaining())
+        stats["warm_start_seconds"] = time.perf_counter() - tw
+        stats["warm_start_status"] = lab.status
+        if lab.found:
+            incumbent = instance.indices_of(lab.route)
+
+    # stage 1
+    inc_count = len(incumbent) - 2 if incumbent else None
+    inc_len = float(sum(rules.dist[i, j] for i, j in zip(incumbent, incumbent[1:]))) if incumbent else None
+    tb = time.perf_counter()
+    if count_first:
+        arcs = prune_arcs(rules, max_count=inc_count)
+    else:
+        arcs = prune_arcs(rules, max_length=inc_len * (1 + LENGTH_TOL) if inc_len else None)
+    stage1 = "count" if count_first else "length"
+    if arcs.size == 0 or not math.isfinite(arcs.hops_from_a[rules.dest]):
+        stats["stages"].append(_stage_dict(1, stage1, StageResult("infeasible", None, None, None, 0.0, False,
+                                                                   "pruning"), arcs, time.perf_counter() - tb))
+        return finish(None, "infeasible")
+    built = build_model(instance, arcs, stage1, p_min=chance_p)
+    build_s = time.perf_counter() - tb
+    if export:
+        export_model(built, export)
+    if incumbent:
+        set_values(built, route_values(built, instance, incumbent))
+    if remaining() is not None and remaining() <= 0:
+        stats["stages"].append(_stage_dict(1, stage1, StageResult("time_limit", None, None, None, 0.0, False,
+                                                                   "before solve"), arcs, build_s))
+        return finish(incumbent, "time_limit")
+    r1 = run(built, warm=incumbent is not None)
+    stats["stages"].append(_stage_dict(1, stage1, r1, arcs, build_s))
+    if r1.status == "infeasible":
+        return finish(None, "infeasible")
+    route1 = _extract_route(built, instance) if r1.has_solution else None
+    if r1.status == "time_limit" or route1 is None:
+        return finish(route1 or incumbent, "time_limit", r1.bound, r1.gap)
+    proven = r1.status == "optimal"  # "feasible": a user's mip_gap left a gap; stage 2 still runs
+    k1 = len(route1) - 2
+    l1 = float(sum(rules.dist[i, j] for i, j in zip(route1, route1[1:])))
+    best = route1
+    if incumbent is not None:  # the labels route may already be stage-2 optimal: seed with the better one
+        if count_first and inc_count == k1 and inc_len is not None and inc_len < l1:
+            best = incumbent
+        if not count_first and inc_count is not None and inc_len is not None and inc_len <= l1 * (1 + LENGTH_TOL) \
+                and inc_count < k1:
+            best = incumbent
+    best_k = len(best) - 2
+    best_l = float(sum(rules.dist[i, j] for i, j in zip(best, best[1:])))
+
+    # stage 2
+    tb = time.perf_counter()
+    if count_first:
+        arcs2 = prune_arcs(rules, max_count=k1, max_length=best_l * (1 + LENGTH_TOL))
+        built2 = build_model(instance, arcs2, "length", p_min=chance_p, fix_count=k1)
+    else:
+        lmax = l1 * (1 + LENGTH_TOL)
+        arcs2 = prune_arcs(rules, max_count=best_k, max_length=lmax)
+        built2 = build_model(instance, arcs2, "count", p_min=chance_p, max_length=lmax)
+    build2_s = time.perf_counter() - tb
+    if export:
+        stem, ext = export.rsplit(".", 1)
+        export_model(built2, f"{stem}.stage2.{ext}")
+    set_values(built2, route_values(built2, instance, best))
+    stage2 = "length" if count_first else "count"
+    if remaining() is not None and remaining() <= 0:
+        stats["stages"].append(_stage_dict(2, stage2, StageResult("time_limit", None, None, None, 0.0, False,
+                                                                   "before solve"), arcs2, build2_s))
+        return finish(best, "time_limit")
+    r2 = run(built2, warm=True)
+    stats["stages"].append(_stage_dict(2, stage2, r2, arcs2, build2_s))
+    if r2.status == "infeasible":  # stage 1's route is feasible for stage 2: cannot happen
+        raise SolverBug("milp: stage 2 infeasible although stage 1's route satisfies it")
+    route2 = _extract_route(built2, instance) if r2.has_solution else best
+    status = r2.status if r2.status in ("optimal", "time_limit") else "feasible"
+    if status == "optimal" and not proven:
+        status = "feasible"
+    return finish(route2, status, r2.bound, r2.gap)
+
+
+def _stage_dict(stage: int, objective: str, r: StageResult, arcs: ArcSet, build_s: float) -> dict[str, Any]:
+    return {"stage": stage, "objective_name": objective, "status": r.status, "objective": r.objective,
+            "bound": r.bound, "gap": r.gap, "seconds": r.seconds, "build_seconds": build_s,
+            "termination": r.termination, "arcs": arcs.size}
