@@ -8,68 +8,82 @@ from __future__ import annotations
 
 import itertools
 import math
-from typing import Iterator, Sequence
+from typing import Sequence
+
+import numpy as np
 
 from uavgbs_env.instance import Instance
-from uavgbs_env.route import simulate
+from uavgbs_env.route import simulate, simulate_batch
 
 
 def enumerate_routes(instance: Instance, max_stations: int | None = None, max_length: float = math.inf,
-                     max_routes: int = 2_000_000) -> Iterator[list[int]]:
+                     max_routes: int = 2_000_000) -> list[list[int]]:
     """Every feasible elementary route (node indices, A first, B last) with at most
     ``max_stations`` stations and length at most ``max_length``, by depth-first search that
-    follows the rules step by step (rules.step) and nothing else."""
+    follows the rules (``rules.next_mask`` at every step) and nothing else."""
     rules = instance.rules
     start, dest, n = instance.start, instance.dest, instance.n
-    found = 0
-    path = [start]
-    on_path = [False] * n
-    on_path[start] = True
-
     cap = n if max_stations is None else max_stations
+    dist, is_station = instance.dist, instance.is_station
+    routes: list[list[int]] = []
+    path = [start]
+    visited = np.zeros(n, dtype=bool)
+    visited[start] = True
+    # explicit stack of (candidates, position) frames; path[-1] is the frame's node
+    state = [(0.0, 0.0, 0.0)]  # (v, h, length) at each path node
 
-    def dfs(i: int, v: float, h: float, k: int, length: float) -> Iterator[list[int]]:
-        nonlocal found
-        for j in range(n):
-            if on_path[j] or j == start:
-                continue
-            if j != dest and k + 1 > cap:
-                continue
-            step_len = length + float(instance.dist[i, j])
-            if step_len > max_length:
-                continue
-            _, _, vo, ho, bad = rules.step(i, j, v, h)
-            if bad is not None:
-                continue
-            path.append(j)
-            if j == dest:
-                found += 1
-                if found > max_routes:
-                    raise RuntimeError(f"more than {max_routes} routes: instance too large for brute force")
-                yield list(path)
-            else:
-                on_path[j] = True
-                yield from dfs(j, vo, ho, k + 1, step_len)
-                on_path[j] = False
-            path.pop()
+    def candidates(i: int, v: float, h: float, k: int) -> list[int]:
+        nxt = rules.next_mask(i, v, h, visited)  # rules 1-5 for every node at once
+        if k + 1 > cap:
+            nxt &= ~is_station
+        return np.flatnonzero(nxt).tolist()
 
-    yield from dfs(start, 0.0, 0.0, 0, 0.0)
+    stack = [candidates(start, 0.0, 0.0, 0)]
+    while stack:
+        cands = stack[-1]
+        if not cands:
+            stack.pop()
+            j = path.pop()
+            visited[j] = False
+            state.pop()
+            continue
+        j = cands.pop()
+        i = path[-1]
+        v, h, length = state[-1]
+        step_len = length + float(dist[i, j])
+        if step_len > max_length:
+            continue
+        if j == dest:
+            routes.append(path + [j])
+            if len(routes) > max_routes:
+                raise RuntimeError(f"more than {max_routes} routes: instance too large for brute force")
+            continue
+        va, ha = rules.leg(i, j, v, h)
+        vo, ho = rules.correct(j, va, ha)
+        path.append(j)
+        visited[j] = True
+        state.append((float(vo), float(ho), step_len))
+        stack.append(candidates(j, float(vo), float(ho), len(path) - 1))
+    visited[start] = False
+    return routes
 
 
 def exact_probability_bruteforce(instance: Instance, route: Sequence[int], ids: bool = False) -> float:
     """Sum of the probabilities of the failure patterns (every subset of the route's problem
-    stations) under which the route still succeeds."""
+    stations) under which the route still succeeds, all patterns flown at once."""
     idx = instance.indices_of(route) if ids else list(route)
     if not simulate(instance, idx, ids=False).feasible:
         return 0.0
     p = instance.params.p
-    risky = [k for k in idx if instance.problem[k]]
-    total = 0.0
-    for pattern in itertools.product((False, True), repeat=len(risky)):
-        failed = [k for k, f in zip(risky, pattern) if f]
-        if simulate(instance, idx, failed=failed, ids=False).feasible:
-            total += (1 - p) ** len(failed) * p ** (len(risky) - len(failed))
-    return total
+    risky = [pos for pos, k in enumerate(idx) if instance.problem[k]]
+    patterns = np.array(list(itertools.product((False, True), repeat=len(risky))), dtype=bool)
+    patterns = patterns.reshape(2 ** len(risky), len(risky))
+    failed = np.zeros((len(patterns), len(idx)), dtype=bool)
+    failed[:, risky] = patterns
+    ok = simulate_batch(instance, idx, failed, ids=False)
+    nfail = patterns.sum(axis=1)
+    weights = (1 - p) ** nfail * p ** (len(risky) - nfail)
+    return float(weights[ok].sum())
 
 
 def paper_probability_bruteforce(instance: Instance, route: Sequence[int], ids: bool = False) -> float:

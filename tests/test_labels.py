@@ -1,0 +1,181 @@
+"""The exact label solver against the published reference points and brute force."""
+
+from __future__ import annotations
+
+import functools
+
+import pytest
+
+from baselines.bruteforce import enumerate_routes, exact_probability_bruteforce, paper_probability_bruteforce
+from baselines.labels import hop_lower_bounds, solve
+from uavgbs_env.route import simulate
+
+from reference_instances import revisit_instance, small_instance
+
+QUERIES = [("count-first", None, "exact"), ("length-first", None, "exact")] + [
+    (order, p, model) for order in ("count-first", "length-first") for p in (1.0, 0.8, 0.64)
+    for model in ("exact", "paper")]
+
+
+class AllRoutes:
+    """Every elementary feasible route of an instance, and the lexicographic optimum of any
+    query found by scanning them all (probabilities by enumerating failure patterns)."""
+
+    def __init__(self, inst, max_routes: int = 60_000):
+        self.inst = inst
+        self.routes = []
+        d = inst.dist
+        for r in enumerate_routes(inst, max_routes=max_routes):
+            # every node between A and B is a station; length summed leg by leg like simulate()
+            length = 0.0
+            for i, j in zip(r, r[1:]):
+                length += float(d[i, j])
+            self.routes.append((len(r) - 2, length, tuple(r)))
+
+    @functools.lru_cache(maxsize=None)
+    def prob(self, route: tuple, model: str) -> float:
+        f = exact_probability_bruteforce if model == "exact" else paper_probability_bruteforce
+        return f(self.inst, list(route))
+
+    def optimum(self, order: str, p_min, model: str):
+        key = (lambda t: (t[0], t[1])) if order == "count-first" else (lambda t: (t[1], t[0]))
+        for count, length, route in sorted(self.routes, key=key):
+            if p_min is None or self.prob(route, model) >= p_min - 1e-12:
+                return count, length
+        return None
+
+
+def _small_cases(n_generated: int = 40, n_revisit: int = 12):
+    """Generated 12-18 station instances (both feasible and infeasible ones) small enough to
+    enumerate, plus instances whose relaxed optimum revisits a station."""
+    cases, seed = [], 0
+    while len(cases) < n_generated:
+        inst = small_instance(seed)
+        seed += 1
+        try:
+            cases.append(AllRoutes(inst))
+        except RuntimeError:  # too many routes to enumerate in a test
+            continue
+    seed, revisits = 0, 0
+    while revisits < n_revisit:
+        inst = revisit_instance(seed, extra=5)
+        seed += 1
+        if solve(inst).stats["dssr_iterations"] > 1:
+            cases.append(AllRoutes(inst))
+            revisits += 1
+    return cases
+
+
+@pytest.fixture(scope="module")
+def cases():
+    return _small_cases()
+
+
+def test_reference_points_ds1(ds1):
+    plan = solve(ds1)
+    assert plan.status == "optimal"
+    assert plan.count == 8
+    assert plan.length == pytest.approx(104861.07, abs=0.01)
+    assert plan.route == [0, 503, 294, 91, 607, 540, 250, 340, 277, 612]
+    trace = simulate(ds1, plan.route)
+    assert trace.feasible and trace.length == pytest.approx(plan.length, rel=1e-12)
+
+
+def test_reference_points_ds2(ds2):
+    plan = solve(ds2)
+    assert plan.status == "optimal"
+    assert plan.count == 12
+    assert plan.length == pytest.approx(109342.28, abs=0.01)
+    assert plan.route == [0, 163, 114, 8, 309, 305, 123, 45, 160, 92, 93, 61, 292, 326]
+    assert simulate(ds2, plan.route).feasible
+
+
+def test_brute_force_family_is_meaningful(cases):
+    """The comparison below exercises what it should: feasible and infeasible instances,
+    binding chance constraints, the two models disagreeing, and revisits."""
+    assert len(cases) >= 50
+    feasible = [c for c in cases if c.routes]
+    assert len(feasible) >= 30 and len(cases) - len(feasible) >= 3
+    binds = sum(c.optimum("count-first", 1.0, "exact") != c.optimum("count-first", None, "exact") for c in feasible)
+    assert binds >= 10
+    revisits = [c for c in cases if c.inst.name.startswith("revisit")]
+    assert len(revisits) >= 10
+
+
+@pytest.mark.parametrize("order,p_min,model", QUERIES)
+def test_solver_equals_brute_force(cases, order, p_min, model):
+    for case in cases:
+        expected = case.optimum(order, p_min, model)
+        plan = solve(case.inst, order=order, p_min=p_min, prob_model=model)
+        where = f"{case.inst.name} {order} p_min={p_min} {model}"
+        if expected is None:
+            assert plan.status == "infeasible", where
+            continue
+        assert plan.status == "optimal", where
+        assert plan.count == expected[0], where
+        assert plan.length == pytest.approx(expected[1], rel=1e-9), where
+        trace = simulate(case.inst, plan.route)
+        assert trace.feasible and len(set(plan.route)) == len(plan.route), where
+        prob = plan.success_probability if model == "exact" else plan.paper_probability
+        if p_min is not None:
+            assert prob >= p_min - 1e-12, where
+            assert prob == pytest.approx(case.prob(tuple(case.inst.indices_of(plan.route)), model)), where
+
+
+def test_revisits_are_excluded_not_hoped_away():
+    """On the constructed instances the relaxation's walk revisits the V station; the solver
+    must detect that, forbid it, and return an elementary optimum or prove infeasibility."""
+    statuses = set()
+    for seed in range(60):
+        inst = revisit_instance(seed, extra=5)
+        plan = solve(inst)
+        if plan.stats["dssr_iterations"] > 1:
+            assert plan.stats["critical"], inst.name
+            statuses.add(plan.status)
+            if plan.found:
+                assert len(set(plan.route)) == len(plan.route)
+    assert statuses == {"optimal", "infeasible"}
+
+
+def test_hop_bounds_are_lower_bounds(cases):
+    for case in cases[:20]:
+        hop = hop_lower_bounds(case.inst.rules)
+        start = case.inst.start
+        for count, _, _ in case.routes:
+            assert hop[start] <= count
+
+
+def test_chance_constrained_contest_levels(ds1, ds2):
+    """Every p_min level on the contest data: feasible, re-simulated, probability honoured,
+    and count-first optimal counts never decrease as p_min grows."""
+    for inst in (ds1, ds2):
+        for model in ("exact", "paper"):
+            last = 0
+            for p_min in (0.512, 0.64, 0.8, 1.0):
+                plan = solve(inst, p_min=p_min, prob_model=model)
+                assert plan.status == "optimal"
+                prob = plan.success_probability if model == "exact" else plan.paper_probability
+                assert prob >= p_min - 1e-12
+                assert plan.paper_probability >= plan.success_probability - 1e-12
+                assert plan.count >= last
+                last = plan.count
+
+
+def test_length_first_is_never_longer(ds1, ds2):
+    for inst in (ds1, ds2):
+        a, b = solve(inst), solve(inst, order="length-first")
+        assert b.length <= a.length + 1e-9 and b.count >= a.count
+
+
+def test_bad_arguments(ds2):
+    with pytest.raises(ValueError, match="order"):
+        solve(ds2, order="fastest")
+    with pytest.raises(ValueError, match="probability model"):
+        solve(ds2, p_min=0.8, prob_model="bayes")
+    with pytest.raises(ValueError, match="p_min"):
+        solve(ds2, p_min=1.5)
+
+
+def test_time_limit_status(ds1):
+    plan = solve(ds1, p_min=0.8, time_limit=0.0)
+    assert plan.status == "time_limit" and not plan.found
