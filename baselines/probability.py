@@ -146,7 +146,9 @@ def wilson_interval(successes: int, trials: int, confidence: float = 0.95) -> Es
     den = 1 + z * z / trials
     centre = (phat + z * z / (2 * trials)) / den
     half = z * math.sqrt(phat * (1 - phat) / trials + z * z / (4 * trials * trials)) / den
-    return Estimate(successes, trials, max(0.0, centre - half), min(1.0, centre + half), confidence)
+    low = 0.0 if successes == 0 else max(0.0, centre - half)  # exact ends: no rounding residue
+    high = 1.0 if successes == trials else min(1.0, centre + half)
+    return Estimate(successes, trials, low, high, confidence)
 
 
 def monte_carlo_probability(instance: Instance, route: Sequence[int], samples: int = 100_000, seed: int = 0,
