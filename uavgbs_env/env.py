@@ -56,6 +56,14 @@ GLOBAL_NAMES: tuple[str, ...] = (
 )
 
 assert len(FEATURE_NAMES) == 21 and FEATURE_NAMES[20] == "is_current" and FEATURE_NAMES[9] == "feasible"
+assert len(GLOBAL_NAMES) == 18 and GLOBAL_NAMES[9] == "slack_v_at_v" and GLOBAL_NAMES[17] == "last_failed"
+
+BASE_CACHE_BYTES = 64 * 2**20
+# Finite observation bounds: features are clipped to +-OBS_BOUND (reached only by nodes
+# hundreds of reaches away; _Static decides per instance whether clipping is needed).
+OBS_BOUND = 1000.0
+
+_F = {name: k for k, name in enumerate(FEATURE_NAMES)}
 
 COMPACT_KEYS = ("position", "errors", "candidates", "candidate_mask", "candidate_features", "global")
 FULL_KEYS = ("position", "errors", "visited", "nodes", "candidates", "candidate_mask", "candidate_features", "global")
@@ -66,19 +74,23 @@ class RewardWeights:
     """Reward weights (see :class:`UAVGBSEnv`, "Rewards"). ``None`` means the proven automatic value."""
 
     station: float = 1.0            # penalty per station visited
-    length: float | None = None     # penalty per metre; None: 1 / route-length bound of the instance
+    length: float | None = None     # penalty per metre; None: station / route-length bound of the instance
     success: float = 0.0            # bonus on reaching B
-    failure: float | None = None    # penalty on a dead end / invalid action; None: max_steps + 1
+    failure: float | None = None    # penalty on a dead end / invalid action; None: station * max_steps + 1
     shaping: float = 0.0            # potential-based shaping weight toward B (Phi = -shaping * d(., B) / |AB|)
 
 
 class _Static:
-    """What the env precomputes once per instance (pure function of the instance)."""
+    """What the env precomputes once per instance (a pure function of the instance).
+
+    Feature inputs are stored float32 and pre-scaled (distances / L, errors / E) in the
+    (feature, node) layout, so a step is a dozen contiguous vector operations."""
 
     def __init__(self, inst: Instance) -> None:
         r = inst.rules
         n = inst.n
         pr = inst.params
+        f32 = np.float32
         self.inst, self.rules, self.n = inst, r, n
         self.start, self.dest = inst.start, inst.dest
         self.ids = inst.ids
@@ -91,40 +103,49 @@ class _Static:
         self.legs_needed = max(1.0, self.ab / self.L)
         self.theta_tol = pr.theta + TOL
         self.dist = inst.dist
-        self.growth = r.growth
         self.dist_b = np.ascontiguousarray(inst.dist[:, self.dest])
         self.growth_b = np.ascontiguousarray(r.growth[:, self.dest])
-        self.dist_b_s = self.dist_b / self.L
-        self.xyz_s_t = np.ascontiguousarray((inst.xyz / self.L).T)  # (3, n)
+        self.is_station = inst.is_station
+        self.lims = lims
+        # scaled float32 inputs of the features
+        self.dist_s = (inst.dist / self.L).astype(f32)       # (n, n) distance / L
+        self.growth_e = (r.growth / self.E).astype(f32)      # (n, n) growth / E
+        self.dist_b_s = (self.dist_b / self.L).astype(f32)
+        self.xyz_s = np.ascontiguousarray((inst.xyz / self.L).T).astype(f32)  # (3, n)
         lo = inst.xyz.min(axis=0)
         span = max(float(np.ptp(inst.xyz, axis=0).max()), 1e-9)
-        self.pos01 = (inst.xyz - lo) / span  # (n, 3) in [0, 1]
-        lim = np.where(np.isfinite(r.lim), r.lim, 0.0)  # A: never admissible; 0 keeps the features finite
-        self.lim2 = np.ascontiguousarray(lim.T)  # (2, n)
-        self.inv_lim2 = np.where(self.lim2 > 0, 1.0 / np.where(self.lim2 > 0, self.lim2, 1.0), 0.0)
-        # (2, n): 0 on the axis a node corrects, 1 elsewhere
+        self.pos01 = ((inst.xyz - lo) / span).astype(f32)    # (n, 3) in [0, 1]
+        lim = np.where(np.isfinite(r.lim), r.lim, 0.0).T     # (2, n); A: 0 keeps features finite
+        self.lim_e = (lim / self.E).astype(f32)
+        self.ratio_scale = np.where(lim > 0, self.E / np.where(lim > 0, lim, 1.0), 0.0).astype(f32)
         keep = np.ones((2, n))
         keep[V_AXIS, r.corr_axis == V_AXIS] = 0.0
         keep[H_AXIS, r.corr_axis == H_AXIS] = 0.0
-        self.keep2 = keep
-        corr = np.zeros((2, n))
-        corr[V_AXIS, r.corr_axis == V_AXIS] = 1.0
-        corr[H_AXIS, r.corr_axis == H_AXIS] = 1.0
-        self.corr2 = corr * r.problem[None, :]  # 1 on the corrected axis of problem stations
-        self.is_station = inst.is_station
+        self.keep = keep.astype(f32)                          # 0 on the axis a node corrects
+        corr = 1.0 - keep
+        self.fail_corr = (corr * r.problem[None, :]).astype(f32)  # corrected axis of problem stations
+        self.b_reach_e = ((self.theta_tol - self.growth_b) / self.E).astype(f32)
+        self.cap_e = np.full((2, n), pr.cap / self.E, dtype=f32)  # an array: ufuncs with scalars are slower
         # Candidates are listed closest to B first, B itself first of all.
         order = np.argsort(self.dist_b, kind="stable")
-        self.order_b = np.concatenate([[self.dest], order[order != self.dest]])
-        static = np.zeros((len(FEATURE_NAMES), n), dtype=np.float32)
-        f = {k: i for i, k in enumerate(FEATURE_NAMES)}
-        static[f["dist_to_b"]] = self.dist_b_s
-        static[f["is_v"]] = inst.is_v
-        static[f["is_h"]] = inst.is_h
-        static[f["is_b"]][self.dest] = 1.0
-        static[f["problem"]] = inst.problem
+        self.order_b = np.concatenate([[self.dest], order[order != self.dest]]).astype(np.int64)
+        static = np.zeros((len(FEATURE_NAMES), n), dtype=f32)
+        static[_F["dist_to_b"]] = self.dist_b_s
+        static[_F["is_v"]] = inst.is_v
+        static[_F["is_h"]] = inst.is_h
+        static[_F["is_b"], self.dest] = 1.0
+        static[_F["problem"]] = inst.problem
         self.static = static
-        self.param_globals = np.array([pr.p, pr.cap / self.E])
-        self.lims = lims
+        # Per current node, the columns that do not depend on the errors (lazily cached while
+        # the cache stays under BASE_CACHE_BYTES; beyond, recomputed at each step).
+        self._base: dict[int, np.ndarray] = {}
+        self._cache_base = n * static.nbytes <= BASE_CACHE_BYTES
+        gc = np.zeros(len(GLOBAL_NAMES), dtype=f32)
+        gc[9:15] = np.array([pr.alpha1, pr.alpha2, pr.beta1, pr.beta2, pr.theta, pr.theta]) / self.E
+        gc[15], gc[16] = pr.p, pr.cap / self.E
+        self.global_const = gc
+        self.dist_b_list = self.dist_b_s.tolist()  # Python floats: scalar access in the step
+        self.b_reach_list = self.b_reach_e.tolist()
         # Longest leg any route can fly: both errors start >= 0 and grow by the same amount,
         # so a leg i -> j needs growth <= min(limit_v(j), limit_h(j)).
         reach = np.minimum(r.lim_v, r.lim_h)
@@ -133,6 +154,30 @@ class _Static:
         self.max_leg = float(inst.dist[ok].max()) if ok.any() else 0.0
         # An elementary route has at most n_stations + 1 legs.
         self.length_bound = max((inst.n_stations + 1) * self.max_leg, 1.0)
+        # A bound on |feature| (see the docstring's derivation); clip only when it can bind.
+        min_lim = float(lims.min())
+        extent = (1.0 + 2.0 * diam / self.L) * max(1.0, self.E / min_lim) + pr.cap / self.E
+        self.clip_features = extent >= OBS_BOUND
+
+    def base(self, i: int) -> np.ndarray:
+        """(F, n) features at node ``i`` that do not depend on the errors (read-only use)."""
+        b = self._base.get(i)
+        if b is not None:
+            return b
+        b = self.static.copy()
+        np.subtract(self.xyz_s, self.xyz_s[:, i:i + 1], out=b[0:3])
+        b[3] = self.dist_s[i]
+        np.add(b[3], self.dist_b_s, out=b[18])
+        b[18] -= self.dist_b_s[i]
+        b[20, i] = 1.0
+        if self._cache_base:
+            self._base[i] = b
+        return b
+
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        state["_base"] = {}  # a cache: not worth pickling to subprocesses
+        return state
 
 
 class UAVGBSEnv(gym.Env):
@@ -204,7 +249,9 @@ class UAVGBSEnv(gym.Env):
 
     ``observation="compact"`` keeps only ``position, errors, candidates,
     candidate_mask, candidate_features, global`` (small rollout buffers on 613 nodes).
-    Unbounded features use ``Box(-inf, inf)``; they are finite.
+    Feature boxes are ``[-1000, 1000]``: distances are O(diameter / L) and ratios
+    O((1 + diameter / L) * E / min limit), a few units on contest-like data; values are
+    clipped to the box only on instances where that bound could reach 1000.
 
     ## Rewards
 
@@ -213,23 +260,27 @@ class UAVGBSEnv(gym.Env):
     (off by default). On reaching B: ``+w_success``. On a dead end or an invalid action
     (``"terminate"``): ``-w_failure``. Truncation adds nothing.
 
-    Defaults (:class:`RewardWeights`): ``w_station = 1``, ``w_length = 1 / Lbound``,
-    ``w_success = 0``, ``w_failure = max_steps + 1``, where ``Lbound =
-    (n_stations + 1) * (longest leg any state can fly)`` bounds the length of every
-    elementary route (a route has at most ``n_stations + 1`` legs).
+    Defaults (:class:`RewardWeights`): ``w_station = 1``, ``w_length = w_station /
+    Lbound``, ``w_success = 0``, ``w_shaping = 0``, ``w_failure = w_station * max_steps
+    + 1``, where ``Lbound = (n_stations + 1) * (longest leg any state can fly)`` bounds
+    the length of every elementary route (at most ``n_stations + 1`` legs, and a leg
+    ``i -> j`` needs ``delta d(i, j) <= min`` of ``j``'s two limits because both errors
+    start at >= 0). Per-step rewards are O(1) (about ``-1`` per station) except the one
+    failure penalty.
 
-    *Ranking (count-first lexicographic).* Undiscounted return of an episode with
-    ``c`` stations and length ``l``: shaping telescopes to ``Phi(end) - Phi(A)``, the
-    same constant ``S = w_shaping * d(A, B) / |AB|`` for every success (``Phi(B) = 0``),
-    at most ``S`` for any episode (``Phi <= 0``). So a success returns ``R = S - c -
-    l / Lbound`` with ``0 < l / Lbound <= 1``. (i) Two successes with ``c1 < c2``:
-    ``R1 - R2 = (c2 - c1) - (l1 - l2) / Lbound >= 1 - l1 / Lbound + l2 / Lbound > 0``
-    because ``l1 <= Lbound`` and ``l2 >= |AB| > 0``. (ii) Same count: the shorter one
-    has the larger return. (iii) A success has ``c <= max_steps - 1`` stations, so
-    ``R > S - max_steps``; a failure returns at most ``S - w_failure = -max_steps - 1``,
-    smaller. Per-step rewards are O(1) except the one failure penalty. Rescaling all
-    weights by one positive factor keeps the ranking; weights set by hand carry no
-    such guarantee (``reward_ranking_holds()`` checks the three conditions above).
+    *Ranking (count-first lexicographic), undiscounted returns.* Shaping telescopes to
+    ``Phi(end) - Phi(A)``: the same ``S = w_shaping * d(A, B) / |AB|`` for every success
+    (``Phi(B) = 0``) and at most ``S`` for any episode (``Phi <= 0``). A success with
+    ``c`` stations and length ``l`` returns ``R = w_success + S - w_station * c -
+    w_length * l`` with ``0 < w_length * l <= w_station``. (i) Successes with ``c1 <
+    c2``: ``R1 - R2 = w_station (c2 - c1) - w_length (l1 - l2) >= w_station - w_length
+    l1 + w_length l2 > 0`` since ``l1 <= Lbound`` and ``l2 >= |AB| > 0``. (ii) Equal
+    counts: the shorter has the larger return. (iii) A success has ``c <= max_steps - 1``
+    stations (``c + 1`` legs within ``max_steps``), so ``R >= w_success + S - w_station
+    * max_steps``, while a failure returns at most ``S - w_failure = S - w_station *
+    max_steps - 1``, less. Multiplying all weights by one positive factor keeps the
+    ranking; :meth:`reward_ranking_holds` checks (i) and (iii) for any weights. With
+    ``failures=True`` the same holds per realisation of the failures.
 
     ## Starting State
 
@@ -337,19 +388,20 @@ class UAVGBSEnv(gym.Env):
         self.max_steps = int(max_steps) if max_steps is not None else first.n_stations + 1
 
         F, G, K = len(FEATURE_NAMES), len(GLOBAL_NAMES), self.max_candidates
-        inf = np.float32(np.inf)
+        B = OBS_BOUND
         space = {
             "position": spaces.Box(0.0, 1.0, (3,), np.float32),
-            "errors": spaces.Box(0.0, inf, (2,), np.float32),
+            "errors": spaces.Box(0.0, 1.001, (2,), np.float32),  # <= (limit + TOL) / E
             "visited": spaces.MultiBinary(n),
-            "nodes": spaces.Box(-inf, inf, (n, F), np.float32),
+            "nodes": spaces.Box(-B, B, (n, F), np.float32),
             "candidates": spaces.Box(0, n - 1, (K,), np.int64),
             "candidate_mask": spaces.MultiBinary(K),
-            "candidate_features": spaces.Box(-inf, inf, (K, F), np.float32),
-            "global": spaces.Box(-inf, inf, (G,), np.float32),
+            "candidate_features": spaces.Box(-B, B, (K, F), np.float32),
+            "global": spaces.Box(-B, B, (G,), np.float32),
         }
         keys = FULL_KEYS if observation == "full" else COMPACT_KEYS
         self.observation_space = spaces.Dict({k: space[k] for k in keys})
+        self._obs_keys = tuple(self.observation_space.spaces)
         self.action_space = spaces.Discrete(n)
         self._renderer = None
         self._reset_state()
@@ -360,18 +412,19 @@ class UAVGBSEnv(gym.Env):
             raise ValueError(f"{inst.name}: {inst.n} nodes, the env's spaces are for {self._s.n}")
         self.instance = inst
         self._s = _Static(inst)
+        self._arr = np.empty((2, inst.n), dtype=np.float32)
         self._renderer = None
 
     @property
     def length_weight(self) -> float:
-        """Penalty per metre in use (the automatic value is ``1 / length_bound``)."""
+        """Penalty per metre in use (the automatic value is ``w_station / length_bound``)."""
         w = self.weights.length
-        return 1.0 / self._s.length_bound if w is None else float(w)
+        return self.weights.station / self._s.length_bound if w is None else float(w)
 
     @property
     def failure_penalty(self) -> float:
         w = self.weights.failure
-        return float(self.max_steps + 1) if w is None else float(w)
+        return float(self.weights.station * self.max_steps + 1) if w is None else float(w)
 
     @property
     def length_bound(self) -> float:
@@ -382,15 +435,16 @@ class UAVGBSEnv(gym.Env):
         """Whether the weights in use provably rank complete episodes count-first
         lexicographically with every success above every failure (see "Rewards")."""
         w = self.weights
-        if w.station <= 0 or self.length_weight <= 0 or w.shaping < 0:
+        wl = self.length_weight
+        if w.station <= 0 or wl <= 0 or w.shaping < 0:
             return False
-        # (i): a whole route's length term is below one station's penalty
-        if self.length_weight * self._s.length_bound > w.station + 1e-12:
+        # (i): a whole route's length term never exceeds one station's penalty
+        if wl * self._s.length_bound > w.station * (1 + 1e-12):
             return False
-        # (iii): worst success (max_steps - 1 stations, full length) above best failure
-        worst_success = w.success + w.shaping * self._s.dist_b[self._s.start] / self._s.ab \
-            - w.station * (self.max_steps - 1) - self.length_weight * self._s.length_bound
-        best_failure = w.shaping * self._s.dist_b[self._s.start] / self._s.ab - self.failure_penalty
+        # (iii): the worst success (max_steps - 1 stations, length Lbound) above the best failure
+        s_const = w.shaping * self._s.dist_b[self._s.start] / self._s.ab
+        worst_success = w.success + s_const - w.station * (self.max_steps - 1) - wl * self._s.length_bound
+        best_failure = s_const - self.failure_penalty
         return bool(worst_success > best_failure)
 
     # -- Gymnasium API -------------------------------------------------------------------
@@ -420,8 +474,10 @@ class UAVGBSEnv(gym.Env):
         self.h = 0.0
         self.visited = np.zeros(s.n, dtype=bool)
         self.visited[s.start] = True
-        self.route = [s.start]
-        self.failed: list[int] = []
+        self.route = [s.start]  # indices
+        self.route_ids = [int(s.ids[s.start])]
+        self.failed: list[int] = []  # indices
+        self.failed_ids: list[int] = []
         self.length = 0.0
         self.count = 0
         self.steps = 0
@@ -470,9 +526,11 @@ class UAVGBSEnv(gym.Env):
         self.current = j
         self.visited[j] = True
         self.route.append(j)
+        self.route_ids.append(int(s.ids[j]))
         self.last_failed = failed
         if failed:
             self.failed.append(j)
+            self.failed_ids.append(int(s.ids[j]))
         reward = -self.length_weight * d
         if s.is_station[j]:
             self.count += 1
@@ -514,108 +572,86 @@ class UAVGBSEnv(gym.Env):
         return f"invalid {where}: {why}; use env.action_masks() to pick a valid node"
 
     # -- observation ---------------------------------------------------------------------
-    def _features(self, idx: np.ndarray | None) -> np.ndarray:
-        """(F, m) float32 features of the nodes ``idx`` (all nodes when ``None``)."""
+    def _features(self) -> np.ndarray:
+        """(F, n) float32 features of every node from the current state."""
         s = self._s
-        i, v, h = self.current, self.v, self.h
-        E, L = s.E, s.L
-        if idx is None:
-            out = s.static.copy()
-            g = s.growth[i]
-            dist = s.dist[i]
-            xyz = s.xyz_s_t
-            lim2, inv2, keep2, corr2 = s.lim2, s.inv_lim2, s.keep2, s.corr2
-            gb, db = s.growth_b, s.dist_b_s
-            feas, vis = self._mask, self.visited
-        else:
-            out = s.static[:, idx]
-            g = s.growth[i, idx]
-            dist = s.dist[i, idx]
-            xyz = s.xyz_s_t[:, idx]
-            lim2, inv2, keep2, corr2 = s.lim2[:, idx], s.inv_lim2[:, idx], s.keep2[:, idx], s.corr2[:, idx]
-            gb, db = s.growth_b[idx], s.dist_b_s[idx]
-            feas, vis = self._mask[idx], self.visited[idx]
-        np.subtract(xyz, s.xyz_s_t[:, i:i + 1], out=out[0:3])
-        np.multiply(dist, 1.0 / L, out=out[3])
-        out[9] = feas
-        arr = np.empty((2, len(g)))
-        np.add(g, v, out=arr[0])
-        np.add(g, h, out=arr[1])
-        np.multiply(arr, inv2, out=out[10:12])
-        np.subtract(lim2, arr, out=out[12:14])
-        out[12:14] *= 1.0 / E
-        after = arr * keep2
-        np.multiply(after, 1.0 / E, out=out[14:16])
-        m = np.maximum(after[0], after[1])
-        m += gb
-        np.subtract(s.theta_tol, m, out=out[16])
-        out[16] *= 1.0 / E
-        np.minimum(arr, s.rules.cap, out=arr)
-        arr *= corr2
+        i = self.current
+        out = s.base(i).copy()
+        out[9] = self._mask
+        vh = np.array(((self.v / s.E,), (self.h / s.E,)), dtype=np.float32)
+        arr = np.add(s.growth_e[i], vh)  # (2, n) errors on arrival / E
+        np.multiply(arr, s.ratio_scale, out=out[10:12])
+        np.subtract(s.lim_e, arr, out=out[12:14])
+        np.multiply(arr, s.keep, out=out[14:16])
+        np.maximum(out[14], out[15], out=out[16])
+        np.subtract(s.b_reach_e, out[16], out=out[16])
+        np.minimum(arr, s.cap_e, out=arr)
+        arr *= s.fail_corr
         np.add(arr[0], arr[1], out=out[17])
-        out[17] *= 1.0 / E
-        np.add(out[3], db, out=out[18])
-        out[18] -= s.dist_b_s[i]
-        out[19] = vis
-        if idx is None:
-            out[20, i] = 1.0
-        else:
-            out[20] = idx == i
+        out[19] = self.visited
+        if s.clip_features:
+            np.clip(out, -OBS_BOUND, OBS_BOUND, out=out)
         return out
 
     def _observe(self) -> dict[str, np.ndarray]:
         s = self._s
         K = self.max_candidates
-        mask = self._mask
-        cand_all = s.order_b[mask[s.order_b]]
-        n_feas = len(cand_all)
+        cand = s.order_b[self._mask[s.order_b]]
+        n_feas = len(cand)
         self._cand_truncated = n_feas > K
-        cand = cand_all[:K]
+        if n_feas > K:
+            cand = cand[:K]
         k = len(cand)
         candidates = np.zeros(K, dtype=np.int64)
         candidates[:k] = cand
         cmask = np.zeros(K, dtype=np.int8)
         cmask[:k] = 1
         cfeat = np.zeros((K, len(FEATURE_NAMES)), dtype=np.float32)
+        feats = self._features()
         obs: dict[str, np.ndarray] = {}
         if self.observation_mode == "full":
-            nodes = np.ascontiguousarray(self._features(None).T)
-            if k:
-                cfeat[:k] = nodes[cand]
+            nodes = feats.T  # (n, F) in Fortran order: a fresh buffer each step, no copy needed
+            cfeat[:k] = nodes[cand]
             obs["nodes"] = nodes
-            obs["visited"] = self.visited.astype(np.int8)
-        elif k:
-            cfeat[:k] = self._features(cand).T
-        obs["position"] = s.pos01[self.current].astype(np.float32)
+            obs["visited"] = self.visited.view(np.int8).copy()
+        else:
+            cfeat[:k] = feats[:, cand].T
+        obs["position"] = s.pos01[self.current].copy()
         obs["errors"] = np.array([self.v / s.E, self.h / s.E], dtype=np.float32)
         obs["candidates"] = candidates
         obs["candidate_mask"] = cmask
         obs["candidate_features"] = cfeat
         obs["global"] = self._global(n_feas)
-        return {key: obs[key] for key in self.observation_space.spaces}
+        return {key: obs[key] for key in self._obs_keys}
 
     def _global(self, n_feas: int) -> np.ndarray:
         s = self._s
-        v, h, E = self.v, self.h, s.E
-        a1, a2, b1, b2, th = s.lims
+        ve, he = self.v / s.E, self.h / s.E
         K = self.max_candidates
-        return np.array([
-            v / E, h / E, s.dist_b_s[self.current],
-            (s.theta_tol - max(v, h) - s.growth_b[self.current]) / E,
-            self.steps / self.max_steps, self.count / s.legs_needed, self.length / s.ab,
-            min(n_feas, K) / K, float(n_feas > K),
-            (a1 - v) / E, (a2 - h) / E, (b1 - v) / E, (b2 - h) / E, (th - v) / E, (th - h) / E,
-            s.param_globals[0] if self.failures else 1.0, s.param_globals[1], float(self.last_failed),
-        ], dtype=np.float32)
+        i = self.current
+        g = s.global_const.copy()  # slack entries hold limit / E, p and cap / E are filled
+        g[0] = ve
+        g[1] = he
+        g[2] = s.dist_b_list[i]
+        g[3] = s.b_reach_list[i] - max(ve, he)
+        g[4] = self.steps / self.max_steps
+        g[5] = self.count / s.legs_needed
+        g[6] = self.length / s.ab
+        g[7] = min(n_feas, K) / K
+        g[8] = n_feas > K
+        g[9:15] -= (ve, he, ve, he, ve, he)
+        if not self.failures:
+            g[15] = 1.0
+        g[17] = self.last_failed
+        return np.clip(g, -OBS_BOUND, OBS_BOUND, out=g)
 
     def _info(self) -> dict[str, Any]:
-        ids = self._s.ids
         return {
-            "route": [int(ids[k]) for k in self.route],
+            "route": list(self.route_ids),
             "length": self.length,
             "count": self.count,
             "errors": (self.v, self.h),
-            "failed": [int(ids[k]) for k in self.failed],
+            "failed": list(self.failed_ids),
             "is_success": self.is_success,
             "reason": self.reason,
             "action_mask": self.action_masks(),
@@ -627,8 +663,7 @@ class UAVGBSEnv(gym.Env):
         """The route flown so far, re-simulated by the route checker with the failures drawn."""
         from .route import simulate
 
-        ids = self._s.ids
-        return simulate(self.instance, [int(ids[k]) for k in self.route], failed=[int(ids[k]) for k in self.failed])
+        return simulate(self.instance, self.route_ids, failed=self.failed_ids)
 
     def _title(self) -> str:
         t = f"{self.instance.name}: step {self.steps}"
