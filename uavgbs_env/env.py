@@ -697,7 +697,10 @@ class UAVGBSEnv(gym.Env):
                 + (f", failed corrections: {', '.join(str(ids[k]) for k in self.failed)}" if self.failed else ""))
         if len(self.route) == 1:
             return head + "\n"
-        return head + "\n" + self.trace().table() + "\n"
+        table = self.trace().table()
+        if not self.done:  # the checker's verdict line would call an unfinished route infeasible
+            table = table.rsplit("\n", 1)[0]
+        return head + "\n" + table + "\n"
 
     def close(self) -> None:
         if self._renderer is not None:

@@ -190,7 +190,7 @@ def plot_error_profile(ax, trace: RouteTrace, annotate: bool | None = None, lege
         top.tick_params(length=2, pad=1)
     ax.set_xlabel("distance flown (km)")
     ax.set_ylabel("error (units; +delta per metre)")
-    ax.set_xlim(0, max(dk[-1], 1e-9) * 1.02)
+    ax.set_xlim(0, dk[-1] * 1.02 if dk[-1] > 0 else 1.0)
     lims = [x for r in trace.legs for x in (r.limit_v, r.limit_h) if np.isfinite(x)]
     ax.set_ylim(0, max([*lims, float(v.max()), float(h.max()), 1.0]) * 1.08)
     ax.grid(True, axis="y", lw=0.3, alpha=0.5)
@@ -269,9 +269,10 @@ def save_route_figure(instance: Instance, route_ids: Sequence[int], path, failed
 
 # -- the environment's frames ------------------------------------------------------------------
 class FrameRenderer:
-    """Keeps one figure per environment: the station map is drawn once, each frame only
-    redraws the route flown so far and the error profile. ``frame(...)`` returns an RGB
-    ``uint8`` array of shape (height, width, 3)."""
+    """Keeps one figure per environment. The first frame is laid out and drawn in full, and
+    the station map (with an empty error panel) is kept as a background; each later frame
+    restores it and draws only the route artists and the error panel (Agg blitting).
+    ``frame(...)`` returns an RGB ``uint8`` array of shape (height, width, 3)."""
 
     def __init__(self, instance: Instance, width: int = 1200, height: int = 480, dpi: int = 100):
         from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -279,31 +280,45 @@ class FrameRenderer:
 
         self.instance = instance
         self.fig = Figure(figsize=(width / dpi, height / dpi), dpi=dpi, layout="constrained")
-        FigureCanvasAgg(self.fig)
+        self.canvas = FigureCanvasAgg(self.fig)
         self.ax_map, self.ax_err = self.fig.subplots(1, 2, gridspec_kw={"width_ratios": [1.0, 1.25]})
         plot_stations(self.ax_map, instance)
+        self.ax_map.set_title(instance.name, fontsize=9)
         self._artists: list[Any] = []
+        self._background = None
         self._window = None
 
-    def draw(self, trace: RouteTrace, title: str = "") -> None:
-        # The station map stays; only the route artists are replaced. The error axes is cheap to clear.
-        for a in self._artists:
-            a.remove()
-        self._artists = _plot_flown(self.ax_map, self.instance, trace)
-        self.ax_map.set_title(title or self.instance.name, fontsize=9)
-        self.ax_err.clear()
-        if trace.legs:
-            plot_error_profile(self.ax_err, trace, annotate=False)
-        else:
-            self.ax_err.set_xlabel("distance flown (km)")
-            self.ax_err.set_ylabel("error (units; +delta per metre)")
-        self.ax_err.set_title(_status_line(trace), fontsize=9)
+    def _draw_error_panel(self, trace: RouteTrace, title: str) -> None:
+        ax = self.ax_err
+        ax.clear()
+        plot_error_profile(ax, trace, annotate=False)
+        ax.set_title((title + "\n" if title else "") + _status_line(trace), fontsize=9)
 
     def frame(self, trace: RouteTrace, title: str = "") -> np.ndarray:
         """The RGB frame of ``trace`` (a route flown so far, failures included)."""
-        self.draw(trace, title)
-        self.fig.canvas.draw()
-        return np.asarray(self.fig.canvas.buffer_rgba())[..., :3].copy()
+        for a in self._artists:
+            a.remove()
+        if self._background is None:
+            # First frame: lay the figure out once with representative content, then freeze
+            # the layout and keep the map without the route as the background.
+            self._draw_error_panel(trace, title)
+            self.canvas.draw()
+            self.fig.set_layout_engine("none")
+            # freeze the map's limits: route artists added later must not rescale it
+            self.ax_map.set_xlim(self.ax_map.get_xlim())
+            self.ax_map.set_ylim(self.ax_map.get_ylim())
+            self.ax_err.set_visible(False)
+            self.canvas.draw()
+            self._background = self.canvas.copy_from_bbox(self.fig.bbox)
+            self.ax_err.set_visible(True)
+        self.canvas.restore_region(self._background)
+        self._artists = _plot_flown(self.ax_map, self.instance, trace)
+        renderer = self.canvas.get_renderer()
+        for a in sorted(self._artists, key=lambda x: x.get_zorder()):
+            self.ax_map.draw_artist(a)
+        self._draw_error_panel(trace, title)
+        self.ax_err.draw(renderer)
+        return np.asarray(self.canvas.buffer_rgba())[..., :3].copy()
 
     def show(self, trace: RouteTrace, title: str = "", pause: float = 0.001) -> None:
         """``human`` mode: show the frame in a pyplot window (with a GUI backend), else do nothing visible."""
