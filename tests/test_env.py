@@ -122,6 +122,24 @@ def test_masks_equal_brute_force_on_random_states():
     assert checked == 480
 
 
+def test_compact_observation_equals_full():
+    inst = generate(300, seed=6)
+    full, compact = UAVGBSEnv(inst, max_candidates=12), UAVGBSEnv(inst, max_candidates=12, observation="compact")
+    of, _ = full.reset(seed=4)
+    oc, _ = compact.reset(seed=4)
+    rng = np.random.default_rng(2)
+    for _ in range(200):
+        assert set(oc) == {"position", "errors", "candidates", "candidate_mask", "candidate_features", "global"}
+        for key in oc:
+            np.testing.assert_array_equal(oc[key], of[key], err_msg=key)
+        a = masked_random_action(full, rng)
+        of, _, term, trunc, _ = full.step(a)
+        oc, *_ = compact.step(a)
+        if term or trunc:
+            of, _ = full.reset()
+            oc, _ = compact.reset()
+
+
 def test_observation_contents():
     inst = generate(300, seed=5)
     env = UAVGBSEnv(inst, max_candidates=5)

@@ -115,7 +115,7 @@ class _Static:
         lo = inst.xyz.min(axis=0)
         span = max(float(np.ptp(inst.xyz, axis=0).max()), 1e-9)
         self.pos01 = ((inst.xyz - lo) / span).astype(f32)    # (n, 3) in [0, 1]
-        lim = np.where(np.isfinite(r.lim), r.lim, 0.0).T     # (2, n); A: 0 keeps features finite
+        lim = np.ascontiguousarray(np.where(np.isfinite(r.lim), r.lim, 0.0).T)  # (2, n); A: 0 keeps features finite
         self.lim_e = (lim / self.E).astype(f32)
         self.ratio_scale = np.where(lim > 0, self.E / np.where(lim > 0, lim, 1.0), 0.0).astype(f32)
         keep = np.ones((2, n))
@@ -126,6 +126,9 @@ class _Static:
         self.fail_corr = (corr * r.problem[None, :]).astype(f32)  # corrected axis of problem stations
         self.b_reach_e = ((self.theta_tol - self.growth_b) / self.E).astype(f32)
         self.cap_e = np.full((2, n), pr.cap / self.E, dtype=f32)  # an array: ufuncs with scalars are slower
+        # the same inputs stacked, for one gather per step in compact mode
+        self.dyn = np.concatenate([self.ratio_scale, self.lim_e, self.keep, self.fail_corr, self.cap_e,
+                                   self.b_reach_e[None, :]]).astype(f32)  # (11, n)
         # Candidates are listed closest to B first, B itself first of all.
         order = np.argsort(self.dist_b, kind="stable")
         self.order_b = np.concatenate([[self.dest], order[order != self.dest]]).astype(np.int64)
@@ -140,10 +143,8 @@ class _Static:
         # the cache stays under BASE_CACHE_BYTES; beyond, recomputed at each step).
         self._base: dict[int, np.ndarray] = {}
         self._cache_base = n * static.nbytes <= BASE_CACHE_BYTES
-        gc = np.zeros(len(GLOBAL_NAMES), dtype=f32)
-        gc[9:15] = np.array([pr.alpha1, pr.alpha2, pr.beta1, pr.beta2, pr.theta, pr.theta]) / self.E
-        gc[15], gc[16] = pr.p, pr.cap / self.E
-        self.global_const = gc
+        self.lims_e = tuple(float(x) / self.E for x in lims)  # Python floats: scalar maths in the step
+        self.p, self.cap_over_e = float(pr.p), float(pr.cap) / self.E
         self.dist_b_list = self.dist_b_s.tolist()  # Python floats: scalar access in the step
         self.b_reach_list = self.b_reach_e.tolist()
         # Longest leg any route can fly: both errors start >= 0 and grow by the same amount,
@@ -158,6 +159,9 @@ class _Static:
         min_lim = float(lims.min())
         extent = (1.0 + 2.0 * diam / self.L) * max(1.0, self.E / min_lim) + pr.cap / self.E
         self.clip_features = extent >= OBS_BOUND
+        # global: count / legs_needed <= n_stations / legs_needed, length / |AB| <= Lbound / |AB|
+        g_extent = max(1.0 + diam / self.L, inst.n_stations / self.legs_needed, self.length_bound / self.ab)
+        self.clip_global = g_extent >= OBS_BOUND
 
     def base(self, i: int) -> np.ndarray:
         """(F, n) features at node ``i`` that do not depend on the errors (read-only use)."""
@@ -593,6 +597,29 @@ class UAVGBSEnv(gym.Env):
             np.clip(out, -OBS_BOUND, OBS_BOUND, out=out)
         return out
 
+    def _candidate_features(self, cand: np.ndarray) -> np.ndarray:
+        """(F, k) float32 features of the candidates only: the same arithmetic as
+        :meth:`_features` (so the same float32 values) on gathered inputs."""
+        s = self._s
+        i = self.current
+        out = s.base(i)[:, cand]
+        d = s.dyn[:, cand]
+        out[9] = 1.0  # candidates are feasible and unvisited by definition
+        out[19] = 0.0
+        vh = np.array(((self.v / s.E,), (self.h / s.E,)), dtype=np.float32)
+        arr = np.add(s.growth_e[i, cand], vh)
+        np.multiply(arr, d[0:2], out=out[10:12])
+        np.subtract(d[2:4], arr, out=out[12:14])
+        np.multiply(arr, d[4:6], out=out[14:16])
+        np.maximum(out[14], out[15], out=out[16])
+        np.subtract(d[10], out[16], out=out[16])
+        np.minimum(arr, d[8:10], out=arr)
+        arr *= d[6:8]
+        np.add(arr[0], arr[1], out=out[17])
+        if s.clip_features:
+            np.clip(out, -OBS_BOUND, OBS_BOUND, out=out)
+        return out
+
     def _observe(self) -> dict[str, np.ndarray]:
         s = self._s
         K = self.max_candidates
@@ -607,43 +634,38 @@ class UAVGBSEnv(gym.Env):
         cmask = np.zeros(K, dtype=np.int8)
         cmask[:k] = 1
         cfeat = np.zeros((K, len(FEATURE_NAMES)), dtype=np.float32)
-        feats = self._features()
         obs: dict[str, np.ndarray] = {}
         if self.observation_mode == "full":
-            nodes = feats.T  # (n, F) in Fortran order: a fresh buffer each step, no copy needed
+            nodes = self._features().T  # (n, F) in Fortran order: a fresh buffer each step, no copy needed
             cfeat[:k] = nodes[cand]
             obs["nodes"] = nodes
             obs["visited"] = self.visited.view(np.int8).copy()
-        else:
-            cfeat[:k] = feats[:, cand].T
+        elif k:
+            cfeat[:k] = self._candidate_features(cand).T
         obs["position"] = s.pos01[self.current].copy()
         obs["errors"] = np.array([self.v / s.E, self.h / s.E], dtype=np.float32)
         obs["candidates"] = candidates
         obs["candidate_mask"] = cmask
         obs["candidate_features"] = cfeat
         obs["global"] = self._global(n_feas)
-        return {key: obs[key] for key in self._obs_keys}
+        return obs
 
     def _global(self, n_feas: int) -> np.ndarray:
         s = self._s
         ve, he = self.v / s.E, self.h / s.E
         K = self.max_candidates
         i = self.current
-        g = s.global_const.copy()  # slack entries hold limit / E, p and cap / E are filled
-        g[0] = ve
-        g[1] = he
-        g[2] = s.dist_b_list[i]
-        g[3] = s.b_reach_list[i] - max(ve, he)
-        g[4] = self.steps / self.max_steps
-        g[5] = self.count / s.legs_needed
-        g[6] = self.length / s.ab
-        g[7] = min(n_feas, K) / K
-        g[8] = n_feas > K
-        g[9:15] -= (ve, he, ve, he, ve, he)
-        if not self.failures:
-            g[15] = 1.0
-        g[17] = self.last_failed
-        return np.clip(g, -OBS_BOUND, OBS_BOUND, out=g)
+        a1, a2, b1, b2, th = s.lims_e
+        g = np.array([
+            ve, he, s.dist_b_list[i], s.b_reach_list[i] - max(ve, he),
+            self.steps / self.max_steps, self.count / s.legs_needed, self.length / s.ab,
+            min(n_feas, K) / K, n_feas > K,
+            a1 - ve, a2 - he, b1 - ve, b2 - he, th - ve, th - he,
+            s.p if self.failures else 1.0, s.cap_over_e, self.last_failed,
+        ], dtype=np.float32)
+        if s.clip_global:
+            np.clip(g, -OBS_BOUND, OBS_BOUND, out=g)
+        return g
 
     def _info(self) -> dict[str, Any]:
         return {

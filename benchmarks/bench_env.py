@@ -1,0 +1,264 @@
+"""Steps per second of UAVGBS-v0 on a dataset-1-sized instance, with CartPole-v1 as yardstick.
+
+Every UAVGBS measurement calls ``action_masks()`` before each step (as MaskablePPO does) and
+picks a uniformly random valid node; episodes are reset inside the timed loop. Vectorised
+runs count the steps of all sub-environments. Each figure is the best of ``--repeat`` runs.
+
+    python benchmarks/bench_env.py                 # contest dataset 1 if found, else generated:611
+    python benchmarks/bench_env.py --steps 5000 --no-vec --profile
+"""
+
+from __future__ import annotations
+
+import argparse
+import cProfile
+import datetime as _dt
+import io
+import os
+import platform
+import pstats
+import sys
+import time
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from uavgbs_env.env import UAVGBSEnv  # noqa: E402
+from uavgbs_env.loaders import contest_instance, resolve_instance  # noqa: E402
+
+
+def load_average() -> str:
+    try:
+        return " ".join(f"{x:.2f}" for x in os.getloadavg())
+    except OSError:
+        return "n/a"
+
+
+def pick_instance(spec: str | None):
+    if spec:
+        return resolve_instance(spec, preset="ds1")
+    try:
+        return contest_instance(1)
+    except Exception:  # no contest data here: a generated instance of the same size
+        return resolve_instance("generated:611", preset="ds1")
+
+
+def _clock() -> tuple[float, float]:
+    return time.perf_counter(), time.process_time()
+
+
+def _rates(steps: int, start: tuple[float, float]) -> tuple[float, float]:
+    """(steps per wall second, steps per CPU second of this process)."""
+    wall, cpu = time.perf_counter() - start[0], time.process_time() - start[1]
+    return steps / wall, steps / max(cpu, 1e-9)
+
+
+# -- single env loops --------------------------------------------------------------------
+def run_cartpole(steps: int) -> tuple[float, int]:
+    env = gym.make("CartPole-v1")
+    env.reset(seed=0)
+    acts = np.random.default_rng(0).integers(0, 2, size=steps).tolist()
+    episodes = 0
+    t = _clock()
+    for a in acts:
+        _, _, term, trunc, _ = env.step(a)
+        if term or trunc:
+            env.reset()
+            episodes += 1
+    return _rates(steps, t), episodes
+
+
+def run_masked(env, steps: int) -> tuple[float, int]:
+    """``env``: anything with reset/step and a reachable ``action_masks``."""
+    masks = env.unwrapped.action_masks if hasattr(env, "unwrapped") else env.action_masks
+    u = np.random.default_rng(0).random(steps).tolist()
+    env.reset(seed=0)
+    episodes = 0
+    t = _clock()
+    for k in range(steps):
+        idx = np.flatnonzero(masks())
+        _, _, term, trunc, _ = env.step(idx[int(u[k] * len(idx))])
+        if term or trunc:
+            env.reset()
+            episodes += 1
+    return _rates(steps, t), episodes
+
+
+# -- vectorised loops -------------------------------------------------------------------------
+def _factory(instance, observation):
+    def make():
+        return UAVGBSEnv(instance, observation=observation)
+    return make
+
+
+def run_gym_vector(cls, instance, observation: str, steps: int, n_envs: int = 2) -> tuple[float, int]:
+    venv = cls([_factory(instance, observation) for _ in range(n_envs)])
+    try:
+        venv.reset(seed=0)
+        u = np.random.default_rng(0).random((steps // n_envs, n_envs))
+        episodes = 0
+        t = _clock()
+        for row in u:
+            masks = venv.call("action_masks")
+            acts = np.zeros(n_envs, dtype=np.int64)
+            for e, m in enumerate(masks):
+                idx = np.flatnonzero(m)
+                # after an episode ends, Gymnasium's next-step autoreset ignores the action
+                acts[e] = idx[int(row[e] * len(idx))] if len(idx) else 0
+            _, _, term, trunc, _ = venv.step(acts)
+            episodes += int(np.sum(term | trunc))
+        return _rates(len(u) * n_envs, t), episodes
+    finally:
+        venv.close()
+
+
+def run_sb3_vector(kind: str, instance, observation: str, steps: int, n_envs: int = 2) -> tuple[float, int]:
+    from sb3_contrib.common.maskable.utils import get_action_masks
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+    cls = DummyVecEnv if kind == "dummy" else SubprocVecEnv
+    venv = cls([_factory(instance, observation) for _ in range(n_envs)])
+    try:
+        venv.seed(0)
+        venv.reset()
+        u = np.random.default_rng(0).random((steps // n_envs, n_envs))
+        episodes = 0
+        t = _clock()
+        for row in u:
+            masks = get_action_masks(venv)
+            acts = np.array([np.flatnonzero(m)[int(r * m.sum())] for m, r in zip(masks, row)])
+            _, _, done, _ = venv.step(acts)
+            episodes += int(done.sum())
+        return _rates(len(u) * n_envs, t), episodes
+    finally:
+        venv.close()
+
+
+def run_cartpole_vector(kind: str, steps: int, n_envs: int = 2) -> float:
+    if kind == "sync":
+        venv = gym.vector.SyncVectorEnv([lambda: gym.make("CartPole-v1") for _ in range(n_envs)])
+        venv.reset(seed=0)
+        acts = np.random.default_rng(0).integers(0, 2, size=(steps // n_envs, n_envs))
+        t = _clock()
+        for a in acts:
+            venv.step(a)
+    else:
+        from stable_baselines3.common.vec_env import DummyVecEnv
+
+        venv = DummyVecEnv([lambda: gym.make("CartPole-v1") for _ in range(n_envs)])
+        venv.reset()
+        acts = np.random.default_rng(0).integers(0, 2, size=(steps // n_envs, n_envs))
+        t = _clock()
+        for a in acts:
+            venv.step(a)
+    rate = _rates(len(acts) * n_envs, t)
+    venv.close()
+    return rate, 0
+
+
+def best(fn, repeat: int):
+    """The run with the highest wall-clock rate: ((wall, cpu), episodes)."""
+    return max((fn() for _ in range(repeat)), key=lambda r: r[0][0])
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--instance", default=None, help="instance (default: contest dataset 1, else generated:611)")
+    ap.add_argument("--steps", type=int, default=30_000, help="steps per single-env measurement")
+    ap.add_argument("--vec-steps", type=int, default=10_000, help="total steps per vectorised measurement")
+    ap.add_argument("--repeat", type=int, default=3, help="best of this many runs")
+    ap.add_argument("--no-vec", action="store_true", help="skip the vectorised measurements")
+    ap.add_argument("--profile", action="store_true", help="print a cProfile of the single full-observation env")
+    ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "env.md"),
+                    help="markdown results file ('' to skip writing)")
+    args = ap.parse_args(argv)
+
+    inst = pick_instance(args.instance)
+    load_before = load_average()
+    rows: list[tuple[str, float, float | None, str]] = []
+
+    def add(name, rates, note="", cpu_ok=True):
+        wall, cpu = rates
+        rows.append((name, wall, cpu if cpu_ok else None, note))
+        cpu_txt = f"{cpu:>10,.0f}" if cpu_ok else f"{'n/a':>10}"
+        print(f"{name:<62} {wall:>10,.0f} wall {cpu_txt} cpu steps/s  {note}", flush=True)
+
+    print(f"instance: {inst.summary()}  ({inst.n} nodes); load average before: {load_before}")
+    r, ep = best(lambda: run_cartpole(args.steps), args.repeat)
+    add("CartPole-v1, gym.make, single env (yardstick)", r, f"{ep} episodes")
+    for obs in ("full", "compact"):
+        r, ep = best(lambda: run_masked(UAVGBSEnv(inst, observation=obs), args.steps), args.repeat)
+        add(f"UAVGBSEnv observation={obs}, single env + action_masks()", r,
+            f"{args.steps / max(ep, 1):.1f} steps/episode")
+    for obs in ("full", "compact"):
+        r, ep = best(lambda: run_masked(gym.make("UAVGBS-v0", instance=inst, observation=obs), args.steps),
+                     args.repeat)
+        add(f"gym.make('UAVGBS-v0', observation={obs}) (+ wrappers) + masks", r, "")
+    r, ep = best(lambda: run_masked(UAVGBSEnv(inst, observation="compact", failures=False), args.steps),
+                 args.repeat)
+    add("UAVGBSEnv compact, failures=False, + action_masks()", r, f"{args.steps / max(ep, 1):.1f} steps/episode")
+    if not args.no_vec:
+        vs = args.vec_steps
+        add("CartPole-v1 SyncVectorEnv x2 (yardstick)", best(lambda: run_cartpole_vector("sync", vs), args.repeat)[0])
+        add("CartPole-v1 SB3 DummyVecEnv x2 (yardstick)",
+            best(lambda: run_cartpole_vector("dummy", vs), args.repeat)[0])
+        for obs in ("compact", "full"):
+            r, _ = best(lambda: run_gym_vector(gym.vector.SyncVectorEnv, inst, obs, vs), args.repeat)
+            add(f"UAVGBS {obs} gymnasium SyncVectorEnv x2 + masks", r)
+            r, _ = best(lambda: run_sb3_vector("dummy", inst, obs, vs), args.repeat)
+            add(f"UAVGBS {obs} SB3 DummyVecEnv x2 + get_action_masks", r)
+            r, _ = best(lambda: run_sb3_vector("subproc", inst, obs, vs), args.repeat)
+            add(f"UAVGBS {obs} SB3 SubprocVecEnv x2 + get_action_masks", r, cpu_ok=False)
+    load_after = load_average()
+    print(f"load average after: {load_after}")
+
+    prof_text = ""
+    if args.profile:
+        env = UAVGBSEnv(inst, observation="full")
+        pr = cProfile.Profile()
+        pr.enable()
+        run_masked(env, min(args.steps, 20_000))
+        pr.disable()
+        buf = io.StringIO()
+        pstats.Stats(pr, stream=buf).sort_stats("tottime").print_stats(15)
+        prof_text = buf.getvalue()
+        print(prof_text)
+
+    if args.out:
+        cmd = "python benchmarks/bench_env.py " + " ".join(argv if argv is not None else sys.argv[1:])
+        lines = [
+            "# UAVGBS-v0 environment speed",
+            "",
+            f"- command: `{cmd.strip()}`",
+            f"- date: {_dt.datetime.now().isoformat(timespec='seconds')}",
+            f"- machine: {platform.machine()}, {os.cpu_count()} cores, no GPU; Python {platform.python_version()}, "
+            f"numpy {np.__version__}, gymnasium {gym.__version__}",
+            f"- instance: {inst.summary()} ({inst.n} nodes, so Discrete({inst.n}))",
+            f"- load average (1, 5, 15 min) before: {load_before}; after: {load_after} "
+            "(the machine is shared: a load above ~1 means other jobs competed for the 2 cores)",
+            f"- {args.steps} steps per single-env run, {args.vec_steps} per vectorised run, best of {args.repeat}; "
+            "each step calls action_masks() and picks a uniform random valid node; resets are inside the timing",
+            "",
+            "- wall = steps per wall-clock second; cpu = steps per CPU second of the benchmark process "
+            "(closer to what a quiet machine gives when other jobs share the cores; n/a for subprocess envs, "
+            "whose work is in other processes)",
+            "",
+            "| setting | steps/s (wall) | steps/s (cpu) | note |",
+            "|---|---:|---:|---|",
+        ]
+        lines += [f"| {name} | {wall:,.0f} | {'n/a' if cpu is None else f'{cpu:,.0f}'} | {note} |"
+                  for name, wall, cpu, note in rows]
+        if prof_text:
+            lines += ["", "cProfile of the single full-observation env (tottime):", "", "```", prof_text.strip(), "```"]
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text("\n".join(lines) + "\n")
+        print(f"written to {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
