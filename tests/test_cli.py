@@ -105,3 +105,13 @@ def test_usage_errors(capsys):
     with pytest.raises(SystemExit):
         main(["check", "--route", "0 x 3"])
     assert "expected node ids" in capsys.readouterr().err
+
+
+def test_plot(capsys, tmp_path):
+    png = tmp_path / "route.png"
+    code, out, _ = run(capsys, "solve", "--instance", "generated:120:4", "--plot", str(png))
+    assert code == 0 and png.stat().st_size > 10_000 and png.read_bytes()[:4] == b"\x89PNG"
+    route = out.split("route: ")[1].splitlines()[0]
+    png2 = tmp_path / "check.png"
+    code, _, _ = run(capsys, "check", "--instance", "generated:120:4", "--route", route, "--plot", str(png2))
+    assert code == 0 and png2.exists()
