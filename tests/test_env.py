@@ -74,6 +74,9 @@ def test_default_instance_and_arguments():
         UAVGBSEnv("generated:40:1", reward={"stations": 2.0})
     with pytest.raises(ValueError, match="no node is reachable from A"):
         UAVGBSEnv("generated:10:0")
+    env = UAVGBSEnv("generated:40:1", reward=RewardWeights(station=2.0))
+    assert env.length_weight == 2.0 / env.length_bound and env.failure_penalty == 2.0 * env.max_steps + 1
+    assert env.reward_ranking_holds()
     env = UAVGBSEnv("generated:40:1", overrides={"p": 0.5})
     assert env.instance.params.p == 0.5
 

@@ -7,7 +7,6 @@ and hands out rewards. See :class:`UAVGBSEnv` for the full specification.
 
 from __future__ import annotations
 
-import math
 import os
 from dataclasses import dataclass
 from typing import Any, Mapping
@@ -16,7 +15,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from .generator import DEFAULT_STATIONS, GeneratorConfig, sample
+from .generator import GeneratorConfig, sample
 from .instance import Instance
 from .params import Params, get_preset
 from .rules import H_AXIS, TOL, V_AXIS
@@ -218,7 +217,8 @@ class UAVGBSEnv(gym.Env):
     - ``errors`` (2,): ``(v, h) / E``.
     - ``visited`` (n,) ``MultiBinary`` (int8): 1 for A and the stations flown to ("full" only).
     - ``nodes`` (n, F): per-node features, columns named by :attr:`feature_names`
-      ("full" only):
+      ("full" only; a fresh array each step, stored feature-major, i.e. Fortran order:
+      ``np.ascontiguousarray`` it if C order matters):
 
       ========================  ============================================================
       ``dx, dy, dz``            position relative to the current node / L
@@ -602,9 +602,14 @@ class UAVGBSEnv(gym.Env):
         :meth:`_features` (so the same float32 values) on gathered inputs."""
         s = self._s
         i = self.current
-        out = s.base(i)[:, cand]
+        # Gathered from the shared static block (kept in cache), not from the per-node base.
+        out = s.static[:, cand]
+        np.subtract(s.xyz_s[:, cand], s.xyz_s[:, i:i + 1], out=out[0:3])
+        out[3] = s.dist_s[i, cand]
+        np.add(out[3], out[4], out=out[18])
+        out[18] -= s.dist_b_s[i]
         d = s.dyn[:, cand]
-        out[9] = 1.0  # candidates are feasible and unvisited by definition
+        out[9] = 1.0  # candidates are feasible, unvisited and not the current node by definition
         out[19] = 0.0
         vh = np.array(((self.v / s.E,), (self.h / s.E,)), dtype=np.float32)
         arr = np.add(s.growth_e[i, cand], vh)
