@@ -244,8 +244,8 @@ def main(argv=None) -> int:
             "each step calls action_masks() and picks a uniform random valid node; resets are inside the timing",
             "",
             "- wall = steps per wall-clock second; cpu = steps per CPU second of the benchmark process "
-            "(closer to what a quiet machine gives when other jobs share the cores; n/a for subprocess envs, "
-            "whose work is in other processes)",
+            "(leaves out the time spent waiting for a core, not the slowdown from caches shared with other "
+            "jobs; n/a for subprocess envs, whose work is in other processes)",
             "",
             "| setting | steps/s (wall) | steps/s (cpu) | note |",
             "|---|---:|---:|---|",
