@@ -97,3 +97,16 @@ def test_no_render_mode_warns_and_returns_none():
     env.reset(seed=0)
     with pytest.warns(UserWarning, match="render_mode"):
         assert env.render() is None
+
+
+@pytest.mark.parametrize("mode", ["rgb_array", "ansi"])
+def test_check_env_render(mode):
+    from gymnasium.utils.env_checker import check_env
+
+    import gymnasium as gym
+
+    # made through gym.make so the checker also re-makes it in the other render modes
+    env = gym.make("UAVGBS-v0", instance=generate(60, seed=2), render_mode=mode, invalid_action="terminate",
+                   observation="compact").unwrapped
+    check_env(env)
+    env.close()
