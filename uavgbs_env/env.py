@@ -138,6 +138,10 @@ class _Static:
         static[_F["is_b"], self.dest] = 1.0
         static[_F["problem"]] = inst.problem
         self.static = static
+        # Compact mode gathers candidates from this copy: feasible = 1 preset (visited and
+        # is_current are 0 for every candidate by definition).
+        self.cand_static = static.copy()
+        self.cand_static[_F["feasible"]] = 1.0
         # Per current node, the columns that do not depend on the errors (lazily cached while
         # the cache stays under BASE_CACHE_BYTES; beyond, recomputed at each step).
         self._base: dict[int, np.ndarray] = {}
@@ -598,19 +602,17 @@ class UAVGBSEnv(gym.Env):
         return out
 
     def _candidate_features(self, cand: np.ndarray) -> np.ndarray:
-        """(F, k) float32 features of the candidates only: the same arithmetic as
-        :meth:`_features` (so the same float32 values) on gathered inputs."""
+        """(F, k) float32 features of the candidates only: the same float32 arithmetic as
+        :meth:`_features` on gathered inputs."""
         s = self._s
         i = self.current
         # Gathered from the shared static block (kept in cache), not from the per-node base.
-        out = s.static[:, cand]
+        out = s.cand_static[:, cand]
         np.subtract(s.xyz_s[:, cand], s.xyz_s[:, i:i + 1], out=out[0:3])
         out[3] = s.dist_s[i, cand]
         np.add(out[3], out[4], out=out[18])
         out[18] -= s.dist_b_s[i]
         d = s.dyn[:, cand]
-        out[9] = 1.0  # candidates are feasible, unvisited and not the current node by definition
-        out[19] = 0.0
         vh = np.array(((self.v / s.E,), (self.h / s.E,)), dtype=np.float32)
         arr = np.add(s.growth_e[i, cand], vh)
         np.multiply(arr, d[0:2], out=out[10:12])
