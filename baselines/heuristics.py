@@ -52,9 +52,11 @@ class FlightState:
     visited: np.ndarray  # (n,) bool, A and every node flown to
     route: list[int] = field(default_factory=list)  # node indices, A first
     length: float = 0.0
+    failed: list[int] = field(default_factory=list)  # node indices whose correction failed
 
     def copy(self) -> "FlightState":
-        return FlightState(self.node, self.v, self.h, self.visited.copy(), list(self.route), self.length)
+        return FlightState(self.node, self.v, self.h, self.visited.copy(), list(self.route), self.length,
+                           list(self.failed))
 
 
 def start_state(instance: Instance) -> FlightState:
@@ -76,7 +78,8 @@ def advance(instance: Instance, s: FlightState, j: int, failed: bool = False) ->
         raise ValueError(f"infeasible move to node {instance.ids[j]}: {bad.describe(int(instance.ids[j]))}")
     visited = s.visited.copy()
     visited[j] = True
-    return FlightState(j, float(vo), float(ho), visited, s.route + [j], s.length + float(instance.dist[s.node, j]))
+    return FlightState(j, float(vo), float(ho), visited, s.route + [j], s.length + float(instance.dist[s.node, j]),
+                       s.failed + [j] if failed and instance.rules.can_fail(j) else list(s.failed))
 
 
 class ChoiceRule(Protocol):
@@ -374,19 +377,28 @@ def fly_closed_loop(instance: Instance, choose: Callable[[Instance, FlightState]
     if hasattr(choose, "reset"):
         choose.reset()
     s = start_state(instance)
-    failed: list[int] = []
+
+    def episode(success: bool, reason: str) -> Episode:
+        return Episode(success, instance.ids_of(s.route), s.length, _count(instance, s.route),
+                       instance.ids_of(s.failed), reason)
+
     for _ in range(instance.n):
         j = choose(instance, s)
         if j is None:
-            return Episode(False, instance.ids_of(s.route), s.length, _count(instance, s.route), failed,
-                           f"dead end at node {instance.ids[s.node]}")
+            return episode(False, f"dead end at node {instance.ids[s.node]}")
+        if not rules.next_mask(s.node, s.v, s.h, s.visited)[j]:
+            # a rule that flies into a broken limit (e.g. a fixed plan) fails there
+            va, ha = rules.leg(s.node, j, s.v, s.h)
+            bad = rules.violation(j, va, ha)
+            why = bad.describe(int(instance.ids[j])) if bad else f"node {instance.ids[j]} not allowed"
+            s = FlightState(j, float(va), float(ha), s.visited, s.route + [j],
+                            s.length + float(instance.dist[s.node, j]), s.failed)
+            return episode(False, why)
         fail = bool(rules.draw_failure(j, u[j])) if u is not None else False
         s = advance(instance, s, j, fail)
-        if fail:
-            failed.append(int(instance.ids[j]))
         if j == instance.dest:
-            return Episode(True, instance.ids_of(s.route), s.length, _count(instance, s.route), failed, "reached B")
-    return Episode(False, instance.ids_of(s.route), s.length, _count(instance, s.route), failed, "step limit")
+            return episode(True, "reached B")
+    return episode(False, "step limit")
 
 
 def fly_route(instance: Instance, route: Sequence[int], u: np.ndarray | None, ids: bool = True) -> Episode:

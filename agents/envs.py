@@ -1,0 +1,105 @@
+"""Environments for training and evaluating agents: the env's own class, with the
+training reward and episode cap used by :mod:`agents.training`.
+
+Training reward
+---------------
+The env's default weights provably rank *every* pair of episodes count-first, but the
+price is a length weight of ``1 / (n_stations * longest leg)``: on dataset 1 the whole
+length term of a route is below 0.01, and the 7 % greedy-vs-optimum difference is a
+return difference of 0.0004, far below PPO's noise. The agent trains instead with
+
+- ``station = 1`` per station, ``length = 1 / |AB|`` per metre,
+- potential shaping toward B with weight 1 (``Phi = -d(., B) / |AB|``), so a leg's
+  reward is minus its *detour* ``(d(i, j) + d(j, B) - d(i, B)) / |AB|`` minus the
+  station penalty (the shaping telescopes to the same constant for every success),
+- a dead-end penalty ``failure`` (default ``max_steps``).
+
+Every route is at least ``|AB|`` long, so this ranks count-first among all routes
+shorter than ``2 |AB|`` (a count difference of one is worth ``|AB|`` of length), which
+covers every sensible route on the contest-shaped data; evaluation never uses the
+reward: it compares (count, length) lexicographically.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable
+
+import gymnasium as gym
+import numpy as np
+
+from uavgbs_env.env import UAVGBSEnv
+from uavgbs_env.generator import GeneratorConfig
+from uavgbs_env.instance import Instance
+
+TRAIN_MAX_STEPS = 64  # episode cap while training (routes of interest have far fewer legs)
+
+
+def training_reward(instance: Instance, max_steps: int = TRAIN_MAX_STEPS,
+                    failure: float | None = None) -> dict[str, float]:
+    """Reward weights of the training env for ``instance`` (see the module docstring)."""
+    ab = max(float(instance.dist[instance.start, instance.dest]), 1.0)
+    return {"station": 1.0, "length": 1.0 / ab, "shaping": 1.0,
+            "failure": float(max_steps if failure is None else failure)}
+
+
+def make_env(instance: Instance | None = None, generator: GeneratorConfig | bool | None = None,
+             failures: bool = False, seed: int | None = None, max_steps: int | None = TRAIN_MAX_STEPS,
+             reward: dict[str, float] | None = None, max_candidates: int = 64, params=None,
+             observation: str = "compact") -> UAVGBSEnv:
+    """A compact-observation env for training (training reward unless ``reward`` is given)."""
+    if generator:
+        cfg = generator if isinstance(generator, GeneratorConfig) else GeneratorConfig()
+        probe = UAVGBSEnv(generator=cfg, params=params, failures=failures)
+        ref = probe.instance
+    else:
+        ref = instance
+    if max_steps is not None and generator is None and instance is not None:
+        max_steps = min(max_steps, instance.n_stations + 1)
+    w = reward if reward is not None else training_reward(ref, max_steps or ref.n_stations + 1)
+    if generator:
+        env = UAVGBSEnv(generator=cfg, params=params, failures=failures, max_steps=max_steps, reward=w,
+                        max_candidates=max_candidates, observation=observation)
+    else:
+        env = UAVGBSEnv(instance=instance, failures=failures, max_steps=max_steps, reward=w,
+                        max_candidates=max_candidates, observation=observation)
+    if seed is not None:
+        env.reset(seed=seed)
+        env.action_space.seed(seed)
+    return env
+
+
+def env_factory(seed: int, **kwargs: Any) -> Callable[[], gym.Env]:
+    """A picklable factory for SB3's vector envs (``Monitor`` records episode stats)."""
+    return _Factory(seed, kwargs)
+
+
+class _Factory:
+    def __init__(self, seed: int, kwargs: dict[str, Any]):
+        self.seed, self.kwargs = seed, kwargs
+
+    def __call__(self) -> gym.Env:
+        from stable_baselines3.common.monitor import Monitor
+
+        return Monitor(make_env(seed=self.seed, **self.kwargs), info_keywords=("is_success", "count", "length"))
+
+
+def eval_env(instance: Instance, failures: bool = False, max_candidates: int = 64) -> UAVGBSEnv:
+    """An env for evaluation: the instance's own episode cap (the longest elementary route)."""
+    return UAVGBSEnv(instance=instance, failures=failures, max_candidates=max_candidates, observation="compact")
+
+
+class FixedDraws:
+    """Stands in for ``env.np_random`` during an evaluation episode so the env draws the
+    failure at node ``j`` from ``u[j]`` (common random numbers, same convention as
+    :func:`baselines.heuristics.failure_draws`). The env only calls ``random()`` when the
+    UAV arrives at a problem station; :func:`agents.rollout.run_agent` sets ``node``
+    before each step."""
+
+    def __init__(self, u: np.ndarray):
+        self.u = np.asarray(u, dtype=float)
+        self.node: int | None = None
+
+    def random(self) -> float:
+        if self.node is None:
+            raise RuntimeError("FixedDraws: node not set before the step")
+        return float(self.u[self.node])

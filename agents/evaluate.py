@@ -1,0 +1,475 @@
+"""The optimal-gap evaluation report (``uavgbs evaluate``).
+
+On each instance, every policy and plan is flown
+
+1. *nominally* (failures off): the agent's deterministic route, the heuristics' routes,
+   and the exact plans (the lexicographic optimum, and the chance-constrained optima for
+   ``p_min`` in {1, 0.8, 0.64} under both probability models, from
+   :func:`baselines.labels.solve`);
+2. *under failures*: ``K`` episodes with common random numbers: draw ``u[e, j]`` once per
+   episode ``e`` and node ``j``; the correction at ``j`` fails in episode ``e`` iff
+   ``Rules.draw_failure(j, u[e, j])``, whoever flies there. The agent and the heuristics
+   fly closed loop (they see the true errors after each correction and decide again);
+   exact plans are open-loop routes and fail at the first arrival whose limit breaks.
+
+Definitions (stated in the report too): *count gap* = stations of the route minus
+stations of the lexicographic optimum; *length gap* = ``100 (L / L_opt - 1)`` %, only at
+equal count; *feasibility* = the nominal route reaches B; *success rate* = fraction of
+the ``K`` failure episodes that reach B, with a 95 % Wilson interval; *mean length* =
+mean metres flown over the successful episodes.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import time
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from baselines.heuristics import (BeamChoice, GreedyChoice, RandomChoice, SlackChoice, beam_search, failure_draws,
+                                  fly_closed_loop, fly_route, greedy, route_from, slack_greedy)
+from baselines.labels import solve
+from baselines.probability import wilson_interval
+from uavgbs_env.instance import Instance
+
+from .envs import eval_env
+from .rollout import Agent, run_agent
+
+P_MINS = (1.0, 0.8, 0.64)
+MODELS = ("exact", "paper")
+BEAM_WIDTH = 16
+DEFINITIONS = [
+    "count gap = stations of the route - stations of the lexicographic optimum (count first, then length)",
+    "length gap = 100 * (length / optimum length - 1) %, only where the count gap is 0",
+    "feasible = the nominal route (no failures) reaches B",
+    "success rate = fraction of the K failure episodes reaching B (95 % Wilson interval); every policy and plan "
+    "meets the same failure draws (common random numbers: one uniform per episode and node)",
+    "mean length / count = over the successful failure episodes only",
+    "agent and heuristics fly closed loop (they see a failed correction's residual and decide again); "
+    "exact plans are fixed routes flown open loop; the exact adaptive optimum (when present) is a decision tree "
+    "over the revealed outcomes, flown closed loop",
+]
+
+
+# -- one instance ---------------------------------------------------------------------------------
+def _failure_stats(eps) -> dict[str, Any]:
+    ok = [e for e in eps if e.success]
+    w = wilson_interval(len(ok), len(eps))
+    return {"episodes": len(eps), "successes": len(ok), "success_rate": w.value if eps else math.nan,
+            "ci_low": w.low, "ci_high": w.high,
+            "mean_length": float(np.mean([e.length for e in ok])) if ok else math.nan,
+            "mean_count": float(np.mean([e.count for e in ok])) if ok else math.nan}
+
+
+def _gaps(count, length, opt) -> tuple[float, float]:
+    if count is None or opt is None or not opt.found:
+        return math.nan, math.nan
+    cg = float(count - opt.count)
+    return cg, (100.0 * (length / opt.length - 1.0) if cg == 0 else math.nan)
+
+
+def exact_plans(instance: Instance, time_limit: float | None = None) -> dict[str, Any]:
+    """The lexicographic optimum and the chance-constrained optima (label solver)."""
+    plans = {"optimum": solve(instance, time_limit=time_limit)}
+    for pm in P_MINS:
+        for model in MODELS:
+            plans[f"p_min={pm:g} ({model})"] = solve(instance, p_min=pm, prob_model=model, time_limit=time_limit)
+    return plans
+
+
+def evaluate_instance(instance: Instance, agents: Sequence[Agent], episodes: int = 200, seed: int = 0,
+                      failures: bool = True, beam_width: int = BEAM_WIDTH,
+                      time_limit: float | None = None, adaptive_budgets: int = 3) -> dict[str, Any]:
+    """Every policy and plan on ``instance`` (see the module docstring). Returns a dict
+    with ``rows`` (one per policy or plan) and the routes the figures need."""
+    t0 = time.perf_counter()
+    plans = exact_plans(instance, time_limit)
+    opt = plans["optimum"]
+    rows: list[dict[str, Any]] = []
+    u = failure_draws(instance, episodes, seed) if failures and episodes > 0 else None
+    fenv = eval_env(instance, failures=True) if u is not None else None
+    nenv = eval_env(instance, failures=False)
+
+    def add(name, kind, success, count, length, route, fail_eps, extra=None):
+        cg, lg = _gaps(count if success else None, length, opt)
+        row = {"name": name, "kind": kind, "feasible": bool(success), "count": count if success else None,
+               "length": length if success else None, "count_gap": cg, "length_gap": lg,
+               "route": route if success else []}
+        if extra:
+            row.update(extra)
+        if fail_eps is not None:
+            row["failures"] = _failure_stats(fail_eps)
+        rows.append(row)
+        return row
+
+    for agent in agents:
+        ep = run_agent(agent, instance, None, env=nenv)
+        fe = [run_agent(agent, instance, u[e], env=fenv) for e in range(len(u))] if u is not None else None
+        add(agent.name, "agent", ep.success, ep.count, ep.length, ep.route, fe,
+            {"reason": ep.reason, "partial_route": ep.route})
+    for name, fn, rule in (("greedy", greedy, lambda: GreedyChoice()),
+                           ("slack_greedy", slack_greedy, lambda: SlackChoice()),
+                           (f"beam{beam_width}", lambda i: beam_search(i, beam_width), lambda: BeamChoice(beam_width))):
+        p = fn(instance)
+        if u is not None:
+            r = rule()
+            fe = [fly_closed_loop(instance, r, u[e]) for e in range(len(u))]
+        else:
+            fe = None
+        add(name, "heuristic", p.found, p.count, p.length, p.route, fe, {"seconds": p.seconds})
+    # random feasible: a distribution over routes, so its nominal figures are rates over K rollouts
+    k_rand = max(episodes, 100)
+    rand = [route_from(instance, RandomChoice(seed * 100_003 + e)) for e in range(k_rand)]
+    ok = [r for r, reason in rand if not reason]
+    lens = [float(sum(instance.dist[a, b] for a, b in zip(r, r[1:]))) for r in ok]
+    fe = [fly_closed_loop(instance, RandomChoice(seed * 100_003 + e), u[e]) for e in range(len(u))] \
+        if u is not None else None
+    rows.append({"name": "random", "kind": "heuristic", "feasible": bool(ok), "count": None, "length": None,
+                 "count_gap": math.nan, "length_gap": math.nan, "route": [],
+                 "nominal_success_rate": len(ok) / k_rand, "nominal_rollouts": k_rand,
+                 "nominal_mean_length": float(np.mean(lens)) if lens else math.nan,
+                 **({"failures": _failure_stats(fe)} if fe is not None else {})})
+    for name, p in plans.items():
+        fe = [fly_route(instance, p.route, u[e]) for e in range(len(u))] if (u is not None and p.found) else None
+        row = add(name, "exact plan", p.found, p.count, p.length, p.route, fe,
+                  {"status": p.status, "p_min": p.p_min, "prob_model": p.prob_model,
+                   "success_probability": p.success_probability, "paper_probability": p.paper_probability,
+                   "seconds": p.seconds})
+        if u is not None and not p.found:
+            row["failures"] = {"episodes": len(u), "successes": 0, "success_rate": 0.0, "ci_low": 0.0,
+                               "ci_high": 0.0, "mean_length": math.nan, "mean_count": math.nan,
+                               "note": "no route"}
+    ad_rows, ad_note = adaptive_rows(instance, u, adaptive_budgets)
+    for row in ad_rows:
+        row["count_gap"], row["length_gap"] = _gaps(row["count"], row["length"], opt)
+        rows.append(row)
+    adaptive = {"available": bool(ad_rows), "note": ad_note}
+    return {"instance": instance.name, "summary": instance.summary(), "n": instance.n, "episodes": episodes,
+            "seed": seed, "rows": rows, "adaptive": adaptive, "seconds": time.perf_counter() - t0,
+            "optimum": {"count": opt.count, "length": opt.length, "route": opt.route, "status": opt.status}}
+
+
+class AdaptiveChoice:
+    """An exact adaptive policy (:class:`baselines.adaptive.AdaptivePolicy`) as a choice rule,
+    so it flies the same failure draws as everything else."""
+
+    def __init__(self, policy):
+        self.policy = policy
+        self.name = f"adaptive K={policy.budget}"
+
+    def __call__(self, instance: Instance, s) -> int | None:
+        nid = self.policy.next_id(instance.ids_of(s.route), instance.ids_of(s.failed))
+        return None if nid is None else instance.index_of(nid)
+
+
+def adaptive_rows(instance: Instance, u: np.ndarray | None, budgets: int = 3,
+                  time_limit: float = 60.0) -> tuple[list[dict[str, Any]], str]:
+    """The exact adaptive (closed-loop) optimum for station budgets ``K_min .. K_min + budgets - 1``
+    (``K_min`` = the deterministic minimum), flown on the same draws; ``("", note)`` when
+    :mod:`baselines.adaptive` is not available."""
+    import importlib.util
+
+    if budgets <= 0:
+        return [], "adaptive rows not requested"
+    if importlib.util.find_spec("baselines.adaptive") is None:
+        return [], "baselines.adaptive is not available in this checkout"
+    from baselines.adaptive import deterministic_minimum, solve_adaptive
+
+    kmin = deterministic_minimum(instance)
+    if kmin is None:
+        return [], "no feasible route: no adaptive policy"
+    rows = []
+    for K in range(kmin, kmin + budgets):
+        res = solve_adaptive(instance, budget=K, time_limit=time_limit)
+        row: dict[str, Any] = {"name": f"adaptive K={K}", "kind": "adaptive", "status": res.status, "budget": K,
+                               "success_probability": res.success_probability,
+                               "expected_length_given_success": res.expected_length_given_success,
+                               "branches": res.branches, "seconds": res.seconds}
+        if res.policy is None:
+            row.update(feasible=False, count=None, length=None, count_gap=math.nan, length_gap=math.nan, route=[])
+            rows.append(row)
+            continue
+        rule = AdaptiveChoice(res.policy)
+        nominal = fly_closed_loop(instance, rule, None)
+        row.update(feasible=nominal.success, count=nominal.count if nominal.success else None,
+                   length=nominal.length if nominal.success else None,
+                   route=nominal.route if nominal.success else [])
+        if u is not None:
+            row["failures"] = _failure_stats([fly_closed_loop(instance, rule, u[e]) for e in range(len(u))])
+        rows.append(row)
+    return rows, ""
+
+
+def _jsonable(x):
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if hasattr(x, "to_dict"):
+        return _jsonable(x.to_dict())
+    if hasattr(x, "__dataclass_fields__"):
+        from dataclasses import asdict
+
+        return _jsonable(asdict(x))
+    if isinstance(x, (np.floating, np.integer)):
+        return x.item()
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, (str, int, float, bool)) or x is None:
+        return x
+    return str(x)
+
+
+# -- the whole report --------------------------------------------------------------------------------
+def evaluate(agents: Sequence[Agent], instances: Sequence[Instance], out: str | Path, episodes: int = 200,
+             seed: int = 0, train_dir: str | Path | None = None, figures: int = 4, command: str = "",
+             failures: bool = True, adaptive_budgets: int = 3, log=print) -> dict[str, Any]:
+    """Evaluate, write ``report.md``, ``report.json`` and the PNG figures to ``out``."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    results = []
+    for k, inst in enumerate(instances):
+        r = evaluate_instance(inst, agents, episodes, seed, failures=failures, adaptive_budgets=adaptive_budgets)
+        results.append(r)
+        log(f"evaluated {inst.name} ({r['seconds']:.1f} s)")
+    figs: dict[str, list[str]] = {}
+    for r, inst in list(zip(results, instances))[:figures]:
+        figs[r["instance"]] = _instance_figures(inst, r, out, agents)
+    curve = None
+    if train_dir is not None and (Path(train_dir) / "eval.csv").exists():
+        curve = _learning_curve(Path(train_dir) / "eval.csv", out / "learning_curve.png")
+    report = {"command": command, "episodes": episodes, "seed": seed, "definitions": DEFINITIONS,
+              "agents": [a.name for a in agents], "instances": results,
+              "aggregate": _aggregate(results) if len(results) > 1 else None,
+              "learning_curve": curve, "figures": figs}
+    (out / "report.json").write_text(json.dumps(_jsonable(report), indent=1))
+    (out / "report.md").write_text(_markdown(report))
+    return report
+
+
+def _aggregate(results: list[dict]) -> list[dict]:
+    names = [r["name"] for r in results[0]["rows"]]
+    agg = []
+    for name in names:
+        rows = [next(x for x in r["rows"] if x["name"] == name) for r in results]
+        solvable = [x for x, r in zip(rows, results) if r["optimum"]["count"] is not None]
+        feas = [x["feasible"] for x in solvable] if name != "random" else \
+            [x.get("nominal_success_rate", 0.0) for x in solvable]
+        cg = np.array([x["count_gap"] for x in solvable], dtype=float)
+        lg = np.array([x["length_gap"] for x in solvable], dtype=float)
+        item = {"name": name, "kind": rows[0]["kind"], "instances": len(solvable),
+                "feasible_rate": float(np.mean(feas)) if feas else math.nan,
+                "optimal_count_rate": float(np.mean(cg == 0)) if cg.size else math.nan,
+                "mean_count_gap": float(np.nanmean(cg)) if np.isfinite(cg).any() else math.nan,
+                "mean_length_gap": float(np.nanmean(lg)) if np.isfinite(lg).any() else math.nan,
+                "median_length_gap": float(np.nanmedian(lg)) if np.isfinite(lg).any() else math.nan}
+        fs = [x["failures"] for x in rows if "failures" in x]
+        if fs:
+            s, n = sum(f["successes"] for f in fs), sum(f["episodes"] for f in fs)
+            w = wilson_interval(s, n)
+            item["failures"] = {"successes": s, "episodes": n, "success_rate": w.value, "ci_low": w.low,
+                                "ci_high": w.high}
+        agg.append(item)
+    return agg
+
+
+# -- figures ----------------------------------------------------------------------------------------
+def _safe(name: str) -> str:
+    return "".join(c if c.isalnum() or c in "-_." else "_" for c in name)
+
+
+def _instance_figures(inst: Instance, r: dict, out: Path, agents: Sequence[Agent]) -> list[str]:
+    import matplotlib.pyplot as plt
+
+    from uavgbs_env.render import plot_error_profile, plot_route, plot_stations
+    from uavgbs_env.route import simulate
+
+    files = []
+    opt = r["optimum"]
+    for agent in agents:
+        row = next(x for x in r["rows"] if x["name"] == agent.name)
+        route = row["route"] or row.get("partial_route") or []
+        fig, axes = plt.subplots(1, 3, figsize=(17, 4.8), gridspec_kw={"width_ratios": [1.0, 1.1, 1.1]},
+                                 layout="constrained")
+        plot_stations(axes[0], inst)
+        if opt["route"]:
+            plot_route(axes[0], inst, opt["route"], label=f"optimum ({opt['count']} st, {opt['length']:,.0f} m)",
+                       color="#009E73", lw=2.4, alpha=0.6, annotate=False)
+        if len(route) > 1:
+            plot_route(axes[0], inst, route, label=f"{agent.name}", color="#222222", lw=1.3)
+        axes[0].legend(fontsize=7, loc="best")
+        axes[0].set_title(f"{inst.name}: {agent.name} vs optimum", fontsize=10)
+        if len(route) > 1:
+            tr = simulate(inst, route)
+            plot_error_profile(axes[1], tr, legend=False)
+            status = "reaches B" if row["feasible"] else f"does not reach B ({row.get('reason', '')})"
+            gap = ""
+            if row["feasible"]:
+                gap = f", count gap {row['count_gap']:+.0f}" + (
+                    f", length gap {row['length_gap']:.2f}%" if math.isfinite(row["length_gap"]) else "")
+            axes[1].set_title(f"{agent.name}: {tr.count} stations, {tr.length:,.0f} m, {status}{gap}", fontsize=9,
+                              pad=22)
+        if opt["route"]:
+            plot_error_profile(axes[2], simulate(inst, opt["route"]), legend=True)
+            axes[2].set_title(f"optimum: {opt['count']} stations, {opt['length']:,.0f} m", fontsize=9, pad=22)
+        f = f"route_{_safe(inst.name)}_{_safe(agent.name)}.png"
+        fig.savefig(out / f, dpi=130)
+        plt.close(fig)
+        files.append(f)
+    rows = [x for x in r["rows"] if "failures" in x and x["failures"]["episodes"] > 0]
+    if rows:
+        fig, ax = plt.subplots(figsize=(8.5, 5.5), layout="constrained")
+        colors = {"agent": "#D55E00", "heuristic": "#0072B2", "exact plan": "#009E73", "adaptive": "#CC79A7"}
+        markers = {"agent": "*", "heuristic": "o", "exact plan": "s", "adaptive": "D"}
+        for x in rows:
+            fs = x["failures"]
+            if not math.isfinite(fs["mean_length"]):
+                continue
+            y = fs["success_rate"]
+            ax.errorbar([fs["mean_length"] / 1000], [y], yerr=[[y - fs["ci_low"]], [fs["ci_high"] - y]],
+                        fmt=markers[x["kind"]], color=colors[x["kind"]], ms=9 if x["kind"] == "agent" else 6,
+                        capsize=3)
+            ax.annotate(x["name"], (fs["mean_length"] / 1000, y), xytext=(5, 3), textcoords="offset points",
+                        fontsize=7)
+        ax.set_xlabel("mean length of the successful episodes (km)")
+        ax.set_ylabel("success rate under failures (95 % Wilson interval)")
+        ax.set_title(f"{inst.name}: {r['episodes']} failure episodes, common random numbers", fontsize=10)
+        ax.grid(True, lw=0.3, alpha=0.5)
+        from matplotlib.lines import Line2D
+
+        ax.legend(handles=[Line2D([], [], ls="", marker=markers[k], color=c, label=k) for k, c in colors.items()],
+                  fontsize=8, loc="best")
+        f = f"failures_{_safe(inst.name)}.png"
+        fig.savefig(out / f, dpi=130)
+        plt.close(fig)
+        files.append(f)
+    return files
+
+
+def _learning_curve(csv_path: Path, png: Path) -> dict[str, Any]:
+    import matplotlib.pyplot as plt
+
+    with open(csv_path, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+
+    def col(k):
+        return np.array([float(x[k]) if x.get(k) not in (None, "") else np.nan for x in rows])
+
+    t, wall = col("timesteps"), col("wall_seconds")
+    succ, cg, lg = col("success_rate"), col("mean_count_gap"), col("mean_length_gap")
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4), layout="constrained")
+    axes[0].plot(t, succ, "o-", ms=3)
+    axes[0].set_ylabel("deterministic route reaches B (rate)")
+    axes[1].plot(t, cg, "o-", ms=3)
+    axes[1].axhline(0, color="0.6", lw=0.8)
+    axes[1].set_ylabel("count gap (stations)")
+    axes[2].plot(t, lg, "o-", ms=3)
+    axes[2].axhline(0, color="0.6", lw=0.8)
+    axes[2].set_ylabel("length gap at equal count (%)")
+    for ax in axes:
+        ax.set_xlabel("environment steps")
+        ax.grid(True, lw=0.3, alpha=0.5)
+    fs = col("failure_success_rate")
+    if np.isfinite(fs).any():
+        axes[0].plot(t, fs, "s-", ms=3, label="success under failures")
+        axes[0].legend(fontsize=8)
+    fig.suptitle(f"learning curve ({csv_path})", fontsize=10)
+    fig.savefig(png, dpi=120)
+    plt.close(fig)
+    return {"file": png.name, "source": str(csv_path), "points": len(rows),
+            "final": rows[-1] if rows else None,
+            "first_zero_count_gap": _first(t, wall, cg == 0),
+            "first_length_gap_le_1pct": _first(t, wall, (cg == 0) & (lg <= 1.0))}
+
+
+def _first(t, wall, cond) -> dict[str, float] | None:
+    k = np.flatnonzero(cond)
+    return {"timesteps": float(t[k[0]]), "wall_seconds": float(wall[k[0]])} if k.size else None
+
+
+# -- markdown -----------------------------------------------------------------------------------------
+def _f(x, fmt="{:.2f}", none="-"):
+    if x is None or (isinstance(x, float) and not math.isfinite(x)):
+        return none
+    return fmt.format(x)
+
+
+def _markdown(rep: dict) -> str:
+    L = ["# uavgbs evaluation report", ""]
+    if rep["command"]:
+        L += [f"Command: `{rep['command']}`", ""]
+    L += [f"Agents: {', '.join(rep['agents']) or 'none'}; failure episodes per policy and plan: {rep['episodes']} "
+          f"(seed {rep['seed']}).", "", "## Definitions", ""]
+    L += [f"- {d}" for d in rep["definitions"]]
+    L.append("")
+    if rep.get("aggregate"):
+        L += [f"## Aggregate over {len(rep['instances'])} instances", "",
+              "| policy / plan | kind | feasible (nominal) | optimal count | mean count gap | mean length gap % "
+              "| median length gap % | success under failures [95 % CI] |",
+              "|---|---|---|---|---|---|---|---|"]
+        for a in rep["aggregate"]:
+            fs = a.get("failures")
+            fcell = f"{fs['success_rate']:.3f} [{fs['ci_low']:.3f}, {fs['ci_high']:.3f}]" if fs else "-"
+            L.append(f"| {a['name']} | {a['kind']} | {_f(a['feasible_rate'], '{:.3f}')} | "
+                     f"{_f(a['optimal_count_rate'], '{:.3f}')} | {_f(a['mean_count_gap'])} | "
+                     f"{_f(a['mean_length_gap'])} | {_f(a['median_length_gap'])} | {fcell} |")
+        L.append("")
+    for r in rep["instances"]:
+        o = r["optimum"]
+        L += [f"## {r['instance']}", "", r["summary"], "",
+              f"Lexicographic optimum: {o['count']} stations, {_f(o['length'], '{:,.2f}')} m ({o['status']}).", "",
+              "### Nominal routes (failures off): gap table", "",
+              "| policy / plan | kind | reaches B | stations | length m | count gap | length gap % | P(success) exact "
+              "| P paper |", "|---|---|---|---|---|---|---|---|---|"]
+        for x in r["rows"]:
+            if x["name"] == "random":
+                L.append(f"| random | heuristic | {x['nominal_success_rate']:.3f} of {x['nominal_rollouts']} rollouts "
+                         f"| - | {_f(x['nominal_mean_length'], '{:,.1f}')} (mean) | - | - | - | - |")
+                continue
+            L.append(f"| {x['name']} | {x['kind']} | {'yes' if x['feasible'] else 'no'} | {_f(x['count'], '{}')} | "
+                     f"{_f(x['length'], '{:,.2f}')} | {_f(x['count_gap'], '{:+.0f}')} | {_f(x['length_gap'])} | "
+                     f"{_f(x.get('success_probability'), '{:.4f}')} | {_f(x.get('paper_probability'), '{:.4f}')} |")
+        L.append("")
+        frows = [x for x in r["rows"] if "failures" in x]
+        if frows:
+            L += [f"### Under failures: {r['episodes']} episodes, common random numbers", "",
+                  "| policy / plan | kind | successes | success rate [95 % Wilson] | exact P (plans) | mean length m "
+                  "| mean stations |", "|---|---|---|---|---|---|---|"]
+            for x in frows:
+                fs = x["failures"]
+                L.append(f"| {x['name']} | {x['kind']} | {fs['successes']}/{fs['episodes']} | "
+                         f"{fs['success_rate']:.3f} [{fs['ci_low']:.3f}, {fs['ci_high']:.3f}] | "
+                         f"{_f(x.get('success_probability'), '{:.4f}')} | {_f(fs['mean_length'], '{:,.1f}')} | "
+                         f"{_f(fs['mean_count'])} |")
+            L.append("")
+        ad = r.get("adaptive", {})
+        arows = [x for x in r["rows"] if x["kind"] == "adaptive"]
+        if arows:
+            L += ["### Exact adaptive (closed-loop) optimum per station budget K", "",
+                  "`baselines.adaptive.solve_adaptive`: the policy maximising P(success) with at most K stations on "
+                  "every branch, then the expected length. Its rows above were flown on the same failure draws.", "",
+                  "| K | status | exact P(success) | E[length given success] m | branches | nominal route: stations, m "
+                  "| seconds |", "|---|---|---|---|---|---|---|"]
+            for x in arows:
+                nom = f"{x['count']}, {x['length']:,.1f}" if x["feasible"] else "-"
+                L.append(f"| {x['budget']} | {x['status']} | {_f(x['success_probability'], '{:.4f}')} | "
+                         f"{_f(x['expected_length_given_success'], '{:,.1f}')} | {x['branches']} | {nom} | "
+                         f"{x['seconds']:.1f} |")
+            L.append("")
+        elif ad.get("note"):
+            L += [f"Adaptive optimum: not in this report ({ad['note']}).", ""]
+        for f in rep["figures"].get(r["instance"], []):
+            L += [f"![{f}]({f})", ""]
+    lc = rep.get("learning_curve")
+    if lc:
+        L += ["## Learning curve", "", f"From `{lc['source']}` ({lc['points']} evaluations).", ""]
+        for k, label in (("first_zero_count_gap", "first evaluation at the optimal count"),
+                         ("first_length_gap_le_1pct", "first evaluation at the optimal count and <= 1 % length gap")):
+            v = lc.get(k)
+            L.append(f"- {label}: " + (f"{v['timesteps']:.0f} steps, {v['wall_seconds']:.0f} s" if v else "never"))
+        L += ["", f"![learning curve]({lc['file']})", ""]
+    return "\n".join(L)

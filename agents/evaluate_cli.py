@@ -1,0 +1,75 @@
+"""``uavgbs evaluate``: the optimal-gap report of a trained agent (see :mod:`agents.evaluate`)."""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+from pathlib import Path
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "evaluate", help="optimal-gap report: agent vs heuristics vs exact plans, nominal and under failures",
+        description="Fly a trained agent, the heuristics and the exact plans (lexicographic optimum and "
+                    "chance-constrained optima for p_min in {1, 0.8, 0.64}, both models) on the same instances "
+                    "and failure draws; write report.md, report.json and PNG figures.")
+    p.add_argument("--model", default=None, metavar="M",
+                   help="trained model (.zip, or a train.py output folder: its best_model.zip); omit to "
+                        "evaluate only the heuristics and exact plans")
+    p.add_argument("--instance", action="append", default=None, metavar="FILE|generated:N:SEED",
+                   help="instance file or generated instance (repeatable; default: generated)")
+    p.add_argument("--preset", choices=("ds1", "ds2"), default=None,
+                   help="parameter preset (required for .xlsx/.csv files; generated instances default to ds1)")
+    p.add_argument("--episodes", type=int, default=200, metavar="K",
+                   help="failure episodes per policy and plan (0: failures off only; default 200)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the failure draws (default 0)")
+    p.add_argument("--out", default="report", metavar="DIR", help="output folder (default: report)")
+    p.add_argument("--train-dir", default=None, metavar="DIR",
+                   help="training output with eval.csv for the learning curve (default: the model's folder)")
+    p.add_argument("--name", default="agent", help="the agent's name in the report (default: agent)")
+    p.set_defaults(func=_cmd_evaluate)
+
+
+def _cmd_evaluate(args: argparse.Namespace) -> int:
+    from uavgbs_env.cli import UsageError
+    from uavgbs_env.loaders import resolve_instance
+
+    from .evaluate import evaluate
+    from .rollout import Agent
+
+    if args.episodes < 0:
+        raise UsageError(f"--episodes {args.episodes}: must be >= 0")
+    specs = args.instance or ["generated"]
+    instances = [resolve_instance(s, preset=args.preset) for s in specs]
+    agents = []
+    train_dir = args.train_dir
+    if args.model is not None:
+        mp = Path(args.model)
+        if not mp.exists():
+            raise FileNotFoundError(f"--model {mp}: no such file or folder")
+        agents.append(Agent.load(mp, name=args.name))
+        if train_dir is None:
+            train_dir = mp if mp.is_dir() else mp.parent
+    rep = evaluate(agents, instances, args.out, episodes=args.episodes, seed=args.seed, train_dir=train_dir,
+                   failures=args.episodes > 0, command="uavgbs " + " ".join(shlex.quote(a) for a in sys.argv[1:]))
+    for r in rep["instances"]:
+        print(f"{r['instance']}: optimum {r['optimum']['count']} stations, "
+              f"{r['optimum']['length'] or float('nan'):,.2f} m")
+        for x in r["rows"]:
+            if x["kind"] == "exact plan" and x["name"] != "optimum":
+                continue
+            if x["name"] == "random":
+                desc = f"reaches B in {100 * x['nominal_success_rate']:.1f}% of {x['nominal_rollouts']} rollouts"
+            elif x["feasible"]:
+                desc = f"{x['count']} stations, {x['length']:,.2f} m, count gap {x['count_gap']:+.0f}"
+                if x["length_gap"] == x["length_gap"]:
+                    desc += f", length gap {x['length_gap']:.2f}%"
+            else:
+                desc = "does not reach B"
+            if "failures" in x:
+                f = x["failures"]
+                desc += f"; under failures {f['successes']}/{f['episodes']} succeed"
+            print(f"  {x['name']:<14} {desc}")
+    print(f"report written to {Path(args.out) / 'report.md'}")
+    return 0

@@ -1,0 +1,125 @@
+"""Behaviour cloning of a heuristic before PPO (``train.py --bc greedy|beam``).
+
+The teacher is a heuristic from :mod:`baselines.heuristics` (greedy, or a width-16 beam
+search re-planned from each state), never the exact solver. Data: ``bc_episodes``
+episodes in the training env where the teacher flies with probability 0.7 and a random
+candidate with probability 0.3 (so states off the teacher's own route are covered),
+every visited state labelled with the teacher's choice from that state (DAgger-style
+relabelling). The candidate logits are fitted by cross-entropy and the value head by
+regression on the observed returns-to-go, so PPO starts from a policy and critic that
+agree.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable
+
+import numpy as np
+import torch as th
+
+from baselines.heuristics import FlightState, GreedyChoice, beam_route
+from uavgbs_env.generator import GeneratorConfig
+from uavgbs_env.instance import Instance
+
+from .envs import make_env
+from .policy import REQUIRED_KEYS, CandidatePolicy
+
+EXPLORE = 0.3
+
+
+def env_state(env) -> FlightState:
+    e = env.unwrapped
+    return FlightState(e.current, e.v, e.h, e.visited.copy(), list(e.route), e.length)
+
+
+def teacher(name: str, width: int = 16) -> Callable[[Instance, FlightState], int | None]:
+    if name == "greedy":
+        return GreedyChoice()
+    if name == "beam":
+        cache: dict[tuple, int | None] = {}
+
+        def beam_first(instance: Instance, s: FlightState) -> int | None:
+            key = (id(instance), tuple(s.route), round(s.v, 9), round(s.h, 9))
+            if key not in cache:
+                r = beam_route(instance, s, width)
+                cache[key] = r[len(s.route)] if r is not None else None
+            return cache[key]
+        return beam_first
+    raise ValueError(f"unknown teacher {name!r}; expected greedy or beam")
+
+
+def collect(cfg, inst: Instance | None, gcfg: GeneratorConfig | None, episodes: int,
+            seed: int = 12345) -> dict[str, np.ndarray]:
+    """Teacher-labelled states: observation arrays, teacher slot, return-to-go."""
+    env = make_env(instance=inst, generator=gcfg, failures=cfg.failures, seed=seed, max_steps=cfg.max_steps,
+                   max_candidates=cfg.max_candidates)
+    rng = np.random.default_rng(seed)
+    choose = teacher(cfg.bc)
+    obs_l: dict[str, list] = {k: [] for k in REQUIRED_KEYS}
+    slots, rtg = [], []
+    for ep in range(episodes):
+        obs, _ = env.reset(seed=seed + ep)
+        rewards: list[float] = []
+        steps_recorded: list[int] = []  # the step index of each state recorded in this episode
+        for t in range(cfg.max_steps):
+            e = env.unwrapped
+            a_t = choose(e.instance, env_state(env))
+            cand, cmask = obs["candidates"], obs["candidate_mask"].astype(bool)
+            hit = np.flatnonzero((cand == a_t) & cmask) if a_t is not None else []
+            if len(hit):
+                for k in REQUIRED_KEYS:
+                    obs_l[k].append(np.array(obs[k]))
+                slots.append(int(hit[0]))
+                steps_recorded.append(t)
+            valid = np.flatnonzero(cmask)
+            if a_t is not None and len(hit) and rng.random() >= EXPLORE:
+                a = a_t
+            else:
+                a = int(cand[rng.choice(valid)])
+            obs, r, term, trunc, _ = env.step(a)
+            rewards.append(float(r))
+            if term or trunc:
+                break
+        togo = np.cumsum(rewards[::-1])[::-1]  # togo[t] = rewards from step t to the end
+        rtg.extend(float(togo[t]) for t in steps_recorded)
+    return {"obs": {k: np.stack(v) for k, v in obs_l.items()}, "slot": np.array(slots, dtype=np.int64),
+            "return": np.array(rtg, dtype=np.float32)}
+
+
+def behaviour_clone(model, cfg, inst: Instance | None, gcfg: GeneratorConfig | None, epochs: int = 30,
+                    batch: int = 256, lr: float = 1e-3, log=print) -> dict[str, Any]:
+    """Fit ``model.policy`` (a :class:`CandidatePolicy`) to the teacher; returns stats."""
+    policy = model.policy
+    if not isinstance(policy, CandidatePolicy):
+        raise ValueError("--bc needs the candidate policy")
+    data = collect(cfg, inst, gcfg, cfg.bc_episodes)
+    n = len(data["slot"])
+    if n == 0:
+        return {"samples": 0}
+    obs = {k: th.as_tensor(v) for k, v in data["obs"].items()}
+    slot = th.as_tensor(data["slot"])
+    ret = th.as_tensor(data["return"])
+    opt = th.optim.Adam(policy.parameters(), lr=lr)
+    g = th.Generator().manual_seed(0)
+    policy.set_training_mode(True)
+    for ep in range(epochs):
+        perm = th.randperm(n, generator=g)
+        tot, acc = 0.0, 0.0
+        for b in range(0, n, batch):
+            ix = perm[b:b + batch]
+            logits, value, _, mask = policy.candidate_scores({k: v[ix] for k, v in obs.items()})
+            logits = th.where(mask, logits, th.full_like(logits, -1e9))
+            ce = th.nn.functional.cross_entropy(logits, slot[ix])
+            vl = th.nn.functional.mse_loss(value, ret[ix])
+            loss = ce + 0.5 * vl
+            opt.zero_grad()
+            loss.backward()
+            th.nn.utils.clip_grad_norm_(policy.parameters(), 0.5)
+            opt.step()
+            tot += float(ce.detach()) * len(ix)
+            acc += float((logits.argmax(1) == slot[ix]).float().sum())
+    policy.set_training_mode(False)
+    stats = {"samples": n, "teacher": cfg.bc, "episodes": cfg.bc_episodes, "final_ce": tot / n,
+             "train_accuracy": acc / n}
+    log(f"behaviour cloning from {cfg.bc}: {n} states, accuracy {100 * acc / n:.1f}%, cross-entropy {tot / n:.3f}")
+    return stats

@@ -1,0 +1,82 @@
+"""Flying a trained agent: deterministic routes and closed-loop episodes under given failure draws."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from baselines.heuristics import Episode
+from uavgbs_env.instance import Instance
+
+from .envs import FixedDraws, eval_env
+from .policy import CandidatePolicy, pick_candidate
+
+
+class Agent:
+    """A trained MaskablePPO model as a policy on any instance.
+
+    A :class:`CandidatePolicy` reads only the candidate slots, so it runs on instances of
+    any size; a plain MLP policy needs the instance it was trained on (same ``n``)."""
+
+    def __init__(self, model: Any, name: str = "agent"):
+        self.model = model
+        self.policy = model.policy
+        self.name = name
+        self.candidate = isinstance(self.policy, CandidatePolicy)
+        self.policy.set_training_mode(False)
+
+    @classmethod
+    def load(cls, path: str | Path, name: str = "agent") -> "Agent":
+        from sb3_contrib import MaskablePPO
+
+        p = Path(path)
+        if p.is_dir():
+            p = p / "best_model.zip"
+        if not p.exists():
+            raise FileNotFoundError(f"{p}: no such model file")
+        return cls(MaskablePPO.load(str(p), device="cpu"), name)
+
+    def act(self, env, obs: dict[str, np.ndarray], deterministic: bool = True,
+            rng: np.random.Generator | None = None) -> int:
+        if self.candidate:
+            return pick_candidate(self.policy, obs, deterministic, rng)
+        n = int(self.policy.action_space.n)
+        if n != env.unwrapped.instance.n:
+            raise ValueError(f"this MLP policy was trained on {n} nodes; the instance has "
+                             f"{env.unwrapped.instance.n} (only the candidate policy transfers)")
+        a, _ = self.model.predict(obs, deterministic=deterministic, action_masks=env.unwrapped.action_masks())
+        return int(a)
+
+
+def run_agent(agent: Agent, instance: Instance, u: np.ndarray | None = None, env=None,
+              deterministic: bool = True, seed: int = 0) -> Episode:
+    """One episode of ``agent`` on ``instance``: failures off when ``u`` is None, else the
+    correction at node ``j`` fails iff ``Rules.draw_failure(j, u[j])`` (common random
+    numbers with :func:`baselines.heuristics.fly_closed_loop`). A stochastic agent's own
+    sampling draws from ``default_rng(seed)``."""
+    env = env if env is not None else eval_env(instance, failures=u is not None)
+    if env.unwrapped.instance is not instance:
+        raise ValueError("env and instance differ")
+    obs, info = env.reset(seed=seed)
+    draws = None
+    if u is not None:
+        if not env.unwrapped.failures:
+            raise ValueError("run_agent: the env must have failures=True when draws are given")
+        draws = FixedDraws(u)
+        env.unwrapped.np_random = draws
+    rng = np.random.default_rng(seed)
+    try:
+        for _ in range(instance.n + 1):
+            a = agent.act(env, obs, deterministic, rng)
+            if draws is not None:
+                draws.node = a
+            obs, _, term, trunc, info = env.step(a)
+            if term or trunc:
+                break
+    finally:
+        if draws is not None:
+            env.unwrapped.np_random = np.random.default_rng(seed)
+    return Episode(bool(info["is_success"]), list(info["route"]), float(info["length"]), int(info["count"]),
+                   list(info["failed"]), info["reason"])

@@ -1,0 +1,417 @@
+"""Training the MaskablePPO agent: configuration, periodic gap evaluation, atomic checkpoints.
+
+What a run writes to ``out/``:
+
+- ``best_model.zip`` (best periodic evaluation so far) and ``checkpoint.zip`` (latest),
+  both written to a temporary file first and moved into place with ``os.replace``;
+- ``state.json``: timesteps, wall time, best score and the config (``--resume`` reads it);
+- ``eval.csv``: one row per evaluation (timesteps, wall seconds, agent count / length,
+  gaps to the exact optimum, success rates), the learning curve the report draws;
+- ``logs/run-K/progress.csv`` and TensorBoard event files (SB3's logger, one folder per
+  (re)start), ``reference.json``: the exact optimum and the heuristics, solved once at start.
+
+Gap definitions (the same as the evaluation report): *count gap* = agent's station count
+minus the optimum's; *length gap* = ``100 * (L_agent / L_opt - 1)`` in %, reported only
+at equal count; *feasibility rate* = fraction of evaluated instances on which the
+deterministic agent reaches B.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import time
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from stable_baselines3.common.callbacks import BaseCallback
+
+from baselines.heuristics import beam_search, failure_draws, greedy
+from baselines.labels import solve
+from uavgbs_env.generator import GeneratorConfig, generate
+from uavgbs_env.instance import Instance
+from uavgbs_env.loaders import resolve_instance
+
+from .envs import TRAIN_MAX_STEPS, env_factory, eval_env
+from .rollout import Agent, run_agent
+
+HELD_OUT_SEED = 10_000  # generated evaluation instances use seeds from here (training draws from the env's rng)
+
+
+@dataclass
+class TrainConfig:
+    """Every knob of :func:`train` (the defaults are the ones the benchmarks use)."""
+
+    instance: str | None = None          # file or generated[:N[:SEED]]; None: the env's default
+    preset: str | None = None
+    generator: bool = False              # a fresh generated instance at every reset
+    generator_stations: int = 200
+    failures: bool = False
+    timesteps: int = 60_000
+    n_envs: int = 8
+    vec: str = "dummy"                   # dummy (one process) or subproc (SubprocVecEnv)
+    seed: int = 0
+    out: str = "runs/agent"
+    resume: bool = False
+    policy: str = "candidate"            # candidate (pointer-style) or mlp (SB3 MultiInputPolicy)
+    bc: str = "none"                     # behaviour cloning before PPO: none, greedy or beam
+    bc_episodes: int = 200
+    eval_freq: int = 10_000
+    eval_instances: int = 16             # held-out generated instances (generator mode)
+    eval_episodes: int = 100             # failure episodes per evaluation (failures on)
+    learning_rate: float = 3e-4
+    n_steps: int = 256                   # per env and rollout
+    batch_size: int = 512
+    n_epochs: int = 4
+    gamma: float = 1.0
+    gae_lambda: float = 0.95
+    ent_coef: float = 0.01
+    clip_range: float = 0.2
+    embed_dim: int = 64
+    attention_layers: int = 0
+    max_steps: int = TRAIN_MAX_STEPS
+    max_candidates: int = 64
+    threads: int = 1
+    progress: bool = True
+    time_limit: float | None = None      # seconds of training (stops early)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "TrainConfig":
+        known = {f.name for f in fields(cls)}
+        return cls(**{k: v for k, v in d.items() if k in known})
+
+
+# -- reference solutions ---------------------------------------------------------------------------
+@dataclass
+class Reference:
+    """An evaluation instance with its exact optimum and heuristic routes."""
+
+    instance: Instance
+    optimum: Any  # Plan
+    greedy: Any
+    beam: Any
+
+    def row(self) -> dict[str, Any]:
+        def p(plan):
+            return {"status": plan.status, "count": plan.count, "length": plan.length, "route": plan.route,
+                    "seconds": plan.seconds}
+        return {"instance": self.instance.name, "optimum": p(self.optimum), "greedy": p(self.greedy),
+                "beam": p(self.beam)}
+
+
+def references(instances: list[Instance]) -> list[Reference]:
+    return [Reference(i, solve(i), greedy(i), beam_search(i, 16)) for i in instances]
+
+
+def gap(count: int | None, length: float | None, opt) -> tuple[float, float]:
+    """(count gap, length gap % at equal count; NaN when not comparable)."""
+    if count is None or opt.count is None:
+        return math.nan, math.nan
+    cg = count - opt.count
+    lg = 100.0 * (length / opt.length - 1.0) if cg == 0 else math.nan
+    return float(cg), lg
+
+
+# -- evaluation during training ---------------------------------------------------------------------
+def evaluate_agent(agent: Agent, refs: list[Reference], failures: bool = False, episodes: int = 0,
+                   seed: int = 0) -> dict[str, Any]:
+    """Deterministic routes on every reference instance (failures off), and with ``failures``
+    ``episodes`` closed-loop episodes on the first one under common random draws."""
+    rows = []
+    for r in refs:
+        ep = run_agent(agent, r.instance)
+        cg, lg = gap(ep.count if ep.success else None, ep.length, r.optimum) if r.optimum.found else (math.nan,) * 2
+        rows.append({"success": ep.success, "count": ep.count if ep.success else None,
+                     "length": ep.length if ep.success else None, "count_gap": cg, "length_gap": lg,
+                     "route": ep.route})
+    out: dict[str, Any] = {
+        "success_rate": float(np.mean([r["success"] for r in rows])),
+        "mean_count_gap": _nanmean([r["count_gap"] for r in rows]),
+        "optimal_count_rate": float(np.mean([r["count_gap"] == 0 for r in rows])),
+        "mean_length_gap": _nanmean([r["length_gap"] for r in rows]),
+    }
+    if len(rows) == 1:
+        out.update(count=rows[0]["count"], length=rows[0]["length"], route=rows[0]["route"])
+    if failures and episodes > 0:
+        inst = refs[0].instance
+        u = failure_draws(inst, episodes, seed)
+        env = eval_env(inst, failures=True)
+        eps = [run_agent(agent, inst, u[e], env=env) for e in range(episodes)]
+        ok = [e for e in eps if e.success]
+        out["failure_success_rate"] = len(ok) / episodes
+        out["failure_mean_length"] = float(np.mean([e.length for e in ok])) if ok else math.nan
+        out["failure_mean_count"] = float(np.mean([e.count for e in ok])) if ok else math.nan
+    return out
+
+
+def _nanmean(xs) -> float:
+    a = np.array([x for x in xs if x is not None], dtype=float)
+    a = a[np.isfinite(a)]
+    return float(a.mean()) if a.size else math.nan
+
+
+def score(ev: dict[str, Any], failures: bool) -> tuple:
+    """Lexicographic model-selection key (larger is better)."""
+    def neg(x):
+        return -x if x is not None and math.isfinite(x) else -math.inf
+    if failures and "failure_success_rate" in ev:
+        return (ev["failure_success_rate"], ev["success_rate"], neg(ev.get("failure_mean_count")),
+                neg(ev.get("failure_mean_length")))
+    return (ev["success_rate"], ev["optimal_count_rate"], neg(ev["mean_count_gap"]), neg(ev["mean_length_gap"]))
+
+
+# -- atomic files -------------------------------------------------------------------------------------
+def save_model_atomic(model, path: Path) -> None:
+    tmp = path.with_name(f".{path.stem}.tmp.zip")
+    model.save(str(tmp))
+    os.replace(tmp, path)
+
+
+def write_json_atomic(obj: Any, path: Path) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(obj, indent=1, default=_json_default))
+    os.replace(tmp, path)
+
+
+def _json_default(x):
+    if isinstance(x, (np.floating, np.integer)):
+        return x.item()
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return str(x)
+
+
+# -- the run ---------------------------------------------------------------------------------------------
+def training_instances(cfg: TrainConfig) -> tuple[Instance | None, GeneratorConfig | None, list[Instance]]:
+    """(training instance or None, generator config or None, evaluation instances)."""
+    if cfg.generator:
+        if cfg.instance is not None:
+            raise ValueError("--generator trains on fresh generated instances: give no --instance")
+        gcfg = GeneratorConfig(n_stations=cfg.generator_stations)
+        params = resolve_instance("generated:2:0", preset=cfg.preset).params
+        evals = [generate(config=gcfg, seed=HELD_OUT_SEED + k, params=params, require_feasible=True)
+                 for k in range(cfg.eval_instances)]
+        return None, gcfg, evals
+    inst = resolve_instance(cfg.instance, preset=cfg.preset)
+    return inst, None, [inst]
+
+
+def build_model(cfg: TrainConfig, venv):
+    from sb3_contrib import MaskablePPO
+
+    from .policy import CandidatePolicy
+
+    common = dict(learning_rate=cfg.learning_rate, n_steps=cfg.n_steps, batch_size=cfg.batch_size,
+                  n_epochs=cfg.n_epochs, gamma=cfg.gamma, gae_lambda=cfg.gae_lambda, ent_coef=cfg.ent_coef,
+                  clip_range=cfg.clip_range, seed=cfg.seed, verbose=0, device="cpu")
+    if cfg.policy == "candidate":
+        return MaskablePPO(CandidatePolicy, venv, policy_kwargs=dict(
+            net_kwargs=dict(embed_dim=cfg.embed_dim, attention_layers=cfg.attention_layers)), **common)
+    if cfg.policy == "mlp":
+        return MaskablePPO("MultiInputPolicy", venv, **common)
+    raise ValueError(f"unknown policy {cfg.policy!r}; expected candidate or mlp")
+
+
+def make_vec_env(cfg: TrainConfig, inst: Instance | None, gcfg: GeneratorConfig | None):
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+    kw = dict(instance=inst, generator=gcfg, failures=cfg.failures, max_steps=cfg.max_steps,
+              max_candidates=cfg.max_candidates, params=None if inst is not None else _params(cfg))
+    fns = [env_factory(cfg.seed * 1000 + k, **kw) for k in range(cfg.n_envs)]
+    if cfg.vec == "subproc" and cfg.n_envs > 1:
+        return SubprocVecEnv(fns, start_method="fork" if os.name == "posix" else "spawn")
+    if cfg.vec not in ("dummy", "subproc"):
+        raise ValueError(f"unknown vec {cfg.vec!r}; expected dummy or subproc")
+    return DummyVecEnv(fns)
+
+
+def _params(cfg: TrainConfig):
+    return resolve_instance("generated:2:0", preset=cfg.preset).params
+
+
+def train(cfg: TrainConfig, log=print) -> dict[str, Any]:
+    """Train (or resume) and return the final summary (also in ``out/state.json``)."""
+    import torch as th
+    from sb3_contrib import MaskablePPO
+    from stable_baselines3.common.logger import configure
+
+    th.set_num_threads(max(1, int(cfg.threads)))
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    state_path = out / "state.json"
+    state: dict[str, Any] = {}
+    if cfg.resume:
+        if not state_path.exists() or not (out / "checkpoint.zip").exists():
+            raise FileNotFoundError(f"{out}: nothing to resume (no state.json / checkpoint.zip)")
+        state = json.loads(state_path.read_text())
+        old = TrainConfig.from_dict(state["config"])
+        # the run's identity comes from the checkpoint; only the budget and output knobs change
+        for k in ("timesteps", "progress", "time_limit", "n_envs", "vec", "threads", "eval_freq"):
+            setattr(old, k, getattr(cfg, k))
+        old.resume, old.out = True, cfg.out
+        cfg = old
+    inst, gcfg, eval_insts = training_instances(cfg)
+    t0 = time.perf_counter()
+    refs = references(eval_insts)
+    ref_seconds = time.perf_counter() - t0
+    if not cfg.resume:
+        write_json_atomic({"solve_seconds": ref_seconds, "instances": [r.row() for r in refs]},
+                          out / "reference.json")
+        for f in ("eval.csv",):
+            (out / f).unlink(missing_ok=True)
+    if inst is not None and refs[0].optimum.status != "optimal":
+        log(f"warning: {inst.name} has no feasible route ({refs[0].optimum.status}); gaps are undefined")
+    venv = make_vec_env(cfg, inst, gcfg)
+    run_k = int(state.get("runs", 0)) + 1
+    logger = configure(str(out / "logs" / f"run-{run_k}"), ["csv", "tensorboard"])
+    if cfg.resume:
+        model = MaskablePPO.load(str(out / "checkpoint.zip"), env=venv, device="cpu")
+        done = int(model.num_timesteps)
+    else:
+        model = build_model(cfg, venv)
+        done = 0
+    model.set_logger(logger)
+    bc_info: dict[str, Any] = state.get("bc", {})
+    if cfg.bc != "none" and not cfg.resume:
+        from .imitation import behaviour_clone
+
+        tb = time.perf_counter()
+        bc_info = behaviour_clone(model, cfg, inst, gcfg, log=log)
+        bc_info["seconds"] = time.perf_counter() - tb
+    remaining = max(0, cfg.timesteps - done)
+    # time-to-gap counts behaviour cloning (the reference solve is evaluation-only, reported apart)
+    wall0 = float(state.get("wall_seconds", 0.0)) + float(bc_info.get("seconds", 0.0) if not cfg.resume else 0.0)
+    cb = _Callback(cfg, refs, out, state, wall0, log)
+    if cfg.bc != "none" and not cfg.resume:
+        cb.evaluate_now(model, tag="after_bc")
+    try:
+        model.learn(remaining, callback=cb, reset_num_timesteps=not cfg.resume, progress_bar=False)
+    finally:
+        venv.close()
+        if cb.pbar is not None:
+            cb.pbar.close()
+    cb.evaluate_now(model, tag="final")
+    summary = cb.save_state(model, runs=run_k, bc=bc_info, final=True)
+    return summary
+
+
+class _Callback(BaseCallback):
+    """Progress bar, periodic evaluation, atomic checkpoint + best model, time limit."""
+
+    def __init__(self, cfg, refs, out, state, wall0, log):
+        super().__init__()
+        self.cfg, self.refs, self.out, self.log = cfg, refs, out, log
+        self.wall0, self.t_start = wall0, time.perf_counter()
+        self.best = tuple(state["best_score"]) if state.get("best_score") else None
+        self.best_eval = state.get("best_eval")
+        self.last_eval_step = -1
+        self.next_eval = 0
+        self.pbar = None
+        self.history: list[dict] = []
+
+    # -- SB3 hooks
+    def _on_training_start(self) -> None:
+        if self.cfg.progress:
+            from tqdm.auto import tqdm
+
+            self.pbar = tqdm(total=self.cfg.timesteps, initial=self.model.num_timesteps, unit="step",
+                             desc="train", dynamic_ncols=True, mininterval=1.0)
+        self.next_eval = (self.model.num_timesteps // self.cfg.eval_freq) * self.cfg.eval_freq
+        if self.model.num_timesteps == 0:
+            self.evaluate_now(self.model, tag="init")
+        self.next_eval += self.cfg.eval_freq
+
+    def _on_step(self) -> bool:
+        if self.pbar is not None:
+            self.pbar.update(self.training_env.num_envs)
+        if self.cfg.time_limit is not None and self.wall() >= self.cfg.time_limit:
+            self.log(f"time limit {self.cfg.time_limit:g} s reached at {self.model.num_timesteps} steps")
+            return False
+        return True
+
+    def _on_rollout_start(self) -> None:
+        # evaluations between rollouts: the policy only changes when a rollout is trained on
+        if self.model.num_timesteps >= self.next_eval:
+            self.evaluate_now(self.model)
+            while self.next_eval <= self.model.num_timesteps:
+                self.next_eval += self.cfg.eval_freq
+
+    # -- ours
+    def wall(self) -> float:
+        return self.wall0 + time.perf_counter() - self.t_start
+
+    def evaluate_now(self, model, tag: str = "") -> dict:
+        if model.num_timesteps == self.last_eval_step and tag not in ("after_bc",):
+            return self.history[-1] if self.history else {}
+        self.last_eval_step = model.num_timesteps
+        te = time.perf_counter()
+        agent = Agent(model)
+        ev = evaluate_agent(agent, self.refs, self.cfg.failures, self.cfg.eval_episodes, seed=1)
+        row = {"timesteps": model.num_timesteps, "wall_seconds": round(self.wall(), 2), "tag": tag,
+               "eval_seconds": round(time.perf_counter() - te, 2), **{k: v for k, v in ev.items()
+                                                                        if k != "route"}}
+        self.history.append(row)
+        self._append_csv(row)
+        sc = score(ev, self.cfg.failures)
+        improved = self.best is None or sc > self.best
+        if improved:
+            self.best, self.best_eval = sc, {**row, "route": ev.get("route")}
+            save_model_atomic(model, self.out / "best_model.zip")
+        save_model_atomic(model, self.out / "checkpoint.zip")
+        self.save_state(model)
+        for k, v in ev.items():
+            if isinstance(v, (int, float)) and v is not None and math.isfinite(float(v)):
+                model.logger.record(f"eval/{k}", float(v))
+        msg = _describe(row)
+        if self.pbar is not None:
+            self.pbar.set_postfix_str(msg, refresh=False)
+        else:
+            self.log(f"[{model.num_timesteps} steps, {self.wall():.0f} s] {msg}")
+        return row
+
+    def _append_csv(self, row: dict) -> None:
+        path = self.out / "eval.csv"
+        new = not path.exists()
+        keys = ["timesteps", "wall_seconds", "tag", "eval_seconds", "success_rate", "optimal_count_rate",
+                "mean_count_gap", "mean_length_gap", "count", "length", "failure_success_rate",
+                "failure_mean_count", "failure_mean_length"]
+        with open(path, "a", newline="") as fh:
+            w = csv.DictWriter(fh, fieldnames=keys, extrasaction="ignore")
+            if new:
+                w.writeheader()
+            w.writerow({k: row.get(k, "") for k in keys})
+
+    def save_state(self, model, runs: int | None = None, bc: dict | None = None,
+                   final: bool = False) -> dict:
+        path = self.out / "state.json"
+        old = json.loads(path.read_text()) if path.exists() else {}
+        st = {**old, "config": asdict(self.cfg), "timesteps": int(model.num_timesteps),
+              "wall_seconds": self.wall(), "best_score": list(self.best) if self.best else None,
+              "best_eval": self.best_eval, "last_eval": self.history[-1] if self.history else None}
+        if runs is not None:
+            st["runs"] = runs
+        if bc is not None:
+            st["bc"] = bc
+        st["finished"] = final
+        write_json_atomic(st, path)
+        return st
+
+
+def _describe(row: dict) -> str:
+    parts = [f"B {100 * row['success_rate']:.0f}%"]
+    if row.get("count") is not None and row.get("length") is not None:
+        parts.append(f"{row['count']} st {row['length']:.0f} m")
+    cg, lg = row.get("mean_count_gap"), row.get("mean_length_gap")
+    if cg is not None and math.isfinite(cg):
+        parts.append(f"count gap {cg:+.2f}")
+    if lg is not None and math.isfinite(lg):
+        parts.append(f"len gap {lg:.2f}%")
+    if row.get("failure_success_rate") is not None:
+        parts.append(f"fail-success {100 * row['failure_success_rate']:.0f}%")
+    return ", ".join(parts)

@@ -1,0 +1,136 @@
+"""Train the MaskablePPO candidate-scoring agent and report its gap to the exact optimum.
+
+    python train.py                                   # generated default instance, a few minutes
+    python train.py --instance ../shared/data/contest2019_dataset1.csv --preset ds1 --timesteps 600000
+    python train.py --generator --timesteps 1000000   # a fresh generated instance every episode
+    python train.py --out runs/ds1 --resume --timesteps 900000
+
+Writes to ``--out``: ``best_model.zip``, ``checkpoint.zip`` (atomic), ``eval.csv`` (the
+periodic gap evaluation), TensorBoard + CSV logs under ``logs/``, ``state.json``, and at the
+end ``report/report.md`` (``uavgbs evaluate`` on the training instance). See docs/agents.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+from pathlib import Path
+
+from agents.training import TrainConfig
+
+
+def parse_args(argv=None) -> tuple[TrainConfig, argparse.Namespace]:
+    d = TrainConfig()
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--instance", default=None, metavar="FILE|generated[:N[:SEED]]",
+                   help="training instance (default: the env's generated default, 200 stations, seed 0)")
+    p.add_argument("--preset", choices=("ds1", "ds2"), default=None, help="parameters (required for .csv/.xlsx)")
+    p.add_argument("--generator", action="store_true", help="train on a fresh generated instance every episode")
+    p.add_argument("--stations", type=int, default=d.generator_stations, help="--generator: stations per instance")
+    p.add_argument("--failures", action=argparse.BooleanOptionalAction, default=d.failures,
+                   help="sample correction failures during training")
+    p.add_argument("--timesteps", type=int, default=d.timesteps, help="total environment steps")
+    p.add_argument("--n-envs", type=int, default=d.n_envs, help="parallel environments")
+    p.add_argument("--vec", choices=("dummy", "subproc"), default=d.vec,
+                   help="vector env: dummy (one process; fastest on 2 cores, the env is cheap) or subproc "
+                        "(SubprocVecEnv, one process per env)")
+    p.add_argument("--seed", type=int, default=d.seed)
+    p.add_argument("--out", default=d.out, help="output folder")
+    p.add_argument("--resume", action="store_true", help="continue the run in --out from checkpoint.zip")
+    p.add_argument("--policy", choices=("candidate", "mlp"), default=d.policy,
+                   help="candidate: pointer-style candidate scoring; mlp: SB3's MultiInputPolicy (comparison)")
+    p.add_argument("--bc", choices=("none", "greedy", "beam"), default=d.bc,
+                   help="behaviour-clone a heuristic before PPO")
+    p.add_argument("--bc-episodes", type=int, default=d.bc_episodes)
+    p.add_argument("--eval-freq", type=int, default=d.eval_freq, help="steps between gap evaluations")
+    p.add_argument("--eval-episodes", type=int, default=d.eval_episodes,
+                   help="failure episodes per periodic evaluation (with --failures)")
+    p.add_argument("--lr", type=float, default=d.learning_rate, help="learning rate")
+    p.add_argument("--n-steps", type=int, default=d.n_steps, help="rollout steps per env")
+    p.add_argument("--batch-size", type=int, default=d.batch_size)
+    p.add_argument("--n-epochs", type=int, default=d.n_epochs)
+    p.add_argument("--gamma", type=float, default=d.gamma)
+    p.add_argument("--gae-lambda", type=float, default=d.gae_lambda)
+    p.add_argument("--ent-coef", type=float, default=d.ent_coef)
+    p.add_argument("--embed-dim", type=int, default=d.embed_dim)
+    p.add_argument("--attention-layers", type=int, default=d.attention_layers)
+    p.add_argument("--max-steps", type=int, default=d.max_steps, help="episode cap while training")
+    p.add_argument("--threads", type=int, default=d.threads, help="torch threads")
+    p.add_argument("--time-limit", type=float, default=None, metavar="S", help="stop training after S seconds")
+    p.add_argument("--report-episodes", type=int, default=200,
+                   help="failure episodes of the final report (0: skip failures; -1: no report)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    a = p.parse_args(argv)
+    for name in ("timesteps", "n_envs", "eval_freq", "n_steps", "batch_size", "n_epochs", "bc_episodes"):
+        if getattr(a, name) < 1:
+            p.error(f"--{name.replace('_', '-')} must be >= 1")
+    if a.generator and a.instance:
+        p.error("--generator trains on fresh generated instances: drop --instance")
+    cfg = TrainConfig(instance=a.instance, preset=a.preset, generator=a.generator, generator_stations=a.stations,
+                      failures=a.failures, timesteps=a.timesteps, n_envs=a.n_envs, vec=a.vec, seed=a.seed, out=a.out,
+                      resume=a.resume, policy=a.policy, bc=a.bc, bc_episodes=a.bc_episodes, eval_freq=a.eval_freq,
+                      eval_episodes=a.eval_episodes, learning_rate=a.lr, n_steps=a.n_steps,
+                      batch_size=a.batch_size, n_epochs=a.n_epochs, gamma=a.gamma, gae_lambda=a.gae_lambda,
+                      ent_coef=a.ent_coef, embed_dim=a.embed_dim, attention_layers=a.attention_layers,
+                      max_steps=a.max_steps, threads=a.threads, progress=not a.no_progress,
+                      time_limit=a.time_limit)
+    return cfg, a
+
+
+def main(argv=None) -> int:
+    from uavgbs_env.instance import InstanceError
+    from uavgbs_env.params import ParameterError
+
+    cfg, a = parse_args(argv)
+    try:
+        return run(cfg, a)
+    except (InstanceError, ParameterError, FileNotFoundError, ValueError) as exc:
+        print(f"train.py: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"train.py: interrupted; the last checkpoint is in {cfg.out} (resume with --resume)", file=sys.stderr)
+        return 130
+
+
+def run(cfg: TrainConfig, a: argparse.Namespace) -> int:
+    from agents.training import train, training_instances
+
+    out = Path(cfg.out)
+    print(f"training {cfg.policy} policy on "
+          f"{'generated instances (' + str(cfg.generator_stations) + ' stations, fresh each episode)' if cfg.generator else (cfg.instance or 'generated (default)')}"
+          f", failures {'on' if cfg.failures else 'off'}, {cfg.timesteps} steps, {cfg.n_envs} envs -> {out}")
+    summary = train(cfg)
+    best = summary.get("best_eval") or {}
+    print(f"done: {summary['timesteps']} steps in {summary['wall_seconds']:.0f} s")
+    if a.report_episodes < 0:
+        return 0
+    from agents.evaluate import evaluate
+    from agents.rollout import Agent
+
+    _, _, evals = training_instances(TrainConfig.from_dict(summary["config"]))
+    agent = Agent.load(out / "best_model.zip", name="agent")
+    k = a.report_episodes if cfg.failures or a.report_episodes == 0 else min(a.report_episodes, 200)
+    rep = evaluate([agent], evals[:4] if cfg.generator else evals, out / "report", episodes=k, seed=0,
+                   train_dir=out, figures=2, failures=k > 0,
+                   command="python train.py " + " ".join(shlex.quote(x) for x in sys.argv[1:]), log=lambda *_: None)
+    print(f"best model (at {best.get('timesteps')} steps):")
+    for r in rep["instances"]:
+        o = r["optimum"]
+        print(f"  {r['instance']}: optimum {o['count']} stations {o['length'] or float('nan'):,.1f} m")
+        for x in r["rows"]:
+            if x["kind"] == "exact plan" or x["name"] == "random":
+                continue
+            if x["feasible"]:
+                lg = f", length gap {x['length_gap']:.2f}%" if x["length_gap"] == x["length_gap"] else ""
+                print(f"    {x['name']:<13} {x['count']} stations {x['length']:,.1f} m, count gap "
+                      f"{x['count_gap']:+.0f}{lg}")
+            else:
+                print(f"    {x['name']:<13} does not reach B")
+    print(f"report: {out / 'report' / 'report.md'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
