@@ -52,7 +52,7 @@ class TrainConfig:
     generator_stations: int = 200
     failures: bool = False
     timesteps: int = 60_000
-    n_envs: int = 8
+    n_envs: int = 16
     vec: str = "dummy"                   # dummy (one process) or subproc (SubprocVecEnv)
     seed: int = 0
     out: str = "runs/agent"
@@ -63,10 +63,10 @@ class TrainConfig:
     eval_freq: int = 10_000
     eval_instances: int = 16             # held-out generated instances (generator mode)
     eval_episodes: int = 100             # failure episodes per evaluation (failures on)
-    learning_rate: float = 3e-4
+    learning_rate: float = 1e-3
     n_steps: int = 256                   # per env and rollout
     batch_size: int = 512
-    n_epochs: int = 4
+    n_epochs: int = 10
     gamma: float = 1.0
     gae_lambda: float = 0.95
     ent_coef: float = 0.01
@@ -281,13 +281,16 @@ def train(cfg: TrainConfig, log=print) -> dict[str, Any]:
     if cfg.bc != "none" and not cfg.resume:
         from .imitation import behaviour_clone
 
-        tb = time.perf_counter()
+        tb, tc = time.perf_counter(), time.process_time()
         bc_info = behaviour_clone(model, cfg, inst, gcfg, log=log)
         bc_info["seconds"] = time.perf_counter() - tb
+        bc_info["cpu_seconds"] = time.process_time() - tc
     remaining = max(0, cfg.timesteps - done)
     # time-to-gap counts behaviour cloning (the reference solve is evaluation-only, reported apart)
     wall0 = float(state.get("wall_seconds", 0.0)) + float(bc_info.get("seconds", 0.0) if not cfg.resume else 0.0)
     cb = _Callback(cfg, refs, out, state, wall0, log)
+    if not cfg.resume:
+        cb.cpu0 += float(bc_info.get("cpu_seconds", 0.0))
     if cfg.bc != "none" and not cfg.resume:
         cb.evaluate_now(model, tag="after_bc")
     try:
@@ -308,6 +311,8 @@ class _Callback(BaseCallback):
         super().__init__()
         self.cfg, self.refs, self.out, self.log = cfg, refs, out, log
         self.wall0, self.t_start = wall0, time.perf_counter()
+        # CPU seconds of this process: on a shared machine the honest companion of wall time
+        self.cpu0, self.c_start = float(state.get("cpu_seconds", 0.0)), time.process_time()
         self.best = tuple(state["best_score"]) if state.get("best_score") else None
         self.best_eval = state.get("best_eval")
         self.last_eval_step = -1
@@ -346,6 +351,9 @@ class _Callback(BaseCallback):
     def wall(self) -> float:
         return self.wall0 + time.perf_counter() - self.t_start
 
+    def cpu(self) -> float:
+        return self.cpu0 + time.process_time() - self.c_start
+
     def evaluate_now(self, model, tag: str = "") -> dict:
         if model.num_timesteps == self.last_eval_step and tag not in ("after_bc",):
             return self.history[-1] if self.history else {}
@@ -353,7 +361,8 @@ class _Callback(BaseCallback):
         te = time.perf_counter()
         agent = Agent(model)
         ev = evaluate_agent(agent, self.refs, self.cfg.failures, self.cfg.eval_episodes, seed=1)
-        row = {"timesteps": model.num_timesteps, "wall_seconds": round(self.wall(), 2), "tag": tag,
+        row = {"timesteps": model.num_timesteps, "wall_seconds": round(self.wall(), 2),
+               "cpu_seconds": round(self.cpu(), 2), "tag": tag,
                "eval_seconds": round(time.perf_counter() - te, 2), **{k: v for k, v in ev.items()
                                                                         if k != "route"}}
         self.history.append(row)
@@ -378,7 +387,7 @@ class _Callback(BaseCallback):
     def _append_csv(self, row: dict) -> None:
         path = self.out / "eval.csv"
         new = not path.exists()
-        keys = ["timesteps", "wall_seconds", "tag", "eval_seconds", "success_rate", "optimal_count_rate",
+        keys = ["timesteps", "wall_seconds", "cpu_seconds", "tag", "eval_seconds", "success_rate", "optimal_count_rate",
                 "mean_count_gap", "mean_length_gap", "count", "length", "failure_success_rate",
                 "failure_mean_count", "failure_mean_length"]
         with open(path, "a", newline="") as fh:
@@ -392,7 +401,7 @@ class _Callback(BaseCallback):
         path = self.out / "state.json"
         old = json.loads(path.read_text()) if path.exists() else {}
         st = {**old, "config": asdict(self.cfg), "timesteps": int(model.num_timesteps),
-              "wall_seconds": self.wall(), "best_score": list(self.best) if self.best else None,
+              "wall_seconds": self.wall(), "cpu_seconds": self.cpu(), "best_score": list(self.best) if self.best else None,
               "best_eval": self.best_eval, "last_eval": self.history[-1] if self.history else None}
         if runs is not None:
             st["runs"] = runs

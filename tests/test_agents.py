@@ -255,3 +255,17 @@ def test_agent_closed_loop_uses_the_draws(trained, inst_file):
         assert all(r.ok for r in tr.legs) and tr.feasible == ep.success
         again = run_agent(agent, inst, u[e], env=env)
         assert again.route == ep.route
+
+
+def test_mlp_policy_for_comparison(inst_file, tmp_path):
+    """The plain SB3 MultiInputPolicy trains, saves and flies on its own instance (only there)."""
+    inst = load_instance(inst_file)
+    cfg = TrainConfig(instance=str(inst_file), policy="mlp", timesteps=512, n_envs=2, n_steps=128, batch_size=128,
+                      n_epochs=2, eval_freq=100_000, out=str(tmp_path / "mlp"), progress=False)
+    train(cfg, log=lambda *a: None)
+    agent = Agent.load(tmp_path / "mlp")
+    assert not agent.candidate
+    ep = run_agent(agent, inst)
+    assert all(r.ok for r in simulate(inst, ep.route).legs)
+    with pytest.raises(ValueError, match="trained on 42 nodes"):
+        run_agent(agent, small(60, 60, 1))
