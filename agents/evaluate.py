@@ -325,24 +325,27 @@ def _instance_figures(inst: Instance, r: dict, out: Path, agents: Sequence[Agent
         fig, ax = plt.subplots(figsize=(8.5, 5.5), layout="constrained")
         colors = {"agent": "#D55E00", "heuristic": "#0072B2", "exact plan": "#009E73", "adaptive": "#CC79A7"}
         markers = {"agent": "*", "heuristic": "o", "exact plan": "s", "adaptive": "D"}
-        for x in rows:
+        groups: dict[tuple, list[dict]] = {}
+        for x in rows:  # identical results (e.g. the same route from two models) share one label
             fs = x["failures"]
-            if not math.isfinite(fs["mean_length"]):
-                continue
+            if math.isfinite(fs["mean_length"]):
+                groups.setdefault((round(fs["mean_length"], 3), fs["successes"]), []).append(x)
+        for xs in groups.values():
+            fs, kind = xs[0]["failures"], xs[0]["kind"]
             y = fs["success_rate"]
             ax.errorbar([fs["mean_length"] / 1000], [y], yerr=[[y - fs["ci_low"]], [fs["ci_high"] - y]],
-                        fmt=markers[x["kind"]], color=colors[x["kind"]], ms=9 if x["kind"] == "agent" else 6,
-                        capsize=3)
-            ax.annotate(x["name"], (fs["mean_length"] / 1000, y), xytext=(5, 3), textcoords="offset points",
-                        fontsize=7)
+                        fmt=markers[kind], color=colors[kind], ms=9 if kind == "agent" else 6, capsize=3)
+            ax.annotate(", ".join(x["name"] for x in xs), (fs["mean_length"] / 1000, y), xytext=(5, 3),
+                        textcoords="offset points", fontsize=7)
         ax.set_xlabel("mean length of the successful episodes (km)")
         ax.set_ylabel("success rate under failures (95 % Wilson interval)")
         ax.set_title(f"{inst.name}: {r['episodes']} failure episodes, common random numbers", fontsize=10)
         ax.grid(True, lw=0.3, alpha=0.5)
         from matplotlib.lines import Line2D
 
-        ax.legend(handles=[Line2D([], [], ls="", marker=markers[k], color=c, label=k) for k, c in colors.items()],
-                  fontsize=8, loc="best")
+        present = {x["kind"] for x in rows}
+        ax.legend(handles=[Line2D([], [], ls="", marker=markers[k], color=c, label=k) for k, c in colors.items()
+                           if k in present], fontsize=8, loc="best")
         f = f"failures_{_safe(inst.name)}.png"
         fig.savefig(out / f, dpi=130)
         plt.close(fig)

@@ -269,3 +269,11 @@ def test_mlp_policy_for_comparison(inst_file, tmp_path):
     assert all(r.ok for r in simulate(inst, ep.route).legs)
     with pytest.raises(ValueError, match="trained on 42 nodes"):
         run_agent(agent, small(60, 60, 1))
+
+
+def test_subprocess_vector_env(inst_file, tmp_path):
+    """--vec subproc (SubprocVecEnv) trains like the in-process vector env."""
+    cfg = TrainConfig(instance=str(inst_file), vec="subproc", timesteps=256, n_envs=2, n_steps=128, batch_size=128,
+                      n_epochs=1, eval_freq=100_000, out=str(tmp_path / "sub"), progress=False)
+    state = train(cfg, log=lambda *a: None)
+    assert state["timesteps"] >= 256 and (tmp_path / "sub" / "best_model.zip").exists()
