@@ -1147,12 +1147,13 @@ def best_fixed_route(instance: Instance, budget: int, time_limit: float | None =
     """The best fixed (open-loop) route with at most ``budget`` stations: maximum exact success
     probability, then the shortest such route.
 
-    The probability is exact (see :func:`fixed_route_levels`). For the length, the label
-    solver's length-first optimum with ``p_min`` = that probability is the shortest route of
-    that probability with any number of stations; when it has at most ``budget`` stations it
-    is the answer (``length_exact`` True). Otherwise the fewest-station route of that
-    probability is reported and ``length_exact`` is False (a shorter route within the budget
-    may exist)."""
+    The probability is exact (see :func:`fixed_route_levels`). The length is exact
+    (``length_exact``) when the label solver's length-first optimum with ``p_min`` = that
+    probability (the shortest such route, any station count) has at most ``budget`` stations,
+    or when the fewest-station route of that probability has exactly ``budget`` stations (it
+    is the shortest with that count). Otherwise the fewest-station route is reported with
+    ``length_exact`` False: a shorter route within the budget may exist.
+    """
     from .labels import solve
 
     t0 = time.perf_counter()
@@ -1161,7 +1162,9 @@ def best_fixed_route(instance: Instance, budget: int, time_limit: float | None =
         return {"status": "infeasible", "probability": 0.0, "length": None, "count": None, "route": [],
                 "length_exact": True, "seconds": time.perf_counter() - t0}
     best = levels[-1]
-    plan, exact = best, False
+    # the count-first route is the shortest of its probability among routes with its station
+    # count, the fewest possible: exact when that count is the budget
+    plan, exact = best, best.count == budget
     short = solve(instance, order="length-first", p_min=best.success_probability - 1e-9, prob_model="exact",
                   time_limit=time_limit)
     if short.status == "optimal" and short.count <= budget:
@@ -1176,7 +1179,8 @@ def adaptive_vs_fixed_table(instance: Instance, budgets, time_limit: float | Non
     """One row per budget K: the adaptive optimum (:func:`solve_adaptive`) beside the best
     fixed route (:func:`best_fixed_route`). Keys: ``budget``, ``adaptive_status``,
     ``adaptive_probability``, ``adaptive_expected_length``, ``adaptive_length_given_success``,
-    ``adaptive_branches``, ``adaptive_seconds``, ``fixed_probability``, ``fixed_length``,
+    ``adaptive_branches``, ``adaptive_seconds``, ``adaptive_states`` (states solved),
+    ``adaptive_dssr_rounds``, ``adaptive_critical``, ``fixed_probability``, ``fixed_length``,
     ``fixed_count``, ``fixed_length_exact``, ``fixed_route``, ``fixed_seconds``.
     ``cold``: solve every budget from scratch (honest per-budget times); otherwise the memo
     is shared across budgets and ``adaptive_seconds`` is the incremental time."""
@@ -1199,6 +1203,10 @@ def adaptive_vs_fixed_table(instance: Instance, budgets, time_limit: float | Non
                      "adaptive_expected_length": ev.expected_length if ev else None,
                      "adaptive_length_given_success": ev.expected_length_given_success if ev else None,
                      "adaptive_branches": ev.branches if ev else None, "adaptive_seconds": secs,
+                     "adaptive_states": solver.search.stats["states"] + solver.stats["states"],
+                     "adaptive_dssr_rounds": solver.stats["dssr_iterations"],
+                     "adaptive_critical": instance.ids_of(sorted(c for c, b in solver.critical.items()
+                                                                 if b >= solver.seeded)),
                      "fixed_probability": fx["probability"], "fixed_length": fx["length"],
                      "fixed_count": fx["count"], "fixed_length_exact": fx["length_exact"],
                      "fixed_route": fx["route"], "fixed_seconds": fx["seconds"]})
@@ -1208,6 +1216,9 @@ def adaptive_vs_fixed_table(instance: Instance, budgets, time_limit: float | Non
 # =============================================================================================
 # Command line (``uavgbs solve --adaptive``)
 # =============================================================================================
+TEXT_TREE_BRANCHES, TEXT_TREE_DEPTH = 64, 3  # the text tree is cut for policies larger than this
+
+
 def solve_adaptive_cli(instance: Instance, args) -> int:
     """Run ``uavgbs solve --adaptive (--budget K | --p-min P) [--json] [--time-limit S] [--plot F]``.
     Exit status 0: optimal; 1: infeasible or time limit without an answer."""
@@ -1240,7 +1251,10 @@ def solve_adaptive_cli(instance: Instance, args) -> int:
                                                   for lv in res.levels))
         if res.policy is not None and res.success_probability:
             print()
-            print(res.policy.render())
+            big = res.branches > TEXT_TREE_BRANCHES
+            print(res.policy.render(max_depth=TEXT_TREE_DEPTH if big else None))
+            if big:
+                print(f"(tree cut at depth {TEXT_TREE_DEPTH} of {res.branches} branches; --json prints all of it)")
     if plot and res.policy is not None and res.success_probability:
         from uavgbs_env.render import save_route_figure
 
