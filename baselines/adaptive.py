@@ -998,6 +998,12 @@ class _Solver:
 
     def solve(self, K: int) -> tuple[AdaptivePolicy, Evaluation]:
         inst = self.instance
+        if len(self.critical) > self.seeded:
+            # a critical set grown for another budget would split this budget's memo for
+            # nothing (measured on ds2, budgets 12-21: 28 s kept, 13.5 s restarted)
+            self._fold_stats()
+            self.critical = {c: b for c, b in self.critical.items() if b < self.seeded}
+            self.search = _Search(inst, self.critical, self.deadline, self.reach)
         while True:
             self.stats["dssr_iterations"] += 1
             entry = self.search.value(inst.start, 0.0, 0.0, K, 0)
@@ -1089,11 +1095,15 @@ def solve_adaptive(instance: Instance, budget: int | None = None, p_min: float |
         return done("optimal", int(budget), policy, ev)
 
     top = instance.n_stations if max_budget is None else min(int(max_budget), instance.n_stations)
-    k0 = deterministic_minimum(instance, time_limit=None if time_limit is None else
-                               max(0.0, deadline - time.perf_counter()))
+    from .labels import solve
+
     levels: list[dict[str, Any]] = []
-    if k0 is None:
+    det = solve(instance, time_limit=None if time_limit is None else max(1e-3, deadline - time.perf_counter()))
+    if det.status == "time_limit":
+        return done("time_limit", None, levels=levels)
+    if not det.found:
         return done("infeasible", None, levels=levels)
+    k0 = det.count
     last = None
     for K in range(k0, top + 1):
         try:
