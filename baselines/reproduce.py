@@ -69,6 +69,7 @@ class Config:
     mc_samples: int = 100_000
     figures: bool = True
     adaptive: bool = True
+    adaptive_time_limit: float | None = 120.0
     progress: bool = True
     dpi: int = 110
 
@@ -79,6 +80,8 @@ class Config:
             raise ValueError(f"--floor {self.floor}: must be in [0.01, 1]")
         if self.milp_time_limit is not None and not self.milp_time_limit > 0:
             raise ValueError(f"--milp-time-limit {self.milp_time_limit}: must be > 0 seconds")
+        if not 30 <= self.dpi <= 600:
+            raise ValueError(f"--dpi {self.dpi}: must be in [30, 600]")
         if self.mc_samples < 0:
             raise ValueError(f"--mc-samples {self.mc_samples}: must be >= 0")
 
@@ -171,9 +174,16 @@ def milp_check(instance: Instance, p_min: float | None, reference: dict[str, Any
         return {"verdict": "error", "status": "error", "error": f"{type(exc).__name__}: {exc}",
                 "time_limit": time_limit, "warm_start": warm_start}
     d = _plan_dict(plan)
-    d.update(time_limit=time_limit, warm_start=warm_start,
-             stages=[{k: s.get(k) for k in ("stage", "objective_name", "status", "objective", "bound", "seconds")}
-                     for s in plan.stats.get("stages", [])])
+    stages = []
+    for s in plan.stats.get("stages", []):
+        st = {k: s.get(k) for k in ("stage", "objective_name", "status", "objective", "bound", "seconds")}
+        # deepening rounds (objective <= limit) that the solver proved infeasible: a proven lower bound
+        proven = [r["limit"] for r in s.get("rounds", []) or []
+                  if isinstance(r, dict) and r.get("status") == "infeasible" and isinstance(r.get("limit"), (int, float))]
+        if proven:
+            st["proven_infeasible_up_to"] = max(proven)
+        stages.append(st)
+    d.update(time_limit=time_limit, warm_start=warm_start, stages=stages)
     same = _same_objective(d, reference)
     if plan.status in ("optimal", "infeasible"):
         d["verdict"] = "confirmed" if same else "disagrees"
@@ -200,7 +210,12 @@ def _milp_text(m: dict[str, Any] | None) -> str:
         parts.append(f"incumbent {m['count']} / {m['length']:.2f}" + (" (= ours)" if m.get("incumbent_matches")
                                                                        else ""))
     for s in m.get("stages", []):
-        if s.get("status") != "optimal" and s.get("bound") is not None:
+        if s.get("status") == "optimal":
+            continue
+        what = "stations" if s.get("objective_name") == "count" else "m"
+        if s.get("proven_infeasible_up_to") is not None:
+            parts.append(f"stage {s['stage']} proved no route with <= {s['proven_infeasible_up_to']:g} {what}")
+        elif s.get("bound") is not None:
             parts.append(f"stage {s['stage']} ({s['objective_name']}) bound {s['bound']:.6g}")
     return "; ".join(parts)
 
@@ -256,6 +271,26 @@ def _plt():
     return render, plt
 
 
+def _save(fig, path: Path, dpi: int) -> None:
+    """Write ``fig`` as a PNG with a 256-colour palette (line art: about a third of the size,
+    no visible loss), and close it."""
+    _, plt = _plt()
+    import io
+
+    try:
+        buf = io.BytesIO()
+        fig.savefig(buf, dpi=dpi, format="png")
+    finally:
+        plt.close(fig)
+    try:
+        from PIL import Image
+
+        buf.seek(0)
+        Image.open(buf).convert("RGB").quantize(colors=256, method=Image.Quantize.FASTOCTREE).save(path, format="PNG", optimize=True)
+    except ImportError:  # Pillow comes with matplotlib; without it, the plain PNG
+        Path(path).write_bytes(buf.getvalue())
+
+
 ROUTE_STYLES = ({"color": "#222222"}, {"color": "#E69F00", "ls": "--", "lw": 1.2, "ms": 3},
                 {"color": "#56B4E9", "ls": ":", "lw": 1.2, "ms": 3})
 
@@ -270,18 +305,19 @@ def figure_route_map(instance: Instance, routes: Sequence[tuple[str, Sequence[in
     station_legend = ax.get_legend()
     lines = [render.plot_route(ax, instance, r, label=name, annotate=(k == 0), **ROUTE_STYLES[k % 3])
              for k, (name, r) in enumerate(routes)]
-    ax.legend(handles=lines, loc="upper left", fontsize=7.5)
+    # one legend below the map: the routes, then plot_stations' own entries
+    handles, labels = list(lines), [ln.get_label() for ln in lines]
     if station_legend is not None:
-        ax.add_artist(station_legend)
+        handles += list(getattr(station_legend, "legend_handles", getattr(station_legend, "legendHandles", [])))
+        labels += [t.get_text() for t in station_legend.get_texts()]
+    ax.legend(handles=handles, labels=labels, loc="upper center", bbox_to_anchor=(0.5, -0.1), ncol=2,
+              fontsize=7.5, frameon=False)
     ax3 = fig.add_subplot(1, 2, 2, projection="3d")
     for k, (name, r) in enumerate(routes):
         render.plot_route_3d(ax3, instance, r, stations=(k == 0), **ROUTE_STYLES[k % 3])
     ax3.view_init(elev=28, azim=-60)
     fig.suptitle(title, fontsize=10.5)
-    try:
-        fig.savefig(path, dpi=dpi)
-    finally:
-        plt.close(fig)
+    _save(fig, path, dpi)
 
 
 def failure_scenarios(instance: Instance, route: Sequence[int], max_breaking: int = 3) -> list[tuple[str, list[int]]]:
@@ -316,15 +352,14 @@ def figure_profiles(instance: Instance, route: Sequence[int], path: Path, title:
     for k, (ax, (name, failed)) in enumerate(zip(axes[:, 0], scen)):
         trace = simulate(instance, route, failed=failed)
         render.plot_error_profile(ax, trace, legend=(k == len(scen) - 1))
+        if ax.get_legend() is not None:  # below the axis label, not over it
+            ax.get_legend().set_bbox_to_anchor((0.5, -0.2))
         state = "mission completes" if trace.feasible else f"mission fails: {trace.reason}"
         ax.set_title(f"({chr(97 + k)}) {name}: {state}", fontsize=9, pad=24)
         outcomes.append({"scenario": name, "failed": failed, "feasible": trace.feasible, "reason": trace.reason,
                          "broken_at": trace.broken_at})
     fig.suptitle(title, fontsize=10.5)
-    try:
-        fig.savefig(path, dpi=dpi)
-    finally:
-        plt.close(fig)
+    _save(fig, path, dpi)
     return outcomes
 
 
@@ -355,16 +390,16 @@ def figure_tradeoff(name: str, curves: dict[str, dict], pub: Sequence[PublishedR
     if deterministic and deterministic.get("found"):
         ax_k.axhline(deterministic["count"], color="0.5", lw=0.8, ls=":", label="no chance constraint")
         ax_l.axhline(deterministic["length"] / 1e3, color="0.5", lw=0.8, ls=":", label="no chance constraint")
+    from matplotlib.ticker import MaxNLocator
+
+    ax_k.yaxis.set_major_locator(MaxNLocator(integer=True))
     for ax, lab in ((ax_k, "stations (corrections)"), (ax_l, "length (km)")):
         ax.set_xlabel("required success probability p_min")
         ax.set_ylabel(lab)
         ax.grid(True, lw=0.3, alpha=0.5)
         ax.legend(fontsize=8)
     fig.suptitle(f"{name}: lexicographic optimum (fewest stations, then shortest) against p_min", fontsize=10.5)
-    try:
-        fig.savefig(path, dpi=dpi)
-    finally:
-        plt.close(fig)
+    _save(fig, path, dpi)
 
 
 def figure_model_gap(routes: Sequence[dict[str, Any]], path: Path, dpi: int = 110) -> None:
@@ -388,10 +423,7 @@ def figure_model_gap(routes: Sequence[dict[str, Any]], path: Path, dpi: int = 11
     ax.set_title("The two probability models on the same routes", fontsize=10)
     ax.grid(True, lw=0.3, alpha=0.5)
     ax.legend(fontsize=8)
-    try:
-        fig.savefig(path, dpi=dpi)
-    finally:
-        plt.close(fig)
+    _save(fig, path, dpi)
 
 
 # -- the differences, in words --------------------------------------------------------------------
@@ -717,7 +749,7 @@ def run_dataset(instance: Instance, dataset: int, cfg: Config, prog: _Progress) 
         k0 = rows[0]["ours"]["count"] if rows[0]["ours"]["found"] else None
         if k0 is not None:
             budgets = list(range(k0, k0 + 4))
-            res["adaptive"] = adaptive_section(instance, budgets, cfg.time_limit)
+            res["adaptive"] = adaptive_section(instance, budgets, cfg.adaptive_time_limit)
         prog.step(f"{name} adaptive vs fixed")
     res["seconds"] = time.perf_counter() - t0
     return res
@@ -950,7 +982,32 @@ def markdown(report: dict[str, Any]) -> str:
     return "\n".join(L)
 
 
+ADAPTIVE_COLUMNS = (("budget", "budget K"), ("adaptive_status", "adaptive status"),
+                    ("adaptive_probability", "adaptive P"), ("adaptive_expected_length", "adaptive E[flown] m"),
+                    ("adaptive_length_given_success", "adaptive E[length / success] m"),
+                    ("adaptive_branches", "policy branches"), ("fixed_probability", "best fixed P"),
+                    ("fixed_length", "best fixed length m"), ("fixed_count", "fixed CPS"),
+                    ("adaptive_seconds", "adaptive s"))
+
+
 def _adaptive_md(rows: Any) -> list[str]:
+    if isinstance(rows, list) and rows and isinstance(rows[0], dict) and all(
+            k in rows[0] for k, _ in ADAPTIVE_COLUMNS):
+        def cell(k: str, v: Any) -> str:
+            if v is None:
+                return "-"
+            if k.endswith("length") or k.endswith("success"):
+                return f"{v:.2f}"
+            if k.endswith("seconds"):
+                return f"{v:.1f}"
+            return _fmt_p(v) if isinstance(v, float) else str(v)
+
+        body = [[cell(k, r.get(k)) for k, _ in ADAPTIVE_COLUMNS] for r in rows]
+        return [_md_table([h for _, h in ADAPTIVE_COLUMNS], body),
+                "", "Budget K: at most K stations on every branch of the policy (fixed route: K stations at most). "
+                    "E[flown]: the expected distance flown, aborted flights included; E[length / success]: the "
+                    "expected length given success. A fixed route's probability is a lower bound on the adaptive "
+                    "one (PROBLEM.md)."]
     if isinstance(rows, list) and rows and isinstance(rows[0], dict):
         keys = list(rows[0].keys())
         body = [[(_fmt_p(v) if isinstance(v, float) else str(v)) for v in (r.get(k) for k in keys)] for r in rows]

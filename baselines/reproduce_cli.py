@@ -39,6 +39,7 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
                  milp=not args.no_milp, milp_time_limit=args.milp_time_limit,
                  milp_warm_start=not args.milp_cold, time_limit=args.time_limit, floor=args.floor,
                  mc_samples=args.mc_samples, figures=not args.no_figures, adaptive=not args.no_adaptive,
+                 adaptive_time_limit=args.adaptive_time_limit, dpi=args.dpi,
                  progress=not args.quiet)
     report = run(cfg)
     if not args.quiet:
@@ -71,7 +72,10 @@ def register(subparsers) -> None:
                    help="lowest required probability of the trade-off curve (default 0.3)")
     p.add_argument("--mc-samples", type=int, default=100_000, metavar="N",
                    help="Monte Carlo samples per route for the cross-check (default 100000; 0: skip)")
+    p.add_argument("--dpi", type=int, default=110, help="resolution of the PNGs (default 110)")
     p.add_argument("--no-figures", action="store_true", help="skip the PNGs")
     p.add_argument("--no-adaptive", action="store_true", help="skip the adaptive-vs-fixed rows")
+    p.add_argument("--adaptive-time-limit", type=_positive, default=120.0, metavar="S",
+                   help="time limit per budget of the adaptive solver (default 120)")
     p.add_argument("--quiet", action="store_true", help="no progress bar, no table on stdout")
     p.set_defaults(func=_cmd_reproduce)

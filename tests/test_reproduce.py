@@ -187,3 +187,23 @@ def test_reproduce_bad_input(tmp_path, capsys):
     assert exc.value.code == 2
     assert main(["reproduce", "--data", str(tmp_path), "--out", str(tmp_path / "o"), "--quiet"]) == 2
     assert "contest2019_dataset1.csv" in capsys.readouterr().err
+
+
+def test_adaptive_section_is_guarded(monkeypatch, ds2):
+    import baselines.reproduce as rep
+
+    try:
+        import baselines.adaptive as adaptive
+    except Exception:  # noqa: BLE001 - not there: the section says so instead of failing
+        out = rep.adaptive_section(ds2, [12], 1.0)
+        assert out["available"] is False and out["error"]
+        return
+
+    def boom(*a, **k):
+        raise RuntimeError("adaptive exploded")
+
+    monkeypatch.setattr(adaptive, "adaptive_vs_fixed_table", boom)
+    out = rep.adaptive_section(ds2, [12], 1.0)
+    assert out["available"] is True and "adaptive exploded" in out["error"]
+    md = rep._adaptive_md([{"budget": 12, "x": 0.5}])
+    assert "budget" in md[0] and "0.5" in md[0]
