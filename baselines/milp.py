@@ -182,7 +182,61 @@ def _dijkstra(adj: np.ndarray, dist: np.ndarray, source: int) -> np.ndarray:
     return d
 
 
-def prune_arcs(rules: Rules, max_count: float | None = None, max_length: float | None = None) -> ArcSet:
+def _state_keep(rules: Rules, ok: np.ndarray, k_max: int) -> np.ndarray:
+    """Rule 6: the arcs of ``ok`` that lie on some walk A -> B with at most ``k_max``
+    stations in the relaxation that forgets elementarity but tracks the errors exactly.
+
+    After a correction a station's state is one number, its carried error ``c`` (the other
+    axis is 0), and less ``c`` is never worse. ``C[t, j]``: the largest ``c`` at ``j`` from
+    which B is reachable with at most ``t`` more stations; ``F[t, i]``: the least ``c`` at
+    ``i`` reachable from A with at most ``t`` stations, ``i`` included. Both are exact for
+    the relaxation (a max/min over one scalar, monotone), so an arc ``(i, j)`` kept here is
+    one that some split ``s1 + 1 + t <= k_max`` can use: ``F[s1, i]`` flown over the arc
+    arrives within the limits with a carried error ``<= C[t, j]``.
+    """
+    n, s, b = rules.n, rules.start, rules.dest
+    g = rules.growth
+    corr = rules.corr_axis.astype(int)
+    st = corr >= 0
+    car = np.where(st, 1 - corr, 0)
+    cor = np.where(st, corr, 0)
+    lim = np.stack([rules.lim_v, rules.lim_h], axis=1)
+    same = st[:, None] & st[None, :] & (corr[:, None] == corr[None, :]) & ok
+    other = st[:, None] & st[None, :] & (corr[:, None] != corr[None, :]) & ok
+    lim_car = lim[np.arange(n), car]  # arrival limit of the axis the node carries
+    lim_cor = lim[np.arange(n), cor]  # arrival limit of the axis the node corrects
+    K = max(int(math.floor(k_max + 1e-9)), 0)
+    keep = np.zeros_like(ok)
+    keep[s, b] = ok[s, b]
+    if K == 0:
+        return keep
+    C = np.full((K, n), -np.inf)
+    # last station j -> B: the carried axis arrives with c + g, the corrected one with g
+    C[0] = np.where(ok[:, b] & st & (g[:, b] <= lim[b, cor]), lim[b, car] - g[:, b], -np.inf)
+    for t in range(1, K):
+        prev = C[t - 1]
+        via_same = np.where(same, np.minimum(lim_car, prev)[None, :] - g, -np.inf)
+        via_other = np.where(other & (g <= np.minimum(lim_car, prev)[None, :]), lim_cor[None, :] - g, -np.inf)
+        C[t] = np.where(st, np.maximum(prev, np.maximum(via_same.max(axis=1), via_other.max(axis=1))), -np.inf)
+    F = np.full((K + 1, n), np.inf)
+    F[1] = np.where(ok[s] & st, g[s], np.inf)
+    for t in range(2, K + 1):
+        prev = F[t - 1][:, None]
+        c_same = np.where(same & (prev + g <= lim_car[None, :]), prev + g, np.inf)
+        c_other = np.where(other & (prev + g <= lim_cor[None, :]), g, np.inf)
+        F[t] = np.minimum(F[t - 1], np.minimum(c_same.min(axis=0), c_other.min(axis=0)))
+    keep[s] |= ok[s] & st & (g[s] <= C[K - 1])
+    keep[:, b] |= ok[:, b] & st & (F[K] <= C[0])
+    for s1 in range(1, K):
+        fi = F[s1][:, None]
+        c_new = np.where(same, fi + g, g)
+        fits = np.where(same, fi + g <= lim_car[None, :], fi + g <= lim_cor[None, :])
+        keep |= (same | other) & fits & (c_new <= C[K - s1 - 1][None, :])
+    return keep
+
+
+def prune_arcs(rules: Rules, max_count: float | None = None, max_length: float | None = None,
+               state: bool = True) -> ArcSet:
     """The arcs that can lie on a feasible route with ``count <= max_count`` and
     ``length <= max_length`` (rules 1-5 of the module docstring)."""
     n, s, b = rules.n, rules.start, rules.dest
@@ -228,6 +282,10 @@ def prune_arcs(rules: Rules, max_count: float | None = None, max_length: float |
             bad = ok & (hops_a[:, None] + hops_b[None, :] > kmax + 1e-9)
             removed["count bound"] = removed.get("count bound", 0) + int(bad.sum())
             ok &= ~bad
+            if state:
+                bad = ok & ~_state_keep(rules, ok, kmax)
+                removed["count bound, error states"] = removed.get("count bound, error states", 0) + int(bad.sum())
+                ok &= ~bad
         dist_a = _dijkstra(ok, dist, s)
         dist_b = _dijkstra(ok.T, dist.T, b)
         if math.isfinite(lmax):
@@ -262,9 +320,11 @@ def _chance_active(rules: Rules, p_min: float | None) -> bool:
 
 
 def build_model(instance: Instance, arcs: ArcSet, objective: str, p_min: float | None = None,
-                fix_count: int | None = None, max_length: float | None = None) -> _Built:
+                fix_count: int | None = None, max_length: float | None = None,
+                max_count: float | None = None, min_count: float | None = None,
+                min_length: float | None = None) -> _Built:
     """The Pyomo model on ``arcs``: minimise ``objective`` (``count`` or ``length``),
-    optionally with ``count == fix_count`` and ``length <= max_length``; the paper
+    optionally with ``count == fix_count``, ``count <= max_count`` and ``length <= max_length``; the paper
     chance constraint when ``p_min`` is in (0, 1] (see the module docstring)."""
     import pyomo.environ as pyo
 
@@ -355,11 +415,15 @@ def build_model(instance: Instance, arcs: ArcSet, objective: str, p_min: float |
     length_expr = lin([float(v) for v in d], [x[e] for e in range(E)])
     m.count = pyo.Expression(expr=count_expr)
     m.length = pyo.Expression(expr=length_expr)
-    # valid inequalities from the pruning's bounds (they help the first LP bound)
-    m.count_lb = pyo.Constraint(expr=m.count >= float(arcs.hops_from_a[b]))
-    m.length_lb = pyo.Constraint(expr=m.length >= float(arcs.dist_from_a[b]) * (1 - 1e-12))
+    # valid inequalities: the pruning's bounds and what earlier rounds proved infeasible
+    m.count_lb = pyo.Constraint(expr=m.count >= max(float(arcs.hops_from_a[b]), float(min_count or 0.0)))
+    if objective == "length" or min_length is not None:
+        lb = max(float(arcs.dist_from_a[b]) * (1 - 1e-12), float(min_length or 0.0))
+        m.length_lb = pyo.Constraint(expr=m.length >= lb)
     if fix_count is not None:
         m.count_fix = pyo.Constraint(expr=m.count == float(fix_count))
+    if max_count is not None and math.isfinite(max_count):
+        m.count_max = pyo.Constraint(expr=m.count <= float(max_count))
     if max_length is not None and math.isfinite(max_length):
         m.length_max = pyo.Constraint(expr=m.length <= float(max_length))
 
@@ -672,18 +736,162 @@ def export_model(built: _Built, path: str) -> None:
 
 
 # -- the lexicographic solve -----------------------------------------------------------------
+DEEPEN_EPS = 0.005  # length rounds: L = LB (1 + DEEPEN_EPS * 2^t)
+
+
+def route_length(rules: Rules, route: Sequence[int]) -> float:
+    return float(sum(rules.dist[i, j] for i, j in zip(route, route[1:])))
+
+
+class _Stage:
+    """One lexicographic stage, solved by rounds of growing objective limits (deepening).
+
+    A round with limit ``c`` (count) or ``l`` (length) prunes with it (rules 4-5) and
+    minimises the objective over the routes within the limit; an infeasible round proves
+    that no route has an objective within the limit, a feasible one is the stage's
+    optimum (every better route is within the limit, hence in the round's model). The
+    last round has no limit of its own (or the incumbent's, which it contains), so the
+    rounds together are exact. ``deepen=False``: that last round only (the plain model).
+    """
+
+    def __init__(self, instance: Instance, number: int, objective: str, p_min: float | None,
+                 fix_count: int | None, max_length: float | None, incumbent: list[int] | None,
+                 deepen: bool, run, remaining, export: str | None, state: bool = True):
+        self.instance, self.number, self.objective = instance, number, objective
+        self.p_min, self.fix_count, self.max_length = p_min, fix_count, max_length
+        self.incumbent, self.deepen, self.run, self.remaining, self.export = incumbent, deepen, run, remaining, export
+        self.state = state
+        self.rounds: list[dict[str, Any]] = []
+
+    def _prune(self, max_count, max_length) -> ArcSet:
+        return prune_arcs(self.instance.rules, max_count=max_count, max_length=max_length, state=self.state)
+
+    def _limits(self, base: ArcSet, cap: float):
+        """The round limits, increasing, the last one ``cap`` (``inf``: unlimited)."""
+        dest = self.instance.dest
+        if not self.deepen:
+            yield cap
+            return
+        if self.objective == "count":
+            k = base.hops_from_a[dest]
+            while k < cap and k < self.instance.n_stations:
+                yield float(k)
+                k += 1
+        else:
+            lb = base.dist_from_a[dest]
+            t = 0
+            while True:
+                lim = lb * (1 + DEEPEN_EPS * 2 ** t)
+                if lim >= cap:
+                    break
+                yield float(lim)
+                if self._prune(self.fix_count, lim).size == base.size:
+                    break  # the limit prunes nothing more: the next round is the unlimited one
+                t += 1
+        yield cap
+
+    def solve(self) -> tuple[StageResult, list[int] | None]:
+        rules, dest = self.instance.rules, self.instance.dest
+        inc = self.incumbent
+        count_obj = self.objective == "count"
+        if inc is not None:
+            cap = float(len(inc) - 2) if count_obj else route_length(rules, inc) * (1 + LENGTH_TOL)
+        else:
+            cap = math.inf
+        tb = time.perf_counter()
+        base = self._prune(cap if count_obj else self.fix_count, self.max_length if count_obj else cap)
+        base_s = time.perf_counter() - tb
+        if self.export:
+            export_model(build_model(self.instance, base, self.objective, self.p_min, fix_count=self.fix_count,
+                                     max_length=self.max_length), self.export)
+        if base.size == 0 or not math.isfinite(base.hops_from_a[dest]):
+            if inc is not None:
+                raise SolverBug("milp: pruning removed every route although a feasible route is known")
+            self.rounds.append({"limit": None, "arcs": 0, "status": "infeasible", "seconds": 0.0,
+                                "build_seconds": base_s, "termination": "pruning"})
+            return StageResult("infeasible", None, None, None, 0.0, False, "pruning"), None
+        prev_limit = None
+        for limit in self._limits(base, cap):
+            rem = self.remaining()
+            if rem is not None and rem <= 0:
+                return self._timeout(prev_limit, None, inc), inc
+            tb = time.perf_counter()
+            lim = None if not math.isfinite(limit) else limit
+            if lim is None:
+                arcs = base
+            else:
+                arcs = self._prune(lim, self.max_length) if count_obj else self._prune(self.fix_count, lim)
+            entry: dict[str, Any] = {"limit": lim, "arcs": arcs.size}
+            if arcs.size == 0 or not math.isfinite(arcs.hops_from_a[dest]):
+                entry.update(status="infeasible", seconds=0.0, build_seconds=time.perf_counter() - tb,
+                             termination="pruning")
+                self.rounds.append(entry)
+                prev_limit = lim
+                continue
+            # earlier rounds proved that nothing lies within their limit: say so to the solver
+            floor_count = prev_limit + 1 if count_obj and prev_limit is not None else None
+            floor_length = prev_limit * (1 - 1e-9) if not count_obj and prev_limit is not None else None
+            built = build_model(self.instance, arcs, self.objective, self.p_min, fix_count=self.fix_count,
+                                max_length=self.max_length if count_obj else lim,
+                                max_count=lim if count_obj else None, min_count=floor_count,
+                                min_length=floor_length)
+            seeded = False
+            if inc is not None and (lim is None or (len(inc) - 2 if count_obj else route_length(rules, inc)) <= lim):
+                set_values(built, route_values(built, self.instance, inc))
+                seeded = True
+            entry["build_seconds"] = time.perf_counter() - tb
+            r = self.run(built, seeded)
+            entry.update(status=r.status, objective=r.objective, bound=r.bound, seconds=r.seconds,
+                         termination=r.termination)
+            self.rounds.append(entry)
+            if r.status == "infeasible":
+                if seeded:
+                    raise SolverBug("milp: a round containing the incumbent route is infeasible")
+                prev_limit = lim
+                continue
+            route = _extract_route(built, self.instance) if r.has_solution else None
+            if r.status == "time_limit" or route is None:
+                return self._timeout(prev_limit, r, inc, lim), route or inc
+            bound = r.bound if lim is None or r.bound is None else min(r.bound, lim)
+            return StageResult(r.status, r.objective, bound, _gap(r.objective, bound), self.seconds(), True,
+                               r.termination), route
+        return StageResult("infeasible", None, None, None, self.seconds(), False, "all rounds infeasible"), None
+
+    def _timeout(self, prev_limit, r: StageResult | None, inc, lim=None) -> StageResult:
+        obj = r.objective if r is not None and r.has_solution else (
+            None if inc is None else (len(inc) - 2 if self.objective == "count"
+                                      else route_length(self.instance.rules, inc)))
+        bound = r.bound if r is not None else None
+        if lim is not None and bound is not None:
+            bound = min(bound, lim)
+        if prev_limit is not None:  # the rounds below proved nothing lies within prev_limit
+            bound = prev_limit if bound is None else max(bound, prev_limit)
+        return StageResult("time_limit", obj, bound, _gap(obj, bound), self.seconds(),
+                           obj is not None, r.termination if r is not None else "time limit")
+
+    def seconds(self) -> float:
+        return float(sum(e.get("seconds", 0.0) + e.get("build_seconds", 0.0) for e in self.rounds))
+
+    def report(self, r: StageResult) -> dict[str, Any]:
+        return {"stage": self.number, "objective_name": self.objective, "status": r.status,
+                "objective": r.objective, "bound": r.bound, "gap": r.gap, "seconds": self.seconds(),
+                "termination": r.termination, "rounds": self.rounds}
+
+
 def solve_milp(instance: Instance, order: str = "count-first", p_min: float | None = None,
                prob_model: str = "paper", solver: str = "highs", time_limit: float | None = None,
                mip_gap: float | None = None, threads: int | None = None, warm_start: bool = False,
-               log: bool = False, export: str | None = None) -> Plan:
+               log: bool = False, export: str | None = None, deepen: bool = True,
+               state_pruning: bool = True) -> Plan:
     """The lexicographic optimum by the MILP (two stages, see the module docstring).
 
     ``solver``: ``highs`` (default, via Pyomo's APPSI HiGHS interface) or any Pyomo solver
     name. ``time_limit`` (s) covers the whole call; ``mip_gap`` (default 0: proven optimum);
     ``warm_start``: seed stage 1 with the label solver's route (and prune by its
     objective); ``export``: write the stage-1 model (``.lp`` / ``.mps``; stage 2 goes to
-    ``<stem>.stage2.<ext>``). Returns a :class:`~baselines.plan.Plan` with ``method="milp"``,
-    the last stage's ``bound`` and ``gap``, and ``stats["stages"]``.
+    ``<stem>.stage2.<ext>``); ``deepen=False`` solves each stage as one model instead of
+    rounds of growing objective limits; ``state_pruning=False`` drops pruning rule 6. Returns a :class:`~baselines.plan.Plan` with
+    ``method="milp"``, the last stage's ``bound`` and ``gap``, and ``stats["stages"]``.
     """
     if order not in ORDERS:
         raise ValueError(f"unknown order {order!r}; expected one of {ORDERS}")
@@ -709,7 +917,8 @@ def solve_milp(instance: Instance, order: str = "count-first", p_min: float | No
     chance_p = p_min if p_min is not None and p_min > 0 else None
     count_first = order == "count-first"
     common = dict(order=order, p_min=p_min, prob_model=prob_model)
-    stats: dict[str, Any] = {"solver": solver, "stages": [], "warm_start": bool(warm_start)}
+    stats: dict[str, Any] = {"solver": solver, "stages": [], "warm_start": bool(warm_start), "deepen": deepen,
+                             "state_pruning": state_pruning}
 
     def remaining() -> float | None:
         return None if not math.isfinite(deadline) else deadline - time.perf_counter()
@@ -720,9 +929,10 @@ def solve_milp(instance: Instance, order: str = "count-first", p_min: float | No
             return _run_highs(built, rem, mip_gap, threads, warm, log)
         return _run_pyomo(built, solver, rem, mip_gap, threads, warm, log)
 
-    def finish(route, status, bound=None, gap=None) -> Plan:
+    def finish(route, status, r: StageResult | None = None) -> Plan:
         stats["seconds_total"] = time.perf_counter() - t0
-        return make_plan(instance, route, status, "milp", time.perf_counter() - t0, bound=bound, gap=gap,
+        return make_plan(instance, route, status, "milp", time.perf_counter() - t0,
+                         bound=None if r is None else r.bound, gap=None if r is None else r.gap,
                          stats=stats, **common)
 
     incumbent: list[int] | None = None
@@ -736,80 +946,40 @@ def solve_milp(instance: Instance, order: str = "count-first", p_min: float | No
         if lab.found:
             incumbent = instance.indices_of(lab.route)
 
-    # stage 1
-    inc_count = len(incumbent) - 2 if incumbent else None
-    inc_len = float(sum(rules.dist[i, j] for i, j in zip(incumbent, incumbent[1:]))) if incumbent else None
-    tb = time.perf_counter()
-    if count_first:
-        arcs = prune_arcs(rules, max_count=inc_count)
-    else:
-        arcs = prune_arcs(rules, max_length=inc_len * (1 + LENGTH_TOL) if inc_len else None)
-    stage1 = "count" if count_first else "length"
-    if arcs.size == 0 or not math.isfinite(arcs.hops_from_a[rules.dest]):
-        stats["stages"].append(_stage_dict(1, stage1, StageResult("infeasible", None, None, None, 0.0, False,
-                                                                   "pruning"), arcs, time.perf_counter() - tb))
-        return finish(None, "infeasible")
-    built = build_model(instance, arcs, stage1, p_min=chance_p)
-    build_s = time.perf_counter() - tb
-    if export:
-        export_model(built, export)
-    if incumbent:
-        set_values(built, route_values(built, instance, incumbent))
-    if remaining() is not None and remaining() <= 0:
-        stats["stages"].append(_stage_dict(1, stage1, StageResult("time_limit", None, None, None, 0.0, False,
-                                                                   "before solve"), arcs, build_s))
-        return finish(incumbent, "time_limit")
-    r1 = run(built, warm=incumbent is not None)
-    stats["stages"].append(_stage_dict(1, stage1, r1, arcs, build_s))
+    # stage 1: the first objective alone
+    obj1, obj2 = ("count", "length") if count_first else ("length", "count")
+    st1 = _Stage(instance, 1, obj1, chance_p, None, None, incumbent, deepen, run, remaining, export, state_pruning)
+    r1, route1 = st1.solve()
+    stats["stages"].append(st1.report(r1))
     if r1.status == "infeasible":
-        return finish(None, "infeasible")
-    route1 = _extract_route(built, instance) if r1.has_solution else None
+        return finish(None, "infeasible", r1)
     if r1.status == "time_limit" or route1 is None:
-        return finish(route1 or incumbent, "time_limit", r1.bound, r1.gap)
+        return finish(route1, "time_limit", r1)
     proven = r1.status == "optimal"  # "feasible": a user's mip_gap left a gap; stage 2 still runs
-    k1 = len(route1) - 2
-    l1 = float(sum(rules.dist[i, j] for i, j in zip(route1, route1[1:])))
+    k1, l1 = len(route1) - 2, route_length(rules, route1)
     best = route1
     if incumbent is not None:  # the labels route may already be stage-2 optimal: seed with the better one
-        if count_first and inc_count == k1 and inc_len is not None and inc_len < l1:
+        ki, li = len(incumbent) - 2, route_length(rules, incumbent)
+        if count_first and ki == k1 and li < l1:
             best = incumbent
-        if not count_first and inc_count is not None and inc_len is not None and inc_len <= l1 * (1 + LENGTH_TOL) \
-                and inc_count < k1:
+        if not count_first and li <= l1 * (1 + LENGTH_TOL) and ki < k1:
             best = incumbent
-    best_k = len(best) - 2
-    best_l = float(sum(rules.dist[i, j] for i, j in zip(best, best[1:])))
 
-    # stage 2
-    tb = time.perf_counter()
-    if count_first:
-        arcs2 = prune_arcs(rules, max_count=k1, max_length=best_l * (1 + LENGTH_TOL))
-        built2 = build_model(instance, arcs2, "length", p_min=chance_p, fix_count=k1)
-    else:
-        lmax = l1 * (1 + LENGTH_TOL)
-        arcs2 = prune_arcs(rules, max_count=best_k, max_length=lmax)
-        built2 = build_model(instance, arcs2, "count", p_min=chance_p, max_length=lmax)
-    build2_s = time.perf_counter() - tb
+    # stage 2: the second objective with the first one held at its optimum
+    export2 = None
     if export:
         stem, ext = export.rsplit(".", 1)
-        export_model(built2, f"{stem}.stage2.{ext}")
-    set_values(built2, route_values(built2, instance, best))
-    stage2 = "length" if count_first else "count"
-    if remaining() is not None and remaining() <= 0:
-        stats["stages"].append(_stage_dict(2, stage2, StageResult("time_limit", None, None, None, 0.0, False,
-                                                                   "before solve"), arcs2, build2_s))
-        return finish(best, "time_limit")
-    r2 = run(built2, warm=True)
-    stats["stages"].append(_stage_dict(2, stage2, r2, arcs2, build2_s))
-    if r2.status == "infeasible":  # stage 1's route is feasible for stage 2: cannot happen
+        export2 = f"{stem}.stage2.{ext}"
+    if count_first:
+        st2 = _Stage(instance, 2, obj2, chance_p, k1, None, best, deepen, run, remaining, export2, state_pruning)
+    else:
+        st2 = _Stage(instance, 2, obj2, chance_p, None, l1 * (1 + LENGTH_TOL), best, deepen, run, remaining,
+                     export2, state_pruning)
+    r2, route2 = st2.solve()
+    stats["stages"].append(st2.report(r2))
+    if r2.status == "infeasible":
         raise SolverBug("milp: stage 2 infeasible although stage 1's route satisfies it")
-    route2 = _extract_route(built2, instance) if r2.has_solution else best
     status = r2.status if r2.status in ("optimal", "time_limit") else "feasible"
     if status == "optimal" and not proven:
         status = "feasible"
-    return finish(route2, status, r2.bound, r2.gap)
-
-
-def _stage_dict(stage: int, objective: str, r: StageResult, arcs: ArcSet, build_s: float) -> dict[str, Any]:
-    return {"stage": stage, "objective_name": objective, "status": r.status, "objective": r.objective,
-            "bound": r.bound, "gap": r.gap, "seconds": r.seconds, "build_seconds": build_s,
-            "termination": r.termination, "arcs": arcs.size}
+    return finish(route2 or best, status, r2)
