@@ -828,7 +828,7 @@ def evaluate_policy(instance: Instance, policy: AdaptivePolicy, allow_repeats: b
 
     Raises :class:`PolicyError` when a leg breaks an arrival condition in the true state, a
     branch uses more than ``policy.budget`` stations, a segment ends at a station that cannot
-    fail, or (unless ``allow_repeats``: then they are collected in ``.repeats``) a branch
+    fail or passes a problem station without branching on its outcome, or (unless ``allow_repeats``: then they are collected in ``.repeats``) a branch
     visits a station twice. With ``annotate`` the nodes' ``probability`` and
     ``expected_length`` are set from this evaluation."""
     rules = instance.rules
@@ -879,6 +879,9 @@ def evaluate_policy(instance: Instance, policy: AdaptivePolicy, allow_repeats: b
                     P = p * Ps + (1 - p) * Pf
                     out = (P, ln + p * Ls + (1 - p) * Lf, ln * P + p * LSs + (1 - p) * LSf)
                     break
+                if rules.can_fail(j):
+                    raise PolicyError(f"a segment passes problem station {instance.ids[j]} without branching "
+                                      f"on its outcome")
                 _, _, v, h, bad = rules.step(i, j, v, h, False)
                 if bad is not None:
                     raise PolicyError("policy flies an infeasible leg: " + bad.describe(int(instance.ids[j])))

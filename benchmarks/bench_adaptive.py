@@ -5,7 +5,8 @@ from scratch: "cold") with its success probability, expected length flown (faile
 up to their abort), expected length given success, policy size and solve time; beside it
 the best fixed route with at most K stations (maximum exact probability, then shortest:
 :func:`baselines.adaptive.best_fixed_route`, from the exact label solver). A second timing
-solves the whole budget range in one run with the memo shared across budgets ("warm").
+solves the whole budget range with one solver ("one run": the memo is kept from one budget to
+the next unless a DSSR round grew the critical set, as ``solve_adaptive(p_min=...)`` does).
 
     python benchmarks/bench_adaptive.py                       # ds1 8-12, ds2 12-24
     python benchmarks/bench_adaptive.py --budgets ds2:12-21 --no-write
@@ -44,7 +45,8 @@ def parse_budgets(text: str) -> list[tuple[int, list[int]]]:
 
 
 def warm_range(instance, budgets: list[int]) -> float:
-    """Seconds to solve every budget in one run, the memo shared across budgets."""
+    """Seconds to solve every budget with one solver (memo kept across budgets while no DSSR
+    round grew the critical set), as the ``p_min`` mode does."""
     t0 = time.perf_counter()
     solver = _Solver(instance, float("inf"))
     for K in budgets:
@@ -86,10 +88,10 @@ def main() -> None:
                           f"{r['adaptive_seconds']:.2f}", f"{r['fixed_probability']:.6g}", fixed_len,
                           r["fixed_count"] if r["fixed_count"] is not None else "-", f"{r['fixed_seconds']:.2f}"])
         warm = warm_range(inst, budgets)
-        print(f"ds{ds}: budgets {budgets[0]}-{budgets[-1]} in one run (shared memo): {warm:.2f} s", flush=True)
+        print(f"ds{ds}: budgets {budgets[0]}-{budgets[-1]} with one solver: {warm:.2f} s", flush=True)
         total_cold = sum(r["adaptive_seconds"] for r in rows)
         summary.append(f"ds{ds}, budgets {budgets[0]}-{budgets[-1]}: {total_cold:.1f} s solved one by one, "
-                       f"{warm:.1f} s in one run with the memo shared across budgets.")
+                       f"{warm:.1f} s with one solver (memo kept across budgets unless DSSR grew the critical set).")
         sections.append(f"## ds{ds} ({inst.summary()})\n\n" + md_table(head, table))
     body = "\n\n".join(sections) + "\n\n" + "\n".join(f"- {s}" for s in summary) + f"""
 

@@ -294,6 +294,24 @@ def test_policy_errors(risky_case, tmp_path):
         evaluate_policy(other_inst, pol)
 
 
+def test_evaluator_rejects_invalid_trees(risky_case):
+    inst, res = risky_case
+    d = res.policy.to_dict()
+    tree = d["tree"]
+    assert "success" in tree  # the root segment ends at a problem station
+    # flying through that problem station without branching on its outcome
+    flat = dict(d, tree={"segment": tree["segment"] + tree["success"]["segment"],
+                         **{k: v for k, v in tree["success"].items() if k != "segment"}})
+    with pytest.raises(PolicyError, match="without branching"):
+        evaluate_policy(inst, AdaptivePolicy.from_dict(flat))
+    with pytest.raises(PolicyError, match="more than 1 stations"):
+        evaluate_policy(inst, AdaptivePolicy.from_dict(dict(d, budget=1)))
+    # an abort where the policy was supposed to go on changes the value, not the validity
+    cut = dict(d, tree=dict(tree, failure={"segment": []}))
+    ev = evaluate_policy(inst, AdaptivePolicy.from_dict(cut))
+    assert ev.success_probability < res.success_probability
+
+
 def test_render_shows_the_tree(risky_case):
     inst, res = risky_case
     text = res.policy.render()
