@@ -184,7 +184,7 @@ class _Paper:
 
 
 def _search(rules: Rules, order: str, model, critical: dict[int, int], hop: np.ndarray,
-            deadline: float, stats: dict[str, int]) -> list[int] | None | str:
+            deadline: float, stats: dict[str, int], max_stations: float = math.inf) -> list[int] | None | str:
     """One A* run over the relaxation that forbids revisiting ``critical`` stations.
     Returns the optimal node-index route, ``None`` if there is none, ``"time"`` on timeout."""
     n, start, dest = rules.n, rules.start, rules.dest
@@ -194,7 +194,11 @@ def _search(rules: Rules, order: str, model, critical: dict[int, int], hop: np.n
     usable = np.isfinite(hop) & rules.target  # nodes from which B is reachable at all
     is_station = corr >= 0
     count_first = order == "count-first"
-    deterministic = isinstance(model, _Deterministic) and not critical
+    budgeted = math.isfinite(max_stations)
+    # with a station budget under length-first, a label with more stations must not
+    # dominate one with fewer: the count becomes a resource of the dominance test
+    check_k = budgeted and not count_first
+    deterministic = isinstance(model, _Deterministic) and not critical and not check_k
     crit_nodes = np.zeros(n, dtype=bool)
     for c in critical:
         crit_nodes[c] = True
@@ -235,6 +239,7 @@ def _search(rules: Rules, order: str, model, critical: dict[int, int], hop: np.n
             stats["labels"] = stats.get("labels", 0) + len(L_node)
             return route[::-1]
         v, h, extra, mask = L_v[lid], L_h[lid], L_extra[lid], L_mask[lid]
+        k0 = L_k[lid]
         if deterministic:
             if node != start:
                 other = h if corr[node] == V_AXIS else v
@@ -245,6 +250,7 @@ def _search(rules: Rules, order: str, model, critical: dict[int, int], hop: np.n
             dominated = False
             for sid in reversed(settled[node]):
                 if (L_v[sid] <= v and L_h[sid] <= h and (L_mask[sid] & ~mask) == 0
+                        and (not check_k or L_k[sid] <= k0)
                         and model.dominates(L_extra[sid], extra, L_v[sid], L_h[sid], v, h)):
                     dominated = True
                     break
@@ -257,6 +263,8 @@ def _search(rules: Rules, order: str, model, critical: dict[int, int], hop: np.n
         ha = h + g
         cand = (va <= lim_v) & (ha <= lim_h) & usable
         cand[node] = False
+        if budgeted:  # only stations from which B still fits in the budget (hop is a lower bound)
+            cand &= ~is_station | (k0 + 1 + hop <= max_stations)
         if mask:
             for b, c in enumerate(crit_list):
                 if mask >> b & 1:
@@ -271,7 +279,7 @@ def _search(rules: Rules, order: str, model, critical: dict[int, int], hop: np.n
             other = np.where(corr[js] == V_AXIS, nh, nv)
             keep = (other < best_other[js]) | ~is_station[js]
             js, nv, nh = js[keep], nv[keep], nh[keep]
-        k0, len0 = L_k[lid], L_len[lid]
+        len0 = L_len[lid]
         dl = dist[node, js]
         for t in range(js.size):
             j = int(js[t])
@@ -293,12 +301,15 @@ def _search(rules: Rules, order: str, model, critical: dict[int, int], hop: np.n
 
 
 def solve(instance: Instance, order: str = "count-first", p_min: float | None = None,
-          prob_model: str = "exact", time_limit: float | None = None) -> Plan:
+          prob_model: str = "exact", time_limit: float | None = None, max_stations: int | None = None) -> Plan:
     """The exact lexicographic optimum (see the module docstring).
 
     ``order``: ``count-first`` (fewest stations, then shortest) or ``length-first``.
     ``p_min``: optional chance constraint on the success probability under
     ``prob_model`` (``exact`` or ``paper``). ``time_limit`` in seconds (``None``: none).
+    ``max_stations``: optional station budget (with ``length-first``: the shortest route
+    with at most that many stations; labels that cannot finish within it are pruned with
+    the hop bound, and under length-first the count joins the dominance test).
     """
     if order not in ORDERS:
         raise ValueError(f"unknown order {order!r}; expected one of {ORDERS}")
@@ -306,6 +317,9 @@ def solve(instance: Instance, order: str = "count-first", p_min: float | None = 
         raise ValueError(f"unknown probability model {prob_model!r}; expected one of {MODELS}")
     if p_min is not None and not (isinstance(p_min, (int, float)) and 0.0 <= p_min <= 1.0):
         raise ValueError(f"p_min={p_min!r} must be a probability in [0, 1]")
+    if max_stations is not None and (int(max_stations) != max_stations or max_stations < 0):
+        raise ValueError(f"max_stations={max_stations!r} must be a non-negative integer")
+    budget = math.inf if max_stations is None else int(max_stations)
     t0 = time.perf_counter()
     deadline = t0 + time_limit if time_limit is not None else math.inf
     rules = instance.rules
@@ -319,9 +333,11 @@ def solve(instance: Instance, order: str = "count-first", p_min: float | None = 
     critical: dict[int, int] = {}
     stats: dict[str, Any] = {"dssr_iterations": 0}
     common = dict(order=order, p_min=p_min, prob_model=prob_model)
+    if max_stations is not None:
+        stats["max_stations"] = int(max_stations)
     while True:
         stats["dssr_iterations"] += 1
-        result = _search(rules, order, model, critical, hop, deadline, stats)
+        result = _search(rules, order, model, critical, hop, deadline, stats, budget)
         if isinstance(result, str):
             stats["critical"] = instance.ids_of(sorted(critical))
             return make_plan(instance, None, "time_limit", "labels", time.perf_counter() - t0, stats=stats, **common)

@@ -179,3 +179,32 @@ def test_bad_arguments(ds2):
 def test_time_limit_status(ds1):
     plan = solve(ds1, p_min=0.8, time_limit=0.0)
     assert plan.status == "time_limit" and not plan.found
+
+
+@pytest.mark.parametrize("p_min,model", [(None, "exact"), (0.8, "exact"), (0.64, "paper")])
+def test_station_budget_equals_brute_force(cases, p_min, model):
+    """``max_stations``: the shortest route with at most K stations (length-first), and the
+    count-first optimum unchanged when K is at least its count."""
+    checked = 0
+    for case in cases[:30]:
+        for K in range(0, 6):
+            routes = [r for r in case.routes if r[0] <= K
+                      and (p_min is None or case.prob(r[2], model) >= p_min - 1e-12)]
+            plan = solve(case.inst, order="length-first", p_min=p_min, prob_model=model, max_stations=K)
+            if not routes:
+                assert plan.status == "infeasible", (case.inst.name, K)
+                continue
+            best = min(routes, key=lambda r: (r[1], r[0]))
+            assert plan.status == "optimal" and plan.count <= K, (case.inst.name, K)
+            assert plan.length == pytest.approx(best[1], rel=1e-9), (case.inst.name, K)
+            checked += 1
+    assert checked >= 30
+
+
+def test_station_budget_on_contest(ds2):
+    free = solve(ds2, order="length-first", p_min=0.64)
+    capped = solve(ds2, order="length-first", p_min=0.64, max_stations=free.count - 1)
+    assert capped.status == "optimal" and capped.count <= free.count - 1 and capped.length >= free.length
+    assert solve(ds2, max_stations=11).status == "infeasible"  # the optimum needs 12
+    with pytest.raises(ValueError, match="max_stations"):
+        solve(ds2, max_stations=-1)

@@ -73,8 +73,10 @@ def _cmd_solve(args: argparse.Namespace) -> int:
         from baselines.labels import solve
 
         plan = solve(inst, order=args.order, p_min=args.p_min, prob_model=args.prob_model,
-                     time_limit=args.time_limit)
+                     time_limit=args.time_limit, max_stations=args.max_stations)
     else:
+        if args.max_stations is not None:
+            raise UsageError("--max-stations is supported by --method labels only")
         from baselines.milp import solve_milp
 
         plan = solve_milp(inst, order=args.order, p_min=args.p_min, prob_model=args.prob_model,
@@ -165,6 +167,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="lexicographic order (default: count-first, the seed paper's)")
     p.add_argument("--method", choices=("labels", "milp"), default="labels",
                    help="labels: fast exact combinatorial solver; milp: Pyomo model (the paper's method)")
+    p.add_argument("--max-stations", type=int, default=None, metavar="K",
+                   help="station budget (labels): e.g. with --order length-first, the shortest route with <= K stations")
     p.add_argument("--solver", default="highs", help="Pyomo solver for --method milp (default: highs)")
     p.add_argument("--time-limit", type=float, default=None, metavar="S", help="time limit in seconds")
     p.add_argument("--mip-gap", type=float, default=None, help="relative MIP gap for --method milp")
@@ -220,6 +224,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("uavgbs: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # e.g. `uavgbs solve | head`: the reader left, nothing to report
+        sys.stderr.close()
+        return 0
     return 0
 
 
