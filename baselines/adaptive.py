@@ -1160,12 +1160,9 @@ def best_fixed_route(instance: Instance, budget: int, time_limit: float | None =
     """The best fixed (open-loop) route with at most ``budget`` stations: maximum exact success
     probability, then the shortest such route.
 
-    The probability is exact (see :func:`fixed_route_levels`). The length is exact
-    (``length_exact``) when the label solver's length-first optimum with ``p_min`` = that
-    probability (the shortest such route, any station count) has at most ``budget`` stations,
-    or when the fewest-station route of that probability has exactly ``budget`` stations (it
-    is the shortest with that count). Otherwise the fewest-station route is reported with
-    ``length_exact`` False: a shorter route within the budget may exist.
+    The probability is exact (see :func:`fixed_route_levels`); the length is the label
+    solver's length-first optimum with that ``p_min`` and ``max_stations=budget``, exact too
+    (``length_exact`` is kept in the result for callers that print it).
     """
     from .labels import solve
 
@@ -1175,13 +1172,11 @@ def best_fixed_route(instance: Instance, budget: int, time_limit: float | None =
         return {"status": "infeasible", "probability": 0.0, "length": None, "count": None, "route": [],
                 "length_exact": True, "seconds": time.perf_counter() - t0}
     best = levels[-1]
-    # the count-first route is the shortest of its probability among routes with its station
-    # count, the fewest possible: exact when that count is the budget
-    plan, exact = best, best.count == budget
-    short = solve(instance, order="length-first", p_min=best.success_probability - 1e-9, prob_model="exact",
-                  time_limit=time_limit)
-    if short.status == "optimal" and short.count <= budget:
-        plan, exact = short, True
+    plan = solve(instance, order="length-first", p_min=best.success_probability - 1e-9, prob_model="exact",
+                 time_limit=time_limit, max_stations=budget)
+    exact = plan.status == "optimal"
+    if not exact:  # time limit: fall back to the count-first route of that level
+        plan = best
     return {"status": "optimal", "probability": plan.success_probability, "length": plan.length,
             "count": plan.count, "route": plan.route, "length_exact": exact,
             "seconds": time.perf_counter() - t0}
