@@ -37,7 +37,7 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
 
     cfg = Config(data=Path(args.data) if args.data else data_dir(), out=Path(args.out), datasets=args.datasets,
                  milp=not args.no_milp, milp_time_limit=args.milp_time_limit,
-                 milp_warm_start=not args.milp_cold, time_limit=args.time_limit, floor=args.floor,
+                 milp_warm_start=args.milp_warm_start, time_limit=args.time_limit, floor=args.floor,
                  mc_samples=args.mc_samples, figures=not args.no_figures, adaptive=not args.no_adaptive,
                  adaptive_time_limit=args.adaptive_time_limit, dpi=args.dpi,
                  progress=not args.quiet)
@@ -65,7 +65,8 @@ def register(subparsers) -> None:
     p.add_argument("--no-milp", action="store_true", help="skip the MILP confirmation")
     p.add_argument("--milp-time-limit", type=_positive, default=120.0, metavar="S",
                    help="time limit per MILP call in seconds (default 120)")
-    p.add_argument("--milp-cold", action="store_true", help="do not warm-start the MILP from the label route")
+    p.add_argument("--milp-warm-start", action="store_true",
+                   help="warm-start the MILP from the label route (default: cold, an independent check)")
     p.add_argument("--time-limit", type=_positive, default=600.0, metavar="S",
                    help="time limit per label-solver call (default 600)")
     p.add_argument("--floor", type=float, default=0.3, metavar="P",

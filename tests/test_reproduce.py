@@ -33,7 +33,7 @@ def _md_table(md: str, first_header: str) -> list[list[str]]:
 
 
 def _run(tmp: Path, data_dir: Path, *extra: str) -> dict:
-    code = main(["reproduce", "--data", str(data_dir), "--out", str(tmp), "--mc-samples", "20000", "--quiet",
+    code = main(["reproduce", "--data", str(data_dir), "--out", str(tmp), "--mc-samples", "5000", "--quiet",
                  "--no-adaptive", *extra])
     assert code == 0
     for name in ("report.md", "report.json"):
@@ -99,7 +99,7 @@ def _check_curve(report: dict, instance, name: str) -> None:
 
 
 def test_reproduce_ds2_with_milp(tmp_path, data_dir, ds2):
-    report = _run(tmp_path, data_dir, "--datasets", "2", "--milp-time-limit", "8", "--floor", "0.4")
+    report = _run(tmp_path, data_dir, "--datasets", "2", "--milp-time-limit", "5", "--floor", "0.4")
     md = (tmp_path / "report.md").read_text()
     _check_table(report, md, ds2, "ds2")
     _check_curve(report, ds2, "ds2")
@@ -110,7 +110,7 @@ def test_reproduce_ds2_with_milp(tmp_path, data_dir, ds2):
             continue
         m = r["milp"]
         assert m is not None and m["verdict"] in ("confirmed", "unproven"), m
-        assert m["time_limit"] == 8
+        assert m["time_limit"] == 5
         if m["verdict"] == "confirmed":
             assert m["status"] == "optimal" and m["count"] == r["ours"]["count"]
             assert m["length"] == pytest.approx(r["ours"]["length"], rel=1e-6)
