@@ -142,7 +142,12 @@ class ArcSet:
     dist_to_b: np.ndarray  # (n,) shortest route length to B
     max_count: float
     max_length: float
+    length_lb: float  # a lower bound on any route's length (rule 7, or the shortest path)
     removed: dict[str, int] = field(default_factory=dict)
+    # per arc out of a problem station: no route within the length bound uses it with the
+    # tail's lone failure tolerated / not tolerated (rule 7, chance constraint only)
+    tol_forbidden: np.ndarray | None = None
+    tol_required: np.ndarray | None = None
 
     @property
     def size(self) -> int:
@@ -182,61 +187,328 @@ def _dijkstra(adj: np.ndarray, dist: np.ndarray, source: int) -> np.ndarray:
     return d
 
 
-def _state_keep(rules: Rules, ok: np.ndarray, k_max: int) -> np.ndarray:
-    """Rule 6: the arcs of ``ok`` that lie on some walk A -> B with at most ``k_max``
-    stations in the relaxation that forgets elementarity but tracks the errors exactly.
+RHO_LEVELS = 6  # pending residuals rounded down to this many levels in [0, cap] (rule 6)
 
-    After a correction a station's state is one number, its carried error ``c`` (the other
-    axis is 0), and less ``c`` is never worse. ``C[t, j]``: the largest ``c`` at ``j`` from
-    which B is reachable with at most ``t`` more stations; ``F[t, i]``: the least ``c`` at
-    ``i`` reachable from A with at most ``t`` stations, ``i`` included. Both are exact for
-    the relaxation (a max/min over one scalar, monotone), so an arc ``(i, j)`` kept here is
-    one that some split ``s1 + 1 + t <= k_max`` can use: ``F[s1, i]`` flown over the arc
-    arrives within the limits with a carried error ``<= C[t, j]``.
+
+def max_breaks(rules: Rules, p_min: float | None) -> int | None:
+    """How many stations whose lone failure breaks the route ``p ** b >= p_min`` allows
+    (``None``: no chance constraint to model), as in the label solver."""
+    if p_min is None or p_min <= 0 or rules.p >= 1.0 or not rules.problem.any():
+        return None
+    if rules.p <= 0.0 or p_min >= 1.0:
+        return 0
+    return int(math.floor(math.log(p_min) / math.log(rules.p) + 1e-9))
+
+
+def _state_keep_arcs(rules: Rules, ok: np.ndarray, k_max: float, carry_lo: np.ndarray,
+                     breaks: int | None = None) -> np.ndarray:
+    """Rule 6: the arcs of ``ok`` on some walk A -> B with at most ``k_max`` stations (and,
+    with ``breaks``, at most that many stations whose lone failure breaks it, paper model)
+    in a relaxation that forgets elementarity but follows the errors.
+
+    After a successful correction a station's state is its *effective carried error* ``c``
+    (the carried axis's nominal error plus the pending residual of the last tolerated
+    failure on that axis; the nominal checks follow from the checks on ``c``), its own
+    pending residual ``rho`` on the corrected axis (0 unless it is a tolerated problem
+    station), and the breaks used. Less ``c``, less ``rho`` and fewer breaks are never
+    worse. ``rho`` is rounded *down* to ``RHO_LEVELS`` levels and a residual
+    ``min(e, cap)`` is replaced by a lower bound (``min(g + lo, cap)``), both relaxations.
+    ``C[t, b, l, j]``: the largest ``c`` at ``j`` (level ``l``) from which B is reachable
+    with at most ``t`` more stations and ``b`` more breaks; ``F[t, b, l, i]``: the least
+    ``c`` at ``i`` reachable from A with at most ``t`` stations (``i`` included), ``b``
+    breaks, level ``<= l``. An arc is kept when some split of the budgets fits: ``F`` at
+    its tail, flown over the arc, arrives within the limits and lands at or below ``C``.
     """
     n, s, b = rules.n, rules.start, rules.dest
-    g = rules.growth
     corr = rules.corr_axis.astype(int)
     st = corr >= 0
     car = np.where(st, 1 - corr, 0)
     cor = np.where(st, corr, 0)
     lim = np.stack([rules.lim_v, rules.lim_h], axis=1)
-    same = st[:, None] & st[None, :] & (corr[:, None] == corr[None, :]) & ok
-    other = st[:, None] & st[None, :] & (corr[:, None] != corr[None, :]) & ok
-    lim_car = lim[np.arange(n), car]  # arrival limit of the axis the node carries
-    lim_cor = lim[np.arange(n), cor]  # arrival limit of the axis the node corrects
+    lim_car = lim[np.arange(n), car]
+    lim_cor = lim[np.arange(n), cor]
     K = max(int(math.floor(k_max + 1e-9)), 0)
     keep = np.zeros_like(ok)
     keep[s, b] = ok[s, b]
     if K == 0:
         return keep
-    C = np.full((K, n), -np.inf)
-    # last station j -> B: the carried axis arrives with c + g, the corrected one with g
-    C[0] = np.where(ok[:, b] & st & (g[:, b] <= lim[b, cor]), lim[b, car] - g[:, b], -np.inf)
+    chance = breaks is not None
+    B = int(breaks) if chance else 0
+    cap = float(rules.cap)
+    levels = np.linspace(0.0, cap, RHO_LEVELS) if chance and cap > 0 else np.zeros(1)
+    Lr = len(levels)
+    prob = (rules.problem & st) if chance else np.zeros(n, dtype=bool)
+
+    def lvl(x: np.ndarray) -> np.ndarray:
+        return np.clip(np.searchsorted(levels, x, side="right") - 1, 0, Lr - 1)
+
+    tail, head = np.nonzero(ok)
+    g = rules.growth[tail, head]
+    ss = st[tail] & st[head]
+    same = ss & (corr[tail] == corr[head])
+    other = ss & ~same
+    from_a = tail == s
+    to_b = (head == b) & st[tail]
+    eS, eO = np.flatnonzero(same), np.flatnonzero(other)
+    hS, hO, tS, tO = head[eS], head[eO], tail[eS], tail[eO]
+    gS, gO = g[eS], g[eO]
+    r_same = lvl(np.minimum(gS, cap))  # the head's residual: its corrected axis arrived with g
+    r_other_lo = lvl(np.minimum(gO + carry_lo[tO], cap))
+
+    def threshold(Cp: np.ndarray, beta: int, hk: np.ndarray, lv: np.ndarray) -> np.ndarray:
+        """Best acceptance level of ``c`` at heads ``hk`` (residual level ``lv`` if tolerated)."""
+        out = np.where(prob[hk], Cp[beta, lv, hk], Cp[beta, 0, hk])
+        if beta > 0:
+            out = np.where(prob[hk], np.maximum(out, Cp[beta - 1, 0, hk]), out)
+        return out
+
+    # backward: C[t] for t = 0..K-1 more stations after the node
+    C = np.full((K, B + 1, Lr, n), -np.inf)
+    eB = np.flatnonzero(to_b)
+    jB, gB = tail[eB], g[eB]
+    for li in range(Lr):
+        fits = (gB <= lim[b, cor[jB]]) & (levels[li] + gB <= lim[b, cor[jB]])
+        val = np.where(fits, lim[b, car[jB]] - gB, -np.inf)
+        for beta in range(B + 1):
+            np.maximum.at(C[0, beta, li], jB, val)
     for t in range(1, K):
-        prev = C[t - 1]
-        via_same = np.where(same, np.minimum(lim_car, prev)[None, :] - g, -np.inf)
-        via_other = np.where(other & (g <= np.minimum(lim_car, prev)[None, :]), lim_cor[None, :] - g, -np.inf)
-        C[t] = np.where(st, np.maximum(prev, np.maximum(via_same.max(axis=1), via_other.max(axis=1))), -np.inf)
-    F = np.full((K + 1, n), np.inf)
-    F[1] = np.where(ok[s] & st, g[s], np.inf)
+        Cp = C[t - 1]
+        Ct = C[t]
+        Ct[...] = Cp
+        for beta in range(B + 1):
+            thS = threshold(Cp, beta, hS, r_same)
+            thO = threshold(Cp, beta, hO, r_other_lo)
+            for li in range(Lr):
+                rho = levels[li]
+                vS = np.where(rho + gS <= lim_cor[hS], np.minimum(lim_car[hS], thS) - gS, -np.inf)
+                np.maximum.at(Ct[beta, li], tS, vS)
+                vO = np.where((rho + gO <= lim_car[hO]) & (gO + rho <= thO), lim_cor[hO] - gO, -np.inf)
+                np.maximum.at(Ct[beta, li], tO, vO)
+        Ct[:] = np.maximum.accumulate(Ct, axis=0)  # more breaks allowed: never worse
+        Ct[:] = np.maximum.accumulate(Ct[:, ::-1], axis=1)[:, ::-1]  # less pending: never worse
+        Ct[:, :, ~st] = -np.inf
+
+    def land(Fn: np.ndarray, beta: int, hk: np.ndarray, c_new: np.ndarray, r_lv: np.ndarray) -> None:
+        """Record arrivals at heads ``hk`` with carried ``c_new`` and tolerated residual level ``r_lv``."""
+        pk = prob[hk]
+        np.minimum.at(Fn[beta, 0], hk[~pk], c_new[~pk])
+        np.minimum.at(Fn[beta], (r_lv[pk], hk[pk]), c_new[pk])
+        if beta + 1 <= B:
+            np.minimum.at(Fn[beta + 1, 0], hk[pk], c_new[pk])
+
+    # forward: F[t] for t = 1..K stations so far, the node included
+    F = np.full((K + 1, B + 1, Lr, n), np.inf)
+    eA = np.flatnonzero(from_a & st[head])
+    land(F[1], 0, head[eA], g[eA], lvl(np.minimum(g[eA], cap)))
+
+    def settle(Ft: np.ndarray) -> None:
+        Ft[:] = np.minimum.accumulate(Ft, axis=0)
+        Ft[:] = np.minimum.accumulate(Ft, axis=1)
+
+    settle(F[1])
     for t in range(2, K + 1):
-        prev = F[t - 1][:, None]
-        c_same = np.where(same & (prev + g <= lim_car[None, :]), prev + g, np.inf)
-        c_other = np.where(other & (prev + g <= lim_cor[None, :]), g, np.inf)
-        F[t] = np.minimum(F[t - 1], np.minimum(c_same.min(axis=0), c_other.min(axis=0)))
-    keep[s] |= ok[s] & st & (g[s] <= C[K - 1])
-    keep[:, b] |= ok[:, b] & st & (F[K] <= C[0])
+        Fp, Ft = F[t - 1], F[t]
+        Ft[...] = Fp
+        for beta in range(B + 1):
+            for li in range(Lr):
+                rho = levels[li]
+                c = Fp[beta, li, tS]
+                okS = np.isfinite(c) & (c + gS <= lim_car[hS]) & (rho + gS <= lim_cor[hS])
+                land(Ft, beta, hS[okS], (c + gS)[okS], r_same[okS])
+                c = Fp[beta, li, tO]
+                okO = np.isfinite(c) & (c + gO <= lim_cor[hO]) & (rho + gO <= lim_car[hO])
+                r_lv = lvl(np.minimum(gO + np.maximum(carry_lo[tO], c - cap), cap))
+                land(Ft, beta, hO[okO], np.full(okO.sum(), 0.0) + (gO + rho)[okO], r_lv[okO])
+        settle(Ft)
+
+    # arcs out of A: the head starts with c = g and K - 1 stations to go
+    hA_, gA_ = head[eA], g[eA]
+    thA = threshold(C[K - 1], B, hA_, lvl(np.minimum(gA_, cap)))
+    keep[s, hA_] |= gA_ <= thA
+    # arcs into B: some state at the tail reaches B
+    fin = F[K, B]  # (Lr, n)
+    okB = np.zeros(len(eB), dtype=bool)
+    for li in range(Lr):
+        c = fin[li, jB]
+        okB |= np.isfinite(c) & (c + gB <= lim[b, car[jB]]) & (levels[li] + gB <= lim[b, cor[jB]])
+    keep[jB, np.full(len(jB), b)] |= okB
+    # station -> station: a split s1 + 1 + t = K of the stations and b1 + b2 = B of the breaks
+    keepS = np.zeros(len(eS), dtype=bool)
+    keepO = np.zeros(len(eO), dtype=bool)
     for s1 in range(1, K):
-        fi = F[s1][:, None]
-        c_new = np.where(same, fi + g, g)
-        fits = np.where(same, fi + g <= lim_car[None, :], fi + g <= lim_cor[None, :])
-        keep |= (same | other) & fits & (c_new <= C[K - s1 - 1][None, :])
-    return keep
+        Ct = C[K - s1 - 1]
+        for b1 in range(B + 1):
+            thS = threshold(Ct, B - b1, hS, r_same)
+            for li in range(Lr):
+                rho = levels[li]
+                c = F[s1, b1, li, tS]
+                keepS |= (np.isfinite(c) & (c + gS <= lim_car[hS]) & (rho + gS <= lim_cor[hS])
+                          & (c + gS <= thS))
+                c = F[s1, b1, li, tO]
+                r_lv = lvl(np.minimum(gO + np.maximum(carry_lo[tO], np.where(np.isfinite(c), c, 0.0) - cap), cap))
+                thO = threshold(Ct, B - b1, hO, r_lv)
+                keepO |= (np.isfinite(c) & (c + gO <= lim_cor[hO]) & (rho + gO <= lim_car[hO])
+                          & (gO + rho <= thO))
+    keep[tS[keepS], hS[keepS]] = True
+    keep[tO[keepO], hO[keepO]] = True
+    return keep & ok
+
+
+C_LEVELS = 24  # carried errors rounded down to this many levels in the length bound (rule 7)
+
+
+def _state_length_lb(rules: Rules, ok: np.ndarray, carry_lo: np.ndarray, dist_from_a: np.ndarray,
+                     breaks: int | None = None) -> tuple[np.ndarray, float]:
+    """Rule 7: a lower bound on the length of any route through each arc of ``ok``
+    ((n, n), ``inf`` off ``ok``) and on the optimum's length, from the error states.
+
+    ``D[b, l, m, j]``: the least length from station ``j`` to B over walks of the
+    relaxation of :func:`_state_keep_arcs` (no elementarity, residuals bounded below,
+    at most ``b`` more breaks), leaving ``j`` with own pending residual at level ``l``
+    and effective carried error at level ``m`` of a grid over ``[0, max limit]``. The
+    state is taken at the bottom of its bucket, so rounding down only relaxes; the
+    Bellman-Ford iteration over this finite state graph with non-negative leg lengths
+    converges to the exact relaxed distances. An arc ``(i, j)`` then costs at least
+    ``dA(i) + d(i, j) + D(state at j)``, with the least state the arc allows at ``j``
+    (``c = g`` after a node of the other kind, ``c >= lo(i) + g`` after one of the same).
+    """
+    n, s, b = rules.n, rules.start, rules.dest
+    corr = rules.corr_axis.astype(int)
+    st = corr >= 0
+    car = np.where(st, 1 - corr, 0)
+    cor = np.where(st, corr, 0)
+    lim = np.stack([rules.lim_v, rules.lim_h], axis=1)
+    lim_car = lim[np.arange(n), car]
+    lim_cor = lim[np.arange(n), cor]
+    chance = breaks is not None
+    B = int(breaks) if chance else 0
+    cap = float(rules.cap)
+    rl = np.linspace(0.0, cap, RHO_LEVELS) if chance and cap > 0 else np.zeros(1)
+    Lr = len(rl)
+    cmax = float(np.max(np.where(st, lim_car, 0.0))) if st.any() else 0.0
+    step = cmax / (C_LEVELS - 1) if cmax > 0 else 1.0
+    Lc = C_LEVELS
+    cl = np.arange(Lc) * step
+    prob = (rules.problem & st) if chance else np.zeros(n, dtype=bool)
+
+    def lv_r(x):
+        return np.clip(np.searchsorted(rl, x, side="right") - 1, 0, Lr - 1)
+
+    def lv_c(x):
+        return np.clip(np.floor(x / step + 1e-12).astype(int), 0, Lc - 1)
+
+    tail, head = np.nonzero(ok)
+    g = rules.growth[tail, head]
+    d = rules.dist[tail, head]
+    ss = st[tail] & st[head]
+    same = ss & (corr[tail] == corr[head])
+    other = ss & ~same
+    D = np.full((B + 1, Lr, Lc, n), np.inf)
+    # last leg to B
+    eB = np.flatnonzero((head == b) & st[tail])
+    jB = tail[eB]
+    for r in range(Lr):
+        fits = ((cl[:, None] + g[eB][None, :] <= lim[b, car[jB]][None, :])
+                & (rl[r] + g[eB][None, :] <= lim[b, cor[jB]][None, :])
+                & (g[eB][None, :] <= lim[b, cor[jB]][None, :]))
+        val = np.where(fits, d[eB][None, :], np.inf)  # (Lc, |eB|)
+        for m in range(Lc):
+            np.minimum.at(D[:, r, m, :], (slice(None), jB), val[m][None, :].repeat(B + 1, axis=0))
+    # station -> station legs, grouped by tail for reduceat
+    order = np.argsort(tail, kind="stable")
+    es = order[ss[order]]
+    t_, h_, g_, d_ = tail[es], head[es], g[es], d[es]
+    sm = same[es]
+    starts = np.flatnonzero(np.r_[True, t_[1:] != t_[:-1]]) if len(es) else np.zeros(0, dtype=int)
+    tails_u = t_[starts] if len(es) else np.zeros(0, dtype=int)
+    lo_t = carry_lo[t_]
+    # per (m, r, e): feasibility, next carried level, head residual level (if tolerated)
+    c_m = cl[:, None]
+    fit_c = np.where(sm[None, :], c_m + g_ <= lim_car[h_], c_m + g_ <= lim_cor[h_])  # (Lc, E)
+    fit_r = np.where(sm[None, :], rl[:, None] + g_ <= lim_cor[h_], rl[:, None] + g_ <= lim_car[h_])  # (Lr, E)
+    nxt_c_same = lv_c(c_m + g_)  # (Lc, E)
+    nxt_c_other = lv_c(rl[:, None] + g_)  # (Lr, E)
+    res_same = lv_r(np.minimum(g_, cap))  # (E,)
+    res_other = lv_r(np.minimum(g_ + np.maximum(lo_t, c_m - cap), cap))  # (Lc, E)
+    pk = prob[h_]
+    E = len(es)
+    # flat indices into D[beta] (Lr, Lc, n) of the head's state, per pending level r of the tail
+    hh = np.broadcast_to(h_, (Lc, E))
+    nr = np.where(sm[None, :], res_same[None, :], res_other)
+    idx_main, idx_untol, leg = [], [], []
+    for r in range(Lr):
+        nc = np.where(sm[None, :], nxt_c_same, nxt_c_other[r][None, :])
+        i0 = ((0 * Lc + nc) * n + hh).astype(np.int64)
+        it = ((nr * Lc + nc) * n + hh).astype(np.int64)
+        idx_main.append(np.where(pk[None, :], it, i0))
+        idx_untol.append(i0)
+        leg.append(np.where(fit_c & fit_r[r][None, :], d_[None, :], np.inf))
+    for _ in range(4 * n + 10):
+        newD = D.copy()
+        if E:
+            for beta in range(B + 1):
+                flat = D[beta].ravel()
+                flat_u = D[beta - 1].ravel() if beta > 0 else None
+                for r in range(Lr):
+                    cont = np.take(flat, idx_main[r])
+                    if flat_u is not None:
+                        cont = np.where(pk[None, :], np.minimum(cont, np.take(flat_u, idx_untol[r])), cont)
+                    red = np.minimum.reduceat(leg[r] + cont, starts, axis=1)  # (Lc, tails)
+                    newD[beta, r][:, tails_u] = np.minimum(newD[beta, r][:, tails_u], red)
+        newD = np.minimum.accumulate(newD, axis=0)  # more breaks allowed: never longer
+        if np.array_equal(newD, D):
+            break
+        D = newD
+    # per-arc bound: the least state the arc allows at its head
+    lb = np.full((n, n), np.inf)
+    Bf = B
+
+    def head_cost(hk, c_lv, r_lv, budget=Bf):
+        if budget < 0:
+            return np.full(len(hk), np.inf)
+        out = np.where(prob[hk], D[budget, r_lv, c_lv, hk], D[budget, 0, c_lv, hk])
+        if budget > 0:
+            out = np.where(prob[hk], np.minimum(out, D[budget - 1, 0, c_lv, hk]), out)
+        return out
+
+    eA = np.flatnonzero((tail == s) & st[head])
+    hA = head[eA]
+    lb[s, hA] = d[eA] + head_cost(hA, lv_c(g[eA]), lv_r(np.minimum(g[eA], cap)))
+    if ok[s, b]:
+        lb[s, b] = rules.dist[s, b]
+    lb[jB, b] = dist_from_a[jB] + d[eB]
+    c_in = np.where(sm, lv_c(lo_t + g_), lv_c(g_))
+    r_in = np.where(sm, res_same, lv_r(np.minimum(g_ + lo_t, cap)))
+    lb[t_, h_] = dist_from_a[t_] + d_ + head_cost(h_, c_in, r_in)
+    best = float(lb[s].min()) if ok[s].any() else math.inf
+    if not chance:
+        return lb, best, None, None
+    # the same bound split by the tail's tolerance (problem tails): tolerated, the tail
+    # leaves with its residual pending (at least min(arrival lower bound, cap)); not
+    # tolerated, it has used one break
+    arr_lo = np.full(n, np.inf)  # lower bound of the arrival error on the corrected axis
+    eI = np.flatnonzero(st[head])
+    carries = st[tail[eI]] & (corr[tail[eI]] != corr[head[eI]])
+    np.minimum.at(arr_lo, head[eI], g[eI] + np.where(carries, carry_lo[tail[eI]], 0.0))
+    rho_t = rl[lv_r(np.minimum(arr_lo, cap))]
+    lb_tol = np.full((n, n), np.inf)
+    lb_untol = np.full((n, n), np.inf)
+    pt = prob[t_]
+    rt = rho_t[t_]
+    fits_t = np.where(sm, rt + g_ <= lim_cor[h_], rt + g_ <= lim_car[h_])
+    c_tol = np.where(sm, lv_c(lo_t + g_), lv_c(g_ + rt))
+    tol = dist_from_a[t_] + d_ + head_cost(h_, c_tol, r_in)
+    lb_tol[t_[pt], h_[pt]] = np.where(fits_t, tol, np.inf)[pt]
+    lb_untol[t_[pt], h_[pt]] = (dist_from_a[t_] + d_ + head_cost(h_, c_in, r_in, Bf - 1))[pt]
+    pB = prob[jB]
+    fitsB = rho_t[jB] + g[eB] <= lim[b, cor[jB]]
+    lb_tol[jB[pB], b] = np.where(fitsB, dist_from_a[jB] + d[eB], np.inf)[pB]
+    lb_untol[jB[pB], b] = (dist_from_a[jB] + d[eB])[pB] if Bf >= 1 else np.inf
+    return lb, best, lb_tol, lb_untol
 
 
 def prune_arcs(rules: Rules, max_count: float | None = None, max_length: float | None = None,
-               state: bool = True) -> ArcSet:
+               state: bool = True, breaks: int | None = None) -> ArcSet:
     """The arcs that can lie on a feasible route with ``count <= max_count`` and
     ``length <= max_length`` (rules 1-5 of the module docstring)."""
     n, s, b = rules.n, rules.start, rules.dest
@@ -260,6 +532,7 @@ def prune_arcs(rules: Rules, max_count: float | None = None, max_length: float |
     node_w = station.astype(float)
     lo = np.zeros(n)
     hi = np.where(station, lim[np.arange(n), np.clip(carried, 0, 1)], 0.0)
+    tol_forbidden = tol_required = None
     while True:
         before = int(ok.sum())
         for _ in range(100):  # carried-error bounds, fixed point (each iterate is valid)
@@ -283,7 +556,7 @@ def prune_arcs(rules: Rules, max_count: float | None = None, max_length: float |
             removed["count bound"] = removed.get("count bound", 0) + int(bad.sum())
             ok &= ~bad
             if state:
-                bad = ok & ~_state_keep(rules, ok, kmax)
+                bad = ok & ~_state_keep_arcs(rules, ok, kmax, lo, breaks)
                 removed["count bound, error states"] = removed.get("count bound, error states", 0) + int(bad.sum())
                 ok &= ~bad
         dist_a = _dijkstra(ok, dist, s)
@@ -292,10 +565,30 @@ def prune_arcs(rules: Rules, max_count: float | None = None, max_length: float |
             bad = ok & (dist_a[:, None] + dist + dist_b[None, :] > lmax * (1 + 1e-12))
             removed["length bound"] = removed.get("length bound", 0) + int(bad.sum())
             ok &= ~bad
+            if state:
+                arc_lb, _, lb_tol, lb_untol = _state_length_lb(rules, ok, lo, dist_a, breaks)
+                if lb_tol is not None:
+                    tol_forbidden = lb_tol > lmax * (1 + 1e-12)
+                    tol_required = lb_untol > lmax * (1 + 1e-12)
+                    arc_lb = np.where(rules.problem[:, None], np.maximum(arc_lb, np.minimum(lb_tol, lb_untol)),
+                                      arc_lb)
+                bad = ok & (arc_lb > lmax * (1 + 1e-12))
+                removed["length bound, error states"] = (removed.get("length bound, error states", 0)
+                                                         + int(bad.sum()))
+                ok &= ~bad
         if int(ok.sum()) == before:
             break
+    length_lb = float(dist_a[b])
+    if state and ok.any():
+        length_lb = max(length_lb, _state_length_lb(rules, ok, lo, dist_a, breaks)[1])
+        if not math.isfinite(length_lb):  # not even the relaxation reaches B
+            removed["length bound, error states"] = removed.get("length bound, error states", 0) + int(ok.sum())
+            ok[:] = False
     tail, head = np.nonzero(ok)
-    return ArcSet(tail, head, lo, hi, hops_a, hops_b, dist_a, dist_b, kmax, lmax, removed)
+    forbid = tol_forbidden[tail, head] if tol_forbidden is not None else np.zeros(len(tail), dtype=bool)
+    require = tol_required[tail, head] if tol_required is not None else np.zeros(len(tail), dtype=bool)
+    return ArcSet(tail, head, lo, hi, hops_a, hops_b, dist_a, dist_b, kmax, lmax, length_lb, removed,
+                  forbid, require)
 
 
 # -- the model ----------------------------------------------------------------------------
@@ -363,12 +656,20 @@ def build_model(instance: Instance, arcs: ArcSet, objective: str, p_min: float |
     m.q = pyo.Var([int(e) for e in w_arcs], domain=pyo.NonNegativeReals)
     x, w, q = m.x, m.w, m.q
 
+    m.infeasible = pyo.Var(bounds=(0, 0))  # target of a constant constraint that does not hold
+
+    def scalar(expr):
+        """A scalar constraint; one whose variables all vanished is checked here instead."""
+        if isinstance(expr, (bool, np.bool_)):
+            return pyo.Constraint.Feasible if expr else m.infeasible >= 1
+        return expr
+
     def lin(coefs: Sequence[float], vars_: Sequence[Any], const: float = 0.0):
         return pyo.quicksum((c * v for c, v in zip(coefs, vars_)), start=const)
 
     # flow: A left once, B entered once, stations in = out <= 1
-    m.leave_a = pyo.Constraint(expr=lin([1.0] * len(out_arcs[s]), [x[e] for e in out_arcs[s]]) == 1)
-    m.enter_b = pyo.Constraint(expr=lin([1.0] * len(in_arcs[b]), [x[e] for e in in_arcs[b]]) == 1)
+    m.leave_a = pyo.Constraint(expr=scalar(lin([1.0] * len(out_arcs[s]), [x[e] for e in out_arcs[s]]) == 1))
+    m.enter_b = pyo.Constraint(expr=scalar(lin([1.0] * len(in_arcs[b]), [x[e] for e in in_arcs[b]]) == 1))
     m.flow = pyo.Constraint(nodes, rule=lambda _m, j: lin([1.0] * len(in_arcs[j]) + [-1.0] * len(out_arcs[j]),
                                                           [x[e] for e in in_arcs[j]] + [x[e] for e in out_arcs[j]]) == 0)
     m.once = pyo.Constraint(nodes, rule=lambda _m, j: lin([1.0] * len(in_arcs[j]), [x[e] for e in in_arcs[j]]) <= 1)
@@ -416,16 +717,16 @@ def build_model(instance: Instance, arcs: ArcSet, objective: str, p_min: float |
     m.count = pyo.Expression(expr=count_expr)
     m.length = pyo.Expression(expr=length_expr)
     # valid inequalities: the pruning's bounds and what earlier rounds proved infeasible
-    m.count_lb = pyo.Constraint(expr=m.count >= max(float(arcs.hops_from_a[b]), float(min_count or 0.0)))
+    m.count_lb = pyo.Constraint(expr=scalar(count_expr >= max(float(arcs.hops_from_a[b]), float(min_count or 0.0))))
     if objective == "length" or min_length is not None:
-        lb = max(float(arcs.dist_from_a[b]) * (1 - 1e-12), float(min_length or 0.0))
-        m.length_lb = pyo.Constraint(expr=m.length >= lb)
+        lb = max(float(arcs.length_lb) * (1 - 1e-9), float(min_length or 0.0))
+        m.length_lb = pyo.Constraint(expr=scalar(length_expr >= lb))
     if fix_count is not None:
-        m.count_fix = pyo.Constraint(expr=m.count == float(fix_count))
+        m.count_fix = pyo.Constraint(expr=scalar(count_expr == float(fix_count)))
     if max_count is not None and math.isfinite(max_count):
-        m.count_max = pyo.Constraint(expr=m.count <= float(max_count))
+        m.count_max = pyo.Constraint(expr=scalar(count_expr <= float(max_count)))
     if max_length is not None and math.isfinite(max_length):
-        m.length_max = pyo.Constraint(expr=m.length <= float(max_length))
+        m.length_max = pyo.Constraint(expr=scalar(length_expr <= float(max_length)))
 
     z_nodes: list[int] = []
     if chance:
@@ -459,6 +760,16 @@ def build_model(instance: Instance, arcs: ArcSet, objective: str, p_min: float |
                                                                     [rp[e] for e in out_arcs[j]]) - pass_in(j) >= 0)
         m.tol_visit = pyo.Constraint(problem_nodes, rule=lambda _m, j: m.t[j] - lin(
             [1.0] * len(in_arcs[j]), [x[e] for e in in_arcs[j]]) <= 0)
+        # rule 7's verdicts per out-arc: tolerated only when leaving by an arc that allows it,
+        # and leaving by an arc that needs it forces it
+        forbid = arcs.tol_forbidden if arcs.tol_forbidden is not None else np.zeros(E, dtype=bool)
+        require = arcs.tol_required if arcs.tol_required is not None else np.zeros(E, dtype=bool)
+        cut_nodes = [j for j in problem_nodes if any(forbid[e] for e in out_arcs[j])]
+        m.tol_allowed = pyo.Constraint(cut_nodes, rule=lambda _m, j: m.t[j] - lin(
+            [1.0] * sum(1 for e in out_arcs[j] if not forbid[e]), [x[e] for e in out_arcs[j] if not forbid[e]]) <= 0)
+        req_nodes = [j for j in problem_nodes if any(require[e] for e in out_arcs[j])]
+        m.tol_needed = pyo.Constraint(req_nodes, rule=lambda _m, j: lin(
+            [1.0] * sum(1 for e in out_arcs[j] if require[e]), [x[e] for e in out_arcs[j] if require[e]]) - m.t[j] <= 0)
         # the residual min(e, cap) of a tolerated failure, exactly
         e_hi, e_lo = {}, {}
         for j in problem_nodes:
@@ -491,10 +802,10 @@ def build_model(instance: Instance, arcs: ArcSet, objective: str, p_min: float |
         m.residual_cap = pyo.Constraint(problem_nodes, rule=res_cap)
         m.z_t = pyo.Constraint(z_nodes, rule=lambda _m, j: m.z[j] - m.t[j] <= 0)
         logp = math.log(rules.p) if rules.p > 0 else -1e6  # p = 0: no breaking station allowed
-        m.chance = pyo.Constraint(expr=lin(
+        m.chance = pyo.Constraint(expr=scalar(lin(
             [logp] * sum(len(in_arcs[j]) for j in problem_nodes) + [-logp] * len(problem_nodes),
             [x[e] for j in problem_nodes for e in in_arcs[j]] + [m.t[j] for j in problem_nodes])
-            >= math.log(p_min) - LOG_P_TOL)
+            >= math.log(p_min) - LOG_P_TOL))
 
     m.obj = pyo.Objective(expr=m.count if objective == "count" else m.length, sense=pyo.minimize)
     arc_index = {(int(tail[e]), int(head[e])): e for e in range(E)}
@@ -596,6 +907,7 @@ class StageResult:
     seconds: float
     has_solution: bool
     termination: str
+    reported_objective: float | None = None  # what the solver said, when it differs from c x
 
 
 def _quiet_pyomo():
@@ -649,6 +961,9 @@ def _proven(objective: str, obj: float | None, bound: float | None) -> bool:
     return obj - bound <= 1e-6 * max(1.0, abs(obj))
 
 
+_HIGHS_THREADS: int | None = None  # the thread count HiGHS's scheduler runs with (0: its default)
+
+
 def _run_highs(built: _Built, time_limit: float | None, mip_gap: float | None, threads: int | None,
                warm: bool, log: bool) -> StageResult:
     from pyomo.contrib.appsi.base import TerminationCondition as TC
@@ -662,8 +977,15 @@ def _run_highs(built: _Built, time_limit: float | None, mip_gap: float | None, t
         opt.config.time_limit = max(0.01, float(time_limit))
     opt.config.mip_gap = 0.0 if mip_gap is None else float(mip_gap)
     opts: dict[str, Any] = {}
+    global _HIGHS_THREADS
     if threads is not None:
         opts["threads"] = int(threads)
+    if _HIGHS_THREADS != opts.get("threads", 0):
+        # HiGHS keeps one thread scheduler per process: another thread count needs a reset
+        import highspy
+
+        highspy.Highs.resetGlobalScheduler(True)
+        _HIGHS_THREADS = opts.get("threads", 0)
     opt.highs_options = opts
     t0 = time.perf_counter()
     res = opt.solve(built.model)
@@ -671,8 +993,17 @@ def _run_highs(built: _Built, time_limit: float | None, mip_gap: float | None, t
     tc = res.termination_condition
     obj, bound = res.best_feasible_objective, res.best_objective_bound
     has = obj is not None
+    reported = None
     if has:
+        from pyomo.environ import value
+
         res.solution_loader.load_vars()
+        # HiGHS 1.16 can report a wrong objective (and bound) after a MIP start whose value is
+        # already optimal (seen on dataset 2, length-first, p_min 0.64): trust c x, and let the
+        # caller re-solve without the start when they disagree
+        computed = float(value(built.model.obj))
+        if abs(computed - obj) > 1e-6 * max(1.0, abs(computed)):
+            reported, obj = obj, computed
     if bound is not None and not math.isfinite(bound):
         bound = None
     if tc == TC.optimal:
@@ -683,7 +1014,7 @@ def _run_highs(built: _Built, time_limit: float | None, mip_gap: float | None, t
         status = "time_limit"
     else:
         raise RuntimeError(f"milp: HiGHS stopped with {tc.name}")
-    return StageResult(status, obj, bound, _gap(obj, bound), secs, has, tc.name)
+    return StageResult(status, obj, bound, _gap(obj, bound), secs, has, tc.name, reported)
 
 
 def _run_pyomo(built: _Built, solver: str, time_limit: float | None, mip_gap: float | None,
@@ -700,14 +1031,16 @@ def _run_pyomo(built: _Built, solver: str, time_limit: float | None, mip_gap: fl
         if key is not None and val is not None:
             options[key] = val
     kw: dict[str, Any] = {"tee": bool(log), "load_solutions": False}
-    if hasattr(opt, "set_instance"):
+    from pyomo.solvers.plugins.solvers.persistent_solver import PersistentSolver
+
+    if isinstance(opt, PersistentSolver):  # gurobi_persistent, cplex_persistent, ...
         opt.set_instance(built.model)
     if warm and getattr(opt, "warm_start_capable", lambda: False)():
         kw["warmstart"] = True
     if options:
         kw["options"] = options
     t0 = time.perf_counter()
-    res = opt.solve(built.model, **kw) if not hasattr(opt, "set_instance") else opt.solve(**kw)
+    res = opt.solve(built.model, **kw)
     secs = time.perf_counter() - t0
     tc = res.solver.termination_condition
     has = len(getattr(res, "solution", [])) > 0 and res.solution(0).status in (
@@ -736,7 +1069,8 @@ def export_model(built: _Built, path: str) -> None:
 
 
 # -- the lexicographic solve -----------------------------------------------------------------
-DEEPEN_EPS = 0.005  # length rounds: L = LB (1 + DEEPEN_EPS * 2^t)
+DEEPEN_EPS = 0.005  # length rounds: L = LB (1 + DEEPEN_EPS t) for t <= 10, then doubling
+SLICE_SECONDS = 8.0  # first time slice of a round; then prune by the incumbent found, or double it
 
 
 def route_length(rules: Rules, route: Sequence[int]) -> float:
@@ -764,7 +1098,8 @@ class _Stage:
         self.rounds: list[dict[str, Any]] = []
 
     def _prune(self, max_count, max_length) -> ArcSet:
-        return prune_arcs(self.instance.rules, max_count=max_count, max_length=max_length, state=self.state)
+        return prune_arcs(self.instance.rules, max_count=max_count, max_length=max_length, state=self.state,
+                          breaks=max_breaks(self.instance.rules, self.p_min))
 
     def _limits(self, base: ArcSet, cap: float):
         """The round limits, increasing, the last one ``cap`` (``inf``: unlimited)."""
@@ -778,10 +1113,12 @@ class _Stage:
                 yield float(k)
                 k += 1
         else:
-            lb = base.dist_from_a[dest]
-            t = 0
+            lb = base.length_lb
+            t = 1
             while True:
-                lim = lb * (1 + DEEPEN_EPS * 2 ** t)
+                # steps of DEEPEN_EPS up to 10 of them, then doubling: infeasible rounds are cheap,
+                # a feasible round is cheaper the closer its limit is to the optimum
+                lim = lb * (1 + DEEPEN_EPS * (t if t <= 10 else 10 * 2 ** (t - 10)))
                 if lim >= cap:
                     break
                 yield float(lim)
@@ -812,50 +1149,70 @@ class _Stage:
             return StageResult("infeasible", None, None, None, 0.0, False, "pruning"), None
         prev_limit = None
         for limit in self._limits(base, cap):
-            rem = self.remaining()
-            if rem is not None and rem <= 0:
-                return self._timeout(prev_limit, None, inc), inc
-            tb = time.perf_counter()
-            lim = None if not math.isfinite(limit) else limit
-            if lim is None:
-                arcs = base
-            else:
-                arcs = self._prune(lim, self.max_length) if count_obj else self._prune(self.fix_count, lim)
-            entry: dict[str, Any] = {"limit": lim, "arcs": arcs.size}
-            if arcs.size == 0 or not math.isfinite(arcs.hops_from_a[dest]):
-                entry.update(status="infeasible", seconds=0.0, build_seconds=time.perf_counter() - tb,
-                             termination="pruning")
+            lim = None if not math.isfinite(limit) else float(limit)
+            slice_s = SLICE_SECONDS if self.deepen else None
+            while True:  # attempts at this limit: a time slice, then a tighter limit or a longer slice
+                rem = self.remaining()
+                if rem is not None and rem <= 0:
+                    return self._timeout(prev_limit, None, inc), inc
+                tb = time.perf_counter()
+                if lim is None:
+                    arcs = base
+                else:
+                    arcs = self._prune(lim, self.max_length) if count_obj else self._prune(self.fix_count, lim)
+                entry: dict[str, Any] = {"limit": lim, "arcs": arcs.size}
+                if arcs.size == 0 or not math.isfinite(arcs.hops_from_a[dest]):
+                    if inc is not None and (lim is None or self._objective_of(inc) <= lim):
+                        raise SolverBug("milp: pruning removed a known feasible route")
+                    entry.update(status="infeasible", seconds=0.0, build_seconds=time.perf_counter() - tb,
+                                 termination="pruning")
+                    self.rounds.append(entry)
+                    break
+                # earlier rounds proved that nothing lies within their limit: say so to the solver
+                floor_count = prev_limit + 1 if count_obj and prev_limit is not None else None
+                floor_length = prev_limit * (1 - 1e-9) if not count_obj and prev_limit is not None else None
+                built = build_model(self.instance, arcs, self.objective, self.p_min, fix_count=self.fix_count,
+                                    max_length=self.max_length if count_obj else lim,
+                                    max_count=lim if count_obj else None, min_count=floor_count,
+                                    min_length=floor_length)
+                seeded = False
+                if inc is not None and (lim is None or self._objective_of(inc) <= lim):
+                    set_values(built, route_values(built, self.instance, inc))
+                    seeded = True
+                entry["build_seconds"] = time.perf_counter() - tb
+                budget = rem if slice_s is None else (slice_s if rem is None else min(slice_s, rem))
+                r = self.run(built, seeded, budget)
+                entry.update(status=r.status, objective=r.objective, bound=r.bound, seconds=r.seconds,
+                             termination=r.termination)
                 self.rounds.append(entry)
+                if r.status == "infeasible":
+                    if seeded:
+                        raise SolverBug("milp: a round containing the incumbent route is infeasible")
+                    break
+                route = _extract_route(built, self.instance) if r.has_solution else None
+                if r.status == "time_limit":
+                    out_of_time = self.remaining() is not None and self.remaining() <= 0.05
+                    if route is not None and (inc is None or self._objective_of(route) < self._objective_of(inc)):
+                        inc = route
+                    if out_of_time or slice_s is None:
+                        return self._timeout(prev_limit, r, inc, lim), inc
+                    if inc is not None:  # every better route is within the incumbent's objective: prune by it
+                        tighter = self._objective_of(inc) * (1 if count_obj else 1 + LENGTH_TOL)
+                        if lim is None or tighter < lim * (1 - 1e-12):
+                            lim = tighter
+                            continue
+                    slice_s *= 2
+                    continue
+                assert route is not None
+                bound = r.bound if lim is None or r.bound is None else min(r.bound, lim)
+                return StageResult(r.status, r.objective, bound, _gap(r.objective, bound), self.seconds(), True,
+                                   r.termination), route
+            if lim is not None:
                 prev_limit = lim
-                continue
-            # earlier rounds proved that nothing lies within their limit: say so to the solver
-            floor_count = prev_limit + 1 if count_obj and prev_limit is not None else None
-            floor_length = prev_limit * (1 - 1e-9) if not count_obj and prev_limit is not None else None
-            built = build_model(self.instance, arcs, self.objective, self.p_min, fix_count=self.fix_count,
-                                max_length=self.max_length if count_obj else lim,
-                                max_count=lim if count_obj else None, min_count=floor_count,
-                                min_length=floor_length)
-            seeded = False
-            if inc is not None and (lim is None or (len(inc) - 2 if count_obj else route_length(rules, inc)) <= lim):
-                set_values(built, route_values(built, self.instance, inc))
-                seeded = True
-            entry["build_seconds"] = time.perf_counter() - tb
-            r = self.run(built, seeded)
-            entry.update(status=r.status, objective=r.objective, bound=r.bound, seconds=r.seconds,
-                         termination=r.termination)
-            self.rounds.append(entry)
-            if r.status == "infeasible":
-                if seeded:
-                    raise SolverBug("milp: a round containing the incumbent route is infeasible")
-                prev_limit = lim
-                continue
-            route = _extract_route(built, self.instance) if r.has_solution else None
-            if r.status == "time_limit" or route is None:
-                return self._timeout(prev_limit, r, inc, lim), route or inc
-            bound = r.bound if lim is None or r.bound is None else min(r.bound, lim)
-            return StageResult(r.status, r.objective, bound, _gap(r.objective, bound), self.seconds(), True,
-                               r.termination), route
         return StageResult("infeasible", None, None, None, self.seconds(), False, "all rounds infeasible"), None
+
+    def _objective_of(self, route: Sequence[int]) -> float:
+        return float(len(route) - 2) if self.objective == "count" else route_length(self.instance.rules, route)
 
     def _timeout(self, prev_limit, r: StageResult | None, inc, lim=None) -> StageResult:
         obj = r.objective if r is not None and r.has_solution else (
@@ -923,11 +1280,21 @@ def solve_milp(instance: Instance, order: str = "count-first", p_min: float | No
     def remaining() -> float | None:
         return None if not math.isfinite(deadline) else deadline - time.perf_counter()
 
-    def run(built: _Built, warm: bool) -> StageResult:
-        rem = remaining()
-        if solver in HIGHS_NAMES:
-            return _run_highs(built, rem, mip_gap, threads, warm, log)
-        return _run_pyomo(built, solver, rem, mip_gap, threads, warm, log)
+    def run(built: _Built, warm: bool, budget: float | None) -> StageResult:
+        if solver not in HIGHS_NAMES:
+            return _run_pyomo(built, solver, budget, mip_gap, threads, warm, log)
+        r = _run_highs(built, budget, mip_gap, threads, warm, log)
+        if r.reported_objective is not None:  # the solver contradicted its own solution: ask again, unseeded
+            stats.setdefault("solver_objective_mismatch", []).append(
+                {"reported": r.reported_objective, "computed": r.objective, "warm": warm})
+            if warm:
+                left = None if budget is None else max(0.01, budget - r.seconds)
+                r2 = _run_highs(built, left, mip_gap, threads, False, log)
+                r2.seconds += r.seconds
+                return r2
+            return StageResult("feasible" if r.status == "optimal" else r.status, r.objective, None, None,
+                               r.seconds, r.has_solution, r.termination, r.reported_objective)
+        return r
 
     def finish(route, status, r: StageResult | None = None) -> Plan:
         stats["seconds_total"] = time.perf_counter() - t0
