@@ -53,13 +53,36 @@ most, so one pair of flows suffices. Then ``sum_s (y(s) - t(s)) log p >= log p_m
 is the log of ``prod p >= p_min`` over the stations whose lone failure breaks the
 route. The ``exact`` model is not linear in this form: ``--method labels`` handles it.
 
+Rule-7 verdicts also give two families of cuts per problem station ``s``: ``t(s) <=
+sum of x`` over the out-arcs that allow its failure to be tolerated, and ``sum of x <=
+t(s)`` over the out-arcs that are only usable with it tolerated.
+
 Lexicographic solve
 -------------------
 ``count-first``: stage 1 minimises the station count (``K*``), stage 2 fixes ``count =
 K*`` and minimises the length. ``length-first``: stage 1 minimises the length ``L*``,
 stage 2 requires ``length <= L* (1 + 1e-9)`` and minimises the count. Stage 2 is
-warm-started from stage 1's route, which also bounds it (below). Every route goes
+warm-started from stage 1's route, which also bounds it (rules 4-5). Every route goes
 through :func:`baselines.plan.make_plan` (re-simulated by the route checker).
+
+*Deepening.* A stage is solved by rounds of growing objective limits: ``count <= K``
+for ``K = K0, K0 + 1, ...`` or ``length <= LB (1 + 0.005 t)`` (then doubling steps),
+starting at the pruning's lower bound. Each round prunes with its limit (rules 4-7) and
+minimises over the routes within it. An infeasible round proves that no route is within
+its limit, so the next round also gets ``count >= K + 1`` / ``length >= limit``; the
+first feasible round's optimum is the stage's optimum, because every better route is
+within that limit and hence in that round's model. The last round has no limit (or the
+incumbent's, which contains the incumbent), so the rounds together are exact. A round
+gets a time slice (8 s, then doubled); if the solver found a route by then, the round
+restarts with that route's objective as its limit (again a valid bound, and a smaller
+model), seeded with it. ``deepen=False`` solves each stage as one model (the plain
+formulation). ``stats["stages"][k]["rounds"]`` records every round.
+
+*Trust.* Counts are integers, so "optimal" needs ``ceil(bound) >= count``; lengths need
+the gap below 1e-6 (the default MIP gap is 0, not HiGHS's 1e-4). The objective of the
+loaded solution is recomputed (``c x``): HiGHS 1.16 was seen to report a wrong objective
+and bound after a MIP start that is already optimal; then the round is re-solved
+without the start and the mismatch is kept in ``stats["solver_objective_mismatch"]``.
 
 Arc pruning (each rule removes only arcs no feasible route of the stage can use)
 ------------------------------------------------------------------------------
@@ -77,15 +100,28 @@ Arc pruning (each rule removes only arcs no feasible route of the stage can use)
    give ``hopsA(i)``, the fewest stations from A to ``i`` with ``i``, and ``hopsB(j)``,
    the fewest from ``j`` to B with ``j``, as ``baselines.labels.hop_lower_bounds``).
 4. *Count bound* ``K``: a route using ``(i, j)`` has at least ``hopsA(i) + hopsB(j)``
-   stations; with ``count <= K`` (stage 2 of count-first: ``K = K*``; stage 2 of
-   length-first and any warm-started stage: the incumbent's count, since a worse route
-   cannot be optimal) arcs above ``K`` go.
+   stations, so with ``count <= K`` (a round's limit; stage 2 of count-first: ``K*``; a
+   stage with an incumbent: its count, since a worse route cannot be optimal) arcs
+   above ``K`` go.
 5. *Length bound* ``L``: a route using ``(i, j)`` is at least ``dA(i) + d(i, j) + dB(j)``
    long (shortest-path distances in the pruned graph, Dijkstra); with ``length <= L``
-   (stage 2 of length-first: ``L*(1 + 1e-9)``; stage 2 of count-first: the stage-1 route's
-   length, which is feasible for stage 2; a warm-started length-first stage 1: the
-   incumbent's) longer arcs go.
-Removing arcs changes the bounds, so rules 2-5 repeat until nothing changes.
+   (a round's limit; stage 2 of length-first: ``L* (1 + 1e-9)``; a stage with an
+   incumbent: its length, e.g. stage 1's route in stage 2 of count-first) longer arcs go.
+6. *Count bound over error states* (:func:`_state_keep_arcs`): the relaxation that forgets
+   elementarity (rule 5 of PROBLEM.md) but follows the errors. After a correction the
+   state is one number, the effective carried error, plus (paper model) the station's
+   own pending residual and the breaks used; smaller is never worse in each, so "the
+   largest carried error from which B is reachable with ``t`` more stations" and "the
+   least carried error at ``i`` after ``t`` stations" are exact max/min recursions. An
+   arc is kept only if some split of the ``K`` stations (and of the allowed breaks)
+   connects the two through it. Residuals are rounded down (a relaxation).
+7. *Length bound over error states* (:func:`_state_length_lb`): the same relaxation with
+   the carried error rounded down to a grid; a Bellman-Ford iteration gives the least
+   length from each state to B, so an arc costs at least ``dA(i) + d(i, j) +
+   D(state at j)``. Split by the tail's tolerance, it says which out-arcs of a problem
+   station allow or need its lone failure tolerated (the cuts above).
+Removing arcs changes the bounds, so rules 2-7 repeat until nothing changes. Every
+route the label solver finds must survive them; the tests check that on many instances.
 """
 
 from __future__ import annotations
@@ -510,7 +546,8 @@ def _state_length_lb(rules: Rules, ok: np.ndarray, carry_lo: np.ndarray, dist_fr
 def prune_arcs(rules: Rules, max_count: float | None = None, max_length: float | None = None,
                state: bool = True, breaks: int | None = None) -> ArcSet:
     """The arcs that can lie on a feasible route with ``count <= max_count`` and
-    ``length <= max_length`` (rules 1-5 of the module docstring)."""
+    ``length <= max_length`` (rules 1-7 of the module docstring; ``state=False``: 1-5 only;
+    ``breaks``: the paper chance constraint's allowance for rules 6-7)."""
     n, s, b = rules.n, rules.start, rules.dest
     g, dist = rules.growth, rules.dist
     corr = rules.corr_axis.astype(int)
@@ -577,13 +614,20 @@ def prune_arcs(rules: Rules, max_count: float | None = None, max_length: float |
                                                          + int(bad.sum()))
                 ok &= ~bad
         if int(ok.sum()) == before:
-            break
-    length_lb = float(dist_a[b])
+            if not state or not ok.any():
+                break
+            # once the cheap rules are stable: drop the arcs no relaxed walk uses (with or
+            # without a length limit), or all of them when not even the relaxation reaches B;
+            # then the other rules run again on what is left
+            arc_lb, relaxed_lb, _, _ = _state_length_lb(rules, ok, lo, dist_a, breaks)
+            bad = ok & (~np.isfinite(arc_lb) | (not math.isfinite(relaxed_lb)))
+            removed["length bound, error states"] = removed.get("length bound, error states", 0) + int(bad.sum())
+            ok &= ~bad
+            if not bad.any():
+                break
+    length_lb = float(dist_a[b]) if ok.any() else math.inf
     if state and ok.any():
-        length_lb = max(length_lb, _state_length_lb(rules, ok, lo, dist_a, breaks)[1])
-        if not math.isfinite(length_lb):  # not even the relaxation reaches B
-            removed["length bound, error states"] = removed.get("length bound, error states", 0) + int(ok.sum())
-            ok[:] = False
+        length_lb = max(length_lb, relaxed_lb)
     tail, head = np.nonzero(ok)
     forbid = tol_forbidden[tail, head] if tol_forbidden is not None else np.zeros(len(tail), dtype=bool)
     require = tol_required[tail, head] if tol_required is not None else np.zeros(len(tail), dtype=bool)
@@ -641,6 +685,8 @@ def build_model(instance: Instance, arcs: ArcSet, objective: str, p_min: float |
         out_arcs[tail[e]].append(e)
         in_arcs[head[e]].append(e)
     nodes = [j for j in range(n) if station[j] and (out_arcs[j] or in_arcs[j])]
+    if any(not (out_arcs[j] and in_arcs[j]) for j in nodes):
+        raise SolverBug("milp: the pruned arc set has a station with arcs on one side only")
     kmax = arcs.max_count if math.isfinite(arcs.max_count) else float(len(nodes))
     if fix_count is not None:
         kmax = min(kmax, float(fix_count))
@@ -1114,12 +1160,14 @@ class _Stage:
                 k += 1
         else:
             lb = base.length_lb
+            # no elementary route is longer than one leg per station plus one, each at most the longest arc
+            longest = float(self.instance.dist[base.tail, base.head].max()) * (self.instance.n_stations + 1)
             t = 1
             while True:
                 # steps of DEEPEN_EPS up to 10 of them, then doubling: infeasible rounds are cheap,
                 # a feasible round is cheaper the closer its limit is to the optimum
                 lim = lb * (1 + DEEPEN_EPS * (t if t <= 10 else 10 * 2 ** (t - 10)))
-                if lim >= cap:
+                if lim >= cap or lim >= longest:
                     break
                 yield float(lim)
                 if self._prune(self.fix_count, lim).size == base.size:
