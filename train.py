@@ -98,9 +98,13 @@ def run(cfg: TrainConfig, a: argparse.Namespace) -> int:
     from agents.training import train, training_instances
 
     out = Path(cfg.out)
-    print(f"training {cfg.policy} policy on "
-          f"{'generated instances (' + str(cfg.generator_stations) + ' stations, fresh each episode)' if cfg.generator else (cfg.instance or 'generated (default)')}"
-          f", failures {'on' if cfg.failures else 'off'}, {cfg.timesteps} steps, {cfg.n_envs} envs -> {out}")
+    if cfg.resume:
+        print(f"resuming the run in {out} up to {cfg.timesteps} steps")
+    else:
+        what = (f"generated instances ({cfg.generator_stations} stations, fresh each episode)" if cfg.generator
+                else (cfg.instance or "generated (default)"))
+        print(f"training {cfg.policy} policy on {what}"
+              f", failures {'on' if cfg.failures else 'off'}, {cfg.timesteps} steps, {cfg.n_envs} envs -> {out}")
     summary = train(cfg)
     best = summary.get("best_eval") or {}
     print(f"done: {summary['timesteps']} steps in {summary['wall_seconds']:.0f} s")

@@ -86,7 +86,7 @@ def collect(cfg, inst: Instance | None, gcfg: GeneratorConfig | None, episodes: 
             "return": np.array(rtg, dtype=np.float32)}
 
 
-def behaviour_clone(model, cfg, inst: Instance | None, gcfg: GeneratorConfig | None, epochs: int = 30,
+def behaviour_clone(model, cfg, inst: Instance | None, gcfg: GeneratorConfig | None, epochs: int = 100,
                     batch: int = 256, lr: float = 1e-3, log=print) -> dict[str, Any]:
     """Fit ``model.policy`` (a :class:`CandidatePolicy`) to the teacher; returns stats."""
     policy = model.policy

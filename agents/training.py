@@ -60,6 +60,8 @@ class TrainConfig:
     policy: str = "candidate"            # candidate (pointer-style) or mlp (SB3 MultiInputPolicy)
     bc: str = "none"                     # behaviour cloning before PPO: none, greedy or beam
     bc_episodes: int = 200
+    bc_learning_rate: float = 3e-4       # PPO after cloning: gentler, so it refines instead of forgetting
+    bc_ent_coef: float = 0.001
     eval_freq: int = 10_000
     eval_instances: int = 16             # held-out generated instances (generator mode)
     eval_episodes: int = 100             # failure episodes per evaluation (failures on)
@@ -207,8 +209,10 @@ def build_model(cfg: TrainConfig, venv):
 
     from .policy import CandidatePolicy
 
-    common = dict(learning_rate=cfg.learning_rate, n_steps=cfg.n_steps, batch_size=cfg.batch_size,
-                  n_epochs=cfg.n_epochs, gamma=cfg.gamma, gae_lambda=cfg.gae_lambda, ent_coef=cfg.ent_coef,
+    cloned = cfg.bc != "none"
+    common = dict(learning_rate=cfg.bc_learning_rate if cloned else cfg.learning_rate, n_steps=cfg.n_steps,
+                  batch_size=cfg.batch_size, n_epochs=cfg.n_epochs, gamma=cfg.gamma, gae_lambda=cfg.gae_lambda,
+                  ent_coef=cfg.bc_ent_coef if cloned else cfg.ent_coef,
                   clip_range=cfg.clip_range, seed=cfg.seed, verbose=0, device="cpu")
     if cfg.policy == "candidate":
         return MaskablePPO(CandidatePolicy, venv, policy_kwargs=dict(
