@@ -73,9 +73,9 @@ its limit, so the next round also gets ``count >= K + 1`` / ``length >= limit``;
 first feasible round's optimum is the stage's optimum, because every better route is
 within that limit and hence in that round's model. The last round has no limit (or the
 incumbent's, which contains the incumbent), so the rounds together are exact. A round
-gets a time slice (8 s, then doubled); if the solver found a route by then, the round
-restarts with that route's objective as its limit (again a valid bound, and a smaller
-model), seeded with it. ``deepen=False`` solves each stage as one model (the plain
+gets a time slice (8 s); if the solver found a route better than the limit by then, the
+round restarts with that route's objective as its limit (again a valid bound, and a
+smaller model), seeded with it; otherwise it runs to the end. ``deepen=False`` solves each stage as one model (the plain
 formulation). ``stats["stages"][k]["rounds"]`` records every round.
 
 *Trust.* Counts are integers, so "optimal" needs ``ceil(bound) >= count``; lengths need
@@ -1116,7 +1116,7 @@ def export_model(built: _Built, path: str) -> None:
 
 # -- the lexicographic solve -----------------------------------------------------------------
 DEEPEN_EPS = 0.005  # length rounds: L = LB (1 + DEEPEN_EPS t) for t <= 10, then doubling
-SLICE_SECONDS = 8.0  # first time slice of a round; then prune by the incumbent found, or double it
+SLICE_SECONDS = 8.0  # time slice of a round; then prune by the incumbent found, or run the round out
 
 
 def route_length(rules: Rules, route: Sequence[int]) -> float:
@@ -1249,7 +1249,7 @@ class _Stage:
                         if lim is None or tighter < lim * (1 - 1e-12):
                             lim = tighter
                             continue
-                    slice_s *= 2
+                    slice_s = None  # nothing to tighten: a restart would only repeat the work, so run it out
                     continue
                 assert route is not None
                 bound = r.bound if lim is None or r.bound is None else min(r.bound, lim)
