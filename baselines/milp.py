@@ -184,6 +184,9 @@ class ArcSet:
     # tail's lone failure tolerated / not tolerated (rule 7, chance constraint only)
     tol_forbidden: np.ndarray | None = None
     tol_required: np.ndarray | None = None
+    # the same for the head's lone failure (arcs into a problem station)
+    head_tol_forbidden: np.ndarray | None = None
+    head_tol_required: np.ndarray | None = None
 
     @property
     def size(self) -> int:
@@ -518,7 +521,7 @@ def _state_length_lb(rules: Rules, ok: np.ndarray, carry_lo: np.ndarray, dist_fr
     lb[t_, h_] = dist_from_a[t_] + d_ + head_cost(h_, c_in, r_in)
     best = float(lb[s].min()) if ok[s].any() else math.inf
     if not chance:
-        return lb, best, None, None
+        return lb, best, None
     # the same bound split by the tail's tolerance (problem tails): tolerated, the tail
     # leaves with its residual pending (at least min(arrival lower bound, cap)); not
     # tolerated, it has used one break
@@ -540,7 +543,18 @@ def _state_length_lb(rules: Rules, ok: np.ndarray, carry_lo: np.ndarray, dist_fr
     fitsB = rho_t[jB] + g[eB] <= lim[b, cor[jB]]
     lb_tol[jB[pB], b] = np.where(fitsB, dist_from_a[jB] + d[eB], np.inf)[pB]
     lb_untol[jB[pB], b] = (dist_from_a[jB] + d[eB])[pB] if Bf >= 1 else np.inf
-    return lb, best, lb_tol, lb_untol
+    # and by the head's tolerance (problem heads): tolerated it keeps its residual pending,
+    # not tolerated it uses one break
+    lb_htol = np.full((n, n), np.inf)
+    lb_huntol = np.full((n, n), np.inf)
+    for tt, hh, dd, cc, rr, base in ((t_, h_, d_, c_in, r_in, dist_from_a[t_]),
+                                     (np.full(len(hA), s), hA, d[eA], lv_c(g[eA]), lv_r(np.minimum(g[eA], cap)),
+                                      np.zeros(len(hA)))):
+        ph = prob[hh]
+        lb_htol[tt[ph], hh[ph]] = (base + dd + D[Bf, rr, cc, hh])[ph]
+        if Bf >= 1:
+            lb_huntol[tt[ph], hh[ph]] = (base + dd + D[Bf - 1, 0, cc, hh])[ph]
+    return lb, best, (lb_tol, lb_untol, lb_htol, lb_huntol)
 
 
 def prune_arcs(rules: Rules, max_count: float | None = None, max_length: float | None = None,
@@ -569,7 +583,7 @@ def prune_arcs(rules: Rules, max_count: float | None = None, max_length: float |
     node_w = station.astype(float)
     lo = np.zeros(n)
     hi = np.where(station, lim[np.arange(n), np.clip(carried, 0, 1)], 0.0)
-    tol_forbidden = tol_required = None
+    tol_forbidden = tol_required = htol_forbidden = htol_required = None
     while True:
         before = int(ok.sum())
         for _ in range(100):  # carried-error bounds, fixed point (each iterate is valid)
@@ -603,11 +617,15 @@ def prune_arcs(rules: Rules, max_count: float | None = None, max_length: float |
             removed["length bound"] = removed.get("length bound", 0) + int(bad.sum())
             ok &= ~bad
             if state:
-                arc_lb, _, lb_tol, lb_untol = _state_length_lb(rules, ok, lo, dist_a, breaks)
-                if lb_tol is not None:
-                    tol_forbidden = lb_tol > lmax * (1 + 1e-12)
-                    tol_required = lb_untol > lmax * (1 + 1e-12)
+                arc_lb, _, split = _state_length_lb(rules, ok, lo, dist_a, breaks)
+                if split is not None:
+                    lb_tol, lb_untol, lb_htol, lb_huntol = split
+                    over = lmax * (1 + 1e-12)
+                    tol_forbidden, tol_required = lb_tol > over, lb_untol > over
+                    htol_forbidden, htol_required = lb_htol > over, lb_huntol > over
                     arc_lb = np.where(rules.problem[:, None], np.maximum(arc_lb, np.minimum(lb_tol, lb_untol)),
+                                      arc_lb)
+                    arc_lb = np.where(rules.problem[None, :], np.maximum(arc_lb, np.minimum(lb_htol, lb_huntol)),
                                       arc_lb)
                 bad = ok & (arc_lb > lmax * (1 + 1e-12))
                 removed["length bound, error states"] = (removed.get("length bound, error states", 0)
@@ -619,7 +637,7 @@ def prune_arcs(rules: Rules, max_count: float | None = None, max_length: float |
             # once the cheap rules are stable: drop the arcs no relaxed walk uses (with or
             # without a length limit), or all of them when not even the relaxation reaches B;
             # then the other rules run again on what is left
-            arc_lb, relaxed_lb, _, _ = _state_length_lb(rules, ok, lo, dist_a, breaks)
+            arc_lb, relaxed_lb, _ = _state_length_lb(rules, ok, lo, dist_a, breaks)
             bad = ok & (~np.isfinite(arc_lb) | (not math.isfinite(relaxed_lb)))
             removed["length bound, error states"] = removed.get("length bound, error states", 0) + int(bad.sum())
             ok &= ~bad
@@ -629,10 +647,11 @@ def prune_arcs(rules: Rules, max_count: float | None = None, max_length: float |
     if state and ok.any():
         length_lb = max(length_lb, relaxed_lb)
     tail, head = np.nonzero(ok)
-    forbid = tol_forbidden[tail, head] if tol_forbidden is not None else np.zeros(len(tail), dtype=bool)
-    require = tol_required[tail, head] if tol_required is not None else np.zeros(len(tail), dtype=bool)
+    def per_arc(mat):
+        return mat[tail, head] if mat is not None else np.zeros(len(tail), dtype=bool)
+
     return ArcSet(tail, head, lo, hi, hops_a, hops_b, dist_a, dist_b, kmax, lmax, length_lb, removed,
-                  forbid, require)
+                  per_arc(tol_forbidden), per_arc(tol_required), per_arc(htol_forbidden), per_arc(htol_required))
 
 
 # -- the model ----------------------------------------------------------------------------
@@ -816,6 +835,15 @@ def build_model(instance: Instance, arcs: ArcSet, objective: str, p_min: float |
         req_nodes = [j for j in problem_nodes if any(require[e] for e in out_arcs[j])]
         m.tol_needed = pyo.Constraint(req_nodes, rule=lambda _m, j: lin(
             [1.0] * sum(1 for e in out_arcs[j] if require[e]), [x[e] for e in out_arcs[j] if require[e]]) - m.t[j] <= 0)
+        # the same verdicts seen from the in-arcs
+        hforbid = arcs.head_tol_forbidden if arcs.head_tol_forbidden is not None else np.zeros(E, dtype=bool)
+        hrequire = arcs.head_tol_required if arcs.head_tol_required is not None else np.zeros(E, dtype=bool)
+        hcut = [j for j in problem_nodes if any(hforbid[e] for e in in_arcs[j])]
+        m.tol_allowed_in = pyo.Constraint(hcut, rule=lambda _m, j: m.t[j] - lin(
+            [1.0] * sum(1 for e in in_arcs[j] if not hforbid[e]), [x[e] for e in in_arcs[j] if not hforbid[e]]) <= 0)
+        hreq = [j for j in problem_nodes if any(hrequire[e] for e in in_arcs[j])]
+        m.tol_needed_in = pyo.Constraint(hreq, rule=lambda _m, j: lin(
+            [1.0] * sum(1 for e in in_arcs[j] if hrequire[e]), [x[e] for e in in_arcs[j] if hrequire[e]]) - m.t[j] <= 0)
         # the residual min(e, cap) of a tolerated failure, exactly
         e_hi, e_lo = {}, {}
         for j in problem_nodes:
