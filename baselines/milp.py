@@ -647,6 +647,7 @@ def prune_arcs(rules: Rules, max_count: float | None = None, max_length: float |
     if state and ok.any():
         length_lb = max(length_lb, relaxed_lb)
     tail, head = np.nonzero(ok)
+
     def per_arc(mat):
         return mat[tail, head] if mat is not None else np.zeros(len(tail), dtype=bool)
 
@@ -680,8 +681,9 @@ def build_model(instance: Instance, arcs: ArcSet, objective: str, p_min: float |
                 max_count: float | None = None, min_count: float | None = None,
                 min_length: float | None = None) -> _Built:
     """The Pyomo model on ``arcs``: minimise ``objective`` (``count`` or ``length``),
-    optionally with ``count == fix_count``, ``count <= max_count`` and ``length <= max_length``; the paper
-    chance constraint when ``p_min`` is in (0, 1] (see the module docstring)."""
+    optionally with ``count == fix_count``, ``min_count <= count <= max_count`` and
+    ``min_length <= length <= max_length``; the paper chance constraint when ``p_min`` is
+    in (0, 1] (see the module docstring)."""
     import pyomo.environ as pyo
 
     rules = instance.rules
@@ -1170,6 +1172,7 @@ class _Stage:
         self.incumbent, self.deepen, self.run, self.remaining, self.export = incumbent, deepen, run, remaining, export
         self.state = state
         self.rounds: list[dict[str, Any]] = []
+        self._last_size = -1  # arcs left by the last round's pruning
 
     def _prune(self, max_count, max_length) -> ArcSet:
         return prune_arcs(self.instance.rules, max_count=max_count, max_length=max_length, state=self.state,
@@ -1198,8 +1201,8 @@ class _Stage:
                 if lim >= cap or lim >= longest:
                     break
                 yield float(lim)
-                if self._prune(self.fix_count, lim).size == base.size:
-                    break  # the limit prunes nothing more: the next round is the unlimited one
+                if self._last_size == base.size:
+                    break  # the limit pruned nothing more: the next round is the unlimited one
                 t += 1
         yield cap
 
@@ -1237,6 +1240,7 @@ class _Stage:
                 else:
                     arcs = self._prune(lim, self.max_length) if count_obj else self._prune(self.fix_count, lim)
                 entry: dict[str, Any] = {"limit": lim, "arcs": arcs.size}
+                self._last_size = arcs.size
                 if arcs.size == 0 or not math.isfinite(arcs.hops_from_a[dest]):
                     if inc is not None and (lim is None or self._objective_of(inc) <= lim):
                         raise SolverBug("milp: pruning removed a known feasible route")

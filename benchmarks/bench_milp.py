@@ -159,7 +159,8 @@ def main() -> None:
                "stage 2 s", "rounds", "max arcs", "MILP s", "labels ms", "MILP/labels", "max RSS MiB",
                "HiGHS obj. mismatch"]
     body = [f"Load average: {load0:.2f} at start, {load1:.2f} at the end (the machine is shared with other "
-            f"jobs; times are wall clock under that load).", "",
+            f"jobs; times are wall clock under that load; the Machine line's load is read when this file is "
+            f"written).", "",
             "MILP: both lexicographic stages, paper probability model, HiGHS via Pyomo (APPSI), default "
             f"options, time limit {args.time_limit:g} s per case. `warm`: seeded with the label solver's route "
             "(its time is included). `rounds`: deepening rounds per stage. `labels ms`: the label solver in the "
