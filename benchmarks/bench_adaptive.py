@@ -105,8 +105,8 @@ smallest. *E[length / success]*: the mean length of the successful flights. *bra
 decision tree. *states*: states solved by the search (over all DSSR rounds). *DSSR rounds*: 1 when the
 relaxed optimum (only critical stations' revisits forbidden) was already elementary. *fixed P / length*:
 the best fixed route with at most K stations (maximum exact probability, then the shortest;
-`*` = the label solver's shortest route of that probability needs more than K stations, so the length
-shown is the fewest-station route's and a shorter route within K may exist).
+its length is the label solver's length-first optimum with `max_stations=K`; `*` = that solve hit its
+time limit, so the fewest-station route of that probability is shown and a shorter one may exist).
 """
     if not args.no_write:
         path = write_result("adaptive", "Exact adaptive optimum vs best fixed route, per station budget",
