@@ -33,6 +33,7 @@ import numpy as np
 from baselines.heuristics import (BeamChoice, GreedyChoice, RandomChoice, SlackChoice, beam_search, failure_draws,
                                   fly_closed_loop, fly_route, greedy, route_from, slack_greedy)
 from baselines.labels import solve
+from baselines.plan import to_jsonable
 from baselines.probability import wilson_interval
 from uavgbs_env.instance import Instance
 
@@ -204,27 +205,6 @@ def adaptive_rows(instance: Instance, u: np.ndarray | None, budgets: int = 3,
     return rows, ""
 
 
-def _jsonable(x):
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if hasattr(x, "to_dict"):
-        return _jsonable(x.to_dict())
-    if hasattr(x, "__dataclass_fields__"):
-        from dataclasses import asdict
-
-        return _jsonable(asdict(x))
-    if isinstance(x, (np.floating, np.integer)):
-        return x.item()
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    if isinstance(x, (str, int, float, bool)) or x is None:
-        return x
-    return str(x)
-
-
-# -- the whole report --------------------------------------------------------------------------------
 def evaluate(agents: Sequence[Agent], instances: Sequence[Instance], out: str | Path, episodes: int = 200,
              seed: int = 0, train_dir: str | Path | None = None, figures: int = 4, command: str = "",
              failures: bool = True, adaptive_budgets: int = 3, log=print) -> dict[str, Any]:
@@ -246,7 +226,7 @@ def evaluate(agents: Sequence[Agent], instances: Sequence[Instance], out: str | 
               "agents": [a.name for a in agents], "instances": results,
               "aggregate": _aggregate(results) if len(results) > 1 else None,
               "learning_curve": curve, "figures": figs}
-    (out / "report.json").write_text(json.dumps(_jsonable(report), indent=1))
+    (out / "report.json").write_text(json.dumps(to_jsonable(report), indent=1))
     (out / "report.md").write_text(_markdown(report))
     return report
 

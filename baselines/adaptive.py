@@ -95,7 +95,7 @@ from __future__ import annotations
 
 import math
 import time
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 
@@ -209,6 +209,15 @@ class _Reach:
         return tabs[rest]
 
 
+def _drop_visited(cand: np.ndarray, mask: int, crit_list: Sequence[int]) -> None:
+    """Rule 5 for the critical stations: clear ``cand`` at every station whose bit is set in
+    ``mask`` (bit ``b`` = ``crit_list[b]`` visited)."""
+    while mask:
+        low = mask & -mask
+        cand[crit_list[low.bit_length() - 1]] = False
+        mask ^= low
+
+
 class _Search:
     """One exact solve of the relaxation that forbids revisiting the ``critical`` stations
     (see the module docstring); the memo is keyed by the remaining budget, so it serves
@@ -267,10 +276,8 @@ class _Search:
         """Whether B can be reached from ``(j, v, h)`` with at most ``r`` stations in the relaxation
         (all corrections succeed, revisits allowed; ``safe``: through stations that cannot fail):
         without it, P = 0 (``safe``: no path to B avoids problem stations)."""
-        g = self.growth[j]
-        va, ha = v + g, h + g
-        ok = (va <= self.lim_v) & (ha <= self.lim_h) & self.target
-        ok[j] = False
+        va, ha = self.rules.arrival_errors(j, v, h)
+        ok = self.rules.next_mask(j, v, h)
         if ok[self.B]:
             return True
         if r <= 0:
@@ -426,7 +433,7 @@ class _Search:
         visited). Returns ``(length, path)`` or ``None``."""
         import heapq
 
-        growth, dist, lim_v, lim_h = self.growth, self.dist, self.lim_v, self.lim_h
+        dist, arrival, next_mask = self.dist, self.rules.arrival_errors, self.rules.next_mask
         is_vst, B, d_to_b = self.is_vst, self.B, self.d_to_b
         ok_next = self.safe_station.copy()
         ok_next[B] = True
@@ -452,16 +459,9 @@ class _Search:
                 if any(xo <= x and uo <= used and lo <= ln and (mo & ~lm) == 0 for xo, uo, lo, mo in lst):
                     continue
                 lst.append((x, used, ln, lm))
-            g = growth[node]
-            va = lv + g
-            ha = lh + g
-            cand = (va <= lim_v) & (ha <= lim_h) & ok_next
-            cand[node] = False
-            bits = lm
-            while bits:
-                low = bits & -bits
-                cand[crit_list[low.bit_length() - 1]] = False
-                bits ^= low
+            va, ha = arrival(node, lv, lh)
+            cand = next_mask(node, lv, lh) & ok_next
+            _drop_visited(cand, lm, crit_list)
             rest = r - used - 1
             if rest >= 0:
                 other = np.where(is_vst, ha, va)
@@ -494,9 +494,9 @@ class _Search:
         ``cap = (P, L)``: only options that could tie P with a length below L are wanted, so a
         label of length ``l`` at node ``m`` with ``l + P * d(m, B) >= L`` is dropped (every
         successful branch through it flies at least ``d(m, B)`` more)."""
-        growth, dist, lim_v, lim_h = self.growth, self.dist, self.lim_v, self.lim_h
+        dist, arrival, next_mask = self.dist, self.rules.arrival_errors, self.rules.next_mask
         corr, risky, B = self.corr, self.risky, self.B
-        is_vst, is_station, target = self.is_vst, self.is_station, self.target
+        is_vst, is_station = self.is_vst, self.is_station
         crit_list, crit_nodes, critical = self.crit_list, self.crit_nodes, self.critical
         L_node, L_v, L_h, L_len, L_mask, L_par = [j], [v0], [h0], [0.0], [mask0], [-1]
         best_b: tuple[float, int] | None = None
@@ -509,16 +509,9 @@ class _Search:
             T = self.thresholds(rest) if rest >= 0 else None
             for lid in layer:
                 node, lv, lh, ln, lm = L_node[lid], L_v[lid], L_h[lid], L_len[lid], L_mask[lid]
-                g = growth[node]
-                va = lv + g
-                ha = lh + g
-                cand = (va <= lim_v) & (ha <= lim_h) & target
-                cand[node] = False
-                bits = lm
-                while bits:
-                    low = bits & -bits
-                    cand[crit_list[low.bit_length() - 1]] = False
-                    bits ^= low
+                va, ha = arrival(node, lv, lh)
+                cand = next_mask(node, lv, lh)
+                _drop_visited(cand, lm, crit_list)
                 if cand[B]:
                     lb = ln + dist[node, B]
                     if (best_b is None or lb < best_b[0] - EPS_L) and (cap is None or lb < cap[1] - EPS_L):

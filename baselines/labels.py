@@ -67,8 +67,8 @@ import numpy as np
 from uavgbs_env.instance import Instance
 from uavgbs_env.rules import H_AXIS, TOL, V_AXIS, Rules
 
-from .plan import ORDERS, Plan, make_plan
-from .probability import MODELS, atoms_correct, atoms_dominate, atoms_leg, atoms_mass
+from .plan import Plan, check_solve_args, make_plan
+from .probability import atoms_correct, atoms_dominate, atoms_leg, atoms_mass
 
 EPS_P = 1e-12  # probability comparisons: 0.8 ** 2 is 0.6400000000000001
 
@@ -311,12 +311,7 @@ def solve(instance: Instance, order: str = "count-first", p_min: float | None = 
     with at most that many stations; labels that cannot finish within it are pruned with
     the hop bound, and under length-first the count joins the dominance test).
     """
-    if order not in ORDERS:
-        raise ValueError(f"unknown order {order!r}; expected one of {ORDERS}")
-    if prob_model not in MODELS:
-        raise ValueError(f"unknown probability model {prob_model!r}; expected one of {MODELS}")
-    if p_min is not None and not (isinstance(p_min, (int, float)) and 0.0 <= p_min <= 1.0):
-        raise ValueError(f"p_min={p_min!r} must be a probability in [0, 1]")
+    check_solve_args(order, prob_model, p_min)
     if max_stations is not None and (int(max_stations) != max_stations or max_stations < 0):
         raise ValueError(f"max_stations={max_stations!r} must be a non-negative integer")
     budget = math.inf if max_stations is None else int(max_stations)

@@ -137,8 +137,8 @@ import numpy as np
 from uavgbs_env.instance import Instance
 from uavgbs_env.rules import H_AXIS, V_AXIS, Rules
 
-from .plan import ORDERS, Plan, SolverBug, make_plan
-from .probability import MODELS, breaking_stations
+from .plan import Plan, SolverBug, check_solve_args, make_plan
+from .probability import breaking_stations
 
 LENGTH_TOL = 1e-9  # stage 2 of length-first: length <= L* (1 + LENGTH_TOL)
 HIGHS_NAMES = ("highs", "appsi_highs")
@@ -239,6 +239,19 @@ def max_breaks(rules: Rules, p_min: float | None) -> int | None:
     return int(math.floor(math.log(p_min) / math.log(rules.p) + 1e-9))
 
 
+
+def _axes(rules):
+    """Per node: the corrected axis (``corr``, -1 at A/B), is a station, its carried and
+    corrected axis (0 = v, 1 = h; 0 at A/B), the (n, 2) arrival limits and those on the
+    carried and corrected axes (the state space of pruning rules 6-7)."""
+    n = rules.n
+    corr = rules.corr_axis.astype(int)
+    st = corr >= 0
+    car = np.where(st, 1 - corr, 0)
+    cor = np.where(st, corr, 0)
+    lim = np.stack([rules.lim_v, rules.lim_h], axis=1)
+    return corr, st, car, cor, lim, lim[np.arange(n), car], lim[np.arange(n), cor]
+
 def _state_keep_arcs(rules: Rules, ok: np.ndarray, k_max: float, carry_lo: np.ndarray,
                      breaks: int | None = None) -> np.ndarray:
     """Rule 6: the arcs of ``ok`` on some walk A -> B with at most ``k_max`` stations (and,
@@ -259,13 +272,7 @@ def _state_keep_arcs(rules: Rules, ok: np.ndarray, k_max: float, carry_lo: np.nd
     its tail, flown over the arc, arrives within the limits and lands at or below ``C``.
     """
     n, s, b = rules.n, rules.start, rules.dest
-    corr = rules.corr_axis.astype(int)
-    st = corr >= 0
-    car = np.where(st, 1 - corr, 0)
-    cor = np.where(st, corr, 0)
-    lim = np.stack([rules.lim_v, rules.lim_h], axis=1)
-    lim_car = lim[np.arange(n), car]
-    lim_cor = lim[np.arange(n), cor]
+    corr, st, car, cor, lim, lim_car, lim_cor = _axes(rules)
     K = max(int(math.floor(k_max + 1e-9)), 0)
     keep = np.zeros_like(ok)
     keep[s, b] = ok[s, b]
@@ -412,13 +419,7 @@ def _state_length_lb(rules: Rules, ok: np.ndarray, carry_lo: np.ndarray, dist_fr
     (``c = g`` after a node of the other kind, ``c >= lo(i) + g`` after one of the same).
     """
     n, s, b = rules.n, rules.start, rules.dest
-    corr = rules.corr_axis.astype(int)
-    st = corr >= 0
-    car = np.where(st, 1 - corr, 0)
-    cor = np.where(st, corr, 0)
-    lim = np.stack([rules.lim_v, rules.lim_h], axis=1)
-    lim_car = lim[np.arange(n), car]
-    lim_cor = lim[np.arange(n), cor]
+    corr, st, car, cor, lim, lim_car, lim_cor = _axes(rules)
     chance = breaks is not None
     B = int(breaks) if chance else 0
     cap = float(rules.cap)
@@ -1330,12 +1331,7 @@ def solve_milp(instance: Instance, order: str = "count-first", p_min: float | No
     rounds of growing objective limits; ``state_pruning=False`` drops pruning rule 6. Returns a :class:`~baselines.plan.Plan` with
     ``method="milp"``, the last stage's ``bound`` and ``gap``, and ``stats["stages"]``.
     """
-    if order not in ORDERS:
-        raise ValueError(f"unknown order {order!r}; expected one of {ORDERS}")
-    if prob_model not in MODELS:
-        raise ValueError(f"unknown probability model {prob_model!r}; expected one of {MODELS}")
-    if p_min is not None and not (isinstance(p_min, (int, float)) and 0.0 <= p_min <= 1.0):
-        raise ValueError(f"p_min={p_min!r} must be a probability in [0, 1]")
+    check_solve_args(order, prob_model, p_min)
     if prob_model == "exact" and p_min is not None and p_min > 0:
         raise ValueError("the MILP models the paper probability only (use --prob-model paper); "
                          "--method labels handles the exact model")

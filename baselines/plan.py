@@ -10,7 +10,7 @@ from typing import Any, Sequence
 from uavgbs_env.instance import Instance
 from uavgbs_env.route import simulate
 
-from .probability import exact_probability, paper_probability
+from .probability import MODELS, exact_probability, paper_probability
 
 ORDERS = ("count-first", "length-first")
 STATUSES = ("optimal", "infeasible", "time_limit", "feasible")
@@ -95,3 +95,32 @@ def make_plan(instance: Instance, route: Sequence[int] | None, status: str, meth
     return Plan(status, instance.ids_of(idx), trace.count, trace.length,
                 exact_probability(instance, idx, ids=False), paper_probability(instance, idx, ids=False),
                 seconds, method, instance=instance.name, **kw)
+
+
+def check_solve_args(order: str, prob_model: str, p_min: float | None) -> None:
+    """The argument checks every exact solver shares (one message for one mistake)."""
+    if order not in ORDERS:
+        raise ValueError(f"unknown order {order!r}; expected one of {ORDERS}")
+    if prob_model not in MODELS:
+        raise ValueError(f"unknown probability model {prob_model!r}; expected one of {MODELS}")
+    if p_min is not None and not (isinstance(p_min, (int, float)) and 0.0 <= p_min <= 1.0):
+        raise ValueError(f"p_min={p_min!r} must be a probability in [0, 1]")
+
+
+def to_jsonable(x: Any) -> Any:
+    """``x`` with plans, dataclasses and NumPy values turned into JSON types (NaN/inf -> None)."""
+    if isinstance(x, dict):
+        return {str(k): to_jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [to_jsonable(v) for v in x]
+    if hasattr(x, "to_dict"):
+        return to_jsonable(x.to_dict())
+    if hasattr(x, "__dataclass_fields__"):
+        return to_jsonable(asdict(x))
+    if hasattr(x, "item") and hasattr(x, "dtype"):  # NumPy scalars and 0-d arrays
+        return to_jsonable(x.item()) if getattr(x, "ndim", 0) == 0 else to_jsonable(x.tolist())
+    if isinstance(x, float):
+        return x if math.isfinite(x) else None
+    if isinstance(x, (str, int, bool)) or x is None:
+        return x
+    return str(x)

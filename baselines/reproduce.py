@@ -43,7 +43,7 @@ from uavgbs_env.route import simulate
 from .labels import solve
 from .paper_reference import (PAPER_FILE, PAPER_METHOD, PAPER_OPTIMALITY_QUOTE, PAPER_PROBABILITY, PAPER_RESIDUAL,
                               PUBLISHED, TABLE3_LEVELS, PublishedResult, published)
-from .plan import Plan
+from .plan import Plan, to_jsonable
 from .probability import breaking_stations, exact_probability, monte_carlo_probability, paper_probability
 
 MODELS = ("paper", "exact")
@@ -532,7 +532,7 @@ def adaptive_section(instance: Instance, budgets: Sequence[int], time_limit: flo
         rows = adaptive_vs_fixed_table(instance, list(budgets), time_limit=time_limit)
     except Exception as exc:  # noqa: BLE001 - see above
         return {"available": True, "error": f"{type(exc).__name__}: {exc}", "budgets": list(budgets)}
-    return {"available": True, "budgets": list(budgets), "rows": _jsonable(rows),
+    return {"available": True, "budgets": list(budgets), "rows": to_jsonable(rows),
             "seconds": time.perf_counter() - t0}
 
 
@@ -558,33 +558,6 @@ class _Progress:
     def close(self) -> None:
         if self.bar is not None:
             self.bar.close()
-
-
-def _jsonable(x: Any) -> Any:
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if hasattr(x, "to_dict"):
-        return _jsonable(x.to_dict())
-    if hasattr(x, "__dataclass_fields__"):
-        from dataclasses import asdict
-
-        return _jsonable(asdict(x))
-    if isinstance(x, float):
-        return x if math.isfinite(x) else None
-    if isinstance(x, (str, int, bool)) or x is None:
-        return x
-    try:
-        import numpy as np
-
-        if isinstance(x, np.generic):
-            return _jsonable(x.item())
-        if isinstance(x, np.ndarray):
-            return _jsonable(x.tolist())
-    except ImportError:  # pragma: no cover
-        pass
-    return str(x)
 
 
 def _machine() -> dict[str, Any]:
@@ -801,7 +774,7 @@ def run(cfg: Config) -> dict[str, Any]:
                    "floor": cfg.floor, "mc_samples": cfg.mc_samples, "figures": cfg.figures},
         "paper": {"file": PAPER_FILE, "method": PAPER_METHOD, "optimality_quote": PAPER_OPTIMALITY_QUOTE,
                   "residual": PAPER_RESIDUAL, "probability": PAPER_PROBABILITY,
-                  "published": [_jsonable(p) for p in PUBLISHED]},
+                  "published": [to_jsonable(p) for p in PUBLISHED]},
         "datasets": {},
     }
     try:
@@ -815,7 +788,7 @@ def run(cfg: Config) -> dict[str, Any]:
     finally:
         prog.close()
     report["seconds"] = time.perf_counter() - t0
-    report = _jsonable(report)
+    report = to_jsonable(report)
     (cfg.out / "report.json").write_text(json.dumps(report, indent=1) + "\n")
     (cfg.out / "report.md").write_text(markdown(report))
     return report
