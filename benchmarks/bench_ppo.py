@@ -7,6 +7,7 @@ and writes ``benchmarks/results/ppo.md``):
     python benchmarks/bench_ppo.py train --dataset 1 --mode bc  --minutes 10   # BC from beam search, then PPO
     python benchmarks/bench_ppo.py generator --minutes 20                      # --generator training
     python benchmarks/bench_ppo.py report --episodes 500 --held-out 100
+    python benchmarks/bench_ppo.py sample --dataset 2 --model runs/bench_ppo/ds2_ppo   # best of 128 samples
 
 ``train`` runs :func:`agents.training.train` with failures off and a wall-clock limit, evaluating
 the deterministic route every ``--eval-freq`` steps (gap to the exact optimum); time-to-gap is
@@ -274,6 +275,39 @@ def _plan(p):
     return (p.found, p.count, p.length)
 
 
+# -- sample ----------------------------------------------------------------------------------------
+def cmd_sample(a) -> None:
+    """Best of ``--samples`` stochastic rollouts of a saved model (failures off): does sampling
+    from the policy find a better route than its greedy decoding?"""
+    from collections import Counter
+
+    from agents.envs import eval_env
+    from agents.rollout import Agent, run_agent
+    from baselines.labels import solve
+    from uavgbs_env.loaders import contest_instance
+
+    inst = contest_instance(a.dataset)
+    opt = solve(inst)
+    agent = Agent.load(a.model)
+    env = eval_env(inst, failures=False)
+    t0 = time.perf_counter()
+    greedy_ep = run_agent(agent, inst, env=env)
+    routes: Counter = Counter()
+    best = None
+    for s in range(a.samples):
+        ep = run_agent(agent, inst, env=env, deterministic=False, seed=s)
+        if ep.success:
+            routes[tuple(ep.route)] += 1
+            if best is None or (ep.count, ep.length) < (best.count, best.length):
+                best = ep
+    gap = lambda ep: (f"{ep.count} st, {ep.length:,.1f} m"  # noqa: E731
+                      + (f", +{100 * (ep.length / opt.length - 1):.2f} %" if ep.count == opt.count else ""))
+    print(f"ds{a.dataset}: optimum {opt.count} st, {opt.length:,.1f} m; model {a.model}")
+    print(f"  greedy decoding: {gap(greedy_ep) if greedy_ep.success else 'does not reach B'}")
+    print(f"  {a.samples} samples: {sum(routes.values())} reach B, {len(routes)} distinct routes, "
+          f"best {gap(best) if best else '-'} ({time.perf_counter() - t0:.1f} s)")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--runs", default=str(ROOT / "runs" / "bench_ppo"))
@@ -294,8 +328,12 @@ def main() -> None:
     r = sub.add_parser("report")
     r.add_argument("--episodes", type=int, default=500)
     r.add_argument("--held-out", type=int, default=100)
+    sp = sub.add_parser("sample", help="best of N stochastic rollouts of a saved model")
+    sp.add_argument("--dataset", type=int, choices=(1, 2), required=True)
+    sp.add_argument("--model", required=True, help="run folder or .zip")
+    sp.add_argument("--samples", type=int, default=128)
     a = ap.parse_args()
-    {"train": cmd_train, "generator": cmd_generator, "report": cmd_report}[a.cmd](a)
+    {"train": cmd_train, "generator": cmd_generator, "report": cmd_report, "sample": cmd_sample}[a.cmd](a)
 
 
 if __name__ == "__main__":
