@@ -48,6 +48,8 @@ def parse_args(argv=None) -> tuple[TrainConfig, argparse.Namespace]:
     p.add_argument("--eval-episodes", type=int, default=d.eval_episodes,
                    help="failure episodes per periodic evaluation (with --failures)")
     p.add_argument("--lr", type=float, default=d.learning_rate, help="learning rate")
+    p.add_argument("--lr-schedule", choices=("constant", "linear"), default=d.lr_schedule,
+                   help="linear: decay to 0 over --timesteps (set --timesteps to the budget)")
     p.add_argument("--n-steps", type=int, default=d.n_steps, help="rollout steps per env")
     p.add_argument("--batch-size", type=int, default=d.batch_size)
     p.add_argument("--n-epochs", type=int, default=d.n_epochs)
@@ -71,7 +73,7 @@ def parse_args(argv=None) -> tuple[TrainConfig, argparse.Namespace]:
     cfg = TrainConfig(instance=a.instance, preset=a.preset, generator=a.generator, generator_stations=a.stations,
                       failures=a.failures, timesteps=a.timesteps, n_envs=a.n_envs, vec=a.vec, seed=a.seed, out=a.out,
                       resume=a.resume, policy=a.policy, bc=a.bc, bc_episodes=a.bc_episodes, eval_freq=a.eval_freq,
-                      eval_episodes=a.eval_episodes, learning_rate=a.lr, n_steps=a.n_steps,
+                      eval_episodes=a.eval_episodes, learning_rate=a.lr, lr_schedule=a.lr_schedule, n_steps=a.n_steps,
                       batch_size=a.batch_size, n_epochs=a.n_epochs, gamma=a.gamma, gae_lambda=a.gae_lambda,
                       ent_coef=a.ent_coef, embed_dim=a.embed_dim, attention_layers=a.attention_layers,
                       max_steps=a.max_steps, threads=a.threads, progress=not a.no_progress,

@@ -66,6 +66,7 @@ class TrainConfig:
     eval_instances: int = 16             # held-out generated instances (generator mode)
     eval_episodes: int = 100             # failure episodes per evaluation (failures on)
     learning_rate: float = 1e-3
+    lr_schedule: str = "constant"        # constant, or linear: decays to 0 over ``timesteps``
     n_steps: int = 256                   # per env and rollout
     batch_size: int = 512
     n_epochs: int = 10
@@ -204,13 +205,25 @@ def training_instances(cfg: TrainConfig) -> tuple[Instance | None, GeneratorConf
     return inst, None, [inst]
 
 
+def _linear(lr0: float):
+    """SB3 schedule: ``lr0`` times the fraction of ``timesteps`` still to go."""
+    def schedule(progress_remaining: float) -> float:
+        return lr0 * progress_remaining
+    return schedule
+
+
 def build_model(cfg: TrainConfig, venv):
     from sb3_contrib import MaskablePPO
 
     from .policy import CandidatePolicy
 
     cloned = cfg.bc != "none"
-    common = dict(learning_rate=cfg.bc_learning_rate if cloned else cfg.learning_rate, n_steps=cfg.n_steps,
+    lr = cfg.bc_learning_rate if cloned else cfg.learning_rate
+    if cfg.lr_schedule == "linear":
+        lr = _linear(lr)
+    elif cfg.lr_schedule != "constant":
+        raise ValueError(f"unknown lr_schedule {cfg.lr_schedule!r}; expected constant or linear")
+    common = dict(learning_rate=lr, n_steps=cfg.n_steps,
                   batch_size=cfg.batch_size, n_epochs=cfg.n_epochs, gamma=cfg.gamma, gae_lambda=cfg.gae_lambda,
                   ent_coef=cfg.bc_ent_coef if cloned else cfg.ent_coef,
                   clip_range=cfg.clip_range, seed=cfg.seed, verbose=0, device="cpu")

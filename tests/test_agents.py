@@ -277,3 +277,23 @@ def test_subprocess_vector_env(inst_file, tmp_path):
                       n_epochs=1, eval_freq=100_000, out=str(tmp_path / "sub"), progress=False)
     state = train(cfg, log=lambda *a: None)
     assert state["timesteps"] >= 256 and (tmp_path / "sub" / "best_model.zip").exists()
+
+
+def test_linear_learning_rate_schedule(inst_file, tmp_path):
+    """--lr-schedule linear decays the rate to 0 over the timesteps and is kept in the saved model."""
+    from agents.training import build_model, make_vec_env
+
+    cfg = TrainConfig(instance=str(inst_file), lr_schedule="linear", learning_rate=2e-3, timesteps=256, n_envs=2,
+                      n_steps=128, batch_size=128, n_epochs=1, eval_freq=100_000, out=str(tmp_path / "lin"),
+                      progress=False)
+    venv = make_vec_env(cfg, load_instance(inst_file), None)
+    try:
+        model = build_model(cfg, venv)
+        assert model.lr_schedule(1.0) == pytest.approx(2e-3)
+        assert model.lr_schedule(0.25) == pytest.approx(5e-4)
+        with pytest.raises(ValueError, match="lr_schedule"):
+            build_model(TrainConfig(instance=str(inst_file), lr_schedule="cosine"), venv)
+    finally:
+        venv.close()
+    train(cfg, log=lambda *a: None)
+    assert Agent.load(tmp_path / "lin").model.lr_schedule(0.5) == pytest.approx(1e-3)
