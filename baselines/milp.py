@@ -828,25 +828,25 @@ def build_model(instance: Instance, arcs: ArcSet, objective: str, p_min: float |
                                                                     [rp[e] for e in out_arcs[j]]) - pass_in(j) >= 0)
         m.tol_visit = pyo.Constraint(problem_nodes, rule=lambda _m, j: m.t[j] - lin(
             [1.0] * len(in_arcs[j]), [x[e] for e in in_arcs[j]]) <= 0)
-        # rule 7's verdicts per out-arc: tolerated only when leaving by an arc that allows it,
-        # and leaving by an arc that needs it forces it
-        forbid = arcs.tol_forbidden if arcs.tol_forbidden is not None else np.zeros(E, dtype=bool)
-        require = arcs.tol_required if arcs.tol_required is not None else np.zeros(E, dtype=bool)
-        cut_nodes = [j for j in problem_nodes if any(forbid[e] for e in out_arcs[j])]
-        m.tol_allowed = pyo.Constraint(cut_nodes, rule=lambda _m, j: m.t[j] - lin(
-            [1.0] * sum(1 for e in out_arcs[j] if not forbid[e]), [x[e] for e in out_arcs[j] if not forbid[e]]) <= 0)
-        req_nodes = [j for j in problem_nodes if any(require[e] for e in out_arcs[j])]
-        m.tol_needed = pyo.Constraint(req_nodes, rule=lambda _m, j: lin(
-            [1.0] * sum(1 for e in out_arcs[j] if require[e]), [x[e] for e in out_arcs[j] if require[e]]) - m.t[j] <= 0)
-        # the same verdicts seen from the in-arcs
-        hforbid = arcs.head_tol_forbidden if arcs.head_tol_forbidden is not None else np.zeros(E, dtype=bool)
-        hrequire = arcs.head_tol_required if arcs.head_tol_required is not None else np.zeros(E, dtype=bool)
-        hcut = [j for j in problem_nodes if any(hforbid[e] for e in in_arcs[j])]
-        m.tol_allowed_in = pyo.Constraint(hcut, rule=lambda _m, j: m.t[j] - lin(
-            [1.0] * sum(1 for e in in_arcs[j] if not hforbid[e]), [x[e] for e in in_arcs[j] if not hforbid[e]]) <= 0)
-        hreq = [j for j in problem_nodes if any(hrequire[e] for e in in_arcs[j])]
-        m.tol_needed_in = pyo.Constraint(hreq, rule=lambda _m, j: lin(
-            [1.0] * sum(1 for e in in_arcs[j] if hrequire[e]), [x[e] for e in in_arcs[j] if hrequire[e]]) - m.t[j] <= 0)
+        # rule 7's verdicts per arc: tolerated only when flying an arc that allows it, and
+        # flying an arc that needs it forces it; seen from the out-arcs and from the in-arcs
+        def tol_cuts(arcs_of, forbidden, required):
+            forbid = forbidden if forbidden is not None else np.zeros(E, dtype=bool)
+            require = required if required is not None else np.zeros(E, dtype=bool)
+
+            def allowed(_m, j):
+                xs = [x[e] for e in arcs_of[j] if not forbid[e]]
+                return m.t[j] - lin([1.0] * len(xs), xs) <= 0
+
+            def needed(_m, j):
+                xs = [x[e] for e in arcs_of[j] if require[e]]
+                return lin([1.0] * len(xs), xs) - m.t[j] <= 0
+
+            return (pyo.Constraint([j for j in problem_nodes if any(forbid[e] for e in arcs_of[j])], rule=allowed),
+                    pyo.Constraint([j for j in problem_nodes if any(require[e] for e in arcs_of[j])], rule=needed))
+
+        m.tol_allowed, m.tol_needed = tol_cuts(out_arcs, arcs.tol_forbidden, arcs.tol_required)
+        m.tol_allowed_in, m.tol_needed_in = tol_cuts(in_arcs, arcs.head_tol_forbidden, arcs.head_tol_required)
         # the residual min(e, cap) of a tolerated failure, exactly
         e_hi, e_lo = {}, {}
         for j in problem_nodes:
