@@ -25,21 +25,20 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from common import machine, md_table, write_result  # noqa: E402
+from common import max_rss_mib, md_table, write_result  # noqa: E402
 
 ORDERS = ("count-first", "length-first")
 
 
 def run_case(case: dict) -> dict:
     """One case, in this process (the child)."""
-    import resource
     import tracemalloc
 
     from baselines.labels import solve
     from baselines.milp import solve_milp
     from uavgbs_env.loaders import contest_instance
 
-    inst = contest_instance(case["data"], os.environ.get("UAVGBS_DATA", str(ROOT.parent / "shared" / "data")))
+    inst = contest_instance(case["data"])
     p_min = case["p_min"]
     kw = dict(order=case["order"], p_min=p_min, prob_model="paper", time_limit=case["time_limit"],
               warm_start=case["warm"], deepen=case.get("deepen", True), state_pruning=case.get("state", True))
@@ -64,7 +63,7 @@ def run_case(case: dict) -> dict:
             "bound": plan.bound, "gap": plan.gap, "labels_seconds": lab_s, "labels_count": ref.count,
             "labels_length": ref.length, "labels_status": ref.status, "agree": same,
             "warm_seconds": plan.stats.get("warm_start_seconds"), "peak_py_mib": peak,
-            "max_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+            "max_rss_mib": max_rss_mib(),
             "mismatch": len(plan.stats.get("solver_objective_mismatch", []))}
 
 
@@ -105,17 +104,14 @@ def main() -> None:
     datas = [int(x) for x in args.data.split(",")]
     levels = [None if x.strip().lower() == "none" else float(x) for x in args.p_min.split(",")]
     load0 = os.getloadavg()[0]
-    head = machine()
     rows, mem_rows = [], []
     misses = []
     for d in datas:
         for p in levels:
             for order in ORDERS:
-                per_warm = {}
                 for warm in ((False,) if args.no_warm else (False, True)):
                     case = {"data": d, "order": order, "p_min": p, "warm": warm, "time_limit": args.time_limit}
                     r = child(case, args.time_limit * 3 + 120)
-                    per_warm[warm] = r
                     if "count" not in r:
                         rows.append([f"ds{d}", order, fmt_p(p), "yes" if warm else "no", r["status"]] + ["-"] * 12)
                         continue
@@ -183,7 +179,6 @@ def main() -> None:
         cmd = "python benchmarks/bench_milp.py" + ("" if len(sys.argv) == 1 else " " + " ".join(sys.argv[1:]))
         path = write_result("milp", "MILP baseline (Pyomo + HiGHS) vs the label solver", cmd, text)
         print(f"\nwritten to {path}")
-    del head
 
 
 if __name__ == "__main__":
