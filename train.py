@@ -18,6 +18,7 @@ import sys
 from pathlib import Path
 
 from agents.training import TrainConfig
+from uavgbs_env.params import PRESETS
 
 
 def parse_args(argv=None) -> tuple[TrainConfig, argparse.Namespace]:
@@ -26,7 +27,7 @@ def parse_args(argv=None) -> tuple[TrainConfig, argparse.Namespace]:
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--instance", default=None, metavar="FILE|generated[:N[:SEED]]",
                    help="training instance (default: the env's generated default, 200 stations, seed 0)")
-    p.add_argument("--preset", choices=("ds1", "ds2"), default=None, help="parameters (required for .csv/.xlsx)")
+    p.add_argument("--preset", choices=sorted(PRESETS), default=None, help="parameters (required for .csv/.xlsx)")
     p.add_argument("--generator", action="store_true", help="train on a fresh generated instance every episode")
     p.add_argument("--stations", type=int, default=d.generator_stations, help="--generator: stations per instance")
     p.add_argument("--failures", action=argparse.BooleanOptionalAction, default=d.failures,

@@ -7,6 +7,8 @@ import shlex
 import sys
 from pathlib import Path
 
+from uavgbs_env.params import PRESETS
+
 
 def register(subparsers) -> None:
     p = subparsers.add_parser(
@@ -19,7 +21,7 @@ def register(subparsers) -> None:
                         "evaluate only the heuristics and exact plans")
     p.add_argument("--instance", action="append", default=None, metavar="FILE|generated:N:SEED",
                    help="instance file or generated instance (repeatable; default: generated)")
-    p.add_argument("--preset", choices=("ds1", "ds2"), default=None,
+    p.add_argument("--preset", choices=sorted(PRESETS), default=None,
                    help="parameter preset (required for .xlsx/.csv files; generated instances default to ds1)")
     p.add_argument("--episodes", type=int, default=200, metavar="K",
                    help="failure episodes per policy and plan (0: failures off only; default 200)")
