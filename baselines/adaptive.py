@@ -237,7 +237,6 @@ class _Search:
         self.is_station = self.corr >= 0
         self.is_vst = self.corr == V_AXIS
         self.safe_station = self.is_station & ~self.risky
-        self.target = r.target.copy()
         self.d_to_b = self.dist[:, self.B]
         self.critical = dict(critical)
         self.crit_list = sorted(self.critical, key=self.critical.get)
@@ -251,6 +250,7 @@ class _Search:
         self.prev_memo = prev.memo if prev is not None else None
         self.prev_bits = (1 << len(prev.critical)) - 1 if prev is not None else 0
         self.stats = {"states": 0, "hits": 0, "labels": 0, "options": 0, "pruned": 0}
+        self._reachable: dict[tuple[int, float, float, int, bool], bool] = {}
         self._tick = 0
 
     def thresholds(self, rest: int, safe: bool = False) -> np.ndarray:
@@ -275,7 +275,15 @@ class _Search:
     def reachable(self, j: int, v: float, h: float, r: int, safe: bool = False) -> bool:
         """Whether B can be reached from ``(j, v, h)`` with at most ``r`` stations in the relaxation
         (all corrections succeed, revisits allowed; ``safe``: through stations that cannot fail):
-        without it, P = 0 (``safe``: no path to B avoids problem stations)."""
+        without it, P = 0 (``safe``: no path to B avoids problem stations). Memoised: the same
+        state is asked from ``value`` and again from ``ub``."""
+        key = (j, v, h, r, safe)
+        hit = self._reachable.get(key)
+        if hit is None:
+            hit = self._reachable[key] = self._reachable_now(j, v, h, r, safe)
+        return hit
+
+    def _reachable_now(self, j: int, v: float, h: float, r: int, safe: bool) -> bool:
         va, ha = self.rules.arrival_errors(j, v, h)
         ok = self.rules.next_mask(j, v, h)
         if ok[self.B]:
@@ -437,7 +445,6 @@ class _Search:
         is_vst, B, d_to_b = self.is_vst, self.B, self.d_to_b
         ok_next = self.safe_station.copy()
         ok_next[B] = True
-        ok_next &= self.target
         crit_list, crit_nodes, critical = self.crit_list, self.crit_nodes, self.critical
         L_node, L_v, L_h, L_used, L_len, L_mask, L_par = [j], [v0], [h0], [0], [0.0], [mask0], [-1]
         heap = [(d_to_b[j], 0, 0)]
@@ -1199,15 +1206,14 @@ def adaptive_vs_fixed_table(instance: Instance, budgets, time_limit: float | Non
             policy, ev, status = None, None, "time_limit"
         secs = time.perf_counter() - t0
         fx = best_fixed_route(instance, K, time_limit)
+        fs = solver.final_stats()
         rows.append({"budget": K, "adaptive_status": status,
                      "adaptive_probability": ev.success_probability if ev else None,
                      "adaptive_expected_length": ev.expected_length if ev else None,
                      "adaptive_length_given_success": ev.expected_length_given_success if ev else None,
                      "adaptive_branches": ev.branches if ev else None, "adaptive_seconds": secs,
-                     "adaptive_states": solver.search.stats["states"] + solver.stats["states"],
-                     "adaptive_dssr_rounds": solver.stats["dssr_iterations"],
-                     "adaptive_critical": instance.ids_of(sorted(c for c, b in solver.critical.items()
-                                                                 if b >= solver.seeded)),
+                     "adaptive_states": fs["states"], "adaptive_dssr_rounds": fs["dssr_iterations"],
+                     "adaptive_critical": fs["critical"],
                      "fixed_probability": fx["probability"], "fixed_length": fx["length"],
                      "fixed_count": fx["count"], "fixed_length_exact": fx["length_exact"],
                      "fixed_route": fx["route"], "fixed_seconds": fx["seconds"]})
