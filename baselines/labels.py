@@ -68,7 +68,7 @@ from uavgbs_env.instance import Instance
 from uavgbs_env.rules import H_AXIS, TOL, V_AXIS, Rules
 
 from .plan import Plan, check_solve_args, make_plan
-from .probability import atoms_correct, atoms_dominate, atoms_leg, atoms_mass
+from .probability import atoms_correct, atoms_dominate, atoms_leg, atoms_mass, paper_breaks_allowed
 
 EPS_P = 1e-12  # probability comparisons: 0.8 ** 2 is 0.6400000000000001
 
@@ -145,14 +145,7 @@ class _Paper:
 
     def __init__(self, rules: Rules, p_min: float):
         self.rules, self.p_min = rules, p_min
-        p = rules.p
-        # the largest number of breaking stations p ** b >= p_min allows
-        if p >= 1.0 or p_min <= 0:
-            self.max_b = math.inf
-        elif p <= 0.0:
-            self.max_b = 0
-        else:
-            self.max_b = math.floor(math.log(p_min) / math.log(p) + 1e-9) if p_min < 1 else 0
+        self.max_b = paper_breaks_allowed(rules.p, p_min)
         self.initial = (-1.0, -1.0, 0)
 
     def step(self, extra, i, j, va, ha, nv, nh):

@@ -138,7 +138,7 @@ from uavgbs_env.instance import Instance
 from uavgbs_env.rules import H_AXIS, V_AXIS, Rules
 
 from .plan import Plan, SolverBug, check_solve_args, make_plan
-from .probability import breaking_stations
+from .probability import breaking_stations, paper_breaks_allowed
 
 LENGTH_TOL = 1e-9  # stage 2 of length-first: length <= L* (1 + LENGTH_TOL)
 HIGHS_NAMES = ("highs", "appsi_highs")
@@ -232,11 +232,10 @@ RHO_LEVELS = 6  # pending residuals rounded down to this many levels in [0, cap]
 def max_breaks(rules: Rules, p_min: float | None) -> int | None:
     """How many stations whose lone failure breaks the route ``p ** b >= p_min`` allows
     (``None``: no chance constraint to model), as in the label solver."""
-    if p_min is None or p_min <= 0 or rules.p >= 1.0 or not rules.problem.any():
+    if p_min is None or not rules.problem.any():
         return None
-    if rules.p <= 0.0 or p_min >= 1.0:
-        return 0
-    return int(math.floor(math.log(p_min) / math.log(rules.p) + 1e-9))
+    b = paper_breaks_allowed(rules.p, p_min)
+    return None if b == math.inf else int(b)
 
 
 
@@ -364,7 +363,7 @@ def _state_keep_arcs(rules: Rules, ok: np.ndarray, k_max: float, carry_lo: np.nd
                 c = Fp[beta, li, tO]
                 okO = np.isfinite(c) & (c + gO <= lim_cor[hO]) & (rho + gO <= lim_car[hO])
                 r_lv = lvl(np.minimum(gO + np.maximum(carry_lo[tO], c - cap), cap))
-                land(Ft, beta, hO[okO], np.full(okO.sum(), 0.0) + (gO + rho)[okO], r_lv[okO])
+                land(Ft, beta, hO[okO], (gO + rho)[okO], r_lv[okO])
         settle(Ft)
 
     # arcs out of A: the head starts with c = g and K - 1 stations to go
@@ -377,7 +376,7 @@ def _state_keep_arcs(rules: Rules, ok: np.ndarray, k_max: float, carry_lo: np.nd
     for li in range(Lr):
         c = fin[li, jB]
         okB |= np.isfinite(c) & (c + gB <= lim[b, car[jB]]) & (levels[li] + gB <= lim[b, cor[jB]])
-    keep[jB, np.full(len(jB), b)] |= okB
+    keep[jB, b] |= okB
     # station -> station: a split s1 + 1 + t = K of the stations and b1 + b2 = B of the breaks
     keepS = np.zeros(len(eS), dtype=bool)
     keepO = np.zeros(len(eO), dtype=bool)
@@ -404,7 +403,7 @@ C_LEVELS = 24  # carried errors rounded down to this many levels in the length b
 
 
 def _state_length_lb(rules: Rules, ok: np.ndarray, carry_lo: np.ndarray, dist_from_a: np.ndarray,
-                     breaks: int | None = None) -> tuple[np.ndarray, float]:
+                     breaks: int | None = None) -> tuple[np.ndarray, float, tuple | None]:
     """Rule 7: a lower bound on the length of any route through each arc of ``ok``
     ((n, n), ``inf`` off ``ok``) and on the optimum's length, from the error states.
 
@@ -442,7 +441,6 @@ def _state_length_lb(rules: Rules, ok: np.ndarray, carry_lo: np.ndarray, dist_fr
     d = rules.dist[tail, head]
     ss = st[tail] & st[head]
     same = ss & (corr[tail] == corr[head])
-    other = ss & ~same
     D = np.full((B + 1, Lr, Lc, n), np.inf)
     # last leg to B
     eB = np.flatnonzero((head == b) & st[tail])
@@ -501,9 +499,7 @@ def _state_length_lb(rules: Rules, ok: np.ndarray, carry_lo: np.ndarray, dist_fr
         D = newD
     # per-arc bound: the least state the arc allows at its head
     lb = np.full((n, n), np.inf)
-    Bf = B
-
-    def head_cost(hk, c_lv, r_lv, budget=Bf):
+    def head_cost(hk, c_lv, r_lv, budget=B):
         if budget < 0:
             return np.full(len(hk), np.inf)
         out = np.where(prob[hk], D[budget, r_lv, c_lv, hk], D[budget, 0, c_lv, hk])
@@ -539,11 +535,11 @@ def _state_length_lb(rules: Rules, ok: np.ndarray, carry_lo: np.ndarray, dist_fr
     c_tol = np.where(sm, lv_c(lo_t + g_), lv_c(g_ + rt))
     tol = dist_from_a[t_] + d_ + head_cost(h_, c_tol, r_in)
     lb_tol[t_[pt], h_[pt]] = np.where(fits_t, tol, np.inf)[pt]
-    lb_untol[t_[pt], h_[pt]] = (dist_from_a[t_] + d_ + head_cost(h_, c_in, r_in, Bf - 1))[pt]
+    lb_untol[t_[pt], h_[pt]] = (dist_from_a[t_] + d_ + head_cost(h_, c_in, r_in, B - 1))[pt]
     pB = prob[jB]
     fitsB = rho_t[jB] + g[eB] <= lim[b, cor[jB]]
     lb_tol[jB[pB], b] = np.where(fitsB, dist_from_a[jB] + d[eB], np.inf)[pB]
-    lb_untol[jB[pB], b] = (dist_from_a[jB] + d[eB])[pB] if Bf >= 1 else np.inf
+    lb_untol[jB[pB], b] = (dist_from_a[jB] + d[eB])[pB] if B >= 1 else np.inf
     # and by the head's tolerance (problem heads): tolerated it keeps its residual pending,
     # not tolerated it uses one break
     lb_htol = np.full((n, n), np.inf)
@@ -552,9 +548,9 @@ def _state_length_lb(rules: Rules, ok: np.ndarray, carry_lo: np.ndarray, dist_fr
                                      (np.full(len(hA), s), hA, d[eA], lv_c(g[eA]), lv_r(np.minimum(g[eA], cap)),
                                       np.zeros(len(hA)))):
         ph = prob[hh]
-        lb_htol[tt[ph], hh[ph]] = (base + dd + D[Bf, rr, cc, hh])[ph]
-        if Bf >= 1:
-            lb_huntol[tt[ph], hh[ph]] = (base + dd + D[Bf - 1, 0, cc, hh])[ph]
+        lb_htol[tt[ph], hh[ph]] = (base + dd + D[B, rr, cc, hh])[ph]
+        if B >= 1:
+            lb_huntol[tt[ph], hh[ph]] = (base + dd + D[B - 1, 0, cc, hh])[ph]
     return lb, best, (lb_tol, lb_untol, lb_htol, lb_huntol)
 
 
@@ -587,6 +583,7 @@ def prune_arcs(rules: Rules, max_count: float | None = None, max_length: float |
     tol_forbidden = tol_required = htol_forbidden = htol_required = None
     while True:
         before = int(ok.sum())
+        pass_lb = None  # this pass's _state_length_lb, valid while the pass removes nothing
         for _ in range(100):  # carried-error bounds, fixed point (each iterate is valid)
             lo_new = np.where(ok, g + np.where(same, lo[:, None], 0.0), np.inf).min(axis=0)
             lo_new = np.where(station, np.maximum(lo, lo_new), 0.0)
@@ -618,7 +615,8 @@ def prune_arcs(rules: Rules, max_count: float | None = None, max_length: float |
             removed["length bound"] = removed.get("length bound", 0) + int(bad.sum())
             ok &= ~bad
             if state:
-                arc_lb, _, split = _state_length_lb(rules, ok, lo, dist_a, breaks)
+                pass_lb = _state_length_lb(rules, ok, lo, dist_a, breaks)
+                arc_lb, _, split = pass_lb
                 if split is not None:
                     lb_tol, lb_untol, lb_htol, lb_huntol = split
                     over = lmax * (1 + 1e-12)
@@ -638,7 +636,9 @@ def prune_arcs(rules: Rules, max_count: float | None = None, max_length: float |
             # once the cheap rules are stable: drop the arcs no relaxed walk uses (with or
             # without a length limit), or all of them when not even the relaxation reaches B;
             # then the other rules run again on what is left
-            arc_lb, relaxed_lb, _ = _state_length_lb(rules, ok, lo, dist_a, breaks)
+            if pass_lb is None:  # no length limit this round (else the pass computed it on this ok)
+                pass_lb = _state_length_lb(rules, ok, lo, dist_a, breaks)
+            arc_lb, relaxed_lb, _ = pass_lb
             bad = ok & (~np.isfinite(arc_lb) | (not math.isfinite(relaxed_lb)))
             removed["length bound, error states"] = removed.get("length bound, error states", 0) + int(bad.sum())
             ok &= ~bad
@@ -1328,7 +1328,7 @@ def solve_milp(instance: Instance, order: str = "count-first", p_min: float | No
     ``warm_start``: seed stage 1 with the label solver's route (and prune by its
     objective); ``export``: write the stage-1 model (``.lp`` / ``.mps``; stage 2 goes to
     ``<stem>.stage2.<ext>``); ``deepen=False`` solves each stage as one model instead of
-    rounds of growing objective limits; ``state_pruning=False`` drops pruning rule 6. Returns a :class:`~baselines.plan.Plan` with
+    rounds of growing objective limits; ``state_pruning=False`` drops pruning rules 6 and 7. Returns a :class:`~baselines.plan.Plan` with
     ``method="milp"``, the last stage's ``bound`` and ``gap``, and ``stats["stages"]``.
     """
     check_solve_args(order, prob_model, p_min)

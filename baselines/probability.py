@@ -103,6 +103,16 @@ def breaking_stations(instance: Instance, route: Sequence[int], ids: bool = True
     return out
 
 
+def paper_breaks_allowed(p: float, p_min: float) -> float:
+    """The paper model's chance constraint as a count: the largest number ``b`` of stations
+    whose lone failure breaks the route with ``p ** b >= p_min`` (``inf``: any number)."""
+    if p >= 1.0 or p_min <= 0:
+        return math.inf
+    if p <= 0.0 or p_min >= 1.0:
+        return 0
+    return math.floor(math.log(p_min) / math.log(p) + 1e-9)
+
+
 def paper_probability(instance: Instance, route: Sequence[int], ids: bool = True) -> float:
     """The seed paper's figure: ``p ** (number of stations whose lone failure breaks the route)``."""
     if not simulate(instance, route, ids=ids).feasible:
