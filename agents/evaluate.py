@@ -33,7 +33,7 @@ import numpy as np
 from baselines.heuristics import (BeamChoice, GreedyChoice, RandomChoice, SlackChoice, beam_search, failure_draws,
                                   fly_closed_loop, fly_route, greedy, route_from, slack_greedy)
 from baselines.labels import solve
-from baselines.plan import to_jsonable
+from baselines.plan import gap_to_optimum, to_jsonable
 from baselines.probability import wilson_interval
 from uavgbs_env.instance import Instance
 
@@ -66,13 +66,6 @@ def _failure_stats(eps) -> dict[str, Any]:
             "mean_count": float(np.mean([e.count for e in ok])) if ok else math.nan}
 
 
-def _gaps(count, length, opt) -> tuple[float, float]:
-    if count is None or opt is None or not opt.found:
-        return math.nan, math.nan
-    cg = float(count - opt.count)
-    return cg, (100.0 * (length / opt.length - 1.0) if cg == 0 else math.nan)
-
-
 def exact_plans(instance: Instance, time_limit: float | None = None) -> dict[str, Any]:
     """The lexicographic optimum and the chance-constrained optima (label solver)."""
     plans = {"optimum": solve(instance, time_limit=time_limit)}
@@ -96,7 +89,7 @@ def evaluate_instance(instance: Instance, agents: Sequence[Agent], episodes: int
     nenv = eval_env(instance, failures=False)
 
     def add(name, kind, success, count, length, route, fail_eps, extra=None):
-        cg, lg = _gaps(count if success else None, length, opt)
+        cg, lg = gap_to_optimum(count if success else None, length, opt)
         row = {"name": name, "kind": kind, "feasible": bool(success), "count": count if success else None,
                "length": length if success else None, "count_gap": cg, "length_gap": lg,
                "route": route if success else []}
@@ -146,7 +139,7 @@ def evaluate_instance(instance: Instance, agents: Sequence[Agent], episodes: int
                                "note": "no route"}
     ad_rows, ad_note = adaptive_rows(instance, u, adaptive_budgets)
     for row in ad_rows:
-        row["count_gap"], row["length_gap"] = _gaps(row["count"], row["length"], opt)
+        row["count_gap"], row["length_gap"] = gap_to_optimum(row["count"], row["length"], opt)
         rows.append(row)
     adaptive = {"available": bool(ad_rows), "note": ad_note}
     return {"instance": instance.name, "summary": instance.summary(), "n": instance.n, "episodes": episodes,

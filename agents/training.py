@@ -23,7 +23,7 @@ import json
 import math
 import os
 import time
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
 
@@ -32,6 +32,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 from baselines.heuristics import beam_search, failure_draws, greedy
 from baselines.labels import solve
+from baselines.plan import gap_to_optimum
 from uavgbs_env.generator import GeneratorConfig, generate
 from uavgbs_env.instance import Instance
 from uavgbs_env.loaders import resolve_instance
@@ -110,15 +111,6 @@ def references(instances: list[Instance]) -> list[Reference]:
     return [Reference(i, solve(i), greedy(i), beam_search(i, 16)) for i in instances]
 
 
-def gap(count: int | None, length: float | None, opt) -> tuple[float, float]:
-    """(count gap, length gap % at equal count; NaN when not comparable)."""
-    if count is None or opt.count is None:
-        return math.nan, math.nan
-    cg = count - opt.count
-    lg = 100.0 * (length / opt.length - 1.0) if cg == 0 else math.nan
-    return float(cg), lg
-
-
 # -- evaluation during training ---------------------------------------------------------------------
 def evaluate_agent(agent: Agent, refs: list[Reference], failures: bool = False, episodes: int = 0,
                    seed: int = 0) -> dict[str, Any]:
@@ -127,7 +119,7 @@ def evaluate_agent(agent: Agent, refs: list[Reference], failures: bool = False, 
     rows = []
     for r in refs:
         ep = run_agent(agent, r.instance)
-        cg, lg = gap(ep.count if ep.success else None, ep.length, r.optimum) if r.optimum.found else (math.nan,) * 2
+        cg, lg = gap_to_optimum(ep.count if ep.success else None, ep.length, r.optimum)
         rows.append({"success": ep.success, "count": ep.count if ep.success else None,
                      "length": ep.length if ep.success else None, "count_gap": cg, "length_gap": lg,
                      "route": ep.route})

@@ -388,8 +388,7 @@ def fly_closed_loop(instance: Instance, choose: Callable[[Instance, FlightState]
             return episode(False, f"dead end at node {instance.ids[s.node]}")
         if not rules.next_mask(s.node, s.v, s.h, s.visited)[j]:
             # a rule that flies into a broken limit (e.g. a fixed plan) fails there
-            va, ha = rules.leg(s.node, j, s.v, s.h)
-            bad = rules.violation(j, va, ha)
+            va, ha, _, _, bad = rules.step(s.node, j, s.v, s.h)
             why = bad.describe(int(instance.ids[j])) if bad else f"node {instance.ids[j]} not allowed"
             s = FlightState(j, float(va), float(ha), s.visited, s.route + [j],
                             s.length + float(instance.dist[s.node, j]), s.failed)
