@@ -36,14 +36,20 @@ def teacher(name: str, width: int = 16) -> Callable[[Instance, FlightState], int
     if name == "greedy":
         return GreedyChoice()
     if name == "beam":
-        cache: dict[tuple, int | None] = {}
+        # per instance object; the instance is held so that its id cannot be reused by a
+        # later (generator) instance while its entries are cached
+        cache: dict[int, tuple[Instance, dict[tuple, int | None]]] = {}
 
         def beam_first(instance: Instance, s: FlightState) -> int | None:
-            key = (id(instance), tuple(s.route), round(s.v, 9), round(s.h, 9))
-            if key not in cache:
+            hit = cache.get(id(instance))
+            if hit is None or hit[0] is not instance:
+                hit = cache[id(instance)] = (instance, {})
+            labels = hit[1]
+            key = (tuple(s.route), round(s.v, 9), round(s.h, 9))
+            if key not in labels:
                 r = beam_route(instance, s, width)
-                cache[key] = r[len(s.route)] if r is not None else None
-            return cache[key]
+                labels[key] = r[len(s.route)] if r is not None else None
+            return labels[key]
         return beam_first
     raise ValueError(f"unknown teacher {name!r}; expected greedy or beam")
 
