@@ -1413,11 +1413,9 @@ def solve_milp(instance: Instance, order: str = "count-first", p_min: float | No
     if export:
         stem, ext = export.rsplit(".", 1)
         export2 = f"{stem}.stage2.{ext}"
-    if count_first:
-        st2 = _Stage(instance, 2, obj2, chance_p, k1, None, best, deepen, run, remaining, export2, state_pruning)
-    else:
-        st2 = _Stage(instance, 2, obj2, chance_p, None, l1 * (1 + LENGTH_TOL), best, deepen, run, remaining,
-                     export2, state_pruning)
+    fix_count, max_length = (k1, None) if count_first else (None, l1 * (1 + LENGTH_TOL))
+    st2 = _Stage(instance, 2, obj2, chance_p, fix_count, max_length, best, deepen, run, remaining, export2,
+                 state_pruning)
     r2, route2 = st2.solve()
     stats["stages"].append(st2.report(r2))
     if r2.status == "infeasible":
