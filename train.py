@@ -83,13 +83,12 @@ def parse_args(argv=None) -> tuple[TrainConfig, argparse.Namespace]:
 
 
 def main(argv=None) -> int:
-    from uavgbs_env.instance import InstanceError
-    from uavgbs_env.params import ParameterError
+    from uavgbs_env.errors import UAVGBSError
 
     cfg, a = parse_args(argv)
     try:
         return run(cfg, a)
-    except (InstanceError, ParameterError, FileNotFoundError, ValueError) as exc:
+    except (UAVGBSError, FileNotFoundError) as exc:
         print(f"train.py: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -30,12 +30,23 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from baselines.heuristics import (BeamChoice, GreedyChoice, RandomChoice, SlackChoice, beam_search, failure_draws,
-                                  fly_closed_loop, fly_route, greedy, route_from, slack_greedy)
+from baselines.heuristics import (
+    BeamChoice,
+    GreedyChoice,
+    RandomChoice,
+    SlackChoice,
+    beam_search,
+    failure_draws,
+    fly_closed_loop,
+    fly_route,
+    greedy,
+    route_from,
+    slack_greedy,
+)
 from baselines.labels import solve
 from baselines.plan import gap_to_optimum, to_jsonable
-from baselines.probability import wilson_interval
 from uavgbs_env.instance import Instance
+from uavgbs_env.probability import wilson_interval
 
 from .envs import eval_env
 from .rollout import Agent, run_agent

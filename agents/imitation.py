@@ -18,6 +18,7 @@ import numpy as np
 import torch as th
 
 from baselines.heuristics import FlightState, GreedyChoice, beam_route
+from uavgbs_env.errors import ArgumentError
 from uavgbs_env.generator import GeneratorConfig
 from uavgbs_env.instance import Instance
 
@@ -51,7 +52,7 @@ def teacher(name: str, width: int = 16) -> Callable[[Instance, FlightState], int
                 labels[key] = r[len(s.route)] if r is not None else None
             return labels[key]
         return beam_first
-    raise ValueError(f"unknown teacher {name!r}; expected greedy or beam")
+    raise ArgumentError(f"unknown teacher {name!r}; expected greedy or beam")
 
 
 def collect(cfg, inst: Instance | None, gcfg: GeneratorConfig | None, episodes: int,
@@ -97,7 +98,7 @@ def behaviour_clone(model, cfg, inst: Instance | None, gcfg: GeneratorConfig | N
     """Fit ``model.policy`` (a :class:`CandidatePolicy`) to the teacher; returns stats."""
     policy = model.policy
     if not isinstance(policy, CandidatePolicy):
-        raise ValueError("--bc needs the candidate policy")
+        raise ArgumentError("--bc needs the candidate policy")
     data = collect(cfg, inst, gcfg, cfg.bc_episodes)
     n = len(data["slot"])
     if n == 0:

@@ -8,6 +8,7 @@ from typing import Any
 import numpy as np
 
 from baselines.heuristics import Episode
+from uavgbs_env.errors import ModelError
 from uavgbs_env.instance import Instance
 
 from .envs import FixedDraws, eval_env
@@ -35,7 +36,7 @@ class Agent:
         if p.is_dir():
             p = p / "best_model.zip"
         if not p.exists():
-            raise FileNotFoundError(f"{p}: no such model file")
+            raise ModelError(f"{p}: no such model file")
         return cls(MaskablePPO.load(str(p), device="cpu"), name)
 
     def act(self, env, obs: dict[str, np.ndarray], deterministic: bool = True,

@@ -31,8 +31,9 @@ import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
 from baselines.heuristics import beam_search, failure_draws, greedy
-from baselines.labels import solve
+from baselines.labels import is_feasible, solve
 from baselines.plan import gap_to_optimum
+from uavgbs_env.errors import ArgumentError, UsageError
 from uavgbs_env.generator import GeneratorConfig, generate
 from uavgbs_env.instance import Instance
 from uavgbs_env.loaders import resolve_instance
@@ -187,10 +188,10 @@ def training_instances(cfg: TrainConfig) -> tuple[Instance | None, GeneratorConf
     """(training instance or None, generator config or None, evaluation instances)."""
     if cfg.generator:
         if cfg.instance is not None:
-            raise ValueError("--generator trains on fresh generated instances: give no --instance")
+            raise ArgumentError("--generator trains on fresh generated instances: give no --instance")
         gcfg = GeneratorConfig(n_stations=cfg.generator_stations)
         params = resolve_instance("generated:2:0", preset=cfg.preset).params
-        evals = [generate(config=gcfg, seed=HELD_OUT_SEED + k, params=params, require_feasible=True)
+        evals = [generate(config=gcfg, seed=HELD_OUT_SEED + k, params=params, require_feasible=is_feasible)
                  for k in range(cfg.eval_instances)]
         return None, gcfg, evals
     inst = resolve_instance(cfg.instance, preset=cfg.preset)
@@ -214,7 +215,7 @@ def build_model(cfg: TrainConfig, venv):
     if cfg.lr_schedule == "linear":
         lr = _linear(lr)
     elif cfg.lr_schedule != "constant":
-        raise ValueError(f"unknown lr_schedule {cfg.lr_schedule!r}; expected constant or linear")
+        raise ArgumentError(f"unknown lr_schedule {cfg.lr_schedule!r}; expected constant or linear")
     common = dict(learning_rate=lr, n_steps=cfg.n_steps,
                   batch_size=cfg.batch_size, n_epochs=cfg.n_epochs, gamma=cfg.gamma, gae_lambda=cfg.gae_lambda,
                   ent_coef=cfg.bc_ent_coef if cloned else cfg.ent_coef,
@@ -224,7 +225,7 @@ def build_model(cfg: TrainConfig, venv):
             net_kwargs=dict(embed_dim=cfg.embed_dim, attention_layers=cfg.attention_layers)), **common)
     if cfg.policy == "mlp":
         return MaskablePPO("MultiInputPolicy", venv, **common)
-    raise ValueError(f"unknown policy {cfg.policy!r}; expected candidate or mlp")
+    raise ArgumentError(f"unknown policy {cfg.policy!r}; expected candidate or mlp")
 
 
 def make_vec_env(cfg: TrainConfig, inst: Instance | None, gcfg: GeneratorConfig | None):
@@ -236,7 +237,7 @@ def make_vec_env(cfg: TrainConfig, inst: Instance | None, gcfg: GeneratorConfig 
     if cfg.vec == "subproc" and cfg.n_envs > 1:
         return SubprocVecEnv(fns, start_method="fork" if os.name == "posix" else "spawn")
     if cfg.vec not in ("dummy", "subproc"):
-        raise ValueError(f"unknown vec {cfg.vec!r}; expected dummy or subproc")
+        raise ArgumentError(f"unknown vec {cfg.vec!r}; expected dummy or subproc")
     return DummyVecEnv(fns)
 
 
@@ -257,7 +258,7 @@ def train(cfg: TrainConfig, log=print) -> dict[str, Any]:
     state: dict[str, Any] = {}
     if cfg.resume:
         if not state_path.exists() or not (out / "checkpoint.zip").exists():
-            raise FileNotFoundError(f"{out}: nothing to resume (no state.json / checkpoint.zip)")
+            raise UsageError(f"--resume {out}: nothing to resume (no state.json / checkpoint.zip)")
         state = json.loads(state_path.read_text())
         old = TrainConfig.from_dict(state["config"])
         # the run's identity comes from the checkpoint; only the budget and output knobs change

@@ -99,6 +99,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from uavgbs_env.errors import ArgumentError, UAVGBSError
 from uavgbs_env.instance import Instance
 from uavgbs_env.rules import H_AXIS, V_AXIS
 
@@ -592,7 +593,7 @@ class _Search:
 # =============================================================================================
 # The policy: a decision tree over revealed outcomes
 # =============================================================================================
-class PolicyError(ValueError):
+class PolicyError(UAVGBSError, ValueError):
     """A policy does not fit the instance, or the route flown has left the policy."""
 
 
@@ -904,9 +905,9 @@ def evaluate_policy(instance: Instance, policy: AdaptivePolicy, allow_repeats: b
 def monte_carlo_policy(instance: Instance, policy: AdaptivePolicy, episodes: int = 10_000, seed: int = 0,
                        confidence: float = 0.95):
     """Fly the policy with failures drawn by :meth:`Rules.draw_failure` (the env's convention)
-    and return the success rate as a Wilson interval (:class:`baselines.probability.Estimate`)
+    and return the success rate as a Wilson interval (:class:`uavgbs_env.probability.Estimate`)
     and the mean length flown."""
-    from .probability import wilson_interval
+    from uavgbs_env.probability import wilson_interval
 
     rules = instance.rules
     rng = np.random.default_rng(seed)
@@ -1071,14 +1072,14 @@ def solve_adaptive(instance: Instance, budget: int | None = None, p_min: float |
     minimum up to ``max_budget``, default the station count, stopping early when P = 1).
     """
     if (budget is None) == (p_min is None):
-        raise ValueError("give exactly one of budget=K or p_min=P")
+        raise ArgumentError("give exactly one of budget=K or p_min=P")
     if budget is not None and (isinstance(budget, bool) or not isinstance(budget, (int, np.integer)) or budget < 0):
-        raise ValueError(f"budget={budget!r} must be a non-negative integer (stations per branch)")
+        raise ArgumentError(f"budget={budget!r} must be a non-negative integer (stations per branch)")
     if p_min is not None and (isinstance(p_min, bool) or not isinstance(p_min, (int, float))
                               or not 0.0 <= p_min <= 1.0):
-        raise ValueError(f"p_min={p_min!r} must be a probability in [0, 1]")
+        raise ArgumentError(f"p_min={p_min!r} must be a probability in [0, 1]")
     if max_budget is not None and (not isinstance(max_budget, (int, np.integer)) or max_budget < 0):
-        raise ValueError(f"max_budget={max_budget!r} must be a non-negative integer")
+        raise ArgumentError(f"max_budget={max_budget!r} must be a non-negative integer")
     t0 = time.perf_counter()
     deadline = t0 + time_limit if time_limit is not None else math.inf
     solver = _Solver(instance, deadline)
@@ -1231,7 +1232,7 @@ def solve_adaptive_cli(instance: Instance, args) -> int:
     Exit status 0: optimal; 1: infeasible or time limit without an answer."""
     import json
 
-    from uavgbs_env.cli import UsageError
+    from uavgbs_env.errors import UsageError
 
     budget, p_min = getattr(args, "budget", None), getattr(args, "p_min", None)
     if (budget is None) == (p_min is None):

@@ -29,6 +29,7 @@ from typing import Callable, Protocol, Sequence
 
 import numpy as np
 
+from uavgbs_env.errors import ArgumentError
 from uavgbs_env.instance import Instance
 
 from .labels import hop_lower_bounds
@@ -252,9 +253,9 @@ def beam_route(instance: Instance, state: FlightState | None = None, width: int 
     objective (consistent, as in the label solver), so the search stops once the best
     complete route is no worse than every surviving partial route."""
     if width < 1:
-        raise ValueError(f"beam width must be >= 1, got {width}")
+        raise ArgumentError(f"beam width must be >= 1, got {width}")
     if order not in ORDERS:
-        raise ValueError(f"unknown order {order!r}; expected one of {ORDERS}")
+        raise ArgumentError(f"unknown order {order!r}; expected one of {ORDERS}")
     rules = instance.rules
     hop = _hop_cache(instance)
     dest = instance.dest

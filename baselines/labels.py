@@ -48,7 +48,7 @@ Chance constraint
 -----------------
 The success probability can only fall along a route (failure patterns only die), so a
 label below ``p_min`` is pruned. Exact model: per axis the distribution of the current
-error over surviving failure patterns, as atoms (:mod:`baselines.probability`). Paper
+error over surviving failure patterns, as atoms (:mod:`uavgbs_env.probability`). Paper
 model: the number ``b`` of stations whose lone failure already broke the route, and per
 axis the error of the pending lone-failure scenario of the last correction on that axis
 (after the next successful correction of that axis the scenario coincides with the
@@ -64,11 +64,12 @@ from typing import Any
 
 import numpy as np
 
+from uavgbs_env.errors import ArgumentError
 from uavgbs_env.instance import Instance
-from uavgbs_env.rules import H_AXIS, TOL, V_AXIS, Rules
+from uavgbs_env.probability import atoms_correct, atoms_dominate, atoms_leg, atoms_mass, paper_breaks_allowed
+from uavgbs_env.rules import H_AXIS, V_AXIS, Rules
 
 from .plan import Plan, check_solve_args, make_plan
-from .probability import atoms_correct, atoms_dominate, atoms_leg, atoms_mass, paper_breaks_allowed
 
 EPS_P = 1e-12  # probability comparisons: 0.8 ** 2 is 0.6400000000000001
 
@@ -306,7 +307,7 @@ def solve(instance: Instance, order: str = "count-first", p_min: float | None = 
     """
     check_solve_args(order, prob_model, p_min)
     if max_stations is not None and (int(max_stations) != max_stations or max_stations < 0):
-        raise ValueError(f"max_stations={max_stations!r} must be a non-negative integer")
+        raise ArgumentError(f"max_stations={max_stations!r} must be a non-negative integer")
     budget = math.inf if max_stations is None else int(max_stations)
     t0 = time.perf_counter()
     deadline = t0 + time_limit if time_limit is not None else math.inf
@@ -340,3 +341,9 @@ def solve(instance: Instance, order: str = "count-first", p_min: float | None = 
             critical[j] = len(critical)
     stats["critical"] = instance.ids_of(sorted(critical))
     return make_plan(instance, result, "optimal", "labels", time.perf_counter() - t0, stats=stats, **common)
+
+
+def is_feasible(instance: Instance) -> bool:
+    """Whether a deterministic route A -> B exists (the exact solver decides): the
+    predicate :func:`uavgbs_env.generator.generate` takes as ``require_feasible``."""
+    return solve(instance).status == "optimal"

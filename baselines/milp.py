@@ -134,11 +134,12 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from uavgbs_env.errors import ArgumentError, UAVGBSError
 from uavgbs_env.instance import Instance
+from uavgbs_env.probability import breaking_stations, paper_breaks_allowed
 from uavgbs_env.rules import H_AXIS, V_AXIS, Rules
 
 from .plan import Plan, SolverBug, check_solve_args, make_plan
-from .probability import breaking_stations, paper_breaks_allowed
 
 LENGTH_TOL = 1e-9  # stage 2 of length-first: length <= L* (1 + LENGTH_TOL)
 HIGHS_NAMES = ("highs", "appsi_highs")
@@ -159,7 +160,7 @@ _OPTION_NAMES: dict[str, tuple[str | None, str | None, str | None]] = {
 }
 
 
-class SolverUnavailable(ValueError):
+class SolverUnavailable(UAVGBSError, ValueError):
     """The requested MILP solver is not installed or not known to Pyomo."""
 
 
@@ -1098,7 +1099,8 @@ def _run_pyomo(built: _Built, solver: str, time_limit: float | None, mip_gap: fl
                threads: int | None, warm: bool, log: bool) -> StageResult:
     """Any solver Pyomo's ``SolverFactory`` knows (legacy interface)."""
     from pyomo.environ import SolverFactory, value
-    from pyomo.opt import SolutionStatus, TerminationCondition as TC
+    from pyomo.opt import SolutionStatus
+    from pyomo.opt import TerminationCondition as TC
 
     with _quiet_pyomo():
         opt = SolverFactory(solver)
@@ -1141,7 +1143,7 @@ def _run_pyomo(built: _Built, solver: str, time_limit: float | None, mip_gap: fl
 def export_model(built: _Built, path: str) -> None:
     """Write the model as ``.lp`` or ``.mps`` with readable names."""
     if not (path.endswith(".lp") or path.endswith(".mps")):
-        raise ValueError(f"--export {path!r}: the file name must end in .lp or .mps")
+        raise ArgumentError(f"--export {path!r}: the file name must end in .lp or .mps")
     built.model.write(path, io_options={"symbolic_solver_labels": True})
 
 
@@ -1333,16 +1335,16 @@ def solve_milp(instance: Instance, order: str = "count-first", p_min: float | No
     """
     check_solve_args(order, prob_model, p_min)
     if prob_model == "exact" and p_min is not None and p_min > 0:
-        raise ValueError("the MILP models the paper probability only (use --prob-model paper); "
+        raise ArgumentError("the MILP models the paper probability only (use --prob-model paper); "
                          "--method labels handles the exact model")
     if mip_gap is not None and not mip_gap >= 0:
-        raise ValueError(f"mip_gap={mip_gap!r} must be >= 0")
+        raise ArgumentError(f"mip_gap={mip_gap!r} must be >= 0")
     if threads is not None and threads < 1:
-        raise ValueError(f"threads={threads!r} must be >= 1")
+        raise ArgumentError(f"threads={threads!r} must be >= 1")
     if time_limit is not None and not time_limit > 0:
-        raise ValueError(f"time_limit={time_limit!r} must be > 0 seconds")
+        raise ArgumentError(f"time_limit={time_limit!r} must be > 0 seconds")
     if export is not None and not (export.endswith(".lp") or export.endswith(".mps")):
-        raise ValueError(f"export={export!r}: the file name must end in .lp or .mps")
+        raise ArgumentError(f"export={export!r}: the file name must end in .lp or .mps")
     check_solver(solver)
     t0 = time.perf_counter()
     deadline = t0 + time_limit if time_limit is not None else math.inf

@@ -7,10 +7,10 @@ import math
 from dataclasses import asdict, dataclass, field
 from typing import Any, Sequence
 
+from uavgbs_env.errors import ArgumentError
 from uavgbs_env.instance import Instance
+from uavgbs_env.probability import MODELS, exact_probability, paper_probability
 from uavgbs_env.route import simulate
-
-from .probability import MODELS, exact_probability, paper_probability
 
 ORDERS = ("count-first", "length-first")
 STATUSES = ("optimal", "infeasible", "time_limit", "feasible")
@@ -109,11 +109,11 @@ def gap_to_optimum(count: int | None, length: float | None, opt: Plan | None) ->
 def check_solve_args(order: str, prob_model: str, p_min: float | None) -> None:
     """The argument checks every exact solver shares (one message for one mistake)."""
     if order not in ORDERS:
-        raise ValueError(f"unknown order {order!r}; expected one of {ORDERS}")
+        raise ArgumentError(f"unknown order {order!r}; expected one of {ORDERS}")
     if prob_model not in MODELS:
-        raise ValueError(f"unknown probability model {prob_model!r}; expected one of {MODELS}")
+        raise ArgumentError(f"unknown probability model {prob_model!r}; expected one of {MODELS}")
     if p_min is not None and not (isinstance(p_min, (int, float)) and 0.0 <= p_min <= 1.0):
-        raise ValueError(f"p_min={p_min!r} must be a probability in [0, 1]")
+        raise ArgumentError(f"p_min={p_min!r} must be a probability in [0, 1]")
 
 
 def to_jsonable(x: Any) -> Any:

@@ -220,8 +220,9 @@ def cmd_report(a) -> None:
         state = json.loads((gen / "state.json").read_text())
         cfg = state["config"]
         gcfg = GeneratorConfig(n_stations=cfg["generator_stations"])
+        from baselines.labels import is_feasible
         t0 = time.perf_counter()
-        insts = [generate(config=gcfg, seed=HELD_OUT + k, require_feasible=True) for k in range(a.held_out)]
+        insts = [generate(config=gcfg, seed=HELD_OUT + k, require_feasible=is_feasible) for k in range(a.held_out)]
         from agents.rollout import run_agent
 
         res = {"agent": [], "greedy": [], "beam16": [], "slack_greedy": []}

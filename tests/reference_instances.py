@@ -6,7 +6,7 @@ import numpy as np
 
 from uavgbs_env.generator import GeneratorConfig, generate
 from uavgbs_env.instance import Instance
-from uavgbs_env.params import Params, get_preset
+from uavgbs_env.params import get_preset
 
 SMALL = GeneratorConfig(n_stations=15, box=(50_000.0, 20_000.0, 3_000.0), problem_ratio=0.5)
 

@@ -9,12 +9,21 @@ import math
 import numpy as np
 import pytest
 
-from baselines.adaptive import (AdaptivePolicy, PolicyError, _Search, _to_policy, adaptive_vs_fixed_table,
-                                best_fixed_route, evaluate_policy, monte_carlo_policy, solve_adaptive)
+from baselines.adaptive import (
+    AdaptivePolicy,
+    PolicyError,
+    _Search,
+    _to_policy,
+    adaptive_vs_fixed_table,
+    best_fixed_route,
+    evaluate_policy,
+    monte_carlo_policy,
+    solve_adaptive,
+)
 from baselines.bruteforce import enumerate_routes, exact_probability_bruteforce
-from baselines.probability import wilson_interval
 from uavgbs_env.generator import GeneratorConfig, generate
 from uavgbs_env.params import get_preset
+from uavgbs_env.probability import wilson_interval
 from uavgbs_env.route import simulate
 
 
@@ -370,7 +379,7 @@ def test_contest_ds2_small_budgets(ds2):
 
 # -- the command line -------------------------------------------------------------------------------------------
 def test_cli(data_dir, capsys):
-    from uavgbs_env.cli import main
+    from uavgbs.cli import main
 
     base = ["solve", "--instance", str(data_dir / "contest2019_dataset1.csv"), "--preset", "ds1", "--adaptive"]
     assert main(base + ["--budget", "8", "--json"]) == 0
@@ -389,7 +398,6 @@ def test_cli(data_dir, capsys):
     assert main(base + ["--budget", "5"]) == 1
     assert "infeasible" in capsys.readouterr().out
     for bad in ([], ["--budget", "8", "--p-min", "0.9"], ["--budget", "-1"], ["--budget", "8", "--method", "milp"]):
-        with pytest.raises(SystemExit) as exc:
-            main(base + bad)
-        assert exc.value.code == 2
-        assert "--" in capsys.readouterr().err
+        assert main(base + bad) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "--" in err[0]

@@ -18,11 +18,11 @@ from agents.evaluate import evaluate
 from agents.policy import CandidatePolicy, pick_candidate
 from agents.rollout import Agent, run_agent
 from agents.training import TrainConfig, train
-from baselines.heuristics import RandomChoice, failure_draws, fly_closed_loop, route_from
+from baselines.heuristics import RandomChoice, failure_draws, route_from
 from baselines.labels import solve
-from baselines.probability import exact_probability
 from uavgbs_env.generator import GeneratorConfig, generate
 from uavgbs_env.loaders import load_instance, save_instance
+from uavgbs_env.probability import exact_probability
 from uavgbs_env.route import simulate, simulate_batch
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -228,7 +228,7 @@ def test_report_exact_plans_equal_the_solvers(trained, inst_file, tmp_path):
 
 
 def test_evaluate_cli(trained, inst_file, tmp_path, capsys):
-    from uavgbs_env.cli import main
+    from uavgbs.cli import main
 
     out = tmp_path / "cli"
     rc = main(["evaluate", "--model", str(trained / "best_model.zip"), "--instance", str(inst_file),

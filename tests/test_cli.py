@@ -9,9 +9,9 @@ from importlib.metadata import entry_points
 
 import pytest
 
-from uavgbs_env.cli import main
-from uavgbs_env.route import simulate
+from uavgbs.cli import main
 from uavgbs_env.loaders import resolve_instance
+from uavgbs_env.route import simulate
 
 KEYS = {"status", "count", "length", "route", "success_probability", "paper_probability", "seconds", "method"}
 
@@ -23,7 +23,7 @@ def run(capsys, *argv):
 
 
 def test_console_script_declared():
-    assert any(ep.name == "uavgbs" and ep.value == "uavgbs_env.cli:main" for ep in entry_points(group="console_scripts"))
+    assert any(ep.name == "uavgbs" and ep.value == "uavgbs.cli:main" for ep in entry_points(group="console_scripts"))
 
 
 def test_solve_json_contract(capsys, data_dir):
@@ -92,7 +92,7 @@ def test_user_errors_are_one_line(capsys, argv, pattern):
 def test_bad_csv_via_subprocess(tmp_path):
     bad = tmp_path / "bad.csv"
     bad.write_text("id,x,y,z,kind,problem\n0,0,0,0,A,0\n1,zz,0,0,V,0\n2,1,1,1,B,0\n")
-    r = subprocess.run([sys.executable, "-m", "uavgbs_env.cli", "solve", "--instance", str(bad), "--preset", "ds1"],
+    r = subprocess.run([sys.executable, "-m", "uavgbs.cli", "solve", "--instance", str(bad), "--preset", "ds1"],
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 2
     assert r.stderr.strip() == f"uavgbs: error: {bad}: row 3, column 'x': 'zz' is not a number"
@@ -102,9 +102,10 @@ def test_usage_errors(capsys):
     with pytest.raises(SystemExit) as e:
         main(["solve", "--p-min", "2"])
     assert e.value.code == 2
-    with pytest.raises(SystemExit):
-        main(["check", "--route", "0 x 3"])
-    assert "expected node ids" in capsys.readouterr().err
+    capsys.readouterr()
+    assert main(["check", "--route", "0 x 3"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "expected node ids" in err[0]
 
 
 def test_plot(capsys, tmp_path):

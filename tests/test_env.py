@@ -11,9 +11,9 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import uavgbs_env
-from baselines.probability import exact_probability, wilson_interval
 from uavgbs_env.env import FEATURE_NAMES, GLOBAL_NAMES, RewardWeights, UAVGBSEnv
 from uavgbs_env.generator import GeneratorConfig, generate
+from uavgbs_env.probability import exact_probability, wilson_interval
 from uavgbs_env.route import simulate
 
 DS1_ROUTE = [0, 503, 294, 91, 607, 540, 250, 340, 277, 612]

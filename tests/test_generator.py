@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from baselines.labels import is_feasible
 from uavgbs_env.generator import GeneratorConfig, generate
 from uavgbs_env.params import get_preset
 
@@ -39,12 +40,12 @@ def test_custom_config_and_feasibility():
     cfg = GeneratorConfig(n_stations=30, box=(60_000, 20_000, 2_000), v_ratio=0.3, problem_ratio=0.0)
     g = generate(config=cfg, seed=4, params=get_preset("ds2"))
     assert g.n_stations == 30 and not g.problem.any() and g.params == get_preset("ds2")
-    f = generate(config=GeneratorConfig(n_stations=15, box=(50_000, 20_000, 3_000)), seed=0, require_feasible=True)
+    f = generate(config=GeneratorConfig(n_stations=15, box=(50_000, 20_000, 3_000)), seed=0, require_feasible=is_feasible)
     from baselines.labels import solve
 
     assert solve(f).status == "optimal"
     with pytest.raises(RuntimeError, match="no instance with a feasible route"):
-        generate(config=GeneratorConfig(n_stations=0), seed=0, require_feasible=True, max_tries=3)
+        generate(config=GeneratorConfig(n_stations=0), seed=0, require_feasible=is_feasible, max_tries=3)
 
 
 @pytest.mark.parametrize("kw,pattern", [

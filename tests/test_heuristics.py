@@ -5,12 +5,24 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from baselines.heuristics import (BeamChoice, RandomChoice, SlackChoice, beam_route, beam_search, failure_draws,
-                                  fly_closed_loop, fly_route, greedy, greedy_choice, random_feasible, slack_greedy,
-                                  start_state)
+from baselines.heuristics import (
+    BeamChoice,
+    RandomChoice,
+    SlackChoice,
+    beam_route,
+    beam_search,
+    failure_draws,
+    fly_closed_loop,
+    fly_route,
+    greedy,
+    greedy_choice,
+    random_feasible,
+    slack_greedy,
+    start_state,
+)
 from baselines.labels import solve
-from baselines.probability import exact_probability
 from uavgbs_env.generator import GeneratorConfig, generate
+from uavgbs_env.probability import exact_probability
 from uavgbs_env.route import simulate
 
 HEURISTICS = {"greedy": greedy, "slack_greedy": slack_greedy, "random": random_feasible,

@@ -5,12 +5,11 @@ from __future__ import annotations
 import functools
 
 import pytest
+from reference_instances import revisit_instance, small_instance
 
 from baselines.bruteforce import enumerate_routes, exact_probability_bruteforce, paper_probability_bruteforce
 from baselines.labels import hop_lower_bounds, solve
 from uavgbs_env.route import simulate
-
-from reference_instances import revisit_instance, small_instance
 
 QUERIES = [("count-first", None, "exact"), ("length-first", None, "exact")] + [
     (order, p, model) for order in ("count-first", "length-first") for p in (1.0, 0.8, 0.64)

@@ -18,9 +18,8 @@ import pytest
 
 from baselines import milp
 from baselines.labels import solve as labels_solve
-from baselines.milp import SolverUnavailable, build_model, max_breaks, prune_arcs, route_values, set_values, \
-    solve_milp
-from uavgbs_env.cli import main
+from baselines.milp import SolverUnavailable, build_model, max_breaks, prune_arcs, route_values, set_values, solve_milp
+from uavgbs.cli import main
 from uavgbs_env.generator import GeneratorConfig, generate
 from uavgbs_env.params import get_preset
 from uavgbs_env.route import simulate

@@ -13,8 +13,14 @@ import pytest  # noqa: E402
 
 from uavgbs_env.env import UAVGBSEnv  # noqa: E402
 from uavgbs_env.generator import generate  # noqa: E402
-from uavgbs_env.render import (plot_error_profile, plot_route, plot_route_3d, plot_stations,  # noqa: E402
-                               profile_points, save_route_figure)
+from uavgbs_env.render import (  # noqa: E402
+    plot_error_profile,
+    plot_route,
+    plot_route_3d,
+    plot_stations,
+    profile_points,
+    save_route_figure,
+)
 from uavgbs_env.route import simulate  # noqa: E402
 
 DS1_ROUTE = [0, 503, 294, 91, 607, 540, 250, 340, 277, 612]
@@ -101,9 +107,8 @@ def test_no_render_mode_warns_and_returns_none():
 
 @pytest.mark.parametrize("mode", ["rgb_array", "ansi"])
 def test_check_env_render(mode):
-    from gymnasium.utils.env_checker import check_env
-
     import gymnasium as gym
+    from gymnasium.utils.env_checker import check_env
 
     # made through gym.make so the checker also re-makes it in the other render modes
     env = gym.make("UAVGBS-v0", instance=generate(60, seed=2), render_mode=mode, invalid_action="terminate",

@@ -9,10 +9,10 @@ from pathlib import Path
 import pytest
 
 from baselines.labels import solve
-from baselines.paper_reference import PUBLISHED, TABLE3_LEVELS, published
-from baselines.probability import exact_probability, paper_probability
-from baselines.reproduce import reconstruct_route
-from uavgbs_env.cli import main
+from uavgbs.cli import main
+from uavgbs.reproduce.paper_reference import PUBLISHED, TABLE3_LEVELS, published
+from uavgbs.reproduce.run import reconstruct_route
+from uavgbs_env.probability import exact_probability, paper_probability
 from uavgbs_env.route import simulate
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -190,7 +190,7 @@ def test_reproduce_bad_input(tmp_path, capsys):
 
 
 def test_adaptive_section_is_guarded(monkeypatch, ds2):
-    import baselines.reproduce as rep
+    import uavgbs.reproduce.run as rep
 
     try:
         import baselines.adaptive as adaptive

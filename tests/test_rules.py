@@ -6,11 +6,16 @@ import numpy as np
 import pytest
 
 from baselines.bruteforce import exact_probability_bruteforce, paper_probability_bruteforce
-from baselines.probability import (atoms_dominate, exact_probability, monte_carlo_probability, paper_probability,
-                                   wilson_interval)
 from uavgbs_env.generator import generate
 from uavgbs_env.instance import Instance
 from uavgbs_env.params import get_preset
+from uavgbs_env.probability import (
+    atoms_dominate,
+    exact_probability,
+    monte_carlo_probability,
+    paper_probability,
+    wilson_interval,
+)
 from uavgbs_env.route import RouteError, simulate
 from uavgbs_env.rules import TOL
 

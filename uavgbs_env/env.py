@@ -15,6 +15,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from .errors import ArgumentError
 from .generator import GeneratorConfig, sample
 from .instance import Instance
 from .params import Params, get_preset
@@ -344,23 +345,23 @@ class UAVGBSEnv(gym.Env):
         from .loaders import resolve_instance
 
         if invalid_action not in ("raise", "terminate"):
-            raise ValueError(f"invalid_action={invalid_action!r}: expected 'raise' or 'terminate'")
+            raise ArgumentError(f"invalid_action={invalid_action!r}: expected 'raise' or 'terminate'")
         if observation not in ("full", "compact"):
-            raise ValueError(f"observation={observation!r}: expected 'full' or 'compact'")
+            raise ArgumentError(f"observation={observation!r}: expected 'full' or 'compact'")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode={render_mode!r}: expected None or one of {self.metadata['render_modes']}")
+            raise ArgumentError(f"render_mode={render_mode!r}: expected None or one of {self.metadata['render_modes']}")
         if int(max_candidates) != max_candidates or max_candidates < 1:
-            raise ValueError(f"max_candidates={max_candidates!r} must be a positive integer")
+            raise ArgumentError(f"max_candidates={max_candidates!r} must be a positive integer")
         if reward is None:
             reward = RewardWeights()
         elif isinstance(reward, Mapping):
             unknown = sorted(set(reward) - set(RewardWeights.__dataclass_fields__))
             if unknown:
-                raise ValueError(f"reward: unknown weight(s) {unknown}; known: "
+                raise ArgumentError(f"reward: unknown weight(s) {unknown}; known: "
                                  f"{sorted(RewardWeights.__dataclass_fields__)}")
             reward = RewardWeights(**reward)
         elif not isinstance(reward, RewardWeights):
-            raise ValueError(f"reward={reward!r}: expected a RewardWeights or a mapping of its fields")
+            raise ArgumentError(f"reward={reward!r}: expected a RewardWeights or a mapping of its fields")
         self.weights = reward
         self.failures = bool(failures)
         self.invalid_action = invalid_action
@@ -370,7 +371,7 @@ class UAVGBSEnv(gym.Env):
 
         if generator is not None and generator is not False:
             if instance is not None:
-                raise ValueError("give either instance or generator, not both")
+                raise ArgumentError("give either instance or generator, not both")
             self.generator_config = generator if isinstance(generator, GeneratorConfig) else GeneratorConfig()
             if params is None:
                 params = get_preset(preset or "ds1")
@@ -392,7 +393,7 @@ class UAVGBSEnv(gym.Env):
         n = first.n
         self._max_steps_arg = max_steps
         if max_steps is not None and (int(max_steps) != max_steps or max_steps < 1):
-            raise ValueError(f"max_steps={max_steps!r} must be a positive integer")
+            raise ArgumentError(f"max_steps={max_steps!r} must be a positive integer")
         self.max_steps = int(max_steps) if max_steps is not None else first.n_stations + 1
 
         F, G, K = len(FEATURE_NAMES), len(GLOBAL_NAMES), self.max_candidates

@@ -10,9 +10,11 @@ instance on any machine and NumPy version that keeps PCG64's stream.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 
+from .errors import ArgumentError
 from .instance import Instance
 from .params import Params, get_preset
 
@@ -35,15 +37,15 @@ class GeneratorConfig:
 
     def __post_init__(self) -> None:
         if int(self.n_stations) != self.n_stations or self.n_stations < 0:
-            raise ValueError(f"n_stations={self.n_stations!r} must be a non-negative integer")
+            raise ArgumentError(f"n_stations={self.n_stations!r} must be a non-negative integer")
         if len(self.box) != 3 or min(self.box) <= 0:
-            raise ValueError(f"box={self.box!r} must be three positive lengths (x, y, z) in metres")
+            raise ArgumentError(f"box={self.box!r} must be three positive lengths (x, y, z) in metres")
         for name in ("v_ratio", "problem_ratio", "a_y", "a_z"):
             if not 0.0 <= getattr(self, name) <= 1.0:
-                raise ValueError(f"{name}={getattr(self, name)!r} must be in [0, 1]")
+                raise ArgumentError(f"{name}={getattr(self, name)!r} must be in [0, 1]")
         lo, hi = self.b_y
         if not 0.0 <= lo <= hi <= 1.0:
-            raise ValueError(f"b_y={self.b_y!r} must satisfy 0 <= lo <= hi <= 1")
+            raise ArgumentError(f"b_y={self.b_y!r} must satisfy 0 <= lo <= hi <= 1")
 
 
 def sample(config: GeneratorConfig, rng: np.random.Generator, params: Params, name: str) -> Instance:
@@ -62,28 +64,25 @@ def sample(config: GeneratorConfig, rng: np.random.Generator, params: Params, na
 
 
 def generate(n_stations: int = DEFAULT_STATIONS, seed: int = DEFAULT_SEED, params: Params | None = None,
-             config: GeneratorConfig | None = None, require_feasible: bool = False,
+             config: GeneratorConfig | None = None,
+             require_feasible: Callable[[Instance], bool] | None = None,
              max_tries: int = 100) -> Instance:
     """A seeded instance with ``n_stations`` stations (A = id 0, B = id n+1).
 
-    With ``require_feasible`` the instance is redrawn from the same random stream until
-    the exact solver finds a deterministic route to B (at most ``max_tries`` draws).
+    With ``require_feasible`` (a predicate, e.g. ``baselines.labels.is_feasible``, the
+    exact solver) the instance is redrawn from the same random stream until the predicate
+    holds (at most ``max_tries`` draws). The predicate is passed in: this layer never
+    imports the solvers.
     """
     cfg = config if config is not None else GeneratorConfig(n_stations=n_stations)
     if config is not None and n_stations != cfg.n_stations and n_stations != DEFAULT_STATIONS:
-        raise ValueError("give the station count either as n_stations or in config, not both")
+        raise ArgumentError("give the station count either as n_stations or in config, not both")
     params = params if params is not None else get_preset("ds1")
     rng = np.random.default_rng(seed)
     name = f"generated:{cfg.n_stations}:{seed}"
     for _ in range(max_tries):
         inst = sample(cfg, rng, params, name)
-        if not require_feasible or _feasible(inst):
+        if require_feasible is None or require_feasible(inst):
             return inst
     raise RuntimeError(f"{name}: no instance with a feasible route in {max_tries} draws; "
                        f"use more stations, a smaller box or looser limits")
-
-
-def _feasible(inst: Instance) -> bool:
-    from baselines.labels import solve  # the exact solver decides reachability
-
-    return solve(inst).status == "optimal"

@@ -8,12 +8,13 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
+from .errors import UAVGBSError
 from .params import Params
 
 KINDS = ("A", "B", "V", "H")
 
 
-class InstanceError(ValueError):
+class InstanceError(UAVGBSError, ValueError):
     """An instance is malformed (raised with the file, row and column when loaded from a file)."""
 
 

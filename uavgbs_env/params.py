@@ -6,8 +6,10 @@ import math
 from dataclasses import asdict, dataclass, fields, replace
 from typing import Iterable, Mapping
 
+from .errors import UAVGBSError
 
-class ParameterError(ValueError):
+
+class ParameterError(UAVGBSError, ValueError):
     """A parameter is missing, unknown or out of range."""
 
 

@@ -12,11 +12,12 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
+from .errors import UAVGBSError
 from .instance import Instance
 from .rules import Violation
 
 
-class RouteError(ValueError):
+class RouteError(UAVGBSError, ValueError):
     """A route names an unknown node, or a failure names a station that cannot fail."""
 
 

@@ -9,7 +9,7 @@ MILP models the constraint (the paper model and the deterministic problem) the M
 status is reported as it comes back. Every route is re-simulated by the route checker,
 and its exact probability is cross-checked by Monte Carlo.
 
-The paper's published values (:mod:`baselines.paper_reference`) sit beside ours; where
+The paper's published values (:mod:`uavgbs.reproduce.paper_reference`) sit beside ours; where
 they differ, the report says by how much and which explanations the facts allow. The
 paper lists the stations (not the order) of two routes; :func:`reconstruct_route`
 recovers every order the rules accept, so those routes are re-checked too.
@@ -19,7 +19,7 @@ probability (:func:`tradeoff_curve`, every step of the optimum's step function f
 floor up to 1) under both models, and the gap between the two models on the same routes.
 If :mod:`baselines.adaptive` is importable, its adaptive-vs-fixed rows are added.
 
-Entry point: :func:`run` (the ``uavgbs reproduce`` command, :mod:`baselines.reproduce_cli`).
+Entry point: :func:`run` (the ``uavgbs reproduce`` command, :mod:`uavgbs.reproduce.cli`).
 """
 
 from __future__ import annotations
@@ -36,15 +36,25 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Iterable, Sequence
 
+from baselines.labels import solve
+from baselines.plan import Plan, to_jsonable
+from uavgbs_env.errors import ArgumentError
 from uavgbs_env.instance import Instance, InstanceError
 from uavgbs_env.loaders import contest_instance
+from uavgbs_env.probability import breaking_stations, exact_probability, monte_carlo_probability, paper_probability
 from uavgbs_env.route import simulate
 
-from .labels import solve
-from .paper_reference import (PAPER_FILE, PAPER_METHOD, PAPER_OPTIMALITY_QUOTE, PAPER_PROBABILITY, PAPER_RESIDUAL,
-                              PUBLISHED, TABLE3_LEVELS, PublishedResult, published)
-from .plan import Plan, to_jsonable
-from .probability import breaking_stations, exact_probability, monte_carlo_probability, paper_probability
+from .paper_reference import (
+    PAPER_FILE,
+    PAPER_METHOD,
+    PAPER_OPTIMALITY_QUOTE,
+    PAPER_PROBABILITY,
+    PAPER_RESIDUAL,
+    PUBLISHED,
+    TABLE3_LEVELS,
+    PublishedResult,
+    published,
+)
 
 MODELS = ("paper", "exact")
 STEP_UP = 1e-9  # the trade-off sweep asks for P >= P_last * (1 + STEP_UP): strictly above the last step
@@ -75,15 +85,15 @@ class Config:
 
     def validate(self) -> None:
         if not self.datasets or any(d not in (1, 2) for d in self.datasets):
-            raise ValueError(f"--datasets {','.join(map(str, self.datasets))}: each must be 1 or 2")
+            raise ArgumentError(f"--datasets {','.join(map(str, self.datasets))}: each must be 1 or 2")
         if not 0.01 <= self.floor <= 1.0:
-            raise ValueError(f"--floor {self.floor}: must be in [0.01, 1]")
+            raise ArgumentError(f"--floor {self.floor}: must be in [0.01, 1]")
         if self.milp_time_limit is not None and not self.milp_time_limit > 0:
-            raise ValueError(f"--milp-time-limit {self.milp_time_limit}: must be > 0 seconds")
+            raise ArgumentError(f"--milp-time-limit {self.milp_time_limit}: must be > 0 seconds")
         if not 30 <= self.dpi <= 600:
-            raise ValueError(f"--dpi {self.dpi}: must be in [30, 600]")
+            raise ArgumentError(f"--dpi {self.dpi}: must be in [30, 600]")
         if self.mc_samples < 0:
-            raise ValueError(f"--mc-samples {self.mc_samples}: must be >= 0")
+            raise ArgumentError(f"--mc-samples {self.mc_samples}: must be >= 0")
 
 
 # -- data ----------------------------------------------------------------------------------
@@ -166,7 +176,7 @@ def milp_check(instance: Instance, p_min: float | None, reference: dict[str, Any
     compare it with the label solver's ``reference``. ``verdict``: ``confirmed`` (proven
     optimal or infeasible, same objective), ``disagrees``, ``unproven`` (time limit or gap
     left: the incumbent and bound are reported) or ``error``."""
-    from .milp import solve_milp
+    from baselines.milp import solve_milp
 
     try:
         plan = solve_milp(instance, p_min=p_min, prob_model="paper", time_limit=time_limit, warm_start=warm_start)
@@ -264,9 +274,9 @@ def _curve_at(curve: dict[str, Any], q: float) -> dict[str, Any] | None:
 
 # -- figures (composed from uavgbs_env.render) -----------------------------------------------------------
 def _plt():
-    from uavgbs_env import render  # selects a headless backend when there is no display
-
     import matplotlib.pyplot as plt
+
+    from uavgbs_env import render  # selects a headless backend when there is no display
 
     return render, plt
 
@@ -524,7 +534,7 @@ def adaptive_section(instance: Instance, budgets: Sequence[int], time_limit: flo
     """Rows of :func:`baselines.adaptive.adaptive_vs_fixed_table` if that module is importable;
     any failure is recorded, never raised (the rest of the report does not depend on it)."""
     try:
-        from .adaptive import adaptive_vs_fixed_table
+        from baselines.adaptive import adaptive_vs_fixed_table
     except Exception as exc:  # noqa: BLE001 - optional module, possibly mid-development
         return {"available": False, "error": f"{type(exc).__name__}: {exc}"}
     t0 = time.perf_counter()
@@ -849,7 +859,7 @@ def markdown(report: dict[str, Any]) -> str:
           + f" Every route is re-simulated by the route checker; P exact is cross-checked by Monte Carlo "
             f"({cfg['mc_samples']} samples per route, 99.9% Wilson interval).", ""]
     L += [f"Seed paper: `{report['paper']['file']}`; method: {report['paper']['method']}. Its published values are "
-          f"entered in `baselines/paper_reference.py` with their place in the text. Our copy of the text lost the "
+          f"entered in `uavgbs/reproduce/paper_reference.py` with their place in the text. Our copy of the text lost the "
           f"body of Table 3, so only the values its Section 4 states are shown; the rest read '-'.", ""]
     L += ["## Table 3, reproduced", "",
           "CPS = correction points (stations). Δ = ours − paper. `P exact`: probability over every combination of "

@@ -26,9 +26,10 @@ from typing import Sequence
 
 import numpy as np
 
-from uavgbs_env.instance import Instance
-from uavgbs_env.route import simulate, simulate_batch
-from uavgbs_env.rules import Rules
+from .errors import ArgumentError
+from .instance import Instance
+from .route import simulate, simulate_batch
+from .rules import Rules
 
 Atoms = tuple[tuple[float, float], ...]  # (error value, probability mass), sorted by value
 MODELS = ("exact", "paper")
@@ -125,7 +126,7 @@ def route_probability(instance: Instance, route: Sequence[int], model: str = "ex
         return exact_probability(instance, route, ids)
     if model == "paper":
         return paper_probability(instance, route, ids)
-    raise ValueError(f"unknown probability model {model!r}; expected one of {MODELS}")
+    raise ArgumentError(f"unknown probability model {model!r}; expected one of {MODELS}")
 
 
 # -- Monte Carlo ----------------------------------------------------------------------------------
@@ -166,7 +167,7 @@ def monte_carlo_probability(instance: Instance, route: Sequence[int], samples: i
     """Estimate the success probability by sampling failures with the env's convention
     (:meth:`Rules.draw_failure`), vectorised over samples."""
     if samples <= 0:
-        raise ValueError(f"samples={samples} must be positive")
+        raise ArgumentError(f"samples={samples} must be positive")
     idx = instance.indices_of(route) if ids else list(route)
     rules = instance.rules
     u = np.random.default_rng(seed).random((samples, len(idx)))

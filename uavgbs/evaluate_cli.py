@@ -34,11 +34,10 @@ def register(subparsers) -> None:
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
-    from uavgbs_env.cli import UsageError
+    from agents.evaluate import evaluate
+    from agents.rollout import Agent
+    from uavgbs_env.errors import UsageError
     from uavgbs_env.loaders import resolve_instance
-
-    from .evaluate import evaluate
-    from .rollout import Agent
 
     if args.episodes < 0:
         raise UsageError(f"--episodes {args.episodes}: must be >= 0")
@@ -49,7 +48,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     if args.model is not None:
         mp = Path(args.model)
         if not mp.exists():
-            raise FileNotFoundError(f"--model {mp}: no such file or folder")
+            raise UsageError(f"--model {mp}: no such file or folder")
         agents.append(Agent.load(mp, name=args.name))
         if train_dir is None:
             train_dir = mp if mp.is_dir() else mp.parent

@@ -9,7 +9,7 @@ dataset 2 (Section 4: "a second numerical example (Case 2) ... applies a set of 
 parameters, requiring smaller error bounds").
 
 The paper lists the *stations* of two of its routes (Figures 10 and 12), not their order;
-:func:`baselines.reproduce.reconstruct_route` recovers the orders our route checker
+:func:`uavgbs.reproduce.run.reconstruct_route` recovers the orders our route checker
 accepts. The deterministic rows are the public contest solutions of PROBLEM.md ("Published
 reference points"), not the paper's.
 """

@@ -13,16 +13,9 @@ import json
 import sys
 from typing import Callable, Sequence
 
-from .instance import Instance, InstanceError
-from .params import PRESETS, ParameterError, parse_overrides
-from .route import RouteError
-
-USER_ERRORS: tuple[type[BaseException], ...] = (InstanceError, ParameterError, RouteError, FileNotFoundError,
-                                                 ValueError, KeyError)
-
-
-class UsageError(Exception):
-    """A wrong combination of command-line options."""
+from uavgbs_env.errors import EXIT_USAGE, UAVGBSError, UsageError
+from uavgbs_env.instance import Instance
+from uavgbs_env.params import PRESETS, parse_overrides
 
 
 def add_instance_args(p: argparse.ArgumentParser, required: bool = False) -> None:
@@ -37,7 +30,7 @@ def add_instance_args(p: argparse.ArgumentParser, required: bool = False) -> Non
 
 
 def instance_from_args(args: argparse.Namespace) -> Instance:
-    from .loaders import resolve_instance
+    from uavgbs_env.loaders import resolve_instance
 
     return resolve_instance(args.instance, preset=args.preset, overrides=parse_overrides(args.overrides))
 
@@ -87,12 +80,12 @@ def _cmd_solve(args: argparse.Namespace) -> int:
     else:
         print(plan.summary())
         if plan.found:
-            from .route import simulate
+            from uavgbs_env.route import simulate
 
             print()
             print(simulate(inst, plan.route).table())
     if args.plot and plan.found:
-        from .render import save_route_figure
+        from uavgbs_env.render import save_route_figure
 
         save_route_figure(inst, plan.route, args.plot, title=f"{inst.name}: {plan.method}, {plan.count} stations, "
                                                              f"{plan.length:.1f} m")
@@ -103,9 +96,8 @@ def _cmd_solve(args: argparse.Namespace) -> int:
 
 # -- check -----------------------------------------------------------------------------
 def _cmd_check(args: argparse.Namespace) -> int:
-    from baselines.probability import breaking_stations, exact_probability, paper_probability
-
-    from .route import simulate
+    from uavgbs_env.probability import breaking_stations, exact_probability, paper_probability
+    from uavgbs_env.route import simulate
 
     inst = instance_from_args(args)
     route = _parse_route(args.route)
@@ -130,7 +122,7 @@ def _cmd_check(args: argparse.Namespace) -> int:
             br = breaking_stations(inst, route)
             print("stations whose failure alone breaks the route: " + (", ".join(map(str, br)) or "none"))
     if args.plot:
-        from .render import save_route_figure
+        from uavgbs_env.render import save_route_figure
 
         save_route_figure(inst, route, args.plot, failed=failed, title=f"{inst.name}: route check")
     return 0 if trace.feasible else 1
@@ -138,12 +130,14 @@ def _cmd_check(args: argparse.Namespace) -> int:
 
 # -- generate --------------------------------------------------------------------------
 def _cmd_generate(args: argparse.Namespace) -> int:
-    from .generator import generate
-    from .loaders import save_instance
-    from .params import get_preset
+    from uavgbs_env.generator import generate
+    from uavgbs_env.loaders import save_instance
+    from uavgbs_env.params import get_preset
 
     params = get_preset(args.preset or "ds1").with_overrides(parse_overrides(args.overrides))
-    inst = generate(args.stations, seed=args.seed, params=params, require_feasible=args.feasible)
+    from baselines.labels import is_feasible
+
+    inst = generate(args.stations, seed=args.seed, params=params, require_feasible=is_feasible if args.feasible else None)
     save_instance(inst, args.out)
     print(f"{inst.summary()}\nwritten to {args.out}")
     return 0
@@ -207,7 +201,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 # Commands contributed by other modules: each has ``register(subparsers)`` adding a
 # parser whose ``func`` runs it (kept out of this file so heavy imports stay lazy).
-EXTRA_COMMANDS: list[str] = ["agents.evaluate_cli", "baselines.reproduce_cli"]
+EXTRA_COMMANDS: list[str] = ["uavgbs.evaluate_cli", "uavgbs.reproduce.cli"]
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -215,12 +209,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except UsageError as exc:
-        parser.error(str(exc))
-    except USER_ERRORS as exc:
-        msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
-        print(f"uavgbs: error: {msg}", file=sys.stderr)
-        return 2
+    except UAVGBSError as exc:
+        print(f"uavgbs: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
     except KeyboardInterrupt:
         print("uavgbs: interrupted", file=sys.stderr)
         return 130

@@ -1,7 +1,7 @@
 """``uavgbs reproduce``: the seed paper's experiment (Table 3, Figures 9-12) and more, in one command.
 
-Registered by :mod:`uavgbs_env.cli` through ``EXTRA_COMMANDS``; the work is in
-:mod:`baselines.reproduce` (imported only when the command runs).
+Registered by :mod:`uavgbs.cli` through ``EXTRA_COMMANDS``; the work is in
+:mod:`uavgbs.reproduce.run` (imported only when the command runs).
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ def _positive(text: str) -> float:
 def _cmd_reproduce(args: argparse.Namespace) -> int:
     from uavgbs_env.loaders import data_dir
 
-    from .reproduce import Config, run
+    from .run import Config, run
 
     cfg = Config(data=Path(args.data) if args.data else data_dir(), out=Path(args.out), datasets=args.datasets,
                  milp=not args.no_milp, milp_time_limit=args.milp_time_limit,
@@ -43,7 +43,7 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
                  progress=not args.quiet)
     report = run(cfg)
     if not args.quiet:
-        from .reproduce import TABLE_HEADER, _md_table, table_rows
+        from .run import TABLE_HEADER, _md_table, table_rows
 
         print(_md_table(TABLE_HEADER, table_rows(report)))
         print(f"\nreport written to {cfg.out / 'report.md'} and {cfg.out / 'report.json'} "

@@ -1,0 +1,1 @@
+"""The reproduction of the seed paper's experiments (``uavgbs reproduce``)."""
