@@ -98,16 +98,21 @@ class CandidatePolicy(MaskableActorCriticPolicy):
     ``net_kwargs``: ``embed_dim`` (64), ``attention_layers`` (0: self-attention costs about
     3x the training time on 2 cores), ``heads`` (4), ``set_context`` (True: a DeepSets
     layer lets each candidate see the pooled candidate set).
+
+    ``trim_padding`` (True): each batch is cut to its largest real candidate count before
+    the network runs, so a batch whose rows have at most 7 real candidates costs 7 slots,
+    not ``max_candidates`` (the outputs are identical: see :meth:`candidate_scores`).
     """
 
     def __init__(self, observation_space: spaces.Dict, action_space: spaces.Discrete, lr_schedule,
-                 net_kwargs: dict[str, Any] | None = None, **kwargs: Any):
+                 net_kwargs: dict[str, Any] | None = None, trim_padding: bool = True, **kwargs: Any):
         if not isinstance(observation_space, spaces.Dict) or any(k not in observation_space.spaces
                                                                  for k in REQUIRED_KEYS):
             raise ValueError(f"CandidatePolicy needs a Dict observation with keys {REQUIRED_KEYS}")
         if not isinstance(action_space, spaces.Discrete):
             raise ValueError("CandidatePolicy needs a Discrete action space (node index)")
         self.net_kwargs = dict(net_kwargs or {})
+        self.trim_padding = bool(trim_padding)
         kwargs.setdefault("features_extractor_class", _DictPassThrough)
         kwargs["ortho_init"] = False  # the candidate net keeps PyTorch's default init
         super().__init__(observation_space, action_space, lr_schedule, **kwargs)
@@ -121,7 +126,7 @@ class CandidatePolicy(MaskableActorCriticPolicy):
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
-        data.update(net_kwargs=self.net_kwargs)
+        data.update(net_kwargs=self.net_kwargs, trim_padding=self.trim_padding)
         return data
 
     # -- the network on an observation batch ------------------------------------------------
@@ -133,6 +138,13 @@ class CandidatePolicy(MaskableActorCriticPolicy):
             feats, glob = feats.unsqueeze(0), glob.unsqueeze(0)
         mask = obs["candidate_mask"].reshape(feats.shape[:2]) > 0.5
         idx = obs["candidates"].reshape(feats.shape[:2]).long()
+        if self.trim_padding:
+            # The env lists the real candidates first: no row of the batch has a real candidate
+            # beyond its largest count, so the columns past it are padding for every row and
+            # dropping them changes no output (the network is per-candidate, pooled with masks).
+            k = max(1, int(mask.sum(dim=1).max()))
+            if k < feats.shape[1]:
+                feats, mask, idx = feats[:, :k], mask[:, :k], idx[:, :k]
         logits, value = self.net(feats, glob, mask)
         return logits, value, idx, mask
 
