@@ -142,6 +142,26 @@ class Rules:
         vo, ho = self.correct(j, va, ha, failed)
         return va, ha, float(vo), float(ho), None
 
+    def revisit(self, j: int) -> Violation:
+        """Rule 5: the violation of flying to ``j`` again (a station already on the route)."""
+        return Violation(j, "v", float("nan"), float("nan"), "rule 5 (already visited)")
+
+    # -- batched forms (arrays of target nodes) ---------------------------------
+    def leg_ok(self, j, g, v, h):
+        """Whether a leg of growth ``g`` into ``j`` (arrays broadcast, ``j`` an index array)
+        leaving with ``(v, h)`` meets ``j``'s arrival limits: the exact comparison of
+        :meth:`next_mask` (``g <= limit - e``), so masks built from it agree bit for bit."""
+        return (g <= self.lim_v[j] - v) & (g <= self.lim_h[j] - h) & self.target[j]
+
+    def correct_batch(self, j, v, h, failed=False):
+        """:meth:`correct` for an array of nodes ``j`` (``failed`` broadcasts): the axis
+        each ``j`` corrects becomes 0, or ``min(e, cap)`` where ``failed``."""
+        axis = self.corr_axis[j]
+        failed = np.asarray(failed, dtype=bool)
+        v_out = np.where(axis == V_AXIS, np.where(failed, self.residual(v), 0.0), v)
+        h_out = np.where(axis == H_AXIS, np.where(failed, self.residual(h), 0.0), h)
+        return v_out, h_out
+
     # -- vectorised next-node mask (rule 5 through ``visited``) ------------------
     def arrival_errors(self, i: int, v: float, h: float) -> tuple[np.ndarray, np.ndarray]:
         """Errors on arrival at every node when leaving ``i`` with ``(v, h)``."""

@@ -1,0 +1,162 @@
+"""The sparse leg graph: every leg that any state can ever fly.
+
+Both errors start at ``>= 0`` and a leg adds the same growth ``delta * d(i, j)`` to
+both, so a leg ``i -> j`` can be flown from *some* state only if
+``delta * d(i, j) <= min(lim_v[j], lim_h[j])`` (the rules' limits, tolerance folded
+in), ``j != A`` and ``j != i``. :class:`LegGraph` holds exactly those legs in CSR form,
+built with a k-d tree (``O(n log n)`` plus the legs; no ``n x n`` matrix), each row's
+targets listed closest to B first (B first of all, then ascending ``d(j, B)``, ties in
+index order): the order in which the env lists candidates, so "the first K feasible
+targets of a row" is the env's candidate list.
+
+Distances are computed with the same arithmetic as :attr:`Instance.dist`
+(``sqrt`` of an ``einsum`` of the coordinate differences), so ``dist`` and ``growth``
+equal the dense matrices bit for bit (tested).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .instance import Instance
+
+
+def order_to_b(instance: Instance) -> np.ndarray:
+    """Node indices closest to B first: B, then ascending ``d(j, B)`` (stable)."""
+    diff = instance.xyz - instance.xyz[instance.dest]
+    db = np.sqrt(np.einsum("ij,ij->i", diff, diff))
+    order = np.argsort(db, kind="stable")
+    return np.concatenate([[instance.dest], order[order != instance.dest]]).astype(np.int64)
+
+
+class LegGraph:
+    """CSR arrays of the flyable legs of ``instance`` under ``instance.rules``.
+
+    - ``indptr`` (n + 1,) int64, ``indices`` (m,) int64: row ``i`` targets are
+      ``indices[indptr[i]:indptr[i + 1]]``, closest to B first;
+    - ``dist`` (m,) float64 metres, ``growth`` (m,) float64 ``= delta * dist``;
+    - ``out_degree`` (n,), ``max_leg`` (longest leg, 0 without legs), ``rank_b``
+      (position of each node in the B-first order).
+    """
+
+    def __init__(self, instance: Instance) -> None:
+        rules = instance.rules
+        n = instance.n
+        self.instance, self.n = instance, n
+        self.delta = float(rules.delta)
+        reach = np.minimum(rules.lim_v, rules.lim_h)  # growth limit of a leg into each node
+        reach = np.where(rules.target, reach, -np.inf)  # A: never a target
+        order = order_to_b(instance)
+        rank = np.empty(n, dtype=np.int64)
+        rank[order] = np.arange(n)
+        self.rank_b = rank
+        xyz = instance.xyz
+        finite = reach[np.isfinite(reach)]
+        top = float(finite.max()) if finite.size else -np.inf
+        if n == 0 or top < 0:
+            src = dst = np.zeros(0, dtype=np.int64)
+        else:
+            if self.delta > 0:
+                radius = top / self.delta
+                radius = radius * (1 + 1e-9) + 1e-6  # generous: the exact test below decides
+            else:
+                radius = np.inf
+            tree = cKDTree(xyz)
+            if np.isfinite(radius):
+                # query_ball_point's neighbours of each node i: the candidate targets j
+                lists = tree.query_ball_point(xyz, r=radius, return_sorted=False)
+                lens = np.fromiter((len(x) for x in lists), dtype=np.int64, count=n)
+                src = np.repeat(np.arange(n, dtype=np.int64), lens)
+                dst = (np.concatenate([np.asarray(x, dtype=np.int64) for x in lists])
+                       if lens.sum() else np.zeros(0, dtype=np.int64))
+            else:  # delta = 0: every pair is a leg (no drift); only then is the graph dense
+                src = np.repeat(np.arange(n, dtype=np.int64), n)
+                dst = np.tile(np.arange(n, dtype=np.int64), n)
+        keep = (src != dst) & rules.target[dst]
+        src, dst = src[keep], dst[keep]
+        diff = xyz[src] - xyz[dst]
+        dist = np.sqrt(np.einsum("ij,ij->i", diff, diff))
+        growth = self.delta * dist
+        ok = growth <= reach[dst]
+        src, dst, dist, growth = src[ok], dst[ok], dist[ok], growth[ok]
+        perm = np.lexsort((rank[dst], src))
+        src, dst, dist, growth = src[perm], dst[perm], dist[perm], growth[perm]
+        self.out_degree = np.bincount(src, minlength=n).astype(np.int64)
+        self.indptr = np.concatenate([[0], np.cumsum(self.out_degree)]).astype(np.int64)
+        self.indices, self.dist, self.growth = dst, dist, growth
+        self.sources = src
+        self.max_leg = float(dist.max()) if dist.size else 0.0
+        for a in (self.indptr, self.indices, self.dist, self.growth, self.sources, self.out_degree, self.rank_b):
+            a.setflags(write=False)
+
+    @property
+    def n_legs(self) -> int:
+        return int(self.indices.size)
+
+    @property
+    def max_degree(self) -> int:
+        return int(self.out_degree.max()) if self.n else 0
+
+    def row(self, i: int) -> np.ndarray:
+        return self.indices[self.indptr[i]:self.indptr[i + 1]]
+
+    def padded(self, k: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(targets, growth, dist)`` as (n, k) arrays (``k`` defaults to the largest
+        out-degree and may not be below it): targets padded with ``-1``, growth with
+        ``inf`` and dist with ``0``. Row order as in the CSR rows (closest to B first)."""
+        D = self.max_degree
+        k = D if k is None else int(k)
+        if k < D:
+            raise ValueError(f"padded(k={k}): the largest out-degree is {D}")
+        targets = np.full((self.n, k), -1, dtype=np.int64)
+        growth = np.full((self.n, k), np.inf)
+        dist = np.zeros((self.n, k))
+        col = np.arange(self.n_legs) - self.indptr[self.sources]
+        targets[self.sources, col] = self.indices
+        growth[self.sources, col] = self.growth
+        dist[self.sources, col] = self.dist
+        return targets, growth, dist
+
+    def hop_bounds(self) -> np.ndarray:
+        """(n,) float: the fewest legs from each node to B in the leg graph (a lower bound
+        on the legs of any route from there; ``inf`` where B is unreachable)."""
+        n = self.n
+        hops = np.full(n, np.inf)
+        # reverse adjacency in CSR form
+        order = np.argsort(self.indices, kind="stable")
+        rsrc = self.sources[order]
+        rptr = np.concatenate([[0], np.cumsum(np.bincount(self.indices, minlength=n))])
+        b = self.instance.dest
+        hops[b] = 0
+        queue = deque([b])
+        while queue:
+            j = queue.popleft()
+            for i in rsrc[rptr[j]:rptr[j + 1]]:
+                if hops[i] == np.inf:
+                    hops[i] = hops[j] + 1
+                    queue.append(int(i))
+        return hops
+
+    def dense(self) -> np.ndarray:
+        """(n, n) bool adjacency, for tests and small instances only."""
+        m = np.zeros((self.n, self.n), dtype=bool)
+        m[self.sources, self.indices] = True
+        return m
+
+
+_CACHE: dict[int, tuple[Instance, LegGraph]] = {}
+
+
+def leg_graph(instance: Instance) -> LegGraph:
+    """The (cached, per instance object) leg graph of ``instance``."""
+    hit = _CACHE.get(id(instance))
+    if hit is not None and hit[0] is instance:
+        return hit[1]
+    g = LegGraph(instance)
+    if len(_CACHE) > 64:
+        _CACHE.clear()
+    _CACHE[id(instance)] = (instance, g)
+    return g
