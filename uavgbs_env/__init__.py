@@ -25,7 +25,8 @@ def _register_env() -> None:
     except ImportError:  # the solvers and the CLI work without Gymnasium
         return
     if ENV_ID not in gymnasium.registry:
-        gymnasium.register(id=ENV_ID, entry_point="uavgbs_env.env:UAVGBSEnv")
+        gymnasium.register(id=ENV_ID, entry_point="uavgbs_env.env:UAVGBSEnv",
+                           vector_entry_point="uavgbs_env.vector_env:UAVGBSVectorEnv")
 
 
 _register_env()

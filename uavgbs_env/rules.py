@@ -179,6 +179,38 @@ class Rules:
         return m
 
 
+class StackedRules(Rules):
+    """The rules of several instances with the same parameters, nodes numbered
+    ``k * n + j`` for node ``j`` of the k-th instance: the batched methods
+    (``leg_ok``, ``correct_batch``, ``admissible``, ``draw_failure``) of :class:`Rules`
+    on flat node indices, so a vector env over different instances keeps every limit
+    check and correction in this module. Only the per-node arrays are stacked (no
+    distance matrix): ``leg``/``next_mask``/``growth`` are not available."""
+
+    def __init__(self, rules: list[Rules]) -> None:  # noqa: D107 (no super().__init__: no dense arrays)
+        first = rules[0]
+        if any((r.delta, r.p, r.cap) != (first.delta, first.p, first.cap) or r.n != first.n for r in rules):
+            raise ValueError("StackedRules: all instances need the same parameters and node count")
+        self.instance = None
+        self.n = first.n * len(rules)
+        self.delta, self.p, self.cap = first.delta, first.p, first.cap
+        for name in ("lim", "lim_v", "lim_h", "corr_axis", "problem", "target"):
+            setattr(self, name, _ro(np.concatenate([getattr(r, name) for r in rules])))
+        self.limit_names = np.concatenate([r.limit_names for r in rules])
+
+    def set_block(self, k: int, rules: Rules) -> None:
+        """Replace the k-th instance's rules (same parameters and node count)."""
+        if (rules.delta, rules.p, rules.cap) != (self.delta, self.p, self.cap):
+            raise ValueError("StackedRules.set_block: different parameters")
+        n = rules.n
+        for name in ("lim", "lim_v", "lim_h", "corr_axis", "problem", "target"):
+            a = getattr(self, name)
+            a.setflags(write=True)
+            a[k * n:(k + 1) * n] = getattr(rules, name)
+            a.setflags(write=False)
+        self.limit_names[k * n:(k + 1) * n] = rules.limit_names
+
+
 def _ro(a: np.ndarray) -> np.ndarray:
     a.setflags(write=False)
     return a

@@ -1,0 +1,564 @@
+"""``UAVGBSVectorEnv``: N episodes of ``UAVGBS-v0`` stepped at once in numpy.
+
+``gym.make_vec("UAVGBS-v0", num_envs=N, vectorization_mode="vector_entry_point", **kwargs)``
+takes the same keyword arguments as ``gym.make("UAVGBS-v0", ...)`` and returns, step for
+step, the observations, rewards, terminations, truncations and infos of
+``gym.make_vec(..., vectorization_mode="sync")`` (tested in lockstep), without a Python
+loop over the sub-environments in ``step``:
+
+- each node's flyable legs come from :mod:`uavgbs_env.leggraph`, padded to the largest
+  out-degree D and listed closest to B first, so the feasibility of every next node of
+  every episode is one (N, D) comparison (:meth:`Rules.leg_ok`, the exact comparison of
+  the scalar env's mask) and the candidate list is "the first K feasible slots";
+- corrections go through :meth:`Rules.correct_batch`, failures through
+  :meth:`Rules.draw_failure` with uniforms from per-episode generators seeded as
+  Gymnasium seeds sub-environments (``seed + i``), drawn ahead in blocks of the same
+  stream, so the failures equal the sync vector env's;
+- autoreset: Gymnasium 1.x's default ``AutoresetMode.NEXT_STEP``.
+
+``generator=True`` (or a :class:`GeneratorConfig`) gives each episode slot its own
+instance stream (the slot's generator, as the scalar env). All instances then have the
+same node count (fixed ``n_stations``); the padded tables are widened when a new
+instance has a larger out-degree. Drawing an instance is per-slot Python work (the
+only loop over slots, over the slots being reset); with ``observation="full"`` each
+slot keeps its instance's dense ``(n, n)`` float32 distance and growth rows.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.utils import seeding
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from .env import FEATURE_NAMES, GLOBAL_NAMES, OBS_BOUND, UAVGBSEnv, _Static
+from .generator import sample
+from .leggraph import leg_graph
+from .rules import StackedRules
+
+F, G = len(FEATURE_NAMES), len(GLOBAL_NAMES)
+REASONS = np.array(["", "success", "dead_end", "invalid_action", "max_steps"], dtype=object)
+R_NONE, R_SUCCESS, R_DEAD, R_INVALID, R_MAXSTEPS = range(5)
+DRAW_BLOCK = 64
+
+
+class _Draws:
+    """Per-slot ``np_random`` generators, read ahead in blocks. ``random(k)`` yields the
+    same doubles as ``k`` calls of ``random()``, so a slot's failures are those its
+    scalar env would draw; :meth:`generator` rewinds to the logical position when the
+    generator itself is needed (drawing an instance)."""
+
+    def __init__(self, n: int) -> None:
+        self.rngs: list[np.random.Generator | None] = [None] * n
+        self.saved: list[Any] = [None] * n
+        self.buf = np.zeros((n, DRAW_BLOCK))
+        self.ptr = np.full(n, DRAW_BLOCK, dtype=np.int64)
+
+    def seed(self, e: int, seed: int | None) -> None:
+        if seed is not None or self.rngs[e] is None:
+            self.rngs[e], _ = seeding.np_random(seed)
+            self.ptr[e] = DRAW_BLOCK
+
+    def generator(self, e: int) -> np.random.Generator:
+        rng = self.rngs[e]
+        if self.ptr[e] < DRAW_BLOCK:
+            rng.bit_generator.state = self.saved[e]
+            rng.random(int(self.ptr[e]))
+            self.ptr[e] = DRAW_BLOCK
+        return rng
+
+    def take(self, idx: np.ndarray) -> np.ndarray:
+        for e in idx[self.ptr[idx] >= DRAW_BLOCK]:  # one refill per DRAW_BLOCK draws of a slot
+            rng = self.rngs[e]
+            self.saved[e] = rng.bit_generator.state
+            self.buf[e] = rng.random(DRAW_BLOCK)
+            self.ptr[e] = 0
+        u = self.buf[idx, self.ptr[idx]]
+        self.ptr[idx] += 1
+        return u
+
+
+class UAVGBSVectorEnv(VectorEnv):
+    """``num_envs`` episodes of :class:`UAVGBSEnv` in one batched numpy env (see the module
+    docstring). Keyword arguments are :class:`UAVGBSEnv`'s (``render_mode`` excepted).
+
+    ``action_masks()`` returns the (N, n) bool mask (rows of finished episodes all False,
+    as the scalar env); ``call("action_masks")`` returns the same. Infos are Gymnasium
+    vector infos (arrays plus ``_key`` masks) with the scalar env's keys; ``route``,
+    ``failed`` and ``errors`` are object arrays of lists / tuples, as the sync vector env
+    builds them (``full_info=False`` leaves those three out: they are the one per-slot
+    Python work of a step). ``reset(options={"reset_mask": mask})`` resets only the
+    masked slots, as ``SyncVectorEnv``.
+    """
+
+    metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
+
+    def __init__(self, num_envs: int = 1, full_info: bool = True, render_mode: str | None = None,
+                 **kwargs: Any) -> None:
+        if render_mode is not None:
+            raise ValueError("UAVGBSVectorEnv does not render; use gym.make_vec(..., vectorization_mode='sync')")
+        if int(num_envs) != num_envs or num_envs < 1:
+            raise ValueError(f"num_envs={num_envs!r} must be a positive integer")
+        N = self.num_envs = int(num_envs)
+        self.full_info = bool(full_info)
+        proto = self._proto = UAVGBSEnv(**kwargs)  # validates the arguments, draws the first instance
+        self.weights = proto.weights
+        self.failures = proto.failures
+        self.invalid_action = proto.invalid_action
+        self.observation_mode = proto.observation_mode
+        self.max_candidates = K = proto.max_candidates
+        self.max_steps = proto.max_steps
+        self.generator_config = proto.generator_config
+        self._params = proto._params
+        self.failure_penalty = proto.failure_penalty
+        self.render_mode = None
+        self.single_observation_space = proto.observation_space
+        self.single_action_space = proto.action_space
+        self.observation_space = batch_space(self.single_observation_space, N)
+        self.action_space = batch_space(self.single_action_space, N)
+        self._obs_keys = tuple(self.single_observation_space.spaces)
+        s0 = proto._s
+        self.n = n = s0.n
+        self.E, self.L = s0.E, s0.L
+        self.lims_e = np.array(s0.lims_e)
+        self.p, self.cap_over_e = s0.p, s0.cap_over_e
+        self.start, self.dest = s0.start, s0.dest
+        self.P = N if self.generator_config is not None else 1
+        self._pool = np.arange(N) if self.P > 1 else np.zeros(N, dtype=np.int64)
+        self._base = self._pool * n  # flat node index offset of each slot
+        self._alloc_pool(leg_graph(s0.inst).max_degree)
+        for k in range(self.P):
+            self._set_entry(k, s0)
+        self._draws = _Draws(N)
+        self._rows = np.arange(N)
+        self._init_state()
+
+    # -- per-instance tables ------------------------------------------------------------
+    def _alloc_pool(self, D: int) -> None:
+        P, n = self.P, self.n
+        self.D = D = max(int(D), 1)
+        self._T = np.full((P * n, D), -1, dtype=np.int64)    # targets (node index), -1 pad
+        self._Gr = np.full((P * n, D), np.inf)               # growth, inf pad
+        self._Dm = np.zeros((P * n, D))                      # metres
+        self._Ds = np.zeros((P * n, D), dtype=np.float32)    # distance / L
+        self._Ge = np.zeros((P * n, D), dtype=np.float32)    # growth / E
+        f32 = np.float32
+        self._xyz_s = np.zeros((P, 3, n), f32)
+        self._dist_b_s = np.zeros((P, n), f32)
+        self._dist_b = np.zeros((P, n))
+        self._dyn = np.zeros((P, 11, n), f32)
+        self._cstat = np.zeros((P, F, n), f32)
+        self._static = np.zeros((P, F, n), f32)
+        self._pos01 = np.zeros((P, n, 3), f32)
+        self._is_station = np.zeros((P, n), bool)
+        self._ids = np.zeros((P, n), np.int64)
+        self._ab = np.zeros(P)
+        self._legs_needed = np.zeros(P)
+        self._length_w = np.zeros(P)
+        self._clip_f = np.zeros(P, bool)
+        self._clip_g = np.zeros(P, bool)
+        self._statics: list[_Static | None] = [None] * P
+        self._rules: StackedRules | None = None
+
+    def _widen(self, D: int) -> None:
+        old = (self._T, self._Gr, self._Dm, self._Ds, self._Ge)
+        statics = list(self._statics)
+        self._alloc_pool(D)
+        for k, s in enumerate(statics):
+            if s is not None:
+                self._set_entry(k, s)
+        del old
+        if hasattr(self, "_feas"):  # the per-slot feasibility of the (now wider) rows
+            feas = np.zeros((self.num_envs, self.D), bool)
+            feas[:, :self._feas.shape[1]] = self._feas
+            self._feas = feas
+
+    def _set_entry(self, k: int, s: _Static) -> None:
+        n = self.n
+        g = leg_graph(s.inst)
+        if g.max_degree > self.D:
+            self._widen(g.max_degree)
+        T, Gr, Dm = g.padded(self.D)
+        rows = slice(k * n, (k + 1) * n)
+        self._T[rows], self._Gr[rows], self._Dm[rows] = T, Gr, Dm
+        Tc = np.where(T >= 0, T, 0)
+        src = np.arange(n)[:, None]
+        self._Ds[rows] = np.where(T >= 0, s.dist_s[src, Tc], 0)
+        self._Ge[rows] = np.where(T >= 0, s.growth_e[src, Tc], 0)
+        self._xyz_s[k], self._dist_b_s[k], self._dist_b[k] = s.xyz_s, s.dist_b_s, s.dist_b
+        self._dyn[k], self._cstat[k], self._static[k], self._pos01[k] = s.dyn, s.cand_static, s.static, s.pos01
+        self._is_station[k], self._ids[k] = s.is_station, s.ids
+        self._ab[k], self._legs_needed[k] = s.ab, s.legs_needed
+        w = self.weights.length
+        self._length_w[k] = self.weights.station / s.length_bound if w is None else float(w)
+        self._clip_f[k], self._clip_g[k] = s.clip_features, s.clip_global
+        self._statics[k] = s
+        if self._rules is None:
+            if all(x is not None for x in self._statics):
+                self._rules = StackedRules([x.rules for x in self._statics])
+        else:
+            self._rules.set_block(k, s.rules)
+        if self.observation_mode == "full":
+            if not hasattr(self, "_dense_ds") or self._dense_ds.shape[0] != self.P:
+                self._dense_ds = np.zeros((self.P, n, n), np.float32)
+                self._dense_ge = np.zeros((self.P, n, n), np.float32)
+            self._dense_ds[k], self._dense_ge[k] = s.dist_s, s.growth_e
+
+    @property
+    def instance(self):
+        """The instance of slot 0 (all slots' when not in generator mode)."""
+        return self._statics[int(self._pool[0])].inst
+
+    def instances(self) -> list:
+        return [self._statics[int(k)].inst for k in self._pool]
+
+    # -- state ----------------------------------------------------------------------------
+    def _init_state(self) -> None:
+        N, n, D = self.num_envs, self.n, self.D
+        self._cur = np.full(N, self.start, dtype=np.int64)
+        self._v = np.zeros(N)
+        self._h = np.zeros(N)
+        self._visited = np.zeros((N, n), bool)
+        self._length = np.zeros(N)
+        self._count = np.zeros(N, np.int64)
+        self._steps = np.zeros(N, np.int64)
+        self._done = np.zeros(N, bool)
+        self._success = np.zeros(N, bool)
+        self._reason = np.zeros(N, np.int8)
+        self._last_failed = np.zeros(N, bool)
+        self._route = np.zeros((N, self.max_steps + 1), np.int64)  # node ids
+        self._route_len = np.ones(N, np.int64)
+        self._failed = np.zeros((N, self.max_steps), np.int64)
+        self._failed_len = np.zeros(N, np.int64)
+        self._feas = np.zeros((N, D), bool)
+        self._mask = np.zeros((N, n), bool)
+        self._autoreset = np.zeros(N, bool)
+        self._cand_trunc = np.zeros(N, bool)
+        self._reset_slots(np.arange(N), draw=False)  # as the scalar env: instances are drawn at reset
+
+    def _reset_slots(self, idx: np.ndarray, draw: bool = True) -> None:
+        if draw and self.generator_config is not None:
+            for e in idx:  # drawing an instance: per-slot work by nature
+                rng = self._draws.generator(int(e))
+                for attempt in range(100):
+                    inst = sample(self.generator_config, rng, self._params,
+                                  f"generated:{self.generator_config.n_stations}:reset")
+                    if inst.rules.next_mask(inst.start, 0.0, 0.0).any():
+                        break
+                else:
+                    raise RuntimeError("generator: 100 instances in a row with no station reachable from A; "
+                                       "use more stations, a smaller box or looser limits")
+                self._set_entry(int(self._pool[e]), _Static(inst))
+        self._cur[idx] = self.start
+        self._v[idx] = 0.0
+        self._h[idx] = 0.0
+        self._visited[idx] = False
+        self._visited[idx, self.start] = True
+        self._length[idx] = 0.0
+        self._count[idx] = 0
+        self._steps[idx] = 0
+        self._done[idx] = False
+        self._success[idx] = False
+        self._reason[idx] = R_NONE
+        self._last_failed[idx] = False
+        self._route[idx, 0] = self._ids[self._pool[idx], self.start]
+        self._route_len[idx] = 1
+        self._failed_len[idx] = 0
+        self._update_feasible(idx)
+
+    def _update_feasible(self, idx: np.ndarray, at_dest: np.ndarray | None = None) -> None:
+        """Feasibility of the legs out of each slot's node (the scalar env's ``_mask``)."""
+        row = self._base[idx] + self._cur[idx]
+        T = self._T[row]
+        valid = T >= 0
+        Tc = np.where(valid, T, 0)
+        flat = self._base[idx, None] + Tc
+        feas = valid & self._rules.leg_ok(flat, self._Gr[row], self._v[idx, None], self._h[idx, None])
+        feas &= ~self._visited[idx[:, None], Tc]
+        if at_dest is not None:
+            feas &= ~at_dest[:, None]
+        self._feas[idx] = feas
+        self._mask[idx] = False
+        r, c = np.nonzero(feas)
+        self._mask[idx[r], T[r, c]] = True
+
+    # -- Gymnasium API ----------------------------------------------------------------------
+    def reset(self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None):
+        N = self.num_envs
+        if seed is None:
+            seeds = [None] * N
+        elif isinstance(seed, (int, np.integer)):
+            seeds = [int(seed) + i for i in range(N)]
+        else:
+            seeds = list(seed)
+            if len(seeds) != N:
+                raise ValueError(f"seed list of length {len(seeds)}, expected num_envs={N}")
+        mask = np.ones(N, bool)
+        if options is not None and "reset_mask" in options:
+            options = dict(options)
+            mask = np.asarray(options.pop("reset_mask"))
+            if mask.shape != (N,) or mask.dtype != np.bool_ or not mask.any():
+                raise ValueError(f"options['reset_mask'] must be a bool array of shape ({N},) with a True value")
+        idx = np.flatnonzero(mask)
+        for e in idx:
+            self._draws.seed(int(e), seeds[e])
+        self._reset_slots(idx)
+        self._autoreset[idx] = False
+        obs = self._observe()
+        return obs, self._info(idx)
+
+    def action_masks(self) -> np.ndarray:
+        """(N, n) bool: the valid next nodes of each episode (all False once it is over)."""
+        m = self._mask.copy()
+        m[self._done] = False
+        return m
+
+    def call(self, name: str, *args: Any, **kwargs: Any):
+        attr = getattr(self, name)
+        return attr(*args, **kwargs) if callable(attr) else attr
+
+    def get_attr(self, name: str):
+        return getattr(self, name)
+
+    def step(self, actions):
+        N, n = self.num_envs, self.n
+        actions = np.asarray(actions)
+        if actions.shape != (N,):
+            raise ValueError(f"actions of shape {actions.shape}, expected ({N},)")
+        j_all = actions.astype(np.int64)
+        ar = self._autoreset.copy()
+        act = np.flatnonzero(~ar)
+        if np.any(self._done[act]):
+            raise RuntimeError("step() on a finished episode outside autoreset")
+        j = j_all[act]
+        if np.any((j < 0) | (j >= n)) or np.any(j_all[act] != actions[act]):
+            bad = int(act[np.flatnonzero((j < 0) | (j >= n))[0]]) if np.any((j < 0) | (j >= n)) else int(act[0])
+            raise ValueError(f"env {bad}: action {actions[bad]!r} out of range: expected a node index in 0..{n - 1}")
+        valid = self._mask[act, j]
+        rewards = np.zeros(N)
+        term = np.zeros(N, bool)
+        trunc = np.zeros(N, bool)
+        if not valid.all():
+            inv = act[~valid]
+            if self.invalid_action == "raise":
+                e = int(inv[0])
+                raise ValueError(f"invalid action {int(j_all[e])} in env {e} (node id "
+                                 f"{self._ids[self._pool[e], j_all[e]]}) from node id "
+                                 f"{self._ids[self._pool[e], self._cur[e]]}: not in the action mask; "
+                                 "use action_masks() to pick a valid node")
+            self._steps[inv] += 1
+            self._done[inv] = True
+            self._reason[inv] = R_INVALID
+            rewards[inv] = -self.failure_penalty
+            term[inv] = True
+        mv = act[valid]
+        if mv.size:
+            self._move(mv, j_all[mv], rewards, term, trunc)
+        if ar.any():
+            self._reset_slots(np.flatnonzero(ar))
+        self._autoreset = term | trunc
+        obs = self._observe()
+        return obs, rewards, term, trunc, self._info(self._rows)
+
+    def _move(self, e: np.ndarray, j: np.ndarray, rewards, term, trunc) -> None:
+        rules, w = self._rules, self.weights
+        pool = self._pool[e]
+        i = self._cur[e]
+        row = self._base[e] + i
+        col = np.argmax(self._T[row] == j[:, None], axis=1)
+        g = self._Gr[row, col]
+        d = self._Dm[row, col]
+        fj = self._base[e] + j  # flat node index (StackedRules)
+        va, ha = self._v[e] + g, self._h[e] + g  # rule 1 (as Rules.leg: v + growth)
+        failed = np.zeros(len(e), bool)
+        if self.failures and rules.p < 1.0:
+            draw = rules.problem[fj]  # Rules.can_fail: a uniform is drawn only there
+            if draw.any():
+                u = self._draws.take(e[draw])
+                failed[draw] = rules.draw_failure(fj[draw], u)
+        vo, ho = rules.correct_batch(fj, va, ha, failed)
+        self._v[e], self._h[e] = vo, ho
+        self._length[e] += d
+        self._steps[e] += 1
+        self._cur[e] = j
+        self._visited[e, j] = True
+        ids = self._ids[pool, j]
+        self._route[e, self._route_len[e]] = ids
+        self._route_len[e] += 1
+        self._last_failed[e] = failed
+        fe = e[failed]
+        if fe.size:
+            self._failed[fe, self._failed_len[fe]] = ids[failed]
+            self._failed_len[fe] += 1
+        r = -self._length_w[pool] * d
+        st = self._is_station[pool, j]
+        self._count[e] += st
+        r = np.where(st, r - w.station, r)
+        if w.shaping:
+            r = r + w.shaping * (self._dist_b[pool, i] - self._dist_b[pool, j]) / self._ab[pool]
+        at_b = j == self.dest
+        r = np.where(at_b, r + w.success, r)
+        self._update_feasible(e, at_b)
+        dead = ~at_b & ~self._feas[e].any(axis=1)
+        r = np.where(dead, r - self.failure_penalty, r)
+        maxed = ~at_b & ~dead & (self._steps[e] >= self.max_steps)
+        self._success[e] = at_b
+        self._reason[e] = np.where(at_b, R_SUCCESS, np.where(dead, R_DEAD, np.where(maxed, R_MAXSTEPS, R_NONE)))
+        rewards[e] = r
+        term[e] = at_b | dead
+        trunc[e] = maxed
+        self._done[e] = at_b | dead | maxed
+
+    # -- observations -------------------------------------------------------------------------
+    def _observe(self) -> dict[str, np.ndarray]:
+        N, K, D = self.num_envs, self.max_candidates, self.D
+        f32 = np.float32
+        pool, cur = self._pool, self._cur
+        feas = self._feas
+        n_feas = feas.sum(axis=1)
+        self._cand_trunc = n_feas > K
+        # feasible slots first, in row order (closest to B first)
+        cols = np.argsort(~feas, axis=1, kind="stable")[:, :K]
+        k = np.minimum(n_feas, K)
+        real = np.arange(cols.shape[1])[None, :] < k[:, None]
+        row = (self._base + cur)[:, None]
+        cand = np.where(real, self._T[row, cols], 0)
+        candidates = np.zeros((N, K), np.int64)
+        candidates[:, :cols.shape[1]] = cand
+        cmask = np.zeros((N, K), np.int8)
+        cmask[:, :cols.shape[1]] = real
+        ve = self._v / self.E
+        he = self._h / self.E
+        ve32 = ve.astype(f32)[:, None]
+        he32 = he.astype(f32)[:, None]
+        # candidate features: the scalar env's float32 arithmetic on gathered inputs
+        p = pool[:, None]
+        cf = np.zeros((N, cols.shape[1], F), f32)
+        st = self._cstat[p, :, cand]  # (N, Kc, F)
+        cf[:] = st
+        for a in range(3):
+            cf[:, :, a] = self._xyz_s[p, a, cand] - self._xyz_s[pool, a, cur][:, None]
+        ds = self._Ds[row, cols]
+        cf[:, :, 3] = ds
+        cf[:, :, 18] = (ds + st[:, :, 4]) - self._dist_b_s[pool, cur][:, None]
+        dyn = self._dyn[p, :, cand]  # (N, Kc, 11)
+        ge = self._Ge[row, cols]
+        self._fill_dynamic(cf, dyn, ge + ve32, ge + he32)
+        if self._clip_f.any():
+            clip = self._clip_f[pool]
+            cf[clip] = np.clip(cf[clip], -OBS_BOUND, OBS_BOUND)
+        cf[~real] = 0.0
+        cfeat = np.zeros((N, K, F), f32)
+        cfeat[:, :cols.shape[1]] = cf
+        obs: dict[str, np.ndarray] = {}
+        if self.observation_mode == "full":
+            obs["nodes"] = self._nodes(ve32, he32)
+            obs["visited"] = self._visited.view(np.int8).copy()
+        obs["position"] = self._pos01[pool, cur]
+        obs["errors"] = np.stack([ve, he], axis=1).astype(f32)
+        obs["candidates"] = candidates
+        obs["candidate_mask"] = cmask
+        obs["candidate_features"] = cfeat
+        obs["global"] = self._global(n_feas, ve, he)
+        return {key: obs[key] for key in self._obs_keys}
+
+    @staticmethod
+    def _fill_dynamic(out, d, arr_v, arr_h) -> None:
+        """Columns 10-17 from the arrival errors / E; ``d`` is the ``_Static.dyn`` block
+        (..., 11) of the same nodes (the scalar env's ``_candidate_features``)."""
+        out[..., 10] = arr_v * d[..., 0]
+        out[..., 11] = arr_h * d[..., 1]
+        out[..., 12] = d[..., 2] - arr_v
+        out[..., 13] = d[..., 3] - arr_h
+        out[..., 14] = arr_v * d[..., 4]
+        out[..., 15] = arr_h * d[..., 5]
+        out[..., 16] = d[..., 10] - np.maximum(out[..., 14], out[..., 15])
+        out[..., 17] = np.minimum(arr_v, d[..., 8]) * d[..., 6] + np.minimum(arr_h, d[..., 9]) * d[..., 7]
+
+    def _nodes(self, ve32, he32) -> np.ndarray:
+        """Full mode: (N, n, F) features of every node (feature-major, as the scalar env)."""
+        N, n = self.num_envs, self.n
+        pool, cur = self._pool, self._cur
+        out = self._static[pool].copy()  # (N, F, n)
+        xyz = self._xyz_s[pool]
+        out[:, 0:3] = xyz - xyz[self._rows, :, cur][:, :, None]
+        ds = self._dense_ds[pool, cur]  # (N, n)
+        out[:, 3] = ds
+        out[:, 18] = ds + self._dist_b_s[pool]
+        out[:, 18] -= self._dist_b_s[pool, cur][:, None]
+        out[self._rows, 20, cur] = 1.0
+        out[:, 9] = self._mask
+        ge = self._dense_ge[pool, cur]
+        dyn = self._dyn[pool].transpose(0, 2, 1)  # (N, n, 11)
+        tmp = np.empty((N, n, F), np.float32)
+        self._fill_dynamic(tmp, dyn, ge + ve32, ge + he32)
+        out[:, 10:18] = tmp[:, :, 10:18].transpose(0, 2, 1)
+        out[:, 19] = self._visited
+        if self._clip_f.any():
+            clip = self._clip_f[pool]
+            out[clip] = np.clip(out[clip], -OBS_BOUND, OBS_BOUND)
+        return out.transpose(0, 2, 1)
+
+    def _global(self, n_feas, ve, he) -> np.ndarray:
+        K = self.max_candidates
+        pool, cur = self._pool, self._cur
+        a1, a2, b1, b2, th = self.lims_e
+        db = self._dist_b_s[pool, cur].astype(np.float64)
+        b_reach = self._dyn[pool, 10, cur].astype(np.float64)
+        g = np.stack([
+            ve, he, db, b_reach - np.maximum(ve, he),
+            self._steps / self.max_steps, self._count / self._legs_needed[pool], self._length / self._ab[pool],
+            np.minimum(n_feas, K) / K, (n_feas > K).astype(float),
+            a1 - ve, a2 - he, b1 - ve, b2 - he, th - ve, th - he,
+            np.full(self.num_envs, self.p if self.failures else 1.0), np.full(self.num_envs, self.cap_over_e),
+            self._last_failed.astype(float),
+        ], axis=1).astype(np.float32)
+        if self._clip_g.any():
+            clip = self._clip_g[pool]
+            g[clip] = np.clip(g[clip], -OBS_BOUND, OBS_BOUND)
+        return g
+
+    # -- infos ------------------------------------------------------------------------------
+    def _info(self, idx: np.ndarray) -> dict[str, Any]:
+        N = self.num_envs
+        sel = np.zeros(N, bool)
+        sel[idx] = True
+        info: dict[str, Any] = {}
+
+        def put(key, arr):
+            info[key] = arr
+            info["_" + key] = sel.copy()
+
+        if self.full_info:
+            route = np.full(N, None, dtype=object)
+            failed = np.full(N, None, dtype=object)
+            errors = np.full(N, None, dtype=object)
+            rl, fl = self._route_len, self._failed_len
+            R, Fd = self._route.tolist(), self._failed.tolist()
+            vs, hs = self._v.tolist(), self._h.tolist()
+            for e in idx.tolist():  # Python lists and tuples, as the scalar env's info holds
+                route[e] = R[e][:rl[e]]
+                failed[e] = Fd[e][:fl[e]]
+                errors[e] = (vs[e], hs[e])
+            put("route", route)
+        length = np.where(sel, self._length, 0.0)
+        put("length", length)
+        put("count", np.where(sel, self._count, 0))
+        if self.full_info:
+            put("errors", errors)
+            put("failed", failed)
+        put("is_success", self._success & sel)
+        reason = np.full(N, None, dtype=object)
+        reason[idx] = REASONS[self._reason[idx]]
+        put("reason", reason)
+        mask = self.action_masks()
+        mask[~sel] = False
+        put("action_mask", mask)
+        put("candidates_truncated", self._cand_trunc & sel)
+        return info
+
+    def close_extras(self, **kwargs: Any) -> None:
+        self._proto.close()
