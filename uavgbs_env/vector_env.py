@@ -146,12 +146,12 @@ class UAVGBSVectorEnv(VectorEnv):
         self._Ds = np.zeros((P * n, D), dtype=np.float32)    # distance / L
         self._Ge = np.zeros((P * n, D), dtype=np.float32)    # growth / E
         f32 = np.float32
-        self._xyz_s = np.zeros((P, 3, n), f32)
+        self._xyz_s = np.zeros((3, P * n), f32)  # feature-major, flat node index
         self._dist_b_s = np.zeros((P, n), f32)
         self._dist_b = np.zeros((P, n))
-        self._dyn = np.zeros((P, 11, n), f32)
-        self._cstat = np.zeros((P, F, n), f32)
-        self._static = np.zeros((P, F, n), f32)
+        self._dyn = np.zeros((11, P * n), f32)
+        self._cstat = np.zeros((F, P * n), f32)
+        self._static = np.zeros((F, P * n), f32)
         self._pos01 = np.zeros((P, n, 3), f32)
         self._is_station = np.zeros((P, n), bool)
         self._ids = np.zeros((P, n), np.int64)
@@ -188,8 +188,9 @@ class UAVGBSVectorEnv(VectorEnv):
         src = np.arange(n)[:, None]
         self._Ds[rows] = np.where(T >= 0, s.dist_s[src, Tc], 0)
         self._Ge[rows] = np.where(T >= 0, s.growth_e[src, Tc], 0)
-        self._xyz_s[k], self._dist_b_s[k], self._dist_b[k] = s.xyz_s, s.dist_b_s, s.dist_b
-        self._dyn[k], self._cstat[k], self._static[k], self._pos01[k] = s.dyn, s.cand_static, s.static, s.pos01
+        self._xyz_s[:, rows], self._dist_b_s[k], self._dist_b[k] = s.xyz_s, s.dist_b_s, s.dist_b
+        self._dyn[:, rows], self._cstat[:, rows], self._static[:, rows] = s.dyn, s.cand_static, s.static
+        self._pos01[k] = s.pos01
         self._is_station[k], self._ids[k] = s.is_station, s.ids
         self._ab[k], self._legs_needed[k] = s.ab, s.legs_needed
         w = self.weights.length
@@ -434,25 +435,24 @@ class UAVGBSVectorEnv(VectorEnv):
         he = self._h / self.E
         ve32 = ve.astype(f32)[:, None]
         he32 = he.astype(f32)[:, None]
-        # candidate features: the scalar env's float32 arithmetic on gathered inputs
-        p = pool[:, None]
-        cf = np.zeros((N, cols.shape[1], F), f32)
-        st = self._cstat[p, :, cand]  # (N, Kc, F)
-        cf[:] = st
-        for a in range(3):
-            cf[:, :, a] = self._xyz_s[p, a, cand] - self._xyz_s[pool, a, cur][:, None]
-        ds = self._Ds[row, cols]
-        cf[:, :, 3] = ds
-        cf[:, :, 18] = (ds + st[:, :, 4]) - self._dist_b_s[pool, cur][:, None]
-        dyn = self._dyn[p, :, cand]  # (N, Kc, 11)
+        # candidate features, feature-major (F, N, Kc): the scalar env's float32 arithmetic
+        # (``_candidate_features``) on gathered inputs
+        fc = self._base[:, None] + cand  # flat node index of each candidate
+        fi = self._base + cur
+        cf = np.take(self._cstat, fc, axis=1)
+        np.subtract(np.take(self._xyz_s, fc, axis=1), self._xyz_s[:, fi][:, :, None], out=cf[0:3])
+        cf[3] = self._Ds[row, cols]
+        np.add(cf[3], cf[4], out=cf[18])
+        cf[18] -= self._dist_b_s[pool, cur][:, None]
         ge = self._Ge[row, cols]
-        self._fill_dynamic(cf, dyn, ge + ve32, ge + he32)
+        self._fill_dynamic(cf, np.take(self._dyn, fc, axis=1), ge + ve32, ge + he32)
         if self._clip_f.any():
             clip = self._clip_f[pool]
-            cf[clip] = np.clip(cf[clip], -OBS_BOUND, OBS_BOUND)
-        cf[~real] = 0.0
+            cf[:, clip] = np.clip(cf[:, clip], -OBS_BOUND, OBS_BOUND)
+        cf *= real.astype(f32)  # padding -> 0 (a multiply: boolean assignment is 10x slower)
+        cf += f32(0.0)  # -0.0 (negative padding times 0) -> +0.0, as the scalar env's zeros
         cfeat = np.zeros((N, K, F), f32)
-        cfeat[:, :cols.shape[1]] = cf
+        cfeat[:, :cols.shape[1]] = cf.transpose(1, 2, 0)
         obs: dict[str, np.ndarray] = {}
         if self.observation_mode == "full":
             obs["nodes"] = self._nodes(ve32, he32)
@@ -467,47 +467,51 @@ class UAVGBSVectorEnv(VectorEnv):
 
     @staticmethod
     def _fill_dynamic(out, d, arr_v, arr_h) -> None:
-        """Columns 10-17 from the arrival errors / E; ``d`` is the ``_Static.dyn`` block
-        (..., 11) of the same nodes (the scalar env's ``_candidate_features``)."""
-        out[..., 10] = arr_v * d[..., 0]
-        out[..., 11] = arr_h * d[..., 1]
-        out[..., 12] = d[..., 2] - arr_v
-        out[..., 13] = d[..., 3] - arr_h
-        out[..., 14] = arr_v * d[..., 4]
-        out[..., 15] = arr_h * d[..., 5]
-        out[..., 16] = d[..., 10] - np.maximum(out[..., 14], out[..., 15])
-        out[..., 17] = np.minimum(arr_v, d[..., 8]) * d[..., 6] + np.minimum(arr_h, d[..., 9]) * d[..., 7]
+        """Feature planes 10-17 (``out[k]``) from the arrival errors / E; ``d[k]`` are the
+        planes of ``_Static.dyn`` for the same nodes (the scalar env's arithmetic)."""
+        np.multiply(arr_v, d[0], out=out[10])
+        np.multiply(arr_h, d[1], out=out[11])
+        np.subtract(d[2], arr_v, out=out[12])
+        np.subtract(d[3], arr_h, out=out[13])
+        np.multiply(arr_v, d[4], out=out[14])
+        np.multiply(arr_h, d[5], out=out[15])
+        np.maximum(out[14], out[15], out=out[16])
+        np.subtract(d[10], out[16], out=out[16])
+        np.minimum(arr_v, d[8], out=arr_v)
+        arr_v *= d[6]
+        np.minimum(arr_h, d[9], out=arr_h)
+        arr_h *= d[7]
+        np.add(arr_v, arr_h, out=out[17])
 
     def _nodes(self, ve32, he32) -> np.ndarray:
-        """Full mode: (N, n, F) features of every node (feature-major, as the scalar env)."""
+        """Full mode: (N, n, F) features of every node (a view of a feature-major buffer,
+        as the scalar env's Fortran-ordered ``nodes``)."""
         N, n = self.num_envs, self.n
         pool, cur = self._pool, self._cur
-        out = self._static[pool].copy()  # (N, F, n)
-        xyz = self._xyz_s[pool]
-        out[:, 0:3] = xyz - xyz[self._rows, :, cur][:, :, None]
+        blk = (self._base[:, None] + np.arange(n)[None, :])  # (N, n) flat node indices
+        out = np.take(self._static, blk, axis=1)  # (F, N, n)
+        fi = self._base + cur
+        np.subtract(np.take(self._xyz_s, blk, axis=1), self._xyz_s[:, fi][:, :, None], out=out[0:3])
         ds = self._dense_ds[pool, cur]  # (N, n)
-        out[:, 3] = ds
-        out[:, 18] = ds + self._dist_b_s[pool]
-        out[:, 18] -= self._dist_b_s[pool, cur][:, None]
-        out[self._rows, 20, cur] = 1.0
-        out[:, 9] = self._mask
+        out[3] = ds
+        np.add(ds, self._dist_b_s[pool], out=out[18])
+        out[18] -= self._dist_b_s[pool, cur][:, None]
+        out[20, self._rows, cur] = 1.0
+        out[9] = self._mask
         ge = self._dense_ge[pool, cur]
-        dyn = self._dyn[pool].transpose(0, 2, 1)  # (N, n, 11)
-        tmp = np.empty((N, n, F), np.float32)
-        self._fill_dynamic(tmp, dyn, ge + ve32, ge + he32)
-        out[:, 10:18] = tmp[:, :, 10:18].transpose(0, 2, 1)
-        out[:, 19] = self._visited
+        self._fill_dynamic(out, np.take(self._dyn, blk, axis=1), ge + ve32, ge + he32)
+        out[19] = self._visited
         if self._clip_f.any():
             clip = self._clip_f[pool]
-            out[clip] = np.clip(out[clip], -OBS_BOUND, OBS_BOUND)
-        return out.transpose(0, 2, 1)
+            out[:, clip] = np.clip(out[:, clip], -OBS_BOUND, OBS_BOUND)
+        return out.transpose(1, 2, 0)
 
     def _global(self, n_feas, ve, he) -> np.ndarray:
         K = self.max_candidates
         pool, cur = self._pool, self._cur
         a1, a2, b1, b2, th = self.lims_e
         db = self._dist_b_s[pool, cur].astype(np.float64)
-        b_reach = self._dyn[pool, 10, cur].astype(np.float64)
+        b_reach = self._dyn[10, self._base + cur].astype(np.float64)
         g = np.stack([
             ve, he, db, b_reach - np.maximum(ve, he),
             self._steps / self.max_steps, self._count / self._legs_needed[pool], self._length / self._ab[pool],
@@ -537,7 +541,8 @@ class UAVGBSVectorEnv(VectorEnv):
             failed = np.full(N, None, dtype=object)
             errors = np.full(N, None, dtype=object)
             rl, fl = self._route_len, self._failed_len
-            R, Fd = self._route.tolist(), self._failed.tolist()
+            R = self._route[:, :int(rl.max())].tolist()
+            Fd = self._failed[:, :int(fl.max())].tolist()
             vs, hs = self._v.tolist(), self._h.tolist()
             for e in idx.tolist():  # Python lists and tuples, as the scalar env's info holds
                 route[e] = R[e][:rl[e]]
