@@ -421,38 +421,40 @@ class UAVGBSVectorEnv(VectorEnv):
         feas = self._feas
         n_feas = feas.sum(axis=1)
         self._cand_trunc = n_feas > K
-        # feasible slots first, in row order (closest to B first)
-        cols = np.argsort(~feas, axis=1, kind="stable")[:, :K]
-        k = np.minimum(n_feas, K)
-        real = np.arange(cols.shape[1])[None, :] < k[:, None]
-        row = (self._base + cur)[:, None]
-        cand = np.where(real, self._T[row, cols], 0)
+        # the first K feasible slots of each row (rows list targets closest to B first),
+        # computed only on the real candidates (M = sum of k entries) and scattered
+        r, c = np.nonzero(feas)  # row-major: per slot, in row order
+        rank = np.arange(r.size) - (np.cumsum(n_feas) - n_feas)[r]
+        keep = rank < K
+        r, c, rank = r[keep], c[keep], rank[keep]
+        fi = self._base + cur  # flat index of each slot's node
+        lrow = fi[r]
+        cand = self._T[lrow, c]
         candidates = np.zeros((N, K), np.int64)
-        candidates[:, :cols.shape[1]] = cand
+        candidates[r, rank] = cand
         cmask = np.zeros((N, K), np.int8)
-        cmask[:, :cols.shape[1]] = real
+        cmask[r, rank] = 1
         ve = self._v / self.E
         he = self._h / self.E
-        ve32 = ve.astype(f32)[:, None]
-        he32 = he.astype(f32)[:, None]
-        # candidate features, feature-major (F, N, Kc): the scalar env's float32 arithmetic
+        ve32 = ve.astype(f32)
+        he32 = he.astype(f32)
+        # candidate features, feature-major (F, M): the scalar env's float32 arithmetic
         # (``_candidate_features``) on gathered inputs
-        fc = self._base[:, None] + cand  # flat node index of each candidate
-        fi = self._base + cur
+        fc = self._base[r] + cand  # flat node index of each candidate
         cf = np.take(self._cstat, fc, axis=1)
-        np.subtract(np.take(self._xyz_s, fc, axis=1), self._xyz_s[:, fi][:, :, None], out=cf[0:3])
-        cf[3] = self._Ds[row, cols]
+        np.subtract(np.take(self._xyz_s, fc, axis=1), self._xyz_s[:, lrow], out=cf[0:3])
+        cf[3] = self._Ds[lrow, c]
         np.add(cf[3], cf[4], out=cf[18])
-        cf[18] -= self._dist_b_s[pool, cur][:, None]
-        ge = self._Ge[row, cols]
-        self._fill_dynamic(cf, np.take(self._dyn, fc, axis=1), ge + ve32, ge + he32)
+        cf[18] -= self._dist_b_s[pool[r], cur[r]]
+        ge = self._Ge[lrow, c]
+        self._fill_dynamic(cf, np.take(self._dyn, fc, axis=1), ge + ve32[r], ge + he32[r])
         if self._clip_f.any():
-            clip = self._clip_f[pool]
+            clip = self._clip_f[pool[r]]
             cf[:, clip] = np.clip(cf[:, clip], -OBS_BOUND, OBS_BOUND)
-        cf *= real.astype(f32)  # padding -> 0 (a multiply: boolean assignment is 10x slower)
-        cf += f32(0.0)  # -0.0 (negative padding times 0) -> +0.0, as the scalar env's zeros
         cfeat = np.zeros((N, K, F), f32)
-        cfeat[:, :cols.shape[1]] = cf.transpose(1, 2, 0)
+        cfeat.reshape(N * K, F)[r * K + rank] = cf.T
+        ve32 = ve32[:, None]
+        he32 = he32[:, None]
         obs: dict[str, np.ndarray] = {}
         if self.observation_mode == "full":
             obs["nodes"] = self._nodes(ve32, he32)
