@@ -2,7 +2,8 @@
 
 Every UAVGBS measurement calls ``action_masks()`` before each step (as MaskablePPO does) and
 picks a uniformly random valid node; episodes are reset inside the timed loop. Vectorised
-runs count the steps of all sub-environments. Each figure is the best of ``--repeat`` runs.
+runs count the steps of all sub-environments; the native batched ``UAVGBSVectorEnv`` is
+measured for N = 1, 16, 64, 256, 1024. Each figure is the best of ``--repeat`` runs.
 
     python benchmarks/bench_env.py                 # contest dataset 1 if found, else generated:611
     python benchmarks/bench_env.py --steps 5000 --no-vec --profile
@@ -138,6 +139,32 @@ def run_sb3_vector(kind: str, instance, observation: str, steps: int, n_envs: in
         venv.close()
 
 
+def run_native_vector(instance, observation: str, n_envs: int, steps: int, full_info: bool = True
+                      ) -> tuple[tuple[float, float], int]:
+    """The native batched ``UAVGBSVectorEnv`` (``gym.make_vec(..., vectorization_mode=
+    "vector_entry_point")``): ``action_masks()`` each step and one uniform random valid
+    node per episode drawn from the (N, n) mask in numpy (a cumulative sum per row), so the
+    action sampling is batched too and counted in the timing."""
+    venv = gym.make_vec("UAVGBS-v0", num_envs=n_envs, vectorization_mode="vector_entry_point",
+                        instance=instance, observation=observation, full_info=full_info)
+    try:
+        venv.reset(seed=0)
+        rounds = max(1, steps // n_envs)
+        u = np.random.default_rng(0).random((rounds, n_envs))
+        masks = venv.unwrapped.action_masks
+        episodes = 0
+        t = _clock()
+        for row in u:
+            c = masks().cumsum(axis=1, dtype=np.int16)
+            k = (row * np.maximum(c[:, -1], 1)).astype(np.int16)
+            acts = np.argmax(c > k[:, None], axis=1)  # finished rows: 0 (ignored by the autoreset)
+            _, _, term, trunc, _ = venv.step(acts)
+            episodes += int(np.sum(term | trunc))
+        return _rates(rounds * n_envs, t), episodes
+    finally:
+        venv.close()
+
+
 def run_cartpole_vector(kind: str, steps: int, n_envs: int = 2) -> float:
     if kind == "sync":
         venv = gym.vector.SyncVectorEnv([lambda: gym.make("CartPole-v1") for _ in range(n_envs)])
@@ -171,7 +198,10 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", type=int, default=30_000, help="steps per single-env measurement")
     ap.add_argument("--vec-steps", type=int, default=10_000, help="total steps per vectorised measurement")
     ap.add_argument("--repeat", type=int, default=3, help="best of this many runs")
-    ap.add_argument("--no-vec", action="store_true", help="skip the vectorised measurements")
+    ap.add_argument("--no-vec", action="store_true", help="skip the gymnasium/SB3 vectorised measurements")
+    ap.add_argument("--no-native", action="store_true", help="skip the native UAVGBSVectorEnv measurements")
+    ap.add_argument("--native-n", type=int, nargs="+", default=[1, 16, 64, 256, 1024],
+                    help="num_envs of the native vector env runs")
     ap.add_argument("--profile", action="store_true", help="print a cProfile of the single full-observation env")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "env.md"),
                     help="markdown results file ('' to skip writing)")
@@ -213,6 +243,22 @@ def main(argv=None) -> int:
             add(f"UAVGBS {obs} SB3 DummyVecEnv x2 + get_action_masks", r)
             r, _ = best(lambda: run_sb3_vector("subproc", inst, obs, vs), args.repeat)
             add(f"UAVGBS {obs} SB3 SubprocVecEnv x2 + get_action_masks", r, cpu_ok=False)
+    if not args.no_native:
+        single = next(w for name, w, _, _ in rows if name.startswith("UAVGBSEnv compact, failures=False"))
+        single_c = next(w for name, w, _, _ in rows if name.startswith("UAVGBSEnv observation=compact"))
+        for N in args.native_n:
+            steps = max(args.vec_steps, 50 * N)
+            for full_info in ((True, False) if N >= 256 else (True,)):
+                r, ep = best(lambda: run_native_vector(inst, "compact", N, steps, full_info), args.repeat)
+                tag = "" if full_info else ", full_info=False"
+                add(f"UAVGBSVectorEnv compact x{N}{tag} + action_masks() (native, batched)", r,
+                    f"{r[0] / single_c:.1f}x the single compact env; {steps // N} steps of {N}, {ep} episodes")
+        for N in (256,):
+            r, _ = best(lambda: run_native_vector(inst, "full", N, max(args.vec_steps, 20 * N)), args.repeat)
+            single_f = next(w for name, w, _, _ in rows if name.startswith("UAVGBSEnv observation=full"))
+            add(f"UAVGBSVectorEnv full x{N} + action_masks() (native, batched)", r,
+                f"{r[0] / single_f:.1f}x the single full env")
+        del single
     load_after = load_average()
     print(f"load average after: {load_after}")
 
@@ -242,6 +288,10 @@ def main(argv=None) -> int:
             "(the machine is shared: a load above ~1 means other jobs competed for the 2 cores)",
             f"- {args.steps} steps per single-env run, {args.vec_steps} per vectorised run, best of {args.repeat}; "
             "each step calls action_masks() and picks a uniform random valid node; resets are inside the timing",
+            "- native UAVGBSVectorEnv runs: max(vec-steps, 50 N) total steps (full observation: 20 N); the random "
+            "valid actions are drawn for all N episodes at once from the (N, n) mask; 'Nx' compares with the single "
+            "env of the same observation mode and failures on (the native runs use the default failures=True); "
+            "numpy runs single-threaded, so wall and cpu rates are per core",
             "",
             "- wall = steps per wall-clock second; cpu = steps per CPU second of the benchmark process "
             "(leaves out the time spent waiting for a core, not the slowdown from caches shared with other "
