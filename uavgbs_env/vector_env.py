@@ -230,10 +230,8 @@ class UAVGBSVectorEnv(VectorEnv):
         self._success = np.zeros(N, bool)
         self._reason = np.zeros(N, np.int8)
         self._last_failed = np.zeros(N, bool)
-        self._route = np.zeros((N, self.max_steps + 1), np.int64)  # node ids
-        self._route_len = np.ones(N, np.int64)
-        self._failed = np.zeros((N, self.max_steps), np.int64)
-        self._failed_len = np.zeros(N, np.int64)
+        self._routes: list[list[int]] = [[] for _ in range(N)]  # node ids, as the scalar env's info
+        self._failed_ids: list[list[int]] = [[] for _ in range(N)]
         self._feas = np.zeros((N, D), bool)
         self._mask = np.zeros((N, n), bool)
         self._autoreset = np.zeros(N, bool)
@@ -265,9 +263,10 @@ class UAVGBSVectorEnv(VectorEnv):
         self._success[idx] = False
         self._reason[idx] = R_NONE
         self._last_failed[idx] = False
-        self._route[idx, 0] = self._ids[self._pool[idx], self.start]
-        self._route_len[idx] = 1
-        self._failed_len[idx] = 0
+        a_ids = self._ids[self._pool[idx], self.start].tolist()
+        for e, a in zip(idx.tolist(), a_ids):
+            self._routes[e] = [a]
+            self._failed_ids[e] = []
         self._update_feasible(idx)
 
     def _update_feasible(self, idx: np.ndarray, at_dest: np.ndarray | None = None) -> None:
@@ -387,13 +386,15 @@ class UAVGBSVectorEnv(VectorEnv):
         self._cur[e] = j
         self._visited[e, j] = True
         ids = self._ids[pool, j]
-        self._route[e, self._route_len[e]] = ids
-        self._route_len[e] += 1
+        if self.full_info:  # the info's Python lists: an append per moving slot
+            routes = self._routes
+            for k, x in zip(e.tolist(), ids.tolist()):
+                routes[k].append(x)
         self._last_failed[e] = failed
         fe = e[failed]
         if fe.size:
-            self._failed[fe, self._failed_len[fe]] = ids[failed]
-            self._failed_len[fe] += 1
+            for k, x in zip(fe.tolist(), ids[failed].tolist()):
+                self._failed_ids[k].append(x)
         r = -self._length_w[pool] * d
         st = self._is_station[pool, j]
         self._count[e] += st
@@ -539,17 +540,18 @@ class UAVGBSVectorEnv(VectorEnv):
             info["_" + key] = sel.copy()
 
         if self.full_info:
-            route = np.full(N, None, dtype=object)
-            failed = np.full(N, None, dtype=object)
-            errors = np.full(N, None, dtype=object)
-            rl, fl = self._route_len, self._failed_len
-            R = self._route[:, :int(rl.max())].tolist()
-            Fd = self._failed[:, :int(fl.max())].tolist()
-            vs, hs = self._v.tolist(), self._h.tolist()
-            for e in idx.tolist():  # Python lists and tuples, as the scalar env's info holds
-                route[e] = R[e][:rl[e]]
-                failed[e] = Fd[e][:fl[e]]
-                errors[e] = (vs[e], hs[e])
+            if idx.size == N:
+                route = np.fromiter((x.copy() for x in self._routes), dtype=object, count=N)
+                failed = np.fromiter((x.copy() for x in self._failed_ids), dtype=object, count=N)
+                errors = np.fromiter(zip(self._v.tolist(), self._h.tolist()), dtype=object, count=N)
+            else:
+                route = np.full(N, None, dtype=object)
+                failed = np.full(N, None, dtype=object)
+                errors = np.full(N, None, dtype=object)
+                for e in idx.tolist():
+                    route[e] = self._routes[e].copy()
+                    failed[e] = self._failed_ids[e].copy()
+                    errors[e] = (float(self._v[e]), float(self._h[e]))
             put("route", route)
         length = np.where(sel, self._length, 0.0)
         put("length", length)
