@@ -142,6 +142,26 @@ class Rules:
         vo, ho = self.correct(j, va, ha, failed)
         return va, ha, float(vo), float(ho), None
 
+    def revisit(self, j: int) -> Violation:
+        """Rule 5: the violation of flying to ``j`` again (a station already on the route)."""
+        return Violation(j, "v", float("nan"), float("nan"), "rule 5 (already visited)")
+
+    # -- batched forms (arrays of target nodes) ---------------------------------
+    def leg_ok(self, j, g, v, h):
+        """Whether a leg of growth ``g`` into ``j`` (arrays broadcast, ``j`` an index array)
+        leaving with ``(v, h)`` meets ``j``'s arrival limits: the exact comparison of
+        :meth:`next_mask` (``g <= limit - e``), so masks built from it agree bit for bit."""
+        return (g <= self.lim_v[j] - v) & (g <= self.lim_h[j] - h) & self.target[j]
+
+    def correct_batch(self, j, v, h, failed=False):
+        """:meth:`correct` for an array of nodes ``j`` (``failed`` broadcasts): the axis
+        each ``j`` corrects becomes 0, or ``min(e, cap)`` where ``failed``."""
+        axis = self.corr_axis[j]
+        failed = np.asarray(failed, dtype=bool)
+        v_out = np.where(axis == V_AXIS, np.where(failed, self.residual(v), 0.0), v)
+        h_out = np.where(axis == H_AXIS, np.where(failed, self.residual(h), 0.0), h)
+        return v_out, h_out
+
     # -- vectorised next-node mask (rule 5 through ``visited``) ------------------
     def arrival_errors(self, i: int, v: float, h: float) -> tuple[np.ndarray, np.ndarray]:
         """Errors on arrival at every node when leaving ``i`` with ``(v, h)``."""
@@ -157,6 +177,38 @@ class Rules:
         if visited is not None:
             m &= ~visited
         return m
+
+
+class StackedRules(Rules):
+    """The rules of several instances with the same parameters, nodes numbered
+    ``k * n + j`` for node ``j`` of the k-th instance: the batched methods
+    (``leg_ok``, ``correct_batch``, ``admissible``, ``draw_failure``) of :class:`Rules`
+    on flat node indices, so a vector env over different instances keeps every limit
+    check and correction in this module. Only the per-node arrays are stacked (no
+    distance matrix): ``leg``/``next_mask``/``growth`` are not available."""
+
+    def __init__(self, rules: list[Rules]) -> None:  # noqa: D107 (no super().__init__: no dense arrays)
+        first = rules[0]
+        if any((r.delta, r.p, r.cap) != (first.delta, first.p, first.cap) or r.n != first.n for r in rules):
+            raise ValueError("StackedRules: all instances need the same parameters and node count")
+        self.instance = None
+        self.n = first.n * len(rules)
+        self.delta, self.p, self.cap = first.delta, first.p, first.cap
+        for name in ("lim", "lim_v", "lim_h", "corr_axis", "problem", "target"):
+            setattr(self, name, _ro(np.concatenate([getattr(r, name) for r in rules])))
+        self.limit_names = np.concatenate([r.limit_names for r in rules])
+
+    def set_block(self, k: int, rules: Rules) -> None:
+        """Replace the k-th instance's rules (same parameters and node count)."""
+        if (rules.delta, rules.p, rules.cap) != (self.delta, self.p, self.cap):
+            raise ValueError("StackedRules.set_block: different parameters")
+        n = rules.n
+        for name in ("lim", "lim_v", "lim_h", "corr_axis", "problem", "target"):
+            a = getattr(self, name)
+            a.setflags(write=True)
+            a[k * n:(k + 1) * n] = getattr(rules, name)
+            a.setflags(write=False)
+        self.limit_names[k * n:(k + 1) * n] = rules.limit_names
 
 
 def _ro(a: np.ndarray) -> np.ndarray:
