@@ -34,9 +34,13 @@ def parse_args(argv=None) -> tuple[TrainConfig, argparse.Namespace]:
                    help="sample correction failures during training")
     p.add_argument("--timesteps", type=int, default=d.timesteps, help="total environment steps")
     p.add_argument("--n-envs", type=int, default=d.n_envs, help="parallel environments")
-    p.add_argument("--vec", choices=("dummy", "subproc"), default=d.vec,
-                   help="vector env: dummy (one process; fastest on 2 cores, the env is cheap) or subproc "
-                        "(SubprocVecEnv, one process per env)")
+    p.add_argument("--vec", choices=("native", "dummy", "subproc"), default=d.vec,
+                   help="vector env: native (UAVGBSVectorEnv, all envs stepped at once in numpy), dummy "
+                        "(SB3 DummyVecEnv over scalar envs) or subproc (SubprocVecEnv, one process per env)")
+    p.add_argument("--device", choices=("auto", "cpu", "cuda"), default=d.device,
+                   help="torch device of the policy (auto: CUDA when torch sees one)")
+    p.add_argument("--max-candidates", type=int, default=d.max_candidates,
+                   help="candidate slots K the policy scores (the K feasible nodes closest to B)")
     p.add_argument("--seed", type=int, default=d.seed)
     p.add_argument("--out", default=d.out, help="output folder")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from checkpoint.zip")
@@ -66,7 +70,8 @@ def parse_args(argv=None) -> tuple[TrainConfig, argparse.Namespace]:
                    help="failure episodes of the final report (0: skip failures; -1: no report)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     a = p.parse_args(argv)
-    for name in ("timesteps", "n_envs", "eval_freq", "n_steps", "batch_size", "n_epochs", "bc_episodes"):
+    for name in ("timesteps", "n_envs", "eval_freq", "n_steps", "batch_size", "n_epochs", "bc_episodes",
+                 "max_candidates"):
         if getattr(a, name) < 1:
             p.error(f"--{name.replace('_', '-')} must be >= 1")
     if a.generator and a.instance:
@@ -78,6 +83,7 @@ def parse_args(argv=None) -> tuple[TrainConfig, argparse.Namespace]:
                       batch_size=a.batch_size, n_epochs=a.n_epochs, gamma=a.gamma, gae_lambda=a.gae_lambda,
                       ent_coef=a.ent_coef, embed_dim=a.embed_dim, attention_layers=a.attention_layers,
                       max_steps=a.max_steps, threads=a.threads, progress=not a.no_progress,
+                      device=a.device, max_candidates=a.max_candidates,
                       time_limit=a.time_limit)
     return cfg, a
 

@@ -47,25 +47,41 @@ def make_env(instance: Instance | None = None, generator: GeneratorConfig | bool
              reward: dict[str, float] | None = None, max_candidates: int = 64, params=None,
              observation: str = "compact") -> UAVGBSEnv:
     """A compact-observation env for training (training reward unless ``reward`` is given)."""
+    kw = _train_kwargs(instance, generator, failures, max_steps, reward, params)
+    env = UAVGBSEnv(max_candidates=max_candidates, observation=observation, **kw)
+    if seed is not None:
+        env.reset(seed=seed)
+        env.action_space.seed(seed)
+    return env
+
+
+def native_vec_env(num_envs: int, instance: Instance | None = None, generator: GeneratorConfig | bool | None = None,
+                   failures: bool = False, max_steps: int | None = TRAIN_MAX_STEPS,
+                   reward: dict[str, float] | None = None, max_candidates: int = 64, params=None,
+                   observation: str = "compact"):
+    """The batched training env (:class:`uavgbs_env.vector_env.UAVGBSVectorEnv`) with the same
+    episode cap and reward as :func:`make_env` (and without the per-slot info lists, which
+    training never reads)."""
+    from uavgbs_env.vector_env import UAVGBSVectorEnv
+
+    kw = _train_kwargs(instance, generator, failures, max_steps, reward, params)
+    return UAVGBSVectorEnv(num_envs=num_envs, full_info=False, max_candidates=max_candidates,
+                           observation=observation, **kw)
+
+
+def _train_kwargs(instance, generator, failures, max_steps, reward, params) -> dict[str, Any]:
+    """UAVGBSEnv keyword arguments of the training env (see :func:`make_env`)."""
     if generator:
         cfg = generator if isinstance(generator, GeneratorConfig) else GeneratorConfig()
-        probe = UAVGBSEnv(generator=cfg, params=params, failures=failures)
-        ref = probe.instance
+        ref = UAVGBSEnv(generator=cfg, params=params, failures=failures).instance
     else:
         ref = instance
     if max_steps is not None and generator is None and instance is not None:
         max_steps = min(max_steps, instance.n_stations + 1)
     w = reward if reward is not None else training_reward(ref, max_steps or ref.n_stations + 1)
     if generator:
-        env = UAVGBSEnv(generator=cfg, params=params, failures=failures, max_steps=max_steps, reward=w,
-                        max_candidates=max_candidates, observation=observation)
-    else:
-        env = UAVGBSEnv(instance=instance, failures=failures, max_steps=max_steps, reward=w,
-                        max_candidates=max_candidates, observation=observation)
-    if seed is not None:
-        env.reset(seed=seed)
-        env.action_space.seed(seed)
-    return env
+        return dict(generator=cfg, params=params, failures=failures, max_steps=max_steps, reward=w)
+    return dict(instance=instance, failures=failures, max_steps=max_steps, reward=w)
 
 
 def env_factory(seed: int, **kwargs: Any) -> Callable[[], gym.Env]:

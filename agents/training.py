@@ -38,7 +38,7 @@ from uavgbs_env.generator import GeneratorConfig, generate
 from uavgbs_env.instance import Instance
 from uavgbs_env.loaders import resolve_instance
 
-from .envs import TRAIN_MAX_STEPS, env_factory, eval_env
+from .envs import TRAIN_MAX_STEPS, env_factory, eval_env, native_vec_env
 from .rollout import Agent, run_agent
 
 HELD_OUT_SEED = 10_000  # generated evaluation instances use seeds from here (training draws from the env's rng)
@@ -54,8 +54,9 @@ class TrainConfig:
     generator_stations: int = 200
     failures: bool = False
     timesteps: int = 60_000
-    n_envs: int = 16
-    vec: str = "dummy"                   # dummy (one process) or subproc (SubprocVecEnv)
+    n_envs: int = 64                     # native vector env: one batched numpy step for all
+    vec: str = "native"                  # native (batched UAVGBSVectorEnv), dummy (DummyVecEnv) or subproc
+    device: str = "auto"                 # auto (CUDA when torch sees it), cpu or cuda
     seed: int = 0
     out: str = "runs/agent"
     resume: bool = False
@@ -69,9 +70,9 @@ class TrainConfig:
     eval_episodes: int = 100             # failure episodes per evaluation (failures on)
     learning_rate: float = 1e-3
     lr_schedule: str = "constant"        # constant, or linear: decays to 0 over ``timesteps``
-    n_steps: int = 256                   # per env and rollout
-    batch_size: int = 512
-    n_epochs: int = 10
+    n_steps: int = 64                    # per env and rollout (64 x 64 = 4096 samples)
+    batch_size: int = 1024
+    n_epochs: int = 4
     gamma: float = 1.0
     gae_lambda: float = 0.95
     ent_coef: float = 0.01
@@ -80,7 +81,7 @@ class TrainConfig:
     attention_layers: int = 0
     max_steps: int = TRAIN_MAX_STEPS
     max_candidates: int = 16              # every optimal choice on the contest data ranks < 15 (tests/test_candidates.py)
-    threads: int = 1
+    threads: int = 2
     progress: bool = True
     time_limit: float | None = None      # seconds of training (stops early)
 
@@ -219,7 +220,7 @@ def build_model(cfg: TrainConfig, venv):
     common = dict(learning_rate=lr, n_steps=cfg.n_steps,
                   batch_size=cfg.batch_size, n_epochs=cfg.n_epochs, gamma=cfg.gamma, gae_lambda=cfg.gae_lambda,
                   ent_coef=cfg.bc_ent_coef if cloned else cfg.ent_coef,
-                  clip_range=cfg.clip_range, seed=cfg.seed, verbose=0, device="cpu")
+                  clip_range=cfg.clip_range, seed=cfg.seed, verbose=0, device=resolve_device(cfg.device))
     if cfg.policy == "candidate":
         return MaskablePPO(CandidatePolicy, venv, policy_kwargs=dict(
             net_kwargs=dict(embed_dim=cfg.embed_dim, attention_layers=cfg.attention_layers)), **common)
@@ -233,12 +234,29 @@ def make_vec_env(cfg: TrainConfig, inst: Instance | None, gcfg: GeneratorConfig 
 
     kw = dict(instance=inst, generator=gcfg, failures=cfg.failures, max_steps=cfg.max_steps,
               max_candidates=cfg.max_candidates, params=None if inst is not None else _params(cfg))
+    if cfg.vec == "native":
+        from .vec import SB3VecEnv
+
+        return SB3VecEnv(native_vec_env(cfg.n_envs, **kw), seed=cfg.seed * 1000)
     fns = [env_factory(cfg.seed * 1000 + k, **kw) for k in range(cfg.n_envs)]
     if cfg.vec == "subproc" and cfg.n_envs > 1:
         return SubprocVecEnv(fns, start_method="fork" if os.name == "posix" else "spawn")
     if cfg.vec not in ("dummy", "subproc"):
-        raise ArgumentError(f"unknown vec {cfg.vec!r}; expected dummy or subproc")
+        raise ArgumentError(f"unknown vec {cfg.vec!r}; expected native, dummy or subproc")
     return DummyVecEnv(fns)
+
+
+def resolve_device(device: str) -> str:
+    """``auto``: ``cuda`` when torch sees a GPU, else ``cpu``; ``cuda`` without one is an error."""
+    import torch as th
+
+    if device == "auto":
+        return "cuda" if th.cuda.is_available() else "cpu"
+    if device == "cuda" and not th.cuda.is_available():
+        raise UsageError("--device cuda: torch sees no CUDA device (use --device auto or cpu)")
+    if device not in ("cpu", "cuda"):
+        raise UsageError(f"--device {device!r}: expected auto, cpu or cuda")
+    return device
 
 
 def _params(cfg: TrainConfig):
@@ -281,7 +299,7 @@ def train(cfg: TrainConfig, log=print) -> dict[str, Any]:
     run_k = int(state.get("runs", 0)) + 1
     logger = configure(str(out / "logs" / f"run-{run_k}"), ["csv", "tensorboard"])
     if cfg.resume:
-        model = MaskablePPO.load(str(out / "checkpoint.zip"), env=venv, device="cpu")
+        model = MaskablePPO.load(str(out / "checkpoint.zip"), env=venv, device=resolve_device(cfg.device))
         done = int(model.num_timesteps)
     else:
         model = build_model(cfg, venv)
