@@ -43,7 +43,7 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
                  progress=not args.quiet)
     report = run(cfg)
     if not args.quiet:
-        from .run import TABLE_HEADER, _md_table, table_rows
+        from .markdown import TABLE_HEADER, _md_table, table_rows
 
         print(_md_table(TABLE_HEADER, table_rows(report)))
         print(f"\nreport written to {cfg.out / 'report.md'} and {cfg.out / 'report.json'} "

@@ -9,7 +9,7 @@ dataset 2 (Section 4: "a second numerical example (Case 2) ... applies a set of 
 parameters, requiring smaller error bounds").
 
 The paper lists the *stations* of two of its routes (Figures 10 and 12), not their order;
-:func:`uavgbs.reproduce.run.reconstruct_route` recovers the orders our route checker
+:func:`uavgbs.reproduce.checks.reconstruct_route` recovers the orders our route checker
 accepts. The deterministic rows are the public contest solutions of PROBLEM.md ("Published
 reference points"), not the paper's.
 """
@@ -19,6 +19,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 PAPER_FILE = "shared/reference/000_b5e0c4880ddfb49f.txt"
+MATCH_M = 1.0  # the paper prints lengths to the metre: within this, a length "matches"
+GUROBI_DEFAULT_GAP = 1e-4  # Gurobi's default relative MIPGap
 PAPER_METHOD = ("Gurobi 10.0.1, hierarchical: first minimise the number of correction points, then, with it "
                 "fixed, the total flight distance (Section 4, second paragraph)")
 # Section 4, last paragraph: the paper's own wording about optimality.
