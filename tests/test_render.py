@@ -115,3 +115,24 @@ def test_check_env_render(mode):
                    observation="compact").unwrapped
     check_env(env)
     env.close()
+
+
+
+def test_import_chooses_no_backend_and_files_need_no_pyplot(tmp_path):
+    # a fresh interpreter: importing the module and writing a figure file leave pyplot unimported
+    import subprocess
+    import sys
+
+    path = tmp_path / "r.png"
+    code = "\n".join([
+        "import sys",
+        "import uavgbs_env.render as r",
+        "assert 'matplotlib.pyplot' not in sys.modules, 'the import pulled in pyplot'",
+        "from uavgbs_env.generator import generate",
+        "inst = generate(seed=0)",
+        "route = [int(inst.ids[inst.start]), int(inst.ids[inst.dest])]",
+        f"r.save_route_figure(inst, route, {str(path)!r}, dpi=40)",
+        "assert 'matplotlib.pyplot' not in sys.modules, 'a figure file pulled in pyplot'",
+    ])
+    subprocess.run([sys.executable, "-c", code], check=True)
+    assert path.stat().st_size > 0

@@ -8,29 +8,26 @@ PNG) used by the CLI's ``--plot``, and :class:`FrameRenderer` is the environment
 The error profile follows the seed paper's Figure 10: ``v`` (blue) and ``h`` (red)
 against the distance flown, a saw-tooth that drops at each correction, with the
 arrival limit of the next node drawn dotted over each leg. Failed corrections and a
-broken arrival are marked. The Agg backend is selected when no backend was chosen, so
-nothing here needs a screen.
+broken arrival are marked.
+
+No matplotlib backend is chosen at import time, and importing this module does not import
+``matplotlib.pyplot``: figures are :class:`matplotlib.figure.Figure` objects drawn on an Agg
+canvas (:func:`new_figure`), so files and ``rgb_array`` frames need no screen and leave
+the user's pyplot state alone. Only ``render_mode="human"`` imports pyplot, lazily in
+:meth:`FrameRenderer.show` (as Gymnasium's own environments import pygame inside
+``render``); pyplot then picks its backend itself (Agg on a machine without a display).
 """
 
 from __future__ import annotations
 
-import os
-import sys
 from typing import Any, Iterable, Sequence
 
-import matplotlib
+import numpy as np
+from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
 
-# A headless Linux box (CI, servers, training jobs) gets Agg; a user's explicit choice wins.
-if sys.platform.startswith("linux") and not os.environ.get("DISPLAY") and not os.environ.get("WAYLAND_DISPLAY") \
-        and "MPLBACKEND" not in os.environ:
-    matplotlib.use("Agg")
-
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.lines import Line2D  # noqa: E402
-
-from .instance import Instance  # noqa: E402
-from .route import RouteTrace, simulate  # noqa: E402
+from .instance import Instance
+from .route import RouteTrace, simulate
 
 # Colour-blind-safe pair (Okabe-Ito): blue for V / the v error, vermillion for H / the h error.
 V_COLOR = "#0072B2"
@@ -47,6 +44,17 @@ H_LIMIT_LS = (2.25, (1.5, 3.0))
 
 def _km(x):
     return np.asarray(x, dtype=float) / KM
+
+
+def new_figure(**kwargs: Any) -> Figure:
+    """A :class:`~matplotlib.figure.Figure` (``kwargs`` as for it: ``figsize``, ``dpi``,
+    ``layout``, ...) on its own Agg canvas: ``savefig`` writes any format matplotlib knows,
+    no backend is switched and pyplot does not track it (nothing to close)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    fig = Figure(**kwargs)
+    FigureCanvasAgg(fig)
+    return fig
 
 
 # -- the map ---------------------------------------------------------------------------
@@ -237,12 +245,12 @@ def _status_line(trace: RouteTrace) -> str:
 
 def route_figure(instance: Instance, route_ids: Sequence[int], failed: Iterable[int] = (),
                  title: str | None = None, trace: RouteTrace | None = None):
-    """A new figure: the map with the route (left) and its error profile (right)."""
+    """A new figure (:func:`new_figure`): the map with the route (left) and its error profile (right)."""
     failed = list(failed)
     if trace is None:
         trace = simulate(instance, route_ids, failed=failed)
-    fig, (ax_map, ax_err) = plt.subplots(1, 2, figsize=(12, 4.8), gridspec_kw={"width_ratios": [1.0, 1.25]},
-                                         layout="constrained")
+    fig = new_figure(figsize=(12, 4.8), layout="constrained")
+    ax_map, ax_err = fig.subplots(1, 2, gridspec_kw={"width_ratios": [1.0, 1.25]})
     plot_stations(ax_map, instance)
     _plot_flown(ax_map, instance, trace)
     ax_map.set_title(instance.name, fontsize=10)
@@ -260,11 +268,7 @@ def save_route_figure(instance: Instance, route_ids: Sequence[int], path, failed
                       title: str | None = None, dpi: int = 200) -> None:
     """Write the map + error profile of ``route_ids`` (ids, A first; ``failed`` = stations whose
     correction fails) to ``path`` (PNG, or any format matplotlib knows by the extension)."""
-    fig = route_figure(instance, route_ids, failed=failed, title=title)
-    try:
-        fig.savefig(path, dpi=dpi)
-    finally:
-        plt.close(fig)
+    route_figure(instance, route_ids, failed=failed, title=title).savefig(path, dpi=dpi)
 
 
 # -- the environment's frames ------------------------------------------------------------------
@@ -275,12 +279,9 @@ class FrameRenderer:
     ``frame(...)`` returns an RGB ``uint8`` array of shape (height, width, 3)."""
 
     def __init__(self, instance: Instance, width: int = 1200, height: int = 480, dpi: int = 100):
-        from matplotlib.backends.backend_agg import FigureCanvasAgg
-        from matplotlib.figure import Figure
-
         self.instance = instance
-        self.fig = Figure(figsize=(width / dpi, height / dpi), dpi=dpi, layout="constrained")
-        self.canvas = FigureCanvasAgg(self.fig)
+        self.fig = new_figure(figsize=(width / dpi, height / dpi), dpi=dpi, layout="constrained")
+        self.canvas = self.fig.canvas
         self.ax_map, self.ax_err = self.fig.subplots(1, 2, gridspec_kw={"width_ratios": [1.0, 1.25]})
         plot_stations(self.ax_map, instance)
         self.ax_map.set_title(instance.name, fontsize=9)
@@ -321,7 +322,11 @@ class FrameRenderer:
         return np.asarray(self.canvas.buffer_rgba())[..., :3].copy()
 
     def show(self, trace: RouteTrace, title: str = "", pause: float = 0.001) -> None:
-        """``human`` mode: show the frame in a pyplot window (with a GUI backend), else do nothing visible."""
+        """``human`` mode: show the frame in a pyplot window (with a GUI backend), else do nothing visible.
+        pyplot is imported here, on the first ``human`` frame, and chooses its backend then."""
+        import matplotlib
+        import matplotlib.pyplot as plt
+
         img = self.frame(trace, title)
         if matplotlib.get_backend().lower() == "agg":
             return
@@ -335,5 +340,7 @@ class FrameRenderer:
 
     def close(self) -> None:
         if self._window is not None:
+            import matplotlib.pyplot as plt
+
             plt.close(self._window)
             self._window = None

@@ -16,25 +16,21 @@ from .paper_reference import (
 
 
 # -- figures (composed from uavgbs_env.render) -----------------------------------------------------------
-def _plt():
-    import matplotlib.pyplot as plt
+def _render():
+    """:mod:`uavgbs_env.render`, imported when a figure is drawn (its figures are Agg-canvas
+    ``Figure`` objects: no backend, no pyplot)."""
+    from uavgbs_env import render
 
-    from uavgbs_env import render  # selects a headless backend when there is no display
-
-    return render, plt
+    return render
 
 
 def _save(fig, path: Path, dpi: int) -> None:
     """Write ``fig`` as a PNG with a 256-colour palette (line art: about a third of the size,
-    no visible loss), and close it."""
-    _, plt = _plt()
+    no visible loss)."""
     import io
 
-    try:
-        buf = io.BytesIO()
-        fig.savefig(buf, dpi=dpi, format="png")
-    finally:
-        plt.close(fig)
+    buf = io.BytesIO()
+    fig.savefig(buf, dpi=dpi, format="png")
     try:
         from PIL import Image
 
@@ -51,8 +47,8 @@ ROUTE_STYLES = ({"color": "#222222"}, {"color": "#E69F00", "ls": "--", "lw": 1.2
 def figure_route_map(instance: Instance, routes: Sequence[tuple[str, Sequence[int]]], path: Path, title: str,
                      dpi: int = 110) -> None:
     """Figures 9 and 11: the routes on the station map, 2D (left) and 3D (right)."""
-    render, plt = _plt()
-    fig = plt.figure(figsize=(13.5, 5.6), layout="constrained")
+    render = _render()
+    fig = render.new_figure(figsize=(13.5, 5.6), layout="constrained")
     ax = fig.add_subplot(1, 2, 1)
     render.plot_stations(ax, instance)
     station_legend = ax.get_legend()
@@ -98,9 +94,10 @@ def failure_scenarios(instance: Instance, route: Sequence[int], max_breaking: in
 def figure_profiles(instance: Instance, route: Sequence[int], path: Path, title: str, dpi: int = 110) -> list[dict]:
     """The error profile under each failure scenario (one panel each); returns the scenarios'
     outcomes as the route checker reports them."""
-    render, plt = _plt()
+    render = _render()
     scen = failure_scenarios(instance, route)
-    fig, axes = plt.subplots(len(scen), 1, figsize=(11, 3.3 * len(scen) + 0.9), layout="constrained", squeeze=False)
+    fig = render.new_figure(figsize=(11, 3.3 * len(scen) + 0.9), layout="constrained")
+    axes = fig.subplots(len(scen), 1, squeeze=False)
     outcomes = []
     for k, (ax, (name, failed)) in enumerate(zip(axes[:, 0], scen)):
         trace = simulate(instance, route, failed=failed)
@@ -120,8 +117,8 @@ def figure_tradeoff(name: str, curves: dict[str, dict], pub: Sequence[PublishedR
                     path: Path, dpi: int = 110) -> None:
     """Station count and length of the optimum against the required probability, both models,
     with the paper's published points."""
-    _, plt = _plt()
-    fig, (ax_k, ax_l) = plt.subplots(1, 2, figsize=(12.5, 4.6), layout="constrained")
+    fig = _render().new_figure(figsize=(12.5, 4.6), layout="constrained")
+    ax_k, ax_l = fig.subplots(1, 2)
     colors = {"exact": "#0072B2", "paper": "#D55E00"}
     for model in sorted(curves, key=lambda m: m != "exact"):  # the exact model first, the paper's dashed on top
         curve = curves[model]
@@ -157,8 +154,8 @@ def figure_tradeoff(name: str, curves: dict[str, dict], pub: Sequence[PublishedR
 
 def figure_model_gap(routes: Sequence[dict[str, Any]], path: Path, dpi: int = 110) -> None:
     """Exact against paper probability of every distinct route found."""
-    _, plt = _plt()
-    fig, ax = plt.subplots(figsize=(6.2, 5.6), layout="constrained")
+    fig = _render().new_figure(figsize=(6.2, 5.6), layout="constrained")
+    ax = fig.subplots()
     marks = {"ds1": ("o", "#0072B2"), "ds2": ("s", "#D55E00")}
     for ds in sorted({r["dataset"] for r in routes}):
         rs = [r for r in routes if r["dataset"] == ds]
