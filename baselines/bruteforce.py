@@ -92,36 +92,3 @@ def paper_probability_bruteforce(instance: Instance, route: Sequence[int], ids: 
         return 0.0
     b = sum(1 for k in idx if instance.problem[k] and not simulate(instance, idx, failed=[k], ids=False).feasible)
     return instance.params.p ** b
-
-
-def brute_force_optimum(instance: Instance, order: str = "count-first", p_min: float | None = None,
-                        prob_model: str = "exact") -> tuple[int, float, list[int]] | None:
-    """(count, length, route) of the lexicographic optimum over all elementary routes, or None.
-
-    Count-first: all routes with at most K stations for K = 0, 1, ... until one qualifies
-    (iterative deepening). Length-first: all routes no longer than the best found so far.
-    Either way every route that could be optimal is enumerated and compared."""
-    prob = exact_probability_bruteforce if prob_model == "exact" else paper_probability_bruteforce
-
-    def ok(route: list[int]) -> bool:
-        return p_min is None or prob(instance, route) >= p_min - 1e-12
-
-    if order == "count-first":
-        for cap in range(instance.n_stations + 1):
-            best = None
-            for route in enumerate_routes(instance, max_stations=cap):
-                tr = simulate(instance, route, ids=False)
-                if tr.count == cap and (best is None or tr.length < best[1]) and ok(route):
-                    best = (tr.count, tr.length, route)
-            if best is not None:
-                return best
-        return None
-    best, best_len = None, math.inf
-    for route in enumerate_routes(instance, max_length=math.inf):
-        tr = simulate(instance, route, ids=False)
-        key = (tr.length, tr.count)
-        if best is not None and key >= (best[1], best[0]):
-            continue
-        if ok(route):
-            best = (tr.count, tr.length, route)
-    return best

@@ -25,7 +25,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from common import machine, max_rss_mib, md_table, write_result  # noqa: E402
 
-from baselines.adaptive import _Solver, adaptive_vs_fixed_table  # noqa: E402
+from baselines.adaptive import AdaptiveSolver, adaptive_vs_fixed_table  # noqa: E402
 from uavgbs_env.loaders import contest_instance  # noqa: E402
 
 DEFAULT = "ds1:8-12,ds2:12-24"
@@ -48,7 +48,7 @@ def warm_range(instance, budgets: list[int]) -> float:
     """Seconds to solve every budget with one solver (memo kept across budgets while no DSSR
     round grew the critical set), as the ``p_min`` mode does."""
     t0 = time.perf_counter()
-    solver = _Solver(instance, float("inf"))
+    solver = AdaptiveSolver(instance, float("inf"))
     for K in budgets:
         solver.solve(K)
     return time.perf_counter() - t0

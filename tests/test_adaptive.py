@@ -12,13 +12,13 @@ import pytest
 from baselines.adaptive import (
     AdaptivePolicy,
     PolicyError,
-    _Search,
-    _to_policy,
+    Search,
     adaptive_vs_fixed_table,
     best_fixed_route,
     evaluate_policy,
     monte_carlo_policy,
     solve_adaptive,
+    to_policy,
 )
 from baselines.bruteforce import enumerate_routes, exact_probability_bruteforce
 from uavgbs_env.generator import GeneratorConfig, generate
@@ -161,9 +161,9 @@ def test_relaxation_without_visited_sets_would_cheat():
     # without DSSR the search's optimum revisits stations and overstates the value
     inst = make("ds1", 5, WIDE, 8, 24)
     K = 6
-    s = _Search(inst, {}, math.inf)
+    s = Search(inst, {}, math.inf)
     e = s.value(inst.start, 0.0, 0.0, K, 0)
-    ev = evaluate_policy(inst, _to_policy(inst, s, e, K), allow_repeats=True)
+    ev = evaluate_policy(inst, to_policy(inst, s, e, K), allow_repeats=True)
     P, _, _ = brute_force_adaptive(inst, K)
     assert ev.repeats and e.P > P + 1e-9
     assert solve_adaptive(inst, budget=K).success_probability == pytest.approx(P, abs=1e-12)

@@ -340,11 +340,11 @@ def test_reward_bound_covers_the_worst_case():
         w = env.length_weight
         assert w == 1.0 / env.length_bound
         # no elementary route is longer than the bound: (n_stations + 1) longest feasible legs
-        assert env.length_bound >= (inst.n_stations + 1) * env._s.max_leg
+        assert env.length_bound >= (inst.n_stations + 1) * env.max_leg
         r = inst.rules
         ok = (r.growth <= np.minimum(r.lim_v, r.lim_h)[None, :]) & r.target[None, :]
         np.fill_diagonal(ok, False)
-        assert env._s.max_leg == inst.dist[ok].max()
+        assert env.max_leg == inst.dist[ok].max()
         # (i) a success with c stations and the longest length beats one with c + 1 and length |AB|
         ab = inst.dist[inst.start, inst.dest]
         for c in (0, 5, inst.n_stations - 1):

@@ -181,7 +181,7 @@ def test_error_state_pruning_matches_dense_reference(ds2):
         base = prune_arcs(rules, state=False)
         ok = np.zeros((rules.n, rules.n), dtype=bool)
         ok[base.tail, base.head] = True
-        got = milp._state_keep_arcs(rules, ok, K, base.carry_lo)
+        got = milp.state_keep_arcs(rules, ok, K, base.carry_lo)
         assert np.array_equal(got, _dense_state_keep(rules, ok, K)), (inst.name, K)
 
 
@@ -255,12 +255,12 @@ def test_options_and_generic_pyomo_path():
     arcs = prune_arcs(inst.rules, state=False)
     a = build_model(inst, arcs, "count", p_min=0.8)
     b = build_model(inst, arcs, "count", p_min=0.8)
-    ra = milp._run_pyomo(a, "highs", 30.0, None, 1, False, False)
-    rb = milp._run_highs(b, 30.0, None, None, False, False)
+    ra = milp.run_pyomo(a, "highs", 30.0, None, 1, False, False)
+    rb = milp.run_highs(b, 30.0, None, None, False, False)
     assert ra.status == rb.status
     if rb.has_solution:
         assert ra.objective == pytest.approx(rb.objective)
-        route = milp._extract_route(a, inst)
+        route = milp.extract_route(a, inst)
         assert simulate(inst, route, ids=False).feasible
 
 

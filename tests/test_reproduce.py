@@ -205,7 +205,7 @@ def test_adaptive_section_is_guarded(monkeypatch, ds2):
     monkeypatch.setattr(adaptive, "adaptive_vs_fixed_table", boom)
     out = rep.adaptive_section(ds2, [12], 1.0)
     assert out["available"] is True and "adaptive exploded" in out["error"]
-    from uavgbs.reproduce.markdown import _adaptive_md
+    from uavgbs.reproduce.markdown import adaptive_md
 
-    md = _adaptive_md([{"budget": 12, "x": 0.5}])
+    md = adaptive_md([{"budget": 12, "x": 0.5}])
     assert "budget" in md[0] and "0.5" in md[0]

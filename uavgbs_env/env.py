@@ -391,7 +391,6 @@ class UAVGBSEnv(gym.Env):
         if self.generator_config is None and not self._s.rules.next_mask(first.start, 0.0, 0.0).any():
             raise ValueError(f"{first.name}: no node is reachable from A; the instance has no route")
         n = first.n
-        self._max_steps_arg = max_steps
         if max_steps is not None and (int(max_steps) != max_steps or max_steps < 1):
             raise ArgumentError(f"max_steps={max_steps!r} must be a positive integer")
         self.max_steps = int(max_steps) if max_steps is not None else first.n_stations + 1
@@ -410,7 +409,6 @@ class UAVGBSEnv(gym.Env):
         }
         keys = FULL_KEYS if observation == "full" else COMPACT_KEYS
         self.observation_space = spaces.Dict({k: space[k] for k in keys})
-        self._obs_keys = tuple(self.observation_space.spaces)
         self.action_space = spaces.Discrete(n)
         self._renderer = None
         self._reset_state()
@@ -421,7 +419,6 @@ class UAVGBSEnv(gym.Env):
             raise ValueError(f"{inst.name}: {inst.n} nodes, the env's spaces are for {self._s.n}")
         self.instance = inst
         self._s = _Static(inst)
-        self._arr = np.empty((2, inst.n), dtype=np.float32)
         self._renderer = None
 
     @property
@@ -439,6 +436,12 @@ class UAVGBSEnv(gym.Env):
     def length_bound(self) -> float:
         """Metres no elementary route of the current instance can exceed."""
         return self._s.length_bound
+
+    @property
+    def max_leg(self) -> float:
+        """The longest leg (metres) any route of the current instance can fly (its growth fits
+        both arrival limits of the head); ``length_bound`` is ``n_stations + 1`` of them."""
+        return self._s.max_leg
 
     def reward_ranking_holds(self) -> bool:
         """Whether the weights in use provably rank complete episodes count-first

@@ -121,14 +121,6 @@ def paper_probability(instance: Instance, route: Sequence[int], ids: bool = True
     return float(instance.params.p ** len(breaking_stations(instance, route, ids=ids)))
 
 
-def route_probability(instance: Instance, route: Sequence[int], model: str = "exact", ids: bool = True) -> float:
-    if model == "exact":
-        return exact_probability(instance, route, ids)
-    if model == "paper":
-        return paper_probability(instance, route, ids)
-    raise ArgumentError(f"unknown probability model {model!r}; expected one of {MODELS}")
-
-
 # -- Monte Carlo ----------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class Estimate:

@@ -95,21 +95,21 @@ from .cli_support import TEXT_TREE_BRANCHES, TEXT_TREE_DEPTH, solve_adaptive_cli
 from .driver import (
     STATUSES,
     AdaptiveResult,
-    _Solver,
-    _to_policy,
+    AdaptiveSolver,
     adaptive_vs_fixed_table,
     best_fixed_route,
     deterministic_minimum,
     fixed_route_levels,
     solve_adaptive,
+    to_policy,
 )
 from .evaluation import Evaluation, evaluate_policy, monte_carlo_policy
 from .policy import AdaptivePolicy, PolicyError, PolicyNode
-from .search import EPS_L, EPS_P, MARGIN, _Search
+from .search import EPS_L, EPS_P, MARGIN, Search
 
 __all__ = [
     "EPS_L", "EPS_P", "MARGIN", "STATUSES", "TEXT_TREE_BRANCHES", "TEXT_TREE_DEPTH", "AdaptivePolicy",
-    "AdaptiveResult", "Evaluation", "PolicyError", "PolicyNode", "adaptive_vs_fixed_table", "best_fixed_route",
-    "deterministic_minimum", "evaluate_policy", "fixed_route_levels", "monte_carlo_policy", "solve_adaptive",
-    "solve_adaptive_cli",
+    "AdaptiveResult", "AdaptiveSolver", "Evaluation", "PolicyError", "PolicyNode", "Search",
+    "adaptive_vs_fixed_table", "best_fixed_route", "deterministic_minimum", "evaluate_policy", "fixed_route_levels",
+    "monte_carlo_policy", "solve_adaptive", "solve_adaptive_cli", "to_policy",
 ]

@@ -14,7 +14,7 @@ from uavgbs_env.instance import Instance
 
 from .evaluation import Evaluation, evaluate_policy
 from .policy import AdaptivePolicy, PolicyNode
-from .search import EPS_P, _Entry, _Search, _Timeout
+from .search import EPS_P, Search, _Entry, _Timeout
 
 STATUSES = ("optimal", "infeasible", "time_limit")
 
@@ -60,8 +60,8 @@ class AdaptiveResult:
                           f"  branches: {self.branches}"])
 
 
-class _Solver:
-    """Budget loop with decremental state-space relaxation around :class:`_Search`."""
+class AdaptiveSolver:
+    """Budget loop with decremental state-space relaxation around :class:`Search`."""
 
     def __init__(self, instance: Instance, deadline: float, seed_problem: bool = False) -> None:
         self.instance, self.deadline = instance, deadline
@@ -74,7 +74,7 @@ class _Solver:
                 if instance.rules.can_fail(j):
                     self.critical[j] = len(self.critical)
         self.seeded = len(self.critical)
-        self.search = _Search(instance, self.critical, deadline)
+        self.search = Search(instance, self.critical, deadline)
         self.reach = self.search.reach
         self.stats: dict[str, Any] = {"dssr_iterations": 0, "states": 0, "labels": 0}
 
@@ -85,11 +85,11 @@ class _Solver:
             # nothing (measured on ds2, budgets 12-21: 28 s kept, 13.5 s restarted)
             self._fold_stats()
             self.critical = {c: b for c, b in self.critical.items() if b < self.seeded}
-            self.search = _Search(inst, self.critical, self.deadline, self.reach)
+            self.search = Search(inst, self.critical, self.deadline, self.reach)
         while True:
             self.stats["dssr_iterations"] += 1
             entry = self.search.value(inst.start, 0.0, 0.0, K, 0)
-            policy = _to_policy(inst, self.search, entry, K)
+            policy = to_policy(inst, self.search, entry, K)
             ev = evaluate_policy(inst, policy, allow_repeats=True)
             if not ev.repeats:
                 break
@@ -97,7 +97,7 @@ class _Solver:
             for j in sorted(ev.repeats):
                 self.critical[j] = len(self.critical)
             self._fold_stats()
-            self.search = _Search(inst, self.critical, self.deadline, self.reach, prev=self.search)
+            self.search = Search(inst, self.critical, self.deadline, self.reach, prev=self.search)
         if abs(ev.success_probability - entry.P) > 1e-9 or abs(ev.expected_length - entry.L) > 1e-6 * max(1, entry.L):
             from ..plan import SolverBug
 
@@ -117,7 +117,7 @@ class _Solver:
         return out
 
 
-def _to_policy(instance: Instance, search: _Search, entry: _Entry, K: int) -> AdaptivePolicy:
+def to_policy(instance: Instance, search: Search, entry: _Entry, K: int) -> AdaptivePolicy:
     ids = instance.ids
 
     def build(e: _Entry) -> PolicyNode:
@@ -160,7 +160,7 @@ def solve_adaptive(instance: Instance, budget: int | None = None, p_min: float |
         raise ArgumentError(f"max_budget={max_budget!r} must be a non-negative integer")
     t0 = time.perf_counter()
     deadline = t0 + time_limit if time_limit is not None else math.inf
-    solver = _Solver(instance, deadline)
+    solver = AdaptiveSolver(instance, deadline)
     name = instance.name
 
     def done(status, K, policy=None, ev=None, levels=None):
@@ -272,11 +272,11 @@ def adaptive_vs_fixed_table(instance: Instance, budgets, time_limit: float | Non
     ``cold``: solve every budget from scratch (honest per-budget times); otherwise the memo
     is shared across budgets and ``adaptive_seconds`` is the incremental time."""
     rows = []
-    shared = None if cold else _Solver(instance, math.inf)
+    shared = None if cold else AdaptiveSolver(instance, math.inf)
     for K in budgets:
         K = int(K)
         t0 = time.perf_counter()
-        solver = shared if shared is not None else _Solver(instance,
+        solver = shared if shared is not None else AdaptiveSolver(instance,
                                                            math.inf if time_limit is None else t0 + time_limit)
         try:
             policy, ev = solver.solve(K)

@@ -128,14 +128,14 @@ def _drop_visited(cand: np.ndarray, mask: int, crit_list: Sequence[int]) -> None
         mask ^= low
 
 
-class _Search:
+class Search:
     """One exact solve of the relaxation that forbids revisiting the ``critical`` stations
     (see the module docstring); the memo is keyed by the remaining budget, so it serves
     every budget. ``prev`` is the search of the previous, more relaxed DSSR round: its
     values are upper bounds here."""
 
     def __init__(self, instance: Instance, critical: dict[int, int], deadline: float,
-                 reach: _Reach | None = None, prev: "_Search | None" = None) -> None:
+                 reach: _Reach | None = None, prev: "Search | None" = None) -> None:
         r = instance.rules
         self.rules = r
         self.n, self.A, self.B = r.n, r.start, r.dest

@@ -107,7 +107,7 @@ Arc pruning (each rule removes only arcs no feasible route of the stage can use)
    long (shortest-path distances in the pruned graph, Dijkstra); with ``length <= L``
    (a round's limit; stage 2 of length-first: ``L* (1 + 1e-9)``; a stage with an
    incumbent: its length, e.g. stage 1's route in stage 2 of count-first) longer arcs go.
-6. *Count bound over error states* (:func:`_state_keep_arcs`): the relaxation that forgets
+6. *Count bound over error states* (:func:`state_keep_arcs`): the relaxation that forgets
    elementarity (rule 5 of PROBLEM.md) but follows the errors. After a correction the
    state is one number, the effective carried error, plus (paper model) the station's
    own pending residual and the breaks used; smaller is never worse in each, so "the
@@ -115,7 +115,7 @@ Arc pruning (each rule removes only arcs no feasible route of the stage can use)
    least carried error at ``i`` after ``t`` stations" are exact max/min recursions. An
    arc is kept only if some split of the ``K`` stations (and of the allowed breaks)
    connects the two through it. Residuals are rounded down (a relaxation).
-7. *Length bound over error states* (:func:`_state_length_lb`): the same relaxation with
+7. *Length bound over error states* (:func:`state_length_lb`): the same relaxation with
    the carried error rounded down to a grid; a Bellman-Ford iteration gives the least
    length from each state to B, so an arc costs at least ``dA(i) + d(i, j) +
    D(state at j)``. Split by the tail's tolerance, it says which out-arcs of a problem
@@ -128,17 +128,18 @@ from .backends import (
     HIGHS_NAMES,
     SolverUnavailable,
     StageResult,
-    _run_highs,
-    _run_pyomo,
     check_solver,
     export_model,
+    run_highs,
+    run_pyomo,
 )
 from .driver import DEEPEN_EPS, LENGTH_TOL, SLICE_SECONDS, route_length, solve_milp
-from .model import LOG_P_TOL, _Built, _extract_route, build_model, max_violation, route_values, set_values
-from .pruning import C_LEVELS, RHO_LEVELS, ArcSet, _state_keep_arcs, _state_length_lb, max_breaks, prune_arcs
+from .model import LOG_P_TOL, build_model, extract_route, max_violation, route_values, set_values
+from .pruning import C_LEVELS, RHO_LEVELS, ArcSet, max_breaks, prune_arcs, state_keep_arcs, state_length_lb
 
 __all__ = [
-    "ArcSet", "C_LEVELS", "DEEPEN_EPS", "HIGHS_NAMES", "LENGTH_TOL", "LOG_P_TOL", "RHO_LEVELS", "SLICE_SECONDS",
-    "SolverUnavailable", "StageResult", "build_model", "check_solver", "export_model", "max_breaks",
-    "max_violation", "prune_arcs", "route_length", "route_values", "set_values", "solve_milp",
+    "C_LEVELS", "DEEPEN_EPS", "HIGHS_NAMES", "LENGTH_TOL", "LOG_P_TOL", "RHO_LEVELS", "SLICE_SECONDS", "ArcSet",
+    "SolverUnavailable", "StageResult", "build_model", "check_solver", "export_model", "extract_route",
+    "max_breaks", "max_violation", "prune_arcs", "route_length", "route_values", "run_highs", "run_pyomo",
+    "set_values", "solve_milp", "state_keep_arcs", "state_length_lb",
 ]

@@ -101,7 +101,7 @@ def _proven(objective: str, obj: float | None, bound: float | None) -> bool:
 _HIGHS_THREADS: int | None = None  # the thread count HiGHS's scheduler runs with (0: its default)
 
 
-def _run_highs(built: _Built, time_limit: float | None, mip_gap: float | None, threads: int | None,
+def run_highs(built: _Built, time_limit: float | None, mip_gap: float | None, threads: int | None,
                warm: bool, log: bool) -> StageResult:
     from pyomo.contrib.appsi.base import TerminationCondition as TC
     from pyomo.contrib.appsi.solvers import Highs
@@ -154,7 +154,7 @@ def _run_highs(built: _Built, time_limit: float | None, mip_gap: float | None, t
     return StageResult(status, obj, bound, _gap(obj, bound), secs, has, tc.name, reported)
 
 
-def _run_pyomo(built: _Built, solver: str, time_limit: float | None, mip_gap: float | None,
+def run_pyomo(built: _Built, solver: str, time_limit: float | None, mip_gap: float | None,
                threads: int | None, warm: bool, log: bool) -> StageResult:
     """Any solver Pyomo's ``SolverFactory`` knows (legacy interface)."""
     from pyomo.environ import SolverFactory, value

@@ -11,8 +11,8 @@ from uavgbs_env.instance import Instance
 from uavgbs_env.rules import Rules
 
 from ..plan import Plan, SolverBug, check_solve_args, make_plan
-from .backends import HIGHS_NAMES, StageResult, _gap, _run_highs, _run_pyomo, check_solver, export_model
-from .model import _Built, _extract_route, build_model, route_values, set_values
+from .backends import HIGHS_NAMES, StageResult, _gap, check_solver, export_model, run_highs, run_pyomo
+from .model import _Built, build_model, extract_route, route_values, set_values
 from .pruning import ArcSet, max_breaks, prune_arcs
 
 LENGTH_TOL = 1e-9  # stage 2 of length-first: length <= L* (1 + LENGTH_TOL)
@@ -140,7 +140,7 @@ class _Stage:
                     if seeded:
                         raise SolverBug("milp: a round containing the incumbent route is infeasible")
                     break
-                route = _extract_route(built, self.instance) if r.has_solution else None
+                route = extract_route(built, self.instance) if r.has_solution else None
                 if r.status == "time_limit":
                     out_of_time = self.remaining() is not None and self.remaining() <= 0.05
                     if route is not None and (inc is None or self._objective_of(route) < self._objective_of(inc)):
@@ -228,14 +228,14 @@ def solve_milp(instance: Instance, order: str = "count-first", p_min: float | No
 
     def run(built: _Built, warm: bool, budget: float | None) -> StageResult:
         if solver not in HIGHS_NAMES:
-            return _run_pyomo(built, solver, budget, mip_gap, threads, warm, log)
-        r = _run_highs(built, budget, mip_gap, threads, warm, log)
+            return run_pyomo(built, solver, budget, mip_gap, threads, warm, log)
+        r = run_highs(built, budget, mip_gap, threads, warm, log)
         if r.reported_objective is not None:  # the solver contradicted its own solution: ask again, unseeded
             stats.setdefault("solver_objective_mismatch", []).append(
                 {"reported": r.reported_objective, "computed": r.objective, "warm": warm})
             if warm:
                 left = None if budget is None else max(0.01, budget - r.seconds)
-                r2 = _run_highs(built, left, mip_gap, threads, False, log)
+                r2 = run_highs(built, left, mip_gap, threads, False, log)
                 r2.seconds += r.seconds
                 return r2
             return StageResult("feasible" if r.status == "optimal" else r.status, r.objective, None, None,

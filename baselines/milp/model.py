@@ -322,7 +322,7 @@ def max_violation(built: _Built) -> float:
     return worst
 
 
-def _extract_route(built: _Built, instance: Instance) -> list[int]:
+def extract_route(built: _Built, instance: Instance) -> list[int]:
     """The A-B path of the model's values (node indices); every used arc must be on it."""
     x = built.model.x
     tail, head = built.arcs.tail, built.arcs.head

@@ -99,7 +99,7 @@ def _axes(rules):
     lim = np.stack([rules.lim_v, rules.lim_h], axis=1)
     return corr, st, car, cor, lim, lim[np.arange(n), car], lim[np.arange(n), cor]
 
-def _state_keep_arcs(rules: Rules, ok: np.ndarray, k_max: float, carry_lo: np.ndarray,
+def state_keep_arcs(rules: Rules, ok: np.ndarray, k_max: float, carry_lo: np.ndarray,
                      breaks: int | None = None) -> np.ndarray:
     """Rule 6: the arcs of ``ok`` on some walk A -> B with at most ``k_max`` stations (and,
     with ``breaks``, at most that many stations whose lone failure breaks it, paper model)
@@ -250,13 +250,13 @@ def _state_keep_arcs(rules: Rules, ok: np.ndarray, k_max: float, carry_lo: np.nd
 C_LEVELS = 24  # carried errors rounded down to this many levels in the length bound (rule 7)
 
 
-def _state_length_lb(rules: Rules, ok: np.ndarray, carry_lo: np.ndarray, dist_from_a: np.ndarray,
+def state_length_lb(rules: Rules, ok: np.ndarray, carry_lo: np.ndarray, dist_from_a: np.ndarray,
                      breaks: int | None = None) -> tuple[np.ndarray, float, tuple | None]:
     """Rule 7: a lower bound on the length of any route through each arc of ``ok``
     ((n, n), ``inf`` off ``ok``) and on the optimum's length, from the error states.
 
     ``D[b, l, m, j]``: the least length from station ``j`` to B over walks of the
-    relaxation of :func:`_state_keep_arcs` (no elementarity, residuals bounded below,
+    relaxation of :func:`state_keep_arcs` (no elementarity, residuals bounded below,
     at most ``b`` more breaks), leaving ``j`` with own pending residual at level ``l``
     and effective carried error at level ``m`` of a grid over ``[0, max limit]``. The
     state is taken at the bottom of its bucket, so rounding down only relaxes; the
@@ -431,7 +431,7 @@ def prune_arcs(rules: Rules, max_count: float | None = None, max_length: float |
     tol_forbidden = tol_required = htol_forbidden = htol_required = None
     while True:
         before = int(ok.sum())
-        pass_lb = None  # this pass's _state_length_lb, valid while the pass removes nothing
+        pass_lb = None  # this pass's state_length_lb, valid while the pass removes nothing
         for _ in range(100):  # carried-error bounds, fixed point (each iterate is valid)
             lo_new = np.where(ok, g + np.where(same, lo[:, None], 0.0), np.inf).min(axis=0)
             lo_new = np.where(station, np.maximum(lo, lo_new), 0.0)
@@ -453,7 +453,7 @@ def prune_arcs(rules: Rules, max_count: float | None = None, max_length: float |
             removed["count bound"] = removed.get("count bound", 0) + int(bad.sum())
             ok &= ~bad
             if state:
-                bad = ok & ~_state_keep_arcs(rules, ok, kmax, lo, breaks)
+                bad = ok & ~state_keep_arcs(rules, ok, kmax, lo, breaks)
                 removed["count bound, error states"] = removed.get("count bound, error states", 0) + int(bad.sum())
                 ok &= ~bad
         dist_a = _dijkstra(ok, dist, s)
@@ -463,7 +463,7 @@ def prune_arcs(rules: Rules, max_count: float | None = None, max_length: float |
             removed["length bound"] = removed.get("length bound", 0) + int(bad.sum())
             ok &= ~bad
             if state:
-                pass_lb = _state_length_lb(rules, ok, lo, dist_a, breaks)
+                pass_lb = state_length_lb(rules, ok, lo, dist_a, breaks)
                 arc_lb, _, split = pass_lb
                 if split is not None:
                     lb_tol, lb_untol, lb_htol, lb_huntol = split
@@ -485,7 +485,7 @@ def prune_arcs(rules: Rules, max_count: float | None = None, max_length: float |
             # without a length limit), or all of them when not even the relaxation reaches B;
             # then the other rules run again on what is left
             if pass_lb is None:  # no length limit this round (else the pass computed it on this ok)
-                pass_lb = _state_length_lb(rules, ok, lo, dist_a, breaks)
+                pass_lb = state_length_lb(rules, ok, lo, dist_a, breaks)
             arc_lb, relaxed_lb, _ = pass_lb
             bad = ok & (~np.isfinite(arc_lb) | (not math.isfinite(relaxed_lb)))
             removed["length bound, error states"] = removed.get("length bound, error states", 0) + int(bad.sum())

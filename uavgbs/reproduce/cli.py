@@ -43,9 +43,9 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
                  progress=not args.quiet)
     report = run(cfg)
     if not args.quiet:
-        from .markdown import TABLE_HEADER, _md_table, table_rows
+        from .markdown import TABLE_HEADER, md_table, table_rows
 
-        print(_md_table(TABLE_HEADER, table_rows(report)))
+        print(md_table(TABLE_HEADER, table_rows(report)))
         print(f"\nreport written to {cfg.out / 'report.md'} and {cfg.out / 'report.json'} "
               f"({report['seconds']:.0f} s)")
     bad = [r for d in report["datasets"].values() for r in d["table"]

@@ -41,11 +41,11 @@ def _milp_text(m: dict[str, Any] | None) -> str:
 
 
 
-def _fmt_p(p: float | None) -> str:
+def fmt_p(p: float | None) -> str:
     return "-" if p is None else f"{p:.6g}"
 
 
-def _level_text(q: float | None) -> str:
+def level_text(q: float | None) -> str:
     return "none" if q is None else f"{q:g}"
 
 
@@ -76,7 +76,7 @@ def explain_row(row: dict[str, Any], known: Sequence[dict[str, Any]], curves: di
         parts.append(f"Ours has {what} and is {abs(dl):,.1f} m {'shorter' if dl < 0 else 'longer'} "
                      f"({rel:+.2%}).")
         if q is not None:
-            parts.append(f"Our route passes the route checker and has P_paper = {_fmt_p(ours['p_paper'])} >= {q:g} "
+            parts.append(f"Our route passes the route checker and has P_paper = {fmt_p(ours['p_paper'])} >= {q:g} "
                          f"(P_paper >= P_exact always), so it is a feasible point of the paper's model as Section 3 "
                          f"describes it: a proven lexicographic optimum of that model cannot be worse.")
         if dk == 0:
@@ -116,16 +116,16 @@ def explain_row(row: dict[str, Any], known: Sequence[dict[str, Any]], curves: di
         only_ours = [s for s in ours["route"] if s not in pr]
         parts.append(f"The paper's route ({'the only' if n_orders == 1 else f'the shortest of {n_orders}'} order of "
                      f"its listed stations that the rules accept) flies {c['length']:,.2f} m by our checker "
-                     f"(published {pub['length']:,.0f} m) with P_exact = {_fmt_p(c['p_exact'])}, P_paper = "
-                     f"{_fmt_p(c['p_paper'])}; it shares its first {common - 1} stations with ours, and uses "
+                     f"(published {pub['length']:,.0f} m) with P_exact = {fmt_p(c['p_exact'])}, P_paper = "
+                     f"{fmt_p(c['p_paper'])}; it shares its first {common - 1} stations with ours, and uses "
                      f"{', '.join(map(str, only_paper)) or 'no other station'} where ours uses "
                      f"{', '.join(map(str, only_ours)) or 'none'}.")
     # does the published value match one of our routes at another level?
     for r in known:
         if r["count"] == pub["count"] and abs(r["length"] - pub["length"]) < MATCH_M and r["route"] != ours["route"]:
             parts.append(f"The published {pub['length']:,.0f} m matches, to the metre, our route "
-                         f"{' '.join(map(str, r['route']))} ({r['length']:,.2f} m, P_exact = {_fmt_p(r['p_exact'])}, "
-                         f"P_paper = {_fmt_p(r['p_paper'])}), found as the optimum at {r['where']}.")
+                         f"{' '.join(map(str, r['route']))} ({r['length']:,.2f} m, P_exact = {fmt_p(r['p_exact'])}, "
+                         f"P_paper = {fmt_p(r['p_paper'])}), found as the optimum at {r['where']}.")
             if q is not None and r["p_paper"] is not None and r["p_paper"] > q + 1e-9:
                 parts.append(f"If that is the paper's route, its probability {r['p_paper']:.6g} already met a "
                              f"higher requirement, where the paper reported a worse route.")
@@ -153,18 +153,18 @@ def table_rows(report: dict[str, Any]) -> list[list[str]]:
                 "n/a (not linear)" if r["model"] == "exact" else
                 ("skipped (--no-milp)" if not report["config"]["milp"] else "-"))
             meets = "-" if r["p_min"] is None else ("yes" if r.get("meets_exact") else "**no**")
-            out.append([str(d["dataset"]), name, _level_text(r["p_min"]), r["model"],
+            out.append([str(d["dataset"]), name, level_text(r["p_min"]), r["model"],
                         "-" if pub.get("count") is None else str(pub["count"]),
                         _len(pub.get("length")) if pub.get("count") is not None else "-",
                         "-" if not ours["found"] else str(ours["count"]),
                         _len(ours["length"]) if ours["found"] else ours["status"],
                         "-" if diff is None else f"{diff['count']:+d}",
                         "-" if diff is None else f"{diff['length']:+.2f}",
-                        _fmt_p(ours["p_exact"]), _fmt_p(ours["p_paper"]), meets, milp])
+                        fmt_p(ours["p_exact"]), fmt_p(ours["p_paper"]), meets, milp])
     return out
 
 
-def _md_table(header: Sequence[str], rows: Iterable[Sequence[str]]) -> str:
+def md_table(header: Sequence[str], rows: Iterable[Sequence[str]]) -> str:
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     lines += ["| " + " | ".join(str(c).replace("|", "/") for c in r) + " |" for r in rows]
     return "\n".join(lines)
@@ -196,16 +196,16 @@ def markdown(report: dict[str, Any]) -> str:
           "failures; `P paper`: the paper's figure (p per station whose lone failure breaks the route). "
           "`meets P (exact)`: whether the route really reaches the required probability. Deterministic rows compare "
           "with the public contest solutions of PROBLEM.md.", ""]
-    L += [_md_table(TABLE_HEADER, table_rows(report)), ""]
+    L += [md_table(TABLE_HEADER, table_rows(report)), ""]
     L += ["Routes:", ""]
-    rr = [[name, _level_text(r["p_min"]), r["model"], " ".join(map(str, r["ours"]["route"])) or "-"]
+    rr = [[name, level_text(r["p_min"]), r["model"], " ".join(map(str, r["ours"]["route"])) or "-"]
           for name, d in report["datasets"].items() for r in d["table"]]
-    L += [_md_table(("data", "required P", "model", "route (A ... B)"), rr), ""]
+    L += [md_table(("data", "required P", "model", "route (A ... B)"), rr), ""]
     # differences
     L += ["## Where we differ from the paper, and why", ""]
     notes = [(name, r) for name, d in report["datasets"].items() for r in d["table"] if r.get("explanation")]
     for name, r in notes:
-        L.append(f"- **{name}, required P {_level_text(r['p_min'])}, {r['model']} model** "
+        L.append(f"- **{name}, required P {level_text(r['p_min'])}, {r['model']} model** "
                  f"(source: {r['published']['source']}): {r['explanation']}")
     L += ["", f"What the paper says about its method: \"{report['paper']['optimality_quote']}\" (Section 4). "
           f"Failure residual: {report['paper']['residual']}. Probability: {report['paper']['probability']}.", ""]
@@ -216,13 +216,13 @@ def markdown(report: dict[str, Any]) -> str:
         for e in d["published_routes"]:
             c = e.get("check") or {}
             n_orders = "given" if e["orders"] is None else f"{len(e['orders'])} feasible order(s)"
-            prow.append([name, e["by"], _level_text(e["p_min"]), n_orders,
+            prow.append([name, e["by"], level_text(e["p_min"]), n_orders,
                          " ".join(map(str, e["route"])) if e.get("route") else "no feasible order",
                          _len(e["published_length"]), _len(c.get("length")),
-                         "yes" if c.get("feasible") else "no", _fmt_p(c.get("p_exact")), _fmt_p(c.get("p_paper")),
+                         "yes" if c.get("feasible") else "no", fmt_p(c.get("p_exact")), fmt_p(c.get("p_paper")),
                          ", ".join(map(str, c.get("breaking", []))) or "none",
                          ", ".join(map(str, e["published_breaking"])) or "-"])
-    L += [_md_table(("data", "by", "P", "order", "route", "published m", "checker m", "feasible", "P exact",
+    L += [md_table(("data", "by", "P", "order", "route", "published m", "checker m", "feasible", "P exact",
                      "P paper", "breaking (ours)", "breaking (text)"), prow), ""]
     L += ["The paper lists its routes' stations but not their order; every order the rules accept was enumerated "
           "(`reconstruct_route`), and the shortest is shown.", ""]
@@ -247,9 +247,9 @@ def markdown(report: dict[str, Any]) -> str:
         for model, curve in d["curves"].items():
             L += [f"**{name}, {model} model** ({curve['status']}):", ""]
             rows = [[("(" if s["lo_open"] else "[") + f"{s['lo']:.6g}, {s['hi']:.6g}]", str(s["count"]),
-                     _len(s["length"]), _fmt_p(s["p_exact"]), _fmt_p(s["p_paper"]), " ".join(map(str, s["route"]))]
+                     _len(s["length"]), fmt_p(s["p_exact"]), fmt_p(s["p_paper"]), " ".join(map(str, s["route"]))]
                     for s in curve["steps"]]
-            L += [_md_table(("required P in", "CPS", "length m", "P exact", "P paper", "route"), rows), ""]
+            L += [md_table(("required P in", "CPS", "length m", "P exact", "P paper", "route"), rows), ""]
             det = d["table"][0]["ours"]
             if curve["steps"] and det.get("found") and curve["steps"][0]["route"] == det["route"]:
                 L += [f"For required P up to {curve['steps'][0]['hi']:.6g} the chance constraint does not bind: the "
@@ -260,9 +260,9 @@ def markdown(report: dict[str, Any]) -> str:
           f"Of {len(report.get('model_gap', []))} distinct routes found, {len(gap)} have P paper > P exact (two "
           f"failures together break a route that survives each alone; the paper's model does not count that):", ""]
     if gap:
-        L += [_md_table(("data", "CPS", "length m", "P exact", "P paper", "gap", "route"),
-                        [[r["dataset"], str(r["count"]), _len(r["length"]), _fmt_p(r["p_exact"]),
-                          _fmt_p(r["p_paper"]), f"{r['p_paper'] - r['p_exact']:.4g}", " ".join(map(str, r["route"]))]
+        L += [md_table(("data", "CPS", "length m", "P exact", "P paper", "gap", "route"),
+                        [[r["dataset"], str(r["count"]), _len(r["length"]), fmt_p(r["p_exact"]),
+                          fmt_p(r["p_paper"]), f"{r['p_paper'] - r['p_exact']:.4g}", " ".join(map(str, r["route"]))]
                          for r in gap]), ""]
     short = [(name, r) for name, d in report["datasets"].items() for r in d["table"]
              if r["model"] == "paper" and r["p_min"] is not None and r["ours"]["found"] and not r.get("meets_exact")]
@@ -282,7 +282,7 @@ def markdown(report: dict[str, Any]) -> str:
                 L.append(f"- {name}: not available ({a['error']})")
             else:
                 L += [f"**{name}** (`baselines.adaptive.adaptive_vs_fixed_table`, budgets {a['budgets']}):", ""]
-                L += _adaptive_md(a["rows"]) + [""]
+                L += adaptive_md(a["rows"]) + [""]
         L.append("")
     # checks
     L += ["## Checks", ""]
@@ -315,7 +315,7 @@ ADAPTIVE_COLUMNS = (("budget", "budget K"), ("adaptive_status", "adaptive status
                     ("adaptive_seconds", "adaptive s"))
 
 
-def _adaptive_md(rows: Any) -> list[str]:
+def adaptive_md(rows: Any) -> list[str]:
     if isinstance(rows, list) and rows and isinstance(rows[0], dict) and all(
             k in rows[0] for k, _ in ADAPTIVE_COLUMNS):
         def cell(k: str, v: Any) -> str:
@@ -325,16 +325,16 @@ def _adaptive_md(rows: Any) -> list[str]:
                 return f"{v:.2f}"
             if k.endswith("seconds"):
                 return f"{v:.1f}"
-            return _fmt_p(v) if isinstance(v, float) else str(v)
+            return fmt_p(v) if isinstance(v, float) else str(v)
 
         body = [[cell(k, r.get(k)) for k, _ in ADAPTIVE_COLUMNS] for r in rows]
-        return [_md_table([h for _, h in ADAPTIVE_COLUMNS], body),
+        return [md_table([h for _, h in ADAPTIVE_COLUMNS], body),
                 "", "Budget K: at most K stations on every branch of the policy (fixed route: K stations at most). "
                     "E[flown]: the expected distance flown, aborted flights included; E[length / success]: the "
                     "expected length given success. A fixed route's probability is a lower bound on the adaptive "
                     "one (PROBLEM.md)."]
     if isinstance(rows, list) and rows and isinstance(rows[0], dict):
         keys = list(rows[0].keys())
-        body = [[(_fmt_p(v) if isinstance(v, float) else str(v)) for v in (r.get(k) for k in keys)] for r in rows]
-        return [_md_table(keys, body)]
+        body = [[(fmt_p(v) if isinstance(v, float) else str(v)) for v in (r.get(k) for k in keys)] for r in rows]
+        return [md_table(keys, body)]
     return ["```", json.dumps(rows, indent=1)[:4000], "```"]

@@ -43,7 +43,7 @@ from uavgbs_env.loaders import contest_instance
 
 from .checks import check_route, reconstruct_route
 from .figures import figure_model_gap, figure_profiles, figure_route_map, figure_tradeoff
-from .markdown import _level_text, explain_row, markdown
+from .markdown import explain_row, level_text, markdown
 from .paper_reference import (
     MATCH_M,
     PAPER_FILE,
@@ -280,7 +280,7 @@ def run_dataset(instance: Instance, dataset: int, cfg: Config, prog: _Progress) 
     for q, model in settings:
         plan = solve(instance, p_min=q, prob_model="exact" if model == "deterministic" else model,
                      time_limit=cfg.time_limit)
-        prog.step(f"{name} labels p_min={_level_text(q)} {model}")
+        prog.step(f"{name} labels p_min={level_text(q)} {model}")
         ours = _plan_dict(plan)
         check = check_route(instance, plan.route, cfg.mc_samples, seed=dataset) if plan.found else None
         if check is not None:
@@ -303,7 +303,7 @@ def run_dataset(instance: Instance, dataset: int, cfg: Config, prog: _Progress) 
             if row["model"] in ("paper", "deterministic"):
                 row["milp"] = milp_check(instance, row["p_min"], row["ours"], cfg.milp_time_limit,
                                          cfg.milp_warm_start)
-                prog.step(f"{name} MILP p_min={_level_text(row['p_min'])} -> {row['milp']['verdict']}")
+                prog.step(f"{name} MILP p_min={level_text(row['p_min'])} -> {row['milp']['verdict']}")
     # 3. the trade-off curves
     curves = {}
     for model in MODELS:
@@ -335,13 +335,13 @@ def run_dataset(instance: Instance, dataset: int, cfg: Config, prog: _Progress) 
             entry["breaking_matches"] = (sorted(c.get("breaking", [])) == sorted(pub.breaking)
                                          if pub.breaking else None)
         checked.append(entry)
-        prog.step(f"{name} published route p_min={_level_text(pub.p_min)}")
+        prog.step(f"{name} published route p_min={level_text(pub.p_min)}")
     res["published_routes"] = checked
     # 5. explanations
     known = []
     for row in rows:
         if row["ours"]["found"]:
-            known.append({**row["ours"], "where": f"p_min = {_level_text(row['p_min'])} ({row['model']} model)"})
+            known.append({**row["ours"], "where": f"p_min = {level_text(row['p_min'])} ({row['model']} model)"})
     for model, curve in curves.items():
         for s in curve["steps"]:
             known.append({**s, "where": f"p_min in {'(' if s['lo_open'] else '['}{s['lo']:.6g}, {s['hi']:.6g}] "
