@@ -22,7 +22,8 @@ reward: it compares (count, length) lexicographically.
 
 from __future__ import annotations
 
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import gymnasium as gym
 import numpy as np

@@ -25,8 +25,9 @@ import csv
 import json
 import math
 import time
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -216,7 +217,7 @@ def evaluate(agents: Sequence[Agent], instances: Sequence[Instance], out: str | 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     results = []
-    for k, inst in enumerate(instances):
+    for _k, inst in enumerate(instances):
         r = evaluate_instance(inst, agents, episodes, seed, failures=failures, adaptive_budgets=adaptive_budgets)
         results.append(r)
         log(f"evaluated {inst.name} ({r['seconds']:.1f} s)")

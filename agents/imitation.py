@@ -12,7 +12,8 @@ agree.
 
 from __future__ import annotations
 
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import torch as th
@@ -109,7 +110,7 @@ def behaviour_clone(model, cfg, inst: Instance | None, gcfg: GeneratorConfig | N
     opt = th.optim.Adam(policy.parameters(), lr=lr)
     g = th.Generator().manual_seed(0)
     policy.set_training_mode(True)
-    for ep in range(epochs):
+    for _ep in range(epochs):
         perm = th.randperm(n, generator=g)
         tot, acc = 0.0, 0.0
         for b in range(0, n, batch):

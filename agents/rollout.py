@@ -29,7 +29,7 @@ class Agent:
         self.policy.set_training_mode(False)
 
     @classmethod
-    def load(cls, path: str | Path, name: str = "agent") -> "Agent":
+    def load(cls, path: str | Path, name: str = "agent") -> Agent:
         from sb3_contrib import MaskablePPO
 
         p = Path(path)

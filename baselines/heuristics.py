@@ -24,8 +24,9 @@ route, or ``"infeasible"`` when the rule dead-ends: no claim that no route exist
 from __future__ import annotations
 
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Callable, Protocol, Sequence
+from typing import Protocol
 
 import numpy as np
 
@@ -55,7 +56,7 @@ class FlightState:
     length: float = 0.0
     failed: list[int] = field(default_factory=list)  # node indices whose correction failed
 
-    def copy(self) -> "FlightState":
+    def copy(self) -> FlightState:
         return FlightState(self.node, self.v, self.h, self.visited.copy(), list(self.route), self.length,
                            list(self.failed))
 

@@ -202,8 +202,14 @@ def _search(rules: Rules, order: str, model, critical: dict[int, int], hop: np.n
     L_node, L_k, L_len, L_v, L_h, L_extra, L_mask, L_parent = [], [], [], [], [], [], [], []
 
     def add(node, k, length, v, h, extra, mask, parent):
-        L_node.append(node); L_k.append(k); L_len.append(length); L_v.append(v); L_h.append(h)
-        L_extra.append(extra); L_mask.append(mask); L_parent.append(parent)
+        L_node.append(node)
+        L_k.append(k)
+        L_len.append(length)
+        L_v.append(v)
+        L_h.append(h)
+        L_extra.append(extra)
+        L_mask.append(mask)
+        L_parent.append(parent)
         return len(L_node) - 1
 
     def key(node, k, length):

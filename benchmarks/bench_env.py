@@ -191,11 +191,11 @@ def main(argv=None) -> int:
     r, ep = best(lambda: run_cartpole(args.steps), args.repeat)
     add("CartPole-v1, gym.make, single env (yardstick)", r, f"{ep} episodes")
     for obs in ("full", "compact"):
-        r, ep = best(lambda: run_masked(UAVGBSEnv(inst, observation=obs), args.steps), args.repeat)
+        r, ep = best(lambda obs=obs: run_masked(UAVGBSEnv(inst, observation=obs), args.steps), args.repeat)
         add(f"UAVGBSEnv observation={obs}, single env + action_masks()", r,
             f"{args.steps / max(ep, 1):.1f} steps/episode")
     for obs in ("full", "compact"):
-        r, ep = best(lambda: run_masked(gym.make("UAVGBS-v0", instance=inst, observation=obs), args.steps),
+        r, ep = best(lambda obs=obs: run_masked(gym.make("UAVGBS-v0", instance=inst, observation=obs), args.steps),
                      args.repeat)
         add(f"gym.make('UAVGBS-v0', observation={obs}) (+ wrappers) + masks", r, "")
     r, ep = best(lambda: run_masked(UAVGBSEnv(inst, observation="compact", failures=False), args.steps),
@@ -207,11 +207,11 @@ def main(argv=None) -> int:
         add("CartPole-v1 SB3 DummyVecEnv x2 (yardstick)",
             best(lambda: run_cartpole_vector("dummy", vs), args.repeat)[0])
         for obs in ("compact", "full"):
-            r, _ = best(lambda: run_gym_vector(gym.vector.SyncVectorEnv, inst, obs, vs), args.repeat)
+            r, _ = best(lambda obs=obs: run_gym_vector(gym.vector.SyncVectorEnv, inst, obs, vs), args.repeat)
             add(f"UAVGBS {obs} gymnasium SyncVectorEnv x2 + masks", r)
-            r, _ = best(lambda: run_sb3_vector("dummy", inst, obs, vs), args.repeat)
+            r, _ = best(lambda obs=obs: run_sb3_vector("dummy", inst, obs, vs), args.repeat)
             add(f"UAVGBS {obs} SB3 DummyVecEnv x2 + get_action_masks", r)
-            r, _ = best(lambda: run_sb3_vector("subproc", inst, obs, vs), args.repeat)
+            r, _ = best(lambda obs=obs: run_sb3_vector("subproc", inst, obs, vs), args.repeat)
             add(f"UAVGBS {obs} SB3 SubprocVecEnv x2 + get_action_masks", r, cpu_ok=False)
     load_after = load_average()
     print(f"load average after: {load_after}")

@@ -34,7 +34,9 @@ def main() -> None:
         inst = contest_instance(ds, args.data)
         solve(inst)  # warm caches (instance.rules, distance matrix) outside the timing
         for order, p_min, model in CASES:
-            call = lambda: solve(inst, order=order, p_min=p_min, prob_model=model)
+            def call(inst=inst, order=order, p_min=p_min, model=model):
+                return solve(inst, order=order, p_min=p_min, prob_model=model)
+
             plan, med, best = timed(call, args.repeat)
             mem = peak_python_mib(call)
             rows.append([f"ds{ds}", order, "-" if p_min is None else p_min, model if p_min is not None else "-",

@@ -230,11 +230,11 @@ def cmd_report(a) -> None:
         for inst in insts:
             opt = solve(inst)
             ep = run_agent(agent, inst)
-            for name, (ok, c, l) in (("agent", (ep.success, ep.count, ep.length)),
+            for name, (ok, c, length) in (("agent", (ep.success, ep.count, ep.length)),
                                      ("greedy", _plan(greedy(inst))), ("slack_greedy", _plan(slack_greedy(inst))),
                                      ("beam16", _plan(beam_search(inst, 16)))):
                 res[name].append((ok, c - opt.count if ok else None,
-                                  100 * (l / opt.length - 1) if ok and c == opt.count else None))
+                                  100 * (length / opt.length - 1) if ok and c == opt.count else None))
         L += ["## Zero-shot: a policy trained with `--generator`", "",
               f"Trained for {meta.get('minutes', '-')} min ({state['timesteps']:,} steps, load "
               f"{meta.get('load_start', '-')} / {meta.get('load_end', '-')}) on a fresh {cfg['generator_stations']}-"
@@ -260,9 +260,9 @@ def cmd_report(a) -> None:
             opt = solve(inst)
             ep = run_agent(agent, inst)
             cells = []
-            for ok, c, l in ((ep.success, ep.count, ep.length), _plan(greedy(inst)), _plan(beam_search(inst, 16))):
-                cells.append(f"{c} st, {l:,.1f} m ({100 * (l / opt.length - 1):+.2f} %)" if ok and c == opt.count
-                             else (f"{c} st, {l:,.1f} m" if ok else "does not reach B"))
+            for ok, c, length in ((ep.success, ep.count, ep.length), _plan(greedy(inst)), _plan(beam_search(inst, 16))):
+                cells.append(f"{c} st, {length:,.1f} m ({100 * (length / opt.length - 1):+.2f} %)" if ok and c == opt.count
+                             else (f"{c} st, {length:,.1f} m" if ok else "does not reach B"))
             L.append(f"| ds{ds} | {' | '.join(cells)} | {opt.count} st, {opt.length:,.1f} m |")
             zs[f"ds{ds}"] = cells
         L += ["", f"(zero-shot evaluation took {time.perf_counter() - t0:.0f} s)", ""]

@@ -29,7 +29,10 @@ def revisit_instance(seed: int, extra: int = 8) -> Instance:
     """
     rng = np.random.default_rng(seed)
     km = 1000.0
-    j = lambda s: rng.uniform(-s, s)
+
+    def j(s):
+        return rng.uniform(-s, s)
+
     a = [0.0, 0.0, 0.0]
     v1 = [14 * km + j(300), j(300), 0.0]
     h1 = [v1[0] + j(300), v1[1] + 11 * km + j(200), 0.0]

@@ -104,7 +104,7 @@ def solved():
 
 
 def test_equals_backward_induction_over_histories(solved):
-    for case, inst, K, res, (P, L, LS), _ in solved:
+    for case, _inst, K, res, (P, L, LS), _ in solved:
         got = res.success_probability
         assert got == pytest.approx(P, abs=1e-9), (case, K)
         assert res.expected_length == pytest.approx(L, rel=1e-9, abs=1e-6), (case, K)
@@ -122,7 +122,7 @@ def test_cases_exercise_dssr_and_adaptivity(solved):
 
 
 def test_never_below_best_fixed_route(solved):
-    for case, inst, K, res, _, fixed in solved:
+    for case, _inst, K, res, _, fixed in solved:
         if fixed is None:
             continue
         assert res.success_probability >= fixed[0] - 1e-12, (case, K)
@@ -133,7 +133,7 @@ def test_never_below_best_fixed_route(solved):
 
 def test_sure_success_needs_as_many_stations_as_a_fixed_route(solved):
     first_fixed, first_adaptive = {}, {}
-    for case, inst, K, res, _, fixed in solved:
+    for case, _inst, K, res, _, fixed in solved:
         if fixed is not None and fixed[0] >= 1 - 1e-12:
             first_fixed.setdefault(case, K)
         if res.success_probability >= 1 - 1e-12:
@@ -142,7 +142,7 @@ def test_sure_success_needs_as_many_stations_as_a_fixed_route(solved):
 
 
 def test_policies_are_elementary_within_budget_and_rechecked(solved):
-    for case, inst, K, res, _, _ in solved:
+    for _case, inst, K, res, _, _ in solved:
         if res.policy is None:
             continue
         ev = evaluate_policy(inst, res.policy)  # raises on a revisit, a broken leg or an overrun

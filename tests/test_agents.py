@@ -194,7 +194,7 @@ def test_report_exact_plans_equal_the_solvers(trained, inst_file, tmp_path):
     inst = load_instance(inst_file)
     agent = Agent.load(trained)
     K = 60
-    rep = evaluate([agent], [inst], tmp_path / "rep", episodes=K, seed=5, train_dir=trained, adaptive_budgets=1,
+    evaluate([agent], [inst], tmp_path / "rep", episodes=K, seed=5, train_dir=trained, adaptive_budgets=1,
                    log=lambda *a: None)
     safe = inst.name.replace(":", "_")
     for f in ("report.md", "report.json", "learning_curve.png", f"failures_{safe}.png", f"route_{safe}_agent.png"):

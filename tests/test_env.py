@@ -416,7 +416,7 @@ def test_truncation_at_max_steps():
     env = UAVGBSEnv("generated:200:0", max_steps=2, failures=False)
     env.reset(seed=0)
     rng = np.random.default_rng(0)
-    for k in range(2):
+    for _k in range(2):
         mask = env.action_masks()
         mask[env.instance.dest] = False  # avoid finishing
         _, r, term, trunc, info = env.step(int(np.flatnonzero(mask)[rng.integers(mask.sum())]))

@@ -128,7 +128,7 @@ def test_contest_random_rate(ds1):
 
 
 def test_closed_loop_without_failures_equals_open_loop(generated):
-    for inst, opt in generated[:8]:
+    for inst, _opt in generated[:8]:
         for rule, plan in ((greedy_choice, greedy(inst)), (SlackChoice(), slack_greedy(inst)),
                            (BeamChoice(16), beam_search(inst, 16))):
             ep = fly_closed_loop(inst, rule, None)

@@ -31,7 +31,7 @@ class AllRoutes:
                 length += float(d[i, j])
             self.routes.append((len(r) - 2, length, tuple(r)))
 
-    @functools.lru_cache(maxsize=None)
+    @functools.cache  # noqa: B019 - one oracle per test instance, kept for the session on purpose
     def prob(self, route: tuple, model: str) -> float:
         f = exact_probability_bruteforce if model == "exact" else paper_probability_bruteforce
         return f(self.inst, list(route))

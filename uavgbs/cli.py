@@ -11,7 +11,7 @@ import importlib
 import importlib.util
 import json
 import sys
-from typing import Callable, Sequence
+from collections.abc import Callable, Sequence
 
 from uavgbs_env.errors import EXIT_USAGE, UAVGBSError, UsageError
 from uavgbs_env.instance import Instance

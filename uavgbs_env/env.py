@@ -8,8 +8,9 @@ and hands out rewards. See :class:`UAVGBSEnv` for the full specification.
 from __future__ import annotations
 
 import os
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, Mapping
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -463,7 +464,7 @@ class UAVGBSEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
         if self.generator_config is not None:
-            for attempt in range(100):
+            for _attempt in range(100):
                 inst = sample(self.generator_config, self.np_random, self._params,
                               f"generated:{self.generator_config.n_stations}:reset")
                 if inst.rules.next_mask(inst.start, 0.0, 0.0).any():

@@ -9,8 +9,8 @@ instance on any machine and NumPy version that keeps PCG64's stream.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 

@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
-from typing import Iterable, Sequence
 
 import numpy as np
 
@@ -140,7 +140,7 @@ class Instance:
 
         return Rules(self)
 
-    def with_params(self, params: Params) -> "Instance":
+    def with_params(self, params: Params) -> Instance:
         """The same nodes under other parameters (the distance matrix is shared)."""
         return Instance(self.ids, self.xyz, self.kinds, self.problem, params, self.name, self.source, self._dist)
 

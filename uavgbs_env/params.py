@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable, Mapping
 from dataclasses import asdict, dataclass, fields, replace
-from typing import Iterable, Mapping
 
 from .errors import UAVGBSError
 
@@ -54,7 +54,7 @@ class Params:
     def to_dict(self) -> dict[str, float]:
         return asdict(self)
 
-    def with_overrides(self, overrides: Mapping[str, float]) -> "Params":
+    def with_overrides(self, overrides: Mapping[str, float]) -> Params:
         """A copy with some parameters replaced (names checked)."""
         known = {f.name for f in fields(self)}
         unknown = sorted(set(overrides) - known)

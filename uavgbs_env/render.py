@@ -20,7 +20,8 @@ the user's pyplot state alone. Only ``render_mode="human"`` imports pyplot, lazi
 
 from __future__ import annotations
 
-from typing import Any, Iterable, Sequence
+from collections.abc import Iterable, Sequence
+from typing import Any
 
 import numpy as np
 from matplotlib.figure import Figure

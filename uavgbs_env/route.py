@@ -7,8 +7,8 @@ feasible with the same length.
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Sequence
 from dataclasses import asdict, dataclass, field
-from typing import Iterable, Sequence
 
 import numpy as np
 
@@ -59,12 +59,15 @@ class RouteTrace:
         head = (f"{'#':>3} {'node':>6} {'kind':<5} {'leg m':>10} {'dist m':>11} {'v arr':>8} {'h arr':>8} "
                 f"{'lim v':>6} {'lim h':>6} {'v out':>7} {'h out':>7}  note")
         lines = [head, "-" * len(head)]
+
+        def lim(x):
+            return "-" if not np.isfinite(x) else f"{x:g}"
+
         for k, r in enumerate(self.legs):
             kind = r.kind + ("*" if r.problem else "")
             note = "" if r.ok else "VIOLATED"
             if r.failed:
                 note = "correction failed" + (", " + note if note else "")
-            lim = lambda x: "-" if not np.isfinite(x) else f"{x:g}"
             lines.append(f"{k:>3} {r.node_id:>6} {kind:<5} {r.leg:>10.2f} {r.distance:>11.2f} {r.v_arrival:>8.3f} "
                          f"{r.h_arrival:>8.3f} {lim(r.limit_v):>6} {lim(r.limit_h):>6} {r.v_after:>7.3f} "
                          f"{r.h_after:>7.3f}  {note}")

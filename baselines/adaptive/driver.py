@@ -279,10 +279,10 @@ def adaptive_vs_fixed_table(instance: Instance, budgets, time_limit: float | Non
         solver = shared if shared is not None else AdaptiveSolver(instance,
                                                            math.inf if time_limit is None else t0 + time_limit)
         try:
-            policy, ev = solver.solve(K)
+            _, ev = solver.solve(K)
             status = "optimal" if ev.success_probability > 0 else "infeasible"
         except _Timeout:
-            policy, ev, status = None, None, "time_limit"
+            ev, status = None, "time_limit"
         secs = time.perf_counter() - t0
         fx = best_fixed_route(instance, K, time_limit)
         fs = solver.final_stats()

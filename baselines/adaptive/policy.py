@@ -20,8 +20,8 @@ class PolicyNode:
 
     __slots__ = ("segment", "success", "failure", "probability", "expected_length")
 
-    def __init__(self, segment: list[int], success: "PolicyNode | None" = None,
-                 failure: "PolicyNode | None" = None, probability: float = 0.0,
+    def __init__(self, segment: list[int], success: PolicyNode | None = None,
+                 failure: PolicyNode | None = None, probability: float = 0.0,
                  expected_length: float = 0.0) -> None:
         self.segment = list(segment)
         self.success, self.failure = success, failure
@@ -44,7 +44,7 @@ class PolicyNode:
         return d
 
     @classmethod
-    def from_dict(cls, d: Any, where: str = "tree") -> "PolicyNode":
+    def from_dict(cls, d: Any, where: str = "tree") -> PolicyNode:
         if not isinstance(d, dict) or not isinstance(d.get("segment"), list):
             raise PolicyError(f"{where}: expected an object with a 'segment' list")
         try:
@@ -189,7 +189,7 @@ class AdaptivePolicy:
                 "tree": self.root.to_dict()}
 
     @classmethod
-    def from_dict(cls, d: Any) -> "AdaptivePolicy":
+    def from_dict(cls, d: Any) -> AdaptivePolicy:
         if not isinstance(d, dict) or d.get("format") != cls.FORMAT:
             raise PolicyError(f"not an adaptive policy (expected \"format\": \"{cls.FORMAT}\")")
         try:
@@ -205,7 +205,7 @@ class AdaptivePolicy:
         Path(path).write_text(json.dumps(self.to_dict()))
 
     @classmethod
-    def load(cls, path) -> "AdaptivePolicy":
+    def load(cls, path) -> AdaptivePolicy:
         import json
         from pathlib import Path
 

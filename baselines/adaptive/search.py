@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import math
 import time
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -135,7 +135,7 @@ class Search:
     values are upper bounds here."""
 
     def __init__(self, instance: Instance, critical: dict[int, int], deadline: float,
-                 reach: _Reach | None = None, prev: "Search | None" = None) -> None:
+                 reach: _Reach | None = None, prev: Search | None = None) -> None:
         r = instance.rules
         self.rules = r
         self.n, self.A, self.B = r.n, r.start, r.dest
@@ -396,8 +396,13 @@ class Search:
                     nv = 0.0 if is_vst[q] else float(va[q])
                     nh = float(ha[q]) if is_vst[q] else 0.0
                     nu = used + 1
-                L_node.append(q); L_v.append(nv); L_h.append(nh); L_used.append(nu); L_len.append(d)
-                L_mask.append(lm | (1 << critical[q]) if crit_nodes[q] else lm); L_par.append(lid)
+                L_node.append(q)
+                L_v.append(nv)
+                L_h.append(nh)
+                L_used.append(nu)
+                L_len.append(d)
+                L_mask.append(lm | (1 << critical[q]) if crit_nodes[q] else lm)
+                L_par.append(lid)
                 seq += 1
                 heapq.heappush(heap, (d + d_to_b[q], seq, len(L_node) - 1))
         self.stats["labels"] += len(L_node)
@@ -412,7 +417,7 @@ class Search:
         label of length ``l`` at node ``m`` with ``l + P * d(m, B) >= L`` is dropped (every
         successful branch through it flies at least ``d(m, B)`` more)."""
         dist, arrival, next_mask = self.dist, self.rules.arrival_errors, self.rules.next_mask
-        corr, risky, B = self.corr, self.risky, self.B
+        risky, B = self.risky, self.B
         is_vst, is_station = self.is_vst, self.is_station
         crit_list, crit_nodes, critical = self.crit_list, self.crit_nodes, self.critical
         L_node, L_v, L_h, L_len, L_mask, L_par = [j], [v0], [h0], [0.0], [mask0], [-1]
@@ -432,8 +437,12 @@ class Search:
                 if cand[B]:
                     lb = ln + dist[node, B]
                     if (best_b is None or lb < best_b[0] - EPS_L) and (cap is None or lb < cap[1] - EPS_L):
-                        L_node.append(B); L_v.append(0.0); L_h.append(0.0); L_len.append(lb)
-                        L_mask.append(lm); L_par.append(lid)
+                        L_node.append(B)
+                        L_v.append(0.0)
+                        L_h.append(0.0)
+                        L_len.append(lb)
+                        L_mask.append(lm)
+                        L_par.append(lid)
                         best_b = (lb, len(L_node) - 1)
                 if T is None:
                     continue
@@ -459,8 +468,12 @@ class Search:
                                 break
                         if dom:
                             continue
-                        L_node.append(q); L_v.append(float(va[q])); L_h.append(float(ha[q])); L_len.append(d)
-                        L_mask.append(m); L_par.append(lid)
+                        L_node.append(q)
+                        L_v.append(float(va[q]))
+                        L_h.append(float(ha[q]))
+                        L_len.append(d)
+                        L_mask.append(m)
+                        L_par.append(lid)
                         lst.append((res, x, t + 1, d, m, len(L_node) - 1))
                     else:
                         lst = settled.get(q)
@@ -476,8 +489,12 @@ class Search:
                         lst.append((x, d, m))
                         nv = 0.0 if is_vst[q] else float(va[q])
                         nh = float(ha[q]) if is_vst[q] else 0.0
-                        L_node.append(q); L_v.append(nv); L_h.append(nh); L_len.append(d)
-                        L_mask.append(m); L_par.append(lid)
+                        L_node.append(q)
+                        L_v.append(nv)
+                        L_h.append(nh)
+                        L_len.append(d)
+                        L_mask.append(m)
+                        L_par.append(lid)
                         nxt.append(len(L_node) - 1)
             layer = nxt
             if not layer:
@@ -493,7 +510,7 @@ class Search:
 
         terms = []
         for q, lst in term.items():
-            for (res, x, used, d, m, lid) in lst:
+            for (_res, _x, used, d, m, lid) in lst:
                 terms.append((q, L_v[lid], L_h[lid], used, d, m, path(lid)))
         bb = (best_b[0], path(best_b[1])) if best_b is not None else None
         return bb, terms

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import math
 import time
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 from uavgbs_env.errors import ArgumentError
 from uavgbs_env.instance import Instance

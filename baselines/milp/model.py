@@ -4,8 +4,9 @@ variable values of a given route (warm start) and the route of a solution."""
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 

@@ -3,7 +3,8 @@ published station list that the rules accept."""
 
 from __future__ import annotations
 
-from typing import Any, Iterable, Sequence
+from collections.abc import Iterable, Sequence
+from typing import Any
 
 from uavgbs_env.instance import Instance
 from uavgbs_env.probability import breaking_stations, exact_probability, monte_carlo_probability, paper_probability

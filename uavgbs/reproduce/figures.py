@@ -3,8 +3,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 from uavgbs_env.instance import Instance
 from uavgbs_env.route import simulate
@@ -62,7 +63,7 @@ def figure_route_map(instance: Instance, routes: Sequence[tuple[str, Sequence[in
     ax.legend(handles=handles, labels=labels, loc="upper center", bbox_to_anchor=(0.5, -0.1), ncol=2,
               fontsize=7.5, frameon=False)
     ax3 = fig.add_subplot(1, 2, 2, projection="3d")
-    for k, (name, r) in enumerate(routes):
+    for k, (_name, r) in enumerate(routes):
         render.plot_route_3d(ax3, instance, r, stations=(k == 0), **ROUTE_STYLES[k % 3])
     ax3.view_init(elev=28, azim=-60)
     fig.suptitle(title, fontsize=10.5)

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import json
 import math
-from typing import Any, Iterable, Sequence
+from collections.abc import Iterable, Sequence
+from typing import Any
 
 from .paper_reference import (
     GUROBI_DEFAULT_GAP,
@@ -69,7 +70,6 @@ def explain_row(row: dict[str, Any], known: Sequence[dict[str, Any]], curves: di
         return "agrees with the published value (printed to the metre)."
     rel = dl / pub["length"]
     model = row["model"]
-    need = "no chance constraint" if q is None else f"P_{model} >= {q:g}"
     parts = []
     if dk < 0 or (dk == 0 and dl < 0):
         what = f"{-dk} station{'s' if -dk > 1 else ''} fewer" if dk < 0 else "the same station count"
@@ -228,7 +228,7 @@ def markdown(report: dict[str, Any]) -> str:
           "(`reconstruct_route`), and the shortest is shown.", ""]
     # figures
     L += ["## Figures", ""]
-    for name, d in report["datasets"].items():
+    for d in report["datasets"].values():
         for f in d["figures"]:
             L.append(f"- {f['what']}: `{f['file']}`")
             for s in f.get("scenarios", []):

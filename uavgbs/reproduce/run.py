@@ -31,9 +31,10 @@ import platform
 import subprocess
 import sys
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any
 
 from baselines.labels import solve
 from baselines.plan import Plan, to_jsonable
