@@ -189,7 +189,7 @@ class _Static:
         return state
 
 
-class UAVGBSEnv(gym.Env):
+class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
     """Fly a UAV from A to B through error-correction stations (PROBLEM.md's rules).
 
     ## Description
@@ -333,6 +333,7 @@ class UAVGBSEnv(gym.Env):
     """
 
     metadata = {"render_modes": ["human", "rgb_array", "ansi"], "render_fps": 4}
+    _s: _Static  # the current instance's precomputed arrays (set by _set_instance)
 
     feature_names: tuple[str, ...] = FEATURE_NAMES
     global_names: tuple[str, ...] = GLOBAL_NAMES
@@ -373,12 +374,13 @@ class UAVGBSEnv(gym.Env):
         if generator is not None and generator is not False:
             if instance is not None:
                 raise ArgumentError("give either instance or generator, not both")
-            self.generator_config = generator if isinstance(generator, GeneratorConfig) else GeneratorConfig()
+            self.generator_config: GeneratorConfig | None = (generator if isinstance(generator, GeneratorConfig)
+                                                             else GeneratorConfig())
             if params is None:
                 params = get_preset(preset or "ds1")
             if overrides:
                 params = params.with_overrides(overrides)
-            self._params = params
+            self._params: Params | None = params
             first = sample(self.generator_config, np.random.default_rng(0), params, "generated:reset")
         else:
             self.generator_config = None
@@ -409,8 +411,9 @@ class UAVGBSEnv(gym.Env):
             "global": spaces.Box(-B, B, (G,), np.float32),
         }
         keys = FULL_KEYS if observation == "full" else COMPACT_KEYS
-        self.observation_space = spaces.Dict({k: space[k] for k in keys})
-        self.action_space = spaces.Discrete(n)
+        # gymnasium types Dict as Space[dict[str, Any]] and Discrete as Space[np.int64]: the stubs, not the env
+        self.observation_space = spaces.Dict({k: space[k] for k in keys})  # type: ignore[assignment]
+        self.action_space = spaces.Discrete(n)  # type: ignore[assignment]
         self._renderer = None
         self._reset_state()
 
@@ -464,6 +467,7 @@ class UAVGBSEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
         if self.generator_config is not None:
+            assert self._params is not None  # set together with generator_config
             for _attempt in range(100):
                 inst = sample(self.generator_config, self.np_random, self._params,
                               f"generated:{self.generator_config.n_stations}:reset")

@@ -281,14 +281,17 @@ class FrameRenderer:
 
     def __init__(self, instance: Instance, width: int = 1200, height: int = 480, dpi: int = 100):
         self.instance = instance
-        self.fig = new_figure(figsize=(width / dpi, height / dpi), dpi=dpi, layout="constrained")
-        self.canvas = self.fig.canvas
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+        self.fig = Figure(figsize=(width / dpi, height / dpi), dpi=dpi, layout="constrained")
+        self.canvas = FigureCanvasAgg(self.fig)
         self.ax_map, self.ax_err = self.fig.subplots(1, 2, gridspec_kw={"width_ratios": [1.0, 1.25]})
         plot_stations(self.ax_map, instance)
         self.ax_map.set_title(instance.name, fontsize=9)
         self._artists: list[Any] = []
         self._background = None
-        self._window = None
+        self._window: Any = None  # the pyplot window of render_mode='human'
+        self._im: Any = None
 
     def _draw_error_panel(self, trace: RouteTrace, title: str) -> None:
         ax = self.ax_err
