@@ -12,13 +12,13 @@ import pytest
 from baselines.adaptive import (
     AdaptivePolicy,
     PolicyError,
-    _Search,
-    _to_policy,
+    Search,
     adaptive_vs_fixed_table,
     best_fixed_route,
     evaluate_policy,
     monte_carlo_policy,
     solve_adaptive,
+    to_policy,
 )
 from baselines.bruteforce import enumerate_routes, exact_probability_bruteforce
 from uavgbs_env.generator import GeneratorConfig, generate
@@ -104,7 +104,7 @@ def solved():
 
 
 def test_equals_backward_induction_over_histories(solved):
-    for case, inst, K, res, (P, L, LS), _ in solved:
+    for case, _inst, K, res, (P, L, LS), _ in solved:
         got = res.success_probability
         assert got == pytest.approx(P, abs=1e-9), (case, K)
         assert res.expected_length == pytest.approx(L, rel=1e-9, abs=1e-6), (case, K)
@@ -122,7 +122,7 @@ def test_cases_exercise_dssr_and_adaptivity(solved):
 
 
 def test_never_below_best_fixed_route(solved):
-    for case, inst, K, res, _, fixed in solved:
+    for case, _inst, K, res, _, fixed in solved:
         if fixed is None:
             continue
         assert res.success_probability >= fixed[0] - 1e-12, (case, K)
@@ -133,7 +133,7 @@ def test_never_below_best_fixed_route(solved):
 
 def test_sure_success_needs_as_many_stations_as_a_fixed_route(solved):
     first_fixed, first_adaptive = {}, {}
-    for case, inst, K, res, _, fixed in solved:
+    for case, _inst, K, res, _, fixed in solved:
         if fixed is not None and fixed[0] >= 1 - 1e-12:
             first_fixed.setdefault(case, K)
         if res.success_probability >= 1 - 1e-12:
@@ -142,7 +142,7 @@ def test_sure_success_needs_as_many_stations_as_a_fixed_route(solved):
 
 
 def test_policies_are_elementary_within_budget_and_rechecked(solved):
-    for case, inst, K, res, _, _ in solved:
+    for _case, inst, K, res, _, _ in solved:
         if res.policy is None:
             continue
         ev = evaluate_policy(inst, res.policy)  # raises on a revisit, a broken leg or an overrun
@@ -161,9 +161,9 @@ def test_relaxation_without_visited_sets_would_cheat():
     # without DSSR the search's optimum revisits stations and overstates the value
     inst = make("ds1", 5, WIDE, 8, 24)
     K = 6
-    s = _Search(inst, {}, math.inf)
+    s = Search(inst, {}, math.inf)
     e = s.value(inst.start, 0.0, 0.0, K, 0)
-    ev = evaluate_policy(inst, _to_policy(inst, s, e, K), allow_repeats=True)
+    ev = evaluate_policy(inst, to_policy(inst, s, e, K), allow_repeats=True)
     P, _, _ = brute_force_adaptive(inst, K)
     assert ev.repeats and e.P > P + 1e-9
     assert solve_adaptive(inst, budget=K).success_probability == pytest.approx(P, abs=1e-12)

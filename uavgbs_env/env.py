@@ -8,8 +8,9 @@ and hands out rewards. See :class:`UAVGBSEnv` for the full specification.
 from __future__ import annotations
 
 import os
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, Mapping
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -188,7 +189,7 @@ class _Static:
         return state
 
 
-class UAVGBSEnv(gym.Env):
+class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
     """Fly a UAV from A to B through error-correction stations (PROBLEM.md's rules).
 
     ## Description
@@ -332,6 +333,7 @@ class UAVGBSEnv(gym.Env):
     """
 
     metadata = {"render_modes": ["human", "rgb_array", "ansi"], "render_fps": 4}
+    _s: _Static  # the current instance's precomputed arrays (set by _set_instance)
 
     feature_names: tuple[str, ...] = FEATURE_NAMES
     global_names: tuple[str, ...] = GLOBAL_NAMES
@@ -372,12 +374,13 @@ class UAVGBSEnv(gym.Env):
         if generator is not None and generator is not False:
             if instance is not None:
                 raise ArgumentError("give either instance or generator, not both")
-            self.generator_config = generator if isinstance(generator, GeneratorConfig) else GeneratorConfig()
+            self.generator_config: GeneratorConfig | None = (generator if isinstance(generator, GeneratorConfig)
+                                                             else GeneratorConfig())
             if params is None:
                 params = get_preset(preset or "ds1")
             if overrides:
                 params = params.with_overrides(overrides)
-            self._params = params
+            self._params: Params | None = params
             first = sample(self.generator_config, np.random.default_rng(0), params, "generated:reset")
         else:
             self.generator_config = None
@@ -391,7 +394,6 @@ class UAVGBSEnv(gym.Env):
         if self.generator_config is None and not self._s.rules.next_mask(first.start, 0.0, 0.0).any():
             raise ValueError(f"{first.name}: no node is reachable from A; the instance has no route")
         n = first.n
-        self._max_steps_arg = max_steps
         if max_steps is not None and (int(max_steps) != max_steps or max_steps < 1):
             raise ArgumentError(f"max_steps={max_steps!r} must be a positive integer")
         self.max_steps = int(max_steps) if max_steps is not None else first.n_stations + 1
@@ -409,9 +411,9 @@ class UAVGBSEnv(gym.Env):
             "global": spaces.Box(-B, B, (G,), np.float32),
         }
         keys = FULL_KEYS if observation == "full" else COMPACT_KEYS
-        self.observation_space = spaces.Dict({k: space[k] for k in keys})
-        self._obs_keys = tuple(self.observation_space.spaces)
-        self.action_space = spaces.Discrete(n)
+        # gymnasium types Dict as Space[dict[str, Any]] and Discrete as Space[np.int64]: the stubs, not the env
+        self.observation_space = spaces.Dict({k: space[k] for k in keys})  # type: ignore[assignment]
+        self.action_space = spaces.Discrete(n)  # type: ignore[assignment]
         self._renderer = None
         self._reset_state()
 
@@ -421,7 +423,6 @@ class UAVGBSEnv(gym.Env):
             raise ValueError(f"{inst.name}: {inst.n} nodes, the env's spaces are for {self._s.n}")
         self.instance = inst
         self._s = _Static(inst)
-        self._arr = np.empty((2, inst.n), dtype=np.float32)
         self._renderer = None
 
     @property
@@ -439,6 +440,12 @@ class UAVGBSEnv(gym.Env):
     def length_bound(self) -> float:
         """Metres no elementary route of the current instance can exceed."""
         return self._s.length_bound
+
+    @property
+    def max_leg(self) -> float:
+        """The longest leg (metres) any route of the current instance can fly (its growth fits
+        both arrival limits of the head); ``length_bound`` is ``n_stations + 1`` of them."""
+        return self._s.max_leg
 
     def reward_ranking_holds(self) -> bool:
         """Whether the weights in use provably rank complete episodes count-first
@@ -460,7 +467,8 @@ class UAVGBSEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
         if self.generator_config is not None:
-            for attempt in range(100):
+            assert self._params is not None  # set together with generator_config
+            for _attempt in range(100):
                 inst = sample(self.generator_config, self.np_random, self._params,
                               f"generated:{self.generator_config.n_stations}:reset")
                 if inst.rules.next_mask(inst.start, 0.0, 0.0).any():

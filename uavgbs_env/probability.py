@@ -20,9 +20,9 @@ the evaluator cannot disagree about a route's probability.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from statistics import NormalDist
-from typing import Sequence
 
 import numpy as np
 
@@ -119,14 +119,6 @@ def paper_probability(instance: Instance, route: Sequence[int], ids: bool = True
     if not simulate(instance, route, ids=ids).feasible:
         return 0.0
     return float(instance.params.p ** len(breaking_stations(instance, route, ids=ids)))
-
-
-def route_probability(instance: Instance, route: Sequence[int], model: str = "exact", ids: bool = True) -> float:
-    if model == "exact":
-        return exact_probability(instance, route, ids)
-    if model == "paper":
-        return paper_probability(instance, route, ids)
-    raise ArgumentError(f"unknown probability model {model!r}; expected one of {MODELS}")
 
 
 # -- Monte Carlo ----------------------------------------------------------------------------------
