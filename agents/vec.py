@@ -17,7 +17,8 @@ it the batched env directly (no per-env Python loop, no ``DummyVecEnv``):
 from __future__ import annotations
 
 import time
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import gymnasium as gym
 import numpy as np

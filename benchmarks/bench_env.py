@@ -249,12 +249,13 @@ def main(argv=None) -> int:
         for N in args.native_n:
             steps = max(args.vec_steps, 50 * N)
             for full_info in ((True, False) if N >= 256 else (True,)):
-                r, ep = best(lambda: run_native_vector(inst, "compact", N, steps, full_info), args.repeat)
+                r, ep = best(lambda N=N, steps=steps, full_info=full_info: run_native_vector(inst, "compact", N, steps, full_info),
+                             args.repeat)
                 tag = "" if full_info else ", full_info=False"
                 add(f"UAVGBSVectorEnv compact x{N}{tag} + action_masks() (native, batched)", r,
                     f"{r[0] / single_c:.1f}x the single compact env; {steps // N} steps of {N}, {ep} episodes")
         for N in (256,):
-            r, _ = best(lambda: run_native_vector(inst, "full", N, max(args.vec_steps, 20 * N)), args.repeat)
+            r, _ = best(lambda N=N: run_native_vector(inst, "full", N, max(args.vec_steps, 20 * N)), args.repeat)
             single_f = next(w for name, w, _, _ in rows if name.startswith("UAVGBSEnv observation=full"))
             add(f"UAVGBSVectorEnv full x{N} + action_masks() (native, batched)", r,
                 f"{r[0] / single_f:.1f}x the single full env")

@@ -29,7 +29,7 @@ class FlightState(NamedTuple):
     failed: tuple = ()
 
     @classmethod
-    def start(cls, rules: Rules) -> "FlightState":
+    def start(cls, rules: Rules) -> FlightState:
         return cls(rules.start, 0.0, 0.0, frozenset([rules.start]))
 
 

@@ -28,7 +28,6 @@ from __future__ import annotations
 
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
@@ -109,7 +108,7 @@ class UAVGBSVectorEnv(VectorEnv):
         self.failures = proto.failures
         self.invalid_action = proto.invalid_action
         self.observation_mode = proto.observation_mode
-        self.max_candidates = K = proto.max_candidates
+        self.max_candidates = proto.max_candidates
         self.max_steps = proto.max_steps
         self.generator_config = proto.generator_config
         self._params = proto._params
@@ -242,7 +241,7 @@ class UAVGBSVectorEnv(VectorEnv):
         if draw and self.generator_config is not None:
             for e in idx:  # drawing an instance: per-slot work by nature
                 rng = self._draws.generator(int(e))
-                for attempt in range(100):
+                for _attempt in range(100):
                     inst = sample(self.generator_config, rng, self._params,
                                   f"generated:{self.generator_config.n_stations}:reset")
                     if inst.rules.next_mask(inst.start, 0.0, 0.0).any():
@@ -416,7 +415,7 @@ class UAVGBSVectorEnv(VectorEnv):
 
     # -- observations -------------------------------------------------------------------------
     def _observe(self) -> dict[str, np.ndarray]:
-        N, K, D = self.num_envs, self.max_candidates, self.D
+        N, K = self.num_envs, self.max_candidates
         f32 = np.float32
         pool, cur = self._pool, self._cur
         feas = self._feas
@@ -489,7 +488,7 @@ class UAVGBSVectorEnv(VectorEnv):
     def _nodes(self, ve32, he32) -> np.ndarray:
         """Full mode: (N, n, F) features of every node (a view of a feature-major buffer,
         as the scalar env's Fortran-ordered ``nodes``)."""
-        N, n = self.num_envs, self.n
+        n = self.n
         pool, cur = self._pool, self._cur
         blk = (self._base[:, None] + np.arange(n)[None, :])  # (N, n) flat node indices
         out = np.take(self._static, blk, axis=1)  # (F, N, n)
