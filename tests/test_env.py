@@ -380,7 +380,7 @@ def test_shaping_is_potential_based():
 
 # -- invalid actions --------------------------------------------------------------------------------
 def test_invalid_action_raise(ds1):
-    env = UAVGBSEnv(ds1, failures=False)
+    env = UAVGBSEnv(ds1, failures=False, invalid_action="raise")  # the strict mode (not the default)
     env.reset(seed=0)
     env.step(ds1.index_of(503))
     with pytest.raises(ValueError, match=r"node id 503.*current node"):
@@ -401,7 +401,7 @@ def test_invalid_action_raise(ds1):
 
 
 def test_invalid_action_terminate():
-    env = UAVGBSEnv("generated:60:2", invalid_action="terminate")
+    env = UAVGBSEnv("generated:60:2")  # "terminate" is the default (Gymnasium's check_env samples actions)
     env.reset(seed=0)
     bad = int(np.flatnonzero(~env.action_masks())[1])
     obs, r, term, trunc, info = env.step(bad)

@@ -182,5 +182,5 @@ def test_resolve_generated():
     a = resolve_instance("generated:40:7", preset="ds2", overrides={"p": 0.9})
     assert a.n_stations == 40 and a.params.p == 0.9 and a.params.alpha1 == 20
     assert resolve_instance(None).n_stations == 200
-    with pytest.raises(InstanceError, match="N and SEED must be integers"):
+    with pytest.raises(InstanceError, match="station count N=.x. must be an integer"):
         resolve_instance("generated:x")

@@ -17,7 +17,7 @@ from gymnasium import spaces
 
 from .errors import ArgumentError
 from .generator import GeneratorConfig, sample
-from .instance import Instance
+from .instance import Instance, InstanceError
 from .params import Params, get_preset
 from .rules import H_AXIS, TOL, V_AXIS
 
@@ -188,6 +188,17 @@ class _Static:
         return state
 
 
+def _node_index(action) -> int:
+    """The action as an int: integer types only (a Python/NumPy int or a 0-d / one-element
+    integer array); a bool, a float such as 1.5 or anything else is a :class:`ValueError`."""
+    a = action
+    if isinstance(a, np.ndarray) and a.size == 1:
+        a = a.reshape(()).item() if np.issubdtype(a.dtype, np.integer) else a.reshape(())[()]
+    if isinstance(a, (bool, np.bool_)) or not isinstance(a, (int, np.integer)):
+        raise ArgumentError(f"action {action!r} is not a node index (expected an integer in the action space)")
+    return int(a)
+
+
 class UAVGBSEnv(gym.Env):
     """Fly a UAV from A to B through error-correction stations (PROBLEM.md's rules).
 
@@ -208,8 +219,12 @@ class UAVGBSEnv(gym.Env):
     never valid). :meth:`action_masks` returns the boolean (n,) mask of valid actions,
     exactly ``instance.rules.next_mask(current, v, h, visited)`` on the true state
     (failure residuals included); it is what sb3-contrib's ``MaskablePPO`` calls. An
-    action outside the mask raises ``ValueError`` (``invalid_action="raise"``) naming
-    the node and why, or ends the episode with the failure penalty (``"terminate"``).
+    action in the space but outside the mask ends the episode with the failure penalty,
+    ``info["reason"] == "invalid_action"`` (``invalid_action="terminate"``, the default,
+    so Gymnasium's ``check_env`` and any random ``action_space.sample()`` work), or
+    raises ``ValueError`` naming the node and why (``invalid_action="raise"``, the strict
+    mode for debugging a planner). An action that is not an integer node index
+    (``1.5``, ``True``, out of range) always raises ``ValueError``.
 
     ## Observation Space
 
@@ -312,14 +327,19 @@ class UAVGBSEnv(gym.Env):
 
     - ``instance``: an :class:`Instance`, a path or ``"generated[:N[:SEED]]"`` (via
       ``resolve_instance``), or ``None`` for the seeded default ``generated``.
-    - ``preset``, ``params``, ``overrides``: mission parameters (as ``resolve_instance``;
-      ``params`` wins over ``preset``). ``preset=None`` keeps a JSON file's own
-      parameters (otherwise ``"ds1"`` applies to generated, CSV and XLSX instances).
+    - ``preset``, ``params``, ``overrides``: mission parameters, resolved as everywhere
+      else (``resolve_instance``; ``params`` wins over ``preset``): a JSON file keeps its
+      own parameters unless one of these is given; a CSV/XLSX file needs ``preset`` or
+      ``params`` (an error otherwise); generated instances default to ``"ds1"``.
+      Stations must have finite coordinates below ``1e15`` m in magnitude (checked at
+      load time, the row named).
     - ``generator``: ``True`` or a :class:`GeneratorConfig`: a new instance per reset
       (fixed ``n_stations``, so the spaces are fixed). Excludes ``instance``.
     - ``failures``: draw failures at problem stations (default True); False flies
-      every correction as a success.
-    - ``invalid_action``: ``"raise"`` (default) or ``"terminate"``.
+      every correction as a success. Must be a bool.
+    - ``invalid_action``: ``"terminate"`` (default: failure penalty, reason
+      ``"invalid_action"``) or ``"raise"`` (strict: ``ValueError``).
+    - ``reset(options=...)``: no option is defined; any key is rejected.
     - ``max_steps``: truncation (default ``n_stations + 1``).
     - ``reward``: a :class:`RewardWeights` or a mapping of its fields.
     - ``max_candidates``: ``K`` (default 64).
@@ -336,10 +356,10 @@ class UAVGBSEnv(gym.Env):
     feature_names: tuple[str, ...] = FEATURE_NAMES
     global_names: tuple[str, ...] = GLOBAL_NAMES
 
-    def __init__(self, instance: Instance | str | os.PathLike | None = None, preset: str | None = "ds1",
+    def __init__(self, instance: Instance | str | os.PathLike | None = None, preset: str | None = None,
                  params: Params | None = None, overrides: Mapping[str, float] | None = None,
                  generator: bool | GeneratorConfig | None = None, failures: bool = True,
-                 invalid_action: str = "raise", max_steps: int | None = None,
+                 invalid_action: str = "terminate", max_steps: int | None = None,
                  reward: RewardWeights | Mapping[str, float] | None = None, max_candidates: int = 64,
                  observation: str = "full", render_mode: str | None = None) -> None:
         from .loaders import resolve_instance
@@ -363,6 +383,8 @@ class UAVGBSEnv(gym.Env):
         elif not isinstance(reward, RewardWeights):
             raise ArgumentError(f"reward={reward!r}: expected a RewardWeights or a mapping of its fields")
         self.weights = reward
+        if not isinstance(failures, (bool, np.bool_)):
+            raise ArgumentError(f"failures={failures!r}: expected True or False")
         self.failures = bool(failures)
         self.invalid_action = invalid_action
         self.observation_mode = observation
@@ -382,14 +404,13 @@ class UAVGBSEnv(gym.Env):
         else:
             self.generator_config = None
             self._params = None
-            # A JSON file carries its own parameters: preset=None keeps them; else ds1 by default.
-            if preset is None and not (isinstance(instance, (str, os.PathLike))
-                                       and str(instance).lower().endswith(".json")):
-                preset = "ds1"
+            # One rule for every entry point (resolve_instance): a JSON file keeps its own
+            # parameters unless preset/params/overrides say otherwise, a CSV/XLSX needs a
+            # preset (or params), a generated instance defaults to ds1.
             first = resolve_instance(instance, preset=preset, overrides=overrides, params=params)
         self._set_instance(first)
         if self.generator_config is None and not self._s.rules.next_mask(first.start, 0.0, 0.0).any():
-            raise ValueError(f"{first.name}: no node is reachable from A; the instance has no route")
+            raise InstanceError(f"{first.name}: no node is reachable from A; the instance has no route")
         n = first.n
         self._max_steps_arg = max_steps
         if max_steps is not None and (int(max_steps) != max_steps or max_steps < 1):
@@ -458,6 +479,9 @@ class UAVGBSEnv(gym.Env):
 
     # -- Gymnasium API -------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        if options:  # no reset option is defined: a typo must not pass silently
+            raise ArgumentError(f"reset(options=...): unknown option(s) {sorted(map(str, options))}; "
+                                f"UAVGBS-v0 takes no reset options")
         super().reset(seed=seed)
         if self.generator_config is not None:
             for attempt in range(100):
@@ -508,10 +532,7 @@ class UAVGBSEnv(gym.Env):
         s = self._s
         if self.done:
             raise RuntimeError("step() called on a finished episode; call reset()")
-        try:
-            j = int(action)
-        except (TypeError, ValueError):
-            raise ValueError(f"action {action!r} is not a node index") from None
+        j = _node_index(action)
         if not 0 <= j < s.n:
             raise ValueError(f"action {j} out of range: expected a node index in 0..{s.n - 1}")
         i = self.current

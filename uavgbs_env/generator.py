@@ -14,12 +14,16 @@ from typing import Callable
 
 import numpy as np
 
-from .errors import ArgumentError
+from .errors import ArgumentError, UAVGBSError
 from .instance import Instance
 from .params import Params, get_preset
 
 DEFAULT_STATIONS = 200
 DEFAULT_SEED = 0
+
+
+class GenerationError(UAVGBSError, RuntimeError):
+    """No instance meeting the request was drawn (e.g. ``--feasible`` with too few stations)."""
 
 
 @dataclass(frozen=True)
@@ -78,11 +82,13 @@ def generate(n_stations: int = DEFAULT_STATIONS, seed: int = DEFAULT_SEED, param
     if config is not None and n_stations != cfg.n_stations and n_stations != DEFAULT_STATIONS:
         raise ArgumentError("give the station count either as n_stations or in config, not both")
     params = params if params is not None else get_preset("ds1")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ArgumentError(f"seed={seed!r}: the seed must be a non-negative integer")
     rng = np.random.default_rng(seed)
     name = f"generated:{cfg.n_stations}:{seed}"
     for _ in range(max_tries):
         inst = sample(cfg, rng, params, name)
         if require_feasible is None or require_feasible(inst):
             return inst
-    raise RuntimeError(f"{name}: no instance with a feasible route in {max_tries} draws; "
+    raise GenerationError(f"{name}: no instance with a feasible route in {max_tries} draws; "
                        f"use more stations, a smaller box or looser limits")

@@ -12,6 +12,11 @@ from .errors import UAVGBSError
 from .params import Params
 
 KINDS = ("A", "B", "V", "H")
+# Coordinates (metres) must be below this in magnitude: squared distances stay far from
+# float64 overflow and distances / L stay finite in the env's float32 observations.
+MAX_COORD = 1e15
+# The dense (n, n) float64 distance matrix is refused beyond this many bytes.
+MAX_DIST_BYTES = 2**30  # n of about 11 500 nodes; the rules keep several more (n, n) arrays
 
 
 class InstanceError(UAVGBSError, ValueError):
@@ -22,6 +27,26 @@ def _readonly(a: np.ndarray) -> np.ndarray:
     a = np.ascontiguousarray(a)
     a.setflags(write=False)
     return a
+
+
+def distance_matrix(xyz: np.ndarray, name: str = "instance") -> np.ndarray:
+    """(n, n) Euclidean distances, built row block by row block (no (n, n, 3) temporary);
+    an :class:`InstanceError` with the memory estimate when the matrix would be too large."""
+    n = len(xyz)
+    need = 8 * n * n
+    if need > MAX_DIST_BYTES:
+        raise InstanceError(f"{name}: {n} nodes need a dense {n} x {n} distance matrix of {need / 2**30:.1f} GiB "
+                            f"(limit {MAX_DIST_BYTES / 2**30:g} GiB); use fewer stations")
+    try:
+        out = np.empty((n, n))
+        step = max(1, 2**22 // max(n, 1))
+        for a in range(0, n, step):
+            blk = xyz[a:a + step, None, :] - xyz[None, :, :]
+            np.sqrt(np.einsum("ijk,ijk->ij", blk, blk), out=out[a:a + step])
+    except MemoryError:
+        raise InstanceError(f"{name}: not enough memory for the {n} x {n} distance matrix "
+                            f"({need / 2**30:.1f} GiB)") from None
+    return out
 
 
 @dataclass(frozen=True, eq=False)
@@ -74,9 +99,13 @@ class Instance:
         object.__setattr__(self, "xyz", _readonly(xyz))
         object.__setattr__(self, "kinds", _readonly(kinds))
         object.__setattr__(self, "problem", _readonly(problem))
+        big = np.abs(xyz) >= MAX_COORD
+        if big.any():
+            bad = int(np.flatnonzero(big.any(axis=1))[0])
+            raise InstanceError(f"{self.name}: node id {ids[bad]} has a coordinate of magnitude >= {MAX_COORD:g} m "
+                                f"(the bound keeps distances and observations finite)")
         if self._dist is None:
-            diff = xyz[:, None, :] - xyz[None, :, :]
-            object.__setattr__(self, "_dist", _readonly(np.sqrt(np.einsum("ijk,ijk->ij", diff, diff))))
+            object.__setattr__(self, "_dist", _readonly(distance_matrix(xyz, self.name)))
 
     # -- basic facts -------------------------------------------------------------
     @property

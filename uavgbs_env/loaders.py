@@ -11,13 +11,15 @@ import csv
 import json
 import math
 import os
+from dataclasses import fields as dataclass_fields
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from .instance import Instance, InstanceError
+from .instance import MAX_COORD, Instance, InstanceError
 from .params import ParameterError, Params, get_preset
+from .paths import atomic_write, atomic_write_text
 
 CSV_COLUMNS = ("id", "x", "y", "z", "kind", "problem")
 DATA_ENV = "UAVGBS_DATA"
@@ -54,11 +56,27 @@ def _number(path: str, row: _Row, col: str) -> float:
     return value
 
 
+INT64_MIN, INT64_MAX = -2**63, 2**63 - 1
+
+
 def _integer(path: str, row: _Row, col: str) -> int:
-    value = _number(path, row, col)
-    if value != int(value):
-        raise _err(path, row.where, col, f"{row.cells.get(col)!r} is not an integer")
-    return int(value)
+    raw = row.cells.get(col)
+    value: int | None = None
+    if isinstance(raw, int) and not isinstance(raw, bool):
+        value = raw
+    elif isinstance(raw, str):
+        try:
+            value = int(raw.strip())
+        except ValueError:
+            value = None
+    if value is None:
+        number = _number(path, row, col)
+        if number != int(number):
+            raise _err(path, row.where, col, f"{raw!r} is not an integer")
+        value = int(number)
+    if not INT64_MIN <= value <= INT64_MAX:
+        raise _err(path, row.where, col, f"{raw!r} is out of range (ids must fit a 64-bit signed integer)")
+    return value
 
 
 _KIND_ALIASES = {"A": "A", "B": "B", "V": "V", "H": "H", "1": "V", "0": "H",
@@ -100,6 +118,10 @@ def _build(path: str, rows: Sequence[_Row], params: Params, name: str) -> Instan
             raise _err(path, row.where, "id", f"duplicate id {node_id} (first at {first_row_of[node_id]})")
         first_row_of[node_id] = row.where
         coords = [_number(path, row, c) for c in ("x", "y", "z")]
+        for c, value in zip(("x", "y", "z"), coords):
+            if abs(value) >= MAX_COORD:
+                raise _err(path, row.where, c, f"{row.cells.get(c)!r}: coordinates must be below {MAX_COORD:g} m "
+                                               f"in magnitude")
         kind = _kind(path, row, "kind")
         flag = _flag(path, row, "problem")
         if flag and kind in "AB":
@@ -149,11 +171,15 @@ def read_csv(path: str | os.PathLike, params: Params, name: str | None = None) -
                 rows.append(_Row(f"row {lineno}", dict(zip(cols, cells))))
     except UnicodeDecodeError as exc:
         raise InstanceError(f"{p}: not a UTF-8 text file ({exc.reason}); is it a workbook? use .xlsx") from None
+    except csv.Error as exc:
+        raise InstanceError(f"{p}: not a readable CSV file ({exc})") from None
+    except OSError as exc:
+        raise InstanceError(f"{p}: cannot read the file ({exc.strerror or exc})") from None
     return _build(p, rows, params, name or Path(p).stem)
 
 
 def write_csv(instance: Instance, path: str | os.PathLike) -> None:
-    with open(path, "w", newline="", encoding="utf-8") as fh:
+    with atomic_write(path, "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(CSV_COLUMNS)
         for k in range(instance.n):
@@ -187,7 +213,11 @@ def _read_xlsx(p, params, name, sheet, openpyxl, get_column_letter) -> Instance:
         if sheet and sheet not in wb.sheetnames:
             raise InstanceError(f"{p}: no sheet {sheet!r}; sheets: {', '.join(wb.sheetnames)}")
         for sname in names:
-            grid = list(wb[sname].iter_rows(values_only=True))
+            try:
+                grid = list(wb[sname].iter_rows(values_only=True))
+            except Exception as exc:  # a cut or corrupt sheet XML: ParseError, zlib/zipfile errors, ...
+                raise InstanceError(f"{p}: sheet {sname!r} cannot be read, the workbook is corrupt or truncated "
+                                    f"({type(exc).__name__}: {exc})") from None
             first = next((r for r, cells in enumerate(grid) if cells and _is_int_like(cells[0])), None)
             if first is None:
                 continue
@@ -237,7 +267,7 @@ def write_json(instance: Instance, path: str | os.PathLike) -> None:
                    "z": float(instance.xyz[k, 2]), "kind": str(instance.kinds[k]), "problem": int(instance.problem[k])}
                   for k in range(instance.n)],
     }
-    Path(path).write_text(json.dumps(doc, indent=1))
+    atomic_write_text(path, json.dumps(doc, indent=1, allow_nan=False))
 
 
 def read_json(path: str | os.PathLike, params: Params | None = None, name: str | None = None) -> Instance:
@@ -247,13 +277,29 @@ def read_json(path: str | os.PathLike, params: Params | None = None, name: str |
         doc = json.loads(Path(p).read_text(encoding="utf-8"))
     except json.JSONDecodeError as exc:
         raise InstanceError(f"{p}: not valid JSON (line {exc.lineno}, column {exc.colno}: {exc.msg})") from None
+    except RecursionError:
+        raise InstanceError(f"{p}: not an instance file (JSON nested too deeply)") from None
+    except UnicodeDecodeError as exc:
+        raise InstanceError(f"{p}: not a UTF-8 text file ({exc.reason})") from None
+    except OSError as exc:
+        raise InstanceError(f"{p}: cannot read the file ({exc.strerror or exc})") from None
     if not isinstance(doc, dict) or not isinstance(doc.get("nodes"), list):
         raise InstanceError(f"{p}: expected an object with a 'nodes' list")
     if params is None:
         if "params" not in doc:
             raise InstanceError(f"{p}: the file has no 'params'; give a preset (e.g. --preset ds1)")
+        raw = doc["params"]
+        known = [f.name for f in dataclass_fields(Params)]
+        if not isinstance(raw, dict):
+            raise InstanceError(f"{p}: 'params': expected an object with keys {', '.join(known)}")
+        unknown = sorted(set(raw) - set(known))
+        missing = [k for k in known[:6] if k not in raw]
+        if unknown or missing:
+            raise InstanceError(f"{p}: 'params': " + "; ".join(
+                ([f"unknown key(s) {', '.join(map(repr, unknown))}"] if unknown else [])
+                + ([f"missing key(s) {', '.join(missing)}"] if missing else [])) + f"; known: {', '.join(known)}")
         try:
-            params = Params(**doc["params"])
+            params = Params(**raw)
         except TypeError as exc:
             raise InstanceError(f"{p}: 'params': {exc}") from None
         except ParameterError as exc:
@@ -270,7 +316,7 @@ def read_json(path: str | os.PathLike, params: Params | None = None, name: str |
                 ([f"missing key(s) {', '.join(missing)}"] if missing else [])
                 + ([f"unexpected key(s) {', '.join(extra)}"] if extra else [])))
         rows.append(_Row(where, node))
-    return _build(p, rows, params, name or doc.get("name") or Path(p).stem)
+    return _build(p, rows, params, name or str(doc.get("name") or "") or Path(p).stem)
 
 
 # -- one entry point ------------------------------------------------------------------------
@@ -331,9 +377,17 @@ def resolve_instance(spec: str | os.PathLike | Instance | None, preset: str | No
             raise InstanceError(f"instance {text!r}: expected generated[:N[:SEED]]")
         try:
             n = int(parts[0]) if parts and parts[0] else DEFAULT_STATIONS
+        except ValueError:
+            raise InstanceError(f"instance {text!r}: the station count N={parts[0]!r} must be an integer "
+                                f"(generated:N:SEED)") from None
+        try:
             seed = int(parts[1]) if len(parts) > 1 and parts[1] else DEFAULT_SEED
         except ValueError:
-            raise InstanceError(f"instance {text!r}: N and SEED must be integers (generated:N:SEED)") from None
+            raise InstanceError(f"instance {text!r}: the seed {parts[1]!r} must be an integer (generated:N:SEED)") from None
+        if n < 0:
+            raise InstanceError(f"instance {text!r}: the station count N={n} must be >= 0")
+        if seed < 0:
+            raise InstanceError(f"instance {text!r}: the seed {seed} must be a non-negative integer")
         if params is None:
             params = get_preset(preset or "ds1")
         inst = generate(n, seed=seed, params=params)
