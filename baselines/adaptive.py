@@ -1063,7 +1063,8 @@ def deterministic_minimum(instance: Instance, time_limit: float | None = None) -
 
 
 def solve_adaptive(instance: Instance, budget: int | None = None, p_min: float | None = None,
-                   time_limit: float | None = None, max_budget: int | None = None) -> AdaptiveResult:
+                   time_limit: float | None = None, max_budget: int | None = None,
+                   progress=None) -> AdaptiveResult:
     """The optimal closed-loop policy (see the module docstring).
 
     Exactly one of ``budget`` (at most that many stations on every branch: maximise
@@ -1116,6 +1117,8 @@ def solve_adaptive(instance: Instance, budget: int | None = None, p_min: float |
             return done("time_limit", K, levels=levels)
         levels.append({"budget": K, "success_probability": ev.success_probability,
                        "expected_length": ev.expected_length, "seconds": time.perf_counter() - t0})
+        if progress is not None:  # e.g. the CLI's progress line after each budget
+            progress(levels[-1])
         last = (K, policy, ev)
         if ev.success_probability >= p_min - EPS_P and ev.success_probability > 0:
             return done("optimal", K, policy, ev, levels)

@@ -69,7 +69,7 @@ from uavgbs_env.instance import Instance
 from uavgbs_env.probability import atoms_correct, atoms_dominate, atoms_leg, atoms_mass, paper_breaks_allowed
 from uavgbs_env.rules import H_AXIS, V_AXIS, Rules
 
-from .plan import Plan, check_solve_args, make_plan
+from .plan import Plan, check_solve_args, check_time_limit, make_plan
 
 EPS_P = 1e-12  # probability comparisons: 0.8 ** 2 is 0.6400000000000001
 
@@ -306,6 +306,7 @@ def solve(instance: Instance, order: str = "count-first", p_min: float | None = 
     the hop bound, and under length-first the count joins the dominance test).
     """
     check_solve_args(order, prob_model, p_min)
+    time_limit = check_time_limit(time_limit)
     if max_stations is not None and (int(max_stations) != max_stations or max_stations < 0):
         raise ArgumentError(f"max_stations={max_stations!r} must be a non-negative integer")
     budget = math.inf if max_stations is None else int(max_stations)

@@ -139,7 +139,7 @@ from uavgbs_env.instance import Instance
 from uavgbs_env.probability import breaking_stations, paper_breaks_allowed
 from uavgbs_env.rules import H_AXIS, V_AXIS, Rules
 
-from .plan import Plan, SolverBug, check_solve_args, make_plan
+from .plan import Plan, SolverBug, check_solve_args, check_time_limit, make_plan
 
 LENGTH_TOL = 1e-9  # stage 2 of length-first: length <= L* (1 + LENGTH_TOL)
 HIGHS_NAMES = ("highs", "appsi_highs")
@@ -1341,8 +1341,7 @@ def solve_milp(instance: Instance, order: str = "count-first", p_min: float | No
         raise ArgumentError(f"mip_gap={mip_gap!r} must be >= 0")
     if threads is not None and threads < 1:
         raise ArgumentError(f"threads={threads!r} must be >= 1")
-    if time_limit is not None and not time_limit > 0:
-        raise ArgumentError(f"time_limit={time_limit!r} must be > 0 seconds")
+    time_limit = check_time_limit(time_limit)
     if export is not None and not (export.endswith(".lp") or export.endswith(".mps")):
         raise ArgumentError(f"export={export!r}: the file name must end in .lp or .mps")
     check_solver(solver)
@@ -1385,7 +1384,8 @@ def solve_milp(instance: Instance, order: str = "count-first", p_min: float | No
         from .labels import solve as labels_solve
 
         tw = time.perf_counter()
-        lab = labels_solve(instance, order=order, p_min=chance_p, prob_model="paper", time_limit=remaining())
+        lab = labels_solve(instance, order=order, p_min=chance_p, prob_model="paper",
+                           time_limit=None if remaining() is None else max(1e-3, remaining()))
         stats["warm_start_seconds"] = time.perf_counter() - tw
         stats["warm_start_status"] = lab.status
         if lab.found:

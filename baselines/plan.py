@@ -58,7 +58,7 @@ class Plan:
         return d
 
     def to_json(self, **kw: Any) -> str:
-        return json.dumps(self.to_dict(), **kw)
+        return json.dumps(to_jsonable(self.to_dict()), allow_nan=False, **kw)
 
     def summary(self) -> str:
         head = f"{self.method} [{self.order}"
@@ -114,6 +114,34 @@ def check_solve_args(order: str, prob_model: str, p_min: float | None) -> None:
         raise ArgumentError(f"unknown probability model {prob_model!r}; expected one of {MODELS}")
     if p_min is not None and not (isinstance(p_min, (int, float)) and 0.0 <= p_min <= 1.0):
         raise ArgumentError(f"p_min={p_min!r} must be a probability in [0, 1]")
+
+
+def check_time_limit(time_limit: float | None, name: str = "time_limit") -> float | None:
+    """The one check of a solver time limit (labels, MILP, adaptive, the CLI): ``None``
+    (no limit) or a finite number of seconds > 0; ``0``, negatives, NaN and infinity are
+    refused with the same message."""
+    if time_limit is None:
+        return None
+    if isinstance(time_limit, bool) or not isinstance(time_limit, (int, float)) \
+            or not math.isfinite(time_limit) or time_limit <= 0:
+        raise ArgumentError(f"{name}={time_limit!r}: must be a finite number of seconds > 0 (omit it for no limit)")
+    return float(time_limit)
+
+
+def exit_status(status: str, found: bool) -> int:
+    """The exit code of a solver answer (docs/errors.md): 0 with a route (optimal, a
+    heuristic's, or the incumbent at a time limit), 1 proven infeasible, 3 stopped by a
+    limit with no route."""
+    from uavgbs_env.errors import EXIT_INFEASIBLE, EXIT_LIMIT, EXIT_OK
+
+    if found:
+        return EXIT_OK
+    return EXIT_INFEASIBLE if status == "infeasible" else EXIT_LIMIT
+
+
+def strict_json(x: Any, **kw: Any) -> str:
+    """RFC 8259 JSON of ``x`` (via :func:`to_jsonable`: NaN and infinity become ``null``)."""
+    return json.dumps(to_jsonable(x), allow_nan=False, **kw)
 
 
 def to_jsonable(x: Any) -> Any:

@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import importlib.util
-import json
+import math
 import sys
 from typing import Callable, Sequence
 
@@ -35,12 +35,13 @@ def instance_from_args(args: argparse.Namespace) -> Instance:
     return resolve_instance(args.instance, preset=args.preset, overrides=parse_overrides(args.overrides))
 
 
-def _parse_route(text: str) -> list[int]:
+def _parse_route(text: str, option: str = "--route") -> list[int]:
     parts = text.replace(",", " ").split()
     try:
         return [int(x) for x in parts]
     except ValueError:
-        raise UsageError(f"--route {text!r}: expected node ids separated by spaces, e.g. \"0 503 294 612\"") from None
+        example = '"0 503 294 612"' if option == "--route" else '"503,294"'
+        raise UsageError(f"{option} {text!r}: expected node ids separated by spaces or commas, e.g. {example}") from None
 
 
 def _parse_p_min(value: str) -> float:
@@ -53,66 +54,203 @@ def _parse_p_min(value: str) -> float:
     return p
 
 
-# -- solve -----------------------------------------------------------------------------
-def _cmd_solve(args: argparse.Namespace) -> int:
-    inst = instance_from_args(args)
-    if args.adaptive:
-        from baselines.adaptive import solve_adaptive_cli
+def _time_limit(args: argparse.Namespace) -> float | None:
+    from baselines.plan import check_time_limit
 
-        return solve_adaptive_cli(inst, args)
+    try:
+        return check_time_limit(args.time_limit, "--time-limit")
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+
+
+def _check_plot(path: str | None, what: str = "--plot"):
+    if path is None:
+        return None
+    from uavgbs_env.render import check_figure_path
+
+    return check_figure_path(path, what)
+
+
+def _print_json(obj) -> None:
+    from baselines.plan import strict_json
+
+    print(strict_json(obj))
+
+
+# -- solve -----------------------------------------------------------------------------
+DEFAULT_ADAPTIVE_TIME_LIMIT = 600.0  # seconds: --adaptive can search for a long time
+
+
+def _cmd_solve(args: argparse.Namespace) -> int:
+    from baselines.plan import exit_status
+
+    tl = _time_limit(args)
+    plot = _check_plot(args.plot)
+    if args.adaptive:
+        if args.max_stations is not None:
+            raise UsageError("--max-stations is for the fixed-route solvers; with --adaptive use --budget K")
+        if args.export is not None:
+            raise UsageError("--export is for --method milp; drop it with --adaptive")
+        inst = instance_from_args(args)
+        return _solve_adaptive(inst, args, tl, plot)
     if args.budget is not None:
         raise UsageError("--budget needs --adaptive")
+    if args.method == "labels":
+        for opt, val in (("--export", args.export), ("--mip-gap", args.mip_gap), ("--threads", args.threads)):
+            if val is not None:
+                raise UsageError(f"{opt} is for --method milp")
+    if args.export is not None:
+        from uavgbs_env.paths import check_output_file
+
+        check_output_file(args.export, "--export")
+    inst = instance_from_args(args)
     if args.method == "labels":
         from baselines.labels import solve
 
         plan = solve(inst, order=args.order, p_min=args.p_min, prob_model=args.prob_model,
-                     time_limit=args.time_limit, max_stations=args.max_stations)
+                     time_limit=tl, max_stations=args.max_stations)
     else:
         if args.max_stations is not None:
             raise UsageError("--max-stations is supported by --method labels only")
         from baselines.milp import solve_milp
 
         plan = solve_milp(inst, order=args.order, p_min=args.p_min, prob_model=args.prob_model,
-                          solver=args.solver, time_limit=args.time_limit, mip_gap=args.mip_gap,
+                          solver=args.solver, time_limit=tl, mip_gap=args.mip_gap,
                           threads=args.threads, warm_start=args.warm_start, log=args.log, export=args.export)
+    code = exit_status(plan.status, plan.found)
     if args.json:
         print(plan.to_json())
     else:
         print(plan.summary())
+        if plan.status == "time_limit":
+            print("  stopped by the time limit: " + ("the route above is the best found, not proven optimal"
+                                                      if plan.found else "no route found yet (exit status 3)"))
         if plan.found:
             from uavgbs_env.route import simulate
 
             print()
             print(simulate(inst, plan.route).table())
-    if args.plot and plan.found:
+    if plot is not None and plan.found:
         from uavgbs_env.render import save_route_figure
 
-        save_route_figure(inst, plan.route, args.plot, title=f"{inst.name}: {plan.method}, {plan.count} stations, "
-                                                             f"{plan.length:.1f} m")
+        written = save_route_figure(inst, plan.route, plot, title=f"{inst.name}: {plan.method}, {plan.count} "
+                                                                  f"stations, {plan.length:.1f} m")
         if not args.json:
-            print(f"figure written to {args.plot}")
-    return 0 if plan.status in ("optimal", "feasible", "time_limit") else 1
+            print(f"figure written to {written}")
+    return code
+
+
+def _solve_adaptive(instance: Instance, args: argparse.Namespace, tl: float | None, plot) -> int:
+    """``uavgbs solve --adaptive (--budget K | --p-min P)``: the closed-loop optimum.
+
+    With ``--p-min 1`` the label solver decides first (an adaptive policy succeeds on every
+    branch iff some fixed route survives every failure: the all-failures branch is such a
+    route, as errors only grow with failures), so an unreachable P = 1 is proven
+    infeasible at once. The search runs under ``--time-limit`` (default
+    :data:`DEFAULT_ADAPTIVE_TIME_LIMIT`, printed) and prints a line per budget tried."""
+    import time
+
+    from baselines.adaptive import TEXT_TREE_BRANCHES, TEXT_TREE_DEPTH, solve_adaptive
+    from uavgbs_env.errors import EXIT_INFEASIBLE, EXIT_LIMIT, EXIT_OK
+
+    budget, p_min = args.budget, args.p_min
+    if (budget is None) == (p_min is None):
+        raise UsageError("--adaptive needs exactly one of --budget K or --p-min P")
+    if budget is not None and budget < 0:
+        raise UsageError(f"--budget {budget}: must be a non-negative integer (stations per branch)")
+    if args.method != "labels":
+        raise UsageError("--adaptive has its own exact solver; drop --method")
+    if args.prob_model != "exact":
+        raise UsageError("--adaptive uses the true failure model (rule 6); drop --prob-model paper")
+    if args.order != "count-first":
+        raise UsageError("--adaptive maximises P(success), then minimises the expected length; drop --order")
+    for opt, val in (("--mip-gap", args.mip_gap), ("--threads", args.threads)):
+        if val is not None:
+            raise UsageError(f"{opt} is for --method milp")
+    if tl is None:
+        tl = DEFAULT_ADAPTIVE_TIME_LIMIT
+        print(f"uavgbs: --adaptive: time limit {tl:g} s (default; set --time-limit S)", file=sys.stderr)
+    t0 = time.perf_counter()
+    max_budget = None
+    if p_min is not None and p_min >= 1.0:
+        from baselines.labels import solve
+
+        fixed = solve(instance, p_min=1.0, prob_model="exact", time_limit=tl)
+        if fixed.status == "infeasible":
+            msg = "no policy reaches B on every failure branch: no fixed route survives all failures (label solver)"
+            if args.json:
+                _print_json({"status": "infeasible", "success_probability": None, "budget": None,
+                             "p_min": p_min, "seconds": time.perf_counter() - t0, "reason": msg})
+            else:
+                print(f"adaptive [p_min=1] on {instance.name}: infeasible in {time.perf_counter() - t0:.3f} s\n"
+                      f"  {msg}")
+            return EXIT_INFEASIBLE
+        if fixed.found:
+            max_budget = fixed.count  # a P = 1 policy needs no more stations than that route
+        tl = max(1e-3, tl - (time.perf_counter() - t0))
+
+    def progress(level: dict) -> None:
+        print(f"  budget {level['budget']}: P = {level['success_probability']:.6g} "
+              f"({level['seconds']:.1f} s)", file=sys.stderr, flush=True)
+
+    res = solve_adaptive(instance, budget=budget, p_min=p_min, time_limit=tl, max_budget=max_budget,
+                         progress=None if args.json else progress)
+    if args.json:
+        d = res.to_dict()
+        if res.status == "time_limit":
+            d.setdefault("reason", f"stopped by the time limit ({tl:g} s) without an answer")
+        _print_json(d)
+    else:
+        print(res.summary())
+        if res.levels and p_min is not None:
+            print("  budgets tried: " + ", ".join(f"{lv['budget']}: P={lv['success_probability']:.6g}"
+                                                  for lv in res.levels))
+        if res.policy is not None and res.success_probability:
+            print()
+            big = res.branches > TEXT_TREE_BRANCHES
+            print(res.policy.render(max_depth=TEXT_TREE_DEPTH if big else None))
+            if big:
+                print(f"(tree cut at depth {TEXT_TREE_DEPTH} of {res.branches} branches; --json prints all of it)")
+    if plot is not None and res.policy is not None and res.success_probability:
+        from uavgbs_env.render import save_route_figure
+
+        route, failed, _, prob = max((lf for lf in res.policy.leaves() if not lf[2].is_abort), key=lambda lf: lf[3])
+        written = save_route_figure(instance, route, plot, failed=failed,
+                                    title=f"{instance.name}: adaptive, most likely branch (prob {prob:.3g})")
+        if not args.json:
+            print(f"figure of the most likely branch written to {written}")
+    if res.status == "optimal":
+        return EXIT_OK
+    return EXIT_INFEASIBLE if res.status == "infeasible" else EXIT_LIMIT
 
 
 # -- check -----------------------------------------------------------------------------
 def _cmd_check(args: argparse.Namespace) -> int:
+    from uavgbs_env.errors import EXIT_INFEASIBLE, EXIT_OK
     from uavgbs_env.probability import breaking_stations, exact_probability, paper_probability
     from uavgbs_env.route import simulate
 
+    plot = _check_plot(args.plot)
+    route = _parse_route(args.route, "--route")
+    failed = _parse_route(args.fail, "--fail") if args.fail else []
     inst = instance_from_args(args)
-    route = _parse_route(args.route)
-    failed = _parse_route(args.fail) if args.fail else []
     trace = simulate(inst, route, failed=failed)
     nominal_ok = simulate(inst, route).feasible if failed else trace.feasible
     p_exact = exact_probability(inst, route) if nominal_ok else 0.0
     p_paper = paper_probability(inst, route) if nominal_ok else 0.0
     if args.json:
+        legs = [dict(r.__dict__) for r in trace.legs]
+        for leg in legs:  # an unreachable leg has infinite errors: null plus the reason (strict JSON)
+            bad = [k for k, v in leg.items() if isinstance(v, float) and not math.isfinite(v)]
+            if bad:
+                leg["non_finite"] = bad
+                leg.setdefault("note", "non-finite values (" + ", ".join(bad) + ") are null: the leg cannot be flown")
         out = {"feasible": trace.feasible, "reason": trace.reason, "broken_at": trace.broken_at,
                "count": trace.count, "length": trace.length, "route": trace.route, "failed": failed,
                "success_probability": p_exact, "paper_probability": p_paper,
                "breaking_stations": breaking_stations(inst, route) if nominal_ok else [],
-               "legs": [r.__dict__ for r in trace.legs]}
-        print(json.dumps(out))
+               "legs": legs}
+        _print_json(out)
     else:
         label = f" with failures at {', '.join(map(str, failed))}" if failed else ""
         print(f"{inst.summary()}\nroute{label}:")
@@ -121,11 +259,13 @@ def _cmd_check(args: argparse.Namespace) -> int:
             print(f"success probability (all corrections at risk): exact {p_exact:.6g}, paper {p_paper:.6g}")
             br = breaking_stations(inst, route)
             print("stations whose failure alone breaks the route: " + (", ".join(map(str, br)) or "none"))
-    if args.plot:
+    if plot is not None:
         from uavgbs_env.render import save_route_figure
 
-        save_route_figure(inst, route, args.plot, failed=failed, title=f"{inst.name}: route check")
-    return 0 if trace.feasible else 1
+        written = save_route_figure(inst, route, plot, failed=failed, title=f"{inst.name}: route check")
+        if not args.json:
+            print(f"figure written to {written}")
+    return EXIT_OK if trace.feasible else EXIT_INFEASIBLE
 
 
 # -- generate --------------------------------------------------------------------------
@@ -133,13 +273,21 @@ def _cmd_generate(args: argparse.Namespace) -> int:
     from uavgbs_env.generator import generate
     from uavgbs_env.loaders import save_instance
     from uavgbs_env.params import get_preset
+    from uavgbs_env.paths import check_output_file
 
+    if args.stations < 0:
+        raise UsageError(f"--stations {args.stations}: must be >= 0")
+    if args.seed < 0:
+        raise UsageError(f"--seed {args.seed}: the seed must be a non-negative integer")
+    out = check_output_file(args.out, "--out")
+    if out.suffix.lower() not in (".csv", ".json"):
+        raise UsageError(f"--out {out}: cannot write {out.suffix or 'a file without extension'!r}; use .csv or .json")
     params = get_preset(args.preset or "ds1").with_overrides(parse_overrides(args.overrides))
     from baselines.labels import is_feasible
 
     inst = generate(args.stations, seed=args.seed, params=params, require_feasible=is_feasible if args.feasible else None)
-    save_instance(inst, args.out)
-    print(f"{inst.summary()}\nwritten to {args.out}")
+    save_instance(inst, out)
+    print(f"{inst.summary()}\nwritten to {out}")
     return 0
 
 

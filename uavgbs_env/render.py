@@ -256,15 +256,43 @@ def route_figure(instance: Instance, route_ids: Sequence[int], failed: Iterable[
     return fig
 
 
+def check_figure_path(path, what: str = "--plot"):
+    """The file a figure will really be written to (``.png`` appended when the name has no
+    extension), checked before any work (:func:`uavgbs_env.paths.check_output_file`); an
+    extension matplotlib cannot write is an :class:`~uavgbs_env.errors.OutputPathError`."""
+    from pathlib import Path
+
+    from .errors import OutputPathError
+    from .paths import check_output_file
+
+    p = Path(path)
+    p = check_output_file(p, what, suffix=None if p.suffix else ".png")
+    fmt = p.suffix[1:].lower()
+    supported = plt.figure().canvas.get_supported_filetypes()
+    plt.close("all")
+    if fmt not in supported:
+        raise OutputPathError(f"{what} {p}: unknown figure format {fmt!r}; use one of {', '.join(sorted(supported))}")
+    return p
+
+
 def save_route_figure(instance: Instance, route_ids: Sequence[int], path, failed: Iterable[int] = (),
-                      title: str | None = None, dpi: int = 200) -> None:
+                      title: str | None = None, dpi: int = 200, what: str = "--plot"):
     """Write the map + error profile of ``route_ids`` (ids, A first; ``failed`` = stations whose
-    correction fails) to ``path`` (PNG, or any format matplotlib knows by the extension)."""
+    correction fails) to ``path`` (PNG, or any format matplotlib knows by the extension;
+    ``.png`` appended when there is none), atomically; returns the path written."""
+    import io
+
+    from .paths import atomic_write_bytes
+
+    p = check_figure_path(path, what)
     fig = route_figure(instance, route_ids, failed=failed, title=title)
     try:
-        fig.savefig(path, dpi=dpi)
+        buf = io.BytesIO()
+        fig.savefig(buf, dpi=dpi, format=p.suffix[1:].lower())
     finally:
         plt.close(fig)
+    atomic_write_bytes(p, buf.getvalue(), what=what)
+    return p
 
 
 # -- the environment's frames ------------------------------------------------------------------
