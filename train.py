@@ -66,7 +66,12 @@ def parse_args(argv=None) -> tuple[TrainConfig, argparse.Namespace]:
                    help="failure episodes of the final report (0: skip failures; -1: no report)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     a = p.parse_args(argv)
-    for name in ("timesteps", "n_envs", "eval_freq", "n_steps", "batch_size", "n_epochs", "bc_episodes"):
+    # which options were typed (on --resume they are applied or refused, never dropped silently)
+    for action in p._actions:
+        action.default = argparse.SUPPRESS
+    dest_to_field = {"stations": "generator_stations", "lr": "learning_rate", "no_progress": "progress"}
+    a.given = {dest_to_field.get(k, k) for k in vars(p.parse_args(argv))}
+    for name in ("timesteps", "n_envs", "eval_freq", "n_steps", "batch_size", "n_epochs", "bc_episodes", "stations"):
         if getattr(a, name) < 1:
             p.error(f"--{name.replace('_', '-')} must be >= 1")
     if a.generator and a.instance:
@@ -100,6 +105,9 @@ def run(cfg: TrainConfig, a: argparse.Namespace) -> int:
     from agents.training import train, training_instances
 
     out = Path(cfg.out)
+    from uavgbs_env.paths import check_output_dir
+
+    check_output_dir(out, "--out")
     if cfg.resume:
         print(f"resuming the run in {out} up to {cfg.timesteps} steps")
     else:
@@ -107,7 +115,7 @@ def run(cfg: TrainConfig, a: argparse.Namespace) -> int:
                 else (cfg.instance or "generated (default)"))
         print(f"training {cfg.policy} policy on {what}"
               f", failures {'on' if cfg.failures else 'off'}, {cfg.timesteps} steps, {cfg.n_envs} envs -> {out}")
-    summary = train(cfg)
+    summary = train(cfg, given=a.given)
     best = summary.get("best_eval") or {}
     print(f"done: {summary['timesteps']} steps in {summary['wall_seconds']:.0f} s")
     if a.report_episodes < 0:
@@ -124,7 +132,10 @@ def run(cfg: TrainConfig, a: argparse.Namespace) -> int:
     print(f"best model (at {best.get('timesteps')} steps):")
     for r in rep["instances"]:
         o = r["optimum"]
-        print(f"  {r['instance']}: optimum {o['count']} stations {o['length'] or float('nan'):,.1f} m")
+        if o.get("count") is None:
+            print(f"  {r['instance']}: no route exists ({o.get('status', 'infeasible')}); gaps are undefined")
+            continue
+        print(f"  {r['instance']}: optimum {o['count']} stations {o['length']:,.1f} m")
         for x in r["rows"]:
             if x["kind"] == "exact plan" or x["name"] == "random":
                 continue

@@ -213,8 +213,9 @@ def evaluate(agents: Sequence[Agent], instances: Sequence[Instance], out: str | 
              seed: int = 0, train_dir: str | Path | None = None, figures: int = 4, command: str = "",
              failures: bool = True, adaptive_budgets: int = 3, log=print) -> dict[str, Any]:
     """Evaluate, write ``report.md``, ``report.json`` and the PNG figures to ``out``."""
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    from uavgbs_env.paths import make_output_dir
+
+    out = make_output_dir(out, "--out")  # checked before the long evaluation
     results = []
     for k, inst in enumerate(instances):
         r = evaluate_instance(inst, agents, episodes, seed, failures=failures, adaptive_budgets=adaptive_budgets)
@@ -230,8 +231,10 @@ def evaluate(agents: Sequence[Agent], instances: Sequence[Instance], out: str | 
               "agents": [a.name for a in agents], "instances": results,
               "aggregate": _aggregate(results) if len(results) > 1 else None,
               "learning_curve": curve, "figures": figs}
-    (out / "report.json").write_text(json.dumps(to_jsonable(report), indent=1))
-    (out / "report.md").write_text(_markdown(report))
+    from uavgbs_env.paths import atomic_write_text
+
+    atomic_write_text(out / "report.json", json.dumps(to_jsonable(report), indent=1, allow_nan=False))
+    atomic_write_text(out / "report.md", _markdown(report))
     return report
 
 

@@ -30,14 +30,17 @@ class Agent:
 
     @classmethod
     def load(cls, path: str | Path, name: str = "agent") -> "Agent":
-        from sb3_contrib import MaskablePPO
+        """The model at ``path`` (a .zip, or a train.py folder: its ``best_model.zip``),
+        rebuilt from its ``uavgbs.json`` and plain tensors: nothing in the file is
+        unpickled (:mod:`agents.modelio`); a bad file is a :class:`ModelError`."""
+        from .modelio import load_model
 
         p = Path(path)
         if p.is_dir():
             p = p / "best_model.zip"
         if not p.exists():
             raise ModelError(f"{p}: no such model file")
-        return cls(MaskablePPO.load(str(p), device="cpu"), name)
+        return cls(load_model(p), name)
 
     def act(self, env, obs: dict[str, np.ndarray], deterministic: bool = True,
             rng: np.random.Generator | None = None) -> int:

@@ -161,10 +161,11 @@ def score(ev: dict[str, Any], failures: bool) -> tuple:
 
 
 # -- atomic files -------------------------------------------------------------------------------------
-def save_model_atomic(model, path: Path) -> None:
-    tmp = path.with_name(f".{path.stem}.tmp.zip")
-    model.save(str(tmp))
-    os.replace(tmp, path)
+def save_model_atomic(model, path: Path, cfg: TrainConfig) -> None:
+    """The SB3 zip plus our ``uavgbs.json`` (see :mod:`agents.modelio`), moved into place atomically."""
+    from .modelio import save_model
+
+    save_model(model, path, cfg)
 
 
 def write_json_atomic(obj: Any, path: Path) -> None:
@@ -205,7 +206,10 @@ def _linear(lr0: float):
     return schedule
 
 
-def build_model(cfg: TrainConfig, venv):
+def build_model(cfg: TrainConfig, venv, spaces=None):
+    """A fresh MaskablePPO for ``cfg`` on ``venv``; with ``venv=None`` and ``spaces``
+    (observation, action) a model that only acts (how :mod:`agents.modelio` rebuilds a
+    saved model without unpickling anything)."""
     from sb3_contrib import MaskablePPO
 
     from .policy import CandidatePolicy
@@ -221,11 +225,19 @@ def build_model(cfg: TrainConfig, venv):
                   ent_coef=cfg.bc_ent_coef if cloned else cfg.ent_coef,
                   clip_range=cfg.clip_range, seed=cfg.seed, verbose=0, device="cpu")
     if cfg.policy == "candidate":
-        return MaskablePPO(CandidatePolicy, venv, policy_kwargs=dict(
-            net_kwargs=dict(embed_dim=cfg.embed_dim, attention_layers=cfg.attention_layers)), **common)
-    if cfg.policy == "mlp":
-        return MaskablePPO("MultiInputPolicy", venv, **common)
-    raise ArgumentError(f"unknown policy {cfg.policy!r}; expected candidate or mlp")
+        policy, kw = CandidatePolicy, dict(policy_kwargs=dict(
+            net_kwargs=dict(embed_dim=cfg.embed_dim, attention_layers=cfg.attention_layers)))
+    elif cfg.policy == "mlp":
+        policy, kw = "MultiInputPolicy", {}
+    else:
+        raise ArgumentError(f"unknown policy {cfg.policy!r}; expected candidate or mlp")
+    if venv is not None:
+        return MaskablePPO(policy, venv, **kw, **common)
+    model = MaskablePPO(policy, None, _init_setup_model=False, **kw, **common)
+    model.observation_space, model.action_space = spaces
+    model.n_envs = 1
+    model._setup_model()
+    return model
 
 
 def make_vec_env(cfg: TrainConfig, inst: Instance | None, gcfg: GeneratorConfig | None):
@@ -245,27 +257,120 @@ def _params(cfg: TrainConfig):
     return resolve_instance("generated:2:0", preset=cfg.preset).params
 
 
-def train(cfg: TrainConfig, log=print) -> dict[str, Any]:
-    """Train (or resume) and return the final summary (also in ``out/state.json``)."""
+# On --resume, the options that may change (applied, recorded in state.json) and the
+# command-line flag of each config field (for the messages).
+RESUME_APPLIED = ("timesteps", "learning_rate", "time_limit", "eval_freq", "eval_episodes", "progress",
+                  "n_envs", "vec", "threads")
+FLAGS = {"learning_rate": "--lr", "generator_stations": "--stations", "progress": "--no-progress"}
+
+
+def flag_of(field: str) -> str:
+    return FLAGS.get(field, "--" + field.replace("_", "-"))
+
+
+def read_state(path: Path) -> dict[str, Any]:
+    """``state.json`` of a run, checked (a :class:`UsageError` naming the file otherwise)."""
+    try:
+        state = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
+        raise UsageError(f"{path}: cannot read the run state ({type(exc).__name__}: {exc})") from None
+    if not isinstance(state, dict) or not isinstance(state.get("config"), dict):
+        raise UsageError(f"{path}: not a run state (expected an object with a 'config' object)")
+    known = {f.name for f in fields(TrainConfig)}
+    try:
+        TrainConfig.from_dict({k: v for k, v in state["config"].items() if k in known})
+    except TypeError as exc:
+        raise UsageError(f"{path}: bad 'config' ({exc})") from None
+    for key in ("wall_seconds", "cpu_seconds"):
+        if not isinstance(state.get(key, 0.0), (int, float)) or isinstance(state.get(key, 0.0), bool):
+            raise UsageError(f"{path}: {key!r} must be a number")
+    return state
+
+
+def _resume_config(cfg: TrainConfig, state: dict[str, Any], given: set[str] | None,
+                   state_path: Path) -> tuple[TrainConfig, list[dict[str, Any]]]:
+    """The saved config with the options given now applied (where meaningful) or refused."""
+    old = TrainConfig.from_dict(state["config"])
+    defaults = TrainConfig()
+    if given is None:  # a library call: the fields that differ from the defaults count as given
+        given = {f.name for f in fields(TrainConfig) if getattr(cfg, f.name) != getattr(defaults, f.name)}
+    changes = []
+    for name in sorted(given - {"out", "resume"}):
+        new, was = getattr(cfg, name), getattr(old, name)
+        if new == was:
+            continue
+        if name not in RESUME_APPLIED:
+            raise UsageError(f"--resume: {flag_of(name)} {new!r} differs from this run's {was!r} (in {state_path}); "
+                             f"it cannot change on resume: drop it or start a new run in another --out")
+        setattr(old, name, new)
+        if name == "learning_rate" and old.bc != "none":
+            old.bc_learning_rate = new  # a cloned run trains PPO at bc_learning_rate
+        changes.append({"option": flag_of(name), "from": was, "to": new, "at_timesteps": state.get("timesteps")})
+    old.resume, old.out = True, cfg.out
+    return old, changes
+
+
+def _trim_eval_csv(path: Path, upto: int) -> int:
+    """Drop the rows written after the checkpoint (an interrupted run): the resumed run
+    evaluates from the checkpoint again, so a row is never duplicated. Returns how many."""
+    if not path.exists():
+        return 0
+    with open(path, newline="") as fh:
+        rows = list(csv.reader(fh))
+    if not rows:
+        return 0
+    head, body = rows[0], rows[1:]
+    try:
+        k = head.index("timesteps")
+        keep = [r for r in body if r and int(float(r[k])) <= upto]
+    except (ValueError, IndexError):
+        raise UsageError(f"{path}: not an eval.csv written by train.py (bad 'timesteps' column)") from None
+    if len(keep) != len(body):
+        from uavgbs_env.paths import atomic_write
+
+        with atomic_write(path, "w", newline="") as fh:
+            csv.writer(fh).writerows([head, *keep])
+    return len(body) - len(keep)
+
+
+def _next_run_folder(out: Path, state: dict[str, Any]) -> int:
+    """The next ``logs/run-K`` (after every existing one, so no progress.csv is overwritten)."""
+    ks = [int(state.get("runs", 0) or 0)]
+    for d in (out / "logs").glob("run-*"):
+        try:
+            ks.append(int(d.name[4:]))
+        except ValueError:
+            pass
+    return max(ks) + 1
+
+
+def train(cfg: TrainConfig, log=print, given: set[str] | None = None) -> dict[str, Any]:
+    """Train (or resume) and return the final summary (also in ``out/state.json``).
+
+    On resume, ``given`` names the config fields the user set now (``None``: those that
+    differ from the defaults): the budget and cadence knobs (:data:`RESUME_APPLIED`) are
+    applied and recorded in ``state.json`` (``resume_changes``); any other differing
+    field is refused with a :class:`UsageError` naming its option."""
     import torch as th
-    from sb3_contrib import MaskablePPO
     from stable_baselines3.common.logger import configure
+
+    from uavgbs_env.paths import make_output_dir
+
+    from .modelio import ModelFile
 
     th.set_num_threads(max(1, int(cfg.threads)))
     out = Path(cfg.out)
-    out.mkdir(parents=True, exist_ok=True)
     state_path = out / "state.json"
     state: dict[str, Any] = {}
+    changes: list[dict[str, Any]] = []
+    ckpt = None
     if cfg.resume:
         if not state_path.exists() or not (out / "checkpoint.zip").exists():
             raise UsageError(f"--resume {out}: nothing to resume (no state.json / checkpoint.zip)")
-        state = json.loads(state_path.read_text())
-        old = TrainConfig.from_dict(state["config"])
-        # the run's identity comes from the checkpoint; only the budget and output knobs change
-        for k in ("timesteps", "progress", "time_limit", "n_envs", "vec", "threads", "eval_freq"):
-            setattr(old, k, getattr(cfg, k))
-        old.resume, old.out = True, cfg.out
-        cfg = old
+        state = read_state(state_path)
+        cfg, changes = _resume_config(cfg, state, given, state_path)
+        ckpt = ModelFile(out / "checkpoint.zip")  # read and checked before any work
+    make_output_dir(out, "--out")
     inst, gcfg, eval_insts = training_instances(cfg)
     t0 = time.perf_counter()
     refs = references(eval_insts)
@@ -278,14 +383,29 @@ def train(cfg: TrainConfig, log=print) -> dict[str, Any]:
     if inst is not None and refs[0].optimum.status != "optimal":
         log(f"warning: {inst.name} has no feasible route ({refs[0].optimum.status}); gaps are undefined")
     venv = make_vec_env(cfg, inst, gcfg)
-    run_k = int(state.get("runs", 0)) + 1
-    logger = configure(str(out / "logs" / f"run-{run_k}"), ["csv", "tensorboard"])
+    run_k = _next_run_folder(out, state)
     if cfg.resume:
-        model = MaskablePPO.load(str(out / "checkpoint.zip"), env=venv, device="cpu")
+        try:
+            model = ckpt.build(venv)
+        except BaseException:
+            venv.close()
+            raise
         done = int(model.num_timesteps)
+        dropped = _trim_eval_csv(out / "eval.csv", done)
+        state.setdefault("resume_changes", []).extend(changes)
+        for c in changes:
+            log(f"resume: {c['option']} {c['from']!r} -> {c['to']!r}")
+        if dropped:
+            log(f"resume: dropped {dropped} eval.csv row(s) written after the checkpoint at {done} steps")
     else:
         model = build_model(cfg, venv)
         done = 0
+    logger = configure(str(out / "logs" / f"run-{run_k}"), ["csv", "tensorboard"])
+    per = cfg.n_steps * cfg.n_envs
+    remaining = max(0, cfg.timesteps - done)
+    if remaining % per:
+        log(f"note: --timesteps {cfg.timesteps}: PPO trains whole rollouts of --n-steps x --n-envs = {per} steps, "
+            f"so the run stops at {done + -(-remaining // per) * per} steps")
     model.set_logger(logger)
     bc_info: dict[str, Any] = state.get("bc", {})
     if cfg.bc != "none" and not cfg.resume:
@@ -295,10 +415,12 @@ def train(cfg: TrainConfig, log=print) -> dict[str, Any]:
         bc_info = behaviour_clone(model, cfg, inst, gcfg, log=log)
         bc_info["seconds"] = time.perf_counter() - tb
         bc_info["cpu_seconds"] = time.process_time() - tc
-    remaining = max(0, cfg.timesteps - done)
     # time-to-gap counts behaviour cloning (the reference solve is evaluation-only, reported apart)
     wall0 = float(state.get("wall_seconds", 0.0)) + float(bc_info.get("seconds", 0.0) if not cfg.resume else 0.0)
     cb = _Callback(cfg, refs, out, state, wall0, log)
+    cb.runs = run_k
+    if cfg.resume:
+        cb.last_eval_step = done  # the checkpoint was saved right after its evaluation row
     if not cfg.resume:
         cb.cpu0 += float(bc_info.get("cpu_seconds", 0.0))
     if cfg.bc != "none" and not cfg.resume:
@@ -319,7 +441,7 @@ class _Callback(BaseCallback):
 
     def __init__(self, cfg, refs, out, state, wall0, log):
         super().__init__()
-        self.cfg, self.refs, self.out, self.log = cfg, refs, out, log
+        self.cfg, self.refs, self.out, self.log, self.state = cfg, refs, out, log, state
         self.wall0, self.t_start = wall0, time.perf_counter()
         # CPU seconds of this process: on a shared machine the honest companion of wall time
         self.cpu0, self.c_start = float(state.get("cpu_seconds", 0.0)), time.process_time()
@@ -381,8 +503,8 @@ class _Callback(BaseCallback):
         improved = self.best is None or sc > self.best
         if improved:
             self.best, self.best_eval = sc, {**row, "route": ev.get("route")}
-            save_model_atomic(model, self.out / "best_model.zip")
-        save_model_atomic(model, self.out / "checkpoint.zip")
+            save_model_atomic(model, self.out / "best_model.zip", self.cfg)
+        save_model_atomic(model, self.out / "checkpoint.zip", self.cfg)
         self.save_state(model)
         for k, v in ev.items():
             if isinstance(v, (int, float)) and v is not None and math.isfinite(float(v)):
@@ -410,11 +532,12 @@ class _Callback(BaseCallback):
                    final: bool = False) -> dict:
         path = self.out / "state.json"
         old = json.loads(path.read_text()) if path.exists() else {}
+        if "resume_changes" in self.state:
+            old["resume_changes"] = self.state["resume_changes"]
         st = {**old, "config": asdict(self.cfg), "timesteps": int(model.num_timesteps),
               "wall_seconds": self.wall(), "cpu_seconds": self.cpu(), "best_score": list(self.best) if self.best else None,
               "best_eval": self.best_eval, "last_eval": self.history[-1] if self.history else None}
-        if runs is not None:
-            st["runs"] = runs
+        st["runs"] = runs if runs is not None else getattr(self, "runs", old.get("runs", 1))
         if bc is not None:
             st["bc"] = bc
         st["finished"] = final

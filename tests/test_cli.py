@@ -79,7 +79,7 @@ def test_generate(capsys, tmp_path):
 
 @pytest.mark.parametrize("argv,pattern", [
     (["solve", "--instance", "missing.csv", "--preset", "ds1"], "missing.csv: no such file"),
-    (["solve", "--instance", "generated:abc"], "N and SEED must be integers"),
+    (["solve", "--instance", "generated:abc"], "the station count N='abc' must be an integer"),
     (["solve", "--set", "alpha9=3"], "unknown parameter"),
     (["solve", "--set", "delta=-1"], "delta=-1.0 must be >= 0"),
     (["check", "--route", "0 12345 201"], "no node with id 12345"),

@@ -39,8 +39,14 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     from uavgbs_env.errors import UsageError
     from uavgbs_env.loaders import resolve_instance
 
+    from uavgbs_env.errors import EXIT_INFEASIBLE, EXIT_OK
+    from uavgbs_env.paths import check_output_dir
+
     if args.episodes < 0:
         raise UsageError(f"--episodes {args.episodes}: must be >= 0")
+    if args.seed < 0:
+        raise UsageError(f"--seed {args.seed}: the seed must be a non-negative integer")
+    check_output_dir(args.out, "--out")
     specs = args.instance or ["generated"]
     instances = [resolve_instance(s, preset=args.preset) for s in specs]
     agents = []
@@ -54,9 +60,14 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
             train_dir = mp if mp.is_dir() else mp.parent
     rep = evaluate(agents, instances, args.out, episodes=args.episodes, seed=args.seed, train_dir=train_dir,
                    failures=args.episodes > 0, command="uavgbs " + " ".join(shlex.quote(a) for a in sys.argv[1:]))
+    no_route = []
     for r in rep["instances"]:
+        if r["optimum"]["count"] is None:
+            no_route.append(r["instance"])
+            print(f"{r['instance']}: no route exists ({r['optimum']['status']}): nothing to compare the agent with")
+            continue
         print(f"{r['instance']}: optimum {r['optimum']['count']} stations, "
-              f"{r['optimum']['length'] or float('nan'):,.2f} m")
+              f"{r['optimum']['length']:,.2f} m")
         for x in r["rows"]:
             if x["kind"] == "exact plan" and x["name"] != "optimum":
                 continue
@@ -73,4 +84,6 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
                 desc += f"; under failures {f['successes']}/{f['episodes']} succeed"
             print(f"  {x['name']:<14} {desc}")
     print(f"report written to {Path(args.out) / 'report.md'}")
-    return 0
+    if no_route and len(no_route) == len(rep["instances"]):
+        return EXIT_INFEASIBLE  # no instance has a route: no gap could be measured
+    return EXIT_OK

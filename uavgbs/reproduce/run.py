@@ -765,8 +765,10 @@ def run(cfg: Config) -> dict[str, Any]:
     return the report (the JSON's content)."""
     cfg.validate()
     t0 = time.perf_counter()
+    from uavgbs_env.paths import make_output_dir
+
+    make_output_dir(cfg.out, "--out")  # before the long computation
     instances = {d: load_contest(d, cfg.data) for d in cfg.datasets}
-    cfg.out.mkdir(parents=True, exist_ok=True)
     total = 0
     for d in instances:  # the curves add their steps as they go
         total += 2 * (1 + len(TABLE3_LEVELS) * len(MODELS)) + (1 + len(TABLE3_LEVELS) if cfg.milp else 0)
@@ -799,8 +801,10 @@ def run(cfg: Config) -> dict[str, Any]:
         prog.close()
     report["seconds"] = time.perf_counter() - t0
     report = to_jsonable(report)
-    (cfg.out / "report.json").write_text(json.dumps(report, indent=1) + "\n")
-    (cfg.out / "report.md").write_text(markdown(report))
+    from uavgbs_env.paths import atomic_write_text
+
+    atomic_write_text(cfg.out / "report.json", json.dumps(report, indent=1, allow_nan=False) + "\n", "--out")
+    atomic_write_text(cfg.out / "report.md", markdown(report), "--out")
     return report
 
 

@@ -1,0 +1,230 @@
+"""Saving and loading trained models without running code from the file.
+
+An SB3 model zip carries cloudpickled entries in its ``data`` member (the learning-rate
+schedule, the spaces, the policy class): ``MaskablePPO.load`` unpickles them, so a crafted
+zip runs arbitrary code. This module never reads ``data``. Every zip we write also holds
+``uavgbs.json``: the training configuration, the observation and action spaces (as plain
+JSON) and the step count; loading rebuilds the policy from it and takes the weights
+(``policy.pth``) and, for a resume, the optimizer state (``policy.optimizer.pth``) through
+``torch.load(weights_only=True)``, which reads tensors only. A zip without
+``uavgbs.json`` (not written by this project, or by a version before this format) is
+refused with a :class:`~uavgbs_env.errors.ModelError` rather than unpickled.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import zipfile
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+
+from uavgbs_env.errors import ModelError
+
+META_NAME = "uavgbs.json"
+META_FORMAT = "uavgbs-model"
+META_VERSION = 1
+
+
+# -- spaces as plain JSON -----------------------------------------------------------------
+def _bound(a: np.ndarray) -> Any:
+    flat = np.asarray(a).ravel()
+    if flat.size and (flat == flat[0]).all():
+        return flat[0].item()
+    return np.asarray(a).tolist()
+
+
+def space_to_json(space: spaces.Space) -> dict[str, Any]:
+    if isinstance(space, spaces.Dict):
+        return {"type": "Dict", "spaces": {k: space_to_json(s) for k, s in space.spaces.items()}}
+    if isinstance(space, spaces.Box):
+        return {"type": "Box", "low": _bound(space.low), "high": _bound(space.high), "shape": list(space.shape),
+                "dtype": str(space.dtype)}
+    if isinstance(space, spaces.MultiBinary):
+        return {"type": "MultiBinary", "n": np.asarray(space.n).tolist()}
+    if isinstance(space, spaces.Discrete):
+        return {"type": "Discrete", "n": int(space.n), "start": int(space.start)}
+    raise ModelError(f"cannot describe the space {space!r} in {META_NAME}")
+
+
+_DTYPES = {"float32", "float64", "int64", "int32", "int8", "uint8"}
+
+
+def space_from_json(d: Any, where: str) -> spaces.Space:
+    if not isinstance(d, dict) or not isinstance(d.get("type"), str):
+        raise ModelError(f"{where}: expected a space object")
+    t = d["type"]
+    try:
+        if t == "Dict":
+            if not isinstance(d.get("spaces"), dict):
+                raise ModelError(f"{where}: a Dict space needs 'spaces'")
+            return spaces.Dict({str(k): space_from_json(v, f"{where}.{k}") for k, v in d["spaces"].items()})
+        if t == "Box":
+            if d.get("dtype") not in _DTYPES:
+                raise ModelError(f"{where}: unsupported dtype {d.get('dtype')!r}")
+            shape = tuple(int(x) for x in d["shape"])
+            if any(x < 0 for x in shape) or int(np.prod(shape)) > 10**8:
+                raise ModelError(f"{where}: bad shape {shape}")
+            return spaces.Box(np.asarray(d["low"], dtype=d["dtype"]), np.asarray(d["high"], dtype=d["dtype"]),
+                              shape, np.dtype(d["dtype"]))
+        if t == "MultiBinary":
+            n = d["n"]
+            if isinstance(n, bool) or not isinstance(n, (int, list)):
+                raise ModelError(f"{where}: bad n {n!r}")
+            return spaces.MultiBinary(n)
+        if t == "Discrete":
+            n = d["n"]
+            if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+                raise ModelError(f"{where}: bad n {n!r}")
+            return spaces.Discrete(n, start=int(d.get("start", 0)))
+    except ModelError:
+        raise
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ModelError(f"{where}: malformed {t} space ({type(exc).__name__}: {exc})") from None
+    raise ModelError(f"{where}: unknown space type {t!r}")
+
+
+# -- saving -----------------------------------------------------------------------------------
+def model_meta(model, cfg) -> dict[str, Any]:
+    return {"format": META_FORMAT, "version": META_VERSION, "config": asdict(cfg),
+            "observation_space": space_to_json(model.observation_space),
+            "action_space": space_to_json(model.action_space), "num_timesteps": int(model.num_timesteps)}
+
+
+def save_model(model, path: str | os.PathLike, cfg) -> None:
+    """``model.save`` to a temporary file beside ``path``, add ``uavgbs.json``, then
+    ``os.replace`` into place (a reader never sees a half-written zip)."""
+    p = Path(path)
+    tmp = p.with_name(f".{p.stem}.tmp.zip")
+    try:
+        model.save(str(tmp))
+        with zipfile.ZipFile(tmp, "a") as zf:
+            zf.writestr(META_NAME, json.dumps(model_meta(model, cfg), indent=1, allow_nan=False))
+        os.replace(tmp, p)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+# -- loading ----------------------------------------------------------------------------------
+class ModelFile:
+    """The parts of a model zip we read: ``uavgbs.json`` and the ``.pth`` tensors."""
+
+    def __init__(self, path: str | os.PathLike):
+        p = Path(path)
+        self.path = p
+        if not p.exists():
+            raise ModelError(f"{p}: no such model file")
+        if p.is_dir():
+            raise ModelError(f"{p}: is a folder, expected a model .zip")
+        try:
+            with zipfile.ZipFile(p) as zf:
+                names = set(zf.namelist())
+                if META_NAME not in names:
+                    raise ModelError(f"{p}: not a uavgbs model ({META_NAME} missing): a model written by another "
+                                     f"program or an older version is not loaded, since loading it would unpickle "
+                                     f"code from the file; retrain it with train.py")
+                raw = zf.read(META_NAME)
+                self.tensors = {n: zf.read(n) for n in ("policy.pth", "policy.optimizer.pth") if n in names}
+        except ModelError:
+            raise
+        except (zipfile.BadZipFile, zipfile.LargeZipFile, EOFError, OSError, KeyError, ValueError) as exc:
+            raise ModelError(f"{p}: not a readable model zip, truncated or corrupt ({type(exc).__name__}: {exc})") \
+                from None
+        try:
+            meta = json.loads(raw.decode("utf-8"))
+        except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
+            raise ModelError(f"{p}: {META_NAME} is not valid JSON ({type(exc).__name__})") from None
+        if not isinstance(meta, dict) or meta.get("format") != META_FORMAT:
+            raise ModelError(f"{p}: {META_NAME} is not a uavgbs model description")
+        if meta.get("version") != META_VERSION:
+            raise ModelError(f"{p}: {META_NAME} version {meta.get('version')!r}; this version reads {META_VERSION}")
+        for key in ("config", "observation_space", "action_space"):
+            if key not in meta:
+                raise ModelError(f"{p}: {META_NAME} has no {key!r}")
+        if not isinstance(meta["config"], dict):
+            raise ModelError(f"{p}: {META_NAME}: 'config' must be an object")
+        if "policy.pth" not in self.tensors:
+            raise ModelError(f"{p}: no policy.pth in the model zip")
+        self.meta = meta
+        self.observation_space = space_from_json(meta["observation_space"], f"{p}: {META_NAME}: observation_space")
+        self.action_space = space_from_json(meta["action_space"], f"{p}: {META_NAME}: action_space")
+        if not isinstance(self.action_space, spaces.Discrete):
+            raise ModelError(f"{p}: {META_NAME}: the action space must be Discrete")
+        nt = meta.get("num_timesteps", 0)
+        if isinstance(nt, bool) or not isinstance(nt, int) or nt < 0:
+            raise ModelError(f"{p}: {META_NAME}: num_timesteps {nt!r} must be a non-negative integer")
+        self.num_timesteps = nt
+
+    def config(self):
+        from .training import TrainConfig
+
+        try:
+            return TrainConfig.from_dict(self.meta["config"])
+        except (TypeError, ValueError) as exc:
+            raise ModelError(f"{self.path}: {META_NAME}: bad config ({exc})") from None
+
+    def state_dict(self, name: str = "policy.pth") -> dict:
+        import torch as th
+
+        data = self.tensors.get(name)
+        if data is None:
+            raise ModelError(f"{self.path}: no {name} in the model zip")
+        try:
+            sd = th.load(io.BytesIO(data), map_location="cpu", weights_only=True)
+        except Exception as exc:  # torch raises RuntimeError, UnpicklingError, EOFError, ... on bad bytes
+            raise ModelError(f"{self.path}: {name} is corrupt or not plain tensors "
+                             f"({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''})") from None
+        if not isinstance(sd, dict):
+            raise ModelError(f"{self.path}: {name} is not a state dict")
+        return sd
+
+    def load_into(self, model, optimizer: bool = False) -> None:
+        """The weights (and with ``optimizer`` the optimizer state) into ``model``'s policy."""
+        try:
+            model.policy.load_state_dict(self.state_dict("policy.pth"))
+        except ModelError:
+            raise
+        except Exception as exc:  # missing / unexpected keys, shape mismatch
+            raise ModelError(f"{self.path}: policy.pth does not fit the policy described in {META_NAME} "
+                             f"({type(exc).__name__}: {str(exc).splitlines()[0]})") from None
+        if optimizer:
+            try:
+                model.policy.optimizer.load_state_dict(self.state_dict("policy.optimizer.pth"))
+            except ModelError:
+                raise
+            except Exception as exc:
+                raise ModelError(f"{self.path}: policy.optimizer.pth does not fit the policy "
+                                 f"({type(exc).__name__}: {str(exc).splitlines()[0]})") from None
+        model.num_timesteps = self.num_timesteps
+
+    def build(self, venv=None):
+        """A MaskablePPO with this file's policy and weights. With ``venv`` (a resume) the
+        model trains on it and gets the optimizer state too; without, it only acts."""
+        from .training import build_model
+
+        cfg = self.config()
+        if venv is not None:
+            if venv.observation_space != self.observation_space or venv.action_space != self.action_space:
+                raise ModelError(f"{self.path}: the model's spaces differ from the training environment's")
+            model = build_model(cfg, venv)
+            self.load_into(model, optimizer=True)
+            return model
+        try:
+            model = build_model(cfg, None, spaces=(self.observation_space, self.action_space))
+        except ModelError:
+            raise
+        except Exception as exc:
+            raise ModelError(f"{self.path}: cannot rebuild the policy from {META_NAME} "
+                             f"({type(exc).__name__}: {exc})") from None
+        self.load_into(model)
+        return model
+
+
+def load_model(path: str | os.PathLike, venv=None):
+    """The MaskablePPO saved at ``path`` (see the module docstring: nothing is unpickled)."""
+    return ModelFile(path).build(venv)
