@@ -70,8 +70,13 @@ def space_from_json(d: Any, where: str) -> spaces.Space:
             shape = tuple(int(x) for x in d["shape"])
             if any(x < 0 for x in shape) or int(np.prod(shape)) > 10**8:
                 raise ModelError(f"{where}: bad shape {shape}")
-            return spaces.Box(np.asarray(d["low"], dtype=d["dtype"]), np.asarray(d["high"], dtype=d["dtype"]),
-                              shape, np.dtype(d["dtype"]))
+            def bound(x):
+                if isinstance(x, list):
+                    return np.asarray(x, dtype=d["dtype"])
+                if isinstance(x, bool) or not isinstance(x, (int, float)):
+                    raise ValueError(f"bad bound {x!r}")
+                return x
+            return spaces.Box(bound(d["low"]), bound(d["high"]), shape, np.dtype(d["dtype"]))
         if t == "MultiBinary":
             n = d["n"]
             if isinstance(n, bool) or not isinstance(n, (int, list)):

@@ -295,7 +295,8 @@ def _resume_config(cfg: TrainConfig, state: dict[str, Any], given: set[str] | No
     if given is None:  # a library call: the fields that differ from the defaults count as given
         given = {f.name for f in fields(TrainConfig) if getattr(cfg, f.name) != getattr(defaults, f.name)}
     changes = []
-    for name in sorted(given - {"out", "resume"}):
+    known = {f.name for f in fields(TrainConfig)}
+    for name in sorted((given & known) - {"out", "resume"}):
         new, was = getattr(cfg, name), getattr(old, name)
         if new == was:
             continue
