@@ -36,10 +36,8 @@ def register(subparsers) -> None:
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     from agents.evaluate import evaluate
     from agents.rollout import Agent
-    from uavgbs_env.errors import UsageError
+    from uavgbs_env.errors import EXIT_INFEASIBLE, EXIT_OK, UsageError
     from uavgbs_env.loaders import resolve_instance
-
-    from uavgbs_env.errors import EXIT_INFEASIBLE, EXIT_OK
     from uavgbs_env.paths import check_output_dir
 
     if args.episodes < 0:

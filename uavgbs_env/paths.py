@@ -18,7 +18,6 @@ from typing import IO, Iterator
 
 from .errors import OutputPathError
 
-
 _UMASK = os.umask(0)
 os.umask(_UMASK)
 
