@@ -176,8 +176,10 @@ def test_bad_arguments(ds2):
 
 
 def test_time_limit_status(ds1):
-    plan = solve(ds1, p_min=0.8, time_limit=0.0)
+    plan = solve(ds1, p_min=0.8, time_limit=1e-9)  # 0 is refused now (issue 11: one check with the MILP)
     assert plan.status == "time_limit" and not plan.found
+    with pytest.raises(ValueError, match="time_limit=0.0"):
+        solve(ds1, p_min=0.8, time_limit=0.0)
 
 
 @pytest.mark.parametrize("p_min,model", [(None, "exact"), (0.8, "exact"), (0.64, "paper")])
