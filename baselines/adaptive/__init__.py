@@ -91,7 +91,6 @@ stations. Adaptivity buys probability at smaller budgets and length, not a small
 budget for certainty.
 """
 
-from .cli_support import TEXT_TREE_BRANCHES, TEXT_TREE_DEPTH, solve_adaptive_cli
 from .driver import (
     STATUSES,
     AdaptiveResult,
@@ -108,8 +107,8 @@ from .policy import AdaptivePolicy, PolicyError, PolicyNode
 from .search import EPS_L, EPS_P, MARGIN, Search
 
 __all__ = [
-    "EPS_L", "EPS_P", "MARGIN", "STATUSES", "TEXT_TREE_BRANCHES", "TEXT_TREE_DEPTH", "AdaptivePolicy",
+    "EPS_L", "EPS_P", "MARGIN", "STATUSES", "AdaptivePolicy",
     "AdaptiveResult", "AdaptiveSolver", "Evaluation", "PolicyError", "PolicyNode", "Search",
     "adaptive_vs_fixed_table", "best_fixed_route", "deterministic_minimum", "evaluate_policy", "fixed_route_levels",
-    "monte_carlo_policy", "solve_adaptive", "solve_adaptive_cli", "to_policy",
+    "monte_carlo_policy", "solve_adaptive", "to_policy",
 ]
