@@ -97,8 +97,6 @@ def evaluate_instance(instance: Instance, agents: Sequence[Agent], episodes: int
     opt = plans["optimum"]
     rows: list[dict[str, Any]] = []
     u = failure_draws(instance, episodes, seed) if failures and episodes > 0 else None
-    fenv = eval_env(instance, failures=True) if u is not None else None
-    nenv = eval_env(instance, failures=False)
 
     def add(name, kind, success, count, length, route, fail_eps, extra=None):
         cg, lg = gap_to_optimum(count if success else None, length, opt)
@@ -113,7 +111,9 @@ def evaluate_instance(instance: Instance, agents: Sequence[Agent], episodes: int
         return row
 
     for agent in agents:
-        ep = run_agent(agent, instance, None, env=nenv)
+        K = agent.max_candidates  # the observation the model was trained on
+        fenv = eval_env(instance, failures=True, max_candidates=K) if u is not None else None
+        ep = run_agent(agent, instance, None, env=eval_env(instance, failures=False, max_candidates=K))
         fe = [run_agent(agent, instance, u[e], env=fenv) for e in range(len(u))] if u is not None else None
         add(agent.name, "agent", ep.success, ep.count, ep.length, ep.route, fe,
             {"reason": ep.reason, "partial_route": ep.route})

@@ -28,6 +28,11 @@ class Agent:
         self.candidate = isinstance(self.policy, CandidatePolicy)
         self.policy.set_training_mode(False)
 
+    @property
+    def max_candidates(self) -> int:
+        """K, the candidate slots of the observation the model was trained on."""
+        return int(self.policy.observation_space.spaces["candidate_features"].shape[0])
+
     @classmethod
     def load(cls, path: str | Path, name: str = "agent") -> Agent:
         """The model at ``path`` (a .zip, or a train.py folder: its ``best_model.zip``),
@@ -60,7 +65,7 @@ def run_agent(agent: Agent, instance: Instance, u: np.ndarray | None = None, env
     correction at node ``j`` fails iff ``Rules.draw_failure(j, u[j])`` (common random
     numbers with :func:`baselines.heuristics.fly_closed_loop`). A stochastic agent's own
     sampling draws from ``default_rng(seed)``."""
-    env = env if env is not None else eval_env(instance, failures=u is not None)
+    env = env if env is not None else eval_env(instance, failures=u is not None, max_candidates=agent.max_candidates)
     if env.unwrapped.instance is not instance:
         raise ValueError("env and instance differ")
     obs, info = env.reset(seed=seed)

@@ -136,7 +136,7 @@ def evaluate_agent(agent: Agent, refs: list[Reference], failures: bool = False, 
     if failures and episodes > 0:
         inst = refs[0].instance
         u = failure_draws(inst, episodes, seed)
-        env = eval_env(inst, failures=True)
+        env = eval_env(inst, failures=True, max_candidates=agent.max_candidates)
         eps = [run_agent(agent, inst, u[e], env=env) for e in range(episodes)]
         ok = [e for e in eps if e.success]
         out["failure_success_rate"] = len(ok) / episodes

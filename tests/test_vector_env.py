@@ -283,7 +283,7 @@ def test_masks_equal_brute_force(ds1):
 
 def test_vector_api_and_metadata(ds1):
     env = gym.make_vec("UAVGBS-v0", num_envs=3, vectorization_mode="vector_entry_point",
-                       instance="generated:40:1", observation="compact")
+                       instance="generated:40:1", observation="compact", invalid_action="raise")
     assert env.metadata["autoreset_mode"] == AutoresetMode.NEXT_STEP
     obs, info = env.reset(seed=0)
     assert env.observation_space.contains(obs)
@@ -304,7 +304,7 @@ def test_vector_api_and_metadata(ds1):
     mask = np.array([True, False, True])
     _, info = env.reset(options={"reset_mask": mask})
     assert np.array_equal(info["_route"], mask) and info["route"][0] == [0]
-    # invalid actions raise (default) before anything moves
+    # invalid actions raise (the strict option) before anything moves
     env.reset(seed=0)
     before = env.unwrapped._cur.copy()
     with pytest.raises(ValueError, match="invalid action"):
