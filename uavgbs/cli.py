@@ -201,7 +201,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 # Commands contributed by other modules: each has ``register(subparsers)`` adding a
 # parser whose ``func`` runs it (kept out of this file so heavy imports stay lazy).
-EXTRA_COMMANDS: list[str] = ["uavgbs.evaluate_cli", "uavgbs.reproduce.cli"]
+EXTRA_COMMANDS: list[str] = ["uavgbs.evaluate_cli", "uavgbs.reproduce.cli", "uavgbs.benchmark_cli", "uavgbs.sweep"]
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -86,3 +86,72 @@ def generate(n_stations: int = DEFAULT_STATIONS, seed: int = DEFAULT_SEED, param
             return inst
     raise RuntimeError(f"{name}: no instance with a feasible route in {max_tries} draws; "
                        f"use more stations, a smaller box or looser limits")
+
+
+# -- station-layout families of the benchmark suites (uavgbs.suites) ------------------------------
+# New samplers only: ``sample`` and ``generate`` above keep their streams. Each family draws
+# A and B exactly as ``sample`` does, then the stations from its own layout.
+def sample_clustered(config: GeneratorConfig, rng: np.random.Generator, params: Params, name: str,
+                     clusters: int | None = None, spread: float = 0.06) -> Instance:
+    """Stations in Gaussian clusters: ``clusters`` centres (default ``max(3, n // 25)``)
+    uniform in the box, each station a centre plus N(0, (spread * box side)^2) per axis,
+    clipped to the box."""
+    n = int(config.n_stations)
+    box = np.array(config.box, dtype=float)
+    k = max(3, n // 25) if clusters is None else int(clusters)
+    centres = rng.uniform(0.0, 1.0, size=(k, 3)) * box
+    which = rng.integers(0, k, size=n)
+    stations = np.clip(centres[which] + rng.normal(0.0, 1.0, size=(n, 3)) * (spread * box), 0.0, box)
+    return _with_endpoints(config, rng, params, name, stations)
+
+
+def sample_corridor(config: GeneratorConfig, rng: np.random.Generator, params: Params, name: str,
+                    width: float = 0.08) -> Instance:
+    """Stations along the A-B corridor: x uniform, y = the A-B line's y at that x plus
+    N(0, (width * box y)^2), z uniform, clipped to the box."""
+    n = int(config.n_stations)
+    bx, by, bz = config.box
+    b_y = rng.uniform(*config.b_y) * by
+    a_y = config.a_y * by
+    x = rng.uniform(0.0, bx, size=n)
+    y = np.clip(a_y + (b_y - a_y) * x / bx + rng.normal(0.0, width * by, size=n), 0.0, by)
+    z = rng.uniform(0.0, bz, size=n)
+    return _with_endpoints(config, rng, params, name, np.column_stack([x, y, z]), b_y=b_y)
+
+
+def _with_endpoints(config: GeneratorConfig, rng: np.random.Generator, params: Params, name: str,
+                    stations: np.ndarray, b_y: float | None = None) -> Instance:
+    n = len(stations)
+    bx, by, bz = config.box
+    a = np.array([0.0, config.a_y * by, config.a_z * bz])
+    b = np.array([bx, rng.uniform(*config.b_y) * by if b_y is None else b_y, config.a_z * bz])
+    is_v = rng.uniform(size=n) < config.v_ratio
+    problem = rng.uniform(size=n) < config.problem_ratio
+    xyz = np.vstack([a, stations, b])
+    kinds = np.array(["A"] + ["V" if x else "H" for x in is_v] + ["B"])
+    flags = np.concatenate([[False], problem, [False]])
+    return Instance(np.arange(n + 2), xyz, kinds, flags, params, name=name)
+
+
+SUITE_FAMILIES: dict[str, Callable[..., Instance]] = {
+    "uniform": sample, "clustered": sample_clustered, "corridor": sample_corridor,
+}
+
+
+def generate_family(family: str, n_stations: int, seed: int, params: Params,
+                    require_feasible: Callable[[Instance], bool] | None = None, max_tries: int = 100,
+                    name: str | None = None) -> Instance:
+    """A seeded instance of one of :data:`SUITE_FAMILIES` (``uniform`` is exactly
+    :func:`generate`'s stream), redrawn from the same stream until ``require_feasible``."""
+    try:
+        sampler = SUITE_FAMILIES[family]
+    except KeyError:
+        raise ArgumentError(f"unknown family {family!r}; known: {', '.join(SUITE_FAMILIES)}") from None
+    cfg = GeneratorConfig(n_stations=n_stations)
+    rng = np.random.default_rng(seed)
+    label = name or f"{family}:{n_stations}:{seed}"
+    for _ in range(max_tries):
+        inst = sampler(cfg, rng, params, label)
+        if require_feasible is None or require_feasible(inst):
+            return inst
+    raise RuntimeError(f"{label}: no instance with a feasible route in {max_tries} draws")

@@ -1,0 +1,146 @@
+"""``uavgbs suites``, ``uavgbs suite export``, ``uavgbs label`` and ``uavgbs benchmark``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import sys
+
+
+def _positive(value: str) -> int:
+    try:
+        k = int(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{value!r} is not an integer") from None
+    if k < 1:
+        raise argparse.ArgumentTypeError(f"{value!r} must be >= 1")
+    return k
+
+
+def _add_run_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--suite", required=True, help="suite name (see `uavgbs suites`)")
+    p.add_argument("--limit", type=_positive, default=None, metavar="N", help="only the first N instances")
+    p.add_argument("--backend", choices=("local", "ray"), default="local",
+                   help="local: this process (--workers 1) or a process pool; ray: Ray tasks (default: local)")
+    p.add_argument("--workers", type=_positive, default=1, metavar="W", help="processes / Ray CPUs (default 1)")
+    p.add_argument("--ray-address", default=None, metavar="ADDR",
+                   help="join this Ray cluster (e.g. ray://head:10001 or auto) instead of starting a local Ray")
+    p.add_argument("--batch-size", type=_positive, default=None, metavar="B",
+                   help="instances per task (default: about four tasks per worker)")
+    p.add_argument("--store", default=None, metavar="FILE.sqlite",
+                   help="reference store (default: $UAVGBS_STORE, else ~/.cache/uavgbs/references.sqlite)")
+    p.add_argument("--adaptive-time-limit", type=float, default=5.0, metavar="S",
+                   help="time limit of each adaptive reference; over it the reference is skipped with the reason "
+                        "recorded (0: skip all; default 5)")
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("suites", help="list the benchmark suites (name, version, size, families, parameters)")
+    p.add_argument("--json", action="store_true", help="print one JSON list")
+    p.set_defaults(func=_cmd_suites)
+
+    p = subparsers.add_parser("suite", help="benchmark suite tools: export")
+    ss = p.add_subparsers(dest="suite_command", required=True, metavar="ACTION")
+    e = ss.add_parser("export", help="write a suite's instances (JSON with parameters, CSV) and a manifest")
+    e.add_argument("name", help="suite name")
+    e.add_argument("--out", required=True, metavar="DIR")
+    e.add_argument("--limit", type=_positive, default=None, metavar="N")
+    e.add_argument("--format", default="json,csv", help="json, csv or json,csv (default)")
+    e.set_defaults(func=_cmd_export)
+
+    p = subparsers.add_parser("label", help="compute (or reuse) a suite's certified references in the store")
+    _add_run_args(p)
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_cmd_label)
+
+    p = subparsers.add_parser(
+        "benchmark", help="leaderboard of any policies on a suite against its certified optima",
+        description="Score policies (built-ins greedy, slack_greedy, random, beamN; agent:PATH or agent:pretrained; "
+                    "module.path:Class or file.py:Class with act(obs, info)) on a suite; write leaderboard.md, "
+                    "leaderboard.json, per_instance.csv and figures.")
+    _add_run_args(p)
+    p.add_argument("--policies", required=True, help="comma-separated, e.g. greedy,beam16,agent:runs/x,mymod:MyPolicy")
+    p.add_argument("--failures", action="store_true", help="also fly K closed-loop episodes under failures")
+    p.add_argument("--episodes", type=_positive, default=None, metavar="K",
+                   help="failure episodes per instance and policy (with --failures; default 100)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the failure draws (default 0)")
+    p.add_argument("--out", required=True, metavar="DIR")
+    p.add_argument("--json", action="store_true", help="print leaderboard.json's summary as one JSON object")
+    p.set_defaults(func=_cmd_benchmark)
+
+
+def _cmd_suites(args) -> int:
+    from .suites import SUITES, suites_table
+
+    if args.json:
+        print(json.dumps([s.info() for s in SUITES.values()]))
+    else:
+        print(suites_table())
+    return 0
+
+
+def _cmd_export(args) -> int:
+    from .suites import export_suite, get_suite
+
+    suite = get_suite(args.name)
+    m = export_suite(suite, args.out, args.limit, [f.strip() for f in args.format.split(",") if f.strip()])
+    print(f"{suite.ident}: {m['exported']} instances written to {args.out} (manifest.json, manifest.csv)")
+    return 0
+
+
+def _progress(stage: str, done: int, total: int) -> None:
+    if sys.stderr.isatty():
+        print(f"\r{stage}: {done}/{total} batches", end="" if done < total else "\n", file=sys.stderr, flush=True)
+
+
+def _cmd_label(args) -> int:
+    from .leaderboard import label
+    from .store import ReferenceStore
+    from .suites import get_suite
+
+    suite = get_suite(args.suite)
+    with ReferenceStore(args.store) as st:
+        r = label(suite, st, args.limit, args.backend, args.workers, args.ray_address, args.adaptive_time_limit,
+                  args.batch_size, lambda d, t: _progress("label", d, t))
+        refs = [r["refs"][h] for h in r["hashes"]]
+        out = {"suite": suite.ident, "instances": len(refs), "computed": r["computed"],
+               "seconds": r["seconds"], "solve_seconds": r["solve_seconds"], "store": str(st.path),
+               "optimal": sum(x["optimum"]["status"] == "optimal" for x in refs),
+               "adaptive": sum(x["adaptive"].get("success_probability") is not None for x in refs)}
+    if args.json:
+        print(json.dumps(out))
+    else:
+        print(f"{out['suite']}: {out['instances']} references ({out['computed']} computed now, "
+              f"{out['optimal']} optima proven, adaptive P on {out['adaptive']}) in {out['seconds']:.1f} s; "
+              f"store {out['store']}")
+    return 0
+
+
+def _cmd_benchmark(args) -> int:
+    from uavgbs_env.errors import UsageError
+
+    from .leaderboard import benchmark, table, write_outputs
+    from .policies import parse_policies
+    from .suites import get_suite
+
+    if args.episodes is not None and not args.failures:
+        raise UsageError("--episodes needs --failures")
+    episodes = (args.episodes or 100) if args.failures else 0
+    suite = get_suite(args.suite)
+    specs = parse_policies(args.policies)
+    board = benchmark(suite, specs, episodes=episodes, seed=args.seed, limit=args.limit, backend=args.backend,
+                      workers=args.workers, address=args.ray_address, store=args.store,
+                      adaptive_time_limit=args.adaptive_time_limit, batch_size=args.batch_size, progress=_progress)
+    cmd = "uavgbs " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[1:2] == ["benchmark"] else ""
+    paths = write_outputs(board, args.out, cmd)
+    if args.json:
+        print(json.dumps({"meta": board["meta"], "policies": {
+            k: {x: v for x, v in p.items() if x != "per_instance"} for k, p in board["policies"].items()}}))
+    else:
+        m = board["meta"]
+        print(f"{suite.ident}: {m['instances']} instances, {m['references_computed']} references computed "
+              f"(store {m['store']})")
+        print(table(board))
+        print(f"leaderboard written to {paths['md']}")
+    return 0

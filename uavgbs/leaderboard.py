@@ -1,0 +1,420 @@
+"""The leaderboard: any policy on a suite, scored against the certified references.
+
+Per instance, every policy flies once with failures off (its nominal route) and, with
+``episodes=K``, ``K`` closed-loop episodes under failures. Failures use common random
+numbers: ``u = failure_draws(instance, K, seed)`` once per instance, and the correction at
+node ``j`` fails in episode ``e`` iff ``Rules.draw_failure(j, u[e, j])``, whoever flies
+there (the convention of :mod:`baselines.heuristics` and :mod:`agents.evaluate`).
+
+Every route a policy produces is re-simulated by :func:`uavgbs_env.route.simulate` (with the
+failures it met): counts, lengths and success come from the route checker, never from the
+policy. A policy whose claimed success the checker rejects is scored as not reaching B and
+the row says ``resim_rejected``.
+
+Definitions (per policy, over the instances of the run):
+
+- ``reach_rate``: fraction of instances where the nominal route reaches B;
+- ``optimal_count_rate``: fraction of instances where it reaches B with the optimum's
+  station count (an unreached instance is not optimal);
+- ``mean_count_gap``: mean of (stations - optimum's stations) over reached instances;
+- ``mean_length_gap_pct``: mean of ``100 (L / L_opt - 1)`` over the instances reached at
+  the optimal count;
+- ``mean_seconds``: mean wall time of the nominal episode (the only field that depends on
+  the machine and backend);
+- with failures: ``success_rate`` (successful episodes / all episodes) and ``mean_length``
+  (mean metres over the successful episodes).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import time
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+from uavgbs_env.errors import OutputPathError, UsageError
+from uavgbs_env.instance import Instance
+
+from .backends import batches, run_batches
+from .policies import Outcome, make_runner
+from .store import ADAPTIVE_TIME_LIMIT, ReferenceStore, compute_reference
+from .suites import Suite, content_hash, get_suite
+
+SUMMARY_KEYS = ("instances", "reach_rate", "optimal_count_rate", "mean_count_gap", "mean_length_gap_pct",
+                "mean_seconds")
+FAILURE_KEYS = ("success_rate", "mean_length")
+CSV_KEYS = ("policy", "instance", "hash", "n_stations", "opt_count", "opt_length", "p1_count", "p1_length",
+            "p08_count", "p08_length", "adaptive_p", "reached", "count", "length", "count_gap", "length_gap_pct",
+            "seconds", "reason", "resim_rejected", "episodes", "successes", "success_rate", "mean_length")
+
+
+# -- work items ------------------------------------------------------------------------------------
+def _item_instance(item: Any, suite: Suite | None) -> Instance:
+    return item if isinstance(item, Instance) else suite.instance(int(item))
+
+
+def _label_batch(items: list, suite: Suite | None, known: frozenset, adaptive_time_limit: float | None) -> list:
+    """(hash, name, reference or None if already known, seconds) per item."""
+    out = []
+    for it in items:
+        t0 = time.perf_counter()
+        inst = _item_instance(it, suite)
+        h = content_hash(inst)
+        ref = None if h in known else compute_reference(inst, adaptive_time_limit)
+        out.append((h, inst.name, ref, time.perf_counter() - t0))
+    return out
+
+
+_RUNNERS: dict[str, Any] = {}
+
+
+def _runner(policy: Any):
+    if isinstance(policy, str):
+        r = _RUNNERS.get(policy)
+        if r is None:
+            r = _RUNNERS[policy] = make_runner(policy)
+        return r
+    return make_runner(policy)
+
+
+def _resim(inst: Instance, out: Outcome) -> dict[str, Any]:
+    from uavgbs_env.route import simulate
+
+    try:
+        tr = simulate(inst, out.route, failed=out.failed)
+    except Exception as exc:  # a route the checker cannot even read: the policy's fault
+        return {"reached": False, "count": None, "length": None, "reason": f"invalid route: {exc}",
+                "resim_rejected": bool(out.success)}
+    ok = bool(tr.feasible)  # the checker's verdict wins over the policy's claim
+    rejected = bool(out.success and not ok)
+    return {"reached": ok,
+            "count": tr.count if ok else None, "length": tr.length if ok else None,
+            "reason": "" if ok else (tr.reason if rejected else out.reason or tr.reason),
+            "resim_rejected": rejected}
+
+
+def _eval_batch(items: list, suite: Suite | None, policies: Sequence[Any], names: Sequence[str],
+                episodes: int, seed: int) -> list:
+    from baselines.heuristics import failure_draws
+
+    rows = []
+    for it in items:
+        inst = _item_instance(it, suite)
+        u = failure_draws(inst, episodes, seed) if episodes > 0 else None
+        res = {}
+        for pol, name in zip(policies, names):
+            r = _runner(pol)
+            nom = r.fly(inst, None)
+            row = {**_resim(inst, nom), "seconds": nom.seconds, "route": nom.route}
+            if u is not None:
+                ok, lens = 0, []
+                for e in range(episodes):
+                    out = r.fly(inst, u[e])
+                    s = _resim(inst, out)
+                    if s["reached"]:
+                        ok += 1
+                        lens.append(s["length"])
+                row.update(episodes=episodes, successes=ok, length_sum=float(sum(lens)))
+            res[name] = row
+        rows.append({"hash": content_hash(inst), "instance": inst.name, "n_stations": inst.n_stations,
+                     "results": res})
+    return rows
+
+
+# -- references --------------------------------------------------------------------------------------
+def label(suite: Suite | Sequence[Instance], store: ReferenceStore, limit: int | None = None,
+          backend: str = "local", workers: int = 1, address: str | None = None,
+          adaptive_time_limit: float | None = ADAPTIVE_TIME_LIMIT, batch_size: int | None = None,
+          progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
+    """Certified references of the suite's instances: from the store, the missing ones
+    computed by the backend and stored (one transaction each). Returns ``{"hashes": [...],
+    "refs": {hash: ref}, "computed": k, "seconds": ...}``."""
+    t0 = time.perf_counter()
+    su, items = _items(suite, limit)
+    if su is not None:  # instance k's hash, cached from an earlier run (checked again at evaluation)
+        cached = store.suite_hashes(su.name, su.version)
+        pre = {k: cached.get(k) for k in items}
+    else:
+        pre = {k: content_hash(inst) for k, inst in enumerate(items)}
+    have = store.get_many(h for h in pre.values() if h)
+    todo = [it for k, it in zip(pre, items) if pre[k] not in have]
+    work = batches(todo, workers, batch_size)
+    got = run_batches(_label_batch, work, (su, frozenset(have), adaptive_time_limit), backend, workers, address,
+                      progress)
+    computed, cpu = 0, 0.0
+    new_hashes = {}
+    for batch, b_items in zip(got, work):
+        for (h, _name, ref, sec), it in zip(batch, b_items):
+            new_hashes[it] = h
+            if ref is not None:
+                computed += store.put(h, ref)
+                cpu += ref["seconds"]
+    if su is not None:
+        hashes = [new_hashes.get(k, pre[k]) for k in items]
+        if new_hashes:
+            store.put_suite_hashes(su.name, su.version, {k: h for k, h in new_hashes.items()})
+    else:
+        hashes = [pre[k] for k in range(len(items))]
+    refs = store.get_many(hashes)
+    missing = [h for h in hashes if h not in refs]
+    if missing:
+        raise RuntimeError(f"references missing from the store after labelling: {missing[:3]}")
+    return {"hashes": hashes, "refs": refs, "computed": computed, "solve_seconds": cpu,
+            "seconds": time.perf_counter() - t0}
+
+
+def _items(suite: Suite | Sequence[Instance] | str, limit: int | None) -> tuple[Suite | None, list]:
+    if isinstance(suite, str):
+        suite = get_suite(suite)
+    if limit is not None and limit < 1:
+        raise UsageError(f"--limit {limit}: must be >= 1")
+    if isinstance(suite, Suite):
+        n = suite.size if limit is None else min(limit, suite.size)
+        return suite, list(range(n))
+    items = list(suite)
+    if not all(isinstance(i, Instance) for i in items):
+        raise UsageError("a suite is a suite name, a Suite, or a list of Instance objects")
+    return None, items[:limit] if limit is not None else items
+
+
+# -- the leaderboard ---------------------------------------------------------------------------------
+def _mean(xs) -> float | None:
+    a = [float(x) for x in xs if x is not None and math.isfinite(float(x))]
+    return float(np.mean(a)) if a else None
+
+
+def benchmark(suite: Suite | Sequence[Instance] | str, policies: Sequence[Any], episodes: int = 0, seed: int = 0,
+              limit: int | None = None, backend: str = "local", workers: int = 1, address: str | None = None,
+              store: ReferenceStore | str | Path | None = None,
+              adaptive_time_limit: float | None = ADAPTIVE_TIME_LIMIT, batch_size: int | None = None,
+              names: Sequence[str] | None = None, progress: Callable[[str, int, int], None] | None = None) \
+        -> dict[str, Any]:
+    """Score ``policies`` (spec strings or policy objects, see :mod:`uavgbs.policies`) on a
+    suite; returns the leaderboard dict (what ``leaderboard.json`` holds)."""
+    if episodes < 0:
+        raise UsageError(f"--episodes {episodes}: must be >= 0")
+    if not policies:
+        raise UsageError("no policies to score")
+    names = list(names) if names is not None else [
+        p if isinstance(p, str) else (getattr(p, "name", None) or type(p).__name__) for p in policies]
+    if len(set(names)) != len(names):
+        raise UsageError(f"two policies share a name: {names}")
+    for p in policies:  # fail fast, in this process, on a bad spec (one clear line)
+        _runner(p)
+    own = not isinstance(store, ReferenceStore)
+    st = ReferenceStore(store) if own else store
+    try:
+        t0 = time.perf_counter()
+        lab = label(suite, st, limit, backend, workers, address, adaptive_time_limit, batch_size,
+                    (lambda d, t: progress("label", d, t)) if progress else None)
+        su, items = _items(suite, limit)
+        t1 = time.perf_counter()
+        work = batches(items, workers, batch_size)
+        got = run_batches(_eval_batch, work, (su, list(policies), names, episodes, seed), backend, workers, address,
+                          (lambda d, t: progress("evaluate", d, t)) if progress else None)
+        t2 = time.perf_counter()
+        rows = [r for b in got for r in b]
+        for h, r in zip(lab["hashes"], rows):
+            if h != r["hash"]:
+                raise RuntimeError(f"{r['instance']}: the evaluated instance differs from the labelled one")
+        board = _assemble(rows, lab["refs"], names, episodes)
+        board["meta"] = {
+            "suite": su.info() if su is not None else {"name": "custom", "size": len(items)},
+            "instances": len(items), "episodes": episodes, "seed": seed, "backend": backend, "workers": workers,
+            "solver_version": st.solver_version, "store": str(st.path),
+            "references_computed": lab["computed"], "label_seconds": lab["seconds"],
+            "evaluate_seconds": t2 - t1, "seconds": t2 - t0,
+        }
+        return board
+    finally:
+        if own:
+            st.close()
+
+
+def _ref_fields(ref: dict[str, Any]) -> dict[str, Any]:
+    o, p1, p8, ad = ref["optimum"], ref["p_min=1"], ref["p_min=0.8"], ref["adaptive"]
+    return {"opt_status": o["status"], "opt_count": o["count"], "opt_length": o["length"],
+            "p1_count": p1["count"], "p1_length": p1["length"], "p08_count": p8["count"], "p08_length": p8["length"],
+            "adaptive_p": ad.get("success_probability"),
+            "adaptive_note": ad.get("reason", "") if ad.get("success_probability") is None else ""}
+
+
+def _assemble(rows: list, refs: dict, names: Sequence[str], episodes: int) -> dict[str, Any]:
+    out: dict[str, Any] = {"definitions": __doc__.split("Definitions")[1].strip().split("\n\n", 1)[1].strip(),
+                           "policies": {}}
+    for name in names:
+        per = []
+        for r in rows:
+            ref = _ref_fields(refs[r["hash"]])
+            x = r["results"][name]
+            opt_ok = ref["opt_count"] is not None
+            cg = (x["count"] - ref["opt_count"]) if x["reached"] and opt_ok else None
+            lg = 100.0 * (x["length"] / ref["opt_length"] - 1.0) if cg == 0 else None
+            row = {"policy": name, "instance": r["instance"], "hash": r["hash"], "n_stations": r["n_stations"],
+                   **ref, "reached": x["reached"], "count": x["count"], "length": x["length"], "count_gap": cg,
+                   "length_gap_pct": lg, "seconds": x["seconds"], "reason": x["reason"],
+                   "resim_rejected": x["resim_rejected"], "route": x["route"]}
+            if episodes > 0:
+                row.update(episodes=x["episodes"], successes=x["successes"],
+                           success_rate=x["successes"] / x["episodes"],
+                           mean_length=x["length_sum"] / x["successes"] if x["successes"] else None,
+                           length_sum=x["length_sum"])
+            per.append(row)
+        n = len(per)
+        s = {"instances": n,
+             "reach_rate": sum(p["reached"] for p in per) / n if n else None,
+             "optimal_count_rate": sum(p["count_gap"] == 0 for p in per) / n if n else None,
+             "mean_count_gap": _mean(p["count_gap"] for p in per),
+             "mean_length_gap_pct": _mean(p["length_gap_pct"] for p in per),
+             "mean_seconds": _mean(p["seconds"] for p in per),
+             "resim_rejected": sum(p["resim_rejected"] for p in per)}
+        if episodes > 0:
+            tot = sum(p["episodes"] for p in per)
+            ok = sum(p["successes"] for p in per)
+            s["success_rate"] = ok / tot if tot else None
+            s["mean_length"] = sum(p["length_sum"] for p in per) / ok if ok else None
+            for p in per:
+                p.pop("length_sum")
+        out["policies"][name] = {**s, "per_instance": per}
+    return out
+
+
+def evaluate_policy(policy: Any, suite: Suite | Sequence[Instance] | str, **kw: Any) -> dict[str, Any]:
+    """Score one policy (an object with ``act(obs, info)``, a runner, or a spec string) on a
+    suite. Returns its leaderboard entry: the summary fields and ``per_instance`` rows.
+    Keywords as :func:`benchmark` (``episodes``, ``limit``, ``store``, ``backend``, ...)."""
+    board = benchmark(suite, [policy], **kw)
+    (entry,) = board["policies"].values()
+    return {**entry, "meta": board["meta"]}
+
+
+# -- output -------------------------------------------------------------------------------------------
+def _fmt(x: Any, spec: str) -> str:
+    if x is None or (isinstance(x, float) and not math.isfinite(x)):
+        return "-"
+    return format(x, spec)
+
+
+def table(board: dict[str, Any]) -> str:
+    fail = board["meta"]["episodes"] > 0
+    head = ["policy", "instances", "reach", "optimal count", "mean count gap", "mean length gap %", "mean s"]
+    if fail:
+        head += [f"success ({board['meta']['episodes']} ep.)", "mean length (m)"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for name, p in board["policies"].items():
+        cells = [name, str(p["instances"]), _fmt(100 * p["reach_rate"], ".1f") + " %",
+                 _fmt(100 * p["optimal_count_rate"], ".1f") + " %", _fmt(p["mean_count_gap"], "+.3f"),
+                 _fmt(p["mean_length_gap_pct"], ".3f"), _fmt(p["mean_seconds"], ".4f")]
+        if fail:
+            cells += [_fmt(100 * p["success_rate"], ".1f") + " %", _fmt(p["mean_length"], ",.1f")]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def _jsonable(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {k: _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if hasattr(x, "item"):
+        return x.item()
+    return x
+
+
+def write_outputs(board: dict[str, Any], out: str | Path, command: str = "") -> dict[str, Path]:
+    """``leaderboard.md``, ``leaderboard.json``, ``per_instance.csv`` and three figures."""
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise OutputPathError(f"--out {out}: exists and is not a folder")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OutputPathError(f"--out {out}: cannot create ({exc.strerror})") from None
+    if not os.access(out, os.W_OK):
+        raise OutputPathError(f"--out {out}: not writable")
+    paths = {"json": out / "leaderboard.json", "md": out / "leaderboard.md", "csv": out / "per_instance.csv"}
+    paths["json"].write_text(json.dumps(_jsonable(board), indent=1))
+    with open(paths["csv"], "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=CSV_KEYS, extrasaction="ignore")
+        w.writeheader()
+        for p in board["policies"].values():
+            for r in p["per_instance"]:
+                w.writerow({k: ("" if r.get(k) is None else r.get(k)) for k in CSV_KEYS})
+    figs = _figures(board, out)
+    paths.update(figs)
+    m = board["meta"]
+    s = m["suite"]
+    refs = [r for r in next(iter(board["policies"].values()))["per_instance"]]
+    n_opt = sum(r["opt_status"] == "optimal" for r in refs)
+    n_ad = sum(r["adaptive_p"] is not None for r in refs)
+    md = [f"# Leaderboard: {s.get('name')} (v{s.get('version', '-')})", ""]
+    if command:
+        md += ["```", command, "```", ""]
+    md += [f"{m['instances']} instances ({s.get('family', 'custom')}, {s.get('stations', '?')} stations), "
+           f"references from the store `{m['store']}` (solver version {m['solver_version']}; "
+           f"{m['references_computed']} computed in this run). {n_opt} of {len(refs)} optima proven; "
+           f"adaptive reference P at the optimum's budget on {n_ad} of {len(refs)}.",
+           f"Backend {m['backend']}, {m['workers']} worker(s); labelling {m['label_seconds']:.1f} s, "
+           f"evaluation {m['evaluate_seconds']:.1f} s"
+           + (f"; {m['episodes']} failure episodes per instance (common random numbers, seed {m['seed']})."
+              if m["episodes"] else "; failures off."), "", table(board), "",
+           "## Definitions", "", board["definitions"], "", "## Files", "",
+           "- `leaderboard.json`: the summary per policy and its `per_instance` rows (optimum's count and length "
+           "beside the policy's; chance-constrained optima p_min 1 and 0.8; adaptive P)",
+           "- `per_instance.csv`: the same rows, flat",
+           *[f"- `{p.name}`" for p in figs.values()], ""]
+    paths["md"].write_text("\n".join(md))
+    return paths
+
+
+def _figures(board: dict[str, Any], out: Path) -> dict[str, Path]:
+    from matplotlib.figure import Figure
+
+    pols = board["policies"]
+    names = list(pols)
+    paths = {}
+    fig = Figure(figsize=(9, 4), layout="constrained")
+    a1, a2 = fig.subplots(1, 2)
+    cgs = [[r["count_gap"] for r in pols[n]["per_instance"] if r["count_gap"] is not None] for n in names]
+    lgs = [[r["length_gap_pct"] for r in pols[n]["per_instance"] if r["length_gap_pct"] is not None] for n in names]
+    top = max([max(c) for c in cgs if c] + [0])
+    bins = np.arange(-0.5, top + 1.5, 1.0)
+    for n, c in zip(names, cgs):
+        if c:
+            a1.hist(c, bins=bins, histtype="step", label=n, linewidth=1.5)
+    a1.set(xlabel="count gap (stations)", ylabel="instances", title="count gap (reached instances)")
+    a1.legend(fontsize=8)
+    a2.boxplot([x if x else [np.nan] for x in lgs], tick_labels=names) if lgs else None
+    a2.set(ylabel="length gap (%)", title="length gap at the optimal count")
+    a2.tick_params(axis="x", labelrotation=20)
+    paths["fig_gaps"] = out / "gap_distribution.png"
+    fig.savefig(paths["fig_gaps"], dpi=110)
+
+    fig = Figure(figsize=(6, 4), layout="constrained")
+    ax = fig.subplots()
+    for k, n in enumerate(names):
+        xs = [r["n_stations"] + (k - len(names) / 2) * 2 for r in pols[n]["per_instance"] if r["count_gap"] is not None]
+        ys = [r["count_gap"] for r in pols[n]["per_instance"] if r["count_gap"] is not None]
+        ax.scatter(xs, ys, s=12, alpha=0.6, label=n)
+    ax.set(xlabel="stations in the instance", ylabel="count gap", title="gap against instance size")
+    ax.legend(fontsize=8)
+    paths["fig_size"] = out / "gap_vs_size.png"
+    fig.savefig(paths["fig_size"], dpi=110)
+
+    fig = Figure(figsize=(6, 4), layout="constrained")
+    ax = fig.subplots()
+    secs = [[r["seconds"] for r in pols[n]["per_instance"]] for n in names]
+    ax.boxplot(secs, tick_labels=names)
+    ax.set_yscale("log")
+    ax.set(ylabel="seconds per nominal episode", title="time per instance")
+    ax.tick_params(axis="x", labelrotation=20)
+    paths["fig_time"] = out / "time.png"
+    fig.savefig(paths["fig_time"], dpi=110)
+    return paths

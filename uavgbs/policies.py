@@ -1,0 +1,261 @@
+"""What the leaderboard can score: the :class:`Policy` protocol, SB3 agents and built-ins.
+
+The protocol
+------------
+A policy is any object with ``act(obs, info) -> action``: ``obs`` and ``info`` are what the
+``UAVGBS-v0`` env (:class:`uavgbs_env.env.UAVGBSEnv`) returns, the action is the index of
+the next node (``info["action_mask"]`` marks the valid ones). Optional:
+
+- ``reset(instance)``: called before every episode with the :class:`Instance` flown;
+- ``observation = "compact"``: the env's compact observation (default ``"full"``).
+
+An invalid action ends the episode as a failure (the env's ``invalid_action="terminate"``).
+Under failures the env draws each correction's outcome from the common random numbers
+of :func:`baselines.heuristics.failure_draws`, so every policy meets the same failures.
+
+Specs (``--policies`` on the command line, or strings given to ``evaluate_policy``):
+
+- ``greedy``, ``slack_greedy``, ``random``, ``beamN`` (e.g. ``beam16``): the heuristics of
+  :mod:`baselines.heuristics`, flown closed loop by their own choice rules;
+- ``agent:PATH``: a MaskablePPO model file or training folder (:class:`agents.rollout.Agent`);
+  ``agent:pretrained``: the project's pretrained model through ``agents.load("pretrained")``;
+- ``module.path:Name`` or ``file.py:Name``: a class (instantiated without arguments), a
+  factory function, or an object with ``act``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib
+import importlib.util
+import re
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+from uavgbs_env.errors import ModelError, UsageError
+from uavgbs_env.instance import Instance
+
+
+@runtime_checkable
+class Policy(Protocol):
+    """``act(obs, info) -> node index``; optional ``reset(instance)`` before each episode."""
+
+    def act(self, obs: dict[str, np.ndarray], info: dict[str, Any]) -> int: ...
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """One episode as flown (route ids, A first); re-simulated by the leaderboard."""
+
+    success: bool
+    route: list[int]
+    failed: list[int]
+    reason: str
+    seconds: float
+
+
+class Runner:
+    """Flies one policy: ``fly(instance, u)`` with ``u`` the failure draws of one episode
+    (``None``: failures off)."""
+
+    name: str = "policy"
+
+    def fly(self, instance: Instance, u: np.ndarray | None) -> Outcome:
+        raise NotImplementedError
+
+
+def _seed_of(instance: Instance, salt: int) -> int:
+    from .suites import content_hash
+
+    return (int(content_hash(instance)[:12], 16) + 1_000_003 * salt) % 2**63
+
+
+class HeuristicRunner(Runner):
+    """A choice rule of :mod:`baselines.heuristics` flown by ``fly_closed_loop``."""
+
+    def __init__(self, name: str):
+        self.name = name
+        m = re.fullmatch(r"beam(\d+)", name)
+        if m is None and name not in ("greedy", "slack_greedy", "random"):
+            raise UsageError(f"unknown built-in policy {name!r}; built-ins: greedy, slack_greedy, random, beamN "
+                             f"(e.g. beam16)")
+        self.width = int(m.group(1)) if m else None
+        if self.width is not None and self.width < 1:
+            raise UsageError(f"{name}: the beam width must be >= 1")
+        self._episode = 0
+
+    def rule(self, instance: Instance, episode: int):
+        from baselines.heuristics import BeamChoice, GreedyChoice, RandomChoice, SlackChoice
+
+        if self.width is not None:
+            return BeamChoice(self.width)
+        if self.name == "greedy":
+            return GreedyChoice()
+        if self.name == "slack_greedy":
+            return SlackChoice()
+        # random: the seed depends on the instance's content and the episode only (any backend, any order)
+        return RandomChoice(_seed_of(instance, episode))
+
+    def fly(self, instance: Instance, u: np.ndarray | None, episode: int = -1) -> Outcome:
+        from baselines.heuristics import fly_closed_loop
+
+        t0 = time.perf_counter()
+        ep = fly_closed_loop(instance, self.rule(instance, episode), u)
+        return Outcome(ep.success, list(ep.route), list(ep.failed), ep.reason, time.perf_counter() - t0)
+
+
+class AgentRunner(Runner):
+    """A trained MaskablePPO model (deterministic actions)."""
+
+    def __init__(self, agent, name: str):
+        self.agent, self.name = agent, name
+        self._envs: dict[tuple[int, bool], Any] = {}
+
+    def fly(self, instance: Instance, u: np.ndarray | None, episode: int = -1) -> Outcome:
+        from agents.envs import eval_env
+        from agents.rollout import run_agent
+
+        key = (id(instance), u is not None)
+        env = self._envs.get(key)
+        if env is None or env.unwrapped.instance is not instance:
+            self._envs = {k: v for k, v in self._envs.items() if v.unwrapped.instance is instance}
+            env = self._envs[key] = eval_env(instance, failures=u is not None)
+        t0 = time.perf_counter()
+        ep = run_agent(self.agent, instance, u, env=env)
+        return Outcome(ep.success, list(ep.route), list(ep.failed), ep.reason, time.perf_counter() - t0)
+
+
+class ProtocolRunner(Runner):
+    """Any object with ``act(obs, info)`` driven through the ``UAVGBS-v0`` env."""
+
+    def __init__(self, policy: Any, name: str):
+        if not callable(getattr(policy, "act", None)):
+            raise UsageError(f"{name}: {type(policy).__name__} has no act(obs, info) method")
+        self.policy, self.name = policy, name
+        self.observation = getattr(policy, "observation", "full")
+        self._env = None
+
+    def fly(self, instance: Instance, u: np.ndarray | None, episode: int = -1) -> Outcome:
+        from agents.envs import FixedDraws
+        from uavgbs_env.env import UAVGBSEnv
+
+        env = self._env
+        if env is None or env.instance is not instance or env.failures != (u is not None):
+            env = self._env = UAVGBSEnv(instance=instance, failures=u is not None, invalid_action="terminate",
+                                        observation=self.observation)
+        t0 = time.perf_counter()
+        if callable(getattr(self.policy, "reset", None)):
+            self.policy.reset(instance)
+        obs, info = env.reset(seed=0)
+        draws = FixedDraws(u) if u is not None else None
+        if draws is not None:
+            env.np_random = draws
+        try:
+            for _ in range(instance.n + 1):
+                a = self.policy.act(obs, info)
+                try:
+                    a = int(a)
+                except (TypeError, ValueError):
+                    return Outcome(False, list(info["route"]), list(info["failed"]),
+                                   f"action {a!r} is not a node index", time.perf_counter() - t0)
+                if not 0 <= a < instance.n:
+                    return Outcome(False, list(info["route"]), list(info["failed"]),
+                                   f"action {a} out of range", time.perf_counter() - t0)
+                if draws is not None:
+                    draws.node = a
+                obs, _, term, trunc, info = env.step(a)
+                if term or trunc:
+                    break
+        finally:
+            if draws is not None:
+                env.np_random = np.random.default_rng(0)
+        return Outcome(bool(info["is_success"]), list(info["route"]), list(info["failed"]), info["reason"],
+                       time.perf_counter() - t0)
+
+
+def _import_object(spec: str) -> Any:
+    mod_name, _, attr = spec.rpartition(":")
+    if not mod_name or not attr:
+        raise UsageError(f"policy {spec!r}: expected module.path:Name or file.py:Name")
+    if mod_name.endswith(".py"):
+        path = Path(mod_name)
+        if not path.is_file():
+            raise UsageError(f"policy {spec!r}: no such file {path}")
+        key = "uavgbs_user_policy_" + hashlib.sha1(str(path.resolve()).encode()).hexdigest()[:10]
+        module = sys.modules.get(key)
+        if module is None:
+            s = importlib.util.spec_from_file_location(key, path)
+            module = importlib.util.module_from_spec(s)
+            sys.modules[key] = module
+            s.loader.exec_module(module)
+    else:
+        try:
+            module = importlib.import_module(mod_name)
+        except ImportError as exc:
+            raise UsageError(f"policy {spec!r}: cannot import {mod_name} ({exc}); is it on PYTHONPATH?") from None
+    try:
+        return getattr(module, attr)
+    except AttributeError:
+        raise UsageError(f"policy {spec!r}: {mod_name} has no attribute {attr!r}") from None
+
+
+def load_pretrained():
+    """``agents.load("pretrained")``, or a one-line error while it does not exist."""
+    import agents
+
+    loader = getattr(agents, "load", None)
+    if loader is None:
+        raise UsageError("agent:pretrained: no pretrained model in this install (agents.load is not available); "
+                         "give agent:PATH to a trained model instead")
+    try:
+        return loader("pretrained")
+    except (FileNotFoundError, KeyError) as exc:
+        raise UsageError(f"agent:pretrained: not available ({exc})") from None
+
+
+def make_runner(policy: Any, name: str | None = None) -> Runner:
+    """A runner for a spec string (see the module docstring), a runner, or a policy object."""
+    if isinstance(policy, Runner):
+        return policy
+    if not isinstance(policy, str):
+        return ProtocolRunner(policy, name or getattr(policy, "name", None) or type(policy).__name__)
+    spec = policy.strip()
+    if not spec:
+        raise UsageError("empty policy name")
+    if spec.startswith("agent:"):
+        from agents.rollout import Agent
+
+        target = spec[len("agent:"):]
+        if target == "pretrained" and not Path(target).exists():
+            obj = load_pretrained()
+            agent = obj if isinstance(obj, Agent) else Agent(obj, name=spec)
+            return AgentRunner(agent, name or spec)
+        p = Path(target)
+        if not p.exists():
+            raise UsageError(f"policy {spec!r}: no such model file or folder {p}")
+        try:
+            return AgentRunner(Agent.load(p, name=spec), name or spec)
+        except ModelError:
+            raise
+        except Exception as exc:  # a corrupt zip, a foreign pickle: the user's file, one line
+            raise ModelError(f"policy {spec!r}: cannot load the model ({type(exc).__name__}: {exc})") from None
+    if ":" in spec:
+        obj = _import_object(spec)
+        if isinstance(obj, type) or (callable(obj) and not callable(getattr(obj, "act", None))):
+            obj = obj()
+        return ProtocolRunner(obj, name or spec)
+    return HeuristicRunner(spec)
+
+
+def parse_policies(text: str) -> list[str]:
+    specs = [s.strip() for s in text.split(",") if s.strip()]
+    if not specs:
+        raise UsageError("--policies: give at least one policy, e.g. greedy,beam16")
+    if len(set(specs)) != len(specs):
+        raise UsageError(f"--policies {text!r}: a policy is listed twice")
+    return specs
