@@ -50,7 +50,7 @@ SUMMARY_KEYS = ("instances", "reach_rate", "optimal_count_rate", "mean_count_gap
 FAILURE_KEYS = ("success_rate", "mean_length")
 CSV_KEYS = ("policy", "instance", "hash", "n_stations", "opt_count", "opt_length", "p1_count", "p1_length",
             "p08_count", "p08_length", "adaptive_p", "reached", "count", "length", "count_gap", "length_gap_pct",
-            "seconds", "reason", "resim_rejected", "episodes", "successes", "success_rate", "mean_length")
+            "seconds", "reason", "policy_reason", "resim_rejected", "episodes", "successes", "success_rate", "mean_length")
 
 
 # -- work items ------------------------------------------------------------------------------------
@@ -89,12 +89,12 @@ def _resim(inst: Instance, out: Outcome) -> dict[str, Any]:
         tr = simulate(inst, out.route, failed=out.failed)
     except Exception as exc:  # a route the checker cannot even read: the policy's fault
         return {"reached": False, "count": None, "length": None, "reason": f"invalid route: {exc}",
-                "resim_rejected": bool(out.success)}
+                "policy_reason": out.reason, "resim_rejected": bool(out.success)}
     ok = bool(tr.feasible)  # the checker's verdict wins over the policy's claim
     rejected = bool(out.success and not ok)
     return {"reached": ok,
             "count": tr.count if ok else None, "length": tr.length if ok else None,
-            "reason": "" if ok else (tr.reason if rejected else out.reason or tr.reason),
+            "reason": "" if ok else tr.reason, "policy_reason": "" if ok else out.reason,
             "resim_rejected": rejected}
 
 
@@ -149,7 +149,7 @@ def label(suite: Suite | Sequence[Instance], store: ReferenceStore, limit: int |
     computed, cpu = 0, 0.0
     new_hashes = {}
     for batch, b_items in zip(got, work):
-        for (h, _name, ref, sec), it in zip(batch, b_items):
+        for (h, _name, ref, _sec), it in zip(batch, b_items):
             new_hashes[it] = h
             if ref is not None:
                 computed += store.put(h, ref)
@@ -258,6 +258,7 @@ def _assemble(rows: list, refs: dict, names: Sequence[str], episodes: int) -> di
             row = {"policy": name, "instance": r["instance"], "hash": r["hash"], "n_stations": r["n_stations"],
                    **ref, "reached": x["reached"], "count": x["count"], "length": x["length"], "count_gap": cg,
                    "length_gap_pct": lg, "seconds": x["seconds"], "reason": x["reason"],
+                   "policy_reason": x["policy_reason"],
                    "resim_rejected": x["resim_rejected"], "route": x["route"]}
             if episodes > 0:
                 row.update(episodes=x["episodes"], successes=x["successes"],
@@ -390,7 +391,8 @@ def _figures(board: dict[str, Any], out: Path) -> dict[str, Path]:
         if c:
             a1.hist(c, bins=bins, histtype="step", label=n, linewidth=1.5)
     a1.set(xlabel="count gap (stations)", ylabel="instances", title="count gap (reached instances)")
-    a1.legend(fontsize=8)
+    if any(cgs):
+        a1.legend(fontsize=8)
     a2.boxplot([x if x else [np.nan] for x in lgs], tick_labels=names) if lgs else None
     a2.set(ylabel="length gap (%)", title="length gap at the optimal count")
     a2.tick_params(axis="x", labelrotation=20)
@@ -404,7 +406,8 @@ def _figures(board: dict[str, Any], out: Path) -> dict[str, Path]:
         ys = [r["count_gap"] for r in pols[n]["per_instance"] if r["count_gap"] is not None]
         ax.scatter(xs, ys, s=12, alpha=0.6, label=n)
     ax.set(xlabel="stations in the instance", ylabel="count gap", title="gap against instance size")
-    ax.legend(fontsize=8)
+    if any(cgs):
+        ax.legend(fontsize=8)
     paths["fig_size"] = out / "gap_vs_size.png"
     fig.savefig(paths["fig_size"], dpi=110)
 

@@ -122,7 +122,7 @@ class ReferenceStore:
     def close(self) -> None:
         self.conn.close()
 
-    def __enter__(self) -> "ReferenceStore":
+    def __enter__(self) -> ReferenceStore:
         return self
 
     def __exit__(self, *exc) -> None:
