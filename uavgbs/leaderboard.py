@@ -67,7 +67,21 @@ def _label_batch(items: list, suite: Suite | None, known: frozenset, adaptive_ti
         h = content_hash(inst)
         ref = None if h in known else compute_reference(inst, adaptive_time_limit)
         out.append((h, inst.name, ref, time.perf_counter() - t0))
-    return out
+    return out, _worker_stats()
+
+
+def _worker_stats() -> dict[str, Any]:
+    """Which process ran a batch and its peak resident memory (the benchmark's memory per worker)."""
+    import resource
+
+    return {"pid": os.getpid(), "max_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
+
+
+def _merge_stats(stats: list[dict[str, Any]]) -> dict[str, Any]:
+    per_pid: dict[int, float] = {}
+    for st in stats:
+        per_pid[st["pid"]] = max(per_pid.get(st["pid"], 0.0), st["max_rss_mib"])
+    return {"processes": len(per_pid), "max_rss_mib": max(per_pid.values()) if per_pid else None}
 
 
 _RUNNERS: dict[str, Any] = {}
@@ -123,7 +137,7 @@ def _eval_batch(items: list, suite: Suite | None, policies: Sequence[Any], names
             res[name] = row
         rows.append({"hash": content_hash(inst), "instance": inst.name, "n_stations": inst.n_stations,
                      "results": res})
-    return rows
+    return rows, _worker_stats()
 
 
 # -- references --------------------------------------------------------------------------------------
@@ -148,6 +162,8 @@ def label(suite: Suite | Sequence[Instance], store: ReferenceStore, limit: int |
                       progress)
     computed, cpu = 0, 0.0
     new_hashes = {}
+    workers_used = _merge_stats([g[1] for g in got])
+    got = [g[0] for g in got]
     for batch, b_items in zip(got, work):
         for (h, _name, ref, _sec), it in zip(batch, b_items):
             new_hashes[it] = h
@@ -165,7 +181,7 @@ def label(suite: Suite | Sequence[Instance], store: ReferenceStore, limit: int |
     if missing:
         raise RuntimeError(f"references missing from the store after labelling: {missing[:3]}")
     return {"hashes": hashes, "refs": refs, "computed": computed, "solve_seconds": cpu,
-            "seconds": time.perf_counter() - t0}
+            "seconds": time.perf_counter() - t0, "workers_used": workers_used}
 
 
 def _items(suite: Suite | Sequence[Instance] | str, limit: int | None) -> tuple[Suite | None, list]:
@@ -218,7 +234,8 @@ def benchmark(suite: Suite | Sequence[Instance] | str, policies: Sequence[Any], 
         got = run_batches(_eval_batch, work, (su, list(policies), names, episodes, seed), backend, workers, address,
                           (lambda d, t: progress("evaluate", d, t)) if progress else None)
         t2 = time.perf_counter()
-        rows = [r for b in got for r in b]
+        eval_workers = _merge_stats([g[1] for g in got])
+        rows = [r for b in got for r in b[0]]
         for h, r in zip(lab["hashes"], rows):
             if h != r["hash"]:
                 raise RuntimeError(f"{r['instance']}: the evaluated instance differs from the labelled one")
@@ -229,6 +246,7 @@ def benchmark(suite: Suite | Sequence[Instance] | str, policies: Sequence[Any], 
             "solver_version": st.solver_version, "store": str(st.path),
             "references_computed": lab["computed"], "label_seconds": lab["seconds"],
             "evaluate_seconds": t2 - t1, "seconds": t2 - t0,
+            "label_workers": lab["workers_used"], "evaluate_workers": eval_workers,
         }
         return board
     finally:
