@@ -48,6 +48,7 @@ def one(suite, limit, backend, workers, tmp: Path) -> dict:
         ray.shutdown()
     return {"backend": backend, "workers": workers, "instances": m["instances"], "ray_init": t_ray,
             "label": m["label_seconds"], "evaluate": m["evaluate_seconds"],
+            "label_cpu": m["label_workers"]["cpu_seconds"], "eval_cpu": m["evaluate_workers"]["cpu_seconds"],
             "label_rss": m["label_workers"]["max_rss_mib"], "label_procs": m["label_workers"]["processes"],
             "eval_rss": m["evaluate_workers"]["max_rss_mib"], "load0": load0, "load1": os.getloadavg(),
             "board": {k: {x: v for x, v in p.items() if x not in ("per_instance", "mean_seconds")}
@@ -96,15 +97,19 @@ def main() -> None:
              "adaptive P at the optimum's budget, 5 s limit); *evaluate* = greedy and beam16, failures off, "
              "every route re-simulated. Wall seconds; Ray rows exclude `ray.init` (column of its own). "
              "Memory = peak resident set of a worker process (the largest over the processes that ran batches; "
-             "workers=1 local runs inline, so it is the driver's).\n",
-             "| backend | workers | label s | per instance ms | speed-up | evaluate s | per instance ms | speed-up | "
-             "ray.init s | worker RSS label / eval MiB | load before -> after |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "workers=1 local runs inline, so it is the driver's). CPU = the workers' CPU seconds (process time) "
+             "summed over batches: on a shared machine the honest per-instance cost; wall times and speed-ups "
+             "depend on what else ran (load averages in the last column).\n",
+             "| backend | workers | label s | per instance ms | speed-up | label CPU ms / instance | evaluate s | "
+             "per instance ms | speed-up | evaluate CPU ms / instance | ray.init s | worker RSS label / eval MiB | "
+             "load before -> after |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         b1 = base[r["backend"]]
         lines.append(f"| {r['backend']} | {r['workers']} | {r['label']:.1f} | {1000 * r['label'] / n:.1f} | "
-                     f"{b1['label'] / r['label']:.2f} | {r['evaluate']:.1f} | {1000 * r['evaluate'] / n:.2f} | "
-                     f"{b1['evaluate'] / r['evaluate']:.2f} | {r['ray_init']:.1f} | {r['label_rss']:.0f} / "
+                     f"{b1['label'] / r['label']:.2f} | {1000 * r['label_cpu'] / n:.1f} | {r['evaluate']:.1f} | "
+                     f"{1000 * r['evaluate'] / n:.2f} | {b1['evaluate'] / r['evaluate']:.2f} | "
+                     f"{1000 * r['eval_cpu'] / n:.2f} | {r['ray_init']:.1f} | {r['label_rss']:.0f} / "
                      f"{r['eval_rss']:.0f} | {r['load0'][0]:.2f} -> {r['load1'][0]:.2f} |")
     lines += ["", f"Identical leaderboards (all fields but timings) across the four rows: **{same}**.", ""]
     g = rows[0]["board"]
@@ -123,7 +128,9 @@ def main() -> None:
               f"- 800 stations (`gen800`, {bm['instances']} instances): label {bm['label_seconds']:.1f} s "
               f"({1000 * bm['label_seconds'] / bm['instances']:.0f} ms per instance), evaluate "
               f"{bm['evaluate_seconds']:.1f} s ({1000 * bm['evaluate_seconds'] / bm['instances']:.0f} ms per "
-              f"instance), worker RSS {bm['label_workers']['max_rss_mib']:.0f} MiB (load at start {lb[0]:.2f}).",
+              f"instance), CPU {1000 * bm['label_workers']['cpu_seconds'] / bm['instances']:.0f} + "
+              f"{1000 * bm['evaluate_workers']['cpu_seconds'] / bm['instances']:.0f} ms per instance, "
+              f"worker RSS {bm['label_workers']['max_rss_mib']:.0f} MiB (load at start {lb[0]:.2f}).",
               ""]
     out = RESULTS / "suites.md"
     out.write_text("\n".join(lines))

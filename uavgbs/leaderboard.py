@@ -60,6 +60,7 @@ def _item_instance(item: Any, suite: Suite | None) -> Instance:
 
 def _label_batch(items: list, suite: Suite | None, known: frozenset, adaptive_time_limit: float | None) -> list:
     """(hash, name, reference or None if already known, seconds) per item."""
+    c0 = time.process_time()
     out = []
     for it in items:
         t0 = time.perf_counter()
@@ -67,21 +68,24 @@ def _label_batch(items: list, suite: Suite | None, known: frozenset, adaptive_ti
         h = content_hash(inst)
         ref = None if h in known else compute_reference(inst, adaptive_time_limit)
         out.append((h, inst.name, ref, time.perf_counter() - t0))
-    return out, _worker_stats()
+    return out, _worker_stats(c0)
 
 
-def _worker_stats() -> dict[str, Any]:
-    """Which process ran a batch and its peak resident memory (the benchmark's memory per worker)."""
+def _worker_stats(cpu0: float) -> dict[str, Any]:
+    """Which process ran a batch, its peak resident memory (the benchmark's memory per worker)
+    and the batch's CPU seconds (less sensitive than wall time to a loaded machine)."""
     import resource
 
-    return {"pid": os.getpid(), "max_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
+    return {"pid": os.getpid(), "max_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+            "cpu_seconds": time.process_time() - cpu0}
 
 
 def _merge_stats(stats: list[dict[str, Any]]) -> dict[str, Any]:
     per_pid: dict[int, float] = {}
     for st in stats:
         per_pid[st["pid"]] = max(per_pid.get(st["pid"], 0.0), st["max_rss_mib"])
-    return {"processes": len(per_pid), "max_rss_mib": max(per_pid.values()) if per_pid else None}
+    return {"processes": len(per_pid), "max_rss_mib": max(per_pid.values()) if per_pid else None,
+            "cpu_seconds": sum(st["cpu_seconds"] for st in stats)}
 
 
 _RUNNERS: dict[str, Any] = {}
@@ -116,6 +120,7 @@ def _eval_batch(items: list, suite: Suite | None, policies: Sequence[Any], names
                 episodes: int, seed: int) -> list:
     from baselines.heuristics import failure_draws
 
+    c0 = time.process_time()
     rows = []
     for it in items:
         inst = _item_instance(it, suite)
@@ -137,7 +142,7 @@ def _eval_batch(items: list, suite: Suite | None, policies: Sequence[Any], names
             res[name] = row
         rows.append({"hash": content_hash(inst), "instance": inst.name, "n_stations": inst.n_stations,
                      "results": res})
-    return rows, _worker_stats()
+    return rows, _worker_stats(c0)
 
 
 # -- references --------------------------------------------------------------------------------------
