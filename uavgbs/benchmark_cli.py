@@ -65,7 +65,7 @@ def register(subparsers) -> None:
     p.add_argument("--episodes", type=_positive, default=None, metavar="K",
                    help="failure episodes per instance and policy (with --failures; default 100)")
     p.add_argument("--seed", type=int, default=0, help="seed of the failure draws (default 0)")
-    p.add_argument("--out", required=True, metavar="DIR")
+    p.add_argument("--out", default="leaderboard", metavar="DIR", help="output folder (default: leaderboard)")
     p.add_argument("--json", action="store_true", help="print leaderboard.json's summary as one JSON object")
     p.set_defaults(func=_cmd_benchmark)
 

@@ -416,7 +416,7 @@ def _figures(board: dict[str, Any], out: Path) -> dict[str, Path]:
     a1.set(xlabel="count gap (stations)", ylabel="instances", title="count gap (reached instances)")
     if any(cgs):
         a1.legend(fontsize=8)
-    a2.boxplot([x if x else [np.nan] for x in lgs], tick_labels=names) if lgs else None
+    _boxplot(a2, [x if x else [np.nan] for x in lgs], names)
     a2.set(ylabel="length gap (%)", title="length gap at the optimal count")
     a2.tick_params(axis="x", labelrotation=20)
     paths["fig_gaps"] = out / "gap_distribution.png"
@@ -437,10 +437,17 @@ def _figures(board: dict[str, Any], out: Path) -> dict[str, Path]:
     fig = Figure(figsize=(6, 4), layout="constrained")
     ax = fig.subplots()
     secs = [[r["seconds"] for r in pols[n]["per_instance"]] for n in names]
-    ax.boxplot(secs, tick_labels=names)
+    _boxplot(ax, secs, names)
     ax.set_yscale("log")
     ax.set(ylabel="seconds per nominal episode", title="time per instance")
     ax.tick_params(axis="x", labelrotation=20)
     paths["fig_time"] = out / "time.png"
     fig.savefig(paths["fig_time"], dpi=110)
     return paths
+
+
+def _boxplot(ax, data, names) -> None:
+    try:  # matplotlib >= 3.9 names it tick_labels; 3.8 only has labels
+        ax.boxplot(data, tick_labels=names)
+    except TypeError:
+        ax.boxplot(data, labels=names)
