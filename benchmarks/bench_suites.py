@@ -88,7 +88,7 @@ def main() -> None:
         with ReferenceStore(tmp / "big.sqlite") as st:
             bb = benchmark(big, ["greedy", "beam16"], limit=args.big_instances, store=st)
     base = {r["backend"]: r for r in rows if r["workers"] == 1}
-    lines = [f"# Suites: labelling and evaluation, local and Ray\n", f"Machine: {head}.\n",
+    lines = ["# Suites: labelling and evaluation, local and Ray\n", f"Machine: {head}.\n",
              f"Command: `PYTHONPATH=. python benchmarks/bench_suites.py --suite {args.suite}"
              + (f" --limit {args.limit}" if args.limit else "") + "`\n",
              f"Suite `{suite.ident}`, {n} instances of {suite.n_stations} stations ({suite.family}, {suite.preset}). "
