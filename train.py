@@ -30,6 +30,13 @@ def parse_args(argv=None) -> tuple[TrainConfig, argparse.Namespace]:
     p.add_argument("--preset", choices=sorted(PRESETS), default=None, help="parameters (required for .csv/.xlsx)")
     p.add_argument("--generator", action="store_true", help="train on a fresh generated instance every episode")
     p.add_argument("--stations", type=int, default=d.generator_stations, help="--generator: stations per instance")
+    p.add_argument("--distribution", action="store_true",
+                   help="the generalist: train on instances drawn from uavgbs_env.distribution (layouts, 100-800 "
+                        "stations, mission parameters around and between ds1 and ds2, failures on and off)")
+    p.add_argument("--eval-instances", type=int, default=d.eval_instances,
+                   help="--generator / --distribution: held-out instances of the periodic evaluation")
+    p.add_argument("--failure-share", type=float, default=d.failure_share,
+                   help="--distribution: share of training instances flown with failures")
     p.add_argument("--failures", action=argparse.BooleanOptionalAction, default=d.failures,
                    help="sample correction failures during training")
     p.add_argument("--timesteps", type=int, default=d.timesteps, help="total environment steps")
@@ -76,7 +83,7 @@ def parse_args(argv=None) -> tuple[TrainConfig, argparse.Namespace]:
     dest_to_field = {"stations": "generator_stations", "lr": "learning_rate", "no_progress": "progress"}
     a.given = {dest_to_field.get(k, k) for k in vars(p.parse_args(argv))}
     for name in ("timesteps", "n_envs", "eval_freq", "n_steps", "batch_size", "n_epochs", "bc_episodes", "stations",
-                 "max_candidates"):
+                 "max_candidates", "eval_instances"):
         if getattr(a, name) < 1:
             p.error(f"--{name.replace('_', '-')} must be >= 1")
     if a.generator and a.instance:
@@ -88,7 +95,8 @@ def parse_args(argv=None) -> tuple[TrainConfig, argparse.Namespace]:
                       batch_size=a.batch_size, n_epochs=a.n_epochs, gamma=a.gamma, gae_lambda=a.gae_lambda,
                       ent_coef=a.ent_coef, embed_dim=a.embed_dim, attention_layers=a.attention_layers,
                       max_steps=a.max_steps, threads=a.threads, progress=not a.no_progress,
-                      device=a.device, max_candidates=a.max_candidates,
+                      device=a.device, max_candidates=a.max_candidates, distribution=a.distribution,
+                      failure_share=a.failure_share, eval_instances=a.eval_instances,
                       time_limit=a.time_limit)
     return cfg, a
 
@@ -117,7 +125,8 @@ def run(cfg: TrainConfig, a: argparse.Namespace) -> int:
     if cfg.resume:
         print(f"resuming the run in {out} up to {cfg.timesteps} steps")
     else:
-        what = (f"generated instances ({cfg.generator_stations} stations, fresh each episode)" if cfg.generator
+        what = ("the training distribution (uavgbs_env.distribution)" if cfg.distribution else
+                f"generated instances ({cfg.generator_stations} stations, fresh each episode)" if cfg.generator
                 else (cfg.instance or "generated (default)"))
         print(f"training {cfg.policy} policy on {what}"
               f", failures {'on' if cfg.failures else 'off'}, {cfg.timesteps} steps, {cfg.n_envs} envs -> {out}")
@@ -132,7 +141,7 @@ def run(cfg: TrainConfig, a: argparse.Namespace) -> int:
     _, _, evals = training_instances(TrainConfig.from_dict(summary["config"]))
     agent = Agent.load(out / "best_model.zip", name="agent")
     k = a.report_episodes if cfg.failures or a.report_episodes == 0 else min(a.report_episodes, 200)
-    rep = evaluate([agent], evals[:4] if cfg.generator else evals, out / "report", episodes=k, seed=0,
+    rep = evaluate([agent], evals[:4] if cfg.generator or cfg.distribution else evals, out / "report", episodes=k, seed=0,
                    train_dir=out, figures=2, failures=k > 0,
                    command="python train.py " + " ".join(shlex.quote(x) for x in sys.argv[1:]), log=lambda *_: None)
     print(f"best model (at {best.get('timesteps')} steps):")

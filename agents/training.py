@@ -52,6 +52,9 @@ class TrainConfig:
     preset: str | None = None
     generator: bool = False              # a fresh generated instance at every reset
     generator_stations: int = 200
+    distribution: bool = False           # the generalist: instances from uavgbs_env.distribution (agents.mixture)
+    episodes_per_instance: int = 16      # --distribution: episodes before a slot draws a new instance
+    failure_share: float = 0.5           # --distribution: share of instances flown with failures
     failures: bool = False
     timesteps: int = 60_000
     n_envs: int = 64                     # native vector env: one batched numpy step for all
@@ -188,6 +191,10 @@ def _json_default(x):
 # -- the run ---------------------------------------------------------------------------------------------
 def training_instances(cfg: TrainConfig) -> tuple[Instance | None, GeneratorConfig | None, list[Instance]]:
     """(training instance or None, generator config or None, evaluation instances)."""
+    if cfg.distribution:
+        if cfg.instance is not None or cfg.generator:
+            raise ArgumentError("--distribution trains on instances it draws: give no --instance / --generator")
+        return None, None, held_out_instances(cfg.eval_instances)
     if cfg.generator:
         if cfg.instance is not None:
             raise ArgumentError("--generator trains on fresh generated instances: give no --instance")
@@ -198,6 +205,23 @@ def training_instances(cfg: TrainConfig) -> tuple[Instance | None, GeneratorConf
         return None, gcfg, evals
     inst = resolve_instance(cfg.instance, preset=cfg.preset)
     return inst, None, [inst]
+
+
+def held_out_instances(count: int, seed: int = HELD_OUT_SEED) -> list[Instance]:
+    """``count`` instances of the training distribution that training never draws (its slots
+    use ``default_rng([seed, k])`` streams; these use ``default_rng(seed + j)``), each with a
+    deterministic route (the exact solver decides)."""
+    from uavgbs_env.distribution import InstanceDistribution
+
+    dist = InstanceDistribution()
+    out: list[Instance] = []
+    j = 0
+    while len(out) < count:
+        inst = dist.sample(np.random.default_rng(seed + j), name=f"held-out:{seed + j}")
+        j += 1
+        if is_feasible(inst):
+            out.append(inst)
+    return out
 
 
 def _linear(lr0: float):
@@ -246,6 +270,12 @@ def make_vec_env(cfg: TrainConfig, inst: Instance | None, gcfg: GeneratorConfig 
 
     kw = dict(instance=inst, generator=gcfg, failures=cfg.failures, max_steps=cfg.max_steps,
               max_candidates=cfg.max_candidates, params=None if inst is not None else _params(cfg))
+    if cfg.distribution:
+        from .mixture import MixtureVecEnv
+
+        return MixtureVecEnv(cfg.n_envs, seed=cfg.seed, max_candidates=cfg.max_candidates,
+                             episodes_per_instance=cfg.episodes_per_instance, failure_share=cfg.failure_share,
+                             max_steps=cfg.max_steps)
     if cfg.vec == "native":
         from .vec import SB3VecEnv
 

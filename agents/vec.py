@@ -32,6 +32,7 @@ class SB3VecEnv(VecEnv):
 
     def __init__(self, venv: Any, seed: int | None = None) -> None:
         self.venv = venv
+        self.render_mode = None
         super().__init__(venv.num_envs, venv.single_observation_space, venv.single_action_space)
         self._first_seed = seed
         self._actions: np.ndarray | None = None

@@ -24,8 +24,9 @@ import json
 import os
 import sqlite3
 import time
+from collections.abc import Iterable
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any
 
 from uavgbs_env.errors import OutputPathError
 from uavgbs_env.instance import Instance

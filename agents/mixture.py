@@ -1,0 +1,175 @@
+"""Training over a distribution of instances: an SB3 ``VecEnv`` of slots whose instances
+(layout, size, mission parameters, failures on or off) are redrawn as episodes end.
+
+Each slot runs its own :class:`~uavgbs_env.env.UAVGBSEnv` (compact observation, the
+training reward of :mod:`agents.envs`) on an instance drawn from an
+:class:`~uavgbs_env.distribution.InstanceDistribution`; after ``episodes_per_instance``
+episodes the slot draws a new instance. Instances differ in size, so the adapter's action
+space is ``Discrete(n_max)`` (``n_max`` = the largest node count the distribution draws)
+and each slot's (n,) action mask is padded with False: the candidate policy reads only
+the candidate slots (node indices of the slot's own instance), so nothing else changes.
+A drawn instance whose B is not reachable even in the relaxed leg graph (hop bound
+infinite) is redrawn: it could teach nothing.
+
+Randomness: slot ``k``'s instance stream is ``default_rng([seed, k])``; the failures are
+its env's own ``np_random`` (seeded from the same stream).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any, Sequence
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvStepReturn
+
+from uavgbs_env.distribution import InstanceDistribution
+from uavgbs_env.env import UAVGBSEnv
+from uavgbs_env.instance import Instance
+from uavgbs_env.leggraph import leg_graph
+
+from .envs import TRAIN_MAX_STEPS, training_reward
+
+
+class MixtureVecEnv(VecEnv):
+    """``num_envs`` slots over ``distribution`` (see the module docstring)."""
+
+    def __init__(self, num_envs: int, distribution: InstanceDistribution | None = None, seed: int = 0,
+                 max_candidates: int = 16, episodes_per_instance: int = 4, failure_share: float = 0.5,
+                 max_steps: int = TRAIN_MAX_STEPS) -> None:
+        self.distribution = distribution or InstanceDistribution()
+        self.K = int(max_candidates)
+        self.episodes_per_instance = int(episodes_per_instance)
+        self.failure_share = float(failure_share)
+        self.max_steps = int(max_steps)
+        self.n_max = int(self.distribution.n_range[1]) + 2
+        self.seed_value = int(seed)
+        self.rngs = [np.random.default_rng([self.seed_value, k]) for k in range(num_envs)]
+        self.envs: list[UAVGBSEnv | None] = [None] * num_envs
+        self.left = np.zeros(num_envs, dtype=np.int64)
+        self.instances_drawn = 0
+        probe = self._make(0)
+        obs_space = self._space(probe.observation_space)
+        self.render_mode = None
+        super().__init__(num_envs, obs_space, spaces.Discrete(self.n_max))
+        self.envs[0] = probe
+        self._actions = np.zeros(num_envs, dtype=np.int64)
+        self._ret = np.zeros(num_envs)
+        self._len = np.zeros(num_envs, dtype=np.int64)
+        self._t0 = time.time()
+        self._obs: dict[str, np.ndarray] = {k: np.zeros((num_envs, *s.shape), dtype=s.dtype)
+                                            for k, s in obs_space.spaces.items()}
+
+    # -- slots ----------------------------------------------------------------------------
+    def _space(self, single: spaces.Dict) -> spaces.Dict:
+        d = dict(single.spaces)
+        d["candidates"] = spaces.Box(0, self.n_max - 1, (self.K,), np.int64)
+        return spaces.Dict(d)
+
+    def draw_instance(self, k: int) -> Instance:
+        rng = self.rngs[k]
+        for _ in range(100):
+            inst = self.distribution.sample(rng, name=f"train:{k}")
+            if np.isfinite(leg_graph(inst).hop_bounds()[inst.start]):
+                return inst
+        raise RuntimeError("the distribution drew 100 instances without a relaxed route to B")
+
+    def _make(self, k: int) -> UAVGBSEnv:
+        inst = self.draw_instance(k)
+        self.instances_drawn += 1
+        failures = bool(self.rngs[k].uniform() < self.failure_share)
+        ms = min(self.max_steps, inst.n_stations + 1)
+        env = UAVGBSEnv(instance=inst, failures=failures, max_steps=ms, reward=training_reward(inst, ms),
+                        max_candidates=self.K, observation="compact")
+        env.reset(seed=int(self.rngs[k].integers(2**31)))
+        self.left[k] = self.episodes_per_instance
+        return env
+
+    def _reset_slot(self, k: int) -> None:
+        if self.envs[k] is None or self.left[k] <= 0:
+            self.envs[k] = self._make(k)
+            obs, _ = self.envs[k].reset()
+        else:
+            obs, _ = self.envs[k].reset()
+        self.left[k] -= 1
+        self._put(k, obs)
+
+    def _put(self, k: int, obs: dict[str, np.ndarray]) -> None:
+        for key, buf in self._obs.items():
+            buf[k] = obs[key]
+
+    def _copy_obs(self) -> dict[str, np.ndarray]:
+        return {k: v.copy() for k, v in self._obs.items()}
+
+    # -- the VecEnv protocol ----------------------------------------------------------------
+    def reset(self):
+        seeds = [s for s in self._seeds if s is not None]
+        if seeds:
+            self.rngs = [np.random.default_rng([int(seeds[0]), k]) for k in range(self.num_envs)]
+            self.envs = [None] * self.num_envs
+        self._reset_seeds()
+        self._reset_options()
+        for k in range(self.num_envs):
+            self._reset_slot(k)
+        self._ret[:] = 0.0
+        self._len[:] = 0
+        return self._copy_obs()
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = np.asarray(actions).reshape(self.num_envs)
+
+    def step_wait(self) -> VecEnvStepReturn:
+        rew = np.zeros(self.num_envs, dtype=np.float32)
+        done = np.zeros(self.num_envs, dtype=bool)
+        infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
+        for k, env in enumerate(self.envs):
+            obs, r, term, trunc, info = env.step(int(self._actions[k]))
+            rew[k] = r
+            self._ret[k] += r
+            self._len[k] += 1
+            if term or trunc:
+                done[k] = True
+                infos[k] = {"is_success": info["is_success"], "count": info["count"], "length": info["length"],
+                            "terminal_observation": {key: np.array(v) for key, v in obs.items()},
+                            "TimeLimit.truncated": bool(trunc and not term),
+                            "episode": {"r": float(self._ret[k]), "l": int(self._len[k]),
+                                        "t": round(time.time() - self._t0, 6)}}
+                self._ret[k] = 0.0
+                self._len[k] = 0
+                self._reset_slot(k)
+            else:
+                self._put(k, obs)
+        return self._copy_obs(), rew, done, infos
+
+    def action_masks(self) -> np.ndarray:
+        m = np.zeros((self.num_envs, self.n_max), dtype=bool)
+        for k, env in enumerate(self.envs):
+            row = env.action_masks()
+            m[k, :len(row)] = row
+        return m
+
+    def close(self) -> None:
+        self.envs = [None] * self.num_envs
+
+    def has_attr(self, attr_name: str) -> bool:
+        return hasattr(self, attr_name)
+
+    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
+        return [getattr(self.envs[i], attr_name) for i in self._get_indices(indices)]
+
+    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
+        for i in self._get_indices(indices):
+            setattr(self.envs[i], attr_name, value)
+
+    def env_method(self, method_name: str, *method_args, indices: VecEnvIndices = None, **method_kwargs) -> list[Any]:
+        if method_name == "action_masks":
+            return list(self.action_masks()[list(self._get_indices(indices))])
+        return [getattr(self.envs[i], method_name)(*method_args, **method_kwargs) for i in self._get_indices(indices)]
+
+    def env_is_wrapped(self, wrapper_class: type[gym.Wrapper], indices: VecEnvIndices = None) -> list[bool]:
+        return [False for _ in self._get_indices(indices)]
+
+    def get_images(self) -> Sequence[np.ndarray | None]:
+        return [None] * self.num_envs
