@@ -4,3 +4,29 @@
 
 Submodules import torch / stable-baselines3 lazily from here, so ``import agents`` is cheap.
 """
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+PRETRAINED = "pretrained"
+
+
+def model_file(spec: str | Path) -> Path:
+    """``"pretrained"``: the shipped model (SHA-256 checked); else the path (a .zip, or a
+    ``train.py`` folder: its ``best_model.zip``)."""
+    if str(spec) == PRETRAINED and not Path(spec).exists():
+        from .pretrained import model_path
+
+        return model_path()
+    p = Path(spec)
+    return p / "best_model.zip" if p.is_dir() else p
+
+
+def load(spec: str | Path = PRETRAINED, name: str | None = None) -> Any:
+    """The agent (:class:`agents.rollout.Agent`) of a model file, a run folder, or the shipped
+    ``"pretrained"`` generalist; nothing in the file is unpickled."""
+    from .rollout import Agent
+
+    return Agent.load(model_file(spec), name=name or ("pretrained" if str(spec) == PRETRAINED else "agent"))

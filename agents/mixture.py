@@ -18,7 +18,8 @@ its env's own ``np_random`` (seeded from the same stream).
 from __future__ import annotations
 
 import time
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import gymnasium as gym
 import numpy as np

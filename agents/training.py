@@ -84,7 +84,7 @@ class TrainConfig:
     attention_layers: int = 0
     max_steps: int = TRAIN_MAX_STEPS
     max_candidates: int = 16              # every optimal choice on the contest data ranks < 15 (tests/test_candidates.py)
-    threads: int = 2
+    threads: int = 1                     # torch threads: 2 slows small ops badly when the cores are shared
     progress: bool = True
     time_limit: float | None = None      # seconds of training (stops early)
 

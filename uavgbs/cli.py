@@ -96,28 +96,15 @@ def _cmd_solve(args: argparse.Namespace) -> int:
         return _solve_adaptive(inst, args, tl, plot)
     if args.budget is not None:
         raise UsageError("--budget needs --adaptive")
-    if args.method == "labels":
-        for opt, val in (("--export", args.export), ("--mip-gap", args.mip_gap), ("--threads", args.threads)):
-            if val is not None:
-                raise UsageError(f"{opt} is for --method milp")
+    from .solvers import SOLVERS, check_options
+
+    check_options(args.method, args)
     if args.export is not None:
         from uavgbs_env.paths import check_output_file
 
         check_output_file(args.export, "--export")
     inst = instance_from_args(args)
-    if args.method == "labels":
-        from baselines.labels import solve
-
-        plan = solve(inst, order=args.order, p_min=args.p_min, prob_model=args.prob_model,
-                     time_limit=tl, max_stations=args.max_stations)
-    else:
-        if args.max_stations is not None:
-            raise UsageError("--max-stations is supported by --method labels only")
-        from baselines.milp import solve_milp
-
-        plan = solve_milp(inst, order=args.order, p_min=args.p_min, prob_model=args.prob_model,
-                          solver=args.solver, time_limit=tl, mip_gap=args.mip_gap,
-                          threads=args.threads, warm_start=args.warm_start, log=args.log, export=args.export)
+    plan = SOLVERS[args.method].run(inst, args, tl)
     code = exit_status(plan.status, plan.found)
     if args.json:
         print(plan.to_json())
@@ -308,8 +295,15 @@ def build_parser() -> argparse.ArgumentParser:
                    help="probability model of the chance constraint (default: exact)")
     p.add_argument("--order", choices=("count-first", "length-first"), default="count-first",
                    help="lexicographic order (default: count-first, the seed paper's)")
-    p.add_argument("--method", choices=("labels", "milp"), default="labels",
-                   help="labels: fast exact combinatorial solver; milp: Pyomo model (the paper's method)")
+    from .solvers import SOLVERS
+
+    p.add_argument("--method", choices=tuple(SOLVERS), default="labels",
+                   help="; ".join(f"{k}: {v.help}" for k, v in SOLVERS.items()))
+    p.add_argument("--model", default=None, metavar="PATH|pretrained",
+                   help="--method agent: a model .zip or train.py folder (default: the shipped pretrained model)")
+    p.add_argument("--samples", type=int, default=0, metavar="K",
+                   help="--method agent: K stochastic rollouts besides the deterministic one; the best is kept")
+    p.add_argument("--seed", type=int, default=0, help="--method agent: seed of the sampled rollouts")
     p.add_argument("--max-stations", type=int, default=None, metavar="K",
                    help="station budget (labels): e.g. with --order length-first, the shortest route with <= K stations")
     p.add_argument("--solver", default="highs", help="Pyomo solver for --method milp (default: highs)")
@@ -350,7 +344,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 # Commands contributed by other modules: each has ``register(subparsers)`` adding a
 # parser whose ``func`` runs it (kept out of this file so heavy imports stay lazy).
-EXTRA_COMMANDS: list[str] = ["uavgbs.evaluate_cli", "uavgbs.reproduce.cli", "uavgbs.benchmark_cli", "uavgbs.sweep"]
+EXTRA_COMMANDS: list[str] = ["uavgbs.evaluate_cli", "uavgbs.reproduce.cli", "uavgbs.benchmark_cli", "uavgbs.sweep",
+                             "uavgbs.fly"]
 
 
 def main(argv: Sequence[str] | None = None) -> int:

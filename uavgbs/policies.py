@@ -37,7 +37,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from uavgbs_env.errors import ModelError, UsageError
+from uavgbs_env.errors import UsageError
 from uavgbs_env.instance import Instance
 
 
@@ -124,7 +124,8 @@ class AgentRunner(Runner):
         env = self._envs.get(key)
         if env is None or env.unwrapped.instance is not instance:
             self._envs = {k: v for k, v in self._envs.items() if v.unwrapped.instance is instance}
-            env = self._envs[key] = eval_env(instance, failures=u is not None)
+            env = self._envs[key] = eval_env(instance, failures=u is not None,
+                                             max_candidates=self.agent.max_candidates)
         t0 = time.perf_counter()
         ep = run_agent(self.agent, instance, u, env=env)
         return Outcome(ep.success, list(ep.route), list(ep.failed), ep.reason, time.perf_counter() - t0)
@@ -240,12 +241,7 @@ def make_runner(policy: Any, name: str | None = None) -> Runner:
         p = Path(target)
         if not p.exists():
             raise UsageError(f"policy {spec!r}: no such model file or folder {p}")
-        try:
-            return AgentRunner(Agent.load(p, name=spec), name or spec)
-        except ModelError:
-            raise
-        except Exception as exc:  # a corrupt zip, a foreign pickle: the user's file, one line
-            raise ModelError(f"policy {spec!r}: cannot load the model ({type(exc).__name__}: {exc})") from None
+        return AgentRunner(Agent.load(p, name=spec), name or spec)  # a bad file: ModelError (agents.modelio)
     if ":" in spec:
         obj = _import_object(spec)
         if isinstance(obj, type) or (callable(obj) and not callable(getattr(obj, "act", None))):

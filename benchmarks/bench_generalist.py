@@ -1,0 +1,135 @@
+"""The shipped generalist, zero-shot: held-out instances per family, the contest datasets,
+and closed-loop flying under failures.
+
+    python benchmarks/bench_generalist.py [--per-family 100] [--episodes 1000] [--model pretrained]
+
+Failures off (deterministic decoding, and best of ``--samples`` rollouts): per family of
+:mod:`uavgbs_env.distribution`, instances drawn from seeds the training never used
+(``default_rng(900_000 + j)``, kept when the exact solver finds a route), scored against
+the exact optimum (labels) beside beam search of width 16. Failures on: ``--episodes``
+closed-loop episodes on each contest dataset under common random numbers, beside the best
+fixed route with P = 1 and the exact adaptive optimum with the same budget. Writes
+``benchmarks/results/generalist.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+from common import RESULTS, machine  # noqa: E402
+
+SEED0 = 900_000
+
+
+def held_out(family: str, count: int):
+    from baselines.labels import is_feasible
+    from uavgbs_env.distribution import InstanceDistribution
+
+    dist = replace(InstanceDistribution(), families=(family,))
+    out, j = [], 0
+    while len(out) < count:
+        inst = dist.sample(np.random.default_rng(SEED0 + 10_000 * len(family) + j), name=f"{family}:{j}")
+        j += 1
+        if is_feasible(inst):
+            out.append(inst)
+    return out
+
+
+def score(plans, opts):
+    reach = [p.found for p in plans]
+    same = [p.found and p.count == o.count for p, o in zip(plans, opts)]
+    gaps = [100 * (p.length / o.length - 1) for p, o, s in zip(plans, opts, same) if s]
+    return {"reach": float(np.mean(reach)), "optimal_count": float(np.mean(same)),
+            "mean_gap_pct": float(np.mean(gaps)) if gaps else math.nan,
+            "mean_count_gap": float(np.mean([p.count - o.count for p, o in zip(plans, opts) if p.found]))
+            if any(reach) else math.nan}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--per-family", type=int, default=100)
+    ap.add_argument("--episodes", type=int, default=1000)
+    ap.add_argument("--samples", type=int, default=64)
+    ap.add_argument("--model", default="pretrained")
+    a = ap.parse_args(argv)
+    import agents
+    from agents.solver import solve_agent
+    from baselines.heuristics import beam_search
+    from baselines.labels import solve
+    from uavgbs.fly import fly, make_fly_runner
+    from uavgbs_env.distribution import FAMILIES
+    from uavgbs_env.loaders import contest_instance
+
+    agent = agents.load(a.model)
+    lines = ["# The generalist, zero-shot", "", machine(), "",
+             f"Command: `python benchmarks/bench_generalist.py --per-family {a.per_family} --episodes {a.episodes} "
+             f"--samples {a.samples} --model {a.model}`", "",
+             "## Failures off (held-out instances, never trained on)", "",
+             "| family | instances | policy | reach B | optimal count | mean count gap | mean length gap at optimal count | mean s |",
+             "|---|---|---|---|---|---|---|---|"]
+    results: dict = {"families": {}, "contest": {}, "failures": {}}
+    for fam in FAMILIES:
+        t0 = time.perf_counter()
+        insts = held_out(fam, a.per_family)
+        opts = [solve(i) for i in insts]
+        rows = {}
+        for name, fn in (("agent (greedy decoding)", lambda i: solve_agent(i, agent)),
+                         (f"agent, best of {a.samples} samples", lambda i: solve_agent(i, agent, samples=a.samples)),
+                         ("beam16", lambda i: beam_search(i, 16))):
+            ts = time.perf_counter()
+            plans = [fn(i) for i in insts]
+            sc = score(plans, opts)
+            sc["seconds"] = (time.perf_counter() - ts) / len(insts)
+            rows[name] = sc
+            lines.append(f"| {fam} | {len(insts)} | {name} | {100 * sc['reach']:.1f} % | {100 * sc['optimal_count']:.1f} % "
+                         f"| {sc['mean_count_gap']:+.3f} | {sc['mean_gap_pct']:.3f} % | {sc['seconds']:.3f} |")
+            print(lines[-1], flush=True)
+        results["families"][fam] = {"instances": len(insts), "rows": rows, "seconds": time.perf_counter() - t0}
+    lines += ["", "## Contest datasets (failures off)", "", "| dataset | optimum | agent (greedy) | agent, best of "
+              f"{a.samples} | beam16 |", "|---|---|---|---|---|"]
+    contest = {1: contest_instance(1), 2: contest_instance(2)}
+    for ds, inst in contest.items():
+        opt = solve(inst)
+        cells = [f"{opt.count} st {opt.length:,.0f} m"]
+        for plan in (solve_agent(inst, agent), solve_agent(inst, agent, samples=a.samples), beam_search(inst, 16)):
+            cells.append(f"{plan.count} st {plan.length:,.0f} m ({100 * (plan.length / opt.length - 1):+.2f} %)"
+                         if plan.found else "does not reach B")
+        lines.append(f"| {ds} | " + " | ".join(cells) + " |")
+        print(lines[-1], flush=True)
+        results["contest"][ds] = cells
+    lines += ["", f"## Failures on: {a.episodes} closed-loop episodes, common random numbers (seed 0)", "",
+              "| dataset | policy | success rate (Wilson 95 %) | mean length of successes | mean stations |",
+              "|---|---|---|---|---|"]
+    for ds, inst in contest.items():
+        p1 = solve(inst, p_min=1.0)
+        specs = [("agent:" + a.model, None), ("route:" + " ".join(map(str, p1.route)), "best fixed route, P = 1"),
+                 (f"adaptive:{p1.count}", None), ("beam16", "beam16 re-planning")]
+        for spec, label in specs:
+            r = fly(inst, make_fly_runner(spec, inst, 600.0), a.episodes, seed=0)
+            ml = f"{r['mean_length']:,.0f} m" if r["mean_length"] is not None else "-"
+            ms = f"{r['mean_stations']:.2f}" if r["mean_stations"] is not None else "-"
+            lines.append(f"| {ds} | {label or spec} | {r['success_rate']:.3f} [{r['ci_low']:.3f}, {r['ci_high']:.3f}] "
+                         f"| {ml} | {ms} |")
+            print(lines[-1], flush=True)
+            results["failures"].setdefault(ds, []).append({"policy": label or spec, **r})
+    lines += ["", f"load average at the end: {os.getloadavg()[0]:.2f}"]
+    (RESULTS / "generalist.md").write_text("\n".join(lines) + "\n")
+    (RESULTS / "generalist.json").write_text(json.dumps(results, indent=1, default=str))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,114 @@
+"""`uavgbs fly` and `uavgbs solve --method agent`: contracts (JSON keys, exit codes), the
+shipped pretrained model, and the open-loop route's success rate against its exact value."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+import agents
+from agents.solver import solve_agent
+from baselines.labels import solve
+from uavgbs.cli import main
+from uavgbs_env.generator import generate
+from uavgbs_env.probability import exact_probability
+
+ROOT = Path(__file__).resolve().parents[1]
+PLAN_KEYS = {"status", "route", "count", "length", "success_probability", "paper_probability", "seconds", "method",
+             "order", "p_min", "prob_model", "instance", "bound", "gap", "stats"}
+FLY_KEYS = {"policy", "instance", "episodes", "seed", "successes", "success_rate", "ci_low", "ci_high",
+            "mean_length", "mean_stations", "seconds"}
+
+
+def _cli(*args: str) -> subprocess.CompletedProcess:
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    return subprocess.run([sys.executable, "-m", "uavgbs.cli", *args], capture_output=True, text=True, env=env,
+                          timeout=600)
+
+
+def test_pretrained_model_loads_and_solves_a_small_instance():
+    agent = agents.load("pretrained")
+    inst = generate(60, seed=3)
+    plan = solve_agent(inst, agent, samples=8)
+    assert plan.status in ("feasible", "infeasible") and plan.method == "agent"
+    if plan.found:  # the route is re-simulated by make_plan; check it independently too
+        assert plan.success_probability == pytest.approx(exact_probability(inst, plan.route))
+        opt = solve(inst)
+        assert (plan.count, plan.length) >= (opt.count, opt.length - 1e-6)
+
+
+def test_pretrained_sha_is_checked(tmp_path, monkeypatch):
+    from agents import pretrained
+
+    fake = tmp_path / "pre"
+    fake.mkdir()
+    m = pretrained.manifest()
+    (fake / m["file"]).write_bytes((pretrained.HERE / m["file"]).read_bytes() + b"x")
+    (fake / "manifest.json").write_text(json.dumps(m))
+    monkeypatch.setattr(pretrained, "HERE", fake)
+    monkeypatch.setattr(pretrained, "MANIFEST", fake / "manifest.json")
+    from uavgbs_env.errors import ModelError
+
+    with pytest.raises(ModelError, match="SHA-256"):
+        pretrained.model_path()
+
+
+def test_solve_method_agent_json_contract(data_dir):
+    r = _cli("solve", "--instance", str(data_dir / "contest2019_dataset1.csv"), "--preset", "ds1", "--method",
+             "agent", "--model", "pretrained", "--samples", "4", "--json")
+    assert r.returncode in (0, 1), r.stderr
+    out = json.loads(r.stdout)
+    assert set(out) == PLAN_KEYS and out["method"] == "agent"
+    assert out["status"] == ("feasible" if r.returncode == 0 else "infeasible")
+    assert out["status"] != "optimal"
+
+
+def test_solve_method_agent_refuses_options(capsys):
+    assert main(["solve", "--method", "agent", "--p-min", "0.8"]) == 2
+    assert "--method agent" in capsys.readouterr().err
+    assert main(["solve", "--method", "labels", "--samples", "4"]) == 2
+    assert "--samples is for --method agent" in capsys.readouterr().err
+    assert main(["solve", "--method", "agent", "--model", "/nonexistent/model.zip"]) == 2
+    assert "model.zip" in capsys.readouterr().err
+
+
+def test_fly_route_matches_the_exact_probability(ds1):
+    """dataset 1's optimum (P = 0.64 exactly) flown open loop over 4 000 episodes."""
+    from uavgbs.fly import fly, make_fly_runner
+
+    opt = solve(ds1)
+    p = exact_probability(ds1, opt.route)
+    assert p == pytest.approx(0.64)
+    res = fly(ds1, make_fly_runner("route:" + " ".join(map(str, opt.route)), ds1), 4000, seed=0)
+    se = math.sqrt(p * (1 - p) / 4000)
+    assert abs(res["success_rate"] - p) <= 4 * se
+    assert res["mean_stations"] == opt.count and res["mean_length"] == pytest.approx(opt.length)
+
+
+def test_fly_cli_contract_and_common_random_numbers(data_dir, tmp_path):
+    base = ["fly", "--instance", str(data_dir / "contest2019_dataset1.csv"), "--preset", "ds1", "--episodes", "50",
+            "--seed", "3", "--json"]
+    outs = {}
+    for pol in ("greedy", "adaptive:8", "agent:pretrained"):
+        r = _cli(*base, "--policy", pol)
+        assert r.returncode == 0, r.stderr
+        outs[pol] = json.loads(r.stdout)
+        assert set(outs[pol]) == FLY_KEYS and outs[pol]["episodes"] == 50
+        assert 0 <= outs[pol]["ci_low"] <= outs[pol]["success_rate"] <= outs[pol]["ci_high"] <= 1
+    # the same seed gives the same draws: flying twice gives the same numbers
+    again = json.loads(_cli(*base, "--policy", "greedy").stdout)
+    assert {k: v for k, v in again.items() if k != "seconds"} == {k: v for k, v in outs["greedy"].items()
+                                                                   if k != "seconds"}
+    png = tmp_path / "fly.png"
+    r = _cli(*base[:-1], "--policy", "greedy", "--plot", str(png))
+    assert r.returncode == 0 and png.stat().st_size > 0
+    for bad, msg in ((["--policy", "route:0 x"], "route"), (["--policy", "adaptive:-1"], "budget"),
+                     (["--policy", "nosuch"], "nosuch"), (["--policy", "greedy", "--episodes", "0"], "--episodes")):
+        r = _cli(*base[:-1], *bad)
+        assert r.returncode == 2 and msg in r.stderr and len(r.stderr.strip().splitlines()) == 1

@@ -1,0 +1,172 @@
+"""``uavgbs fly``: K closed-loop episodes of one policy under random correction failures.
+
+    uavgbs fly --policy agent:pretrained --instance data.csv --preset ds1 --episodes 1000 --seed 0
+
+``--policy``: ``route:"0 503 ... 612"`` (a fixed route flown open loop: it stops where a
+failure breaks it), ``agent:pretrained`` / ``agent:PATH``, ``greedy``, ``slack_greedy``,
+``beamN`` (e.g. ``beam16``), ``adaptive:K`` (the exact closed-loop optimum with budget K,
+:mod:`baselines.adaptive`). Episode ``e`` draws its failures from
+:func:`baselines.heuristics.failure_draws` with ``--seed``, so every policy flown with the
+same seed meets the same failure at the same station (common random numbers).
+
+Prints ``episodes``, ``successes``, ``success_rate`` with its Wilson 95 % interval, and
+``mean_length`` / ``mean_stations`` over the successes (``null`` with none). Exit 0.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from typing import Any
+
+import numpy as np
+
+from uavgbs_env.errors import UsageError
+from uavgbs_env.instance import Instance
+
+from .policies import Outcome, Runner, make_runner
+
+
+class RouteRunner(Runner):
+    """A fixed route flown open loop (:func:`baselines.heuristics.fly_route`)."""
+
+    def __init__(self, text: str, instance: Instance):
+        from uavgbs_env.route import simulate
+
+        self.name = "route"
+        try:
+            self.route = [int(x) for x in text.replace(",", " ").split()]
+        except ValueError:
+            raise UsageError(f"--policy route:{text!r}: expected node ids separated by spaces") from None
+        trace = simulate(instance, self.route)
+        if not trace.feasible:
+            raise UsageError(f"--policy route:...: the route breaks a rule without any failure ({trace.reason})")
+
+    def fly(self, instance: Instance, u: np.ndarray | None, episode: int = -1) -> Outcome:
+        from baselines.heuristics import fly_route
+
+        t0 = time.perf_counter()
+        ep = fly_route(instance, self.route, u)
+        return Outcome(ep.success, list(ep.route), list(ep.failed), ep.reason, time.perf_counter() - t0)
+
+
+class AdaptiveRunner(Runner):
+    """The exact adaptive optimum with budget K, flown as a choice rule."""
+
+    def __init__(self, budget: int, instance: Instance, time_limit: float | None):
+        from agents.evaluate import AdaptiveChoice
+        from baselines.adaptive import solve_adaptive
+
+        self.name = f"adaptive:{budget}"
+        res = solve_adaptive(instance, budget=budget, time_limit=time_limit)
+        if res.policy is None:
+            raise UsageError(f"--policy adaptive:{budget}: no policy ({res.status}); "
+                             f"the budget may be below the fewest stations of any route")
+        self.result = res
+        self.choice = AdaptiveChoice(res.policy)
+
+    def fly(self, instance: Instance, u: np.ndarray | None, episode: int = -1) -> Outcome:
+        from baselines.heuristics import fly_closed_loop
+
+        t0 = time.perf_counter()
+        ep = fly_closed_loop(instance, self.choice, u)
+        return Outcome(ep.success, list(ep.route), list(ep.failed), ep.reason, time.perf_counter() - t0)
+
+
+def make_fly_runner(spec: str, instance: Instance, time_limit: float | None = None) -> Runner:
+    if spec.startswith("route:"):
+        return RouteRunner(spec[len("route:"):].strip().strip('"'), instance)
+    if spec.startswith("adaptive:"):
+        try:
+            k = int(spec[len("adaptive:"):])
+        except ValueError:
+            raise UsageError(f"--policy {spec!r}: expected adaptive:K with K a station budget") from None
+        if k < 0:
+            raise UsageError(f"--policy {spec!r}: the budget must be >= 0")
+        return AdaptiveRunner(k, instance, time_limit)
+    return make_runner(spec)
+
+
+def fly(instance: Instance, runner: Runner, episodes: int, seed: int = 0) -> dict[str, Any]:
+    """Fly ``episodes`` episodes of ``runner`` under the common failure draws of ``seed``."""
+    from baselines.heuristics import failure_draws
+    from uavgbs_env.probability import wilson_interval
+    from uavgbs_env.route import simulate
+
+    u = failure_draws(instance, episodes, seed)
+    t0 = time.perf_counter()
+    ok_len, ok_count = [], []
+    for e in range(episodes):
+        out = runner.fly(instance, u[e])
+        if not out.success:
+            continue
+        tr = simulate(instance, out.route, failed=out.failed)  # every success re-checked by the rules
+        if not tr.feasible:
+            raise AssertionError(f"{runner.name}: episode {e} claims success but the rules reject it ({tr.reason})")
+        ok_len.append(tr.length)
+        ok_count.append(tr.count)
+    s = len(ok_len)
+    ci = wilson_interval(s, episodes)
+    return {"policy": runner.name, "instance": instance.name, "episodes": episodes, "seed": seed, "successes": s,
+            "success_rate": s / episodes, "ci_low": ci.low, "ci_high": ci.high,
+            "mean_length": float(np.mean(ok_len)) if s else None,
+            "mean_stations": float(np.mean(ok_count)) if s else None,
+            "seconds": time.perf_counter() - t0}
+
+
+def _cmd_fly(args: argparse.Namespace) -> int:
+    from baselines.plan import strict_json
+
+    from .cli import _check_plot, instance_from_args
+
+    if args.episodes < 1:
+        raise UsageError(f"--episodes {args.episodes}: must be >= 1")
+    if args.seed < 0:
+        raise UsageError(f"--seed {args.seed}: the seed must be a non-negative integer")
+    plot = _check_plot(args.plot)
+    inst = instance_from_args(args)
+    runner = make_fly_runner(args.policy, inst, args.time_limit)
+    res = fly(inst, runner, args.episodes, args.seed)
+    if args.json:
+        print(strict_json(res))
+    else:
+        ml = f"{res['mean_length']:,.1f} m" if res["mean_length"] is not None else "-"
+        ms = f"{res['mean_stations']:.2f}" if res["mean_stations"] is not None else "-"
+        print(f"{res['policy']} on {inst.name}: {res['successes']}/{res['episodes']} episodes reach B, "
+              f"success rate {res['success_rate']:.4f} (95 % Wilson [{res['ci_low']:.4f}, {res['ci_high']:.4f}]); "
+              f"over the successes: mean length {ml}, mean stations {ms} (seed {args.seed}, {res['seconds']:.1f} s)")
+    if plot is not None:
+        _plot(inst, runner, args.seed, plot)
+        if not args.json:
+            print(f"figure written to {plot}")
+    return 0
+
+
+def _plot(inst: Instance, runner: Runner, seed: int, path) -> None:
+    """The route of the first episode (its failures marked) as the route figure."""
+    from baselines.heuristics import failure_draws
+    from uavgbs_env.render import save_route_figure
+
+    out = runner.fly(inst, failure_draws(inst, 1, seed)[0])
+    save_route_figure(inst, out.route, path, failed=out.failed,
+                      title=f"{inst.name}: {runner.name}, episode 0 of seed {seed} "
+                            f"({'reaches B' if out.success else 'fails: ' + out.reason})")
+
+
+def register(subparsers) -> None:
+    from .cli import add_instance_args
+
+    p = subparsers.add_parser("fly", help="closed-loop episodes of a policy under random correction failures")
+    add_instance_args(p)
+    p.add_argument("--policy", required=True,
+                   help='route:"0 503 ... 612", agent:pretrained, agent:PATH, greedy, slack_greedy, beamN, adaptive:K')
+    p.add_argument("--episodes", type=int, default=1000, help="episodes (default 1000)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the failure draws (the same for every policy)")
+    p.add_argument("--time-limit", type=float, default=600.0, metavar="S",
+                   help="adaptive:K: time limit of the exact search (default 600)")
+    p.add_argument("--plot", default=None, metavar="FILE.png", help="the first episode's route and error profile")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=_cmd_fly)
+
+
+

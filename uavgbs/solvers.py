@@ -1,0 +1,73 @@
+"""The registry behind ``uavgbs solve --method NAME``: one entry per method, each a function
+``(instance, args, time_limit) -> Plan`` and the options only it accepts (any other
+method given them is refused, never silently ignored)."""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from baselines.plan import Plan
+from uavgbs_env.errors import UsageError
+from uavgbs_env.instance import Instance
+
+
+@dataclass(frozen=True)
+class Solver:
+    run: Callable[[Instance, argparse.Namespace, float | None], Plan]
+    help: str
+    own: tuple[str, ...] = ()  # option dests only this method accepts
+
+
+def _labels(inst: Instance, args: argparse.Namespace, tl: float | None) -> Plan:
+    from baselines.labels import solve
+
+    return solve(inst, order=args.order, p_min=args.p_min, prob_model=args.prob_model, time_limit=tl,
+                 max_stations=args.max_stations)
+
+
+def _milp(inst: Instance, args: argparse.Namespace, tl: float | None) -> Plan:
+    from baselines.milp import solve_milp
+
+    return solve_milp(inst, order=args.order, p_min=args.p_min, prob_model=args.prob_model, solver=args.solver,
+                      time_limit=tl, mip_gap=args.mip_gap, threads=args.threads, warm_start=args.warm_start,
+                      log=args.log, export=args.export)
+
+
+def _agent(inst: Instance, args: argparse.Namespace, tl: float | None) -> Plan:
+    import agents
+    from agents.solver import solve_agent
+
+    if args.p_min is not None or args.order != "count-first" or args.prob_model != "exact":
+        raise UsageError("--method agent flies the deterministic problem (fewest stations, then shortest): "
+                         "drop --p-min / --order / --prob-model")
+    if tl is not None:
+        raise UsageError("--method agent has no time limit (a rollout takes milliseconds): drop --time-limit")
+    if args.samples < 0:
+        raise UsageError(f"--samples {args.samples}: must be >= 0")
+    agent = agents.load(args.model or agents.PRETRAINED)
+    return solve_agent(inst, agent, samples=args.samples, seed=args.seed)
+
+
+SOLVERS: dict[str, Solver] = {
+    "labels": Solver(_labels, "fast exact combinatorial solver (default)", ("max_stations",)),
+    "milp": Solver(_milp, "Pyomo + HiGHS model (the seed paper's method)",
+                   ("export", "mip_gap", "threads", "warm_start", "log", "solver")),
+    "agent": Solver(_agent, "the trained policy (--model PATH|pretrained, --samples K): a route, not a proof",
+                    ("model", "samples", "seed")),
+}
+DEFAULTS = {"max_stations": None, "export": None, "mip_gap": None, "threads": None, "warm_start": False,
+            "log": False, "solver": "highs", "model": None, "samples": 0, "seed": 0}
+
+
+def check_options(method: str, args: argparse.Namespace) -> None:
+    """Refuse an option that belongs to another method."""
+    for name, solver in SOLVERS.items():
+        if name == method:
+            continue
+        for dest in solver.own:
+            if dest in SOLVERS[method].own:
+                continue
+            if getattr(args, dest, DEFAULTS[dest]) != DEFAULTS[dest]:
+                raise UsageError(f"--{dest.replace('_', '-')} is for --method {name}, not --method {method}")
