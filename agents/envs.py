@@ -26,7 +26,6 @@ from collections.abc import Callable
 from typing import Any
 
 import gymnasium as gym
-import numpy as np
 
 from uavgbs_env.env import UAVGBSEnv
 from uavgbs_env.generator import GeneratorConfig
@@ -103,20 +102,3 @@ class _Factory:
 def eval_env(instance: Instance, failures: bool = False, max_candidates: int = 64) -> UAVGBSEnv:
     """An env for evaluation: the instance's own episode cap (the longest elementary route)."""
     return UAVGBSEnv(instance=instance, failures=failures, max_candidates=max_candidates, observation="compact")
-
-
-class FixedDraws:
-    """Stands in for ``env.np_random`` during an evaluation episode so the env draws the
-    failure at node ``j`` from ``u[j]`` (common random numbers, same convention as
-    :func:`baselines.heuristics.failure_draws`). The env only calls ``random()`` when the
-    UAV arrives at a problem station; :func:`agents.rollout.run_agent` sets ``node``
-    before each step."""
-
-    def __init__(self, u: np.ndarray):
-        self.u = np.asarray(u, dtype=float)
-        self.node: int | None = None
-
-    def random(self) -> float:
-        if self.node is None:
-            raise RuntimeError("FixedDraws: node not set before the step")
-        return float(self.u[self.node])

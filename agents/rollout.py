@@ -11,7 +11,7 @@ from baselines.heuristics import Episode
 from uavgbs_env.errors import ModelError
 from uavgbs_env.instance import Instance
 
-from .envs import FixedDraws, eval_env
+from .envs import eval_env
 from .policy import CandidatePolicy, pick_candidate
 
 
@@ -68,24 +68,14 @@ def run_agent(agent: Agent, instance: Instance, u: np.ndarray | None = None, env
     env = env if env is not None else eval_env(instance, failures=u is not None, max_candidates=agent.max_candidates)
     if env.unwrapped.instance is not instance:
         raise ValueError("env and instance differ")
-    obs, info = env.reset(seed=seed)
-    draws = None
-    if u is not None:
-        if not env.unwrapped.failures:
-            raise ValueError("run_agent: the env must have failures=True when draws are given")
-        draws = FixedDraws(u)
-        env.unwrapped.np_random = draws
+    if u is not None and not env.unwrapped.failures:
+        raise ValueError("run_agent: the env must have failures=True when draws are given")
+    obs, info = env.reset(seed=seed, options={"failure_draws": u} if u is not None else None)
     rng = np.random.default_rng(seed)
-    try:
-        for _ in range(instance.n + 1):
-            a = agent.act(env, obs, deterministic, rng)
-            if draws is not None:
-                draws.node = a
-            obs, _, term, trunc, info = env.step(a)
-            if term or trunc:
-                break
-    finally:
-        if draws is not None:
-            env.unwrapped.np_random = np.random.default_rng(seed)
+    for _ in range(instance.n + 1):
+        a = agent.act(env, obs, deterministic, rng)
+        obs, _, term, trunc, info = env.step(a)
+        if term or trunc:
+            break
     return Episode(bool(info["is_success"]), list(info["route"]), float(info["length"]), int(info["count"]),
                    list(info["failed"]), info["reason"])

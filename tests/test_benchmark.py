@@ -126,10 +126,10 @@ def test_policy_file_path_and_errors(tmp_path, store):
 
 
 def test_agent_pretrained_fails_in_one_line(tmp_path, capsys, monkeypatch):
-    import agents
+    """A missing (or tampered) shipped model is one line, exit 2."""
+    from agents import pretrained
 
-    if hasattr(agents, "load"):
-        pytest.skip("agents.load exists: the pretrained model is provided")
+    monkeypatch.setattr(pretrained, "MANIFEST", tmp_path / "no-manifest.json")
     rc = main(["benchmark", "--suite", "contest", "--policies", "greedy,agent:pretrained", "--out", str(tmp_path)])
     err = capsys.readouterr().err.strip()
     assert rc == 2 and len(err.splitlines()) == 1 and "agent:pretrained" in err

@@ -142,7 +142,6 @@ class ProtocolRunner(Runner):
         self._env = None
 
     def fly(self, instance: Instance, u: np.ndarray | None, episode: int = -1) -> Outcome:
-        from agents.envs import FixedDraws
         from uavgbs_env.env import UAVGBSEnv
 
         env = self._env
@@ -152,29 +151,20 @@ class ProtocolRunner(Runner):
         t0 = time.perf_counter()
         if callable(getattr(self.policy, "reset", None)):
             self.policy.reset(instance)
-        obs, info = env.reset(seed=0)
-        draws = FixedDraws(u) if u is not None else None
-        if draws is not None:
-            env.np_random = draws
-        try:
-            for _ in range(instance.n + 1):
-                a = self.policy.act(obs, info)
-                try:
-                    a = int(a)
-                except (TypeError, ValueError):
-                    return Outcome(False, list(info["route"]), list(info["failed"]),
-                                   f"action {a!r} is not a node index", time.perf_counter() - t0)
-                if not 0 <= a < instance.n:
-                    return Outcome(False, list(info["route"]), list(info["failed"]),
-                                   f"action {a} out of range", time.perf_counter() - t0)
-                if draws is not None:
-                    draws.node = a
-                obs, _, term, trunc, info = env.step(a)
-                if term or trunc:
-                    break
-        finally:
-            if draws is not None:
-                env.np_random = np.random.default_rng(0)
+        obs, info = env.reset(seed=0, options={"failure_draws": u} if u is not None else None)
+        for _ in range(instance.n + 1):
+            a = self.policy.act(obs, info)
+            try:
+                a = int(a)
+            except (TypeError, ValueError):
+                return Outcome(False, list(info["route"]), list(info["failed"]),
+                               f"action {a!r} is not a node index", time.perf_counter() - t0)
+            if not 0 <= a < instance.n:
+                return Outcome(False, list(info["route"]), list(info["failed"]),
+                               f"action {a} out of range", time.perf_counter() - t0)
+            obs, _, term, trunc, info = env.step(a)
+            if term or trunc:
+                break
         return Outcome(bool(info["is_success"]), list(info["route"]), list(info["failed"]), info["reason"],
                        time.perf_counter() - t0)
 
@@ -206,17 +196,11 @@ def _import_object(spec: str) -> Any:
 
 
 def load_pretrained():
-    """``agents.load("pretrained")``, or a one-line error while it does not exist."""
+    """``agents.load("pretrained")``: the shipped model, its SHA-256 checked (a
+    :class:`~uavgbs_env.errors.ModelError`, one line, when it is missing or changed)."""
     import agents
 
-    loader = getattr(agents, "load", None)
-    if loader is None:
-        raise UsageError("agent:pretrained: no pretrained model in this install (agents.load is not available); "
-                         "give agent:PATH to a trained model instead")
-    try:
-        return loader("pretrained")
-    except (FileNotFoundError, KeyError) as exc:
-        raise UsageError(f"agent:pretrained: not available ({exc})") from None
+    return agents.load(agents.PRETRAINED, name="agent:pretrained")
 
 
 def make_runner(policy: Any, name: str | None = None) -> Runner:

@@ -340,7 +340,11 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
       every correction as a success. Must be a bool.
     - ``invalid_action``: ``"terminate"`` (default: failure penalty, reason
       ``"invalid_action"``) or ``"raise"`` (strict: ``ValueError``).
-    - ``reset(options=...)``: no option is defined; any key is rejected.
+    - ``reset(options={"failure_draws": u})``: this episode's failures come from ``u``, one
+      uniform on [0, 1) per node: the correction at ``j`` fails iff
+      ``Rules.draw_failure(j, u[j])`` (common random numbers across policies, the same
+      convention as :func:`baselines.heuristics.failure_draws`); ``self.np_random`` is not
+      used for failures in that episode. Any other key is rejected.
     - ``max_steps``: truncation (default ``n_stations + 1``).
     - ``reward``: a :class:`RewardWeights` or a mapping of its fields.
     - ``max_candidates``: ``K`` (default 64).
@@ -436,6 +440,7 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
         self.observation_space = spaces.Dict({k: space[k] for k in keys})  # type: ignore[assignment]
         self.action_space = spaces.Discrete(n)  # type: ignore[assignment]
         self._renderer = None
+        self._draws: np.ndarray | None = None  # reset(options={"failure_draws": u})
         self._reset_state()
 
     # -- instance and weights ------------------------------------------------------------
@@ -445,6 +450,7 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
         self.instance = inst
         self._s = _Static(inst)
         self._renderer = None
+        self._draws = None
 
     @property
     def length_weight(self) -> float:
@@ -486,9 +492,11 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
 
     # -- Gymnasium API -------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
-        if options:  # no reset option is defined: a typo must not pass silently
+        options = dict(options or {})
+        draws = options.pop("failure_draws", None)
+        if options:  # a typo must not pass silently
             raise ArgumentError(f"reset(options=...): unknown option(s) {sorted(map(str, options))}; "
-                                f"UAVGBS-v0 takes no reset options")
+                                f"UAVGBS-v0 takes only 'failure_draws'")
         super().reset(seed=seed)
         if self.generator_config is not None:
             assert self._params is not None  # set together with generator_config
@@ -501,6 +509,15 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
                 raise RuntimeError("generator: 100 instances in a row with no station reachable from A; "
                                    "use more stations, a smaller box or looser limits")
             self._set_instance(inst)
+        self._draws = None
+        if draws is not None:
+            u = np.asarray(draws, dtype=float)
+            if u.shape != (self._s.n,) or not np.all((u >= 0.0) & (u < 1.0)):
+                raise ArgumentError(f"reset(options={{'failure_draws': u}}): u must be ({self._s.n},) uniforms "
+                                    f"in [0, 1), one per node")
+            if not self.failures:
+                raise ArgumentError("reset(options={'failure_draws': u}) needs failures=True")
+            self._draws = u
         self._reset_state()
         obs = self._observe()
         info = self._info()
@@ -555,7 +572,8 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
         va, ha = s.rules.leg(i, j, self.v, self.h)
         failed = False
         if self.failures and s.rules.can_fail(j):
-            failed = bool(s.rules.draw_failure(j, self.np_random.random()))
+            u = self._draws[j] if self._draws is not None else self.np_random.random()
+            failed = bool(s.rules.draw_failure(j, u))
         v, h = s.rules.correct(j, va, ha, failed)
         self.v, self.h = float(v), float(h)
         d = float(s.dist[i, j])
