@@ -200,7 +200,10 @@ def load_pretrained():
     :class:`~uavgbs_env.errors.ModelError`, one line, when it is missing or changed)."""
     import agents
 
-    return agents.load(agents.PRETRAINED, name="agent:pretrained")
+    try:
+        return agents.load(agents.PRETRAINED, name="agent:pretrained")
+    except ModelError as exc:
+        raise ModelError(f"agent:pretrained: {exc}") from None
 
 
 def make_runner(policy: Any, name: str | None = None) -> Runner:
