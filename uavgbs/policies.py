@@ -37,7 +37,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from uavgbs_env.errors import UsageError
+from uavgbs_env.errors import ModelError, UsageError
 from uavgbs_env.instance import Instance
 
 
