@@ -78,25 +78,12 @@ def hop_lower_bounds(rules: Rules) -> np.ndarray:
     """Fewest stations still to visit after each node before B (``inf``: B unreachable).
 
     Relaxed leg graph: ``i -> j`` whenever the leg's own growth fits ``j``'s arrival limits
-    (both errors are at least ``delta * d(i, j)`` on arrival, whatever the state at ``i``).
+    (both errors are at least ``delta * d(i, j)`` on arrival, whatever the state at ``i``):
+    exactly the sparse leg graph, so this is its hop count
+    (:meth:`uavgbs_env.leggraph.LegGraph.hop_bounds`, the one definition) minus the leg into B.
     """
-    n = rules.n
-    lim = np.minimum(rules.lim_v, rules.lim_h)
-    reach = rules.growth <= lim[None, :]  # reach[i, j]: leg i -> j possible in the relaxation
-    reach[:, rules.start] = False
-    np.fill_diagonal(reach, False)
-    hop = np.full(n, np.inf)
-    frontier = np.zeros(n, dtype=bool)
-    frontier[rules.dest] = True
-    level = -1
-    while frontier.any():
-        hop[frontier & np.isinf(hop)] = level
-        # predecessors of the frontier not yet labelled
-        pred = reach[:, frontier].any(axis=1) & np.isinf(hop)
-        pred[rules.dest] = False
-        frontier = pred
-        level += 1
-    hop[rules.dest] = 0
+    hop = np.maximum(rules.graph.hop_bounds() - 1.0, 0.0)
+    hop[rules.dest] = 0.0
     return hop
 
 
@@ -105,7 +92,7 @@ class _Deterministic:
 
     initial = None
 
-    def step(self, extra, i, j, va, ha, nv, nh):
+    def step(self, extra, i, j, g, va, ha, nv, nh):
         return None, True
 
     def dominates(self, a, b, nva, nha, nvb, nhb) -> bool:
@@ -119,9 +106,8 @@ class _Exact:
         self.rules, self.p_min = rules, p_min
         self.initial = (((0.0, 1.0),), ((0.0, 1.0),))
 
-    def step(self, extra, i, j, va, ha, nv, nh):
+    def step(self, extra, i, j, g, va, ha, nv, nh):
         r = self.rules
-        g = float(r.growth[i, j])
         av = atoms_leg(extra[0], g, float(r.lim_v[j]))
         ah = atoms_leg(extra[1], g, float(r.lim_h[j]))
         axis = r.corr_axis[j]
@@ -149,9 +135,8 @@ class _Paper:
         self.max_b = paper_breaks_allowed(rules.p, p_min)
         self.initial = (-1.0, -1.0, 0)
 
-    def step(self, extra, i, j, va, ha, nv, nh):
+    def step(self, extra, i, j, g, va, ha, nv, nh):
         r = self.rules
-        g = float(r.growth[i, j])
         pv, ph, b = extra
         if pv >= 0:
             pv += g
@@ -182,9 +167,13 @@ def _search(rules: Rules, order: str, model, critical: dict[int, int], hop: np.n
     """One A* run over the relaxation that forbids revisiting ``critical`` stations.
     Returns the optimal node-index route, ``None`` if there is none, ``"time"`` on timeout."""
     n, start, dest = rules.n, rules.start, rules.dest
-    growth, dist = rules.growth, rules.dist
+    # the sparse leg graph, rows in ascending target index (the order a dense row's
+    # np.flatnonzero gives: same labels, same tie-breaks as a dense expansion)
+    graph = rules.graph
+    indptr = graph.indptr
+    g_idx, g_dist, g_growth = graph.by_index()
     lim_v, lim_h, corr = rules.lim_v, rules.lim_h, rules.corr_axis
-    d_to_b = dist[:, dest]
+    d_to_b = rules.instance.distances(dest)  # == dist[:, dest] bit for bit
     usable = np.isfinite(hop) & rules.target  # nodes from which B is reachable at all
     is_station = corr >= 0
     count_first = order == "count-first"
@@ -251,34 +240,39 @@ def _search(rules: Rules, order: str, model, critical: dict[int, int], hop: np.n
             if dominated:
                 continue
             settled[node].append(lid)
-        # expand: every node whose arrival condition holds (rules 1-4), vectorised
-        g = growth[node]
+        # expand: every leg of the node's leg-graph row whose arrival condition holds
+        # (rules 1-4), vectorised; a node outside the row fails it for any state (v, h >= 0)
+        a, z = indptr[node], indptr[node + 1]
+        row = g_idx[a:z]
+        g = g_growth[a:z]
         va = v + g
         ha = h + g
-        cand = (va <= lim_v) & (ha <= lim_h) & usable
-        cand[node] = False
+        cand = (va <= lim_v[row]) & (ha <= lim_h[row]) & usable[row]
         if budgeted:  # only stations from which B still fits in the budget (hop is a lower bound)
-            cand &= ~is_station | (k0 + 1 + hop <= max_stations)
+            cand &= ~is_station[row] | (k0 + 1 + hop[row] <= max_stations)
         if mask:
             for b, c in enumerate(crit_list):
                 if mask >> b & 1:
-                    cand[c] = False
-        js = np.flatnonzero(cand)
-        if js.size == 0:
+                    cand &= row != c
+        pos = np.flatnonzero(cand)
+        if pos.size == 0:
             continue
+        js = row[pos]
+        g, va, ha = g[pos], va[pos], ha[pos]
         # nominal errors after a successful correction at each candidate (rules 2-3)
-        nv = np.where(corr[js] == V_AXIS, 0.0, va[js])
-        nh = np.where(corr[js] == H_AXIS, 0.0, ha[js])
+        nv = np.where(corr[js] == V_AXIS, 0.0, va)
+        nh = np.where(corr[js] == H_AXIS, 0.0, ha)
+        dl = g_dist[a:z][pos]
         if deterministic:
             other = np.where(corr[js] == V_AXIS, nh, nv)
             keep = (other < best_other[js]) | ~is_station[js]
-            js, nv, nh = js[keep], nv[keep], nh[keep]
+            js, nv, nh, dl = js[keep], nv[keep], nh[keep], dl[keep]
+            g, va, ha = g[keep], va[keep], ha[keep]
         len0 = L_len[lid]
-        dl = dist[node, js]
         for t in range(js.size):
             j = int(js[t])
             vj, hj = float(nv[t]), float(nh[t])
-            new_extra, ok = model.step(extra, node, j, float(va[j]), float(ha[j]), vj, hj)
+            new_extra, ok = model.step(extra, node, j, float(g[t]), float(va[t]), float(ha[t]), vj, hj)
             if not ok:
                 continue
             kj = k0 + (1 if is_station[j] else 0)

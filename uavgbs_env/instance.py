@@ -31,7 +31,13 @@ class Instance:
     Nodes are addressed two ways: by *index* ``0..n-1`` (arrays, solvers, the env's
     actions) and by *id*, the node number exactly as in the source file (routes shown
     to users, the CLI). ``ids[index]`` maps one way, :meth:`index_of` the other.
-    The distance matrix is computed once and shared by :meth:`with_params` copies.
+
+    Distances: :meth:`distance` and :meth:`distances` compute legs from ``xyz`` on
+    demand (``O(1)`` / ``O(len(js))``); which legs exist at all is the sparse leg graph
+    (:mod:`uavgbs_env.leggraph`, ``instance.rules.graph``). The dense matrix
+    :attr:`dist` is ``O(n^2)`` memory, built lazily on first use only (the MILP, the
+    small-instance tools and the tests), then shared by :meth:`with_params` copies
+    made after it exists. All three use the same arithmetic, so they agree bit for bit.
     """
 
     ids: np.ndarray  # (n,) int64, unique
@@ -74,9 +80,6 @@ class Instance:
         object.__setattr__(self, "xyz", _readonly(xyz))
         object.__setattr__(self, "kinds", _readonly(kinds))
         object.__setattr__(self, "problem", _readonly(problem))
-        if self._dist is None:
-            diff = xyz[:, None, :] - xyz[None, :, :]
-            object.__setattr__(self, "_dist", _readonly(np.sqrt(np.einsum("ijk,ijk->ij", diff, diff))))
 
     # -- basic facts -------------------------------------------------------------
     @property
@@ -90,9 +93,34 @@ class Instance:
 
     @property
     def dist(self) -> np.ndarray:
-        """(n, n) Euclidean distances in metres, read-only."""
+        """(n, n) Euclidean distances in metres, read-only: ``O(n^2)`` memory (80 MB at
+        3 000 nodes, 80 GB at 10^5), built on first use. For small instances only (the
+        MILP, tests); everything that runs at scale uses :meth:`distance`,
+        :meth:`distances` and the leg graph."""
+        if self._dist is None:
+            xyz = self.xyz
+            diff = xyz[:, None, :] - xyz[None, :, :]
+            object.__setattr__(self, "_dist", _readonly(np.sqrt(np.einsum("ijk,ijk->ij", diff, diff))))
         assert self._dist is not None
         return self._dist
+
+    def distances(self, i: int, js=None) -> np.ndarray:
+        """Distances in metres from node ``i`` to the nodes ``js`` (an index array; ``None``:
+        every node), equal bit for bit to ``dist[i, js]`` (same arithmetic: ``sqrt`` of an
+        ``einsum`` of ``xyz[i] - xyz[j]``) without building :attr:`dist`."""
+        xyz = self.xyz
+        diff = xyz[i] - (xyz if js is None else xyz[np.asarray(js, dtype=np.int64)])
+        return np.sqrt(np.einsum("ij,ij->i", diff, diff))
+
+    def distance(self, i, j):
+        """``d(i, j)`` in metres (``dist[i, j]`` bit for bit); ``i`` and ``j`` may be index
+        arrays of one shape (pairwise)."""
+        if np.ndim(i) == 0 and np.ndim(j) == 0:
+            diff = (self.xyz[int(i)] - self.xyz[int(j)])[None, :]
+            return float(np.sqrt(np.einsum("ij,ij->i", diff, diff))[0])
+        i, j = np.broadcast_arrays(np.asarray(i, dtype=np.int64), np.asarray(j, dtype=np.int64))
+        diff = (self.xyz[i.ravel()] - self.xyz[j.ravel()])
+        return np.sqrt(np.einsum("ij,ij->i", diff, diff)).reshape(i.shape)
 
     @cached_property
     def start(self) -> int:
@@ -141,13 +169,13 @@ class Instance:
         return Rules(self)
 
     def with_params(self, params: Params) -> "Instance":
-        """The same nodes under other parameters (the distance matrix is shared)."""
+        """The same nodes under other parameters (the dense distance matrix, if built, is shared)."""
         return Instance(self.ids, self.xyz, self.kinds, self.problem, params, self.name, self.source, self._dist)
 
     def summary(self) -> str:
         nv, nh, npb = int(self.is_v.sum()), int(self.is_h.sum()), int(self.problem.sum())
         return (f"{self.name}: {self.n_stations} stations ({nv} V, {nh} H, {npb} problem), "
-                f"A={self.ids[self.start]} B={self.ids[self.dest]}, |AB|={self.dist[self.start, self.dest]:.1f} m")
+                f"A={self.ids[self.start]} B={self.ids[self.dest]}, |AB|={self.distance(self.start, self.dest):.1f} m")
 
     def __repr__(self) -> str:
         return f"Instance({self.summary()})"

@@ -9,6 +9,10 @@ targets listed closest to B first (B first of all, then ascending ``d(j, B)``, t
 index order): the order in which the env lists candidates, so "the first K feasible
 targets of a row" is the env's candidate list.
 
+This is the one representation of which legs exist: the rules (``next_targets``,
+``next_mask``), the route checker, the label solver, the heuristics and both envs
+read it; nothing on those paths builds an ``n x n`` matrix.
+
 Distances are computed with the same arithmetic as :attr:`Instance.dist`
 (``sqrt`` of an ``einsum`` of the coordinate differences), so ``dist`` and ``growth``
 equal the dense matrices bit for bit (tested).
@@ -16,9 +20,9 @@ equal the dense matrices bit for bit (tested).
 
 from __future__ import annotations
 
-from collections import deque
-
 import numpy as np
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import shortest_path
 from scipy.spatial import cKDTree
 
 from .instance import Instance
@@ -122,23 +126,33 @@ class LegGraph:
 
     def hop_bounds(self) -> np.ndarray:
         """(n,) float: the fewest legs from each node to B in the leg graph (a lower bound
-        on the legs of any route from there; ``inf`` where B is unreachable)."""
-        n = self.n
-        hops = np.full(n, np.inf)
-        # reverse adjacency in CSR form
-        order = np.argsort(self.indices, kind="stable")
-        rsrc = self.sources[order]
-        rptr = np.concatenate([[0], np.cumsum(np.bincount(self.indices, minlength=n))])
-        b = self.instance.dest
-        hops[b] = 0
-        queue = deque([b])
-        while queue:
-            j = queue.popleft()
-            for i in rsrc[rptr[j]:rptr[j + 1]]:
-                if hops[i] == np.inf:
-                    hops[i] = hops[j] + 1
-                    queue.append(int(i))
+        on the legs of any route from there; ``inf`` where B is unreachable). A breadth-first
+        search from B over the reversed legs (``scipy.sparse.csgraph``, unweighted), computed
+        once per graph: the one definition of the hop bound (the label solver, the beam
+        search and the adaptive solver use it through ``baselines.labels.hop_lower_bounds``)."""
+        hops = self.__dict__.get("_hops")
+        if hops is None:
+            n = self.n
+            # reversed legs j -> i with unit weights: distances from B = legs to B
+            rev = csr_matrix((np.ones(self.n_legs), (self.indices, self.sources)), shape=(n, n))
+            hops = shortest_path(rev, method="D", directed=True, unweighted=True, indices=self.instance.dest)
+            hops = np.asarray(hops, dtype=float).reshape(n)
+            hops[self.instance.dest] = 0.0
+            hops.setflags(write=False)
+            self.__dict__["_hops"] = hops
         return hops
+
+    def by_index(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(indices, dist, growth)`` of the same CSR rows (same ``indptr``) with each row's
+        targets in ascending index order (the order ``np.flatnonzero`` lists a dense row)."""
+        hit = self.__dict__.get("_by_index")
+        if hit is None:
+            perm = np.lexsort((self.indices, self.sources))
+            hit = tuple(np.ascontiguousarray(a[perm]) for a in (self.indices, self.dist, self.growth))
+            for a in hit:
+                a.setflags(write=False)
+            self.__dict__["_by_index"] = hit
+        return hit
 
     def dense(self) -> np.ndarray:
         """(n, n) bool adjacency, for tests and small instances only."""
@@ -147,16 +161,6 @@ class LegGraph:
         return m
 
 
-_CACHE: dict[int, tuple[Instance, LegGraph]] = {}
-
-
 def leg_graph(instance: Instance) -> LegGraph:
-    """The (cached, per instance object) leg graph of ``instance``."""
-    hit = _CACHE.get(id(instance))
-    if hit is not None and hit[0] is instance:
-        return hit[1]
-    g = LegGraph(instance)
-    if len(_CACHE) > 64:
-        _CACHE.clear()
-    _CACHE[id(instance)] = (instance, g)
-    return g
+    """The leg graph of ``instance`` (built once, kept by ``instance.rules``)."""
+    return instance.rules.graph

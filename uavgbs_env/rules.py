@@ -51,8 +51,14 @@ class Rules:
 
     Attributes are read-only arrays indexed by node: ``lim`` (n, 2) arrival limits of
     (v, h) (``inf`` at A, which can never be arrived at), ``corr_axis`` (the axis a
-    node corrects: 0 = v at V, 1 = h at H, -1 at A and B), ``problem``, ``growth``
-    (n, n) = ``delta * dist``, ``target`` (nodes one may fly to: all but A).
+    node corrects: 0 = v at V, 1 = h at H, -1 at A and B), ``problem``, ``target``
+    (nodes one may fly to: all but A).
+
+    Which legs exist is :attr:`graph` (the sparse leg graph, CSR, built once with a k-d
+    tree): :meth:`next_targets` and :meth:`next_mask` read one row of it (``O(degree)``),
+    :meth:`leg` computes one leg's growth from the coordinates. The dense (n, n)
+    :attr:`growth` and :attr:`dist` are ``O(n^2)`` and built lazily, for the MILP, the
+    adaptive solver and tests on small instances only.
     """
 
     def __init__(self, instance: Instance) -> None:
@@ -78,17 +84,49 @@ class Rules:
         corr[instance.is_h] = H_AXIS
         self.corr_axis = _ro(corr)
         self.problem = instance.problem
-        self.dist = instance.dist
-        self.growth = _ro(pr.delta * instance.dist)
+        self._growth: np.ndarray | None = None
         target = np.ones(n, dtype=bool)
         target[instance.start] = False
         self.target = _ro(target)
         self.start, self.dest = instance.start, instance.dest
 
+    # -- the legs ----------------------------------------------------------------
+    @property
+    def graph(self):  # -> leggraph.LegGraph
+        """The sparse leg graph of this instance under these rules (built on first use)."""
+        g = self.__dict__.get("_graph")
+        if g is None:
+            from .leggraph import LegGraph
+
+            g = self.__dict__["_graph"] = LegGraph(self.instance)
+        return g
+
+    @property
+    def dist(self) -> np.ndarray:
+        """(n, n) distances: :attr:`Instance.dist`, ``O(n^2)``, small instances only."""
+        return self.instance.dist
+
+    @property
+    def growth(self) -> np.ndarray:
+        """(n, n) ``delta * dist``: ``O(n^2)`` memory, built on first use, for the MILP,
+        the adaptive solver and tests on small instances only (at scale, the leg graph's
+        per-leg ``growth`` and :meth:`leg_growth`)."""
+        if self._growth is None:
+            self._growth = _ro(self.delta * self.instance.dist)
+        return self._growth
+
+    def distance(self, i, j):
+        """``d(i, j)`` from the coordinates (:meth:`Instance.distance`, ``dist[i, j]`` bit for bit)."""
+        return self.instance.distance(i, j)
+
+    def leg_growth(self, i, j):
+        """``delta * d(i, j)`` (``growth[i, j]`` bit for bit; ``i``, ``j`` scalars or arrays)."""
+        return self.delta * self.instance.distance(i, j)
+
     # -- rule 1 ------------------------------------------------------------------
     def leg(self, i: int, j: int, v, h):
         """Errors on arrival at ``j`` after flying from ``i`` with ``(v, h)``."""
-        g = self.growth[i, j]
+        g = self.leg_growth(i, j)
         return v + g, h + g
 
     # -- rules 2-4 ---------------------------------------------------------------
@@ -164,18 +202,42 @@ class Rules:
 
     # -- vectorised next-node mask (rule 5 through ``visited``) ------------------
     def arrival_errors(self, i: int, v: float, h: float) -> tuple[np.ndarray, np.ndarray]:
-        """Errors on arrival at every node when leaving ``i`` with ``(v, h)``."""
-        g = self.growth[i]
+        """Errors on arrival at every node when leaving ``i`` with ``(v, h)`` (``O(n)``
+        per call, from the coordinates)."""
+        g = self.delta * self.instance.distances(i)
         return v + g, h + g
+
+    def next_targets(self, i: int, v: float, h: float, visited: np.ndarray | None = None,
+                     order: str = "index") -> np.ndarray:
+        """Indices of the nodes one may fly to next from ``i`` with errors ``(v, h)``: exactly
+        ``np.flatnonzero(next_mask(i, v, h, visited))``, read from row ``i`` of the leg
+        graph in ``O(degree)``. ``order="index"``: ascending index; ``order="b"``: closest
+        to B first (B first of all), the leg graph's row order (the env's candidates).
+
+        Exact: a node outside the row has ``delta d(i, j) > min(lim_v[j], lim_h[j])`` (or
+        is A or ``i``), and since ``v, h >= 0``, ``lim - v <= lim`` in floating point, so
+        the comparison below fails for it too."""
+        g = self.graph
+        a, b = g.indptr[i], g.indptr[i + 1]
+        js = g.indices[a:b]
+        gr = g.growth[a:b]
+        ok = (gr <= self.lim_v[js] - v) & (gr <= self.lim_h[js] - h)
+        if visited is not None:
+            ok &= ~visited[js]
+        js = js[ok]
+        if order == "index":
+            js = np.sort(js)
+        elif order != "b":
+            raise ValueError(f"order={order!r}: expected 'index' or 'b'")
+        return js
 
     def next_mask(self, i: int, v: float, h: float, visited: np.ndarray | None = None) -> np.ndarray:
         """Boolean (n,) mask of the nodes one may fly to next from ``i`` with errors ``(v, h)``:
-        the arrival condition holds, the node is not A, not ``i`` and not in ``visited``."""
-        g = self.growth[i]
-        m = (g <= self.lim_v - v) & (g <= self.lim_h - h) & self.target
-        m[i] = False
-        if visited is not None:
-            m &= ~visited
+        the arrival condition holds, the node is not A, not ``i`` and not in ``visited``
+        (``(g <= lim_v - v) & (g <= lim_h - h)`` on the legs of row ``i`` of the leg graph:
+        ``O(degree)`` work plus an (n,) zero fill)."""
+        m = np.zeros(self.n, dtype=bool)
+        m[self.next_targets(i, v, h, visited, order="b")] = True
         return m
 
 
