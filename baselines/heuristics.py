@@ -4,7 +4,7 @@ and a closed-loop runner that flies any of them under sampled correction failure
 Every heuristic is a *choice rule* on the true flight state (node, errors, visited set),
 so the same rule builds an open-loop route (no failures) and flies a closed-loop mission
 (it sees a failed correction's residual error and decides again). Feasibility is always
-``instance.rules.next_mask`` (rules 1-5); nothing here re-implements a rule.
+``instance.rules.next_targets`` (rules 1-5, one row of the sparse leg graph); nothing here re-implements a rule.
 
 - :func:`greedy`: fly to B when feasible, else to the feasible station nearest to B.
 - :func:`slack_greedy`: fly to B when feasible, else to the feasible station whose
@@ -67,8 +67,9 @@ def start_state(instance: Instance) -> FlightState:
 
 
 def feasible_next(instance: Instance, s: FlightState) -> np.ndarray:
-    """Indices of the nodes one may fly to next (rules 1-5, via ``Rules.next_mask``)."""
-    return np.flatnonzero(instance.rules.next_mask(s.node, s.v, s.h, s.visited))
+    """Indices of the nodes one may fly to next (rules 1-5, via ``Rules.next_targets``: one
+    row of the sparse leg graph, ascending index as ``np.flatnonzero(next_mask)``)."""
+    return instance.rules.next_targets(s.node, s.v, s.h, s.visited)
 
 
 def advance(instance: Instance, s: FlightState, j: int, failed: bool = False) -> FlightState:
@@ -79,7 +80,7 @@ def advance(instance: Instance, s: FlightState, j: int, failed: bool = False) ->
         raise ValueError(f"infeasible move to node {instance.ids[j]}: {bad.describe(int(instance.ids[j]))}")
     visited = s.visited.copy()
     visited[j] = True
-    return FlightState(j, float(vo), float(ho), visited, s.route + [j], s.length + float(instance.dist[s.node, j]),
+    return FlightState(j, float(vo), float(ho), visited, s.route + [j], s.length + instance.distance(s.node, j),
                        s.failed + [j] if failed and instance.rules.can_fail(j) else list(s.failed))
 
 
@@ -104,7 +105,7 @@ class GreedyChoice:
         dest = instance.dest
         if np.any(js == dest):
             return dest
-        return int(js[np.argmin(instance.dist[js, dest])])
+        return int(js[np.argmin(instance.distances(dest, js))])
 
 
 greedy_choice = GreedyChoice()
@@ -127,8 +128,8 @@ class SlackChoice:
         if np.any(js == dest):
             return dest
         rules, pr = instance.rules, instance.params
-        va, ha = rules.arrival_errors(s.node, s.v, s.h)
-        va, ha = va[js], ha[js]
+        g = rules.leg_growth(s.node, js)  # growth[node, js] bit for bit, O(len(js))
+        va, ha = s.v + g, s.h + g
         corr = rules.corr_axis[js]
         # errors after a successful correction (the planner's nominal view)
         vo = np.where(corr == 0, 0.0, va)
@@ -137,7 +138,7 @@ class SlackChoice:
             reach = np.minimum(pr.alpha1 - vo, pr.beta2 - ho) / pr.delta
         else:
             reach = np.full(js.size, np.inf)
-        d_b = instance.dist[js, dest]
+        d_b = instance.distances(dest, js)
         score = d_b - self.weight * np.minimum(reach, 1e12)
         # lexsort: primary score, tie-break by distance to B
         return int(js[np.lexsort((d_b, score))[0]])
@@ -259,7 +260,7 @@ def beam_route(instance: Instance, state: FlightState | None = None, width: int 
     rules = instance.rules
     hop = _hop_cache(instance)
     dest = instance.dest
-    d_b = instance.dist[:, dest]
+    d_b = instance.distances(dest)  # dist[:, dest] bit for bit
     usable = np.isfinite(hop)
     count_first = order == "count-first"
 
@@ -282,17 +283,15 @@ def beam_route(instance: Instance, state: FlightState | None = None, width: int 
         children = []
         for _, k, length, node, v, h, route in beam:
             expanded += 1
-            visited = np.zeros(instance.n, dtype=bool)
-            visited[list(route)] = True
-            m = rules.next_mask(node, v, h, visited) & usable
-            js = np.flatnonzero(m)
+            js = rules.next_targets(node, v, h)  # one leg-graph row, ascending index
+            js = js[usable[js] & ~np.isin(js, route)]  # rule 5 against the partial route
             if js.size == 0:
                 continue
-            va, ha = rules.arrival_errors(node, v, h)
+            g = rules.leg_growth(node, js)
             corr = rules.corr_axis[js]
-            vo = np.where(corr == 0, 0.0, va[js])
-            ho = np.where(corr == 1, 0.0, ha[js])
-            lens = length + instance.dist[node, js]
+            vo = np.where(corr == 0, 0.0, v + g)
+            ho = np.where(corr == 1, 0.0, h + g)
+            lens = length + instance.distances(node, js)
             for t, j in enumerate(js.tolist()):
                 if j == dest:
                     cand = (key(k, float(lens[t])), k, float(lens[t]), j, 0.0, 0.0, route + (j,))
@@ -387,12 +386,12 @@ def fly_closed_loop(instance: Instance, choose: Callable[[Instance, FlightState]
         j = choose(instance, s)
         if j is None:
             return episode(False, f"dead end at node {instance.ids[s.node]}")
-        if not rules.next_mask(s.node, s.v, s.h, s.visited)[j]:
+        if not np.any(rules.next_targets(s.node, s.v, s.h, s.visited) == j):
             # a rule that flies into a broken limit (e.g. a fixed plan) fails there
             va, ha, _, _, bad = rules.step(s.node, j, s.v, s.h)
             why = bad.describe(int(instance.ids[j])) if bad else f"node {instance.ids[j]} not allowed"
             s = FlightState(j, float(va), float(ha), s.visited, s.route + [j],
-                            s.length + float(instance.dist[s.node, j]), s.failed)
+                            s.length + instance.distance(s.node, j), s.failed)
             return episode(False, why)
         fail = bool(rules.draw_failure(j, u[j])) if u is not None else False
         s = advance(instance, s, j, fail)

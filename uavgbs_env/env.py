@@ -84,7 +84,11 @@ class _Static:
     """What the env precomputes once per instance (a pure function of the instance).
 
     Feature inputs are stored float32 and pre-scaled (distances / L, errors / E) in the
-    (feature, node) layout, so a step is a dozen contiguous vector operations."""
+    (feature, node) layout, so a step is a dozen contiguous vector operations. Nothing
+    here is ``n x n``: which legs exist is the sparse leg graph (``inst.rules.graph``),
+    and the distances from the current node are computed per step from the coordinates,
+    only for the candidates in compact mode (``O(degree)``), for every node in full mode
+    (``O(n)``)."""
 
     def __init__(self, inst: Instance) -> None:
         r = inst.rules
@@ -97,19 +101,20 @@ class _Static:
         lims = np.array([pr.alpha1, pr.alpha2, pr.beta1, pr.beta2, pr.theta], dtype=float)
         # E: error scale; L: the distance that grows the errors by E (so d / L = growth / E).
         self.E = float(lims.max())
-        diam = float(inst.dist.max())
-        self.L = self.E / pr.delta if pr.delta > 0 else max(diam, 1.0)
-        self.ab = max(float(inst.dist[self.start, self.dest]), 1e-9)
+        # diam: an upper bound on the largest distance (the bounding box's diagonal), used
+        # only by the clipping bounds below; without drift (delta = 0, every pair a leg)
+        # L is the exact diameter, as before (an O(n^2) matrix: such instances are dense).
+        span3 = np.ptp(inst.xyz, axis=0) if n else np.zeros(3)
+        diam = float(np.sqrt(np.dot(span3, span3)))
+        self.L = self.E / pr.delta if pr.delta > 0 else max(float(inst.dist.max()), 1.0)
+        self.ab = max(float(inst.distance(self.start, self.dest)), 1e-9)
         self.legs_needed = max(1.0, self.ab / self.L)
         self.theta_tol = pr.theta + TOL
-        self.dist = inst.dist
-        self.dist_b = np.ascontiguousarray(inst.dist[:, self.dest])
-        self.growth_b = np.ascontiguousarray(r.growth[:, self.dest])
+        self.dist_b = inst.distances(self.dest)  # == dist[:, dest] bit for bit
+        self.growth_b = r.delta * self.dist_b   # == growth[:, dest]
         self.is_station = inst.is_station
         self.lims = lims
         # scaled float32 inputs of the features
-        self.dist_s = (inst.dist / self.L).astype(f32)       # (n, n) distance / L
-        self.growth_e = (r.growth / self.E).astype(f32)      # (n, n) growth / E
         self.dist_b_s = (self.dist_b / self.L).astype(f32)
         self.xyz_s = np.ascontiguousarray((inst.xyz / self.L).T).astype(f32)  # (3, n)
         lo = inst.xyz.min(axis=0)
@@ -152,11 +157,8 @@ class _Static:
         self.dist_b_list = self.dist_b_s.tolist()  # Python floats: scalar access in the step
         self.b_reach_list = self.b_reach_e.tolist()
         # Longest leg any route can fly: both errors start >= 0 and grow by the same amount,
-        # so a leg i -> j needs growth <= min(limit_v(j), limit_h(j)).
-        reach = np.minimum(r.lim_v, r.lim_h)
-        ok = (r.growth <= reach[None, :]) & r.target[None, :]
-        np.fill_diagonal(ok, False)
-        self.max_leg = float(inst.dist[ok].max()) if ok.any() else 0.0
+        # so a leg i -> j needs growth <= min(limit_v(j), limit_h(j)): the leg graph's legs.
+        self.max_leg = r.graph.max_leg
         # An elementary route has at most n_stations + 1 legs.
         self.length_bound = max((inst.n_stations + 1) * self.max_leg, 1.0)
         # A bound on |feature| (see the docstring's derivation); clip only when it can bind.
@@ -167,6 +169,12 @@ class _Static:
         g_extent = max(1.0 + diam / self.L, inst.n_stations / self.legs_needed, self.length_bound / self.ab)
         self.clip_global = g_extent >= OBS_BOUND
 
+    def scaled_rows(self, i: int, js=None) -> tuple[np.ndarray, np.ndarray]:
+        """``(d(i, js) / L, delta d(i, js) / E)`` as float32 (``js=None``: every node, O(n)),
+        the values the dense ``(dist / L)`` and ``(growth / E)`` matrices held, bit for bit."""
+        d = self.inst.distances(i, js)
+        return (d / self.L).astype(np.float32), ((self.rules.delta * d) / self.E).astype(np.float32)
+
     def base(self, i: int) -> np.ndarray:
         """(F, n) features at node ``i`` that do not depend on the errors (read-only use)."""
         b = self._base.get(i)
@@ -174,7 +182,7 @@ class _Static:
             return b
         b = self.static.copy()
         np.subtract(self.xyz_s, self.xyz_s[:, i:i + 1], out=b[0:3])
-        b[3] = self.dist_s[i]
+        b[3] = self.scaled_rows(i)[0]
         np.add(b[3], self.dist_b_s, out=b[18])
         b[18] -= self.dist_b_s[i]
         b[20, i] = 1.0
@@ -495,8 +503,15 @@ class UAVGBSEnv(gym.Env):
         self.reason = ""
         self.last_failed = False
         self.last_invalid: int | None = None
-        self._mask = s.rules.next_mask(self.current, self.v, self.h, self.visited)
+        self._set_mask(s.rules.next_targets(self.current, self.v, self.h, self.visited, order="b"))
         self._cand_truncated = False
+
+    def _set_mask(self, targets: np.ndarray) -> None:
+        """The feasible next nodes, closest to B first (one leg-graph row: O(degree)), and
+        the (n,) action mask they make."""
+        self._targets = targets
+        self._mask = np.zeros(self._s.n, dtype=bool)
+        self._mask[targets] = True
 
     def action_masks(self) -> np.ndarray:
         """Boolean (n,) mask of the valid next nodes (all False once the episode is over)."""
@@ -529,7 +544,7 @@ class UAVGBSEnv(gym.Env):
             failed = bool(s.rules.draw_failure(j, self.np_random.random()))
         v, h = s.rules.correct(j, va, ha, failed)
         self.v, self.h = float(v), float(h)
-        d = float(s.dist[i, j])
+        d = float(s.inst.distance(i, j))
         self.length += d
         self.steps += 1
         self.current = j
@@ -548,12 +563,12 @@ class UAVGBSEnv(gym.Env):
             reward += w.shaping * (s.dist_b[i] - s.dist_b[j]) / s.ab
         terminated = truncated = False
         if j == s.dest:
-            self._mask = np.zeros(s.n, dtype=bool)
+            self._set_mask(np.zeros(0, dtype=np.int64))
             terminated, self.is_success, self.reason = True, True, "success"
             reward += w.success
         else:
-            self._mask = s.rules.next_mask(j, self.v, self.h, self.visited)
-            if not self._mask.any():
+            self._set_mask(s.rules.next_targets(j, self.v, self.h, self.visited, order="b"))
+            if not self._targets.size:
                 terminated, self.reason = True, "dead_end"
                 reward -= self.failure_penalty
             elif self.steps >= self.max_steps:
@@ -582,13 +597,13 @@ class UAVGBSEnv(gym.Env):
 
     # -- observation ---------------------------------------------------------------------
     def _features(self) -> np.ndarray:
-        """(F, n) float32 features of every node from the current state."""
+        """(F, n) float32 features of every node from the current state (O(n): full mode)."""
         s = self._s
         i = self.current
         out = s.base(i).copy()
         out[9] = self._mask
         vh = np.array(((self.v / s.E,), (self.h / s.E,)), dtype=np.float32)
-        arr = np.add(s.growth_e[i], vh)  # (2, n) errors on arrival / E
+        arr = np.add(s.scaled_rows(i)[1], vh)  # (2, n) errors on arrival / E
         np.multiply(arr, s.ratio_scale, out=out[10:12])
         np.subtract(s.lim_e, arr, out=out[12:14])
         np.multiply(arr, s.keep, out=out[14:16])
@@ -610,12 +625,13 @@ class UAVGBSEnv(gym.Env):
         # Gathered from the shared static block (kept in cache), not from the per-node base.
         out = s.cand_static[:, cand]
         np.subtract(s.xyz_s[:, cand], s.xyz_s[:, i:i + 1], out=out[0:3])
-        out[3] = s.dist_s[i, cand]
+        ds, ge = s.scaled_rows(i, cand)  # O(k): the candidates' legs only
+        out[3] = ds
         np.add(out[3], out[4], out=out[18])
         out[18] -= s.dist_b_s[i]
         d = s.dyn[:, cand]
         vh = np.array(((self.v / s.E,), (self.h / s.E,)), dtype=np.float32)
-        arr = np.add(s.growth_e[i, cand], vh)
+        arr = np.add(ge, vh)
         np.multiply(arr, d[0:2], out=out[10:12])
         np.subtract(d[2:4], arr, out=out[12:14])
         np.multiply(arr, d[4:6], out=out[14:16])
@@ -631,7 +647,7 @@ class UAVGBSEnv(gym.Env):
     def _observe(self) -> dict[str, np.ndarray]:
         s = self._s
         K = self.max_candidates
-        cand = s.order_b[self._mask[s.order_b]]
+        cand = self._targets  # closest to B first (the leg graph's row order): O(degree)
         n_feas = len(cand)
         self._cand_truncated = n_feas > K
         if n_feas > K:

@@ -46,7 +46,7 @@ def advance(rules: Rules, state: FlightState, j: int, failed: bool = False
         return state, bad
     failed = bool(failed) and bool(rules.problem[j])
     vo, ho = rules.correct(j, va, ha, failed)
-    return FlightState(j, float(vo), float(ho), state.visited | {j}, state.length + float(rules.dist[state.node, j]),
+    return FlightState(j, float(vo), float(ho), state.visited | {j}, state.length + float(rules.distance(state.node, j)),
                        state.stations + int(rules.corr_axis[j] >= 0),
                        state.failed + ((j,) if failed else ())), None
 

@@ -86,7 +86,7 @@ def exact_probability(instance: Instance, route: Sequence[int], ids: bool = True
     for axis, limits in ((0, rules.lim_v), (1, rules.lim_h)):
         atoms: Atoms = ((0.0, 1.0),)
         for i, j in zip(idx, idx[1:]):
-            atoms = atoms_leg(atoms, float(rules.growth[i, j]), float(limits[j]))
+            atoms = atoms_leg(atoms, float(rules.leg_growth(i, j)), float(limits[j]))
             if rules.corr_axis[j] == axis:
                 atoms = atoms_correct(atoms, rules, j)
         per_axis.append(atoms_mass(atoms))

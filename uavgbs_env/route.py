@@ -118,7 +118,7 @@ def simulate(instance: Instance, route: Sequence[int], failed: Iterable[int] = (
     reason, broken, viol = "", None, None
     for pos in range(1, len(idx)):
         i, j = idx[pos - 1], idx[pos]
-        d = float(instance.dist[i, j])
+        d = float(instance.distance(i, j))
         if j in seen:
             reason, broken = f"node {instance.ids[j]} visited twice (rule 5)", int(instance.ids[j])
             break

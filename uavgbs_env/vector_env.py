@@ -20,8 +20,9 @@ loop over the sub-environments in ``step``:
 instance stream (the slot's generator, as the scalar env). All instances then have the
 same node count (fixed ``n_stations``); the padded tables are widened when a new
 instance has a larger out-degree. Drawing an instance is per-slot Python work (the
-only loop over slots, over the slots being reset); with ``observation="full"`` each
-slot keeps its instance's dense ``(n, n)`` float32 distance and growth rows.
+only loop over slots, over the slots being reset). Nothing is ``n x n``: compact mode
+works on the (n, D) padded leg tables only; ``observation="full"`` computes each step's
+(N, n) distance rows from the coordinates (``O(N n)`` per step, as the observation itself).
 """
 
 from __future__ import annotations
@@ -123,6 +124,7 @@ class UAVGBSVectorEnv(VectorEnv):
         s0 = proto._s
         self.n = n = s0.n
         self.E, self.L = s0.E, s0.L
+        self._delta = s0.rules.delta
         self.lims_e = np.array(s0.lims_e)
         self.p, self.cap_over_e = s0.p, s0.cap_over_e
         self.start, self.dest = s0.start, s0.dest
@@ -147,6 +149,7 @@ class UAVGBSVectorEnv(VectorEnv):
         self._Ge = np.zeros((P * n, D), dtype=np.float32)    # growth / E
         f32 = np.float32
         self._xyz_s = np.zeros((3, P * n), f32)  # feature-major, flat node index
+        self._xyz = np.zeros((P, n, 3))                      # metres (full mode's distance rows)
         self._dist_b_s = np.zeros((P, n), f32)
         self._dist_b = np.zeros((P, n))
         self._dyn = np.zeros((11, P * n), f32)
@@ -184,10 +187,11 @@ class UAVGBSVectorEnv(VectorEnv):
         T, Gr, Dm = g.padded(self.D)
         rows = slice(k * n, (k + 1) * n)
         self._T[rows], self._Gr[rows], self._Dm[rows] = T, Gr, Dm
-        Tc = np.where(T >= 0, T, 0)
-        src = np.arange(n)[:, None]
-        self._Ds[rows] = np.where(T >= 0, s.dist_s[src, Tc], 0)
-        self._Ge[rows] = np.where(T >= 0, s.growth_e[src, Tc], 0)
+        real = T >= 0
+        # the dense (dist / L) and (growth / E) float32 values, per leg (bit for bit)
+        self._Ds[rows] = np.where(real, (Dm / s.L).astype(np.float32), 0)
+        self._Ge[rows] = np.where(real, (np.where(real, Gr, 0.0) / s.E).astype(np.float32), 0)
+        self._xyz[k] = s.inst.xyz
         self._xyz_s[:, rows], self._dist_b_s[k], self._dist_b[k] = s.xyz_s, s.dist_b_s, s.dist_b
         self._dyn[:, rows], self._cstat[:, rows], self._static[:, rows] = s.dyn, s.cand_static, s.static
         self._pos01[k] = s.pos01
@@ -202,11 +206,6 @@ class UAVGBSVectorEnv(VectorEnv):
                 self._rules = StackedRules([x.rules for x in self._statics])
         else:
             self._rules.set_block(k, s.rules)
-        if self.observation_mode == "full":
-            if not hasattr(self, "_dense_ds") or self._dense_ds.shape[0] != self.P:
-                self._dense_ds = np.zeros((self.P, n, n), np.float32)
-                self._dense_ge = np.zeros((self.P, n, n), np.float32)
-            self._dense_ds[k], self._dense_ge[k] = s.dist_s, s.growth_e
 
     @property
     def instance(self):
@@ -495,13 +494,16 @@ class UAVGBSVectorEnv(VectorEnv):
         out = np.take(self._static, blk, axis=1)  # (F, N, n)
         fi = self._base + cur
         np.subtract(np.take(self._xyz_s, blk, axis=1), self._xyz_s[:, fi][:, :, None], out=out[0:3])
-        ds = self._dense_ds[pool, cur]  # (N, n)
+        # (N, n) distances from each slot's node, as Instance.distances (xyz[i] - xyz[j])
+        diff = (self._xyz[pool, cur][:, None, :] - self._xyz[pool]).reshape(-1, 3)
+        dm = np.sqrt(np.einsum("ij,ij->i", diff, diff)).reshape(N, n)
+        ds = (dm / self.L).astype(np.float32)
         out[3] = ds
         np.add(ds, self._dist_b_s[pool], out=out[18])
         out[18] -= self._dist_b_s[pool, cur][:, None]
         out[20, self._rows, cur] = 1.0
         out[9] = self._mask
-        ge = self._dense_ge[pool, cur]
+        ge = ((self._delta * dm) / self.E).astype(np.float32)
         self._fill_dynamic(out, np.take(self._dyn, blk, axis=1), ge + ve32, ge + he32)
         out[19] = self._visited
         if self._clip_f.any():
