@@ -144,6 +144,7 @@ from .plan import Plan, SolverBug, check_solve_args, make_plan
 LENGTH_TOL = 1e-9  # stage 2 of length-first: length <= L* (1 + LENGTH_TOL)
 HIGHS_NAMES = ("highs", "appsi_highs")
 LOG_P_TOL = 1e-9  # 0.8 ** 2 is 0.6400000000000001: log-space comparisons get this slack
+MILP_MAX_NODES = 3000  # beyond: refused (the model's (n, n) arc data and pruning cannot fit); use --method labels
 
 # Option names of other Pyomo solvers for the time limit, relative MIP gap and threads.
 _OPTION_NAMES: dict[str, tuple[str | None, str | None, str | None]] = {
@@ -1334,6 +1335,8 @@ def solve_milp(instance: Instance, order: str = "count-first", p_min: float | No
     ``method="milp"``, the last stage's ``bound`` and ``gap``, and ``stats["stages"]``.
     """
     check_solve_args(order, prob_model, p_min)
+    if instance.n > MILP_MAX_NODES:
+        raise ArgumentError(f"{instance.name}: {instance.n} nodes; the MILP is limited to {MILP_MAX_NODES} nodes (dense n x n arc data); use --method labels")
     if prob_model == "exact" and p_min is not None and p_min > 0:
         raise ArgumentError("the MILP models the paper probability only (use --prob-model paper); "
                          "--method labels handles the exact model")

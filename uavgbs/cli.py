@@ -137,7 +137,7 @@ def _cmd_generate(args: argparse.Namespace) -> int:
     params = get_preset(args.preset or "ds1").with_overrides(parse_overrides(args.overrides))
     from baselines.labels import is_feasible
 
-    inst = generate(args.stations, seed=args.seed, params=params, require_feasible=is_feasible if args.feasible else None)
+    inst = generate(args.stations, seed=args.seed, params=params, require_feasible=is_feasible if args.feasible else None, density=args.density)
     save_instance(inst, args.out)
     print(f"{inst.summary()}\nwritten to {args.out}")
     return 0
@@ -191,6 +191,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--preset", choices=sorted(PRESETS), default=None, help="parameters stored in JSON (default ds1)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="NAME=VALUE")
     p.add_argument("--feasible", action="store_true", help="redraw until a route to B exists")
+    p.add_argument("--density", choices=["contest", "generator"], default=None, help="grow the box with --stations at this station density (contest: dataset 1's)")
     p.set_defaults(func=_cmd_generate)
 
     for module in EXTRA_COMMANDS:

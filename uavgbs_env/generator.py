@@ -2,13 +2,19 @@
 
 The contest boxes are 100 km x 100 km x 10 km, A sits at the middle of the x = 0 face,
 B on the far face, about half the stations correct v and about a quarter are problem
-stations; :func:`generate` reproduces that by default at any size. Randomness comes only
+stations; :func:`generate` reproduces that by default at any size (a fixed box: denser
+with more stations). ``density="contest"`` instead grows the box with the station count
+(x and y by ``sqrt(n / 611)``, z fixed) so that station density and leg degree stay
+those of contest dataset 1 (611 stations in 100 km x 100 km x 10 km, about 48 legs per
+node under ``ds1``): regional networks of any size, A and B on opposite faces
+(``density="generator"``: the default box's 200 stations per 100 km square). Randomness comes only
 from ``numpy.random.default_rng(seed)`` (PCG64), so the same seed gives the same
 instance on any machine and NumPy version that keeps PCG64's stream.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Callable
 
@@ -20,12 +26,20 @@ from .params import Params, get_preset
 
 DEFAULT_STATIONS = 200
 DEFAULT_SEED = 0
+# density presets: stations per ``box[0] x box[1]`` of the default box (100 km x 100 km)
+DENSITIES = {"contest": 611, "generator": DEFAULT_STATIONS}
 
 
 @dataclass(frozen=True)
 class GeneratorConfig:
     """How to draw an instance. ``box`` is (x, y, z) in metres; A is at
-    ``(0, a_y * y, a_z * z)``, B at ``(x, U(b_y) * y, a_z * z)``."""
+    ``(0, a_y * y, a_z * z)``, B at ``(x, U(b_y) * y, a_z * z)``.
+
+    ``density``: ``None`` (default: the box as given), or a key of :data:`DENSITIES`
+    (``"contest"``: 611 stations per box, dataset 1's density; ``"generator"``: 200):
+    x and y of ``box`` are then scaled by ``sqrt(n_stations / DENSITIES[density])``
+    (z unchanged), see :attr:`effective_box`. The random stream is the same: only the
+    scale of the coordinates changes."""
 
     n_stations: int = DEFAULT_STATIONS
     box: tuple[float, float, float] = (100_000.0, 100_000.0, 10_000.0)
@@ -34,8 +48,11 @@ class GeneratorConfig:
     a_y: float = 0.5
     a_z: float = 0.5
     b_y: tuple[float, float] = (0.5, 0.8)
+    density: str | None = None
 
     def __post_init__(self) -> None:
+        if self.density is not None and self.density not in DENSITIES:
+            raise ArgumentError(f"density={self.density!r}: expected None or one of {sorted(DENSITIES)}")
         if int(self.n_stations) != self.n_stations or self.n_stations < 0:
             raise ArgumentError(f"n_stations={self.n_stations!r} must be a non-negative integer")
         if len(self.box) != 3 or min(self.box) <= 0:
@@ -47,11 +64,19 @@ class GeneratorConfig:
         if not 0.0 <= lo <= hi <= 1.0:
             raise ArgumentError(f"b_y={self.b_y!r} must satisfy 0 <= lo <= hi <= 1")
 
+    @property
+    def effective_box(self) -> tuple[float, float, float]:
+        """The box the stations are drawn in (``box``, scaled for ``density``)."""
+        if self.density is None:
+            return tuple(self.box)  # type: ignore[return-value]
+        s = math.sqrt(max(int(self.n_stations), 1) / DENSITIES[self.density])
+        return (self.box[0] * s, self.box[1] * s, self.box[2])
+
 
 def sample(config: GeneratorConfig, rng: np.random.Generator, params: Params, name: str) -> Instance:
     """One instance drawn from ``rng`` (the generator used by the env at each reset)."""
     n = int(config.n_stations)
-    bx, by, bz = config.box
+    bx, by, bz = config.effective_box
     stations = rng.uniform(0.0, 1.0, size=(n, 3)) * np.array([bx, by, bz])
     a = np.array([0.0, config.a_y * by, config.a_z * bz])
     b = np.array([bx, rng.uniform(*config.b_y) * by, config.a_z * bz])
@@ -66,20 +91,26 @@ def sample(config: GeneratorConfig, rng: np.random.Generator, params: Params, na
 def generate(n_stations: int = DEFAULT_STATIONS, seed: int = DEFAULT_SEED, params: Params | None = None,
              config: GeneratorConfig | None = None,
              require_feasible: Callable[[Instance], bool] | None = None,
-             max_tries: int = 100) -> Instance:
+             max_tries: int = 100, density: str | None = None) -> Instance:
     """A seeded instance with ``n_stations`` stations (A = id 0, B = id n+1).
+
+    ``density`` (without ``config``): as :attr:`GeneratorConfig.density` (``"contest"``:
+    the box grows with the station count, contest dataset 1's density). The instance is
+    named ``generated:N:SEED`` (``generated:N:SEED:contest`` with a density).
 
     With ``require_feasible`` (a predicate, e.g. ``baselines.labels.is_feasible``, the
     exact solver) the instance is redrawn from the same random stream until the predicate
     holds (at most ``max_tries`` draws). The predicate is passed in: this layer never
     imports the solvers.
     """
-    cfg = config if config is not None else GeneratorConfig(n_stations=n_stations)
+    cfg = config if config is not None else GeneratorConfig(n_stations=n_stations, density=density)
     if config is not None and n_stations != cfg.n_stations and n_stations != DEFAULT_STATIONS:
         raise ArgumentError("give the station count either as n_stations or in config, not both")
+    if config is not None and density is not None and density != config.density:
+        raise ArgumentError("give the density either as density or in config, not both")
     params = params if params is not None else get_preset("ds1")
     rng = np.random.default_rng(seed)
-    name = f"generated:{cfg.n_stations}:{seed}"
+    name = f"generated:{cfg.n_stations}:{seed}" + (f":{cfg.density}" if cfg.density else "")
     for _ in range(max_tries):
         inst = sample(cfg, rng, params, name)
         if require_feasible is None or require_feasible(inst):

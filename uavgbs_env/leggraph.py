@@ -4,7 +4,7 @@ Both errors start at ``>= 0`` and a leg adds the same growth ``delta * d(i, j)``
 both, so a leg ``i -> j`` can be flown from *some* state only if
 ``delta * d(i, j) <= min(lim_v[j], lim_h[j])`` (the rules' limits, tolerance folded
 in), ``j != A`` and ``j != i``. :class:`LegGraph` holds exactly those legs in CSR form,
-built with a k-d tree (``O(n log n)`` plus the legs; no ``n x n`` matrix), each row's
+built with k-d trees (``O(n log n)`` plus the legs; no ``n x n`` matrix), each row's
 targets listed closest to B first (B first of all, then ascending ``d(j, B)``, ties in
 index order): the order in which the env lists candidates, so "the first K feasible
 targets of a row" is the env's candidate list.
@@ -62,23 +62,22 @@ class LegGraph:
         top = float(finite.max()) if finite.size else -np.inf
         if n == 0 or top < 0:
             src = dst = np.zeros(0, dtype=np.int64)
-        else:
-            if self.delta > 0:
-                radius = top / self.delta
-                radius = radius * (1 + 1e-9) + 1e-6  # generous: the exact test below decides
-            else:
-                radius = np.inf
+        elif self.delta > 0:
+            # candidate pairs from k-d trees, one query per distinct reach (one per node kind:
+            # V, H, B), each with its own radius; generous radii, the exact test below decides
             tree = cKDTree(xyz)
-            if np.isfinite(radius):
-                # query_ball_point's neighbours of each node i: the candidate targets j
-                lists = tree.query_ball_point(xyz, r=radius, return_sorted=False)
-                lens = np.fromiter((len(x) for x in lists), dtype=np.int64, count=n)
-                src = np.repeat(np.arange(n, dtype=np.int64), lens)
-                dst = (np.concatenate([np.asarray(x, dtype=np.int64) for x in lists])
-                       if lens.sum() else np.zeros(0, dtype=np.int64))
-            else:  # delta = 0: every pair is a leg (no drift); only then is the graph dense
-                src = np.repeat(np.arange(n, dtype=np.int64), n)
-                dst = np.tile(np.arange(n, dtype=np.int64), n)
+            srcs, dsts = [], []
+            for r in np.unique(reach[np.isfinite(reach) & (reach >= 0)]):
+                targets = np.flatnonzero(reach == r)
+                radius = float(r) / self.delta * (1 + 1e-9) + 1e-6
+                pairs = tree.sparse_distance_matrix(cKDTree(xyz[targets]), radius, output_type="ndarray")
+                srcs.append(pairs["i"].astype(np.int64))
+                dsts.append(targets[pairs["j"]])
+            src = np.concatenate(srcs) if srcs else np.zeros(0, dtype=np.int64)
+            dst = np.concatenate(dsts) if dsts else np.zeros(0, dtype=np.int64)
+        else:  # delta = 0: every pair is a leg (no drift); only then is the graph dense
+            src = np.repeat(np.arange(n, dtype=np.int64), n)
+            dst = np.tile(np.arange(n, dtype=np.int64), n)
         keep = (src != dst) & rules.target[dst]
         src, dst = src[keep], dst[keep]
         diff = xyz[src] - xyz[dst]
@@ -86,7 +85,7 @@ class LegGraph:
         growth = self.delta * dist
         ok = growth <= reach[dst]
         src, dst, dist, growth = src[ok], dst[ok], dist[ok], growth[ok]
-        perm = np.lexsort((rank[dst], src))
+        perm = np.argsort(src * max(n, 1) + rank[dst])  # (src, rank of dst): unique keys
         src, dst, dist, growth = src[perm], dst[perm], dist[perm], growth[perm]
         self.out_degree = np.bincount(src, minlength=n).astype(np.int64)
         self.indptr = np.concatenate([[0], np.cumsum(self.out_degree)]).astype(np.int64)
@@ -147,7 +146,7 @@ class LegGraph:
         targets in ascending index order (the order ``np.flatnonzero`` lists a dense row)."""
         hit = self.__dict__.get("_by_index")
         if hit is None:
-            perm = np.lexsort((self.indices, self.sources))
+            perm = np.argsort(self.sources * max(self.n, 1) + self.indices)  # unique keys
             hit = tuple(np.ascontiguousarray(a[perm]) for a in (self.indices, self.dist, self.growth))
             for a in hit:
                 a.setflags(write=False)
