@@ -37,7 +37,7 @@ TRAIN_MAX_STEPS = 64  # episode cap while training (routes of interest have far 
 def training_reward(instance: Instance, max_steps: int = TRAIN_MAX_STEPS,
                     failure: float | None = None) -> dict[str, float]:
     """Reward weights of the training env for ``instance`` (see the module docstring)."""
-    ab = max(float(instance.dist[instance.start, instance.dest]), 1.0)
+    ab = max(float(instance.distance(instance.start, instance.dest)), 1.0)
     return {"station": 1.0, "length": 1.0 / ab, "shaping": 1.0,
             "failure": float(max_steps if failure is None else failure)}
 

@@ -130,7 +130,7 @@ def evaluate_instance(instance: Instance, agents: Sequence[Agent], episodes: int
     k_rand = max(episodes, 100)
     rand = [route_from(instance, RandomChoice(seed * 100_003 + e)) for e in range(k_rand)]
     ok = [r for r, reason in rand if not reason]
-    lens = [float(sum(instance.dist[a, b] for a, b in zip(r, r[1:]))) for r in ok]
+    lens = [float(sum(instance.distance(a, b) for a, b in zip(r, r[1:]))) for r in ok]
     fe = [fly_closed_loop(instance, RandomChoice(seed * 100_003 + e), u[e]) for e in range(len(u))] \
         if u is not None else None
     rows.append({"name": "random", "kind": "heuristic", "feasible": bool(ok), "count": None, "length": None,

@@ -182,10 +182,12 @@ def _search(rules: Rules, order: str, model, critical: dict[int, int], hop: np.n
     # dominate one with fewer: the count becomes a resource of the dominance test
     check_k = budgeted and not count_first
     deterministic = isinstance(model, _Deterministic) and not critical and not check_k
-    crit_nodes = np.zeros(n, dtype=bool)
-    for c in critical:
-        crit_nodes[c] = True
     crit_list = sorted(critical, key=critical.get)
+    # per-leg copies of the target's data (O(legs) once per search): a row's slices are
+    # then views, not gathers
+    e_limv, e_limh = lim_v[g_idx], lim_h[g_idx]
+    e_usable, e_corr, e_station = usable[g_idx], corr[g_idx], is_station[g_idx]
+    e_hop = hop[g_idx] if budgeted else None
 
     # label store: parallel lists indexed by label id
     L_node, L_k, L_len, L_v, L_h, L_extra, L_mask, L_parent = [], [], [], [], [], [], [], []
@@ -195,9 +197,14 @@ def _search(rules: Rules, order: str, model, critical: dict[int, int], hop: np.n
         L_extra.append(extra); L_mask.append(mask); L_parent.append(parent)
         return len(L_node) - 1
 
+    # Python floats in the heap keys (the same values: comparing numpy scalars is slower)
+    hop_l, d_to_b_l = hop.tolist(), d_to_b.tolist()
+    is_station_l = is_station.tolist()
+    model_steps = not isinstance(model, _Deterministic)
+
     def key(node, k, length):
-        hk = 0 if node == dest else hop[node]
-        return (k + hk, length + d_to_b[node]) if count_first else (length + d_to_b[node], k + hk)
+        hk = 0 if node == dest else hop_l[node]
+        return (k + hk, length + d_to_b_l[node]) if count_first else (length + d_to_b_l[node], k + hk)
 
     settled: list[list[int]] = [[] for _ in range(n)]  # label ids popped and kept, per node
     best_other = np.full(n, np.inf)  # deterministic fast path: least "other" error settled per node
@@ -247,9 +254,9 @@ def _search(rules: Rules, order: str, model, critical: dict[int, int], hop: np.n
         g = g_growth[a:z]
         va = v + g
         ha = h + g
-        cand = (va <= lim_v[row]) & (ha <= lim_h[row]) & usable[row]
+        cand = (va <= e_limv[a:z]) & (ha <= e_limh[a:z]) & e_usable[a:z]
         if budgeted:  # only stations from which B still fits in the budget (hop is a lower bound)
-            cand &= ~is_station[row] | (k0 + 1 + hop[row] <= max_stations)
+            cand &= ~e_station[a:z] | (k0 + 1 + e_hop[a:z] <= max_stations)
         if mask:
             for b, c in enumerate(crit_list):
                 if mask >> b & 1:
@@ -260,25 +267,31 @@ def _search(rules: Rules, order: str, model, critical: dict[int, int], hop: np.n
         js = row[pos]
         g, va, ha = g[pos], va[pos], ha[pos]
         # nominal errors after a successful correction at each candidate (rules 2-3)
-        nv = np.where(corr[js] == V_AXIS, 0.0, va)
-        nh = np.where(corr[js] == H_AXIS, 0.0, ha)
+        cj = e_corr[a:z][pos]
+        nv = np.where(cj == V_AXIS, 0.0, va)
+        nh = np.where(cj == H_AXIS, 0.0, ha)
         dl = g_dist[a:z][pos]
         if deterministic:
-            other = np.where(corr[js] == V_AXIS, nh, nv)
-            keep = (other < best_other[js]) | ~is_station[js]
+            other = np.where(cj == V_AXIS, nh, nv)
+            keep = (other < best_other[js]) | ~e_station[a:z][pos]
             js, nv, nh, dl = js[keep], nv[keep], nh[keep], dl[keep]
             g, va, ha = g[keep], va[keep], ha[keep]
         len0 = L_len[lid]
-        for t in range(js.size):
-            j = int(js[t])
-            vj, hj = float(nv[t]), float(nh[t])
-            new_extra, ok = model.step(extra, node, j, float(g[t]), float(va[t]), float(ha[t]), vj, hj)
-            if not ok:
-                continue
-            kj = k0 + (1 if is_station[j] else 0)
-            lj = len0 + float(dl[t])
+        js_l, nv_l, nh_l, dl_l = js.tolist(), nv.tolist(), nh.tolist(), dl.tolist()
+        if model_steps:
+            g_l, va_l, ha_l = g.tolist(), va.tolist(), ha.tolist()
+        new_extra = None
+        for t in range(len(js_l)):
+            j = js_l[t]
+            vj, hj = nv_l[t], nh_l[t]
+            if model_steps:
+                new_extra, ok = model.step(extra, node, j, g_l[t], va_l[t], ha_l[t], vj, hj)
+                if not ok:
+                    continue
+            kj = k0 + (1 if is_station_l[j] else 0)
+            lj = len0 + dl_l[t]
             m = mask
-            if crit_nodes[j]:
+            if j in critical:
                 m |= 1 << critical[j]
             nid = add(j, kj, lj, vj, hj, new_extra, m, lid)
             seq += 1

@@ -76,9 +76,9 @@ def test_distances_bit_identical(mid, ds1):
             js = rng.integers(0, inst.n, 50)
             assert np.array_equal(inst.distances(i, js), D[i, js])
             assert inst.distance(int(i), int(js[0])) == D[i, js[0]]
-        I, J = rng.integers(0, inst.n, 500), rng.integers(0, inst.n, 500)
-        assert np.array_equal(inst.distance(I, J), D[I, J])
-        assert np.array_equal(inst.rules.leg_growth(I, J), inst.rules.growth[I, J])
+        ii, jj = rng.integers(0, inst.n, 500), rng.integers(0, inst.n, 500)
+        assert np.array_equal(inst.distance(ii, jj), D[ii, jj])
+        assert np.array_equal(inst.rules.leg_growth(ii, jj), inst.rules.growth[ii, jj])
 
 
 def test_dist_is_lazy():
