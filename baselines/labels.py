@@ -105,12 +105,14 @@ class _Exact:
     def __init__(self, rules: Rules, p_min: float):
         self.rules, self.p_min = rules, p_min
         self.initial = (((0.0, 1.0),), ((0.0, 1.0),))
+        # Python scalars of the per-node limits and axes (the same values; faster per label)
+        self.lim_v, self.lim_h, self.corr = rules.lim_v.tolist(), rules.lim_h.tolist(), rules.corr_axis.tolist()
 
     def step(self, extra, i, j, g, va, ha, nv, nh):
         r = self.rules
-        av = atoms_leg(extra[0], g, float(r.lim_v[j]))
-        ah = atoms_leg(extra[1], g, float(r.lim_h[j]))
-        axis = r.corr_axis[j]
+        av = atoms_leg(extra[0], g, self.lim_v[j])
+        ah = atoms_leg(extra[1], g, self.lim_h[j])
+        axis = self.corr[j]
         if axis == V_AXIS:
             av = atoms_correct(av, r, j)
         elif axis == H_AXIS:

@@ -147,6 +147,8 @@ class Rules:
     # -- rules 2, 3 and 6 --------------------------------------------------------
     def residual(self, e):
         """Rule 6: the corrected error after a failed correction."""
+        if type(e) is float:  # a Python float (the label solver's atoms): the same value, faster
+            return min(e, float(self.cap))
         return np.minimum(e, self.cap)
 
     def correct(self, j: int, v, h, failed=False):
