@@ -173,3 +173,15 @@ def test_labels_equal_dense_reference(key):
     assert plan.length == pytest.approx(ref["length"], rel=1e-12)
     assert plan.success_probability == pytest.approx(ref["success_probability"], rel=1e-12)
     assert plan.paper_probability == pytest.approx(ref["paper_probability"], rel=1e-12)
+
+
+def test_cli_generate_density(tmp_path):
+    from uavgbs.cli import main
+    from uavgbs_env.loaders import load_instance
+
+    out = tmp_path / "g.json"
+    assert main(["generate", "--stations", "300", "--seed", "4", "--density", "contest", "--out", str(out)]) == 0
+    inst = load_instance(out)
+    ref = generate(300, seed=4, density="contest")
+    np.testing.assert_allclose(inst.xyz, ref.xyz, rtol=1e-12)
+    assert 60_000.0 < inst.xyz[:, 0].max() < 100_000.0  # the box shrank below 100 km for 300 < 611 stations
