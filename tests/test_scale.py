@@ -3,7 +3,7 @@ density-preserving generator, the MILP's size limit, and label-solver results eq
 the dense solver's (stored references computed before the sparse rewrite).
 
 ``UAVGBS_SCALE_TESTS=1`` adds the 5 000-station and the slow 2 000-station reference cases
-(minutes); by default the suite runs the few-second 2 000-station ones.
+(about 1.5 minutes); by default the suite runs the few-second 2 000-station ones.
 """
 
 from __future__ import annotations
