@@ -78,25 +78,12 @@ def hop_lower_bounds(rules: Rules) -> np.ndarray:
     """Fewest stations still to visit after each node before B (``inf``: B unreachable).
 
     Relaxed leg graph: ``i -> j`` whenever the leg's own growth fits ``j``'s arrival limits
-    (both errors are at least ``delta * d(i, j)`` on arrival, whatever the state at ``i``).
+    (both errors are at least ``delta * d(i, j)`` on arrival, whatever the state at ``i``):
+    exactly the sparse leg graph, so this is its hop count
+    (:meth:`uavgbs_env.leggraph.LegGraph.hop_bounds`, the one definition) minus the leg into B.
     """
-    n = rules.n
-    lim = np.minimum(rules.lim_v, rules.lim_h)
-    reach = rules.growth <= lim[None, :]  # reach[i, j]: leg i -> j possible in the relaxation
-    reach[:, rules.start] = False
-    np.fill_diagonal(reach, False)
-    hop = np.full(n, np.inf)
-    frontier = np.zeros(n, dtype=bool)
-    frontier[rules.dest] = True
-    level = -1
-    while frontier.any():
-        hop[frontier & np.isinf(hop)] = level
-        # predecessors of the frontier not yet labelled
-        pred = reach[:, frontier].any(axis=1) & np.isinf(hop)
-        pred[rules.dest] = False
-        frontier = pred
-        level += 1
-    hop[rules.dest] = 0
+    hop = np.maximum(rules.graph.hop_bounds() - 1.0, 0.0)
+    hop[rules.dest] = 0.0
     return hop
 
 
@@ -105,7 +92,7 @@ class _Deterministic:
 
     initial = None
 
-    def step(self, extra, i, j, va, ha, nv, nh):
+    def step(self, extra, i, j, g, va, ha, nv, nh):
         return None, True
 
     def dominates(self, a, b, nva, nha, nvb, nhb) -> bool:
@@ -118,13 +105,14 @@ class _Exact:
     def __init__(self, rules: Rules, p_min: float):
         self.rules, self.p_min = rules, p_min
         self.initial = (((0.0, 1.0),), ((0.0, 1.0),))
+        # Python scalars of the per-node limits and axes (the same values; faster per label)
+        self.lim_v, self.lim_h, self.corr = rules.lim_v.tolist(), rules.lim_h.tolist(), rules.corr_axis.tolist()
 
-    def step(self, extra, i, j, va, ha, nv, nh):
+    def step(self, extra, i, j, g, va, ha, nv, nh):
         r = self.rules
-        g = float(r.growth[i, j])
-        av = atoms_leg(extra[0], g, float(r.lim_v[j]))
-        ah = atoms_leg(extra[1], g, float(r.lim_h[j]))
-        axis = r.corr_axis[j]
+        av = atoms_leg(extra[0], g, self.lim_v[j])
+        ah = atoms_leg(extra[1], g, self.lim_h[j])
+        axis = self.corr[j]
         if axis == V_AXIS:
             av = atoms_correct(av, r, j)
         elif axis == H_AXIS:
@@ -149,9 +137,8 @@ class _Paper:
         self.max_b = paper_breaks_allowed(rules.p, p_min)
         self.initial = (-1.0, -1.0, 0)
 
-    def step(self, extra, i, j, va, ha, nv, nh):
+    def step(self, extra, i, j, g, va, ha, nv, nh):
         r = self.rules
-        g = float(r.growth[i, j])
         pv, ph, b = extra
         if pv >= 0:
             pv += g
@@ -182,9 +169,13 @@ def _search(rules: Rules, order: str, model, critical: dict[int, int], hop: np.n
     """One A* run over the relaxation that forbids revisiting ``critical`` stations.
     Returns the optimal node-index route, ``None`` if there is none, ``"time"`` on timeout."""
     n, start, dest = rules.n, rules.start, rules.dest
-    growth, dist = rules.growth, rules.dist
+    # the sparse leg graph, rows in ascending target index (the order a dense row's
+    # np.flatnonzero gives: same labels, same tie-breaks as a dense expansion)
+    graph = rules.graph
+    indptr = graph.indptr
+    g_idx, g_dist, g_growth = graph.by_index()
     lim_v, lim_h, corr = rules.lim_v, rules.lim_h, rules.corr_axis
-    d_to_b = dist[:, dest]
+    d_to_b = rules.instance.distances(dest)  # == dist[:, dest] bit for bit
     usable = np.isfinite(hop) & rules.target  # nodes from which B is reachable at all
     is_station = corr >= 0
     count_first = order == "count-first"
@@ -193,10 +184,12 @@ def _search(rules: Rules, order: str, model, critical: dict[int, int], hop: np.n
     # dominate one with fewer: the count becomes a resource of the dominance test
     check_k = budgeted and not count_first
     deterministic = isinstance(model, _Deterministic) and not critical and not check_k
-    crit_nodes = np.zeros(n, dtype=bool)
-    for c in critical:
-        crit_nodes[c] = True
     crit_list = sorted(critical, key=critical.get)
+    # per-leg copies of the target's data (O(legs) once per search): a row's slices are
+    # then views, not gathers
+    e_limv, e_limh = lim_v[g_idx], lim_h[g_idx]
+    e_usable, e_corr, e_station = usable[g_idx], corr[g_idx], is_station[g_idx]
+    e_hop = hop[g_idx] if budgeted else None
 
     # label store: parallel lists indexed by label id
     L_node, L_k, L_len, L_v, L_h, L_extra, L_mask, L_parent = [], [], [], [], [], [], [], []
@@ -212,9 +205,14 @@ def _search(rules: Rules, order: str, model, critical: dict[int, int], hop: np.n
         L_parent.append(parent)
         return len(L_node) - 1
 
+    # Python floats in the heap keys (the same values: comparing numpy scalars is slower)
+    hop_l, d_to_b_l = hop.tolist(), d_to_b.tolist()
+    is_station_l = is_station.tolist()
+    model_steps = not isinstance(model, _Deterministic)
+
     def key(node, k, length):
-        hk = 0 if node == dest else hop[node]
-        return (k + hk, length + d_to_b[node]) if count_first else (length + d_to_b[node], k + hk)
+        hk = 0 if node == dest else hop_l[node]
+        return (k + hk, length + d_to_b_l[node]) if count_first else (length + d_to_b_l[node], k + hk)
 
     settled: list[list[int]] = [[] for _ in range(n)]  # label ids popped and kept, per node
     best_other = np.full(n, np.inf)  # deterministic fast path: least "other" error settled per node
@@ -257,40 +255,51 @@ def _search(rules: Rules, order: str, model, critical: dict[int, int], hop: np.n
             if dominated:
                 continue
             settled[node].append(lid)
-        # expand: every node whose arrival condition holds (rules 1-4), vectorised
-        g = growth[node]
+        # expand: every leg of the node's leg-graph row whose arrival condition holds
+        # (rules 1-4), vectorised; a node outside the row fails it for any state (v, h >= 0)
+        a, z = indptr[node], indptr[node + 1]
+        row = g_idx[a:z]
+        g = g_growth[a:z]
         va = v + g
         ha = h + g
-        cand = (va <= lim_v) & (ha <= lim_h) & usable
-        cand[node] = False
+        cand = (va <= e_limv[a:z]) & (ha <= e_limh[a:z]) & e_usable[a:z]
         if budgeted:  # only stations from which B still fits in the budget (hop is a lower bound)
-            cand &= ~is_station | (k0 + 1 + hop <= max_stations)
+            cand &= ~e_station[a:z] | (k0 + 1 + e_hop[a:z] <= max_stations)
         if mask:
             for b, c in enumerate(crit_list):
                 if mask >> b & 1:
-                    cand[c] = False
-        js = np.flatnonzero(cand)
-        if js.size == 0:
+                    cand &= row != c
+        pos = np.flatnonzero(cand)
+        if pos.size == 0:
             continue
+        js = row[pos]
+        g, va, ha = g[pos], va[pos], ha[pos]
         # nominal errors after a successful correction at each candidate (rules 2-3)
-        nv = np.where(corr[js] == V_AXIS, 0.0, va[js])
-        nh = np.where(corr[js] == H_AXIS, 0.0, ha[js])
+        cj = e_corr[a:z][pos]
+        nv = np.where(cj == V_AXIS, 0.0, va)
+        nh = np.where(cj == H_AXIS, 0.0, ha)
+        dl = g_dist[a:z][pos]
         if deterministic:
-            other = np.where(corr[js] == V_AXIS, nh, nv)
-            keep = (other < best_other[js]) | ~is_station[js]
-            js, nv, nh = js[keep], nv[keep], nh[keep]
+            other = np.where(cj == V_AXIS, nh, nv)
+            keep = (other < best_other[js]) | ~e_station[a:z][pos]
+            js, nv, nh, dl = js[keep], nv[keep], nh[keep], dl[keep]
+            g, va, ha = g[keep], va[keep], ha[keep]
         len0 = L_len[lid]
-        dl = dist[node, js]
-        for t in range(js.size):
-            j = int(js[t])
-            vj, hj = float(nv[t]), float(nh[t])
-            new_extra, ok = model.step(extra, node, j, float(va[j]), float(ha[j]), vj, hj)
-            if not ok:
-                continue
-            kj = k0 + (1 if is_station[j] else 0)
-            lj = len0 + float(dl[t])
+        js_l, nv_l, nh_l, dl_l = js.tolist(), nv.tolist(), nh.tolist(), dl.tolist()
+        if model_steps:
+            g_l, va_l, ha_l = g.tolist(), va.tolist(), ha.tolist()
+        new_extra = None
+        for t in range(len(js_l)):
+            j = js_l[t]
+            vj, hj = nv_l[t], nh_l[t]
+            if model_steps:
+                new_extra, ok = model.step(extra, node, j, g_l[t], va_l[t], ha_l[t], vj, hj)
+                if not ok:
+                    continue
+            kj = k0 + (1 if is_station_l[j] else 0)
+            lj = len0 + dl_l[t]
             m = mask
-            if crit_nodes[j]:
+            if j in critical:
                 m |= 1 << critical[j]
             nid = add(j, kj, lj, vj, hj, new_extra, m, lid)
             seq += 1

@@ -4,10 +4,14 @@ Both errors start at ``>= 0`` and a leg adds the same growth ``delta * d(i, j)``
 both, so a leg ``i -> j`` can be flown from *some* state only if
 ``delta * d(i, j) <= min(lim_v[j], lim_h[j])`` (the rules' limits, tolerance folded
 in), ``j != A`` and ``j != i``. :class:`LegGraph` holds exactly those legs in CSR form,
-built with a k-d tree (``O(n log n)`` plus the legs; no ``n x n`` matrix), each row's
+built with k-d trees (``O(n log n)`` plus the legs; no ``n x n`` matrix), each row's
 targets listed closest to B first (B first of all, then ascending ``d(j, B)``, ties in
 index order): the order in which the env lists candidates, so "the first K feasible
 targets of a row" is the env's candidate list.
+
+This is the one representation of which legs exist: the rules (``next_targets``,
+``next_mask``), the route checker, the label solver, the heuristics and both envs
+read it; nothing on those paths builds an ``n x n`` matrix.
 
 Distances are computed with the same arithmetic as :attr:`Instance.dist`
 (``sqrt`` of an ``einsum`` of the coordinate differences), so ``dist`` and ``growth``
@@ -16,9 +20,9 @@ equal the dense matrices bit for bit (tested).
 
 from __future__ import annotations
 
-from collections import deque
-
 import numpy as np
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import shortest_path
 from scipy.spatial import cKDTree
 
 from .instance import Instance
@@ -58,23 +62,22 @@ class LegGraph:
         top = float(finite.max()) if finite.size else -np.inf
         if n == 0 or top < 0:
             src = dst = np.zeros(0, dtype=np.int64)
-        else:
-            if self.delta > 0:
-                radius = top / self.delta
-                radius = radius * (1 + 1e-9) + 1e-6  # generous: the exact test below decides
-            else:
-                radius = np.inf
+        elif self.delta > 0:
+            # candidate pairs from k-d trees, one query per distinct reach (one per node kind:
+            # V, H, B), each with its own radius; generous radii, the exact test below decides
             tree = cKDTree(xyz)
-            if np.isfinite(radius):
-                # query_ball_point's neighbours of each node i: the candidate targets j
-                lists = tree.query_ball_point(xyz, r=radius, return_sorted=False)
-                lens = np.fromiter((len(x) for x in lists), dtype=np.int64, count=n)
-                src = np.repeat(np.arange(n, dtype=np.int64), lens)
-                dst = (np.concatenate([np.asarray(x, dtype=np.int64) for x in lists])
-                       if lens.sum() else np.zeros(0, dtype=np.int64))
-            else:  # delta = 0: every pair is a leg (no drift); only then is the graph dense
-                src = np.repeat(np.arange(n, dtype=np.int64), n)
-                dst = np.tile(np.arange(n, dtype=np.int64), n)
+            srcs, dsts = [], []
+            for r in np.unique(reach[np.isfinite(reach) & (reach >= 0)]):
+                targets = np.flatnonzero(reach == r)
+                radius = float(r) / self.delta * (1 + 1e-9) + 1e-6
+                pairs = tree.sparse_distance_matrix(cKDTree(xyz[targets]), radius, output_type="ndarray")
+                srcs.append(pairs["i"].astype(np.int64))
+                dsts.append(targets[pairs["j"]])
+            src = np.concatenate(srcs) if srcs else np.zeros(0, dtype=np.int64)
+            dst = np.concatenate(dsts) if dsts else np.zeros(0, dtype=np.int64)
+        else:  # delta = 0: every pair is a leg (no drift); only then is the graph dense
+            src = np.repeat(np.arange(n, dtype=np.int64), n)
+            dst = np.tile(np.arange(n, dtype=np.int64), n)
         keep = (src != dst) & rules.target[dst]
         src, dst = src[keep], dst[keep]
         diff = xyz[src] - xyz[dst]
@@ -82,7 +85,7 @@ class LegGraph:
         growth = self.delta * dist
         ok = growth <= reach[dst]
         src, dst, dist, growth = src[ok], dst[ok], dist[ok], growth[ok]
-        perm = np.lexsort((rank[dst], src))
+        perm = np.argsort(src * max(n, 1) + rank[dst])  # (src, rank of dst): unique keys
         src, dst, dist, growth = src[perm], dst[perm], dist[perm], growth[perm]
         self.out_degree = np.bincount(src, minlength=n).astype(np.int64)
         self.indptr = np.concatenate([[0], np.cumsum(self.out_degree)]).astype(np.int64)
@@ -122,23 +125,33 @@ class LegGraph:
 
     def hop_bounds(self) -> np.ndarray:
         """(n,) float: the fewest legs from each node to B in the leg graph (a lower bound
-        on the legs of any route from there; ``inf`` where B is unreachable)."""
-        n = self.n
-        hops = np.full(n, np.inf)
-        # reverse adjacency in CSR form
-        order = np.argsort(self.indices, kind="stable")
-        rsrc = self.sources[order]
-        rptr = np.concatenate([[0], np.cumsum(np.bincount(self.indices, minlength=n))])
-        b = self.instance.dest
-        hops[b] = 0
-        queue = deque([b])
-        while queue:
-            j = queue.popleft()
-            for i in rsrc[rptr[j]:rptr[j + 1]]:
-                if hops[i] == np.inf:
-                    hops[i] = hops[j] + 1
-                    queue.append(int(i))
+        on the legs of any route from there; ``inf`` where B is unreachable). A breadth-first
+        search from B over the reversed legs (``scipy.sparse.csgraph``, unweighted), computed
+        once per graph: the one definition of the hop bound (the label solver, the beam
+        search and the adaptive solver use it through ``baselines.labels.hop_lower_bounds``)."""
+        hops = self.__dict__.get("_hops")
+        if hops is None:
+            n = self.n
+            # reversed legs j -> i with unit weights: distances from B = legs to B
+            rev = csr_matrix((np.ones(self.n_legs), (self.indices, self.sources)), shape=(n, n))
+            hops = shortest_path(rev, method="D", directed=True, unweighted=True, indices=self.instance.dest)
+            hops = np.asarray(hops, dtype=float).reshape(n)
+            hops[self.instance.dest] = 0.0
+            hops.setflags(write=False)
+            self.__dict__["_hops"] = hops
         return hops
+
+    def by_index(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(indices, dist, growth)`` of the same CSR rows (same ``indptr``) with each row's
+        targets in ascending index order (the order ``np.flatnonzero`` lists a dense row)."""
+        hit = self.__dict__.get("_by_index")
+        if hit is None:
+            perm = np.argsort(self.sources * max(self.n, 1) + self.indices)  # unique keys
+            hit = tuple(np.ascontiguousarray(a[perm]) for a in (self.indices, self.dist, self.growth))
+            for a in hit:
+                a.setflags(write=False)
+            self.__dict__["_by_index"] = hit
+        return hit
 
     def dense(self) -> np.ndarray:
         """(n, n) bool adjacency, for tests and small instances only."""
@@ -147,16 +160,6 @@ class LegGraph:
         return m
 
 
-_CACHE: dict[int, tuple[Instance, LegGraph]] = {}
-
-
 def leg_graph(instance: Instance) -> LegGraph:
-    """The (cached, per instance object) leg graph of ``instance``."""
-    hit = _CACHE.get(id(instance))
-    if hit is not None and hit[0] is instance:
-        return hit[1]
-    g = LegGraph(instance)
-    if len(_CACHE) > 64:
-        _CACHE.clear()
-    _CACHE[id(instance)] = (instance, g)
-    return g
+    """The leg graph of ``instance`` (built once, kept by ``instance.rules``)."""
+    return instance.rules.graph

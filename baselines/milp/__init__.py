@@ -133,12 +133,12 @@ from .backends import (
     run_highs,
     run_pyomo,
 )
-from .driver import DEEPEN_EPS, LENGTH_TOL, SLICE_SECONDS, route_length, solve_milp
+from .driver import DEEPEN_EPS, LENGTH_TOL, MILP_MAX_NODES, SLICE_SECONDS, route_length, solve_milp
 from .model import LOG_P_TOL, build_model, extract_route, max_violation, route_values, set_values
 from .pruning import C_LEVELS, RHO_LEVELS, ArcSet, max_breaks, prune_arcs, state_keep_arcs, state_length_lb
 
 __all__ = [
-    "C_LEVELS", "DEEPEN_EPS", "HIGHS_NAMES", "LENGTH_TOL", "LOG_P_TOL", "RHO_LEVELS", "SLICE_SECONDS", "ArcSet",
+    "C_LEVELS", "DEEPEN_EPS", "HIGHS_NAMES", "LENGTH_TOL", "MILP_MAX_NODES", "LOG_P_TOL", "RHO_LEVELS", "SLICE_SECONDS", "ArcSet",
     "SolverUnavailable", "StageResult", "build_model", "check_solver", "export_model", "extract_route",
     "max_breaks", "max_violation", "prune_arcs", "route_length", "route_values", "run_highs", "run_pyomo",
     "set_values", "solve_milp", "state_keep_arcs", "state_length_lb",

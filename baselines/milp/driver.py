@@ -16,6 +16,7 @@ from .backends import HIGHS_NAMES, StageResult, _gap, check_solver, export_model
 from .model import _Built, build_model, extract_route, route_values, set_values
 from .pruning import ArcSet, max_breaks, prune_arcs
 
+MILP_MAX_NODES = 3000  # beyond: refused (the model's (n, n) arc data and pruning cannot fit); use --method labels
 LENGTH_TOL = 1e-9  # stage 2 of length-first: length <= L* (1 + LENGTH_TOL)
 DEEPEN_EPS = 0.005  # length rounds: L = LB (1 + DEEPEN_EPS t) for t <= 10, then doubling
 SLICE_SECONDS = 8.0  # time slice of a round; then prune by the incumbent found, or run the round out
@@ -203,6 +204,9 @@ def solve_milp(instance: Instance, order: str = "count-first", p_min: float | No
     ``method="milp"``, the last stage's ``bound`` and ``gap``, and ``stats["stages"]``.
     """
     check_solve_args(order, prob_model, p_min)
+    if instance.n > MILP_MAX_NODES:
+        raise ArgumentError(f"{instance.name}: {instance.n} nodes; the MILP is limited to {MILP_MAX_NODES} nodes "
+                            f"(dense n x n arc data); use --method labels")
     if prob_model == "exact" and p_min is not None and p_min > 0:
         raise ArgumentError("the MILP models the paper probability only (use --prob-model paper); "
                          "--method labels handles the exact model")
