@@ -276,8 +276,7 @@ def _cmd_generate(args: argparse.Namespace) -> int:
     inst = generate(args.stations, seed=args.seed, params=params, require_feasible=is_feasible if args.feasible else None,
                     density=args.density)
     save_instance(inst, out)
-    print(f"{inst.summary()}
-written to {out}")
+    print(f"{inst.summary()}\nwritten to {out}")
     return 0
 
 

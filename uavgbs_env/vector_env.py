@@ -487,7 +487,7 @@ class UAVGBSVectorEnv(VectorEnv):
     def _nodes(self, ve32, he32) -> np.ndarray:
         """Full mode: (N, n, F) features of every node (a view of a feature-major buffer,
         as the scalar env's Fortran-ordered ``nodes``)."""
-        n = self.n
+        N, n = self.num_envs, self.n
         pool, cur = self._pool, self._cur
         blk = (self._base[:, None] + np.arange(n)[None, :])  # (N, n) flat node indices
         out = np.take(self._static, blk, axis=1)  # (F, N, n)
