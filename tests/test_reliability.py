@@ -257,8 +257,12 @@ def _json_text(inst) -> str:
 
 
 def test_generated_too_large_is_a_clear_error():
+    """generated:20000 loads (nothing dense is built at load any more: issue 16); asking for
+    the dense distance matrix is the clear error with its memory estimate, not a NumPy one."""
+    inst = resolve_instance("generated:20000")
+    assert inst.n == 20002
     with pytest.raises(InstanceError, match=r"20002 nodes need .* GiB"):
-        resolve_instance("generated:20000")
+        inst.dist  # noqa: B018 - the property is the O(n^2) allocation
 
 
 def test_distance_matrix_blocks_match_the_direct_formula():
