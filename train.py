@@ -37,8 +37,12 @@ def parse_args(argv=None) -> tuple[TrainConfig, argparse.Namespace]:
                    help="--generator / --distribution: held-out instances of the periodic evaluation")
     p.add_argument("--failure-share", type=float, default=d.failure_share,
                    help="--distribution: share of training instances flown with failures")
-    p.add_argument("--failures", action=argparse.BooleanOptionalAction, default=d.failures,
-                   help="sample correction failures during training")
+    p.add_argument("--failures", action=argparse.BooleanOptionalAction, default=None,
+                   help="sample correction failures during training (default: on for the no-argument main job, "
+                        "off when --instance / --generator / --distribution is given)")
+    p.add_argument("--init", default=None, metavar="none|pretrained|PATH",
+                   help="start from a model's network weights (default: pretrained for the no-argument main job "
+                        "when the package ships one, else none)")
     p.add_argument("--timesteps", type=int, default=d.timesteps, help="total environment steps")
     p.add_argument("--n-envs", type=int, default=d.n_envs, help="parallel environments")
     p.add_argument("--vec", choices=("native", "dummy", "subproc"), default=d.vec,
@@ -88,7 +92,12 @@ def parse_args(argv=None) -> tuple[TrainConfig, argparse.Namespace]:
             p.error(f"--{name.replace('_', '-')} must be >= 1")
     if a.generator and a.instance:
         p.error("--generator trains on fresh generated instances: drop --instance")
-    cfg = TrainConfig(instance=a.instance, preset=a.preset, generator=a.generator, generator_stations=a.stations,
+    main_job = a.instance is None and not a.generator and not a.distribution and not a.resume
+    if a.failures is None:
+        a.failures = main_job or d.failures
+    if a.init is None:
+        a.init = "pretrained" if main_job and _pretrained_available() else "none"
+    cfg = TrainConfig(instance=a.instance, init=a.init, preset=a.preset, generator=a.generator, generator_stations=a.stations,
                       failures=a.failures, timesteps=a.timesteps, n_envs=a.n_envs, vec=a.vec, seed=a.seed, out=a.out,
                       resume=a.resume, policy=a.policy, bc=a.bc, bc_episodes=a.bc_episodes, eval_freq=a.eval_freq,
                       eval_episodes=a.eval_episodes, learning_rate=a.lr, lr_schedule=a.lr_schedule, n_steps=a.n_steps,
@@ -99,6 +108,12 @@ def parse_args(argv=None) -> tuple[TrainConfig, argparse.Namespace]:
                       failure_share=a.failure_share, eval_instances=a.eval_instances,
                       time_limit=a.time_limit)
     return cfg, a
+
+
+def _pretrained_available() -> bool:
+    from agents.pretrained import MANIFEST
+
+    return MANIFEST.exists()
 
 
 def main(argv=None) -> int:
@@ -127,8 +142,10 @@ def run(cfg: TrainConfig, a: argparse.Namespace) -> int:
     else:
         what = ("the training distribution (uavgbs_env.distribution)" if cfg.distribution else
                 f"generated instances ({cfg.generator_stations} stations, fresh each episode)" if cfg.generator
-                else (cfg.instance or "generated (default)"))
-        print(f"training {cfg.policy} policy on {what}"
+                else (cfg.instance or "the main job's generated instance (200 stations, half of them problem "
+                                       "stations: failures matter)"))
+        init = f", starting from {cfg.init}'s weights" if cfg.init != "none" else ""
+        print(f"training {cfg.policy} policy on {what}{init}"
               f", failures {'on' if cfg.failures else 'off'}, {cfg.timesteps} steps, {cfg.n_envs} envs -> {out}")
     summary = train(cfg, given=a.given)
     best = summary.get("best_eval") or {}
@@ -140,8 +157,13 @@ def run(cfg: TrainConfig, a: argparse.Namespace) -> int:
 
     _, _, evals = training_instances(TrainConfig.from_dict(summary["config"]))
     agent = Agent.load(out / "best_model.zip", name="agent")
+    compared = [agent]
+    if _pretrained_available():  # the shipped generalist beside the run's own agent
+        import agents
+
+        compared.append(agents.load("pretrained", name="pretrained"))
     k = a.report_episodes if cfg.failures or a.report_episodes == 0 else min(a.report_episodes, 200)
-    rep = evaluate([agent], evals[:4] if cfg.generator or cfg.distribution else evals, out / "report", episodes=k, seed=0,
+    rep = evaluate(compared, evals[:4] if cfg.generator or cfg.distribution else evals, out / "report", episodes=k, seed=0,
                    train_dir=out, figures=2, failures=k > 0,
                    command="python train.py " + " ".join(shlex.quote(x) for x in sys.argv[1:]), log=lambda *_: None)
     print(f"best model (at {best.get('timesteps')} steps):")
@@ -154,12 +176,15 @@ def run(cfg: TrainConfig, a: argparse.Namespace) -> int:
         for x in r["rows"]:
             if x["kind"] == "exact plan" or x["name"] == "random":
                 continue
+            fs = x.get("failures")
+            fl = (f"; under failures {100 * fs['success_rate']:.0f}% of {fs['episodes']} episodes reach B"
+                  if fs and fs.get("episodes") else "")
             if x["feasible"]:
                 lg = f", length gap {x['length_gap']:.2f}%" if x["length_gap"] == x["length_gap"] else ""
                 print(f"    {x['name']:<13} {x['count']} stations {x['length']:,.1f} m, count gap "
-                      f"{x['count_gap']:+.0f}{lg}")
+                      f"{x['count_gap']:+.0f}{lg}{fl}")
             else:
-                print(f"    {x['name']:<13} does not reach B")
+                print(f"    {x['name']:<13} does not reach B (failures off){fl}")
     print(f"report: {out / 'report' / 'report.md'}")
     return 0
 

@@ -318,13 +318,14 @@ def _instance_figures(inst: Instance, r: dict, out: Path, agents: Sequence[Agent
             fs = x["failures"]
             if math.isfinite(fs["mean_length"]):
                 groups.setdefault((round(fs["mean_length"], 3), fs["successes"]), []).append(x)
+        points = []
         for xs in groups.values():
             fs, kind = xs[0]["failures"], xs[0]["kind"]
             y = fs["success_rate"]
             ax.errorbar([fs["mean_length"] / 1000], [y], yerr=[[y - fs["ci_low"]], [fs["ci_high"] - y]],
                         fmt=markers[kind], color=colors[kind], ms=9 if kind == "agent" else 6, capsize=3)
-            ax.annotate(", ".join(x["name"] for x in xs), (fs["mean_length"] / 1000, y), xytext=(5, 3),
-                        textcoords="offset points", fontsize=7)
+            points.append((fs["mean_length"] / 1000, y, ", ".join(x["name"] for x in xs), colors[kind]))
+        place_labels(ax, points)
         ax.set_xlabel("mean length of the successful episodes (km)")
         ax.set_ylabel("success rate under failures (95 % Wilson interval)")
         ax.set_title(f"{inst.name}: {r['episodes']} failure episodes, common random numbers", fontsize=10)
@@ -341,6 +342,51 @@ def _instance_figures(inst: Instance, r: dict, out: Path, agents: Sequence[Agent
     return files
 
 
+def place_labels(ax, points: Sequence[tuple[float, float, str, str]], fontsize: int = 7) -> None:
+    """Label ``(x, y, text, colour)`` points without overlap: labels are stacked in axes
+    coordinates (greedy, in order of height), each joined to its point by a thin line when
+    it had to move."""
+    if not points:
+        return
+    xs = np.array([p[0] for p in points])
+    ys = np.array([p[1] for p in points])
+    x0, x1 = (xs.min(), xs.max()) if np.ptp(xs) > 0 else (xs.min() - 1, xs.max() + 1)
+    y0, y1 = (ys.min(), ys.max()) if np.ptp(ys) > 0 else (ys.min() - 0.05, ys.max() + 0.05)
+    pad_x, pad_y = 0.08 * (x1 - x0), 0.12 * (y1 - y0)
+    ax.set_xlim(x0 - pad_x, x1 + 3 * pad_x)
+    ax.set_ylim(y0 - pad_y, y1 + 2 * pad_y)
+    lx0, lx1 = ax.get_xlim()
+    ly0, ly1 = ax.get_ylim()
+    placed: list[tuple[float, float, float]] = []  # (x, y, width) in axes fractions
+    sep = 0.045 * fontsize / 7
+    for k in np.argsort(ys, kind="stable"):
+        x, y, text, colour = points[k]
+        fx, fy = (x - lx0) / (lx1 - lx0) + 0.012, (y - ly0) / (ly1 - ly0)
+        w = 0.0105 * len(text) * fontsize / 7
+        ty = fy
+        for _ in range(200):
+            if all(abs(ty - py) >= sep or fx + w < px or px + pw < fx for px, py, pw in placed):
+                break
+            ty += sep / 2
+        placed.append((fx, ty, w))
+        moved = abs(ty - fy) > 1e-9
+        ax.annotate(text, (x, y), xytext=(fx, ty), textcoords="axes fraction", fontsize=fontsize, va="center",
+                    color="0.15", arrowprops=dict(arrowstyle="-", color=colour, lw=0.6, alpha=0.7) if moved else None)
+
+
+def _training_returns(csv_path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """(timesteps, mean episode return) from SB3's logs next to ``eval.csv`` (every run-K)."""
+    t, r = [], []
+    for prog in sorted(csv_path.parent.glob("logs/run-*/progress.csv")):
+        with open(prog, newline="") as fh:
+            for row in csv.DictReader(fh):
+                if row.get("rollout/ep_rew_mean") not in (None, "") and row.get("time/total_timesteps"):
+                    t.append(float(row["time/total_timesteps"]))
+                    r.append(float(row["rollout/ep_rew_mean"]))
+    order = np.argsort(t, kind="stable")
+    return np.asarray(t)[order], np.asarray(r)[order]
+
+
 def _learning_curve(csv_path: Path, png: Path) -> dict[str, Any]:
     import matplotlib.pyplot as plt
 
@@ -352,22 +398,33 @@ def _learning_curve(csv_path: Path, png: Path) -> dict[str, Any]:
 
     t, wall = col("timesteps"), col("wall_seconds")
     succ, cg, lg = col("success_rate"), col("mean_count_gap"), col("mean_length_gap")
-    fig, axes = plt.subplots(1, 3, figsize=(15, 4), layout="constrained")
-    axes[0].plot(t, succ, "o-", ms=3)
-    axes[0].set_ylabel("deterministic route reaches B (rate)")
+    ratio = col("mean_length_ratio") if rows and "mean_length_ratio" in rows[0] else np.full(len(rows), np.nan)
+    fig, axes = plt.subplots(1, 4, figsize=(19, 4), layout="constrained")
+    axes[0].plot(t, succ, "o-", ms=3, label="deterministic route reaches B")
+    axes[0].set_ylabel("rate")
+    axes[0].set_ylim(-0.03, 1.03)
     axes[1].plot(t, cg, "o-", ms=3)
     axes[1].axhline(0, color="0.6", lw=0.8)
     axes[1].set_ylabel("count gap (stations)")
-    axes[2].plot(t, lg, "o-", ms=3)
+    # the length at ANY count (the ratio to the optimum's) moves even while the count gap is not 0
+    axes[2].plot(t, 100 * (ratio - 1), "o-", ms=3, label="length / optimum's, any count")
+    axes[2].plot(t, lg, "s--", ms=3, label="at equal count")
     axes[2].axhline(0, color="0.6", lw=0.8)
-    axes[2].set_ylabel("length gap at equal count (%)")
+    axes[2].set_ylabel("length above the optimum (%)")
+    axes[2].legend(fontsize=8)
+    tr, ret = _training_returns(csv_path)
+    if tr.size:
+        axes[3].plot(tr, ret, "-", lw=1)
+    else:
+        axes[3].text(0.5, 0.5, "no SB3 progress.csv next to eval.csv", ha="center", transform=axes[3].transAxes)
+    axes[3].set_ylabel("mean training episode return")
     for ax in axes:
         ax.set_xlabel("environment steps")
         ax.grid(True, lw=0.3, alpha=0.5)
     fs = col("failure_success_rate")
     if np.isfinite(fs).any():
         axes[0].plot(t, fs, "s-", ms=3, label="success under failures")
-        axes[0].legend(fontsize=8)
+    axes[0].legend(fontsize=8)
     fig.suptitle(f"learning curve ({csv_path})", fontsize=10)
     fig.savefig(png, dpi=120)
     plt.close(fig)

@@ -52,6 +52,7 @@ class TrainConfig:
     preset: str | None = None
     generator: bool = False              # a fresh generated instance at every reset
     generator_stations: int = 200
+    init: str = "none"                   # none, pretrained or a model path: start from its network weights
     distribution: bool = False           # the generalist: instances from uavgbs_env.distribution (agents.mixture)
     episodes_per_instance: int = 16      # --distribution: episodes before a slot draws a new instance
     failure_share: float = 0.5           # --distribution: share of instances flown with failures
@@ -125,14 +126,17 @@ def evaluate_agent(agent: Agent, refs: list[Reference], failures: bool = False, 
     for r in refs:
         ep = run_agent(agent, r.instance)
         cg, lg = gap_to_optimum(ep.count if ep.success else None, ep.length, r.optimum)
+        ratio = ep.length / r.optimum.length if ep.success and r.optimum.found else math.nan
         rows.append({"success": ep.success, "count": ep.count if ep.success else None,
                      "length": ep.length if ep.success else None, "count_gap": cg, "length_gap": lg,
-                     "route": ep.route})
+                     "length_ratio": ratio, "route": ep.route})
     out: dict[str, Any] = {
         "success_rate": float(np.mean([r["success"] for r in rows])),
         "mean_count_gap": _nanmean([r["count_gap"] for r in rows]),
         "optimal_count_rate": float(np.mean([r["count_gap"] == 0 for r in rows])),
         "mean_length_gap": _nanmean([r["length_gap"] for r in rows]),
+        # at any count: the curve moves even while the count gap is not 0
+        "mean_length_ratio": _nanmean([r["length_ratio"] for r in rows]),
     }
     if len(rows) == 1:
         out.update(count=rows[0]["count"], length=rows[0]["length"], route=rows[0]["route"])
@@ -203,8 +207,43 @@ def training_instances(cfg: TrainConfig) -> tuple[Instance | None, GeneratorConf
         evals = [generate(config=gcfg, seed=HELD_OUT_SEED + k, params=params, require_feasible=is_feasible)
                  for k in range(cfg.eval_instances)]
         return None, gcfg, evals
-    inst = resolve_instance(cfg.instance, preset=cfg.preset)
+    inst = main_job_instance() if cfg.instance is None else resolve_instance(cfg.instance, preset=cfg.preset)
     return inst, None, [inst]
+
+
+MAIN_JOB = {"n_stations": 200, "problem_ratio": 0.5, "seed": 4}
+
+
+def main_job_instance() -> Instance:
+    """``python train.py``'s default: a generated 200-station instance where failures matter
+    (half the stations are problem stations; ds1 parameters). Its optimum has 9 stations and
+    succeeds with probability 0.41 only; the shortest route with P = 1 has 11 stations."""
+    cfg = GeneratorConfig(n_stations=MAIN_JOB["n_stations"], problem_ratio=MAIN_JOB["problem_ratio"])
+    inst = generate(config=cfg, seed=MAIN_JOB["seed"])
+    return Instance(inst.ids, inst.xyz, inst.kinds, inst.problem, inst.params,
+                    name=f"generated:200:{MAIN_JOB['seed']}:problem-0.5")
+
+
+def init_from(model, spec: str) -> dict[str, Any]:
+    """Start from another model's network weights (fine-tuning): the candidate network has
+    no weight that depends on the instance size, so any candidate model with the same
+    architecture and K transfers. Returns what was loaded."""
+    import agents
+
+    from .policy import CandidatePolicy
+
+    src = agents.load(spec)
+    if not isinstance(src.policy, CandidatePolicy) or not isinstance(model.policy, CandidatePolicy):
+        raise UsageError(f"--init {spec}: fine-tuning needs candidate policies on both sides")
+    if src.max_candidates != model.policy.max_candidates:
+        raise UsageError(f"--init {spec}: the model scores K={src.max_candidates} candidates, this run "
+                         f"K={model.policy.max_candidates} (set --max-candidates {src.max_candidates})")
+    try:
+        model.policy.net.load_state_dict(src.policy.net.state_dict())
+    except RuntimeError as exc:
+        raise UsageError(f"--init {spec}: another architecture (--embed-dim / --attention-layers): "
+                         f"{str(exc).splitlines()[0]}") from None
+    return {"init": str(spec), "init_timesteps": int(src.model.num_timesteps)}
 
 
 def held_out_instances(count: int, seed: int = HELD_OUT_SEED) -> list[Instance]:
@@ -448,6 +487,8 @@ def train(cfg: TrainConfig, log=print, given: set[str] | None = None) -> dict[st
             log(f"resume: dropped {dropped} eval.csv row(s) written after the checkpoint at {done} steps")
     else:
         model = build_model(cfg, venv)
+        if cfg.init != "none":
+            state["init"] = init_from(model, cfg.init)
         done = 0
     logger = configure(str(out / "logs" / f"run-{run_k}"), ["csv", "tensorboard"])
     per = cfg.n_steps * cfg.n_envs
@@ -569,7 +610,7 @@ class _Callback(BaseCallback):
         path = self.out / "eval.csv"
         new = not path.exists()
         keys = ["timesteps", "wall_seconds", "cpu_seconds", "tag", "eval_seconds", "success_rate", "optimal_count_rate",
-                "mean_count_gap", "mean_length_gap", "count", "length", "failure_success_rate",
+                "mean_count_gap", "mean_length_gap", "mean_length_ratio", "count", "length", "failure_success_rate",
                 "failure_mean_count", "failure_mean_length"]
         with open(path, "a", newline="") as fh:
             w = csv.DictWriter(fh, fieldnames=keys, extrasaction="ignore")
