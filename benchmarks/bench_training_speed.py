@@ -1,0 +1,118 @@
+"""train.py's learner speed: env steps/s at its defaults against the previous defaults in the
+same run, time to <= 1 % on each contest dataset, and where the time goes.
+
+    python benchmarks/bench_training_speed.py [--datasets 1 2] [--steps 163840 327680] [--baseline-steps 32768]
+
+Rows: the current defaults (native batched env, 64 envs x 64 steps, K = 16 with padding
+trimmed, 4 epochs, batch 1024, 1 torch thread) and the previous ones (16 DummyVecEnv envs
+x 256 steps, K = 64, 10 epochs, batch 512) on dataset 1 (throughput only, ``--baseline-steps``).
+Time to <= 1 % is read from ``eval.csv`` (wall and CPU seconds of the process). The split
+comes from cProfile of a short run at the defaults. Writes
+``benchmarks/results/training_speed.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import cProfile
+import csv
+import os
+import pstats
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+from common import RESULTS, machine  # noqa: E402
+
+
+def run(dataset: int, steps: int, out: Path, eval_freq: int, **kw) -> dict:
+    from agents.training import TrainConfig, train
+    from uavgbs_env.loaders import data_dir
+
+    cfg = TrainConfig(instance=str(data_dir() / f"contest2019_dataset{dataset}.csv"), preset=f"ds{dataset}",
+                      timesteps=steps, eval_freq=eval_freq, out=str(out), progress=False, **kw)
+    load0 = os.getloadavg()[0]
+    t0, c0 = time.perf_counter(), time.process_time()
+    st = train(cfg, log=lambda *a: None)
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    hit = None
+    with open(out / "eval.csv", newline="") as fh:
+        for row in csv.DictReader(fh):
+            if row["mean_count_gap"] not in ("", "nan") and float(row["mean_count_gap"]) == 0 and \
+                    row["mean_length_gap"] not in ("", "nan") and float(row["mean_length_gap"]) <= 1.0:
+                hit = row
+                break
+    last = st.get("last_eval") or {}
+    return {"steps": st["timesteps"], "wall": wall, "cpu": cpu, "sps": st["timesteps"] / wall,
+            "sps_cpu": st["timesteps"] / cpu, "hit": hit, "load": (load0, os.getloadavg()[0]),
+            "final_count_gap": last.get("mean_count_gap"), "final_length_gap": last.get("mean_length_gap")}
+
+
+def profile_split(dataset: int, steps: int, out: Path) -> dict[str, float]:
+    prof = cProfile.Profile()
+    prof.enable()
+    run(dataset, steps, out, eval_freq=10**9)
+    prof.disable()
+    st = pstats.Stats(prof)
+    total = max(v[3] for v in st.stats.values())  # cumulative time of the outermost call
+
+    def cum(pred) -> float:
+        return max((v[3] for k, v in st.stats.items() if pred(k)), default=0.0)
+
+    train_t = cum(lambda k: k[2] == "train" and k[0].endswith("ppo_mask.py"))
+    rollout = cum(lambda k: k[2] == "collect_rollouts")
+    env = cum(lambda k: k[2] == "step_wait" and k[0].endswith("vec.py"))
+    return {"total": total, "update": train_t, "rollout": rollout, "env": env}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--datasets", type=int, nargs="+", default=[1, 2])
+    ap.add_argument("--steps", type=int, nargs="+", default=[163840, 327680])
+    ap.add_argument("--baseline-steps", type=int, default=32768)
+    ap.add_argument("--eval-freq", type=int, default=8192)
+    a = ap.parse_args(argv)
+    lines = ["# train.py learner speed", "", machine(), "",
+             f"Command: `python benchmarks/bench_training_speed.py --datasets {' '.join(map(str, a.datasets))} "
+             f"--steps {' '.join(map(str, a.steps))} --baseline-steps {a.baseline_steps}`", "",
+             "| run | dataset | steps | wall s | env steps/s (wall) | env steps/s (CPU) | first <= 1 % (steps, wall s, CPU s) | final gaps (count, length %) | load start -> end |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    tmp = Path(tempfile.mkdtemp(prefix="bench_speed_"))
+
+    def row(name, ds, r):
+        h = r["hit"]
+        hit = f"{int(h['timesteps']):,}, {float(h['wall_seconds']):.0f}, {float(h['cpu_seconds']):.0f}" if h else "not reached"
+        cg, lg = r["final_count_gap"], r["final_length_gap"]
+        lines.append(f"| {name} | {ds} | {r['steps']:,} | {r['wall']:.0f} | {r['sps']:,.0f} | {r['sps_cpu']:,.0f} | {hit} "
+                     f"| {cg if cg is not None else '-'}, {f'{lg:.2f}' if isinstance(lg, float) else '-'} "
+                     f"| {r['load'][0]:.2f} -> {r['load'][1]:.2f} |")
+        print(lines[-1], flush=True)
+
+    base = run(1, a.baseline_steps, tmp / "base", eval_freq=10**9, vec="dummy", n_envs=16, n_steps=256,
+               max_candidates=64, n_epochs=10, batch_size=512)
+    row("previous defaults (DummyVecEnv x16, K=64, 10 epochs)", 1, base)
+    cur = {}
+    for ds, steps in zip(a.datasets, a.steps):
+        cur[ds] = run(ds, steps, tmp / f"ds{ds}", eval_freq=a.eval_freq)
+        row("current defaults", ds, cur[ds])
+    if 1 in cur:
+        lines += ["", f"Throughput ratio, dataset 1, current / previous defaults: "
+                      f"{cur[1]['sps'] / base['sps']:.1f}x wall, {cur[1]['sps_cpu'] / base['sps_cpu']:.1f}x CPU."]
+    sp = profile_split(1, 32768, tmp / "prof")
+    lines += ["", "## Where the time goes (cProfile, dataset 1, 32 768 steps at the defaults)", "",
+              "| part | seconds | share |", "|---|---|---|"]
+    for k in ("update", "rollout", "env"):
+        lines.append(f"| {k} | {sp[k]:.1f} | {100 * sp[k] / sp['total']:.0f} % |")
+    lines += ["", "(rollout includes the env; update = PPO's epochs over the rollout buffer)",
+              "", f"load average at the end: {os.getloadavg()[0]:.2f}"]
+    (RESULTS / "training_speed.md").write_text("\n".join(lines) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
