@@ -25,11 +25,12 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
 
+from uavgbs_env import flight
 from uavgbs_env.errors import ArgumentError
 from uavgbs_env.instance import Instance
 
@@ -44,45 +45,30 @@ __all__ = [
 
 
 # -- flight state ------------------------------------------------------------------------------
-@dataclass
-class FlightState:
-    """Where the UAV is and what it knows: node index, current errors, visited mask, route so far."""
-
-    node: int
-    v: float
-    h: float
-    visited: np.ndarray  # (n,) bool, A and every node flown to
-    route: list[int] = field(default_factory=list)  # node indices, A first
-    length: float = 0.0
-    failed: list[int] = field(default_factory=list)  # node indices whose correction failed
-
-    def copy(self) -> FlightState:
-        return FlightState(self.node, self.v, self.h, self.visited.copy(), list(self.route), self.length,
-                           list(self.failed))
+# The UAV's state is the flight model's own (:class:`uavgbs_env.flight.FlightState`: node,
+# errors, visited set, length, stations, failed corrections, route); these are thin wrappers.
+FlightState = flight.FlightState
 
 
 def start_state(instance: Instance) -> FlightState:
-    visited = np.zeros(instance.n, dtype=bool)
-    visited[instance.start] = True
-    return FlightState(instance.start, 0.0, 0.0, visited, [instance.start], 0.0)
+    """At A with no error (:meth:`FlightState.start`)."""
+    return FlightState.start(instance.rules)
 
 
 def feasible_next(instance: Instance, s: FlightState) -> np.ndarray:
     """Indices of the nodes one may fly to next (rules 1-5, via ``Rules.next_targets``: one
     row of the sparse leg graph, ascending index as ``np.flatnonzero(next_mask)``)."""
-    return instance.rules.next_targets(s.node, s.v, s.h, s.visited)
+    return instance.rules.next_targets(s.node, s.v, s.h, s.mask(instance.n))
 
 
 def advance(instance: Instance, s: FlightState, j: int, failed: bool = False) -> FlightState:
-    """Fly ``s.node -> j`` and correct there (``failed``: the correction at ``j`` fails).
-    Raises ``ValueError`` if the arrival condition breaks (callers choose feasible nodes)."""
-    _, _, vo, ho, bad = instance.rules.step(s.node, j, s.v, s.h, failed)
+    """Fly ``s.node -> j`` and correct there (``failed``: the correction at ``j`` fails), by
+    :func:`uavgbs_env.flight.advance`. Raises ``ValueError`` if a rule breaks (callers
+    choose feasible nodes)."""
+    new, bad = flight.advance(instance.rules, s, j, failed)
     if bad is not None:
         raise ValueError(f"infeasible move to node {instance.ids[j]}: {bad.describe(int(instance.ids[j]))}")
-    visited = s.visited.copy()
-    visited[j] = True
-    return FlightState(j, float(vo), float(ho), visited, s.route + [j], s.length + instance.distance(s.node, j),
-                       s.failed + [j] if failed and instance.rules.can_fail(j) else list(s.failed))
+    return new
 
 
 class ChoiceRule(Protocol):
@@ -128,17 +114,10 @@ class SlackChoice:
         dest = instance.dest
         if np.any(js == dest):
             return dest
-        rules, pr = instance.rules, instance.params
-        g = rules.leg_growth(s.node, js)  # growth[node, js] bit for bit, O(len(js))
-        va, ha = s.v + g, s.h + g
-        corr = rules.corr_axis[js]
-        # errors after a successful correction (the planner's nominal view)
-        vo = np.where(corr == 0, 0.0, va)
-        ho = np.where(corr == 1, 0.0, ha)
-        if pr.delta > 0:
-            reach = np.minimum(pr.alpha1 - vo, pr.beta2 - ho) / pr.delta
-        else:
-            reach = np.full(js.size, np.inf)
+        rules = instance.rules
+        # errors after a successful correction at each j (the planner's nominal view)
+        vo, ho = rules.correct_batch(js, *rules.leg(s.node, js, s.v, s.h))
+        reach = rules.reach(vo, ho)
         d_b = instance.distances(dest, js)
         score = d_b - self.weight * np.minimum(reach, 1e12)
         # lexsort: primary score, tie-break by distance to B
@@ -184,7 +163,7 @@ class BeamChoice:
             self.reset()
         here = (s.node, s.v, s.h)
         if self._plan is None or self._expect is None or not _same_state(here, self._expect) \
-                or s.route[: len(self._plan)] != self._plan[: len(s.route)]:
+                or list(s.route[: len(self._plan)]) != self._plan[: len(s.route)]:
             key = (tuple(s.route), round(s.v, 9), round(s.h, 9))
             if key not in self._planned:  # the same failure history gives the same plan: cache it
                 self._planned[key] = beam_route(instance, s, self.width, self.order) or []
@@ -194,8 +173,8 @@ class BeamChoice:
             return None
         j = self._plan[len(s.route)]
         # what the state will be after a successful correction at j
-        _, _, vo, ho, bad = instance.rules.step(s.node, j, s.v, s.h)
-        self._expect = (j, vo, ho)
+        leg = flight.fly(instance.rules, s.node, j, s.v, s.h)
+        self._expect = (j, leg.v_out, leg.h_out)
         return j
 
 
@@ -212,11 +191,11 @@ def route_from(instance: Instance, choose: Callable[[Instance, FlightState], int
     for _ in range(instance.n):
         j = choose(instance, s)
         if j is None:
-            return s.route, f"dead end at node {instance.ids[s.node]}"
+            return list(s.route), f"dead end at node {instance.ids[s.node]}"
         s = advance(instance, s, j)
         if j == instance.dest:
-            return s.route, ""
-    return s.route, "step limit"
+            return list(s.route), ""
+    return list(s.route), "step limit"
 
 
 def _plan(instance: Instance, route: list[int], reason: str, method: str, t0: float, **stats) -> Plan:
@@ -269,7 +248,7 @@ def beam_route(instance: Instance, state: FlightState | None = None, width: int 
         return (k, length) if count_first else (length, k)
 
     s0 = start_state(instance) if state is None else state
-    k0 = sum(1 for j in s0.route if rules.corr_axis[j] >= 0)
+    k0 = s0.stations
     # a label: (key, count, length, node, v, h, route tuple)
     beam = [(key(k0 + hop[s0.node] if s0.node != dest else k0, s0.length + d_b[s0.node]),
              k0, s0.length, s0.node, s0.v, s0.h, tuple(s0.route))]
@@ -288,10 +267,7 @@ def beam_route(instance: Instance, state: FlightState | None = None, width: int 
             js = js[usable[js] & ~np.isin(js, route)]  # rule 5 against the partial route
             if js.size == 0:
                 continue
-            g = rules.leg_growth(node, js)
-            corr = rules.corr_axis[js]
-            vo = np.where(corr == 0, 0.0, v + g)
-            ho = np.where(corr == 1, 0.0, h + g)
+            vo, ho = rules.correct_batch(js, *rules.leg(node, js, v, h))  # nominal corrections at each js
             lens = length + instance.distances(node, js)
             for t, j in enumerate(js.tolist()):
                 if j == dest:
@@ -380,19 +356,18 @@ def fly_closed_loop(instance: Instance, choose: Callable[[Instance, FlightState]
     s = start_state(instance)
 
     def episode(success: bool, reason: str) -> Episode:
-        return Episode(success, instance.ids_of(s.route), s.length, _count(instance, s.route),
-                       instance.ids_of(s.failed), reason)
+        return Episode(success, instance.ids_of(s.route), s.length, s.stations, instance.ids_of(s.failed), reason)
 
     for _ in range(instance.n):
         j = choose(instance, s)
         if j is None:
             return episode(False, f"dead end at node {instance.ids[s.node]}")
-        if not np.any(rules.next_targets(s.node, s.v, s.h, s.visited) == j):
+        if not np.any(feasible_next(instance, s) == j):
             # a rule that flies into a broken limit (e.g. a fixed plan) fails there
-            va, ha, _, _, bad = rules.step(s.node, j, s.v, s.h)
+            leg = flight.fly(rules, s.node, j, s.v, s.h)
+            bad = leg.violation
             why = bad.describe(int(instance.ids[j])) if bad else f"node {instance.ids[j]} not allowed"
-            s = FlightState(j, float(va), float(ha), s.visited, s.route + [j],
-                            s.length + instance.distance(s.node, j), s.failed)
+            s = s.broken(leg, rules)
             return episode(False, why)
         fail = bool(rules.draw_failure(j, u[j])) if u is not None else False
         s = advance(instance, s, j, fail)
@@ -413,6 +388,3 @@ def fly_route(instance: Instance, route: Sequence[int], u: np.ndarray | None, id
     done = [r.node_id for r in tr.legs if r.failed]
     return Episode(tr.feasible, flown, tr.length, tr.count, done, "reached B" if tr.feasible else tr.reason)
 
-
-def _count(instance: Instance, route: Sequence[int]) -> int:
-    return int(sum(1 for j in route if instance.rules.corr_axis[j] >= 0))

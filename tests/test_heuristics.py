@@ -68,11 +68,11 @@ def test_greedy_rule_by_hand(generated):
     s = start_state(inst)
     for _ in range(inst.n):
         j = greedy_choice(inst, s)
-        feas = np.flatnonzero(rules.next_mask(s.node, s.v, s.h, s.visited))
+        feas = np.flatnonzero(rules.next_mask(s.node, s.v, s.h, s.mask(inst.n)))
         if j is None:
             assert feas.size == 0
             break
-        if rules.next_mask(s.node, s.v, s.h, s.visited)[inst.dest]:
+        if rules.next_mask(s.node, s.v, s.h, s.mask(inst.n))[inst.dest]:
             assert j == inst.dest
         else:
             stations = [k for k in feas if k != inst.dest]
@@ -183,5 +183,5 @@ def test_beam_route_from_a_mid_state(generated):
 
     s = advance(inst, start_state(inst), inst.index_of(opt.route[1]))
     r = beam_route(inst, s, 32)
-    assert r is not None and r[:2] == s.route and r[-1] == inst.dest
+    assert r is not None and r[:2] == list(s.route) and r[-1] == inst.dest
     assert simulate(inst, r, ids=False).feasible

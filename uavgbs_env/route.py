@@ -14,6 +14,7 @@ import numpy as np
 
 from .errors import UAVGBSError
 from .instance import Instance
+from .flight import FlightState, fly, fly_batch
 from .rules import Violation
 
 
@@ -115,36 +116,33 @@ def simulate(instance: Instance, route: Sequence[int], failed: Iterable[int] = (
         raise RouteError(f"{instance.name}: a route starts at A (id {instance.ids[instance.start]}), "
                          f"got {route_ids[:1] or 'an empty route'}")
     legs: list[LegRecord] = []
-    v = h = 0.0
-    dist = 0.0
-    seen = {idx[0]}
+    state = FlightState.start(rules)
     reason, broken, viol = "", None, None
     for pos in range(1, len(idx)):
         i, j = idx[pos - 1], idx[pos]
-        d = float(instance.distance(i, j))
-        if j in seen:
+        if j in state.visited:
             reason, broken = f"node {instance.ids[j]} visited twice (rule 5)", int(instance.ids[j])
             break
         if i == instance.dest:
             reason, broken = "the route continues after B", int(instance.ids[j])
             break
-        seen.add(j)
-        is_failed = j in fail_idx
-        va, ha, vo, ho, bad = rules.step(i, j, v, h, is_failed)
-        dist += d
-        legs.append(LegRecord(int(instance.ids[j]), str(instance.kinds[j]), bool(instance.problem[j]), d, dist,
-                              float(va), float(ha), float(rules.lim[j, 0]), float(rules.lim[j, 1]), bad is None,
-                              bool(is_failed and bad is None), float(vo), float(ho)))
+        leg = fly(rules, i, j, state.v, state.h, j in fail_idx)
+        bad = leg.violation
+        legs.append(LegRecord(int(instance.ids[j]), str(instance.kinds[j]), bool(instance.problem[j]), leg.d,
+                              state.length + leg.d,
+                              leg.v_arr, leg.h_arr, float(rules.lim[j, 0]), float(rules.lim[j, 1]), bad is None,
+                              leg.failed, leg.v_out, leg.h_out))
         if bad is not None:
+            state = state.broken(leg, rules)
             viol, broken = bad, int(instance.ids[j])
             reason = bad.describe(int(instance.ids[j]))
             break
-        v, h = vo, ho
+        state = state.after(leg, rules)
     complete = idx[-1] == instance.dest and broken is None
     if not reason and not complete:
         reason = "the route does not end at B"
-    count = sum(1 for r in legs if r.kind in "VH")
-    return RouteTrace(route_ids, legs, complete and not reason, complete, dist, count, broken, reason, viol)
+    return RouteTrace(route_ids, legs, complete and not reason, complete, state.length, state.stations, broken,
+                      reason, viol)
 
 
 def simulate_batch(instance: Instance, route: Sequence[int], failed: np.ndarray, ids: bool = True) -> np.ndarray:
@@ -166,8 +164,7 @@ def simulate_batch(instance: Instance, route: Sequence[int], failed: np.ndarray,
     h = np.zeros(len(failed))
     alive = np.ones(len(failed), dtype=bool)
     for pos in range(1, len(idx)):
-        i, j = idx[pos - 1], idx[pos]
-        v, h = rules.leg(i, j, v, h)
-        alive &= rules.admissible(j, v, h)
-        v, h = rules.correct(j, v, h, failed[:, pos] & bool(instance.problem[j]))
+        b = fly_batch(rules, idx[pos - 1], idx[pos], v, h, failed[:, pos])
+        alive &= b.ok
+        v, h = b.v_out, b.h_out
     return alive & (idx[-1] == instance.dest)

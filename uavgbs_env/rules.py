@@ -163,6 +163,15 @@ class Rules:
             out = np.where(failed, self.residual(e), 0.0)
         return (out, h) if axis == V_AXIS else (v, out)
 
+    def reach(self, v, h):
+        """Metres one can fly from errors ``(v, h)`` before ``v`` passes ``alpha1`` (the limit
+        at which a V station corrects it) or ``h`` passes ``beta2`` (likewise at an H station);
+        ``inf`` without drift (``delta = 0``). Arrays broadcast."""
+        pr = self.instance.params
+        if self.delta > 0:
+            return np.minimum(pr.alpha1 - v, pr.beta2 - h) / self.delta
+        return np.full(np.shape(v), np.inf)
+
     def can_fail(self, j: int) -> bool:
         return bool(self.problem[j]) and self.p < 1.0
 
