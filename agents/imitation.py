@@ -30,8 +30,8 @@ EXPLORE = 0.3
 
 
 def env_state(env) -> FlightState:
-    e = env.unwrapped
-    return FlightState(e.current, e.v, e.h, e.visited.copy(), list(e.route), e.length)
+    """The env's UAV state, as the flight model's state (``UAVGBSEnv.flight_state``)."""
+    return env.unwrapped.flight_state()
 
 
 def teacher(name: str, width: int = 16) -> Callable[[Instance, FlightState], int | None]:

@@ -12,6 +12,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from uavgbs_env.flight import fly
 from uavgbs_env.instance import Instance
 from uavgbs_env.route import simulate, simulate_batch
 
@@ -58,12 +59,11 @@ def enumerate_routes(instance: Instance, max_stations: int | None = None, max_le
             if len(routes) > max_routes:
                 raise RuntimeError(f"more than {max_routes} routes: instance too large for brute force")
             continue
-        va, ha = rules.leg(i, j, v, h)
-        vo, ho = rules.correct(j, va, ha)
+        leg = fly(rules, i, j, v, h, check=False)  # next_mask held the arrival
         path.append(j)
         visited[j] = True
-        state.append((float(vo), float(ho), step_len))
-        stack.append(candidates(j, float(vo), float(ho), len(path) - 1))
+        state.append((leg.v_out, leg.h_out, step_len))
+        stack.append(candidates(j, leg.v_out, leg.h_out, len(path) - 1))
     visited[start] = False
     return routes
 

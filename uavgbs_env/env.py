@@ -17,6 +17,7 @@ import numpy as np
 from gymnasium import spaces
 
 from .errors import ArgumentError
+from .flight import FlightState, fly
 from .generator import GeneratorConfig, sample
 from .instance import Instance, InstanceError
 from .params import Params, get_preset
@@ -562,6 +563,12 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
         self._mask = np.zeros(self._s.n, dtype=bool)
         self._mask[targets] = True
 
+    def flight_state(self) -> FlightState:
+        """The UAV's state as the flight model's :class:`uavgbs_env.flight.FlightState`
+        (node, errors, visited set, length, stations, failed corrections, route)."""
+        return FlightState(self.current, self.v, self.h, frozenset(self.route), self.length, self.count,
+                           tuple(self.failed), tuple(self.route))
+
     def action_masks(self) -> np.ndarray:
         """Boolean (n,) mask of the valid next nodes (all False once the episode is over)."""
         if self.done:
@@ -584,14 +591,13 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
             self.last_invalid = j
             self.done, self.reason = True, "invalid_action"
             return self._observe(), -self.failure_penalty, True, False, self._info()
-        va, ha = s.rules.leg(i, j, self.v, self.h)
         failed = False
         if self.failures and s.rules.can_fail(j):
             u = self._draws[j] if self._draws is not None else self.np_random.random()
             failed = bool(s.rules.draw_failure(j, u))
-        v, h = s.rules.correct(j, va, ha, failed)
-        self.v, self.h = float(v), float(h)
-        d = float(s.inst.distance(i, j))
+        leg = fly(s.rules, i, j, self.v, self.h, failed, check=False)  # the mask checked the arrival
+        self.v, self.h = leg.v_out, leg.h_out
+        d = leg.d
         self.length += d
         self.steps += 1
         self.current = j
@@ -637,8 +643,7 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
         elif self.visited[j]:
             why = "the station was already visited (rule 5)"
         else:
-            va, ha = s.rules.leg(self.current, j, self.v, self.h)
-            bad = s.rules.violation(j, va, ha)
+            bad = fly(s.rules, self.current, j, self.v, self.h).violation
             why = ("arrival limit broken: " + bad.describe(int(ids[j]))) if bad else "not in the action mask"
         return f"invalid {where}: {why}; use env.action_masks() to pick a valid node"
 

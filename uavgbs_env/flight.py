@@ -81,13 +81,15 @@ class Leg(NamedTuple):
     violation: Violation | None
 
 
-def fly(rules: Rules, i: int, j: int, v: float, h: float, failed: bool = False) -> Leg:
+def fly(rules: Rules, i: int, j: int, v: float, h: float, failed: bool = False, check: bool = True) -> Leg:
     """Fly ``i -> j`` leaving ``i`` with ``(v, h)``: grow the errors, check the arrival at
     ``j``, correct there (``failed`` applies only at a problem station, rule 6). Rule 5
-    (visited nodes) is the caller's, or :func:`advance`'s."""
+    (visited nodes) is the caller's, or :func:`advance`'s. ``check=False``: the caller
+    already knows the leg is admissible (the env's action mask, built by the leg graph's
+    exact comparison ``g <= limit - e``), so the arrival is not checked again."""
     va, ha = rules.leg(i, j, v, h)
     d = float(rules.distance(i, j))
-    bad = rules.violation(j, va, ha)
+    bad = rules.violation(j, va, ha) if check else None
     if bad is not None:
         return Leg(i, j, d, float(va), float(ha), float(va), float(ha), False, bad)
     failed = bool(failed) and bool(rules.problem[j])

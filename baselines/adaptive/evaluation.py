@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from uavgbs_env.flight import fly
 from uavgbs_env.instance import Instance
 
 from .policy import AdaptivePolicy, PolicyError, PolicyNode
@@ -73,23 +74,23 @@ def evaluate_policy(instance: Instance, policy: AdaptivePolicy, allow_repeats: b
                         raise PolicyError(f"segment ends at station {instance.ids[j]}, which cannot fail")
                     if not node.reveals:
                         raise PolicyError(f"segment ends at problem station {instance.ids[j]} without outcomes")
-                    va, ha = rules.leg(i, j, v, h)
-                    bad = rules.violation(j, va, ha)
-                    if bad is not None:
-                        raise PolicyError("policy flies an infeasible leg: " + bad.describe(int(instance.ids[j])))
-                    vs, hs = rules.correct(j, va, ha, False)
-                    vf, hf = rules.correct(j, va, ha, True)
-                    Ps, Ls, LSs = walk(node.success, j, float(vs), float(hs), seen, count)
-                    Pf, Lf, LSf = walk(node.failure, j, float(vf), float(hf), seen, count)
+                    ok = fly(rules, i, j, v, h, False)
+                    if ok.violation is not None:
+                        raise PolicyError("policy flies an infeasible leg: "
+                                          + ok.violation.describe(int(instance.ids[j])))
+                    bad_leg = fly(rules, i, j, v, h, True)
+                    Ps, Ls, LSs = walk(node.success, j, ok.v_out, ok.h_out, seen, count)
+                    Pf, Lf, LSf = walk(node.failure, j, bad_leg.v_out, bad_leg.h_out, seen, count)
                     P = p * Ps + (1 - p) * Pf
                     out = (P, ln + p * Ls + (1 - p) * Lf, ln * P + p * LSs + (1 - p) * LSf)
                     break
                 if rules.can_fail(j):
                     raise PolicyError(f"a segment passes problem station {instance.ids[j]} without branching "
                                       f"on its outcome")
-                _, _, v, h, bad = rules.step(i, j, v, h, False)
-                if bad is not None:
-                    raise PolicyError("policy flies an infeasible leg: " + bad.describe(int(instance.ids[j])))
+                leg = fly(rules, i, j, v, h, False)
+                if leg.violation is not None:
+                    raise PolicyError("policy flies an infeasible leg: " + leg.violation.describe(int(instance.ids[j])))
+                v, h = leg.v_out, leg.h_out
                 i = j
             else:
                 if node.reveals or idx[-1] != dest:
@@ -125,10 +126,11 @@ def monte_carlo_policy(instance: Instance, policy: AdaptivePolicy, episodes: int
                 break
             j = instance.index_of(nxt)
             fail = bool(rules.draw_failure(j, rng.random()))
-            _, _, v, h, bad = rules.step(i, j, v, h, fail)
+            leg = fly(rules, i, j, v, h, fail)
             total += float(instance.dist[i, j])
-            if bad is not None:
+            if leg.violation is not None:
                 break
+            v, h = leg.v_out, leg.h_out
             route.append(nxt)
             if fail:
                 failed.append(nxt)

@@ -6,6 +6,7 @@ from __future__ import annotations
 from collections.abc import Iterable, Sequence
 from typing import Any
 
+from uavgbs_env.flight import FlightState, advance
 from uavgbs_env.instance import Instance
 from uavgbs_env.probability import breaking_stations, exact_probability, monte_carlo_probability, paper_probability
 from uavgbs_env.route import simulate
@@ -42,17 +43,18 @@ def reconstruct_route(instance: Instance, stations: Iterable[int], max_stations:
     idx = instance.indices_of(st)
     found: list[tuple[float, list[int]]] = []
 
-    def dfs(node: int, v: float, h: float, rest: frozenset, path: list[int], length: float) -> None:
+    def dfs(state: FlightState, rest: frozenset) -> None:
         if not rest:
-            if rules.step(node, instance.dest, v, h)[4] is None:
-                found.append((length + float(instance.dist[node, instance.dest]), path + [instance.dest]))
+            end, bad = advance(rules, state, instance.dest)
+            if bad is None:
+                found.append((end.length, list(end.route)))
             return
         for j in rest:
-            _, _, vo, ho, bad = rules.step(node, j, v, h)
+            nxt, bad = advance(rules, state, j)
             if bad is None:
-                dfs(j, vo, ho, rest - {j}, path + [j], length + float(instance.dist[node, j]))
+                dfs(nxt, rest - {j})
 
-    dfs(instance.start, 0.0, 0.0, frozenset(idx), [instance.start], 0.0)
+    dfs(FlightState.start(rules), frozenset(idx))
     found.sort(key=lambda t: t[0])
     return [{"route": instance.ids_of(p), "length": length} for length, p in found]
 
