@@ -66,12 +66,17 @@ import numpy as np
 
 from uavgbs_env.errors import ArgumentError
 from uavgbs_env.instance import Instance
-from uavgbs_env.probability import atoms_correct, atoms_dominate, atoms_leg, atoms_mass, paper_breaks_allowed
+from uavgbs_env.probability import (
+    EPS_P,
+    atoms_correct,
+    atoms_dominate,
+    atoms_leg,
+    atoms_mass,
+    paper_breaks_allowed,
+)
 from uavgbs_env.rules import H_AXIS, V_AXIS, Rules
 
 from .plan import Plan, check_solve_args, check_time_limit, make_plan
-
-EPS_P = 1e-12  # probability comparisons: 0.8 ** 2 is 0.6400000000000001
 
 
 def hop_lower_bounds(rules: Rules) -> np.ndarray:

@@ -14,7 +14,8 @@ from uavgbs_env.probability import MODELS, exact_probability, paper_probability
 from uavgbs_env.route import simulate
 
 ORDERS = ("count-first", "length-first")
-STATUSES = ("optimal", "infeasible", "time_limit", "feasible")
+EXACT_STATUSES = ("optimal", "infeasible", "time_limit")  # an exact solver's (and the adaptive solver's) verdicts
+STATUSES = EXACT_STATUSES + ("feasible",)  # a heuristic's route: feasible, no optimality claim
 
 
 class SolverBug(AssertionError):

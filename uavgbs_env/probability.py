@@ -32,7 +32,8 @@ from .route import simulate, simulate_batch
 from .rules import Rules
 
 Atoms = tuple[tuple[float, float], ...]  # (error value, probability mass), sorted by value
-MODELS = ("exact", "paper")
+MODELS = ("exact", "paper")  # the probability models of PROBLEM.md: the one list
+EPS_P = 1e-12  # probability comparisons: 0.8 ** 2 is 0.6400000000000001, 0.8 * 0.8 + 0.2 * 0.8 is not 0.8
 
 
 # -- atom arithmetic (one axis) ----------------------------------------------------------

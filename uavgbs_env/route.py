@@ -13,8 +13,8 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from .errors import UAVGBSError
-from .instance import Instance
 from .flight import FlightState, fly, fly_batch
+from .instance import Instance
 from .rules import Violation
 
 

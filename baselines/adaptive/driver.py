@@ -12,11 +12,12 @@ import numpy as np
 from uavgbs_env.errors import ArgumentError
 from uavgbs_env.instance import Instance
 
+from ..plan import EXACT_STATUSES
 from .evaluation import Evaluation, evaluate_policy
 from .policy import AdaptivePolicy, PolicyNode
 from .search import EPS_P, Search, _Entry, _Timeout
 
-STATUSES = ("optimal", "infeasible", "time_limit")
+STATUSES = EXACT_STATUSES  # baselines.plan's definition
 
 
 class AdaptiveResult:

@@ -10,9 +10,9 @@ from collections.abc import Sequence
 import numpy as np
 
 from uavgbs_env.instance import Instance
+from uavgbs_env.probability import EPS_P
 from uavgbs_env.rules import H_AXIS, V_AXIS
 
-EPS_P = 1e-12  # probability ties: 0.8 * 0.8 + 0.2 * 0.8 is not exactly 0.8
 EPS_L = 1e-6  # metres: lengths closer than this are a tie
 MARGIN = 1e-7  # slack on the relaxed-reachability prune, so rounding never cuts a feasible state
 INF = math.inf
@@ -62,9 +62,7 @@ class _Reach:
         from ..labels import hop_lower_bounds
 
         self.hop = hop_lower_bounds(rules)
-        lim = np.minimum(rules.lim_v, rules.lim_h)
-        self._edge = (rules.growth <= lim[None, :]) & rules.target[None, :]  # relaxed leg graph
-        np.fill_diagonal(self._edge, False)
+        self._edge = rules.graph.dense()  # the relaxed leg graph (the leg graph's legs, dense)
         self._legs: dict[int, np.ndarray] = {}
 
     def legs_to(self, c: int) -> np.ndarray:

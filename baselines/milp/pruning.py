@@ -417,10 +417,8 @@ def prune_arcs(rules: Rules, max_count: float | None = None, max_length: float |
     lmax = math.inf if max_length is None else float(max_length)
     removed: dict[str, int] = {}
 
-    ok = (g <= rules.lim_v[None, :]) & (g <= rules.lim_h[None, :])
-    ok[:, s] = False
+    ok = rules.graph.dense()  # the leg graph's legs: growth <= both limits, not into A, no loops
     ok[b, :] = False
-    np.fill_diagonal(ok, False)
     removed["leg limits"] = int(n * (n - 1) - ok.sum())
     # same[k, i]: k carries the axis i carries (k and i are stations of the same kind)
     same = station[:, None] & station[None, :] & (corr[:, None] == corr[None, :])

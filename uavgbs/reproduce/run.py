@@ -41,6 +41,7 @@ from baselines.plan import Plan, to_jsonable
 from uavgbs_env.errors import ArgumentError
 from uavgbs_env.instance import Instance, InstanceError
 from uavgbs_env.loaders import contest_instance
+from uavgbs_env.probability import MODELS as PROBABILITY_MODELS
 
 from .checks import check_route, reconstruct_route
 from .figures import figure_model_gap, figure_profiles, figure_route_map, figure_tradeoff
@@ -57,7 +58,7 @@ from .paper_reference import (
     published,
 )
 
-MODELS = ("paper", "exact")
+MODELS = PROBABILITY_MODELS[::-1]  # uavgbs_env.probability.MODELS, the paper's model first (report order)
 STEP_UP = 1e-9  # the trade-off sweep asks for P >= P_last * (1 + STEP_UP): strictly above the last step
 
 
