@@ -336,9 +336,10 @@ class Search:
                         sv = min(sv, es.v + es.sv - S[0], ef.v + ef.sv - F[0])
                 break
             if self.corr[q] == V_AXIS:
-                v, alive_v = 0.0, False
+                alive_v = False
             elif self.corr[q] == H_AXIS:
-                h, alive_h = 0.0, False
+                alive_h = False
+            v, h = self.rules.correct(q, v, h, False)
             i = q
         return max(0.0, sv - 1e-12), max(0.0, sh - 1e-12)
 
@@ -385,14 +386,14 @@ class Search:
                 only_b = cand[B]
                 cand[:] = False
                 cand[B] = only_b
-            for q in np.flatnonzero(cand).tolist():
+            qs = np.flatnonzero(cand)
+            vo, ho = self.rules.correct_batch(qs, va[qs], ha[qs])  # successful corrections
+            for q, nv, nh in zip(qs.tolist(), vo.tolist(), ho.tolist()):
                 d = ln + dist[node, q]
                 if q == B:
                     nv = nh = 0.0
                     nu = used
                 else:
-                    nv = 0.0 if is_vst[q] else float(va[q])
-                    nh = float(ha[q]) if is_vst[q] else 0.0
                     nu = used + 1
                 L_node.append(q)
                 L_v.append(nv)
@@ -449,7 +450,8 @@ class Search:
                 js = np.flatnonzero(cand)
                 if cap is not None and js.size:
                     js = js[ln + dist[node, js] + cap[0] * self.d_to_b[js] < cap[1] - EPS_L]
-                for q in js.tolist():
+                vo, ho = self.rules.correct_batch(js, va[js], ha[js])  # successful corrections
+                for q, nv, nh in zip(js.tolist(), vo.tolist(), ho.tolist()):
                     d = ln + dist[node, q]
                     m = lm | (1 << critical[q]) if crit_nodes[q] else lm
                     x = float(other[q])
@@ -485,8 +487,6 @@ class Search:
                         if dom:
                             continue
                         lst.append((x, d, m))
-                        nv = 0.0 if is_vst[q] else float(va[q])
-                        nh = float(ha[q]) if is_vst[q] else 0.0
                         L_node.append(q)
                         L_v.append(nv)
                         L_h.append(nh)
