@@ -47,13 +47,12 @@ from baselines.heuristics import (
 from baselines.labels import solve
 from baselines.plan import gap_to_optimum, to_jsonable
 from uavgbs_env.instance import Instance
-from uavgbs_env.probability import wilson_interval
+from uavgbs_env.probability import MODELS, wilson_interval
 
 from .envs import eval_env
 from .rollout import Agent, run_agent
 
 P_MINS = (1.0, 0.8, 0.64)
-MODELS = ("exact", "paper")
 BEAM_WIDTH = 16
 DEFINITIONS = [
     "count gap = stations of the route - stations of the lexicographic optimum (count first, then length)",
