@@ -243,6 +243,18 @@ class Rules:
         return m
 
 
+def leg_ok_gathered(g, lim_v, lim_h, v, h):
+    """:meth:`Rules.leg_ok` with the targets' limits already gathered (``lim_v[j]``,
+    ``lim_h[j]``, tolerance included; ``-inf`` where ``j`` is not a target): a fresh bool
+    array. ``g <= a and g <= b`` is ``g <= min(a, b)`` exactly (no rounding in ``min``),
+    so the result is :meth:`leg_ok`'s bit for bit. ``lim_v`` and ``lim_h`` are
+    overwritten (pass gathered copies)."""
+    np.subtract(lim_v, v, out=lim_v)
+    np.subtract(lim_h, h, out=lim_h)
+    np.minimum(lim_v, lim_h, out=lim_v)
+    return np.less_equal(g, lim_v)
+
+
 class StackedRules(Rules):
     """The rules of several instances with the same parameters, nodes numbered
     ``k * n + j`` for node ``j`` of the k-th instance: the batched methods

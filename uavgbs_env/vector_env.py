@@ -37,7 +37,7 @@ from gymnasium.vector.utils import batch_space
 from .env import FEATURE_NAMES, GLOBAL_NAMES, OBS_BOUND, UAVGBSEnv, _Static
 from .generator import sample
 from .leggraph import leg_graph
-from .rules import StackedRules
+from .rules import StackedRules, leg_ok_gathered
 
 F, G = len(FEATURE_NAMES), len(GLOBAL_NAMES)
 REASONS = np.array(["", "success", "dead_end", "invalid_action", "max_steps"], dtype=object)
@@ -146,7 +146,15 @@ class UAVGBSVectorEnv(VectorEnv):
         self._Dm = np.zeros((P * n, D))                      # metres
         self._Ds = np.zeros((P * n, D), dtype=np.float32)    # distance / L
         self._Ge = np.zeros((P * n, D), dtype=np.float32)    # growth / E
+        self._LV = np.full((P * n, D), -np.inf)              # arrival limits of the targets (tolerance in), -inf pad
+        self._LH = np.full((P * n, D), -np.inf)
+        self._TV = np.zeros((P * n, D), dtype=np.int64)      # targets, padded with A (always visited)
         f32 = np.float32
+        # per leg (row, slot): the candidate features that depend only on the leg, float32
+        # (dx, dy, dz, dist, detour, growth / E); per node: the candidate's own static
+        # features (21) then ``_Static.dyn`` (11), so a candidate is two row gathers
+        self._LT = np.zeros((P * n * D, 6), f32)
+        self._NT = np.zeros((P * n, F + 11), f32)
         self._xyz_s = np.zeros((3, P * n), f32)  # feature-major, flat node index
         self._xyz = np.zeros((P, n, 3))                      # metres (full mode's distance rows)
         self._dist_b_s = np.zeros((P, n), f32)
@@ -190,6 +198,23 @@ class UAVGBSVectorEnv(VectorEnv):
         # the dense (dist / L) and (growth / E) float32 values, per leg (bit for bit)
         self._Ds[rows] = np.where(real, (Dm / s.L).astype(np.float32), 0)
         self._Ge[rows] = np.where(real, (np.where(real, Gr, 0.0) / s.E).astype(np.float32), 0)
+        Tc = np.where(real, T, s.start)
+        r = s.rules
+        ok = real & r.target[Tc]
+        self._LV[rows] = np.where(ok, r.lim_v[Tc], -np.inf)
+        self._LH[rows] = np.where(ok, r.lim_h[Tc], -np.inf)
+        self._TV[rows] = Tc
+        # the scalar env's float32 arithmetic (``_candidate_features``), per leg
+        lt = self._LT.reshape(self.P, n, self.D, 6)[k]
+        for a in range(3):
+            np.subtract(s.xyz_s[a][Tc], s.xyz_s[a][:, None], out=lt[:, :, a])
+        lt[:, :, 3] = self._Ds[rows]
+        det = np.add(self._Ds[rows], s.dist_b_s[Tc])
+        det -= s.dist_b_s[:, None]
+        lt[:, :, 4] = det
+        lt[:, :, 5] = self._Ge[rows]
+        self._NT[rows, :F] = s.cand_static.T
+        self._NT[rows, F:] = s.dyn.T
         self._xyz[k] = s.inst.xyz
         self._xyz_s[:, rows], self._dist_b_s[k], self._dist_b[k] = s.xyz_s, s.dist_b_s, s.dist_b
         self._dyn[:, rows], self._cstat[:, rows], self._static[:, rows] = s.dyn, s.cand_static, s.static
@@ -232,9 +257,12 @@ class UAVGBSVectorEnv(VectorEnv):
         self._failed_ids: list[list[int]] = [[] for _ in range(N)]
         self._feas = np.zeros((N, D), bool)
         self._mask = np.zeros((N, n), bool)
+        self._mask_pos = np.zeros(0, np.int64)
+        self._col = np.zeros((N, n), np.int64)  # column (slot) of each feasible target in its padded row
         self._autoreset = np.zeros(N, bool)
         self._cand_trunc = np.zeros(N, bool)
         self._reset_slots(np.arange(N), draw=False)  # as the scalar env: instances are drawn at reset
+        self._observe()  # the mask (action_masks() before the first reset)
 
     def _reset_slots(self, idx: np.ndarray, draw: bool = True) -> None:
         if draw and self.generator_config is not None:
@@ -268,20 +296,33 @@ class UAVGBSVectorEnv(VectorEnv):
         self._update_feasible(idx)
 
     def _update_feasible(self, idx: np.ndarray, at_dest: np.ndarray | None = None) -> None:
-        """Feasibility of the legs out of each slot's node (the scalar env's ``_mask``)."""
+        """Feasibility of the legs out of each slot's node (the scalar env's ``_mask``), in
+        the (N, D) slot space; the (N, n) mask is scattered from it once per step
+        (:meth:`_scatter_mask`)."""
         row = self._base[idx] + self._cur[idx]
-        T = self._T[row]
-        valid = T >= 0
-        Tc = np.where(valid, T, 0)
-        flat = self._base[idx, None] + Tc
-        feas = valid & self._rules.leg_ok(flat, self._Gr[row], self._v[idx, None], self._h[idx, None])
-        feas &= ~self._visited[idx[:, None], Tc]
-        if at_dest is not None:
-            feas &= ~at_dest[:, None]
-        self._feas[idx] = feas
-        self._mask[idx] = False
-        r, c = np.nonzero(feas)
-        self._mask[idx[r], T[r, c]] = True
+        feas = leg_ok_gathered(self._Gr[row], self._LV[row], self._LH[row],
+                               self._v[idx, None], self._h[idx, None])
+        # rule 5; padding slots point at A, which is always visited
+        vis = np.take(self._visited.reshape(-1), (idx * self.n)[:, None] + self._TV[row])
+        np.greater(feas, vis, out=feas)  # feas & ~visited
+        if at_dest is not None and at_dest.any():
+            feas[at_dest] = False
+        if idx.size == self.num_envs:
+            self._feas = feas
+        else:
+            self._feas[idx] = feas
+
+    def _scatter_mask(self, r: np.ndarray, tgt: np.ndarray, c: np.ndarray) -> None:
+        """The raw (N, n) mask (feasible next nodes, finished rows included, as the scalar
+        env's ``_mask``) from the feasible (slot, target, column) triples: the previous
+        step's entries are cleared, so the work is O(feasible legs), not O(N n). The column
+        of each feasible target is kept for :meth:`_move`."""
+        flat = self._mask.reshape(-1)
+        flat[self._mask_pos] = False
+        pos = r * self.n + tgt
+        flat[pos] = True
+        self._mask_pos = pos
+        self._col.reshape(-1)[pos] = c
 
     # -- Gymnasium API ----------------------------------------------------------------------
     def reset(self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None):
@@ -311,7 +352,9 @@ class UAVGBSVectorEnv(VectorEnv):
     def action_masks(self) -> np.ndarray:
         """(N, n) bool: the valid next nodes of each episode (all False once it is over)."""
         m = self._mask.copy()
-        m[self._done] = False
+        done = np.flatnonzero(self._done)
+        if done.size:
+            m[done] = False
         return m
 
     def call(self, name: str, *args: Any, **kwargs: Any):
@@ -362,13 +405,14 @@ class UAVGBSVectorEnv(VectorEnv):
         return obs, rewards, term, trunc, self._info(self._rows)
 
     def _move(self, e: np.ndarray, j: np.ndarray, rewards, term, trunc) -> None:
-        rules, w = self._rules, self.weights
+        rules, w, n = self._rules, self.weights, self.n
         pool = self._pool[e]
         i = self._cur[e]
         row = self._base[e] + i
-        col = np.argmax(self._T[row] == j[:, None], axis=1)
-        g = self._Gr[row, col]
-        d = self._Dm[row, col]
+        col = np.take(self._col, e * n + j)  # j is feasible: its column was kept with the mask
+        leg = row * self.D + col
+        g = np.take(self._Gr, leg)
+        d = np.take(self._Dm, leg)
         fj = self._base[e] + j  # flat node index (StackedRules)
         va, ha = self._v[e] + g, self._h[e] + g  # rule 1 (as Rules.leg: v + growth)
         failed = np.zeros(len(e), bool)
@@ -382,7 +426,7 @@ class UAVGBSVectorEnv(VectorEnv):
         self._length[e] += d
         self._steps[e] += 1
         self._cur[e] = j
-        self._visited[e, j] = True
+        self._visited.reshape(-1)[e * n + j] = True
         ids = self._ids[pool, j]
         if self.full_info:  # the info's Python lists: an append per moving slot
             routes = self._routes
@@ -414,44 +458,46 @@ class UAVGBSVectorEnv(VectorEnv):
 
     # -- observations -------------------------------------------------------------------------
     def _observe(self) -> dict[str, np.ndarray]:
-        N, K = self.num_envs, self.max_candidates
+        N, K, n, D = self.num_envs, self.max_candidates, self.n, self.D
         f32 = np.float32
         pool, cur = self._pool, self._cur
-        feas = self._feas
-        n_feas = feas.sum(axis=1)
+        # every feasible leg, row-major: per slot, in row order (targets closest to B first)
+        fl = np.flatnonzero(self._feas)
+        r = fl // D
+        c = fl - r * D
+        n_feas = np.bincount(r, minlength=N)
         self._cand_trunc = n_feas > K
-        # the first K feasible slots of each row (rows list targets closest to B first),
-        # computed only on the real candidates (M = sum of k entries) and scattered
-        r, c = np.nonzero(feas)  # row-major: per slot, in row order
+        fi = self._base + cur  # flat index of each slot's node
+        leg = fi[r] * D + c    # flat (row, slot) index of each feasible leg
+        tgt = np.take(self._T, leg)
+        self._scatter_mask(r, tgt, c)
+        # the candidates: the first K feasible slots of each row
         rank = np.arange(r.size) - (np.cumsum(n_feas) - n_feas)[r]
         keep = rank < K
-        r, c, rank = r[keep], c[keep], rank[keep]
-        fi = self._base + cur  # flat index of each slot's node
-        lrow = fi[r]
-        cand = self._T[lrow, c]
+        if not keep.all():
+            r, leg, tgt, rank = r[keep], leg[keep], tgt[keep], rank[keep]
+        pos = r * K + rank
         candidates = np.zeros((N, K), np.int64)
-        candidates[r, rank] = cand
+        candidates.reshape(-1)[pos] = tgt
         cmask = np.zeros((N, K), np.int8)
-        cmask[r, rank] = 1
+        cmask.reshape(-1)[pos] = 1
         ve = self._v / self.E
         he = self._h / self.E
         ve32 = ve.astype(f32)
         he32 = he.astype(f32)
-        # candidate features, feature-major (F, M): the scalar env's float32 arithmetic
-        # (``_candidate_features``) on gathered inputs
-        fc = self._base[r] + cand  # flat node index of each candidate
-        cf = np.take(self._cstat, fc, axis=1)
-        np.subtract(np.take(self._xyz_s, fc, axis=1), self._xyz_s[:, lrow], out=cf[0:3])
-        cf[3] = self._Ds[lrow, c]
-        np.add(cf[3], cf[4], out=cf[18])
-        cf[18] -= self._dist_b_s[pool[r], cur[r]]
-        ge = self._Ge[lrow, c]
-        self._fill_dynamic(cf, np.take(self._dyn, fc, axis=1), ge + ve32[r], ge + he32[r])
+        # candidate features: the candidate's static row and the leg's row, then the
+        # scalar env's float32 arithmetic (``_candidate_features``) on those inputs
+        cf = np.take(self._NT, self._base[r] + tgt, axis=0)  # (M, F + 11)
+        lt = np.take(self._LT, leg, axis=0)                  # (M, 6)
+        cf[:, 0:4] = lt[:, 0:4]
+        cf[:, 18] = lt[:, 4]
+        ge = lt[:, 5]
+        self._fill_dynamic(cf.T, cf[:, F:].T, ge + ve32[r], ge + he32[r])
         if self._clip_f.any():
             clip = self._clip_f[pool[r]]
-            cf[:, clip] = np.clip(cf[:, clip], -OBS_BOUND, OBS_BOUND)
+            cf[clip, :F] = np.clip(cf[clip, :F], -OBS_BOUND, OBS_BOUND)
         cfeat = np.zeros((N, K, F), f32)
-        cfeat.reshape(N * K, F)[r * K + rank] = cf.T
+        cfeat.reshape(N * K, F)[pos] = cf[:, :F]
         ve32 = ve32[:, None]
         he32 = he32[:, None]
         obs: dict[str, np.ndarray] = {}
