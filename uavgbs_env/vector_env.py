@@ -40,8 +40,8 @@ from .leggraph import leg_graph
 from .rules import StackedRules, leg_ok_gathered
 
 F, G = len(FEATURE_NAMES), len(GLOBAL_NAMES)
-REASONS = np.array(["", "success", "dead_end", "invalid_action", "max_steps"], dtype=object)
-R_NONE, R_SUCCESS, R_DEAD, R_INVALID, R_MAXSTEPS = range(5)
+REASONS = np.array(["", "success", "dead_end", "", "max_steps", "", "", "", "invalid_action"], dtype=object)
+R_NONE, R_SUCCESS, R_DEAD, R_MAXSTEPS, R_INVALID = 0, 1, 2, 4, 8
 DRAW_BLOCK = 64
 
 
@@ -146,15 +146,21 @@ class UAVGBSVectorEnv(VectorEnv):
         self._Dm = np.zeros((P * n, D))                      # metres
         self._Ds = np.zeros((P * n, D), dtype=np.float32)    # distance / L
         self._Ge = np.zeros((P * n, D), dtype=np.float32)    # growth / E
-        self._LV = np.full((P * n, D), -np.inf)              # arrival limits of the targets (tolerance in), -inf pad
-        self._LH = np.full((P * n, D), -np.inf)
+        # per row: (growth, lim_v, lim_h) of the legs (limits of the targets, tolerance in,
+        # -inf pad), one gather for the feasibility of a slot
+        self._GL = np.full((P * n, 3, D), -np.inf)
         self._TV = np.zeros((P * n, D), dtype=np.int64)      # targets, padded with A (always visited)
         f32 = np.float32
         # per leg (row, slot): the candidate features that depend only on the leg, float32
         # (dx, dy, dz, dist, detour, growth / E); per node: the candidate's own static
         # features (21) then ``_Static.dyn`` (11), so a candidate is two row gathers
-        self._LT = np.zeros((P * n * D, 6), f32)
-        self._NT = np.zeros((P * n, F + 11), f32)
+        self._LT = np.zeros((P * n * D, 5), f32)
+        self._NT = np.zeros((P * n, F), f32)
+        # per flat node, float64 copies for the global features
+        self._dist_b_s64 = np.zeros(P * n)
+        self._b_reach64 = np.zeros(P * n)
+        self._is_station_f = np.zeros(P * n, bool)
+        self._dist_b_f = np.zeros(P * n)
         self._xyz_s = np.zeros((3, P * n), f32)  # feature-major, flat node index
         self._xyz = np.zeros((P, n, 3))                      # metres (full mode's distance rows)
         self._dist_b_s = np.zeros((P, n), f32)
@@ -201,20 +207,23 @@ class UAVGBSVectorEnv(VectorEnv):
         Tc = np.where(real, T, s.start)
         r = s.rules
         ok = real & r.target[Tc]
-        self._LV[rows] = np.where(ok, r.lim_v[Tc], -np.inf)
-        self._LH[rows] = np.where(ok, r.lim_h[Tc], -np.inf)
+        self._GL[rows, 0] = Gr
+        self._GL[rows, 1] = np.where(ok, r.lim_v[Tc], -np.inf)
+        self._GL[rows, 2] = np.where(ok, r.lim_h[Tc], -np.inf)
         self._TV[rows] = Tc
         # the scalar env's float32 arithmetic (``_candidate_features``), per leg
-        lt = self._LT.reshape(self.P, n, self.D, 6)[k]
+        lt = self._LT.reshape(self.P, n, self.D, 5)[k]
         for a in range(3):
             np.subtract(s.xyz_s[a][Tc], s.xyz_s[a][:, None], out=lt[:, :, a])
         lt[:, :, 3] = self._Ds[rows]
         det = np.add(self._Ds[rows], s.dist_b_s[Tc])
         det -= s.dist_b_s[:, None]
         lt[:, :, 4] = det
-        lt[:, :, 5] = self._Ge[rows]
-        self._NT[rows, :F] = s.cand_static.T
-        self._NT[rows, F:] = s.dyn.T
+        self._NT[rows] = s.cand_static.T
+        self._dist_b_s64[rows] = s.dist_b_s
+        self._b_reach64[rows] = s.dyn[10]
+        self._is_station_f[rows] = s.is_station
+        self._dist_b_f[rows] = s.dist_b
         self._xyz[k] = s.inst.xyz
         self._xyz_s[:, rows], self._dist_b_s[k], self._dist_b[k] = s.xyz_s, s.dist_b_s, s.dist_b
         self._dyn[:, rows], self._cstat[:, rows], self._static[:, rows] = s.dyn, s.cand_static, s.static
@@ -258,7 +267,7 @@ class UAVGBSVectorEnv(VectorEnv):
         self._feas = np.zeros((N, D), bool)
         self._mask = np.zeros((N, n), bool)
         self._mask_pos = np.zeros(0, np.int64)
-        self._col = np.zeros((N, n), np.int64)  # column (slot) of each feasible target in its padded row
+        self._col = np.zeros((N, n), np.int16 if D < 2**15 else np.int32)  # column (slot) of each feasible target in its padded row
         self._autoreset = np.zeros(N, bool)
         self._cand_trunc = np.zeros(N, bool)
         self._reset_slots(np.arange(N), draw=False)  # as the scalar env: instances are drawn at reset
@@ -295,13 +304,13 @@ class UAVGBSVectorEnv(VectorEnv):
             self._failed_ids[e] = []
         self._update_feasible(idx)
 
-    def _update_feasible(self, idx: np.ndarray, at_dest: np.ndarray | None = None) -> None:
+    def _update_feasible(self, idx: np.ndarray, at_dest: np.ndarray | None = None) -> np.ndarray:
         """Feasibility of the legs out of each slot's node (the scalar env's ``_mask``), in
         the (N, D) slot space; the (N, n) mask is scattered from it once per step
         (:meth:`_scatter_mask`)."""
         row = self._base[idx] + self._cur[idx]
-        feas = leg_ok_gathered(self._Gr[row], self._LV[row], self._LH[row],
-                               self._v[idx, None], self._h[idx, None])
+        gl = np.take(self._GL, row, axis=0)
+        feas = leg_ok_gathered(gl[:, 0], gl[:, 1], gl[:, 2], self._v[idx, None], self._h[idx, None])
         # rule 5; padding slots point at A, which is always visited
         vis = np.take(self._visited.reshape(-1), (idx * self.n)[:, None] + self._TV[row])
         np.greater(feas, vis, out=feas)  # feas & ~visited
@@ -311,6 +320,7 @@ class UAVGBSVectorEnv(VectorEnv):
             self._feas = feas
         else:
             self._feas[idx] = feas
+        return feas
 
     def _scatter_mask(self, r: np.ndarray, tgt: np.ndarray, c: np.ndarray) -> None:
         """The raw (N, n) mask (feasible next nodes, finished rows included, as the scalar
@@ -427,30 +437,35 @@ class UAVGBSVectorEnv(VectorEnv):
         self._steps[e] += 1
         self._cur[e] = j
         self._visited.reshape(-1)[e * n + j] = True
-        ids = self._ids[pool, j]
         if self.full_info:  # the info's Python lists: an append per moving slot
             routes = self._routes
-            for k, x in zip(e.tolist(), ids.tolist()):
+            for k, x in zip(e.tolist(), self._ids[pool, j].tolist()):
                 routes[k].append(x)
         self._last_failed[e] = failed
         fe = e[failed]
         if fe.size:
-            for k, x in zip(fe.tolist(), ids[failed].tolist()):
+            for k, x in zip(fe.tolist(), self._ids[pool[failed], j[failed]].tolist()):
                 self._failed_ids[k].append(x)
-        r = -self._length_w[pool] * d
-        st = self._is_station[pool, j]
+        lw = self._length_w[0] if self.P == 1 else self._length_w[pool]
+        r = -lw * d
+        st = np.take(self._is_station_f, fj)
         self._count[e] += st
         r = np.where(st, r - w.station, r)
         if w.shaping:
-            r = r + w.shaping * (self._dist_b[pool, i] - self._dist_b[pool, j]) / self._ab[pool]
+            ab = self._ab[0] if self.P == 1 else self._ab[pool]
+            r = r + w.shaping * (np.take(self._dist_b_f, row) - np.take(self._dist_b_f, fj)) / ab
         at_b = j == self.dest
-        r = np.where(at_b, r + w.success, r)
-        self._update_feasible(e, at_b)
-        dead = ~at_b & ~self._feas[e].any(axis=1)
+        if w.success:
+            r = np.where(at_b, r + w.success, r)
+        dead = ~self._update_feasible(e, at_b).any(axis=1)
+        dead &= ~at_b
         r = np.where(dead, r - self.failure_penalty, r)
-        maxed = ~at_b & ~dead & (self._steps[e] >= self.max_steps)
+        maxed = self._steps[e] >= self.max_steps
+        maxed &= ~at_b
+        maxed &= ~dead
         self._success[e] = at_b
-        self._reason[e] = np.where(at_b, R_SUCCESS, np.where(dead, R_DEAD, np.where(maxed, R_MAXSTEPS, R_NONE)))
+        # the reasons are exclusive: R_SUCCESS = 1, R_DEAD = 2, R_MAXSTEPS = 4
+        self._reason[e] = at_b.view(np.int8) + 2 * dead.view(np.int8) + 4 * maxed.view(np.int8)
         rewards[e] = r
         term[e] = at_b | dead
         trunc[e] = maxed
@@ -487,12 +502,15 @@ class UAVGBSVectorEnv(VectorEnv):
         he32 = he.astype(f32)
         # candidate features: the candidate's static row and the leg's row, then the
         # scalar env's float32 arithmetic (``_candidate_features``) on those inputs
-        cf = np.take(self._NT, self._base[r] + tgt, axis=0)  # (M, F + 11)
-        lt = np.take(self._LT, leg, axis=0)                  # (M, 6)
+        fc = self._base[r] + tgt  # flat node index of each candidate
+        cf = np.take(self._NT, fc, axis=0)   # (M, F) rows
+        lt = np.take(self._LT, leg, axis=0)  # (M, 5) rows
         cf[:, 0:4] = lt[:, 0:4]
         cf[:, 18] = lt[:, 4]
-        ge = lt[:, 5]
-        self._fill_dynamic(cf.T, cf[:, F:].T, ge + ve32[r], ge + he32[r])
+        ge = np.take(self._Ge, leg)
+        dyn = np.empty((18, r.size), f32)  # planes 10-17, contiguous (rows 0-9 unused)
+        self._fill_dynamic(dyn, np.take(self._dyn, fc, axis=1), ge + ve32[r], ge + he32[r])
+        cf[:, 10:18] = dyn[10:].T
         if self._clip_f.any():
             clip = self._clip_f[pool[r]]
             cf[clip, :F] = np.clip(cf[clip, :F], -OBS_BOUND, OBS_BOUND)
@@ -505,7 +523,10 @@ class UAVGBSVectorEnv(VectorEnv):
             obs["nodes"] = self._nodes(ve32, he32)
             obs["visited"] = self._visited.view(np.int8).copy()
         obs["position"] = self._pos01[pool, cur]
-        obs["errors"] = np.stack([ve, he], axis=1).astype(f32)
+        err = np.empty((N, 2), f32)
+        err[:, 0] = ve
+        err[:, 1] = he
+        obs["errors"] = err
         obs["candidates"] = candidates
         obs["candidate_mask"] = cmask
         obs["candidate_features"] = cfeat
@@ -557,23 +578,43 @@ class UAVGBSVectorEnv(VectorEnv):
         return out.transpose(1, 2, 0)
 
     def _global(self, n_feas, ve, he) -> np.ndarray:
-        K = self.max_candidates
-        pool, cur = self._pool, self._cur
+        """(N, G) float32: the scalar env's float64 values, cast once (feature-major
+        float64 buffer, so each feature is one contiguous vector operation)."""
+        N, K = self.num_envs, self.max_candidates
+        pool = self._pool
+        fi = self._base + self._cur
         a1, a2, b1, b2, th = self.lims_e
-        db = self._dist_b_s[pool, cur].astype(np.float64)
-        b_reach = self._dyn[10, self._base + cur].astype(np.float64)
-        g = np.stack([
-            ve, he, db, b_reach - np.maximum(ve, he),
-            self._steps / self.max_steps, self._count / self._legs_needed[pool], self._length / self._ab[pool],
-            np.minimum(n_feas, K) / K, (n_feas > K).astype(float),
-            a1 - ve, a2 - he, b1 - ve, b2 - he, th - ve, th - he,
-            np.full(self.num_envs, self.p if self.failures else 1.0), np.full(self.num_envs, self.cap_over_e),
-            self._last_failed.astype(float),
-        ], axis=1).astype(np.float32)
+        g = np.empty((G, N))
+        g[0] = ve
+        g[1] = he
+        np.take(self._dist_b_s64, fi, out=g[2])
+        np.take(self._b_reach64, fi, out=g[3])
+        g[3] -= np.maximum(ve, he)
+        np.divide(self._steps, self.max_steps, out=g[4])
+        if self.P == 1:
+            np.divide(self._count, self._legs_needed[0], out=g[5])
+            np.divide(self._length, self._ab[0], out=g[6])
+        else:
+            np.divide(self._count, self._legs_needed[pool], out=g[5])
+            np.divide(self._length, self._ab[pool], out=g[6])
+        np.minimum(n_feas, K, out=g[7])
+        g[7] /= K
+        np.greater(n_feas, K, out=g[8])
+        np.subtract(a1, ve, out=g[9])
+        np.subtract(a2, he, out=g[10])
+        np.subtract(b1, ve, out=g[11])
+        np.subtract(b2, he, out=g[12])
+        np.subtract(th, ve, out=g[13])
+        np.subtract(th, he, out=g[14])
+        g[15] = self.p if self.failures else 1.0
+        g[16] = self.cap_over_e
+        g[17] = self._last_failed
+        out = np.empty((N, G), np.float32)
+        out[...] = g.T
         if self._clip_g.any():
             clip = self._clip_g[pool]
-            g[clip] = np.clip(g[clip], -OBS_BOUND, OBS_BOUND)
-        return g
+            out[clip] = np.clip(out[clip], -OBS_BOUND, OBS_BOUND)
+        return out
 
     # -- infos ------------------------------------------------------------------------------
     def _info(self, idx: np.ndarray) -> dict[str, Any]:
@@ -608,10 +649,16 @@ class UAVGBSVectorEnv(VectorEnv):
             put("failed", failed)
         put("is_success", self._success & sel)
         reason = np.full(N, None, dtype=object)
-        reason[idx] = REASONS[self._reason[idx]]
+        if idx.size == N:
+            reason[:] = ""
+            ended = np.flatnonzero(self._reason)
+            reason[ended] = REASONS[self._reason[ended]]
+        else:
+            reason[idx] = REASONS[self._reason[idx]]
         put("reason", reason)
         mask = self.action_masks()
-        mask[~sel] = False
+        if idx.size < N:
+            mask[~sel] = False
         put("action_mask", mask)
         put("candidates_truncated", self._cand_trunc & sel)
         return info
