@@ -154,8 +154,10 @@ class UAVGBSVectorEnv(VectorEnv):
         # per leg (row, slot): the candidate features that depend only on the leg, float32
         # (dx, dy, dz, dist, detour, growth / E); per node: the candidate's own static
         # features (21) then ``_Static.dyn`` (11), so a candidate is two row gathers
-        self._LT = np.zeros((P * n * D, 5), f32)
-        self._NT = np.zeros((P * n, F), f32)
+        # (one more all-zero row each: the empty candidate slots gather zeros)
+        self._LT = np.zeros((P * n * D + 1, 6), f32)
+        self._NT = np.zeros((P * n + 1, F), f32)
+        self._dyn_z = np.zeros((11, P * n + 1), f32)
         # per flat node, float64 copies for the global features
         self._dist_b_s64 = np.zeros(P * n)
         self._b_reach64 = np.zeros(P * n)
@@ -212,13 +214,15 @@ class UAVGBSVectorEnv(VectorEnv):
         self._GL[rows, 2] = np.where(ok, r.lim_h[Tc], -np.inf)
         self._TV[rows] = Tc
         # the scalar env's float32 arithmetic (``_candidate_features``), per leg
-        lt = self._LT.reshape(self.P, n, self.D, 5)[k]
+        lt = self._LT[:-1].reshape(self.P, n, self.D, 6)[k]
         for a in range(3):
             np.subtract(s.xyz_s[a][Tc], s.xyz_s[a][:, None], out=lt[:, :, a])
         lt[:, :, 3] = self._Ds[rows]
         det = np.add(self._Ds[rows], s.dist_b_s[Tc])
         det -= s.dist_b_s[:, None]
         lt[:, :, 4] = det
+        lt[:, :, 5] = self._Ge[rows]
+        self._dyn_z[:, rows] = s.dyn
         self._NT[rows] = s.cand_static.T
         self._dist_b_s64[rows] = s.dist_b_s
         self._b_reach64[rows] = s.dyn[10]
@@ -273,7 +277,7 @@ class UAVGBSVectorEnv(VectorEnv):
         self._reset_slots(np.arange(N), draw=False)  # as the scalar env: instances are drawn at reset
         self._observe()  # the mask (action_masks() before the first reset)
 
-    def _reset_slots(self, idx: np.ndarray, draw: bool = True) -> None:
+    def _reset_slots(self, idx: np.ndarray, draw: bool = True, feasible: bool = True) -> None:
         if draw and self.generator_config is not None:
             for e in idx:  # drawing an instance: per-slot work by nature
                 rng = self._draws.generator(int(e))
@@ -302,7 +306,8 @@ class UAVGBSVectorEnv(VectorEnv):
         for e, a in zip(idx.tolist(), a_ids):
             self._routes[e] = [a]
             self._failed_ids[e] = []
-        self._update_feasible(idx)
+        if feasible:
+            self._update_feasible(idx)
 
     def _update_feasible(self, idx: np.ndarray, at_dest: np.ndarray | None = None) -> np.ndarray:
         """Feasibility of the legs out of each slot's node (the scalar env's ``_mask``), in
@@ -406,15 +411,21 @@ class UAVGBSVectorEnv(VectorEnv):
             rewards[inv] = -self.failure_penalty
             term[inv] = True
         mv = act[valid]
-        if mv.size:
-            self._move(mv, j_all[mv], rewards, term, trunc)
+        moved = self._move(mv, j_all[mv]) if mv.size else None
         if ar.any():
-            self._reset_slots(np.flatnonzero(ar))
+            self._reset_slots(np.flatnonzero(ar), feasible=False)
+        # one feasibility update for every slot (moved, reset, or unchanged after an invalid
+        # action: the same state, so the same feasibility)
+        feas = self._update_feasible(self._rows, self._cur == self.dest)
+        if moved is not None:
+            self._finish(*moved, feas, rewards, term, trunc)
         self._autoreset = term | trunc
         obs = self._observe()
         return obs, rewards, term, trunc, self._info(self._rows)
 
-    def _move(self, e: np.ndarray, j: np.ndarray, rewards, term, trunc) -> None:
+    def _move(self, e: np.ndarray, j: np.ndarray):
+        """Fly the legs of the slots ``e`` to ``j``; returns ``(e, reward so far, at B)``
+        (:meth:`_finish` completes the step once the feasibility is updated)."""
         rules, w, n = self._rules, self.weights, self.n
         pool = self._pool[e]
         i = self._cur[e]
@@ -455,9 +466,12 @@ class UAVGBSVectorEnv(VectorEnv):
             ab = self._ab[0] if self.P == 1 else self._ab[pool]
             r = r + w.shaping * (np.take(self._dist_b_f, row) - np.take(self._dist_b_f, fj)) / ab
         at_b = j == self.dest
-        if w.success:
-            r = np.where(at_b, r + w.success, r)
-        dead = ~self._update_feasible(e, at_b).any(axis=1)
+        r = np.where(at_b, r + w.success, r)
+        return e, r, at_b
+
+    def _finish(self, e, r, at_b, feas, rewards, term, trunc) -> None:
+        any_feas = feas.any(axis=1)
+        dead = ~(any_feas if e.size == self.num_envs else any_feas[e])
         dead &= ~at_b
         r = np.where(dead, r - self.failure_penalty, r)
         maxed = self._steps[e] >= self.max_steps
@@ -486,12 +500,13 @@ class UAVGBSVectorEnv(VectorEnv):
         leg = fi[r] * D + c    # flat (row, slot) index of each feasible leg
         tgt = np.take(self._T, leg)
         self._scatter_mask(r, tgt, c)
-        # the candidates: the first K feasible slots of each row
+        # the candidates: the first K feasible slots of each row, at positions r * K + rank
         rank = np.arange(r.size) - (np.cumsum(n_feas) - n_feas)[r]
         keep = rank < K
         if not keep.all():
             r, leg, tgt, rank = r[keep], leg[keep], tgt[keep], rank[keep]
         pos = r * K + rank
+        NK = N * K
         candidates = np.zeros((N, K), np.int64)
         candidates.reshape(-1)[pos] = tgt
         cmask = np.zeros((N, K), np.int8)
@@ -500,22 +515,29 @@ class UAVGBSVectorEnv(VectorEnv):
         he = self._h / self.E
         ve32 = ve.astype(f32)
         he32 = he.astype(f32)
-        # candidate features: the candidate's static row and the leg's row, then the
-        # scalar env's float32 arithmetic (``_candidate_features``) on those inputs
-        fc = self._base[r] + tgt  # flat node index of each candidate
-        cf = np.take(self._NT, fc, axis=0)   # (M, F) rows
-        lt = np.take(self._LT, leg, axis=0)  # (M, 5) rows
+        # candidate features, gathered straight into the (N K, F) output: each slot's node
+        # row and leg row (empty slots: the zero rows), then the scalar env's float32
+        # arithmetic (``_candidate_features``) on those inputs, contiguous per feature
+        node = np.full(NK, self._NT.shape[0] - 1)
+        node[pos] = self._base[r] + tgt
+        legs = np.full(NK, self._LT.shape[0] - 1)
+        legs[pos] = leg
+        cf = np.take(self._NT, node, axis=0)  # (N K, F)
+        lt = np.take(self._LT, legs, axis=0)  # (N K, 6)
         cf[:, 0:4] = lt[:, 0:4]
         cf[:, 18] = lt[:, 4]
-        ge = np.take(self._Ge, leg)
-        dyn = np.empty((18, r.size), f32)  # planes 10-17, contiguous (rows 0-9 unused)
-        self._fill_dynamic(dyn, np.take(self._dyn, fc, axis=1), ge + ve32[r], ge + he32[r])
+        ge = lt[:, 5]
+        dyn = np.empty((18, NK), f32)  # planes 10-17 (rows 0-9 unused)
+        self._fill_dynamic(dyn, np.take(self._dyn_z, node, axis=1),
+                           ge + np.repeat(ve32, K), ge + np.repeat(he32, K))
+        if pos.size < NK:
+            empty = np.flatnonzero(cmask.reshape(-1) == 0)
+            dyn[10:, empty] = 0.0
         cf[:, 10:18] = dyn[10:].T
         if self._clip_f.any():
-            clip = self._clip_f[pool[r]]
-            cf[clip, :F] = np.clip(cf[clip, :F], -OBS_BOUND, OBS_BOUND)
-        cfeat = np.zeros((N, K, F), f32)
-        cfeat.reshape(N * K, F)[pos] = cf[:, :F]
+            clip = np.repeat(self._clip_f[pool], K)
+            cf[clip] = np.clip(cf[clip], -OBS_BOUND, OBS_BOUND)
+        cfeat = cf.reshape(N, K, F)
         ve32 = ve32[:, None]
         he32 = he32[:, None]
         obs: dict[str, np.ndarray] = {}
