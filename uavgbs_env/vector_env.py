@@ -151,13 +151,14 @@ class UAVGBSVectorEnv(VectorEnv):
         self._GL = np.full((P * n, 3, D), -np.inf)
         self._TV = np.zeros((P * n, D), dtype=np.int64)      # targets, padded with A (always visited)
         f32 = np.float32
-        # per leg (row, slot): the candidate features that depend only on the leg, float32
-        # (dx, dy, dz, dist, detour, growth / E); per node: the candidate's own static
-        # features (21) then ``_Static.dyn`` (11), so a candidate is two row gathers
-        # (one more all-zero row each: the empty candidate slots gather zeros)
-        self._LT = np.zeros((P * n * D + 1, 6), f32)
-        self._NT = np.zeros((P * n + 1, F), f32)
-        self._dyn_z = np.zeros((11, P * n + 1), f32)
+        # per leg (row, slot): every candidate feature that does not depend on the errors
+        # (float32, as the scalar env computes them), growth / E in the place of feature 10
+        # (overwritten), so a candidate's row is one gather; per node, the planes of
+        # ``_Static.dyn`` the error-dependent features need. One more all-zero row / column
+        # each: the empty candidate slots gather zeros.
+        self._LF = np.zeros((P * n * D + 1, F), f32)
+        self._dyn_z = np.zeros((9, P * n + 1), f32)
+        self._cap32 = np.float32(0.0)
         # per flat node, float64 copies for the global features
         self._dist_b_s64 = np.zeros(P * n)
         self._b_reach64 = np.zeros(P * n)
@@ -214,16 +215,19 @@ class UAVGBSVectorEnv(VectorEnv):
         self._GL[rows, 2] = np.where(ok, r.lim_h[Tc], -np.inf)
         self._TV[rows] = Tc
         # the scalar env's float32 arithmetic (``_candidate_features``), per leg
-        lt = self._LT[:-1].reshape(self.P, n, self.D, 6)[k]
+        lf = self._LF[:-1].reshape(self.P, n, self.D, F)[k]
+        lf[...] = s.cand_static.T[Tc]
         for a in range(3):
-            np.subtract(s.xyz_s[a][Tc], s.xyz_s[a][:, None], out=lt[:, :, a])
-        lt[:, :, 3] = self._Ds[rows]
+            np.subtract(s.xyz_s[a][Tc], s.xyz_s[a][:, None], out=lf[:, :, a])
+        lf[:, :, 3] = self._Ds[rows]
         det = np.add(self._Ds[rows], s.dist_b_s[Tc])
         det -= s.dist_b_s[:, None]
-        lt[:, :, 4] = det
-        lt[:, :, 5] = self._Ge[rows]
-        self._dyn_z[:, rows] = s.dyn
-        self._NT[rows] = s.cand_static.T
+        lf[:, :, 18] = det
+        lf[:, :, 10] = self._Ge[rows]
+        self._dyn_z[:, rows] = s.dyn[[0, 1, 2, 3, 4, 5, 6, 7, 10]]
+        # cap / E is the same for every node: a float32 scalar in the minimum (exact)
+        assert np.all(s.dyn[8:10] == s.dyn[8, 0])
+        self._cap32 = s.dyn[8, 0] if n else np.float32(0.0)
         self._dist_b_s64[rows] = s.dist_b_s
         self._b_reach64[rows] = s.dyn[10]
         self._is_station_f[rows] = s.is_station
@@ -491,48 +495,52 @@ class UAVGBSVectorEnv(VectorEnv):
         f32 = np.float32
         pool, cur = self._pool, self._cur
         # every feasible leg, row-major: per slot, in row order (targets closest to B first)
-        fl = np.flatnonzero(self._feas)
-        r = fl // D
-        c = fl - r * D
-        n_feas = np.bincount(r, minlength=N)
+        feas = self._feas
+        n_feas = feas.sum(axis=1)
         self._cand_trunc = n_feas > K
+        fl = np.flatnonzero(feas)
+        r = np.repeat(self._rows, n_feas)
+        c = fl - r * D
         fi = self._base + cur  # flat index of each slot's node
         leg = fi[r] * D + c    # flat (row, slot) index of each feasible leg
         tgt = np.take(self._T, leg)
         self._scatter_mask(r, tgt, c)
         # the candidates: the first K feasible slots of each row, at positions r * K + rank
-        rank = np.arange(r.size) - (np.cumsum(n_feas) - n_feas)[r]
-        keep = rank < K
-        if not keep.all():
-            r, leg, tgt, rank = r[keep], leg[keep], tgt[keep], rank[keep]
-        pos = r * K + rank
+        # (N K, past the end, for the others)
         NK = N * K
-        candidates = np.zeros((N, K), np.int64)
-        candidates.reshape(-1)[pos] = tgt
-        cmask = np.zeros((N, K), np.int8)
-        cmask.reshape(-1)[pos] = 1
+        rank = np.arange(r.size) - np.repeat(np.cumsum(n_feas) - n_feas, n_feas)
+        pos = r * K + rank
+        pos[rank >= K] = NK
+        cand = np.zeros(NK + 1, np.int64)
+        cand[pos] = tgt
+        cm = np.zeros(NK + 1, np.int8)
+        cm[pos] = 1
+        candidates = cand[:NK].reshape(N, K)
+        cmask = cm[:NK].reshape(N, K)
         ve = self._v / self.E
         he = self._h / self.E
         ve32 = ve.astype(f32)
         he32 = he.astype(f32)
-        # candidate features, gathered straight into the (N K, F) output: each slot's node
-        # row and leg row (empty slots: the zero rows), then the scalar env's float32
-        # arithmetic (``_candidate_features``) on those inputs, contiguous per feature
-        node = np.full(NK, self._NT.shape[0] - 1)
-        node[pos] = self._base[r] + tgt
-        legs = np.full(NK, self._LT.shape[0] - 1)
+        # candidate features, gathered straight into the (N K, F) output: each slot's leg
+        # row (empty slots: the zero row), then the scalar env's float32 arithmetic
+        # (``_candidate_features``) on the error-dependent features, contiguous per feature
+        legs = np.full(NK + 1, self._LF.shape[0] - 1)
         legs[pos] = leg
-        cf = np.take(self._NT, node, axis=0)  # (N K, F)
-        lt = np.take(self._LT, legs, axis=0)  # (N K, 6)
-        cf[:, 0:4] = lt[:, 0:4]
-        cf[:, 18] = lt[:, 4]
-        ge = lt[:, 5]
+        legs = legs[:NK]
+        node = np.full(NK + 1, self._dyn_z.shape[1] - 1)
+        node[pos] = tgt if self.P == 1 else self._base[r] + tgt  # flat node index of each candidate
+        node = node[:NK]
+        cf = np.take(self._LF, legs, axis=0)  # (N K, F)
+        # errors on arrival / E; +0 in the empty slots (errors are >= 0, so x * 0 == +0)
+        cmf = cm[:NK]
+        arr_v = np.repeat(ve32, K)
+        arr_v *= cmf
+        arr_v += cf[:, 10]
+        arr_h = np.repeat(he32, K)
+        arr_h *= cmf
+        arr_h += cf[:, 10]
         dyn = np.empty((18, NK), f32)  # planes 10-17 (rows 0-9 unused)
-        self._fill_dynamic(dyn, np.take(self._dyn_z, node, axis=1),
-                           ge + np.repeat(ve32, K), ge + np.repeat(he32, K))
-        if pos.size < NK:
-            empty = np.flatnonzero(cmask.reshape(-1) == 0)
-            dyn[10:, empty] = 0.0
+        self._fill_dynamic(dyn, np.take(self._dyn_z, node, axis=1), arr_v, arr_h)
         cf[:, 10:18] = dyn[10:].T
         if self._clip_f.any():
             clip = np.repeat(self._clip_f[pool], K)
@@ -555,10 +563,10 @@ class UAVGBSVectorEnv(VectorEnv):
         obs["global"] = self._global(n_feas, ve, he)
         return {key: obs[key] for key in self._obs_keys}
 
-    @staticmethod
-    def _fill_dynamic(out, d, arr_v, arr_h) -> None:
+    def _fill_dynamic(self, out, d, arr_v, arr_h) -> None:
         """Feature planes 10-17 (``out[k]``) from the arrival errors / E; ``d[k]`` are the
-        planes of ``_Static.dyn`` for the same nodes (the scalar env's arithmetic)."""
+        planes 0-7 and 10 of ``_Static.dyn`` for the same nodes (the scalar env's
+        arithmetic; its planes 8-9, cap / E, are the same at every node: ``_cap32``)."""
         np.multiply(arr_v, d[0], out=out[10])
         np.multiply(arr_h, d[1], out=out[11])
         np.subtract(d[2], arr_v, out=out[12])
@@ -566,10 +574,10 @@ class UAVGBSVectorEnv(VectorEnv):
         np.multiply(arr_v, d[4], out=out[14])
         np.multiply(arr_h, d[5], out=out[15])
         np.maximum(out[14], out[15], out=out[16])
-        np.subtract(d[10], out[16], out=out[16])
-        np.minimum(arr_v, d[8], out=arr_v)
+        np.subtract(d[8], out[16], out=out[16])
+        np.minimum(arr_v, self._cap32, out=arr_v)
         arr_v *= d[6]
-        np.minimum(arr_h, d[9], out=arr_h)
+        np.minimum(arr_h, self._cap32, out=arr_h)
         arr_h *= d[7]
         np.add(arr_v, arr_h, out=out[17])
 
@@ -592,7 +600,7 @@ class UAVGBSVectorEnv(VectorEnv):
         out[20, self._rows, cur] = 1.0
         out[9] = self._mask
         ge = ((self._delta * dm) / self.E).astype(np.float32)
-        self._fill_dynamic(out, np.take(self._dyn, blk, axis=1), ge + ve32, ge + he32)
+        self._fill_dynamic(out, np.take(self._dyn_z, blk, axis=1), ge + ve32, ge + he32)
         out[19] = self._visited
         if self._clip_f.any():
             clip = self._clip_f[pool]
