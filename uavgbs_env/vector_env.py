@@ -135,6 +135,7 @@ class UAVGBSVectorEnv(VectorEnv):
             self._set_entry(k, s0)
         self._draws = _Draws(N)
         self._rows = np.arange(N)
+        self._gbuf: np.ndarray | None = None
         self._init_state()
 
     # -- per-instance tables ------------------------------------------------------------
@@ -168,8 +169,6 @@ class UAVGBSVectorEnv(VectorEnv):
         self._xyz = np.zeros((P, n, 3))                      # metres (full mode's distance rows)
         self._dist_b_s = np.zeros((P, n), f32)
         self._dist_b = np.zeros((P, n))
-        self._dyn = np.zeros((11, P * n), f32)
-        self._cstat = np.zeros((F, P * n), f32)
         self._static = np.zeros((F, P * n), f32)
         self._pos01 = np.zeros((P, n, 3), f32)
         self._is_station = np.zeros((P, n), bool)
@@ -234,7 +233,7 @@ class UAVGBSVectorEnv(VectorEnv):
         self._dist_b_f[rows] = s.dist_b
         self._xyz[k] = s.inst.xyz
         self._xyz_s[:, rows], self._dist_b_s[k], self._dist_b[k] = s.xyz_s, s.dist_b_s, s.dist_b
-        self._dyn[:, rows], self._cstat[:, rows], self._static[:, rows] = s.dyn, s.cand_static, s.static
+        self._static[:, rows] = s.static
         self._pos01[k] = s.pos01
         self._is_station[k], self._ids[k] = s.is_station, s.ids
         self._ab[k], self._legs_needed[k] = s.ab, s.legs_needed
@@ -275,7 +274,7 @@ class UAVGBSVectorEnv(VectorEnv):
         self._feas = np.zeros((N, D), bool)
         self._mask = np.zeros((N, n), bool)
         self._mask_pos = np.zeros(0, np.int64)
-        self._col = np.zeros((N, n), np.int16 if D < 2**15 else np.int32)  # column (slot) of each feasible target in its padded row
+        self._col = np.zeros((N, n), np.int64)  # column (slot) of each feasible target in its padded row
         self._autoreset = np.zeros(N, bool)
         self._cand_trunc = np.zeros(N, bool)
         self._reset_slots(np.arange(N), draw=False)  # as the scalar env: instances are drawn at reset
@@ -317,15 +316,19 @@ class UAVGBSVectorEnv(VectorEnv):
         """Feasibility of the legs out of each slot's node (the scalar env's ``_mask``), in
         the (N, D) slot space; the (N, n) mask is scattered from it once per step
         (:meth:`_scatter_mask`)."""
-        row = self._base[idx] + self._cur[idx]
+        every = idx.size == self.num_envs  # idx is then arange(N): slices, no gathers
+        row = self._base + self._cur if every else self._base[idx] + self._cur[idx]
         gl = np.take(self._GL, row, axis=0)
-        feas = leg_ok_gathered(gl[:, 0], gl[:, 1], gl[:, 2], self._v[idx, None], self._h[idx, None])
+        v, h = (self._v, self._h) if every else (self._v[idx], self._h[idx])
+        feas = leg_ok_gathered(gl[:, 0], gl[:, 1], gl[:, 2], v[:, None], h[:, None])
         # rule 5; padding slots point at A, which is always visited
-        vis = np.take(self._visited.reshape(-1), (idx * self.n)[:, None] + self._TV[row])
+        vi = np.take(self._TV, row, axis=0)
+        vi += (self._rows[:, None] if every else idx[:, None]) * self.n
+        vis = np.take(self._visited.reshape(-1), vi)
         np.greater(feas, vis, out=feas)  # feas & ~visited
         if at_dest is not None and at_dest.any():
             feas[at_dest] = False
-        if idx.size == self.num_envs:
+        if every:
             self._feas = feas
         else:
             self._feas[idx] = feas
@@ -608,13 +611,18 @@ class UAVGBSVectorEnv(VectorEnv):
         return out.transpose(1, 2, 0)
 
     def _global(self, n_feas, ve, he) -> np.ndarray:
-        """(N, G) float32: the scalar env's float64 values, cast once (feature-major
-        float64 buffer, so each feature is one contiguous vector operation)."""
+        """(N, G) float32: the scalar env's float64 values, cast once (a feature-major
+        float64 buffer, so each feature is one contiguous vector operation; the constant
+        features are filled once)."""
         N, K = self.num_envs, self.max_candidates
         pool = self._pool
         fi = self._base + self._cur
-        a1, a2, b1, b2, th = self.lims_e
-        g = np.empty((G, N))
+        g = self._gbuf
+        if g is None:
+            g = self._gbuf = np.empty((G, N))
+            g[15] = self.p if self.failures else 1.0
+            g[16] = self.cap_over_e
+            self._lims6 = np.array(self.lims_e)[[0, 1, 2, 3, 4, 4], None]
         g[0] = ve
         g[1] = he
         np.take(self._dist_b_s64, fi, out=g[2])
@@ -630,14 +638,8 @@ class UAVGBSVectorEnv(VectorEnv):
         np.minimum(n_feas, K, out=g[7])
         g[7] /= K
         np.greater(n_feas, K, out=g[8])
-        np.subtract(a1, ve, out=g[9])
-        np.subtract(a2, he, out=g[10])
-        np.subtract(b1, ve, out=g[11])
-        np.subtract(b2, he, out=g[12])
-        np.subtract(th, ve, out=g[13])
-        np.subtract(th, he, out=g[14])
-        g[15] = self.p if self.failures else 1.0
-        g[16] = self.cap_over_e
+        # (alpha1 - v, alpha2 - h, beta1 - v, beta2 - h, theta - v, theta - h)
+        np.subtract(self._lims6, g[[0, 1, 0, 1, 0, 1]], out=g[9:15])
         g[17] = self._last_failed
         out = np.empty((N, G), np.float32)
         out[...] = g.T
