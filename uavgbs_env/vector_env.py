@@ -555,7 +555,7 @@ class UAVGBSVectorEnv(VectorEnv):
         if self.observation_mode == "full":
             obs["nodes"] = self._nodes(ve32, he32)
             obs["visited"] = self._visited.view(np.int8).copy()
-        obs["position"] = self._pos01[pool, cur]
+        obs["position"] = np.take(self._pos01.reshape(-1, 3), fi, axis=0)
         err = np.empty((N, 2), f32)
         err[:, 0] = ve
         err[:, 1] = he
