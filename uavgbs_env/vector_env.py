@@ -524,31 +524,49 @@ class UAVGBSVectorEnv(VectorEnv):
         he = self._h / self.E
         ve32 = ve.astype(f32)
         he32 = he.astype(f32)
-        # candidate features, gathered straight into the (N K, F) output: each slot's leg
-        # row (empty slots: the zero row), then the scalar env's float32 arithmetic
-        # (``_candidate_features``) on the error-dependent features, contiguous per feature
-        legs = np.full(NK + 1, self._LF.shape[0] - 1)
-        legs[pos] = leg
-        legs = legs[:NK]
-        node = np.full(NK + 1, self._dyn_z.shape[1] - 1)
-        node[pos] = tgt if self.P == 1 else self._base[r] + tgt  # flat node index of each candidate
-        node = node[:NK]
-        cf = np.take(self._LF, legs, axis=0)  # (N K, F)
-        # errors on arrival / E; +0 in the empty slots (errors are >= 0, so x * 0 == +0)
-        cmf = cm[:NK]
-        arr_v = np.repeat(ve32, K)
-        arr_v *= cmf
-        arr_v += cf[:, 10]
-        arr_h = np.repeat(he32, K)
-        arr_h *= cmf
-        arr_h += cf[:, 10]
-        dyn = np.empty((18, NK), f32)  # planes 10-17 (rows 0-9 unused)
-        self._fill_dynamic(dyn, np.take(self._dyn_z, node, axis=1), arr_v, arr_h)
+        # candidate features: each candidate's leg row (every feature that does not depend
+        # on the errors), then the scalar env's float32 arithmetic (``_candidate_features``)
+        # on the error-dependent ones, contiguous per feature. Most slots filled (the
+        # training K = 16): gathered straight into the (N K, F) output, the empty slots from
+        # the zero row; few filled (K = 64): computed on the candidates only, then scattered.
+        kept = rank < K
+        M = int(np.count_nonzero(kept))
+        dense = 5 * M >= 3 * NK
+        if dense:
+            legs = np.full(NK + 1, self._LF.shape[0] - 1)
+            legs[pos] = leg
+            legs = legs[:NK]
+            node = np.full(NK + 1, self._dyn_z.shape[1] - 1)
+            node[pos] = tgt if self.P == 1 else self._base[r] + tgt  # flat node index of each candidate
+            node = node[:NK]
+            # errors / E per slot; +0 in the empty slots (errors are >= 0, so x * 0 == +0,
+            # and every error-dependent feature of a zero row with zero errors is +0)
+            cmf = cm[:NK]
+            vs = np.repeat(ve32, K)
+            vs *= cmf
+            hs = np.repeat(he32, K)
+            hs *= cmf
+        else:
+            if M < r.size:
+                r, leg, tgt, pos = r[kept], leg[kept], tgt[kept], pos[kept]
+            legs = leg
+            node = tgt if self.P == 1 else self._base[r] + tgt
+            vs = ve32[r]
+            hs = he32[r]
+        cf = np.take(self._LF, legs, axis=0)  # (slots, F); growth / E in column 10
+        np.add(vs, cf[:, 10], out=vs)  # errors on arrival / E (ge + v, as the scalar env)
+        np.add(hs, cf[:, 10], out=hs)
+        dyn = np.empty((18, cf.shape[0]), f32)  # planes 10-17 (rows 0-9 unused)
+        self._fill_dynamic(dyn, np.take(self._dyn_z, node, axis=1), vs, hs)
         cf[:, 10:18] = dyn[10:].T
         if self._clip_f.any():
-            clip = np.repeat(self._clip_f[pool], K)
+            clip = np.repeat(self._clip_f[pool], K) if dense else self._clip_f[pool[r]]
             cf[clip] = np.clip(cf[clip], -OBS_BOUND, OBS_BOUND)
-        cfeat = cf.reshape(N, K, F)
+        if dense:
+            cfeat = cf.reshape(N, K, F)
+        else:
+            cfeat = np.zeros((N, K, F), f32)
+            cfeat.reshape(NK, F)[pos] = cf
         ve32 = ve32[:, None]
         he32 = he32[:, None]
         obs: dict[str, np.ndarray] = {}
