@@ -139,14 +139,30 @@ def run_sb3_vector(kind: str, instance, observation: str, steps: int, n_envs: in
         venv.close()
 
 
-def run_native_vector(instance, observation: str, n_envs: int, steps: int, full_info: bool = True
-                      ) -> tuple[tuple[float, float], int]:
+def pick_valid(masks: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """Per row of the (N, n) bool ``masks``, the ``floor(u * count)``-th valid node in index
+    order (what ``run_masked`` picks with ``np.flatnonzero``); 0 for rows with none (finished
+    episodes: the autoreset ignores their action). One ``flatnonzero`` of the whole mask."""
+    N, n = masks.shape
+    fl = np.flatnonzero(masks)
+    cnt = np.count_nonzero(masks, axis=1)
+    start = np.cumsum(cnt) - cnt
+    acts = np.zeros(N, dtype=np.int64)
+    has = np.flatnonzero(cnt)
+    k = start[has] + (u[has] * cnt[has]).astype(np.int64)
+    acts[has] = fl[k] - has * n
+    return acts
+
+
+def run_native_vector(instance, observation: str, n_envs: int, steps: int, full_info: bool = True,
+                      **kwargs) -> tuple[tuple[float, float], int]:
     """The native batched ``UAVGBSVectorEnv`` (``gym.make_vec(..., vectorization_mode=
     "vector_entry_point")``): ``action_masks()`` each step and one uniform random valid
-    node per episode drawn from the (N, n) mask in numpy (a cumulative sum per row), so the
-    action sampling is batched too and counted in the timing."""
+    node per episode drawn from the (N, n) mask in numpy (:func:`pick_valid`), so the
+    action sampling is batched too and counted in the timing. ``kwargs``: more env kwargs
+    (the training ones)."""
     venv = gym.make_vec("UAVGBS-v0", num_envs=n_envs, vectorization_mode="vector_entry_point",
-                        instance=instance, observation=observation, full_info=full_info)
+                        instance=instance, observation=observation, full_info=full_info, **kwargs)
     try:
         venv.reset(seed=0)
         rounds = max(1, steps // n_envs)
@@ -155,14 +171,22 @@ def run_native_vector(instance, observation: str, n_envs: int, steps: int, full_
         episodes = 0
         t = _clock()
         for row in u:
-            c = masks().cumsum(axis=1, dtype=np.int16)
-            k = (row * np.maximum(c[:, -1], 1)).astype(np.int16)
-            acts = np.argmax(c > k[:, None], axis=1)  # finished rows: 0 (ignored by the autoreset)
-            _, _, term, trunc, _ = venv.step(acts)
+            _, _, term, trunc, _ = venv.step(pick_valid(masks(), row))
             episodes += int(np.sum(term | trunc))
         return _rates(rounds * n_envs, t), episodes
     finally:
         venv.close()
+
+
+def training_kwargs(instance) -> dict:
+    """The env kwargs the native training env uses (``agents.envs.native_vec_env`` with
+    ``agents.training``'s ``max_candidates=16``): compact, failures off, the episode cap and
+    the training reward."""
+    from agents.envs import TRAIN_MAX_STEPS, training_reward
+
+    max_steps = min(TRAIN_MAX_STEPS, instance.n_stations + 1)
+    return dict(failures=False, max_steps=max_steps, reward=training_reward(instance, max_steps),
+                max_candidates=16)
 
 
 def run_cartpole_vector(kind: str, steps: int, n_envs: int = 2) -> float:
@@ -202,6 +226,8 @@ def main(argv=None) -> int:
     ap.add_argument("--no-native", action="store_true", help="skip the native UAVGBSVectorEnv measurements")
     ap.add_argument("--native-n", type=int, nargs="+", default=[1, 16, 64, 256, 1024],
                     help="num_envs of the native vector env runs")
+    ap.add_argument("--train-n", type=int, nargs="+", default=[64, 256, 1024],
+                    help="num_envs of the native runs with the training kwargs (full_info=False)")
     ap.add_argument("--profile", action="store_true", help="print a cProfile of the single full-observation env")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "env.md"),
                     help="markdown results file ('' to skip writing)")
@@ -260,6 +286,19 @@ def main(argv=None) -> int:
             add(f"UAVGBSVectorEnv full x{N} + action_masks() (native, batched)", r,
                 f"{r[0] / single_f:.1f}x the single full env")
         del single
+        # the training configuration (issue 13's target: >= 10x the single env per CPU second at N = 256)
+        tkw = training_kwargs(inst)
+        r, ep = best(lambda: run_masked(UAVGBSEnv(inst, observation="compact", **tkw), args.steps), args.repeat)
+        add("training kwargs: UAVGBSEnv compact, K=16, failures off, capped, training reward + masks", r,
+            f"{args.steps / max(ep, 1):.1f} steps/episode")
+        single_t = rows[-1][1:3]
+        for N in args.train_n:
+            steps = max(args.vec_steps, 50 * N)
+            r, ep = best(lambda N=N, steps=steps: run_native_vector(inst, "compact", N, steps, False, **tkw),
+                         args.repeat)
+            add(f"training kwargs: UAVGBSVectorEnv x{N}, full_info=False + action_masks()", r,
+                f"{r[1] / single_t[1]:.1f}x (cpu), {r[0] / single_t[0]:.1f}x (wall) the single env with the "
+                f"training kwargs; {steps // N} steps of {N}, {ep} episodes")
     load_after = load_average()
     print(f"load average after: {load_after}")
 
@@ -290,9 +329,14 @@ def main(argv=None) -> int:
             f"- {args.steps} steps per single-env run, {args.vec_steps} per vectorised run, best of {args.repeat}; "
             "each step calls action_masks() and picks a uniform random valid node; resets are inside the timing",
             "- native UAVGBSVectorEnv runs: max(vec-steps, 50 N) total steps (full observation: 20 N); the random "
-            "valid actions are drawn for all N episodes at once from the (N, n) mask; 'Nx' compares with the single "
-            "env of the same observation mode and failures on (the native runs use the default failures=True); "
-            "numpy runs single-threaded, so wall and cpu rates are per core",
+            "valid actions are drawn for all N episodes at once from the (N, n) mask (one flatnonzero, "
+            "bench_env.pick_valid: the same actions as the single env's flatnonzero pick); 'Nx' compares (wall) "
+            "with the single env of the same observation mode and failures on (the native runs use the default "
+            "failures=True, max_candidates=64); numpy runs single-threaded, so wall and cpu rates are per core",
+            "- 'training kwargs' rows: the kwargs of agents.envs.native_vec_env as agents/training.py uses them "
+            "(compact, max_candidates=16, failures=False, max_steps=min(64, stations + 1), training_reward); "
+            "their 'x' compares steps per CPU second with the single env with the same kwargs, measured in the "
+            "same run (issue 13's target: >= 10x at N = 256)",
             "",
             "- wall = steps per wall-clock second; cpu = steps per CPU second of the benchmark process "
             "(leaves out the time spent waiting for a core, not the slowdown from caches shared with other "
