@@ -8,8 +8,15 @@ loop over the sub-environments in ``step``:
 
 - each node's flyable legs come from :mod:`uavgbs_env.leggraph`, padded to the largest
   out-degree D and listed closest to B first, so the feasibility of every next node of
-  every episode is one (N, D) comparison (:meth:`Rules.leg_ok`, the exact comparison of
-  the scalar env's mask) and the candidate list is "the first K feasible slots";
+  every episode is one (N, D) comparison (:func:`rules.leg_ok_gathered`, the exact
+  comparison of the scalar env's mask, on the targets' limits gathered once per
+  instance) and the candidate list is "the first K feasible slots";
+- what depends only on a leg (the candidate features other than the eight error-dependent
+  ones) is a per-leg float32 table built once per instance (84 bytes per padded leg: 3.6
+  MB on dataset 1), so a candidate's features are one row gather plus the scalar env's
+  float32 arithmetic on the errors; the (N, n) action mask is a scatter of the feasible
+  legs into a reused buffer (only the previous step's entries are cleared: O(N D) per
+  step, not O(N n)), and ``action_masks()`` returns a copy of it;
 - corrections go through :meth:`Rules.correct_batch`, failures through
   :meth:`Rules.draw_failure` with uniforms from per-episode generators seeded as
   Gymnasium seeds sub-environments (``seed + i``), drawn ahead in blocks of the same
