@@ -501,7 +501,7 @@ class UAVGBSVectorEnv(VectorEnv):
 
     # -- observations -------------------------------------------------------------------------
     def _observe(self) -> dict[str, np.ndarray]:
-        N, K, n, D = self.num_envs, self.max_candidates, self.n, self.D
+        N, K, D = self.num_envs, self.max_candidates, self.D
         f32 = np.float32
         pool, cur = self._pool, self._cur
         # every feasible leg, row-major: per slot, in row order (targets closest to B first)
