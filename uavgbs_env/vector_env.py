@@ -8,8 +8,15 @@ loop over the sub-environments in ``step``:
 
 - each node's flyable legs come from :mod:`uavgbs_env.leggraph`, padded to the largest
   out-degree D and listed closest to B first, so the feasibility of every next node of
-  every episode is one (N, D) comparison (:meth:`Rules.leg_ok`, the exact comparison of
-  the scalar env's mask) and the candidate list is "the first K feasible slots";
+  every episode is one (N, D) comparison (:func:`rules.leg_ok_gathered`, the exact
+  comparison of the scalar env's mask, on the targets' limits gathered once per
+  instance) and the candidate list is "the first K feasible slots";
+- what depends only on a leg (the candidate features other than the eight error-dependent
+  ones) is a per-leg float32 table built once per instance (84 bytes per padded leg: 3.6
+  MB on dataset 1), so a candidate's features are one row gather plus the scalar env's
+  float32 arithmetic on the errors; the (N, n) action mask is a scatter of the feasible
+  legs into a reused buffer (only the previous step's entries are cleared: O(N D) per
+  step, not O(N n)), and ``action_masks()`` returns a copy of it;
 - corrections go through :meth:`Rules.correct_batch`, failures through
   :meth:`Rules.draw_failure` with uniforms from per-episode generators seeded as
   Gymnasium seeds sub-environments (``seed + i``), drawn ahead in blocks of the same
@@ -37,11 +44,11 @@ from gymnasium.vector.utils import batch_space
 from .env import FEATURE_NAMES, GLOBAL_NAMES, OBS_BOUND, UAVGBSEnv, _Static
 from .generator import sample
 from .leggraph import leg_graph
-from .rules import StackedRules
+from .rules import StackedRules, leg_ok_gathered
 
 F, G = len(FEATURE_NAMES), len(GLOBAL_NAMES)
-REASONS = np.array(["", "success", "dead_end", "invalid_action", "max_steps"], dtype=object)
-R_NONE, R_SUCCESS, R_DEAD, R_INVALID, R_MAXSTEPS = range(5)
+REASONS = np.array(["", "success", "dead_end", "", "max_steps", "", "", "", "invalid_action"], dtype=object)
+R_NONE, R_SUCCESS, R_DEAD, R_MAXSTEPS, R_INVALID = 0, 1, 2, 4, 8
 DRAW_BLOCK = 64
 
 
@@ -135,6 +142,7 @@ class UAVGBSVectorEnv(VectorEnv):
             self._set_entry(k, s0)
         self._draws = _Draws(N)
         self._rows = np.arange(N)
+        self._gbuf: np.ndarray | None = None
         self._init_state()
 
     # -- per-instance tables ------------------------------------------------------------
@@ -146,13 +154,28 @@ class UAVGBSVectorEnv(VectorEnv):
         self._Dm = np.zeros((P * n, D))                      # metres
         self._Ds = np.zeros((P * n, D), dtype=np.float32)    # distance / L
         self._Ge = np.zeros((P * n, D), dtype=np.float32)    # growth / E
+        # per row: (growth, lim_v, lim_h) of the legs (limits of the targets, tolerance in,
+        # -inf pad), one gather for the feasibility of a slot
+        self._GL = np.full((P * n, 3, D), -np.inf)
+        self._TV = np.zeros((P * n, D), dtype=np.int64)      # targets, padded with A (always visited)
         f32 = np.float32
+        # per leg (row, slot): every candidate feature that does not depend on the errors
+        # (float32, as the scalar env computes them), growth / E in the place of feature 10
+        # (overwritten), so a candidate's row is one gather; per node, the planes of
+        # ``_Static.dyn`` the error-dependent features need. One more all-zero row / column
+        # each: the empty candidate slots gather zeros.
+        self._LF = np.zeros((P * n * D + 1, F), f32)
+        self._dyn_z = np.zeros((9, P * n + 1), f32)
+        self._cap32 = np.float32(0.0)
+        # per flat node, float64 copies for the global features
+        self._dist_b_s64 = np.zeros(P * n)
+        self._b_reach64 = np.zeros(P * n)
+        self._is_station_f = np.zeros(P * n, bool)
+        self._dist_b_f = np.zeros(P * n)
         self._xyz_s = np.zeros((3, P * n), f32)  # feature-major, flat node index
         self._xyz = np.zeros((P, n, 3))                      # metres (full mode's distance rows)
         self._dist_b_s = np.zeros((P, n), f32)
         self._dist_b = np.zeros((P, n))
-        self._dyn = np.zeros((11, P * n), f32)
-        self._cstat = np.zeros((F, P * n), f32)
         self._static = np.zeros((F, P * n), f32)
         self._pos01 = np.zeros((P, n, 3), f32)
         self._is_station = np.zeros((P, n), bool)
@@ -190,9 +213,34 @@ class UAVGBSVectorEnv(VectorEnv):
         # the dense (dist / L) and (growth / E) float32 values, per leg (bit for bit)
         self._Ds[rows] = np.where(real, (Dm / s.L).astype(np.float32), 0)
         self._Ge[rows] = np.where(real, (np.where(real, Gr, 0.0) / s.E).astype(np.float32), 0)
+        Tc = np.where(real, T, s.start)
+        r = s.rules
+        ok = real & r.target[Tc]
+        self._GL[rows, 0] = Gr
+        self._GL[rows, 1] = np.where(ok, r.lim_v[Tc], -np.inf)
+        self._GL[rows, 2] = np.where(ok, r.lim_h[Tc], -np.inf)
+        self._TV[rows] = Tc
+        # the scalar env's float32 arithmetic (``_candidate_features``), per leg
+        lf = self._LF[:-1].reshape(self.P, n, self.D, F)[k]
+        lf[...] = s.cand_static.T[Tc]
+        for a in range(3):
+            np.subtract(s.xyz_s[a][Tc], s.xyz_s[a][:, None], out=lf[:, :, a])
+        lf[:, :, 3] = self._Ds[rows]
+        det = np.add(self._Ds[rows], s.dist_b_s[Tc])
+        det -= s.dist_b_s[:, None]
+        lf[:, :, 18] = det
+        lf[:, :, 10] = self._Ge[rows]
+        self._dyn_z[:, rows] = s.dyn[[0, 1, 2, 3, 4, 5, 6, 7, 10]]
+        # cap / E is the same for every node: a float32 scalar in the minimum (exact)
+        assert np.all(s.dyn[8:10] == s.dyn[8, 0])
+        self._cap32 = s.dyn[8, 0] if n else np.float32(0.0)
+        self._dist_b_s64[rows] = s.dist_b_s
+        self._b_reach64[rows] = s.dyn[10]
+        self._is_station_f[rows] = s.is_station
+        self._dist_b_f[rows] = s.dist_b
         self._xyz[k] = s.inst.xyz
         self._xyz_s[:, rows], self._dist_b_s[k], self._dist_b[k] = s.xyz_s, s.dist_b_s, s.dist_b
-        self._dyn[:, rows], self._cstat[:, rows], self._static[:, rows] = s.dyn, s.cand_static, s.static
+        self._static[:, rows] = s.static
         self._pos01[k] = s.pos01
         self._is_station[k], self._ids[k] = s.is_station, s.ids
         self._ab[k], self._legs_needed[k] = s.ab, s.legs_needed
@@ -232,11 +280,14 @@ class UAVGBSVectorEnv(VectorEnv):
         self._failed_ids: list[list[int]] = [[] for _ in range(N)]
         self._feas = np.zeros((N, D), bool)
         self._mask = np.zeros((N, n), bool)
+        self._mask_pos = np.zeros(0, np.int64)
+        self._col = np.zeros((N, n), np.int64)  # column (slot) of each feasible target in its padded row
         self._autoreset = np.zeros(N, bool)
         self._cand_trunc = np.zeros(N, bool)
         self._reset_slots(np.arange(N), draw=False)  # as the scalar env: instances are drawn at reset
+        self._observe()  # the mask (action_masks() before the first reset)
 
-    def _reset_slots(self, idx: np.ndarray, draw: bool = True) -> None:
+    def _reset_slots(self, idx: np.ndarray, draw: bool = True, feasible: bool = True) -> None:
         if draw and self.generator_config is not None:
             for e in idx:  # drawing an instance: per-slot work by nature
                 rng = self._draws.generator(int(e))
@@ -265,23 +316,42 @@ class UAVGBSVectorEnv(VectorEnv):
         for e, a in zip(idx.tolist(), a_ids):
             self._routes[e] = [a]
             self._failed_ids[e] = []
-        self._update_feasible(idx)
+        if feasible:
+            self._update_feasible(idx)
 
-    def _update_feasible(self, idx: np.ndarray, at_dest: np.ndarray | None = None) -> None:
-        """Feasibility of the legs out of each slot's node (the scalar env's ``_mask``)."""
-        row = self._base[idx] + self._cur[idx]
-        T = self._T[row]
-        valid = T >= 0
-        Tc = np.where(valid, T, 0)
-        flat = self._base[idx, None] + Tc
-        feas = valid & self._rules.leg_ok(flat, self._Gr[row], self._v[idx, None], self._h[idx, None])
-        feas &= ~self._visited[idx[:, None], Tc]
-        if at_dest is not None:
-            feas &= ~at_dest[:, None]
-        self._feas[idx] = feas
-        self._mask[idx] = False
-        r, c = np.nonzero(feas)
-        self._mask[idx[r], T[r, c]] = True
+    def _update_feasible(self, idx: np.ndarray, at_dest: np.ndarray | None = None) -> np.ndarray:
+        """Feasibility of the legs out of each slot's node (the scalar env's ``_mask``), in
+        the (N, D) slot space; the (N, n) mask is scattered from it once per step
+        (:meth:`_scatter_mask`)."""
+        every = idx.size == self.num_envs  # idx is then arange(N): slices, no gathers
+        row = self._base + self._cur if every else self._base[idx] + self._cur[idx]
+        gl = np.take(self._GL, row, axis=0)
+        v, h = (self._v, self._h) if every else (self._v[idx], self._h[idx])
+        feas = leg_ok_gathered(gl[:, 0], gl[:, 1], gl[:, 2], v[:, None], h[:, None])
+        # rule 5; padding slots point at A, which is always visited
+        vi = np.take(self._TV, row, axis=0)
+        vi += (self._rows[:, None] if every else idx[:, None]) * self.n
+        vis = np.take(self._visited.reshape(-1), vi)
+        np.greater(feas, vis, out=feas)  # feas & ~visited
+        if at_dest is not None and at_dest.any():
+            feas[at_dest] = False
+        if every:
+            self._feas = feas
+        else:
+            self._feas[idx] = feas
+        return feas
+
+    def _scatter_mask(self, r: np.ndarray, tgt: np.ndarray, c: np.ndarray) -> None:
+        """The raw (N, n) mask (feasible next nodes, finished rows included, as the scalar
+        env's ``_mask``) from the feasible (slot, target, column) triples: the previous
+        step's entries are cleared, so the work is O(feasible legs), not O(N n). The column
+        of each feasible target is kept for :meth:`_move`."""
+        flat = self._mask.reshape(-1)
+        flat[self._mask_pos] = False
+        pos = r * self.n + tgt
+        flat[pos] = True
+        self._mask_pos = pos
+        self._col.reshape(-1)[pos] = c
 
     # -- Gymnasium API ----------------------------------------------------------------------
     def reset(self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None):
@@ -311,7 +381,9 @@ class UAVGBSVectorEnv(VectorEnv):
     def action_masks(self) -> np.ndarray:
         """(N, n) bool: the valid next nodes of each episode (all False once it is over)."""
         m = self._mask.copy()
-        m[self._done] = False
+        done = np.flatnonzero(self._done)
+        if done.size:
+            m[done] = False
         return m
 
     def call(self, name: str, *args: Any, **kwargs: Any):
@@ -353,22 +425,29 @@ class UAVGBSVectorEnv(VectorEnv):
             rewards[inv] = -self.failure_penalty
             term[inv] = True
         mv = act[valid]
-        if mv.size:
-            self._move(mv, j_all[mv], rewards, term, trunc)
+        moved = self._move(mv, j_all[mv]) if mv.size else None
         if ar.any():
-            self._reset_slots(np.flatnonzero(ar))
+            self._reset_slots(np.flatnonzero(ar), feasible=False)
+        # one feasibility update for every slot (moved, reset, or unchanged after an invalid
+        # action: the same state, so the same feasibility)
+        feas = self._update_feasible(self._rows, self._cur == self.dest)
+        if moved is not None:
+            self._finish(*moved, feas, rewards, term, trunc)
         self._autoreset = term | trunc
         obs = self._observe()
         return obs, rewards, term, trunc, self._info(self._rows)
 
-    def _move(self, e: np.ndarray, j: np.ndarray, rewards, term, trunc) -> None:
-        rules, w = self._rules, self.weights
+    def _move(self, e: np.ndarray, j: np.ndarray):
+        """Fly the legs of the slots ``e`` to ``j``; returns ``(e, reward so far, at B)``
+        (:meth:`_finish` completes the step once the feasibility is updated)."""
+        rules, w, n = self._rules, self.weights, self.n
         pool = self._pool[e]
         i = self._cur[e]
         row = self._base[e] + i
-        col = np.argmax(self._T[row] == j[:, None], axis=1)
-        g = self._Gr[row, col]
-        d = self._Dm[row, col]
+        col = np.take(self._col, e * n + j)  # j is feasible: its column was kept with the mask
+        leg = row * self.D + col
+        g = np.take(self._Gr, leg)
+        d = np.take(self._Dm, leg)
         fj = self._base[e] + j  # flat node index (StackedRules)
         va, ha = self._v[e] + g, self._h[e] + g  # rule 1 (as Rules.leg: v + growth)
         failed = np.zeros(len(e), bool)
@@ -382,31 +461,39 @@ class UAVGBSVectorEnv(VectorEnv):
         self._length[e] += d
         self._steps[e] += 1
         self._cur[e] = j
-        self._visited[e, j] = True
-        ids = self._ids[pool, j]
+        self._visited.reshape(-1)[e * n + j] = True
         if self.full_info:  # the info's Python lists: an append per moving slot
             routes = self._routes
-            for k, x in zip(e.tolist(), ids.tolist()):
+            for k, x in zip(e.tolist(), self._ids[pool, j].tolist()):
                 routes[k].append(x)
         self._last_failed[e] = failed
         fe = e[failed]
         if fe.size:
-            for k, x in zip(fe.tolist(), ids[failed].tolist()):
+            for k, x in zip(fe.tolist(), self._ids[pool[failed], j[failed]].tolist()):
                 self._failed_ids[k].append(x)
-        r = -self._length_w[pool] * d
-        st = self._is_station[pool, j]
+        lw = self._length_w[0] if self.P == 1 else self._length_w[pool]
+        r = -lw * d
+        st = np.take(self._is_station_f, fj)
         self._count[e] += st
         r = np.where(st, r - w.station, r)
         if w.shaping:
-            r = r + w.shaping * (self._dist_b[pool, i] - self._dist_b[pool, j]) / self._ab[pool]
+            ab = self._ab[0] if self.P == 1 else self._ab[pool]
+            r = r + w.shaping * (np.take(self._dist_b_f, row) - np.take(self._dist_b_f, fj)) / ab
         at_b = j == self.dest
         r = np.where(at_b, r + w.success, r)
-        self._update_feasible(e, at_b)
-        dead = ~at_b & ~self._feas[e].any(axis=1)
+        return e, r, at_b
+
+    def _finish(self, e, r, at_b, feas, rewards, term, trunc) -> None:
+        any_feas = feas.any(axis=1)
+        dead = ~(any_feas if e.size == self.num_envs else any_feas[e])
+        dead &= ~at_b
         r = np.where(dead, r - self.failure_penalty, r)
-        maxed = ~at_b & ~dead & (self._steps[e] >= self.max_steps)
+        maxed = self._steps[e] >= self.max_steps
+        maxed &= ~at_b
+        maxed &= ~dead
         self._success[e] = at_b
-        self._reason[e] = np.where(at_b, R_SUCCESS, np.where(dead, R_DEAD, np.where(maxed, R_MAXSTEPS, R_NONE)))
+        # the reasons are exclusive: R_SUCCESS = 1, R_DEAD = 2, R_MAXSTEPS = 4
+        self._reason[e] = at_b.view(np.int8) + 2 * dead.view(np.int8) + 4 * maxed.view(np.int8)
         rewards[e] = r
         term[e] = at_b | dead
         trunc[e] = maxed
@@ -414,62 +501,100 @@ class UAVGBSVectorEnv(VectorEnv):
 
     # -- observations -------------------------------------------------------------------------
     def _observe(self) -> dict[str, np.ndarray]:
-        N, K = self.num_envs, self.max_candidates
+        N, K, D = self.num_envs, self.max_candidates, self.D
         f32 = np.float32
         pool, cur = self._pool, self._cur
+        # every feasible leg, row-major: per slot, in row order (targets closest to B first)
         feas = self._feas
         n_feas = feas.sum(axis=1)
         self._cand_trunc = n_feas > K
-        # the first K feasible slots of each row (rows list targets closest to B first),
-        # computed only on the real candidates (M = sum of k entries) and scattered
-        r, c = np.nonzero(feas)  # row-major: per slot, in row order
-        rank = np.arange(r.size) - (np.cumsum(n_feas) - n_feas)[r]
-        keep = rank < K
-        r, c, rank = r[keep], c[keep], rank[keep]
+        fl = np.flatnonzero(feas)
+        r = np.repeat(self._rows, n_feas)
+        c = fl - r * D
         fi = self._base + cur  # flat index of each slot's node
-        lrow = fi[r]
-        cand = self._T[lrow, c]
-        candidates = np.zeros((N, K), np.int64)
-        candidates[r, rank] = cand
-        cmask = np.zeros((N, K), np.int8)
-        cmask[r, rank] = 1
+        leg = fi[r] * D + c    # flat (row, slot) index of each feasible leg
+        tgt = np.take(self._T, leg)
+        self._scatter_mask(r, tgt, c)
+        # the candidates: the first K feasible slots of each row, at positions r * K + rank
+        # (N K, past the end, for the others)
+        NK = N * K
+        rank = np.arange(r.size) - np.repeat(np.cumsum(n_feas) - n_feas, n_feas)
+        pos = r * K + rank
+        pos[rank >= K] = NK
+        cand = np.zeros(NK + 1, np.int64)
+        cand[pos] = tgt
+        cm = np.zeros(NK + 1, np.int8)
+        cm[pos] = 1
+        candidates = cand[:NK].reshape(N, K)
+        cmask = cm[:NK].reshape(N, K)
         ve = self._v / self.E
         he = self._h / self.E
         ve32 = ve.astype(f32)
         he32 = he.astype(f32)
-        # candidate features, feature-major (F, M): the scalar env's float32 arithmetic
-        # (``_candidate_features``) on gathered inputs
-        fc = self._base[r] + cand  # flat node index of each candidate
-        cf = np.take(self._cstat, fc, axis=1)
-        np.subtract(np.take(self._xyz_s, fc, axis=1), self._xyz_s[:, lrow], out=cf[0:3])
-        cf[3] = self._Ds[lrow, c]
-        np.add(cf[3], cf[4], out=cf[18])
-        cf[18] -= self._dist_b_s[pool[r], cur[r]]
-        ge = self._Ge[lrow, c]
-        self._fill_dynamic(cf, np.take(self._dyn, fc, axis=1), ge + ve32[r], ge + he32[r])
+        # candidate features: each candidate's leg row (every feature that does not depend
+        # on the errors), then the scalar env's float32 arithmetic (``_candidate_features``)
+        # on the error-dependent ones, contiguous per feature. Most slots filled (the
+        # training K = 16): gathered straight into the (N K, F) output, the empty slots from
+        # the zero row; few filled (K = 64): computed on the candidates only, then scattered.
+        kept = rank < K
+        M = int(np.count_nonzero(kept))
+        dense = 5 * M >= 3 * NK
+        if dense:
+            legs = np.full(NK + 1, self._LF.shape[0] - 1)
+            legs[pos] = leg
+            legs = legs[:NK]
+            node = np.full(NK + 1, self._dyn_z.shape[1] - 1)
+            node[pos] = tgt if self.P == 1 else self._base[r] + tgt  # flat node index of each candidate
+            node = node[:NK]
+            # errors / E per slot; +0 in the empty slots (errors are >= 0, so x * 0 == +0,
+            # and every error-dependent feature of a zero row with zero errors is +0)
+            cmf = cm[:NK]
+            vs = np.repeat(ve32, K)
+            vs *= cmf
+            hs = np.repeat(he32, K)
+            hs *= cmf
+        else:
+            if M < r.size:
+                r, leg, tgt, pos = r[kept], leg[kept], tgt[kept], pos[kept]
+            legs = leg
+            node = tgt if self.P == 1 else self._base[r] + tgt
+            vs = ve32[r]
+            hs = he32[r]
+        cf = np.take(self._LF, legs, axis=0)  # (slots, F); growth / E in column 10
+        np.add(vs, cf[:, 10], out=vs)  # errors on arrival / E (ge + v, as the scalar env)
+        np.add(hs, cf[:, 10], out=hs)
+        dyn = np.empty((18, cf.shape[0]), f32)  # planes 10-17 (rows 0-9 unused)
+        self._fill_dynamic(dyn, np.take(self._dyn_z, node, axis=1), vs, hs)
+        cf[:, 10:18] = dyn[10:].T
         if self._clip_f.any():
-            clip = self._clip_f[pool[r]]
-            cf[:, clip] = np.clip(cf[:, clip], -OBS_BOUND, OBS_BOUND)
-        cfeat = np.zeros((N, K, F), f32)
-        cfeat.reshape(N * K, F)[r * K + rank] = cf.T
+            clip = np.repeat(self._clip_f[pool], K) if dense else self._clip_f[pool[r]]
+            cf[clip] = np.clip(cf[clip], -OBS_BOUND, OBS_BOUND)
+        if dense:
+            cfeat = cf.reshape(N, K, F)
+        else:
+            cfeat = np.zeros((N, K, F), f32)
+            cfeat.reshape(NK, F)[pos] = cf
         ve32 = ve32[:, None]
         he32 = he32[:, None]
         obs: dict[str, np.ndarray] = {}
         if self.observation_mode == "full":
             obs["nodes"] = self._nodes(ve32, he32)
             obs["visited"] = self._visited.view(np.int8).copy()
-        obs["position"] = self._pos01[pool, cur]
-        obs["errors"] = np.stack([ve, he], axis=1).astype(f32)
+        obs["position"] = np.take(self._pos01.reshape(-1, 3), fi, axis=0)
+        err = np.empty((N, 2), f32)
+        err[:, 0] = ve
+        err[:, 1] = he
+        obs["errors"] = err
         obs["candidates"] = candidates
         obs["candidate_mask"] = cmask
         obs["candidate_features"] = cfeat
         obs["global"] = self._global(n_feas, ve, he)
         return {key: obs[key] for key in self._obs_keys}
 
-    @staticmethod
-    def _fill_dynamic(out, d, arr_v, arr_h) -> None:
+    def _fill_dynamic(self, out, d, arr_v, arr_h) -> None:
         """Feature planes 10-17 (``out[k]``) from the arrival errors / E; ``d[k]`` are the
-        planes of ``_Static.dyn`` for the same nodes (the scalar env's arithmetic)."""
+        planes 0-7 and 10 of ``_Static.dyn`` for the same nodes (the scalar env's
+        arithmetic; its planes 8-9, cap / E, are the same at every node: ``_cap32``)."""
         np.multiply(arr_v, d[0], out=out[10])
         np.multiply(arr_h, d[1], out=out[11])
         np.subtract(d[2], arr_v, out=out[12])
@@ -477,10 +602,10 @@ class UAVGBSVectorEnv(VectorEnv):
         np.multiply(arr_v, d[4], out=out[14])
         np.multiply(arr_h, d[5], out=out[15])
         np.maximum(out[14], out[15], out=out[16])
-        np.subtract(d[10], out[16], out=out[16])
-        np.minimum(arr_v, d[8], out=arr_v)
+        np.subtract(d[8], out[16], out=out[16])
+        np.minimum(arr_v, self._cap32, out=arr_v)
         arr_v *= d[6]
-        np.minimum(arr_h, d[9], out=arr_h)
+        np.minimum(arr_h, self._cap32, out=arr_h)
         arr_h *= d[7]
         np.add(arr_v, arr_h, out=out[17])
 
@@ -503,7 +628,7 @@ class UAVGBSVectorEnv(VectorEnv):
         out[20, self._rows, cur] = 1.0
         out[9] = self._mask
         ge = ((self._delta * dm) / self.E).astype(np.float32)
-        self._fill_dynamic(out, np.take(self._dyn, blk, axis=1), ge + ve32, ge + he32)
+        self._fill_dynamic(out, np.take(self._dyn_z, blk, axis=1), ge + ve32, ge + he32)
         out[19] = self._visited
         if self._clip_f.any():
             clip = self._clip_f[pool]
@@ -511,23 +636,42 @@ class UAVGBSVectorEnv(VectorEnv):
         return out.transpose(1, 2, 0)
 
     def _global(self, n_feas, ve, he) -> np.ndarray:
-        K = self.max_candidates
-        pool, cur = self._pool, self._cur
-        a1, a2, b1, b2, th = self.lims_e
-        db = self._dist_b_s[pool, cur].astype(np.float64)
-        b_reach = self._dyn[10, self._base + cur].astype(np.float64)
-        g = np.stack([
-            ve, he, db, b_reach - np.maximum(ve, he),
-            self._steps / self.max_steps, self._count / self._legs_needed[pool], self._length / self._ab[pool],
-            np.minimum(n_feas, K) / K, (n_feas > K).astype(float),
-            a1 - ve, a2 - he, b1 - ve, b2 - he, th - ve, th - he,
-            np.full(self.num_envs, self.p if self.failures else 1.0), np.full(self.num_envs, self.cap_over_e),
-            self._last_failed.astype(float),
-        ], axis=1).astype(np.float32)
+        """(N, G) float32: the scalar env's float64 values, cast once (a feature-major
+        float64 buffer, so each feature is one contiguous vector operation; the constant
+        features are filled once)."""
+        N, K = self.num_envs, self.max_candidates
+        pool = self._pool
+        fi = self._base + self._cur
+        g = self._gbuf
+        if g is None:
+            g = self._gbuf = np.empty((G, N))
+            g[15] = self.p if self.failures else 1.0
+            g[16] = self.cap_over_e
+            self._lims6 = np.array(self.lims_e)[[0, 1, 2, 3, 4, 4], None]
+        g[0] = ve
+        g[1] = he
+        np.take(self._dist_b_s64, fi, out=g[2])
+        np.take(self._b_reach64, fi, out=g[3])
+        g[3] -= np.maximum(ve, he)
+        np.divide(self._steps, self.max_steps, out=g[4])
+        if self.P == 1:
+            np.divide(self._count, self._legs_needed[0], out=g[5])
+            np.divide(self._length, self._ab[0], out=g[6])
+        else:
+            np.divide(self._count, self._legs_needed[pool], out=g[5])
+            np.divide(self._length, self._ab[pool], out=g[6])
+        np.minimum(n_feas, K, out=g[7])
+        g[7] /= K
+        np.greater(n_feas, K, out=g[8])
+        # (alpha1 - v, alpha2 - h, beta1 - v, beta2 - h, theta - v, theta - h)
+        np.subtract(self._lims6, g[[0, 1, 0, 1, 0, 1]], out=g[9:15])
+        g[17] = self._last_failed
+        out = np.empty((N, G), np.float32)
+        out[...] = g.T
         if self._clip_g.any():
             clip = self._clip_g[pool]
-            g[clip] = np.clip(g[clip], -OBS_BOUND, OBS_BOUND)
-        return g
+            out[clip] = np.clip(out[clip], -OBS_BOUND, OBS_BOUND)
+        return out
 
     # -- infos ------------------------------------------------------------------------------
     def _info(self, idx: np.ndarray) -> dict[str, Any]:
@@ -562,10 +706,16 @@ class UAVGBSVectorEnv(VectorEnv):
             put("failed", failed)
         put("is_success", self._success & sel)
         reason = np.full(N, None, dtype=object)
-        reason[idx] = REASONS[self._reason[idx]]
+        if idx.size == N:
+            reason[:] = ""
+            ended = np.flatnonzero(self._reason)
+            reason[ended] = REASONS[self._reason[ended]]
+        else:
+            reason[idx] = REASONS[self._reason[idx]]
         put("reason", reason)
         mask = self.action_masks()
-        mask[~sel] = False
+        if idx.size < N:
+            mask[~sel] = False
         put("action_mask", mask)
         put("candidates_truncated", self._cand_trunc & sel)
         return info
