@@ -38,7 +38,7 @@ from typing import Any
 
 import numpy as np
 
-from uavgbs_env.errors import OutputPathError, UsageError
+from uavgbs_env.errors import UsageError
 from uavgbs_env.instance import Instance
 
 from .backends import batches, run_batches
@@ -355,15 +355,9 @@ def _jsonable(x: Any) -> Any:
 
 def write_outputs(board: dict[str, Any], out: str | Path, command: str = "") -> dict[str, Path]:
     """``leaderboard.md``, ``leaderboard.json``, ``per_instance.csv`` and three figures."""
-    out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise OutputPathError(f"--out {out}: exists and is not a folder")
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise OutputPathError(f"--out {out}: cannot create ({exc.strerror})") from None
-    if not os.access(out, os.W_OK):
-        raise OutputPathError(f"--out {out}: not writable")
+    from uavgbs_env.paths import make_output_dir
+
+    out = make_output_dir(out, "--out")
     paths = {"json": out / "leaderboard.json", "md": out / "leaderboard.md", "csv": out / "per_instance.csv"}
     paths["json"].write_text(json.dumps(_jsonable(board), indent=1))
     with open(paths["csv"], "w", newline="") as fh:

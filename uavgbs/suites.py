@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from uavgbs_env.errors import OutputPathError, UsageError
+from uavgbs_env.errors import UsageError
 from uavgbs_env.instance import Instance
 from uavgbs_env.params import get_preset
 
@@ -146,14 +146,9 @@ def export_suite(suite: Suite, out: str | Path, limit: int | None = None, format
     """Write every instance as ``<k>.json`` (nodes and parameters) and ``<k>.csv`` (nodes) and
     ``manifest.json`` (suite, version, parameters, per instance file names and content hash)."""
     from uavgbs_env.loaders import save_instance
+    from uavgbs_env.paths import make_output_dir
 
-    out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise OutputPathError(f"--out {out}: exists and is not a folder")
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise OutputPathError(f"--out {out}: cannot create ({exc.strerror})") from None
+    out = make_output_dir(out, "--out")
     bad = sorted(set(formats) - {"json", "csv"})
     if bad:
         raise UsageError(f"unknown export format(s) {bad}; use json and/or csv")

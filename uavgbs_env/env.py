@@ -18,7 +18,7 @@ from gymnasium import spaces
 
 from .errors import ArgumentError
 from .flight import FlightState, fly
-from .generator import GeneratorConfig, sample
+from .generator import GeneratorConfig, sample, sample_reachable
 from .instance import Instance, InstanceError
 from .params import Params, get_preset
 from .rules import H_AXIS, TOL, V_AXIS
@@ -509,14 +509,8 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
         super().reset(seed=seed)
         if self.generator_config is not None:
             assert self._params is not None  # set together with generator_config
-            for _attempt in range(100):
-                inst = sample(self.generator_config, self.np_random, self._params,
-                              f"generated:{self.generator_config.n_stations}:reset")
-                if inst.rules.next_mask(inst.start, 0.0, 0.0).any():
-                    break
-            else:
-                raise RuntimeError("generator: 100 instances in a row with no station reachable from A; "
-                                   "use more stations, a smaller box or looser limits")
+            inst = sample_reachable(self.generator_config, self.np_random, self._params,
+                                    f"generated:{self.generator_config.n_stations}:reset")
             self._set_instance(inst)
         self._draws = None
         if draws is not None:

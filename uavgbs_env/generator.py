@@ -80,16 +80,20 @@ class GeneratorConfig:
 def sample(config: GeneratorConfig, rng: np.random.Generator, params: Params, name: str) -> Instance:
     """One instance drawn from ``rng`` (the generator used by the env at each reset)."""
     n = int(config.n_stations)
-    bx, by, bz = config.effective_box
-    stations = rng.uniform(0.0, 1.0, size=(n, 3)) * np.array([bx, by, bz])
-    a = np.array([0.0, config.a_y * by, config.a_z * bz])
-    b = np.array([bx, rng.uniform(*config.b_y) * by, config.a_z * bz])
-    is_v = rng.uniform(size=n) < config.v_ratio
-    problem = rng.uniform(size=n) < config.problem_ratio
-    xyz = np.vstack([a, stations, b])
-    kinds = np.array(["A"] + ["V" if x else "H" for x in is_v] + ["B"])
-    flags = np.concatenate([[False], problem, [False]])
-    return Instance(np.arange(n + 2), xyz, kinds, flags, params, name=name)
+    stations = rng.uniform(0.0, 1.0, size=(n, 3)) * np.array(config.effective_box)
+    return _with_endpoints(config, rng, params, name, stations)
+
+
+def sample_reachable(config: GeneratorConfig, rng: np.random.Generator, params: Params, name: str,
+                     tries: int = 100) -> Instance:
+    """:func:`sample`, redrawn (at most ``tries`` times) until some station is reachable from
+    A: what the env and the vector env draw at each reset in generator mode."""
+    for _attempt in range(tries):
+        inst = sample(config, rng, params, name)
+        if inst.rules.next_mask(inst.start, 0.0, 0.0).any():
+            return inst
+    raise GenerationError(f"generator: {tries} instances in a row with no station reachable from A; "
+                          f"use more stations, a smaller box or looser limits")
 
 
 def generate(n_stations: int = DEFAULT_STATIONS, seed: int = DEFAULT_SEED, params: Params | None = None,
@@ -159,7 +163,7 @@ def sample_corridor(config: GeneratorConfig, rng: np.random.Generator, params: P
 def _with_endpoints(config: GeneratorConfig, rng: np.random.Generator, params: Params, name: str,
                     stations: np.ndarray, b_y: float | None = None) -> Instance:
     n = len(stations)
-    bx, by, bz = config.box
+    bx, by, bz = config.effective_box
     a = np.array([0.0, config.a_y * by, config.a_z * bz])
     b = np.array([bx, rng.uniform(*config.b_y) * by if b_y is None else b_y, config.a_z * bz])
     is_v = rng.uniform(size=n) < config.v_ratio

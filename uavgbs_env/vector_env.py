@@ -42,7 +42,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from .env import FEATURE_NAMES, GLOBAL_NAMES, OBS_BOUND, UAVGBSEnv, _Static
-from .generator import sample
+from .generator import sample_reachable
 from .leggraph import leg_graph
 from .rules import StackedRules, leg_ok_gathered
 
@@ -291,14 +291,8 @@ class UAVGBSVectorEnv(VectorEnv):
         if draw and self.generator_config is not None:
             for e in idx:  # drawing an instance: per-slot work by nature
                 rng = self._draws.generator(int(e))
-                for _attempt in range(100):
-                    inst = sample(self.generator_config, rng, self._params,
-                                  f"generated:{self.generator_config.n_stations}:reset")
-                    if inst.rules.next_mask(inst.start, 0.0, 0.0).any():
-                        break
-                else:
-                    raise RuntimeError("generator: 100 instances in a row with no station reachable from A; "
-                                       "use more stations, a smaller box or looser limits")
+                inst = sample_reachable(self.generator_config, rng, self._params,
+                                        f"generated:{self.generator_config.n_stations}:reset")
                 self._set_entry(int(self._pool[e]), _Static(inst))
         self._cur[idx] = self.start
         self._v[idx] = 0.0
