@@ -58,14 +58,27 @@ def teacher(name: str, width: int = 16) -> Callable[[Instance, FlightState], int
 
 def collect(cfg, inst: Instance | None, gcfg: GeneratorConfig | None, episodes: int,
             seed: int = 12345) -> dict[str, np.ndarray]:
-    """Teacher-labelled states: observation arrays, teacher slot, return-to-go."""
-    env = make_env(instance=inst, generator=gcfg, failures=cfg.failures, seed=seed, max_steps=cfg.max_steps,
-                   max_candidates=cfg.max_candidates)
+    """Teacher-labelled states: observation arrays, teacher slot, return-to-go. With
+    ``cfg.distribution`` every episode flies its own instance of the training distribution
+    (``default_rng([seed, ep])``, failures off: the teacher plans the deterministic problem)."""
+    dist = None
+    if getattr(cfg, "distribution", False):
+        from uavgbs_env.distribution import InstanceDistribution
+
+        dist = InstanceDistribution()
+        env = None
+    else:
+        env = make_env(instance=inst, generator=gcfg, failures=cfg.failures, seed=seed, max_steps=cfg.max_steps,
+                       max_candidates=cfg.max_candidates)
     rng = np.random.default_rng(seed)
     choose = teacher(cfg.bc)
     obs_l: dict[str, list] = {k: [] for k in REQUIRED_KEYS}
     slots, rtg = [], []
     for ep in range(episodes):
+        if dist is not None:
+            drawn = dist.sample(np.random.default_rng([seed, ep]), name=f"bc:{ep}")
+            env = make_env(instance=drawn, failures=False, max_steps=cfg.max_steps, max_candidates=cfg.max_candidates)
+        assert env is not None
         obs, _ = env.reset(seed=seed + ep)
         rewards: list[float] = []
         steps_recorded: list[int] = []  # the step index of each state recorded in this episode
