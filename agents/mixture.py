@@ -158,6 +158,8 @@ class MixtureVecEnv(VecEnv):
         return hasattr(self, attr_name)
 
     def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
+        if attr_name == "render_mode":  # SB3 asks before the slots exist; the slots never render
+            return [None for _ in self._get_indices(indices)]
         return [getattr(self.envs[i], attr_name) for i in self._get_indices(indices)]
 
     def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
