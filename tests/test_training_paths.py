@@ -1,0 +1,107 @@
+"""The training paths: the SB3 adapter over the batched env (lockstep with DummyVecEnv over
+scalar envs), the distribution and its mixture env, fine-tuning from the shipped weights,
+and the main job's defaults."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3.common.vec_env import DummyVecEnv
+
+from agents.envs import env_factory, native_vec_env
+from agents.mixture import MixtureVecEnv
+from agents.training import TrainConfig, build_model, init_from, main_job_instance, train
+from agents.vec import SB3VecEnv
+from baselines.labels import solve
+from uavgbs_env.distribution import InstanceDistribution
+from uavgbs_env.params import PRESETS
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_sb3_adapter_equals_dummy_vec_env(ds1):
+    """Same actions, failures off: the batched adapter and SB3's DummyVecEnv of scalar envs give
+    the same observations, rewards, dones and terminal observations (same-step reset)."""
+    N, K = 8, 16
+    kw = dict(instance=ds1, failures=False, max_steps=64, max_candidates=K)
+    a = SB3VecEnv(native_vec_env(N, **kw), seed=0)
+    b = DummyVecEnv([env_factory(k, **kw) for k in range(N)])
+    oa, ob = a.reset(), b.reset()
+    rng = np.random.default_rng(0)
+    dones = 0
+    for _ in range(600):
+        for k in oa:
+            assert np.array_equal(oa[k], ob[k]), k
+        ma = np.stack(a.env_method("action_masks"))
+        mb = np.stack(b.env_method("action_masks"))
+        assert np.array_equal(ma, mb)
+        acts = np.array([rng.choice(np.flatnonzero(m)) for m in ma])
+        oa, ra, da, ia = a.step(acts)
+        ob, rb, db, ib = b.step(acts)
+        assert np.allclose(ra, rb, rtol=0, atol=1e-6) and np.array_equal(da, db)
+        for e in np.flatnonzero(da):
+            dones += 1
+            for k in oa:
+                assert np.array_equal(ia[e]["terminal_observation"][k], ib[e]["terminal_observation"][k])
+            assert ia[e]["is_success"] == ib[e]["is_success"] and ia[e]["episode"]["l"] == ib[e]["episode"]["l"]
+    assert dones > 20
+
+
+def test_distribution_is_seeded_and_in_range():
+    d = InstanceDistribution()
+    a = [d.sample(np.random.default_rng(7)) for _ in range(2)]
+    assert np.array_equal(a[0].xyz, a[1].xyz) and a[0].params == a[1].params
+    rng = np.random.default_rng(0)
+    lo = {k: min(PRESETS["ds1"].to_dict()[k], PRESETS["ds2"].to_dict()[k]) for k in ("alpha1", "theta")}
+    for _ in range(30):
+        inst = d.sample(rng)
+        assert d.n_range[0] <= inst.n_stations <= d.n_range[1]
+        assert d.p_range[0] <= inst.params.p <= d.p_range[1]
+        assert inst.params.alpha1 >= lo["alpha1"] * 0.5 and inst.params.theta >= lo["theta"] * 0.5
+
+
+def test_mixture_env_trains_and_pads(tmp_path):
+    env = MixtureVecEnv(4, seed=0, max_candidates=16, episodes_per_instance=1)
+    obs = env.reset()
+    assert env.observation_space.contains({k: v[0] for k, v in obs.items()})
+    m = env.action_masks()
+    assert m.shape == (4, env.n_max) and m.any(axis=1).all()
+    for _ in range(200):
+        acts = np.array([np.flatnonzero(row)[0] if row.any() else 0 for row in env.action_masks()])
+        env.step(acts)
+    assert env.instances_drawn > 4  # slots redrew their instances
+    cfg = TrainConfig(distribution=True, timesteps=512, n_envs=4, n_steps=64, batch_size=128, n_epochs=1,
+                      eval_freq=10**9, eval_instances=1, out=str(tmp_path / "mix"), progress=False)
+    st = train(cfg, log=lambda *a: None)
+    assert st["timesteps"] >= 512 and (tmp_path / "mix" / "best_model.zip").exists()
+
+
+def test_fine_tuning_starts_from_the_shipped_weights(ds1):
+    import agents
+
+    cfg = TrainConfig(n_envs=2, n_steps=64, batch_size=64)
+    venv = SB3VecEnv(native_vec_env(2, instance=ds1, max_candidates=16), seed=0)
+    model = build_model(cfg, venv)
+    info = init_from(model, "pretrained")
+    src = agents.load("pretrained")
+    for (k, v), (k2, v2) in zip(model.policy.net.state_dict().items(), src.policy.net.state_dict().items()):
+        assert k == k2 and th.equal(v, v2)
+    assert info["init"] == "pretrained"
+
+
+def test_main_job_defaults():
+    """python train.py: failures on, on an instance where they matter, from the shipped weights."""
+    spec = importlib.util.spec_from_file_location("train_main", ROOT / "train.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    cfg, _ = mod.parse_args([])
+    assert cfg.failures and cfg.init == "pretrained" and cfg.instance is None
+    cfg, _ = mod.parse_args(["--instance", "generated:50:1"])
+    assert not cfg.failures and cfg.init == "none"
+    inst = main_job_instance()
+    opt = solve(inst)
+    assert opt.success_probability < 0.5  # failures matter: the optimum fails more often than not
