@@ -189,7 +189,7 @@ def _search(rules: Rules, order: str, model, critical: dict[int, int], hop: np.n
     # dominate one with fewer: the count becomes a resource of the dominance test
     check_k = budgeted and not count_first
     deterministic = isinstance(model, _Deterministic) and not critical and not check_k
-    crit_list = sorted(critical, key=critical.get)
+    crit_list = sorted(critical, key=critical.__getitem__)
     # per-leg copies of the target's data (O(legs) once per search): a row's slices are
     # then views, not gathers
     e_limv, e_limh = lim_v[g_idx], lim_h[g_idx]
@@ -269,6 +269,7 @@ def _search(rules: Rules, order: str, model, critical: dict[int, int], hop: np.n
         ha = h + g
         cand = (va <= e_limv[a:z]) & (ha <= e_limh[a:z]) & e_usable[a:z]
         if budgeted:  # only stations from which B still fits in the budget (hop is a lower bound)
+            assert e_hop is not None  # set whenever budgeted
             cand &= ~e_station[a:z] | (k0 + 1 + e_hop[a:z] <= max_stations)
         if mask:
             for b, c in enumerate(crit_list):
@@ -342,7 +343,7 @@ def solve(instance: Instance, order: str = "count-first", p_min: float | None = 
     hop = hop_lower_bounds(rules)
     critical: dict[int, int] = {}
     stats: dict[str, Any] = {"dssr_iterations": 0}
-    common = dict(order=order, p_min=p_min, prob_model=prob_model)
+    common: dict[str, Any] = dict(order=order, p_min=p_min, prob_model=prob_model)
     if max_stations is not None:
         stats["max_stations"] = int(max_stations)
     while True:
@@ -355,7 +356,11 @@ def solve(instance: Instance, order: str = "count-first", p_min: float | None = 
             stats["critical"] = instance.ids_of(sorted(critical))
             return make_plan(instance, None, "infeasible", "labels", time.perf_counter() - t0, stats=stats, **common)
         seen: set[int] = set()
-        repeated = {j for j in result if j in seen or seen.add(j)}
+        repeated: set[int] = set()
+        for j in result:
+            if j in seen:
+                repeated.add(j)
+            seen.add(j)
         if not repeated:
             break
         for j in sorted(repeated):

@@ -99,11 +99,12 @@ def make_plan(instance: Instance, route: Sequence[int] | None, status: str, meth
                 seconds, method, instance=instance.name, **kw)
 
 
-def gap_to_optimum(count: int | None, length: float | None, opt: Plan | None) -> tuple[float, float]:
+def gap_to_optimum(count: int | None, length: float, opt: Plan | None) -> tuple[float, float]:
     """(count gap = count - optimum's, length gap in % at equal count); NaN where not
     comparable (no route, or no optimum found)."""
     if count is None or opt is None or not opt.found:
         return math.nan, math.nan
+    assert opt.count is not None and opt.length is not None  # a found plan: make_plan sets both
     cg = float(count - opt.count)
     return cg, (100.0 * (length / opt.length - 1.0) if cg == 0 else math.nan)
 

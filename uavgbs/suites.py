@@ -20,6 +20,7 @@ import struct
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -71,10 +72,12 @@ class Suite:
         return f"{self.name}@v{self.version}"
 
     def info(self) -> dict:
+        params: dict[str, Any]
         if self.family == "contest":
             params = {"ds1": get_preset("ds1").to_dict(), "ds2": get_preset("ds2").to_dict()}
             stations = "611 / 325"
         else:
+            assert self.preset is not None  # every generator suite (SUITES) names its preset
             params = get_preset(self.preset).to_dict()
             stations = str(self.n_stations)
         return {"name": self.name, "version": self.version, "size": self.size, "family": self.family,
@@ -99,6 +102,7 @@ class Suite:
         from baselines.labels import is_feasible  # the feasibility predicate (L1, imported here by L3)
         from uavgbs_env.generator import generate_family
 
+        assert self.preset is not None and self.n_stations is not None  # every generator suite (SUITES) sets both
         return generate_family(self.family, int(self.n_stations), self.seed + k, get_preset(self.preset),
                                require_feasible=is_feasible, name=f"{self.name}/{k:04d}")
 
@@ -157,7 +161,7 @@ def export_suite(suite: Suite, out: str | Path, limit: int | None = None, format
     bad = sorted(set(formats) - {"json", "csv"})
     if bad:
         raise UsageError(f"unknown export format(s) {bad}; use json and/or csv")
-    rows = []
+    rows: list[dict[str, Any]] = []
     for k, inst in enumerate(suite.instances(limit)):
         stem = inst.name.split("/")[-1]
         files = {}

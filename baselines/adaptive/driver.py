@@ -177,6 +177,7 @@ def solve_adaptive(instance: Instance, budget: int | None = None, p_min: float |
         if ev.success_probability <= 0:
             return done("infeasible", int(budget), policy, ev)
         return done("optimal", int(budget), policy, ev)
+    assert p_min is not None  # exactly one of budget, p_min (checked above)
 
     top = instance.n_stations if max_budget is None else min(int(max_budget), instance.n_stations)
     from ..labels import solve
@@ -188,7 +189,9 @@ def solve_adaptive(instance: Instance, budget: int | None = None, p_min: float |
     if not det.found:
         return done("infeasible", None, levels=levels)
     k0 = det.count
+    assert k0 is not None  # a found plan has a count
     last = None
+    K: int | None
     for K in range(k0, top + 1):
         try:
             policy, ev = solver.solve(K)
@@ -232,6 +235,7 @@ def fixed_route_levels(instance: Instance, time_limit: float | None = None) -> l
                 raise TimeoutError(f"{instance.name}: the label solver hit its time limit at p_min={q:g}")
             break
         plans.append(plan)
+        assert plan.success_probability is not None  # an optimal plan has a route
         if plan.success_probability >= 1.0 - EPS_P:
             break
         q = plan.success_probability + 1e-9

@@ -79,6 +79,7 @@ def evaluate_policy(instance: Instance, policy: AdaptivePolicy, allow_repeats: b
                         raise PolicyError("policy flies an infeasible leg: "
                                           + ok.violation.describe(int(instance.ids[j])))
                     bad_leg = fly(rules, i, j, v, h, True)
+                    assert node.success is not None and node.failure is not None  # reveals: both are set
                     Ps, Ls, LSs = walk(node.success, j, ok.v_out, ok.h_out, seen, count)
                     Pf, Lf, LSf = walk(node.failure, j, bad_leg.v_out, bad_leg.h_out, seen, count)
                     P = p * Ps + (1 - p) * Pf
@@ -118,7 +119,7 @@ def monte_carlo_policy(instance: Instance, policy: AdaptivePolicy, episodes: int
     rng = np.random.default_rng(seed)
     wins, total = 0, 0.0
     for _ in range(episodes):
-        route, failed = [int(instance.ids[instance.start])], []
+        route, failed = [int(instance.ids[instance.start])], list[int]()
         i, v, h = instance.start, 0.0, 0.0
         while True:
             nxt = policy.next_id(route, failed)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from typing import Any
 
 from uavgbs_env.errors import UAVGBSError
@@ -39,6 +40,7 @@ class PolicyNode:
         d: dict[str, Any] = {"segment": self.segment, "probability": self.probability,
                              "expected_length": self.expected_length}
         if self.reveals:
+            assert self.success is not None and self.failure is not None  # reveals: both are set
             d["success"] = self.success.to_dict()
             d["failure"] = self.failure.to_dict()
         return d
@@ -98,6 +100,7 @@ class AdaptivePolicy:
             route = route + node.segment
             if node.reveals:
                 q = node.segment[-1]
+                assert node.success is not None and node.failure is not None  # reveals: both are set
                 walk(node.success, route, failed, prob * self.p)
                 walk(node.failure, route, failed + [q], prob * (1 - self.p))
             else:
@@ -111,10 +114,10 @@ class AdaptivePolicy:
         return len(self.leaves())
 
     # -- acting --------------------------------------------------------------------------------
-    def next_id(self, route: list[int], failed: list[int] | set[int] = ()) -> int | None:
+    def next_id(self, route: list[int], failed: Iterable[int] = ()) -> int | None:
         """The next node id after flying ``route`` (ids, A first) with ``failed`` corrections."""
         route = [int(x) for x in route]
-        failed = {int(x) for x in failed}
+        failed_ids = {int(x) for x in failed}
         if not route or route[0] != self.start_id:
             raise PolicyError(f"route must start at A (id {self.start_id}), got {route[:1]}")
         node, pos = self.root, 1
@@ -131,7 +134,9 @@ class AdaptivePolicy:
             q = node.segment[-1]
             if not node.reveals:
                 raise PolicyError(f"the route {route} has already reached B (id {q})")
-            node = node.failure if q in failed else node.success
+            nxt = node.failure if q in failed_ids else node.success
+            assert nxt is not None  # reveals: both are set
+            node = nxt
 
     def act(self, info: dict[str, Any]) -> int | None:
         """The env action (node index) for the env's ``info``; ``None``: abort (mission lost)."""
@@ -165,6 +170,7 @@ class AdaptivePolicy:
                     lines.append(prefix + "   ...")
                 return
             q = node.segment[-1]
+            assert node.success is not None and node.failure is not None  # reveals: both are set
             for k, (label, child) in enumerate((("ok", node.success), ("FAILED", node.failure))):
                 last = k == 1
                 branch = "`-- " if last else "|-- "

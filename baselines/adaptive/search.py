@@ -147,7 +147,7 @@ class Search:
         self.safe_station = self.is_station & ~self.risky
         self.d_to_b = self.dist[:, self.B]
         self.critical = dict(critical)
-        self.crit_list = sorted(self.critical, key=self.critical.get)
+        self.crit_list = sorted(self.critical, key=self.critical.__getitem__)
         self.crit_nodes = np.zeros(self.n, dtype=bool)
         self.crit_nodes[self.crit_list] = True
         self.deadline = deadline

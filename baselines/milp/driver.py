@@ -99,7 +99,7 @@ class _Stage:
             self.rounds.append({"limit": None, "arcs": 0, "status": "infeasible", "seconds": 0.0,
                                 "build_seconds": base_s, "termination": "pruning"})
             return StageResult("infeasible", None, None, None, 0.0, False, "pruning"), None
-        prev_limit = None
+        prev_limit: float | None = None
         for limit in self._limits(base, cap):
             lim = None if not math.isfinite(limit) else float(limit)
             slice_s = SLICE_SECONDS if self.deepen else None
@@ -223,7 +223,7 @@ def solve_milp(instance: Instance, order: str = "count-first", p_min: float | No
     rules = instance.rules
     chance_p = p_min if p_min is not None and p_min > 0 else None
     count_first = order == "count-first"
-    common = dict(order=order, p_min=p_min, prob_model=prob_model)
+    common: dict[str, Any] = dict(order=order, p_min=p_min, prob_model=prob_model)
     stats: dict[str, Any] = {"solver": solver, "stages": [], "warm_start": bool(warm_start), "deepen": deepen,
                              "state_pruning": state_pruning}
 
@@ -257,8 +257,9 @@ def solve_milp(instance: Instance, order: str = "count-first", p_min: float | No
         from ..labels import solve as labels_solve
 
         tw = time.perf_counter()
+        rem = remaining()
         lab = labels_solve(instance, order=order, p_min=chance_p, prob_model="paper",
-                           time_limit=None if remaining() is None else max(1e-3, remaining()))
+                           time_limit=None if rem is None else max(1e-3, rem))
         stats["warm_start_seconds"] = time.perf_counter() - tw
         stats["warm_start_status"] = lab.status
         if lab.found:

@@ -242,6 +242,7 @@ def build_model(instance: Instance, arcs: ArcSet, objective: str, p_min: float |
         m.residual_cap = pyo.Constraint(problem_nodes, rule=res_cap)
         m.z_t = pyo.Constraint(z_nodes, rule=lambda _m, j: m.z[j] - m.t[j] <= 0)
         logp = math.log(rules.p) if rules.p > 0 else -1e6  # p = 0: no breaking station allowed
+        assert p_min is not None  # chance is active only with a p_min
         m.chance = pyo.Constraint(expr=scalar(lin(
             [logp] * sum(len(in_arcs[j]) for j in problem_nodes) + [-logp] * len(problem_nodes),
             [x[e] for j in problem_nodes for e in in_arcs[j]] + [m.t[j] for j in problem_nodes])

@@ -126,7 +126,7 @@ def state_keep_arcs(rules: Rules, ok: np.ndarray, k_max: float, carry_lo: np.nda
     if K == 0:
         return keep
     chance = breaks is not None
-    B = int(breaks) if chance else 0
+    B = int(breaks) if breaks is not None else 0
     cap = float(rules.cap)
     levels = np.linspace(0.0, cap, RHO_LEVELS) if chance and cap > 0 else np.zeros(1)
     Lr = len(levels)
@@ -268,7 +268,7 @@ def state_length_lb(rules: Rules, ok: np.ndarray, carry_lo: np.ndarray, dist_fro
     n, s, b = rules.n, rules.start, rules.dest
     corr, st, car, cor, lim, lim_car, lim_cor = _axes(rules)
     chance = breaks is not None
-    B = int(breaks) if chance else 0
+    B = int(breaks) if breaks is not None else 0
     cap = float(rules.cap)
     rl = np.linspace(0.0, cap, RHO_LEVELS) if chance and cap > 0 else np.zeros(1)
     Lr = len(rl)
@@ -299,7 +299,8 @@ def state_length_lb(rules: Rules, ok: np.ndarray, carry_lo: np.ndarray, dist_fro
                 & (g[eB][None, :] <= lim[b, cor[jB]][None, :]))
         val = np.where(fits, d[eB][None, :], np.inf)  # (Lc, |eB|)
         for m in range(Lc):
-            np.minimum.at(D[:, r, m, :], (slice(None), jB), val[m][None, :].repeat(B + 1, axis=0))
+            # numpy's stub types ufunc.at's indices as int arrays only; a tuple index is valid at run time
+            np.minimum.at(D[:, r, m, :], (slice(None), jB), val[m][None, :].repeat(B + 1, axis=0))  # type: ignore[arg-type]
     # station -> station legs, grouped by tail for reduceat
     order = np.argsort(tail, kind="stable")
     es = order[ss[order]]
