@@ -56,10 +56,13 @@ CSV_KEYS = ("policy", "instance", "hash", "n_stations", "opt_count", "opt_length
 
 # -- work items ------------------------------------------------------------------------------------
 def _item_instance(item: Any, suite: Suite | None) -> Instance:
-    return item if isinstance(item, Instance) else suite.instance(int(item))
+    if isinstance(item, Instance):
+        return item
+    assert suite is not None  # index items come only with a suite (see _items)
+    return suite.instance(int(item))
 
 
-def _label_batch(items: list, suite: Suite | None, known: frozenset, adaptive_time_limit: float | None) -> list:
+def _label_batch(items: list, suite: Suite | None, known: frozenset, adaptive_time_limit: float | None) -> tuple[list, dict[str, Any]]:
     """(hash, name, reference or None if already known, seconds) per item."""
     c0 = time.process_time()
     out = []
@@ -118,7 +121,7 @@ def _resim(inst: Instance, out: Outcome) -> dict[str, Any]:
 
 
 def _eval_batch(items: list, suite: Suite | None, policies: Sequence[Any], names: Sequence[str],
-                episodes: int, seed: int) -> list:
+                episodes: int, seed: int) -> tuple[list, dict[str, Any]]:
     from baselines.heuristics import failure_draws
 
     c0 = time.process_time()
@@ -147,7 +150,7 @@ def _eval_batch(items: list, suite: Suite | None, policies: Sequence[Any], names
 
 
 # -- references --------------------------------------------------------------------------------------
-def label(suite: Suite | Sequence[Instance], store: ReferenceStore, limit: int | None = None,
+def label(suite: Suite | Sequence[Instance] | str, store: ReferenceStore, limit: int | None = None,
           backend: str = "local", workers: int = 1, address: str | None = None,
           adaptive_time_limit: float | None = ADAPTIVE_TIME_LIMIT, batch_size: int | None = None,
           progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
@@ -182,7 +185,7 @@ def label(suite: Suite | Sequence[Instance], store: ReferenceStore, limit: int |
             store.put_suite_hashes(su.name, su.version, {k: h for k, h in new_hashes.items()})
     else:
         hashes = [pre[k] for k in range(len(items))]
-    refs = store.get_many(hashes)
+    refs = store.get_many(h for h in hashes if h is not None)  # (a None would match no row anyway)
     missing = [h for h in hashes if h not in refs]
     if missing:
         raise RuntimeError(f"references missing from the store after labelling: {missing[:3]}")
@@ -229,7 +232,7 @@ def benchmark(suite: Suite | Sequence[Instance] | str, policies: Sequence[Any], 
     for p in policies:  # fail fast, in this process, on a bad spec (one clear line)
         _runner(p)
     own = not isinstance(store, ReferenceStore)
-    st = ReferenceStore(store) if own else store
+    st = store if isinstance(store, ReferenceStore) else ReferenceStore(store)
     try:
         t0 = time.perf_counter()
         lab = label(suite, st, limit, backend, workers, address, adaptive_time_limit, batch_size,

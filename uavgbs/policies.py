@@ -33,12 +33,15 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
 
 from uavgbs_env.errors import ModelError, UsageError
 from uavgbs_env.instance import Instance
+
+if TYPE_CHECKING:
+    from uavgbs_env.env import UAVGBSEnv
 
 
 @runtime_checkable
@@ -139,7 +142,7 @@ class ProtocolRunner(Runner):
             raise UsageError(f"{name}: {type(policy).__name__} has no act(obs, info) method")
         self.policy, self.name = policy, name
         self.observation = getattr(policy, "observation", "full")
-        self._env = None
+        self._env: UAVGBSEnv | None = None
 
     def fly(self, instance: Instance, u: np.ndarray | None, episode: int = -1) -> Outcome:
         from uavgbs_env.env import UAVGBSEnv
@@ -181,6 +184,7 @@ def _import_object(spec: str) -> Any:
         module = sys.modules.get(key)
         if module is None:
             s = importlib.util.spec_from_file_location(key, path)
+            assert s is not None and s.loader is not None  # a .py file always gets a source loader
             module = importlib.util.module_from_spec(s)
             sys.modules[key] = module
             s.loader.exec_module(module)

@@ -124,6 +124,7 @@ def _trial(space: dict[str, Any]) -> None:
             row = super().evaluate_now(model, tag)
             step = row.get("timesteps") if row else None
             if row and step != getattr(self, "_reported", None):
+                assert step is not None  # evaluate_now's rows always carry "timesteps"
                 self._reported = step
                 m = {k: (float(row[k]) if row.get(k) is not None and math.isfinite(float(row[k])) else None)
                      for k in METRICS}
@@ -132,7 +133,7 @@ def _trial(space: dict[str, Any]) -> None:
                              "tag": tag, "out": config["out"]})
             return row
 
-    training._Callback = _Reporting  # this trial's process only (see the module docstring)
+    setattr(training, "_Callback", _Reporting)  # this trial's process only (see the module docstring)
     cfg = training.TrainConfig.from_dict({**config["train"], "out": config["out"], "progress": False,
                                           "resume": False})
     training.train(cfg, log=lambda *a, **k: None)
@@ -160,7 +161,8 @@ def run_sweep(cfg: dict[str, Any], out: str | Path | None = None, workers: int |
     )
     grid = tuner.fit()
     rows = []
-    for res in grid:
+    # ray's ResultGrid has __len__/__getitem__ (iterable at run time) but declares no __iter__
+    for res in grid:  # type: ignore[attr-defined]
         t = res.config["trial"]
         hist = res.metrics_dataframe.to_dict("records") if res.metrics_dataframe is not None else []
         objs = [h["objective"] for h in hist if h.get("objective") is not None]

@@ -134,10 +134,10 @@ def figure_tradeoff(name: str, curves: dict[str, dict], pub: Sequence[PublishedR
                 if s["lo_open"]:
                     ax.plot([s["lo"]], [y], "o", mfc="white", mec=colors[model], ms=4)
                 first = False
-    pts = [r for r in pub if r.p_min is not None and r.count is not None and r.length is not None]
+    pts = [r for r in pub if r.p_min is not None and r.count is not None]
     if pts:
         ax_k.plot([r.p_min for r in pts], [r.count for r in pts], "k*", ms=10, label="seed paper (Section 4)")
-        ax_l.plot([r.p_min for r in pts], [r.length / 1e3 for r in pts], "k*", ms=10, label="seed paper (Section 4)")
+        ax_l.plot([r.p_min for r in pts], [r.length / 1e3 for r in pts if r.length is not None], "k*", ms=10, label="seed paper (Section 4)")
     if deterministic and deterministic.get("found"):
         ax_k.axhline(deterministic["count"], color="0.5", lw=0.8, ls=":", label="no chance constraint")
         ax_l.axhline(deterministic["length"] / 1e3, color="0.5", lw=0.8, ls=":", label="no chance constraint")
