@@ -21,6 +21,7 @@ import torch as th
 from baselines.heuristics import FlightState, GreedyChoice, beam_route
 from uavgbs_env.errors import ArgumentError
 from uavgbs_env.generator import GeneratorConfig
+from uavgbs_env.env import UAVGBSEnv
 from uavgbs_env.instance import Instance
 
 from .envs import make_env
@@ -57,23 +58,25 @@ def teacher(name: str, width: int = 16) -> Callable[[Instance, FlightState], int
 
 
 def collect(cfg, inst: Instance | None, gcfg: GeneratorConfig | None, episodes: int,
-            seed: int = 12345) -> dict[str, np.ndarray]:
+            seed: int = 12345) -> dict[str, Any]:
     """Teacher-labelled states: observation arrays, teacher slot, return-to-go."""
     env = make_env(instance=inst, generator=gcfg, failures=cfg.failures, seed=seed, max_steps=cfg.max_steps,
                    max_candidates=cfg.max_candidates)
     rng = np.random.default_rng(seed)
     choose = teacher(cfg.bc)
     obs_l: dict[str, list] = {k: [] for k in REQUIRED_KEYS}
-    slots, rtg = [], []
+    slots: list[int] = []
+    rtg: list[float] = []
     for ep in range(episodes):
         obs, _ = env.reset(seed=seed + ep)
         rewards: list[float] = []
         steps_recorded: list[int] = []  # the step index of each state recorded in this episode
         for t in range(cfg.max_steps):
             e = env.unwrapped
+            assert isinstance(e, UAVGBSEnv)  # make_env builds a UAVGBSEnv
             a_t = choose(e.instance, env_state(env))
             cand, cmask = obs["candidates"], obs["candidate_mask"].astype(bool)
-            hit = np.flatnonzero((cand == a_t) & cmask) if a_t is not None else []
+            hit: np.ndarray | list[int] = np.flatnonzero((cand == a_t) & cmask) if a_t is not None else []
             if len(hit):
                 for k in REQUIRED_KEYS:
                     obs_l[k].append(np.array(obs[k]))

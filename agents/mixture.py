@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, cast
 
 import gymnasium as gym
 import numpy as np
@@ -52,7 +52,8 @@ class MixtureVecEnv(VecEnv):
         self.left = np.zeros(num_envs, dtype=np.int64)
         self.instances_drawn = 0
         probe = self._make(0)
-        obs_space = self._space(probe.observation_space)
+        # a spaces.Dict at run time; gymnasium types Dict as Space[dict[str, Space]], not a Space of its samples
+        obs_space = self._space(probe.observation_space)  # type: ignore[arg-type]
         self.render_mode = None
         super().__init__(num_envs, obs_space, spaces.Discrete(self.n_max))
         self.envs[0] = probe
@@ -60,7 +61,7 @@ class MixtureVecEnv(VecEnv):
         self._ret = np.zeros(num_envs)
         self._len = np.zeros(num_envs, dtype=np.int64)
         self._t0 = time.time()
-        self._obs: dict[str, np.ndarray] = {k: np.zeros((num_envs, *s.shape), dtype=s.dtype)
+        self._obs: dict[str, np.ndarray] = {k: np.zeros((num_envs, *cast(tuple[int, ...], s.shape)), dtype=s.dtype)
                                             for k, s in obs_space.spaces.items()}
 
     # -- slots ----------------------------------------------------------------------------
@@ -89,11 +90,12 @@ class MixtureVecEnv(VecEnv):
         return env
 
     def _reset_slot(self, k: int) -> None:
-        if self.envs[k] is None or self.left[k] <= 0:
-            self.envs[k] = self._make(k)
-            obs, _ = self.envs[k].reset()
+        env = self.envs[k]
+        if env is None or self.left[k] <= 0:
+            env = self.envs[k] = self._make(k)
+            obs, _ = env.reset()
         else:
-            obs, _ = self.envs[k].reset()
+            obs, _ = env.reset()
         self.left[k] -= 1
         self._put(k, obs)
 
@@ -126,6 +128,7 @@ class MixtureVecEnv(VecEnv):
         done = np.zeros(self.num_envs, dtype=bool)
         infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
         for k, env in enumerate(self.envs):
+            assert env is not None  # reset() fills every slot
             obs, r, term, trunc, info = env.step(int(self._actions[k]))
             rew[k] = r
             self._ret[k] += r
@@ -147,6 +150,7 @@ class MixtureVecEnv(VecEnv):
     def action_masks(self) -> np.ndarray:
         m = np.zeros((self.num_envs, self.n_max), dtype=bool)
         for k, env in enumerate(self.envs):
+            assert env is not None  # reset() fills every slot
             row = env.action_masks()
             m[k, :len(row)] = row
         return m

@@ -134,7 +134,7 @@ class ModelFile:
                                      f"program or an older version is not loaded, since loading it would unpickle "
                                      f"code from the file; retrain it with train.py")
                 raw = zf.read(META_NAME)
-                self.tensors = {n: zf.read(n) for n in ("policy.pth", "policy.optimizer.pth") if n in names}
+                self.tensors: dict[str, bytes] = {n: zf.read(n) for n in ("policy.pth", "policy.optimizer.pth") if n in names}
         except ModelError:
             raise
         except (zipfile.BadZipFile, zipfile.LargeZipFile, EOFError, OSError, KeyError, ValueError) as exc:

@@ -20,7 +20,7 @@ Observation keys read: ``candidates`` (K,) node indices, ``candidate_mask`` (K,)
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch as th
@@ -118,11 +118,15 @@ class CandidatePolicy(MaskableActorCriticPolicy):
         super().__init__(observation_space, action_space, lr_schedule, **kwargs)
 
     def _build(self, lr_schedule) -> None:
+        assert isinstance(self.observation_space, spaces.Dict)  # checked in __init__
         feat = self.observation_space.spaces["candidate_features"].shape
         glob = self.observation_space.spaces["global"].shape
+        assert feat is not None and glob is not None  # Box spaces have a shape
         self.max_candidates, n_features = int(feat[0]), int(feat[1])
         self.net = CandidateNet(n_features, int(glob[0]), **self.net_kwargs)
-        self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
+        # SB3 types optimizer_class as type[Optimizer], whose base __init__ takes no lr; every real optimizer does
+        self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1),  # type: ignore[call-arg]
+                                              **self.optimizer_kwargs)
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
@@ -150,6 +154,7 @@ class CandidatePolicy(MaskableActorCriticPolicy):
 
     def _full_logits(self, obs: dict[str, th.Tensor]) -> tuple[th.Tensor, th.Tensor]:
         logits, value, idx, mask = self.candidate_scores(obs)
+        assert isinstance(self.action_space, spaces.Discrete)  # checked in __init__
         n = int(self.action_space.n)
         full = th.full((logits.shape[0], n + 1), NEG, dtype=logits.dtype, device=logits.device)
         # padded slots go to a spare column n that is dropped
@@ -177,7 +182,7 @@ class CandidatePolicy(MaskableActorCriticPolicy):
         dist, value, idx, _ = self._candidate_dist(obs)
         k = th.argmax(dist.logits, dim=1) if deterministic else dist.sample()
         actions = idx.gather(1, k[:, None]).squeeze(1)
-        return actions.reshape((-1, *self.action_space.shape)), value.unsqueeze(-1), dist.log_prob(k)
+        return actions.reshape((-1, *cast(tuple[int, ...], self.action_space.shape))), value.unsqueeze(-1), dist.log_prob(k)
 
     def evaluate_actions(self, obs, actions: th.Tensor, action_masks: th.Tensor | None = None):
         dist, value, idx, mask = self._candidate_dist(obs)

@@ -107,7 +107,7 @@ class SB3VecEnv(VecEnv):
         return [None] * self.num_envs
 
 
-def _item(info: dict[str, Any], key: str, e: int) -> Any:
+def _item(info: dict[str, Any], key: str, e: int | np.integer) -> Any:
     v = info[key][e]
     return v.item() if isinstance(v, np.generic) else v
 

@@ -133,7 +133,8 @@ def _trial(space: dict[str, Any]) -> None:
                              "tag": tag, "out": config["out"]})
             return row
 
-    setattr(training, "_Callback", _Reporting)  # this trial's process only (see the module docstring)
+    # this trial's process only (see the module docstring); setattr: rebinding a class name on purpose
+    setattr(training, "_Callback", _Reporting)  # noqa: B010
     cfg = training.TrainConfig.from_dict({**config["train"], "out": config["out"], "progress": False,
                                           "resume": False})
     training.train(cfg, log=lambda *a, **k: None)

@@ -185,6 +185,7 @@ def tradeoff_curve(instance: Instance, model: str, floor: float = 0.3, time_limi
                 steps[-1]["infeasible_above"] = True
             break
         p = plan.success_probability if model == "exact" else plan.paper_probability
+        assert p is not None  # a found plan has both probabilities
         steps.append({"lo": lo, "lo_open": lo_open, "hi": min(p, 1.0), "query": q, **_plan_dict(plan)})
         if p >= 1.0 - 1e-12:
             break
@@ -278,7 +279,7 @@ def run_dataset(instance: Instance, dataset: int, cfg: Config, prog: _Progress) 
     # 1. Table 3: labels at every level and model, plus the deterministic optimum
     settings: list[tuple[float | None, str]] = [(None, "deterministic")]
     settings += [(q, m) for q in TABLE3_LEVELS for m in MODELS]
-    rows = []
+    rows: list[dict[str, Any]] = []
     for q, model in settings:
         plan = solve(instance, p_min=q, prob_model="exact" if model == "deterministic" else model,
                      time_limit=cfg.time_limit)
@@ -288,16 +289,19 @@ def run_dataset(instance: Instance, dataset: int, cfg: Config, prog: _Progress) 
         if check is not None:
             prog.step(f"{name} check + Monte Carlo")
         pub = published(dataset, q)
-        row = {"dataset": name, "case": dataset, "p_min": q, "model": model, "ours": ours, "check": check,
+        row: dict[str, Any] = {"dataset": name, "case": dataset, "p_min": q, "model": model, "ours": ours, "check": check,
                "published": None, "diff": None, "milp": None}
         if pub is not None:
             row["published"] = {"count": pub.count, "length": pub.length, "source": pub.source, "by": pub.by,
                                 "quote": pub.quote}
             if pub.count is not None and plan.found:
+                assert plan.count is not None and plan.length is not None  # a found plan has both
+                assert pub.length is not None  # PUBLISHED gives a length with every count
                 row["diff"] = {"count": plan.count - pub.count, "length": plan.length - pub.length,
                                "length_rel": (plan.length - pub.length) / pub.length}
         if q is not None:
-            row["meets_exact"] = bool(plan.found and plan.success_probability >= q - 1e-12)
+            row["meets_exact"] = bool(plan.found and plan.success_probability is not None  # (found: it is set)
+                                      and plan.success_probability >= q - 1e-12)
         rows.append(row)
     # 2. the MILP where it models the constraint
     if cfg.milp:
@@ -309,9 +313,10 @@ def run_dataset(instance: Instance, dataset: int, cfg: Config, prog: _Progress) 
     # 3. the trade-off curves
     curves = {}
     for model in MODELS:
-        curves[model] = tradeoff_curve(instance, model, cfg.floor, cfg.time_limit,
-                                       on_step=lambda q, m=model: (prog.more(1),
-                                                                   prog.step(f"{name} curve {m} p>={q:.4g}")))
+        def on_step(q: float, m: str = model) -> None:
+            prog.more(1)
+            prog.step(f"{name} curve {m} p>={q:.4g}")
+        curves[model] = tradeoff_curve(instance, model, cfg.floor, cfg.time_limit, on_step=on_step)
     res["curves"] = curves
     # 4. the published routes, re-checked
     checked = []
@@ -322,7 +327,7 @@ def run_dataset(instance: Instance, dataset: int, cfg: Config, prog: _Progress) 
                                  "published_count": pub.count, "published_length": pub.length,
                                  "stations": list(pub.stations), "published_breaking": list(pub.breaking)}
         if pub.by == "contest solutions":  # the order is given
-            route = [int(instance.ids[instance.start]), *pub.stations, int(instance.ids[instance.dest])]
+            route: list[int] | None = [int(instance.ids[instance.start]), *pub.stations, int(instance.ids[instance.dest])]
             entry["orders"] = None
         else:
             orders = reconstruct_route(instance, pub.stations)
