@@ -211,7 +211,7 @@ def training_instances(cfg: TrainConfig) -> tuple[Instance | None, GeneratorConf
     return inst, None, [inst]
 
 
-MAIN_JOB = {"n_stations": 200, "problem_ratio": 0.5, "seed": 4}
+MAIN_JOB: dict[str, Any] = {"n_stations": 200, "problem_ratio": 0.5, "seed": 4}
 
 
 def main_job_instance() -> Instance:
@@ -284,10 +284,12 @@ def build_model(cfg: TrainConfig, venv, spaces=None):
         lr = _linear(lr)
     elif cfg.lr_schedule != "constant":
         raise ArgumentError(f"unknown lr_schedule {cfg.lr_schedule!r}; expected constant or linear")
-    common = dict(learning_rate=lr, n_steps=cfg.n_steps,
+    common: dict[str, Any] = dict(learning_rate=lr, n_steps=cfg.n_steps,
                   batch_size=cfg.batch_size, n_epochs=cfg.n_epochs, gamma=cfg.gamma, gae_lambda=cfg.gae_lambda,
                   ent_coef=cfg.bc_ent_coef if cloned else cfg.ent_coef,
                   clip_range=cfg.clip_range, seed=cfg.seed, verbose=0, device=resolve_device(cfg.device))
+    policy: type[CandidatePolicy] | str
+    kw: dict[str, Any]
     if cfg.policy == "candidate":
         policy, kw = CandidatePolicy, dict(policy_kwargs=dict(
             net_kwargs=dict(embed_dim=cfg.embed_dim, attention_layers=cfg.attention_layers)))
@@ -297,7 +299,8 @@ def build_model(cfg: TrainConfig, venv, spaces=None):
         raise ArgumentError(f"unknown policy {cfg.policy!r}; expected candidate or mlp")
     if venv is not None:
         return MaskablePPO(policy, venv, **kw, **common)
-    model = MaskablePPO(policy, None, _init_setup_model=False, **kw, **common)
+    # sb3-contrib types env as GymEnv | str; BaseAlgorithm accepts env=None (spaces set below)
+    model = MaskablePPO(policy, None, _init_setup_model=False, **kw, **common)  # type: ignore[arg-type]
     model.observation_space, model.action_space = spaces
     model.n_envs = 1
     model._setup_model()
@@ -307,7 +310,7 @@ def build_model(cfg: TrainConfig, venv, spaces=None):
 def make_vec_env(cfg: TrainConfig, inst: Instance | None, gcfg: GeneratorConfig | None):
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
-    kw = dict(instance=inst, generator=gcfg, failures=cfg.failures, max_steps=cfg.max_steps,
+    kw: dict[str, Any] = dict(instance=inst, generator=gcfg, failures=cfg.failures, max_steps=cfg.max_steps,
               max_candidates=cfg.max_candidates, params=None if inst is not None else _params(cfg))
     if cfg.distribution:
         from .mixture import MixtureVecEnv
@@ -473,6 +476,7 @@ def train(cfg: TrainConfig, log=print, given: set[str] | None = None) -> dict[st
     venv = make_vec_env(cfg, inst, gcfg)
     run_k = _next_run_folder(out, state)
     if cfg.resume:
+        assert ckpt is not None  # read above whenever resuming
         try:
             model = ckpt.build(venv)
         except BaseException:
@@ -528,6 +532,8 @@ def train(cfg: TrainConfig, log=print, given: set[str] | None = None) -> dict[st
 
 class _Callback(BaseCallback):
     """Progress bar, periodic evaluation, atomic checkpoint + best model, time limit."""
+
+    runs: int  # the run number, set by train() (save_state falls back to the state's)
 
     def __init__(self, cfg, refs, out, state, wall0, log):
         super().__init__()
