@@ -19,9 +19,9 @@ import numpy as np
 import torch as th
 
 from baselines.heuristics import FlightState, GreedyChoice, beam_route
+from uavgbs_env.env import UAVGBSEnv
 from uavgbs_env.errors import ArgumentError
 from uavgbs_env.generator import GeneratorConfig
-from uavgbs_env.env import UAVGBSEnv
 from uavgbs_env.instance import Instance
 
 from .envs import make_env

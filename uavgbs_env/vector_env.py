@@ -71,6 +71,7 @@ class _Draws:
 
     def generator(self, e: int) -> np.random.Generator:
         rng = self.rngs[e]
+        assert rng is not None  # seed() runs for every slot at reset
         if self.ptr[e] < DRAW_BLOCK:
             rng.bit_generator.state = self.saved[e]
             rng.random(int(self.ptr[e]))
@@ -126,7 +127,8 @@ class UAVGBSVectorEnv(VectorEnv):
         self.single_action_space = proto.action_space
         self.observation_space = batch_space(self.single_observation_space, N)
         self.action_space = batch_space(self.single_action_space, N)
-        self._obs_keys = tuple(self.single_observation_space.spaces)
+        # a spaces.Dict at run time; gymnasium types Dict as Space[dict[str, Space]], so no isinstance narrowing
+        self._obs_keys = tuple(self.single_observation_space.spaces)  # type: ignore[attr-defined]
         s0 = proto._s
         self.n = n = s0.n
         self.E, self.L = s0.E, s0.L
@@ -199,7 +201,7 @@ class UAVGBSVectorEnv(VectorEnv):
         if hasattr(self, "_feas"):  # the per-slot feasibility of the (now wider) rows
             feas = np.zeros((self.num_envs, self.D), bool)
             feas[:, :self._feas.shape[1]] = self._feas
-            self._feas = feas
+            self._feas: np.ndarray = feas
 
     def _set_entry(self, k: int, s: _Static) -> None:
         n = self.n
@@ -249,18 +251,26 @@ class UAVGBSVectorEnv(VectorEnv):
         self._clip_f[k], self._clip_g[k] = s.clip_features, s.clip_global
         self._statics[k] = s
         if self._rules is None:
-            if all(x is not None for x in self._statics):
-                self._rules = StackedRules([x.rules for x in self._statics])
+            full = [x for x in self._statics if x is not None]
+            if len(full) == len(self._statics):
+                self._rules = StackedRules([x.rules for x in full])
         else:
             self._rules.set_block(k, s.rules)
 
     @property
     def instance(self):
         """The instance of slot 0 (all slots' when not in generator mode)."""
-        return self._statics[int(self._pool[0])].inst
+        s = self._statics[int(self._pool[0])]
+        assert s is not None  # every pooled slot has its entry
+        return s.inst
 
     def instances(self) -> list:
-        return [self._statics[int(k)].inst for k in self._pool]
+        out = []
+        for k in self._pool:
+            s = self._statics[int(k)]
+            assert s is not None  # every pooled slot has its entry
+            out.append(s.inst)
+        return out
 
     # -- state ----------------------------------------------------------------------------
     def _init_state(self) -> None:
@@ -289,6 +299,7 @@ class UAVGBSVectorEnv(VectorEnv):
 
     def _reset_slots(self, idx: np.ndarray, draw: bool = True, feasible: bool = True) -> None:
         if draw and self.generator_config is not None:
+            assert self._params is not None  # set together with generator_config
             for e in idx:  # drawing an instance: per-slot work by nature
                 rng = self._draws.generator(int(e))
                 for _attempt in range(100):
@@ -357,7 +368,7 @@ class UAVGBSVectorEnv(VectorEnv):
     def reset(self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None):
         N = self.num_envs
         if seed is None:
-            seeds = [None] * N
+            seeds: list[int | None] = [None] * N
         elif isinstance(seed, (int, np.integer)):
             seeds = [int(seed) + i for i in range(N)]
         else:
@@ -441,6 +452,7 @@ class UAVGBSVectorEnv(VectorEnv):
         """Fly the legs of the slots ``e`` to ``j``; returns ``(e, reward so far, at B)``
         (:meth:`_finish` completes the step once the feasibility is updated)."""
         rules, w, n = self._rules, self.weights, self.n
+        assert rules is not None  # built once every slot has its entry
         pool = self._pool[e]
         i = self._cur[e]
         row = self._base[e] + i
