@@ -19,6 +19,7 @@ import numpy as np
 import torch as th
 
 from baselines.heuristics import FlightState, GreedyChoice, beam_route
+from uavgbs_env.env import UAVGBSEnv
 from uavgbs_env.errors import ArgumentError
 from uavgbs_env.generator import GeneratorConfig
 from uavgbs_env.instance import Instance
@@ -57,7 +58,7 @@ def teacher(name: str, width: int = 16) -> Callable[[Instance, FlightState], int
 
 
 def collect(cfg, inst: Instance | None, gcfg: GeneratorConfig | None, episodes: int,
-            seed: int = 12345) -> dict[str, np.ndarray]:
+            seed: int = 12345) -> dict[str, Any]:
     """Teacher-labelled states: observation arrays, teacher slot, return-to-go. With
     ``cfg.distribution`` every episode flies its own instance of the training distribution
     (``default_rng([seed, ep])``, failures off: the teacher plans the deterministic problem)."""
@@ -73,7 +74,8 @@ def collect(cfg, inst: Instance | None, gcfg: GeneratorConfig | None, episodes: 
     rng = np.random.default_rng(seed)
     choose = teacher(cfg.bc)
     obs_l: dict[str, list] = {k: [] for k in REQUIRED_KEYS}
-    slots, rtg = [], []
+    slots: list[int] = []
+    rtg: list[float] = []
     for ep in range(episodes):
         if dist is not None:
             draw_rng = np.random.default_rng([seed, ep])
@@ -87,9 +89,10 @@ def collect(cfg, inst: Instance | None, gcfg: GeneratorConfig | None, episodes: 
         steps_recorded: list[int] = []  # the step index of each state recorded in this episode
         for t in range(cfg.max_steps):
             e = env.unwrapped
+            assert isinstance(e, UAVGBSEnv)  # make_env builds a UAVGBSEnv
             a_t = choose(e.instance, env_state(env))
             cand, cmask = obs["candidates"], obs["candidate_mask"].astype(bool)
-            hit = np.flatnonzero((cand == a_t) & cmask) if a_t is not None else []
+            hit: np.ndarray | list[int] = np.flatnonzero((cand == a_t) & cmask) if a_t is not None else []
             if len(hit):
                 for k in REQUIRED_KEYS:
                     obs_l[k].append(np.array(obs[k]))

@@ -8,7 +8,6 @@ import importlib.util
 from pathlib import Path
 
 import numpy as np
-import pytest
 import torch as th
 from stable_baselines3.common.vec_env import DummyVecEnv
 
