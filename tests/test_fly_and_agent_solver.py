@@ -112,3 +112,10 @@ def test_fly_cli_contract_and_common_random_numbers(data_dir, tmp_path):
                      (["--policy", "nosuch"], "nosuch"), (["--policy", "greedy", "--episodes", "0"], "--episodes")):
         r = _cli(*base[:-1], *bad)
         assert r.returncode == 2 and msg in r.stderr and len(r.stderr.strip().splitlines()) == 1
+
+
+def test_evaluate_takes_the_pretrained_model(tmp_path):
+    r = _cli("evaluate", "--model", "pretrained", "--instance", "generated:150:1", "--episodes", "10",
+             "--out", str(tmp_path / "rep"))
+    assert r.returncode == 0, r.stderr
+    assert "pretrained" in r.stdout and (tmp_path / "rep" / "report.md").exists()

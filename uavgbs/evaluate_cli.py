@@ -16,9 +16,9 @@ def register(subparsers) -> None:
         description="Fly a trained agent, the heuristics and the exact plans (lexicographic optimum and "
                     "chance-constrained optima for p_min in {1, 0.8, 0.64}, both models) on the same instances "
                     "and failure draws; write report.md, report.json and PNG figures.")
-    p.add_argument("--model", default=None, metavar="M",
-                   help="trained model (.zip, or a train.py output folder: its best_model.zip); omit to "
-                        "evaluate only the heuristics and exact plans")
+    p.add_argument("--model", default=None, metavar="M|pretrained",
+                   help="trained model (.zip, or a train.py output folder: its best_model.zip), or pretrained "
+                        "(the shipped generalist); omit to evaluate only the heuristics and exact plans")
     p.add_argument("--instance", action="append", default=None, metavar="FILE|generated:N:SEED",
                    help="instance file or generated instance (repeatable; default: generated)")
     p.add_argument("--preset", choices=sorted(PRESETS), default=None,
@@ -50,12 +50,18 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     agents = []
     train_dir = args.train_dir
     if args.model is not None:
-        mp = Path(args.model)
-        if not mp.exists():
-            raise UsageError(f"--model {mp}: no such file or folder")
-        agents.append(Agent.load(mp, name=args.name))
-        if train_dir is None:
-            train_dir = mp if mp.is_dir() else mp.parent
+        import agents as agents_pkg
+
+        if args.model == agents_pkg.PRETRAINED and not Path(args.model).exists():
+            agents.append(agents_pkg.load(agents_pkg.PRETRAINED, name="pretrained" if args.name == "agent"
+                                          else args.name))
+        else:
+            mp = Path(args.model)
+            if not mp.exists():
+                raise UsageError(f"--model {mp}: no such file or folder")
+            agents.append(Agent.load(mp, name=args.name))
+            if train_dir is None:
+                train_dir = mp if mp.is_dir() else mp.parent
     rep = evaluate(agents, instances, args.out, episodes=args.episodes, seed=args.seed, train_dir=train_dir,
                    failures=args.episodes > 0, command="uavgbs " + " ".join(shlex.quote(a) for a in sys.argv[1:]))
     no_route = []
