@@ -57,7 +57,7 @@ class TrainConfig:
     episodes_per_instance: int = 16      # --distribution: episodes before a slot draws a new instance
     failure_share: float = 0.5           # --distribution: share of instances flown with failures
     failures: bool = False
-    timesteps: int = 60_000
+    timesteps: int = 200_000             # the main job: about a minute on 2 cores at the defaults
     n_envs: int = 64                     # native vector env: one batched numpy step for all
     vec: str = "native"                  # native (batched UAVGBSVectorEnv), dummy (DummyVecEnv) or subproc
     device: str = "auto"                 # auto (CUDA when torch sees it), cpu or cuda
