@@ -1,6 +1,7 @@
 """Train the MaskablePPO candidate-scoring agent and report its gap to the exact optimum.
 
-    python train.py                                   # generated default instance, a few minutes
+    python train.py                                   # the main job (about a minute): failures on, see README
+    python train.py --distribution --time-limit 1500  # the generalist (agents/pretrained/)
     python train.py --instance ../shared/data/contest2019_dataset1.csv --preset ds1 --timesteps 600000
     python train.py --generator --timesteps 1000000   # a fresh generated instance every episode
     python train.py --out runs/ds1 --resume --timesteps 900000
