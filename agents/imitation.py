@@ -78,10 +78,7 @@ def collect(cfg, inst: Instance | None, gcfg: GeneratorConfig | None, episodes: 
     rtg: list[float] = []
     for ep in range(episodes):
         if dist is not None:
-            draw_rng = np.random.default_rng([seed, ep])
-            drawn = dist.sample(draw_rng, name=f"bc:{ep}")
-            while not np.isfinite(drawn.rules.graph.hop_bounds()[drawn.start]):  # B unreachable: teaches nothing
-                drawn = dist.sample(draw_rng, name=f"bc:{ep}")
+            drawn = dist.sample_routable(np.random.default_rng([seed, ep]), name=f"bc:{ep}")
             env = make_env(instance=drawn, failures=False, max_steps=cfg.max_steps, max_candidates=cfg.max_candidates)
         assert env is not None
         obs, _ = env.reset(seed=seed + ep)

@@ -29,9 +29,9 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices,
 from uavgbs_env.distribution import InstanceDistribution
 from uavgbs_env.env import UAVGBSEnv
 from uavgbs_env.instance import Instance
-from uavgbs_env.leggraph import leg_graph
 
 from .envs import TRAIN_MAX_STEPS, training_reward
+from .vec import finished_info
 
 
 class MixtureVecEnv(VecEnv):
@@ -71,12 +71,7 @@ class MixtureVecEnv(VecEnv):
         return spaces.Dict(d)
 
     def draw_instance(self, k: int) -> Instance:
-        rng = self.rngs[k]
-        for _ in range(100):
-            inst = self.distribution.sample(rng, name=f"train:{k}")
-            if np.isfinite(leg_graph(inst).hop_bounds()[inst.start]):
-                return inst
-        raise RuntimeError("the distribution drew 100 instances without a relaxed route to B")
+        return self.distribution.sample_routable(self.rngs[k], name=f"train:{k}")
 
     def _make(self, k: int) -> UAVGBSEnv:
         inst = self.draw_instance(k)
@@ -135,11 +130,9 @@ class MixtureVecEnv(VecEnv):
             self._len[k] += 1
             if term or trunc:
                 done[k] = True
-                infos[k] = {"is_success": info["is_success"], "count": info["count"], "length": info["length"],
-                            "terminal_observation": {key: np.array(v) for key, v in obs.items()},
-                            "TimeLimit.truncated": bool(trunc and not term),
-                            "episode": {"r": float(self._ret[k]), "l": int(self._len[k]),
-                                        "t": round(time.time() - self._t0, 6)}}
+                infos[k] = finished_info({key: info[key] for key in ("is_success", "count", "length")}, obs,
+                                         bool(trunc and not term), float(self._ret[k]), int(self._len[k]),
+                                         round(time.time() - self._t0, 6))
                 self._ret[k] = 0.0
                 self._len[k] = 0
                 self._reset_slot(k)

@@ -246,13 +246,13 @@ def init_from(model, spec: str) -> dict[str, Any]:
     return {"init": str(spec), "init_timesteps": int(src.model.num_timesteps)}
 
 
-def held_out_instances(count: int, seed: int = HELD_OUT_SEED) -> list[Instance]:
-    """``count`` instances of the training distribution that training never draws (its slots
-    use ``default_rng([seed, k])`` streams; these use ``default_rng(seed + j)``), each with a
-    deterministic route (the exact solver decides)."""
+def held_out_instances(count: int, seed: int = HELD_OUT_SEED, distribution=None) -> list[Instance]:
+    """``count`` instances of ``distribution`` (default: the training distribution) that training
+    never draws (its slots use ``default_rng([seed, k])`` streams; these use
+    ``default_rng(seed + j)``), each with a deterministic route (the exact solver decides)."""
     from uavgbs_env.distribution import InstanceDistribution
 
-    dist = InstanceDistribution()
+    dist = distribution if distribution is not None else InstanceDistribution()
     out: list[Instance] = []
     j = 0
     while len(out) < count:

@@ -65,11 +65,9 @@ class SB3VecEnv(VecEnv):
             idx = np.flatnonzero(done)
             now = round(time.time() - self._t0, 6)
             for e in idx:
-                d: dict[str, Any] = {k: _item(info, k, e) for k in INFO_KEYS if k in info}
-                d["terminal_observation"] = {k: np.array(v[e]) for k, v in obs.items()}
-                d["TimeLimit.truncated"] = bool(trunc[e] and not term[e])
-                d["episode"] = {"r": float(self._ret[e]), "l": int(self._len[e]), "t": now}
-                infos[e] = d
+                infos[e] = finished_info({k: _item(info, k, e) for k in INFO_KEYS if k in info},
+                                         {k: v[e] for k, v in obs.items()}, bool(trunc[e] and not term[e]),
+                                         float(self._ret[e]), int(self._len[e]), now)
             self._ret[idx] = 0.0
             self._len[idx] = 0
             new_obs, _ = self.venv.reset(options={"reset_mask": done})
@@ -105,6 +103,14 @@ class SB3VecEnv(VecEnv):
 
     def get_images(self) -> Sequence[np.ndarray | None]:
         return [None] * self.num_envs
+
+
+def finished_info(values: dict[str, Any], terminal_obs: dict[str, np.ndarray], time_limit: bool, ret: float,
+                  length: int, t: float) -> dict[str, Any]:
+    """SB3's info of a finished episode: the env's ``values``, ``terminal_observation`` (copied),
+    ``TimeLimit.truncated`` and Monitor's ``episode`` record."""
+    return {**values, "terminal_observation": {k: np.array(v) for k, v in terminal_obs.items()},
+            "TimeLimit.truncated": time_limit, "episode": {"r": ret, "l": length, "t": t}}
 
 
 def _item(info: dict[str, Any], key: str, e: int | np.integer) -> Any:

@@ -35,17 +35,11 @@ SEED0 = 900_000
 
 
 def held_out(family: str, count: int):
-    from baselines.labels import is_feasible
+    from agents.training import held_out_instances
     from uavgbs_env.distribution import InstanceDistribution
 
-    dist = replace(InstanceDistribution(), families=(family,))
-    out, j = [], 0
-    while len(out) < count:
-        inst = dist.sample(np.random.default_rng(SEED0 + 10_000 * len(family) + j), name=f"{family}:{j}")
-        j += 1
-        if is_feasible(inst):
-            out.append(inst)
-    return out
+    return held_out_instances(count, seed=SEED0 + 10_000 * len(family),
+                              distribution=replace(InstanceDistribution(), families=(family,)))
 
 
 def score(plans, opts):

@@ -33,11 +33,10 @@ class RouteRunner(Runner):
     def __init__(self, text: str, instance: Instance):
         from uavgbs_env.route import simulate
 
+        from .cli import _parse_route
+
         self.name = "route"
-        try:
-            self.route = [int(x) for x in text.replace(",", " ").split()]
-        except ValueError:
-            raise UsageError(f"--policy route:{text!r}: expected node ids separated by spaces") from None
+        self.route = _parse_route(text, "--policy route:")
         trace = simulate(instance, self.route)
         if not trace.feasible:
             raise UsageError(f"--policy route:...: the route breaks a rule without any failure ({trace.reason})")

@@ -224,11 +224,7 @@ def make_runner(policy: Any, name: str | None = None) -> Runner:
 
         target = spec[len("agent:"):]
         if target == "pretrained" and not Path(target).exists():
-            obj = load_pretrained()
-            if isinstance(obj, (str, Path)):
-                obj = Agent.load(obj, name=spec)
-            agent = obj if isinstance(obj, Agent) else Agent(obj, name=spec)
-            return AgentRunner(agent, name or spec)
+            return AgentRunner(load_pretrained(), name or spec)
         p = Path(target)
         if not p.exists():
             raise UsageError(f"policy {spec!r}: no such model file or folder {p}")

@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .errors import ArgumentError
-from .generator import SUITE_FAMILIES, GeneratorConfig
+from .generator import SUITE_FAMILIES, GenerationError, GeneratorConfig
 from .instance import Instance
 from .params import PRESETS, Params
 
@@ -91,3 +91,12 @@ class InstanceDistribution:
                               problem_ratio=float(rng.uniform(*self.problem_ratio)))
         sampler = SUITE_FAMILIES["uniform" if family == "long" else family]
         return sampler(cfg, rng, params, f"{name}:{family}:{n}")
+
+    def sample_routable(self, rng: np.random.Generator, name: str = "distribution", tries: int = 100) -> Instance:
+        """:meth:`sample`, redrawn from ``rng`` (at most ``tries`` times) until B is reachable in
+        the relaxed leg graph (a finite hop bound from A): an instance without one teaches nothing."""
+        for _ in range(tries):
+            inst = self.sample(rng, name)
+            if np.isfinite(inst.rules.graph.hop_bounds()[inst.start]):
+                return inst
+        raise GenerationError(f"{name}: {tries} drawn instances in a row without a relaxed route to B")
