@@ -72,11 +72,14 @@ def parse_args(argv=None) -> tuple[TrainConfig, argparse.Namespace]:
     p.add_argument("--n-epochs", type=int, default=d.n_epochs)
     p.add_argument("--gamma", type=float, default=d.gamma)
     p.add_argument("--gae-lambda", type=float, default=d.gae_lambda)
-    p.add_argument("--ent-coef", type=float, default=d.ent_coef)
+    p.add_argument("--ent-coef", type=float, default=d.ent_coef, help="entropy coefficient (at the start)")
+    p.add_argument("--ent-coef-end", type=float, default=d.ent_coef_end, metavar="C",
+                   help="entropy schedule: linear from --ent-coef to C over the run (--timesteps or --time-limit)")
     p.add_argument("--embed-dim", type=int, default=d.embed_dim)
     p.add_argument("--attention-layers", type=int, default=d.attention_layers)
     p.add_argument("--max-steps", type=int, default=d.max_steps, help="episode cap while training")
-    p.add_argument("--threads", type=int, default=d.threads, help="torch threads")
+    p.add_argument("--threads", type=_threads, default=d.threads, metavar="N|auto",
+                   help="torch threads (default auto: the idle cores, by the load average)")
     p.add_argument("--time-limit", type=float, default=None, metavar="S", help="stop training after S seconds")
     p.add_argument("--report-episodes", type=int, default=200,
                    help="failure episodes of the final report (0: skip failures; -1: no report)")
@@ -103,12 +106,25 @@ def parse_args(argv=None) -> tuple[TrainConfig, argparse.Namespace]:
                       resume=a.resume, policy=a.policy, bc=a.bc, bc_episodes=a.bc_episodes, eval_freq=a.eval_freq,
                       eval_episodes=a.eval_episodes, learning_rate=a.lr, lr_schedule=a.lr_schedule, n_steps=a.n_steps,
                       batch_size=a.batch_size, n_epochs=a.n_epochs, gamma=a.gamma, gae_lambda=a.gae_lambda,
-                      ent_coef=a.ent_coef, embed_dim=a.embed_dim, attention_layers=a.attention_layers,
+                      ent_coef=a.ent_coef, ent_coef_end=a.ent_coef_end, embed_dim=a.embed_dim, attention_layers=a.attention_layers,
                       max_steps=a.max_steps, threads=a.threads, progress=not a.no_progress,
                       device=a.device, max_candidates=a.max_candidates, distribution=a.distribution,
                       failure_share=a.failure_share, eval_instances=a.eval_instances,
                       time_limit=a.time_limit)
     return cfg, a
+
+
+def _threads(text: str) -> int:
+    """``--threads``: ``auto`` (0) or a count >= 1."""
+    if text == "auto":
+        return 0
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected auto or a count >= 1, got {text!r}") from None
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"expected auto or a count >= 1, got {text!r}")
+    return n
 
 
 def _pretrained_available() -> bool:

@@ -29,6 +29,7 @@ from sb3_contrib.common.maskable.distributions import MaskableDistribution
 from sb3_contrib.common.maskable.policies import MaskableActorCriticPolicy
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import nn
+from torch.nn import functional as F
 
 NEG = -1e9  # logit of a non-candidate action: below MaskableCategorical's -1e8 for masked actions
 REQUIRED_KEYS = ("candidates", "candidate_mask", "candidate_features", "global")
@@ -54,6 +55,15 @@ def _mlp(sizes: list[int], act: type[nn.Module] = nn.ReLU, last_act: bool = True
     return nn.Sequential(*layers)
 
 
+def _linear_pair(layer: nn.Linear, per_slot: th.Tensor, per_row: th.Tensor) -> th.Tensor:
+    """``layer(cat([per_slot, per_row broadcast over the slots], -1))`` without building the
+    concatenation: the weight's second half multiplies the (B, d) row input once per row,
+    not once per slot (half the multiply-adds; the same parameters, so saved models load)."""
+    d = per_slot.shape[-1]
+    w = layer.weight
+    return F.linear(per_slot, w[:, :d]) + F.linear(per_row, w[:, d:], layer.bias)[:, None, :]
+
+
 class CandidateNet(nn.Module):
     """Candidate embeddings -> (candidate logits (B, K), value (B,)); see the module docstring."""
 
@@ -74,20 +84,26 @@ class CandidateNet(nn.Module):
     def forward(self, feats: th.Tensor, glob: th.Tensor, mask: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         ctx = self.context(glob)  # (B, d)
         h = self.embed(feats) + ctx[:, None, :]  # (B, K, d)
-        # a row with no valid candidate (a terminal observation) would make attention NaN
-        safe = mask.clone()
-        safe[:, 0] |= ~mask.any(dim=1)
-        m = mask.unsqueeze(-1).float()
+        m = mask.unsqueeze(-1).to(h.dtype)
         count = m.sum(dim=1).clamp(min=1.0)
         if self.mix is not None:
             pooled = (h * m).sum(dim=1) / count
-            h = th.relu(self.mix(th.cat([h, pooled[:, None, :].expand_as(h)], dim=-1)))
-        for layer in self.attention:
-            h = layer(h, src_key_padding_mask=~safe)
-        logits = self.score(th.cat([h, ctx[:, None, :].expand_as(h)], dim=-1)).squeeze(-1)  # (B, K)
+            h = th.relu(_linear_pair(self.mix, h, pooled))
+        if len(self.attention):
+            # a row with no valid candidate (a terminal observation) would make attention NaN
+            safe = mask.clone()
+            safe[:, 0] |= ~mask.any(dim=1)
+            for layer in self.attention:
+                h = layer(h, src_key_padding_mask=~safe)
+        first = cast(nn.Linear, self.score[0])
+        logits = self.score[1:](_linear_pair(first, h, ctx)).squeeze(-1)  # (B, K): Linear, ReLU, Linear
         mean = (h * m).sum(dim=1) / count
-        mx = th.where(mask.unsqueeze(-1), h, th.full_like(h, -1e4)).max(dim=1).values
-        mx = th.where(mask.any(dim=1, keepdim=True), mx, th.zeros_like(mx))
+        if self.mix is not None and not len(self.attention):
+            # h = relu(...) >= 0 here: zeroing the padding keeps every row's max (0 on an empty row)
+            mx = (h * m).max(dim=1).values
+        else:
+            mx = th.where(mask.unsqueeze(-1), h, th.full_like(h, -1e4)).max(dim=1).values
+            mx = th.where(mask.any(dim=1, keepdim=True), mx, th.zeros_like(mx))
         value = self.value(th.cat([mean, mx, ctx], dim=-1)).squeeze(-1)
         return logits, value
 

@@ -80,12 +80,13 @@ class TrainConfig:
     gamma: float = 1.0
     gae_lambda: float = 0.95
     ent_coef: float = 0.01
+    ent_coef_end: float | None = None    # entropy schedule: linear from ent_coef to this over the run (None: constant)
     clip_range: float = 0.2
     embed_dim: int = 64
     attention_layers: int = 0
     max_steps: int = TRAIN_MAX_STEPS
     max_candidates: int = 16              # every optimal choice on the contest data ranks < 15 (tests/test_candidates.py)
-    threads: int = 1                     # torch threads: 2 slows small ops badly when the cores are shared
+    threads: int = 0                     # torch threads; 0: auto (the idle cores, see resolve_threads)
     progress: bool = True
     time_limit: float | None = None      # seconds of training (stops early)
 
@@ -343,6 +344,41 @@ def resolve_device(device: str) -> str:
     return device
 
 
+def entropy_coefficient(cfg: TrainConfig, timesteps: int, wall: float) -> float:
+    """The entropy coefficient at this point of the run: ``ent_coef`` (constant) or, with
+    ``ent_coef_end``, linear from ``ent_coef`` to ``ent_coef_end`` over the run, whose
+    progress is the larger of ``timesteps / cfg.timesteps`` and ``wall / cfg.time_limit``."""
+    if cfg.ent_coef_end is None:
+        return float(cfg.ent_coef)
+    frac = timesteps / max(cfg.timesteps, 1)
+    if cfg.time_limit:
+        frac = max(frac, wall / cfg.time_limit)
+    frac = min(max(frac, 0.0), 1.0)
+    return float(cfg.ent_coef + (cfg.ent_coef_end - cfg.ent_coef) * frac)
+
+
+def resolve_threads(threads: int) -> int:
+    """Torch threads for the learner: ``threads`` when >= 1; 0 (auto): the cores this process
+    may run on minus the busy ones (the 1-minute load average, rounded), at least 1.
+
+    Measured on the 2-core machine (benchmarks/results/training_speed.md): 2 threads make
+    the PPO update about 1.5x faster when the second core is idle, and about 2.5x *slower*
+    when another process keeps it busy (threads then wait for each other), hence the check."""
+    if threads < 0:
+        raise ArgumentError(f"--threads {threads}: expected auto or a count >= 1")
+    if threads:
+        return int(threads)
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        cores = os.cpu_count() or 1
+    try:
+        busy = int(round(os.getloadavg()[0]))
+    except OSError:
+        busy = cores - 1
+    return max(1, min(cores, cores - busy))
+
+
 def _params(cfg: TrainConfig):
     return resolve_instance("generated:2:0", preset=cfg.preset).params
 
@@ -449,7 +485,8 @@ def train(cfg: TrainConfig, log=print, given: set[str] | None = None) -> dict[st
 
     from .modelio import ModelFile
 
-    th.set_num_threads(max(1, int(cfg.threads)))
+    n_threads = resolve_threads(cfg.threads)
+    th.set_num_threads(n_threads)
     out = Path(cfg.out)
     state_path = out / "state.json"
     state: dict[str, Any] = {}
@@ -501,6 +538,8 @@ def train(cfg: TrainConfig, log=print, given: set[str] | None = None) -> dict[st
         log(f"note: --timesteps {cfg.timesteps}: PPO trains whole rollouts of --n-steps x --n-envs = {per} steps, "
             f"so the run stops at {done + -(-remaining // per) * per} steps")
     model.set_logger(logger)
+    state["torch_threads"] = n_threads
+    log(f"learner: {n_threads} torch thread(s){' (auto)' if not cfg.threads else ''}, device {model.device}")
     bc_info: dict[str, Any] = state.get("bc", {})
     if cfg.bc != "none" and not cfg.resume:
         from .imitation import behaviour_clone
@@ -569,6 +608,10 @@ class _Callback(BaseCallback):
         return True
 
     def _on_rollout_start(self) -> None:
+        if self.cfg.ent_coef_end is not None:
+            coef = entropy_coefficient(self.cfg, self.model.num_timesteps, self.wall())
+            self.model.ent_coef = coef  # type: ignore[attr-defined]  # a MaskablePPO (build_model)
+            self.model.logger.record("train/ent_coef", coef)
         # evaluations between rollouts: the policy only changes when a rollout is trained on
         if self.model.num_timesteps >= self.next_eval:
             self.evaluate_now(self.model)
@@ -634,6 +677,8 @@ class _Callback(BaseCallback):
               "wall_seconds": self.wall(), "cpu_seconds": self.cpu(), "best_score": list(self.best) if self.best else None,
               "best_eval": self.best_eval, "last_eval": self.history[-1] if self.history else None}
         st["runs"] = runs if runs is not None else getattr(self, "runs", old.get("runs", 1))
+        if "torch_threads" in self.state:
+            st["torch_threads"] = self.state["torch_threads"]
         if bc is not None:
             st["bc"] = bc
         st["finished"] = final

@@ -104,3 +104,43 @@ def test_main_job_defaults():
     inst = main_job_instance()
     opt = solve(inst)
     assert opt.success_probability < 0.5  # failures matter: the optimum fails more often than not
+
+
+def test_threads_auto_and_explicit(monkeypatch, capsys):
+    import pytest
+
+    from agents.training import resolve_threads
+    from uavgbs_env.errors import ArgumentError
+
+    assert resolve_threads(3) == 3
+    monkeypatch.setattr("os.sched_getaffinity", lambda pid: {0, 1}, raising=False)
+    monkeypatch.setattr("os.getloadavg", lambda: (0.2, 0.0, 0.0))
+    assert resolve_threads(0) == 2  # both cores idle
+    monkeypatch.setattr("os.getloadavg", lambda: (1.3, 0.0, 0.0))
+    assert resolve_threads(0) == 1  # one core busy: one thread
+    monkeypatch.setattr("os.getloadavg", lambda: (7.0, 0.0, 0.0))
+    assert resolve_threads(0) == 1  # never below 1
+    with pytest.raises(ArgumentError, match="--threads"):
+        resolve_threads(-1)
+    spec = importlib.util.spec_from_file_location("train_main", ROOT / "train.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    assert mod.parse_args([])[0].threads == 0 and mod.parse_args(["--threads", "auto"])[0].threads == 0
+    assert mod.parse_args(["--threads", "2"])[0].threads == 2
+    for bad in ("0", "two"):
+        with pytest.raises(SystemExit) as exc:
+            mod.parse_args(["--threads", bad])
+        assert exc.value.code == 2
+        assert "--threads" in capsys.readouterr().err
+
+
+def test_entropy_schedule_is_linear_over_the_run():
+    from agents.training import entropy_coefficient
+
+    cfg = TrainConfig(ent_coef=0.2, ent_coef_end=0.0, timesteps=1000)
+    assert entropy_coefficient(cfg, 0, 0.0) == 0.2
+    assert abs(entropy_coefficient(cfg, 500, 0.0) - 0.1) < 1e-12
+    assert entropy_coefficient(cfg, 5000, 0.0) == 0.0  # clamped past the end
+    cfg.time_limit = 10.0  # the time limit counts when it comes first
+    assert abs(entropy_coefficient(cfg, 100, 7.5) - 0.05) < 1e-12
+    assert entropy_coefficient(TrainConfig(ent_coef=0.03), 999, 1e9) == 0.03  # constant without an end
