@@ -36,6 +36,7 @@ from baselines.heuristics import (
     GreedyChoice,
     RandomChoice,
     SlackChoice,
+    ToGoChoice,
     beam_search,
     failure_draws,
     fly_closed_loop,
@@ -43,6 +44,7 @@ from baselines.heuristics import (
     greedy,
     route_from,
     slack_greedy,
+    to_go_greedy,
 )
 from baselines.labels import solve
 from baselines.plan import gap_to_optimum, to_jsonable
@@ -118,6 +120,7 @@ def evaluate_instance(instance: Instance, agents: Sequence[Agent], episodes: int
             {"reason": ep.reason, "partial_route": ep.route})
     for name, fn, rule in (("greedy", greedy, lambda: GreedyChoice()),
                            ("slack_greedy", slack_greedy, lambda: SlackChoice()),
+                           ("to_go_greedy", to_go_greedy, lambda: ToGoChoice()),
                            (f"beam{beam_width}", lambda i: beam_search(i, beam_width), lambda: BeamChoice(beam_width))):
         p = fn(instance)
         if u is not None:

@@ -12,6 +12,12 @@ so the same rule builds an open-loop route (no failures) and flies a closed-loop
   still fly after correcting at ``j`` before its uncorrected error reaches the limit at
   which that axis is corrected (``alpha1`` for v at a V station, ``beta2`` for h at an H
   station): it trades progress toward B for error slack.
+- :func:`to_go_greedy`: fly to B when feasible, else to the feasible station with the fewest
+  stations still needed after it (``LegGraph.stations_to_go``: the exact backward
+  relaxation with rule 5 ignored), ties broken by the shortest detour
+  ``d(i, j) + d(j, B)``. It reaches B at the optimal count on almost every instance of
+  the suites (a lower bound, so never *below* the optimum): the yardstick for a
+  learned policy that reads the same bound in its observation.
 - :func:`random_feasible`: a uniformly random feasible next node (B included).
 - :func:`beam_search`: breadth-synchronous beam over partial routes ordered by the
   lexicographic key ``(count + hop bound, length + distance to B)`` (the label solver's
@@ -33,6 +39,7 @@ import numpy as np
 from uavgbs_env import flight
 from uavgbs_env.errors import ArgumentError
 from uavgbs_env.instance import Instance
+from uavgbs_env.rules import V_AXIS
 
 from .labels import hop_lower_bounds
 from .plan import ORDERS, Plan, make_plan
@@ -122,6 +129,27 @@ class SlackChoice:
         score = d_b - self.weight * np.minimum(reach, 1e12)
         # lexsort: primary score, tie-break by distance to B
         return int(js[np.lexsort((d_b, score))[0]])
+
+
+class ToGoChoice:
+    """B when feasible, else the feasible station with the fewest stations to go after it,
+    then the shortest detour (see the module docstring)."""
+
+    name = "to_go_greedy"
+
+    def __call__(self, instance: Instance, s: FlightState) -> int | None:
+        js = feasible_next(instance, s)
+        if js.size == 0:
+            return None
+        dest = instance.dest
+        if np.any(js == dest):
+            return dest
+        rules = instance.rules
+        va, ha = rules.leg(s.node, js, s.v, s.h)
+        left = np.where(rules.corr_axis[js] == V_AXIS, ha, va)  # the axis j leaves uncorrected
+        go = rules.graph.stations_to_go(js, left)
+        detour = instance.distances(s.node, js) + instance.distances(dest, js)
+        return int(js[np.lexsort((detour, go))[0]])
 
 
 class RandomChoice:
@@ -217,6 +245,13 @@ def slack_greedy(instance: Instance, weight: float = 1.0) -> Plan:
     t0 = time.perf_counter()
     route, reason = route_from(instance, SlackChoice(weight))
     return _plan(instance, route, reason, "slack_greedy", t0, weight=weight)
+
+
+def to_go_greedy(instance: Instance) -> Plan:
+    """To-go greedy: B when feasible, else the fewest stations to go, then the shortest detour."""
+    t0 = time.perf_counter()
+    route, reason = route_from(instance, ToGoChoice())
+    return _plan(instance, route, reason, "to_go_greedy", t0)
 
 
 def random_feasible(instance: Instance, seed: int = 0) -> Plan:

@@ -2,10 +2,14 @@
 same run, time to <= 1 % on each contest dataset, and where the time goes.
 
     python benchmarks/bench_training_speed.py [--datasets 1 2] [--steps 163840 327680] [--baseline-steps 32768]
+        [--threads 1 2] [--busy]
 
 Rows: the current defaults (native batched env, 64 envs x 64 steps, K = 16 with padding
-trimmed, 4 epochs, batch 1024, 1 torch thread) and the previous ones (16 DummyVecEnv envs
-x 256 steps, K = 64, 10 epochs, batch 512) on dataset 1 (throughput only, ``--baseline-steps``).
+trimmed, 4 epochs, batch 1024) with each ``--threads`` count (``train.py``'s default, auto,
+takes the idle cores: 2 on an idle 2-core machine), and the previous ones (16 DummyVecEnv
+envs x 256 steps, K = 64, 10 epochs, batch 512, 1 thread) on dataset 1 (throughput only,
+``--baseline-steps``). ``--busy`` adds dataset 1 rows with 1 and 2 threads while another
+process keeps one core busy (why auto looks at the load).
 Time to <= 1 % is read from ``eval.csv`` (wall and CPU seconds of the process). The split
 comes from cProfile of a short run at the defaults. Writes
 ``benchmarks/results/training_speed.md``.
@@ -56,7 +60,7 @@ def run(dataset: int, steps: int, out: Path, eval_freq: int, **kw) -> dict:
 def profile_split(dataset: int, steps: int, out: Path) -> dict[str, float]:
     prof = cProfile.Profile()
     prof.enable()
-    run(dataset, steps, out, eval_freq=10**9)
+    run(dataset, steps, out, eval_freq=10**9, threads=1)
     prof.disable()
     st = pstats.Stats(prof)
     total = max(v[3] for v in st.stats.values())  # cumulative time of the outermost call
@@ -76,10 +80,13 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", type=int, nargs="+", default=[163840, 327680])
     ap.add_argument("--baseline-steps", type=int, default=32768)
     ap.add_argument("--eval-freq", type=int, default=8192)
+    ap.add_argument("--threads", type=int, nargs="+", default=[1, 2])
+    ap.add_argument("--busy", action="store_true", help="also run dataset 1 beside a busy-loop process")
     a = ap.parse_args(argv)
     lines = ["# train.py learner speed", "", machine(), "",
              f"Command: `python benchmarks/bench_training_speed.py --datasets {' '.join(map(str, a.datasets))} "
-             f"--steps {' '.join(map(str, a.steps))} --baseline-steps {a.baseline_steps}`", "",
+             f"--steps {' '.join(map(str, a.steps))} --baseline-steps {a.baseline_steps} "
+             f"--threads {' '.join(map(str, a.threads))}{' --busy' if a.busy else ''}`", "",
              "| run | dataset | steps | wall s | env steps/s (wall) | env steps/s (CPU) | first <= 1 % (steps, wall s, CPU s) | final gaps (count, length %) | load start -> end |",
              "|---|---|---|---|---|---|---|---|---|"]
     tmp = Path(tempfile.mkdtemp(prefix="bench_speed_"))
@@ -94,17 +101,31 @@ def main(argv=None) -> int:
         print(lines[-1], flush=True)
 
     base = run(1, a.baseline_steps, tmp / "base", eval_freq=10**9, vec="dummy", n_envs=16, n_steps=256,
-               max_candidates=64, n_epochs=10, batch_size=512)
-    row("previous defaults (DummyVecEnv x16, K=64, 10 epochs)", 1, base)
+               max_candidates=64, n_epochs=10, batch_size=512, threads=1)
+    row("previous defaults (DummyVecEnv x16, K=64, 10 epochs, 1 thread)", 1, base)
     cur = {}
-    for ds, steps in zip(a.datasets, a.steps):
-        cur[ds] = run(ds, steps, tmp / f"ds{ds}", eval_freq=a.eval_freq)
-        row("current defaults", ds, cur[ds])
-    if 1 in cur:
-        lines += ["", f"Throughput ratio, dataset 1, current / previous defaults: "
-                      f"{cur[1]['sps'] / base['sps']:.1f}x wall, {cur[1]['sps_cpu'] / base['sps_cpu']:.1f}x CPU."]
+    for n_th in a.threads:
+        for ds, steps in zip(a.datasets, a.steps):
+            cur[ds, n_th] = run(ds, steps, tmp / f"ds{ds}-{n_th}", eval_freq=a.eval_freq, threads=n_th)
+            row(f"current defaults, {n_th} torch thread{'s' if n_th > 1 else ''}", ds, cur[ds, n_th])
+    if a.busy:
+        import subprocess
+
+        for n_th in (1, 2):
+            hog = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+            try:
+                r = run(1, a.steps[0], tmp / f"busy-{n_th}", eval_freq=a.eval_freq, threads=n_th)
+            finally:
+                hog.kill()
+                hog.wait()
+            row(f"current defaults, {n_th} torch thread{'s' if n_th > 1 else ''}, one core kept busy", 1, r)
+    lines.append("")
+    for (ds, n_th), r in cur.items():
+        if ds == 1:
+            lines.append(f"Throughput ratio, dataset 1, current defaults with {n_th} thread(s) / previous defaults: "
+                         f"{r['sps'] / base['sps']:.1f}x wall, {r['sps_cpu'] / base['sps_cpu']:.1f}x CPU.")
     sp = profile_split(1, 32768, tmp / "prof")
-    lines += ["", "## Where the time goes (cProfile, dataset 1, 32 768 steps at the defaults)", "",
+    lines += ["", "## Where the time goes (cProfile, dataset 1, 32 768 steps at the defaults, 1 thread)", "",
               "| part | seconds | share |", "|---|---|---|"]
     for k in ("update", "rollout", "env"):
         lines.append(f"| {k} | {sp[k]:.1f} | {100 * sp[k] / sp['total']:.0f} % |")

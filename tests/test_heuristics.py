@@ -19,13 +19,14 @@ from baselines.heuristics import (
     random_feasible,
     slack_greedy,
     start_state,
+    to_go_greedy,
 )
 from baselines.labels import solve
 from uavgbs_env.generator import GeneratorConfig, generate
 from uavgbs_env.probability import exact_probability
 from uavgbs_env.route import simulate
 
-HEURISTICS = {"greedy": greedy, "slack_greedy": slack_greedy, "random": random_feasible,
+HEURISTICS = {"greedy": greedy, "slack_greedy": slack_greedy, "to_go_greedy": to_go_greedy, "random": random_feasible,
               "beam4": lambda i: beam_search(i, 4), "beam32": lambda i: beam_search(i, 32)}
 
 
@@ -185,3 +186,11 @@ def test_beam_route_from_a_mid_state(generated):
     r = beam_route(inst, s, 32)
     assert r is not None and r[:2] == list(s.route) and r[-1] == inst.dest
     assert simulate(inst, r, ids=False).feasible
+
+
+def test_to_go_greedy_reaches_the_optimal_count_on_the_contest_data(ds1, ds2):
+    """Measured: dataset 1 at 8 stations (+4.1 % length), dataset 2 exactly the optimum."""
+    for inst in (ds1, ds2):
+        p, opt = to_go_greedy(inst), solve(inst)
+        assert p.found and p.count == opt.count and p.length >= opt.length - 1e-6
+        assert simulate(inst, p.route).feasible

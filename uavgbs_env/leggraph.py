@@ -27,6 +27,8 @@ from scipy.spatial import cKDTree
 
 from .instance import Instance
 
+TO_GO_LEVELS = 32  # stations-to-go levels kept (the count saturates there; dead ends stay exact)
+
 
 def order_to_b(instance: Instance) -> np.ndarray:
     """Node indices closest to B first: B, then ascending ``d(j, B)`` (stable)."""
@@ -140,6 +142,96 @@ class LegGraph:
             hops.setflags(write=False)
             self.__dict__["_hops"] = hops
         return hops
+
+    def to_go_thresholds(self, levels: int = TO_GO_LEVELS) -> np.ndarray:
+        """(n, levels + 1) float: column ``c < levels`` is ``tau_c(j)``, the largest error
+        ``e`` such that B can be reached with at most ``c`` more stations after a successful
+        correction at ``j`` that leaves ``e`` on the axis ``j`` does not correct (``-inf``:
+        none); column ``levels`` is the limit ``tau_inf(j)`` over any number of stations.
+        ``inf`` at B (0 more stations). Computed once per graph (cached).
+
+        Why one number suffices: after a correction at station ``j`` the corrected axis is
+        0, so the state is ``(j, e)``; a leg ``j -> k`` of growth ``g`` arrives with ``g``
+        on the corrected axis and ``e + g`` on the other. It is admissible iff
+        ``g <= lim_o(k)`` and ``e + g <= lim_u(k)`` (``o``/``u``: the axis ``j`` corrects /
+        leaves), and the state after ``k``'s correction is ``(k, e + g)`` if ``k`` corrects
+        the same axis as ``j``, else ``(k, g)``. Every condition is monotone in ``e``, so
+        the states from which B is reachable within ``c`` stations are ``e <= tau_c(j)``,
+        with ``tau_0`` from the legs into B and the Bellman recursion
+
+            tau_c(j) = max over legs j -> k of  lim_u(k) - g                 (k = B, or k corrects the other axis and g <= tau_{c-1}(k))
+                                                min(lim_u(k), tau_{c-1}(k)) - g   (k corrects the same axis)
+
+        (only where ``g <= lim_o(k)``), iterated over the CSR legs (``O(legs)`` numpy per
+        level) until it stops changing (then ``tau_c = tau_inf`` for every larger ``c``).
+
+        It relaxes one rule only: rule 5 (a station at most once) is ignored, so
+        :meth:`stations_to_go` is a *lower bound* on the stations any real route needs from
+        ``(j, e)``, and ``e > tau_inf(j)`` proves a dead end. Failures (rule 6) are not
+        modelled: the bound assumes the corrections succeed."""
+        key = f"_to_go_{levels}"
+        hit = self.__dict__.get(key)
+        if hit is not None:
+            return hit
+        rules = self.instance.rules
+        n, dest = self.n, self.instance.dest
+        src, dst, g = self.sources, self.indices, self.growth
+        corr = rules.corr_axis
+        lim = np.stack([rules.lim_v, rules.lim_h])  # (2, n), tolerance folded in
+        u = np.where(corr[src] == 0, 1, 0)  # the axis j leaves uncorrected: h at V, v at H
+        to_b = dst == dest
+        same = (corr[dst] == corr[src]) & ~to_b
+        # legs out of stations whose arrival holds on the corrected axis (A's legs: no (j, e) state)
+        base = np.where((corr[src] >= 0) & (g <= lim[1 - u, dst]), lim[u, dst] - g, -np.inf)
+        rows = self.indptr[:-1][self.out_degree > 0]
+        has = self.out_degree > 0
+
+        def row_max(x: np.ndarray) -> np.ndarray:
+            out = np.full(n, -np.inf)
+            if x.size:
+                out[has] = np.maximum.reduceat(x, rows)
+            out[dest] = np.inf
+            return out
+
+        tau = row_max(np.where(to_b, base, -np.inf))
+        cols = [tau]
+        for _ in range(max(4 * n, 64)):  # a level adds a station: it settles within n levels
+            tk = tau[dst]
+            cand = np.where(same, np.minimum(base, tk - g), np.where(to_b | (g <= tk), base, -np.inf))
+            new = np.maximum(row_max(cand), tau)
+            if np.array_equal(new, tau):
+                break
+            cols.append(new)
+            tau = new
+        out = np.empty((n, levels + 1))
+        for c in range(levels):
+            out[:, c] = cols[min(c, len(cols) - 1)]
+        out[:, levels] = tau
+        out.setflags(write=False)
+        self.__dict__[key] = out
+        return out
+
+    def stations_to_go(self, nodes, e, levels: int = TO_GO_LEVELS) -> np.ndarray:
+        """(k,) float: the fewest stations still needed after a successful correction at each
+        of ``nodes`` that leaves error ``e`` on its other axis (see :meth:`to_go_thresholds`:
+        a lower bound, rule 5 relaxed); ``levels`` where ``levels`` or more would be needed,
+        ``inf`` where B cannot be reached at all. 0 at B."""
+        t = self.to_go_thresholds(levels)[np.asarray(nodes, dtype=np.int64)]
+        e = np.asarray(e, dtype=float).reshape(-1, 1)
+        n_go = np.sum(t[:, :levels] < e, axis=1).astype(float)
+        return np.where(e[:, 0] <= t[:, levels], n_go, np.inf)
+
+    def stations_lower_bound(self, levels: int = TO_GO_LEVELS) -> float:
+        """The fewest stations any route from A can have (:meth:`stations_to_go` over A's legs,
+        which arrive with the leg's growth on both axes): a lower bound on the optimum's
+        count, ``inf`` when B is unreachable even with rule 5 relaxed."""
+        a, dest = self.instance.start, self.instance.dest
+        lo, hi = self.indptr[a], self.indptr[a + 1]
+        js, g = self.indices[lo:hi], self.growth[lo:hi]
+        if js.size == 0:
+            return float("inf")
+        go = np.where(js == dest, -1.0, self.stations_to_go(js, g, levels))
+        return float(go.min() + 1.0)
 
     def by_index(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(indices, dist, growth)`` of the same CSR rows (same ``indptr``) with each row's

@@ -1,0 +1,88 @@
+"""The stations-to-go bound of the leg graph (``LegGraph.to_go_thresholds``): a lower
+bound on the stations still needed from a post-correction state, checked against the
+exact label solver from A and against a forward brute force over the relaxed states."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from baselines.labels import solve
+from uavgbs_env.generator import generate
+from uavgbs_env.leggraph import TO_GO_LEVELS
+from uavgbs_env.params import PRESETS
+
+
+def test_contest_datasets_bound_is_the_optimum(ds1, ds2):
+    for inst, count in ((ds1, 8), (ds2, 12)):
+        g = inst.rules.graph
+        assert g.stations_lower_bound() == count == solve(inst).count
+        t = g.to_go_thresholds()
+        assert t.shape == (inst.n, TO_GO_LEVELS + 1)
+        assert np.all(t[:, 1:] >= t[:, :-1])  # more stations allowed: a larger admissible error
+        assert np.all(t[inst.dest] == np.inf)
+
+
+@pytest.mark.parametrize("preset", ["ds1", "ds2"])
+def test_bound_never_exceeds_the_optimum(preset):
+    equal = total = 0
+    for seed in range(25):
+        inst = generate(80, seed, PRESETS[preset], density="generator")
+        lb = inst.rules.graph.stations_lower_bound()
+        opt = solve(inst)
+        if not opt.found:
+            continue  # an unreachable B may still have a relaxed route (rule 5 relaxed)
+        total += 1
+        assert lb <= opt.count, (seed, lb, opt.count)
+        equal += lb == opt.count
+    assert total >= 10 and equal >= 0.8 * total, (equal, total)  # measured: every one equal
+
+
+def _brute_to_go(inst, j: int, e: float, depth: int) -> float:
+    """Forward search over the relaxed states (rule 5 ignored): the least error per node and
+    depth dominates (every condition is monotone in it)."""
+    r = inst.rules
+    n = inst.n
+    dist = inst.dist
+    frontier = {j: e}
+    for d in range(depth + 1):
+        nxt: dict[int, float] = {}
+        for k, ek in frontier.items():
+            u = 1 if r.corr_axis[k] == 0 else 0  # the axis k leaves uncorrected
+            for m in range(n):
+                if m == k or not r.target[m]:
+                    continue
+                gm = r.delta * dist[k, m]
+                arr = [0.0, 0.0]
+                arr[u], arr[1 - u] = ek + gm, gm
+                if arr[0] > r.lim_v[m] or arr[1] > r.lim_h[m]:
+                    continue
+                if m == inst.dest:
+                    return float(d)
+                left = arr[1] if r.corr_axis[m] == 0 else arr[0]  # m corrects its axis
+                if left < nxt.get(m, np.inf):
+                    nxt[m] = left
+        frontier = nxt
+    return np.inf
+
+
+def test_to_go_equals_a_forward_brute_force():
+    rng = np.random.default_rng(0)
+    checked = 0
+    for seed in range(6):
+        inst = generate(14, seed, PRESETS["ds1"])
+        g = inst.rules.graph
+        stations = np.flatnonzero(inst.is_station)
+        for _ in range(25):
+            j = int(rng.choice(stations))
+            tau = g.to_go_thresholds()[j]
+            # probe just below / above the thresholds and at random errors
+            finite = tau[np.isfinite(tau) & (tau >= 0)]
+            probes = list(rng.uniform(0, 30, 2)) + [max(0.0, float(t) - 1e-6) for t in finite[:2]] + \
+                [float(t) + 1e-6 for t in finite[:2]]
+            for e in probes:
+                got = float(g.stations_to_go([j], [e])[0])
+                want = _brute_to_go(inst, j, e, depth=inst.n)
+                assert got == want, (seed, j, e, got, want)
+                checked += 1
+    assert checked > 100
