@@ -114,6 +114,12 @@ def parse_args(argv=None) -> tuple[TrainConfig, argparse.Namespace]:
     return cfg, a
 
 
+def _failure_text(cfg) -> str:
+    if cfg.distribution:
+        return f"on in {100 * cfg.failure_share:g} % of the instances"
+    return "on" if cfg.failures else "off"
+
+
 def _threads(text: str) -> int:
     """``--threads``: ``auto`` (0) or a count >= 1."""
     if text == "auto":
@@ -163,7 +169,7 @@ def run(cfg: TrainConfig, a: argparse.Namespace) -> int:
                                        "stations: failures matter)"))
         init = f", starting from {cfg.init}'s weights" if cfg.init != "none" else ""
         print(f"training {cfg.policy} policy on {what}{init}"
-              f", failures {'on' if cfg.failures else 'off'}, {cfg.timesteps} steps, {cfg.n_envs} envs -> {out}")
+              f", failures {_failure_text(cfg)}, {cfg.timesteps} steps, {cfg.n_envs} envs -> {out}")
     summary = train(cfg, given=a.given)
     best = summary.get("best_eval") or {}
     print(f"done: {summary['timesteps']} steps in {summary['wall_seconds']:.0f} s")

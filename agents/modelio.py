@@ -207,12 +207,29 @@ class ModelFile:
                                  f"({type(exc).__name__}: {str(exc).splitlines()[0]})") from None
         model.num_timesteps = self.num_timesteps
 
+    def check_features(self) -> None:
+        """A model reads the feature columns of the env version it was trained with: a
+        different count (a model from before a feature was added) is a clear error, not a
+        shape mismatch deep in torch."""
+        from uavgbs_env.env import FEATURE_NAMES, GLOBAL_NAMES
+
+        obs = self.observation_space
+        if not isinstance(obs, spaces.Dict) or "candidate_features" not in obs.spaces:
+            return  # an MLP policy: its own spaces, checked against the env's when it trains
+        shape = obs.spaces["candidate_features"].shape
+        glob = obs.spaces["global"].shape if "global" in obs.spaces else None
+        if shape is None or shape[-1] != len(FEATURE_NAMES) or (glob is not None and glob[0] != len(GLOBAL_NAMES)):
+            raise ModelError(f"{self.path}: the model reads {shape[-1] if shape else '?'} candidate features and "
+                             f"{glob[0] if glob else '?'} global ones; this version's env gives {len(FEATURE_NAMES)} "
+                             f"and {len(GLOBAL_NAMES)} (see docs/env.md): retrain it with train.py")
+
     def build(self, venv=None):
         """A MaskablePPO with this file's policy and weights. With ``venv`` (a resume) the
         model trains on it and gets the optimizer state too; without, it only acts."""
         from .training import build_model
 
         cfg = self.config()
+        self.check_features()
         if venv is not None:
             if venv.observation_space != self.observation_space or venv.action_space != self.action_space:
                 raise ModelError(f"{self.path}: the model's spaces differ from the training environment's")

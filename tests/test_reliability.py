@@ -514,6 +514,22 @@ def test_corrupt_model_zips(run_dir, tmp_path):
     with pytest.raises(ModelError, match="meta.zip: uavgbs.json is not valid JSON"):
         Agent.load(meta)
 
+    def older_features(name, d):  # a model saved before the stations-to-go features existed
+        if name != "uavgbs.json":
+            return d
+        m = json.loads(d)
+        box = m["observation_space"]["spaces"]["candidate_features"]
+        box["shape"][-1] = 21
+        for key in ("low", "high"):
+            if isinstance(box[key], list):
+                box[key] = [row[:21] for row in box[key]]
+        return json.dumps(m).encode()
+
+    old = tmp_path / "old.zip"
+    _rewrite_zip(run_dir / "best_model.zip", old, older_features)
+    with pytest.raises(ModelError, match=r"old.zip: the model reads 21 candidate features .* retrain"):
+        Agent.load(old)
+
 
 # -- property: malformed rows give a valid instance or an InstanceError naming the row/file -----------------------
 _cell = st.one_of(st.text(max_size=6), st.integers(-2**70, 2**70).map(str), st.floats(allow_nan=True).map(repr),

@@ -86,3 +86,41 @@ def test_to_go_equals_a_forward_brute_force():
                 assert got == want, (seed, j, e, got, want)
                 checked += 1
     assert checked > 100
+
+
+def test_env_features_are_the_bound(ds1, ds2):
+    """The observation's to_go / to_go_excess / dead_end columns against the float64 bound
+    on the true state (float32 thresholds may differ at an exact tie: measured none here)."""
+    import gymnasium as gym
+
+    from uavgbs_env.env import FEATURE_NAMES, TO_GO_EXCESS_CAP
+    from uavgbs_env.rules import V_AXIS
+
+    col = {k: FEATURE_NAMES.index(k) for k in ("to_go", "to_go_excess", "dead_end")}
+    rng = np.random.default_rng(1)
+    checked = mismatched = 0
+    for inst in (ds1, ds2):
+        env = gym.make("UAVGBS-v0", instance=inst, max_candidates=16, observation="compact")
+        g, r = inst.rules.graph, inst.rules
+        legs = env.unwrapped._s.legs_needed
+        for ep in range(20):
+            obs, _ = env.reset(seed=ep)
+            done = False
+            while not done:
+                u = env.unwrapped
+                k = int(obs["candidate_mask"].sum())
+                cand = obs["candidates"][:k]
+                va, ha = r.leg(u.current, cand, u.v, u.h)
+                left = np.where(r.corr_axis[cand] == V_AXIS, ha, va)
+                want = np.minimum(g.stations_to_go(cand, left), TO_GO_LEVELS)
+                feats = obs["candidate_features"][:k]
+                got = np.rint(feats[:, col["to_go"]] * legs)
+                dead = ~np.isfinite(g.stations_to_go(cand, left))
+                checked += k
+                mismatched += int(np.sum((got != want) | (feats[:, col["dead_end"]] != dead)))
+                excess = np.minimum(want - want.min(), TO_GO_EXCESS_CAP) if k else want
+                mismatched += int(np.sum(feats[:, col["to_go_excess"]] != excess.astype(np.float32)))
+                a = int(cand[rng.integers(k)]) if k else 0
+                obs, _, term, trunc, _ = env.step(a)
+                done = term or trunc
+    assert checked > 1000 and mismatched == 0, (checked, mismatched)

@@ -20,6 +20,7 @@ from .errors import ArgumentError
 from .flight import FlightState, fly
 from .generator import GeneratorConfig, sample, sample_reachable
 from .instance import Instance, InstanceError
+from .leggraph import TO_GO_LEVELS
 from .params import Params, get_preset
 from .rules import H_AXIS, TOL, V_AXIS
 
@@ -38,6 +39,9 @@ FEATURE_NAMES: tuple[str, ...] = (
     "detour",                    # (d(cur, j) + d(j, B) - d(cur, B)) / L: extra length of the detour via j
     "visited",                   # already on the route
     "is_current",                # the node the UAV is at
+    "to_go",                     # stations still needed after a successful correction there / (|AB| / L)
+    "to_go_excess",              # those stations minus the fewest over the candidates (capped at 4)
+    "dead_end",                  # B is unreachable after a correction there (even with rule 5 relaxed)
 )
 
 GLOBAL_NAMES: tuple[str, ...] = (
@@ -57,7 +61,28 @@ GLOBAL_NAMES: tuple[str, ...] = (
     "last_failed",               # the last correction failed
 )
 
-assert len(FEATURE_NAMES) == 21 and FEATURE_NAMES[20] == "is_current" and FEATURE_NAMES[9] == "feasible"
+assert len(FEATURE_NAMES) == 24 and FEATURE_NAMES[20] == "is_current" and FEATURE_NAMES[9] == "feasible"
+assert FEATURE_NAMES[21:] == ("to_go", "to_go_excess", "dead_end")
+TO_GO_EXCESS_CAP = 4
+
+
+def to_go_counts(t32: np.ndarray, e32: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Stations to go (saturated at ``TO_GO_LEVELS``, also at dead ends) and the dead-end
+    flags of nodes whose float32 thresholds / E are ``t32`` (k, levels + 1, gathered from
+    ``_Static.to_go_e``) when the error a correction there leaves is ``e32`` / E (k,): the
+    float32 form of :meth:`LegGraph.stations_to_go`, shared by both envs (bit for bit)."""
+    n_go = np.count_nonzero(t32[:, :TO_GO_LEVELS] < e32[:, None], axis=1)
+    dead = e32 > t32[:, TO_GO_LEVELS]
+    n_go[dead] = TO_GO_LEVELS
+    return n_go, dead
+
+
+def _to_go_planes(out: np.ndarray, n_go: np.ndarray, dead: np.ndarray, fewest, scale) -> None:
+    """Feature planes 21-23 (``out[k]``, float32) from :func:`to_go_counts` (``fewest``:
+    the fewest stations to go over the candidates, a scalar or broadcastable array)."""
+    np.multiply(n_go.astype(np.float32), scale, out=out[21])
+    np.minimum(np.maximum(n_go - fewest, 0), TO_GO_EXCESS_CAP, out=out[22], casting="unsafe")
+    out[23] = dead
 assert len(GLOBAL_NAMES) == 18 and GLOBAL_NAMES[9] == "slack_v_at_v" and GLOBAL_NAMES[17] == "last_failed"
 
 BASE_CACHE_BYTES = 64 * 2**20
@@ -161,6 +186,9 @@ class _Static:
         # Longest leg any route can fly: both errors start >= 0 and grow by the same amount,
         # so a leg i -> j needs growth <= min(limit_v(j), limit_h(j)): the leg graph's legs.
         self.max_leg = r.graph.max_leg
+        # stations-to-go thresholds / E (LegGraph.to_go_thresholds), float32 as the features
+        self.to_go_e = (r.graph.to_go_thresholds() / self.E).astype(f32)  # (n, levels + 1)
+        self.to_go_scale = f32(1.0 / self.legs_needed)
         # An elementary route has at most n_stations + 1 legs.
         self.length_bound = max((inst.n_stations + 1) * self.max_leg, 1.0)
         # A bound on |feature| (see the docstring's derivation); clip only when it can bind.
@@ -267,6 +295,13 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
       ``detour``                (d(cur, j) + d(j, B) - d(cur, B)) / L
       ``visited``               1 for nodes already on the route
       ``is_current``            1 for the current node
+      ``to_go``                 stations still needed after a successful correction there,
+                                ``LegGraph.stations_to_go`` (an exact backward relaxation that
+                                ignores rule 5, so a lower bound; saturated at 32) / (|AB| / L)
+      ``to_go_excess``          ``to_go`` (in stations) minus the fewest over the candidates,
+                                capped at 4: 0 on the candidates that keep the count bound
+      ``dead_end``              1 where B is unreachable after a correction there, even with
+                                rule 5 relaxed (a proof, unlike a low ``to_go``)
       ========================  ============================================================
 
     - ``candidates`` (K,) int64, ``K = max_candidates``: the feasible next nodes (node
@@ -362,7 +397,10 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
 
     ## Version History
 
-    - v0: initial version.
+    - v0: initial version (unreleased). The stations-to-go features ``to_go``,
+      ``to_go_excess`` and ``dead_end`` were added before the first release (F 21 -> 24);
+      a model saved with the older observation is refused with a message
+      (:meth:`agents.modelio.ModelFile.check_features`).
     """
 
     metadata = {"render_modes": ["human", "rgb_array", "ansi"], "render_fps": 4}
@@ -642,8 +680,9 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
         return f"invalid {where}: {why}; use env.action_masks() to pick a valid node"
 
     # -- observation ---------------------------------------------------------------------
-    def _features(self) -> np.ndarray:
-        """(F, n) float32 features of every node from the current state (O(n): full mode)."""
+    def _features(self, cand: np.ndarray) -> np.ndarray:
+        """(F, n) float32 features of every node from the current state (O(n): full mode);
+        ``cand``: the candidate list (``to_go_excess`` is relative to its fewest)."""
         s = self._s
         i = self.current
         out = s.base(i).copy()
@@ -659,6 +698,8 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
         arr *= s.fail_corr
         np.add(arr[0], arr[1], out=out[17])
         out[19] = self.visited
+        n_go, dead = to_go_counts(s.to_go_e, np.maximum(out[14], out[15]))
+        _to_go_planes(out, n_go, dead, int(n_go[cand].min()) if len(cand) else 0, s.to_go_scale)
         if s.clip_features:
             np.clip(out, -OBS_BOUND, OBS_BOUND, out=out)
         return out
@@ -686,6 +727,8 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
         np.minimum(arr, d[8:10], out=arr)
         arr *= d[6:8]
         np.add(arr[0], arr[1], out=out[17])
+        n_go, dead = to_go_counts(s.to_go_e[cand], np.maximum(out[14], out[15]))
+        _to_go_planes(out, n_go, dead, int(n_go.min()), s.to_go_scale)
         if s.clip_features:
             np.clip(out, -OBS_BOUND, OBS_BOUND, out=out)
         return out
@@ -706,7 +749,7 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
         cfeat = np.zeros((K, len(FEATURE_NAMES)), dtype=np.float32)
         obs: dict[str, np.ndarray] = {}
         if self.observation_mode == "full":
-            nodes = self._features().T  # (n, F) in Fortran order: a fresh buffer each step, no copy needed
+            nodes = self._features(cand).T  # (n, F) in Fortran order: a fresh buffer each step, no copy needed
             cfeat[:k] = nodes[cand]
             obs["nodes"] = nodes
             obs["visited"] = self.visited.view(np.int8).copy()

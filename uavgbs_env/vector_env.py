@@ -41,9 +41,9 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from .env import FEATURE_NAMES, GLOBAL_NAMES, OBS_BOUND, UAVGBSEnv, _Static
+from .env import FEATURE_NAMES, GLOBAL_NAMES, OBS_BOUND, UAVGBSEnv, _Static, _to_go_planes, to_go_counts
 from .generator import sample_reachable
-from .leggraph import leg_graph
+from .leggraph import TO_GO_LEVELS, leg_graph
 from .rules import StackedRules, leg_ok_gathered
 
 F, G = len(FEATURE_NAMES), len(GLOBAL_NAMES)
@@ -168,6 +168,10 @@ class UAVGBSVectorEnv(VectorEnv):
         # each: the empty candidate slots gather zeros.
         self._LF = np.zeros((P * n * D + 1, F), f32)
         self._dyn_z = np.zeros((9, P * n + 1), f32)
+        # per flat node, the stations-to-go thresholds / E (``_Static.to_go_e``); the extra
+        # row (empty slots) is +inf: 0 stations to go, no dead end, so zeros as features
+        self._to_go = np.full((P * n + 1, TO_GO_LEVELS + 1), np.inf, f32)
+        self._to_go_scale = np.zeros(P, f32)
         self._cap32 = np.float32(0.0)
         # per flat node, float64 copies for the global features
         self._dist_b_s64 = np.zeros(P * n)
@@ -236,6 +240,8 @@ class UAVGBSVectorEnv(VectorEnv):
         # cap / E is the same for every node: a float32 scalar in the minimum (exact)
         assert np.all(s.dyn[8:10] == s.dyn[8, 0])
         self._cap32 = s.dyn[8, 0] if n else np.float32(0.0)
+        self._to_go[rows] = s.to_go_e
+        self._to_go_scale[k] = s.to_go_scale
         self._dist_b_s64[rows] = s.dist_b_s
         self._b_reach64[rows] = s.dyn[10]
         self._is_station_f[rows] = s.is_station
@@ -572,6 +578,20 @@ class UAVGBSVectorEnv(VectorEnv):
         dyn = np.empty((18, cf.shape[0]), f32)  # planes 10-17 (rows 0-9 unused)
         self._fill_dynamic(dyn, np.take(self._dyn_z, node, axis=1), vs, hs)
         cf[:, 10:18] = dyn[10:].T
+        # stations to go (planes 21-23): the scalar env's to_go_counts on gathered thresholds
+        n_go, dead = to_go_counts(np.take(self._to_go, node, axis=0), np.maximum(cf[:, 14], cf[:, 15]))
+        big = TO_GO_LEVELS + 1
+        if dense:
+            fewest = np.where(cm[:NK].reshape(N, K) > 0, n_go.reshape(N, K), big).min(axis=1)
+            few, scale = np.repeat(fewest, K), np.repeat(self._to_go_scale[pool], K)
+        else:
+            fewest = np.full(N, big, np.int64)
+            np.minimum.at(fewest, r, n_go)
+            few, scale = fewest[r], self._to_go_scale[pool[r]]
+        planes = np.empty((24, cf.shape[0]), f32)
+        _to_go_planes(planes, n_go, dead, few, scale)
+        cf[:, 21:24] = planes[21:24].T
+        fewest = np.where(fewest == big, 0, fewest)
         if self._clip_f.any():
             clip = np.repeat(self._clip_f[pool], K) if dense else self._clip_f[pool[r]]
             cf[clip] = np.clip(cf[clip], -OBS_BOUND, OBS_BOUND)
@@ -584,7 +604,7 @@ class UAVGBSVectorEnv(VectorEnv):
         he32 = he32[:, None]
         obs: dict[str, np.ndarray] = {}
         if self.observation_mode == "full":
-            obs["nodes"] = self._nodes(ve32, he32)
+            obs["nodes"] = self._nodes(ve32, he32, fewest)
             obs["visited"] = self._visited.view(np.int8).copy()
         obs["position"] = np.take(self._pos01.reshape(-1, 3), fi, axis=0)
         err = np.empty((N, 2), f32)
@@ -615,9 +635,10 @@ class UAVGBSVectorEnv(VectorEnv):
         arr_h *= d[7]
         np.add(arr_v, arr_h, out=out[17])
 
-    def _nodes(self, ve32, he32) -> np.ndarray:
+    def _nodes(self, ve32, he32, fewest) -> np.ndarray:
         """Full mode: (N, n, F) features of every node (a view of a feature-major buffer,
-        as the scalar env's Fortran-ordered ``nodes``)."""
+        as the scalar env's Fortran-ordered ``nodes``); ``fewest``: per slot, the fewest
+        stations to go over its candidates (0 without any)."""
         N, n = self.num_envs, self.n
         pool, cur = self._pool, self._cur
         blk = (self._base[:, None] + np.arange(n)[None, :])  # (N, n) flat node indices
@@ -636,6 +657,11 @@ class UAVGBSVectorEnv(VectorEnv):
         ge = ((self._delta * dm) / self.E).astype(np.float32)
         self._fill_dynamic(out, np.take(self._dyn_z, blk, axis=1), ge + ve32, ge + he32)
         out[19] = self._visited
+        e32 = np.maximum(out[14], out[15]).reshape(-1)
+        n_go, dead = to_go_counts(np.take(self._to_go, blk.reshape(-1), axis=0), e32)
+        planes = np.empty((24, n_go.size), np.float32)
+        _to_go_planes(planes, n_go, dead, np.repeat(fewest, n), np.repeat(self._to_go_scale[pool], n))
+        out[21:24] = planes[21:24].reshape(3, N, n)
         if self._clip_f.any():
             clip = self._clip_f[pool]
             out[:, clip] = np.clip(out[:, clip], -OBS_BOUND, OBS_BOUND)
