@@ -12,7 +12,12 @@ return difference of 0.0004, far below PPO's noise. The agent trains instead wit
 - potential shaping toward B with weight 1 (``Phi = -d(., B) / |AB|``), so a leg's
   reward is minus its *detour* ``(d(i, j) + d(j, B) - d(i, B)) / |AB|`` minus the
   station penalty (the shaping telescopes to the same constant for every success),
-- a dead-end penalty ``failure`` (default ``max_steps``).
+- a dead-end penalty ``failure`` (default ``max_steps``) plus 1 per step left before
+  ``max_steps`` (``failure_per_step_left``): a dead end after ``t`` legs costs about the
+  same whenever it happens. Without that term an early dead end saves the station
+  penalties a long failing episode pays, and on dataset 2 (where a random policy almost
+  never reaches B) PPO learned to fly into a dead end at the second leg (measured: a
+  return of -66 against -81 for wandering; every later evaluation failed).
 
 Every route is at least ``|AB|`` long, so this ranks count-first among all routes
 shorter than ``2 |AB|`` (a count difference of one is worth ``|AB|`` of length), which
@@ -39,7 +44,7 @@ def training_reward(instance: Instance, max_steps: int = TRAIN_MAX_STEPS,
     """Reward weights of the training env for ``instance`` (see the module docstring)."""
     ab = max(float(instance.distance(instance.start, instance.dest)), 1.0)
     return {"station": 1.0, "length": 1.0 / ab, "shaping": 1.0,
-            "failure": float(max_steps if failure is None else failure)}
+            "failure": float(max_steps if failure is None else failure), "failure_per_step_left": 1.0}
 
 
 def make_env(instance: Instance | None = None, generator: GeneratorConfig | bool | None = None,

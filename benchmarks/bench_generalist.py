@@ -6,7 +6,8 @@ and closed-loop flying under failures.
 Failures off (deterministic decoding, and best of ``--samples`` rollouts): per family of
 :mod:`uavgbs_env.distribution`, instances drawn from seeds the training never used
 (``default_rng(900_000 + j)``, kept when the exact solver finds a route), scored against
-the exact optimum (labels) beside beam search of width 16. Failures on: ``--episodes``
+the exact optimum (labels) beside beam search of width 16 and ``to_go_greedy`` (the
+stations-to-go bound the observation carries, flown greedily: what the features alone give). Failures on: ``--episodes``
 closed-loop episodes on each contest dataset under common random numbers, beside the best
 fixed route with P = 1 and the exact adaptive optimum with the same budget. Writes
 ``benchmarks/results/generalist.md``.
@@ -61,7 +62,7 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     import agents
     from agents.solver import solve_agent
-    from baselines.heuristics import beam_search
+    from baselines.heuristics import beam_search, to_go_greedy
     from baselines.labels import solve
     from uavgbs.fly import fly, make_fly_runner
     from uavgbs_env.distribution import FAMILIES
@@ -82,6 +83,7 @@ def main(argv=None) -> int:
         rows = {}
         for name, fn in (("agent (greedy decoding)", lambda i: solve_agent(i, agent)),
                          (f"agent, best of {a.samples} samples", lambda i: solve_agent(i, agent, samples=a.samples)),
+                         ("to_go_greedy (the bound alone)", to_go_greedy),
                          ("beam16", lambda i: beam_search(i, 16))):
             ts = time.perf_counter()
             plans = [fn(i) for i in insts]
@@ -93,12 +95,13 @@ def main(argv=None) -> int:
             print(lines[-1], flush=True)
         results["families"][fam] = {"instances": len(insts), "rows": rows, "seconds": time.perf_counter() - t0}
     lines += ["", "## Contest datasets (failures off)", "", "| dataset | optimum | agent (greedy) | agent, best of "
-              f"{a.samples} | beam16 |", "|---|---|---|---|---|"]
+              f"{a.samples} | to_go_greedy | beam16 |", "|---|---|---|---|---|---|"]
     contest = {1: contest_instance(1), 2: contest_instance(2)}
     for ds, inst in contest.items():
         opt = solve(inst)
         cells = [f"{opt.count} st {opt.length:,.0f} m"]
-        for plan in (solve_agent(inst, agent), solve_agent(inst, agent, samples=a.samples), beam_search(inst, 16)):
+        for plan in (solve_agent(inst, agent), solve_agent(inst, agent, samples=a.samples), to_go_greedy(inst),
+                     beam_search(inst, 16)):
             cells.append(f"{plan.count} st {plan.length:,.0f} m ({100 * (plan.length / opt.length - 1):+.2f} %)"
                          if plan.found else "does not reach B")
         lines.append(f"| {ds} | " + " | ".join(cells) + " |")
@@ -110,7 +113,8 @@ def main(argv=None) -> int:
     for ds, inst in contest.items():
         p1 = solve(inst, p_min=1.0)
         specs = [("agent:" + a.model, None), ("route:" + " ".join(map(str, p1.route)), "best fixed route, P = 1"),
-                 (f"adaptive:{p1.count}", None), ("beam16", "beam16 re-planning")]
+                 (f"adaptive:{p1.count}", None), ("to_go_greedy", "to_go_greedy re-planning"),
+                 ("beam16", "beam16 re-planning")]
         for spec, label in specs:
             r = fly(inst, make_fly_runner(spec, inst, 600.0), a.episodes, seed=0)
             ml = f"{r['mean_length']:,.0f} m" if r["mean_length"] is not None else "-"

@@ -480,3 +480,19 @@ def test_sb3_vec_env_and_masks(kind):
         assert dones > 0
     finally:
         venv.close()
+
+
+def test_failure_penalty_per_step_left(ds1):
+    """A failure after t steps costs failure + failure_per_step_left * (max_steps - t), in
+    the scalar env and (the same float64 arithmetic) the vector env."""
+    kw = dict(instance=ds1, max_steps=20, reward={"failure": 10.0, "failure_per_step_left": 2.0})
+    env = UAVGBSEnv(**kw)
+    env.reset(seed=0)
+    assert env.failure_cost(0) == 50.0 and env.failure_cost(20) == 10.0 and env.failure_cost(25) == 10.0
+    bad = int(np.flatnonzero(~env.action_masks())[1])
+    _, r, term, _, info = env.step(bad)
+    assert term and info["reason"] == "invalid_action" and r == -(10.0 + 2.0 * 19)
+    venv = gym.make_vec("UAVGBS-v0", num_envs=2, vectorization_mode="vector_entry_point", **kw)
+    venv.reset(seed=0)
+    _, rv, tv, _, _ = venv.step(np.array([bad, bad]))
+    assert tv.all() and np.all(rv == r)

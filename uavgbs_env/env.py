@@ -105,6 +105,7 @@ class RewardWeights:
     success: float = 0.0            # bonus on reaching B
     failure: float | None = None    # penalty on a dead end / invalid action; None: station * max_steps + 1
     shaping: float = 0.0            # potential-based shaping weight toward B (Phi = -shaping * d(., B) / |AB|)
+    failure_per_step_left: float = 0.0  # extra failure penalty per step left before max_steps
 
 
 class _Static:
@@ -327,7 +328,9 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
     Per leg ``i -> j``: ``-w_station * [j is a station] - w_length * d(i, j)``, plus
     potential shaping ``Phi(j) - Phi(i)`` with ``Phi(k) = -w_shaping * d(k, B) / |AB|``
     (off by default). On reaching B: ``+w_success``. On a dead end or an invalid action
-    (``"terminate"``): ``-w_failure``. Truncation adds nothing.
+    (``"terminate"``): ``-w_failure``, plus ``w_failure_per_step_left`` times the steps left
+    before ``max_steps`` (0 by default; the training reward sets it so that dying early
+    saves no station penalties). Truncation adds nothing.
 
     Defaults (:class:`RewardWeights`): ``w_station = 1``, ``w_length = w_station /
     Lbound``, ``w_success = 0``, ``w_shaping = 0``, ``w_failure = w_station * max_steps
@@ -510,6 +513,13 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
         w = self.weights.failure
         return float(self.weights.station * self.max_steps + 1) if w is None else float(w)
 
+    def failure_cost(self, steps: int) -> float:
+        """The penalty of a dead end or an invalid action after ``steps`` steps:
+        ``failure + failure_per_step_left * (max_steps - steps)`` (the second term makes
+        every failure cost about the same whenever it happens, so dying early is never a
+        way to save station penalties)."""
+        return self.failure_penalty + self.weights.failure_per_step_left * float(max(self.max_steps - steps, 0))
+
     @property
     def length_bound(self) -> float:
         """Metres no elementary route of the current instance can exceed."""
@@ -622,7 +632,7 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
             self.steps += 1
             self.last_invalid = j
             self.done, self.reason = True, "invalid_action"
-            return self._observe(), -self.failure_penalty, True, False, self._info()
+            return self._observe(), -self.failure_cost(self.steps), True, False, self._info()
         failed = False
         if self.failures and s.rules.can_fail(j):
             u = self._draws[j] if self._draws is not None else self.np_random.random()
@@ -655,7 +665,7 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
             self._set_mask(s.rules.next_targets(j, self.v, self.h, self.visited, order="b"))
             if not self._targets.size:
                 terminated, self.reason = True, "dead_end"
-                reward -= self.failure_penalty
+                reward -= self.failure_cost(self.steps)
             elif self.steps >= self.max_steps:
                 truncated, self.reason = True, "max_steps"
         self.done = terminated or truncated

@@ -433,7 +433,7 @@ class UAVGBSVectorEnv(VectorEnv):
             self._steps[inv] += 1
             self._done[inv] = True
             self._reason[inv] = R_INVALID
-            rewards[inv] = -self.failure_penalty
+            rewards[inv] = -self._failure_cost(self._steps[inv])
             term[inv] = True
         mv = act[valid]
         moved = self._move(mv, j_all[mv]) if mv.size else None
@@ -495,11 +495,16 @@ class UAVGBSVectorEnv(VectorEnv):
         r = np.where(at_b, r + w.success, r)
         return e, r, at_b
 
+    def _failure_cost(self, steps: np.ndarray) -> np.ndarray:
+        """:meth:`UAVGBSEnv.failure_cost` per slot (the same float64 arithmetic)."""
+        left = np.maximum(self.max_steps - steps, 0).astype(float)
+        return self.failure_penalty + self.weights.failure_per_step_left * left
+
     def _finish(self, e, r, at_b, feas, rewards, term, trunc) -> None:
         any_feas = feas.any(axis=1)
         dead = ~(any_feas if e.size == self.num_envs else any_feas[e])
         dead &= ~at_b
-        r = np.where(dead, r - self.failure_penalty, r)
+        r = np.where(dead, r - self._failure_cost(self._steps[e]), r)
         maxed = self._steps[e] >= self.max_steps
         maxed &= ~at_b
         maxed &= ~dead
