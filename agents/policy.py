@@ -193,20 +193,10 @@ class CandidatePolicy(MaskableActorCriticPolicy):
         logits = th.where(mask, logits, th.full_like(logits, NEG))
         return th.distributions.Categorical(logits=logits), value, idx, mask
 
-    # Exploration while collecting rollouts (set by agents.training, never saved): with this
-    # probability a sampled action is replaced by a uniformly random candidate, and PPO is
-    # told the policy's own log-probability of it (a biased estimator that lets an action
-    # the policy has all but ruled out be tried again; see docs/agents.md).
-    explore_eps: float = 0.0
-
     def forward(self, obs, deterministic: bool = False, action_masks: np.ndarray | None = None):
         # action_masks is implied: candidates are the env's feasible nodes (the K closest to B)
-        dist, value, idx, mask = self._candidate_dist(obs)
+        dist, value, idx, _ = self._candidate_dist(obs)
         k = th.argmax(dist.logits, dim=1) if deterministic else dist.sample()
-        if self.explore_eps > 0 and not deterministic:
-            rnd = th.argmax(th.where(mask, th.rand(mask.shape, device=mask.device), -th.ones(())), dim=1)
-            swap = th.rand(k.shape, device=k.device) < self.explore_eps
-            k = th.where(swap, rnd, k)
         actions = idx.gather(1, k[:, None]).squeeze(1)
         return actions.reshape((-1, *cast(tuple[int, ...], self.action_space.shape))), value.unsqueeze(-1), dist.log_prob(k)
 

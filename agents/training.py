@@ -81,7 +81,6 @@ class TrainConfig:
     gae_lambda: float = 0.95
     ent_coef: float = 0.01
     ent_coef_end: float | None = None    # entropy schedule: linear from ent_coef to this over the run (None: constant)
-    explore_eps: float = 0.0             # rollout actions replaced by a uniform candidate with this probability
     clip_range: float = 0.2
     embed_dim: int = 64
     attention_layers: int = 0
@@ -559,19 +558,9 @@ def train(cfg: TrainConfig, log=print, given: set[str] | None = None) -> dict[st
         cb.cpu0 += float(bc_info.get("cpu_seconds", 0.0))
     if cfg.bc != "none" and not cfg.resume:
         cb.evaluate_now(model, tag="after_bc")
-    from .policy import CandidatePolicy
-
-    if cfg.explore_eps:
-        if not isinstance(model.policy, CandidatePolicy):
-            raise UsageError("--explore-eps needs the candidate policy")
-        if not 0 < cfg.explore_eps < 1:
-            raise ArgumentError(f"--explore-eps {cfg.explore_eps}: expected a probability in (0, 1)")
-        model.policy.explore_eps = float(cfg.explore_eps)
     try:
         model.learn(remaining, callback=cb, reset_num_timesteps=not cfg.resume, progress_bar=False)
     finally:
-        if isinstance(model.policy, CandidatePolicy):
-            model.policy.explore_eps = 0.0
         venv.close()
         if cb.pbar is not None:
             cb.pbar.close()

@@ -144,29 +144,3 @@ def test_entropy_schedule_is_linear_over_the_run():
     cfg.time_limit = 10.0  # the time limit counts when it comes first
     assert abs(entropy_coefficient(cfg, 100, 7.5) - 0.05) < 1e-12
     assert entropy_coefficient(TrainConfig(ent_coef=0.03), 999, 1e9) == 0.03  # constant without an end
-
-
-def test_explore_eps_takes_valid_candidates_with_the_policys_log_prob(ds1):
-    cfg = TrainConfig(n_envs=4, n_steps=8, batch_size=32)
-    venv = SB3VecEnv(native_vec_env(4, instance=ds1, max_candidates=16), seed=0)
-    model = build_model(cfg, venv)
-    pol = model.policy
-    obs = venv.reset()
-    t = {k: th.as_tensor(v) for k, v in obs.items()}
-    th.manual_seed(0)
-    pol.explore_eps = 1.0  # every action uniform over the real candidates
-    seen = set()
-    for _ in range(50):
-        with th.no_grad():
-            acts, _, logp = pol(t)
-            _, logp2, _ = pol.evaluate_actions(t, acts)
-        assert th.allclose(logp, logp2)  # PPO's old log-prob is the policy's own
-        for e in range(4):
-            real = obs["candidates"][e][obs["candidate_mask"][e] > 0]
-            assert int(acts[e]) in set(real.tolist())
-        seen.add(int(acts[0]))
-    assert len(seen) >= min(5, int(obs["candidate_mask"][0].sum()))  # not the policy's favourite only
-    pol.explore_eps = 0.0
-    with th.no_grad():
-        det = [int(pol(t, deterministic=True)[0][0]) for _ in range(3)]
-    assert len(set(det)) == 1
