@@ -53,6 +53,23 @@ def score(plans, opts):
             if any(reach) else math.nan}
 
 
+def lexicographic_tally(plans, others, tol: float = 1e-6) -> dict[str, int]:
+    """Per instance: is ``plans[k]`` better, equal or worse than ``others[k]`` (reaching B
+    first, then fewer stations, then shorter by more than ``tol`` relative)?"""
+    out = {"better": 0, "equal": 0, "worse": 0}
+
+    def key(p):
+        return (0, p.count, p.length) if p.found else (1, 0, 0.0)
+
+    for p, o in zip(plans, others):
+        kp, ko = key(p), key(o)
+        if kp[:2] == ko[:2] and abs(kp[2] - ko[2]) <= tol * max(ko[2], 1.0):
+            out["equal"] += 1
+        else:
+            out["better" if kp < ko else "worse"] += 1
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--per-family", type=int, default=100)
@@ -81,19 +98,28 @@ def main(argv=None) -> int:
         insts = held_out(fam, a.per_family)
         opts = [solve(i) for i in insts]
         rows = {}
+        plans_of = {}
         for name, fn in (("agent (greedy decoding)", lambda i: solve_agent(i, agent)),
                          (f"agent, best of {a.samples} samples", lambda i: solve_agent(i, agent, samples=a.samples)),
                          ("to_go_greedy (the bound alone)", to_go_greedy),
                          ("beam16", lambda i: beam_search(i, 16))):
             ts = time.perf_counter()
             plans = [fn(i) for i in insts]
+            plans_of[name] = plans
             sc = score(plans, opts)
             sc["seconds"] = (time.perf_counter() - ts) / len(insts)
             rows[name] = sc
             lines.append(f"| {fam} | {len(insts)} | {name} | {100 * sc['reach']:.1f} % | {100 * sc['optimal_count']:.1f} % "
                          f"| {sc['mean_count_gap']:+.3f} | {sc['mean_gap_pct']:.3f} % | {sc['seconds']:.3f} |")
             print(lines[-1], flush=True)
-        results["families"][fam] = {"instances": len(insts), "rows": rows, "seconds": time.perf_counter() - t0}
+        sampled = plans_of[f"agent, best of {a.samples} samples"]
+        wins = lexicographic_tally(sampled, plans_of["beam16"])
+        lines.append(f"| {fam} | {len(insts)} | best of {a.samples} samples vs beam16, per instance "
+                     f"(count, then length) | better {wins['better']}, equal {wins['equal']}, worse {wins['worse']} "
+                     f"| | | | |")
+        print(lines[-1], flush=True)
+        results["families"][fam] = {"instances": len(insts), "rows": rows, "samples_vs_beam16": wins,
+                                    "seconds": time.perf_counter() - t0}
     lines += ["", "## Contest datasets (failures off)", "", "| dataset | optimum | agent (greedy) | agent, best of "
               f"{a.samples} | to_go_greedy | beam16 |", "|---|---|---|---|---|---|"]
     contest = {1: contest_instance(1), 2: contest_instance(2)}
