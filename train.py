@@ -75,6 +75,8 @@ def parse_args(argv=None) -> tuple[TrainConfig, argparse.Namespace]:
     p.add_argument("--ent-coef", type=float, default=d.ent_coef, help="entropy coefficient (at the start)")
     p.add_argument("--ent-coef-end", type=float, default=d.ent_coef_end, metavar="C",
                    help="entropy schedule: linear from --ent-coef to C over the run (--timesteps or --time-limit)")
+    p.add_argument("--length-weight", type=float, default=d.length_weight, metavar="W",
+                   help="training reward: W / |AB| per metre flown (a station costs 1; default 1)")
     p.add_argument("--embed-dim", type=int, default=d.embed_dim)
     p.add_argument("--attention-layers", type=int, default=d.attention_layers)
     p.add_argument("--max-steps", type=int, default=d.max_steps, help="episode cap while training")
@@ -106,7 +108,7 @@ def parse_args(argv=None) -> tuple[TrainConfig, argparse.Namespace]:
                       resume=a.resume, policy=a.policy, bc=a.bc, bc_episodes=a.bc_episodes, eval_freq=a.eval_freq,
                       eval_episodes=a.eval_episodes, learning_rate=a.lr, lr_schedule=a.lr_schedule, n_steps=a.n_steps,
                       batch_size=a.batch_size, n_epochs=a.n_epochs, gamma=a.gamma, gae_lambda=a.gae_lambda,
-                      ent_coef=a.ent_coef, ent_coef_end=a.ent_coef_end, embed_dim=a.embed_dim, attention_layers=a.attention_layers,
+                      ent_coef=a.ent_coef, ent_coef_end=a.ent_coef_end, length_weight=a.length_weight, embed_dim=a.embed_dim, attention_layers=a.attention_layers,
                       max_steps=a.max_steps, threads=a.threads, progress=not a.no_progress,
                       device=a.device, max_candidates=a.max_candidates, distribution=a.distribution,
                       failure_share=a.failure_share, eval_instances=a.eval_instances,

@@ -40,19 +40,20 @@ TRAIN_MAX_STEPS = 64  # episode cap while training (routes of interest have far 
 
 
 def training_reward(instance: Instance, max_steps: int = TRAIN_MAX_STEPS,
-                    failure: float | None = None) -> dict[str, float]:
-    """Reward weights of the training env for ``instance`` (see the module docstring)."""
+                    failure: float | None = None, length_weight: float = 1.0) -> dict[str, float]:
+    """Reward weights of the training env for ``instance`` (see the module docstring);
+    ``length_weight`` scales the length term (``length_weight / |AB|`` per metre)."""
     ab = max(float(instance.distance(instance.start, instance.dest)), 1.0)
-    return {"station": 1.0, "length": 1.0 / ab, "shaping": 1.0,
+    return {"station": 1.0, "length": float(length_weight) / ab, "shaping": float(length_weight),
             "failure": float(max_steps if failure is None else failure), "failure_per_step_left": 1.0}
 
 
 def make_env(instance: Instance | None = None, generator: GeneratorConfig | bool | None = None,
              failures: bool = False, seed: int | None = None, max_steps: int | None = TRAIN_MAX_STEPS,
              reward: dict[str, float] | None = None, max_candidates: int = 64, params=None,
-             observation: str = "compact") -> UAVGBSEnv:
+             observation: str = "compact", length_weight: float = 1.0) -> UAVGBSEnv:
     """A compact-observation env for training (training reward unless ``reward`` is given)."""
-    kw = _train_kwargs(instance, generator, failures, max_steps, reward, params)
+    kw = _train_kwargs(instance, generator, failures, max_steps, reward, params, length_weight)
     env = UAVGBSEnv(max_candidates=max_candidates, observation=observation, **kw)
     if seed is not None:
         env.reset(seed=seed)
@@ -63,18 +64,18 @@ def make_env(instance: Instance | None = None, generator: GeneratorConfig | bool
 def native_vec_env(num_envs: int, instance: Instance | None = None, generator: GeneratorConfig | bool | None = None,
                    failures: bool = False, max_steps: int | None = TRAIN_MAX_STEPS,
                    reward: dict[str, float] | None = None, max_candidates: int = 64, params=None,
-                   observation: str = "compact"):
+                   observation: str = "compact", length_weight: float = 1.0):
     """The batched training env (:class:`uavgbs_env.vector_env.UAVGBSVectorEnv`) with the same
     episode cap and reward as :func:`make_env` (and without the per-slot info lists, which
     training never reads)."""
     from uavgbs_env.vector_env import UAVGBSVectorEnv
 
-    kw = _train_kwargs(instance, generator, failures, max_steps, reward, params)
+    kw = _train_kwargs(instance, generator, failures, max_steps, reward, params, length_weight)
     return UAVGBSVectorEnv(num_envs=num_envs, full_info=False, max_candidates=max_candidates,
                            observation=observation, **kw)
 
 
-def _train_kwargs(instance, generator, failures, max_steps, reward, params) -> dict[str, Any]:
+def _train_kwargs(instance, generator, failures, max_steps, reward, params, length_weight=1.0) -> dict[str, Any]:
     """UAVGBSEnv keyword arguments of the training env (see :func:`make_env`)."""
     if generator:
         cfg = generator if isinstance(generator, GeneratorConfig) else GeneratorConfig()
@@ -83,7 +84,8 @@ def _train_kwargs(instance, generator, failures, max_steps, reward, params) -> d
         ref = instance
     if max_steps is not None and generator is None and instance is not None:
         max_steps = min(max_steps, instance.n_stations + 1)
-    w = reward if reward is not None else training_reward(ref, max_steps or ref.n_stations + 1)
+    w = reward if reward is not None else training_reward(ref, max_steps or ref.n_stations + 1,
+                                                          length_weight=length_weight)
     if generator:
         return dict(generator=cfg, params=params, failures=failures, max_steps=max_steps, reward=w)
     return dict(instance=instance, failures=failures, max_steps=max_steps, reward=w)

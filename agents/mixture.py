@@ -39,8 +39,9 @@ class MixtureVecEnv(VecEnv):
 
     def __init__(self, num_envs: int, distribution: InstanceDistribution | None = None, seed: int = 0,
                  max_candidates: int = 16, episodes_per_instance: int = 4, failure_share: float = 0.5,
-                 max_steps: int = TRAIN_MAX_STEPS) -> None:
+                 max_steps: int = TRAIN_MAX_STEPS, length_weight: float = 1.0) -> None:
         self.distribution = distribution or InstanceDistribution()
+        self.length_weight = float(length_weight)
         self.K = int(max_candidates)
         self.episodes_per_instance = int(episodes_per_instance)
         self.failure_share = float(failure_share)
@@ -78,7 +79,8 @@ class MixtureVecEnv(VecEnv):
         self.instances_drawn += 1
         failures = bool(self.rngs[k].uniform() < self.failure_share)
         ms = min(self.max_steps, inst.n_stations + 1)
-        env = UAVGBSEnv(instance=inst, failures=failures, max_steps=ms, reward=training_reward(inst, ms),
+        reward = training_reward(inst, ms, length_weight=self.length_weight)
+        env = UAVGBSEnv(instance=inst, failures=failures, max_steps=ms, reward=reward,
                         max_candidates=self.K, observation="compact")
         env.reset(seed=int(self.rngs[k].integers(2**31)))
         self.left[k] = self.episodes_per_instance

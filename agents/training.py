@@ -81,6 +81,7 @@ class TrainConfig:
     gae_lambda: float = 0.95
     ent_coef: float = 0.01
     ent_coef_end: float | None = None    # entropy schedule: linear from ent_coef to this over the run (None: constant)
+    length_weight: float = 1.0           # training reward: length_weight / |AB| per metre (agents.envs)
     clip_range: float = 0.2
     embed_dim: int = 64
     attention_layers: int = 0
@@ -312,13 +313,14 @@ def make_vec_env(cfg: TrainConfig, inst: Instance | None, gcfg: GeneratorConfig 
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
     kw: dict[str, Any] = dict(instance=inst, generator=gcfg, failures=cfg.failures, max_steps=cfg.max_steps,
-              max_candidates=cfg.max_candidates, params=None if inst is not None else _params(cfg))
+              max_candidates=cfg.max_candidates, params=None if inst is not None else _params(cfg),
+              length_weight=cfg.length_weight)
     if cfg.distribution:
         from .mixture import MixtureVecEnv
 
         return MixtureVecEnv(cfg.n_envs, seed=cfg.seed, max_candidates=cfg.max_candidates,
                              episodes_per_instance=cfg.episodes_per_instance, failure_share=cfg.failure_share,
-                             max_steps=cfg.max_steps)
+                             max_steps=cfg.max_steps, length_weight=cfg.length_weight)
     if cfg.vec == "native":
         from .vec import SB3VecEnv
 

@@ -144,3 +144,15 @@ def test_entropy_schedule_is_linear_over_the_run():
     cfg.time_limit = 10.0  # the time limit counts when it comes first
     assert abs(entropy_coefficient(cfg, 100, 7.5) - 0.05) < 1e-12
     assert entropy_coefficient(TrainConfig(ent_coef=0.03), 999, 1e9) == 0.03  # constant without an end
+
+
+def test_length_weight_scales_the_length_and_shaping_terms(ds1):
+    from agents.envs import training_reward
+
+    base, w3 = training_reward(ds1), training_reward(ds1, length_weight=3.0)
+    assert w3["length"] == 3.0 * base["length"] and w3["shaping"] == 3.0 * base["shaping"]
+    assert w3["station"] == base["station"] == 1.0 and w3["failure_per_step_left"] == 1.0
+    mix = MixtureVecEnv(2, seed=0, length_weight=3.0)
+    env = mix._make(0)
+    ab = env.instance.distance(env.instance.start, env.instance.dest)
+    assert abs(env.weights.length * ab - 3.0) < 1e-9
