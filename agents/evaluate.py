@@ -242,7 +242,11 @@ def evaluate(agents: Sequence[Agent], instances: Sequence[Instance], out: str | 
 
 
 def _aggregate(results: list[dict]) -> list[dict]:
-    names = [r["name"] for r in results[0]["rows"]]
+    """Per policy, over the instances. Rows whose name depends on the instance (the exact
+    adaptive optimum is named by its budget, which follows each instance's optimal count)
+    are aggregated only where every instance has them."""
+    common = set.intersection(*({x["name"] for x in r["rows"]} for r in results))
+    names = [r["name"] for r in results[0]["rows"] if r["name"] in common]
     agg = []
     for name in names:
         rows = [next(x for x in r["rows"] if x["name"] == name) for r in results]

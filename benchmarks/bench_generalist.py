@@ -76,6 +76,7 @@ def main(argv=None) -> int:
     ap.add_argument("--episodes", type=int, default=1000)
     ap.add_argument("--samples", type=int, default=64)
     ap.add_argument("--model", default="pretrained")
+    ap.add_argument("--name", default="generalist", help="results file stem under benchmarks/results/")
     a = ap.parse_args(argv)
     import agents
     from agents.solver import solve_agent
@@ -88,7 +89,7 @@ def main(argv=None) -> int:
     agent = agents.load(a.model)
     lines = ["# The generalist, zero-shot", "", machine(), "",
              f"Command: `python benchmarks/bench_generalist.py --per-family {a.per_family} --episodes {a.episodes} "
-             f"--samples {a.samples} --model {a.model}`", "",
+             f"--samples {a.samples} --model {a.model} --name {a.name}`", "",
              "## Failures off (held-out instances, never trained on)", "",
              "| family | instances | policy | reach B | optimal count | mean count gap | mean length gap at optimal count | mean s |",
              "|---|---|---|---|---|---|---|---|"]
@@ -150,8 +151,8 @@ def main(argv=None) -> int:
             print(lines[-1], flush=True)
             results["failures"].setdefault(ds, []).append({"policy": label or spec, **r})
     lines += ["", f"load average at the end: {os.getloadavg()[0]:.2f}"]
-    (RESULTS / "generalist.md").write_text("\n".join(lines) + "\n")
-    (RESULTS / "generalist.json").write_text(json.dumps(results, indent=1, default=str))
+    (RESULTS / f"{a.name}.md").write_text("\n".join(lines) + "\n")
+    (RESULTS / f"{a.name}.json").write_text(json.dumps(results, indent=1, default=str))
     return 0
 
 

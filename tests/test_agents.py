@@ -297,3 +297,20 @@ def test_linear_learning_rate_schedule(inst_file, tmp_path):
         venv.close()
     train(cfg, log=lambda *a: None)
     assert Agent.load(tmp_path / "lin").model.lr_schedule(0.5) == pytest.approx(1e-3)
+
+
+def test_report_over_instances_with_different_adaptive_budgets(trained, tmp_path):
+    """The adaptive rows are named by their budget (each instance's optimal count): the
+    aggregate keeps the rows every instance has instead of failing (train.py --distribution)."""
+    from uavgbs_env.generator import generate
+    from uavgbs_env.params import PRESETS
+
+    agent = Agent.load(trained)
+    insts = [generate(80, seed, PRESETS["ds1"], density="generator") for seed in (0, 1)]
+    assert solve(insts[0]).count != solve(insts[1]).count  # so the adaptive rows' names differ
+    rep = evaluate([agent], insts, tmp_path / "rep", episodes=0, seed=0, failures=False, adaptive_budgets=1,
+                   figures=0, log=lambda *a: None)
+    names = [{x["name"] for x in r["rows"]} for r in rep["instances"]]
+    agg = {x["name"] for x in rep["aggregate"]}
+    assert names[0] != names[1]
+    assert agg == names[0] & names[1] and "optimum" in agg and "agent" in agg
