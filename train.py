@@ -77,6 +77,9 @@ def parse_args(argv=None) -> tuple[TrainConfig, argparse.Namespace]:
                    help="entropy schedule: linear from --ent-coef to C over the run (--timesteps or --time-limit)")
     p.add_argument("--length-weight", type=float, default=d.length_weight, metavar="W",
                    help="training reward: W / |AB| per metre flown (a station costs 1; default 1)")
+    p.add_argument("--to-go-features", action=argparse.BooleanOptionalAction, default=None,
+                   help="the observation's stations-to-go columns (default: on, except for a single --instance "
+                        "trained from scratch, where they cost length: see docs/agents.md)")
     p.add_argument("--embed-dim", type=int, default=d.embed_dim)
     p.add_argument("--attention-layers", type=int, default=d.attention_layers)
     p.add_argument("--max-steps", type=int, default=d.max_steps, help="episode cap while training")
@@ -103,12 +106,14 @@ def parse_args(argv=None) -> tuple[TrainConfig, argparse.Namespace]:
         a.failures = main_job or d.failures
     if a.init is None:
         a.init = "pretrained" if main_job and _pretrained_available() else "none"
+    if a.to_go_features is None:
+        a.to_go_features = not (a.instance is not None and a.init == "none" and not a.resume)
     cfg = TrainConfig(instance=a.instance, init=a.init, preset=a.preset, generator=a.generator, generator_stations=a.stations,
                       failures=a.failures, timesteps=a.timesteps, n_envs=a.n_envs, vec=a.vec, seed=a.seed, out=a.out,
                       resume=a.resume, policy=a.policy, bc=a.bc, bc_episodes=a.bc_episodes, eval_freq=a.eval_freq,
                       eval_episodes=a.eval_episodes, learning_rate=a.lr, lr_schedule=a.lr_schedule, n_steps=a.n_steps,
                       batch_size=a.batch_size, n_epochs=a.n_epochs, gamma=a.gamma, gae_lambda=a.gae_lambda,
-                      ent_coef=a.ent_coef, ent_coef_end=a.ent_coef_end, length_weight=a.length_weight, embed_dim=a.embed_dim, attention_layers=a.attention_layers,
+                      ent_coef=a.ent_coef, ent_coef_end=a.ent_coef_end, length_weight=a.length_weight, to_go_features=a.to_go_features, embed_dim=a.embed_dim, attention_layers=a.attention_layers,
                       max_steps=a.max_steps, threads=a.threads, progress=not a.no_progress,
                       device=a.device, max_candidates=a.max_candidates, distribution=a.distribution,
                       failure_share=a.failure_share, eval_instances=a.eval_instances,

@@ -112,9 +112,8 @@ def evaluate_instance(instance: Instance, agents: Sequence[Agent], episodes: int
         return row
 
     for agent in agents:
-        K = agent.max_candidates  # the observation the model was trained on
-        fenv = eval_env(instance, failures=True, max_candidates=K) if u is not None else None
-        ep = run_agent(agent, instance, None, env=eval_env(instance, failures=False, max_candidates=K))
+        fenv = eval_env(instance, failures=True, **agent.env_kwargs) if u is not None else None
+        ep = run_agent(agent, instance, None, env=eval_env(instance, failures=False, **agent.env_kwargs))
         fe = [run_agent(agent, instance, u[e], env=fenv) for e in range(len(u))] if u is not None else None
         add(agent.name, "agent", ep.success, ep.count, ep.length, ep.route, fe,
             {"reason": ep.reason, "partial_route": ep.route})

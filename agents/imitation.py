@@ -70,7 +70,7 @@ def collect(cfg, inst: Instance | None, gcfg: GeneratorConfig | None, episodes: 
         env = None
     else:
         env = make_env(instance=inst, generator=gcfg, failures=cfg.failures, seed=seed, max_steps=cfg.max_steps,
-                       max_candidates=cfg.max_candidates)
+                       max_candidates=cfg.max_candidates, to_go_features=cfg.to_go_features)
     rng = np.random.default_rng(seed)
     choose = teacher(cfg.bc)
     obs_l: dict[str, list] = {k: [] for k in REQUIRED_KEYS}
@@ -79,7 +79,8 @@ def collect(cfg, inst: Instance | None, gcfg: GeneratorConfig | None, episodes: 
     for ep in range(episodes):
         if dist is not None:
             drawn = dist.sample_routable(np.random.default_rng([seed, ep]), name=f"bc:{ep}")
-            env = make_env(instance=drawn, failures=False, max_steps=cfg.max_steps, max_candidates=cfg.max_candidates)
+            env = make_env(instance=drawn, failures=False, max_steps=cfg.max_steps, max_candidates=cfg.max_candidates,
+                           to_go_features=cfg.to_go_features)
         assert env is not None
         obs, _ = env.reset(seed=seed + ep)
         rewards: list[float] = []

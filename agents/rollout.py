@@ -29,6 +29,16 @@ class Agent:
         self.policy.set_training_mode(False)
 
     @property
+    def to_go_features(self) -> bool:
+        """Whether the model was trained with the observation's stations-to-go columns."""
+        return bool(getattr(self.model, "to_go_features", True))
+
+    @property
+    def env_kwargs(self) -> dict:
+        """The observation the model was trained on: ``eval_env(instance, **agent.env_kwargs)``."""
+        return {"max_candidates": self.max_candidates, "to_go_features": self.to_go_features}
+
+    @property
     def max_candidates(self) -> int:
         """K, the candidate slots of the observation the model was trained on."""
         return int(self.policy.observation_space.spaces["candidate_features"].shape[0])
@@ -65,7 +75,7 @@ def run_agent(agent: Agent, instance: Instance, u: np.ndarray | None = None, env
     correction at node ``j`` fails iff ``Rules.draw_failure(j, u[j])`` (common random
     numbers with :func:`baselines.heuristics.fly_closed_loop`). A stochastic agent's own
     sampling draws from ``default_rng(seed)``."""
-    env = env if env is not None else eval_env(instance, failures=u is not None, max_candidates=agent.max_candidates)
+    env = env if env is not None else eval_env(instance, failures=u is not None, **agent.env_kwargs)
     if env.unwrapped.instance is not instance:
         raise ValueError("env and instance differ")
     if u is not None and not env.unwrapped.failures:

@@ -32,7 +32,7 @@ def sample_routes(agent: Agent, instance: Instance, samples: int, seed: int = 0)
     if samples <= 0:
         return []
     venv = UAVGBSVectorEnv(num_envs=samples, instance=instance, failures=False, observation="compact",
-                           max_candidates=agent.max_candidates, invalid_action="raise")
+                           invalid_action="raise", **agent.env_kwargs)
     gen = th.Generator().manual_seed(int(seed))
     obs, _ = venv.reset(seed=seed)
     done = np.zeros(samples, dtype=bool)

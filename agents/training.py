@@ -82,6 +82,7 @@ class TrainConfig:
     ent_coef: float = 0.01
     ent_coef_end: float | None = None    # entropy schedule: linear from ent_coef to this over the run (None: constant)
     length_weight: float = 1.0           # training reward: length_weight / |AB| per metre (agents.envs)
+    to_go_features: bool = True          # the observation's stations-to-go columns (False: left 0)
     clip_range: float = 0.2
     embed_dim: int = 64
     attention_layers: int = 0
@@ -145,7 +146,7 @@ def evaluate_agent(agent: Agent, refs: list[Reference], failures: bool = False, 
     if failures and episodes > 0:
         inst = refs[0].instance
         u = failure_draws(inst, episodes, seed)
-        env = eval_env(inst, failures=True, max_candidates=agent.max_candidates)
+        env = eval_env(inst, failures=True, **agent.env_kwargs)
         eps = [run_agent(agent, inst, u[e], env=env) for e in range(episodes)]
         ok = [e for e in eps if e.success]
         out["failure_success_rate"] = len(ok) / episodes
@@ -237,6 +238,10 @@ def init_from(model, spec: str) -> dict[str, Any]:
     src = agents.load(spec)
     if not isinstance(src.policy, CandidatePolicy) or not isinstance(model.policy, CandidatePolicy):
         raise UsageError(f"--init {spec}: fine-tuning needs candidate policies on both sides")
+    if src.to_go_features != bool(getattr(model, "to_go_features", True)):
+        raise UsageError(f"--init {spec}: the model was trained {'with' if src.to_go_features else 'without'} the "
+                         f"stations-to-go features; this run {'has' if not src.to_go_features else 'has not'} them "
+                         f"(set --{'' if src.to_go_features else 'no-'}to-go-features)")
     if src.max_candidates != model.policy.max_candidates:
         raise UsageError(f"--init {spec}: the model scores K={src.max_candidates} candidates, this run "
                          f"K={model.policy.max_candidates} (set --max-candidates {src.max_candidates})")
@@ -300,12 +305,14 @@ def build_model(cfg: TrainConfig, venv, spaces=None):
     else:
         raise ArgumentError(f"unknown policy {cfg.policy!r}; expected candidate or mlp")
     if venv is not None:
-        return MaskablePPO(policy, venv, **kw, **common)
-    # sb3-contrib types env as GymEnv | str; BaseAlgorithm accepts env=None (spaces set below)
-    model = MaskablePPO(policy, None, _init_setup_model=False, **kw, **common)  # type: ignore[arg-type]
-    model.observation_space, model.action_space = spaces
-    model.n_envs = 1
-    model._setup_model()
+        model = MaskablePPO(policy, venv, **kw, **common)
+    else:
+        # sb3-contrib types env as GymEnv | str; BaseAlgorithm accepts env=None (spaces set below)
+        model = MaskablePPO(policy, None, _init_setup_model=False, **kw, **common)  # type: ignore[arg-type]
+        model.observation_space, model.action_space = spaces
+        model.n_envs = 1
+        model._setup_model()
+    model.to_go_features = bool(cfg.to_go_features)  # type: ignore[attr-defined]  # read by Agent.env_kwargs
     return model
 
 
@@ -314,13 +321,14 @@ def make_vec_env(cfg: TrainConfig, inst: Instance | None, gcfg: GeneratorConfig 
 
     kw: dict[str, Any] = dict(instance=inst, generator=gcfg, failures=cfg.failures, max_steps=cfg.max_steps,
               max_candidates=cfg.max_candidates, params=None if inst is not None else _params(cfg),
-              length_weight=cfg.length_weight)
+              length_weight=cfg.length_weight, to_go_features=cfg.to_go_features)
     if cfg.distribution:
         from .mixture import MixtureVecEnv
 
         return MixtureVecEnv(cfg.n_envs, seed=cfg.seed, max_candidates=cfg.max_candidates,
                              episodes_per_instance=cfg.episodes_per_instance, failure_share=cfg.failure_share,
-                             max_steps=cfg.max_steps, length_weight=cfg.length_weight)
+                             max_steps=cfg.max_steps, length_weight=cfg.length_weight,
+                             to_go_features=cfg.to_go_features)
     if cfg.vec == "native":
         from .vec import SB3VecEnv
 

@@ -5,7 +5,7 @@ same run, time to <= 1 % on each contest dataset, and where the time goes.
         [--threads 1 2] [--busy]
 
 Rows: the current defaults (native batched env, 64 envs x 64 steps, K = 16 with padding
-trimmed, 4 epochs, batch 1024) with each ``--threads`` count (``train.py``'s default, auto,
+trimmed, 4 epochs, batch 1024, no stations-to-go columns as train.py on one ``--instance``) with each ``--threads`` count (``train.py``'s default, auto,
 takes the idle cores: 2 on an idle 2-core machine), and the previous ones (16 DummyVecEnv
 envs x 256 steps, K = 64, 10 epochs, batch 512, 1 thread) on dataset 1 (throughput only,
 ``--baseline-steps``). ``--busy`` adds dataset 1 rows with 1 and 2 threads while another
@@ -38,6 +38,7 @@ def run(dataset: int, steps: int, out: Path, eval_freq: int, **kw) -> dict:
     from agents.training import TrainConfig, train
     from uavgbs_env.loaders import data_dir
 
+    kw.setdefault("to_go_features", False)  # train.py's default for one --instance trained from scratch
     cfg = TrainConfig(instance=str(data_dir() / f"contest2019_dataset{dataset}.csv"), preset=f"ds{dataset}",
                       timesteps=steps, eval_freq=eval_freq, out=str(out), progress=False, **kw)
     load0 = os.getloadavg()[0]

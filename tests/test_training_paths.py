@@ -156,3 +156,27 @@ def test_length_weight_scales_the_length_and_shaping_terms(ds1):
     env = mix._make(0)
     ab = env.instance.distance(env.instance.start, env.instance.dest)
     assert abs(env.weights.length * ab - 3.0) < 1e-9
+
+
+def test_to_go_features_default_and_round_trip(ds1, tmp_path):
+    """train.py: off for one --instance from scratch, on otherwise; a saved model remembers
+    which, and the agent builds its evaluation envs with the same observation."""
+    from agents.modelio import save_model
+    from agents.rollout import Agent
+
+    spec = importlib.util.spec_from_file_location("train_main", ROOT / "train.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    assert mod.parse_args([])[0].to_go_features
+    assert not mod.parse_args(["--instance", "generated:50:1"])[0].to_go_features
+    assert mod.parse_args(["--instance", "generated:50:1", "--to-go-features"])[0].to_go_features
+    assert mod.parse_args(["--instance", "generated:50:1", "--init", "pretrained"])[0].to_go_features
+    assert mod.parse_args(["--distribution"])[0].to_go_features
+    cfg = TrainConfig(n_envs=2, n_steps=8, batch_size=16, to_go_features=False)
+    venv = SB3VecEnv(native_vec_env(2, instance=ds1, max_candidates=16, to_go_features=False), seed=0)
+    save_model(build_model(cfg, venv), tmp_path / "m.zip", cfg)
+    agent = Agent.load(tmp_path / "m.zip")
+    assert agent.env_kwargs == {"max_candidates": 16, "to_go_features": False}
+    import agents
+
+    assert agents.load("pretrained").env_kwargs["to_go_features"]

@@ -325,3 +325,13 @@ def test_generator_slots_draw_their_own_instances():
     ref = uavgbs_env.env.UAVGBSEnv(generator=GeneratorConfig(n_stations=40), observation="compact")
     ref.reset(seed=2)
     assert np.array_equal(ref.instance.xyz, insts[2].xyz)  # slot i is seeded seed + i
+
+
+def test_lockstep_without_to_go_features(ds1):
+    """to_go_features=False: both envs leave the three columns 0, and still agree bit for bit."""
+    kw = dict(instance=ds1, max_candidates=16, observation="full", to_go_features=False)
+    lockstep(kw, num_envs=4, steps=300)
+    env = gym.make("UAVGBS-v0", **kw)
+    obs, _ = env.reset(seed=0)
+    assert not obs["candidate_features"][:, 21:24].any() and not obs["nodes"][:, 21:24].any()
+    assert gym.make("UAVGBS-v0", instance=ds1).reset(seed=0)[0]["nodes"][:, 21].any()

@@ -129,8 +129,7 @@ class AgentRunner(Runner):
         env = self._envs.get(key)
         if env is None or env.unwrapped.instance is not instance:
             self._envs = {k: v for k, v in self._envs.items() if v.unwrapped.instance is instance}
-            env = self._envs[key] = eval_env(instance, failures=u is not None,
-                                             max_candidates=self.agent.max_candidates)
+            env = self._envs[key] = eval_env(instance, failures=u is not None, **self.agent.env_kwargs)
         t0 = time.perf_counter()
         ep = run_agent(self.agent, instance, u, env=env)
         return Outcome(ep.success, list(ep.route), list(ep.failed), ep.reason, time.perf_counter() - t0)

@@ -397,6 +397,8 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
     - ``max_candidates``: ``K`` (default 64).
     - ``observation``: ``"full"`` (default) or ``"compact"``.
     - ``render_mode``: ``None``, ``"human"``, ``"rgb_array"`` or ``"ansi"``.
+    - ``to_go_features``: fill ``to_go``, ``to_go_excess`` and ``dead_end`` (default True;
+      False leaves those three columns 0, the observation of a policy trained without them).
 
     ## Version History
 
@@ -417,7 +419,7 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
                  generator: bool | GeneratorConfig | None = None, failures: bool = True,
                  invalid_action: str = "terminate", max_steps: int | None = None,
                  reward: RewardWeights | Mapping[str, float] | None = None, max_candidates: int = 64,
-                 observation: str = "full", render_mode: str | None = None) -> None:
+                 observation: str = "full", render_mode: str | None = None, to_go_features: bool = True) -> None:
         from .loaders import resolve_instance
 
         if invalid_action not in ("raise", "terminate"):
@@ -428,6 +430,7 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
             raise ArgumentError(f"render_mode={render_mode!r}: expected None or one of {self.metadata['render_modes']}")
         if int(max_candidates) != max_candidates or max_candidates < 1:
             raise ArgumentError(f"max_candidates={max_candidates!r} must be a positive integer")
+        self.to_go_features = bool(to_go_features)
         if reward is None:
             reward = RewardWeights()
         elif isinstance(reward, Mapping):
@@ -708,8 +711,9 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
         arr *= s.fail_corr
         np.add(arr[0], arr[1], out=out[17])
         out[19] = self.visited
-        n_go, dead = to_go_counts(s.to_go_e, np.maximum(out[14], out[15]))
-        _to_go_planes(out, n_go, dead, int(n_go[cand].min()) if len(cand) else 0, s.to_go_scale)
+        if self.to_go_features:
+            n_go, dead = to_go_counts(s.to_go_e, np.maximum(out[14], out[15]))
+            _to_go_planes(out, n_go, dead, int(n_go[cand].min()) if len(cand) else 0, s.to_go_scale)
         if s.clip_features:
             np.clip(out, -OBS_BOUND, OBS_BOUND, out=out)
         return out
@@ -737,8 +741,9 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
         np.minimum(arr, d[8:10], out=arr)
         arr *= d[6:8]
         np.add(arr[0], arr[1], out=out[17])
-        n_go, dead = to_go_counts(s.to_go_e[cand], np.maximum(out[14], out[15]))
-        _to_go_planes(out, n_go, dead, int(n_go.min()), s.to_go_scale)
+        if self.to_go_features:
+            n_go, dead = to_go_counts(s.to_go_e[cand], np.maximum(out[14], out[15]))
+            _to_go_planes(out, n_go, dead, int(n_go.min()), s.to_go_scale)
         if s.clip_features:
             np.clip(out, -OBS_BOUND, OBS_BOUND, out=out)
         return out

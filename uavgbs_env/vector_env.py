@@ -118,6 +118,7 @@ class UAVGBSVectorEnv(VectorEnv):
         self.invalid_action = proto.invalid_action
         self.observation_mode = proto.observation_mode
         self.max_candidates = proto.max_candidates
+        self.to_go_features = proto.to_go_features
         self.max_steps = proto.max_steps
         self.generator_config = proto.generator_config
         self._params = proto._params
@@ -584,19 +585,9 @@ class UAVGBSVectorEnv(VectorEnv):
         self._fill_dynamic(dyn, np.take(self._dyn_z, node, axis=1), vs, hs)
         cf[:, 10:18] = dyn[10:].T
         # stations to go (planes 21-23): the scalar env's to_go_counts on gathered thresholds
-        n_go, dead = to_go_counts(np.take(self._to_go, node, axis=0), np.maximum(cf[:, 14], cf[:, 15]))
-        big = TO_GO_LEVELS + 1
-        if dense:
-            fewest = np.where(cm[:NK].reshape(N, K) > 0, n_go.reshape(N, K), big).min(axis=1)
-            few, scale = np.repeat(fewest, K), np.repeat(self._to_go_scale[pool], K)
-        else:
-            fewest = np.full(N, big, np.int64)
-            np.minimum.at(fewest, r, n_go)
-            few, scale = fewest[r], self._to_go_scale[pool[r]]
-        planes = np.empty((24, cf.shape[0]), f32)
-        _to_go_planes(planes, n_go, dead, few, scale)
-        cf[:, 21:24] = planes[21:24].T
-        fewest = np.where(fewest == big, 0, fewest)
+        fewest = np.zeros(N, np.int64)
+        if self.to_go_features:
+            fewest = self._to_go_fill(cf, node, cm, r, pool, dense)
         if self._clip_f.any():
             clip = np.repeat(self._clip_f[pool], K) if dense else self._clip_f[pool[r]]
             cf[clip] = np.clip(cf[clip], -OBS_BOUND, OBS_BOUND)
@@ -609,7 +600,7 @@ class UAVGBSVectorEnv(VectorEnv):
         he32 = he32[:, None]
         obs: dict[str, np.ndarray] = {}
         if self.observation_mode == "full":
-            obs["nodes"] = self._nodes(ve32, he32, fewest)
+            obs["nodes"] = self._nodes(ve32, he32, fewest if self.to_go_features else None)
             obs["visited"] = self._visited.view(np.int8).copy()
         obs["position"] = np.take(self._pos01.reshape(-1, 3), fi, axis=0)
         err = np.empty((N, 2), f32)
@@ -621,6 +612,26 @@ class UAVGBSVectorEnv(VectorEnv):
         obs["candidate_features"] = cfeat
         obs["global"] = self._global(n_feas, ve, he)
         return {key: obs[key] for key in self._obs_keys}
+
+    def _to_go_fill(self, cf, node, cm, r, pool, dense) -> np.ndarray:
+        """Planes 21-23 of the candidate rows ``cf`` (``node``: their flat node indices);
+        returns, per slot, the fewest stations to go over its candidates (0 without any)."""
+        N, K = self.num_envs, self.max_candidates
+        NK = N * K
+        n_go, dead = to_go_counts(np.take(self._to_go, node, axis=0), np.maximum(cf[:, 14], cf[:, 15]))
+        big = TO_GO_LEVELS + 1
+        if dense:
+            fewest = np.where(cm[:NK].reshape(N, K) > 0, n_go.reshape(N, K), big).min(axis=1)
+            few, scale = np.repeat(fewest, K), np.repeat(self._to_go_scale[pool], K)
+        else:
+            fewest = np.full(N, big, np.int64)
+            np.minimum.at(fewest, r, n_go)
+            few, scale = fewest[r], self._to_go_scale[pool[r]]
+        planes = np.empty((24, cf.shape[0]), np.float32)
+        _to_go_planes(planes, n_go, dead, few, scale)
+        cf[:, 21:24] = planes[21:24].T
+        fewest = np.where(fewest == big, 0, fewest)
+        return fewest
 
     def _fill_dynamic(self, out, d, arr_v, arr_h) -> None:
         """Feature planes 10-17 (``out[k]``) from the arrival errors / E; ``d[k]`` are the
@@ -662,15 +673,22 @@ class UAVGBSVectorEnv(VectorEnv):
         ge = ((self._delta * dm) / self.E).astype(np.float32)
         self._fill_dynamic(out, np.take(self._dyn_z, blk, axis=1), ge + ve32, ge + he32)
         out[19] = self._visited
+        if fewest is not None:
+            self._to_go_nodes(out, blk, fewest)
+        if self._clip_f.any():
+            clip = self._clip_f[pool]
+            out[:, clip] = np.clip(out[:, clip], -OBS_BOUND, OBS_BOUND)
+        return out.transpose(1, 2, 0)
+
+    def _to_go_nodes(self, out, blk, fewest) -> None:
+        """Full mode: planes 21-23 of every node (``out`` (F, N, n), ``blk`` flat node indices)."""
+        N, n = blk.shape
+        pool = self._pool
         e32 = np.maximum(out[14], out[15]).reshape(-1)
         n_go, dead = to_go_counts(np.take(self._to_go, blk.reshape(-1), axis=0), e32)
         planes = np.empty((24, n_go.size), np.float32)
         _to_go_planes(planes, n_go, dead, np.repeat(fewest, n), np.repeat(self._to_go_scale[pool], n))
         out[21:24] = planes[21:24].reshape(3, N, n)
-        if self._clip_f.any():
-            clip = self._clip_f[pool]
-            out[:, clip] = np.clip(out[:, clip], -OBS_BOUND, OBS_BOUND)
-        return out.transpose(1, 2, 0)
 
     def _global(self, n_feas, ve, he) -> np.ndarray:
         """(N, G) float32: the scalar env's float64 values, cast once (a feature-major
