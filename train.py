@@ -129,15 +129,9 @@ def _failure_text(cfg) -> str:
 
 def _threads(text: str) -> int:
     """``--threads``: ``auto`` (0) or a count >= 1."""
-    if text == "auto":
-        return 0
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected auto or a count >= 1, got {text!r}") from None
-    if n < 1:
-        raise argparse.ArgumentTypeError(f"expected auto or a count >= 1, got {text!r}")
-    return n
+    from uavgbs.benchmark_cli import _positive
+
+    return 0 if text == "auto" else _positive(text)
 
 
 def _pretrained_available() -> bool:

@@ -87,6 +87,16 @@ class ChoiceRule(Protocol):
 
 
 # -- choice rules ------------------------------------------------------------------------------
+def _forced(instance: Instance, js: np.ndarray) -> tuple[bool, int | None]:
+    """What every rule does before choosing: nothing at a dead end, B when it is feasible.
+    ``(True, choice)`` when that decides, ``(False, None)`` when the rule must choose."""
+    if js.size == 0:
+        return True, None
+    if np.any(js == instance.dest):
+        return True, instance.dest
+    return False, None
+
+
 class GreedyChoice:
     """B when feasible, else the feasible station nearest to B."""
 
@@ -94,12 +104,10 @@ class GreedyChoice:
 
     def __call__(self, instance: Instance, s: FlightState) -> int | None:
         js = feasible_next(instance, s)
-        if js.size == 0:
-            return None
-        dest = instance.dest
-        if np.any(js == dest):
-            return dest
-        return int(js[np.argmin(instance.distances(dest, js))])
+        done, j = _forced(instance, js)
+        if done:
+            return j
+        return int(js[np.argmin(instance.distances(instance.dest, js))])
 
 
 greedy_choice = GreedyChoice()
@@ -116,11 +124,10 @@ class SlackChoice:
 
     def __call__(self, instance: Instance, s: FlightState) -> int | None:
         js = feasible_next(instance, s)
-        if js.size == 0:
-            return None
+        done, j = _forced(instance, js)
+        if done:
+            return j
         dest = instance.dest
-        if np.any(js == dest):
-            return dest
         rules = instance.rules
         # errors after a successful correction at each j (the planner's nominal view)
         vo, ho = rules.correct_batch(js, *rules.leg(s.node, js, s.v, s.h))
@@ -139,11 +146,10 @@ class ToGoChoice:
 
     def __call__(self, instance: Instance, s: FlightState) -> int | None:
         js = feasible_next(instance, s)
-        if js.size == 0:
-            return None
+        done, j = _forced(instance, js)
+        if done:
+            return j
         dest = instance.dest
-        if np.any(js == dest):
-            return dest
         rules = instance.rules
         va, ha = rules.leg(s.node, js, s.v, s.h)
         left = np.where(rules.corr_axis[js] == V_AXIS, ha, va)  # the axis j leaves uncorrected
