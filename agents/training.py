@@ -371,9 +371,10 @@ def resolve_threads(threads: int) -> int:
     """Torch threads for the learner: ``threads`` when >= 1; 0 (auto): the cores this process
     may run on minus the busy ones (the 1-minute load average, rounded), at least 1.
 
-    Measured on the 2-core machine (benchmarks/results/training_speed.md): 2 threads make
-    the PPO update about 1.5x faster when the second core is idle, and about 2.5x *slower*
-    when another process keeps it busy (threads then wait for each other), hence the check."""
+    Measured on the 2-core machine (benchmarks/results/training_speed.md, dataset 1): 2 threads
+    train at 7 005 env steps/s against 4 630 with 1 when the second core is idle, and at 763
+    against 4 545 when another process keeps it busy (threads then wait for each other),
+    hence the check."""
     if threads < 0:
         raise ArgumentError(f"--threads {threads}: expected auto or a count >= 1")
     if threads:

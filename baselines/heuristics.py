@@ -39,7 +39,6 @@ import numpy as np
 from uavgbs_env import flight
 from uavgbs_env.errors import ArgumentError
 from uavgbs_env.instance import Instance
-from uavgbs_env.rules import V_AXIS
 
 from .labels import hop_lower_bounds
 from .plan import ORDERS, Plan, make_plan
@@ -87,33 +86,37 @@ class ChoiceRule(Protocol):
 
 
 # -- choice rules ------------------------------------------------------------------------------
-def _forced(instance: Instance, js: np.ndarray) -> tuple[bool, int | None]:
-    """What every rule does before choosing: nothing at a dead end, B when it is feasible.
-    ``(True, choice)`` when that decides, ``(False, None)`` when the rule must choose."""
-    if js.size == 0:
-        return True, None
-    if np.any(js == instance.dest):
-        return True, instance.dest
-    return False, None
+class _StationRule:
+    """What the greedy rules share: no choice at a dead end, B whenever it is feasible;
+    otherwise :meth:`pick` chooses among the feasible stations ``js``."""
+
+    name = ""
+
+    def __call__(self, instance: Instance, s: FlightState) -> int | None:
+        js = feasible_next(instance, s)
+        if js.size == 0:
+            return None
+        if np.any(js == instance.dest):
+            return instance.dest
+        return self.pick(instance, s, js)
+
+    def pick(self, instance: Instance, s: FlightState, js: np.ndarray) -> int:
+        raise NotImplementedError
 
 
-class GreedyChoice:
+class GreedyChoice(_StationRule):
     """B when feasible, else the feasible station nearest to B."""
 
     name = "greedy"
 
-    def __call__(self, instance: Instance, s: FlightState) -> int | None:
-        js = feasible_next(instance, s)
-        done, j = _forced(instance, js)
-        if done:
-            return j
+    def pick(self, instance: Instance, s: FlightState, js: np.ndarray) -> int:
         return int(js[np.argmin(instance.distances(instance.dest, js))])
 
 
 greedy_choice = GreedyChoice()
 
 
-class SlackChoice:
+class SlackChoice(_StationRule):
     """B when feasible, else the feasible station with the smallest shortfall
     ``d(j, B) - weight * range(j)`` (see the module docstring)."""
 
@@ -122,39 +125,29 @@ class SlackChoice:
     def __init__(self, weight: float = 1.0):
         self.weight = float(weight)
 
-    def __call__(self, instance: Instance, s: FlightState) -> int | None:
-        js = feasible_next(instance, s)
-        done, j = _forced(instance, js)
-        if done:
-            return j
-        dest = instance.dest
+    def pick(self, instance: Instance, s: FlightState, js: np.ndarray) -> int:
         rules = instance.rules
         # errors after a successful correction at each j (the planner's nominal view)
         vo, ho = rules.correct_batch(js, *rules.leg(s.node, js, s.v, s.h))
         reach = rules.reach(vo, ho)
-        d_b = instance.distances(dest, js)
+        d_b = instance.distances(instance.dest, js)
         score = d_b - self.weight * np.minimum(reach, 1e12)
         # lexsort: primary score, tie-break by distance to B
         return int(js[np.lexsort((d_b, score))[0]])
 
 
-class ToGoChoice:
+class ToGoChoice(_StationRule):
     """B when feasible, else the feasible station with the fewest stations to go after it,
     then the shortest detour (see the module docstring)."""
 
     name = "to_go_greedy"
 
-    def __call__(self, instance: Instance, s: FlightState) -> int | None:
-        js = feasible_next(instance, s)
-        done, j = _forced(instance, js)
-        if done:
-            return j
-        dest = instance.dest
+    def pick(self, instance: Instance, s: FlightState, js: np.ndarray) -> int:
         rules = instance.rules
-        va, ha = rules.leg(s.node, js, s.v, s.h)
-        left = np.where(rules.corr_axis[js] == V_AXIS, ha, va)  # the axis j leaves uncorrected
-        go = rules.graph.stations_to_go(js, left)
-        detour = instance.distances(s.node, js) + instance.distances(dest, js)
+        # after a successful correction at j its axis is 0: the larger error is the one it leaves
+        vo, ho = rules.correct_batch(js, *rules.leg(s.node, js, s.v, s.h))
+        go = rules.graph.stations_to_go(js, np.maximum(vo, ho))
+        detour = instance.distances(s.node, js) + instance.distances(instance.dest, js)
         return int(js[np.lexsort((detour, go))[0]])
 
 

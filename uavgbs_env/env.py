@@ -20,7 +20,7 @@ from .errors import ArgumentError
 from .flight import FlightState, fly
 from .generator import GeneratorConfig, sample, sample_reachable
 from .instance import Instance, InstanceError
-from .leggraph import TO_GO_LEVELS
+from .leggraph import to_go_counts
 from .params import Params, get_preset
 from .rules import H_AXIS, TOL, V_AXIS
 
@@ -66,19 +66,8 @@ assert FEATURE_NAMES[21:] == ("to_go", "to_go_excess", "dead_end")
 TO_GO_EXCESS_CAP = 4
 
 
-def to_go_counts(t32: np.ndarray, e32: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Stations to go (saturated at ``TO_GO_LEVELS``, also at dead ends) and the dead-end
-    flags of nodes whose float32 thresholds / E are ``t32`` (k, levels + 1, gathered from
-    ``_Static.to_go_e``) when the error a correction there leaves is ``e32`` / E (k,): the
-    float32 form of :meth:`LegGraph.stations_to_go`, shared by both envs (bit for bit)."""
-    n_go = np.count_nonzero(t32[:, :TO_GO_LEVELS] < e32[:, None], axis=1)
-    dead = e32 > t32[:, TO_GO_LEVELS]
-    n_go[dead] = TO_GO_LEVELS
-    return n_go, dead
-
-
 def _to_go_planes(out: np.ndarray, n_go: np.ndarray, dead: np.ndarray, fewest, scale) -> None:
-    """Feature planes 21-23 (``out[k]``, float32) from :func:`to_go_counts` (``fewest``:
+    """Feature planes 21-23 (``out[k]``, float32) from :func:`leggraph.to_go_counts` (``fewest``:
     the fewest stations to go over the candidates, a scalar or broadcastable array)."""
     np.multiply(n_go.astype(np.float32), scale, out=out[21])
     np.minimum(np.maximum(n_go - fewest, 0), TO_GO_EXCESS_CAP, out=out[22], casting="unsafe")
@@ -187,8 +176,6 @@ class _Static:
         # Longest leg any route can fly: both errors start >= 0 and grow by the same amount,
         # so a leg i -> j needs growth <= min(limit_v(j), limit_h(j)): the leg graph's legs.
         self.max_leg = r.graph.max_leg
-        # stations-to-go thresholds / E (LegGraph.to_go_thresholds), float32 as the features
-        self.to_go_e = (r.graph.to_go_thresholds() / self.E).astype(f32)  # (n, levels + 1)
         self.to_go_scale = f32(1.0 / self.legs_needed)
         # An elementary route has at most n_stations + 1 legs.
         self.length_bound = max((inst.n_stations + 1) * self.max_leg, 1.0)
@@ -220,6 +207,15 @@ class _Static:
         if self._cache_base:
             self._base[i] = b
         return b
+
+    @property
+    def to_go_e(self) -> np.ndarray:
+        """(n, levels + 1) float32 stations-to-go thresholds / E (``LegGraph.to_go_thresholds``),
+        computed on first use: an env without the to-go columns never pays for them."""
+        t = self.__dict__.get("_to_go_e")
+        if t is None:
+            t = self.__dict__["_to_go_e"] = (self.rules.graph.to_go_thresholds() / self.E).astype(np.float32)
+        return t
 
     def __getstate__(self) -> dict:
         state = self.__dict__.copy()

@@ -30,6 +30,18 @@ from .instance import Instance
 TO_GO_LEVELS = 32  # stations-to-go levels kept (the count saturates there; dead ends stay exact)
 
 
+def to_go_counts(t: np.ndarray, e: np.ndarray, levels: int = TO_GO_LEVELS) -> tuple[np.ndarray, np.ndarray]:
+    """Stations to go (saturated at ``levels``, also at dead ends) and the dead-end flags of
+    nodes whose thresholds (rows of :meth:`LegGraph.to_go_thresholds`, gathered: (k,
+    levels + 1)) are ``t`` when the error a correction there leaves is ``e`` (k,). The one
+    reader of the thresholds: :meth:`LegGraph.stations_to_go` in float64 and both envs on
+    their float32 copies / E (bit for bit between them)."""
+    n_go = np.count_nonzero(t[:, :levels] < e[:, None], axis=1)
+    dead = e > t[:, levels]
+    n_go[dead] = levels
+    return n_go, dead
+
+
 def order_to_b(instance: Instance) -> np.ndarray:
     """Node indices closest to B first: B, then ascending ``d(j, B)`` (stable)."""
     diff = instance.xyz - instance.xyz[instance.dest]
@@ -217,9 +229,8 @@ class LegGraph:
         a lower bound, rule 5 relaxed); ``levels`` where ``levels`` or more would be needed,
         ``inf`` where B cannot be reached at all. 0 at B."""
         t = self.to_go_thresholds(levels)[np.asarray(nodes, dtype=np.int64)]
-        e = np.asarray(e, dtype=float).reshape(-1, 1)
-        n_go = np.sum(t[:, :levels] < e, axis=1).astype(float)
-        return np.where(e[:, 0] <= t[:, levels], n_go, np.inf)
+        n_go, dead = to_go_counts(t, np.asarray(e, dtype=float).reshape(-1), levels)
+        return np.where(dead, np.inf, n_go.astype(float))
 
     def stations_lower_bound(self, levels: int = TO_GO_LEVELS) -> float:
         """The fewest stations any route from A can have (:meth:`stations_to_go` over A's legs,

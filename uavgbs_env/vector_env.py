@@ -41,9 +41,9 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from .env import FEATURE_NAMES, GLOBAL_NAMES, OBS_BOUND, UAVGBSEnv, _Static, _to_go_planes, to_go_counts
+from .env import FEATURE_NAMES, GLOBAL_NAMES, OBS_BOUND, UAVGBSEnv, _Static, _to_go_planes
 from .generator import sample_reachable
-from .leggraph import TO_GO_LEVELS, leg_graph
+from .leggraph import TO_GO_LEVELS, leg_graph, to_go_counts
 from .rules import StackedRules, leg_ok_gathered
 
 F, G = len(FEATURE_NAMES), len(GLOBAL_NAMES)
@@ -241,7 +241,8 @@ class UAVGBSVectorEnv(VectorEnv):
         # cap / E is the same for every node: a float32 scalar in the minimum (exact)
         assert np.all(s.dyn[8:10] == s.dyn[8, 0])
         self._cap32 = s.dyn[8, 0] if n else np.float32(0.0)
-        self._to_go[rows] = s.to_go_e
+        if self.to_go_features:
+            self._to_go[rows] = s.to_go_e
         self._to_go_scale[k] = s.to_go_scale
         self._dist_b_s64[rows] = s.dist_b_s
         self._b_reach64[rows] = s.dyn[10]
