@@ -14,6 +14,7 @@ end ``report/report.md`` (``uavgbs evaluate`` on the training instance). See doc
 from __future__ import annotations
 
 import argparse
+import math
 import shlex
 import sys
 from pathlib import Path
@@ -77,11 +78,17 @@ def parse_args(argv=None) -> tuple[TrainConfig, argparse.Namespace]:
                    help="entropy schedule: linear from --ent-coef to C over the run (--timesteps or --time-limit)")
     p.add_argument("--length-weight", type=float, default=d.length_weight, metavar="W",
                    help="training reward: W / |AB| per metre flown (a station costs 1; default 1)")
+    p.add_argument("--explore-starts", type=float, default=d.explore_starts, metavar="Q",
+                   help="exploring starts: start this share of episodes one random leg off a recent successful "
+                        "route (0: off; native vector env, not --distribution)")
     p.add_argument("--to-go-features", action=argparse.BooleanOptionalAction, default=None,
                    help="the observation's stations-to-go columns (default: on, except for a single --instance "
                         "trained from scratch, where they cost length: see docs/agents.md)")
     p.add_argument("--embed-dim", type=int, default=d.embed_dim)
     p.add_argument("--attention-layers", type=int, default=d.attention_layers)
+    p.add_argument("--logit-clip", type=float, default=d.logit_clip, metavar="C",
+                   help="bound the candidate logits by C tanh(x / C) (0: off): sampling keeps every candidate "
+                        "at probability >= exp(-2C) / K")
     p.add_argument("--max-steps", type=int, default=d.max_steps, help="episode cap while training")
     p.add_argument("--threads", type=_threads, default=d.threads, metavar="N|auto",
                    help="torch threads (default auto: the idle cores, by the load average)")
@@ -99,6 +106,12 @@ def parse_args(argv=None) -> tuple[TrainConfig, argparse.Namespace]:
                  "max_candidates", "eval_instances"):
         if getattr(a, name) < 1:
             p.error(f"--{name.replace('_', '-')} must be >= 1")
+    if not 0.0 <= a.explore_starts < 1.0:
+        p.error("--explore-starts must be in [0, 1)")
+    if a.explore_starts and (a.distribution or a.vec != "native"):
+        p.error("--explore-starts needs --vec native and one instance or --generator (not --distribution)")
+    if a.logit_clip < 0 or not math.isfinite(a.logit_clip):
+        p.error("--logit-clip must be a finite number >= 0 (0: off)")
     if a.generator and a.instance:
         p.error("--generator trains on fresh generated instances: drop --instance")
     main_job = a.instance is None and not a.generator and not a.distribution and not a.resume
@@ -113,7 +126,7 @@ def parse_args(argv=None) -> tuple[TrainConfig, argparse.Namespace]:
                       resume=a.resume, policy=a.policy, bc=a.bc, bc_episodes=a.bc_episodes, eval_freq=a.eval_freq,
                       eval_episodes=a.eval_episodes, learning_rate=a.lr, lr_schedule=a.lr_schedule, n_steps=a.n_steps,
                       batch_size=a.batch_size, n_epochs=a.n_epochs, gamma=a.gamma, gae_lambda=a.gae_lambda,
-                      ent_coef=a.ent_coef, ent_coef_end=a.ent_coef_end, length_weight=a.length_weight, to_go_features=a.to_go_features, embed_dim=a.embed_dim, attention_layers=a.attention_layers,
+                      ent_coef=a.ent_coef, ent_coef_end=a.ent_coef_end, length_weight=a.length_weight, explore_starts=a.explore_starts, to_go_features=a.to_go_features, embed_dim=a.embed_dim, attention_layers=a.attention_layers, logit_clip=a.logit_clip,
                       max_steps=a.max_steps, threads=a.threads, progress=not a.no_progress,
                       device=a.device, max_candidates=a.max_candidates, distribution=a.distribution,
                       failure_share=a.failure_share, eval_instances=a.eval_instances,

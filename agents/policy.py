@@ -68,8 +68,11 @@ class CandidateNet(nn.Module):
     """Candidate embeddings -> (candidate logits (B, K), value (B,)); see the module docstring."""
 
     def __init__(self, n_features: int, n_global: int, embed_dim: int = 64, attention_layers: int = 0,
-                 heads: int = 4, set_context: bool = True):
+                 heads: int = 4, set_context: bool = True, logit_clip: float = 0.0):
         super().__init__()
+        if logit_clip < 0:
+            raise ValueError(f"logit_clip must be >= 0 (0: off), got {logit_clip}")
+        self.logit_clip = float(logit_clip)
         d = embed_dim
         self.embed = _mlp([n_features, d, d])
         self.context = _mlp([n_global, d, d])
@@ -97,6 +100,11 @@ class CandidateNet(nn.Module):
                 h = layer(h, src_key_padding_mask=~safe)
         first = cast(nn.Linear, self.score[0])
         logits = self.score[1:](_linear_pair(first, h, ctx)).squeeze(-1)  # (B, K): Linear, ReLU, Linear
+        if self.logit_clip > 0:
+            # Bello et al. (2016)'s logit clipping, as C tanh(x / C): the identity near 0, bounded by
+            # +-C, so no candidate's probability falls below exp(-2C) / K and sampling keeps
+            # exploring a choice the policy ranks low; argmax (greedy decoding) is unchanged.
+            logits = self.logit_clip * th.tanh(logits / self.logit_clip)
         mean = (h * m).sum(dim=1) / count
         if self.mix is not None and not len(self.attention):
             # h = relu(...) >= 0 here: zeroing the padding keeps every row's max (0 on an empty row)
@@ -113,7 +121,8 @@ class CandidatePolicy(MaskableActorCriticPolicy):
 
     ``net_kwargs``: ``embed_dim`` (64), ``attention_layers`` (0: self-attention costs about
     3x the training time on 2 cores), ``heads`` (4), ``set_context`` (True: a DeepSets
-    layer lets each candidate see the pooled candidate set).
+    layer lets each candidate see the pooled candidate set), ``logit_clip`` (0: off; C > 0
+    bounds the logits by C tanh(x / C), so every candidate keeps probability >= exp(-2C) / K).
 
     ``trim_padding`` (True): each batch is cut to its largest real candidate count before
     the network runs, so a batch whose rows have at most 7 real candidates costs 7 slots,

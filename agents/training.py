@@ -81,11 +81,13 @@ class TrainConfig:
     gae_lambda: float = 0.95
     ent_coef: float = 0.01
     ent_coef_end: float | None = None    # entropy schedule: linear from ent_coef to this over the run (None: constant)
+    explore_starts: float = 0.0          # share of episodes started one random leg off a recent route (agents.vec)
     length_weight: float = 1.0           # training reward: length_weight / |AB| per metre (agents.envs)
     to_go_features: bool = True          # the observation's stations-to-go columns (False: left 0)
     clip_range: float = 0.2
     embed_dim: int = 64
     attention_layers: int = 0
+    logit_clip: float = 0.0              # C > 0: logits C tanh(x / C), every candidate keeps p >= exp(-2C) / K
     max_steps: int = TRAIN_MAX_STEPS
     max_candidates: int = 16              # every optimal choice on the contest data ranks < 15 (tests/test_candidates.py)
     threads: int = 0                     # torch threads; 0: auto (the idle cores, see resolve_threads)
@@ -299,7 +301,8 @@ def build_model(cfg: TrainConfig, venv, spaces=None):
     kw: dict[str, Any]
     if cfg.policy == "candidate":
         policy, kw = CandidatePolicy, dict(policy_kwargs=dict(
-            net_kwargs=dict(embed_dim=cfg.embed_dim, attention_layers=cfg.attention_layers)))
+            net_kwargs=dict(embed_dim=cfg.embed_dim, attention_layers=cfg.attention_layers,
+                            **({'logit_clip': cfg.logit_clip} if cfg.logit_clip else {}))))
     elif cfg.policy == "mlp":
         policy, kw = "MultiInputPolicy", {}
     else:
@@ -322,6 +325,8 @@ def make_vec_env(cfg: TrainConfig, inst: Instance | None, gcfg: GeneratorConfig 
     kw: dict[str, Any] = dict(instance=inst, generator=gcfg, failures=cfg.failures, max_steps=cfg.max_steps,
               max_candidates=cfg.max_candidates, params=None if inst is not None else _params(cfg),
               length_weight=cfg.length_weight, to_go_features=cfg.to_go_features)
+    if cfg.explore_starts and (cfg.distribution or cfg.vec != "native"):
+        raise ArgumentError("explore_starts needs the native vector env on one instance or generator (not --distribution)")
     if cfg.distribution:
         from .mixture import MixtureVecEnv
 
@@ -332,7 +337,7 @@ def make_vec_env(cfg: TrainConfig, inst: Instance | None, gcfg: GeneratorConfig 
     if cfg.vec == "native":
         from .vec import SB3VecEnv
 
-        return SB3VecEnv(native_vec_env(cfg.n_envs, **kw), seed=cfg.seed * 1000)
+        return SB3VecEnv(native_vec_env(cfg.n_envs, **kw), seed=cfg.seed * 1000, explore_starts=cfg.explore_starts)
     fns = [env_factory(cfg.seed * 1000 + k, **kw) for k in range(cfg.n_envs)]
     if cfg.vec == "subproc" and cfg.n_envs > 1:
         return SubprocVecEnv(fns, start_method="fork" if os.name == "posix" else "spawn")

@@ -12,11 +12,20 @@ it the batched env directly (no per-env Python loop, no ``DummyVecEnv``):
   ``get_action_masks`` stacks it); ``has_attr("action_masks")`` is True.
 - Each finished episode's info carries what SB3's ``Monitor`` would record
   (``episode = {r, l, t}``) and the env's ``is_success``, ``count``, ``length``.
+- Exploring starts (``explore_starts=q``): a finished slot starts its next episode, with
+  probability ``q``, from a random prefix of one of the last successful routes flown here
+  plus one uniformly random other leg (the vector env's ``start_routes`` / ``branch``
+  reset options), so the states one decision off the policy's own path get visited and
+  valued. The start state distribution changes, not the learner (still on-policy PPO: the
+  forced leg is part of the reset, never a recorded action), and the optimal policy is
+  the same from every state. Those episodes' returns start mid-route, so they carry no
+  ``episode`` record (the logged mean return is that of episodes from A).
 """
 
 from __future__ import annotations
 
 import time
+from collections import deque
 from collections.abc import Sequence
 from typing import Any
 
@@ -30,8 +39,15 @@ INFO_KEYS = ("is_success", "count", "length", "reason")
 class SB3VecEnv(VecEnv):
     """``UAVGBSVectorEnv`` as an SB3 ``VecEnv`` (see the module docstring)."""
 
-    def __init__(self, venv: Any, seed: int | None = None) -> None:
+    def __init__(self, venv: Any, seed: int | None = None, explore_starts: float = 0.0) -> None:
+        if not 0.0 <= explore_starts < 1.0:
+            raise ValueError(f"explore_starts must be in [0, 1), got {explore_starts}")
         self.venv = venv
+        self.explore_starts = float(explore_starts)
+        self._rng = np.random.default_rng(seed)
+        self._paths: list[list[int]] = [[] for _ in range(venv.num_envs)]
+        self._explored = np.zeros(venv.num_envs, bool)
+        self.successes: deque[list[int]] = deque(maxlen=256)  # recent successful routes (node indices)
         self.render_mode = None
         super().__init__(venv.num_envs, venv.single_observation_space, venv.single_action_space)
         self._first_seed = seed
@@ -50,6 +66,8 @@ class SB3VecEnv(VecEnv):
         self._reset_options()
         self._ret[:] = 0.0
         self._len[:] = 0
+        self._paths = [[] for _ in range(self.num_envs)]
+        self._explored[:] = False
         return obs
 
     def step_async(self, actions: np.ndarray) -> None:
@@ -57,6 +75,9 @@ class SB3VecEnv(VecEnv):
 
     def step_wait(self) -> VecEnvStepReturn:
         obs, rew, term, trunc, info = self.venv.step(self._actions)
+        if self.explore_starts:
+            for e, a in enumerate(self._actions.tolist()):
+                self._paths[e].append(a)
         done = np.logical_or(term, trunc)
         self._ret += rew
         self._len += 1
@@ -68,12 +89,32 @@ class SB3VecEnv(VecEnv):
                 infos[e] = finished_info({k: _item(info, k, e) for k in INFO_KEYS if k in info},
                                          {k: v[e] for k, v in obs.items()}, bool(trunc[e] and not term[e]),
                                          float(self._ret[e]), int(self._len[e]), now)
+                if self._explored[e]:
+                    del infos[e]["episode"]  # a return from mid-route: not an episode from A
             self._ret[idx] = 0.0
             self._len[idx] = 0
-            new_obs, _ = self.venv.reset(options={"reset_mask": done})
+            new_obs, _ = self.venv.reset(options={"reset_mask": done, **self._starts(idx, info)})
             for k in obs:
                 obs[k] = np.where(_expand(done, obs[k].ndim), new_obs[k], obs[k])
         return obs, rew.astype(np.float32), done, infos
+
+    def _starts(self, idx: np.ndarray, info: dict[str, Any]) -> dict[str, Any]:
+        """The reset options of the finished slots ``idx`` (exploring starts, see the module
+        docstring); records their routes first."""
+        if not self.explore_starts:
+            return {}
+        starts: dict[int, list[int]] = {}
+        for e in idx.tolist():
+            if bool(info["is_success"][e]):
+                self.successes.append(self.venv.start_route(e) + self._paths[e])
+            self._paths[e] = []
+            self._explored[e] = False
+            if self.successes and self._rng.random() < self.explore_starts:
+                route = self.successes[int(self._rng.integers(len(self.successes)))]
+                # a prefix ending anywhere from A to the last station before B
+                starts[e] = route[:int(self._rng.integers(1, len(route)))]
+                self._explored[e] = True
+        return {"start_routes": starts, "branch": True} if starts else {}
 
     def close(self) -> None:
         self.venv.close()

@@ -180,3 +180,35 @@ def test_to_go_features_default_and_round_trip(ds1, tmp_path):
     import agents
 
     assert agents.load("pretrained").env_kwargs["to_go_features"]
+
+
+def test_logit_clip_bounds_the_logits_keeps_the_argmax_and_round_trips(ds1, tmp_path):
+    """--logit-clip C: the logits are C tanh(x / C) of the unclipped net's (same weights), so
+    every |logit| <= C, the greedy choice is unchanged, and a saved model rebuilds the clip."""
+    from agents.modelio import save_model
+    from agents.policy import CandidateNet
+    from agents.rollout import Agent
+
+    th.manual_seed(0)
+    plain = CandidateNet(24, 12)
+    clipped = CandidateNet(24, 12, logit_clip=0.2)
+    clipped.load_state_dict(plain.state_dict())
+    feats, glob = 3.0 * th.randn(32, 10, 24), 3.0 * th.randn(32, 12)
+    mask = th.rand(32, 10) < 0.7
+    mask[:, 0] = True
+    raw, v0 = plain(feats, glob, mask)
+    cl, v1 = clipped(feats, glob, mask)
+    assert float(raw.abs().max()) > 0.3  # the clip is exercised
+    assert float(cl.abs().max()) <= 0.2 and th.allclose(cl, 0.2 * th.tanh(raw / 0.2)) and th.equal(v0, v1)
+    neg = th.tensor(-1e9)
+    assert th.equal(th.where(mask, raw, neg).argmax(1), th.where(mask, cl, neg).argmax(1))
+    try:
+        CandidateNet(24, 12, logit_clip=-1.0)
+    except ValueError as e:
+        assert "logit_clip" in str(e)
+    else:
+        raise AssertionError("a negative clip must be refused")
+    cfg = TrainConfig(n_envs=2, n_steps=8, batch_size=16, logit_clip=2.0)
+    venv = SB3VecEnv(native_vec_env(2, instance=ds1, max_candidates=16), seed=0)
+    save_model(build_model(cfg, venv), tmp_path / "m.zip", cfg)
+    assert Agent.load(tmp_path / "m.zip").model.policy.net.logit_clip == 2.0

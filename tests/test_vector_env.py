@@ -335,3 +335,80 @@ def test_lockstep_without_to_go_features(ds1):
     obs, _ = env.reset(seed=0)
     assert not obs["candidate_features"][:, 21:24].any() and not obs["nodes"][:, 21:24].any()
     assert gym.make("UAVGBS-v0", instance=ds1).reset(seed=0)[0]["nodes"][:, 21].any()
+
+
+# -- exploring starts -------------------------------------------------------------------------
+def test_start_routes_resume_the_flight_and_branch_within_the_candidates(ds1):
+    """``start_routes``: a slot started after a prefix of the optimum and then flown along
+    it ends with the optimum's length, count and route; ``branch`` adds one candidate leg
+    (never B, a move left), the same one for the same seed; bad starts are refused."""
+    from baselines.labels import solve
+    from uavgbs_env.errors import ArgumentError
+
+    plan = solve(ds1)
+    r = [ds1.index_of(x) for x in plan.route]
+    env = UAVGBSVectorEnv(num_envs=3, instance=ds1, max_candidates=16)
+    env.reset(seed=0)
+    mask = np.array([True, True, False])
+    obs, _ = env.reset(options={"reset_mask": mask, "start_routes": {0: r[:4]}})
+    assert env.start_route(0) == r[:4] and env.start_route(1) == [r[0]] == env.start_route(2)
+    assert obs["global"][0, 5] > 0 and obs["global"][1, 5] == 0  # stations so far (count)
+    for k, j in enumerate(r[4:]):
+        acts = np.array([j, obs["candidates"][1, 0], obs["candidates"][2, 0]])
+        obs, rew, term, trunc, info = env.step(acts)
+        assert term[0] == (k == len(r) - 5)
+    assert info["is_success"][0] and info["route"][0] == plan.route
+    assert info["length"][0] == pytest.approx(plan.length, rel=1e-12) and info["count"][0] == plan.count
+    seen = set()
+    for seed in range(12):
+        got, again = [], []
+        for out in (got, again):
+            env.reset(seed=seed, options={"reset_mask": mask, "start_routes": {0: r[:3], 1: r[:3]}, "branch": True})
+            out.extend(env.start_route(0))
+        assert got == again  # the slot's generator draws the branch
+        assert got[:3] == r[:3] and len(got) == 4 and got[3] != ds1.dest
+        assert got[3] in {int(c) for c in _candidates_after(ds1, r[:3])}
+        assert env.action_masks()[0].any()
+        seen.add(got[3])
+    assert len(seen) > 1  # the branch is random
+    for bad in ({0: [r[0], r[0]]}, {0: r[:2] + [ds1.dest]}, {2: r[:2]}, {0: [r[1]]}):
+        with pytest.raises(ArgumentError, match="start_routes"):
+            env.reset(options={"reset_mask": mask, "start_routes": bad})
+    with pytest.raises(ArgumentError, match="unknown option"):
+        env.reset(options={"start_route": {}})
+
+
+def _candidates_after(inst, route):
+    """The first 16 feasible nodes after ``route`` (the scalar env's candidate order)."""
+    env = gym.make("UAVGBS-v0", instance=inst, max_candidates=16).unwrapped
+    env.reset(seed=0)
+    for j in route[1:]:
+        obs, *_ = env.step(j)
+    return obs["candidates"][obs["candidate_mask"] > 0]
+
+
+def test_exploring_starts_adapter(ds1):
+    """SB3 adapter with ``explore_starts``: a share of the episodes start off recorded
+    successful routes (every one re-checks through the route checker), and those carry
+    no ``episode`` record."""
+    from agents.envs import native_vec_env
+    from agents.vec import SB3VecEnv
+
+    v = SB3VecEnv(native_vec_env(8, instance=ds1, max_candidates=16), seed=0, explore_starts=0.5)
+    obs = v.reset()
+    rng = np.random.default_rng(0)
+    records = explored = 0
+    for _ in range(1500):
+        m = v.action_masks()
+        acts = np.array([obs["candidates"][e][0] if rng.random() < 0.9 else rng.choice(np.flatnonzero(m[e]))
+                         for e in range(8)])
+        v.step_async(acts)
+        obs, _, done, infos = v.step_wait()
+        for e in np.flatnonzero(done):
+            records += "episode" in infos[e]
+            explored += "episode" not in infos[e]
+    assert records > 50 and explored > 50 and len(v.successes) > 10
+    for route in list(v.successes)[-20:]:
+        assert simulate(ds1, route, ids=False).feasible
+    with pytest.raises(ValueError, match="explore_starts"):
+        SB3VecEnv(native_vec_env(2, instance=ds1), explore_starts=1.0)

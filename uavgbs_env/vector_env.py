@@ -42,6 +42,8 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from .env import FEATURE_NAMES, GLOBAL_NAMES, OBS_BOUND, UAVGBSEnv, _Static, _to_go_planes
+from .errors import ArgumentError
+from .flight import FlightState, advance
 from .generator import sample_reachable
 from .leggraph import TO_GO_LEVELS, leg_graph, to_go_counts
 from .rules import StackedRules, leg_ok_gathered
@@ -100,6 +102,13 @@ class UAVGBSVectorEnv(VectorEnv):
     builds them (``full_info=False`` leaves those three out: they are the one per-slot
     Python work of a step). ``reset(options={"reset_mask": mask})`` resets only the
     masked slots, as ``SyncVectorEnv``.
+
+    Exploring starts: ``reset(options={"reset_mask": mask, "start_routes": {slot: route}})``
+    starts those (reset) slots after flying ``route`` (node indices, A first) through the
+    flight model with every correction held; ``"branch": True`` then flies one more leg to
+    a uniformly random candidate (among the first ``max_candidates``, never B) after which
+    a move is left, drawn from the slot's generator (:meth:`start_route` says where each
+    slot started). A route that breaks a rule, reaches B or leaves no move is refused.
     """
 
     metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
@@ -296,6 +305,7 @@ class UAVGBSVectorEnv(VectorEnv):
         self._last_failed = np.zeros(N, bool)
         self._routes: list[list[int]] = [[] for _ in range(N)]  # node ids, as the scalar env's info
         self._failed_ids: list[list[int]] = [[] for _ in range(N)]
+        self._start_routes: list[list[int]] = [[self.start] for _ in range(N)]
         self._feas = np.zeros((N, D), bool)
         self._mask = np.zeros((N, n), bool)
         self._mask_pos = np.zeros(0, np.int64)
@@ -329,6 +339,7 @@ class UAVGBSVectorEnv(VectorEnv):
         for e, a in zip(idx.tolist(), a_ids):
             self._routes[e] = [a]
             self._failed_ids[e] = []
+            self._start_routes[e] = [self.start]
         if feasible:
             self._update_feasible(idx)
 
@@ -378,18 +389,76 @@ class UAVGBSVectorEnv(VectorEnv):
             if len(seeds) != N:
                 raise ValueError(f"seed list of length {len(seeds)}, expected num_envs={N}")
         mask = np.ones(N, bool)
-        if options is not None and "reset_mask" in options:
-            options = dict(options)
+        options = dict(options or {})
+        if "reset_mask" in options:
             mask = np.asarray(options.pop("reset_mask"))
             if mask.shape != (N,) or mask.dtype != np.bool_ or not mask.any():
                 raise ValueError(f"options['reset_mask'] must be a bool array of shape ({N},) with a True value")
+        starts = dict(options.pop("start_routes", None) or {})
+        branch = bool(options.pop("branch", False))
+        if options:  # a typo must not pass silently
+            raise ArgumentError(f"reset(options=...): unknown option(s) {sorted(map(str, options))}; "
+                                "expected reset_mask, start_routes, branch")
         idx = np.flatnonzero(mask)
         for e in idx:
             self._draws.seed(int(e), seeds[e])
         self._reset_slots(idx)
+        for e, route in starts.items():
+            if not (0 <= int(e) < N and mask[int(e)]):
+                raise ArgumentError(f"reset(options={{'start_routes': ...}}): slot {e} is not reset here")
+            self._start_from(int(e), [int(j) for j in route], branch)
         self._autoreset[idx] = False
         obs = self._observe()
         return obs, self._info(idx)
+
+    def _start_from(self, e: int, route: list[int], branch: bool) -> None:
+        """Slot ``e`` (just reset) at the end of ``route``, optionally one random leg further
+        (see the class docstring: exploring starts)."""
+        s = self._statics[int(self._pool[e])]
+        assert s is not None  # every pooled slot has its entry
+        rules = s.rules
+        if not route or route[0] != self.start:
+            raise ArgumentError(f"start_routes[{e}]: a route of node indices starting at A (index {self.start})")
+        state = FlightState.start(rules)
+        for j in route[1:]:
+            if not 0 <= j < self.n or j == self.dest:
+                raise ArgumentError(f"start_routes[{e}]: node index {j} is not a station of the instance")
+            state, bad = advance(rules, state, j)
+            if bad is not None:
+                raise ArgumentError(f"start_routes[{e}]: node index {j}: {bad.describe(int(self._ids[self._pool[e], j]))}")
+        self._set_flight(e, state)
+        feas = self._update_feasible(np.array([e]))[0]
+        if not feas.any() or len(state.route) - 1 >= self.max_steps:
+            raise ArgumentError(f"start_routes[{e}]: no move is left after the route")
+        if branch:
+            row = int(self._base[e] + state.node)
+            targets = self._T[row][feas][:self.max_candidates]
+            targets = targets[targets != self.dest]
+            for j in self._draws.generator(e).permutation(targets):
+                nxt, bad = advance(rules, state, int(j))
+                assert bad is None  # j is feasible (the leg graph's exact comparison)
+                self._set_flight(e, nxt)
+                if self._update_feasible(np.array([e]))[0].any() and len(nxt.route) - 1 < self.max_steps:
+                    return
+            self._set_flight(e, state)  # no branch leaves a move: start at the route's end
+            self._update_feasible(np.array([e]))
+
+    def _set_flight(self, e: int, state: FlightState) -> None:
+        """Slot ``e``'s state from a flight-model state (flown from A, nothing failed)."""
+        self._cur[e] = state.node
+        self._v[e], self._h[e] = state.v, state.h
+        self._visited[e] = False
+        self._visited[e, list(state.visited)] = True
+        self._length[e] = state.length
+        self._count[e] = state.stations
+        self._steps[e] = len(state.route) - 1
+        self._routes[e] = self._ids[self._pool[e], list(state.route)].tolist()
+        self._start_routes[e] = list(state.route)
+
+    def start_route(self, e: int) -> list[int]:
+        """The route (node indices, A first) slot ``e``'s episode started from: ``[A]`` unless
+        ``reset(options={"start_routes": ...})`` set it."""
+        return list(self._start_routes[e])
 
     def action_masks(self) -> np.ndarray:
         """(N, n) bool: the valid next nodes of each episode (all False once it is over)."""
