@@ -57,11 +57,36 @@ def teacher(name: str, width: int = 16) -> Callable[[Instance, FlightState], int
     raise ArgumentError(f"unknown teacher {name!r}; expected greedy or beam")
 
 
+def collect_parallel(cfg, inst: Instance | None, gcfg: GeneratorConfig | None, episodes: int, workers: int,
+                     seed: int = 12345) -> dict[str, Any]:
+    """:func:`collect` split over ``workers`` processes (contiguous episode ranges, each with
+    its own exploration stream); the same data for the same ``workers``."""
+    if workers <= 1 or episodes < 2:
+        return collect(cfg, inst, gcfg, episodes, seed)
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    cuts = np.linspace(0, episodes, min(workers, episodes) + 1).astype(int)
+    with ProcessPoolExecutor(len(cuts) - 1, mp_context=mp.get_context("fork")) as pool:
+        parts = list(pool.map(_collect_part, [(cfg, inst, gcfg, int(b - a), seed, int(a))
+                                              for a, b in zip(cuts[:-1], cuts[1:])]))
+    return {"obs": {k: np.concatenate([p["obs"][k] for p in parts]) for k in REQUIRED_KEYS},
+            "slot": np.concatenate([p["slot"] for p in parts]),
+            "return": np.concatenate([p["return"] for p in parts])}
+
+
+def _collect_part(args) -> dict[str, Any]:
+    th.set_num_threads(1)
+    cfg, inst, gcfg, episodes, seed, first = args
+    return collect(cfg, inst, gcfg, episodes, seed, first)
+
+
 def collect(cfg, inst: Instance | None, gcfg: GeneratorConfig | None, episodes: int,
-            seed: int = 12345) -> dict[str, Any]:
-    """Teacher-labelled states: observation arrays, teacher slot, return-to-go. With
-    ``cfg.distribution`` every episode flies its own instance of the training distribution
-    (``default_rng([seed, ep])``, failures off: the teacher plans the deterministic problem)."""
+            seed: int = 12345, first: int = 0) -> dict[str, Any]:
+    """Teacher-labelled states: observation arrays, teacher slot, return-to-go, for the
+    episodes ``first, ..., first + episodes - 1``. With ``cfg.distribution`` every episode
+    flies its own instance of the training distribution (``default_rng([seed, ep])``,
+    failures off: the teacher plans the deterministic problem)."""
     dist = None
     if getattr(cfg, "distribution", False):
         from uavgbs_env.distribution import InstanceDistribution
@@ -71,12 +96,12 @@ def collect(cfg, inst: Instance | None, gcfg: GeneratorConfig | None, episodes: 
     else:
         env = make_env(instance=inst, generator=gcfg, failures=cfg.failures, seed=seed, max_steps=cfg.max_steps,
                        max_candidates=cfg.max_candidates, to_go_features=cfg.to_go_features)
-    rng = np.random.default_rng(seed)
+    rng = np.random.default_rng(seed if first == 0 else [seed, first])
     choose = teacher(cfg.bc)
     obs_l: dict[str, list] = {k: [] for k in REQUIRED_KEYS}
     slots: list[int] = []
     rtg: list[float] = []
-    for ep in range(episodes):
+    for ep in range(first, first + episodes):
         if dist is not None:
             drawn = dist.sample_routable(np.random.default_rng([seed, ep]), name=f"bc:{ep}")
             env = make_env(instance=drawn, failures=False, max_steps=cfg.max_steps, max_candidates=cfg.max_candidates,
@@ -117,7 +142,7 @@ def behaviour_clone(model, cfg, inst: Instance | None, gcfg: GeneratorConfig | N
     policy = model.policy
     if not isinstance(policy, CandidatePolicy):
         raise ArgumentError("--bc needs the candidate policy")
-    data = collect(cfg, inst, gcfg, cfg.bc_episodes)
+    data = collect_parallel(cfg, inst, gcfg, cfg.bc_episodes, getattr(cfg, "bc_workers", 1))
     n = len(data["slot"])
     if n == 0:
         return {"samples": 0}

@@ -67,6 +67,7 @@ class TrainConfig:
     policy: str = "candidate"            # candidate (pointer-style) or mlp (SB3 MultiInputPolicy)
     bc: str = "none"                     # behaviour cloning before PPO: none, greedy or beam
     bc_episodes: int = 200
+    bc_workers: int = 1                  # processes labelling the cloning data (1: in this process)
     bc_learning_rate: float = 3e-4       # PPO after cloning: gentler, so it refines instead of forgetting
     bc_ent_coef: float = 0.001
     eval_freq: int = 10_000

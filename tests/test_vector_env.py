@@ -412,3 +412,49 @@ def test_exploring_starts_adapter(ds1):
         assert simulate(ds1, route, ids=False).feasible
     with pytest.raises(ValueError, match="explore_starts"):
         SB3VecEnv(native_vec_env(2, instance=ds1), explore_starts=1.0)
+
+
+def test_start_routes_lockstep_with_the_scalar_env(ds1):
+    """The scalar env's ``start_route`` and the vector env's ``start_routes`` start at the
+    same state (observation, info, mask bit for bit) and then step alike; a branch is a
+    candidate leg in both, and a bad start is refused by both."""
+    from baselines.labels import solve
+    from uavgbs_env.errors import ArgumentError
+
+    r = [ds1.index_of(x) for x in solve(ds1).route]
+    kw = dict(instance=ds1, failures=False, observation="compact", max_candidates=16)
+    mine = UAVGBSVectorEnv(num_envs=4, **kw)
+    refs = [gym.make("UAVGBS-v0", **kw).unwrapped for _ in range(4)]
+    rng = np.random.default_rng(0)
+    for rep in range(8):
+        starts = {e: r[:int(rng.integers(1, len(r)))] for e in range(4)}
+        o1, i1 = mine.reset(seed=rep, options={"start_routes": starts})
+        for e, env in enumerate(refs):
+            o2, i2 = env.reset(seed=rep + e, options={"start_route": starts[e]})
+            _cmp({k: v[e] for k, v in o1.items()}, o2, f"{rep}/{e}/obs")
+            for k in ("route", "count", "length", "steps", "v", "h"):
+                if k in i2:
+                    _cmp(np.asarray(i1[k][e]), np.asarray(i2[k]), f"{rep}/{e}/info/{k}")
+        live = np.ones(4, bool)
+        for t in range(12):
+            m1 = mine.action_masks()
+            for e, env in enumerate(refs):
+                if live[e]:
+                    _cmp(m1[e], env.action_masks(), f"{rep}/t{t}/{e}/mask")
+            acts = np.array([rng.choice(np.flatnonzero(m)) if m.any() else 0 for m in m1])
+            o1, rew, term, trunc, _ = mine.step(acts)
+            for e, env in enumerate(refs):
+                if live[e]:
+                    o2, r2, te2, tr2, _ = env.step(int(acts[e]))
+                    _cmp({k: v[e] for k, v in o1.items()}, o2, f"{rep}/t{t}/{e}/obs")
+                    assert (rew[e], term[e], trunc[e]) == (r2, te2, tr2)
+                    live[e] = not (te2 or tr2)
+            if not live.any():
+                break
+    env = gym.make("UAVGBS-v0", **kw).unwrapped
+    for seed in range(5):
+        obs, info = env.reset(seed=seed, options={"start_route": r[:3], "branch": True})
+        assert env.route[:3] == r[:3] and len(env.route) == 4 and env.route[3] in set(_candidates_after(ds1, r[:3]))
+        assert env.action_masks().any() and info["route"] == [int(x) for x in ds1.ids[env.route]]
+    with pytest.raises(ArgumentError, match="start_route"):
+        env.reset(options={"start_route": [r[1], r[2]]})

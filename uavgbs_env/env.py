@@ -17,7 +17,7 @@ import numpy as np
 from gymnasium import spaces
 
 from .errors import ArgumentError
-from .flight import FlightState, fly
+from .flight import FlightState, fly, start_from
 from .generator import GeneratorConfig, sample, sample_reachable
 from .instance import Instance, InstanceError
 from .leggraph import to_go_counts
@@ -387,7 +387,12 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
       uniform on [0, 1) per node: the correction at ``j`` fails iff
       ``Rules.draw_failure(j, u[j])`` (common random numbers across policies, the same
       convention as :func:`baselines.heuristics.failure_draws`); ``self.np_random`` is not
-      used for failures in that episode. Any other key is rejected.
+      used for failures in that episode.
+    - ``reset(options={"start_route": r, "branch": b})``: exploring starts: the episode starts
+      after flying ``r`` (node indices, A first) with every correction held, with ``b`` one
+      random candidate leg further (:func:`uavgbs_env.flight.start_from`, drawn from
+      ``self.np_random``); a route that breaks a rule, reaches B or leaves no move is
+      refused. Rewards count from there. Any other key is rejected.
     - ``max_steps``: truncation (default ``n_stations + 1``).
     - ``reward``: a :class:`RewardWeights` or a mapping of its fields.
     - ``max_candidates``: ``K`` (default 64).
@@ -550,9 +555,11 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         options = dict(options or {})
         draws = options.pop("failure_draws", None)
+        start_route = options.pop("start_route", None)
+        branch = bool(options.pop("branch", False))
         if options:  # a typo must not pass silently
             raise ArgumentError(f"reset(options=...): unknown option(s) {sorted(map(str, options))}; "
-                                f"UAVGBS-v0 takes only 'failure_draws'")
+                                f"UAVGBS-v0 takes 'failure_draws', 'start_route' and 'branch'")
         super().reset(seed=seed)
         if self.generator_config is not None:
             assert self._params is not None  # set together with generator_config
@@ -569,6 +576,8 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
                 raise ArgumentError("reset(options={'failure_draws': u}) needs failures=True")
             self._draws = u
         self._reset_state()
+        if start_route is not None:
+            self._start_from([int(j) for j in start_route], branch)
         obs = self._observe()
         info = self._info()
         if self.render_mode == "human":
@@ -596,6 +605,20 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
         self.last_invalid: int | None = None
         self._set_mask(s.rules.next_targets(self.current, self.v, self.h, self.visited, order="b"))
         self._cand_truncated = False
+
+    def _start_from(self, route: list[int], branch: bool) -> None:
+        s = self._s
+        try:
+            state = start_from(s.rules, route, self.np_random if branch else None, self.max_candidates,
+                               self.max_steps)
+        except ValueError as err:
+            raise ArgumentError(f"reset(options={{'start_route': ...}}): {err}") from None
+        self.current, self.v, self.h = state.node, state.v, state.h
+        self.visited[list(state.visited)] = True
+        self.route = list(state.route)
+        self.route_ids = [int(x) for x in s.ids[self.route]]
+        self.length, self.count, self.steps = state.length, state.stations, len(state.route) - 1
+        self._set_mask(s.rules.next_targets(self.current, self.v, self.h, self.visited, order="b"))
 
     def _set_mask(self, targets: np.ndarray) -> None:
         """The feasible next nodes, closest to B first (one leg-graph row: O(degree)), and

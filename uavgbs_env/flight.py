@@ -140,3 +140,43 @@ def advance_batch(rules: Rules, node, v, h, visited, j, failed=None) -> BatchSte
     b = fly_batch(rules, node, j, np.asarray(v, dtype=float), np.asarray(h, dtype=float), failed)
     ok = b.ok & (j != node) & ~np.asarray(visited, dtype=bool)[np.arange(len(j)), j]
     return BatchStep(b.v_arr, b.h_arr, np.where(ok, b.v_out, b.v_arr), np.where(ok, b.h_out, b.h_arr), ok)
+
+
+def start_from(rules: Rules, route: list[int], rng: np.random.Generator | None = None, candidates: int = 16,
+               max_steps: int | None = None) -> FlightState:
+    """Exploring starts: the state after flying ``route`` (node indices, A first) with every
+    correction held; with ``rng``, one more leg to a uniformly random node among the first
+    ``candidates`` feasible ones (closest to B first: the env's candidates), never B, after
+    which a move is left (none such: the route's end). Both envs start episodes here
+    (``reset(options={"start_route" / "start_routes": ..., "branch": True})``).
+
+    Raises ``ValueError`` naming the node for a route that is not from A, breaks a rule,
+    reaches B or leaves no move (within ``max_steps`` steps)."""
+    n, dest = len(rules.corr_axis), rules.dest
+    if not route or int(route[0]) != rules.start:
+        raise ValueError(f"a route of node indices starting at A (index {rules.start})")
+    cap = max_steps if max_steps is not None else n
+
+    def moves(s: FlightState) -> np.ndarray:
+        if len(s.route) - 1 >= cap:
+            return np.zeros(0, np.int64)
+        return rules.next_targets(s.node, s.v, s.h, s.mask(n), order="b")
+
+    state = FlightState.start(rules)
+    for j in route[1:]:
+        j = int(j)
+        if not 0 <= j < n or j == dest:
+            raise ValueError(f"node index {j} is not a station of the instance")
+        state, bad = advance(rules, state, j)
+        if bad is not None:
+            raise ValueError(f"node index {j}: {bad.describe()}")
+    nxt = moves(state)
+    if not nxt.size:
+        raise ValueError("no move is left after the route")
+    if rng is not None:
+        options = nxt[:candidates]
+        for j in rng.permutation(options[options != dest]):
+            after, _ = advance(rules, state, int(j))  # j is feasible
+            if moves(after).size:
+                return after
+    return state

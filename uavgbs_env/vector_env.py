@@ -43,7 +43,7 @@ from gymnasium.vector.utils import batch_space
 
 from .env import FEATURE_NAMES, GLOBAL_NAMES, OBS_BOUND, UAVGBSEnv, _Static, _to_go_planes
 from .errors import ArgumentError
-from .flight import FlightState, advance
+from .flight import FlightState, start_from
 from .generator import sample_reachable
 from .leggraph import TO_GO_LEVELS, leg_graph, to_go_counts
 from .rules import StackedRules, leg_ok_gathered
@@ -412,36 +412,17 @@ class UAVGBSVectorEnv(VectorEnv):
         return obs, self._info(idx)
 
     def _start_from(self, e: int, route: list[int], branch: bool) -> None:
-        """Slot ``e`` (just reset) at the end of ``route``, optionally one random leg further
-        (see the class docstring: exploring starts)."""
+        """Slot ``e`` (just reset) at :func:`uavgbs_env.flight.start_from` of ``route``; the
+        branch is drawn from the slot's generator."""
         s = self._statics[int(self._pool[e])]
         assert s is not None  # every pooled slot has its entry
-        rules = s.rules
-        if not route or route[0] != self.start:
-            raise ArgumentError(f"start_routes[{e}]: a route of node indices starting at A (index {self.start})")
-        state = FlightState.start(rules)
-        for j in route[1:]:
-            if not 0 <= j < self.n or j == self.dest:
-                raise ArgumentError(f"start_routes[{e}]: node index {j} is not a station of the instance")
-            state, bad = advance(rules, state, j)
-            if bad is not None:
-                raise ArgumentError(f"start_routes[{e}]: node index {j}: {bad.describe(int(self._ids[self._pool[e], j]))}")
+        rng = self._draws.generator(e) if branch else None
+        try:
+            state = start_from(s.rules, route, rng, self.max_candidates, self.max_steps)
+        except ValueError as err:
+            raise ArgumentError(f"start_routes[{e}]: {err}") from None
         self._set_flight(e, state)
-        feas = self._update_feasible(np.array([e]))[0]
-        if not feas.any() or len(state.route) - 1 >= self.max_steps:
-            raise ArgumentError(f"start_routes[{e}]: no move is left after the route")
-        if branch:
-            row = int(self._base[e] + state.node)
-            targets = self._T[row][feas][:self.max_candidates]
-            targets = targets[targets != self.dest]
-            for j in self._draws.generator(e).permutation(targets):
-                nxt, bad = advance(rules, state, int(j))
-                assert bad is None  # j is feasible (the leg graph's exact comparison)
-                self._set_flight(e, nxt)
-                if self._update_feasible(np.array([e]))[0].any() and len(nxt.route) - 1 < self.max_steps:
-                    return
-            self._set_flight(e, state)  # no branch leaves a move: start at the route's end
-            self._update_feasible(np.array([e]))
+        self._update_feasible(np.array([e]))
 
     def _set_flight(self, e: int, state: FlightState) -> None:
         """Slot ``e``'s state from a flight-model state (flown from A, nothing failed)."""
