@@ -74,10 +74,12 @@ class SB3VecEnv(VecEnv):
         self._actions = np.asarray(actions).reshape(self.num_envs)
 
     def step_wait(self) -> VecEnvStepReturn:
-        obs, rew, term, trunc, info = self.venv.step(self._actions)
+        actions = self._actions
+        assert actions is not None  # step_async came first
+        obs, rew, term, trunc, info = self.venv.step(actions)
         if self.explore_starts:
-            for e, a in enumerate(self._actions.tolist()):
-                self._paths[e].append(a)
+            for k, a in enumerate(actions.tolist()):
+                self._paths[k].append(a)
         done = np.logical_or(term, trunc)
         self._ret += rew
         self._len += 1

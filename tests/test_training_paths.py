@@ -212,3 +212,28 @@ def test_logit_clip_bounds_the_logits_keeps_the_argmax_and_round_trips(ds1, tmp_
     venv = SB3VecEnv(native_vec_env(2, instance=ds1, max_candidates=16), seed=0)
     save_model(build_model(cfg, venv), tmp_path / "m.zip", cfg)
     assert Agent.load(tmp_path / "m.zip").model.policy.net.logit_clip == 2.0
+
+
+def test_behaviour_cloning_data_and_fit():
+    """--bc: the labelled states split over workers are the same episodes as in one process
+    (contiguous ranges), every label is a real candidate slot, and the fit learns the
+    teacher (training accuracy above chance)."""
+    from agents.imitation import behaviour_clone, collect, collect_parallel
+
+    cfg = TrainConfig(instance="generated:60:3", bc="greedy", bc_episodes=6, bc_workers=2, max_candidates=16,
+                      n_envs=2, n_steps=8, batch_size=16)
+    from uavgbs_env.generator import generate
+
+    inst = generate(60, 3)
+    both = collect_parallel(cfg, inst, None, 6, 2)
+    parts = [collect(cfg, inst, None, 3, 12345, 0), collect(cfg, inst, None, 3, 12345, 3)]
+    assert np.array_equal(both["slot"], np.concatenate([p["slot"] for p in parts]))
+    for k in both["obs"]:
+        assert np.array_equal(both["obs"][k], np.concatenate([p["obs"][k] for p in parts]))
+    n = len(both["slot"])
+    assert n > 10
+    assert np.all(both["obs"]["candidate_mask"][np.arange(n), both["slot"]] > 0)
+    venv = SB3VecEnv(native_vec_env(2, instance=inst, max_candidates=16), seed=0)
+    stats = behaviour_clone(build_model(cfg, venv), cfg, inst, None, epochs=30, log=lambda *_: None)
+    chance = float(np.mean(1.0 / both["obs"]["candidate_mask"].sum(axis=1)))
+    assert stats["samples"] == n and stats["train_accuracy"] > max(chance, 0.9)
