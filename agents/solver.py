@@ -3,7 +3,9 @@
 :func:`solve_agent` flies the deterministic (greedy-decoded) policy once and, with
 ``samples = K``, K stochastic rollouts at once in the batched
 :class:`~uavgbs_env.vector_env.UAVGBSVectorEnv` (one network call per step for all K),
-and keeps the lexicographically best route (fewest stations, then shortest). The plan
+and keeps the lexicographically best route (fewest stations, then shortest); ``multistart = K``
+adds POMO-style multi-start greedy decoding (one greedy rollout forced through each of
+the first K candidates at A, also batched: deterministic). The plan
 comes from :func:`baselines.plan.make_plan`, which re-simulates the route through the
 rules; its status is ``feasible`` (a route, not proven optimal) or ``infeasible`` (the
 policy found none: *not* a proof that none exists).
@@ -35,7 +37,44 @@ def sample_routes(agent: Agent, instance: Instance, samples: int, seed: int = 0)
                            invalid_action="raise", **agent.env_kwargs)
     gen = th.Generator().manual_seed(int(seed))
     obs, _ = venv.reset(seed=seed)
-    done = np.zeros(samples, dtype=bool)
+    return _decode(agent, instance, venv, obs,
+                   lambda logits: th.multinomial(th.softmax(logits.double(), dim=1), 1, generator=gen).squeeze(1))
+
+
+def multistart_routes(agent: Agent, instance: Instance, starts: int) -> list[list[int]]:
+    """POMO-style multi-start greedy decoding: one greedy rollout (failures off) from each of
+    the first ``starts`` candidates at A (closest to B first; those after which no move is
+    left are skipped), all stepped together through the vector env's ``start_routes``
+    reset option; the routes (ids) that reach B. Deterministic."""
+    from uavgbs_env.flight import start_from
+    from uavgbs_env.vector_env import UAVGBSVectorEnv
+
+    rules = instance.rules
+    first = rules.next_targets(rules.start, 0.0, 0.0, None, order="b")[:min(starts, agent.max_candidates)]
+    routes: list[list[int]] = []
+    heads = []
+    for j in first.tolist():
+        if j == rules.dest:
+            routes.append([int(instance.ids[rules.start]), int(instance.ids[j])])
+            continue
+        try:
+            start_from(rules, [rules.start, j])
+        except ValueError:  # a dead end after the first leg
+            continue
+        heads.append(j)
+    if not heads:
+        return routes
+    venv = UAVGBSVectorEnv(num_envs=len(heads), instance=instance, failures=False, observation="compact",
+                           invalid_action="raise", **agent.env_kwargs)
+    obs, _ = venv.reset(seed=0, options={"start_routes": {e: [rules.start, j] for e, j in enumerate(heads)}})
+    return routes + _decode(agent, instance, venv, obs, lambda logits: th.argmax(logits, dim=1))
+
+
+def _decode(agent: Agent, instance: Instance, venv, obs, pick) -> list[list[int]]:
+    """Step every slot of ``venv`` with the candidate chosen by ``pick(logits)`` until each
+    episode ends; the routes (ids) that reach B. Closes ``venv``."""
+    n = venv.num_envs
+    done = np.zeros(n, dtype=bool)
     routes: list[list[int]] = []
     try:
         for _ in range(instance.n + 1):
@@ -43,7 +82,7 @@ def sample_routes(agent: Agent, instance: Instance, samples: int, seed: int = 0)
                 t = {k: th.as_tensor(np.asarray(obs[k])) for k in REQUIRED_KEYS}
                 logits, _, idx, mask = agent.policy.candidate_scores(t)
                 logits = th.where(mask, logits, th.full_like(logits, NEG))
-                k = th.multinomial(th.softmax(logits.double(), dim=1), 1, generator=gen).squeeze(1)
+                k = pick(logits)
                 actions = idx.gather(1, k[:, None]).squeeze(1).numpy()
             obs, _, term, trunc, info = venv.step(actions)
             ended = (term | trunc) & ~done
@@ -58,13 +97,19 @@ def sample_routes(agent: Agent, instance: Instance, samples: int, seed: int = 0)
     return routes
 
 
-def solve_agent(instance: Instance, agent: Agent, samples: int = 0, seed: int = 0, method: str = "agent") -> Plan:
-    """The best of the deterministic rollout and ``samples`` stochastic ones (see the module docstring)."""
+def solve_agent(instance: Instance, agent: Agent, samples: int = 0, seed: int = 0, method: str = "agent",
+                multistart: int = 0) -> Plan:
+    """The best of the deterministic rollout, ``samples`` stochastic ones and, with
+    ``multistart = K``, the greedy rollouts from each of the first K candidates at A
+    (:func:`multistart_routes`); see the module docstring."""
     t0 = time.perf_counter()
     ep = run_agent(agent, instance)
     candidates: list[list[int]] = [list(ep.route)] if ep.success else []
     candidates += sample_routes(agent, instance, samples, seed)
-    extra: dict[str, Any] = {"samples": int(samples), "routes_reaching_b": len(candidates)}
+    if multistart > 0:
+        candidates += multistart_routes(agent, instance, multistart)
+    extra: dict[str, Any] = {"samples": int(samples), "multistart": int(multistart),
+                             "routes_reaching_b": len(candidates)}
     if not candidates:
         return make_plan(instance, None, "infeasible", method, time.perf_counter() - t0, stats=extra)
     plans = [make_plan(instance, r, "feasible", method, 0.0, ids=True) for r in candidates]

@@ -75,6 +75,8 @@ def main(argv=None) -> int:
     ap.add_argument("--per-family", type=int, default=100)
     ap.add_argument("--episodes", type=int, default=1000)
     ap.add_argument("--samples", type=int, default=64)
+    ap.add_argument("--multistart", type=int, default=16,
+                    help="starts of the multi-start greedy rows (0: no such rows)")
     ap.add_argument("--model", default="pretrained")
     ap.add_argument("--name", default="generalist", help="results file stem under benchmarks/results/")
     a = ap.parse_args(argv)
@@ -89,7 +91,7 @@ def main(argv=None) -> int:
     agent = agents.load(a.model)
     lines = ["# The generalist, zero-shot", "", machine(), "",
              f"Command: `python benchmarks/bench_generalist.py --per-family {a.per_family} --episodes {a.episodes} "
-             f"--samples {a.samples} --model {a.model} --name {a.name}`", "",
+             f"--samples {a.samples} --multistart {a.multistart} --model {a.model} --name {a.name}`", "",
              "## Failures off (held-out instances, never trained on)", "",
              "| family | instances | policy | reach B | optimal count | mean count gap | mean length gap at optimal count | mean s |",
              "|---|---|---|---|---|---|---|---|"]
@@ -100,10 +102,13 @@ def main(argv=None) -> int:
         opts = [solve(i) for i in insts]
         rows = {}
         plans_of = {}
-        for name, fn in (("agent (greedy decoding)", lambda i: solve_agent(i, agent)),
-                         (f"agent, best of {a.samples} samples", lambda i: solve_agent(i, agent, samples=a.samples)),
-                         ("to_go_greedy (the bound alone)", to_go_greedy),
-                         ("beam16", lambda i: beam_search(i, 16))):
+        multi = f"agent, multi-start greedy ({a.multistart} starts)"
+        methods = [("agent (greedy decoding)", lambda i: solve_agent(i, agent)),
+                   (f"agent, best of {a.samples} samples", lambda i: solve_agent(i, agent, samples=a.samples))]
+        if a.multistart:
+            methods.append((multi, lambda i: solve_agent(i, agent, multistart=a.multistart)))
+        methods += [("to_go_greedy (the bound alone)", to_go_greedy), ("beam16", lambda i: beam_search(i, 16))]
+        for name, fn in methods:
             ts = time.perf_counter()
             plans = [fn(i) for i in insts]
             plans_of[name] = plans
@@ -113,31 +118,41 @@ def main(argv=None) -> int:
             lines.append(f"| {fam} | {len(insts)} | {name} | {100 * sc['reach']:.1f} % | {100 * sc['optimal_count']:.1f} % "
                          f"| {sc['mean_count_gap']:+.3f} | {sc['mean_gap_pct']:.3f} % | {sc['seconds']:.3f} |")
             print(lines[-1], flush=True)
-        sampled = plans_of[f"agent, best of {a.samples} samples"]
-        wins = lexicographic_tally(sampled, plans_of["beam16"])
-        lines.append(f"| {fam} | {len(insts)} | best of {a.samples} samples vs beam16, per instance "
-                     f"(count, then length) | better {wins['better']}, equal {wins['equal']}, worse {wins['worse']} "
-                     f"| | | | |")
-        print(lines[-1], flush=True)
-        results["families"][fam] = {"instances": len(insts), "rows": rows, "samples_vs_beam16": wins,
+        tallies = {}
+        for key, label in ((f"agent, best of {a.samples} samples", f"best of {a.samples} samples"),
+                           (multi, f"multi-start greedy ({a.multistart})")):
+            if key not in plans_of:
+                continue
+            wins = tallies[label] = lexicographic_tally(plans_of[key], plans_of["beam16"])
+            lines.append(f"| {fam} | {len(insts)} | {label} vs beam16, per instance "
+                         f"(count, then length) | better {wins['better']}, equal {wins['equal']}, worse {wins['worse']} "
+                         f"| | | | |")
+            print(lines[-1], flush=True)
+        results["families"][fam] = {"instances": len(insts), "rows": rows, "vs_beam16": tallies,
                                     "seconds": time.perf_counter() - t0}
     lines += ["", "## Contest datasets (failures off)", "", "| dataset | optimum | agent (greedy) | agent, best of "
-              f"{a.samples} | to_go_greedy | beam16 |", "|---|---|---|---|---|---|"]
+              f"{a.samples} | agent, multi-start ({a.multistart}) | to_go_greedy | beam16 |",
+              "|---|---|---|---|---|---|---|"]
     contest = {1: contest_instance(1), 2: contest_instance(2)}
     for ds, inst in contest.items():
         opt = solve(inst)
         cells = [f"{opt.count} st {opt.length:,.0f} m"]
-        for plan in (solve_agent(inst, agent), solve_agent(inst, agent, samples=a.samples), to_go_greedy(inst),
+        for plan in (solve_agent(inst, agent), solve_agent(inst, agent, samples=a.samples),
+                     solve_agent(inst, agent, multistart=a.multistart) if a.multistart else None, to_go_greedy(inst),
                      beam_search(inst, 16)):
+            if plan is None:
+                cells.append("-")
+                continue
             cells.append(f"{plan.count} st {plan.length:,.0f} m ({100 * (plan.length / opt.length - 1):+.2f} %)"
                          if plan.found else "does not reach B")
         lines.append(f"| {ds} | " + " | ".join(cells) + " |")
         print(lines[-1], flush=True)
         results["contest"][ds] = cells
-    lines += ["", f"## Failures on: {a.episodes} closed-loop episodes, common random numbers (seed 0)", "",
-              "| dataset | policy | success rate (Wilson 95 %) | mean length of successes | mean stations |",
-              "|---|---|---|---|---|"]
-    for ds, inst in contest.items():
+    if a.episodes > 0:
+        lines += ["", f"## Failures on: {a.episodes} closed-loop episodes, common random numbers (seed 0)", "",
+                  "| dataset | policy | success rate (Wilson 95 %) | mean length of successes | mean stations |",
+                  "|---|---|---|---|---|"]
+    for ds, inst in contest.items() if a.episodes > 0 else ():
         p1 = solve(inst, p_min=1.0)
         specs = [("agent:" + a.model, None), ("route:" + " ".join(map(str, p1.route)), "best fixed route, P = 1"),
                  (f"adaptive:{p1.count}", None), ("to_go_greedy", "to_go_greedy re-planning"),

@@ -18,6 +18,7 @@ from baselines.labels import solve
 from uavgbs.cli import main
 from uavgbs_env.generator import generate
 from uavgbs_env.probability import exact_probability
+from uavgbs_env.route import simulate
 
 ROOT = Path(__file__).resolve().parents[1]
 PLAN_KEYS = {"status", "route", "count", "length", "success_probability", "paper_probability", "seconds", "method",
@@ -119,3 +120,30 @@ def test_evaluate_takes_the_pretrained_model(tmp_path):
              "--out", str(tmp_path / "rep"))
     assert r.returncode == 0, r.stderr
     assert "pretrained" in r.stdout and (tmp_path / "rep" / "report.md").exists()
+
+
+def test_multistart_greedy_forces_each_first_candidate(ds1, capsys):
+    """--multistart K: one greedy rollout through each of the first K candidates at A (the
+    vector env's start routes), every route re-simulated; the kept plan is the best of them
+    and the plain greedy one, and the same on every call (deterministic)."""
+    from agents.rollout import run_agent
+    from agents.solver import multistart_routes
+
+    agent = agents.load("pretrained")
+    routes = multistart_routes(agent, ds1, 6)
+    rules = ds1.rules
+    first = rules.next_targets(rules.start, 0.0, 0.0, None, order="b")[:6]
+    heads = [r[1] for r in routes]  # in the order the rollouts reached B
+    assert len(set(heads)) == len(heads) and set(heads) <= {int(ds1.ids[j]) for j in first}
+    assert len(routes) >= 4 and routes == multistart_routes(agent, ds1, 6)
+    for r in routes:
+        assert simulate(ds1, r).feasible
+    plan = solve_agent(ds1, agent, multistart=6)
+    greedy = run_agent(agent, ds1)
+    best = min([(simulate(ds1, r).count, simulate(ds1, r).length) for r in routes]
+               + [(greedy.count, greedy.length)])
+    assert (plan.count, plan.length) == pytest.approx(best) and plan.stats["multistart"] == 6
+    assert main(["solve", "--method", "agent", "--multistart", "-1"]) == 2
+    assert "--multistart -1" in capsys.readouterr().err
+    assert main(["solve", "--method", "labels", "--multistart", "4"]) == 2
+    assert "--multistart is for --method agent" in capsys.readouterr().err

@@ -304,6 +304,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="--method agent: a model .zip or train.py folder (default: the shipped pretrained model)")
     p.add_argument("--samples", type=int, default=0, metavar="K",
                    help="--method agent: K stochastic rollouts besides the deterministic one; the best is kept")
+    p.add_argument("--multistart", type=int, default=0, metavar="K",
+                   help="--method agent: also one greedy rollout from each of the first K candidates at A "
+                        "(POMO-style multi-start, deterministic); the best is kept")
     p.add_argument("--seed", type=int, default=0, help="--method agent: seed of the sampled rollouts")
     p.add_argument("--max-stations", type=int, default=None, metavar="K",
                    help="station budget (labels): e.g. with --order length-first, the shortest route with <= K stations")
