@@ -82,7 +82,7 @@ def parse_args(argv=None) -> tuple[TrainConfig, argparse.Namespace]:
                    help="training reward: W / |AB| per metre flown (a station costs 1; default 1)")
     p.add_argument("--explore-starts", type=float, default=d.explore_starts, metavar="Q",
                    help="exploring starts: start this share of episodes one random leg off a recent successful "
-                        "route (0: off; native vector env, not --distribution)")
+                        "route (0: off; one instance, native vector env)")
     p.add_argument("--to-go-features", action=argparse.BooleanOptionalAction, default=None,
                    help="the observation's stations-to-go columns (default: on, except for a single --instance "
                         "trained from scratch, where they cost length: see docs/agents.md)")
@@ -110,8 +110,9 @@ def parse_args(argv=None) -> tuple[TrainConfig, argparse.Namespace]:
             p.error(f"--{name.replace('_', '-')} must be >= 1")
     if not 0.0 <= a.explore_starts < 1.0:
         p.error("--explore-starts must be in [0, 1)")
-    if a.explore_starts and (a.distribution or a.vec != "native"):
-        p.error("--explore-starts needs --vec native and one instance or --generator (not --distribution)")
+    if a.explore_starts and (a.distribution or a.generator or a.vec != "native"):
+        p.error("--explore-starts needs --vec native on one instance (its starts are routes of that instance): "
+                "drop --distribution / --generator")
     if a.logit_clip < 0 or not math.isfinite(a.logit_clip):
         p.error("--logit-clip must be a finite number >= 0 (0: off)")
     if a.generator and a.instance:

@@ -326,8 +326,9 @@ def make_vec_env(cfg: TrainConfig, inst: Instance | None, gcfg: GeneratorConfig 
     kw: dict[str, Any] = dict(instance=inst, generator=gcfg, failures=cfg.failures, max_steps=cfg.max_steps,
               max_candidates=cfg.max_candidates, params=None if inst is not None else _params(cfg),
               length_weight=cfg.length_weight, to_go_features=cfg.to_go_features)
-    if cfg.explore_starts and (cfg.distribution or cfg.vec != "native"):
-        raise ArgumentError("explore_starts needs the native vector env on one instance or generator (not --distribution)")
+    if cfg.explore_starts and (cfg.distribution or gcfg is not None or cfg.vec != "native"):
+        raise ArgumentError("explore_starts needs the native vector env on one instance (its starts are routes of "
+                            "that instance)")
     if cfg.distribution:
         from .mixture import MixtureVecEnv
 

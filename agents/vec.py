@@ -42,6 +42,8 @@ class SB3VecEnv(VecEnv):
     def __init__(self, venv: Any, seed: int | None = None, explore_starts: float = 0.0) -> None:
         if not 0.0 <= explore_starts < 1.0:
             raise ValueError(f"explore_starts must be in [0, 1), got {explore_starts}")
+        if explore_starts and getattr(venv, "generator_config", None) is not None:
+            raise ValueError("explore_starts needs one instance: a generator redraws it every episode")
         self.venv = venv
         self.explore_starts = float(explore_starts)
         self._rng = np.random.default_rng(seed)

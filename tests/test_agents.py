@@ -156,6 +156,13 @@ def test_train_py_bad_input(tmp_path, capsys):
     assert len(err) == 1 and "missing.csv" in err[0]
     rc = _train_py().main(["--out", str(tmp_path / "none"), "--resume", "--no-progress"])
     assert rc == 2
+    capsys.readouterr()
+    for bad, says in ((["--generator", "--explore-starts", "0.3"], "--explore-starts"),
+                      (["--explore-starts", "1.5"], "--explore-starts"), (["--logit-clip", "-1"], "--logit-clip"),
+                      (["--bc-workers", "0"], "--bc-workers")):
+        with pytest.raises(SystemExit) as exc:
+            _train_py().main([*bad, "--out", str(tmp_path / "o"), "--no-progress"])
+        assert exc.value.code == 2 and says in capsys.readouterr().err
 
 
 # -- learning -----------------------------------------------------------------------------------
