@@ -165,8 +165,10 @@ def start_from(rules: Rules, route: list[int], rng: np.random.Generator | None =
     state = FlightState.start(rules)
     for j in route[1:]:
         j = int(j)
-        if not 0 <= j < n or j == dest:
-            raise ValueError(f"node index {j} is not a station of the instance")
+        if not 0 <= j < n:
+            raise ValueError(f"node index {j} is out of range 0..{n - 1}")
+        if j == dest:
+            raise ValueError(f"node index {j} is B: a start route ends before B")
         state, bad = advance(rules, state, j)
         if bad is not None:
             raise ValueError(f"node index {j}: {bad.describe()}")
