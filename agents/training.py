@@ -303,7 +303,7 @@ def build_model(cfg: TrainConfig, venv, spaces=None):
     if cfg.policy == "candidate":
         policy, kw = CandidatePolicy, dict(policy_kwargs=dict(
             net_kwargs=dict(embed_dim=cfg.embed_dim, attention_layers=cfg.attention_layers,
-                            **({'logit_clip': cfg.logit_clip} if cfg.logit_clip else {}))))
+                            logit_clip=cfg.logit_clip)))
     elif cfg.policy == "mlp":
         policy, kw = "MultiInputPolicy", {}
     else:

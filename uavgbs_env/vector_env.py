@@ -43,7 +43,7 @@ from gymnasium.vector.utils import batch_space
 
 from .env import FEATURE_NAMES, GLOBAL_NAMES, OBS_BOUND, UAVGBSEnv, _Static, _to_go_planes
 from .errors import ArgumentError
-from .flight import FlightState, start_from
+from .flight import start_from
 from .generator import sample_reachable
 from .leggraph import TO_GO_LEVELS, leg_graph, to_go_counts
 from .rules import StackedRules, leg_ok_gathered
@@ -402,18 +402,20 @@ class UAVGBSVectorEnv(VectorEnv):
         idx = np.flatnonzero(mask)
         for e in idx:
             self._draws.seed(int(e), seeds[e])
-        self._reset_slots(idx)
+        self._reset_slots(idx, feasible=False)
         for e, route in starts.items():
             if not (0 <= int(e) < N and mask[int(e)]):
                 raise ArgumentError(f"reset(options={{'start_routes': ...}}): slot {e} is not reset here")
             self._start_from(int(e), [int(j) for j in route], branch)
+        self._update_feasible(idx)  # once, after the starts have moved their slots
         self._autoreset[idx] = False
         obs = self._observe()
         return obs, self._info(idx)
 
     def _start_from(self, e: int, route: list[int], branch: bool) -> None:
-        """Slot ``e`` (just reset) at :func:`uavgbs_env.flight.start_from` of ``route``; the
-        branch is drawn from the slot's generator."""
+        """Slot ``e`` (just reset) at :func:`uavgbs_env.flight.start_from` of ``route`` (flown
+        from A, nothing failed); the branch is drawn from the slot's generator. The caller
+        updates the feasibility."""
         s = self._statics[int(self._pool[e])]
         assert s is not None  # every pooled slot has its entry
         rng = self._draws.generator(e) if branch else None
@@ -421,14 +423,8 @@ class UAVGBSVectorEnv(VectorEnv):
             state = start_from(s.rules, route, rng, self.max_candidates, self.max_steps)
         except ValueError as err:
             raise ArgumentError(f"start_routes[{e}]: {err}") from None
-        self._set_flight(e, state)
-        self._update_feasible(np.array([e]))
-
-    def _set_flight(self, e: int, state: FlightState) -> None:
-        """Slot ``e``'s state from a flight-model state (flown from A, nothing failed)."""
         self._cur[e] = state.node
         self._v[e], self._h[e] = state.v, state.h
-        self._visited[e] = False
         self._visited[e, list(state.visited)] = True
         self._length[e] = state.length
         self._count[e] = state.stations
