@@ -91,6 +91,9 @@ def parse_args(argv=None) -> tuple[TrainConfig, argparse.Namespace]:
     p.add_argument("--logit-clip", type=float, default=d.logit_clip, metavar="C",
                    help="bound the candidate logits by C tanh(x / C) (0: off): sampling keeps every candidate "
                         "at probability >= exp(-2C) / K")
+    p.add_argument("--regularizer", choices=("entropy", "log-barrier"), default=d.regularizer,
+                   help="what --ent-coef weighs: the entropy, or log-barrier = -KL(uniform || policy) over the "
+                        "candidates, whose pull on an unlikely candidate does not vanish (candidate policy only)")
     p.add_argument("--max-steps", type=int, default=d.max_steps, help="episode cap while training")
     p.add_argument("--threads", type=_threads, default=d.threads, metavar="N|auto",
                    help="torch threads (default auto: the idle cores, by the load average)")
@@ -115,6 +118,8 @@ def parse_args(argv=None) -> tuple[TrainConfig, argparse.Namespace]:
                 "drop --distribution / --generator")
     if a.logit_clip < 0 or not math.isfinite(a.logit_clip):
         p.error("--logit-clip must be a finite number >= 0 (0: off)")
+    if a.regularizer != "entropy" and a.policy != "candidate":
+        p.error("--regularizer log-barrier needs --policy candidate")
     if a.generator and a.instance:
         p.error("--generator trains on fresh generated instances: drop --instance")
     main_job = a.instance is None and not a.generator and not a.distribution and not a.resume
@@ -130,6 +135,7 @@ def parse_args(argv=None) -> tuple[TrainConfig, argparse.Namespace]:
                       eval_episodes=a.eval_episodes, learning_rate=a.lr, lr_schedule=a.lr_schedule, n_steps=a.n_steps,
                       batch_size=a.batch_size, n_epochs=a.n_epochs, gamma=a.gamma, gae_lambda=a.gae_lambda,
                       ent_coef=a.ent_coef, ent_coef_end=a.ent_coef_end, length_weight=a.length_weight, explore_starts=a.explore_starts, to_go_features=a.to_go_features, embed_dim=a.embed_dim, attention_layers=a.attention_layers, logit_clip=a.logit_clip,
+                      regularizer=a.regularizer,
                       max_steps=a.max_steps, threads=a.threads, progress=not a.no_progress,
                       device=a.device, max_candidates=a.max_candidates, distribution=a.distribution,
                       failure_share=a.failure_share, eval_instances=a.eval_instances,

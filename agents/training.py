@@ -89,6 +89,7 @@ class TrainConfig:
     embed_dim: int = 64
     attention_layers: int = 0
     logit_clip: float = 0.0              # C > 0: logits C tanh(x / C), every candidate keeps p >= exp(-2C) / K
+    regularizer: str = "entropy"         # what ent_coef weighs: entropy, or log-barrier (-KL(uniform || pi), CandidatePolicy)
     max_steps: int = TRAIN_MAX_STEPS
     max_candidates: int = 16              # every optimal choice on the contest data ranks < 15 (tests/test_candidates.py)
     threads: int = 0                     # torch threads; 0: auto (the idle cores, see resolve_threads)
@@ -303,8 +304,11 @@ def build_model(cfg: TrainConfig, venv, spaces=None):
     if cfg.policy == "candidate":
         policy, kw = CandidatePolicy, dict(policy_kwargs=dict(
             net_kwargs=dict(embed_dim=cfg.embed_dim, attention_layers=cfg.attention_layers,
-                            logit_clip=cfg.logit_clip)))
+                            logit_clip=cfg.logit_clip), regularizer=cfg.regularizer))
     elif cfg.policy == "mlp":
+        if cfg.regularizer != "entropy":
+            raise ArgumentError(f"regularizer {cfg.regularizer!r} needs the candidate policy (the mlp policy has "
+                                "only the entropy)")
         policy, kw = "MultiInputPolicy", {}
     else:
         raise ArgumentError(f"unknown policy {cfg.policy!r}; expected candidate or mlp")

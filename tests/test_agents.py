@@ -159,7 +159,9 @@ def test_train_py_bad_input(tmp_path, capsys):
     capsys.readouterr()
     for bad, says in ((["--generator", "--explore-starts", "0.3"], "--explore-starts"),
                       (["--explore-starts", "1.5"], "--explore-starts"), (["--logit-clip", "-1"], "--logit-clip"),
-                      (["--bc-workers", "0"], "--bc-workers")):
+                      (["--bc-workers", "0"], "--bc-workers"),
+                      (["--policy", "mlp", "--regularizer", "log-barrier"], "--regularizer"),
+                      (["--regularizer", "kl"], "--regularizer")):
         with pytest.raises(SystemExit) as exc:
             _train_py().main([*bad, "--out", str(tmp_path / "o"), "--no-progress"])
         assert exc.value.code == 2 and says in capsys.readouterr().err

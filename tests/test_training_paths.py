@@ -8,6 +8,7 @@ import importlib.util
 from pathlib import Path
 
 import numpy as np
+import pytest
 import torch as th
 from stable_baselines3.common.vec_env import DummyVecEnv
 
@@ -212,6 +213,53 @@ def test_logit_clip_bounds_the_logits_keeps_the_argmax_and_round_trips(ds1, tmp_
     venv = SB3VecEnv(native_vec_env(2, instance=ds1, max_candidates=16), seed=0)
     save_model(build_model(cfg, venv), tmp_path / "m.zip", cfg)
     assert Agent.load(tmp_path / "m.zip").model.policy.net.logit_clip == 2.0
+
+
+def test_log_barrier_regularizer_values_gradient_and_round_trip(ds1, tmp_path):
+    """--regularizer log-barrier: the term is -KL(uniform || pi) over the real candidates (0 at
+    uniform and on a one-candidate row, < 0 otherwise, padding ignored); its gradient on a
+    candidate's logit is 1/K - pi (the entropy's vanishes as pi -> 0, the barrier's does not);
+    PPO's evaluate_actions returns it in the entropy's place; a saved model rebuilds it."""
+    from agents.modelio import save_model
+    from agents.policy import masked_entropy, neg_kl_from_uniform
+    from agents.rollout import Agent
+    from uavgbs_env.errors import ArgumentError
+
+    neg = -1e9
+    mask = th.tensor([[True, True, True, False], [True, False, False, False], [True, True, True, True]])
+    z = th.tensor([[0.0, 0.0, 0.0, neg], [2.0, neg, neg, neg], [6.0, 0.0, -3.0, -12.0]], requires_grad=True)
+    dist = th.distributions.Categorical(logits=th.where(mask, z, th.full_like(z, neg)))
+    reg = neg_kl_from_uniform(dist, mask)
+    r = reg.detach()
+    assert abs(float(r[0])) < 1e-6 and abs(float(r[1])) < 1e-6 and float(r[2]) < -1.0
+    p = dist.probs[2].detach()
+    expect = float(np.log(4) + np.mean(np.log(p.numpy())))
+    assert abs(float(r[2]) - expect) < 1e-5
+    (g,) = th.autograd.grad(reg[2], z)
+    assert th.allclose(g[2], 0.25 - p, atol=1e-6)  # the last candidate: p ~ 1e-8, pull ~ 1/K
+    assert float(g[2, 3]) > 0.24
+    (ge,) = th.autograd.grad(masked_entropy(th.distributions.Categorical(
+        logits=th.where(mask, z, th.full_like(z, neg))), mask)[2], z)
+    assert abs(float(ge[2, 3])) < 1e-5  # the entropy's pull on it has vanished
+    with pytest.raises(ValueError, match="regularizer"):
+        build_model(TrainConfig(n_envs=2, n_steps=8, batch_size=16, regularizer="kl"),
+                    SB3VecEnv(native_vec_env(2, instance=ds1, max_candidates=16), seed=0))
+    with pytest.raises(ArgumentError, match="regularizer"):
+        build_model(TrainConfig(n_envs=2, n_steps=8, batch_size=16, policy="mlp", regularizer="log-barrier"),
+                    SB3VecEnv(native_vec_env(2, instance=ds1, max_candidates=16), seed=0))
+    cfg = TrainConfig(n_envs=2, n_steps=8, batch_size=16, regularizer="log-barrier")
+    venv = SB3VecEnv(native_vec_env(2, instance=ds1, max_candidates=16), seed=0)
+    model = build_model(cfg, venv)
+    obs = venv.reset()
+    t = {k: th.as_tensor(v) for k, v in obs.items()}
+    with th.no_grad():
+        actions, _, _ = model.policy(t)
+        _, _, ret = model.policy.evaluate_actions(t, actions)
+        dist, _, _, cmask = model.policy._candidate_dist(t)
+    assert th.allclose(ret, neg_kl_from_uniform(dist, cmask))
+    model.learn(32)  # PPO's update runs on it
+    save_model(model, tmp_path / "m.zip", cfg)
+    assert Agent.load(tmp_path / "m.zip").model.policy.regularizer == "log-barrier"
 
 
 def test_behaviour_cloning_data_and_fit():
