@@ -89,3 +89,43 @@ def run_agent(agent: Agent, instance: Instance, u: np.ndarray | None = None, env
             break
     return Episode(bool(info["is_success"]), list(info["route"]), float(info["length"]), int(info["count"]),
                    list(info["failed"]), info["reason"])
+
+
+def route_choices(agent: Agent, instance: Instance, route: list[int]) -> list[dict[str, Any]]:
+    """How ``agent`` (a candidate policy) rates each decision of ``route`` (failures off): per
+    leg, the node the route takes, its probability under the policy, its rank among the
+    candidates by that probability (1: the greedy choice), the greedy node and the number of
+    candidates. Shows where a policy leaves a given route (an optimum) and how unlikely the
+    route's choice has become. A route that breaks a rule, or leaves the candidate slots, is
+    an :class:`ArgumentError` naming the leg."""
+    import torch as th
+
+    from uavgbs_env.errors import ArgumentError
+
+    from .policy import NEG, REQUIRED_KEYS
+
+    if not agent.candidate:
+        raise ArgumentError("route_choices needs a candidate policy")
+    if len(route) < 2 or route[0] != instance.start or route[-1] != instance.dest:
+        raise ArgumentError(f"route must run from A ({instance.start}) to B ({instance.dest})")
+    env = eval_env(instance, **agent.env_kwargs)
+    obs, _ = env.reset(seed=0)
+    rows = []
+    for leg, node in enumerate(route[1:], start=1):
+        with th.no_grad():
+            t = {k: th.as_tensor(np.asarray(obs[k])[None]) for k in REQUIRED_KEYS}
+            logits, _, idx, mask = agent.policy.candidate_scores(t)
+            p = th.softmax(th.where(mask, logits, th.full_like(logits, NEG))[0].double(), dim=0).numpy()
+        cand = idx[0].numpy()[mask[0].numpy()]
+        p = p[: len(cand)]
+        hit = np.flatnonzero(cand == node)
+        if not hit.size:
+            raise ArgumentError(f"leg {leg} ({route[leg - 1]} -> {node}): not among the {len(cand)} candidates")
+        k = int(hit[0])
+        rows.append({"leg": leg, "from": int(route[leg - 1]), "node": int(node), "prob": float(p[k]),
+                     "rank": int(1 + np.sum(p > p[k])), "greedy": int(cand[int(np.argmax(p))]),
+                     "candidates": int(len(cand))})
+        obs, _, term, trunc, _ = env.step(int(node))
+        if (term or trunc) and leg < len(route) - 1:
+            raise ArgumentError(f"the episode ended at leg {leg} ({node}) before the route's end")
+    return rows

@@ -147,3 +147,23 @@ def test_multistart_greedy_forces_each_first_candidate(ds1, capsys):
     assert "--multistart -1" in capsys.readouterr().err
     assert main(["solve", "--method", "labels", "--multistart", "4"]) == 2
     assert "--multistart is for --method agent" in capsys.readouterr().err
+
+
+def test_route_choices_rank_the_agents_own_route_first_and_name_a_bad_leg(ds1):
+    """route_choices: along the agent's own greedy route every choice ranks 1 (and is the greedy
+    node); along the exact optimum the probabilities are in (0, 1]; a leg outside the
+    candidates is refused naming the leg."""
+    from agents.rollout import route_choices, run_agent
+    from uavgbs_env.errors import ArgumentError
+
+    agent = agents.load("pretrained")
+    own = run_agent(agent, ds1).route
+    rows = route_choices(agent, ds1, own)
+    assert len(rows) == len(own) - 1
+    assert all(r["rank"] == 1 and r["greedy"] == r["node"] and 0.0 < r["prob"] <= 1.0 for r in rows)
+    opt = solve(ds1).route
+    rows = route_choices(agent, ds1, opt)
+    assert [r["node"] for r in rows] == opt[1:] and all(0.0 < r["prob"] <= 1.0 for r in rows)
+    far = int(max(range(ds1.n), key=lambda j: ds1.distance(ds1.start, j) if j != ds1.dest else -1))
+    with pytest.raises(ArgumentError, match="leg 1"):
+        route_choices(agent, ds1, [ds1.start, far, ds1.dest])
