@@ -58,7 +58,7 @@ class TrainConfig:
     failure_share: float = 0.5           # --distribution: share of instances flown with failures
     failures: bool = False
     timesteps: int = 200_000             # the main job: about a minute on 2 cores at the defaults
-    n_envs: int = 64                     # native vector env: one batched numpy step for all
+    n_envs: int = 128                    # native vector env: one batched numpy step for all (128 x 32: see n_steps)
     vec: str = "native"                  # native (batched UAVGBSVectorEnv), dummy (DummyVecEnv) or subproc
     device: str = "auto"                 # auto (CUDA when torch sees it), cpu or cuda
     seed: int = 0
@@ -75,7 +75,9 @@ class TrainConfig:
     eval_episodes: int = 100             # failure episodes per evaluation (failures on)
     learning_rate: float = 1e-3
     lr_schedule: str = "constant"        # constant, or linear: decays to 0 over ``timesteps``
-    n_steps: int = 64                    # per env and rollout (64 x 64 = 4096 samples)
+    n_steps: int = 32                    # per env and rollout (128 x 32 = 4096 samples; 64 x 64 before 2026-12-17:
+    #                                      128 x 32 ran 1.04-1.43x faster, reached <= 1 % on ds1 sooner on 4 of 5 seeds:
+    #                                      benchmarks/results/training_speed_tuning*_amd.md)
     batch_size: int = 1024
     n_epochs: int = 4
     gamma: float = 1.0

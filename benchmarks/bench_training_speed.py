@@ -2,17 +2,20 @@
 same run, time to <= 1 % on each contest dataset, and where the time goes.
 
     python benchmarks/bench_training_speed.py [--datasets 1 2] [--steps 163840 327680] [--baseline-steps 32768]
-        [--threads 1 2] [--busy]
+        [--threads 1 2] [--busy] [--variant n_epochs=2,batch_size=2048 ...] [--seeds 0 1] [--name NAME]
 
-Rows: the current defaults (native batched env, 64 envs x 64 steps, K = 16 with padding
+Rows: the current defaults (native batched env, 128 envs x 32 steps, K = 16 with padding
 trimmed, 4 epochs, batch 1024, no stations-to-go columns as train.py on one ``--instance``) with each ``--threads`` count (``train.py``'s default, auto,
 takes the idle cores: 2 on an idle 2-core machine), and the previous ones (16 DummyVecEnv
 envs x 256 steps, K = 64, 10 epochs, batch 512, 1 thread) on dataset 1 (throughput only,
 ``--baseline-steps``). ``--busy`` adds dataset 1 rows with 1 and 2 threads while another
-process keeps one core busy (why auto looks at the load).
+process keeps one core busy (why auto looks at the load). ``--variant K=V,...`` (repeatable)
+adds rows for the defaults with those ``TrainConfig`` fields changed (the tuning evidence:
+throughput and time to <= 1 % side by side); ``--seeds`` repeats every current-defaults and
+variant row per seed (time to a gap varies with the seed more than throughput does).
 Time to <= 1 % is read from ``eval.csv`` (wall and CPU seconds of the process). The split
 comes from cProfile of a short run at the defaults. Writes
-``benchmarks/results/training_speed.md``.
+``benchmarks/results/NAME.md`` (``training_speed`` by default).
 """
 
 from __future__ import annotations
@@ -75,6 +78,28 @@ def profile_split(dataset: int, steps: int, out: Path) -> dict[str, float]:
     return {"total": total, "update": train_t, "rollout": rollout, "env": env}
 
 
+def parse_variant(text: str, ap: argparse.ArgumentParser) -> tuple[str, dict]:
+    """``"n_epochs=2,batch_size=2048"`` -> (its text, the TrainConfig fields); a field that
+    TrainConfig lacks, or a value of the wrong type, is a one-line usage error."""
+    from dataclasses import fields
+
+    from agents.training import TrainConfig
+
+    types = {f.name: type(getattr(TrainConfig(), f.name)) for f in fields(TrainConfig)}
+    kw: dict = {}
+    for item in text.split(","):
+        key, eq, val = item.partition("=")
+        key = key.strip()
+        if not eq or key not in types or key in ("instance", "preset", "out", "timesteps", "threads", "seed"):
+            ap.error(f"--variant {text!r}: {key!r} is not a TrainConfig field this benchmark can change")
+        t = float if types[key] is type(None) else types[key]  # optional numbers (ent_coef_end, time_limit)
+        try:
+            kw[key] = (val.strip().lower() in ("1", "true", "yes")) if t is bool else t(val.strip())
+        except ValueError:
+            ap.error(f"--variant {text!r}: {key}={val!r} is not a {t.__name__}")
+    return text.replace(",", ", "), kw
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--datasets", type=int, nargs="+", default=[1, 2])
@@ -83,11 +108,19 @@ def main(argv=None) -> int:
     ap.add_argument("--eval-freq", type=int, default=8192)
     ap.add_argument("--threads", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--busy", action="store_true", help="also run dataset 1 beside a busy-loop process")
+    ap.add_argument("--variant", action="append", default=[], metavar="K=V,...",
+                    help="extra rows: the defaults with these TrainConfig fields changed")
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0])
+    ap.add_argument("--name", default="training_speed", help="results file name (benchmarks/results/NAME.md)")
     a = ap.parse_args(argv)
+    variants = [parse_variant(v, ap) for v in a.variant]
+    seeds_arg = f" --seeds {' '.join(map(str, a.seeds))}" if a.seeds != [0] else ""
+    variant_arg = "".join(f" --variant {v}" for v in a.variant)
     lines = ["# train.py learner speed", "", machine(), "",
              f"Command: `python benchmarks/bench_training_speed.py --datasets {' '.join(map(str, a.datasets))} "
              f"--steps {' '.join(map(str, a.steps))} --baseline-steps {a.baseline_steps} "
-             f"--threads {' '.join(map(str, a.threads))}{' --busy' if a.busy else ''}`", "",
+             f"--threads {' '.join(map(str, a.threads))}{' --busy' if a.busy else ''}{variant_arg}{seeds_arg}"
+             f"{f' --name {a.name}' if a.name != 'training_speed' else ''}`", "",
              "| run | dataset | steps | wall s | env steps/s (wall) | env steps/s (CPU) | first <= 1 % (steps, wall s, CPU s) | final gaps (count, length %) | load start -> end |",
              "|---|---|---|---|---|---|---|---|---|"]
     tmp = Path(tempfile.mkdtemp(prefix="bench_speed_"))
@@ -107,8 +140,17 @@ def main(argv=None) -> int:
     cur = {}
     for n_th in a.threads:
         for ds, steps in zip(a.datasets, a.steps):
-            cur[ds, n_th] = run(ds, steps, tmp / f"ds{ds}-{n_th}", eval_freq=a.eval_freq, threads=n_th)
-            row(f"current defaults, {n_th} torch thread{'s' if n_th > 1 else ''}", ds, cur[ds, n_th])
+            for seed in a.seeds:
+                r = run(ds, steps, tmp / f"ds{ds}-{n_th}-{seed}", eval_freq=a.eval_freq, threads=n_th, seed=seed)
+                cur.setdefault((ds, n_th), r)
+                row(f"current defaults, {n_th} torch thread{'s' if n_th > 1 else ''}"
+                    f"{f', seed {seed}' if len(a.seeds) > 1 else ''}", ds, r)
+            for k, (text, kw) in enumerate(variants):
+                for seed in a.seeds:
+                    r = run(ds, steps, tmp / f"ds{ds}-{n_th}-v{k}-{seed}", eval_freq=a.eval_freq, threads=n_th,
+                            seed=seed, **kw)
+                    row(f"defaults with {text}, {n_th} torch thread{'s' if n_th > 1 else ''}"
+                        f"{f', seed {seed}' if len(a.seeds) > 1 else ''}", ds, r)
     if a.busy:
         import subprocess
 
@@ -132,7 +174,7 @@ def main(argv=None) -> int:
         lines.append(f"| {k} | {sp[k]:.1f} | {100 * sp[k] / sp['total']:.0f} % |")
     lines += ["", "(rollout includes the env; update = PPO's epochs over the rollout buffer)",
               "", f"load average at the end: {os.getloadavg()[0]:.2f}"]
-    (RESULTS / "training_speed.md").write_text("\n".join(lines) + "\n")
+    (RESULTS / f"{a.name}.md").write_text("\n".join(lines) + "\n")
     return 0
 
 
