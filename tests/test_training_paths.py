@@ -199,7 +199,7 @@ def test_logit_clip_bounds_the_logits_keeps_the_argmax_and_round_trips(ds1, tmp_
     mask[:, 0] = True
     raw, v0 = plain(feats, glob, mask)
     cl, v1 = clipped(feats, glob, mask)
-    assert float(raw.abs().max()) > 0.3  # the clip is exercised
+    assert float(raw.detach().abs().max()) > 0.3  # the clip is exercised
     assert float(cl.abs().max()) <= 0.2 and th.allclose(cl, 0.2 * th.tanh(raw / 0.2)) and th.equal(v0, v1)
     neg = th.tensor(-1e9)
     assert th.equal(th.where(mask, raw, neg).argmax(1), th.where(mask, cl, neg).argmax(1))
