@@ -197,9 +197,10 @@ def test_logit_clip_bounds_the_logits_keeps_the_argmax_and_round_trips(ds1, tmp_
     feats, glob = 3.0 * th.randn(32, 10, 24), 3.0 * th.randn(32, 12)
     mask = th.rand(32, 10) < 0.7
     mask[:, 0] = True
-    raw, v0 = plain(feats, glob, mask)
-    cl, v1 = clipped(feats, glob, mask)
-    assert float(raw.detach().abs().max()) > 0.3  # the clip is exercised
+    with th.no_grad():
+        raw, v0 = plain(feats, glob, mask)
+        cl, v1 = clipped(feats, glob, mask)
+    assert float(raw.abs().max()) > 0.3  # the clip is exercised
     assert float(cl.abs().max()) <= 0.2 and th.allclose(cl, 0.2 * th.tanh(raw / 0.2)) and th.equal(v0, v1)
     neg = th.tensor(-1e9)
     assert th.equal(th.where(mask, raw, neg).argmax(1), th.where(mask, cl, neg).argmax(1))
