@@ -19,6 +19,7 @@ import shlex
 import sys
 from pathlib import Path
 
+from agents.policy import REGULARIZERS
 from agents.training import TrainConfig
 from uavgbs_env.params import PRESETS
 
@@ -91,7 +92,7 @@ def parse_args(argv=None) -> tuple[TrainConfig, argparse.Namespace]:
     p.add_argument("--logit-clip", type=float, default=d.logit_clip, metavar="C",
                    help="bound the candidate logits by C tanh(x / C) (0: off): sampling keeps every candidate "
                         "at probability >= exp(-2C) / K")
-    p.add_argument("--regularizer", choices=("entropy", "log-barrier"), default=d.regularizer,
+    p.add_argument("--regularizer", choices=REGULARIZERS, default=d.regularizer,
                    help="what --ent-coef weighs: the entropy, or log-barrier = -KL(uniform || policy) over the "
                         "candidates, whose pull on an unlikely candidate does not vanish (candidate policy only)")
     p.add_argument("--max-steps", type=int, default=d.max_steps, help="episode cap while training")

@@ -211,11 +211,15 @@ class CandidatePolicy(MaskableActorCriticPolicy):
     def extract_features(self, obs, features_extractor=None):  # type: ignore[override]
         return obs
 
+    def masked_scores(self, obs: dict[str, th.Tensor]) -> tuple[th.Tensor, th.Tensor, th.Tensor, th.Tensor]:
+        """:meth:`candidate_scores` with the padding slots' logits set to ``NEG`` (probability 0)."""
+        logits, value, idx, mask = self.candidate_scores(obs)
+        return th.where(mask, logits, th.full_like(logits, NEG)), value, idx, mask
+
     def _candidate_dist(self, obs) -> tuple[th.distributions.Categorical, th.Tensor, th.Tensor, th.Tensor]:
         """The policy restricted to the K candidate slots: the same distribution as the
         scattered n-dim one (every other action has probability 0), at a fraction of the cost."""
-        logits, value, idx, mask = self.candidate_scores(obs)
-        logits = th.where(mask, logits, th.full_like(logits, NEG))
+        logits, value, idx, mask = self.masked_scores(obs)
         return th.distributions.Categorical(logits=logits), value, idx, mask
 
     def forward(self, obs, deterministic: bool = False, action_masks: np.ndarray | None = None):
@@ -260,19 +264,25 @@ def neg_kl_from_uniform(dist: th.distributions.Categorical, mask: th.Tensor) -> 
     return th.log(k) + logp / k
 
 
+def candidate_logits(policy: CandidatePolicy, obs: dict[str, np.ndarray]) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+    """For numpy observations (a batch, or one observation: then a batch of one), without
+    gradients: the candidate logits (B, K) with the padding at ``NEG``, the candidates' node
+    indices (B, K) and the real-candidate mask (B, K)."""
+    with th.no_grad():
+        logits, _, idx, mask = policy.masked_scores({k: th.as_tensor(np.asarray(obs[k])) for k in REQUIRED_KEYS})
+    return logits, idx, mask
+
+
 def pick_candidate(policy: CandidatePolicy, obs: dict[str, np.ndarray], deterministic: bool = True,
                    rng: np.random.Generator | None = None) -> int:
     """The node index the policy chooses for one (unbatched) observation, reading only the
     candidate slots: works on an instance of any size, whatever ``n`` the policy was trained on."""
-    with th.no_grad():
-        t = {k: th.as_tensor(np.asarray(obs[k])[None]) for k in REQUIRED_KEYS}
-        logits, _, idx, mask = policy.candidate_scores(t)
-        logits = th.where(mask, logits, th.full_like(logits, NEG))[0]
-        if not bool(mask.any()):
-            raise ValueError("no feasible candidate in this observation")
-        if deterministic:
-            k = int(th.argmax(logits))
-        else:
-            p = th.softmax(logits.double(), dim=0).numpy()
-            k = int((rng or np.random.default_rng()).choice(len(p), p=p / p.sum()))
-        return int(idx[0, k])
+    logits, idx, mask = candidate_logits(policy, {k: np.asarray(obs[k])[None] for k in REQUIRED_KEYS})
+    if not bool(mask.any()):
+        raise ValueError("no feasible candidate in this observation")
+    if deterministic:
+        k = int(th.argmax(logits[0]))
+    else:
+        p = th.softmax(logits[0].double(), dim=0).numpy()
+        k = int((rng or np.random.default_rng()).choice(len(p), p=p / p.sum()))
+    return int(idx[0, k])

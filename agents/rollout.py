@@ -102,7 +102,7 @@ def route_choices(agent: Agent, instance: Instance, route: list[int]) -> list[di
 
     from uavgbs_env.errors import ArgumentError
 
-    from .policy import NEG, REQUIRED_KEYS
+    from .policy import REQUIRED_KEYS, candidate_logits
 
     if not agent.candidate:
         raise ArgumentError("route_choices needs a candidate policy")
@@ -112,10 +112,8 @@ def route_choices(agent: Agent, instance: Instance, route: list[int]) -> list[di
     obs, _ = env.reset(seed=0)
     rows = []
     for leg, node in enumerate(route[1:], start=1):
-        with th.no_grad():
-            t = {k: th.as_tensor(np.asarray(obs[k])[None]) for k in REQUIRED_KEYS}
-            logits, _, idx, mask = agent.policy.candidate_scores(t)
-            p = th.softmax(th.where(mask, logits, th.full_like(logits, NEG))[0].double(), dim=0).numpy()
+        logits, idx, mask = candidate_logits(agent.policy, {k: np.asarray(obs[k])[None] for k in REQUIRED_KEYS})
+        p = th.softmax(logits[0].double(), dim=0).numpy()
         cand = idx[0].numpy()[mask[0].numpy()]
         p = p[: len(cand)]
         hit = np.flatnonzero(cand == node)

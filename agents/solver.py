@@ -22,7 +22,7 @@ import torch as th
 from baselines.plan import Plan, make_plan
 from uavgbs_env.instance import Instance
 
-from .policy import NEG, REQUIRED_KEYS
+from .policy import candidate_logits
 from .rollout import Agent, run_agent
 
 
@@ -78,12 +78,9 @@ def _decode(agent: Agent, instance: Instance, venv, obs, pick) -> list[list[int]
     routes: list[list[int]] = []
     try:
         for _ in range(instance.n + 1):
+            logits, idx, _ = candidate_logits(agent.policy, obs)
             with th.no_grad():
-                t = {k: th.as_tensor(np.asarray(obs[k])) for k in REQUIRED_KEYS}
-                logits, _, idx, mask = agent.policy.candidate_scores(t)
-                logits = th.where(mask, logits, th.full_like(logits, NEG))
-                k = pick(logits)
-                actions = idx.gather(1, k[:, None]).squeeze(1).numpy()
+                actions = idx.gather(1, pick(logits)[:, None]).squeeze(1).numpy()
             obs, _, term, trunc, info = venv.step(actions)
             ended = (term | trunc) & ~done
             for e in np.flatnonzero(ended):

@@ -152,19 +152,19 @@ def main(argv=None) -> int:
         lines += ["", f"## Failures on: {a.episodes} closed-loop episodes, common random numbers (seed 0)", "",
                   "| dataset | policy | success rate (Wilson 95 %) | mean length of successes | mean stations |",
                   "|---|---|---|---|---|"]
-    for ds, inst in contest.items() if a.episodes > 0 else ():
-        p1 = solve(inst, p_min=1.0)
-        specs = [("agent:" + a.model, None), ("route:" + " ".join(map(str, p1.route)), "best fixed route, P = 1"),
-                 (f"adaptive:{p1.count}", None), ("to_go_greedy", "to_go_greedy re-planning"),
-                 ("beam16", "beam16 re-planning")]
-        for spec, label in specs:
-            r = fly(inst, make_fly_runner(spec, inst, 600.0), a.episodes, seed=0)
-            ml = f"{r['mean_length']:,.0f} m" if r["mean_length"] is not None else "-"
-            ms = f"{r['mean_stations']:.2f}" if r["mean_stations"] is not None else "-"
-            lines.append(f"| {ds} | {label or spec} | {r['success_rate']:.3f} [{r['ci_low']:.3f}, {r['ci_high']:.3f}] "
-                         f"| {ml} | {ms} |")
-            print(lines[-1], flush=True)
-            results["failures"].setdefault(ds, []).append({"policy": label or spec, **r})
+        for ds, inst in contest.items():
+            p1 = solve(inst, p_min=1.0)
+            specs = [("agent:" + a.model, None), ("route:" + " ".join(map(str, p1.route)), "best fixed route, P = 1"),
+                     (f"adaptive:{p1.count}", None), ("to_go_greedy", "to_go_greedy re-planning"),
+                     ("beam16", "beam16 re-planning")]
+            for spec, label in specs:
+                r = fly(inst, make_fly_runner(spec, inst, 600.0), a.episodes, seed=0)
+                ml = f"{r['mean_length']:,.0f} m" if r["mean_length"] is not None else "-"
+                ms = f"{r['mean_stations']:.2f}" if r["mean_stations"] is not None else "-"
+                lines.append(f"| {ds} | {label or spec} | {r['success_rate']:.3f} [{r['ci_low']:.3f}, {r['ci_high']:.3f}] "
+                             f"| {ml} | {ms} |")
+                print(lines[-1], flush=True)
+                results["failures"].setdefault(ds, []).append({"policy": label or spec, **r})
     lines += ["", f"load average at the end: {os.getloadavg()[0]:.2f}"]
     (RESULTS / f"{a.name}.md").write_text("\n".join(lines) + "\n")
     (RESULTS / f"{a.name}.json").write_text(json.dumps(results, indent=1, default=str))
