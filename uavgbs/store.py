@@ -116,7 +116,17 @@ class ReferenceStore:
         except (OSError, sqlite3.Error) as exc:
             raise OutputPathError(f"--store {self.path}: cannot open the reference store ({exc})") from None
         self.conn.execute(f"PRAGMA busy_timeout = {int(timeout * 1000)}")
-        self.conn.execute("PRAGMA journal_mode = WAL")
+        # Switching a fresh file to WAL while another process does the same can fail at once with
+        # "database is locked" (SQLite does not call the busy handler there): retry until the timeout.
+        deadline = time.monotonic() + timeout
+        while True:
+            try:
+                self.conn.execute("PRAGMA journal_mode = WAL")
+                break
+            except sqlite3.OperationalError as exc:
+                if "locked" not in str(exc) or time.monotonic() > deadline:
+                    raise
+                time.sleep(0.05)
         self.conn.execute("PRAGMA synchronous = NORMAL")
         self.conn.executescript(SCHEMA)
 
