@@ -37,6 +37,7 @@ from baselines.heuristics import (
     RandomChoice,
     SlackChoice,
     ToGoChoice,
+    ToGoLengthChoice,
     beam_search,
     failure_draws,
     fly_closed_loop,
@@ -45,6 +46,7 @@ from baselines.heuristics import (
     route_from,
     slack_greedy,
     to_go_greedy,
+    to_go_length_greedy,
 )
 from baselines.labels import solve
 from baselines.plan import gap_to_optimum, to_jsonable
@@ -120,6 +122,7 @@ def evaluate_instance(instance: Instance, agents: Sequence[Agent], episodes: int
     for name, fn, rule in (("greedy", greedy, lambda: GreedyChoice()),
                            ("slack_greedy", slack_greedy, lambda: SlackChoice()),
                            ("to_go_greedy", to_go_greedy, lambda: ToGoChoice()),
+                           ("to_go_length_greedy", to_go_length_greedy, lambda: ToGoLengthChoice()),
                            (f"beam{beam_width}", lambda i: beam_search(i, beam_width), lambda: BeamChoice(beam_width))):
         p = fn(instance)
         if u is not None:

@@ -18,6 +18,11 @@ so the same rule builds an open-loop route (no failures) and flies a closed-loop
   ``d(i, j) + d(j, B)``. It reaches B at the optimal count on almost every instance of
   the suites (a lower bound, so never *below* the optimum): the yardstick for a
   learned policy that reads the same bound in its observation.
+- :func:`to_go_length_greedy`: the same fewest stations to go, ties broken by the shortest
+  relaxed completion ``d(i, j) + length_to_go(j)`` (``LegGraph.length_to_go``: the
+  lexicographic optimum of the relaxation with rule 5 ignored and the errors rounded down
+  to a grid) instead of the straight-line detour: what the observation's length-to-go
+  columns give without any learning.
 - :func:`random_feasible`: a uniformly random feasible next node (B included).
 - :func:`beam_search`: breadth-synchronous beam over partial routes ordered by the
   lexicographic key ``(count + hop bound, length + distance to B)`` (the label solver's
@@ -44,8 +49,8 @@ from .labels import hop_lower_bounds
 from .plan import ORDERS, Plan, make_plan
 
 __all__ = [
-    "FlightState", "ChoiceRule", "start_state", "greedy_choice", "SlackChoice", "RandomChoice", "BeamChoice",
-    "route_from", "greedy", "slack_greedy", "random_feasible", "beam_search", "beam_route",
+    "FlightState", "ChoiceRule", "start_state", "greedy_choice", "SlackChoice", "ToGoChoice", "ToGoLengthChoice", "RandomChoice", "BeamChoice",
+    "route_from", "greedy", "slack_greedy", "to_go_greedy", "to_go_length_greedy", "random_feasible", "beam_search", "beam_route",
     "Episode", "failure_draws", "fly_closed_loop", "fly_route", "HEURISTICS",
 ]
 
@@ -151,6 +156,21 @@ class ToGoChoice(_StationRule):
         return int(js[np.lexsort((detour, go))[0]])
 
 
+class ToGoLengthChoice(_StationRule):
+    """B when feasible, else the feasible station with the fewest stations to go after it,
+    then the shortest relaxed completion ``d(i, j) + length_to_go(j)`` (see the module docstring)."""
+
+    name = "to_go_length_greedy"
+
+    def pick(self, instance: Instance, s: FlightState, js: np.ndarray) -> int:
+        rules = instance.rules
+        vo, ho = rules.correct_batch(js, *rules.leg(s.node, js, s.v, s.h))
+        left = np.maximum(vo, ho)
+        go = rules.graph.stations_to_go(js, left)
+        rest = instance.distances(s.node, js) + rules.graph.length_to_go_at(js, left)
+        return int(js[np.lexsort((rest, go))[0]])
+
+
 class RandomChoice:
     """A uniformly random feasible next node (B included when feasible)."""
 
@@ -251,6 +271,13 @@ def to_go_greedy(instance: Instance) -> Plan:
     t0 = time.perf_counter()
     route, reason = route_from(instance, ToGoChoice())
     return _plan(instance, route, reason, "to_go_greedy", t0)
+
+
+def to_go_length_greedy(instance: Instance) -> Plan:
+    """To-go greedy with the length-to-go tie-break (see :class:`ToGoLengthChoice`)."""
+    t0 = time.perf_counter()
+    route, reason = route_from(instance, ToGoLengthChoice())
+    return _plan(instance, route, reason, "to_go_length_greedy", t0)
 
 
 def random_feasible(instance: Instance, seed: int = 0) -> Plan:

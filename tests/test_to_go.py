@@ -124,3 +124,59 @@ def test_env_features_are_the_bound(ds1, ds2):
                 obs, _, term, trunc, _ = env.step(a)
                 done = term or trunc
     assert checked > 1000 and mismatched == 0, (checked, mismatched)
+
+
+def _states_on(inst, plan):
+    """(node, error left on the other axis, stations after it, metres after it) at each station
+    of ``plan``'s route, flown through the flight model."""
+    from baselines.heuristics import advance, start_state
+
+    route = [inst.index_of(i) for i in plan.route]
+    s = start_state(inst)
+    out = []
+    for j in route[1:]:
+        s = advance(inst, s, j)
+        if j != inst.dest:
+            out.append([j, max(s.v, s.h), s.stations, s.length])
+    for row in out:
+        row[2], row[3] = plan.count - row[2], plan.length - row[3]
+    return out
+
+
+def test_length_to_go_is_a_lexicographic_lower_bound(ds1, ds2):
+    """At every station of the exact optimum's route, the relaxation's (stations, metres) to B
+    is lexicographically no larger than what the optimum still flies from there."""
+    insts = [ds1, ds2] + [generate(80, seed, PRESETS[p], density="generator") for p in ("ds1", "ds2")
+                          for seed in range(12)]
+    checked = same_count = 0
+    for inst in insts:
+        opt = solve(inst)
+        if not opt.found:
+            continue
+        g = inst.rules.graph
+        length, count, step = g.length_to_go()
+        assert length.shape == count.shape == (inst.n, 16) and np.all(step > 0)
+        assert length[inst.dest].tolist() == [0.0] * 16
+        # a smaller error on the grid never needs more: monotone along each row
+        fin = np.isfinite(length)
+        assert np.all(fin[:, :-1] | ~fin[:, 1:])
+        for j, e, st, metres in _states_on(inst, opt):
+            b = int(np.clip(np.floor(e / step[j]), 0, 15))
+            c, lg = int(count[j, b]), float(length[j, b])
+            assert float(g.length_to_go_at([j], [e])[0]) == lg
+            assert c >= 0 and (c < st or (c == st and lg <= metres * (1 + 1e-12) + 1e-6)), (j, e, c, st, lg, metres)
+            checked += 1
+            same_count += c == st
+    assert checked > 100 and same_count >= 0.9 * checked, (checked, same_count)
+
+
+def test_to_go_length_greedy_on_the_contest_data(ds1, ds2):
+    """The relaxation flown greedily: the exact optimum on both datasets (measured), never
+    fewer stations than the optimum, every route re-checked by make_plan."""
+    from baselines.heuristics import to_go_greedy, to_go_length_greedy
+
+    for inst in (ds1, ds2):
+        p, opt, plain = to_go_length_greedy(inst), solve(inst), to_go_greedy(inst)
+        assert p.status == "feasible" and p.count == opt.count
+        assert p.length <= plain.length + 1e-6
+        assert p.length == pytest.approx(opt.length, rel=1e-9)

@@ -15,7 +15,7 @@ of :func:`baselines.heuristics.failure_draws`, so every policy meets the same fa
 
 Specs (``--policies`` on the command line, or strings given to ``evaluate_policy``):
 
-- ``greedy``, ``slack_greedy``, ``to_go_greedy``, ``random``, ``beamN`` (e.g. ``beam16``): the heuristics of
+- ``greedy``, ``slack_greedy``, ``to_go_greedy``, ``to_go_length_greedy``, ``random``, ``beamN`` (e.g. ``beam16``): the heuristics of
   :mod:`baselines.heuristics`, flown closed loop by their own choice rules;
 - ``agent:PATH``: a MaskablePPO model file or training folder (:class:`agents.rollout.Agent`);
   ``agent:pretrained``: the project's pretrained model through ``agents.load("pretrained")``;
@@ -84,8 +84,9 @@ class HeuristicRunner(Runner):
     def __init__(self, name: str):
         self.name = name
         m = re.fullmatch(r"beam(\d+)", name)
-        if m is None and name not in ("greedy", "slack_greedy", "to_go_greedy", "random"):
-            raise UsageError(f"unknown built-in policy {name!r}; built-ins: greedy, slack_greedy, to_go_greedy, random, beamN "
+        if m is None and name not in ("greedy", "slack_greedy", "to_go_greedy", "to_go_length_greedy", "random"):
+            raise UsageError(f"unknown built-in policy {name!r}; built-ins: greedy, slack_greedy, to_go_greedy, "
+                             f"to_go_length_greedy, random, beamN "
                              f"(e.g. beam16)")
         self.width = int(m.group(1)) if m else None
         if self.width is not None and self.width < 1:
@@ -93,7 +94,7 @@ class HeuristicRunner(Runner):
         self._episode = 0
 
     def rule(self, instance: Instance, episode: int):
-        from baselines.heuristics import BeamChoice, GreedyChoice, RandomChoice, SlackChoice, ToGoChoice
+        from baselines.heuristics import BeamChoice, GreedyChoice, RandomChoice, SlackChoice, ToGoChoice, ToGoLengthChoice
 
         if self.width is not None:
             return BeamChoice(self.width)
@@ -103,6 +104,8 @@ class HeuristicRunner(Runner):
             return SlackChoice()
         if self.name == "to_go_greedy":
             return ToGoChoice()
+        if self.name == "to_go_length_greedy":
+            return ToGoLengthChoice()
         # random: the seed depends on the instance's content and the episode only (any backend, any order)
         return RandomChoice(_seed_of(instance, episode))
 

@@ -28,6 +28,16 @@ from scipy.spatial import cKDTree
 from .instance import Instance
 
 TO_GO_LEVELS = 32  # stations-to-go levels kept (the count saturates there; dead ends stay exact)
+LENGTH_GRID = 16  # error grid points per station of the length-to-go relaxation (LegGraph.length_to_go)
+
+
+def length_bins(e: np.ndarray, inv_step: np.ndarray, grid: int = LENGTH_GRID) -> np.ndarray:
+    """Grid points (rounded down, so a relaxation) of the errors ``e`` left by corrections at
+    nodes whose ``1 / step`` (:meth:`LegGraph.length_to_go`) is ``inv_step``: the one reader
+    of the grid, used in float64 by the heuristic and on float32 copies by both envs."""
+    b = np.floor(e * inv_step)
+    np.clip(b, 0, grid - 1, out=b)
+    return b.astype(np.int64)
 
 
 def to_go_counts(t: np.ndarray, e: np.ndarray, levels: int = TO_GO_LEVELS) -> tuple[np.ndarray, np.ndarray]:
@@ -222,6 +232,92 @@ class LegGraph:
         out.setflags(write=False)
         self.__dict__[key] = out
         return out
+
+    def length_to_go(self, grid: int = LENGTH_GRID) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(length, count, step)``: the lexicographic optimum (fewest stations, then the
+        shortest length) from each post-correction state to B in a relaxation, on a grid of
+        errors; ``length`` (n, grid) metres (``inf``: B unreachable in the relaxation; 0 at B),
+        ``count`` (n, grid) its stations (-1 where unreachable and at B), ``step`` (n,) the
+        grid spacing: state ``(j, b)`` is "corrected at station ``j``, error ``b * step[j]``
+        left on the other axis", ``b = 0 .. grid - 1``, ``step[j] = limit(j) / (grid - 1)``
+        with ``limit(j)`` the arrival limit of ``j`` on that axis (the error left cannot
+        exceed it). Computed once per graph (cached).
+
+        The relaxation: rule 5 ignored (as in :meth:`to_go_thresholds`) and, after each
+        correction, the error left is rounded *down* to its station's grid
+        (:func:`length_bins`). Rounding down only admits more legs (every condition is
+        monotone in the error), so for a real state ``(j, e)`` the value at
+        ``(j, floor(e / step[j]))`` is a lexicographic lower bound on the real optimum from
+        ``(j, e)``: its count is no larger, and with the same count its length is no
+        longer (tested against the label solver). Failures (rule 6) are not modelled.
+
+        Algorithm: Bellman-Ford by stations over the ``(legs, grid)`` transitions (the leg
+        ``j -> k`` of growth ``g`` admissible from ``(j, e_b)`` iff ``g <= lim_o(k)`` and
+        ``e_b + g <= lim_u(k)``; next state ``(k, e_b + g)`` if ``k`` corrects the same axis,
+        else ``(k, g)``): level ``c`` holds the shortest length with at most ``c`` stations,
+        a state's value is fixed at the first level where it is finite, and the iteration
+        stops at the first level that makes no new state finite (none can follow).
+        ``O(levels * legs * grid)`` numpy."""
+        key = f"_len_to_go_{grid}"
+        hit = self.__dict__.get(key)
+        if hit is not None:
+            return hit
+        if grid < 2:
+            raise ValueError(f"length_to_go(grid={grid}): the grid needs at least 2 points")
+        rules = self.instance.rules
+        n, dest, G = self.n, self.instance.dest, int(grid)
+        corr = rules.corr_axis
+        lim = np.stack([rules.lim_v, rules.lim_h])  # (2, n), tolerance folded in
+        stn = np.flatnonzero(corr >= 0)
+        top = np.zeros(n)
+        top[stn] = lim[1 - corr[stn], stn]
+        top = np.where(np.isfinite(top) & (top > 0), top, 0.0)
+        step = np.where(top > 0, top / (G - 1), 1.0)
+        keep = corr[self.sources] >= 0  # legs out of stations (A has no (j, e) state)
+        src, dst, g, d = self.sources[keep], self.indices[keep], self.growth[keep], self.dist[keep]
+        o = corr[src]
+        to_b = dst == dest
+        same = (corr[dst] == o) & ~to_b
+        e = np.arange(G) * step[src][:, None]  # (m, G) the grid errors at each leg's source
+        ok = (g <= lim[o, dst])[:, None] & (e + g[:, None] <= lim[1 - o, dst][:, None])
+        e_next = np.where(same[:, None], e + g[:, None], g[:, None])
+        b_next = length_bins(e_next, 1.0 / step[dst][:, None], G)
+        flat = np.where(to_b[:, None], n * G, dst[:, None] * G + b_next)  # n * G: B's slot (0 m)
+        w = np.where(ok, d[:, None], np.inf)
+        per = np.bincount(src, minlength=n)
+        has = np.flatnonzero(per)
+        starts = (np.cumsum(per) - per)[has]  # the kept legs stay in CSR row order
+        prev = np.full(n * G + 1, np.inf)
+        prev[n * G] = 0.0
+        cur = np.full((n, G), np.inf)
+        length = np.full((n, G), np.inf)
+        count = np.full((n, G), -1, dtype=np.int64)
+        done = np.zeros((n, G), dtype=bool)
+        for c in range(n * G + 1):  # a level fixes at least one new state, or the loop ends
+            x = w + prev[flat] if c else np.where(to_b[:, None], w, np.inf)
+            if has.size:
+                cur[has] = np.minimum(cur[has], np.minimum.reduceat(x, starts, axis=0))
+            new = np.isfinite(cur) & ~done
+            if not new.any():
+                break
+            length[new], count[new] = cur[new], c
+            done |= new
+            prev[:n * G] = cur.ravel()
+        length[dest], count[dest] = 0.0, -1
+        out = (length, count, step)
+        for a in out:
+            a.setflags(write=False)
+        self.__dict__[key] = out
+        return out
+
+    def length_to_go_at(self, nodes, e, grid: int = LENGTH_GRID) -> np.ndarray:
+        """(k,) metres: :meth:`length_to_go`'s length from a successful correction at each of
+        ``nodes`` leaving error ``e`` on the other axis (a lexicographic lower bound with its
+        count; ``inf``: B unreachable in the relaxation; 0 at B)."""
+        length, _, step = self.length_to_go(grid)
+        js = np.asarray(nodes, dtype=np.int64)
+        b = length_bins(np.asarray(e, dtype=float).reshape(-1), 1.0 / step[js], grid)
+        return length[js, b]
 
     def stations_to_go(self, nodes, e, levels: int = TO_GO_LEVELS) -> np.ndarray:
         """(k,) float: the fewest stations still needed after a successful correction at each
