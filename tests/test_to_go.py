@@ -90,15 +90,17 @@ def test_to_go_equals_a_forward_brute_force():
 
 def test_env_features_are_the_bound(ds1, ds2):
     """The observation's to_go / to_go_excess / dead_end columns against the float64 bound
-    on the true state (float32 thresholds may differ at an exact tie: measured none here)."""
+    on the true state (float32 thresholds may differ at an exact tie: measured none here),
+    and its to_go_length / to_go_length_excess against the float64 relaxation."""
     import gymnasium as gym
 
     from uavgbs_env.env import FEATURE_NAMES, TO_GO_EXCESS_CAP
     from uavgbs_env.rules import V_AXIS
 
-    col = {k: FEATURE_NAMES.index(k) for k in ("to_go", "to_go_excess", "dead_end")}
+    col = {k: FEATURE_NAMES.index(k) for k in ("to_go", "to_go_excess", "dead_end", "to_go_length",
+                                                "to_go_length_excess")}
     rng = np.random.default_rng(1)
-    checked = mismatched = 0
+    checked = mismatched = lengths = len_off = 0
     for inst in (ds1, ds2):
         env = gym.make("UAVGBS-v0", instance=inst, max_candidates=16, observation="compact")
         g, r = inst.rules.graph, inst.rules
@@ -120,10 +122,22 @@ def test_env_features_are_the_bound(ds1, ds2):
                 mismatched += int(np.sum((got != want) | (feats[:, col["dead_end"]] != dead)))
                 excess = np.minimum(want - want.min(), TO_GO_EXCESS_CAP) if k else want
                 mismatched += int(np.sum(feats[:, col["to_go_excess"]] != excess.astype(np.float32)))
+                # the relaxed completion (float64 reader of the same grid) and its excess
+                ab = inst.distance(inst.start, inst.dest)
+                est = (inst.distances(u.current, cand) + g.length_to_go_at(cand, left)) / ab
+                got_len = feats[:, col["to_go_length"]]
+                lengths += k
+                len_off += int(np.sum(~np.isclose(got_len, np.minimum(est, 4.0), rtol=1e-5, atol=1e-6)))
+                if k:
+                    best = est[want == want.min()].min()
+                    x = np.clip(np.where(np.isfinite(est - best), 100 * (est - best), 10.0), -10, 10)
+                    len_off += int(np.sum(~np.isclose(feats[:, col["to_go_length_excess"]], x, atol=1e-3)))
                 a = int(cand[rng.integers(k)]) if k else 0
                 obs, _, term, trunc, _ = env.step(a)
                 done = term or trunc
     assert checked > 1000 and mismatched == 0, (checked, mismatched)
+    # float32 errors may land on the other side of a grid point: measured 0 of this many
+    assert lengths == checked and len_off <= 0.002 * lengths, (lengths, len_off)
 
 
 def _states_on(inst, plan):
@@ -164,7 +178,7 @@ def test_length_to_go_is_a_lexicographic_lower_bound(ds1, ds2):
             b = int(np.clip(np.floor(e / step[j]), 0, 15))
             c, lg = int(count[j, b]), float(length[j, b])
             assert float(g.length_to_go_at([j], [e])[0]) == lg
-            assert c >= 0 and (c < st or (c == st and lg <= metres * (1 + 1e-12) + 1e-6)), (j, e, c, st, lg, metres)
+            assert c >= 0 and (c < st or (c == st and lg <= metres + 1e-3)), (j, e, c, st, lg, metres)
             checked += 1
             same_count += c == st
     assert checked > 100 and same_count >= 0.9 * checked, (checked, same_count)

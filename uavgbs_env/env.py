@@ -20,7 +20,7 @@ from .errors import ArgumentError
 from .flight import FlightState, fly, start_from
 from .generator import GeneratorConfig, sample, sample_reachable
 from .instance import Instance, InstanceError
-from .leggraph import to_go_counts
+from .leggraph import length_bins, to_go_counts
 from .params import Params, get_preset
 from .rules import H_AXIS, TOL, V_AXIS
 
@@ -42,6 +42,8 @@ FEATURE_NAMES: tuple[str, ...] = (
     "to_go",                     # stations still needed after a successful correction there / (|AB| / L)
     "to_go_excess",              # those stations minus the fewest over the candidates (capped at 4)
     "dead_end",                  # B is unreachable after a correction there (even with rule 5 relaxed)
+    "to_go_length",              # (d(cur, j) + relaxed length from j to B, LegGraph.length_to_go) / |AB| (capped at 4)
+    "to_go_length_excess",       # that length minus the least over the candidates of the fewest to_go, % of |AB| (+-10)
 )
 
 GLOBAL_NAMES: tuple[str, ...] = (
@@ -61,9 +63,11 @@ GLOBAL_NAMES: tuple[str, ...] = (
     "last_failed",               # the last correction failed
 )
 
-assert len(FEATURE_NAMES) == 24 and FEATURE_NAMES[20] == "is_current" and FEATURE_NAMES[9] == "feasible"
-assert FEATURE_NAMES[21:] == ("to_go", "to_go_excess", "dead_end")
+assert len(FEATURE_NAMES) == 26 and FEATURE_NAMES[20] == "is_current" and FEATURE_NAMES[9] == "feasible"
+assert FEATURE_NAMES[21:] == ("to_go", "to_go_excess", "dead_end", "to_go_length", "to_go_length_excess")
 TO_GO_EXCESS_CAP = 4
+TO_GO_LENGTH_CAP = 4.0   # plane 24 (in |AB|): also where the relaxation has no route
+LENGTH_EXCESS_CAP = 10.0  # plane 25 (in % of |AB|), both ways: also where no candidate of the fewest has a length
 
 
 def _to_go_planes(out: np.ndarray, n_go: np.ndarray, dead: np.ndarray, fewest, scale) -> None:
@@ -72,6 +76,25 @@ def _to_go_planes(out: np.ndarray, n_go: np.ndarray, dead: np.ndarray, fewest, s
     np.multiply(n_go.astype(np.float32), scale, out=out[21])
     np.minimum(np.maximum(n_go - fewest, 0), TO_GO_EXCESS_CAP, out=out[22], casting="unsafe")
     out[23] = dead
+
+
+def _length_planes(out: np.ndarray, est: np.ndarray, best) -> None:
+    """Feature planes 24-25 (``out[k]``, float32) from the relaxed completion lengths ``est``
+    (``d(cur, j) / |AB|`` plus :meth:`_Static.length_to_go` at the state after ``j``) and
+    ``best``, the least of them over the candidates with the fewest stations to go (a scalar
+    or broadcastable array; ``inf`` when there is none)."""
+    np.minimum(est, np.float32(TO_GO_LENGTH_CAP), out=out[24])
+    with np.errstate(invalid="ignore"):  # inf - inf: no length on either side, capped below
+        x = np.subtract(est, best, dtype=np.float32)
+    x *= np.float32(100.0)
+    x[~np.isfinite(x)] = LENGTH_EXCESS_CAP
+    np.clip(x, -LENGTH_EXCESS_CAP, LENGTH_EXCESS_CAP, out=out[25])
+
+
+def _fewest_best(est: np.ndarray, n_go: np.ndarray, fewest) -> np.float32:
+    """The least ``est`` among the candidates whose stations to go are ``fewest`` (inf: none)."""
+    pick = est[n_go == fewest]
+    return pick.min() if pick.size else np.float32(np.inf)
 assert len(GLOBAL_NAMES) == 18 and GLOBAL_NAMES[9] == "slack_v_at_v" and GLOBAL_NAMES[17] == "last_failed"
 
 BASE_CACHE_BYTES = 64 * 2**20
@@ -177,6 +200,7 @@ class _Static:
         # so a leg i -> j needs growth <= min(limit_v(j), limit_h(j)): the leg graph's legs.
         self.max_leg = r.graph.max_leg
         self.to_go_scale = f32(1.0 / self.legs_needed)
+        self.l_over_ab = f32(self.L / self.ab)
         # An elementary route has at most n_stations + 1 legs.
         self.length_bound = max((inst.n_stations + 1) * self.max_leg, 1.0)
         # A bound on |feature| (see the docstring's derivation); clip only when it can bind.
@@ -207,6 +231,24 @@ class _Static:
         if self._cache_base:
             self._base[i] = b
         return b
+
+    @property
+    def length_to_go(self) -> tuple[np.ndarray, np.ndarray]:
+        """``((n, grid) float32 relaxed lengths to B / |AB|, (n,) float32 E / grid step)``
+        (``LegGraph.length_to_go``), computed on first use; with the errors / E of a
+        state, ``length_bins(e, inv)`` is the grid point the graph's float64 reader uses."""
+        t = self.__dict__.get("_len_to_go")
+        if t is None:
+            length, _, step = self.rules.graph.length_to_go()
+            t = self.__dict__["_len_to_go"] = ((length / self.ab).astype(np.float32),
+                                               (self.E / step).astype(np.float32))
+        return t
+
+    def length_est(self, js: np.ndarray, d_l: np.ndarray, e: np.ndarray) -> np.ndarray:
+        """(k,) float32: ``d(cur, j) / |AB|`` (from ``d_l = d / L``) plus the relaxed length
+        from ``j`` after a correction leaving ``e`` (errors / E) on the other axis, / |AB|."""
+        t, inv = self.length_to_go
+        return d_l * self.l_over_ab + t[js, length_bins(e, inv[js])]
 
     @property
     def to_go_e(self) -> np.ndarray:
@@ -299,6 +341,13 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
                                 capped at 4: 0 on the candidates that keep the count bound
       ``dead_end``              1 where B is unreachable after a correction there, even with
                                 rule 5 relaxed (a proof, unlike a low ``to_go``)
+      ``to_go_length``          (d(cur, j) + the relaxed length from j to B) / |AB|, capped at
+                                4 (also where the relaxation has no route): the length of
+                                ``LegGraph.length_to_go`` (rule 5 ignored, the errors rounded
+                                down to a 16-point grid), a lower bound at its own count
+      ``to_go_length_excess``   ``to_go_length`` minus the least over the candidates with the
+                                fewest ``to_go``, in % of |AB|, clipped to +-10: 0 on the
+                                candidate the relaxation would fly next
       ========================  ============================================================
 
     - ``candidates`` (K,) int64, ``K = max_candidates``: the feasible next nodes (node
@@ -398,15 +447,17 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
     - ``max_candidates``: ``K`` (default 64).
     - ``observation``: ``"full"`` (default) or ``"compact"``.
     - ``render_mode``: ``None``, ``"human"``, ``"rgb_array"`` or ``"ansi"``.
-    - ``to_go_features``: fill ``to_go``, ``to_go_excess`` and ``dead_end`` (default True;
-      False leaves those three columns 0, the observation of a policy trained without them).
+    - ``to_go_features``: fill ``to_go``, ``to_go_excess``, ``dead_end``, ``to_go_length`` and
+      ``to_go_length_excess`` (default True; False leaves those five columns 0, the observation
+      of a policy trained without them).
 
     ## Version History
 
     - v0: initial version (unreleased). The stations-to-go features ``to_go``,
       ``to_go_excess`` and ``dead_end`` were added before the first release (F 21 -> 24);
       a model saved with the older observation is refused with a message
-      (:meth:`agents.modelio.ModelFile.check_features`).
+      (:meth:`agents.modelio.ModelFile.check_features`). The length-to-go features
+      ``to_go_length`` and ``to_go_length_excess`` followed (F 24 -> 26), likewise.
     """
 
     metadata = {"render_modes": ["human", "rgb_array", "ansi"], "render_fps": 4}
@@ -731,8 +782,12 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
         np.add(arr[0], arr[1], out=out[17])
         out[19] = self.visited
         if self.to_go_features:
-            n_go, dead = to_go_counts(s.to_go_e, np.maximum(out[14], out[15]))
-            _to_go_planes(out, n_go, dead, int(n_go[cand].min()) if len(cand) else 0, s.to_go_scale)
+            e = np.maximum(out[14], out[15])
+            n_go, dead = to_go_counts(s.to_go_e, e)
+            few = int(n_go[cand].min()) if len(cand) else 0
+            _to_go_planes(out, n_go, dead, few, s.to_go_scale)
+            est = s.length_est(np.arange(s.n), out[3], e)
+            _length_planes(out, est, _fewest_best(est[cand], n_go[cand], few))
         if s.clip_features:
             np.clip(out, -OBS_BOUND, OBS_BOUND, out=out)
         return out
@@ -761,8 +816,12 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
         arr *= d[6:8]
         np.add(arr[0], arr[1], out=out[17])
         if self.to_go_features:
-            n_go, dead = to_go_counts(s.to_go_e[cand], np.maximum(out[14], out[15]))
-            _to_go_planes(out, n_go, dead, int(n_go.min()), s.to_go_scale)
+            e = np.maximum(out[14], out[15])
+            n_go, dead = to_go_counts(s.to_go_e[cand], e)
+            few = int(n_go.min())
+            _to_go_planes(out, n_go, dead, few, s.to_go_scale)
+            est = s.length_est(cand, out[3], e)
+            _length_planes(out, est, _fewest_best(est, n_go, few))
         if s.clip_features:
             np.clip(out, -OBS_BOUND, OBS_BOUND, out=out)
         return out

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 from scipy.sparse import csr_matrix
-from scipy.sparse.csgraph import shortest_path
+from scipy.sparse.csgraph import dijkstra, shortest_path
 from scipy.spatial import cKDTree
 
 from .instance import Instance
@@ -251,15 +251,17 @@ class LegGraph:
         ``(j, e)``: its count is no larger, and with the same count its length is no
         longer (tested against the label solver). Failures (rule 6) are not modelled.
 
-        Algorithm: Bellman-Ford by stations over the ``(legs, grid)`` transitions (the leg
-        ``j -> k`` of growth ``g`` admissible from ``(j, e_b)`` iff ``g <= lim_o(k)`` and
-        ``e_b + g <= lim_u(k)``; next state ``(k, e_b + g)`` if ``k`` corrects the same axis,
-        else ``(k, g)``): level ``c`` holds the shortest length with at most ``c`` stations,
-        a state's value is fixed at the first level where it is finite, and the iteration
-        stops at the first level that makes no new state finite (none can follow).
-        ``O(levels * legs * grid)`` numpy."""
-        key = f"_len_to_go_{grid}"
-        hit = self.__dict__.get(key)
+        Algorithm: one Dijkstra (``scipy.sparse.csgraph``) from B over the reversed state
+        graph, ``(legs, grid)`` transitions (the leg ``j -> k`` of growth ``g`` admissible from
+        ``(j, e_b)`` iff ``g <= lim_o(k)`` and ``e_b + g <= lim_u(k)``; next state
+        ``(k, e_b + g)`` if ``k`` corrects the same axis, else ``(k, g)``), each weighing
+        ``M + metres`` with ``M`` a power of two above the longest path the states allow
+        (``(n grid + 1)`` longest legs): the key ``legs * M + metres`` orders paths
+        lexicographically, and the lengths come back within about 1e-4 m (float64 rounding of
+        the key; the test allows 1e-3 m). ``O(E log V)`` for ``E <= legs * grid`` pairs.
+        """
+        cache = f"_len_to_go_{grid}"
+        hit = self.__dict__.get(cache)
         if hit is not None:
             return hit
         if grid < 2:
@@ -282,32 +284,22 @@ class LegGraph:
         ok = (g <= lim[o, dst])[:, None] & (e + g[:, None] <= lim[1 - o, dst][:, None])
         e_next = np.where(same[:, None], e + g[:, None], g[:, None])
         b_next = length_bins(e_next, 1.0 / step[dst][:, None], G)
-        flat = np.where(to_b[:, None], n * G, dst[:, None] * G + b_next)  # n * G: B's slot (0 m)
-        w = np.where(ok, d[:, None], np.inf)
-        per = np.bincount(src, minlength=n)
-        has = np.flatnonzero(per)
-        starts = (np.cumsum(per) - per)[has]  # the kept legs stay in CSR row order
-        prev = np.full(n * G + 1, np.inf)
-        prev[n * G] = 0.0
-        cur = np.full((n, G), np.inf)
-        length = np.full((n, G), np.inf)
-        count = np.full((n, G), -1, dtype=np.int64)
-        done = np.zeros((n, G), dtype=bool)
-        for c in range(n * G + 1):  # a level fixes at least one new state, or the loop ends
-            x = w + prev[flat] if c else np.where(to_b[:, None], w, np.inf)
-            if has.size:
-                cur[has] = np.minimum(cur[has], np.minimum.reduceat(x, starts, axis=0))
-            new = np.isfinite(cur) & ~done
-            if not new.any():
-                break
-            length[new], count[new] = cur[new], c
-            done |= new
-            prev[:n * G] = cur.ravel()
+        S = n * G  # the state index of B
+        nxt = np.where(to_b[:, None], S, dst[:, None] * G + b_next)
+        at = src[:, None] * G + np.arange(G)
+        M = 2.0 ** max(32, int(np.ceil(np.log2((S + 1) * max(self.max_leg, 1.0) + 1))))
+        w = np.broadcast_to(d[:, None], ok.shape)[ok] + M
+        rev = csr_matrix((w, (nxt[ok], at[ok])), shape=(S + 1, S + 1))  # reversed: state after -> before
+        key = dijkstra(rev, directed=True, indices=S)[:S].reshape(n, G)
+        legs = np.floor(key / M)
+        reach = np.isfinite(key)
+        length = np.where(reach, key - np.where(reach, legs, 0) * M, np.inf)
+        count = np.where(reach, legs - 1, -1).astype(np.int64)
         length[dest], count[dest] = 0.0, -1
         out = (length, count, step)
         for a in out:
             a.setflags(write=False)
-        self.__dict__[key] = out
+        self.__dict__[cache] = out
         return out
 
     def length_to_go_at(self, nodes, e, grid: int = LENGTH_GRID) -> np.ndarray:

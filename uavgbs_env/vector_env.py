@@ -41,11 +41,11 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from .env import FEATURE_NAMES, GLOBAL_NAMES, OBS_BOUND, UAVGBSEnv, _Static, _to_go_planes
+from .env import FEATURE_NAMES, GLOBAL_NAMES, OBS_BOUND, UAVGBSEnv, _length_planes, _Static, _to_go_planes
 from .errors import ArgumentError
 from .flight import start_from
 from .generator import sample_reachable
-from .leggraph import TO_GO_LEVELS, leg_graph, to_go_counts
+from .leggraph import LENGTH_GRID, TO_GO_LEVELS, leg_graph, length_bins, to_go_counts
 from .rules import StackedRules, leg_ok_gathered
 
 F, G = len(FEATURE_NAMES), len(GLOBAL_NAMES)
@@ -182,6 +182,11 @@ class UAVGBSVectorEnv(VectorEnv):
         # row (empty slots) is +inf: 0 stations to go, no dead end, so zeros as features
         self._to_go = np.full((P * n + 1, TO_GO_LEVELS + 1), np.inf, f32)
         self._to_go_scale = np.zeros(P, f32)
+        # per flat node, the relaxed lengths to B / |AB| and E / grid step (``_Static.length_to_go``);
+        # the extra row is 0: the empty slots' to_go_length is 0 (their excess is zeroed)
+        self._len_t = np.zeros((P * n + 1, LENGTH_GRID), f32)
+        self._len_inv = np.zeros(P * n + 1, f32)
+        self._l_over_ab = np.zeros(P, f32)
         self._cap32 = np.float32(0.0)
         # per flat node, float64 copies for the global features
         self._dist_b_s64 = np.zeros(P * n)
@@ -252,6 +257,8 @@ class UAVGBSVectorEnv(VectorEnv):
         self._cap32 = s.dyn[8, 0] if n else np.float32(0.0)
         if self.to_go_features:
             self._to_go[rows] = s.to_go_e
+            self._len_t[rows], self._len_inv[rows] = s.length_to_go
+            self._l_over_ab[k] = s.l_over_ab
         self._to_go_scale[k] = s.to_go_scale
         self._dist_b_s64[rows] = s.dist_b_s
         self._b_reach64[rows] = s.dyn[10]
@@ -632,9 +639,9 @@ class UAVGBSVectorEnv(VectorEnv):
         self._fill_dynamic(dyn, np.take(self._dyn_z, node, axis=1), vs, hs)
         cf[:, 10:18] = dyn[10:].T
         # stations to go (planes 21-23): the scalar env's to_go_counts on gathered thresholds
-        fewest = np.zeros(N, np.int64)
+        fewest, best = np.zeros(N, np.int64), np.full(N, np.inf, f32)
         if self.to_go_features:
-            fewest = self._to_go_fill(cf, node, cm, r, pool, dense)
+            fewest, best = self._to_go_fill(cf, node, cm, r, pool, dense)
         if self._clip_f.any():
             clip = np.repeat(self._clip_f[pool], K) if dense else self._clip_f[pool[r]]
             cf[clip] = np.clip(cf[clip], -OBS_BOUND, OBS_BOUND)
@@ -647,7 +654,7 @@ class UAVGBSVectorEnv(VectorEnv):
         he32 = he32[:, None]
         obs: dict[str, np.ndarray] = {}
         if self.observation_mode == "full":
-            obs["nodes"] = self._nodes(ve32, he32, fewest if self.to_go_features else None)
+            obs["nodes"] = self._nodes(ve32, he32, (fewest, best) if self.to_go_features else None)
             obs["visited"] = self._visited.view(np.int8).copy()
         obs["position"] = np.take(self._pos01.reshape(-1, 3), fi, axis=0)
         err = np.empty((N, 2), f32)
@@ -660,25 +667,40 @@ class UAVGBSVectorEnv(VectorEnv):
         obs["global"] = self._global(n_feas, ve, he)
         return {key: obs[key] for key in self._obs_keys}
 
-    def _to_go_fill(self, cf, node, cm, r, pool, dense) -> np.ndarray:
-        """Planes 21-23 of the candidate rows ``cf`` (``node``: their flat node indices);
-        returns, per slot, the fewest stations to go over its candidates (0 without any)."""
+    def _to_go_fill(self, cf, node, cm, r, pool, dense) -> tuple[np.ndarray, np.ndarray]:
+        """Planes 21-25 of the candidate rows ``cf`` (``node``: their flat node indices);
+        returns, per slot, the fewest stations to go over its candidates (0 without any) and
+        the least relaxed length among the candidates with that many (inf without any)."""
         N, K = self.num_envs, self.max_candidates
         NK = N * K
-        n_go, dead = to_go_counts(np.take(self._to_go, node, axis=0), np.maximum(cf[:, 14], cf[:, 15]))
+        e = np.maximum(cf[:, 14], cf[:, 15])
+        n_go, dead = to_go_counts(np.take(self._to_go, node, axis=0), e)
+        est = self._len_t[node, length_bins(e, self._len_inv[node])]
         big = TO_GO_LEVELS + 1
+        inf = np.float32(np.inf)
         if dense:
-            fewest = np.where(cm[:NK].reshape(N, K) > 0, n_go.reshape(N, K), big).min(axis=1)
+            real = cm[:NK].reshape(N, K) > 0
+            fewest = np.where(real, n_go.reshape(N, K), big).min(axis=1)
             few, scale = np.repeat(fewest, K), np.repeat(self._to_go_scale[pool], K)
+            est += cf[:, 3] * np.repeat(self._l_over_ab[pool], K)
+            best = np.where(real & (n_go.reshape(N, K) == fewest[:, None]), est.reshape(N, K), inf).min(axis=1)
+            bst = np.repeat(best, K)
         else:
             fewest = np.full(N, big, np.int64)
             np.minimum.at(fewest, r, n_go)
             few, scale = fewest[r], self._to_go_scale[pool[r]]
-        planes = np.empty((24, cf.shape[0]), np.float32)
+            est += cf[:, 3] * self._l_over_ab[pool[r]]
+            best = np.full(N, inf, np.float32)
+            np.minimum.at(best, r, np.where(n_go == few, est, inf))
+            bst = best[r]
+        planes = np.empty((F, cf.shape[0]), np.float32)
         _to_go_planes(planes, n_go, dead, few, scale)
-        cf[:, 21:24] = planes[21:24].T
+        _length_planes(planes, est, bst)
+        if dense:
+            planes[25][cm[:NK] == 0] = 0.0  # the empty slots: zeros, as the scalar env pads
+        cf[:, 21:26] = planes[21:26].T
         fewest = np.where(fewest == big, 0, fewest)
-        return fewest
+        return fewest, best
 
     def _fill_dynamic(self, out, d, arr_v, arr_h) -> None:
         """Feature planes 10-17 (``out[k]``) from the arrival errors / E; ``d[k]`` are the
@@ -698,10 +720,11 @@ class UAVGBSVectorEnv(VectorEnv):
         arr_h *= d[7]
         np.add(arr_v, arr_h, out=out[17])
 
-    def _nodes(self, ve32, he32, fewest) -> np.ndarray:
+    def _nodes(self, ve32, he32, to_go) -> np.ndarray:
         """Full mode: (N, n, F) features of every node (a view of a feature-major buffer,
-        as the scalar env's Fortran-ordered ``nodes``); ``fewest``: per slot, the fewest
-        stations to go over its candidates (0 without any)."""
+        as the scalar env's Fortran-ordered ``nodes``); ``to_go``: ``None`` without the to-go
+        planes, else per slot the fewest stations to go over its candidates (0 without any)
+        and the least relaxed length among those candidates (``_to_go_fill``)."""
         N, n = self.num_envs, self.n
         pool, cur = self._pool, self._cur
         blk = (self._base[:, None] + np.arange(n)[None, :])  # (N, n) flat node indices
@@ -720,22 +743,26 @@ class UAVGBSVectorEnv(VectorEnv):
         ge = ((self._delta * dm) / self.E).astype(np.float32)
         self._fill_dynamic(out, np.take(self._dyn_z, blk, axis=1), ge + ve32, ge + he32)
         out[19] = self._visited
-        if fewest is not None:
-            self._to_go_nodes(out, blk, fewest)
+        if to_go is not None:
+            self._to_go_nodes(out, blk, *to_go)
         if self._clip_f.any():
             clip = self._clip_f[pool]
             out[:, clip] = np.clip(out[:, clip], -OBS_BOUND, OBS_BOUND)
         return out.transpose(1, 2, 0)
 
-    def _to_go_nodes(self, out, blk, fewest) -> None:
-        """Full mode: planes 21-23 of every node (``out`` (F, N, n), ``blk`` flat node indices)."""
+    def _to_go_nodes(self, out, blk, fewest, best) -> None:
+        """Full mode: planes 21-25 of every node (``out`` (F, N, n), ``blk`` flat node indices)."""
         N, n = blk.shape
         pool = self._pool
+        flat = blk.reshape(-1)
         e32 = np.maximum(out[14], out[15]).reshape(-1)
-        n_go, dead = to_go_counts(np.take(self._to_go, blk.reshape(-1), axis=0), e32)
-        planes = np.empty((24, n_go.size), np.float32)
+        n_go, dead = to_go_counts(np.take(self._to_go, flat, axis=0), e32)
+        est = self._len_t[flat, length_bins(e32, self._len_inv[flat])]
+        est += out[3].reshape(-1) * np.repeat(self._l_over_ab[pool], n)
+        planes = np.empty((F, n_go.size), np.float32)
         _to_go_planes(planes, n_go, dead, np.repeat(fewest, n), np.repeat(self._to_go_scale[pool], n))
-        out[21:24] = planes[21:24].reshape(3, N, n)
+        _length_planes(planes, est, np.repeat(best, n))
+        out[21:26] = planes[21:26].reshape(5, N, n)
 
     def _global(self, n_feas, ve, he) -> np.ndarray:
         """(N, G) float32: the scalar env's float64 values, cast once (a feature-major
