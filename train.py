@@ -19,6 +19,7 @@ import shlex
 import sys
 from pathlib import Path
 
+from agents.imitation import TEACHERS
 from agents.policy import REGULARIZERS
 from agents.training import TrainConfig
 from uavgbs_env.params import PRESETS
@@ -60,7 +61,7 @@ def parse_args(argv=None) -> tuple[TrainConfig, argparse.Namespace]:
     p.add_argument("--resume", action="store_true", help="continue the run in --out from checkpoint.zip")
     p.add_argument("--policy", choices=("candidate", "mlp"), default=d.policy,
                    help="candidate: pointer-style candidate scoring; mlp: SB3's MultiInputPolicy (comparison)")
-    p.add_argument("--bc", choices=("none", "greedy", "beam"), default=d.bc,
+    p.add_argument("--bc", choices=("none", *TEACHERS), default=d.bc,
                    help="behaviour-clone a heuristic before PPO")
     p.add_argument("--bc-episodes", type=int, default=d.bc_episodes)
     p.add_argument("--bc-workers", type=int, default=d.bc_workers, metavar="N",

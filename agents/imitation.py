@@ -1,7 +1,8 @@
-"""Behaviour cloning of a heuristic before PPO (``train.py --bc greedy|beam``).
+"""Behaviour cloning of a heuristic before PPO (``train.py --bc greedy|beam|to_go_length``).
 
-The teacher is a heuristic from :mod:`baselines.heuristics` (greedy, or a width-16 beam
-search re-planned from each state), never the exact solver. Data: ``bc_episodes``
+The teacher is a heuristic from :mod:`baselines.heuristics` (greedy, a width-16 beam
+search re-planned from each state, or ``to_go_length_greedy``: the fewest stations to go,
+then the shortest relaxed completion), never the exact solver. Data: ``bc_episodes``
 episodes in the training env where the teacher flies with probability 0.7 and a random
 candidate with probability 0.3 (so states off the teacher's own route are covered),
 every visited state labelled with the teacher's choice from that state (DAgger-style
@@ -18,7 +19,7 @@ from typing import Any
 import numpy as np
 import torch as th
 
-from baselines.heuristics import FlightState, GreedyChoice, beam_route
+from baselines.heuristics import FlightState, GreedyChoice, ToGoLengthChoice, beam_route
 from uavgbs_env.env import UAVGBSEnv
 from uavgbs_env.errors import ArgumentError
 from uavgbs_env.generator import GeneratorConfig
@@ -28,6 +29,7 @@ from .envs import make_env
 from .policy import REQUIRED_KEYS, CandidatePolicy
 
 EXPLORE = 0.3
+TEACHERS = ("greedy", "beam", "to_go_length")
 
 
 def env_state(env) -> FlightState:
@@ -38,6 +40,8 @@ def env_state(env) -> FlightState:
 def teacher(name: str, width: int = 16) -> Callable[[Instance, FlightState], int | None]:
     if name == "greedy":
         return GreedyChoice()
+    if name == "to_go_length":
+        return ToGoLengthChoice()
     if name == "beam":
         # per instance object; the instance is held so that its id cannot be reused by a
         # later (generator) instance while its entries are cached
@@ -54,7 +58,7 @@ def teacher(name: str, width: int = 16) -> Callable[[Instance, FlightState], int
                 labels[key] = r[len(s.route)] if r is not None else None
             return labels[key]
         return beam_first
-    raise ArgumentError(f"unknown teacher {name!r}; expected greedy or beam")
+    raise ArgumentError(f"unknown teacher {name!r}; expected one of {TEACHERS}")
 
 
 def collect_parallel(cfg, inst: Instance | None, gcfg: GeneratorConfig | None, episodes: int, workers: int,

@@ -65,7 +65,7 @@ class TrainConfig:
     out: str = "runs/agent"
     resume: bool = False
     policy: str = "candidate"            # candidate (pointer-style) or mlp (SB3 MultiInputPolicy)
-    bc: str = "none"                     # behaviour cloning before PPO: none, greedy or beam
+    bc: str = "none"                     # behaviour cloning before PPO: none, greedy, beam or to_go_length
     bc_episodes: int = 200
     bc_workers: int = 1                  # processes labelling the cloning data (1: in this process)
     bc_learning_rate: float = 3e-4       # PPO after cloning: gentler, so it refines instead of forgetting

@@ -6,8 +6,9 @@ and closed-loop flying under failures.
 Failures off (deterministic decoding, and best of ``--samples`` rollouts): per family of
 :mod:`uavgbs_env.distribution`, instances drawn from seeds the training never used
 (``default_rng(900_000 + j)``, kept when the exact solver finds a route), scored against
-the exact optimum (labels) beside beam search of width 16 and ``to_go_greedy`` (the
-stations-to-go bound the observation carries, flown greedily: what the features alone give). Failures on: ``--episodes``
+the exact optimum (labels) beside beam search of width 16, ``to_go_greedy`` (the
+stations-to-go bound the observation carries, flown greedily) and ``to_go_length_greedy`` (the
+same with the length-to-go relaxation as the tie-break: what the features alone give). Failures on: ``--episodes``
 closed-loop episodes on each contest dataset under common random numbers, beside the best
 fixed route with P = 1 and the exact adaptive optimum with the same budget. Writes
 ``benchmarks/results/generalist.md``.
@@ -82,7 +83,7 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     import agents
     from agents.solver import solve_agent
-    from baselines.heuristics import beam_search, to_go_greedy
+    from baselines.heuristics import beam_search, to_go_greedy, to_go_length_greedy
     from baselines.labels import solve
     from uavgbs.fly import fly, make_fly_runner
     from uavgbs_env.distribution import FAMILIES
@@ -107,7 +108,9 @@ def main(argv=None) -> int:
                    (f"agent, best of {a.samples} samples", lambda i: solve_agent(i, agent, samples=a.samples))]
         if a.multistart:
             methods.append((multi, lambda i: solve_agent(i, agent, multistart=a.multistart)))
-        methods += [("to_go_greedy (the bound alone)", to_go_greedy), ("beam16", lambda i: beam_search(i, 16))]
+        methods += [("to_go_greedy (the bound alone)", to_go_greedy),
+                    ("to_go_length_greedy (the bound and the length relaxation alone)", to_go_length_greedy),
+                    ("beam16", lambda i: beam_search(i, 16))]
         for name, fn in methods:
             ts = time.perf_counter()
             plans = [fn(i) for i in insts]
@@ -131,15 +134,15 @@ def main(argv=None) -> int:
         results["families"][fam] = {"instances": len(insts), "rows": rows, "vs_beam16": tallies,
                                     "seconds": time.perf_counter() - t0}
     lines += ["", "## Contest datasets (failures off)", "", "| dataset | optimum | agent (greedy) | agent, best of "
-              f"{a.samples} | agent, multi-start ({a.multistart}) | to_go_greedy | beam16 |",
-              "|---|---|---|---|---|---|---|"]
+              f"{a.samples} | agent, multi-start ({a.multistart}) | to_go_greedy | to_go_length_greedy | beam16 |",
+              "|---|---|---|---|---|---|---|---|"]
     contest = {1: contest_instance(1), 2: contest_instance(2)}
     for ds, inst in contest.items():
         opt = solve(inst)
         cells = [f"{opt.count} st {opt.length:,.0f} m"]
         for plan in (solve_agent(inst, agent), solve_agent(inst, agent, samples=a.samples),
                      solve_agent(inst, agent, multistart=a.multistart) if a.multistart else None, to_go_greedy(inst),
-                     beam_search(inst, 16)):
+                     to_go_length_greedy(inst), beam_search(inst, 16)):
             if plan is None:
                 cells.append("-")
                 continue
@@ -156,6 +159,7 @@ def main(argv=None) -> int:
             p1 = solve(inst, p_min=1.0)
             specs = [("agent:" + a.model, None), ("route:" + " ".join(map(str, p1.route)), "best fixed route, P = 1"),
                      (f"adaptive:{p1.count}", None), ("to_go_greedy", "to_go_greedy re-planning"),
+                     ("to_go_length_greedy", "to_go_length_greedy re-planning"),
                      ("beam16", "beam16 re-planning")]
             for spec, label in specs:
                 r = fly(inst, make_fly_runner(spec, inst, 600.0), a.episodes, seed=0)

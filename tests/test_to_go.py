@@ -9,7 +9,7 @@ import pytest
 
 from baselines.labels import solve
 from uavgbs_env.generator import generate
-from uavgbs_env.leggraph import TO_GO_LEVELS
+from uavgbs_env.leggraph import TO_GO_LEVELS, to_go_counts
 from uavgbs_env.params import PRESETS
 
 
@@ -38,9 +38,9 @@ def test_bound_never_exceeds_the_optimum(preset):
     assert total >= 10 and equal >= 0.8 * total, (equal, total)  # measured: every one equal
 
 
-def _brute_to_go(inst, j: int, e: float, depth: int) -> float:
+def _brute_to_go(inst, j: int, e: float, depth: int, safe: bool = False) -> float:
     """Forward search over the relaxed states (rule 5 ignored): the least error per node and
-    depth dominates (every condition is monotone in it)."""
+    depth dominates (every condition is monotone in it). ``safe``: never to a problem station."""
     r = inst.rules
     n = inst.n
     dist = inst.dist
@@ -50,7 +50,7 @@ def _brute_to_go(inst, j: int, e: float, depth: int) -> float:
         for k, ek in frontier.items():
             u = 1 if r.corr_axis[k] == 0 else 0  # the axis k leaves uncorrected
             for m in range(n):
-                if m == k or not r.target[m]:
+                if m == k or not r.target[m] or (safe and inst.problem[m] and m != inst.dest):
                     continue
                 gm = r.delta * dist[k, m]
                 arr = [0.0, 0.0]
@@ -66,7 +66,8 @@ def _brute_to_go(inst, j: int, e: float, depth: int) -> float:
     return np.inf
 
 
-def test_to_go_equals_a_forward_brute_force():
+@pytest.mark.parametrize("safe", [False, True])
+def test_to_go_equals_a_forward_brute_force(safe):
     rng = np.random.default_rng(0)
     checked = 0
     for seed in range(6):
@@ -75,14 +76,16 @@ def test_to_go_equals_a_forward_brute_force():
         stations = np.flatnonzero(inst.is_station)
         for _ in range(25):
             j = int(rng.choice(stations))
-            tau = g.to_go_thresholds()[j]
+            tau = g.to_go_thresholds(safe=safe)[j]
             # probe just below / above the thresholds and at random errors
             finite = tau[np.isfinite(tau) & (tau >= 0)]
             probes = list(rng.uniform(0, 30, 2)) + [max(0.0, float(t) - 1e-6) for t in finite[:2]] + \
                 [float(t) + 1e-6 for t in finite[:2]]
             for e in probes:
-                got = float(g.stations_to_go([j], [e])[0])
-                want = _brute_to_go(inst, j, e, depth=inst.n)
+                got = float(to_go_counts(g.to_go_thresholds(safe=safe)[[j]], np.array([e]))[0][0])
+                if e > g.to_go_thresholds(safe=safe)[j, -1]:
+                    got = np.inf
+                want = _brute_to_go(inst, j, e, depth=inst.n, safe=safe)
                 assert got == want, (seed, j, e, got, want)
                 checked += 1
     assert checked > 100
@@ -98,7 +101,7 @@ def test_env_features_are_the_bound(ds1, ds2):
     from uavgbs_env.rules import V_AXIS
 
     col = {k: FEATURE_NAMES.index(k) for k in ("to_go", "to_go_excess", "dead_end", "to_go_length",
-                                                "to_go_length_excess")}
+                                                "to_go_length_excess", "safe_to_go", "safe_dead_end")}
     rng = np.random.default_rng(1)
     checked = mismatched = lengths = len_off = 0
     for inst in (ds1, ds2):
@@ -122,6 +125,10 @@ def test_env_features_are_the_bound(ds1, ds2):
                 mismatched += int(np.sum((got != want) | (feats[:, col["dead_end"]] != dead)))
                 excess = np.minimum(want - want.min(), TO_GO_EXCESS_CAP) if k else want
                 mismatched += int(np.sum(feats[:, col["to_go_excess"]] != excess.astype(np.float32)))
+                ts = g.to_go_thresholds(safe=True)[cand]
+                s_go, s_dead = to_go_counts(ts, left)
+                mismatched += int(np.sum(np.rint(feats[:, col["safe_to_go"]] * legs) != s_go))
+                mismatched += int(np.sum(feats[:, col["safe_dead_end"]] != s_dead))
                 # the relaxed completion (float64 reader of the same grid) and its excess
                 ab = inst.distance(inst.start, inst.dest)
                 est = (inst.distances(u.current, cand) + g.length_to_go_at(cand, left)) / ab

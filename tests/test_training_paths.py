@@ -286,3 +286,26 @@ def test_behaviour_cloning_data_and_fit():
     stats = behaviour_clone(build_model(cfg, venv), cfg, inst, None, epochs=30, log=lambda *_: None)
     chance = float(np.mean(1.0 / both["obs"]["candidate_mask"].sum(axis=1)))
     assert stats["samples"] == n and stats["train_accuracy"] > max(chance, 0.9)
+
+
+def test_to_go_length_teacher_is_the_feature_argmin():
+    """--bc to_go_length: the teacher's choice is the candidate whose to_go_excess and
+    to_go_length_excess are 0 (B where B is a candidate), the float32 columns against the
+    float64 heuristic; then a short fit learns it."""
+    from agents.imitation import behaviour_clone, collect
+    from uavgbs_env.env import FEATURE_NAMES
+    from uavgbs_env.generator import generate
+
+    cfg = TrainConfig(instance="generated:150:4", bc="to_go_length", bc_episodes=8, max_candidates=16,
+                      n_envs=2, n_steps=8, batch_size=16, to_go_features=True)
+    inst = generate(150, 4)
+    data = collect(cfg, inst, None, 8)
+    n = len(data["slot"])
+    feats = data["obs"]["candidate_features"][np.arange(n), data["slot"]]
+    f = {k: FEATURE_NAMES.index(k) for k in ("is_b", "to_go_excess", "to_go_length_excess")}
+    at_b = feats[:, f["is_b"]] == 1
+    argmin = (feats[:, f["to_go_excess"]] == 0) & (np.abs(feats[:, f["to_go_length_excess"]]) < 1e-4)
+    assert n > 20 and np.all(at_b | argmin), (n, np.flatnonzero(~(at_b | argmin)))
+    venv = SB3VecEnv(native_vec_env(2, instance=inst, max_candidates=16), seed=0)
+    stats = behaviour_clone(build_model(cfg, venv), cfg, inst, None, epochs=30, log=lambda *_: None)
+    assert stats["train_accuracy"] > 0.9

@@ -44,6 +44,8 @@ FEATURE_NAMES: tuple[str, ...] = (
     "dead_end",                  # B is unreachable after a correction there (even with rule 5 relaxed)
     "to_go_length",              # (d(cur, j) + relaxed length from j to B, LegGraph.length_to_go) / |AB| (capped at 4)
     "to_go_length_excess",       # that length minus the least over the candidates of the fewest to_go, % of |AB| (+-10)
+    "safe_to_go",                # stations still needed after it when no later station may be a problem one / (|AB| / L)
+    "safe_dead_end",             # no such route (even with rule 5 relaxed): a later correction must risk failing
 )
 
 GLOBAL_NAMES: tuple[str, ...] = (
@@ -63,8 +65,9 @@ GLOBAL_NAMES: tuple[str, ...] = (
     "last_failed",               # the last correction failed
 )
 
-assert len(FEATURE_NAMES) == 26 and FEATURE_NAMES[20] == "is_current" and FEATURE_NAMES[9] == "feasible"
-assert FEATURE_NAMES[21:] == ("to_go", "to_go_excess", "dead_end", "to_go_length", "to_go_length_excess")
+assert len(FEATURE_NAMES) == 28 and FEATURE_NAMES[20] == "is_current" and FEATURE_NAMES[9] == "feasible"
+assert FEATURE_NAMES[21:] == ("to_go", "to_go_excess", "dead_end", "to_go_length", "to_go_length_excess",
+                              "safe_to_go", "safe_dead_end")
 TO_GO_EXCESS_CAP = 4
 TO_GO_LENGTH_CAP = 4.0   # plane 24 (in |AB|): also where the relaxation has no route
 LENGTH_EXCESS_CAP = 10.0  # plane 25 (in % of |AB|), both ways: also where no candidate of the fewest has a length
@@ -89,6 +92,12 @@ def _length_planes(out: np.ndarray, est: np.ndarray, best) -> None:
     x *= np.float32(100.0)
     x[~np.isfinite(x)] = LENGTH_EXCESS_CAP
     np.clip(x, -LENGTH_EXCESS_CAP, LENGTH_EXCESS_CAP, out=out[25])
+
+
+def _safe_planes(out: np.ndarray, n_go: np.ndarray, dead: np.ndarray, scale) -> None:
+    """Feature planes 26-27 from :func:`leggraph.to_go_counts` on the safe thresholds."""
+    np.multiply(n_go.astype(np.float32), scale, out=out[26])
+    out[27] = dead
 
 
 def _fewest_best(est: np.ndarray, n_go: np.ndarray, fewest) -> np.float32:
@@ -251,6 +260,16 @@ class _Static:
         return d_l * self.l_over_ab + t[js, length_bins(e, inv[js])]
 
     @property
+    def safe_to_go_e(self) -> np.ndarray:
+        """(n, levels + 1) float32 thresholds / E of ``LegGraph.to_go_thresholds(safe=True)``
+        (no problem station after the current one), computed on first use."""
+        t = self.__dict__.get("_safe_to_go_e")
+        if t is None:
+            t = self.rules.graph.to_go_thresholds(safe=True) / self.E
+            t = self.__dict__["_safe_to_go_e"] = t.astype(np.float32)
+        return t
+
+    @property
     def to_go_e(self) -> np.ndarray:
         """(n, levels + 1) float32 stations-to-go thresholds / E (``LegGraph.to_go_thresholds``),
         computed on first use: an env without the to-go columns never pays for them."""
@@ -348,6 +367,11 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
       ``to_go_length_excess``   ``to_go_length`` minus the least over the candidates with the
                                 fewest ``to_go``, in % of |AB|, clipped to +-10: 0 on the
                                 candidate the relaxation would fly next
+      ``safe_to_go``            as ``to_go``, but over routes whose later stations are never
+                                problem stations (``to_go_thresholds(safe=True)``): every
+                                later correction certain
+      ``safe_dead_end``         1 where no such route exists (rule 5 relaxed): from there on
+                                some correction must risk failing
       ========================  ============================================================
 
     - ``candidates`` (K,) int64, ``K = max_candidates``: the feasible next nodes (node
@@ -447,9 +471,9 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
     - ``max_candidates``: ``K`` (default 64).
     - ``observation``: ``"full"`` (default) or ``"compact"``.
     - ``render_mode``: ``None``, ``"human"``, ``"rgb_array"`` or ``"ansi"``.
-    - ``to_go_features``: fill ``to_go``, ``to_go_excess``, ``dead_end``, ``to_go_length`` and
-      ``to_go_length_excess`` (default True; False leaves those five columns 0, the observation
-      of a policy trained without them).
+    - ``to_go_features``: fill ``to_go``, ``to_go_excess``, ``dead_end``, ``to_go_length``,
+      ``to_go_length_excess``, ``safe_to_go`` and ``safe_dead_end`` (default True; False leaves
+      those seven columns 0, the observation of a policy trained without them).
 
     ## Version History
 
@@ -457,7 +481,8 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
       ``to_go_excess`` and ``dead_end`` were added before the first release (F 21 -> 24);
       a model saved with the older observation is refused with a message
       (:meth:`agents.modelio.ModelFile.check_features`). The length-to-go features
-      ``to_go_length`` and ``to_go_length_excess`` followed (F 24 -> 26), likewise.
+      ``to_go_length``, ``to_go_length_excess``, ``safe_to_go`` and ``safe_dead_end``
+      followed (F 24 -> 28), likewise.
     """
 
     metadata = {"render_modes": ["human", "rgb_array", "ansi"], "render_fps": 4}
@@ -788,6 +813,7 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
             _to_go_planes(out, n_go, dead, few, s.to_go_scale)
             est = s.length_est(np.arange(s.n), out[3], e)
             _length_planes(out, est, _fewest_best(est[cand], n_go[cand], few))
+            _safe_planes(out, *to_go_counts(s.safe_to_go_e, e), s.to_go_scale)
         if s.clip_features:
             np.clip(out, -OBS_BOUND, OBS_BOUND, out=out)
         return out
@@ -822,6 +848,7 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
             _to_go_planes(out, n_go, dead, few, s.to_go_scale)
             est = s.length_est(cand, out[3], e)
             _length_planes(out, est, _fewest_best(est, n_go, few))
+            _safe_planes(out, *to_go_counts(s.safe_to_go_e[cand], e), s.to_go_scale)
         if s.clip_features:
             np.clip(out, -OBS_BOUND, OBS_BOUND, out=out)
         return out

@@ -165,7 +165,7 @@ class LegGraph:
             self.__dict__["_hops"] = hops
         return hops
 
-    def to_go_thresholds(self, levels: int = TO_GO_LEVELS) -> np.ndarray:
+    def to_go_thresholds(self, levels: int = TO_GO_LEVELS, safe: bool = False) -> np.ndarray:
         """(n, levels + 1) float: column ``c < levels`` is ``tau_c(j)``, the largest error
         ``e`` such that B can be reached with at most ``c`` more stations after a successful
         correction at ``j`` that leaves ``e`` on the axis ``j`` does not correct (``-inf``:
@@ -190,8 +190,13 @@ class LegGraph:
         It relaxes one rule only: rule 5 (a station at most once) is ignored, so
         :meth:`stations_to_go` is a *lower bound* on the stations any real route needs from
         ``(j, e)``, and ``e > tau_inf(j)`` proves a dead end. Failures (rule 6) are not
-        modelled: the bound assumes the corrections succeed."""
-        key = f"_to_go_{levels}"
+        modelled: the bound assumes the corrections succeed.
+
+        ``safe=True``: the same over the legs into B and into stations that cannot fail
+        only (problem stations are never flown to; the station ``j`` itself may be one):
+        a lower bound on the stations a route needs from ``(j, e)`` when every later
+        correction must be certain, ``e > tau_inf(j)`` proving that none is."""
+        key = f"_to_go_{levels}_{'safe' if safe else 'all'}"
         hit = self.__dict__.get(key)
         if hit is not None:
             return hit
@@ -204,7 +209,10 @@ class LegGraph:
         to_b = dst == dest
         same = (corr[dst] == corr[src]) & ~to_b
         # legs out of stations whose arrival holds on the corrected axis (A's legs: no (j, e) state)
-        base = np.where((corr[src] >= 0) & (g <= lim[1 - u, dst]), lim[u, dst] - g, -np.inf)
+        usable = (corr[src] >= 0) & (g <= lim[1 - u, dst])
+        if safe:
+            usable &= ~rules.problem[dst].astype(bool) | to_b
+        base = np.where(usable, lim[u, dst] - g, -np.inf)
         rows = self.indptr[:-1][self.out_degree > 0]
         has = self.out_degree > 0
 

@@ -41,7 +41,7 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from .env import FEATURE_NAMES, GLOBAL_NAMES, OBS_BOUND, UAVGBSEnv, _length_planes, _Static, _to_go_planes
+from .env import FEATURE_NAMES, GLOBAL_NAMES, OBS_BOUND, UAVGBSEnv, _length_planes, _safe_planes, _Static, _to_go_planes
 from .errors import ArgumentError
 from .flight import start_from
 from .generator import sample_reachable
@@ -181,6 +181,7 @@ class UAVGBSVectorEnv(VectorEnv):
         # per flat node, the stations-to-go thresholds / E (``_Static.to_go_e``); the extra
         # row (empty slots) is +inf: 0 stations to go, no dead end, so zeros as features
         self._to_go = np.full((P * n + 1, TO_GO_LEVELS + 1), np.inf, f32)
+        self._safe_to_go = np.full((P * n + 1, TO_GO_LEVELS + 1), np.inf, f32)  # the same, safe=True
         self._to_go_scale = np.zeros(P, f32)
         # per flat node, the relaxed lengths to B / |AB| and E / grid step (``_Static.length_to_go``);
         # the extra row is 0: the empty slots' to_go_length is 0 (their excess is zeroed)
@@ -257,6 +258,7 @@ class UAVGBSVectorEnv(VectorEnv):
         self._cap32 = s.dyn[8, 0] if n else np.float32(0.0)
         if self.to_go_features:
             self._to_go[rows] = s.to_go_e
+            self._safe_to_go[rows] = s.safe_to_go_e
             self._len_t[rows], self._len_inv[rows] = s.length_to_go
             self._l_over_ab[k] = s.l_over_ab
         self._to_go_scale[k] = s.to_go_scale
@@ -668,7 +670,7 @@ class UAVGBSVectorEnv(VectorEnv):
         return {key: obs[key] for key in self._obs_keys}
 
     def _to_go_fill(self, cf, node, cm, r, pool, dense) -> tuple[np.ndarray, np.ndarray]:
-        """Planes 21-25 of the candidate rows ``cf`` (``node``: their flat node indices);
+        """Planes 21-27 of the candidate rows ``cf`` (``node``: their flat node indices);
         returns, per slot, the fewest stations to go over its candidates (0 without any) and
         the least relaxed length among the candidates with that many (inf without any)."""
         N, K = self.num_envs, self.max_candidates
@@ -698,7 +700,8 @@ class UAVGBSVectorEnv(VectorEnv):
         _length_planes(planes, est, bst)
         if dense:
             planes[25][cm[:NK] == 0] = 0.0  # the empty slots: zeros, as the scalar env pads
-        cf[:, 21:26] = planes[21:26].T
+        _safe_planes(planes, *to_go_counts(np.take(self._safe_to_go, node, axis=0), e), scale)
+        cf[:, 21:28] = planes[21:28].T
         fewest = np.where(fewest == big, 0, fewest)
         return fewest, best
 
@@ -751,7 +754,7 @@ class UAVGBSVectorEnv(VectorEnv):
         return out.transpose(1, 2, 0)
 
     def _to_go_nodes(self, out, blk, fewest, best) -> None:
-        """Full mode: planes 21-25 of every node (``out`` (F, N, n), ``blk`` flat node indices)."""
+        """Full mode: planes 21-27 of every node (``out`` (F, N, n), ``blk`` flat node indices)."""
         N, n = blk.shape
         pool = self._pool
         flat = blk.reshape(-1)
@@ -760,9 +763,11 @@ class UAVGBSVectorEnv(VectorEnv):
         est = self._len_t[flat, length_bins(e32, self._len_inv[flat])]
         est += out[3].reshape(-1) * np.repeat(self._l_over_ab[pool], n)
         planes = np.empty((F, n_go.size), np.float32)
-        _to_go_planes(planes, n_go, dead, np.repeat(fewest, n), np.repeat(self._to_go_scale[pool], n))
+        scale = np.repeat(self._to_go_scale[pool], n)
+        _to_go_planes(planes, n_go, dead, np.repeat(fewest, n), scale)
         _length_planes(planes, est, np.repeat(best, n))
-        out[21:26] = planes[21:26].reshape(5, N, n)
+        _safe_planes(planes, *to_go_counts(np.take(self._safe_to_go, flat, axis=0), e32), scale)
+        out[21:28] = planes[21:28].reshape(7, N, n)
 
     def _global(self, n_feas, ve, he) -> np.ndarray:
         """(N, G) float32: the scalar env's float64 values, cast once (a feature-major
