@@ -64,6 +64,8 @@ def parse_args(argv=None) -> tuple[TrainConfig, argparse.Namespace]:
     p.add_argument("--bc", choices=("none", *TEACHERS), default=d.bc,
                    help="behaviour-clone a heuristic before PPO")
     p.add_argument("--bc-episodes", type=int, default=d.bc_episodes)
+    p.add_argument("--bc-lr", type=float, default=d.bc_learning_rate, metavar="LR",
+                   help="PPO's learning rate after --bc (gentler than --lr, so it refines the clone)")
     p.add_argument("--bc-workers", type=int, default=d.bc_workers, metavar="N",
                    help="processes labelling the cloning data (default 1)")
     p.add_argument("--eval-freq", type=int, default=d.eval_freq, help="steps between gap evaluations")
@@ -107,12 +109,16 @@ def parse_args(argv=None) -> tuple[TrainConfig, argparse.Namespace]:
     # which options were typed (on --resume they are applied or refused, never dropped silently)
     for action in p._actions:
         action.default = argparse.SUPPRESS
-    dest_to_field = {"stations": "generator_stations", "lr": "learning_rate", "no_progress": "progress"}
+    dest_to_field = {"stations": "generator_stations", "lr": "learning_rate", "bc_lr": "bc_learning_rate",
+                     "no_progress": "progress"}
     a.given = {dest_to_field.get(k, k) for k in vars(p.parse_args(argv))}
     for name in ("timesteps", "n_envs", "eval_freq", "n_steps", "batch_size", "n_epochs", "bc_episodes", "stations",
                  "max_candidates", "eval_instances", "bc_workers"):
         if getattr(a, name) < 1:
             p.error(f"--{name.replace('_', '-')} must be >= 1")
+    for name in ("lr", "bc_lr"):
+        if not getattr(a, name) > 0:  # also refuses nan
+            p.error(f"--{name.replace('_', '-')} must be > 0")
     if not 0.0 <= a.explore_starts < 1.0:
         p.error("--explore-starts must be in [0, 1)")
     if a.explore_starts and (a.distribution or a.generator or a.vec != "native"):
@@ -133,7 +139,7 @@ def parse_args(argv=None) -> tuple[TrainConfig, argparse.Namespace]:
         a.to_go_features = not (a.instance is not None and a.init == "none" and not a.resume)
     cfg = TrainConfig(instance=a.instance, init=a.init, preset=a.preset, generator=a.generator, generator_stations=a.stations,
                       failures=a.failures, timesteps=a.timesteps, n_envs=a.n_envs, vec=a.vec, seed=a.seed, out=a.out,
-                      resume=a.resume, policy=a.policy, bc=a.bc, bc_episodes=a.bc_episodes, bc_workers=a.bc_workers, eval_freq=a.eval_freq,
+                      resume=a.resume, policy=a.policy, bc=a.bc, bc_episodes=a.bc_episodes, bc_workers=a.bc_workers, bc_learning_rate=a.bc_lr, eval_freq=a.eval_freq,
                       eval_episodes=a.eval_episodes, learning_rate=a.lr, lr_schedule=a.lr_schedule, n_steps=a.n_steps,
                       batch_size=a.batch_size, n_epochs=a.n_epochs, gamma=a.gamma, gae_lambda=a.gae_lambda,
                       ent_coef=a.ent_coef, ent_coef_end=a.ent_coef_end, length_weight=a.length_weight, explore_starts=a.explore_starts, to_go_features=a.to_go_features, embed_dim=a.embed_dim, attention_layers=a.attention_layers, logit_clip=a.logit_clip,

@@ -6,7 +6,8 @@ then the shortest relaxed completion), never the exact solver. Data: ``bc_episod
 episodes in the training env where the teacher flies with probability 0.7 and a random
 candidate with probability 0.3 (so states off the teacher's own route are covered),
 every visited state labelled with the teacher's choice from that state (DAgger-style
-relabelling). The candidate logits are fitted by cross-entropy and the value head by
+relabelling), except, with the stations-to-go columns, states whose candidates are all dead
+ends (B is lost from every one of them: any label would be arbitrary). The candidate logits are fitted by cross-entropy and the value head by
 regression on the observed returns-to-go, so PPO starts from a policy and critic that
 agree.
 """
@@ -20,7 +21,7 @@ import numpy as np
 import torch as th
 
 from baselines.heuristics import FlightState, GreedyChoice, ToGoLengthChoice, beam_route
-from uavgbs_env.env import UAVGBSEnv
+from uavgbs_env.env import FEATURE_NAMES, UAVGBSEnv
 from uavgbs_env.errors import ArgumentError
 from uavgbs_env.generator import GeneratorConfig
 from uavgbs_env.instance import Instance
@@ -29,6 +30,7 @@ from .envs import make_env
 from .policy import REQUIRED_KEYS, CandidatePolicy
 
 EXPLORE = 0.3
+DEAD_END = FEATURE_NAMES.index("dead_end")  # states where every candidate is one: labels would be arbitrary
 TEACHERS = ("greedy", "beam", "to_go_length")
 
 
@@ -120,7 +122,7 @@ def collect(cfg, inst: Instance | None, gcfg: GeneratorConfig | None, episodes: 
             a_t = choose(e.instance, env_state(env))
             cand, cmask = obs["candidates"], obs["candidate_mask"].astype(bool)
             hit: np.ndarray | list[int] = np.flatnonzero((cand == a_t) & cmask) if a_t is not None else []
-            if len(hit):
+            if len(hit) and not (cfg.to_go_features and np.all(obs["candidate_features"][cmask, DEAD_END] > 0)):
                 for k in REQUIRED_KEYS:
                     obs_l[k].append(np.array(obs[k]))
                 slots.append(int(hit[0]))
@@ -136,6 +138,10 @@ def collect(cfg, inst: Instance | None, gcfg: GeneratorConfig | None, episodes: 
                 break
         togo = np.cumsum(rewards[::-1])[::-1]  # togo[t] = rewards from step t to the end
         rtg.extend(float(togo[t]) for t in steps_recorded)
+    if not slots:  # nothing labelled (e.g. every state a dead end): empty arrays of the right shapes
+        space = env.observation_space if env is not None else None
+        empty = {k: np.zeros((0, *space[k].shape), dtype=space[k].dtype) for k in REQUIRED_KEYS} if space else {}
+        return {"obs": empty, "slot": np.zeros(0, dtype=np.int64), "return": np.zeros(0, dtype=np.float32)}
     return {"obs": {k: np.stack(v) for k, v in obs_l.items()}, "slot": np.array(slots, dtype=np.int64),
             "return": np.array(rtg, dtype=np.float32)}
 

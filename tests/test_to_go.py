@@ -137,7 +137,8 @@ def test_env_features_are_the_bound(ds1, ds2):
                 len_off += int(np.sum(~np.isclose(got_len, np.minimum(est, 4.0), rtol=1e-5, atol=1e-6)))
                 if k:
                     best = est[want == want.min()].min()
-                    x = np.clip(np.where(np.isfinite(est - best), 100 * (est - best), 10.0), -10, 10)
+                    pct = np.where(np.isfinite(est - best), 100 * (est - best), np.inf)
+                    x = np.clip(np.where(np.isfinite(pct), np.sign(pct) * np.log2(1 + 100 * np.abs(pct)), 10.0), -10, 10)
                     len_off += int(np.sum(~np.isclose(feats[:, col["to_go_length_excess"]], x, atol=1e-3)))
                 a = int(cand[rng.integers(k)]) if k else 0
                 obs, _, term, trunc, _ = env.step(a)

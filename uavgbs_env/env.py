@@ -43,7 +43,7 @@ FEATURE_NAMES: tuple[str, ...] = (
     "to_go_excess",              # those stations minus the fewest over the candidates (capped at 4)
     "dead_end",                  # B is unreachable after a correction there (even with rule 5 relaxed)
     "to_go_length",              # (d(cur, j) + relaxed length from j to B, LegGraph.length_to_go) / |AB| (capped at 4)
-    "to_go_length_excess",       # that length minus the least over the candidates of the fewest to_go, % of |AB| (+-10)
+    "to_go_length_excess",       # log2(1 + 100 x) of x = that length minus the least over the candidates of the fewest to_go, % of |AB| (signed, +-10)
     "safe_to_go",                # stations still needed after it when no later station may be a problem one / (|AB| / L)
     "safe_dead_end",             # no such route (even with rule 5 relaxed): a later correction must risk failing
 )
@@ -70,7 +70,7 @@ assert FEATURE_NAMES[21:] == ("to_go", "to_go_excess", "dead_end", "to_go_length
                               "safe_to_go", "safe_dead_end")
 TO_GO_EXCESS_CAP = 4
 TO_GO_LENGTH_CAP = 4.0   # plane 24 (in |AB|): also where the relaxation has no route
-LENGTH_EXCESS_CAP = 10.0  # plane 25 (in % of |AB|), both ways: also where no candidate of the fewest has a length
+LENGTH_EXCESS_CAP = 10.0  # plane 25 (log2 scale, about 10 % of |AB|), both ways: also where no candidate of the fewest has a length
 
 
 def _to_go_planes(out: np.ndarray, n_go: np.ndarray, dead: np.ndarray, fewest, scale) -> None:
@@ -85,13 +85,17 @@ def _length_planes(out: np.ndarray, est: np.ndarray, best) -> None:
     """Feature planes 24-25 (``out[k]``, float32) from the relaxed completion lengths ``est``
     (``d(cur, j) / |AB|`` plus :meth:`_Static.length_to_go` at the state after ``j``) and
     ``best``, the least of them over the candidates with the fewest stations to go (a scalar
-    or broadcastable array; ``inf`` when there is none)."""
+    or broadcastable array; ``inf`` when there is none). Plane 25 is the excess ``x`` in %
+    of |AB| on a signed log scale, ``sign(x) log2(1 + 100 |x|)`` (0.01 % -> 1, 0.1 % -> 3.5,
+    1 % -> 6.7), so the small differences that decide the length still read as whole units."""
     np.minimum(est, np.float32(TO_GO_LENGTH_CAP), out=out[24])
     with np.errstate(invalid="ignore"):  # inf - inf: no length on either side, capped below
         x = np.subtract(est, best, dtype=np.float32)
-    x *= np.float32(100.0)
-    x[~np.isfinite(x)] = LENGTH_EXCESS_CAP
-    np.clip(x, -LENGTH_EXCESS_CAP, LENGTH_EXCESS_CAP, out=out[25])
+    x *= np.float32(1e4)  # 100 x in % of |AB|
+    y = np.log2(np.float32(1.0) + np.abs(x))
+    np.copysign(y, x, out=y)
+    y[~np.isfinite(y)] = LENGTH_EXCESS_CAP
+    np.clip(y, -LENGTH_EXCESS_CAP, LENGTH_EXCESS_CAP, out=out[25])
 
 
 def _safe_planes(out: np.ndarray, n_go: np.ndarray, dead: np.ndarray, scale) -> None:
@@ -365,8 +369,9 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
                                 ``LegGraph.length_to_go`` (rule 5 ignored, the errors rounded
                                 down to a 16-point grid), a lower bound at its own count
       ``to_go_length_excess``   ``to_go_length`` minus the least over the candidates with the
-                                fewest ``to_go``, in % of |AB|, clipped to +-10: 0 on the
-                                candidate the relaxation would fly next
+                                fewest ``to_go``, x in % of |AB|, as sign(x) log2(1 + 100 |x|)
+                                clipped to +-10: 0 on the candidate the relaxation would fly
+                                next, 1 at 0.01 %, 3.5 at 0.1 %, 6.7 at 1 %
       ``safe_to_go``            as ``to_go``, but over routes whose later stations are never
                                 problem stations (``to_go_thresholds(safe=True)``): every
                                 later correction certain
