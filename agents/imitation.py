@@ -139,8 +139,8 @@ def collect(cfg, inst: Instance | None, gcfg: GeneratorConfig | None, episodes: 
         togo = np.cumsum(rewards[::-1])[::-1]  # togo[t] = rewards from step t to the end
         rtg.extend(float(togo[t]) for t in steps_recorded)
     if not slots:  # nothing labelled (e.g. every state a dead end): empty arrays of the right shapes
-        space = env.observation_space if env is not None else None
-        empty = {k: np.zeros((0, *space[k].shape), dtype=space[k].dtype) for k in REQUIRED_KEYS} if space else {}
+        spaces = env.observation_space.spaces if env is not None else {}  # type: ignore[attr-defined]
+        empty = {k: np.zeros((0, *spaces[k].shape), dtype=spaces[k].dtype) for k in REQUIRED_KEYS if k in spaces}
         return {"obs": empty, "slot": np.zeros(0, dtype=np.int64), "return": np.zeros(0, dtype=np.float32)}
     return {"obs": {k: np.stack(v) for k, v in obs_l.items()}, "slot": np.array(slots, dtype=np.int64),
             "return": np.array(rtg, dtype=np.float32)}

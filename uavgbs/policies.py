@@ -94,7 +94,14 @@ class HeuristicRunner(Runner):
         self._episode = 0
 
     def rule(self, instance: Instance, episode: int):
-        from baselines.heuristics import BeamChoice, GreedyChoice, RandomChoice, SlackChoice, ToGoChoice, ToGoLengthChoice
+        from baselines.heuristics import (
+            BeamChoice,
+            GreedyChoice,
+            RandomChoice,
+            SlackChoice,
+            ToGoChoice,
+            ToGoLengthChoice,
+        )
 
         if self.width is not None:
             return BeamChoice(self.width)
