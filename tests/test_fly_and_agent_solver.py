@@ -96,7 +96,7 @@ def test_fly_cli_contract_and_common_random_numbers(data_dir, tmp_path):
     base = ["fly", "--instance", str(data_dir / "contest2019_dataset1.csv"), "--preset", "ds1", "--episodes", "50",
             "--seed", "3", "--json"]
     outs = {}
-    for pol in ("greedy", "adaptive:8", "agent:pretrained"):
+    for pol in ("greedy", "to_go_length_greedy", "adaptive:8", "agent:pretrained"):
         r = _cli(*base, "--policy", pol)
         assert r.returncode == 0, r.stderr
         outs[pol] = json.loads(r.stdout)

@@ -20,13 +20,15 @@ from baselines.heuristics import (
     slack_greedy,
     start_state,
     to_go_greedy,
+    to_go_length_greedy,
 )
 from baselines.labels import solve
 from uavgbs_env.generator import GeneratorConfig, generate
 from uavgbs_env.probability import exact_probability
 from uavgbs_env.route import simulate
 
-HEURISTICS = {"greedy": greedy, "slack_greedy": slack_greedy, "to_go_greedy": to_go_greedy, "random": random_feasible,
+HEURISTICS = {"greedy": greedy, "slack_greedy": slack_greedy, "to_go_greedy": to_go_greedy,
+              "to_go_length_greedy": to_go_length_greedy, "random": random_feasible,
               "beam4": lambda i: beam_search(i, 4), "beam32": lambda i: beam_search(i, 32)}
 
 
