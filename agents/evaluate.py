@@ -32,12 +32,9 @@ from typing import Any
 import numpy as np
 
 from baselines.heuristics import (
+    CHOICE_RULES,
     BeamChoice,
-    GreedyChoice,
     RandomChoice,
-    SlackChoice,
-    ToGoChoice,
-    ToGoLengthChoice,
     beam_search,
     failure_draws,
     fly_closed_loop,
@@ -119,11 +116,12 @@ def evaluate_instance(instance: Instance, agents: Sequence[Agent], episodes: int
         fe = [run_agent(agent, instance, u[e], env=fenv) for e in range(len(u))] if u is not None else None
         add(agent.name, "agent", ep.success, ep.count, ep.length, ep.route, fe,
             {"reason": ep.reason, "partial_route": ep.route})
-    for name, fn, rule in (("greedy", greedy, lambda: GreedyChoice()),
-                           ("slack_greedy", slack_greedy, lambda: SlackChoice()),
-                           ("to_go_greedy", to_go_greedy, lambda: ToGoChoice()),
-                           ("to_go_length_greedy", to_go_length_greedy, lambda: ToGoLengthChoice()),
-                           (f"beam{beam_width}", lambda i: beam_search(i, beam_width), lambda: BeamChoice(beam_width))):
+    # each heuristic's open-loop plan and, under failures, its choice rule re-deciding after each failure
+    heuristics = {"greedy": greedy, "slack_greedy": slack_greedy, "to_go_greedy": to_go_greedy,
+             "to_go_length_greedy": to_go_length_greedy}
+    named = [(k, fn, CHOICE_RULES[k]) for k, fn in heuristics.items()]
+    for name, fn, rule in (*named, (f"beam{beam_width}", lambda i: beam_search(i, beam_width),
+                                    lambda: BeamChoice(beam_width))):
         p = fn(instance)
         if u is not None:
             r = rule()

@@ -51,7 +51,7 @@ from .plan import ORDERS, Plan, make_plan
 __all__ = [
     "FlightState", "ChoiceRule", "start_state", "greedy_choice", "SlackChoice", "ToGoChoice", "ToGoLengthChoice", "RandomChoice", "BeamChoice",
     "route_from", "greedy", "slack_greedy", "to_go_greedy", "to_go_length_greedy", "random_feasible", "beam_search", "beam_route",
-    "Episode", "failure_draws", "fly_closed_loop", "fly_route", "HEURISTICS",
+    "Episode", "failure_draws", "fly_closed_loop", "fly_route", "CHOICE_RULES", "HEURISTICS",
 ]
 
 
@@ -380,6 +380,12 @@ def beam_search(instance: Instance, width: int = 64, order: str = "count-first")
         return make_plan(instance, None, "infeasible", "beam", time.perf_counter() - t0, order=order, stats=stats)
     return make_plan(instance, route, "feasible", "beam", time.perf_counter() - t0, order=order, stats=stats)
 
+
+# the named station rules, each a fresh rule per call (``uavgbs fly``/``benchmark`` specs, the evaluator)
+CHOICE_RULES: dict[str, Callable[[], ChoiceRule]] = {
+    "greedy": GreedyChoice, "slack_greedy": SlackChoice, "to_go_greedy": ToGoChoice,
+    "to_go_length_greedy": ToGoLengthChoice,
+}
 
 HEURISTICS: dict[str, Callable[..., Plan]] = {
     "greedy": greedy, "slack_greedy": slack_greedy, "random": random_feasible, "beam": beam_search,

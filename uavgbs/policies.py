@@ -82,11 +82,12 @@ class HeuristicRunner(Runner):
     """A choice rule of :mod:`baselines.heuristics` flown by ``fly_closed_loop``."""
 
     def __init__(self, name: str):
+        from baselines.heuristics import CHOICE_RULES
+
         self.name = name
         m = re.fullmatch(r"beam(\d+)", name)
-        if m is None and name not in ("greedy", "slack_greedy", "to_go_greedy", "to_go_length_greedy", "random"):
-            raise UsageError(f"unknown built-in policy {name!r}; built-ins: greedy, slack_greedy, to_go_greedy, "
-                             f"to_go_length_greedy, random, beamN "
+        if m is None and name not in (*CHOICE_RULES, "random"):
+            raise UsageError(f"unknown built-in policy {name!r}; built-ins: {', '.join(CHOICE_RULES)}, random, beamN "
                              f"(e.g. beam16)")
         self.width = int(m.group(1)) if m else None
         if self.width is not None and self.width < 1:
@@ -94,25 +95,12 @@ class HeuristicRunner(Runner):
         self._episode = 0
 
     def rule(self, instance: Instance, episode: int):
-        from baselines.heuristics import (
-            BeamChoice,
-            GreedyChoice,
-            RandomChoice,
-            SlackChoice,
-            ToGoChoice,
-            ToGoLengthChoice,
-        )
+        from baselines.heuristics import CHOICE_RULES, BeamChoice, RandomChoice
 
         if self.width is not None:
             return BeamChoice(self.width)
-        if self.name == "greedy":
-            return GreedyChoice()
-        if self.name == "slack_greedy":
-            return SlackChoice()
-        if self.name == "to_go_greedy":
-            return ToGoChoice()
-        if self.name == "to_go_length_greedy":
-            return ToGoLengthChoice()
+        if self.name in CHOICE_RULES:
+            return CHOICE_RULES[self.name]()
         # random: the seed depends on the instance's content and the episode only (any backend, any order)
         return RandomChoice(_seed_of(instance, episode))
 
