@@ -263,24 +263,23 @@ class _Static:
         t, inv = self.length_to_go
         return d_l * self.l_over_ab + t[js, length_bins(e, inv[js])]
 
-    @property
-    def safe_to_go_e(self) -> np.ndarray:
-        """(n, levels + 1) float32 thresholds / E of ``LegGraph.to_go_thresholds(safe=True)``
-        (no problem station after the current one), computed on first use."""
-        t = self.__dict__.get("_safe_to_go_e")
+    def _thresholds_e(self, safe: bool) -> np.ndarray:
+        key = "_safe_to_go_e" if safe else "_to_go_e"
+        t = self.__dict__.get(key)
         if t is None:
-            t = self.rules.graph.to_go_thresholds(safe=True) / self.E
-            t = self.__dict__["_safe_to_go_e"] = t.astype(np.float32)
+            t = self.__dict__[key] = (self.rules.graph.to_go_thresholds(safe=safe) / self.E).astype(np.float32)
         return t
 
     @property
     def to_go_e(self) -> np.ndarray:
         """(n, levels + 1) float32 stations-to-go thresholds / E (``LegGraph.to_go_thresholds``),
         computed on first use: an env without the to-go columns never pays for them."""
-        t = self.__dict__.get("_to_go_e")
-        if t is None:
-            t = self.__dict__["_to_go_e"] = (self.rules.graph.to_go_thresholds() / self.E).astype(np.float32)
-        return t
+        return self._thresholds_e(False)
+
+    @property
+    def safe_to_go_e(self) -> np.ndarray:
+        """The same for ``LegGraph.to_go_thresholds(safe=True)`` (no problem station after the current one)."""
+        return self._thresholds_e(True)
 
     def __getstate__(self) -> dict:
         state = self.__dict__.copy()
@@ -812,16 +811,24 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
         np.add(arr[0], arr[1], out=out[17])
         out[19] = self.visited
         if self.to_go_features:
-            e = np.maximum(out[14], out[15])
-            n_go, dead = to_go_counts(s.to_go_e, e)
-            few = int(n_go[cand].min()) if len(cand) else 0
-            _to_go_planes(out, n_go, dead, few, s.to_go_scale)
-            est = s.length_est(np.arange(s.n), out[3], e)
-            _length_planes(out, est, _fewest_best(est[cand], n_go[cand], few))
-            _safe_planes(out, *to_go_counts(s.safe_to_go_e, e), s.to_go_scale)
+            self._to_go_columns(out, None, cand)
         if s.clip_features:
             np.clip(out, -OBS_BOUND, OBS_BOUND, out=out)
         return out
+
+    def _to_go_columns(self, out: np.ndarray, js: np.ndarray | None, sel) -> None:
+        """Planes 21-27 of ``out``, whose columns are the nodes ``js`` (``None``: every node),
+        from the errors a correction there leaves (planes 14-15); ``sel`` picks the candidates'
+        columns, over which ``to_go_excess`` and ``to_go_length_excess`` are taken."""
+        s = self._s
+        e = np.maximum(out[14], out[15])
+        t, ts = (s.to_go_e, s.safe_to_go_e) if js is None else (s.to_go_e[js], s.safe_to_go_e[js])
+        n_go, dead = to_go_counts(t, e)
+        few = int(n_go[sel].min()) if n_go[sel].size else 0
+        _to_go_planes(out, n_go, dead, few, s.to_go_scale)
+        est = s.length_est(np.arange(s.n) if js is None else js, out[3], e)
+        _length_planes(out, est, _fewest_best(est[sel], n_go[sel], few))
+        _safe_planes(out, *to_go_counts(ts, e), s.to_go_scale)
 
     def _candidate_features(self, cand: np.ndarray) -> np.ndarray:
         """(F, k) float32 features of the candidates only: the same float32 arithmetic as
@@ -847,13 +854,7 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
         arr *= d[6:8]
         np.add(arr[0], arr[1], out=out[17])
         if self.to_go_features:
-            e = np.maximum(out[14], out[15])
-            n_go, dead = to_go_counts(s.to_go_e[cand], e)
-            few = int(n_go.min())
-            _to_go_planes(out, n_go, dead, few, s.to_go_scale)
-            est = s.length_est(cand, out[3], e)
-            _length_planes(out, est, _fewest_best(est, n_go, few))
-            _safe_planes(out, *to_go_counts(s.safe_to_go_e[cand], e), s.to_go_scale)
+            self._to_go_columns(out, cand, slice(None))
         if s.clip_features:
             np.clip(out, -OBS_BOUND, OBS_BOUND, out=out)
         return out
