@@ -167,8 +167,7 @@ def behaviour_clone(model, cfg, inst: Instance | None, gcfg: GeneratorConfig | N
         tot, acc = 0.0, 0.0
         for b in range(0, n, batch):
             ix = perm[b:b + batch]
-            logits, value, _, mask = policy.candidate_scores({k: v[ix] for k, v in obs.items()})
-            logits = th.where(mask, logits, th.full_like(logits, -1e9))
+            logits, value, _, _ = policy.masked_scores({k: v[ix] for k, v in obs.items()})
             ce = th.nn.functional.cross_entropy(logits, slot[ix])
             vl = th.nn.functional.mse_loss(value, ret[ix])
             loss = ce + 0.5 * vl
