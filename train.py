@@ -19,7 +19,7 @@ import shlex
 import sys
 from pathlib import Path
 
-from agents.imitation import TEACHERS
+from agents.imitation import FAILURE_TEACHERS, TEACHERS
 from agents.policy import REGULARIZERS
 from agents.training import TrainConfig
 from uavgbs_env.params import PRESETS
@@ -68,6 +68,11 @@ def parse_args(argv=None) -> tuple[TrainConfig, argparse.Namespace]:
                    help="PPO's learning rate after --bc (gentler than --lr, so it refines the clone)")
     p.add_argument("--bc-workers", type=int, default=d.bc_workers, metavar="N",
                    help="processes labelling the cloning data (default 1)")
+    p.add_argument("--bc-failures", choices=FAILURE_TEACHERS, default=d.bc_failures,
+                   help="teacher of the episodes flown with failures: none (the --bc teacher, failures off "
+                        "with --distribution) or adaptive (the exact closed-loop optimum of each training instance)")
+    p.add_argument("--bc-adaptive-time", type=float, default=d.bc_adaptive_time, metavar="S",
+                   help="--bc-failures adaptive: seconds per training instance for the adaptive optimum")
     p.add_argument("--eval-freq", type=int, default=d.eval_freq, help="steps between gap evaluations")
     p.add_argument("--eval-episodes", type=int, default=d.eval_episodes,
                    help="failure episodes per periodic evaluation (with --failures)")
@@ -119,6 +124,10 @@ def parse_args(argv=None) -> tuple[TrainConfig, argparse.Namespace]:
     for name in ("lr", "bc_lr"):
         if not getattr(a, name) > 0:  # also refuses nan
             p.error(f"--{name.replace('_', '-')} must be > 0")
+    if not a.bc_adaptive_time > 0:  # also refuses nan
+        p.error("--bc-adaptive-time must be > 0")
+    if a.bc_failures != "none" and a.bc == "none":
+        p.error("--bc-failures needs --bc (the teacher of the episodes without failures)")
     if not 0.0 <= a.explore_starts < 1.0:
         p.error("--explore-starts must be in [0, 1)")
     if a.explore_starts and (a.distribution or a.generator or a.vec != "native"):
@@ -137,9 +146,12 @@ def parse_args(argv=None) -> tuple[TrainConfig, argparse.Namespace]:
         a.init = "pretrained" if main_job and _pretrained_available() else "none"
     if a.to_go_features is None:
         a.to_go_features = not (a.instance is not None and a.init == "none" and not a.resume)
+    if a.bc_failures != "none" and not (a.distribution or a.failures):
+        p.error("--bc-failures adaptive needs failure episodes: --distribution or --failures")
     cfg = TrainConfig(instance=a.instance, init=a.init, preset=a.preset, generator=a.generator, generator_stations=a.stations,
                       failures=a.failures, timesteps=a.timesteps, n_envs=a.n_envs, vec=a.vec, seed=a.seed, out=a.out,
-                      resume=a.resume, policy=a.policy, bc=a.bc, bc_episodes=a.bc_episodes, bc_workers=a.bc_workers, bc_learning_rate=a.bc_lr, eval_freq=a.eval_freq,
+                      resume=a.resume, policy=a.policy, bc=a.bc, bc_episodes=a.bc_episodes, bc_workers=a.bc_workers,
+                      bc_failures=a.bc_failures, bc_adaptive_time=a.bc_adaptive_time, bc_learning_rate=a.bc_lr, eval_freq=a.eval_freq,
                       eval_episodes=a.eval_episodes, learning_rate=a.lr, lr_schedule=a.lr_schedule, n_steps=a.n_steps,
                       batch_size=a.batch_size, n_epochs=a.n_epochs, gamma=a.gamma, gae_lambda=a.gae_lambda,
                       ent_coef=a.ent_coef, ent_coef_end=a.ent_coef_end, length_weight=a.length_weight, explore_starts=a.explore_starts, to_go_features=a.to_go_features, embed_dim=a.embed_dim, attention_layers=a.attention_layers, logit_clip=a.logit_clip,

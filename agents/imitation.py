@@ -1,8 +1,21 @@
-"""Behaviour cloning of a heuristic before PPO (``train.py --bc greedy|beam|to_go_length``).
+"""Behaviour cloning of a teacher before PPO (``train.py --bc greedy|beam|to_go_length
+[--bc-failures adaptive]``).
 
-The teacher is a heuristic from :mod:`baselines.heuristics` (greedy, a width-16 beam
-search re-planned from each state, or ``to_go_length_greedy``: the fewest stations to go,
-then the shortest relaxed completion), never the exact solver. Data: ``bc_episodes``
+The teacher of the deterministic problem is a heuristic from :mod:`baselines.heuristics`
+(greedy, a width-16 beam search re-planned from each state, or ``to_go_length_greedy``:
+the fewest stations to go, then the shortest relaxed completion), never the exact solver.
+With ``--bc-failures adaptive`` the episodes flown *with failures* (with ``--distribution``
+a ``failure_share`` of the instances, as in PPO's mixture; else all of them when
+``--failures``) have another teacher: the exact closed-loop optimum
+(:func:`baselines.adaptive.solve_adaptive`) of that instance, with the smallest station
+budget whose optimum succeeds with probability 1 plus :data:`ADAPTIVE_EXTRA` (more budget
+never hurts and buys a shorter policy), solved within ``bc_adaptive_time`` seconds
+(instances it cannot settle in that time, or where no policy reaches P = 1 within
+:data:`ADAPTIVE_MAX_EXTRA` stations above the deterministic minimum, teach nothing and are
+counted). Its policy is only defined on its own branches, so those episodes fly the
+teacher without random moves, :data:`ADAPTIVE_REPEATS` times per instance under fresh
+failure draws (covering the branches that failures open). It is trained on the training
+distribution only: the contest data are never solved here. Data: ``bc_episodes``
 episodes in the training env where the teacher flies with probability 0.7 and a random
 candidate with probability 0.3 (so states off the teacher's own route are covered),
 every visited state labelled with the teacher's choice from that state (DAgger-style
@@ -14,6 +27,7 @@ agree.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from typing import Any
 
@@ -32,6 +46,10 @@ from .policy import REQUIRED_KEYS, CandidatePolicy
 EXPLORE = 0.3
 DEAD_END = FEATURE_NAMES.index("dead_end")  # states where every candidate is one: labels would be arbitrary
 TEACHERS = ("greedy", "beam", "to_go_length")
+FAILURE_TEACHERS = ("none", "adaptive")
+ADAPTIVE_EXTRA = 2       # budget above the smallest one whose adaptive optimum reaches P = 1
+ADAPTIVE_MAX_EXTRA = 8   # budgets tried above the deterministic minimum for P = 1
+ADAPTIVE_REPEATS = 4     # failure episodes flown per solved instance
 
 
 def env_state(env) -> FlightState:
@@ -63,6 +81,34 @@ def teacher(name: str, width: int = 16) -> Callable[[Instance, FlightState], int
     raise ArgumentError(f"unknown teacher {name!r}; expected one of {TEACHERS}")
 
 
+def adaptive_teacher(instance: Instance, time_limit: float) -> tuple[Callable[[Instance, FlightState], int | None] | None,
+                                                                     dict[str, Any]]:
+    """The exact adaptive optimum of ``instance`` as a choice rule (see the module docstring),
+    or ``None`` with the reason; also its budget, P and ``E[L | success]``."""
+    from baselines.adaptive import deterministic_minimum, solve_adaptive
+
+    from .evaluate import AdaptiveChoice
+
+    t0 = time.perf_counter()
+    kmin = deterministic_minimum(instance)
+    if kmin is None:
+        return None, {"status": "infeasible", "seconds": time.perf_counter() - t0}
+    first = solve_adaptive(instance, p_min=1.0, time_limit=time_limit, max_budget=kmin + ADAPTIVE_MAX_EXTRA)
+    if first.policy is None or first.status != "optimal" or first.budget is None:
+        # time_limit, or "infeasible": no policy reaches P = 1 within the budgets tried
+        return None, {"status": first.status, "seconds": time.perf_counter() - t0}
+    best = first
+    left = time_limit - (time.perf_counter() - t0)
+    if left > 0 and ADAPTIVE_EXTRA > 0:
+        more = solve_adaptive(instance, budget=first.budget + ADAPTIVE_EXTRA, time_limit=left)
+        if more.policy is not None and more.status == "optimal":
+            best = more  # the same P (= 1) with more budget, E[L] no longer
+    info = {"status": "optimal", "budget": best.budget, "success_probability": best.success_probability,
+            "expected_length_given_success": best.expected_length_given_success,
+            "seconds": time.perf_counter() - t0}
+    return AdaptiveChoice(best.policy), info
+
+
 def collect_parallel(cfg, inst: Instance | None, gcfg: GeneratorConfig | None, episodes: int, workers: int,
                      seed: int = 12345) -> dict[str, Any]:
     """:func:`collect` split over ``workers`` processes (contiguous episode ranges, each with
@@ -78,7 +124,8 @@ def collect_parallel(cfg, inst: Instance | None, gcfg: GeneratorConfig | None, e
                                               for a, b in zip(cuts[:-1], cuts[1:])]))
     return {"obs": {k: np.concatenate([p["obs"][k] for p in parts]) for k in REQUIRED_KEYS},
             "slot": np.concatenate([p["slot"] for p in parts]),
-            "return": np.concatenate([p["return"] for p in parts])}
+            "return": np.concatenate([p["return"] for p in parts]),
+            "adaptive": {k: sum(p["adaptive"][k] for p in parts) for k in parts[0]["adaptive"]}}
 
 
 def _collect_part(args) -> dict[str, Any]:
@@ -90,9 +137,11 @@ def _collect_part(args) -> dict[str, Any]:
 def collect(cfg, inst: Instance | None, gcfg: GeneratorConfig | None, episodes: int,
             seed: int = 12345, first: int = 0) -> dict[str, Any]:
     """Teacher-labelled states: observation arrays, teacher slot, return-to-go, for the
-    episodes ``first, ..., first + episodes - 1``. With ``cfg.distribution`` every episode
-    flies its own instance of the training distribution (``default_rng([seed, ep])``,
-    failures off: the teacher plans the deterministic problem)."""
+    episodes ``first, ..., first + episodes - 1`` (and ``"adaptive"``: what the failure
+    teacher did). With ``cfg.distribution`` every episode flies its own instance of the
+    training distribution (``default_rng([seed, ep])``); failures off, the teacher plans the
+    deterministic problem, unless ``cfg.bc_failures == "adaptive"`` draws the episode as a
+    failure one (``default_rng([seed, ep, 1])``, probability ``cfg.failure_share``)."""
     dist = None
     if getattr(cfg, "distribution", False):
         from uavgbs_env.distribution import InstanceDistribution
@@ -104,46 +153,79 @@ def collect(cfg, inst: Instance | None, gcfg: GeneratorConfig | None, episodes: 
                        max_candidates=cfg.max_candidates, to_go_features=cfg.to_go_features)
     rng = np.random.default_rng(seed if first == 0 else [seed, first])
     choose = teacher(cfg.bc)
-    obs_l: dict[str, list] = {k: [] for k in REQUIRED_KEYS}
-    slots: list[int] = []
-    rtg: list[float] = []
+    fail_teacher = getattr(cfg, "bc_failures", "none")
+    if fail_teacher not in FAILURE_TEACHERS:
+        raise ArgumentError(f"unknown failure teacher {fail_teacher!r}; expected one of {FAILURE_TEACHERS}")
+    share, budget_s = float(getattr(cfg, "failure_share", 0.5)), float(getattr(cfg, "bc_adaptive_time", 3.0))
+    out: dict[str, Any] = {"obs": {k: [] for k in REQUIRED_KEYS}, "slot": [], "return": []}
+    ad = {"instances": 0, "solved": 0, "seconds": 0.0, "episodes": 0, "states": 0}
+    single: tuple[Any, dict[str, Any]] | None = None  # the one training instance's adaptive rule (solved once)
     for ep in range(first, first + episodes):
         if dist is not None:
             drawn = dist.sample_routable(np.random.default_rng([seed, ep]), name=f"bc:{ep}")
-            env = make_env(instance=drawn, failures=False, max_steps=cfg.max_steps, max_candidates=cfg.max_candidates,
-                           to_go_features=cfg.to_go_features)
+            failing = fail_teacher != "none" and bool(np.random.default_rng([seed, ep, 1]).random() < share)
+            env = make_env(instance=drawn, failures=failing, max_steps=cfg.max_steps,
+                           max_candidates=cfg.max_candidates, to_go_features=cfg.to_go_features)
+        else:
+            failing = fail_teacher != "none" and bool(cfg.failures)
         assert env is not None
-        obs, _ = env.reset(seed=seed + ep)
-        rewards: list[float] = []
-        steps_recorded: list[int] = []  # the step index of each state recorded in this episode
-        for t in range(cfg.max_steps):
-            e = env.unwrapped
-            assert isinstance(e, UAVGBSEnv)  # make_env builds a UAVGBSEnv
-            a_t = choose(e.instance, env_state(env))
-            cand, cmask = obs["candidates"], obs["candidate_mask"].astype(bool)
-            hit: np.ndarray | list[int] = np.flatnonzero((cand == a_t) & cmask) if a_t is not None else []
-            if len(hit) and not (cfg.to_go_features and np.all(obs["candidate_features"][cmask, DEAD_END] > 0)):
-                for k in REQUIRED_KEYS:
-                    obs_l[k].append(np.array(obs[k]))
-                slots.append(int(hit[0]))
-                steps_recorded.append(t)
-            valid = np.flatnonzero(cmask)
-            if a_t is not None and len(hit) and rng.random() >= EXPLORE:
-                a = a_t
-            else:
-                a = int(cand[rng.choice(valid)])
-            obs, r, term, trunc, _ = env.step(a)
-            rewards.append(float(r))
-            if term or trunc:
-                break
-        togo = np.cumsum(rewards[::-1])[::-1]  # togo[t] = rewards from step t to the end
-        rtg.extend(float(togo[t]) for t in steps_recorded)
-    if not slots:  # nothing labelled (e.g. every state a dead end): empty arrays of the right shapes
+        if failing:
+            instance = env.unwrapped.instance
+            if single is None or dist is not None:
+                ad["instances"] += 1
+                single = adaptive_teacher(instance, budget_s)
+                ad["seconds"] += single[1]["seconds"]
+                ad["solved"] += single[0] is not None
+            rule = single[0]
+            if rule is None:
+                continue  # the teacher could not settle this instance in time: it teaches nothing
+            for r in range(ADAPTIVE_REPEATS):
+                ad["states"] += _episode(env, rule, seed + ep * ADAPTIVE_REPEATS + r, rng, 0.0, cfg, out)
+                ad["episodes"] += 1
+        else:
+            _episode(env, choose, seed + ep, rng, EXPLORE, cfg, out)
+    if not out["slot"]:  # nothing labelled (e.g. every state a dead end): empty arrays of the right shapes
         spaces = env.observation_space.spaces if env is not None else {}  # type: ignore[attr-defined]
         empty = {k: np.zeros((0, *spaces[k].shape), dtype=spaces[k].dtype) for k in REQUIRED_KEYS if k in spaces}
-        return {"obs": empty, "slot": np.zeros(0, dtype=np.int64), "return": np.zeros(0, dtype=np.float32)}
-    return {"obs": {k: np.stack(v) for k, v in obs_l.items()}, "slot": np.array(slots, dtype=np.int64),
-            "return": np.array(rtg, dtype=np.float32)}
+        return {"obs": empty, "slot": np.zeros(0, dtype=np.int64), "return": np.zeros(0, dtype=np.float32),
+                "adaptive": ad}
+    return {"obs": {k: np.stack(v) for k, v in out["obs"].items()}, "slot": np.array(out["slot"], dtype=np.int64),
+            "return": np.array(out["return"], dtype=np.float32), "adaptive": ad}
+
+
+def _episode(env, choose, reset_seed: int, rng: np.random.Generator, explore: float, cfg, out: dict[str, Any]) -> int:
+    """Fly one episode, the teacher's move with probability ``1 - explore`` (else a random
+    candidate), appending every labelled state to ``out``; returns how many. With
+    ``explore = 0`` (the adaptive teacher, defined only on its own branches) the episode
+    ends where the teacher has no move."""
+    obs, _ = env.reset(seed=reset_seed)
+    rewards: list[float] = []
+    recorded: list[int] = []  # the step index of each state recorded in this episode
+    for t in range(cfg.max_steps):
+        e = env.unwrapped
+        assert isinstance(e, UAVGBSEnv)  # make_env builds a UAVGBSEnv
+        a_t = choose(e.instance, env_state(env))
+        cand, cmask = obs["candidates"], obs["candidate_mask"].astype(bool)
+        hit: np.ndarray | list[int] = np.flatnonzero((cand == a_t) & cmask) if a_t is not None else []
+        if len(hit) and not (cfg.to_go_features and np.all(obs["candidate_features"][cmask, DEAD_END] > 0)):
+            for k in REQUIRED_KEYS:
+                out["obs"][k].append(np.array(obs[k]))
+            out["slot"].append(int(hit[0]))
+            recorded.append(t)
+        if a_t is not None and len(hit) and (explore <= 0 or rng.random() >= explore):
+            a = a_t
+        elif explore <= 0:
+            break  # the teacher aborts here (or chose outside the candidate list): nothing more to label
+        else:
+            a = int(cand[rng.choice(np.flatnonzero(cmask))])
+        obs, r, term, trunc, _ = env.step(a)
+        rewards.append(float(r))
+        if term or trunc:
+            break
+    togo = np.cumsum(rewards[::-1])[::-1] if rewards else np.zeros(0)  # togo[t]: rewards from step t on
+    # a state recorded at the step where the episode broke off has no reward after it: 0 to go
+    out["return"].extend(float(togo[t]) if t < len(togo) else 0.0 for t in recorded)
+    return len(recorded)
 
 
 def behaviour_clone(model, cfg, inst: Instance | None, gcfg: GeneratorConfig | None, epochs: int = 100,
@@ -155,7 +237,7 @@ def behaviour_clone(model, cfg, inst: Instance | None, gcfg: GeneratorConfig | N
     data = collect_parallel(cfg, inst, gcfg, cfg.bc_episodes, getattr(cfg, "bc_workers", 1))
     n = len(data["slot"])
     if n == 0:
-        return {"samples": 0}
+        return {"samples": 0, "adaptive": data["adaptive"]}
     obs = {k: th.as_tensor(v) for k, v in data["obs"].items()}
     slot = th.as_tensor(data["slot"])
     ret = th.as_tensor(data["return"])
@@ -180,5 +262,11 @@ def behaviour_clone(model, cfg, inst: Instance | None, gcfg: GeneratorConfig | N
     policy.set_training_mode(False)
     stats = {"samples": n, "teacher": cfg.bc, "episodes": cfg.bc_episodes, "final_ce": tot / n,
              "train_accuracy": acc / n}
+    ad = data["adaptive"]
+    if getattr(cfg, "bc_failures", "none") != "none":
+        stats["failure_teacher"] = cfg.bc_failures
+        stats["adaptive"] = ad
+        log(f"failure teacher adaptive: {ad['solved']} of {ad['instances']} instances solved in "
+            f"{ad['seconds']:.0f} s, {ad['episodes']} episodes, {ad['states']} states")
     log(f"behaviour cloning from {cfg.bc}: {n} states, accuracy {100 * acc / n:.1f}%, cross-entropy {tot / n:.3f}")
     return stats

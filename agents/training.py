@@ -68,6 +68,8 @@ class TrainConfig:
     bc: str = "none"                     # behaviour cloning before PPO: none, greedy, beam or to_go_length
     bc_episodes: int = 200
     bc_workers: int = 1                  # processes labelling the cloning data (1: in this process)
+    bc_failures: str = "none"            # teacher of the failure episodes: none (as --bc) or adaptive (agents.imitation)
+    bc_adaptive_time: float = 3.0        # --bc-failures adaptive: seconds per instance for the exact adaptive optimum
     bc_learning_rate: float = 3e-4       # PPO after cloning: gentler, so it refines instead of forgetting
     bc_ent_coef: float = 0.001
     eval_freq: int = 10_000

@@ -315,3 +315,58 @@ def test_to_go_length_teacher_is_the_feature_argmin():
     venv = SB3VecEnv(native_vec_env(2, instance=inst, max_candidates=16), seed=0)
     stats = behaviour_clone(build_model(cfg, venv), cfg, inst, None, epochs=30, log=lambda *_: None)
     assert stats["train_accuracy"] > 0.9
+
+
+def test_adaptive_failure_teacher_labels_its_own_branches(capsys):
+    """--bc-failures adaptive: the failure episodes are labelled by the exact adaptive
+    optimum (P = 1 here) and flown by it under the env's own failure draws: re-flying the
+    same resets with the rule gives exactly the labelled moves; failures were on (the
+    observation's p) and some episode met one (else the branches were never tested)."""
+    from agents.envs import make_env
+    from agents.imitation import ADAPTIVE_REPEATS, DEAD_END, adaptive_teacher, collect, env_state
+    from uavgbs_env.env import GLOBAL_NAMES
+    from uavgbs_env.generator import generate
+
+    inst = generate(150, 4)
+    rule, info = adaptive_teacher(inst, 60.0)
+    assert rule is not None and info["success_probability"] == 1.0 and info["budget"] >= 1
+    cfg = TrainConfig(instance="generated:150:4", bc="to_go_length", bc_failures="adaptive", failures=True,
+                      bc_episodes=2, max_candidates=16, bc_adaptive_time=60.0)
+    data = collect(cfg, inst, None, 2)
+    ad = data["adaptive"]
+    assert (ad["instances"], ad["solved"], ad["episodes"]) == (1, 1, 2 * ADAPTIVE_REPEATS)
+    n = len(data["slot"])
+    assert n == ad["states"] > 2 * ADAPTIVE_REPEATS
+    labelled = data["obs"]["candidates"][np.arange(n), data["slot"]].tolist()
+    env = make_env(instance=inst, failures=True, max_candidates=16)
+    flown, failed_seen = [], 0
+    for k in range(2 * ADAPTIVE_REPEATS):
+        obs, _ = env.reset(seed=12345 + k)
+        while True:
+            j = rule(inst, env_state(env))
+            cmask = obs["candidate_mask"].astype(bool)
+            if j is None or not np.any((obs["candidates"] == j) & cmask):
+                break
+            if not np.all(obs["candidate_features"][cmask, DEAD_END] > 0):
+                flown.append(j)
+            obs, _, term, trunc, info_ = env.step(j)
+            if term or trunc:
+                failed_seen += len(info_.get("failed", ()))
+                break
+    assert labelled == flown
+    assert failed_seen > 0
+    p_col = data["obs"]["global"][:, GLOBAL_NAMES.index("p")]
+    assert np.allclose(p_col, inst.rules.p) and inst.rules.p < 1
+    # the CLI refuses the teacher without the deterministic one, and without failure episodes
+    spec = importlib.util.spec_from_file_location("train_main", ROOT / "train.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    for argv, msg in ((["--distribution", "--bc-failures", "adaptive"], "--bc-failures needs --bc"),
+                      (["--instance", "generated:50:1", "--bc", "greedy", "--bc-failures", "adaptive"],
+                       "needs failure episodes"),
+                      (["--distribution", "--bc", "greedy", "--bc-adaptive-time", "0"], "--bc-adaptive-time")):
+        with pytest.raises(SystemExit) as exc:
+            mod.parse_args(argv)
+        assert exc.value.code == 2 and msg in capsys.readouterr().err
+    assert mod.parse_args(["--distribution", "--bc", "to_go_length", "--bc-failures", "adaptive"])[0].bc_failures \
+        == "adaptive"
