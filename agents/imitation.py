@@ -170,7 +170,7 @@ def collect(cfg, inst: Instance | None, gcfg: GeneratorConfig | None, episodes: 
             failing = fail_teacher != "none" and bool(cfg.failures)
         assert env is not None
         if failing:
-            instance = env.unwrapped.instance
+            instance = env.instance
             if single is None or dist is not None:
                 ad["instances"] += 1
                 single = adaptive_teacher(instance, budget_s)
