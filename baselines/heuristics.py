@@ -23,6 +23,15 @@ so the same rule builds an open-loop route (no failures) and flies a closed-loop
   lexicographic optimum of the relaxation with rule 5 ignored and the errors rounded down
   to a grid) instead of the straight-line detour: what the observation's length-to-go
   columns give without any learning.
+- :func:`robust_length_greedy`: the failure-aware rule: fly to B when feasible, else to the
+  feasible station with the shortest *robust* completion ``LegGraph.robust_length_at``
+  (a relaxation in which every later problem correction may fail and leave ``cap``; at a
+  problem station the expected value over its own outcome, ``p`` after success and
+  ``1 - p`` after failure), so it takes a problem station only where a failure there still
+  leaves a way to B, and re-decides after every outcome. Stations are not counted: under
+  failures it trades them for certainty and length. Where no candidate has a robust
+  completion it falls back to ``to_go_length_greedy``'s choice. With ``p = 1`` it is the
+  shortest-length greedy of the (robust = plain) relaxation.
 - :func:`random_feasible`: a uniformly random feasible next node (B included).
 - :func:`beam_search`: breadth-synchronous beam over partial routes ordered by the
   lexicographic key ``(count + hop bound, length + distance to B)`` (the label solver's
@@ -49,8 +58,10 @@ from .labels import hop_lower_bounds
 from .plan import ORDERS, Plan, make_plan
 
 __all__ = [
-    "FlightState", "ChoiceRule", "start_state", "greedy_choice", "SlackChoice", "ToGoChoice", "ToGoLengthChoice", "RandomChoice", "BeamChoice",
-    "route_from", "greedy", "slack_greedy", "to_go_greedy", "to_go_length_greedy", "random_feasible", "beam_search", "beam_route",
+    "FlightState", "ChoiceRule", "start_state", "greedy_choice", "SlackChoice", "ToGoChoice", "ToGoLengthChoice", "RobustLengthChoice", "RandomChoice",
+    "BeamChoice",
+    "route_from", "greedy", "slack_greedy", "to_go_greedy", "to_go_length_greedy", "robust_length_greedy",
+    "random_feasible", "beam_search", "beam_route",
     "Episode", "failure_draws", "fly_closed_loop", "fly_route", "CHOICE_RULES", "HEURISTICS",
 ]
 
@@ -171,6 +182,22 @@ class ToGoLengthChoice(_StationRule):
         return int(js[np.lexsort((rest, go))[0]])
 
 
+class RobustLengthChoice(_StationRule):
+    """B when feasible, else the feasible station with the shortest failure-robust
+    completion ``LegGraph.robust_length_at`` (see the module docstring); where none has one,
+    :class:`ToGoLengthChoice`'s pick."""
+
+    name = "robust_length_greedy"
+
+    def pick(self, instance: Instance, s: FlightState, js: np.ndarray) -> int:
+        rules = instance.rules
+        vo, ho = rules.correct_batch(js, *rules.leg(s.node, js, s.v, s.h))
+        est = rules.graph.robust_length_at(js, np.maximum(vo, ho), instance.distances(s.node, js))
+        if not np.isfinite(est).any():
+            return ToGoLengthChoice().pick(instance, s, js)
+        return int(js[np.argmin(est)])
+
+
 class RandomChoice:
     """A uniformly random feasible next node (B included when feasible)."""
 
@@ -280,6 +307,13 @@ def to_go_length_greedy(instance: Instance) -> Plan:
     return _plan(instance, route, reason, "to_go_length_greedy", t0)
 
 
+def robust_length_greedy(instance: Instance) -> Plan:
+    """The failure-aware greedy flown without failures (see :class:`RobustLengthChoice`)."""
+    t0 = time.perf_counter()
+    route, reason = route_from(instance, RobustLengthChoice())
+    return _plan(instance, route, reason, "robust_length_greedy", t0)
+
+
 def random_feasible(instance: Instance, seed: int = 0) -> Plan:
     """One rollout of the uniformly random feasible policy."""
     t0 = time.perf_counter()
@@ -384,7 +418,7 @@ def beam_search(instance: Instance, width: int = 64, order: str = "count-first")
 # the named station rules, each a fresh rule per call (``uavgbs fly``/``benchmark`` specs, the evaluator)
 CHOICE_RULES: dict[str, Callable[[], ChoiceRule]] = {
     "greedy": GreedyChoice, "slack_greedy": SlackChoice, "to_go_greedy": ToGoChoice,
-    "to_go_length_greedy": ToGoLengthChoice,
+    "to_go_length_greedy": ToGoLengthChoice, "robust_length_greedy": RobustLengthChoice,
 }
 
 HEURISTICS: dict[str, Callable[..., Plan]] = {

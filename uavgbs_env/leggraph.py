@@ -29,6 +29,8 @@ from .instance import Instance
 
 TO_GO_LEVELS = 32  # stations-to-go levels kept (the count saturates there; dead ends stay exact)
 LENGTH_GRID = 16  # error grid points per station of the length-to-go relaxation (LegGraph.length_to_go)
+ROBUST_GRID = 32  # the same for the failure-robust relaxation (LegGraph.robust_length_to_go): with 16 the
+#                   rounding admits routes that are not there and its greedy loses dataset 2 (measured)
 
 
 def length_bins(e: np.ndarray, inv_step: np.ndarray, grid: int = LENGTH_GRID) -> np.ndarray:
@@ -272,29 +274,8 @@ class LegGraph:
         hit = self.__dict__.get(cache)
         if hit is not None:
             return hit
-        if grid < 2:
-            raise ValueError(f"length_to_go(grid={grid}): the grid needs at least 2 points")
-        rules = self.instance.rules
         n, dest, G = self.n, self.instance.dest, int(grid)
-        corr = rules.corr_axis
-        lim = np.stack([rules.lim_v, rules.lim_h])  # (2, n), tolerance folded in
-        stn = np.flatnonzero(corr >= 0)
-        top = np.zeros(n)
-        top[stn] = lim[1 - corr[stn], stn]
-        top = np.where(np.isfinite(top) & (top > 0), top, 0.0)
-        step = np.where(top > 0, top / (G - 1), 1.0)
-        keep = corr[self.sources] >= 0  # legs out of stations (A has no (j, e) state)
-        src, dst, g, d = self.sources[keep], self.indices[keep], self.growth[keep], self.dist[keep]
-        o = corr[src]
-        to_b = dst == dest
-        same = (corr[dst] == o) & ~to_b
-        e = np.arange(G) * step[src][:, None]  # (m, G) the grid errors at each leg's source
-        ok = (g <= lim[o, dst])[:, None] & (e + g[:, None] <= lim[1 - o, dst][:, None])
-        e_next = np.where(same[:, None], e + g[:, None], g[:, None])
-        b_next = length_bins(e_next, 1.0 / step[dst][:, None], G)
-        S = n * G  # the state index of B
-        nxt = np.where(to_b[:, None], S, dst[:, None] * G + b_next)
-        at = src[:, None] * G + np.arange(G)
+        step, src, d, ok, nxt, at, S = self._grid_legs(G, robust=False)
         M = 2.0 ** max(32, int(np.ceil(np.log2((S + 1) * max(self.max_leg, 1.0) + 1))))
         w = np.broadcast_to(d[:, None], ok.shape)[ok] + M
         rev = csr_matrix((w, (nxt[ok], at[ok])), shape=(S + 1, S + 1))  # reversed: state after -> before
@@ -309,6 +290,100 @@ class LegGraph:
             a.setflags(write=False)
         self.__dict__[cache] = out
         return out
+
+    def _grid_legs(self, G: int, robust: bool):
+        """The grid relaxation's state graph (see :meth:`length_to_go`): ``(step, src, d, ok, nxt,
+        at, S)`` over the legs out of stations, ``ok`` (m, G) the admissible (leg, grid point)
+        pairs, ``at`` / ``nxt`` their state indices before / after (``S = n G``: B). With
+        ``robust`` (and ``p < 1``) a leg out of a problem station carries ``cap`` on the axis
+        that station corrects (its worst residual after a failure, :meth:`robust_length_to_go`)."""
+        if G < 2:
+            raise ValueError(f"the error grid needs at least 2 points, got {G}")
+        rules = self.instance.rules
+        n, dest = self.n, self.instance.dest
+        corr = rules.corr_axis
+        lim = np.stack([rules.lim_v, rules.lim_h])  # (2, n), tolerance folded in
+        stn = np.flatnonzero(corr >= 0)
+        top = np.zeros(n)
+        top[stn] = lim[1 - corr[stn], stn]
+        top = np.where(np.isfinite(top) & (top > 0), top, 0.0)
+        step = np.where(top > 0, top / (G - 1), 1.0)
+        keep = corr[self.sources] >= 0  # legs out of stations (A has no (j, e) state)
+        src, dst, g, d = self.sources[keep], self.indices[keep], self.growth[keep], self.dist[keep]
+        o = corr[src]
+        g_o = g  # growth on the axis the source corrects, plus its residual
+        if robust and rules.p < 1.0:
+            g_o = g + np.where(rules.problem[src].astype(bool), float(rules.cap), 0.0)
+        to_b = dst == dest
+        same = (corr[dst] == o) & ~to_b
+        e = np.arange(G) * step[src][:, None]  # (m, G) the grid errors at each leg's source
+        ok = (g_o <= lim[o, dst])[:, None] & (e + g[:, None] <= lim[1 - o, dst][:, None])
+        e_next = np.where(same[:, None], e + g[:, None], g_o[:, None])
+        b_next = length_bins(e_next, 1.0 / step[dst][:, None], G)
+        S = n * G  # the state index of B
+        nxt = np.where(to_b[:, None], S, dst[:, None] * G + b_next)
+        at = src[:, None] * G + np.arange(G)
+        return step, src, d, ok, nxt, at, S
+
+    def robust_length_to_go(self, grid: int = ROBUST_GRID) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(after_failure, after_success, step)``, (n, grid) metres each: the shortest length
+        to B (any number of stations) of a *failure-robust* relaxation, from a correction at
+        station ``j`` that leaves ``b * step[j]`` on the other axis (``b = 0 .. grid - 1``, as
+        in :meth:`length_to_go`; ``inf``: no route; 0 at B). Computed once per graph (cached).
+
+        Robust: every later correction at a problem station is taken to leave ``cap`` (the
+        largest residual a failure can leave, rule 6) on the axis it corrects, so a route of
+        the relaxation survives any pattern of failures; ``after_failure[j]`` also charges
+        ``j``'s own residual (the state after a failed correction there, or any correction at
+        a station that cannot fail), ``after_success[j]`` starts from a successful one (0 on
+        ``j``'s axis: one leg out of ``j``, then ``after_failure`` of the next station).
+        Relaxed as :meth:`length_to_go` (rule 5 ignored, the error left rounded down to the
+        grid) and pessimistic in the residual (``cap``, not ``min(e, cap)``): an estimate of
+        what a closed-loop policy that may need any correction to fail still has to fly, not
+        a bound either way. With ``p = 1`` (nothing fails) both equal the plain shortest length.
+
+        One metres-weighted Dijkstra (``scipy.sparse.csgraph``) from B over the reversed state
+        graph of :meth:`_grid_legs`, then one vectorised pass over the legs for
+        ``after_success``. The heuristic :class:`baselines.heuristics.RobustLengthChoice` and
+        the observation's ``robust_length`` columns read it."""
+        cache = f"_robust_{grid}"
+        hit = self.__dict__.get(cache)
+        if hit is not None:
+            return hit
+        n, dest, G = self.n, self.instance.dest, int(grid)
+        step, src, d, ok, nxt, at, S = self._grid_legs(G, robust=True)
+        w = np.broadcast_to(d[:, None], ok.shape)[ok]
+        rev = csr_matrix((w, (nxt[ok], at[ok])), shape=(S + 1, S + 1))  # reversed: state after -> before
+        fail = np.asarray(dijkstra(rev, directed=True, indices=S), dtype=float)  # (S + 1,): B last, 0
+        # a successful correction at j: the legs out of j without j's residual, then ``fail``
+        _, src0, d0, ok0, nxt0, at0, _ = self._grid_legs(G, robust=False)
+        val = np.where(ok0, d0[:, None] + fail[nxt0], np.inf).ravel()
+        succ = fail[:S].copy()
+        np.minimum.at(succ, at0.ravel(), val)
+        after_failure, after_success = fail[:S].reshape(n, G), succ.reshape(n, G)
+        after_failure[dest] = after_success[dest] = 0.0
+        out = (after_failure, after_success, step)
+        for a in out:
+            a.setflags(write=False)
+        self.__dict__[cache] = out
+        return out
+
+    def robust_length_at(self, nodes, e, d, grid: int = ROBUST_GRID) -> np.ndarray:
+        """(k,) metres: the failure-aware estimate of flying ``d`` (k,) metres to each of
+        ``nodes`` and on to B, its correction leaving ``e`` on the other axis:
+        ``d + p after_success + (1 - p) after_failure`` at a problem station (``p < 1``: the
+        expected robust completion once the outcome there is known), ``d + after_failure``
+        elsewhere (see :meth:`robust_length_to_go`; ``inf`` where the failure branch has no
+        robust route: such a move may lose the mission)."""
+        fail, succ, step = self.robust_length_to_go(grid)
+        rules = self.instance.rules
+        js = np.asarray(nodes, dtype=np.int64)
+        b = length_bins(np.asarray(e, dtype=float).reshape(-1), 1.0 / step[js], grid)
+        f, s = fail[js, b], succ[js, b]
+        risky = rules.problem[js].astype(bool) & (rules.p < 1.0)
+        with np.errstate(invalid="ignore"):  # inf * 0 never taken: f = inf gives inf
+            mix = np.where(np.isfinite(f), rules.p * s + (1.0 - rules.p) * f, np.inf)
+        return np.asarray(d, dtype=float).reshape(-1) + np.where(risky, mix, f)
 
     def length_to_go_at(self, nodes, e, grid: int = LENGTH_GRID) -> np.ndarray:
         """(k,) metres: :meth:`length_to_go`'s length from a successful correction at each of
