@@ -70,7 +70,8 @@ def parse_args(argv=None) -> tuple[TrainConfig, argparse.Namespace]:
                    help="processes labelling the cloning data (default 1)")
     p.add_argument("--bc-failures", choices=FAILURE_TEACHERS, default=d.bc_failures,
                    help="teacher of the episodes flown with failures: none (the --bc teacher, failures off "
-                        "with --distribution) or adaptive (the exact closed-loop optimum of each training instance)")
+                        "with --distribution), robust_length (the failure-aware heuristic) or adaptive (the exact "
+                        "closed-loop optimum of each training instance)")
     p.add_argument("--bc-adaptive-time", type=float, default=d.bc_adaptive_time, metavar="S",
                    help="--bc-failures adaptive: seconds per training instance for the adaptive optimum")
     p.add_argument("--eval-freq", type=int, default=d.eval_freq, help="steps between gap evaluations")
@@ -147,7 +148,7 @@ def parse_args(argv=None) -> tuple[TrainConfig, argparse.Namespace]:
     if a.to_go_features is None:
         a.to_go_features = not (a.instance is not None and a.init == "none" and not a.resume)
     if a.bc_failures != "none" and not (a.distribution or a.failures):
-        p.error("--bc-failures adaptive needs failure episodes: --distribution or --failures")
+        p.error(f"--bc-failures {a.bc_failures} needs failure episodes: --distribution or --failures")
     cfg = TrainConfig(instance=a.instance, init=a.init, preset=a.preset, generator=a.generator, generator_stations=a.stations,
                       failures=a.failures, timesteps=a.timesteps, n_envs=a.n_envs, vec=a.vec, seed=a.seed, out=a.out,
                       resume=a.resume, policy=a.policy, bc=a.bc, bc_episodes=a.bc_episodes, bc_workers=a.bc_workers,

@@ -4,9 +4,12 @@
 The teacher of the deterministic problem is a heuristic from :mod:`baselines.heuristics`
 (greedy, a width-16 beam search re-planned from each state, or ``to_go_length_greedy``:
 the fewest stations to go, then the shortest relaxed completion), never the exact solver.
-With ``--bc-failures adaptive`` the episodes flown *with failures* (with ``--distribution``
-a ``failure_share`` of the instances, as in PPO's mixture; else all of them when
-``--failures``) have another teacher: the exact closed-loop optimum
+With ``--bc-failures robust_length`` the episodes flown *with failures* (with
+``--distribution`` a ``failure_share`` of the instances, as in PPO's mixture; else all of
+them when ``--failures``) have the failure-aware heuristic ``robust_length_greedy`` as
+teacher (a rule on the state, flown and relabelled like the deterministic teacher; the
+observation's ``robust_length`` columns are its argmin). With ``--bc-failures adaptive``
+their teacher is the exact closed-loop optimum
 (:func:`baselines.adaptive.solve_adaptive`) of that instance, with the smallest station
 budget whose optimum succeeds with probability 1 plus :data:`ADAPTIVE_EXTRA` (more budget
 never hurts and buys a shorter policy), solved within ``bc_adaptive_time`` seconds
@@ -34,7 +37,7 @@ from typing import Any
 import numpy as np
 import torch as th
 
-from baselines.heuristics import FlightState, GreedyChoice, ToGoLengthChoice, beam_route
+from baselines.heuristics import FlightState, GreedyChoice, RobustLengthChoice, ToGoLengthChoice, beam_route
 from uavgbs_env.env import FEATURE_NAMES, UAVGBSEnv
 from uavgbs_env.errors import ArgumentError
 from uavgbs_env.generator import GeneratorConfig
@@ -46,7 +49,7 @@ from .policy import REQUIRED_KEYS, CandidatePolicy
 EXPLORE = 0.3
 DEAD_END = FEATURE_NAMES.index("dead_end")  # states where every candidate is one: labels would be arbitrary
 TEACHERS = ("greedy", "beam", "to_go_length")
-FAILURE_TEACHERS = ("none", "adaptive")
+FAILURE_TEACHERS = ("none", "robust_length", "adaptive")
 ADAPTIVE_EXTRA = 2       # budget above the smallest one whose adaptive optimum reaches P = 1
 ADAPTIVE_MAX_EXTRA = 8   # budgets tried above the deterministic minimum for P = 1
 ADAPTIVE_REPEATS = 4     # failure episodes flown per solved instance
@@ -160,6 +163,7 @@ def collect(cfg, inst: Instance | None, gcfg: GeneratorConfig | None, episodes: 
     out: dict[str, Any] = {"obs": {k: [] for k in REQUIRED_KEYS}, "slot": [], "return": []}
     ad = {"instances": 0, "solved": 0, "seconds": 0.0, "episodes": 0, "states": 0}
     single: tuple[Any, dict[str, Any]] | None = None  # the one training instance's adaptive rule (solved once)
+    robust = RobustLengthChoice()
     for ep in range(first, first + episodes):
         if dist is not None:
             drawn = dist.sample_routable(np.random.default_rng([seed, ep]), name=f"bc:{ep}")
@@ -169,7 +173,10 @@ def collect(cfg, inst: Instance | None, gcfg: GeneratorConfig | None, episodes: 
         else:
             failing = fail_teacher != "none" and bool(cfg.failures)
         assert env is not None
-        if failing:
+        if failing and fail_teacher == "robust_length":
+            ad["states"] += _episode(env, robust, seed + ep, rng, EXPLORE, cfg, out)  # a state rule: relabelled like --bc's
+            ad["episodes"] += 1
+        elif failing:
             instance = env.instance
             if single is None or dist is not None:
                 ad["instances"] += 1
@@ -265,8 +272,9 @@ def behaviour_clone(model, cfg, inst: Instance | None, gcfg: GeneratorConfig | N
     ad = data["adaptive"]
     if getattr(cfg, "bc_failures", "none") != "none":
         stats["failure_teacher"] = cfg.bc_failures
-        stats["adaptive"] = ad
-        log(f"failure teacher adaptive: {ad['solved']} of {ad['instances']} instances solved in "
-            f"{ad['seconds']:.0f} s, {ad['episodes']} episodes, {ad['states']} states")
+        stats["failure_episodes"] = ad
+        solved = (f"{ad['solved']} of {ad['instances']} instances solved in {ad['seconds']:.0f} s, "
+                  if cfg.bc_failures == "adaptive" else "")
+        log(f"failure teacher {cfg.bc_failures}: {solved}{ad['episodes']} episodes, {ad['states']} states")
     log(f"behaviour cloning from {cfg.bc}: {n} states, accuracy {100 * acc / n:.1f}%, cross-entropy {tot / n:.3f}")
     return stats

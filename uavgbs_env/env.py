@@ -20,7 +20,7 @@ from .errors import ArgumentError
 from .flight import FlightState, fly, start_from
 from .generator import GeneratorConfig, sample, sample_reachable
 from .instance import Instance, InstanceError
-from .leggraph import length_bins, to_go_counts
+from .leggraph import ROBUST_GRID, length_bins, to_go_counts
 from .params import Params, get_preset
 from .rules import H_AXIS, TOL, V_AXIS
 
@@ -46,6 +46,8 @@ FEATURE_NAMES: tuple[str, ...] = (
     "to_go_length_excess",       # log2(1 + 100 x) of x = that length minus the least over the candidates of the fewest to_go, % of |AB| (signed, +-10)
     "safe_to_go",                # stations still needed after it when no later station may be a problem one / (|AB| / L)
     "safe_dead_end",             # no such route (even with rule 5 relaxed): a later correction must risk failing
+    "robust_length",             # failures on: (d(cur, j) + failure-robust completion, LegGraph.robust_length_at) / |AB| (capped at 4); 0 off
+    "robust_length_excess",      # failures on: that length minus the least over the candidates, signed log2 scale as to_go_length_excess; 0 off
 )
 
 GLOBAL_NAMES: tuple[str, ...] = (
@@ -65,9 +67,9 @@ GLOBAL_NAMES: tuple[str, ...] = (
     "last_failed",               # the last correction failed
 )
 
-assert len(FEATURE_NAMES) == 28 and FEATURE_NAMES[20] == "is_current" and FEATURE_NAMES[9] == "feasible"
+assert len(FEATURE_NAMES) == 30 and FEATURE_NAMES[20] == "is_current" and FEATURE_NAMES[9] == "feasible"
 assert FEATURE_NAMES[21:] == ("to_go", "to_go_excess", "dead_end", "to_go_length", "to_go_length_excess",
-                              "safe_to_go", "safe_dead_end")
+                              "safe_to_go", "safe_dead_end", "robust_length", "robust_length_excess")
 TO_GO_EXCESS_CAP = 4
 TO_GO_LENGTH_CAP = 4.0   # plane 24 (in |AB|): also where the relaxation has no route
 LENGTH_EXCESS_CAP = 10.0  # plane 25 (log2 scale, about 10 % of |AB|), both ways: also where no candidate of the fewest has a length
@@ -81,21 +83,31 @@ def _to_go_planes(out: np.ndarray, n_go: np.ndarray, dead: np.ndarray, fewest, s
     out[23] = dead
 
 
-def _length_planes(out: np.ndarray, est: np.ndarray, best) -> None:
-    """Feature planes 24-25 (``out[k]``, float32) from the relaxed completion lengths ``est``
+def _length_planes(out: np.ndarray, est: np.ndarray, best, k: int = 24) -> None:
+    """Feature planes ``k``, ``k + 1`` (``out[k]``, float32; 24-25, or 28-29 for the robust
+    lengths) from the completion lengths ``est``
     (``d(cur, j) / |AB|`` plus :meth:`_Static.length_to_go` at the state after ``j``) and
     ``best``, the least of them over the candidates with the fewest stations to go (a scalar
     or broadcastable array; ``inf`` when there is none). Plane 25 is the excess ``x`` in %
     of |AB| on a signed log scale, ``sign(x) log2(1 + 100 |x|)`` (0.01 % -> 1, 0.1 % -> 3.5,
     1 % -> 6.7), so the small differences that decide the length still read as whole units."""
-    np.minimum(est, np.float32(TO_GO_LENGTH_CAP), out=out[24])
+    np.minimum(est, np.float32(TO_GO_LENGTH_CAP), out=out[k])
     with np.errstate(invalid="ignore"):  # inf - inf: no length on either side, capped below
         x = np.subtract(est, best, dtype=np.float32)
     x *= np.float32(1e4)  # 100 x in % of |AB|
     y = np.log2(np.float32(1.0) + np.abs(x))
     np.copysign(y, x, out=y)
     y[~np.isfinite(y)] = LENGTH_EXCESS_CAP
-    np.clip(y, -LENGTH_EXCESS_CAP, LENGTH_EXCESS_CAP, out=out[25])
+    np.clip(y, -LENGTH_EXCESS_CAP, LENGTH_EXCESS_CAP, out=out[k + 1])
+
+
+def _robust_completion(f: np.ndarray, s: np.ndarray, pr: np.ndarray) -> np.ndarray:
+    """float32 failure-aware completions (``LegGraph.robust_length_at`` on float32 copies):
+    ``pr s + (1 - pr) f`` where ``pr > 0`` (``p`` at a problem station when ``p < 1``), else ``f``;
+    ``f`` / ``s``: the after-failure / after-success tables at the state after each candidate."""
+    with np.errstate(invalid="ignore"):  # 0 * inf where pr = 0: not taken
+        mix = pr * s + (np.float32(1.0) - pr) * f
+    return np.where(pr > 0, mix, f)
 
 
 def _safe_planes(out: np.ndarray, n_go: np.ndarray, dead: np.ndarray, scale) -> None:
@@ -263,6 +275,27 @@ class _Static:
         t, inv = self.length_to_go
         return d_l * self.l_over_ab + t[js, length_bins(e, inv[js])]
 
+    @property
+    def robust_length(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``(after_failure / |AB|, after_success / |AB|, E / step, pr)`` float32
+        (``LegGraph.robust_length_to_go``; ``pr``: ``p`` at problem stations when ``p < 1``,
+        else 0), computed on first use (an env without failures never pays for them)."""
+        t = self.__dict__.get("_robust")
+        if t is None:
+            fail, succ, step = self.rules.graph.robust_length_to_go()
+            r = self.rules
+            pr = np.where(r.problem.astype(bool) & (r.p < 1.0), r.p, 0.0).astype(np.float32)
+            t = self.__dict__["_robust"] = ((fail / self.ab).astype(np.float32), (succ / self.ab).astype(np.float32),
+                                            (self.E / step).astype(np.float32), pr)
+        return t
+
+    def robust_est(self, js: np.ndarray, d_l: np.ndarray, e: np.ndarray) -> np.ndarray:
+        """(k,) float32: ``d(cur, j) / |AB|`` plus the failure-aware robust completion after
+        ``j`` (:func:`_robust_completion`) leaving ``e`` (errors / E) on the other axis, / |AB|."""
+        f, sc, inv, pr = self.robust_length
+        b = length_bins(e, inv[js], ROBUST_GRID)
+        return d_l * self.l_over_ab + _robust_completion(f[js, b], sc[js, b], pr[js])
+
     def _thresholds_e(self, safe: bool) -> np.ndarray:
         key = "_safe_to_go_e" if safe else "_to_go_e"
         t = self.__dict__.get(key)
@@ -376,6 +409,13 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
                                 later correction certain
       ``safe_dead_end``         1 where no such route exists (rule 5 relaxed): from there on
                                 some correction must risk failing
+      ``robust_length``         failures on only (else 0): ``d(cur, j)`` plus the
+                                failure-robust completion after ``j``
+                                (``LegGraph.robust_length_at``: later problem corrections
+                                may all fail and leave ``cap``; at a problem ``j`` the
+                                expectation over its own outcome), / |AB|, capped at 4
+      ``robust_length_excess``  failures on only: that minus the least over the candidates,
+                                on ``to_go_length_excess``'s signed log2 scale
       ========================  ============================================================
 
     - ``candidates`` (K,) int64, ``K = max_candidates``: the feasible next nodes (node
@@ -476,8 +516,9 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
     - ``observation``: ``"full"`` (default) or ``"compact"``.
     - ``render_mode``: ``None``, ``"human"``, ``"rgb_array"`` or ``"ansi"``.
     - ``to_go_features``: fill ``to_go``, ``to_go_excess``, ``dead_end``, ``to_go_length``,
-      ``to_go_length_excess``, ``safe_to_go`` and ``safe_dead_end`` (default True; False leaves
-      those seven columns 0, the observation of a policy trained without them).
+      ``to_go_length_excess``, ``safe_to_go``, ``safe_dead_end`` and (failures on)
+      ``robust_length``, ``robust_length_excess`` (default True; False leaves those nine
+      columns 0, the observation of a policy trained without them).
 
     ## Version History
 
@@ -486,7 +527,8 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
       a model saved with the older observation is refused with a message
       (:meth:`agents.modelio.ModelFile.check_features`). The length-to-go features
       ``to_go_length``, ``to_go_length_excess``, ``safe_to_go`` and ``safe_dead_end``
-      followed (F 24 -> 28), likewise.
+      followed (F 24 -> 28), likewise, then the failure-aware ``robust_length`` and
+      ``robust_length_excess`` (F 28 -> 30).
     """
 
     metadata = {"render_modes": ["human", "rgb_array", "ansi"], "render_fps": 4}
@@ -817,7 +859,7 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
         return out
 
     def _to_go_columns(self, out: np.ndarray, js: np.ndarray | None, sel) -> None:
-        """Planes 21-27 of ``out``, whose columns are the nodes ``js`` (``None``: every node),
+        """Planes 21-29 of ``out``, whose columns are the nodes ``js`` (``None``: every node),
         from the errors a correction there leaves (planes 14-15); ``sel`` picks the candidates'
         columns, over which ``to_go_excess`` and ``to_go_length_excess`` are taken."""
         s = self._s
@@ -829,6 +871,11 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
         est = s.length_est(np.arange(s.n) if js is None else js, out[3], e)
         _length_planes(out, est, _fewest_best(est[sel], n_go[sel], few))
         _safe_planes(out, *to_go_counts(ts, e), s.to_go_scale)
+        if self.failures:
+            est = s.robust_est(np.arange(s.n) if js is None else js, out[3], e)
+            _length_planes(out, est, est[sel].min() if est[sel].size else np.float32(np.inf), 28)
+        else:
+            out[28:30] = 0.0
 
     def _candidate_features(self, cand: np.ndarray) -> np.ndarray:
         """(F, k) float32 features of the candidates only: the same float32 arithmetic as

@@ -41,11 +41,12 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from .env import FEATURE_NAMES, GLOBAL_NAMES, OBS_BOUND, UAVGBSEnv, _length_planes, _safe_planes, _Static, _to_go_planes
+from .env import (FEATURE_NAMES, GLOBAL_NAMES, OBS_BOUND, UAVGBSEnv, _length_planes, _robust_completion, _safe_planes,
+                  _Static, _to_go_planes)
 from .errors import ArgumentError
 from .flight import start_from
 from .generator import sample_reachable
-from .leggraph import LENGTH_GRID, TO_GO_LEVELS, leg_graph, length_bins, to_go_counts
+from .leggraph import LENGTH_GRID, ROBUST_GRID, TO_GO_LEVELS, leg_graph, length_bins, to_go_counts
 from .rules import StackedRules, leg_ok_gathered
 
 F, G = len(FEATURE_NAMES), len(GLOBAL_NAMES)
@@ -188,6 +189,11 @@ class UAVGBSVectorEnv(VectorEnv):
         self._len_t = np.zeros((P * n + 1, LENGTH_GRID), f32)
         self._len_inv = np.zeros(P * n + 1, f32)
         self._l_over_ab = np.zeros(P, f32)
+        # failures on: the robust tables (``_Static.robust_length``), the extra row 0 as above
+        self._rob_f = np.zeros((P * n + 1, ROBUST_GRID), f32)
+        self._rob_s = np.zeros((P * n + 1, ROBUST_GRID), f32)
+        self._rob_inv = np.zeros(P * n + 1, f32)
+        self._rob_pr = np.zeros(P * n + 1, f32)
         self._cap32 = np.float32(0.0)
         # per flat node, float64 copies for the global features
         self._dist_b_s64 = np.zeros(P * n)
@@ -261,6 +267,8 @@ class UAVGBSVectorEnv(VectorEnv):
             self._safe_to_go[rows] = s.safe_to_go_e
             self._len_t[rows], self._len_inv[rows] = s.length_to_go
             self._l_over_ab[k] = s.l_over_ab
+            if self.failures:
+                self._rob_f[rows], self._rob_s[rows], self._rob_inv[rows], self._rob_pr[rows] = s.robust_length
         self._to_go_scale[k] = s.to_go_scale
         self._dist_b_s64[rows] = s.dist_b_s
         self._b_reach64[rows] = s.dyn[10]
@@ -641,9 +649,9 @@ class UAVGBSVectorEnv(VectorEnv):
         self._fill_dynamic(dyn, np.take(self._dyn_z, node, axis=1), vs, hs)
         cf[:, 10:18] = dyn[10:].T
         # stations to go (planes 21-23): the scalar env's to_go_counts on gathered thresholds
-        fewest, best = np.zeros(N, np.int64), np.full(N, np.inf, f32)
+        fewest, best, best_r = np.zeros(N, np.int64), np.full(N, np.inf, f32), np.full(N, np.inf, f32)
         if self.to_go_features:
-            fewest, best = self._to_go_fill(cf, node, cm, r, pool, dense)
+            fewest, best, best_r = self._to_go_fill(cf, node, cm, r, pool, dense)
         if self._clip_f.any():
             clip = np.repeat(self._clip_f[pool], K) if dense else self._clip_f[pool[r]]
             cf[clip] = np.clip(cf[clip], -OBS_BOUND, OBS_BOUND)
@@ -656,7 +664,7 @@ class UAVGBSVectorEnv(VectorEnv):
         he32 = he32[:, None]
         obs: dict[str, np.ndarray] = {}
         if self.observation_mode == "full":
-            obs["nodes"] = self._nodes(ve32, he32, (fewest, best) if self.to_go_features else None)
+            obs["nodes"] = self._nodes(ve32, he32, (fewest, best, best_r) if self.to_go_features else None)
             obs["visited"] = self._visited.view(np.int8).copy()
         obs["position"] = np.take(self._pos01.reshape(-1, 3), fi, axis=0)
         err = np.empty((N, 2), f32)
@@ -669,10 +677,11 @@ class UAVGBSVectorEnv(VectorEnv):
         obs["global"] = self._global(n_feas, ve, he)
         return {key: obs[key] for key in self._obs_keys}
 
-    def _to_go_fill(self, cf, node, cm, r, pool, dense) -> tuple[np.ndarray, np.ndarray]:
-        """Planes 21-27 of the candidate rows ``cf`` (``node``: their flat node indices);
-        returns, per slot, the fewest stations to go over its candidates (0 without any) and
-        the least relaxed length among the candidates with that many (inf without any)."""
+    def _to_go_fill(self, cf, node, cm, r, pool, dense) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Planes 21-29 of the candidate rows ``cf`` (``node``: their flat node indices);
+        returns, per slot, the fewest stations to go over its candidates (0 without any),
+        the least relaxed length among the candidates with that many (inf without any) and
+        the least robust length (failures on; inf without any)."""
         N, K = self.num_envs, self.max_candidates
         NK = N * K
         e = np.maximum(cf[:, 14], cf[:, 15])
@@ -701,9 +710,24 @@ class UAVGBSVectorEnv(VectorEnv):
         if dense:
             planes[25][cm[:NK] == 0] = 0.0  # the empty slots: zeros, as the scalar env pads
         _safe_planes(planes, *to_go_counts(np.take(self._safe_to_go, node, axis=0), e), scale)
-        cf[:, 21:28] = planes[21:28].T
+        best_r = np.full(N, inf, np.float32)
+        if self.failures:
+            rb = length_bins(e, self._rob_inv[node], ROBUST_GRID)
+            est_r = _robust_completion(self._rob_f[node, rb], self._rob_s[node, rb], self._rob_pr[node])
+            if dense:
+                est_r += cf[:, 3] * np.repeat(self._l_over_ab[pool], K)
+                best_r = np.where(cm[:NK].reshape(N, K) > 0, est_r.reshape(N, K), inf).min(axis=1)
+                _length_planes(planes, est_r, np.repeat(best_r, K), 28)
+                planes[29][cm[:NK] == 0] = 0.0
+            else:
+                est_r += cf[:, 3] * self._l_over_ab[pool[r]]
+                np.minimum.at(best_r, r, est_r)
+                _length_planes(planes, est_r, best_r[r], 28)
+        else:
+            planes[28:30] = 0.0
+        cf[:, 21:30] = planes[21:30].T
         fewest = np.where(fewest == big, 0, fewest)
-        return fewest, best
+        return fewest, best, best_r
 
     def _fill_dynamic(self, out, d, arr_v, arr_h) -> None:
         """Feature planes 10-17 (``out[k]``) from the arrival errors / E; ``d[k]`` are the
@@ -753,8 +777,8 @@ class UAVGBSVectorEnv(VectorEnv):
             out[:, clip] = np.clip(out[:, clip], -OBS_BOUND, OBS_BOUND)
         return out.transpose(1, 2, 0)
 
-    def _to_go_nodes(self, out, blk, fewest, best) -> None:
-        """Full mode: planes 21-27 of every node (``out`` (F, N, n), ``blk`` flat node indices)."""
+    def _to_go_nodes(self, out, blk, fewest, best, best_r) -> None:
+        """Full mode: planes 21-29 of every node (``out`` (F, N, n), ``blk`` flat node indices)."""
         N, n = blk.shape
         pool = self._pool
         flat = blk.reshape(-1)
@@ -767,7 +791,14 @@ class UAVGBSVectorEnv(VectorEnv):
         _to_go_planes(planes, n_go, dead, np.repeat(fewest, n), scale)
         _length_planes(planes, est, np.repeat(best, n))
         _safe_planes(planes, *to_go_counts(np.take(self._safe_to_go, flat, axis=0), e32), scale)
-        out[21:28] = planes[21:28].reshape(7, N, n)
+        if self.failures:
+            rb = length_bins(e32, self._rob_inv[flat], ROBUST_GRID)
+            est_r = _robust_completion(self._rob_f[flat, rb], self._rob_s[flat, rb], self._rob_pr[flat])
+            est_r += out[3].reshape(-1) * np.repeat(self._l_over_ab[pool], n)
+            _length_planes(planes, est_r, np.repeat(best_r, n), 28)
+        else:
+            planes[28:30] = 0.0
+        out[21:30] = planes[21:30].reshape(9, N, n)
 
     def _global(self, n_feas, ve, he) -> np.ndarray:
         """(N, G) float32: the scalar env's float64 values, cast once (a feature-major
