@@ -202,3 +202,91 @@ def test_to_go_length_greedy_on_the_contest_data(ds1, ds2):
         assert p.status == "feasible" and p.count == opt.count
         assert p.length <= plain.length + 1e-6
         assert p.length == pytest.approx(opt.length, rel=1e-9)
+
+
+def _fly_rule(inst, rule, u):
+    from baselines.heuristics import fly_closed_loop
+
+    return fly_closed_loop(inst, rule, u)
+
+
+def test_robust_relaxation_tables(ds2):
+    """LegGraph.robust_length_to_go: after a success never longer than after a failure
+    (the failure's residual only removes legs), equal where a station cannot fail; a cap
+    above every limit leaves no leg out of a failed problem station (the residual is
+    charged: removing it fails this); with p = 1 nothing is charged (success = failure)."""
+    from dataclasses import replace
+
+    g = ds2.rules.graph
+    fail, succ, step = g.robust_length_to_go()
+    assert fail.shape == succ.shape == (ds2.n, 32) and step.shape == (ds2.n,)
+    assert np.all(succ <= fail) and fail[ds2.dest].max() == 0.0
+    safe = ~ds2.problem.astype(bool)
+    assert np.array_equal(succ[safe], fail[safe])
+    prob = np.flatnonzero(ds2.problem)
+    assert np.isfinite(fail[prob]).any() and np.any(succ[prob] < fail[prob])
+
+    def variant(**kw):
+        return ds2.with_params(replace(ds2.params, **kw))
+
+    huge = variant(cap=1e6).rules.graph.robust_length_to_go()
+    assert np.all(np.isinf(huge[0][prob])) and np.isfinite(huge[1][prob]).any()
+    sure = variant(p=1.0).rules.graph.robust_length_to_go()
+    assert np.array_equal(sure[0], sure[1])
+
+
+def test_robust_length_greedy_on_the_contest_data(ds1, ds2):
+    """The failure-aware heuristic under 1000 failure episodes (common random numbers, seed
+    0): success >= 0.99 with a mean length below the best fixed route with P = 1 on both
+    datasets (measured: 1.000 / 104 331 m and 0.998 / 151 979 m), where to_go_length_greedy
+    loses two thirds of dataset 2's missions; and flown with *every* problem correction
+    failing it still reaches B (its plan survives the worst case)."""
+    from baselines.heuristics import RobustLengthChoice, ToGoLengthChoice, failure_draws
+
+    for inst, fixed_p1 in ((ds1, 104_864.38), (ds2, 161_650.41)):
+        u = failure_draws(inst, 1000, 0)
+        eps = [_fly_rule(inst, RobustLengthChoice(), u[e]) for e in range(1000)]
+        ok = [e for e in eps if e.success]
+        assert len(ok) >= 990 and np.mean([e.length for e in ok]) < fixed_p1, (len(ok), np.mean([e.length for e in ok]))
+        worst = _fly_rule(inst, RobustLengthChoice(), np.ones(inst.n))
+        assert worst.success and len(worst.failed) > 0, worst
+    base = [_fly_rule(ds2, ToGoLengthChoice(), u[e]).success for e in range(300)]
+    assert np.mean(base) < 0.5
+
+
+def test_robust_columns_are_the_heuristic(ds2):
+    """The env's robust_length columns (failures on) are the heuristic's float64 estimate
+    on float32 copies, their argmin is its choice, and they are 0 with failures off."""
+    from baselines.heuristics import RobustLengthChoice
+    from uavgbs_env.env import FEATURE_NAMES, UAVGBSEnv
+
+    k28, k29 = FEATURE_NAMES.index("robust_length"), FEATURE_NAMES.index("robust_length_excess")
+    rule = RobustLengthChoice()
+    env = UAVGBSEnv(instance=ds2, failures=True, observation="compact", max_candidates=64)
+    rules, g = ds2.rules, ds2.rules.graph
+    checked = 0
+    for seed in range(3):
+        obs, _ = env.reset(seed=seed)
+        done = False
+        while not done:
+            s = env.flight_state()
+            m = obs["candidate_mask"].astype(bool)
+            js = obs["candidates"][m]
+            f = obs["candidate_features"][m]
+            vo, ho = rules.correct_batch(js, *rules.leg(s.node, js, s.v, s.h))
+            ref = g.robust_length_at(js, np.maximum(vo, ho), ds2.distances(s.node, js)) / env.unwrapped._s.ab
+            fin = np.isfinite(ref) & (ref < 4)
+            assert np.allclose(f[fin, k28], ref[fin], rtol=1e-5, atol=1e-6)
+            assert np.all(f[~np.isfinite(ref), k28] == 4.0)
+            j = rule(ds2, s)
+            if j is not None and j != ds2.dest and np.isfinite(ref).any():
+                assert f[js == j, k29][0] == f[:, k29].min() == 0.0
+                checked += 1
+            if j is None or not np.any(js == j):
+                break
+            obs, _, term, trunc, _ = env.step(int(j))
+            done = term or trunc
+    assert checked > 20
+    off = UAVGBSEnv(instance=ds2, failures=False, observation="compact")
+    obs, _ = off.reset(seed=0)
+    assert not obs["candidate_features"][:, k28:k29 + 1].any()

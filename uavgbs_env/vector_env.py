@@ -41,8 +41,17 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from .env import (FEATURE_NAMES, GLOBAL_NAMES, OBS_BOUND, UAVGBSEnv, _length_planes, _robust_completion, _safe_planes,
-                  _Static, _to_go_planes)
+from .env import (
+    FEATURE_NAMES,
+    GLOBAL_NAMES,
+    OBS_BOUND,
+    UAVGBSEnv,
+    _length_planes,
+    _robust_completion,
+    _safe_planes,
+    _Static,
+    _to_go_planes,
+)
 from .errors import ArgumentError
 from .flight import start_from
 from .generator import sample_reachable
