@@ -40,6 +40,7 @@ from baselines.heuristics import (
     fly_closed_loop,
     fly_route,
     greedy,
+    robust_length_greedy,
     route_from,
     slack_greedy,
     to_go_greedy,
@@ -118,7 +119,7 @@ def evaluate_instance(instance: Instance, agents: Sequence[Agent], episodes: int
             {"reason": ep.reason, "partial_route": ep.route})
     # each heuristic's open-loop plan and, under failures, its choice rule re-deciding after each failure
     heuristics = {"greedy": greedy, "slack_greedy": slack_greedy, "to_go_greedy": to_go_greedy,
-             "to_go_length_greedy": to_go_length_greedy}
+             "to_go_length_greedy": to_go_length_greedy, "robust_length_greedy": robust_length_greedy}
     named = [(k, fn, CHOICE_RULES[k]) for k, fn in heuristics.items()]
     for name, fn, rule in (*named, (f"beam{beam_width}", lambda i: beam_search(i, beam_width),
                                     lambda: BeamChoice(beam_width))):

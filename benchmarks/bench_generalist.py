@@ -160,6 +160,7 @@ def main(argv=None) -> int:
             specs = [("agent:" + a.model, None), ("route:" + " ".join(map(str, p1.route)), "best fixed route, P = 1"),
                      (f"adaptive:{p1.count}", None), ("to_go_greedy", "to_go_greedy re-planning"),
                      ("to_go_length_greedy", "to_go_length_greedy re-planning"),
+                     ("robust_length_greedy", "robust_length_greedy (the failure-aware heuristic; the features alone)"),
                      ("beam16", "beam16 re-planning")]
             for spec, label in specs:
                 r = fly(inst, make_fly_runner(spec, inst, 600.0), a.episodes, seed=0)
