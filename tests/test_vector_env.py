@@ -328,14 +328,15 @@ def test_generator_slots_draw_their_own_instances():
 
 
 def test_lockstep_without_to_go_features(ds1):
-    """to_go_features=False: both envs leave the seven columns 0, and still agree bit for bit."""
+    """to_go_features=False: both envs leave the nine columns 0, and still agree bit for bit."""
     kw = dict(instance=ds1, max_candidates=16, observation="full", to_go_features=False)
     lockstep(kw, num_envs=4, steps=300)
     env = gym.make("UAVGBS-v0", **kw)
     obs, _ = env.reset(seed=0)
-    assert not obs["candidate_features"][:, 21:28].any() and not obs["nodes"][:, 21:28].any()
+    assert not obs["candidate_features"][:, 21:30].any() and not obs["nodes"][:, 21:30].any()
     on = gym.make("UAVGBS-v0", instance=ds1).reset(seed=0)[0]
     assert on["nodes"][:, 21].any() and on["nodes"][:, 24].any() and on["candidate_features"][:, 25].any()
+    assert on["candidate_features"][:, 28].any() and on["nodes"][:, 28].any()  # failures on: the robust columns
 
 
 # -- exploring starts -------------------------------------------------------------------------
