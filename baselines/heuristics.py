@@ -29,8 +29,10 @@ so the same rule builds an open-loop route (no failures) and flies a closed-loop
   problem station the expected value over its own outcome, ``p`` after success and
   ``1 - p`` after failure), so it takes a problem station only where a failure there still
   leaves a way to B, and re-decides after every outcome. Stations are not counted: under
-  failures it trades them for certainty and length. Where no candidate has a robust
-  completion it falls back to ``to_go_length_greedy``'s choice. With ``p = 1`` it is the
+  failures it trades them for certainty and length. Candidates that the stations-to-go bound
+  proves dead ends are never taken (the relaxation's rounded grid can promise them a way);
+  where no other candidate has a robust completion it falls back to ``to_go_length_greedy``'s
+  choice. With ``p = 1`` it is the
   shortest-length greedy of the (robust = plain) relaxation.
 - :func:`random_feasible`: a uniformly random feasible next node (B included).
 - :func:`beam_search`: breadth-synchronous beam over partial routes ordered by the
@@ -184,15 +186,17 @@ class ToGoLengthChoice(_StationRule):
 
 class RobustLengthChoice(_StationRule):
     """B when feasible, else the feasible station with the shortest failure-robust
-    completion ``LegGraph.robust_length_at`` (see the module docstring); where none has one,
-    :class:`ToGoLengthChoice`'s pick."""
+    completion ``LegGraph.robust_length_at`` among those the stations-to-go bound does not prove
+    dead ends (see the module docstring); where none has one, :class:`ToGoLengthChoice`'s pick."""
 
     name = "robust_length_greedy"
 
     def pick(self, instance: Instance, s: FlightState, js: np.ndarray) -> int:
         rules = instance.rules
         vo, ho = rules.correct_batch(js, *rules.leg(s.node, js, s.v, s.h))
-        est = rules.graph.robust_length_at(js, np.maximum(vo, ho), instance.distances(s.node, js))
+        left = np.maximum(vo, ho)
+        est = rules.graph.robust_length_at(js, left, instance.distances(s.node, js))
+        est[~np.isfinite(rules.graph.stations_to_go(js, left))] = np.inf
         if not np.isfinite(est).any():
             return ToGoLengthChoice().pick(instance, s, js)
         return int(js[np.argmin(est)])

@@ -10,8 +10,11 @@ the exact optimum (labels) beside beam search of width 16, ``to_go_greedy`` (the
 stations-to-go bound the observation carries, flown greedily) and ``to_go_length_greedy`` (the
 same with the length-to-go relaxation as the tie-break: what the features alone give). Failures on: ``--episodes``
 closed-loop episodes on each contest dataset under common random numbers, beside the best
-fixed route with P = 1 and the exact adaptive optimum with the same budget. Writes
-``benchmarks/results/generalist.md``.
+fixed route with P = 1 and the exact adaptive optimum with the same budget; and on
+``--failure-per-family`` held-out instances per family (other seeds, failures drawn with each
+instance's own ``p`` and ``cap``), ``--failure-episodes`` episodes each, the agent beside the
+failure-aware heuristic ``robust_length_greedy`` and ``to_go_length_greedy``. Writes
+``benchmarks/results/<name>.md`` and ``.json``.
 """
 
 from __future__ import annotations
@@ -42,6 +45,40 @@ def held_out(family: str, count: int):
 
     return held_out_instances(count, seed=SEED0 + 10_000 * len(family),
                               distribution=replace(InstanceDistribution(), families=(family,)))
+
+
+FAILURE_POLICIES = ("robust_length_greedy", "to_go_length_greedy")
+
+
+def failure_held_out(agent_spec: str, per_family: int, episodes: int, seed0: int = SEED0 + 50_000) -> dict:
+    """Per family, ``per_family`` held-out instances flown ``episodes`` times with failures by the
+    agent and :data:`FAILURE_POLICIES` (common random numbers per instance): pooled success rate,
+    instances where every episode reached B, and the mean length of the successes over |AB|."""
+    from agents.training import held_out_instances
+    from uavgbs.fly import fly
+    from uavgbs.policies import make_runner
+    from uavgbs_env.distribution import FAMILIES, InstanceDistribution
+
+    runners = [make_runner(spec) for spec in (agent_spec, *FAILURE_POLICIES)]
+    out: dict = {}
+    for fam in FAMILIES:
+        insts = held_out_instances(per_family, seed=seed0 + 10_000 * len(fam),
+                                   distribution=replace(InstanceDistribution(), families=(fam,)))
+        rows = []
+        for runner in runners:
+            succ = tot = full = 0
+            ratios: list[float] = []
+            for inst in insts:
+                r = fly(inst, runner, episodes, seed=0)
+                succ += r["successes"]
+                tot += r["episodes"]
+                full += r["successes"] == r["episodes"]
+                if r["mean_length"] is not None:
+                    ratios.extend([r["mean_length"] / inst.distance(inst.start, inst.dest)] * r["successes"])
+            rows.append({"policy": runner.name, "success_rate": succ / max(tot, 1), "all_success": full,
+                         "instances": len(insts), "mean_length_ratio": float(np.mean(ratios)) if ratios else math.nan})
+        out[fam] = rows
+    return out
 
 
 def score(plans, opts):
@@ -78,6 +115,9 @@ def main(argv=None) -> int:
     ap.add_argument("--samples", type=int, default=64)
     ap.add_argument("--multistart", type=int, default=16,
                     help="starts of the multi-start greedy rows (0: no such rows)")
+    ap.add_argument("--failure-per-family", type=int, default=25,
+                    help="held-out instances per family flown with failures (0: no such table)")
+    ap.add_argument("--failure-episodes", type=int, default=20, help="episodes per such instance")
     ap.add_argument("--model", default="pretrained")
     ap.add_argument("--name", default="generalist", help="results file stem under benchmarks/results/")
     a = ap.parse_args(argv)
@@ -92,7 +132,8 @@ def main(argv=None) -> int:
     agent = agents.load(a.model)
     lines = ["# The generalist, zero-shot", "", machine(), "",
              f"Command: `python benchmarks/bench_generalist.py --per-family {a.per_family} --episodes {a.episodes} "
-             f"--samples {a.samples} --multistart {a.multistart} --model {a.model} --name {a.name}`", "",
+             f"--samples {a.samples} --multistart {a.multistart} --failure-per-family {a.failure_per_family} "
+             f"--failure-episodes {a.failure_episodes} --model {a.model} --name {a.name}`", "",
              "## Failures off (held-out instances, never trained on)", "",
              "| family | instances | policy | reach B | optimal count | mean count gap | mean length gap at optimal count | mean s |",
              "|---|---|---|---|---|---|---|---|"]
@@ -170,6 +211,17 @@ def main(argv=None) -> int:
                              f"| {ml} | {ms} |")
                 print(lines[-1], flush=True)
                 results["failures"].setdefault(ds, []).append({"policy": label or spec, **r})
+    if a.failure_per_family > 0:
+        lines += ["", f"## Failures on, held-out instances: {a.failure_per_family} per family x {a.failure_episodes} "
+                  "episodes (common random numbers, seed 0)", "",
+                  "| family | policy | success rate (pooled episodes) | instances with every episode at B "
+                  "| mean length of successes / &#124;AB&#124; |", "|---|---|---|---|---|"]
+        for fam, rows in failure_held_out("agent:" + a.model, a.failure_per_family, a.failure_episodes).items():
+            for r in rows:
+                lines.append(f"| {fam} | {r['policy']} | {r['success_rate']:.3f} | {r['all_success']} of {r['instances']} "
+                             f"| {r['mean_length_ratio']:.4f} |")
+                print(lines[-1], flush=True)
+            results.setdefault("failures_held_out", {})[fam] = rows
     lines += ["", f"load average at the end: {os.getloadavg()[0]:.2f}"]
     (RESULTS / f"{a.name}.md").write_text("\n".join(lines) + "\n")
     (RESULTS / f"{a.name}.json").write_text(json.dumps(results, indent=1, default=str))

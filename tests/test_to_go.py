@@ -219,7 +219,7 @@ def test_robust_relaxation_tables(ds2):
 
     g = ds2.rules.graph
     fail, succ, step = g.robust_length_to_go()
-    assert fail.shape == succ.shape == (ds2.n, 32) and step.shape == (ds2.n,)
+    assert fail.shape == succ.shape == (ds2.n, 64) and step.shape == (ds2.n,)
     assert np.all(succ <= fail) and fail[ds2.dest].max() == 0.0
     safe = ~ds2.problem.astype(bool)
     assert np.array_equal(succ[safe], fail[safe])
@@ -274,7 +274,9 @@ def test_robust_columns_are_the_heuristic(ds2):
             js = obs["candidates"][m]
             f = obs["candidate_features"][m]
             vo, ho = rules.correct_batch(js, *rules.leg(s.node, js, s.v, s.h))
-            ref = g.robust_length_at(js, np.maximum(vo, ho), ds2.distances(s.node, js)) / env.unwrapped._s.ab
+            left = np.maximum(vo, ho)
+            ref = g.robust_length_at(js, left, ds2.distances(s.node, js)) / env.unwrapped._s.ab
+            ref[~np.isfinite(g.stations_to_go(js, left))] = np.inf  # proven dead ends: capped, as the heuristic skips them
             fin = np.isfinite(ref) & (ref < 4)
             assert np.allclose(f[fin, k28], ref[fin], rtol=1e-5, atol=1e-6)
             assert np.all(f[~np.isfinite(ref), k28] == 4.0)

@@ -414,6 +414,7 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
                                 (``LegGraph.robust_length_at``: later problem corrections
                                 may all fail and leave ``cap``; at a problem ``j`` the
                                 expectation over its own outcome), / |AB|, capped at 4
+                                (also where ``dead_end``)
       ``robust_length_excess``  failures on only: that minus the least over the candidates,
                                 on ``to_go_length_excess``'s signed log2 scale
       ========================  ============================================================
@@ -873,6 +874,7 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
         _safe_planes(out, *to_go_counts(ts, e), s.to_go_scale)
         if self.failures:
             est = s.robust_est(np.arange(s.n) if js is None else js, out[3], e)
+            est[dead] = np.inf  # proven dead ends are never worth it (robust_length_greedy)
             _length_planes(out, est, est[sel].min() if est[sel].size else np.float32(np.inf), 28)
         else:
             out[28:30] = 0.0

@@ -29,8 +29,9 @@ from .instance import Instance
 
 TO_GO_LEVELS = 32  # stations-to-go levels kept (the count saturates there; dead ends stay exact)
 LENGTH_GRID = 16  # error grid points per station of the length-to-go relaxation (LegGraph.length_to_go)
-ROBUST_GRID = 32  # the same for the failure-robust relaxation (LegGraph.robust_length_to_go): with 16 the
-#                   rounding admits routes that are not there and its greedy loses dataset 2 (measured)
+ROBUST_GRID = 64  # the same for the failure-robust relaxation (LegGraph.robust_length_to_go): coarser grids
+#                   admit routes that are not there (measured, robust_length_greedy: with 16 dataset 2 drops to
+#                   0.19 success; with 32, 736 of 800 held-out failure episodes against 766 with 64)
 
 
 def length_bins(e: np.ndarray, inv_step: np.ndarray, grid: int = LENGTH_GRID) -> np.ndarray:

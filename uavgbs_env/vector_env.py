@@ -723,6 +723,7 @@ class UAVGBSVectorEnv(VectorEnv):
         if self.failures:
             rb = length_bins(e, self._rob_inv[node], ROBUST_GRID)
             est_r = _robust_completion(self._rob_f[node, rb], self._rob_s[node, rb], self._rob_pr[node])
+            est_r[dead] = inf  # as the scalar env: proven dead ends
             if dense:
                 est_r += cf[:, 3] * np.repeat(self._l_over_ab[pool], K)
                 best_r = np.where(cm[:NK].reshape(N, K) > 0, est_r.reshape(N, K), inf).min(axis=1)
@@ -803,6 +804,7 @@ class UAVGBSVectorEnv(VectorEnv):
         if self.failures:
             rb = length_bins(e32, self._rob_inv[flat], ROBUST_GRID)
             est_r = _robust_completion(self._rob_f[flat, rb], self._rob_s[flat, rb], self._rob_pr[flat])
+            est_r[dead] = np.inf
             est_r += out[3].reshape(-1) * np.repeat(self._l_over_ab[pool], n)
             _length_planes(planes, est_r, np.repeat(best_r, n), 28)
         else:
