@@ -199,10 +199,12 @@ class UAVGBSVectorEnv(VectorEnv):
         self._len_inv = np.zeros(P * n + 1, f32)
         self._l_over_ab = np.zeros(P, f32)
         # failures on: the robust tables (``_Static.robust_length``), the extra row 0 as above
-        self._rob_f = np.zeros((P * n + 1, ROBUST_GRID), f32)
-        self._rob_s = np.zeros((P * n + 1, ROBUST_GRID), f32)
-        self._rob_inv = np.zeros(P * n + 1, f32)
-        self._rob_pr = np.zeros(P * n + 1, f32)
+        # (failures off never reads them: one row)
+        rows_r = P * n + 1 if self.failures else 1
+        self._rob_f = np.zeros((rows_r, ROBUST_GRID), f32)
+        self._rob_s = np.zeros((rows_r, ROBUST_GRID), f32)
+        self._rob_inv = np.zeros(rows_r, f32)
+        self._rob_pr = np.zeros(rows_r, f32)
         self._cap32 = np.float32(0.0)
         # per flat node, float64 copies for the global features
         self._dist_b_s64 = np.zeros(P * n)
