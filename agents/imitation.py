@@ -1,5 +1,5 @@
 """Behaviour cloning of a teacher before PPO (``train.py --bc greedy|beam|to_go_length
-[--bc-failures adaptive]``).
+[--bc-failures robust_length|adaptive]``).
 
 The teacher of the deterministic problem is a heuristic from :mod:`baselines.heuristics`
 (greedy, a width-16 beam search re-planned from each state, or ``to_go_length_greedy``:
@@ -128,7 +128,7 @@ def collect_parallel(cfg, inst: Instance | None, gcfg: GeneratorConfig | None, e
     return {"obs": {k: np.concatenate([p["obs"][k] for p in parts]) for k in REQUIRED_KEYS},
             "slot": np.concatenate([p["slot"] for p in parts]),
             "return": np.concatenate([p["return"] for p in parts]),
-            "adaptive": {k: sum(p["adaptive"][k] for p in parts) for k in parts[0]["adaptive"]}}
+            "failures": {k: sum(p["failures"][k] for p in parts) for k in parts[0]["failures"]}}
 
 
 def _collect_part(args) -> dict[str, Any]:
@@ -140,11 +140,12 @@ def _collect_part(args) -> dict[str, Any]:
 def collect(cfg, inst: Instance | None, gcfg: GeneratorConfig | None, episodes: int,
             seed: int = 12345, first: int = 0) -> dict[str, Any]:
     """Teacher-labelled states: observation arrays, teacher slot, return-to-go, for the
-    episodes ``first, ..., first + episodes - 1`` (and ``"adaptive"``: what the failure
-    teacher did). With ``cfg.distribution`` every episode flies its own instance of the
-    training distribution (``default_rng([seed, ep])``); failures off, the teacher plans the
-    deterministic problem, unless ``cfg.bc_failures == "adaptive"`` draws the episode as a
-    failure one (``default_rng([seed, ep, 1])``, probability ``cfg.failure_share``)."""
+    episodes ``first, ..., first + episodes - 1`` (and ``"failures"``: what the failure
+    teacher did: episodes, states, and for the adaptive one the instances solved). With
+    ``cfg.distribution`` every episode flies its own instance of the training distribution
+    (``default_rng([seed, ep])``); failures off, the teacher plans the deterministic problem,
+    unless ``cfg.bc_failures`` is set and draws the episode as a failure one
+    (``default_rng([seed, ep, 1])``, probability ``cfg.failure_share``) for that teacher."""
     dist = None
     if getattr(cfg, "distribution", False):
         from uavgbs_env.distribution import InstanceDistribution
@@ -195,9 +196,9 @@ def collect(cfg, inst: Instance | None, gcfg: GeneratorConfig | None, episodes: 
         spaces = env.observation_space.spaces if env is not None else {}  # type: ignore[attr-defined]
         empty = {k: np.zeros((0, *spaces[k].shape), dtype=spaces[k].dtype) for k in REQUIRED_KEYS if k in spaces}
         return {"obs": empty, "slot": np.zeros(0, dtype=np.int64), "return": np.zeros(0, dtype=np.float32),
-                "adaptive": ad}
+                "failures": ad}
     return {"obs": {k: np.stack(v) for k, v in out["obs"].items()}, "slot": np.array(out["slot"], dtype=np.int64),
-            "return": np.array(out["return"], dtype=np.float32), "adaptive": ad}
+            "return": np.array(out["return"], dtype=np.float32), "failures": ad}
 
 
 def _episode(env, choose, reset_seed: int, rng: np.random.Generator, explore: float, cfg, out: dict[str, Any]) -> int:
@@ -244,7 +245,7 @@ def behaviour_clone(model, cfg, inst: Instance | None, gcfg: GeneratorConfig | N
     data = collect_parallel(cfg, inst, gcfg, cfg.bc_episodes, getattr(cfg, "bc_workers", 1))
     n = len(data["slot"])
     if n == 0:
-        return {"samples": 0, "adaptive": data["adaptive"]}
+        return {"samples": 0, "failure_episodes": data["failures"]}
     obs = {k: th.as_tensor(v) for k, v in data["obs"].items()}
     slot = th.as_tensor(data["slot"])
     ret = th.as_tensor(data["return"])
@@ -269,7 +270,7 @@ def behaviour_clone(model, cfg, inst: Instance | None, gcfg: GeneratorConfig | N
     policy.set_training_mode(False)
     stats = {"samples": n, "teacher": cfg.bc, "episodes": cfg.bc_episodes, "final_ce": tot / n,
              "train_accuracy": acc / n}
-    ad = data["adaptive"]
+    ad = data["failures"]
     if getattr(cfg, "bc_failures", "none") != "none":
         stats["failure_teacher"] = cfg.bc_failures
         stats["failure_episodes"] = ad

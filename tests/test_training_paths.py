@@ -333,7 +333,7 @@ def test_adaptive_failure_teacher_labels_its_own_branches(capsys):
     cfg = TrainConfig(instance="generated:150:4", bc="to_go_length", bc_failures="adaptive", failures=True,
                       bc_episodes=2, max_candidates=16, bc_adaptive_time=60.0)
     data = collect(cfg, inst, None, 2)
-    ad = data["adaptive"]
+    ad = data["failures"]
     assert (ad["instances"], ad["solved"], ad["episodes"]) == (1, 1, 2 * ADAPTIVE_REPEATS)
     n = len(data["slot"])
     assert n == ad["states"] > 2 * ADAPTIVE_REPEATS
@@ -370,3 +370,27 @@ def test_adaptive_failure_teacher_labels_its_own_branches(capsys):
         assert exc.value.code == 2 and msg in capsys.readouterr().err
     assert mod.parse_args(["--distribution", "--bc", "to_go_length", "--bc-failures", "adaptive"])[0].bc_failures \
         == "adaptive"
+
+
+def test_robust_length_failure_teacher_is_the_feature_argmin():
+    """--bc-failures robust_length: with failures on, every label is the candidate whose
+    robust_length_excess is 0 (B where B is a candidate; to_go_length's pick where every
+    candidate's robust completion is capped), and the observation was a failure one."""
+    from agents.imitation import collect
+    from uavgbs_env.env import FEATURE_NAMES, GLOBAL_NAMES
+    from uavgbs_env.generator import generate
+
+    cfg = TrainConfig(instance="generated:150:4", bc="to_go_length", bc_failures="robust_length", failures=True,
+                      bc_episodes=6, max_candidates=16)
+    inst = generate(150, 4)
+    data = collect(cfg, inst, None, 6)
+    n = len(data["slot"])
+    assert data["failures"]["episodes"] == 6 and data["failures"]["states"] == n > 20
+    f = data["obs"]["candidate_features"]
+    m = data["obs"]["candidate_mask"].astype(bool)
+    pick = f[np.arange(n), data["slot"]]
+    k = {x: FEATURE_NAMES.index(x) for x in ("is_b", "robust_length", "robust_length_excess")}
+    capped = np.array([np.all(f[i, m[i], k["robust_length"]] >= 4.0) for i in range(n)])
+    ok = (pick[:, k["is_b"]] == 1) | (np.abs(pick[:, k["robust_length_excess"]]) < 1e-4) | capped
+    assert np.all(ok), np.flatnonzero(~ok)
+    assert (~capped).sum() > 20 and np.all(data["obs"]["global"][:, GLOBAL_NAMES.index("p")] < 1)
