@@ -87,8 +87,9 @@ def _length_planes(out: np.ndarray, est: np.ndarray, best, k: int = 24) -> None:
     """Feature planes ``k``, ``k + 1`` (``out[k]``, float32; 24-25, or 28-29 for the robust
     lengths) from the completion lengths ``est``
     (``d(cur, j) / |AB|`` plus :meth:`_Static.length_to_go` at the state after ``j``) and
-    ``best``, the least of them over the candidates with the fewest stations to go (a scalar
-    or broadcastable array; ``inf`` when there is none). Plane 25 is the excess ``x`` in %
+    ``best``, the least of them over the candidates with the fewest stations to go (for the
+    robust planes: over every candidate; a scalar or broadcastable array; ``inf`` when there
+    is none). Plane ``k + 1`` is the excess ``x`` in %
     of |AB| on a signed log scale, ``sign(x) log2(1 + 100 |x|)`` (0.01 % -> 1, 0.1 % -> 3.5,
     1 % -> 6.7), so the small differences that decide the length still read as whole units."""
     np.minimum(est, np.float32(TO_GO_LENGTH_CAP), out=out[k])

@@ -278,9 +278,7 @@ class LegGraph:
         n, dest, G = self.n, self.instance.dest, int(grid)
         step, src, d, ok, nxt, at, S = self._grid_legs(G, robust=False)
         M = 2.0 ** max(32, int(np.ceil(np.log2((S + 1) * max(self.max_leg, 1.0) + 1))))
-        w = np.broadcast_to(d[:, None], ok.shape)[ok] + M
-        rev = csr_matrix((w, (nxt[ok], at[ok])), shape=(S + 1, S + 1))  # reversed: state after -> before
-        key = dijkstra(rev, directed=True, indices=S)[:S].reshape(n, G)
+        key = self._from_b(d + M, ok, nxt, at, S)[:S].reshape(n, G)
         legs = np.floor(key / M)
         reach = np.isfinite(key)
         length = np.where(reach, key - np.where(reach, legs, 0) * M, np.inf)
@@ -326,6 +324,15 @@ class LegGraph:
         at = src[:, None] * G + np.arange(G)
         return step, src, d, ok, nxt, at, S
 
+    @staticmethod
+    def _from_b(weight: np.ndarray, ok: np.ndarray, nxt: np.ndarray, at: np.ndarray, S: int) -> np.ndarray:
+        """(S + 1,) float: the shortest distance from B (state ``S``) to every state of
+        :meth:`_grid_legs`'s graph, its admissible pairs ``ok`` weighing ``weight`` (m,) per
+        leg, by one Dijkstra over the reversed edges (state after -> state before)."""
+        w = np.broadcast_to(weight[:, None], ok.shape)[ok]
+        rev = csr_matrix((w, (nxt[ok], at[ok])), shape=(S + 1, S + 1))
+        return np.asarray(dijkstra(rev, directed=True, indices=S), dtype=float)
+
     def robust_length_to_go(self, grid: int = ROBUST_GRID) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(after_failure, after_success, step)``, (n, grid) metres each: the shortest length
         to B (any number of stations) of a *failure-robust* relaxation, from a correction at
@@ -353,9 +360,7 @@ class LegGraph:
             return hit
         n, dest, G = self.n, self.instance.dest, int(grid)
         step, src, d, ok, nxt, at, S = self._grid_legs(G, robust=True)
-        w = np.broadcast_to(d[:, None], ok.shape)[ok]
-        rev = csr_matrix((w, (nxt[ok], at[ok])), shape=(S + 1, S + 1))  # reversed: state after -> before
-        fail = np.asarray(dijkstra(rev, directed=True, indices=S), dtype=float)  # (S + 1,): B last, 0
+        fail = self._from_b(d, ok, nxt, at, S)  # (S + 1,): B last, 0
         # a successful correction at j: the legs out of j without j's residual, then ``fail``
         _, src0, d0, ok0, nxt0, at0, _ = self._grid_legs(G, robust=False)
         val = np.where(ok0, d0[:, None] + fail[nxt0], np.inf).ravel()
