@@ -723,9 +723,7 @@ class UAVGBSVectorEnv(VectorEnv):
         _safe_planes(planes, *to_go_counts(np.take(self._safe_to_go, node, axis=0), e), scale)
         best_r = np.full(N, inf, np.float32)
         if self.failures:
-            rb = length_bins(e, self._rob_inv[node], ROBUST_GRID)
-            est_r = _robust_completion(self._rob_f[node, rb], self._rob_s[node, rb], self._rob_pr[node])
-            est_r[dead] = inf  # as the scalar env: proven dead ends
+            est_r = self._robust_at(node, e, dead)
             if dense:
                 est_r += cf[:, 3] * np.repeat(self._l_over_ab[pool], K)
                 best_r = np.where(cm[:NK].reshape(N, K) > 0, est_r.reshape(N, K), inf).min(axis=1)
@@ -789,6 +787,15 @@ class UAVGBSVectorEnv(VectorEnv):
             out[:, clip] = np.clip(out[:, clip], -OBS_BOUND, OBS_BOUND)
         return out.transpose(1, 2, 0)
 
+    def _robust_at(self, node: np.ndarray, e: np.ndarray, dead: np.ndarray) -> np.ndarray:
+        """float32 robust completions / |AB| after the flat nodes ``node`` leaving ``e`` (errors
+        / E), proven dead ends ``inf`` (the scalar env's ``_Static.robust_est`` arithmetic,
+        before the leg's own length is added)."""
+        rb = length_bins(e, self._rob_inv[node], ROBUST_GRID)
+        est = _robust_completion(self._rob_f[node, rb], self._rob_s[node, rb], self._rob_pr[node])
+        est[dead] = np.inf
+        return est
+
     def _to_go_nodes(self, out, blk, fewest, best, best_r) -> None:
         """Full mode: planes 21-29 of every node (``out`` (F, N, n), ``blk`` flat node indices)."""
         N, n = blk.shape
@@ -804,9 +811,7 @@ class UAVGBSVectorEnv(VectorEnv):
         _length_planes(planes, est, np.repeat(best, n))
         _safe_planes(planes, *to_go_counts(np.take(self._safe_to_go, flat, axis=0), e32), scale)
         if self.failures:
-            rb = length_bins(e32, self._rob_inv[flat], ROBUST_GRID)
-            est_r = _robust_completion(self._rob_f[flat, rb], self._rob_s[flat, rb], self._rob_pr[flat])
-            est_r[dead] = np.inf
+            est_r = self._robust_at(flat, e32, dead)
             est_r += out[3].reshape(-1) * np.repeat(self._l_over_ab[pool], n)
             _length_planes(planes, est_r, np.repeat(best_r, n), 28)
         else:
