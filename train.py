@@ -39,6 +39,11 @@ def parse_args(argv=None) -> tuple[TrainConfig, argparse.Namespace]:
                         "stations, mission parameters around and between ds1 and ds2, failures on and off)")
     p.add_argument("--eval-instances", type=int, default=d.eval_instances,
                    help="--generator / --distribution: held-out instances of the periodic evaluation")
+    p.add_argument("--eval-failure-instances", type=int, default=d.eval_failure_instances,
+                   help="--distribution: held-out instances also flown with failures at each evaluation; the best "
+                        "model then maximises optimal-count rate + failure success rate (0: success first)")
+    p.add_argument("--eval-failure-episodes", type=int, default=d.eval_failure_episodes,
+                   help="--distribution: failure episodes per such instance")
     p.add_argument("--failure-share", type=float, default=d.failure_share,
                    help="--distribution: share of training instances flown with failures")
     p.add_argument("--failures", action=argparse.BooleanOptionalAction, default=None,
@@ -125,6 +130,9 @@ def parse_args(argv=None) -> tuple[TrainConfig, argparse.Namespace]:
     for name in ("lr", "bc_lr"):
         if not getattr(a, name) > 0:  # also refuses nan
             p.error(f"--{name.replace('_', '-')} must be > 0")
+    for name in ("eval_failure_instances", "eval_failure_episodes"):
+        if getattr(a, name) < 0:
+            p.error(f"--{name.replace('_', '-')} must be >= 0")
     if not a.bc_adaptive_time > 0:  # also refuses nan
         p.error("--bc-adaptive-time must be > 0")
     if a.bc_failures != "none" and a.bc == "none":
@@ -160,6 +168,7 @@ def parse_args(argv=None) -> tuple[TrainConfig, argparse.Namespace]:
                       max_steps=a.max_steps, threads=a.threads, progress=not a.no_progress,
                       device=a.device, max_candidates=a.max_candidates, distribution=a.distribution,
                       failure_share=a.failure_share, eval_instances=a.eval_instances,
+                      eval_failure_instances=a.eval_failure_instances, eval_failure_episodes=a.eval_failure_episodes,
                       time_limit=a.time_limit)
     return cfg, a
 

@@ -75,6 +75,8 @@ class TrainConfig:
     eval_freq: int = 10_000
     eval_instances: int = 16             # held-out generated instances (generator mode)
     eval_episodes: int = 100             # failure episodes per evaluation (failures on)
+    eval_failure_instances: int = 8      # --distribution: held-out instances also flown with failures at each evaluation
+    eval_failure_episodes: int = 16      # --distribution: episodes per such instance (common random numbers)
     learning_rate: float = 1e-3
     lr_schedule: str = "constant"        # constant, or linear: decays to 0 over ``timesteps``
     n_steps: int = 32                    # per env and rollout (128 x 32 = 4096 samples; 64 x 64 before 2026-12-17:
@@ -130,9 +132,10 @@ def references(instances: list[Instance]) -> list[Reference]:
 
 # -- evaluation during training ---------------------------------------------------------------------
 def evaluate_agent(agent: Agent, refs: list[Reference], failures: bool = False, episodes: int = 0,
-                   seed: int = 0) -> dict[str, Any]:
-    """Deterministic routes on every reference instance (failures off), and with ``failures``
-    ``episodes`` closed-loop episodes on the first one under common random draws."""
+                   seed: int = 0, failure_instances: list[Instance] | None = None) -> dict[str, Any]:
+    """Deterministic routes on every reference instance (failures off); with ``failures``
+    ``episodes`` closed-loop episodes on the first one, and with ``failure_instances``
+    ``episodes`` on each of those (common random draws per instance; :func:`evaluate_failures`)."""
     rows = []
     for r in refs:
         ep = run_agent(agent, r.instance)
@@ -152,15 +155,32 @@ def evaluate_agent(agent: Agent, refs: list[Reference], failures: bool = False, 
     if len(rows) == 1:
         out.update(count=rows[0]["count"], length=rows[0]["length"], route=rows[0]["route"])
     if failures and episodes > 0:
-        inst = refs[0].instance
+        out.update(evaluate_failures(agent, [refs[0].instance], episodes, seed))
+    elif failure_instances and episodes > 0:
+        out.update(evaluate_failures(agent, failure_instances, episodes, seed))
+    return out
+
+
+def evaluate_failures(agent: Agent, instances: list[Instance], episodes: int, seed: int) -> dict[str, float]:
+    """``episodes`` closed-loop episodes per instance with random correction failures (each
+    instance's own ``p`` and ``cap``; the draws of :func:`baselines.heuristics.failure_draws`
+    with ``seed``, so every model of a run meets the same failures). Pooled over the
+    episodes: the success rate, the mean length and station count of the successes, and
+    the mean of length / |AB| (comparable across instances)."""
+    ok: list[tuple[float, int, float]] = []
+    for inst in instances:
         u = failure_draws(inst, episodes, seed)
         env = eval_env(inst, failures=True, **agent.env_kwargs)
-        eps = [run_agent(agent, inst, u[e], env=env) for e in range(episodes)]
-        ok = [e for e in eps if e.success]
-        out["failure_success_rate"] = len(ok) / episodes
-        out["failure_mean_length"] = float(np.mean([e.length for e in ok])) if ok else math.nan
-        out["failure_mean_count"] = float(np.mean([e.count for e in ok])) if ok else math.nan
-    return out
+        ab = inst.distance(inst.start, inst.dest)
+        for e in range(episodes):
+            ep = run_agent(agent, inst, u[e], env=env)
+            if ep.success:
+                ok.append((ep.length, ep.count, ep.length / ab))
+    total = episodes * len(instances)
+    return {"failure_success_rate": len(ok) / total if total else math.nan,
+            "failure_mean_length": float(np.mean([o[0] for o in ok])) if ok else math.nan,
+            "failure_mean_count": float(np.mean([o[1] for o in ok])) if ok else math.nan,
+            "failure_mean_length_ratio": float(np.mean([o[2] for o in ok])) if ok else math.nan}
 
 
 def _nanmean(xs) -> float:
@@ -169,13 +189,25 @@ def _nanmean(xs) -> float:
     return float(a.mean()) if a.size else math.nan
 
 
-def score(ev: dict[str, Any], failures: bool) -> tuple:
-    """Lexicographic model-selection key (larger is better)."""
+def score(ev: dict[str, Any], failures: bool, distribution: bool = False) -> tuple:
+    """Lexicographic model-selection key (larger is better).
+
+    - one instance with failures: failure success, then deterministic success, station count
+      and length under failures;
+    - ``distribution`` (the generalist, one model for both modes) with a failure evaluation:
+      the optimal-count rate of the deterministic routes plus the pooled failure success
+      rate (the issue's two headline targets, equal weight), then deterministic success, then
+      the length gap. Success alone first picked, in run 19, a final model at 97 % success but
+      88 % optimal count over its clone's 94 % / 91 % (docs/pretrained.md);
+    - otherwise: success, optimal-count rate, count gap, length gap."""
     def neg(x):
         return -x if x is not None and math.isfinite(x) else -math.inf
     if failures and "failure_success_rate" in ev:
         return (ev["failure_success_rate"], ev["success_rate"], neg(ev.get("failure_mean_count")),
                 neg(ev.get("failure_mean_length")))
+    if distribution and "failure_success_rate" in ev:
+        return (round(ev["optimal_count_rate"] + ev["failure_success_rate"], 9), ev["success_rate"],
+                neg(ev["mean_length_gap"]))
     return (ev["success_rate"], ev["optimal_count_rate"], neg(ev["mean_count_gap"]), neg(ev["mean_length_gap"]))
 
 
@@ -276,6 +308,18 @@ def held_out_instances(count: int, seed: int = HELD_OUT_SEED, distribution=None)
         if is_feasible(inst):
             out.append(inst)
     return out
+
+
+FAILURE_EVAL_SEED = HELD_OUT_SEED + 10_000  # the failure evaluation's instances: other seeds than the routes'
+
+
+def failure_eval_instances(cfg: TrainConfig) -> list[Instance]:
+    """``--distribution``'s failure evaluation: ``eval_failure_instances`` held-out instances
+    (seeds from :data:`FAILURE_EVAL_SEED`, apart from the deterministic evaluation's and from
+    the benchmark's), flown ``eval_failure_episodes`` times each at every evaluation."""
+    if not cfg.distribution or cfg.eval_failure_instances < 1 or cfg.eval_failure_episodes < 1:
+        return []
+    return held_out_instances(cfg.eval_failure_instances, seed=FAILURE_EVAL_SEED)
 
 
 def _linear(lr0: float):
@@ -612,6 +656,8 @@ class _Callback(BaseCallback):
         self.next_eval = 0
         self.pbar = None
         self.history: list[dict] = []
+        # --distribution: held-out instances flown with failures at every evaluation (model selection)
+        self.failure_insts = failure_eval_instances(cfg)
 
     # -- SB3 hooks
     def _on_training_start(self) -> None:
@@ -657,14 +703,18 @@ class _Callback(BaseCallback):
         self.last_eval_step = model.num_timesteps
         te = time.perf_counter()
         agent = Agent(model)
-        ev = evaluate_agent(agent, self.refs, self.cfg.failures, self.cfg.eval_episodes, seed=1)
+        if self.failure_insts:
+            ev = evaluate_agent(agent, self.refs, episodes=self.cfg.eval_failure_episodes, seed=1,
+                                failure_instances=self.failure_insts)
+        else:
+            ev = evaluate_agent(agent, self.refs, self.cfg.failures, self.cfg.eval_episodes, seed=1)
         row = {"timesteps": model.num_timesteps, "wall_seconds": round(self.wall(), 2),
                "cpu_seconds": round(self.cpu(), 2), "tag": tag,
                "eval_seconds": round(time.perf_counter() - te, 2), **{k: v for k, v in ev.items()
                                                                         if k != "route"}}
         self.history.append(row)
         self._append_csv(row)
-        sc = score(ev, self.cfg.failures)
+        sc = score(ev, self.cfg.failures, distribution=bool(self.failure_insts))
         improved = self.best is None or sc > self.best
         if improved:
             self.best, self.best_eval = sc, {**row, "route": ev.get("route")}
@@ -686,7 +736,7 @@ class _Callback(BaseCallback):
         new = not path.exists()
         keys = ["timesteps", "wall_seconds", "cpu_seconds", "tag", "eval_seconds", "success_rate", "optimal_count_rate",
                 "mean_count_gap", "mean_length_gap", "mean_length_ratio", "count", "length", "failure_success_rate",
-                "failure_mean_count", "failure_mean_length"]
+                "failure_mean_count", "failure_mean_length", "failure_mean_length_ratio"]
         with open(path, "a", newline="") as fh:
             w = csv.DictWriter(fh, fieldnames=keys, extrasaction="ignore")
             if new:

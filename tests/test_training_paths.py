@@ -4,6 +4,7 @@ and the main job's defaults."""
 
 from __future__ import annotations
 
+import csv
 import importlib.util
 from pathlib import Path
 
@@ -14,7 +15,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 
 from agents.envs import env_factory, native_vec_env
 from agents.mixture import MixtureVecEnv
-from agents.training import TrainConfig, build_model, init_from, main_job_instance, train
+from agents.training import TrainConfig, build_model, init_from, main_job_instance, score, train
 from agents.vec import SB3VecEnv
 from baselines.labels import solve
 from uavgbs_env.distribution import InstanceDistribution
@@ -75,9 +76,44 @@ def test_mixture_env_trains_and_pads(tmp_path):
         env.step(acts)
     assert env.instances_drawn > 4  # slots redrew their instances
     cfg = TrainConfig(distribution=True, timesteps=512, n_envs=4, n_steps=64, batch_size=128, n_epochs=1,
-                      eval_freq=10**9, eval_instances=1, out=str(tmp_path / "mix"), progress=False)
+                      eval_freq=10**9, eval_instances=1, eval_failure_instances=1, eval_failure_episodes=3,
+                      out=str(tmp_path / "mix"), progress=False)
     st = train(cfg, log=lambda *a: None)
     assert st["timesteps"] >= 512 and (tmp_path / "mix" / "best_model.zip").exists()
+    # model selection saw the failure evaluation: count + failure success, then success, then length
+    ev = st["last_eval"]
+    assert 0 <= ev["failure_success_rate"] <= 1 and len(st["best_score"]) == 3
+    with open(tmp_path / "mix" / "eval.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert all(r["failure_success_rate"] != "" for r in rows)
+
+
+def test_generalist_selection_weighs_count_and_failures():
+    """Run 19's case: a later model with more successes but fewer optimal counts and failure
+    successes must not replace its clone (success first did)."""
+    clone = {"success_rate": 0.9375, "optimal_count_rate": 0.906, "mean_count_gap": 0.07, "mean_length_gap": 1.06,
+             "failure_success_rate": 0.97}
+    final = {"success_rate": 0.969, "optimal_count_rate": 0.875, "mean_count_gap": 0.10, "mean_length_gap": 1.25,
+             "failure_success_rate": 0.95}
+    assert score(clone, False, distribution=True) > score(final, False, distribution=True)
+    assert score(final, False) > score(clone, False)  # without a failure evaluation: success first
+    # a tie on the sum goes to deterministic success, then the shorter length gap
+    tie = {**clone, "optimal_count_rate": 0.876, "failure_success_rate": 1.0}
+    assert score(tie, False, distribution=True)[0] == score(clone, False, distribution=True)[0]
+
+
+def test_failure_evaluation_flies_the_draws_fly_does(ds1):
+    """The training-time failure evaluation and ``uavgbs fly`` meet the same failures for a seed."""
+    import agents
+    from agents.training import evaluate_failures
+    from uavgbs.fly import fly
+    from uavgbs.policies import make_runner
+
+    agent = agents.load("pretrained")
+    ev = evaluate_failures(agent, [ds1], 40, seed=3)
+    r = fly(ds1, make_runner("agent:pretrained"), 40, seed=3)
+    assert ev["failure_success_rate"] == r["successes"] / 40
+    assert ev["failure_mean_length"] == pytest.approx(r["mean_length"], rel=1e-12)
 
 
 def test_fine_tuning_starts_from_the_shipped_weights(ds1):
