@@ -71,8 +71,11 @@ def parse_args(argv=None) -> tuple[TrainConfig, argparse.Namespace]:
     p.add_argument("--bc-episodes", type=int, default=d.bc_episodes)
     p.add_argument("--bc-lr", type=float, default=d.bc_learning_rate, metavar="LR",
                    help="PPO's learning rate after --bc (gentler than --lr, so it refines the clone)")
+    p.add_argument("--bc-epochs", type=int, default=d.bc_epochs, help="--bc: passes over the cloning data")
+    p.add_argument("--bc-validation", type=float, default=d.bc_validation, metavar="SHARE",
+                   help="--bc: share of cloning episodes held out to report the clone's accuracy on unseen states")
     p.add_argument("--bc-workers", type=int, default=d.bc_workers, metavar="N",
-                   help="processes labelling the cloning data (default 1)")
+                   help="processes labelling the cloning data, and torch threads of the fit (default 1)")
     p.add_argument("--bc-failures", choices=FAILURE_TEACHERS, default=d.bc_failures,
                    help="teacher of the episodes flown with failures: none (the --bc teacher, failures off "
                         "with --distribution), robust_length (the failure-aware heuristic) or adaptive (the exact "
@@ -124,12 +127,14 @@ def parse_args(argv=None) -> tuple[TrainConfig, argparse.Namespace]:
                      "no_progress": "progress"}
     a.given = {dest_to_field.get(k, k) for k in vars(p.parse_args(argv))}
     for name in ("timesteps", "n_envs", "eval_freq", "n_steps", "batch_size", "n_epochs", "bc_episodes", "stations",
-                 "max_candidates", "eval_instances", "bc_workers"):
+                 "max_candidates", "eval_instances", "bc_workers", "bc_epochs"):
         if getattr(a, name) < 1:
             p.error(f"--{name.replace('_', '-')} must be >= 1")
     for name in ("lr", "bc_lr"):
         if not getattr(a, name) > 0:  # also refuses nan
             p.error(f"--{name.replace('_', '-')} must be > 0")
+    if not 0 <= a.bc_validation < 1:  # also refuses nan
+        p.error("--bc-validation must be in [0, 1)")
     for name in ("eval_failure_instances", "eval_failure_episodes"):
         if getattr(a, name) < 0:
             p.error(f"--{name.replace('_', '-')} must be >= 0")
@@ -160,6 +165,7 @@ def parse_args(argv=None) -> tuple[TrainConfig, argparse.Namespace]:
     cfg = TrainConfig(instance=a.instance, init=a.init, preset=a.preset, generator=a.generator, generator_stations=a.stations,
                       failures=a.failures, timesteps=a.timesteps, n_envs=a.n_envs, vec=a.vec, seed=a.seed, out=a.out,
                       resume=a.resume, policy=a.policy, bc=a.bc, bc_episodes=a.bc_episodes, bc_workers=a.bc_workers,
+                      bc_epochs=a.bc_epochs, bc_validation=a.bc_validation,
                       bc_failures=a.bc_failures, bc_adaptive_time=a.bc_adaptive_time, bc_learning_rate=a.bc_lr, eval_freq=a.eval_freq,
                       eval_episodes=a.eval_episodes, learning_rate=a.lr, lr_schedule=a.lr_schedule, n_steps=a.n_steps,
                       batch_size=a.batch_size, n_epochs=a.n_epochs, gamma=a.gamma, gae_lambda=a.gae_lambda,

@@ -128,6 +128,7 @@ def collect_parallel(cfg, inst: Instance | None, gcfg: GeneratorConfig | None, e
     return {"obs": {k: np.concatenate([p["obs"][k] for p in parts]) for k in REQUIRED_KEYS},
             "slot": np.concatenate([p["slot"] for p in parts]),
             "return": np.concatenate([p["return"] for p in parts]),
+            "episode": np.concatenate([p["episode"] for p in parts]),
             "failures": {k: sum(p["failures"][k] for p in parts) for k in parts[0]["failures"]}}
 
 
@@ -161,7 +162,7 @@ def collect(cfg, inst: Instance | None, gcfg: GeneratorConfig | None, episodes: 
     if fail_teacher not in FAILURE_TEACHERS:
         raise ArgumentError(f"unknown failure teacher {fail_teacher!r}; expected one of {FAILURE_TEACHERS}")
     share, budget_s = float(getattr(cfg, "failure_share", 0.5)), float(getattr(cfg, "bc_adaptive_time", 3.0))
-    out: dict[str, Any] = {"obs": {k: [] for k in REQUIRED_KEYS}, "slot": [], "return": []}
+    out: dict[str, Any] = {"obs": {k: [] for k in REQUIRED_KEYS}, "slot": [], "return": [], "episode": []}
     ad = {"instances": 0, "solved": 0, "seconds": 0.0, "episodes": 0, "states": 0}
     single: tuple[Any, dict[str, Any]] | None = None  # the one training instance's adaptive rule (solved once)
     robust = RobustLengthChoice()
@@ -175,7 +176,7 @@ def collect(cfg, inst: Instance | None, gcfg: GeneratorConfig | None, episodes: 
             failing = fail_teacher != "none" and bool(cfg.failures)
         assert env is not None
         if failing and fail_teacher == "robust_length":
-            ad["states"] += _episode(env, robust, seed + ep, rng, EXPLORE, cfg, out)  # a state rule: relabelled like --bc's
+            ad["states"] += _episode(env, robust, seed + ep, rng, EXPLORE, cfg, out, ep)  # a state rule: relabelled like --bc's
             ad["episodes"] += 1
         elif failing:
             instance = env.instance
@@ -188,22 +189,25 @@ def collect(cfg, inst: Instance | None, gcfg: GeneratorConfig | None, episodes: 
             if rule is None:
                 continue  # the teacher could not settle this instance in time: it teaches nothing
             for r in range(ADAPTIVE_REPEATS):
-                ad["states"] += _episode(env, rule, seed + ep * ADAPTIVE_REPEATS + r, rng, 0.0, cfg, out)
+                ad["states"] += _episode(env, rule, seed + ep * ADAPTIVE_REPEATS + r, rng, 0.0, cfg, out, ep)
                 ad["episodes"] += 1
         else:
-            _episode(env, choose, seed + ep, rng, EXPLORE, cfg, out)
+            _episode(env, choose, seed + ep, rng, EXPLORE, cfg, out, ep)
     if not out["slot"]:  # nothing labelled (e.g. every state a dead end): empty arrays of the right shapes
         spaces = env.observation_space.spaces if env is not None else {}  # type: ignore[attr-defined]
         empty = {k: np.zeros((0, *spaces[k].shape), dtype=spaces[k].dtype) for k in REQUIRED_KEYS if k in spaces}
         return {"obs": empty, "slot": np.zeros(0, dtype=np.int64), "return": np.zeros(0, dtype=np.float32),
-                "failures": ad}
+                "episode": np.zeros(0, dtype=np.int64), "failures": ad}
     return {"obs": {k: np.stack(v) for k, v in out["obs"].items()}, "slot": np.array(out["slot"], dtype=np.int64),
-            "return": np.array(out["return"], dtype=np.float32), "failures": ad}
+            "return": np.array(out["return"], dtype=np.float32), "episode": np.array(out["episode"], dtype=np.int64),
+            "failures": ad}
 
 
-def _episode(env, choose, reset_seed: int, rng: np.random.Generator, explore: float, cfg, out: dict[str, Any]) -> int:
+def _episode(env, choose, reset_seed: int, rng: np.random.Generator, explore: float, cfg, out: dict[str, Any],
+             episode: int = 0) -> int:
     """Fly one episode, the teacher's move with probability ``1 - explore`` (else a random
-    candidate), appending every labelled state to ``out``; returns how many. With
+    candidate), appending every labelled state to ``out`` (with ``episode``, the index the
+    validation split groups by); returns how many. With
     ``explore = 0`` (the adaptive teacher, defined only on its own branches) the episode
     ends where the teacher has no move."""
     obs, _ = env.reset(seed=reset_seed)
@@ -219,6 +223,7 @@ def _episode(env, choose, reset_seed: int, rng: np.random.Generator, explore: fl
             for k in REQUIRED_KEYS:
                 out["obs"][k].append(np.array(obs[k]))
             out["slot"].append(int(hit[0]))
+            out["episode"].append(episode)
             recorded.append(t)
         if a_t is not None and len(hit) and (explore <= 0 or rng.random() >= explore):
             a = a_t
@@ -236,40 +241,68 @@ def _episode(env, choose, reset_seed: int, rng: np.random.Generator, explore: fl
     return len(recorded)
 
 
-def behaviour_clone(model, cfg, inst: Instance | None, gcfg: GeneratorConfig | None, epochs: int = 100,
+def validation_split(episode: np.ndarray, share: float, seed: int = 0) -> np.ndarray:
+    """Boolean mask of the states held out for validation: whole episodes (hence, with
+    ``--distribution``, whole instances), each with probability ``share``."""
+    if share <= 0 or episode.size == 0:
+        return np.zeros(episode.shape, dtype=bool)
+    draw = np.random.default_rng(seed).random(int(episode.max()) + 1)
+    return draw[episode] < share
+
+
+def behaviour_clone(model, cfg, inst: Instance | None, gcfg: GeneratorConfig | None, epochs: int | None = None,
                     batch: int = 256, lr: float = 1e-3, log=print) -> dict[str, Any]:
-    """Fit ``model.policy`` (a :class:`CandidatePolicy`) to the teacher; returns stats."""
+    """Fit ``model.policy`` (a :class:`CandidatePolicy`) to the teacher; returns stats.
+
+    ``epochs`` (default ``cfg.bc_epochs``) passes of Adam over the labelled states, less the
+    ``cfg.bc_validation`` share of episodes held out (:func:`validation_split`), on which the
+    accuracy and cross-entropy are reported (the clone's generalisation, not its fit). The fit
+    runs on ``cfg.bc_workers`` torch threads (the cores the labelling used), then restores the
+    learner's count."""
     policy = model.policy
     if not isinstance(policy, CandidatePolicy):
         raise ArgumentError("--bc needs the candidate policy")
+    epochs = int(getattr(cfg, "bc_epochs", 100) if epochs is None else epochs)
     data = collect_parallel(cfg, inst, gcfg, cfg.bc_episodes, getattr(cfg, "bc_workers", 1))
-    n = len(data["slot"])
+    held = validation_split(data["episode"], float(getattr(cfg, "bc_validation", 0.0)))
+    fit = np.flatnonzero(~held)
+    n = len(fit)
     if n == 0:
         return {"samples": 0, "failure_episodes": data["failures"]}
-    obs = {k: th.as_tensor(v) for k, v in data["obs"].items()}
-    slot = th.as_tensor(data["slot"])
-    ret = th.as_tensor(data["return"])
+    obs_all = {k: th.as_tensor(v) for k, v in data["obs"].items()}
+    slot_all = th.as_tensor(data["slot"])
+    ix_fit = th.as_tensor(fit)
+    obs = {k: v[ix_fit] for k, v in obs_all.items()}
+    slot = slot_all[ix_fit]
+    ret = th.as_tensor(data["return"])[ix_fit]
+    threads = th.get_num_threads()
+    th.set_num_threads(max(threads, int(getattr(cfg, "bc_workers", 1))))
     opt = th.optim.Adam(policy.parameters(), lr=lr)
     g = th.Generator().manual_seed(0)
     policy.set_training_mode(True)
-    for _ep in range(epochs):
-        perm = th.randperm(n, generator=g)
-        tot, acc = 0.0, 0.0
-        for b in range(0, n, batch):
-            ix = perm[b:b + batch]
-            logits, value, _, _ = policy.masked_scores({k: v[ix] for k, v in obs.items()})
-            ce = th.nn.functional.cross_entropy(logits, slot[ix])
-            vl = th.nn.functional.mse_loss(value, ret[ix])
-            loss = ce + 0.5 * vl
-            opt.zero_grad()
-            loss.backward()
-            th.nn.utils.clip_grad_norm_(policy.parameters(), 0.5)
-            opt.step()
-            tot += float(ce.detach()) * len(ix)
-            acc += float((logits.argmax(1) == slot[ix]).float().sum())
-    policy.set_training_mode(False)
-    stats = {"samples": n, "teacher": cfg.bc, "episodes": cfg.bc_episodes, "final_ce": tot / n,
-             "train_accuracy": acc / n}
+    tot, acc = 0.0, 0.0
+    try:
+        for _ep in range(epochs):
+            perm = th.randperm(n, generator=g)
+            tot, acc = 0.0, 0.0
+            for b in range(0, n, batch):
+                ix = perm[b:b + batch]
+                logits, value, _, _ = policy.masked_scores({k: v[ix] for k, v in obs.items()})
+                ce = th.nn.functional.cross_entropy(logits, slot[ix])
+                vl = th.nn.functional.mse_loss(value, ret[ix])
+                loss = ce + 0.5 * vl
+                opt.zero_grad()
+                loss.backward()
+                th.nn.utils.clip_grad_norm_(policy.parameters(), 0.5)
+                opt.step()
+                tot += float(ce.detach()) * len(ix)
+                acc += float((logits.argmax(1) == slot[ix]).float().sum())
+        policy.set_training_mode(False)
+        val = _held_out_fit(policy, obs_all, slot_all, np.flatnonzero(held), batch)
+    finally:
+        th.set_num_threads(threads)
+    stats = {"samples": n, "teacher": cfg.bc, "episodes": cfg.bc_episodes, "epochs": epochs, "final_ce": tot / n,
+             "train_accuracy": acc / n, **val}
     ad = data["failures"]
     if getattr(cfg, "bc_failures", "none") != "none":
         stats["failure_teacher"] = cfg.bc_failures
@@ -277,5 +310,23 @@ def behaviour_clone(model, cfg, inst: Instance | None, gcfg: GeneratorConfig | N
         solved = (f"{ad['solved']} of {ad['instances']} instances solved in {ad['seconds']:.0f} s, "
                   if cfg.bc_failures == "adaptive" else "")
         log(f"failure teacher {cfg.bc_failures}: {solved}{ad['episodes']} episodes, {ad['states']} states")
-    log(f"behaviour cloning from {cfg.bc}: {n} states, accuracy {100 * acc / n:.1f}%, cross-entropy {tot / n:.3f}")
+    held_msg = (f"; held out {val['validation_samples']} states: accuracy {100 * val['validation_accuracy']:.1f}%, "
+                f"cross-entropy {val['validation_ce']:.3f}" if val else "")
+    log(f"behaviour cloning from {cfg.bc}: {n} states, accuracy {100 * acc / n:.1f}%, cross-entropy {tot / n:.3f}"
+        f"{held_msg}")
     return stats
+
+
+def _held_out_fit(policy, obs: dict[str, th.Tensor], slot: th.Tensor, rows: np.ndarray, batch: int) -> dict[str, Any]:
+    """Accuracy and cross-entropy of ``policy`` on the validation ``rows`` ({} when none)."""
+    if rows.size == 0:
+        return {}
+    ce_sum, hits = 0.0, 0.0
+    with th.no_grad():
+        for b in range(0, rows.size, 4 * batch):
+            ix = th.as_tensor(rows[b:b + 4 * batch])
+            logits, _, _, _ = policy.masked_scores({k: v[ix] for k, v in obs.items()})
+            ce_sum += float(th.nn.functional.cross_entropy(logits, slot[ix], reduction="sum"))
+            hits += float((logits.argmax(1) == slot[ix]).float().sum())
+    return {"validation_samples": int(rows.size), "validation_accuracy": hits / rows.size,
+            "validation_ce": ce_sum / rows.size}

@@ -67,7 +67,9 @@ class TrainConfig:
     policy: str = "candidate"            # candidate (pointer-style) or mlp (SB3 MultiInputPolicy)
     bc: str = "none"                     # behaviour cloning before PPO: none, greedy, beam or to_go_length
     bc_episodes: int = 200
-    bc_workers: int = 1                  # processes labelling the cloning data (1: in this process)
+    bc_workers: int = 1                  # processes labelling the cloning data (1: in this process); torch threads of the fit
+    bc_epochs: int = 100                 # passes over the cloning data
+    bc_validation: float = 0.05          # share of cloning episodes held out: the clone's accuracy on unseen states
     bc_failures: str = "none"            # teacher of the failure episodes: none (as --bc) or adaptive (agents.imitation)
     bc_adaptive_time: float = 3.0        # --bc-failures adaptive: seconds per instance for the exact adaptive optimum
     bc_learning_rate: float = 3e-4       # PPO after cloning: gentler, so it refines instead of forgetting

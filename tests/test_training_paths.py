@@ -324,7 +324,19 @@ def test_behaviour_cloning_data_and_fit():
     stats = behaviour_clone(build_model(cfg, venv), cfg, inst, None, epochs=200, log=lambda *_: None)
     chance = float(np.mean(1.0 / both["obs"]["candidate_mask"].sum(axis=1)))
     # greedy's label is the candidate nearest B, a comparison across the set: measured 0.75 here
-    assert stats["samples"] == n and stats["train_accuracy"] > max(2 * chance, 0.6)
+    held = stats.get("validation_samples", 0)
+    assert stats["samples"] == n - held and stats["train_accuracy"] > max(2 * chance, 0.6)
+    # the validation split holds out whole episodes, and is reported
+    from agents.imitation import validation_split
+
+    mask = validation_split(both["episode"], 0.5)
+    for ep in np.unique(both["episode"]):
+        assert len(set(mask[both["episode"] == ep])) == 1
+    assert 0 < mask.sum() < n and np.array_equal(both["episode"], np.concatenate([p["episode"] for p in parts]))
+    cfg.bc_validation = 0.5
+    stats = behaviour_clone(build_model(cfg, venv), cfg, inst, None, epochs=20, log=lambda *_: None)
+    assert stats["validation_samples"] == mask.sum() and stats["samples"] == n - mask.sum()
+    assert 0 <= stats["validation_accuracy"] <= 1 and stats["validation_ce"] > 0
     lost = generate(60, 3)  # B unreachable even in the relaxation: every state's candidates are dead ends
     assert lost.rules.graph.stations_lower_bound() == np.inf
     assert len(collect(cfg, lost, None, 3)["slot"]) == 0
