@@ -3,7 +3,8 @@
 What a run writes to ``out/``:
 
 - ``best_model.zip`` (best periodic evaluation so far) and ``checkpoint.zip`` (latest),
-  both written to a temporary file first and moved into place with ``os.replace``;
+  both written to a temporary file first and moved into place with ``os.replace``; with
+  ``--bc`` also ``clone.zip`` (the behaviour clone, before PPO);
 - ``state.json``: timesteps, wall time, best score and the config (``--resume`` reads it);
 - ``eval.csv``: one row per evaluation (timesteps, wall seconds, agent count / length,
   gaps to the exact optimum, success rates), the learning curve the report draws;
@@ -620,6 +621,7 @@ def train(cfg: TrainConfig, log=print, given: set[str] | None = None) -> dict[st
         bc_info = behaviour_clone(model, cfg, inst, gcfg, log=log)
         bc_info["seconds"] = time.perf_counter() - tb
         bc_info["cpu_seconds"] = time.process_time() - tc
+        save_model_atomic(model, out / "clone.zip", cfg)  # the behaviour clone itself, before any PPO update
     # time-to-gap counts behaviour cloning (the reference solve is evaluation-only, reported apart)
     wall0 = float(state.get("wall_seconds", 0.0)) + float(bc_info.get("seconds", 0.0) if not cfg.resume else 0.0)
     cb = _Callback(cfg, refs, out, state, wall0, log)

@@ -77,9 +77,13 @@ def test_mixture_env_trains_and_pads(tmp_path):
     assert env.instances_drawn > 4  # slots redrew their instances
     cfg = TrainConfig(distribution=True, timesteps=512, n_envs=4, n_steps=64, batch_size=128, n_epochs=1,
                       eval_freq=10**9, eval_instances=1, eval_failure_instances=1, eval_failure_episodes=3,
-                      out=str(tmp_path / "mix"), progress=False)
+                      bc="to_go_length", bc_episodes=2, bc_epochs=2, out=str(tmp_path / "mix"), progress=False)
     st = train(cfg, log=lambda *a: None)
     assert st["timesteps"] >= 512 and (tmp_path / "mix" / "best_model.zip").exists()
+    import agents
+
+    clone = agents.load(str(tmp_path / "mix" / "clone.zip"))  # the clone before PPO, kept apart
+    assert clone.model.num_timesteps == 0 and st["bc"]["epochs"] == 2
     # model selection saw the failure evaluation: count + failure success, then success, then length
     ev = st["last_eval"]
     assert 0 <= ev["failure_success_rate"] <= 1 and len(st["best_score"]) == 3
