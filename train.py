@@ -160,6 +160,8 @@ def parse_args(argv=None) -> tuple[TrainConfig, argparse.Namespace]:
         a.init = "pretrained" if main_job and _pretrained_available() else "none"
     if a.to_go_features is None:
         a.to_go_features = not (a.instance is not None and a.init == "none" and not a.resume)
+    if a.init != "none" and not a.resume:
+        _inherit_architecture(a, p)
     if a.bc_failures != "none" and not (a.distribution or a.failures):
         p.error(f"--bc-failures {a.bc_failures} needs failure episodes: --distribution or --failures")
     cfg = TrainConfig(instance=a.instance, init=a.init, preset=a.preset, generator=a.generator, generator_stations=a.stations,
@@ -190,6 +192,25 @@ def _threads(text: str) -> int:
     from uavgbs.benchmark_cli import _positive
 
     return 0 if text == "auto" else _positive(text)
+
+
+ARCHITECTURE = ("embed_dim", "attention_layers", "logit_clip")  # what --init's weights fix (unless typed)
+
+
+def _inherit_architecture(a, p) -> None:
+    """--init: the network's shape and logit clipping come from the model it starts from,
+    except where the option was typed (then ``init_from`` checks that the weights fit)."""
+    from agents.modelio import ModelFile
+    from agents.pretrained import model_path
+
+    try:
+        src = ModelFile(model_path() if a.init == "pretrained" else a.init)
+    except Exception as exc:  # one line naming the file, no traceback
+        p.error(f"--init {a.init}: {exc}")
+    conf = src.meta.get("config") or {}
+    for name in ARCHITECTURE:
+        if name not in a.given and name in conf:
+            setattr(a, name, type(getattr(a, name))(conf[name]))
 
 
 def _pretrained_available() -> bool:

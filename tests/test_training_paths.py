@@ -123,7 +123,12 @@ def test_failure_evaluation_flies_the_draws_fly_does(ds1):
 def test_fine_tuning_starts_from_the_shipped_weights(ds1):
     import agents
 
-    cfg = TrainConfig(n_envs=2, n_steps=64, batch_size=64)
+    from agents.modelio import ModelFile
+    from agents.pretrained import model_path
+
+    shipped = ModelFile(model_path()).meta["config"]
+    cfg = TrainConfig(n_envs=2, n_steps=64, batch_size=64, embed_dim=shipped["embed_dim"],
+                      attention_layers=shipped["attention_layers"])
     venv = SB3VecEnv(native_vec_env(2, instance=ds1, max_candidates=16), seed=0)
     model = build_model(cfg, venv)
     info = init_from(model, "pretrained")
@@ -140,6 +145,13 @@ def test_main_job_defaults():
     spec.loader.exec_module(mod)
     cfg, _ = mod.parse_args([])
     assert cfg.failures and cfg.init == "pretrained" and cfg.instance is None
+    # the network's shape comes from the weights it starts from, unless typed
+    from agents.modelio import ModelFile
+    from agents.pretrained import model_path
+
+    shipped = ModelFile(model_path()).meta["config"]
+    assert (cfg.embed_dim, cfg.attention_layers) == (shipped["embed_dim"], shipped["attention_layers"])
+    assert mod.parse_args(["--attention-layers", "2"])[0].attention_layers == 2
     cfg, _ = mod.parse_args(["--instance", "generated:50:1"])
     assert not cfg.failures and cfg.init == "none"
     inst = main_job_instance()
