@@ -74,6 +74,9 @@ def parse_args(argv=None) -> tuple[TrainConfig, argparse.Namespace]:
     p.add_argument("--bc-epochs", type=int, default=d.bc_epochs, help="--bc: passes over the cloning data")
     p.add_argument("--bc-validation", type=float, default=d.bc_validation, metavar="SHARE",
                    help="--bc: share of cloning episodes held out to report the clone's accuracy on unseen states")
+    p.add_argument("--bc-replay", type=int, default=d.bc_replay, metavar="M",
+                   help="--bc: M minibatches of the cloning loss after every PPO update, keeping PPO near the "
+                        "teacher (DAPG-style; 0: off)")
     p.add_argument("--bc-workers", type=int, default=d.bc_workers, metavar="N",
                    help="processes labelling the cloning data, and torch threads of the fit (default 1)")
     p.add_argument("--bc-failures", choices=FAILURE_TEACHERS, default=d.bc_failures,
@@ -133,6 +136,10 @@ def parse_args(argv=None) -> tuple[TrainConfig, argparse.Namespace]:
     for name in ("lr", "bc_lr"):
         if not getattr(a, name) > 0:  # also refuses nan
             p.error(f"--{name.replace('_', '-')} must be > 0")
+    if a.bc_replay < 0:
+        p.error("--bc-replay must be >= 0")
+    if a.bc_replay and a.bc == "none":
+        p.error("--bc-replay needs --bc (the cloning states it replays)")
     if not 0 <= a.bc_validation < 1:  # also refuses nan
         p.error("--bc-validation must be in [0, 1)")
     for name in ("eval_failure_instances", "eval_failure_episodes"):
@@ -167,7 +174,7 @@ def parse_args(argv=None) -> tuple[TrainConfig, argparse.Namespace]:
     cfg = TrainConfig(instance=a.instance, init=a.init, preset=a.preset, generator=a.generator, generator_stations=a.stations,
                       failures=a.failures, timesteps=a.timesteps, n_envs=a.n_envs, vec=a.vec, seed=a.seed, out=a.out,
                       resume=a.resume, policy=a.policy, bc=a.bc, bc_episodes=a.bc_episodes, bc_workers=a.bc_workers,
-                      bc_epochs=a.bc_epochs, bc_validation=a.bc_validation,
+                      bc_epochs=a.bc_epochs, bc_validation=a.bc_validation, bc_replay=a.bc_replay,
                       bc_failures=a.bc_failures, bc_adaptive_time=a.bc_adaptive_time, bc_learning_rate=a.bc_lr, eval_freq=a.eval_freq,
                       eval_episodes=a.eval_episodes, learning_rate=a.lr, lr_schedule=a.lr_schedule, n_steps=a.n_steps,
                       batch_size=a.batch_size, n_epochs=a.n_epochs, gamma=a.gamma, gae_lambda=a.gae_lambda,

@@ -251,14 +251,15 @@ def validation_split(episode: np.ndarray, share: float, seed: int = 0) -> np.nda
 
 
 def behaviour_clone(model, cfg, inst: Instance | None, gcfg: GeneratorConfig | None, epochs: int | None = None,
-                    batch: int = 256, lr: float = 1e-3, log=print) -> dict[str, Any]:
+                    batch: int = 256, lr: float = 1e-3, log=print, keep: dict[str, Any] | None = None) -> dict[str, Any]:
     """Fit ``model.policy`` (a :class:`CandidatePolicy`) to the teacher; returns stats.
 
     ``epochs`` (default ``cfg.bc_epochs``) passes of Adam over the labelled states, less the
     ``cfg.bc_validation`` share of episodes held out (:func:`validation_split`), on which the
     accuracy and cross-entropy are reported (the clone's generalisation, not its fit). The fit
     runs on ``cfg.bc_workers`` torch threads (the cores the labelling used), then restores the
-    learner's count."""
+    learner's count. With ``keep`` (a dict) the fitted states are left in it (``obs``,
+    ``slot``) for :func:`replay_step` during PPO."""
     policy = model.policy
     if not isinstance(policy, CandidatePolicy):
         raise ArgumentError("--bc needs the candidate policy")
@@ -275,6 +276,8 @@ def behaviour_clone(model, cfg, inst: Instance | None, gcfg: GeneratorConfig | N
     obs = {k: v[ix_fit] for k, v in obs_all.items()}
     slot = slot_all[ix_fit]
     ret = th.as_tensor(data["return"])[ix_fit]
+    if keep is not None:
+        keep.update(obs=obs, slot=slot)
     threads = th.get_num_threads()
     th.set_num_threads(max(threads, int(getattr(cfg, "bc_workers", 1))))
     opt = th.optim.Adam(policy.parameters(), lr=lr)
@@ -315,6 +318,29 @@ def behaviour_clone(model, cfg, inst: Instance | None, gcfg: GeneratorConfig | N
     log(f"behaviour cloning from {cfg.bc}: {n} states, accuracy {100 * acc / n:.1f}%, cross-entropy {tot / n:.3f}"
         f"{held_msg}")
     return stats
+
+
+def replay_step(policy, data: dict[str, Any], gen: th.Generator, steps: int, batch: int = 256) -> float:
+    """``steps`` minibatches of the cloning cross-entropy on the kept states, through the
+    policy's own (PPO's) optimizer and learning rate: DAPG-style anchoring of PPO to the
+    teacher (Rajeswaran et al. 2018), alternated with PPO's updates instead of one joint
+    loss. Returns the mean cross-entropy."""
+    n = len(data["slot"])
+    if steps <= 0 or n == 0:
+        return float("nan")
+    policy.set_training_mode(True)
+    tot = 0.0
+    for _ in range(steps):
+        ix = th.randint(0, n, (min(batch, n),), generator=gen)
+        logits, _, _, _ = policy.masked_scores({k: v[ix] for k, v in data["obs"].items()})
+        ce = th.nn.functional.cross_entropy(logits, data["slot"][ix])
+        policy.optimizer.zero_grad()
+        ce.backward()
+        th.nn.utils.clip_grad_norm_(policy.parameters(), 0.5)
+        policy.optimizer.step()
+        tot += float(ce.detach())
+    policy.set_training_mode(False)
+    return tot / steps
 
 
 def _held_out_fit(policy, obs: dict[str, th.Tensor], slot: th.Tensor, rows: np.ndarray, batch: int) -> dict[str, Any]:

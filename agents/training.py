@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 
 from baselines.heuristics import beam_search, failure_draws, greedy
@@ -74,6 +75,7 @@ class TrainConfig:
     bc_failures: str = "none"            # teacher of the failure episodes: none (as --bc) or adaptive (agents.imitation)
     bc_adaptive_time: float = 3.0        # --bc-failures adaptive: seconds per instance for the exact adaptive optimum
     bc_learning_rate: float = 3e-4       # PPO after cloning: gentler, so it refines instead of forgetting
+    bc_replay: int = 0                   # cloning minibatches fitted after every PPO update (DAPG-style anchor; 0: off)
     bc_ent_coef: float = 0.001
     eval_freq: int = 10_000
     eval_instances: int = 16             # held-out generated instances (generator mode)
@@ -614,17 +616,21 @@ def train(cfg: TrainConfig, log=print, given: set[str] | None = None) -> dict[st
     state["torch_threads"] = n_threads
     log(f"learner: {n_threads} torch thread(s){' (auto)' if not cfg.threads else ''}, device {model.device}")
     bc_info: dict[str, Any] = state.get("bc", {})
+    replay: dict[str, Any] = {}  # --bc-replay: the cloning states, kept for the anchor between PPO updates
     if cfg.bc != "none" and not cfg.resume:
         from .imitation import behaviour_clone
 
         tb, tc = time.perf_counter(), time.process_time()
-        bc_info = behaviour_clone(model, cfg, inst, gcfg, log=log)
+        bc_info = behaviour_clone(model, cfg, inst, gcfg, log=log, keep=replay if cfg.bc_replay > 0 else None)
         bc_info["seconds"] = time.perf_counter() - tb
         bc_info["cpu_seconds"] = time.process_time() - tc
         save_model_atomic(model, out / "clone.zip", cfg)  # the behaviour clone itself, before any PPO update
     # time-to-gap counts behaviour cloning (the reference solve is evaluation-only, reported apart)
     wall0 = float(state.get("wall_seconds", 0.0)) + float(bc_info.get("seconds", 0.0) if not cfg.resume else 0.0)
+    if cfg.resume and cfg.bc_replay > 0:
+        log("warning: --bc-replay: the cloning states are not saved, so the resumed run trains without the anchor")
     cb = _Callback(cfg, refs, out, state, wall0, log)
+    cb.replay = replay
     cb.runs = run_k
     if cfg.resume:
         cb.last_eval_step = done  # the checkpoint was saved right after its evaluation row
@@ -660,6 +666,8 @@ class _Callback(BaseCallback):
         self.next_eval = 0
         self.pbar = None
         self.history: list[dict] = []
+        self.replay: dict = {}
+        self.replay_gen = th.Generator().manual_seed(int(cfg.seed))
         # --distribution: held-out instances flown with failures at every evaluation (model selection)
         self.failure_insts = failure_eval_instances(cfg)
 
@@ -684,6 +692,11 @@ class _Callback(BaseCallback):
         return True
 
     def _on_rollout_start(self) -> None:
+        if self.replay and self.model.num_timesteps > 0:  # after each PPO update (none before the first rollout)
+            from .imitation import replay_step
+
+            ce = replay_step(self.model.policy, self.replay, self.replay_gen, self.cfg.bc_replay)
+            self.model.logger.record("train/bc_replay_ce", ce)
         if self.cfg.ent_coef_end is not None:
             coef = entropy_coefficient(self.cfg, self.model.num_timesteps, self.wall())
             self.model.ent_coef = coef  # type: ignore[attr-defined]  # a MaskablePPO (build_model)

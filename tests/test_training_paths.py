@@ -92,6 +92,42 @@ def test_mixture_env_trains_and_pads(tmp_path):
     assert all(r["failure_success_rate"] != "" for r in rows)
 
 
+def test_bc_replay_pulls_the_policy_back_to_the_teacher(tmp_path):
+    """--bc-replay: cloning minibatches between PPO updates lower the cloning loss of a
+    policy that PPO moved (and are logged); the anchor needs --bc."""
+    import torch
+
+    from agents.imitation import replay_step
+    from uavgbs_env.generator import generate
+
+    cfg = TrainConfig(instance="generated:150:4", bc="to_go_length", bc_episodes=6, bc_epochs=1, bc_replay=4,
+                      max_candidates=16, n_envs=2, n_steps=8, batch_size=16)
+    inst = generate(150, 4)
+    from agents.imitation import behaviour_clone
+
+    venv = SB3VecEnv(native_vec_env(2, instance=inst, max_candidates=16), seed=0)
+    model = build_model(cfg, venv)
+    keep: dict = {}
+    behaviour_clone(model, cfg, inst, None, log=lambda *_: None, keep=keep)
+    assert len(keep["slot"]) > 10
+    g = torch.Generator().manual_seed(0)
+    first = replay_step(model.policy, keep, g, 1)
+    for _ in range(10):
+        last = replay_step(model.policy, keep, g, 20)
+    assert last < first
+    spec = importlib.util.spec_from_file_location("train_main", ROOT / "train.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    with pytest.raises(SystemExit):
+        mod.parse_args(["--distribution", "--bc-replay", "4"])
+    cfg2 = TrainConfig(instance="generated:150:4", bc="to_go_length", bc_episodes=4, bc_epochs=1, bc_replay=2,
+                       timesteps=64, n_envs=2, n_steps=16, batch_size=16, n_epochs=1, eval_freq=10**9,
+                       out=str(tmp_path / "replay"), progress=False)
+    train(cfg2, log=lambda *a: None)
+    with open(next((tmp_path / "replay" / "logs").glob("run-*/progress.csv"))) as fh:
+        assert "train/bc_replay_ce" in fh.readline()
+
+
 def test_generalist_selection_weighs_count_and_failures():
     """Run 19's case: a later model with more successes but fewer optimal counts and failure
     successes must not replace its clone (success first did)."""
@@ -122,7 +158,6 @@ def test_failure_evaluation_flies_the_draws_fly_does(ds1):
 
 def test_fine_tuning_starts_from_the_shipped_weights(ds1):
     import agents
-
     from agents.modelio import ModelFile
     from agents.pretrained import model_path
 
