@@ -653,6 +653,8 @@ class _Callback(BaseCallback):
     """Progress bar, periodic evaluation, atomic checkpoint + best model, time limit."""
 
     runs: int  # the run number, set by train() (save_state falls back to the state's)
+    history: list[dict]  # every evaluation row of this process
+    replay: dict[str, Any]  # --bc-replay: the cloning states (set by train())
 
     def __init__(self, cfg, refs, out, state, wall0, log):
         super().__init__()
@@ -665,8 +667,8 @@ class _Callback(BaseCallback):
         self.last_eval_step = -1
         self.next_eval = 0
         self.pbar = None
-        self.history: list[dict] = []
-        self.replay: dict = {}
+        self.history = []
+        self.replay = {}
         self.replay_gen = th.Generator().manual_seed(int(cfg.seed))
         # --distribution: held-out instances flown with failures at every evaluation (model selection)
         self.failure_insts = failure_eval_instances(cfg)
