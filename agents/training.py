@@ -197,8 +197,8 @@ def _nanmean(xs) -> float:
 def score(ev: dict[str, Any], failures: bool, distribution: bool = False) -> tuple:
     """Lexicographic model-selection key (larger is better).
 
-    - one instance with failures: failure success, then deterministic success, station count
-      and length under failures;
+    - one instance with failures: failure success, then deterministic success and count gap,
+      then station count and length under failures;
     - ``distribution`` (the generalist, one model for both modes) with a failure evaluation:
       the optimal-count rate of the deterministic routes plus the pooled failure success
       rate (the issue's two headline targets, equal weight), then deterministic success, then
@@ -208,8 +208,10 @@ def score(ev: dict[str, Any], failures: bool, distribution: bool = False) -> tup
     def neg(x):
         return -x if x is not None and math.isfinite(x) else -math.inf
     if failures and "failure_success_rate" in ev:
-        return (ev["failure_success_rate"], ev["success_rate"], neg(ev.get("failure_mean_count")),
-                neg(ev.get("failure_mean_length")))
+        # the deterministic count gap before the failure figures: fine-tuned with failures only, a model
+        # once kept 100 % failure success while its failures-off route grew to 39 stations (9 optimal)
+        return (ev["failure_success_rate"], ev["success_rate"], neg(ev["mean_count_gap"]),
+                neg(ev.get("failure_mean_count")), neg(ev.get("failure_mean_length")))
     if distribution and "failure_success_rate" in ev:
         return (round(ev["optimal_count_rate"] + ev["failure_success_rate"], 9), ev["success_rate"],
                 neg(ev["mean_length_gap"]))

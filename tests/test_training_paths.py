@@ -140,6 +140,11 @@ def test_generalist_selection_weighs_count_and_failures():
     # a tie on the sum goes to deterministic success, then the shorter length gap
     tie = {**clone, "optimal_count_rate": 0.876, "failure_success_rate": 1.0}
     assert score(tie, False, distribution=True)[0] == score(clone, False, distribution=True)[0]
+    # one instance with failures: at equal failure success a failures-off route with 30 extra stations loses
+    start = {"success_rate": 1.0, "mean_count_gap": 0.0, "optimal_count_rate": 1.0, "mean_length_gap": 0.0,
+             "failure_success_rate": 1.0, "failure_mean_count": 9.5, "failure_mean_length": 1.2e5}
+    drift = {**start, "mean_count_gap": 30.0, "failure_mean_count": 9.2}
+    assert score(start, True) > score(drift, True)
 
 
 def test_failure_evaluation_flies_the_draws_fly_does(ds1):
