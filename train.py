@@ -207,11 +207,11 @@ ARCHITECTURE = ("embed_dim", "attention_layers", "logit_clip")  # what --init's 
 def _inherit_architecture(a, p) -> None:
     """--init: the network's shape and logit clipping come from the model it starts from,
     except where the option was typed (then ``init_from`` checks that the weights fit)."""
+    from agents import model_file
     from agents.modelio import ModelFile
-    from agents.pretrained import model_path
 
     try:
-        src = ModelFile(model_path() if a.init == "pretrained" else a.init)
+        src = ModelFile(model_file(a.init))  # the resolver agents.load uses: pretrained, a .zip or a run folder
     except Exception as exc:  # one line naming the file, no traceback
         p.error(f"--init {a.init}: {exc}")
     conf = src.meta.get("config") or {}

@@ -39,12 +39,16 @@ from common import RESULTS, machine  # noqa: E402
 SEED0 = 900_000
 
 
-def held_out(family: str, count: int):
+def family_instances(family: str, count: int, seed: int):
+    """``count`` routable instances of one family, from ``default_rng(seed + j)``."""
     from agents.training import held_out_instances
     from uavgbs_env.distribution import InstanceDistribution
 
-    return held_out_instances(count, seed=SEED0 + 10_000 * len(family),
-                              distribution=replace(InstanceDistribution(), families=(family,)))
+    return held_out_instances(count, seed=seed, distribution=replace(InstanceDistribution(), families=(family,)))
+
+
+def held_out(family: str, count: int):
+    return family_instances(family, count, SEED0 + 10_000 * len(family))
 
 
 FAILURE_POLICIES = ("robust_length_greedy", "to_go_length_greedy")
@@ -54,16 +58,14 @@ def failure_held_out(agent_spec: str, per_family: int, episodes: int, seed0: int
     """Per family, ``per_family`` held-out instances flown ``episodes`` times with failures by the
     agent and :data:`FAILURE_POLICIES` (common random numbers per instance): pooled success rate,
     instances where every episode reached B, and the mean length of the successes over |AB|."""
-    from agents.training import held_out_instances
     from uavgbs.fly import fly
     from uavgbs.policies import make_runner
-    from uavgbs_env.distribution import FAMILIES, InstanceDistribution
+    from uavgbs_env.distribution import FAMILIES
 
     runners = [make_runner(spec) for spec in (agent_spec, *FAILURE_POLICIES)]
     out: dict = {}
     for fam in FAMILIES:
-        insts = held_out_instances(per_family, seed=seed0 + 10_000 * len(fam),
-                                   distribution=replace(InstanceDistribution(), families=(fam,)))
+        insts = family_instances(fam, per_family, seed0 + 10_000 * len(fam))
         rows = []
         for runner in runners:
             succ = tot = full = 0

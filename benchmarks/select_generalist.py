@@ -22,7 +22,6 @@ import json
 import math
 import sys
 import time
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -37,14 +36,6 @@ VALIDATION_SEED = 700_000
 FAILURE_VALIDATION_SEED = 750_000
 
 
-def validation_instances(family_index: int, family: str, count: int, seed0: int):
-    from agents.training import held_out_instances
-    from uavgbs_env.distribution import InstanceDistribution
-
-    return held_out_instances(count, seed=seed0 + 10_000 * family_index,
-                              distribution=replace(InstanceDistribution(), families=(family,)))
-
-
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("models", nargs="+", help="model files (or 'pretrained')")
@@ -56,6 +47,7 @@ def main(argv=None) -> int:
     for flag in ("per_family", "failure_per_family", "failure_episodes"):
         if getattr(a, flag) < 1:
             ap.error(f"--{flag.replace('_', '-')} must be >= 1")
+    from bench_generalist import family_instances
     from bench_generalist import score as plan_score
 
     import agents
@@ -74,9 +66,9 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     rows: dict[str, dict] = {m: {"families": {}} for m in a.models}
     for k, fam in enumerate(FAMILIES):
-        det = validation_instances(k, fam, a.per_family, VALIDATION_SEED)
+        det = family_instances(fam, a.per_family, VALIDATION_SEED + 10_000 * k)
         opts = [solve(i) for i in det]
-        fail = validation_instances(k, fam, a.failure_per_family, FAILURE_VALIDATION_SEED)
+        fail = family_instances(fam, a.failure_per_family, FAILURE_VALIDATION_SEED + 10_000 * k)
         for m, ag in zip(a.models, loaded):
             sc = plan_score([solve_agent(i, ag) for i in det], opts)
             ev = evaluate_failures(ag, fail, a.failure_episodes, seed=0)
@@ -90,7 +82,7 @@ def main(argv=None) -> int:
         pooled = {"success_rate": float(np.mean([f["reach"] for f in fams])),
                   "optimal_count_rate": float(np.mean([f["optimal_count"] for f in fams])),
                   "failure_success_rate": float(np.mean([f["failure_success_rate"] for f in fams])),
-                  "mean_length_gap": float(np.mean(gaps)) if gaps else math.nan, "mean_count_gap": math.nan}
+                  "mean_length_gap": float(np.mean(gaps)) if gaps else math.nan}
         rows[m]["pooled"] = pooled
         rows[m]["key"] = list(score(pooled, False, distribution=True))
     order = sorted(a.models, key=lambda m: tuple(rows[m]["key"]), reverse=True)

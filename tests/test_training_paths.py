@@ -178,7 +178,7 @@ def test_fine_tuning_starts_from_the_shipped_weights(ds1):
     assert info["init"] == "pretrained"
 
 
-def test_main_job_defaults():
+def test_main_job_defaults(tmp_path):
     """python train.py: failures on, on an instance where they matter, from the shipped weights."""
     spec = importlib.util.spec_from_file_location("train_main", ROOT / "train.py")
     mod = importlib.util.module_from_spec(spec)
@@ -192,6 +192,10 @@ def test_main_job_defaults():
     shipped = ModelFile(model_path()).meta["config"]
     assert (cfg.embed_dim, cfg.attention_layers) == (shipped["embed_dim"], shipped["attention_layers"])
     assert mod.parse_args(["--attention-layers", "2"])[0].attention_layers == 2
+    import shutil
+
+    shutil.copyfile(model_path(), tmp_path / "best_model.zip")  # --init a run folder, as agents.load takes it
+    assert mod.parse_args(["--init", str(tmp_path)])[0].attention_layers == shipped["attention_layers"]
     cfg, _ = mod.parse_args(["--instance", "generated:50:1"])
     assert not cfg.failures and cfg.init == "none"
     inst = main_job_instance()
