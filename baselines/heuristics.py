@@ -164,7 +164,7 @@ class ToGoChoice(_StationRule):
         rules = instance.rules
         # after a successful correction at j its axis is 0: the larger error is the one it leaves
         vo, ho = rules.correct_batch(js, *rules.leg(s.node, js, s.v, s.h))
-        go = rules.graph.stations_to_go(js, np.maximum(vo, ho))
+        go = rules.graph.stations_to_go(s.node, js, np.maximum(vo, ho))
         detour = instance.distances(s.node, js) + instance.distances(instance.dest, js)
         return int(js[np.lexsort((detour, go))[0]])
 
@@ -179,7 +179,7 @@ class ToGoLengthChoice(_StationRule):
         rules = instance.rules
         vo, ho = rules.correct_batch(js, *rules.leg(s.node, js, s.v, s.h))
         left = np.maximum(vo, ho)
-        go = rules.graph.stations_to_go(js, left)
+        go = rules.graph.stations_to_go(s.node, js, left)
         rest = instance.distances(s.node, js) + rules.graph.length_to_go_at(js, left)
         return int(js[np.lexsort((rest, go))[0]])
 
@@ -196,7 +196,7 @@ class RobustLengthChoice(_StationRule):
         vo, ho = rules.correct_batch(js, *rules.leg(s.node, js, s.v, s.h))
         left = np.maximum(vo, ho)
         est = rules.graph.robust_length_at(js, left, instance.distances(s.node, js))
-        est[~np.isfinite(rules.graph.stations_to_go(js, left))] = np.inf
+        est[~np.isfinite(rules.graph.stations_to_go(s.node, js, left))] = np.inf
         if not np.isfinite(est).any():
             return ToGoLengthChoice().pick(instance, s, js)
         return int(js[np.argmin(est)])

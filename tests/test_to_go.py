@@ -1,6 +1,7 @@
-"""The stations-to-go bound of the leg graph (``LegGraph.to_go_thresholds``): a lower
-bound on the stations still needed from a post-correction state, checked against the
-exact label solver from A and against a forward brute force over the relaxed states."""
+"""The stations-to-go bound of the leg graph (``LegGraph.to_go_tables``): a lower bound on
+the stations still needed from a post-correction state, checked against the exact label
+solver from A and against a forward brute force over the relaxed states (rule 5 ignored but
+for flying straight back)."""
 
 from __future__ import annotations
 
@@ -17,10 +18,14 @@ def test_contest_datasets_bound_is_the_optimum(ds1, ds2):
     for inst, count in ((ds1, 8), (ds2, 12)):
         g = inst.rules.graph
         assert g.stations_lower_bound() == count == solve(inst).count
-        t = g.to_go_thresholds()
-        assert t.shape == (inst.n, TO_GO_LEVELS + 1)
-        assert np.all(t[:, 1:] >= t[:, :-1])  # more stations allowed: a larger admissible error
-        assert np.all(t[inst.dest] == np.inf)
+        best, via, second = g.to_go_tables()
+        for t in (best, second):
+            assert t.shape == (inst.n, TO_GO_LEVELS + 1)
+            assert np.all(t[:, 1:] >= t[:, :-1])  # more stations allowed: a larger admissible error
+            assert np.all(t[inst.dest] == np.inf)
+        assert np.all(second <= best)
+        legs = g.to_go_thresholds(g.sources, g.indices)  # every leg's own thresholds
+        assert np.all(legs[:, 1:] >= legs[:, :-1])
 
 
 @pytest.mark.parametrize("preset", ["ds1", "ds2"])
@@ -38,19 +43,20 @@ def test_bound_never_exceeds_the_optimum(preset):
     assert total >= 10 and equal >= 0.8 * total, (equal, total)  # measured: every one equal
 
 
-def _brute_to_go(inst, j: int, e: float, depth: int, safe: bool = False) -> float:
-    """Forward search over the relaxed states (rule 5 ignored): the least error per node and
-    depth dominates (every condition is monotone in it). ``safe``: never to a problem station."""
+def _brute_to_go(inst, i: int, j: int, e: float, depth: int, safe: bool = False) -> float:
+    """Forward search over the relaxed states (rule 5 ignored but for flying straight back
+    to the station one came from): the least error per (node, previous node) and depth
+    dominates (every condition is monotone in it). ``safe``: never to a problem station."""
     r = inst.rules
     n = inst.n
     dist = inst.dist
-    frontier = {j: e}
+    frontier = {(i, j): e}
     for d in range(depth + 1):
-        nxt: dict[int, float] = {}
-        for k, ek in frontier.items():
+        nxt: dict[tuple[int, int], float] = {}
+        for (prev, k), ek in frontier.items():
             u = 1 if r.corr_axis[k] == 0 else 0  # the axis k leaves uncorrected
             for m in range(n):
-                if m == k or not r.target[m] or (safe and inst.problem[m] and m != inst.dest):
+                if m in (k, prev) or not r.target[m] or (safe and inst.problem[m] and m != inst.dest):
                     continue
                 gm = r.delta * dist[k, m]
                 arr = [0.0, 0.0]
@@ -60,8 +66,8 @@ def _brute_to_go(inst, j: int, e: float, depth: int, safe: bool = False) -> floa
                 if m == inst.dest:
                     return float(d)
                 left = arr[1] if r.corr_axis[m] == 0 else arr[0]  # m corrects its axis
-                if left < nxt.get(m, np.inf):
-                    nxt[m] = left
+                if left < nxt.get((k, m), np.inf):
+                    nxt[(k, m)] = left
         frontier = nxt
     return np.inf
 
@@ -73,22 +79,46 @@ def test_to_go_equals_a_forward_brute_force(safe):
     for seed in range(6):
         inst = generate(14, seed, PRESETS["ds1"])
         g = inst.rules.graph
-        stations = np.flatnonzero(inst.is_station)
         for _ in range(25):
-            j = int(rng.choice(stations))
-            tau = g.to_go_thresholds(safe=safe)[j]
+            leg = int(rng.integers(g.n_legs))
+            i, j = int(g.sources[leg]), int(g.indices[leg])
+            if not inst.is_station[j]:
+                continue
+            tau = g.to_go_thresholds(i, [j], safe=safe)[0]
             # probe just below / above the thresholds and at random errors
             finite = tau[np.isfinite(tau) & (tau >= 0)]
             probes = list(rng.uniform(0, 30, 2)) + [max(0.0, float(t) - 1e-6) for t in finite[:2]] + \
                 [float(t) + 1e-6 for t in finite[:2]]
             for e in probes:
-                got = float(to_go_counts(g.to_go_thresholds(safe=safe)[[j]], np.array([e]))[0][0])
-                if e > g.to_go_thresholds(safe=safe)[j, -1]:
-                    got = np.inf
-                want = _brute_to_go(inst, j, e, depth=inst.n, safe=safe)
-                assert got == want, (seed, j, e, got, want)
+                n_go, dead = to_go_counts(tau[None, :], np.array([e]))
+                got = np.inf if dead[0] else float(n_go[0])
+                want = _brute_to_go(inst, i, j, e, depth=inst.n, safe=safe)
+                assert got == want, (seed, i, j, e, got, want)
                 checked += 1
     assert checked > 100
+
+
+def test_two_cycle_elimination_finds_the_long_missions_counts():
+    """Held-out long missions of benchmarks/bench_generalist.py (seeds 940 012, 940 065) on
+    which the bound without 2-cycle elimination (rule 5 wholly relaxed: a route could shed
+    its error flying back and forth between a V and an H station) sent ``to_go_length_greedy``
+    into a dead end (measured before the elimination: both dead-ended): with it, the greedy
+    reaches B at the optimal count, and the elimination binds (some leg's thresholds lie
+    below its target's best)."""
+    from baselines.heuristics import to_go_length_greedy
+    from uavgbs_env.distribution import InstanceDistribution
+
+    dist = InstanceDistribution(families=("long",))
+    for seed in (940_012, 940_065):
+        inst = dist.sample(np.random.default_rng(seed), name=f"held-out:{seed}")
+        opt = solve(inst)
+        plan = to_go_length_greedy(inst)
+        assert opt.found and plan.found and plan.count == opt.count, (seed, plan.count, opt.count)
+        g = inst.rules.graph
+        best, via, second = g.to_go_tables()
+        assert g.stations_lower_bound() <= opt.count
+        legs = g.to_go_thresholds(g.sources, g.indices)
+        assert np.all(legs <= best[g.indices]) and np.any(legs < best[g.indices])
 
 
 def test_env_features_are_the_bound(ds1, ds2):
@@ -117,15 +147,15 @@ def test_env_features_are_the_bound(ds1, ds2):
                 cand = obs["candidates"][:k]
                 va, ha = r.leg(u.current, cand, u.v, u.h)
                 left = np.where(r.corr_axis[cand] == V_AXIS, ha, va)
-                want = np.minimum(g.stations_to_go(cand, left), TO_GO_LEVELS)
+                want = np.minimum(g.stations_to_go(u.current, cand, left), TO_GO_LEVELS)
                 feats = obs["candidate_features"][:k]
                 got = np.rint(feats[:, col["to_go"]] * legs)
-                dead = ~np.isfinite(g.stations_to_go(cand, left))
+                dead = ~np.isfinite(g.stations_to_go(u.current, cand, left))
                 checked += k
                 mismatched += int(np.sum((got != want) | (feats[:, col["dead_end"]] != dead)))
                 excess = np.minimum(want - want.min(), TO_GO_EXCESS_CAP) if k else want
                 mismatched += int(np.sum(feats[:, col["to_go_excess"]] != excess.astype(np.float32)))
-                ts = g.to_go_thresholds(safe=True)[cand]
+                ts = g.to_go_thresholds(u.current, cand, safe=True)
                 s_go, s_dead = to_go_counts(ts, left)
                 mismatched += int(np.sum(np.rint(feats[:, col["safe_to_go"]] * legs) != s_go))
                 mismatched += int(np.sum(feats[:, col["safe_dead_end"]] != s_dead))
@@ -239,7 +269,7 @@ def test_robust_length_greedy_on_the_contest_data(ds1, ds2):
     """The failure-aware heuristic under 1000 failure episodes (common random numbers, seed
     0): success >= 0.99 with a mean length below the best fixed route with P = 1 on both
     datasets (measured: 1.000 / 104 331 m and 0.998 / 151 979 m), where to_go_length_greedy
-    loses two thirds of dataset 2's missions; and flown with *every* problem correction
+    loses about half of dataset 2's missions (measured: 153 of 300 reach B); and flown with *every* problem correction
     failing it still reaches B (its plan survives the worst case)."""
     from baselines.heuristics import RobustLengthChoice, ToGoLengthChoice, failure_draws
 
@@ -251,7 +281,7 @@ def test_robust_length_greedy_on_the_contest_data(ds1, ds2):
         worst = _fly_rule(inst, RobustLengthChoice(), np.ones(inst.n))
         assert worst.success and len(worst.failed) > 0, worst
     base = [_fly_rule(ds2, ToGoLengthChoice(), u[e]).success for e in range(300)]
-    assert np.mean(base) < 0.5
+    assert np.mean(base) < 0.6
 
 
 def test_robust_columns_are_the_heuristic(ds2):
@@ -276,7 +306,7 @@ def test_robust_columns_are_the_heuristic(ds2):
             vo, ho = rules.correct_batch(js, *rules.leg(s.node, js, s.v, s.h))
             left = np.maximum(vo, ho)
             ref = g.robust_length_at(js, left, ds2.distances(s.node, js)) / env.unwrapped._s.ab
-            ref[~np.isfinite(g.stations_to_go(js, left))] = np.inf  # proven dead ends: capped, as the heuristic skips them
+            ref[~np.isfinite(g.stations_to_go(s.node, js, left))] = np.inf  # proven dead ends: capped, as the heuristic skips them
             fin = np.isfinite(ref) & (ref < 4)
             assert np.allclose(f[fin, k28], ref[fin], rtol=1e-5, atol=1e-6)
             assert np.all(f[~np.isfinite(ref), k28] == 4.0)

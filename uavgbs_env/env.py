@@ -20,7 +20,7 @@ from .errors import ArgumentError
 from .flight import FlightState, fly, start_from
 from .generator import GeneratorConfig, sample, sample_reachable
 from .instance import Instance, InstanceError
-from .leggraph import ROBUST_GRID, length_bins, to_go_counts
+from .leggraph import ROBUST_GRID, gather_to_go, length_bins, to_go_counts
 from .params import Params, get_preset
 from .rules import H_AXIS, TOL, V_AXIS
 
@@ -297,23 +297,32 @@ class _Static:
         b = length_bins(e, inv[js], ROBUST_GRID)
         return d_l * self.l_over_ab + _robust_completion(f[js, b], sc[js, b], pr[js])
 
-    def _thresholds_e(self, safe: bool) -> np.ndarray:
+    def _thresholds_e(self, safe: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         key = "_safe_to_go_e" if safe else "_to_go_e"
         t = self.__dict__.get(key)
         if t is None:
-            t = self.__dict__[key] = (self.rules.graph.to_go_thresholds(safe=safe) / self.E).astype(np.float32)
+            best, via, second = self.rules.graph.to_go_tables(safe=safe)
+            t = self.__dict__[key] = ((best / self.E).astype(np.float32), via,
+                                      (second / self.E).astype(np.float32))
         return t
 
     @property
-    def to_go_e(self) -> np.ndarray:
-        """(n, levels + 1) float32 stations-to-go thresholds / E (``LegGraph.to_go_thresholds``),
-        computed on first use: an env without the to-go columns never pays for them."""
+    def to_go_e(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(best / E, via, second / E)``: the stations-to-go tables (``LegGraph.to_go_tables``),
+        thresholds float32, computed on first use (an env without the to-go columns never pays
+        for them); :func:`~uavgbs_env.leggraph.gather_to_go` reads a leg's thresholds."""
         return self._thresholds_e(False)
 
     @property
-    def safe_to_go_e(self) -> np.ndarray:
-        """The same for ``LegGraph.to_go_thresholds(safe=True)`` (no problem station after the current one)."""
+    def safe_to_go_e(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The same for ``LegGraph.to_go_tables(safe=True)`` (no problem station after the current one)."""
         return self._thresholds_e(True)
+
+    def to_go_rows(self, i: int, js: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+        """The (k, levels + 1) float32 thresholds / E of the legs ``i -> js`` (``None``: every
+        node), plain and safe."""
+        nodes = np.arange(self.n) if js is None else js
+        return gather_to_go(*self.to_go_e, i, nodes), gather_to_go(*self.safe_to_go_e, i, nodes)
 
     def __getstate__(self) -> dict:
         state = self.__dict__.copy()
@@ -392,11 +401,12 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
       ``is_current``            1 for the current node
       ``to_go``                 stations still needed after a successful correction there,
                                 ``LegGraph.stations_to_go`` (an exact backward relaxation that
-                                ignores rule 5, so a lower bound; saturated at 32) / (|AB| / L)
+                                ignores rule 5 but for flying straight back, so a lower bound;
+                                saturated at 32) / (|AB| / L)
       ``to_go_excess``          ``to_go`` (in stations) minus the fewest over the candidates,
                                 capped at 4: 0 on the candidates that keep the count bound
       ``dead_end``              1 where B is unreachable after a correction there, even with
-                                rule 5 relaxed (a proof, unlike a low ``to_go``)
+                                rule 5 relaxed as in ``to_go`` (a proof, unlike a low ``to_go``)
       ``to_go_length``          (d(cur, j) + the relaxed length from j to B) / |AB|, capped at
                                 4 (also where the relaxation has no route): the length of
                                 ``LegGraph.length_to_go`` (rule 5 ignored, the errors rounded
@@ -406,7 +416,7 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
                                 clipped to +-10: 0 on the candidate the relaxation would fly
                                 next, 1 at 0.01 %, 3.5 at 0.1 %, 6.7 at 1 %
       ``safe_to_go``            as ``to_go``, but over routes whose later stations are never
-                                problem stations (``to_go_thresholds(safe=True)``): every
+                                problem stations (``to_go_tables(safe=True)``): every
                                 later correction certain
       ``safe_dead_end``         1 where no such route exists (rule 5 relaxed): from there on
                                 some correction must risk failing
@@ -866,7 +876,7 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
         columns, over which ``to_go_excess`` and ``to_go_length_excess`` are taken."""
         s = self._s
         e = np.maximum(out[14], out[15])
-        t, ts = (s.to_go_e, s.safe_to_go_e) if js is None else (s.to_go_e[js], s.safe_to_go_e[js])
+        t, ts = s.to_go_rows(self.current, js)
         n_go, dead = to_go_counts(t, e)
         few = int(n_go[sel].min()) if n_go[sel].size else 0
         _to_go_planes(out, n_go, dead, few, s.to_go_scale)

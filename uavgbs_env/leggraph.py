@@ -45,14 +45,26 @@ def length_bins(e: np.ndarray, inv_step: np.ndarray, grid: int = LENGTH_GRID) ->
 
 def to_go_counts(t: np.ndarray, e: np.ndarray, levels: int = TO_GO_LEVELS) -> tuple[np.ndarray, np.ndarray]:
     """Stations to go (saturated at ``levels``, also at dead ends) and the dead-end flags of
-    nodes whose thresholds (rows of :meth:`LegGraph.to_go_thresholds`, gathered: (k,
-    levels + 1)) are ``t`` when the error a correction there leaves is ``e`` (k,). The one
-    reader of the thresholds: :meth:`LegGraph.stations_to_go` in float64 and both envs on
-    their float32 copies / E (bit for bit between them)."""
+    the legs whose thresholds (:meth:`LegGraph.to_go_thresholds`, (k, levels + 1)) are ``t``
+    when the error a correction at their targets leaves is ``e`` (k,). The one reader of the
+    thresholds: :meth:`LegGraph.stations_to_go` in float64 and both envs on their float32
+    copies / E (bit for bit between them)."""
     n_go = np.count_nonzero(t[:, :levels] < e[:, None], axis=1)
     dead = e > t[:, levels]
     n_go[dead] = levels
     return n_go, dead
+
+
+def gather_to_go(best: np.ndarray, via: np.ndarray, second: np.ndarray, prev, nodes) -> np.ndarray:
+    """(k, levels + 1) thresholds of the legs ``prev -> nodes`` (``nodes`` (k,) indices into the
+    tables' rows, ``prev`` a scalar or (k,) in the numbering of ``via``) from the per-node
+    tables of :meth:`LegGraph.to_go_tables`: ``second`` where the node's best leg goes back to
+    ``prev``, else ``best``. The one reader of the tables: the graph in float64 and both envs
+    on their float32 copies / E."""
+    nodes = np.asarray(nodes, dtype=np.int64)
+    prev = np.asarray(prev)
+    back = via[nodes] == (prev[:, None] if prev.ndim else prev)
+    return np.where(back, second[nodes], best[nodes])
 
 
 def order_to_b(instance: Instance) -> np.ndarray:
@@ -168,37 +180,53 @@ class LegGraph:
             self.__dict__["_hops"] = hops
         return hops
 
-    def to_go_thresholds(self, levels: int = TO_GO_LEVELS, safe: bool = False) -> np.ndarray:
-        """(n, levels + 1) float: column ``c < levels`` is ``tau_c(j)``, the largest error
-        ``e`` such that B can be reached with at most ``c`` more stations after a successful
-        correction at ``j`` that leaves ``e`` on the axis ``j`` does not correct (``-inf``:
-        none); column ``levels`` is the limit ``tau_inf(j)`` over any number of stations.
-        ``inf`` at B (0 more stations). Computed once per graph (cached).
+    def to_go_tables(self, levels: int = TO_GO_LEVELS, safe: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(best, via, second)``, each (n, levels + 1): the stations-to-go thresholds of
+        every leg into every node, stored per node (:func:`gather_to_go` reads them; the
+        thresholds of the leg ``i -> j`` are ``second[j]`` where ``via[j] == i``, else
+        ``best[j]``). Column ``c < levels`` of the thresholds of ``i -> j`` is
+        ``tau_c(i, j)``, the largest error ``e`` such that B can be reached with at most ``c``
+        more stations after a successful correction at ``j``, reached from ``i``, that leaves
+        ``e`` on the axis ``j`` does not correct (``-inf``: none); column ``levels`` is the
+        limit ``tau_inf`` over any number of stations. ``inf`` at B (0 more stations).
+        ``via[j]``: the target of ``j``'s best leg at that level (-1 where ``j`` has none).
+        Computed once per graph (cached).
 
-        Why one number suffices: after a correction at station ``j`` the corrected axis is
-        0, so the state is ``(j, e)``; a leg ``j -> k`` of growth ``g`` arrives with ``g``
-        on the corrected axis and ``e + g`` on the other. It is admissible iff
+        Why one number per leg suffices: after a correction at station ``j`` the corrected
+        axis is 0, so the state is ``(j, e)``; a leg ``j -> k`` of growth ``g`` arrives with
+        ``g`` on the corrected axis and ``e + g`` on the other. It is admissible iff
         ``g <= lim_o(k)`` and ``e + g <= lim_u(k)`` (``o``/``u``: the axis ``j`` corrects /
         leaves), and the state after ``k``'s correction is ``(k, e + g)`` if ``k`` corrects
         the same axis as ``j``, else ``(k, g)``. Every condition is monotone in ``e``, so
-        the states from which B is reachable within ``c`` stations are ``e <= tau_c(j)``,
-        with ``tau_0`` from the legs into B and the Bellman recursion
+        the states from which B is reachable within ``c`` stations are ``e <= tau_c``, with
+        ``tau_0`` from the legs into B and the Bellman recursion over the legs ``j -> k``,
+        ``k != i``, of
 
-            tau_c(j) = max over legs j -> k of  lim_u(k) - g                 (k = B, or k corrects the other axis and g <= tau_{c-1}(k))
-                                                min(lim_u(k), tau_{c-1}(k)) - g   (k corrects the same axis)
+            val_c(j -> k) = lim_u(k) - g                        (k = B, or k corrects the other axis and g <= tau_{c-1}(j, k))
+                            min(lim_u(k), tau_{c-1}(j, k)) - g  (k corrects the same axis)
 
-        (only where ``g <= lim_o(k)``), iterated over the CSR legs (``O(legs)`` numpy per
-        level) until it stops changing (then ``tau_c = tau_inf`` for every larger ``c``).
+        (only where ``g <= lim_o(k)``): ``tau_c(i, j) = max over k != i of val_c(j -> k)``,
+        which is ``j``'s largest value unless that leg goes back to ``i``, then its second
+        largest (``best``, ``via``, ``second``: one ``reduceat`` pass over the CSR legs per
+        level, ``O(legs)``), iterated until nothing changes (then ``tau_c = tau_inf`` for
+        every larger ``c``). ``val_c`` grows with ``c`` (``tau_{c-1}`` does, by induction),
+        so each level's thresholds are at least the last's.
 
-        It relaxes one rule only: rule 5 (a station at most once) is ignored, so
-        :meth:`stations_to_go` is a *lower bound* on the stations any real route needs from
-        ``(j, e)``, and ``e > tau_inf(j)`` proves a dead end. Failures (rule 6) are not
-        modelled: the bound assumes the corrections succeed.
+        It relaxes rule 5 (a station at most once) only partly: a route may not fly straight
+        back to the station it came from (2-cycle elimination, as in the ng-route and
+        2-cycle relaxations of vehicle routing), but may return later. A real route does
+        neither, so :meth:`stations_to_go` is a *lower bound* on the stations any real route
+        needs, and ``e > tau_inf`` proves a dead end. Without the elimination the bound let
+        a route shed its error by flying back and forth between a V and an H station: on
+        the held-out long missions of ``benchmarks/bench_generalist.py`` the to-go greedy
+        then dead-ended on 3 of 100 and missed the optimal count on 5; with it, none of 400
+        held-out instances (four families) is missed (measured with ``to_go_length_greedy``).
+        Failures (rule 6) are not modelled: the bound assumes the corrections succeed.
 
         ``safe=True``: the same over the legs into B and into stations that cannot fail
         only (problem stations are never flown to; the station ``j`` itself may be one):
         a lower bound on the stations a route needs from ``(j, e)`` when every later
-        correction must be certain, ``e > tau_inf(j)`` proving that none is."""
+        correction must be certain, ``e > tau_inf`` proving that none is."""
         key = f"_to_go_{levels}_{'safe' if safe else 'all'}"
         hit = self.__dict__.get(key)
         if hit is not None:
@@ -216,33 +244,55 @@ class LegGraph:
         if safe:
             usable &= ~rules.problem[dst].astype(bool) | to_b
         base = np.where(usable, lim[u, dst] - g, -np.inf)
-        rows = self.indptr[:-1][self.out_degree > 0]
         has = self.out_degree > 0
+        rows = self.indptr[:-1][has]
+        pos = np.arange(dst.size)
 
-        def row_max(x: np.ndarray) -> np.ndarray:
-            out = np.full(n, -np.inf)
-            if x.size:
-                out[has] = np.maximum.reduceat(x, rows)
-            out[dest] = np.inf
-            return out
+        def tops(val: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+            best, via, second = np.full(n, -np.inf), np.full(n, -1, np.int64), np.full(n, -np.inf)
+            if val.size:
+                top = np.maximum.reduceat(val, rows)
+                best[has] = top
+                # the first leg of each row at its best value (every row has legs here)
+                first = np.minimum.reduceat(np.where(val == best[src], pos, dst.size), rows)
+                live = np.isfinite(top)
+                via[np.flatnonzero(has)[live]] = dst[first[live]]
+                rest = val.copy()
+                rest[first[live]] = -np.inf
+                second[has] = np.maximum.reduceat(rest, rows)
+            best[dest] = second[dest] = np.inf
+            via[dest] = -1
+            return best, via, second
 
-        tau = row_max(np.where(to_b, base, -np.inf))
-        cols = [tau]
+        def leg_tau(t: tuple[np.ndarray, np.ndarray, np.ndarray]) -> np.ndarray:
+            best, via, second = t
+            return np.where(via[dst] == src, second[dst], best[dst])
+
+        level = tops(np.where(to_b, base, -np.inf))
+        cols = [level]
         for _ in range(max(4 * n, 64)):  # a level adds a station: it settles within n levels
-            tk = tau[dst]
-            cand = np.where(same, np.minimum(base, tk - g), np.where(to_b | (g <= tk), base, -np.inf))
-            new = np.maximum(row_max(cand), tau)
-            if np.array_equal(new, tau):
+            tk = leg_tau(level)
+            val = np.where(same, np.minimum(base, tk - g), np.where(to_b | (g <= tk), base, -np.inf))
+            new = tops(val)
+            if all(np.array_equal(a, b) for a, b in zip(new, level)):
                 break
             cols.append(new)
-            tau = new
-        out = np.empty((n, levels + 1))
-        for c in range(levels):
-            out[:, c] = cols[min(c, len(cols) - 1)]
-        out[:, levels] = tau
-        out.setflags(write=False)
+            level = new
+        out = tuple(np.empty((n, levels + 1), dtype=a.dtype) for a in level)
+        for c in range(levels + 1):
+            src_col = cols[min(c, len(cols) - 1)] if c < levels else level
+            for a, b in zip(out, src_col):
+                a[:, c] = b
+        for a in out:
+            a.setflags(write=False)
         self.__dict__[key] = out
-        return out
+        return out  # type: ignore[return-value]
+
+    def to_go_thresholds(self, prev, nodes, levels: int = TO_GO_LEVELS, safe: bool = False) -> np.ndarray:
+        """(k, levels + 1) float: the thresholds of the legs ``prev -> nodes`` (``prev`` a node
+        or an array broadcasting with ``nodes``; see :meth:`to_go_tables`)."""
+        best, via, second = self.to_go_tables(levels, safe)
+        return gather_to_go(best, via, second, prev, nodes)
 
     def length_to_go(self, grid: int = LENGTH_GRID) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(length, count, step)``: the lexicographic optimum (fewest stations, then the
@@ -400,12 +450,12 @@ class LegGraph:
         b = length_bins(np.asarray(e, dtype=float).reshape(-1), 1.0 / step[js], grid)
         return length[js, b]
 
-    def stations_to_go(self, nodes, e, levels: int = TO_GO_LEVELS) -> np.ndarray:
+    def stations_to_go(self, prev, nodes, e, levels: int = TO_GO_LEVELS) -> np.ndarray:
         """(k,) float: the fewest stations still needed after a successful correction at each
-        of ``nodes`` that leaves error ``e`` on its other axis (see :meth:`to_go_thresholds`:
-        a lower bound, rule 5 relaxed); ``levels`` where ``levels`` or more would be needed,
-        ``inf`` where B cannot be reached at all. 0 at B."""
-        t = self.to_go_thresholds(levels)[np.asarray(nodes, dtype=np.int64)]
+        of ``nodes``, flown to from ``prev``, that leaves error ``e`` on its other axis (see
+        :meth:`to_go_tables`: a lower bound, rule 5 relaxed); ``levels`` where ``levels`` or
+        more would be needed, ``inf`` where B cannot be reached at all. 0 at B."""
+        t = self.to_go_thresholds(prev, nodes, levels)
         n_go, dead = to_go_counts(t, np.asarray(e, dtype=float).reshape(-1), levels)
         return np.where(dead, np.inf, n_go.astype(float))
 
@@ -418,7 +468,7 @@ class LegGraph:
         js, g = self.indices[lo:hi], self.growth[lo:hi]
         if js.size == 0:
             return float("inf")
-        go = np.where(js == dest, -1.0, self.stations_to_go(js, g, levels))
+        go = np.where(js == dest, -1.0, self.stations_to_go(a, js, g, levels))
         return float(go.min() + 1.0)
 
     def by_index(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

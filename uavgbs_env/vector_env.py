@@ -55,7 +55,7 @@ from .env import (
 from .errors import ArgumentError
 from .flight import start_from
 from .generator import sample_reachable
-from .leggraph import LENGTH_GRID, ROBUST_GRID, TO_GO_LEVELS, leg_graph, length_bins, to_go_counts
+from .leggraph import LENGTH_GRID, ROBUST_GRID, TO_GO_LEVELS, gather_to_go, leg_graph, length_bins, to_go_counts
 from .rules import StackedRules, leg_ok_gathered
 
 F, G = len(FEATURE_NAMES), len(GLOBAL_NAMES)
@@ -188,10 +188,13 @@ class UAVGBSVectorEnv(VectorEnv):
         # each: the empty candidate slots gather zeros.
         self._LF = np.zeros((P * n * D + 1, F), f32)
         self._dyn_z = np.zeros((9, P * n + 1), f32)
-        # per flat node, the stations-to-go thresholds / E (``_Static.to_go_e``); the extra
-        # row (empty slots) is +inf: 0 stations to go, no dead end, so zeros as features
-        self._to_go = np.full((P * n + 1, TO_GO_LEVELS + 1), np.inf, f32)
-        self._safe_to_go = np.full((P * n + 1, TO_GO_LEVELS + 1), np.inf, f32)  # the same, safe=True
+        # per flat node, the stations-to-go tables (``_Static.to_go_e``: best / E, via in the
+        # instance's own numbering, second / E); the extra row (empty slots) is +inf, via -1:
+        # 0 stations to go, no dead end, so zeros as features
+        L1 = TO_GO_LEVELS + 1
+        self._to_go = (np.full((P * n + 1, L1), np.inf, f32), np.full((P * n + 1, L1), -1, np.int64),
+                       np.full((P * n + 1, L1), np.inf, f32))
+        self._safe_to_go = tuple(a.copy() for a in self._to_go)  # the same, safe=True
         self._to_go_scale = np.zeros(P, f32)
         # per flat node, the relaxed lengths to B / |AB| and E / grid step (``_Static.length_to_go``);
         # the extra row is 0: the empty slots' to_go_length is 0 (their excess is zeroed)
@@ -274,8 +277,8 @@ class UAVGBSVectorEnv(VectorEnv):
         assert np.all(s.dyn[8:10] == s.dyn[8, 0])
         self._cap32 = s.dyn[8, 0] if n else np.float32(0.0)
         if self.to_go_features:
-            self._to_go[rows] = s.to_go_e
-            self._safe_to_go[rows] = s.safe_to_go_e
+            for dst, src in zip(self._to_go + self._safe_to_go, s.to_go_e + s.safe_to_go_e):
+                dst[rows] = src
             self._len_t[rows], self._len_inv[rows] = s.length_to_go
             self._l_over_ab[k] = s.l_over_ab
             if self.failures:
@@ -696,7 +699,8 @@ class UAVGBSVectorEnv(VectorEnv):
         N, K = self.num_envs, self.max_candidates
         NK = N * K
         e = np.maximum(cf[:, 14], cf[:, 15])
-        n_go, dead = to_go_counts(np.take(self._to_go, node, axis=0), e)
+        prev = np.repeat(self._cur, K) if dense else self._cur[r]  # the leg's source, per candidate row
+        n_go, dead = to_go_counts(gather_to_go(*self._to_go, prev, node), e)
         est = self._len_t[node, length_bins(e, self._len_inv[node])]
         big = TO_GO_LEVELS + 1
         inf = np.float32(np.inf)
@@ -720,7 +724,7 @@ class UAVGBSVectorEnv(VectorEnv):
         _length_planes(planes, est, bst)
         if dense:
             planes[25][cm[:NK] == 0] = 0.0  # the empty slots: zeros, as the scalar env pads
-        _safe_planes(planes, *to_go_counts(np.take(self._safe_to_go, node, axis=0), e), scale)
+        _safe_planes(planes, *to_go_counts(gather_to_go(*self._safe_to_go, prev, node), e), scale)
         best_r = np.full(N, inf, np.float32)
         if self.failures:
             est_r = self._robust_at(node, e, dead)
@@ -802,14 +806,15 @@ class UAVGBSVectorEnv(VectorEnv):
         pool = self._pool
         flat = blk.reshape(-1)
         e32 = np.maximum(out[14], out[15]).reshape(-1)
-        n_go, dead = to_go_counts(np.take(self._to_go, flat, axis=0), e32)
+        prev = np.repeat(self._cur, n)
+        n_go, dead = to_go_counts(gather_to_go(*self._to_go, prev, flat), e32)
         est = self._len_t[flat, length_bins(e32, self._len_inv[flat])]
         est += out[3].reshape(-1) * np.repeat(self._l_over_ab[pool], n)
         planes = np.empty((F, n_go.size), np.float32)
         scale = np.repeat(self._to_go_scale[pool], n)
         _to_go_planes(planes, n_go, dead, np.repeat(fewest, n), scale)
         _length_planes(planes, est, np.repeat(best, n))
-        _safe_planes(planes, *to_go_counts(np.take(self._safe_to_go, flat, axis=0), e32), scale)
+        _safe_planes(planes, *to_go_counts(gather_to_go(*self._safe_to_go, prev, flat), e32), scale)
         if self.failures:
             est_r = self._robust_at(flat, e32, dead)
             est_r += out[3].reshape(-1) * np.repeat(self._l_over_ab[pool], n)
