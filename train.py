@@ -118,7 +118,9 @@ def parse_args(argv=None) -> tuple[TrainConfig, argparse.Namespace]:
     p.add_argument("--max-steps", type=int, default=d.max_steps, help="episode cap while training")
     p.add_argument("--threads", type=_threads, default=d.threads, metavar="N|auto",
                    help="torch threads (default auto: the idle cores, by the load average)")
-    p.add_argument("--time-limit", type=float, default=None, metavar="S", help="stop training after S seconds")
+    p.add_argument("--time-limit", type=float, default=None, metavar="S",
+                   help="stop training after S seconds of wall time, cloning included; PPO stops early enough for "
+                        "the final evaluation (as long as the last one took) to fit")
     p.add_argument("--report-episodes", type=int, default=200,
                    help="failure episodes of the final report (0: skip failures; -1: no report)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")

@@ -105,7 +105,7 @@ class TrainConfig:
     max_candidates: int = 16              # every optimal choice on the contest data ranks < 15 (tests/test_candidates.py)
     threads: int = 0                     # torch threads; 0: auto (the idle cores, see resolve_threads)
     progress: bool = True
-    time_limit: float | None = None      # seconds of training (stops early)
+    time_limit: float | None = None      # seconds of training, cloning and the final evaluation included (stops early)
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
@@ -690,8 +690,11 @@ class _Callback(BaseCallback):
     def _on_step(self) -> bool:
         if self.pbar is not None:
             self.pbar.update(self.training_env.num_envs)
-        if self.cfg.time_limit is not None and self.wall() >= self.cfg.time_limit:
-            self.log(f"time limit {self.cfg.time_limit:g} s reached at {self.model.num_timesteps} steps")
+        # the final evaluation counts within the limit: stop when the last one would not fit
+        reserve = float(self.history[-1]["eval_seconds"]) if self.history else 0.0
+        if self.cfg.time_limit is not None and self.wall() + reserve >= self.cfg.time_limit:
+            self.log(f"time limit {self.cfg.time_limit:g} s reached at {self.model.num_timesteps} steps "
+                     f"(with {reserve:.0f} s kept for the final evaluation)")
             return False
         return True
 
