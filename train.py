@@ -67,7 +67,7 @@ def parse_args(argv=None) -> tuple[TrainConfig, argparse.Namespace]:
     p.add_argument("--policy", choices=("candidate", "mlp"), default=d.policy,
                    help="candidate: pointer-style candidate scoring; mlp: SB3's MultiInputPolicy (comparison)")
     p.add_argument("--bc", choices=("none", *TEACHERS), default=d.bc,
-                   help="behaviour-clone a heuristic before PPO")
+                   help="behaviour-clone a teacher before PPO (optimum: the exact optimum from each state)")
     p.add_argument("--bc-episodes", type=int, default=d.bc_episodes)
     p.add_argument("--bc-lr", type=float, default=d.bc_learning_rate, metavar="LR",
                    help="PPO's learning rate after --bc (gentler than --lr, so it refines the clone)")

@@ -1,9 +1,11 @@
-"""Behaviour cloning of a teacher before PPO (``train.py --bc greedy|beam|to_go_length
+"""Behaviour cloning of a teacher before PPO (``train.py --bc greedy|beam|to_go_length|optimum
 [--bc-failures robust_length|adaptive]``).
 
-The teacher of the deterministic problem is a heuristic from :mod:`baselines.heuristics`
-(greedy, a width-16 beam search re-planned from each state, or ``to_go_length_greedy``:
-the fewest stations to go, then the shortest relaxed completion), never the exact solver.
+The teacher of the deterministic problem is a rule from :mod:`baselines.heuristics`
+(greedy, a width-16 beam search re-planned from each state, ``to_go_length_greedy``: the
+fewest stations to go, then the shortest relaxed completion, or ``optimum``: the exact
+optimum from each state, :class:`~baselines.heuristics.OptimumChoice`, one label-solver
+call per state off its own plan).
 With ``--bc-failures robust_length`` the episodes flown *with failures* (with
 ``--distribution`` a ``failure_share`` of the instances, as in PPO's mixture; else all of
 them when ``--failures``) have the failure-aware heuristic ``robust_length_greedy`` as
@@ -37,7 +39,14 @@ from typing import Any
 import numpy as np
 import torch as th
 
-from baselines.heuristics import FlightState, GreedyChoice, RobustLengthChoice, ToGoLengthChoice, beam_route
+from baselines.heuristics import (
+    FlightState,
+    GreedyChoice,
+    OptimumChoice,
+    RobustLengthChoice,
+    ToGoLengthChoice,
+    beam_route,
+)
 from uavgbs_env.env import FEATURE_NAMES, UAVGBSEnv
 from uavgbs_env.errors import ArgumentError
 from uavgbs_env.generator import GeneratorConfig
@@ -48,7 +57,7 @@ from .policy import REQUIRED_KEYS, CandidatePolicy
 
 EXPLORE = 0.3
 DEAD_END = FEATURE_NAMES.index("dead_end")  # states where every candidate is one: labels would be arbitrary
-TEACHERS = ("greedy", "beam", "to_go_length")
+TEACHERS = ("greedy", "beam", "to_go_length", "optimum")
 FAILURE_TEACHERS = ("none", "robust_length", "adaptive")
 ADAPTIVE_EXTRA = 2       # budget above the smallest one whose adaptive optimum reaches P = 1
 ADAPTIVE_MAX_EXTRA = 8   # budgets tried above the deterministic minimum for P = 1
@@ -65,6 +74,8 @@ def teacher(name: str, width: int = 16) -> Callable[[Instance, FlightState], int
         return GreedyChoice()
     if name == "to_go_length":
         return ToGoLengthChoice()
+    if name == "optimum":
+        return OptimumChoice()
     if name == "beam":
         # per instance object; the instance is held so that its id cannot be reused by a
         # later (generator) instance while its entries are cached

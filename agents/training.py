@@ -67,7 +67,7 @@ class TrainConfig:
     out: str = "runs/agent"
     resume: bool = False
     policy: str = "candidate"            # candidate (pointer-style) or mlp (SB3 MultiInputPolicy)
-    bc: str = "none"                     # behaviour cloning before PPO: none, greedy, beam or to_go_length
+    bc: str = "none"                     # behaviour cloning before PPO: none, greedy, beam, to_go_length or optimum
     bc_episodes: int = 200
     bc_workers: int = 1                  # processes labelling the cloning data (1: in this process); torch threads of the fit
     bc_epochs: int = 100                 # passes over the cloning data

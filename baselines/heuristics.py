@@ -61,7 +61,7 @@ from .plan import ORDERS, Plan, make_plan
 
 __all__ = [
     "FlightState", "ChoiceRule", "start_state", "greedy_choice", "SlackChoice", "ToGoChoice", "ToGoLengthChoice", "RobustLengthChoice", "RandomChoice",
-    "BeamChoice",
+    "BeamChoice", "OptimumChoice",
     "route_from", "greedy", "slack_greedy", "to_go_greedy", "to_go_length_greedy", "robust_length_greedy",
     "random_feasible", "beam_search", "beam_route",
     "Episode", "failure_draws", "fly_closed_loop", "fly_route", "CHOICE_RULES", "HEURISTICS",
@@ -252,6 +252,54 @@ class BeamChoice:
         j = self._plan[len(s.route)]
         # what the state will be after a successful correction at j
         leg = flight.fly(instance.rules, s.node, j, s.v, s.h)
+        self._expect = (j, leg.v_out, leg.h_out)
+        return j
+
+
+class OptimumChoice:
+    """The exact optimum as a state-feedback rule: from any state, the first move of the
+    lexicographic optimum from there (:func:`baselines.labels.optimal_continuation`: the
+    visited nodes excluded, failures off), followed while the state stays the planned one
+    and re-solved from the true state when it leaves the plan (a random move, a failed
+    correction). Along its own route one solve serves the whole route (a suffix of an
+    optimal route is optimal from its first state). ``None`` where B cannot be reached (a
+    proof); where a solve runs past ``time_limit`` seconds, :class:`ToGoLengthChoice`'s pick
+    (``timeouts`` counts them). The teacher of ``train.py --bc optimum``."""
+
+    name = "optimum"
+
+    def __init__(self, time_limit: float = 5.0):
+        self.time_limit = float(time_limit)
+        self.timeouts = self.solves = 0
+        self._plan: list[int] | None = None
+        self._expect: tuple[int, float, float] | None = None
+        self._instance: Instance | None = None
+        self._fallback = ToGoLengthChoice()
+
+    def reset(self) -> None:
+        self._plan, self._expect = None, None
+
+    def __call__(self, instance: Instance, s: FlightState) -> int | None:
+        from .labels import optimal_continuation
+
+        if instance is not self._instance:
+            self._instance = instance
+            self.reset()
+        here = (s.node, s.v, s.h)
+        if self._plan is None or self._expect is None or not _same_state(here, self._expect) \
+                or list(s.route) != self._plan[: len(s.route)]:
+            self.solves += 1
+            rest = optimal_continuation(instance, s.node, s.v, s.h, s.visited, self.time_limit)
+            if isinstance(rest, str):
+                self.timeouts += 1
+                self._plan = None
+                return self._fallback(instance, s)
+            self._plan = list(s.route) + rest[1:] if rest is not None else []
+        if len(self._plan) <= len(s.route):
+            self._plan = None
+            return None
+        j = self._plan[len(s.route)]
+        leg = flight.fly(instance.rules, s.node, j, s.v, s.h)  # the state after a successful correction at j
         self._expect = (j, leg.v_out, leg.h_out)
         return j
 

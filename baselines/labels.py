@@ -170,10 +170,14 @@ class _Paper:
 
 
 def _search(rules: Rules, order: str, model, critical: dict[int, int], hop: np.ndarray,
-            deadline: float, stats: dict[str, int], max_stations: float = math.inf) -> list[int] | None | str:
+            deadline: float, stats: dict[str, int], max_stations: float = math.inf,
+            origin: tuple[int, float, float, np.ndarray] | None = None) -> list[int] | None | str:
     """One A* run over the relaxation that forbids revisiting ``critical`` stations.
-    Returns the optimal node-index route, ``None`` if there is none, ``"time"`` on timeout."""
-    n, start, dest = rules.n, rules.start, rules.dest
+    Returns the optimal node-index route, ``None`` if there is none, ``"time"`` on timeout.
+    ``origin = (node, v, h, banned)``: search from that state instead of A (errors on
+    leaving ``node``; ``banned`` (n,) bool: nodes never to enter, the route flown so far)."""
+    n, dest = rules.n, rules.dest
+    start = rules.start if origin is None else int(origin[0])
     # the sparse leg graph, rows in ascending target index (the order a dense row's
     # np.flatnonzero gives: same labels, same tie-breaks as a dense expansion)
     graph = rules.graph
@@ -182,6 +186,8 @@ def _search(rules: Rules, order: str, model, critical: dict[int, int], hop: np.n
     lim_v, lim_h, corr = rules.lim_v, rules.lim_h, rules.corr_axis
     d_to_b = rules.instance.distances(dest)  # == dist[:, dest] bit for bit
     usable = np.isfinite(hop) & rules.target  # nodes from which B is reachable at all
+    if origin is not None:
+        usable = usable & ~origin[3]
     is_station = corr >= 0
     count_first = order == "count-first"
     budgeted = math.isfinite(max_stations)
@@ -223,7 +229,8 @@ def _search(rules: Rules, order: str, model, critical: dict[int, int], hop: np.n
     best_other = np.full(n, np.inf)  # deterministic fast path: least "other" error settled per node
     heap: list = []
     seq = 0
-    root = add(start, 0, 0.0, 0.0, 0.0, model.initial, 0, -1)
+    v0, h0 = (0.0, 0.0) if origin is None else (float(origin[1]), float(origin[2]))
+    root = add(start, 0, 0.0, v0, h0, model.initial, 0, -1)
     heapq.heappush(heap, (*key(start, 0, 0.0), seq, root))
     pops = 0
     while heap:
@@ -367,6 +374,40 @@ def solve(instance: Instance, order: str = "count-first", p_min: float | None = 
             critical[j] = len(critical)
     stats["critical"] = instance.ids_of(sorted(critical))
     return make_plan(instance, result, "optimal", "labels", time.perf_counter() - t0, stats=stats, **common)
+
+
+def optimal_continuation(instance: Instance, node: int, v: float, h: float, visited,
+                         time_limit: float | None = None) -> list[int] | None | str:
+    """The lexicographic optimum (fewest stations, then shortest) *from a state* of a flight
+    already under way: at node index ``node`` with errors ``(v, h)`` on leaving it (after its
+    correction, successful or not) and the nodes ``visited`` (any iterable of node indices,
+    ``node`` among them) never to be entered again. Returns the node-index route from
+    ``node`` to B, ``None`` when B cannot be reached from there (a proof), ``"time"`` when
+    ``time_limit`` seconds ran out. Failures off (the continuation's corrections succeed).
+
+    Exact for the same reasons as :func:`solve`: the same A* over labels, rooted at the state
+    instead of A (the hop bound and the distance to B stay consistent lower bounds, the
+    visited nodes are removed from the graph), with rule 5 enforced on the rest by the same
+    decremental state-space relaxation. The teacher ``train.py --bc optimum`` calls it."""
+    deadline = time.perf_counter() + time_limit if time_limit is not None else math.inf
+    rules = instance.rules
+    banned = np.zeros(instance.n, dtype=bool)
+    banned[np.fromiter((int(j) for j in visited), dtype=np.int64)] = True
+    if node == rules.dest:
+        return [int(node)]
+    hop = hop_lower_bounds(rules)
+    critical: dict[int, int] = {}
+    stats: dict[str, Any] = {}
+    origin = (int(node), float(v), float(h), banned)
+    while True:
+        result = _search(rules, "count-first", _Deterministic(), critical, hop, deadline, stats, origin=origin)
+        if result is None or isinstance(result, str):
+            return result
+        repeated = sorted({j for j in result if result.count(j) > 1})
+        if not repeated:
+            return result
+        for j in repeated:
+            critical[j] = len(critical)
 
 
 def is_feasible(instance: Instance) -> bool:

@@ -209,3 +209,88 @@ def test_station_budget_on_contest(ds2):
     assert solve(ds2, max_stations=11).status == "infeasible"  # the optimum needs 12
     with pytest.raises(ValueError, match="max_stations"):
         solve(ds2, max_stations=-1)
+
+
+def test_optimal_continuation_equals_brute_force_from_every_prefix():
+    """From the state a route prefix leaves (failures off), ``optimal_continuation`` gives
+    the lexicographic optimum over every elementary route that starts with that prefix
+    (brute force), or ``None`` exactly when there is none; from A it is the optimum."""
+    import numpy as np
+
+    from baselines.labels import optimal_continuation
+    from uavgbs_env.flight import FlightState, advance
+
+    checked = none = 0
+    for seed in range(8):
+        inst = small_instance(seed) if seed % 3 else revisit_instance(seed, extra=5)
+        try:
+            routes = enumerate_routes(inst, max_routes=60_000)
+        except RuntimeError:
+            continue
+        rules = inst.rules
+        opt = solve(inst)
+        got = optimal_continuation(inst, inst.start, 0.0, 0.0, [inst.start])
+        assert (got is None) == (not opt.found)
+        if got is not None:
+            assert [int(inst.ids[j]) for j in got] == opt.route
+        # the brute-force optimum after every prefix: (stations, metres) still to fly
+        best: dict[tuple, tuple[int, float]] = {}
+        for r in routes:
+            legs = [float(inst.dist[i, j]) for i, j in zip(r, r[1:])]
+            for k in range(1, len(r)):
+                rest = (len(r) - 1 - k, sum(legs[k - 1:]))
+                key = tuple(r[:k])
+                if rest < best.get(key, (inst.n + 1, 0.0)):
+                    best[key] = rest
+        rng = np.random.default_rng(seed)
+        prefixes = sorted(best)
+        prefixes = [prefixes[i] for i in rng.permutation(len(prefixes))[:60]]
+        # and prefixes one random move longer, some of them dead ends
+        for p in list(prefixes[:30]):
+            s = FlightState.start(rules)
+            for j in p[1:]:
+                s, _ = advance(rules, s, j)
+            js = rules.next_targets(s.node, s.v, s.h, s.mask(inst.n))
+            js = js[js != inst.dest]
+            if js.size:
+                t, bad = advance(rules, s, int(rng.choice(js)))
+                assert bad is None
+                prefixes.append(t.route)
+        for p in prefixes:
+            s = FlightState.start(rules)
+            for j in p[1:]:
+                s, bad = advance(rules, s, j)
+                assert bad is None
+            got = optimal_continuation(inst, s.node, s.v, s.h, s.visited)
+            want = best.get(tuple(p))
+            if want is None:
+                assert got is None, (seed, p, got)
+                none += 1
+                continue
+            assert got is not None and got[0] == p[-1], (seed, p, got)
+            length = float(sum(inst.dist[i, j] for i, j in zip(got, got[1:])))
+            assert len(got) - 2 == want[0] and abs(length - want[1]) <= 1e-6 * max(1.0, want[1]), (seed, p, got, want)
+            checked += 1
+    assert checked >= 200 and none >= 5, (checked, none)
+
+
+def test_optimum_choice_flies_the_optimum_and_recovers_off_its_plan(ds1):
+    """``OptimumChoice`` flies the optimum with one solve; after a detour it re-solves once
+    and flies the optimum from there; where every continuation is lost it returns None."""
+    from baselines.heuristics import OptimumChoice, route_from
+    from baselines.labels import optimal_continuation
+    from uavgbs_env.flight import FlightState, advance
+
+    rule = OptimumChoice()
+    route, _ = route_from(ds1, rule)
+    assert [int(ds1.ids[j]) for j in route] == solve(ds1).route and rule.solves == 1
+    rules = ds1.rules
+    s = FlightState.start(rules)
+    s, _ = advance(rules, s, route[1])
+    detour = [int(j) for j in rules.next_targets(s.node, s.v, s.h, s.mask(ds1.n)) if j not in route][0]
+    s, bad = advance(rules, s, detour)
+    assert bad is None
+    rule = OptimumChoice()
+    tail, _ = route_from(ds1, rule, s)
+    want = optimal_continuation(ds1, s.node, s.v, s.h, s.visited)
+    assert tail[len(s.route) - 1:] == want and rule.solves == 1
