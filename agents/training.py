@@ -141,7 +141,7 @@ def evaluate_agent(agent: Agent, refs: list[Reference], failures: bool = False, 
     """Deterministic routes on every reference instance (failures off); with ``failures``
     ``episodes`` closed-loop episodes on the first one, and with ``failure_instances``
     ``episodes`` on each of those (common random draws per instance; :func:`evaluate_failures`)."""
-    rows = []
+    rows: list[dict[str, Any]] = []
     for r in refs:
         ep = run_agent(agent, r.instance)
         cg, lg = gap_to_optimum(ep.count if ep.success else None, ep.length, r.optimum)
