@@ -14,7 +14,7 @@ so the same rule builds an open-loop route (no failures) and flies a closed-loop
   station): it trades progress toward B for error slack.
 - :func:`to_go_greedy`: fly to B when feasible, else to the feasible station with the fewest
   stations still needed after it (``LegGraph.stations_to_go``: the exact backward
-  relaxation with rule 5 ignored), ties broken by the shortest detour
+  relaxation with rule 5 ignored but for flying straight back), ties broken by the shortest detour
   ``d(i, j) + d(j, B)``. It reaches B at the optimal count on almost every instance of
   the suites (a lower bound, so never *below* the optimum): the yardstick for a
   learned policy that reads the same bound in its observation.

@@ -41,7 +41,7 @@ FEATURE_NAMES: tuple[str, ...] = (
     "is_current",                # the node the UAV is at
     "to_go",                     # stations still needed after a successful correction there / (|AB| / L)
     "to_go_excess",              # those stations minus the fewest over the candidates (capped at 4)
-    "dead_end",                  # B is unreachable after a correction there (even with rule 5 relaxed)
+    "dead_end",                  # B is unreachable after a correction there (even with rule 5 relaxed, as in to_go)
     "to_go_length",              # (d(cur, j) + relaxed length from j to B, LegGraph.length_to_go) / |AB| (capped at 4)
     "to_go_length_excess",       # log2(1 + 100 x) of x = that length minus the least over the candidates of the fewest to_go, % of |AB| (signed, +-10)
     "safe_to_go",                # stations still needed after it when no later station may be a problem one / (|AB| / L)
@@ -540,7 +540,10 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
       (:meth:`agents.modelio.ModelFile.check_features`). The length-to-go features
       ``to_go_length``, ``to_go_length_excess``, ``safe_to_go`` and ``safe_dead_end``
       followed (F 24 -> 28), likewise, then the failure-aware ``robust_length`` and
-      ``robust_length_excess`` (F 28 -> 30).
+      ``robust_length_excess`` (F 28 -> 30). The stations-to-go columns (``to_go``,
+      ``to_go_excess``, ``dead_end``, ``safe_to_go``, ``safe_dead_end``) then gained
+      2-cycle elimination (``LegGraph.to_go_tables``): the same features, tighter values
+      (a model trained before reads them unchanged in form).
     """
 
     metadata = {"render_modes": ["human", "rgb_array", "ansi"], "render_fps": 4}
