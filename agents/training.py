@@ -691,7 +691,8 @@ class _Callback(BaseCallback):
         if self.pbar is not None:
             self.pbar.update(self.training_env.num_envs)
         # the final evaluation counts within the limit: stop when the last one would not fit
-        reserve = float(self.history[-1]["eval_seconds"]) if self.history else 0.0
+        # (with half as much again and 10 s for the saves after it: run 23 ended 2 s over without them)
+        reserve = 1.5 * float(self.history[-1]["eval_seconds"]) + 10.0 if self.history else 0.0
         if self.cfg.time_limit is not None and self.wall() + reserve >= self.cfg.time_limit:
             self.log(f"time limit {self.cfg.time_limit:g} s reached at {self.model.num_timesteps} steps "
                      f"(with {reserve:.0f} s kept for the final evaluation)")
