@@ -268,9 +268,9 @@ def test_robust_relaxation_tables(ds2):
 def test_robust_length_greedy_on_the_contest_data(ds1, ds2):
     """The failure-aware heuristic under 1000 failure episodes (common random numbers, seed
     0): success >= 0.99 with a mean length below the best fixed route with P = 1 on both
-    datasets (measured: 1.000 / 104 331 m and 0.998 / 151 979 m), where to_go_length_greedy
-    loses about half of dataset 2's missions (measured: 153 of 300 reach B); and flown with *every* problem correction
-    failing it still reaches B (its plan survives the worst case)."""
+    datasets (measured: 1.000 / 104 331 m and 0.998 / 151 887 m), where to_go_length_greedy
+    loses about half of dataset 2's missions (measured: 153 of 300 reach B); and flown with
+    *every* problem correction failing it still reaches B (its plan survives the worst case)."""
     from baselines.heuristics import RobustLengthChoice, ToGoLengthChoice, failure_draws
 
     for inst, fixed_p1 in ((ds1, 104_864.38), (ds2, 161_650.41)):
