@@ -471,6 +471,7 @@ def beam_search(instance: Instance, width: int = 64, order: str = "count-first")
 CHOICE_RULES: dict[str, Callable[[], ChoiceRule]] = {
     "greedy": GreedyChoice, "slack_greedy": SlackChoice, "to_go_greedy": ToGoChoice,
     "to_go_length_greedy": ToGoLengthChoice, "robust_length_greedy": RobustLengthChoice,
+    "replan_optimum": OptimumChoice,
 }
 
 HEURISTICS: dict[str, Callable[..., Plan]] = {

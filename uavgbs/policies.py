@@ -16,7 +16,9 @@ of :func:`baselines.heuristics.failure_draws`, so every policy meets the same fa
 Specs (``--policies`` on the command line, or strings given to ``evaluate_policy``):
 
 - ``greedy``, ``slack_greedy``, ``to_go_greedy``, ``to_go_length_greedy``, ``robust_length_greedy``, ``random``, ``beamN`` (e.g. ``beam16``): the heuristics of
-  :mod:`baselines.heuristics`, flown closed loop by their own choice rules;
+  :mod:`baselines.heuristics`, flown closed loop by their own choice rules; ``replan_optimum``: the exact
+  deterministic optimum, re-solved from the true state after every failed correction
+  (:class:`baselines.heuristics.OptimumChoice`);
 - ``agent:PATH``: a MaskablePPO model file or training folder (:class:`agents.rollout.Agent`);
   ``agent:pretrained``: the project's pretrained model through ``agents.load("pretrained")``;
 - ``module.path:Name`` or ``file.py:Name``: a class (instantiated without arguments), a
