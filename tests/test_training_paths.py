@@ -425,6 +425,41 @@ def test_to_go_length_teacher_is_the_feature_argmin():
     assert stats["train_accuracy"] > 0.9
 
 
+def test_optimum_teacher_labels_the_exact_continuation():
+    """--bc optimum: every labelled move is the first move of the exact optimum from the
+    labelled state (re-solved here from the observation's node and errors, with the route
+    so far rebuilt from the env), so on the teacher's own route it is the optimum's."""
+    from agents.envs import make_env
+    from agents.imitation import collect
+    from baselines.labels import optimal_continuation
+    from uavgbs_env.generator import generate
+
+    cfg = TrainConfig(instance="generated:150:4", bc="optimum", bc_episodes=4, max_candidates=16,
+                      n_envs=2, n_steps=8, batch_size=16)
+    inst = generate(150, 4)
+    data = collect(cfg, inst, None, 4)
+    assert len(data["slot"]) > 10
+    # replay the collection's first episode through the same env and exploration stream
+    env = make_env(instance=inst, failures=False, seed=12345, max_candidates=16)
+    rng = np.random.default_rng(12345)
+    obs, _ = env.reset(seed=12345)
+    checked = 0
+    for t in range(len(data["slot"])):
+        if data["episode"][t] != 0:
+            break
+        u = env.unwrapped
+        s = u.flight_state()
+        rest = optimal_continuation(inst, s.node, s.v, s.h, s.visited)
+        assert rest is not None
+        assert int(obs["candidates"][data["slot"][t]]) == rest[1], t
+        checked += 1
+        a = rest[1] if rng.random() >= 0.3 else int(obs["candidates"][rng.choice(np.flatnonzero(obs["candidate_mask"]))])
+        obs, _, term, trunc, _ = env.step(a)
+        if term or trunc:
+            break
+    assert checked >= 3
+
+
 def test_adaptive_failure_teacher_labels_its_own_branches(capsys):
     """--bc-failures adaptive: the failure episodes are labelled by the exact adaptive
     optimum (P = 1 here) and flown by it under the env's own failure draws: re-flying the
