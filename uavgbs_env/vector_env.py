@@ -192,9 +192,11 @@ class UAVGBSVectorEnv(VectorEnv):
         # instance's own numbering, second / E); the extra row (empty slots) is +inf, via -1:
         # 0 stations to go, no dead end, so zeros as features
         L1 = TO_GO_LEVELS + 1
-        self._to_go = (np.full((P * n + 1, L1), np.inf, f32), np.full((P * n + 1, L1), -1, np.int64),
-                       np.full((P * n + 1, L1), np.inf, f32))
-        self._safe_to_go = (self._to_go[0].copy(), self._to_go[1].copy(), self._to_go[2].copy())  # the same, safe=True
+        self._to_go: tuple[np.ndarray, np.ndarray, np.ndarray] = (
+            np.full((P * n + 1, L1), np.inf, f32), np.full((P * n + 1, L1), -1, np.int64),
+            np.full((P * n + 1, L1), np.inf, f32))
+        self._safe_to_go: tuple[np.ndarray, np.ndarray, np.ndarray] = (  # the same, safe=True
+            self._to_go[0].copy(), self._to_go[1].copy(), self._to_go[2].copy())
         self._to_go_scale = np.zeros(P, f32)
         # per flat node, the relaxed lengths to B / |AB| and E / grid step (``_Static.length_to_go``);
         # the extra row is 0: the empty slots' to_go_length is 0 (their excess is zeroed)
@@ -277,9 +279,9 @@ class UAVGBSVectorEnv(VectorEnv):
         assert np.all(s.dyn[8:10] == s.dyn[8, 0])
         self._cap32 = s.dyn[8, 0] if n else np.float32(0.0)
         if self.to_go_features:
-            for tables, values in ((self._to_go, s.to_go_e), (self._safe_to_go, s.safe_to_go_e)):
-                for table, value in zip(tables, values):
-                    table[rows] = value
+            (best, via, second), (s_best, s_via, s_second) = self._to_go, self._safe_to_go
+            best[rows], via[rows], second[rows] = s.to_go_e
+            s_best[rows], s_via[rows], s_second[rows] = s.safe_to_go_e
             self._len_t[rows], self._len_inv[rows] = s.length_to_go
             self._l_over_ab[k] = s.l_over_ab
             if self.failures:
