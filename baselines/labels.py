@@ -353,15 +353,27 @@ def solve(instance: Instance, order: str = "count-first", p_min: float | None = 
     common: dict[str, Any] = dict(order=order, p_min=p_min, prob_model=prob_model)
     if max_stations is not None:
         stats["max_stations"] = int(max_stations)
+    result = _dssr(rules, order, model, critical, hop, deadline, stats, budget)
+    stats["critical"] = instance.ids_of(sorted(critical))
+    if isinstance(result, str):
+        return make_plan(instance, None, "time_limit", "labels", time.perf_counter() - t0, stats=stats, **common)
+    if result is None:
+        return make_plan(instance, None, "infeasible", "labels", time.perf_counter() - t0, stats=stats, **common)
+    return make_plan(instance, result, "optimal", "labels", time.perf_counter() - t0, stats=stats, **common)
+
+
+def _dssr(rules: Rules, order: str, model, critical: dict[int, int], hop: np.ndarray, deadline: float,
+          stats: dict[str, Any], budget: float = math.inf,
+          origin: tuple[int, float, float, np.ndarray] | None = None) -> list[int] | None | str:
+    """Decremental state-space relaxation (see the module docstring): :func:`_search` until its
+    optimum visits no station twice, the stations it repeats joining ``critical`` (updated in
+    place) after each run. The elementary optimum, ``None`` (infeasible) or ``"time"``."""
+    stats.setdefault("dssr_iterations", 0)
     while True:
         stats["dssr_iterations"] += 1
-        result = _search(rules, order, model, critical, hop, deadline, stats, budget)
-        if isinstance(result, str):
-            stats["critical"] = instance.ids_of(sorted(critical))
-            return make_plan(instance, None, "time_limit", "labels", time.perf_counter() - t0, stats=stats, **common)
-        if result is None:
-            stats["critical"] = instance.ids_of(sorted(critical))
-            return make_plan(instance, None, "infeasible", "labels", time.perf_counter() - t0, stats=stats, **common)
+        result = _search(rules, order, model, critical, hop, deadline, stats, budget, origin)
+        if result is None or isinstance(result, str):
+            return result
         seen: set[int] = set()
         repeated: set[int] = set()
         for j in result:
@@ -369,11 +381,9 @@ def solve(instance: Instance, order: str = "count-first", p_min: float | None = 
                 repeated.add(j)
             seen.add(j)
         if not repeated:
-            break
+            return result
         for j in sorted(repeated):
             critical[j] = len(critical)
-    stats["critical"] = instance.ids_of(sorted(critical))
-    return make_plan(instance, result, "optimal", "labels", time.perf_counter() - t0, stats=stats, **common)
 
 
 def optimal_continuation(instance: Instance, node: int, v: float, h: float, visited,
@@ -395,19 +405,8 @@ def optimal_continuation(instance: Instance, node: int, v: float, h: float, visi
     banned[np.fromiter((int(j) for j in visited), dtype=np.int64)] = True
     if node == rules.dest:
         return [int(node)]
-    hop = hop_lower_bounds(rules)
-    critical: dict[int, int] = {}
-    stats: dict[str, Any] = {}
-    origin = (int(node), float(v), float(h), banned)
-    while True:
-        result = _search(rules, "count-first", _Deterministic(), critical, hop, deadline, stats, origin=origin)
-        if result is None or isinstance(result, str):
-            return result
-        repeated = sorted({j for j in result if result.count(j) > 1})
-        if not repeated:
-            return result
-        for j in repeated:
-            critical[j] = len(critical)
+    return _dssr(rules, "count-first", _Deterministic(), {}, hop_lower_bounds(rules), deadline, {},
+                 origin=(int(node), float(v), float(h), banned))
 
 
 def is_feasible(instance: Instance) -> bool:
