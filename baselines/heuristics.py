@@ -217,36 +217,44 @@ class RandomChoice:
         return int(js[self.rng.integers(js.size)])
 
 
-class BeamChoice:
-    """Closed-loop beam search: plans a whole route with :func:`beam_route` and follows it,
-    re-planning from the true state whenever the state differs from the planned one (a
-    failed correction). After a success the state is the planned one, so the rest of the
-    plan stays feasible and re-planning would only repeat the search."""
+class _PlanFollower:
+    """What the planning rules share: plan a whole route from the true state (:meth:`plan`,
+    node indices, A first; ``[]``: B cannot be reached; ``None``: no plan this time, then
+    :meth:`fallback` chooses) and follow it, re-planning whenever the state differs from the
+    planned one (a failed correction, a move off the plan). After a success the state is the
+    planned one, so the rest of the plan stays feasible and re-planning would only repeat it."""
 
-    name = "beam"
+    name = ""
 
-    def __init__(self, width: int = 64, order: str = "count-first"):
-        self.width, self.order = int(width), order
+    def __init__(self) -> None:
         self._plan: list[int] | None = None
         self._expect: tuple[int, float, float] | None = None
-        self._planned: dict[tuple, list[int]] = {}
         self._instance: Instance | None = None
 
     def reset(self) -> None:
         self._plan, self._expect = None, None
 
+    def new_instance(self, instance: Instance) -> None:
+        """Called when the rule meets another instance (per-instance caches start empty)."""
+
+    def plan(self, instance: Instance, s: FlightState) -> list[int] | None:
+        raise NotImplementedError
+
+    def fallback(self, instance: Instance, s: FlightState) -> int | None:
+        raise NotImplementedError
+
     def __call__(self, instance: Instance, s: FlightState) -> int | None:
         if instance is not self._instance:
-            self._instance, self._planned = instance, {}
+            self._instance = instance
+            self.new_instance(instance)
             self.reset()
         here = (s.node, s.v, s.h)
         if self._plan is None or self._expect is None or not _same_state(here, self._expect) \
                 or list(s.route[: len(self._plan)]) != self._plan[: len(s.route)]:
-            key = (tuple(s.route), round(s.v, 9), round(s.h, 9))
-            if key not in self._planned:  # the same failure history gives the same plan: cache it
-                self._planned[key] = beam_route(instance, s, self.width, self.order) or []
-            self._plan = self._planned[key]
-        if not self._plan or len(self._plan) <= len(s.route):
+            self._plan = self.plan(instance, s)
+            if self._plan is None:
+                return self.fallback(instance, s)
+        if len(self._plan) <= len(s.route):
             self._plan = None
             return None
         j = self._plan[len(s.route)]
@@ -256,52 +264,59 @@ class BeamChoice:
         return j
 
 
-class OptimumChoice:
+class BeamChoice(_PlanFollower):
+    """Closed-loop beam search: plans a whole route with :func:`beam_route` and follows it,
+    re-planning from the true state whenever the state differs from the planned one (a
+    failed correction; :class:`_PlanFollower`)."""
+
+    name = "beam"
+
+    def __init__(self, width: int = 64, order: str = "count-first"):
+        super().__init__()
+        self.width, self.order = int(width), order
+        self._planned: dict[tuple, list[int]] = {}
+
+    def new_instance(self, instance: Instance) -> None:
+        self._planned = {}
+
+    def plan(self, instance: Instance, s: FlightState) -> list[int]:
+        key = (tuple(s.route), round(s.v, 9), round(s.h, 9))
+        if key not in self._planned:  # the same failure history gives the same plan: cache it
+            self._planned[key] = beam_route(instance, s, self.width, self.order) or []
+        return self._planned[key]
+
+
+class OptimumChoice(_PlanFollower):
     """The exact optimum as a state-feedback rule: from any state, the first move of the
     lexicographic optimum from there (:func:`baselines.labels.optimal_continuation`: the
     visited nodes excluded, failures off), followed while the state stays the planned one
     and re-solved from the true state when it leaves the plan (a random move, a failed
-    correction). Along its own route one solve serves the whole route (a suffix of an
-    optimal route is optimal from its first state). ``None`` where B cannot be reached (a
-    proof); where a solve runs past ``time_limit`` seconds, :class:`ToGoLengthChoice`'s pick
-    (``timeouts`` counts them). The teacher of ``train.py --bc optimum``."""
+    correction; :class:`_PlanFollower`). Along its own route one solve serves the whole
+    route (a suffix of an optimal route is optimal from its first state). ``None`` where B
+    cannot be reached (a proof); where a solve runs past ``time_limit`` seconds,
+    :class:`ToGoLengthChoice`'s pick (``timeouts`` counts them). The teacher of
+    ``train.py --bc optimum`` and the policy ``replan_optimum``."""
 
-    name = "optimum"
+    name = "replan_optimum"
 
     def __init__(self, time_limit: float = 5.0):
+        super().__init__()
         self.time_limit = float(time_limit)
         self.timeouts = self.solves = 0
-        self._plan: list[int] | None = None
-        self._expect: tuple[int, float, float] | None = None
-        self._instance: Instance | None = None
         self._fallback = ToGoLengthChoice()
 
-    def reset(self) -> None:
-        self._plan, self._expect = None, None
-
-    def __call__(self, instance: Instance, s: FlightState) -> int | None:
+    def plan(self, instance: Instance, s: FlightState) -> list[int] | None:
         from .labels import optimal_continuation
 
-        if instance is not self._instance:
-            self._instance = instance
-            self.reset()
-        here = (s.node, s.v, s.h)
-        if self._plan is None or self._expect is None or not _same_state(here, self._expect) \
-                or list(s.route) != self._plan[: len(s.route)]:
-            self.solves += 1
-            rest = optimal_continuation(instance, s.node, s.v, s.h, s.visited, self.time_limit)
-            if isinstance(rest, str):
-                self.timeouts += 1
-                self._plan = None
-                return self._fallback(instance, s)
-            self._plan = list(s.route) + rest[1:] if rest is not None else []
-        if len(self._plan) <= len(s.route):
-            self._plan = None
+        self.solves += 1
+        rest = optimal_continuation(instance, s.node, s.v, s.h, s.visited, self.time_limit)
+        if isinstance(rest, str):
+            self.timeouts += 1
             return None
-        j = self._plan[len(s.route)]
-        leg = flight.fly(instance.rules, s.node, j, s.v, s.h)  # the state after a successful correction at j
-        self._expect = (j, leg.v_out, leg.h_out)
-        return j
+        return list(s.route) + rest[1:] if rest is not None else []
+
+    def fallback(self, instance: Instance, s: FlightState) -> int | None:
+        return self._fallback(instance, s)
 
 
 def _same_state(a: tuple[int, float, float], b: tuple[int, float, float]) -> bool:
