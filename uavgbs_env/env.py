@@ -321,8 +321,7 @@ class _Static:
     def to_go_rows(self, i: int, js: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
         """The (k, levels + 1) float32 thresholds / E of the legs ``i -> js`` (``None``: every
         node), plain and safe."""
-        nodes = np.arange(self.n) if js is None else js
-        return gather_to_go(*self.to_go_e, i, nodes), gather_to_go(*self.safe_to_go_e, i, nodes)
+        return gather_to_go(*self.to_go_e, i, js), gather_to_go(*self.safe_to_go_e, i, js)
 
     def __getstate__(self) -> dict:
         state = self.__dict__.copy()

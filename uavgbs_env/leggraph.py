@@ -57,14 +57,16 @@ def to_go_counts(t: np.ndarray, e: np.ndarray, levels: int = TO_GO_LEVELS) -> tu
 
 def gather_to_go(best: np.ndarray, via: np.ndarray, second: np.ndarray, prev, nodes) -> np.ndarray:
     """(k, levels + 1) thresholds of the legs ``prev -> nodes`` (``nodes`` (k,) indices into the
-    tables' rows, ``prev`` a scalar or (k,) in the numbering of ``via``) from the per-node
-    tables of :meth:`LegGraph.to_go_tables`: ``second`` where the node's best leg goes back to
-    ``prev``, else ``best``. The one reader of the tables: the graph in float64 and both envs
-    on their float32 copies / E."""
-    nodes = np.asarray(nodes, dtype=np.int64)
+    tables' rows, or ``None`` for every row; ``prev`` a scalar or (k,) in the numbering of
+    ``via``) from the per-node tables of :meth:`LegGraph.to_go_tables`: ``second`` where the
+    node's best leg goes back to ``prev``, else ``best``. The one reader of the tables: the
+    graph in float64 and both envs on their float32 copies / E."""
+    if nodes is not None:
+        nodes = np.asarray(nodes, dtype=np.int64)
+        best, via, second = best[nodes], via[nodes], second[nodes]
     prev = np.asarray(prev)
-    back = via[nodes] == (prev[:, None] if prev.ndim else prev)
-    return np.where(back, second[nodes], best[nodes])
+    back = via == (prev[:, None] if prev.ndim else prev)
+    return np.where(back, second, best)
 
 
 def order_to_b(instance: Instance) -> np.ndarray:
