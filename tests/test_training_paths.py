@@ -430,7 +430,7 @@ def test_optimum_teacher_labels_the_exact_continuation():
     labelled state (re-solved here from the observation's node and errors, with the route
     so far rebuilt from the env), so on the teacher's own route it is the optimum's."""
     from agents.envs import make_env
-    from agents.imitation import collect
+    from agents.imitation import EXPLORE, collect
     from baselines.labels import optimal_continuation
     from uavgbs_env.generator import generate
 
@@ -453,7 +453,7 @@ def test_optimum_teacher_labels_the_exact_continuation():
         assert rest is not None
         assert int(obs["candidates"][data["slot"][t]]) == rest[1], t
         checked += 1
-        a = rest[1] if rng.random() >= 0.3 else int(obs["candidates"][rng.choice(np.flatnonzero(obs["candidate_mask"]))])
+        a = rest[1] if rng.random() >= EXPLORE else int(obs["candidates"][rng.choice(np.flatnonzero(obs["candidate_mask"]))])
         obs, _, term, trunc, _ = env.step(a)
         if term or trunc:
             break
