@@ -3,7 +3,10 @@
 :func:`solve_agent` flies the deterministic (greedy-decoded) policy once and, with
 ``samples = K``, K stochastic rollouts at once in the batched
 :class:`~uavgbs_env.vector_env.UAVGBSVectorEnv` (one network call per step for all K),
-and keeps the lexicographically best route (fewest stations, then shortest); ``multistart = K``
+and keeps the lexicographically best route (fewest stations, then shortest); with
+``sampling="distinct"`` the K rollouts are drawn *without replacement*
+(:func:`distinct_routes`: stochastic beam search, Kool, van Hoof and Welling, ICML 2019), so
+none is a repeat of another; ``multistart = K``
 adds POMO-style multi-start greedy decoding (one greedy rollout forced through each of
 the first K candidates at A, also batched: deterministic). The plan
 comes from :func:`baselines.plan.make_plan`, which re-simulates the route through the
@@ -39,6 +42,92 @@ def sample_routes(agent: Agent, instance: Instance, samples: int, seed: int = 0)
     obs, _ = venv.reset(seed=seed)
     return _decode(agent, instance, venv, obs,
                    lambda logits: th.multinomial(th.softmax(logits.double(), dim=1), 1, generator=gen).squeeze(1))
+
+
+def _gumbel_below(g: np.ndarray, top: float) -> np.ndarray:
+    """Gumbel perturbations ``g`` of one node's children shifted so that their maximum is
+    ``top`` (the parent's perturbed score), the truncated-Gumbel step of stochastic beam
+    search, in Kool et al.'s numerically stable form."""
+    z = float(g.max())
+    with np.errstate(divide="ignore"):
+        v = top - g + np.log1p(-np.exp(g - z))
+    out = top - np.maximum(v, 0.0) - np.log1p(np.exp(-np.abs(v)))
+    out[g == z] = top
+    return out
+
+
+def distinct_routes(agent: Agent, instance: Instance, samples: int, seed: int = 0) -> list[list[int]]:
+    """The routes (ids) reaching B among :func:`stochastic_beam`'s ``samples`` episodes."""
+    return [r for _, _, r in stochastic_beam(agent, instance, samples, seed) if r is not None]
+
+
+def stochastic_beam(agent: Agent, instance: Instance, samples: int,
+                    seed: int = 0) -> list[tuple[float, float, list[int] | None]]:
+    """``samples`` episodes (failures off) sampled from the policy *without replacement*: no
+    two are the same route; the routes (ids) that reach B.
+
+    Stochastic beam search (Kool, van Hoof and Welling, "Stochastic Beams and Where to Find
+    Them", ICML 2019): every partial route ``r`` carries its log-probability ``phi(r)`` under
+    the policy and a perturbed score ``G(r)``, Gumbel(``phi(r)``) conditioned on being the
+    maximum of its children's scores; keeping the ``samples`` largest scores at every depth
+    draws exactly ``samples`` complete episodes without replacement from the policy's
+    distribution over episodes (an episode ends at B, at a dead end or at the step limit; the
+    beam keeps finished ones until the end, as the sampled set must). With ``samples`` at
+    least the number of episodes the policy can fly, it returns each of them once. One network
+    call and one batched env step per depth: each depth resets the chosen children's parents
+    through the vector env's ``start_routes`` option and steps them to the child.
+
+    Returns ``(G, phi, route)`` per sampled episode, largest ``G`` first; ``route`` is the
+    route's ids, ``None`` for an episode that does not reach B."""
+    from uavgbs_env.vector_env import UAVGBSVectorEnv
+
+    if samples <= 0:
+        return []
+    rules = instance.rules
+    rng = np.random.default_rng(int(seed))
+    venv = UAVGBSVectorEnv(num_envs=samples, instance=instance, failures=False, observation="compact",
+                           invalid_action="raise", **agent.env_kwargs)
+    finished: list[tuple[float, float, list[int] | None]] = []
+    try:
+        obs, _ = venv.reset(seed=0)
+        active = [(0.0, 0.0, [rules.start])]  # (score G, log-probability phi, route) of the live episodes, slot e
+        for _ in range(instance.n + 1):
+            if not active:
+                break
+            logits, idx, mask = candidate_logits(agent.policy, obs)
+            logp = th.log_softmax(logits.double(), dim=1).numpy()
+            idx_np, mask_np = idx.numpy(), mask.numpy()
+            children: list[tuple[float, float, list[int], int]] = []  # (G, phi, parent route, node)
+            for e, (top, phi, route) in enumerate(active):
+                real = np.flatnonzero(mask_np[e])
+                phis = phi + logp[e, real]
+                gs = _gumbel_below(phis + rng.gumbel(size=real.size), top)
+                children += [(float(g), float(f), route, int(j))
+                             for g, f, j in zip(gs, phis, idx_np[e, real].tolist())]
+            # the beam: the `samples` best scores among the finished episodes and the children
+            pool = [(f[0], -1 - i) for i, f in enumerate(finished)] + [(c[0], k) for k, c in enumerate(children)]
+            keep = sorted(pool, key=lambda t: -t[0])[:samples]
+            finished = [finished[-1 - k] for _, k in keep if k < 0]
+            chosen = [children[k] for _, k in keep if k >= 0]
+            if not chosen:
+                break
+            pad = chosen + [chosen[0]] * (samples - len(chosen))  # unused slots repeat the first child
+            obs, _ = venv.reset(seed=0, options={"start_routes": {e: c[2] for e, c in enumerate(pad) if len(c[2]) > 1}})
+            actions = np.array([c[3] for c in pad], dtype=np.int64)
+            obs, _, term, trunc, info = venv.step(actions)
+            active = []
+            rows = []
+            for e, (g, phi, route, j) in enumerate(chosen):
+                if term[e] or trunc[e]:
+                    finished.append((g, phi, list(info["route"][e]) if bool(info["is_success"][e]) else None))
+                else:
+                    active.append((g, phi, route + [j]))
+                    rows.append(e)
+            if active:
+                obs = {k: np.asarray(v)[rows] for k, v in obs.items()}
+    finally:
+        venv.close()
+    return sorted(finished, key=lambda f: -f[0])
 
 
 def multistart_routes(agent: Agent, instance: Instance, starts: int) -> list[list[int]]:
@@ -94,18 +183,25 @@ def _decode(agent: Agent, instance: Instance, venv, obs, pick) -> list[list[int]
     return routes
 
 
+SAMPLING = ("distinct", "iid")
+
+
 def solve_agent(instance: Instance, agent: Agent, samples: int = 0, seed: int = 0, method: str = "agent",
-                multistart: int = 0) -> Plan:
-    """The best of the deterministic rollout, ``samples`` stochastic ones and, with
-    ``multistart = K``, the greedy rollouts from each of the first K candidates at A
-    (:func:`multistart_routes`); see the module docstring."""
+                multistart: int = 0, sampling: str = "distinct") -> Plan:
+    """The best of the deterministic rollout, ``samples`` stochastic ones (``sampling``:
+    ``"distinct"``, without replacement, :func:`distinct_routes`; ``"iid"``, independent,
+    :func:`sample_routes`) and, with ``multistart = K``, the greedy rollouts from each of the
+    first K candidates at A (:func:`multistart_routes`); see the module docstring."""
+    if sampling not in SAMPLING:
+        raise ValueError(f"sampling={sampling!r}: expected one of {', '.join(SAMPLING)}")
     t0 = time.perf_counter()
     ep = run_agent(agent, instance)
     candidates: list[list[int]] = [list(ep.route)] if ep.success else []
-    candidates += sample_routes(agent, instance, samples, seed)
+    draw = distinct_routes if sampling == "distinct" else sample_routes
+    candidates += draw(agent, instance, samples, seed)
     if multistart > 0:
         candidates += multistart_routes(agent, instance, multistart)
-    extra: dict[str, Any] = {"samples": int(samples), "multistart": int(multistart),
+    extra: dict[str, Any] = {"samples": int(samples), "sampling": sampling, "multistart": int(multistart),
                              "routes_reaching_b": len(candidates)}
     if not candidates:
         return make_plan(instance, None, "infeasible", method, time.perf_counter() - t0, stats=extra)

@@ -3,7 +3,8 @@ and closed-loop flying under failures.
 
     python benchmarks/bench_generalist.py [--per-family 100] [--episodes 1000] [--model pretrained]
 
-Failures off (deterministic decoding, and best of ``--samples`` rollouts): per family of
+Failures off (deterministic decoding, and best of ``--samples`` rollouts, drawn without replacement
+(the default of ``solve_agent``) and independently): per family of
 :mod:`uavgbs_env.distribution`, instances drawn from seeds the training never used
 (``default_rng(900_000 + j)``, kept when the exact solver finds a route), scored against
 the exact optimum (labels) beside beam search of width 16, ``to_go_greedy`` (the
@@ -147,8 +148,11 @@ def main(argv=None) -> int:
         rows = {}
         plans_of = {}
         multi = f"agent, multi-start greedy ({a.multistart} starts)"
+        distinct = f"agent, best of {a.samples} distinct samples (without replacement; the default)"
+        iid = f"agent, best of {a.samples} iid samples"
         methods = [("agent (greedy decoding)", lambda i: solve_agent(i, agent)),
-                   (f"agent, best of {a.samples} samples", lambda i: solve_agent(i, agent, samples=a.samples))]
+                   (distinct, lambda i: solve_agent(i, agent, samples=a.samples)),
+                   (iid, lambda i: solve_agent(i, agent, samples=a.samples, sampling="iid"))]
         if a.multistart:
             methods.append((multi, lambda i: solve_agent(i, agent, multistart=a.multistart)))
         methods += [("to_go_greedy (the bound alone)", to_go_greedy),
@@ -165,7 +169,8 @@ def main(argv=None) -> int:
                          f"| {sc['mean_count_gap']:+.3f} | {sc['mean_gap_pct']:.3f} % | {sc['seconds']:.3f} |")
             print(lines[-1], flush=True)
         tallies = {}
-        for key, label in ((f"agent, best of {a.samples} samples", f"best of {a.samples} samples"),
+        for key, label in ((distinct, f"best of {a.samples} distinct samples"),
+                           (iid, f"best of {a.samples} iid samples"),
                            (multi, f"multi-start greedy ({a.multistart})")):
             if key not in plans_of:
                 continue
@@ -177,13 +182,15 @@ def main(argv=None) -> int:
         results["families"][fam] = {"instances": len(insts), "rows": rows, "vs_beam16": tallies,
                                     "seconds": time.perf_counter() - t0}
     lines += ["", "## Contest datasets (failures off)", "", "| dataset | optimum | agent (greedy) | agent, best of "
-              f"{a.samples} | agent, multi-start ({a.multistart}) | to_go_greedy | to_go_length_greedy | beam16 |",
-              "|---|---|---|---|---|---|---|---|"]
+              f"{a.samples} distinct | agent, best of {a.samples} iid | agent, multi-start ({a.multistart}) "
+              "| to_go_greedy | to_go_length_greedy | beam16 |",
+              "|---|---|---|---|---|---|---|---|---|"]
     contest = {1: contest_instance(1), 2: contest_instance(2)}
     for ds, inst in contest.items():
         opt = solve(inst)
         cells = [f"{opt.count} st {opt.length:,.0f} m"]
         for plan in (solve_agent(inst, agent), solve_agent(inst, agent, samples=a.samples),
+                     solve_agent(inst, agent, samples=a.samples, sampling="iid"),
                      solve_agent(inst, agent, multistart=a.multistart) if a.multistart else None, to_go_greedy(inst),
                      to_go_length_greedy(inst), beam_search(inst, 16)):
             if plan is None:

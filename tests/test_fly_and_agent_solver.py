@@ -149,6 +149,85 @@ def test_multistart_greedy_forces_each_first_candidate(ds1, capsys):
     assert "--multistart is for --method agent" in capsys.readouterr().err
 
 
+def _policy_episodes(agent, inst) -> dict[tuple, float]:
+    """Every episode the policy can fly on ``inst`` (failures off) with its log-probability,
+    by depth-first search over the candidates, one env step at a time: the reference for
+    sampling without replacement. Keys: the route's ids if it reaches B, else
+    ``("dead", *node indices)``."""
+    import numpy as np
+    import torch as th
+
+    from agents.policy import candidate_logits
+    from uavgbs_env.vector_env import UAVGBSVectorEnv
+
+    rules = inst.rules
+    venv = UAVGBSVectorEnv(num_envs=1, instance=inst, failures=False, observation="compact",
+                           invalid_action="raise", **agent.env_kwargs)
+    out: dict[tuple, float] = {}
+    stack = [([rules.start], 0.0)]
+    while stack:
+        route, lp = stack.pop()
+        opts = {"start_routes": {0: route}} if len(route) > 1 else None
+        obs, _ = venv.reset(seed=0, options=opts)
+        logits, idx, mask = candidate_logits(agent.policy, obs)
+        logp = th.log_softmax(logits.double(), 1).numpy()[0]
+        for c in np.flatnonzero(mask.numpy()[0]):
+            j = int(idx[0, c])
+            venv.reset(seed=0, options=opts)
+            _, _, term, trunc, info = venv.step(np.array([j]))
+            if term[0] or trunc[0]:
+                key = tuple(info["route"][0]) if info["is_success"][0] else ("dead", *route, j)
+                out[key] = lp + logp[c]
+            else:
+                stack.append((route + [j], lp + logp[c]))
+    venv.close()
+    return out
+
+
+def test_distinct_samples_are_the_policys_episodes_without_replacement(capsys):
+    """Stochastic beam search: with K at least the policy's number of episodes it returns each
+    exactly once with its log-probability (they sum to probability 1); with fewer, K distinct
+    ones; the first of K = 1 is one draw from the policy, so over seeds every route appears at
+    its probability (4 standard errors)."""
+    import numpy as np
+    from reference_instances import small_instance
+
+    from agents.solver import distinct_routes, stochastic_beam
+
+    agent = agents.load("pretrained")
+    inst = small_instance(2, 7)
+    episodes = _policy_episodes(agent, inst)
+    reach = {k: v for k, v in episodes.items() if k[0] != "dead"}
+    assert 2 <= len(reach) and len(episodes) <= 200  # a small tree with a choice to sample
+    assert sum(math.exp(v) for v in episodes.values()) == pytest.approx(1.0, abs=1e-9)
+    full = stochastic_beam(agent, inst, len(episodes) + 3, seed=5)
+    assert len(full) == len(episodes)
+    got = {tuple(r): phi for _, phi, r in full if r is not None}
+    assert set(got) == set(reach) and len(got) == sum(r is not None for *_, r in full)
+    for r, phi in got.items():
+        assert phi == pytest.approx(reach[r], abs=1e-5)
+    assert sum(math.exp(phi) for _, phi, _ in full) == pytest.approx(1.0, abs=1e-5)
+    two = distinct_routes(agent, inst, 2, seed=1)
+    assert len({tuple(r) for r in two}) == len(two) and {tuple(r) for r in two} <= set(reach)
+    seeds = 200
+    tops = [stochastic_beam(agent, inst, 1, seed=s)[0][2] for s in range(seeds)]
+    for r, lp in reach.items():
+        p = math.exp(lp)
+        freq = float(np.mean([t is not None and tuple(t) == r for t in tops]))
+        assert abs(freq - p) <= 4 * math.sqrt(p * (1 - p) / seeds) + 1e-9, (r, freq, p)
+    plan = solve_agent(inst, agent, samples=len(episodes))  # every episode: the best route of the policy
+    assert plan.stats["sampling"] == "distinct" and plan.found
+    assert (plan.count, plan.length) == pytest.approx(min((simulate(inst, list(r)).count, simulate(inst, list(r)).length)
+                                                          for r in reach))
+    assert solve_agent(inst, agent, samples=4, sampling="iid").stats["sampling"] == "iid"
+    with pytest.raises(ValueError, match="sampling"):
+        solve_agent(inst, agent, samples=4, sampling="beam")
+    assert main(["solve", "--method", "agent", "--sampling", "iid"]) == 2
+    assert "give --samples K" in capsys.readouterr().err
+    assert main(["solve", "--method", "labels", "--sampling", "iid"]) == 2
+    assert "--sampling is for --method agent" in capsys.readouterr().err
+
+
 def test_route_choices_rank_the_agents_own_route_first_and_name_a_bad_leg(ds1):
     """route_choices: along the agent's own greedy route every choice ranks 1 (and is the greedy
     node); along the exact optimum the probabilities are in (0, 1]; a leg outside the

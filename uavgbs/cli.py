@@ -304,6 +304,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="--method agent: a model .zip or train.py folder (default: the shipped pretrained model)")
     p.add_argument("--samples", type=int, default=0, metavar="K",
                    help="--method agent: K stochastic rollouts besides the deterministic one; the best is kept")
+    p.add_argument("--sampling", choices=("distinct", "iid"), default="distinct",
+                   help="--method agent: how the K rollouts are drawn: distinct (default), without replacement "
+                        "(stochastic beam search: no route twice); iid, independently")
     p.add_argument("--multistart", type=int, default=0, metavar="K",
                    help="--method agent: also one greedy rollout from each of the first K candidates at A "
                         "(POMO-style multi-start, deterministic); the best is kept")
