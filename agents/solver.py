@@ -64,13 +64,13 @@ def distinct_routes(agent: Agent, instance: Instance, samples: int, seed: int = 
 def stochastic_beam(agent: Agent, instance: Instance, samples: int,
                     seed: int = 0) -> list[tuple[float, float, list[int] | None]]:
     """``samples`` episodes (failures off) sampled from the policy *without replacement*: no
-    two are the same route; the routes (ids) that reach B.
+    two are the same (fewer when the policy can fly fewer episodes).
 
     Stochastic beam search (Kool, van Hoof and Welling, "Stochastic Beams and Where to Find
     Them", ICML 2019): every partial route ``r`` carries its log-probability ``phi(r)`` under
     the policy and a perturbed score ``G(r)``, Gumbel(``phi(r)``) conditioned on being the
     maximum of its children's scores; keeping the ``samples`` largest scores at every depth
-    draws exactly ``samples`` complete episodes without replacement from the policy's
+    draws ``samples`` complete episodes without replacement from the policy's
     distribution over episodes (an episode ends at B, at a dead end or at the step limit; the
     beam keeps finished ones until the end, as the sampled set must). With ``samples`` at
     least the number of episodes the policy can fly, it returns each of them once. One network
