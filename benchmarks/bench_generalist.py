@@ -96,8 +96,9 @@ def score(plans, opts):
 
 def lexicographic_tally(plans, others, tol: float = 1e-6) -> dict[str, int]:
     """Per instance: is ``plans[k]`` better, equal or worse than ``others[k]`` (reaching B
-    first, then fewer stations, then shorter by more than ``tol`` relative)?"""
-    out = {"better": 0, "equal": 0, "worse": 0}
+    first, then fewer stations, then shorter by more than ``tol`` relative)? ``worse_count``
+    of the worse ones lose on reach or stations, the rest on length at the same count."""
+    out = {"better": 0, "equal": 0, "worse": 0, "worse_count": 0}
 
     def key(p):
         return (0, p.count, p.length) if p.found else (1, 0, 0.0)
@@ -106,8 +107,11 @@ def lexicographic_tally(plans, others, tol: float = 1e-6) -> dict[str, int]:
         kp, ko = key(p), key(o)
         if kp[:2] == ko[:2] and abs(kp[2] - ko[2]) <= tol * max(ko[2], 1.0):
             out["equal"] += 1
+        elif kp < ko:
+            out["better"] += 1
         else:
-            out["better" if kp < ko else "worse"] += 1
+            out["worse"] += 1
+            out["worse_count"] += int(kp[:2] != ko[:2])
     return out
 
 
@@ -177,6 +181,7 @@ def main(argv=None) -> int:
             wins = tallies[label] = lexicographic_tally(plans_of[key], plans_of["beam16"])
             lines.append(f"| {fam} | {len(insts)} | {label} vs beam16, per instance "
                          f"(count, then length) | better {wins['better']}, equal {wins['equal']}, worse {wins['worse']} "
+                         f"({wins['worse_count']} on the count) "
                          f"| | | | |")
             print(lines[-1], flush=True)
         results["families"][fam] = {"instances": len(insts), "rows": rows, "vs_beam16": tallies,
