@@ -90,7 +90,8 @@ def stochastic_beam(agent: Agent, instance: Instance, samples: int,
     finished: list[tuple[float, float, list[int] | None]] = []
     try:
         obs, _ = venv.reset(seed=0)
-        active = [(0.0, 0.0, [rules.start])]  # (score G, log-probability phi, route) of the live episodes, slot e
+        obs = {k: np.asarray(v)[:1] for k, v in obs.items()}  # one live episode at A: score its row only
+        active = [(0.0, 0.0, [rules.start])]  # (score G, log-probability phi, route) of the live episodes, row e
         for _ in range(instance.n + 1):
             if not active:
                 break
@@ -105,10 +106,11 @@ def stochastic_beam(agent: Agent, instance: Instance, samples: int,
                 children += [(float(g), float(f), route, int(j))
                              for g, f, j in zip(gs, phis, idx_np[e, real].tolist())]
             # the beam: the `samples` best scores among the finished episodes and the children
-            pool = [(f[0], -1 - i) for i, f in enumerate(finished)] + [(c[0], k) for k, c in enumerate(children)]
-            keep = sorted(pool, key=lambda t: -t[0])[:samples]
-            finished = [finished[-1 - k] for _, k in keep if k < 0]
-            chosen = [children[k] for _, k in keep if k >= 0]
+            pool: list[tuple[float, bool, int]] = ([(f[0], True, i) for i, f in enumerate(finished)]
+                                                   + [(c[0], False, k) for k, c in enumerate(children)])
+            keep = sorted(pool, key=lambda t: -t[0])[:samples]  # (score, finished?, index in its list)
+            finished = [finished[i] for _, done, i in keep if done]
+            chosen = [children[k] for _, done, k in keep if not done]
             if not chosen:
                 break
             pad = chosen + [chosen[0]] * (samples - len(chosen))  # unused slots repeat the first child
