@@ -85,6 +85,13 @@ def parse_args(argv=None) -> tuple[TrainConfig, argparse.Namespace]:
                         "closed-loop optimum of each training instance)")
     p.add_argument("--bc-adaptive-time", type=float, default=d.bc_adaptive_time, metavar="S",
                    help="--bc-failures adaptive: seconds per training instance for the adaptive optimum")
+    p.add_argument("--dagger-rounds", type=int, default=d.dagger_rounds, metavar="R",
+                   help="--bc: R DAgger rounds after cloning: the clone flies --dagger-episodes fresh episodes, the "
+                        "teacher labels every state it visits, the policy is refitted on all states (0: off)")
+    p.add_argument("--dagger-episodes", type=int, default=d.dagger_episodes, metavar="N",
+                   help="--dagger-rounds: episodes the learner flies per round")
+    p.add_argument("--dagger-epochs", type=int, default=d.dagger_epochs, metavar="E",
+                   help="--dagger-rounds: passes over the aggregated states per round")
     p.add_argument("--eval-freq", type=int, default=d.eval_freq, help="steps between gap evaluations")
     p.add_argument("--eval-episodes", type=int, default=d.eval_episodes,
                    help="failure episodes per periodic evaluation (with --failures)")
@@ -132,7 +139,7 @@ def parse_args(argv=None) -> tuple[TrainConfig, argparse.Namespace]:
                      "no_progress": "progress"}
     a.given = {dest_to_field.get(k, k) for k in vars(p.parse_args(argv))}
     for name in ("timesteps", "n_envs", "eval_freq", "n_steps", "batch_size", "n_epochs", "bc_episodes", "stations",
-                 "max_candidates", "eval_instances", "bc_workers", "bc_epochs"):
+                 "max_candidates", "eval_instances", "bc_workers", "bc_epochs", "dagger_episodes", "dagger_epochs"):
         if getattr(a, name) < 1:
             p.error(f"--{name.replace('_', '-')} must be >= 1")
     for name in ("lr", "bc_lr"):
@@ -149,6 +156,12 @@ def parse_args(argv=None) -> tuple[TrainConfig, argparse.Namespace]:
             p.error(f"--{name.replace('_', '-')} must be >= 0")
     if not a.bc_adaptive_time > 0:  # also refuses nan
         p.error("--bc-adaptive-time must be > 0")
+    if a.dagger_rounds < 0:
+        p.error("--dagger-rounds must be >= 0")
+    if a.dagger_rounds and a.bc == "none":
+        p.error("--dagger-rounds needs --bc (the teacher that labels the learner's states)")
+    if a.dagger_rounds and a.bc_failures == "adaptive":
+        p.error("--dagger-rounds needs a failure teacher defined on every state: --bc-failures robust_length or none")
     if a.bc_failures != "none" and a.bc == "none":
         p.error("--bc-failures needs --bc (the teacher of the episodes without failures)")
     if not 0.0 <= a.explore_starts < 1.0:
@@ -177,7 +190,9 @@ def parse_args(argv=None) -> tuple[TrainConfig, argparse.Namespace]:
                       failures=a.failures, timesteps=a.timesteps, n_envs=a.n_envs, vec=a.vec, seed=a.seed, out=a.out,
                       resume=a.resume, policy=a.policy, bc=a.bc, bc_episodes=a.bc_episodes, bc_workers=a.bc_workers,
                       bc_epochs=a.bc_epochs, bc_validation=a.bc_validation, bc_replay=a.bc_replay,
-                      bc_failures=a.bc_failures, bc_adaptive_time=a.bc_adaptive_time, bc_learning_rate=a.bc_lr, eval_freq=a.eval_freq,
+                      bc_failures=a.bc_failures, bc_adaptive_time=a.bc_adaptive_time,
+                      dagger_rounds=a.dagger_rounds, dagger_episodes=a.dagger_episodes, dagger_epochs=a.dagger_epochs,
+                      bc_learning_rate=a.bc_lr, eval_freq=a.eval_freq,
                       eval_episodes=a.eval_episodes, learning_rate=a.lr, lr_schedule=a.lr_schedule, n_steps=a.n_steps,
                       batch_size=a.batch_size, n_epochs=a.n_epochs, gamma=a.gamma, gae_lambda=a.gae_lambda,
                       ent_coef=a.ent_coef, ent_coef_end=a.ent_coef_end, length_weight=a.length_weight, explore_starts=a.explore_starts, to_go_features=a.to_go_features, embed_dim=a.embed_dim, attention_layers=a.attention_layers, logit_clip=a.logit_clip,

@@ -77,6 +77,9 @@ class TrainConfig:
     bc_learning_rate: float = 3e-4       # PPO after cloning: gentler, so it refines instead of forgetting
     bc_replay: int = 0                   # cloning minibatches fitted after every PPO update (DAPG-style anchor; 0: off)
     bc_ent_coef: float = 0.001
+    dagger_rounds: int = 0               # DAgger rounds after cloning (agents.imitation.dagger; 0: off)
+    dagger_episodes: int = 1000          # episodes the learner flies per DAgger round, labelled by the teacher
+    dagger_epochs: int = 20              # passes over the aggregated states per round
     eval_freq: int = 10_000
     eval_instances: int = 16             # held-out generated instances (generator mode)
     eval_episodes: int = 100             # failure episodes per evaluation (failures on)
