@@ -29,9 +29,10 @@ from .policy import candidate_logits
 from .rollout import Agent, run_agent
 
 
-def sample_routes(agent: Agent, instance: Instance, samples: int, seed: int = 0) -> list[list[int]]:
-    """``samples`` stochastic rollouts (failures off) stepped together; the routes (ids) that
-    reach B."""
+def sample_routes(agent: Agent, instance: Instance, samples: int, seed: int = 0,
+                  temperature: float = 1.0) -> list[list[int]]:
+    """``samples`` stochastic rollouts (failures off) stepped together, each move drawn from
+    ``softmax(logits / temperature)``; the routes (ids) that reach B."""
     from uavgbs_env.vector_env import UAVGBSVectorEnv
 
     if samples <= 0:
@@ -41,7 +42,8 @@ def sample_routes(agent: Agent, instance: Instance, samples: int, seed: int = 0)
     gen = th.Generator().manual_seed(int(seed))
     obs, _ = venv.reset(seed=seed)
     return _decode(agent, instance, venv, obs,
-                   lambda logits: th.multinomial(th.softmax(logits.double(), dim=1), 1, generator=gen).squeeze(1))
+                   lambda logits: th.multinomial(th.softmax(logits.double() / temperature, dim=1), 1,
+                                                 generator=gen).squeeze(1))
 
 
 def _gumbel_below(g: np.ndarray, top: float) -> np.ndarray:
@@ -56,13 +58,14 @@ def _gumbel_below(g: np.ndarray, top: float) -> np.ndarray:
     return out
 
 
-def distinct_routes(agent: Agent, instance: Instance, samples: int, seed: int = 0) -> list[list[int]]:
+def distinct_routes(agent: Agent, instance: Instance, samples: int, seed: int = 0,
+                    temperature: float = 1.0) -> list[list[int]]:
     """The routes (ids) reaching B among :func:`stochastic_beam`'s ``samples`` episodes."""
-    return [r for _, _, r in stochastic_beam(agent, instance, samples, seed) if r is not None]
+    return [r for _, _, r in stochastic_beam(agent, instance, samples, seed, temperature) if r is not None]
 
 
-def stochastic_beam(agent: Agent, instance: Instance, samples: int,
-                    seed: int = 0) -> list[tuple[float, float, list[int] | None]]:
+def stochastic_beam(agent: Agent, instance: Instance, samples: int, seed: int = 0,
+                    temperature: float = 1.0) -> list[tuple[float, float, list[int] | None]]:
     """``samples`` episodes (failures off) sampled from the policy *without replacement*: no
     two are the same (fewer when the policy can fly fewer episodes).
 
@@ -78,11 +81,18 @@ def stochastic_beam(agent: Agent, instance: Instance, samples: int,
     through the vector env's ``start_routes`` option and steps them to the child.
 
     Returns ``(G, phi, route)`` per sampled episode, largest ``G`` first; ``route`` is the
-    route's ids, ``None`` for an episode that does not reach B."""
+    route's ids, ``None`` for an episode that does not reach B.
+
+    ``temperature`` T draws from the policy's moves at ``softmax(logits / T)`` (``phi`` is the
+    log-probability under that distribution): T < 1 concentrates the samples on the routes the
+    policy rates highest, and as T -> 0 the draw becomes the policy's deterministic beam search of
+    width ``samples`` (the largest ``phi``)."""
     from uavgbs_env.vector_env import UAVGBSVectorEnv
 
     if samples <= 0:
         return []
+    if not temperature > 0:  # also refuses nan
+        raise ValueError(f"temperature={temperature}: must be > 0")
     rules = instance.rules
     rng = np.random.default_rng(int(seed))
     venv = UAVGBSVectorEnv(num_envs=samples, instance=instance, failures=False, observation="compact",
@@ -96,7 +106,7 @@ def stochastic_beam(agent: Agent, instance: Instance, samples: int,
             if not active:
                 break
             logits, idx, mask = candidate_logits(agent.policy, obs)
-            logp = th.log_softmax(logits.double(), dim=1).numpy()
+            logp = th.log_softmax(logits.double() / temperature, dim=1).numpy()
             idx_np, mask_np = idx.numpy(), mask.numpy()
             children: list[tuple[float, float, list[int], int]] = []  # (G, phi, parent route, node)
             for e, (top, phi, route) in enumerate(active):
@@ -186,24 +196,29 @@ def _decode(agent: Agent, instance: Instance, venv, obs, pick) -> list[list[int]
 
 
 SAMPLING = ("distinct", "iid")
+TEMPERATURE = 1.0  # of the --samples rollouts
 
 
 def solve_agent(instance: Instance, agent: Agent, samples: int = 0, seed: int = 0, method: str = "agent",
-                multistart: int = 0, sampling: str = "distinct") -> Plan:
+                multistart: int = 0, sampling: str = "distinct", temperature: float = TEMPERATURE) -> Plan:
     """The best of the deterministic rollout, ``samples`` stochastic ones (``sampling``:
     ``"distinct"``, without replacement, :func:`distinct_routes`; ``"iid"``, independent,
-    :func:`sample_routes`) and, with ``multistart = K``, the greedy rollouts from each of the
-    first K candidates at A (:func:`multistart_routes`); see the module docstring."""
+    :func:`sample_routes`; each move at ``softmax(logits / temperature)``) and, with
+    ``multistart = K``, the greedy rollouts from each of the first K candidates at A
+    (:func:`multistart_routes`); see the module docstring."""
     if sampling not in SAMPLING:
         raise ValueError(f"sampling={sampling!r}: expected one of {', '.join(SAMPLING)}")
+    if not temperature > 0:
+        raise ValueError(f"temperature={temperature}: must be > 0")
     t0 = time.perf_counter()
     ep = run_agent(agent, instance)
     candidates: list[list[int]] = [list(ep.route)] if ep.success else []
     draw = distinct_routes if sampling == "distinct" else sample_routes
-    candidates += draw(agent, instance, samples, seed)
+    candidates += draw(agent, instance, samples, seed, temperature)
     if multistart > 0:
         candidates += multistart_routes(agent, instance, multistart)
-    extra: dict[str, Any] = {"samples": int(samples), "sampling": sampling, "multistart": int(multistart),
+    extra: dict[str, Any] = {"samples": int(samples), "sampling": sampling, "temperature": float(temperature),
+                             "multistart": int(multistart),
                              "routes_reaching_b": len(candidates)}
     if not candidates:
         return make_plan(instance, None, "infeasible", method, time.perf_counter() - t0, stats=extra)

@@ -149,7 +149,7 @@ def test_multistart_greedy_forces_each_first_candidate(ds1, capsys):
     assert "--multistart is for --method agent" in capsys.readouterr().err
 
 
-def _policy_episodes(agent, inst) -> dict[tuple, float]:
+def _policy_episodes(agent, inst, temperature: float = 1.0) -> dict[tuple, float]:
     """Every episode the policy can fly on ``inst`` (failures off) with its log-probability,
     by depth-first search over the candidates, one env step at a time: the reference for
     sampling without replacement. Keys: the route's ids if it reaches B, else
@@ -170,7 +170,7 @@ def _policy_episodes(agent, inst) -> dict[tuple, float]:
         opts = {"start_routes": {0: route}} if len(route) > 1 else None
         obs, _ = venv.reset(seed=0, options=opts)
         logits, idx, mask = candidate_logits(agent.policy, obs)
-        logp = th.log_softmax(logits.double(), 1).numpy()[0]
+        logp = th.log_softmax(logits.double() / temperature, 1).numpy()[0]
         for c in np.flatnonzero(mask.numpy()[0]):
             j = int(idx[0, c])
             venv.reset(seed=0, options=opts)
@@ -226,6 +226,38 @@ def test_distinct_samples_are_the_policys_episodes_without_replacement(capsys):
     assert "give --samples K" in capsys.readouterr().err
     assert main(["solve", "--method", "labels", "--sampling", "iid"]) == 2
     assert "--sampling is for --method agent" in capsys.readouterr().err
+
+
+def test_sampling_temperature_is_the_policys_distribution_sharpened(capsys):
+    """--temperature T: stochastic beam search draws from softmax(logits / T): with K at least
+    the number of episodes every one comes back with its log-probability under that
+    distribution; T < 1 puts more mass on the policy's most probable episode; bad T (or T
+    without --samples, or with another method) is exit 2."""
+    from reference_instances import small_instance
+
+    from agents.solver import stochastic_beam
+
+    agent = agents.load("pretrained")
+    inst = small_instance(2, 7)
+    plain, sharp = _policy_episodes(agent, inst), _policy_episodes(agent, inst, 0.5)
+    assert set(plain) == set(sharp) and sum(math.exp(v) for v in sharp.values()) == pytest.approx(1.0, abs=1e-9)
+    top = max(plain, key=plain.get)
+    assert max(sharp, key=sharp.get) == top and sharp[top] > plain[top]
+    full = stochastic_beam(agent, inst, len(sharp) + 3, seed=3, temperature=0.5)
+    got = {tuple(r): phi for _, phi, r in full if r is not None}
+    for r, phi in got.items():
+        assert phi == pytest.approx(sharp[r], abs=1e-5)
+    assert sum(math.exp(phi) for _, phi, _ in full) == pytest.approx(1.0, abs=1e-5)
+    assert solve_agent(inst, agent, samples=4, temperature=0.5).stats["temperature"] == 0.5
+    with pytest.raises(ValueError, match="temperature"):
+        solve_agent(inst, agent, samples=4, temperature=0.0)
+    for argv, msg in ((["--temperature", "0.5"], "give --samples K"),
+                      (["--samples", "4", "--temperature", "0"], "must be > 0"),
+                      (["--samples", "4", "--temperature", "nan"], "must be > 0")):
+        assert main(["solve", "--method", "agent", *argv]) == 2
+        assert msg in capsys.readouterr().err
+    assert main(["solve", "--method", "labels", "--temperature", "0.5"]) == 2
+    assert "--temperature is for --method agent" in capsys.readouterr().err
 
 
 def test_route_choices_rank_the_agents_own_route_first_and_name_a_bad_leg(ds1):

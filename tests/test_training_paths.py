@@ -537,3 +537,59 @@ def test_robust_length_failure_teacher_is_the_feature_argmin():
     ok = (pick[:, k["is_b"]] == 1) | (np.abs(pick[:, k["robust_length_excess"]]) < 1e-4) | capped
     assert np.all(ok), np.flatnonzero(~ok)
     assert (~capped).sum() > 20 and np.all(data["obs"]["global"][:, GLOBAL_NAMES.index("p")] < 1)
+
+
+def test_dagger_flies_the_learner_and_labels_with_the_teacher(tmp_path):
+    """--dagger-rounds: with an actor the episode follows the actor's moves (not the
+    teacher's), every visited state is labelled with the teacher's choice from it (here the
+    exact optimum, re-solved), the worker split gets the actor through the fork and returns
+    the same data as one process; a round adds the learner's states to the cloned ones (the
+    replay store gets the aggregate); the options need --bc and a state teacher."""
+    from agents.envs import make_env
+    from agents.imitation import behaviour_clone, collect, collect_parallel
+    from baselines.labels import optimal_continuation
+    from uavgbs_env.generator import generate
+
+    cfg = TrainConfig(instance="generated:150:4", bc="optimum", bc_episodes=4, bc_epochs=2, max_candidates=16,
+                      n_envs=2, n_steps=8, batch_size=16, dagger_rounds=1, dagger_episodes=4, dagger_epochs=2)
+    inst = generate(150, 4)
+
+    def last_candidate(env, obs, rng):  # deterministic, and not the optimum's move
+        return int(obs["candidates"][np.flatnonzero(obs["candidate_mask"])[-1]])
+
+    data = collect(cfg, inst, None, 3, actor=last_candidate)
+    assert len(data["slot"]) >= 3
+    env = make_env(instance=inst, failures=False, seed=12345, max_candidates=16)
+    obs, _ = env.reset(seed=12345)
+    differ = 0
+    for t in range(len(data["slot"])):
+        if data["episode"][t] != 0:
+            break
+        s = env.unwrapped.flight_state()
+        rest = optimal_continuation(inst, s.node, s.v, s.h, s.visited)
+        assert rest is not None and int(obs["candidates"][data["slot"][t]]) == rest[1], t
+        a = last_candidate(env, obs, None)
+        differ += a != rest[1]
+        obs, _, term, trunc, _ = env.step(a)
+        if term or trunc:
+            break
+    assert differ >= 1  # the actor left the teacher's route: those are the states DAgger adds
+    both = collect_parallel(cfg, inst, None, 4, 2, seed=7, actor=last_candidate)
+    parts = [collect(cfg, inst, None, 2, 7, 0, actor=last_candidate), collect(cfg, inst, None, 2, 7, 2, actor=last_candidate)]
+    assert np.array_equal(both["slot"], np.concatenate([p["slot"] for p in parts]))
+    assert np.array_equal(both["obs"]["candidates"], np.concatenate([p["obs"]["candidates"] for p in parts]))
+
+    venv = SB3VecEnv(native_vec_env(2, instance=inst, max_candidates=16), seed=0)
+    keep: dict = {}
+    stats = behaviour_clone(build_model(cfg, venv), cfg, inst, None, log=lambda *_: None, keep=keep)
+    (row,) = stats["dagger"]
+    assert row["states"] > 0 and row["aggregate"] == stats["samples"] + row["states"] == len(keep["slot"])
+    assert 0 <= row["learner_agreement"] <= 1 and 0 <= row["train_accuracy"] <= 1
+    spec = importlib.util.spec_from_file_location("train_main", ROOT / "train.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    for bad in (["--distribution", "--dagger-rounds", "1"],
+                ["--distribution", "--bc", "optimum", "--bc-failures", "adaptive", "--dagger-rounds", "1"],
+                ["--bc", "optimum", "--dagger-rounds", "-1"], ["--bc", "optimum", "--dagger-episodes", "0"]):
+        with pytest.raises(SystemExit):
+            mod.parse_args(bad)

@@ -307,6 +307,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sampling", choices=("distinct", "iid"), default="distinct",
                    help="--method agent: how the K rollouts are drawn: distinct (default), without replacement "
                         "(stochastic beam search: no route twice); iid, independently")
+    p.add_argument("--temperature", type=float, default=None, metavar="T",
+                   help="--method agent: the --samples K rollouts draw each move from softmax(logits / T) "
+                        "(default: agents.solver.TEMPERATURE; T < 1 keeps them nearer the policy's best routes)")
     p.add_argument("--multistart", type=int, default=0, metavar="K",
                    help="--method agent: also one greedy rollout from each of the first K candidates at A "
                         "(POMO-style multi-start, deterministic); the best is kept")

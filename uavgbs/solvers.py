@@ -48,11 +48,16 @@ def _agent(inst: Instance, args: argparse.Namespace, tl: float | None) -> Plan:
         raise UsageError(f"--samples {args.samples}: must be >= 0")
     if args.sampling != DEFAULTS["sampling"] and args.samples == 0:
         raise UsageError(f"--sampling {args.sampling} draws the --samples K rollouts: give --samples K (K >= 1)")
+    if args.temperature is not None and args.samples == 0:
+        raise UsageError(f"--temperature {args.temperature} shapes the --samples K rollouts: give --samples K (K >= 1)")
+    if args.temperature is not None and not args.temperature > 0:  # also refuses nan
+        raise UsageError(f"--temperature {args.temperature}: must be > 0")
     if args.multistart < 0:
         raise UsageError(f"--multistart {args.multistart}: must be >= 0")
     agent = agents.load(args.model or agents.PRETRAINED)
+    extra = {} if args.temperature is None else {"temperature": args.temperature}
     return solve_agent(inst, agent, samples=args.samples, seed=args.seed, multistart=args.multistart,
-                       sampling=args.sampling)
+                       sampling=args.sampling, **extra)
 
 
 SOLVERS: dict[str, Solver] = {
@@ -60,11 +65,11 @@ SOLVERS: dict[str, Solver] = {
     "milp": Solver(_milp, "Pyomo + HiGHS model (the seed paper's method)",
                    ("export", "mip_gap", "threads", "warm_start", "log", "solver")),
     "agent": Solver(_agent, "the trained policy (--model PATH|pretrained, --samples K, --multistart K): a route, "
-                    "not a proof", ("model", "samples", "sampling", "seed", "multistart")),
+                    "not a proof", ("model", "samples", "sampling", "temperature", "seed", "multistart")),
 }
 DEFAULTS = {"max_stations": None, "export": None, "mip_gap": None, "threads": None, "warm_start": False,
             "log": False, "solver": "highs", "model": None, "samples": 0, "sampling": "distinct", "seed": 0,
-            "multistart": 0}
+            "multistart": 0, "temperature": None}
 
 
 def check_options(method: str, args: argparse.Namespace) -> None:
