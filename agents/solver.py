@@ -196,7 +196,7 @@ def _decode(agent: Agent, instance: Instance, venv, obs, pick) -> list[list[int]
 
 
 SAMPLING = ("distinct", "iid")
-TEMPERATURE = 1.0  # of the --samples rollouts
+TEMPERATURE = 0.25  # of the --samples rollouts: chosen on validation seeds (benchmarks/results/sampling_temperature.md)
 
 
 def solve_agent(instance: Instance, agent: Agent, samples: int = 0, seed: int = 0, method: str = "agent",
@@ -205,7 +205,11 @@ def solve_agent(instance: Instance, agent: Agent, samples: int = 0, seed: int = 
     ``"distinct"``, without replacement, :func:`distinct_routes`; ``"iid"``, independent,
     :func:`sample_routes`; each move at ``softmax(logits / temperature)``) and, with
     ``multistart = K``, the greedy rollouts from each of the first K candidates at A
-    (:func:`multistart_routes`); see the module docstring."""
+    (:func:`multistart_routes`); see the module docstring. The sampling functions default to
+    the policy's own distribution (T = 1); the solver to :data:`TEMPERATURE` = 0.25: on 200
+    validation instances its 64 samples lost to beam 16 on 13 against 18 at T = 1
+    (``benchmarks/sampling_temperature.py``; T = 0.03, in effect the policy's deterministic
+    beam search of width K, 10: within the noise of 0.25, and no longer samples)."""
     if sampling not in SAMPLING:
         raise ValueError(f"sampling={sampling!r}: expected one of {', '.join(SAMPLING)}")
     if not temperature > 0:
