@@ -196,22 +196,28 @@ def _decode(agent: Agent, instance: Instance, venv, obs, pick) -> list[list[int]
 
 
 SAMPLING = ("distinct", "iid")
-TEMPERATURE = 0.25  # of the --samples rollouts: chosen on validation seeds (benchmarks/results/sampling_temperature.md)
+# the default T of the --samples rollouts, per sampling: distinct samples at 0.25 (chosen on validation seeds,
+# benchmarks/results/sampling_temperature.md); iid samples at T < 1 mostly repeat the greedy route (held out, 64
+# samples at 0.25: uniform length gap 0.80 % against 0.11 % at T = 1), so they keep the policy's own distribution
+TEMPERATURE = {"distinct": 0.25, "iid": 1.0}
 
 
 def solve_agent(instance: Instance, agent: Agent, samples: int = 0, seed: int = 0, method: str = "agent",
-                multistart: int = 0, sampling: str = "distinct", temperature: float = TEMPERATURE) -> Plan:
+                multistart: int = 0, sampling: str = "distinct", temperature: float | None = None) -> Plan:
     """The best of the deterministic rollout, ``samples`` stochastic ones (``sampling``:
     ``"distinct"``, without replacement, :func:`distinct_routes`; ``"iid"``, independent,
     :func:`sample_routes`; each move at ``softmax(logits / temperature)``) and, with
     ``multistart = K``, the greedy rollouts from each of the first K candidates at A
     (:func:`multistart_routes`); see the module docstring. The sampling functions default to
-    the policy's own distribution (T = 1); the solver to :data:`TEMPERATURE` = 0.25: on 200
-    validation instances its 64 samples lost to beam 16 on 13 against 18 at T = 1
-    (``benchmarks/sampling_temperature.py``; T = 0.03, in effect the policy's deterministic
-    beam search of width K, 10: within the noise of 0.25, and no longer samples)."""
+    the policy's own distribution (T = 1); ``temperature=None``, the solver's, to
+    :data:`TEMPERATURE` of ``sampling``: 0.25 for distinct samples (on 200 validation
+    instances 64 of them lost to beam 16 on 13 against 18 at T = 1,
+    ``benchmarks/sampling_temperature.py``; T = 0.03, in effect the policy's deterministic
+    beam search of width K, 10: within the noise of 0.25, and no longer samples), 1 for iid."""
     if sampling not in SAMPLING:
         raise ValueError(f"sampling={sampling!r}: expected one of {', '.join(SAMPLING)}")
+    if temperature is None:
+        temperature = TEMPERATURE[sampling]
     if not temperature > 0:
         raise ValueError(f"temperature={temperature}: must be > 0")
     t0 = time.perf_counter()

@@ -127,19 +127,22 @@ def main(argv=None) -> int:
     ap.add_argument("--failure-episodes", type=int, default=20, help="episodes per such instance")
     ap.add_argument("--model", default="pretrained")
     ap.add_argument("--temperature", type=float, default=None, metavar="T",
-                    help="of the sampled rows (default: agents.solver.TEMPERATURE)")
+                    help="of the sampled rows (default: agents.solver.TEMPERATURE, per sampling)")
     ap.add_argument("--name", default="generalist", help="results file stem under benchmarks/results/")
     a = ap.parse_args(argv)
     import agents
     from agents.solver import TEMPERATURE
     from agents.solver import solve_agent as _solve_agent
 
-    temp = TEMPERATURE if a.temperature is None else a.temperature
-    if not temp > 0:
+    if a.temperature is not None and not a.temperature > 0:
         ap.error("--temperature must be > 0")
+    t_distinct = TEMPERATURE["distinct"] if a.temperature is None else a.temperature
+    t_iid = TEMPERATURE["iid"] if a.temperature is None else a.temperature
 
     def solve_agent(inst, agent, **kw):
-        return _solve_agent(inst, agent, temperature=temp, **kw)
+        if kw.get("samples"):
+            kw["temperature"] = t_iid if kw.get("sampling") == "iid" else t_distinct
+        return _solve_agent(inst, agent, **kw)
 
     from baselines.heuristics import beam_search, to_go_greedy, to_go_length_greedy
     from baselines.labels import solve
@@ -151,7 +154,8 @@ def main(argv=None) -> int:
     lines = ["# The generalist, zero-shot", "", machine(), "",
              f"Command: `python benchmarks/bench_generalist.py --per-family {a.per_family} --episodes {a.episodes} "
              f"--samples {a.samples} --multistart {a.multistart} --failure-per-family {a.failure_per_family} "
-             f"--failure-episodes {a.failure_episodes} --model {a.model} --temperature {temp:g} --name {a.name}`", "",
+             f"--failure-episodes {a.failure_episodes} --model {a.model}"
+             + ("" if a.temperature is None else f" --temperature {a.temperature:g}") + f" --name {a.name}`", "",
              "## Failures off (held-out instances, never trained on)", "",
              "| family | instances | policy | reach B | optimal count | mean count gap | mean length gap at optimal count | mean s |",
              "|---|---|---|---|---|---|---|---|"]
@@ -163,8 +167,8 @@ def main(argv=None) -> int:
         rows = {}
         plans_of = {}
         multi = f"agent, multi-start greedy ({a.multistart} starts)"
-        distinct = f"agent, best of {a.samples} distinct samples (without replacement; the default), T = {temp:g}"
-        iid = f"agent, best of {a.samples} iid samples, T = {temp:g}"
+        distinct = f"agent, best of {a.samples} distinct samples (without replacement; the default), T = {t_distinct:g}"
+        iid = f"agent, best of {a.samples} iid samples, T = {t_iid:g}"
         methods = [("agent (greedy decoding)", lambda i: solve_agent(i, agent)),
                    (distinct, lambda i: solve_agent(i, agent, samples=a.samples)),
                    (iid, lambda i: solve_agent(i, agent, samples=a.samples, sampling="iid"))]

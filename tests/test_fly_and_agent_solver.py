@@ -249,6 +249,10 @@ def test_sampling_temperature_is_the_policys_distribution_sharpened(capsys):
         assert phi == pytest.approx(sharp[r], abs=1e-5)
     assert sum(math.exp(phi) for _, phi, _ in full) == pytest.approx(1.0, abs=1e-5)
     assert solve_agent(inst, agent, samples=4, temperature=0.5).stats["temperature"] == 0.5
+    from agents.solver import TEMPERATURE
+
+    assert solve_agent(inst, agent, samples=4).stats["temperature"] == TEMPERATURE["distinct"] < 1
+    assert solve_agent(inst, agent, samples=4, sampling="iid").stats["temperature"] == TEMPERATURE["iid"] == 1
     with pytest.raises(ValueError, match="temperature"):
         solve_agent(inst, agent, samples=4, temperature=0.0)
     for argv, msg in ((["--temperature", "0.5"], "give --samples K"),

@@ -309,7 +309,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "(stochastic beam search: no route twice); iid, independently")
     p.add_argument("--temperature", type=float, default=None, metavar="T",
                    help="--method agent: the --samples K rollouts draw each move from softmax(logits / T) "
-                        "(default: agents.solver.TEMPERATURE; T < 1 keeps them nearer the policy's best routes)")
+                        "(default: agents.solver.TEMPERATURE: 0.25 for distinct samples, 1 for iid)")
     p.add_argument("--multistart", type=int, default=0, metavar="K",
                    help="--method agent: also one greedy rollout from each of the first K candidates at A "
                         "(POMO-style multi-start, deterministic); the best is kept")
