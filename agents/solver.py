@@ -77,8 +77,9 @@ def stochastic_beam(agent: Agent, instance: Instance, samples: int, seed: int = 
     distribution over episodes (an episode ends at B, at a dead end or at the step limit; the
     beam keeps finished ones until the end, as the sampled set must). With ``samples`` at
     least the number of episodes the policy can fly, it returns each of them once. One network
-    call and one batched env step per depth: each depth resets the chosen children's parents
-    through the vector env's ``start_routes`` option and steps them to the child.
+    call and one batched env step per depth: each depth starts every slot at its chosen child's
+    parent, copied from the slot that holds it (the vector env's ``copy_from`` reset option:
+    nothing is flown again), and steps it to the child.
 
     Returns ``(G, phi, route)`` per sampled episode, largest ``G`` first; ``route`` is the
     route's ids, ``None`` for an episode that does not reach B.
@@ -101,19 +102,20 @@ def stochastic_beam(agent: Agent, instance: Instance, samples: int, seed: int = 
     try:
         obs, _ = venv.reset(seed=0)
         obs = {k: np.asarray(v)[:1] for k, v in obs.items()}  # one live episode at A: score its row only
-        active = [(0.0, 0.0, [rules.start])]  # (score G, log-probability phi, route) of the live episodes, row e
+        # (score G, log-probability phi, route, the slot holding it: None at A) of the live episodes, row e
+        active: list[tuple[float, float, list[int], int | None]] = [(0.0, 0.0, [rules.start], None)]
         for _ in range(instance.n + 1):
             if not active:
                 break
             logits, idx, mask = candidate_logits(agent.policy, obs)
             logp = th.log_softmax(logits.double() / temperature, dim=1).numpy()
             idx_np, mask_np = idx.numpy(), mask.numpy()
-            children: list[tuple[float, float, list[int], int]] = []  # (G, phi, parent route, node)
-            for e, (top, phi, route) in enumerate(active):
+            children: list[tuple[float, float, list[int], int | None, int]] = []  # (G, phi, parent route, slot, node)
+            for e, (top, phi, route, slot) in enumerate(active):
                 real = np.flatnonzero(mask_np[e])
                 phis = phi + logp[e, real]
                 gs = _gumbel_below(phis + rng.gumbel(size=real.size), top)
-                children += [(float(g), float(f), route, int(j))
+                children += [(float(g), float(f), route, slot, int(j))
                              for g, f, j in zip(gs, phis, idx_np[e, real].tolist())]
             # the beam: the `samples` best scores among the finished episodes and the children
             pool: list[tuple[float, bool, int]] = ([(f[0], True, i) for i, f in enumerate(finished)]
@@ -124,16 +126,17 @@ def stochastic_beam(agent: Agent, instance: Instance, samples: int, seed: int = 
             if not chosen:
                 break
             pad = chosen + [chosen[0]] * (samples - len(chosen))  # unused slots repeat the first child
-            obs, _ = venv.reset(seed=0, options={"start_routes": {e: c[2] for e, c in enumerate(pad) if len(c[2]) > 1}})
-            actions = np.array([c[3] for c in pad], dtype=np.int64)
+            # every slot starts at its child's parent, copied from the slot that holds it (A needs no copy)
+            obs, _ = venv.reset(seed=0, options={"copy_from": {e: c[3] for e, c in enumerate(pad) if c[3] is not None}})
+            actions = np.array([c[4] for c in pad], dtype=np.int64)
             obs, _, term, trunc, info = venv.step(actions)
             active = []
             rows = []
-            for e, (g, phi, route, j) in enumerate(chosen):
+            for e, (g, phi, route, _slot, j) in enumerate(chosen):
                 if term[e] or trunc[e]:
                     finished.append((g, phi, list(info["route"][e]) if bool(info["is_success"][e]) else None))
                 else:
-                    active.append((g, phi, route + [j]))
+                    active.append((g, phi, route + [j], e))
                     rows.append(e)
             if active:
                 obs = {k: np.asarray(v)[rows] for k, v in obs.items()}

@@ -460,3 +460,54 @@ def test_start_routes_lockstep_with_the_scalar_env(ds1):
         assert env.action_masks().any() and info["route"] == [int(x) for x in ds1.ids[env.route]]
     with pytest.raises(ArgumentError, match="start_route"):
         env.reset(options={"start_route": [r[1], r[2]]})
+
+
+
+def test_copy_from_is_start_routes_without_the_replay(ds1):
+    """``copy_from``: slots started at other slots' live states (two copies of one source
+    included) equal, bit for bit, slots started from those sources' routes by ``start_routes``,
+    and then fly the same episodes under the same moves; copies into a slot not reset, from an
+    unknown slot or a finished episode, a slot given both, and copies in generator mode are
+    refused."""
+    from baselines.labels import solve
+    from uavgbs_env.errors import ArgumentError
+
+    plan = solve(ds1)
+    r = [ds1.index_of(x) for x in plan.route]
+    env = UAVGBSVectorEnv(num_envs=4, instance=ds1, max_candidates=16)
+    first, _ = env.reset(seed=0, options={"start_routes": {0: r[:3], 1: r[:2]}})
+    env.step(np.array([r[3], r[2], first["candidates"][2, 0], first["candidates"][3, 0]]))  # 0 at r[:4], 1 at r[:3]
+    copied, _ = env.reset(seed=0, options={"copy_from": {0: 0, 1: 0, 2: 1}})
+    ref = UAVGBSVectorEnv(num_envs=4, instance=ds1, max_candidates=16)
+    replayed, _ = ref.reset(seed=0, options={"start_routes": {0: r[:4], 1: r[:4], 2: r[:3]}})
+    for k in copied:
+        assert np.array_equal(copied[k], replayed[k]), k
+    assert [env.start_route(e) for e in range(4)] == [ref.start_route(e) for e in range(4)]
+    assert env.start_route(0) == r[:4] and env.start_route(3) == [r[0]]
+    for name in ("_cur", "_v", "_h", "_visited", "_length", "_count", "_steps"):
+        assert np.array_equal(getattr(env, name), getattr(ref, name)), name
+    rng = np.random.default_rng(0)
+    for _ in range(12):  # the same moves from here on: the same episodes
+        m = env.action_masks()
+        assert np.array_equal(m, ref.action_masks())
+        acts = np.array([rng.choice(np.flatnonzero(m[e])) if m[e].any() else 0 for e in range(4)])
+        (o1, r1, t1, u1, i1), (o2, r2, t2, u2, i2) = env.step(acts), ref.step(acts)
+        assert all(np.array_equal(o1[k], o2[k]) for k in o1)
+        assert np.array_equal(r1, r2) and np.array_equal(t1, t2) and np.array_equal(u1, u2)
+        assert [list(x) for x in i1["route"]] == [list(x) for x in i2["route"]]
+    env.reset(seed=0)
+    mask = np.array([True, True, False, True])
+    for bad, match in (({2: 0}, "not reset here"), ({0: 9}, "no slot 9")):
+        with pytest.raises(ArgumentError, match=match):
+            env.reset(options={"reset_mask": mask, "copy_from": bad})
+    with pytest.raises(ArgumentError, match="both"):
+        env.reset(options={"start_routes": {0: r[:2]}, "copy_from": {0: 1}})
+    last, _ = env.reset(seed=0, options={"start_routes": {0: r[:-1]}})
+    _, _, term, _, _ = env.step(np.array([r[-1], *last["candidates"][1:, 0]]))
+    assert term[0]
+    with pytest.raises(ArgumentError, match="is over"):
+        env.reset(options={"copy_from": {1: 0}})
+    gen = UAVGBSVectorEnv(num_envs=2, generator=True, max_candidates=16)
+    gen.reset(seed=0)
+    with pytest.raises(ArgumentError, match="generator"):
+        gen.reset(options={"copy_from": {0: 1}})

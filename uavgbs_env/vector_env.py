@@ -119,6 +119,13 @@ class UAVGBSVectorEnv(VectorEnv):
     a uniformly random candidate (among the first ``max_candidates``, never B) after which
     a move is left, drawn from the slot's generator (:meth:`start_route` says where each
     slot started). A route that breaks a rule, reaches B or leaves no move is refused.
+    ``reset(options={"copy_from": {slot: source}})`` starts a (reset) slot where another
+    slot's live episode is now, as of before this reset (node, errors, visited stations,
+    length, stations, steps, route so far): the same state as ``start_routes`` with the
+    source's route, without flying it again (a search that branches, such as stochastic beam
+    search, copies parents instead of replaying them). The source must be a live episode of
+    the same instance that has flown without a failed correction; the random stream is not
+    copied.
     """
 
     metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
@@ -429,14 +436,22 @@ class UAVGBSVectorEnv(VectorEnv):
             if mask.shape != (N,) or mask.dtype != np.bool_ or not mask.any():
                 raise ValueError(f"options['reset_mask'] must be a bool array of shape ({N},) with a True value")
         starts = dict(options.pop("start_routes", None) or {})
+        copies = {int(d): int(c) for d, c in dict(options.pop("copy_from", None) or {}).items()}
         branch = bool(options.pop("branch", False))
         if options:  # a typo must not pass silently
             raise ArgumentError(f"reset(options=...): unknown option(s) {sorted(map(str, options))}; "
-                                "expected reset_mask, start_routes, branch")
+                                "expected reset_mask, start_routes, copy_from, branch")
+        snap = self._snapshot(copies, mask, starts)  # before the reset clears the sources
         idx = np.flatnonzero(mask)
         for e in idx:
             self._draws.seed(int(e), seeds[e])
         self._reset_slots(idx, feasible=False)
+        index: dict[int, dict[int, int]] = {}  # node id -> index, per instance of the copied slots
+        for d, src in copies.items():
+            k = int(self._pool[d])
+            if k not in index:
+                index[k] = {int(x): i for i, x in enumerate(self._ids[k].tolist())}
+            self._copy_into(d, snap[src], index[k])
         for e, route in starts.items():
             if not (0 <= int(e) < N and mask[int(e)]):
                 raise ArgumentError(f"reset(options={{'start_routes': ...}}): slot {e} is not reset here")
@@ -445,6 +460,43 @@ class UAVGBSVectorEnv(VectorEnv):
         self._autoreset[idx] = False
         obs = self._observe()
         return obs, self._info(idx)
+
+    def _snapshot(self, copies: dict[int, int], mask: np.ndarray, starts: dict) -> dict[int, tuple]:
+        """The state of each ``copy_from`` source, checked (see the class docstring)."""
+        N = self.num_envs
+        snap: dict[int, tuple] = {}
+        if copies and self.generator_config is not None:
+            raise ArgumentError("reset(options={'copy_from': ...}): the generator draws a new instance at every "
+                                "reset, so there is no state to copy into it")
+        for d, src in copies.items():
+            if not (0 <= d < N and mask[d]):
+                raise ArgumentError(f"reset(options={{'copy_from': ...}}): slot {d} is not reset here")
+            if d in starts or any(int(k) == d for k in starts):
+                raise ArgumentError(f"reset(options=...): slot {d} has both a start route and a copy_from source")
+            if not 0 <= src < N:
+                raise ArgumentError(f"copy_from[{d}]: no slot {src} (num_envs={N})")
+            if self._done[src] or self._autoreset[src]:
+                raise ArgumentError(f"copy_from[{d}]: slot {src}'s episode is over: no state to copy")
+            if self._failed_ids[src]:
+                raise ArgumentError(f"copy_from[{d}]: slot {src} flew with a failed correction; copies start "
+                                    "from failure-free states, as start routes do")
+            if self._pool[src] != self._pool[d]:
+                raise ArgumentError(f"copy_from[{d}]: slot {src} flies another instance")
+            if src not in snap:
+                snap[src] = (int(self._cur[src]), float(self._v[src]), float(self._h[src]),
+                             self._visited[src].copy(), float(self._length[src]), int(self._count[src]),
+                             int(self._steps[src]), list(self._routes[src]))
+        return snap
+
+    def _copy_into(self, e: int, state: tuple, index: dict[int, int]) -> None:
+        """Slot ``e`` (just reset) at a snapshot of :meth:`_snapshot` (``index``: node id ->
+        node index of its instance); the caller updates the feasibility."""
+        cur, v, h, visited, length, count, steps, route_ids = state
+        self._cur[e], self._v[e], self._h[e] = cur, v, h
+        self._visited[e] = visited
+        self._length[e], self._count[e], self._steps[e] = length, count, steps
+        self._routes[e] = list(route_ids)
+        self._start_routes[e] = [index[int(x)] for x in route_ids]
 
     def _start_from(self, e: int, route: list[int], branch: bool) -> None:
         """Slot ``e`` (just reset) at :func:`uavgbs_env.flight.start_from` of ``route`` (flown
