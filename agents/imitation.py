@@ -355,7 +355,6 @@ def dagger(model, cfg, inst: Instance | None, gcfg: GeneratorConfig | None, data
     out: list[dict[str, Any]] = []
     for r in range(int(cfg.dagger_rounds)):
         t0 = time.perf_counter()
-        policy.set_training_mode(False)
         new = collect_parallel(cfg, inst, gcfg, int(cfg.dagger_episodes), workers, seed=DAGGER_SEED + r, actor=act)
         m = len(new["slot"])
         if m == 0:

@@ -94,7 +94,6 @@ def stochastic_beam(agent: Agent, instance: Instance, samples: int, seed: int = 
         return []
     if not temperature > 0:  # also refuses nan
         raise ValueError(f"temperature={temperature}: must be > 0")
-    rules = instance.rules
     rng = np.random.default_rng(int(seed))
     venv = UAVGBSVectorEnv(num_envs=samples, instance=instance, failures=False, observation="compact",
                            invalid_action="raise", **agent.env_kwargs)
@@ -102,20 +101,20 @@ def stochastic_beam(agent: Agent, instance: Instance, samples: int, seed: int = 
     try:
         obs, _ = venv.reset(seed=0)
         obs = {k: np.asarray(v)[:1] for k, v in obs.items()}  # one live episode at A: score its row only
-        # (score G, log-probability phi, route, the slot holding it: None at A) of the live episodes, row e
-        active: list[tuple[float, float, list[int], int | None]] = [(0.0, 0.0, [rules.start], None)]
+        # (score G, log-probability phi, the slot holding it: None at A) of the live episodes, row e
+        active: list[tuple[float, float, int | None]] = [(0.0, 0.0, None)]
         for _ in range(instance.n + 1):
             if not active:
                 break
             logits, idx, mask = candidate_logits(agent.policy, obs)
             logp = th.log_softmax(logits.double() / temperature, dim=1).numpy()
             idx_np, mask_np = idx.numpy(), mask.numpy()
-            children: list[tuple[float, float, list[int], int | None, int]] = []  # (G, phi, parent route, slot, node)
-            for e, (top, phi, route, slot) in enumerate(active):
+            children: list[tuple[float, float, int | None, int]] = []  # (G, phi, parent's slot, node)
+            for e, (top, phi, slot) in enumerate(active):
                 real = np.flatnonzero(mask_np[e])
                 phis = phi + logp[e, real]
                 gs = _gumbel_below(phis + rng.gumbel(size=real.size), top)
-                children += [(float(g), float(f), route, slot, int(j))
+                children += [(float(g), float(f), slot, int(j))
                              for g, f, j in zip(gs, phis, idx_np[e, real].tolist())]
             # the beam: the `samples` best scores among the finished episodes and the children
             pool: list[tuple[float, bool, int]] = ([(f[0], True, i) for i, f in enumerate(finished)]
@@ -127,16 +126,16 @@ def stochastic_beam(agent: Agent, instance: Instance, samples: int, seed: int = 
                 break
             pad = chosen + [chosen[0]] * (samples - len(chosen))  # unused slots repeat the first child
             # every slot starts at its child's parent, copied from the slot that holds it (A needs no copy)
-            obs, _ = venv.reset(seed=0, options={"copy_from": {e: c[3] for e, c in enumerate(pad) if c[3] is not None}})
-            actions = np.array([c[4] for c in pad], dtype=np.int64)
+            obs, _ = venv.reset(seed=0, options={"copy_from": {e: c[2] for e, c in enumerate(pad) if c[2] is not None}})
+            actions = np.array([c[3] for c in pad], dtype=np.int64)
             obs, _, term, trunc, info = venv.step(actions)
             active = []
             rows = []
-            for e, (g, phi, route, _slot, j) in enumerate(chosen):
+            for e, (g, phi, _slot, _j) in enumerate(chosen):
                 if term[e] or trunc[e]:
                     finished.append((g, phi, list(info["route"][e]) if bool(info["is_success"][e]) else None))
                 else:
-                    active.append((g, phi, route + [j], e))
+                    active.append((g, phi, e))
                     rows.append(e)
             if active:
                 obs = {k: np.asarray(v)[rows] for k, v in obs.items()}

@@ -22,7 +22,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from common import RESULTS, machine  # noqa: E402
+from common import write_result  # noqa: E402
 
 
 def main(argv=None) -> int:
@@ -69,15 +69,13 @@ def main(argv=None) -> int:
                     f"{100 * val['validation_accuracy']:.2f} % | {val['validation_ce']:.3f} | "
                     f"{time.perf_counter() - t1:.0f} s |")
         print(rows[-1], flush=True)
-    cmd = "python benchmarks/clone_capacity.py " + " ".join(argv if argv is not None else sys.argv[1:])
-    lines = ["# Cloning the exact optimum: network size", "",
-             f"{machine()}; {len(fit)} fitted and {int(held.sum())} held-out states from {a.episodes} episodes "
-             f"(labelled in {label_s:.0f} s on 2 processes), {a.epochs} epochs.", "", f"Command: `{cmd.strip()}`", "",
-             "| embed x attention layers | parameters | training accuracy | held-out accuracy | held-out cross-entropy "
-             "| fit time |", "|---|---|---|---|---|---|", *rows]
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    (RESULTS / f"{a.name}.md").write_text("\n".join(lines) + "\n")
-    print(f"wrote {RESULTS / a.name}.md")
+    cmd = ("python benchmarks/clone_capacity.py " + " ".join(argv if argv is not None else sys.argv[1:])).strip()
+    body = "\n".join([f"{len(fit)} fitted and {int(held.sum())} held-out states from {a.episodes} episodes (labelled in "
+                      f"{label_s:.0f} s on 2 processes), {a.epochs} epochs.", "",
+                      "| embed x attention layers | parameters | training accuracy | held-out accuracy | held-out "
+                      "cross-entropy | fit time |", "|---|---|---|---|---|---|", *rows])
+    path = write_result(a.name, "Cloning the exact optimum: network size", cmd, body)
+    print(f"wrote {path}")
     return 0
 
 

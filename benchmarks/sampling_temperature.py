@@ -24,7 +24,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from common import RESULTS, machine  # noqa: E402
+from common import write_result  # noqa: E402
 
 
 def main(argv=None) -> int:
@@ -73,16 +73,15 @@ def main(argv=None) -> int:
                         f"{r['worse']} ({r['worse_count']} on the count) | {100 * r['optimal_count']:.0f} % | "
                         f"{gap:.3f} % | {sec:.2f} s |")
             print(rows[-1], flush=True)
-    cmd = "python benchmarks/sampling_temperature.py " + " ".join(argv if argv is not None else sys.argv[1:])
-    lines = ["# Sampling temperature: distinct samples against beam 16 on validation instances", "",
-             f"{machine()}; {time.perf_counter() - t0:.0f} s; model {a.model}, {a.samples} distinct samples "
-             "(plus the greedy rollout); validation seeds of select_generalist.py.", "", f"Command: `{cmd.strip()}`",
-             "", "| family | T | instances | per instance vs beam16 | optimal count | length gap at optimal count "
-             "| time per instance |", "|---|---|---|---|---|---|---|", *rows]
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    (RESULTS / f"{a.name}.md").write_text("\n".join(lines) + "\n")
-    (RESULTS / f"{a.name}.json").write_text(json.dumps(out, indent=1))
-    print(f"wrote {RESULTS / a.name}.md")
+    cmd = ("python benchmarks/sampling_temperature.py " + " ".join(argv if argv is not None else sys.argv[1:])).strip()
+    body = "\n".join([f"{time.perf_counter() - t0:.0f} s; model {a.model}, {a.samples} distinct samples (plus the greedy "
+                      "rollout); validation seeds of select_generalist.py.", "",
+                      "| family | T | instances | per instance vs beam16 | optimal count | length gap at optimal count "
+                      "| time per instance |", "|---|---|---|---|---|---|---|", *rows])
+    path = write_result(a.name, "Sampling temperature: distinct samples against beam 16 on validation instances", cmd,
+                        body)
+    path.with_suffix(".json").write_text(json.dumps(out, indent=1))
+    print(f"wrote {path}")
     return 0
 
 

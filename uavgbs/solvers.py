@@ -55,9 +55,8 @@ def _agent(inst: Instance, args: argparse.Namespace, tl: float | None) -> Plan:
     if args.multistart < 0:
         raise UsageError(f"--multistart {args.multistart}: must be >= 0")
     agent = agents.load(args.model or agents.PRETRAINED)
-    extra = {} if args.temperature is None else {"temperature": args.temperature}
     return solve_agent(inst, agent, samples=args.samples, seed=args.seed, multistart=args.multistart,
-                       sampling=args.sampling, **extra)
+                       sampling=args.sampling, temperature=args.temperature)  # None: the sampling's default
 
 
 SOLVERS: dict[str, Solver] = {

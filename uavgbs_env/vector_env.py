@@ -446,12 +446,8 @@ class UAVGBSVectorEnv(VectorEnv):
         for e in idx:
             self._draws.seed(int(e), seeds[e])
         self._reset_slots(idx, feasible=False)
-        index: dict[int, dict[int, int]] = {}  # node id -> index, per instance of the copied slots
         for d, src in copies.items():
-            k = int(self._pool[d])
-            if k not in index:
-                index[k] = {int(x): i for i, x in enumerate(self._ids[k].tolist())}
-            self._copy_into(d, snap[src], index[k])
+            self._copy_into(d, snap[src])
         for e, route in starts.items():
             if not (0 <= int(e) < N and mask[int(e)]):
                 raise ArgumentError(f"reset(options={{'start_routes': ...}}): slot {e} is not reset here")
@@ -471,7 +467,7 @@ class UAVGBSVectorEnv(VectorEnv):
         for d, src in copies.items():
             if not (0 <= d < N and mask[d]):
                 raise ArgumentError(f"reset(options={{'copy_from': ...}}): slot {d} is not reset here")
-            if d in starts or any(int(k) == d for k in starts):
+            if any(int(k) == d for k in starts):
                 raise ArgumentError(f"reset(options=...): slot {d} has both a start route and a copy_from source")
             if not 0 <= src < N:
                 raise ArgumentError(f"copy_from[{d}]: no slot {src} (num_envs={N})")
@@ -488,15 +484,17 @@ class UAVGBSVectorEnv(VectorEnv):
                              int(self._steps[src]), list(self._routes[src]))
         return snap
 
-    def _copy_into(self, e: int, state: tuple, index: dict[int, int]) -> None:
-        """Slot ``e`` (just reset) at a snapshot of :meth:`_snapshot` (``index``: node id ->
-        node index of its instance); the caller updates the feasibility."""
+    def _copy_into(self, e: int, state: tuple) -> None:
+        """Slot ``e`` (just reset) at a snapshot of :meth:`_snapshot`; the caller updates the
+        feasibility."""
         cur, v, h, visited, length, count, steps, route_ids = state
         self._cur[e], self._v[e], self._h[e] = cur, v, h
         self._visited[e] = visited
         self._length[e], self._count[e], self._steps[e] = length, count, steps
         self._routes[e] = list(route_ids)
-        self._start_routes[e] = [index[int(x)] for x in route_ids]
+        s = self._statics[int(self._pool[e])]
+        assert s is not None  # every pooled slot has its entry
+        self._start_routes[e] = s.inst.indices_of(route_ids)
 
     def _start_from(self, e: int, route: list[int], branch: bool) -> None:
         """Slot ``e`` (just reset) at :func:`uavgbs_env.flight.start_from` of ``route`` (flown
