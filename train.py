@@ -114,6 +114,10 @@ def parse_args(argv=None) -> tuple[TrainConfig, argparse.Namespace]:
     p.add_argument("--to-go-features", action=argparse.BooleanOptionalAction, default=None,
                    help="the observation's stations-to-go columns (default: on, except for a single --instance "
                         "trained from scratch, where they cost length: see docs/agents.md)")
+    p.add_argument("--candidate-order", choices=("relaxed", "b"), default=None,
+                   help="which K feasible nodes the observation keeps, in which order: relaxed (the "
+                        "stations-to-go bound, then the relaxed length: the default with --to-go-features) or b "
+                        "(closest to B: the default without them); see docs/env.md")
     p.add_argument("--embed-dim", type=int, default=d.embed_dim)
     p.add_argument("--attention-layers", type=int, default=d.attention_layers)
     p.add_argument("--logit-clip", type=float, default=d.logit_clip, metavar="C",
@@ -195,7 +199,7 @@ def parse_args(argv=None) -> tuple[TrainConfig, argparse.Namespace]:
                       bc_learning_rate=a.bc_lr, eval_freq=a.eval_freq,
                       eval_episodes=a.eval_episodes, learning_rate=a.lr, lr_schedule=a.lr_schedule, n_steps=a.n_steps,
                       batch_size=a.batch_size, n_epochs=a.n_epochs, gamma=a.gamma, gae_lambda=a.gae_lambda,
-                      ent_coef=a.ent_coef, ent_coef_end=a.ent_coef_end, length_weight=a.length_weight, explore_starts=a.explore_starts, to_go_features=a.to_go_features, embed_dim=a.embed_dim, attention_layers=a.attention_layers, logit_clip=a.logit_clip,
+                      ent_coef=a.ent_coef, ent_coef_end=a.ent_coef_end, length_weight=a.length_weight, explore_starts=a.explore_starts, to_go_features=a.to_go_features, candidate_order=a.candidate_order, embed_dim=a.embed_dim, attention_layers=a.attention_layers, logit_clip=a.logit_clip,
                       regularizer=a.regularizer,
                       max_steps=a.max_steps, threads=a.threads, progress=not a.no_progress,
                       device=a.device, max_candidates=a.max_candidates, distribution=a.distribution,

@@ -51,10 +51,12 @@ def training_reward(instance: Instance, max_steps: int = TRAIN_MAX_STEPS,
 def make_env(instance: Instance | None = None, generator: GeneratorConfig | bool | None = None,
              failures: bool = False, seed: int | None = None, max_steps: int | None = TRAIN_MAX_STEPS,
              reward: dict[str, float] | None = None, max_candidates: int = 64, params=None,
-             observation: str = "compact", length_weight: float = 1.0, to_go_features: bool = True) -> UAVGBSEnv:
+             observation: str = "compact", length_weight: float = 1.0, to_go_features: bool = True,
+             candidate_order: str | None = None) -> UAVGBSEnv:
     """A compact-observation env for training (training reward unless ``reward`` is given)."""
     kw = _train_kwargs(instance, generator, failures, max_steps, reward, params, length_weight)
-    env = UAVGBSEnv(max_candidates=max_candidates, observation=observation, to_go_features=to_go_features, **kw)
+    env = UAVGBSEnv(max_candidates=max_candidates, observation=observation, to_go_features=to_go_features,
+                    candidate_order=candidate_order, **kw)
     if seed is not None:
         env.reset(seed=seed)
         env.action_space.seed(seed)
@@ -64,7 +66,8 @@ def make_env(instance: Instance | None = None, generator: GeneratorConfig | bool
 def native_vec_env(num_envs: int, instance: Instance | None = None, generator: GeneratorConfig | bool | None = None,
                    failures: bool = False, max_steps: int | None = TRAIN_MAX_STEPS,
                    reward: dict[str, float] | None = None, max_candidates: int = 64, params=None,
-                   observation: str = "compact", length_weight: float = 1.0, to_go_features: bool = True):
+                   observation: str = "compact", length_weight: float = 1.0, to_go_features: bool = True,
+                   candidate_order: str | None = None):
     """The batched training env (:class:`uavgbs_env.vector_env.UAVGBSVectorEnv`) with the same
     episode cap and reward as :func:`make_env` (and without the per-slot info lists, which
     training never reads)."""
@@ -72,7 +75,8 @@ def native_vec_env(num_envs: int, instance: Instance | None = None, generator: G
 
     kw = _train_kwargs(instance, generator, failures, max_steps, reward, params, length_weight)
     return UAVGBSVectorEnv(num_envs=num_envs, full_info=False, max_candidates=max_candidates,
-                           observation=observation, to_go_features=to_go_features, **kw)
+                           observation=observation, to_go_features=to_go_features,
+                           candidate_order=candidate_order, **kw)
 
 
 def _train_kwargs(instance, generator, failures, max_steps, reward, params, length_weight=1.0) -> dict[str, Any]:
@@ -107,8 +111,9 @@ class _Factory:
 
 
 def eval_env(instance: Instance, failures: bool = False, max_candidates: int = 64,
-             to_go_features: bool = True) -> UAVGBSEnv:
+             to_go_features: bool = True, candidate_order: str | None = None) -> UAVGBSEnv:
     """An env for evaluation: the instance's own episode cap (the longest elementary route);
-    pass an agent's ``max_candidates`` and ``to_go_features`` (:attr:`Agent.env_kwargs`)."""
+    pass an agent's observation (:attr:`Agent.env_kwargs`: ``max_candidates``, ``to_go_features``,
+    ``candidate_order``)."""
     return UAVGBSEnv(instance=instance, failures=failures, max_candidates=max_candidates, observation="compact",
-                     to_go_features=to_go_features)
+                     to_go_features=to_go_features, candidate_order=candidate_order)

@@ -179,7 +179,8 @@ def collect(cfg, inst: Instance | None, gcfg: GeneratorConfig | None, episodes: 
         env = None
     else:
         env = make_env(instance=inst, generator=gcfg, failures=cfg.failures, seed=seed, max_steps=cfg.max_steps,
-                       max_candidates=cfg.max_candidates, to_go_features=cfg.to_go_features)
+                       max_candidates=cfg.max_candidates, to_go_features=cfg.to_go_features,
+                       candidate_order=cfg.candidate_order)
     rng = np.random.default_rng(seed if first == 0 else [seed, first])
     choose = teacher(cfg.bc)
     fail_teacher = getattr(cfg, "bc_failures", "none")
@@ -197,7 +198,8 @@ def collect(cfg, inst: Instance | None, gcfg: GeneratorConfig | None, episodes: 
             drawn = dist.sample_routable(np.random.default_rng([seed, ep]), name=f"bc:{ep}")
             failing = fail_teacher != "none" and bool(np.random.default_rng([seed, ep, 1]).random() < share)
             env = make_env(instance=drawn, failures=failing, max_steps=cfg.max_steps,
-                           max_candidates=cfg.max_candidates, to_go_features=cfg.to_go_features)
+                           max_candidates=cfg.max_candidates, to_go_features=cfg.to_go_features,
+                           candidate_order=cfg.candidate_order)
         else:
             failing = fail_teacher != "none" and bool(cfg.failures)
         assert env is not None

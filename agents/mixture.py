@@ -39,10 +39,12 @@ class MixtureVecEnv(VecEnv):
 
     def __init__(self, num_envs: int, distribution: InstanceDistribution | None = None, seed: int = 0,
                  max_candidates: int = 16, episodes_per_instance: int = 4, failure_share: float = 0.5,
-                 max_steps: int = TRAIN_MAX_STEPS, length_weight: float = 1.0, to_go_features: bool = True) -> None:
+                 max_steps: int = TRAIN_MAX_STEPS, length_weight: float = 1.0, to_go_features: bool = True,
+                 candidate_order: str | None = None) -> None:
         self.distribution = distribution or InstanceDistribution()
         self.length_weight = float(length_weight)
         self.to_go_features = bool(to_go_features)
+        self.candidate_order = candidate_order
         self.K = int(max_candidates)
         self.episodes_per_instance = int(episodes_per_instance)
         self.failure_share = float(failure_share)
@@ -82,7 +84,8 @@ class MixtureVecEnv(VecEnv):
         ms = min(self.max_steps, inst.n_stations + 1)
         reward = training_reward(inst, ms, length_weight=self.length_weight)
         env = UAVGBSEnv(instance=inst, failures=failures, max_steps=ms, reward=reward,
-                        max_candidates=self.K, observation="compact", to_go_features=self.to_go_features)
+                        max_candidates=self.K, observation="compact", to_go_features=self.to_go_features,
+                        candidate_order=self.candidate_order)
         env.reset(seed=int(self.rngs[k].integers(2**31)))
         self.left[k] = self.episodes_per_instance
         return env

@@ -169,7 +169,8 @@ class ModelFile:
         from .training import TrainConfig
 
         try:
-            return TrainConfig.from_dict(self.meta["config"])
+            # a model saved before candidate_order existed was trained on the "b" order
+            return TrainConfig.from_dict({"candidate_order": "b", **self.meta["config"]})
         except (TypeError, ValueError) as exc:
             raise ModelError(f"{self.path}: {META_NAME}: bad config ({exc})") from None
 

@@ -36,7 +36,14 @@ class Agent:
     @property
     def env_kwargs(self) -> dict:
         """The observation the model was trained on: ``eval_env(instance, **agent.env_kwargs)``."""
-        return {"max_candidates": self.max_candidates, "to_go_features": self.to_go_features}
+        return {"max_candidates": self.max_candidates, "to_go_features": self.to_go_features,
+                "candidate_order": self.candidate_order}
+
+    @property
+    def candidate_order(self) -> str:
+        """The env's candidate order the model was trained with (or, for the shipped model, chosen
+        on validation seeds: ``agents/pretrained/manifest.json``)."""
+        return str(getattr(self.model, "candidate_order", None) or ("relaxed" if self.to_go_features else "b"))
 
     @property
     def max_candidates(self) -> int:

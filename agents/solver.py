@@ -146,14 +146,17 @@ def stochastic_beam(agent: Agent, instance: Instance, samples: int, seed: int = 
 
 def multistart_routes(agent: Agent, instance: Instance, starts: int) -> list[list[int]]:
     """POMO-style multi-start greedy decoding: one greedy rollout (failures off) from each of
-    the first ``starts`` candidates at A (closest to B first; those after which no move is
-    left are skipped), all stepped together through the vector env's ``start_routes``
+    the first ``starts`` of the agent's candidates at A (in its env's candidate order; those after
+    which no move is left are skipped), all stepped together through the vector env's ``start_routes``
     reset option; the routes (ids) that reach B. Deterministic."""
     from uavgbs_env.flight import start_from
     from uavgbs_env.vector_env import UAVGBSVectorEnv
 
+    from .envs import eval_env
+
     rules = instance.rules
-    first = rules.next_targets(rules.start, 0.0, 0.0, None, order="b")[:min(starts, agent.max_candidates)]
+    obs, _ = eval_env(instance, **agent.env_kwargs).reset(seed=0)
+    first = obs["candidates"][obs["candidate_mask"] > 0][:starts]
     routes: list[list[int]] = []
     heads = []
     for j in first.tolist():

@@ -99,6 +99,7 @@ class TrainConfig:
     explore_starts: float = 0.0          # share of episodes started one random leg off a recent route (agents.vec)
     length_weight: float = 1.0           # training reward: length_weight / |AB| per metre (agents.envs)
     to_go_features: bool = True          # the observation's stations-to-go columns (False: left 0)
+    candidate_order: str | None = None   # the envs' candidate order: relaxed or b (None: relaxed iff to_go_features)
     clip_range: float = 0.2
     embed_dim: int = 64
     attention_layers: int = 0
@@ -109,6 +110,10 @@ class TrainConfig:
     threads: int = 0                     # torch threads; 0: auto (the idle cores, see resolve_threads)
     progress: bool = True
     time_limit: float | None = None      # seconds of training, cloning and the final evaluation included (stops early)
+
+    def __post_init__(self) -> None:
+        if self.candidate_order is None:  # resolved here, so a saved config names the order it trained with
+            self.candidate_order = "relaxed" if self.to_go_features else "b"
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
@@ -379,6 +384,7 @@ def build_model(cfg: TrainConfig, venv, spaces=None):
         model.n_envs = 1
         model._setup_model()
     model.to_go_features = bool(cfg.to_go_features)  # type: ignore[attr-defined]  # read by Agent.env_kwargs
+    model.candidate_order = cfg.candidate_order  # type: ignore[attr-defined]  # likewise
     return model
 
 
@@ -387,7 +393,8 @@ def make_vec_env(cfg: TrainConfig, inst: Instance | None, gcfg: GeneratorConfig 
 
     kw: dict[str, Any] = dict(instance=inst, generator=gcfg, failures=cfg.failures, max_steps=cfg.max_steps,
               max_candidates=cfg.max_candidates, params=None if inst is not None else _params(cfg),
-              length_weight=cfg.length_weight, to_go_features=cfg.to_go_features)
+              length_weight=cfg.length_weight, to_go_features=cfg.to_go_features,
+              candidate_order=cfg.candidate_order)
     if cfg.explore_starts and (cfg.distribution or gcfg is not None or cfg.vec != "native"):
         raise ArgumentError("explore_starts needs the native vector env on one instance (its starts are routes of "
                             "that instance)")
@@ -397,7 +404,7 @@ def make_vec_env(cfg: TrainConfig, inst: Instance | None, gcfg: GeneratorConfig 
         return MixtureVecEnv(cfg.n_envs, seed=cfg.seed, max_candidates=cfg.max_candidates,
                              episodes_per_instance=cfg.episodes_per_instance, failure_share=cfg.failure_share,
                              max_steps=cfg.max_steps, length_weight=cfg.length_weight,
-                             to_go_features=cfg.to_go_features)
+                             to_go_features=cfg.to_go_features, candidate_order=cfg.candidate_order)
     if cfg.vec == "native":
         from .vec import SB3VecEnv
 
@@ -496,7 +503,8 @@ def read_state(path: Path) -> dict[str, Any]:
 def _resume_config(cfg: TrainConfig, state: dict[str, Any], given: set[str] | None,
                    state_path: Path) -> tuple[TrainConfig, list[dict[str, Any]]]:
     """The saved config with the options given now applied (where meaningful) or refused."""
-    old = TrainConfig.from_dict(state["config"])
+    # a run from before candidate_order existed trained on the "b" order
+    old = TrainConfig.from_dict({"candidate_order": "b", **state["config"]})
     defaults = TrainConfig()
     if given is None:  # a library call: the fields that differ from the defaults count as given
         given = {f.name for f in fields(TrainConfig) if getattr(cfg, f.name) != getattr(defaults, f.name)}

@@ -12,6 +12,7 @@ from gymnasium.utils.env_checker import check_env
 
 import uavgbs_env
 from uavgbs_env.env import FEATURE_NAMES, GLOBAL_NAMES, RewardWeights, UAVGBSEnv
+from uavgbs_env.errors import ArgumentError
 from uavgbs_env.generator import GeneratorConfig, generate
 from uavgbs_env.probability import exact_probability, wilson_interval
 from uavgbs_env.route import simulate
@@ -143,13 +144,14 @@ def test_compact_observation_equals_full():
             oc, _ = compact.reset()
 
 
-def test_observation_contents():
+@pytest.mark.parametrize("order", ["relaxed", "b"])
+def test_observation_contents(order):
     inst = generate(300, seed=5)
-    env = UAVGBSEnv(inst, max_candidates=5)
-    full_env = UAVGBSEnv(inst, max_candidates=400)
+    env = UAVGBSEnv(inst, max_candidates=5, candidate_order=order)
+    full_env = UAVGBSEnv(inst, max_candidates=400, candidate_order=order)
+    fobs, _ = full_env.reset(seed=3)
     rng = np.random.default_rng(1)
     obs, info = env.reset(seed=3)
-    full_env.reset(seed=3)
     rules, E = inst.rules, max(inst.params.alpha1, inst.params.alpha2, inst.params.beta1, inst.params.beta2,
                                inst.params.theta)
     L = E / inst.params.delta
@@ -158,14 +160,30 @@ def test_observation_contents():
         mask = env.action_masks()
         feas = np.flatnonzero(mask)
         cand = obs["candidates"][obs["candidate_mask"] == 1]
-        # candidates: the feasible nodes closest to B (B first), at most K of them
         assert len(cand) == min(len(feas), 5) and set(cand) <= set(feas)
         d_b = inst.dist[:, inst.dest]
-        assert np.all(np.diff(d_b[cand]) >= 0)
+        every = fobs["candidates"][fobs["candidate_mask"] == 1]  # K = 400: every feasible node
+        assert sorted(every) == sorted(feas)
+        cf = obs["candidate_features"][: len(cand)]
+        if order == "b":
+            # the feasible nodes closest to B (B first), at most K of them
+            assert np.all(np.diff(d_b[cand]) >= 0)
+        else:
+            # B first, then no proven dead end before a live node, fewer stations to go first, then
+            # the shorter relaxed completion, then closer to B: the relaxation's own ranking
+            key = list(zip(-cf[:, F["is_b"]], cf[:, F["dead_end"]], cf[:, F["to_go"]], cf[:, F["to_go_length"]],
+                           d_b[cand]))
+            assert key == sorted(key)
+            # the features (their excess columns too) are those of the untruncated observation
+            np.testing.assert_array_equal(cf, fobs["candidate_features"][: len(cand)])
+        # truncation keeps a prefix of the untruncated order
+        np.testing.assert_array_equal(cand, every[: len(cand)])
         if len(feas) > 5:
             seen_truncated = True
-            assert info["candidates_truncated"] and d_b[cand].max() <= np.sort(d_b[feas])[4] + 1e-9
-        np.testing.assert_array_equal(obs["candidate_features"][: len(cand)], obs["nodes"][cand])
+            assert info["candidates_truncated"]
+            if order == "b":
+                assert d_b[cand].max() <= np.sort(d_b[feas])[4] + 1e-9
+        np.testing.assert_array_equal(cf, obs["nodes"][cand])
         assert not obs["candidate_features"][len(cand):].any()
         # per-node features against the rules, node by node
         i, v, h = env.current, env.v, env.h
@@ -197,10 +215,22 @@ def test_observation_contents():
             break
         a = int(obs["candidates"][0]) if obs["candidates"][0] != inst.dest else int(cand[-1])
         obs, _, term, trunc, info = env.step(a)
-        full_env.step(a)
+        fobs, *_ = full_env.step(a)
         if term or trunc:
             break
     assert seen_truncated
+
+
+def test_candidate_order_arguments(ds1):
+    """``candidate_order`` defaults to "relaxed" with the stations-to-go features and to "b"
+    without them (the only order it can rank by); "relaxed" without them, or an unknown order,
+    is refused with one line."""
+    assert UAVGBSEnv(ds1).candidate_order == "relaxed"
+    assert UAVGBSEnv(ds1, to_go_features=False).candidate_order == "b"
+    with pytest.raises(ArgumentError, match="needs to_go_features=True"):
+        UAVGBSEnv(ds1, to_go_features=False, candidate_order="relaxed")
+    with pytest.raises(ArgumentError, match="candidate_order='x'"):
+        UAVGBSEnv(ds1, candidate_order="x")
 
 
 # -- the published dataset-1 route ---------------------------------------------------------------

@@ -273,10 +273,46 @@ def test_to_go_features_default_and_round_trip(ds1, tmp_path):
     venv = SB3VecEnv(native_vec_env(2, instance=ds1, max_candidates=16, to_go_features=False), seed=0)
     save_model(build_model(cfg, venv), tmp_path / "m.zip", cfg)
     agent = Agent.load(tmp_path / "m.zip")
-    assert agent.env_kwargs == {"max_candidates": 16, "to_go_features": False}
+    assert agent.env_kwargs == {"max_candidates": 16, "to_go_features": False, "candidate_order": "b"}
     import agents
 
     assert agents.load("pretrained").env_kwargs["to_go_features"]
+
+
+def test_candidate_order_round_trip_and_legacy_files(ds1, tmp_path):
+    """--candidate-order: relaxed with the stations-to-go features by default, b without; a saved
+    model remembers it (its agent builds envs with it), and a model file saved before the option
+    existed (no key in its config) reads as "b", the order it was trained on."""
+    import json
+    import zipfile
+
+    from agents.modelio import META_NAME, save_model
+    from agents.rollout import Agent
+
+    spec = importlib.util.spec_from_file_location("train_main", ROOT / "train.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    assert mod.parse_args(["--candidate-order", "b"])[0].candidate_order == "b"
+    assert TrainConfig().candidate_order == "relaxed" and TrainConfig(to_go_features=False).candidate_order == "b"
+    cfg = TrainConfig(n_envs=2, n_steps=8, batch_size=16, candidate_order="b")
+    venv = SB3VecEnv(native_vec_env(2, instance=ds1, max_candidates=16, candidate_order="b"), seed=0)
+    save_model(build_model(cfg, venv), tmp_path / "m.zip", cfg)
+    assert Agent.load(tmp_path / "m.zip").env_kwargs["candidate_order"] == "b"
+    cfg = TrainConfig(n_envs=2, n_steps=8, batch_size=16)
+    venv = SB3VecEnv(native_vec_env(2, instance=ds1, max_candidates=16), seed=0)
+    save_model(build_model(cfg, venv), tmp_path / "r.zip", cfg)
+    assert Agent.load(tmp_path / "r.zip").env_kwargs["candidate_order"] == "relaxed"
+    with zipfile.ZipFile(tmp_path / "r.zip") as z:
+        entries = {i.filename: z.read(i.filename) for i in z.infolist()}
+    meta = json.loads(entries[META_NAME])
+    del meta["config"]["candidate_order"]
+    entries[META_NAME] = json.dumps(meta).encode()
+    with zipfile.ZipFile(tmp_path / "legacy.zip", "w") as z:
+        for name, data in entries.items():
+            z.writestr(name, data)
+    legacy = Agent.load(tmp_path / "legacy.zip")
+    assert legacy.env_kwargs["candidate_order"] == "b"
+    assert legacy.env_kwargs == {**Agent.load(tmp_path / "r.zip").env_kwargs, "candidate_order": "b"}
 
 
 def test_logit_clip_bounds_the_logits_keeps_the_argmax_and_round_trips(ds1, tmp_path):

@@ -228,6 +228,20 @@ def test_lockstep_failures_full_and_terminate(ds1):
                   invalid_action="terminate", max_candidates=8), 6, 200, seed=7, unmasked=0.1)
 
 
+@pytest.mark.parametrize("order", ["relaxed", "b"])
+def test_lockstep_candidate_orders(ds1, order):
+    """Both candidate orders bit for bit, where K truncates the feasible legs (ds1 has ~27 per
+    state) and where it does not (K = 64), with failures and in full mode."""
+    kw = dict(instance=ds1, failures=True, observation="compact", candidate_order=order)
+    for K in (8, 64):
+        lockstep({**kw, "max_candidates": K}, 8, 200, seed=9)
+    lockstep(dict(instance="generated:80:3", failures=False, observation="full", max_candidates=4,
+                  candidate_order=order), 4, 100, seed=3)
+    env = UAVGBSVectorEnv(num_envs=2, **kw, max_candidates=8)
+    _, info = env.reset(seed=0)
+    assert info["candidates_truncated"].all()  # the first case truncates
+
+
 def test_lockstep_generator_mode():
     cfg = GeneratorConfig(n_stations=50)
     lockstep(dict(generator=cfg, failures=True, observation="compact", max_candidates=16), 8, 250, seed=2)
@@ -381,8 +395,9 @@ def test_start_routes_resume_the_flight_and_branch_within_the_candidates(ds1):
 
 
 def _candidates_after(inst, route):
-    """The first 16 feasible nodes after ``route`` (the scalar env's candidate order)."""
-    env = gym.make("UAVGBS-v0", instance=inst, max_candidates=16).unwrapped
+    """The first 16 feasible nodes after ``route`` closest to B (the scalar env's candidates in
+    the ``"b"`` order: where an exploring start's branch is drawn, whatever the env's order)."""
+    env = gym.make("UAVGBS-v0", instance=inst, max_candidates=16, candidate_order="b").unwrapped
     env.reset(seed=0)
     for j in route[1:]:
         obs, *_ = env.step(j)

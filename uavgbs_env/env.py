@@ -121,6 +121,18 @@ def _fewest_best(est: np.ndarray, n_go: np.ndarray, fewest) -> np.float32:
     """The least ``est`` among the candidates whose stations to go are ``fewest`` (inf: none)."""
     pick = est[n_go == fewest]
     return pick.min() if pick.size else np.float32(np.inf)
+
+
+CANDIDATE_ORDERS = ("relaxed", "b")
+
+
+def relaxed_keys(planes: np.ndarray) -> tuple[np.ndarray, ...]:
+    """The sort keys of the ``"relaxed"`` candidate order, least significant first (for
+    ``np.lexsort``), from the feature planes ``planes[k]`` of the feasible nodes (any column
+    layout): B first, then the proven dead ends last, then the fewest ``to_go``, then the
+    shortest ``to_go_length`` (``to_go_length_greedy``'s ranking, read off the features);
+    a stable sort of nodes listed closest to B first keeps that as the last tie-break."""
+    return (planes[_F_LEN], planes[_F_TO_GO], planes[_F_DEAD], np.float32(1.0) - planes[_F_IS_B])
 assert len(GLOBAL_NAMES) == 18 and GLOBAL_NAMES[9] == "slack_v_at_v" and GLOBAL_NAMES[17] == "last_failed"
 
 BASE_CACHE_BYTES = 64 * 2**20
@@ -129,6 +141,7 @@ BASE_CACHE_BYTES = 64 * 2**20
 OBS_BOUND = 1000.0
 
 _F = {name: k for k, name in enumerate(FEATURE_NAMES)}
+_F_LEN, _F_TO_GO, _F_DEAD, _F_IS_B = _F["to_go_length"], _F["to_go"], _F["dead_end"], _F["is_b"]
 
 COMPACT_KEYS = ("position", "errors", "candidates", "candidate_mask", "candidate_features", "global")
 FULL_KEYS = ("position", "errors", "visited", "nodes", "candidates", "candidate_mask", "candidate_features", "global")
@@ -556,7 +569,8 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
                  generator: bool | GeneratorConfig | None = None, failures: bool = True,
                  invalid_action: str = "terminate", max_steps: int | None = None,
                  reward: RewardWeights | Mapping[str, float] | None = None, max_candidates: int = 64,
-                 observation: str = "full", render_mode: str | None = None, to_go_features: bool = True) -> None:
+                 observation: str = "full", render_mode: str | None = None, to_go_features: bool = True,
+                 candidate_order: str | None = None) -> None:
         from .loaders import resolve_instance
 
         if invalid_action not in ("raise", "terminate"):
@@ -568,6 +582,14 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
         if int(max_candidates) != max_candidates or max_candidates < 1:
             raise ArgumentError(f"max_candidates={max_candidates!r} must be a positive integer")
         self.to_go_features = bool(to_go_features)
+        if candidate_order is None:
+            candidate_order = "relaxed" if self.to_go_features else "b"
+        if candidate_order not in CANDIDATE_ORDERS:
+            raise ArgumentError(f"candidate_order={candidate_order!r}: expected one of {CANDIDATE_ORDERS}")
+        if candidate_order == "relaxed" and not self.to_go_features:
+            raise ArgumentError("candidate_order='relaxed' ranks by the stations-to-go features: it needs "
+                                "to_go_features=True (or candidate_order='b')")
+        self.candidate_order = candidate_order
         if reward is None:
             reward = RewardWeights()
         elif isinstance(reward, Mapping):
@@ -927,22 +949,33 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
         cand = self._targets  # closest to B first (the leg graph's row order): O(degree)
         n_feas = len(cand)
         self._cand_truncated = n_feas > K
-        if n_feas > K:
-            cand = cand[:K]
-        k = len(cand)
+        cfeat = np.zeros((K, len(FEATURE_NAMES)), dtype=np.float32)
+        obs: dict[str, np.ndarray] = {}
+        full = self.observation_mode == "full"
+        if self.candidate_order == "relaxed" and n_feas:
+            # every feasible node's features (the excess columns over all of them), ranked, then cut to K
+            nodes = self._features(cand).T if full else None
+            f = nodes[cand].T if nodes is not None else self._candidate_features(cand)  # (F, n_feas)
+            keep = np.lexsort(relaxed_keys(f))[:K]
+            cand = cand[keep]
+            k = len(cand)
+            cfeat[:k] = f[:, keep].T
+        else:
+            if n_feas > K:
+                cand = cand[:K]
+            k = len(cand)
+            nodes = self._features(cand).T if full else None  # (n, F) in Fortran order: a fresh buffer
+            if nodes is not None:
+                cfeat[:k] = nodes[cand]
+            elif k:
+                cfeat[:k] = self._candidate_features(cand).T
         candidates = np.zeros(K, dtype=np.int64)
         candidates[:k] = cand
         cmask = np.zeros(K, dtype=np.int8)
         cmask[:k] = 1
-        cfeat = np.zeros((K, len(FEATURE_NAMES)), dtype=np.float32)
-        obs: dict[str, np.ndarray] = {}
-        if self.observation_mode == "full":
-            nodes = self._features(cand).T  # (n, F) in Fortran order: a fresh buffer each step, no copy needed
-            cfeat[:k] = nodes[cand]
+        if nodes is not None:
             obs["nodes"] = nodes
             obs["visited"] = self.visited.view(np.int8).copy()
-        elif k:
-            cfeat[:k] = self._candidate_features(cand).T
         obs["position"] = s.pos01[self.current].copy()
         obs["errors"] = np.array([self.v / s.E, self.h / s.E], dtype=np.float32)
         obs["candidates"] = candidates

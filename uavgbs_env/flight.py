@@ -146,7 +146,8 @@ def start_from(rules: Rules, route: list[int], rng: np.random.Generator | None =
                max_steps: int | None = None) -> FlightState:
     """Exploring starts: the state after flying ``route`` (node indices, A first) with every
     correction held; with ``rng``, one more leg to a uniformly random node among the first
-    ``candidates`` feasible ones (closest to B first: the env's candidates), never B, after
+    ``candidates`` feasible ones closest to B (the envs' candidates in their ``"b"`` order;
+    the same K nodes under either order, but where the ``"relaxed"`` order truncates), never B, after
     which a move is left (none such: the route's end). Both envs start episodes here
     (``reset(options={"start_route" / "start_routes": ..., "branch": True})``).
 

@@ -51,6 +51,7 @@ from .env import (
     _safe_planes,
     _Static,
     _to_go_planes,
+    relaxed_keys,
 )
 from .errors import ArgumentError
 from .flight import start_from
@@ -145,6 +146,8 @@ class UAVGBSVectorEnv(VectorEnv):
         self.observation_mode = proto.observation_mode
         self.max_candidates = proto.max_candidates
         self.to_go_features = proto.to_go_features
+        self.candidate_order = proto.candidate_order
+        self._relaxed = self.candidate_order == "relaxed"
         self.max_steps = proto.max_steps
         self.generator_config = proto.generator_config
         self._params = proto._params
@@ -685,9 +688,10 @@ class UAVGBSVectorEnv(VectorEnv):
         # on the error-dependent ones, contiguous per feature. Most slots filled (the
         # training K = 16): gathered straight into the (N K, F) output, the empty slots from
         # the zero row; few filled (K = 64): computed on the candidates only, then scattered.
-        kept = rank < K
+        # "relaxed" order: every feasible leg's features first (the sparse path), ranked below
+        kept = rank < K if not self._relaxed else np.ones(r.size, dtype=bool)
         M = int(np.count_nonzero(kept))
-        dense = 5 * M >= 3 * NK
+        dense = 5 * M >= 3 * NK and not self._relaxed
         if dense:
             legs = np.full(NK + 1, self._LF.shape[0] - 1)
             legs[pos] = leg
@@ -722,6 +726,15 @@ class UAVGBSVectorEnv(VectorEnv):
         if self._clip_f.any():
             clip = np.repeat(self._clip_f[pool], K) if dense else self._clip_f[pool[r]]
             cf[clip] = np.clip(cf[clip], -OBS_BOUND, OBS_BOUND)
+        if self._relaxed and r.size:
+            # rank each slot's feasible legs (r is sorted: the slots stay grouped, and the sort
+            # is stable on the row order, closest to B first), then keep the first K per slot
+            o = np.lexsort((*relaxed_keys(cf.T), r))
+            cf, tgt = cf[o], tgt[o]
+            cand[pos] = tgt
+            candidates = cand[:NK].reshape(N, K)
+            top = pos < NK
+            cf, pos = cf[top], pos[top]
         if dense:
             cfeat = cf.reshape(N, K, F)
         else:
