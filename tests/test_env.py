@@ -144,11 +144,11 @@ def test_compact_observation_equals_full():
             oc, _ = compact.reset()
 
 
-@pytest.mark.parametrize("order", ["relaxed", "b"])
-def test_observation_contents(order):
+@pytest.mark.parametrize("order,failures", [("relaxed", True), ("relaxed", False), ("b", True)])
+def test_observation_contents(order, failures):
     inst = generate(300, seed=5)
-    env = UAVGBSEnv(inst, max_candidates=5, candidate_order=order)
-    full_env = UAVGBSEnv(inst, max_candidates=400, candidate_order=order)
+    env = UAVGBSEnv(inst, max_candidates=5, candidate_order=order, failures=failures)
+    full_env = UAVGBSEnv(inst, max_candidates=400, candidate_order=order, failures=failures)
     fobs, _ = full_env.reset(seed=3)
     rng = np.random.default_rng(1)
     obs, info = env.reset(seed=3)
@@ -169,10 +169,12 @@ def test_observation_contents(order):
             # the feasible nodes closest to B (B first), at most K of them
             assert np.all(np.diff(d_b[cand]) >= 0)
         else:
-            # B first, then no proven dead end before a live node, fewer stations to go first, then
-            # the shorter relaxed completion, then closer to B: the relaxation's own ranking
-            key = list(zip(-cf[:, F["is_b"]], cf[:, F["dead_end"]], cf[:, F["to_go"]], cf[:, F["to_go_length"]],
-                           d_b[cand]))
+            # B first, then (failures on) the shorter failure-robust completion, then no
+            # proven dead end before a live node, fewer stations to go, the shorter relaxed
+            # completion, closer to B: the relaxations' own ranking
+            robust = cf[:, F["robust_length"]] if failures else np.zeros(len(cand))
+            key = list(zip(-cf[:, F["is_b"]], robust, cf[:, F["dead_end"]], cf[:, F["to_go"]],
+                           cf[:, F["to_go_length"]], d_b[cand]))
             assert key == sorted(key)
             # the features (their excess columns too) are those of the untruncated observation
             np.testing.assert_array_equal(cf, fobs["candidate_features"][: len(cand)])

@@ -126,13 +126,17 @@ def _fewest_best(est: np.ndarray, n_go: np.ndarray, fewest) -> np.float32:
 CANDIDATE_ORDERS = ("relaxed", "b")
 
 
-def relaxed_keys(planes: np.ndarray) -> tuple[np.ndarray, ...]:
+def relaxed_keys(planes: np.ndarray, failures: bool) -> tuple[np.ndarray, ...]:
     """The sort keys of the ``"relaxed"`` candidate order, least significant first (for
     ``np.lexsort``), from the feature planes ``planes[k]`` of the feasible nodes (any column
-    layout): B first, then the proven dead ends last, then the fewest ``to_go``, then the
-    shortest ``to_go_length`` (``to_go_length_greedy``'s ranking, read off the features);
-    a stable sort of nodes listed closest to B first keeps that as the last tie-break."""
-    return (planes[_F_LEN], planes[_F_TO_GO], planes[_F_DEAD], np.float32(1.0) - planes[_F_IS_B])
+    layout): B first, then (failures on) the shortest ``robust_length``, then the proven dead
+    ends last, the fewest ``to_go``, the shortest ``to_go_length``: the ranking of
+    ``robust_length_greedy`` (failures on) or ``to_go_length_greedy`` (off), read off the
+    features; a stable sort of nodes listed closest to B first keeps that as the last tie-break."""
+    keys = (planes[_F_LEN], planes[_F_TO_GO], planes[_F_DEAD])
+    if failures:
+        keys += (planes[_F_ROBUST],)
+    return (*keys, np.float32(1.0) - planes[_F_IS_B])
 assert len(GLOBAL_NAMES) == 18 and GLOBAL_NAMES[9] == "slack_v_at_v" and GLOBAL_NAMES[17] == "last_failed"
 
 BASE_CACHE_BYTES = 64 * 2**20
@@ -142,6 +146,7 @@ OBS_BOUND = 1000.0
 
 _F = {name: k for k, name in enumerate(FEATURE_NAMES)}
 _F_LEN, _F_TO_GO, _F_DEAD, _F_IS_B = _F["to_go_length"], _F["to_go"], _F["dead_end"], _F["is_b"]
+_F_ROBUST = _F["robust_length"]
 
 COMPACT_KEYS = ("position", "errors", "candidates", "candidate_mask", "candidate_features", "global")
 FULL_KEYS = ("position", "errors", "visited", "nodes", "candidates", "candidate_mask", "candidate_features", "global")
@@ -956,7 +961,7 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
             # every feasible node's features (the excess columns over all of them), ranked, then cut to K
             nodes = self._features(cand).T if full else None
             f = nodes[cand].T if nodes is not None else self._candidate_features(cand)  # (F, n_feas)
-            keep = np.lexsort(relaxed_keys(f))[:K]
+            keep = np.lexsort(relaxed_keys(f, self.failures))[:K]
             cand = cand[keep]
             k = len(cand)
             cfeat[:k] = f[:, keep].T

@@ -729,7 +729,7 @@ class UAVGBSVectorEnv(VectorEnv):
         if self._relaxed and r.size:
             # rank each slot's feasible legs (r is sorted: the slots stay grouped, and the sort
             # is stable on the row order, closest to B first), then keep the first K per slot
-            o = np.lexsort((*relaxed_keys(cf.T), r))
+            o = np.lexsort((*relaxed_keys(cf.T, self.failures), r))
             cf, tgt = cf[o], tgt[o]
             cand[pos] = tgt
             candidates = cand[:NK].reshape(N, K)
