@@ -39,6 +39,20 @@ class Agent:
         return {"max_candidates": self.max_candidates, "to_go_features": self.to_go_features,
                 "candidate_order": self.candidate_order}
 
+    def use_candidate_order(self, order: str) -> Agent:
+        """Decode with the env's candidate ``order`` instead of the model's own (the network reads
+        a set of candidates, so it runs under either); returns the agent. ``"relaxed"`` needs a
+        model trained with the stations-to-go features (an :class:`ArgumentError` otherwise)."""
+        from uavgbs_env.env import CANDIDATE_ORDERS
+        from uavgbs_env.errors import ArgumentError
+
+        if order not in CANDIDATE_ORDERS:
+            raise ArgumentError(f"candidate order {order!r}: expected one of {CANDIDATE_ORDERS}")
+        if order == "relaxed" and not self.to_go_features:
+            raise ArgumentError("the relaxed candidate order needs a model trained with the stations-to-go features")
+        self.model.candidate_order = order
+        return self
+
     @property
     def candidate_order(self) -> str:
         """The env's candidate order the model was trained with (or, for the shipped model, chosen

@@ -55,7 +55,7 @@ def held_out(family: str, count: int):
 FAILURE_POLICIES = ("robust_length_greedy", "to_go_length_greedy")
 
 
-def failure_held_out(agent_spec: str, per_family: int, episodes: int, seed0: int = SEED0 + 50_000) -> dict:
+def failure_held_out(agent_spec, per_family: int, episodes: int, seed0: int = SEED0 + 50_000) -> dict:
     """Per family, ``per_family`` held-out instances flown ``episodes`` times with failures by the
     agent and :data:`FAILURE_POLICIES` (common random numbers per instance): pooled success rate,
     instances where every episode reached B, and the mean length of the successes over |AB|."""
@@ -128,6 +128,8 @@ def main(argv=None) -> int:
     ap.add_argument("--model", default="pretrained")
     ap.add_argument("--temperature", type=float, default=None, metavar="T",
                     help="of the sampled rows (default: agents.solver.TEMPERATURE, per sampling)")
+    ap.add_argument("--candidate-order", choices=("relaxed", "b"), default=None,
+                    help="decode the agent with this candidate order (default: the model's own)")
     ap.add_argument("--name", default="generalist", help="results file stem under benchmarks/results/")
     a = ap.parse_args(argv)
     import agents
@@ -147,15 +149,21 @@ def main(argv=None) -> int:
     from baselines.heuristics import beam_search, to_go_greedy, to_go_length_greedy
     from baselines.labels import solve
     from uavgbs.fly import fly, make_fly_runner
+    from uavgbs.policies import AgentRunner
     from uavgbs_env.distribution import FAMILIES
     from uavgbs_env.loaders import contest_instance
 
     agent = agents.load(a.model)
+    if a.candidate_order:
+        agent.use_candidate_order(a.candidate_order)
+    agent_runner = AgentRunner(agent, "agent:" + a.model)  # the loaded agent, in its candidate order
     lines = ["# The generalist, zero-shot", "", machine(), "",
              f"Command: `python benchmarks/bench_generalist.py --per-family {a.per_family} --episodes {a.episodes} "
              f"--samples {a.samples} --multistart {a.multistart} --failure-per-family {a.failure_per_family} "
              f"--failure-episodes {a.failure_episodes} --model {a.model}"
-             + ("" if a.temperature is None else f" --temperature {a.temperature:g}") + f" --name {a.name}`", "",
+             + ("" if a.temperature is None else f" --temperature {a.temperature:g}")
+             + ("" if a.candidate_order is None else f" --candidate-order {a.candidate_order}") + f" --name {a.name}`",
+             f"Candidate order: {agent.candidate_order}", "",
              "## Failures off (held-out instances, never trained on)", "",
              "| family | instances | policy | reach B | optimal count | mean count gap | mean length gap at optimal count | mean s |",
              "|---|---|---|---|---|---|---|---|"]
@@ -233,7 +241,8 @@ def main(argv=None) -> int:
                      ("robust_length_greedy", "robust_length_greedy (the failure-aware heuristic; the features alone)"),
                      ("beam16", "beam16 re-planning")]
             for spec, label in specs:
-                r = fly(inst, make_fly_runner(spec, inst, 600.0), a.episodes, seed=0)
+                runner = agent_runner if spec == "agent:" + a.model else make_fly_runner(spec, inst, 600.0)
+                r = fly(inst, runner, a.episodes, seed=0)
                 ml = f"{r['mean_length']:,.0f} m" if r["mean_length"] is not None else "-"
                 ms = f"{r['mean_stations']:.2f}" if r["mean_stations"] is not None else "-"
                 lines.append(f"| {ds} | {label or spec} | {r['success_rate']:.3f} [{r['ci_low']:.3f}, {r['ci_high']:.3f}] "
@@ -245,7 +254,7 @@ def main(argv=None) -> int:
                   "episodes (common random numbers, seed 0)", "",
                   "| family | policy | success rate (pooled episodes) | instances with every episode at B "
                   "| mean length of successes / &#124;AB&#124; |", "|---|---|---|---|---|"]
-        for fam, rows in failure_held_out("agent:" + a.model, a.failure_per_family, a.failure_episodes).items():
+        for fam, rows in failure_held_out(agent_runner, a.failure_per_family, a.failure_episodes).items():
             for r in rows:
                 lines.append(f"| {fam} | {r['policy']} | {r['success_rate']:.3f} | {r['all_success']} of {r['instances']} "
                              f"| {r['mean_length_ratio']:.4f} |")

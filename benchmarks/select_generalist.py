@@ -38,7 +38,8 @@ FAILURE_VALIDATION_SEED = 750_000
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("models", nargs="+", help="model files (or 'pretrained')")
+    ap.add_argument("models", nargs="+", help="model files (or 'pretrained'); MODEL@relaxed or MODEL@b decodes "
+                                                "it with that candidate order instead of its own")
     ap.add_argument("--per-family", type=int, default=50)
     ap.add_argument("--failure-per-family", type=int, default=10)
     ap.add_argument("--failure-episodes", type=int, default=16)
@@ -58,8 +59,10 @@ def main(argv=None) -> int:
 
     loaded = []
     for m in a.models:
+        path, _, order = m.rpartition("@") if m.endswith(("@relaxed", "@b")) else (m, "", "")
         try:
-            loaded.append(agents.load(m))
+            ag = agents.load(path)
+            loaded.append(ag.use_candidate_order(order) if order else ag)
         except Exception as exc:  # one clear line, no traceback
             print(f"error: {m}: {exc}", file=sys.stderr)
             return 2

@@ -448,8 +448,12 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
       ========================  ============================================================
 
     - ``candidates`` (K,) int64, ``K = max_candidates``: the feasible next nodes (node
-      indices, i.e. actions), closest to B first (B first when feasible), padded with 0.
-      When more than K are feasible the K closest to B are kept and
+      indices, i.e. actions) in the ``candidate_order`` (B first when feasible), padded with
+      0. ``"relaxed"``: then (failures on) the shortest ``robust_length``, the proven dead
+      ends last, the fewest ``to_go``, the shortest ``to_go_length``, the closest to B
+      (:func:`relaxed_keys`; the features of every feasible node are computed first, so the
+      excess columns are over all of them); ``"b"``: closest to B first (the features of the
+      K kept only). When more than K are feasible the first K are kept and
       ``info["candidates_truncated"]`` is True; the action mask stays exact.
     - ``candidate_mask`` (K,) ``MultiBinary`` (int8): 1 on real candidates.
     - ``candidate_features`` (K, F): ``nodes[candidates]``, zeros on padding.
@@ -542,6 +546,9 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
     - ``max_steps``: truncation (default ``n_stations + 1``).
     - ``reward``: a :class:`RewardWeights` or a mapping of its fields.
     - ``max_candidates``: ``K`` (default 64).
+    - ``candidate_order``: ``"relaxed"`` (the default with ``to_go_features``) or ``"b"``
+      (the default without them, the only order they allow): which K feasible nodes the
+      candidate list keeps and in which order (see the Observation Space).
     - ``observation``: ``"full"`` (default) or ``"compact"``.
     - ``render_mode``: ``None``, ``"human"``, ``"rgb_array"`` or ``"ansi"``.
     - ``to_go_features``: fill ``to_go``, ``to_go_excess``, ``dead_end``, ``to_go_length``,
@@ -560,7 +567,9 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
       ``robust_length_excess`` (F 28 -> 30). The stations-to-go columns (``to_go``,
       ``to_go_excess``, ``dead_end``, ``safe_to_go``, ``safe_dead_end``) then gained
       2-cycle elimination (``LegGraph.to_go_tables``): the same features, tighter values
-      (a model trained before reads them unchanged in form).
+      (a model trained before reads them unchanged in form). ``candidate_order`` followed
+      (default ``"relaxed"``; before, always ``"b"``, and a model saved before it reads
+      ``"b"``).
     """
 
     metadata = {"render_modes": ["human", "rgb_array", "ansi"], "render_fps": 4}
