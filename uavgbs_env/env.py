@@ -133,7 +133,7 @@ def relaxed_keys(planes: np.ndarray, failures: bool) -> tuple[np.ndarray, ...]:
     ends last, the fewest ``to_go``, the shortest ``to_go_length``: the ranking of
     ``robust_length_greedy`` (failures on) or ``to_go_length_greedy`` (off), read off the
     features; a stable sort of nodes listed closest to B first keeps that as the last tie-break."""
-    keys = (planes[_F_LEN], planes[_F_TO_GO], planes[_F_DEAD])
+    keys: tuple[np.ndarray, ...] = (planes[_F_LEN], planes[_F_TO_GO], planes[_F_DEAD])
     if failures:
         keys += (planes[_F_ROBUST],)
     return (*keys, np.float32(1.0) - planes[_F_IS_B])
