@@ -67,3 +67,26 @@ def test_trimming_changes_no_output(ds1):
         _, lpa, ea = a.evaluate_actions(batch, acts)
         _, lpb, eb = b.evaluate_actions(batch, acts)
         assert th.allclose(lpa, lpb, atol=1e-5) and th.allclose(ea, eb, atol=1e-5)
+
+
+def test_relaxed_order_keeps_the_optimal_choices_the_b_order_drops():
+    """On generated clustered instances (many stations feasible at once) the 16 candidates
+    closest to B miss some of the exact optimum's choices; the relaxed order (the default)
+    keeps every one of them: the reason it is the default (docs/env.md, Candidate order)."""
+    from agents.training import held_out_instances
+    from uavgbs_env.distribution import InstanceDistribution
+
+    insts = held_out_instances(10, seed=123_000, distribution=InstanceDistribution(families=("clustered",)))
+    K = TrainConfig().max_candidates
+    dropped = {"relaxed": 0, "b": 0}
+    for inst in insts:
+        plan = solve(inst)
+        for order in dropped:
+            env = UAVGBSEnv(instance=inst, observation="compact", max_candidates=K, failures=False,
+                            candidate_order=order)
+            obs, _ = env.reset(seed=0)
+            for node in inst.indices_of(plan.route[1:]):
+                if node not in obs["candidates"][obs["candidate_mask"] > 0]:
+                    dropped[order] += 1
+                obs, *_ = env.step(int(node))
+    assert dropped["relaxed"] == 0 and dropped["b"] > 0, dropped
