@@ -228,6 +228,8 @@ def main(argv=None) -> int:
                     help="num_envs of the native vector env runs")
     ap.add_argument("--train-n", type=int, nargs="+", default=[64, 256, 1024],
                     help="num_envs of the native runs with the training kwargs (full_info=False)")
+    ap.add_argument("--orders", action="store_true",
+                    help="also compare the two candidate orders (b, relaxed) with the training kwargs")
     ap.add_argument("--profile", action="store_true", help="print a cProfile of the single full-observation env")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "env.md"),
                     help="markdown results file ('' to skip writing)")
@@ -299,6 +301,19 @@ def main(argv=None) -> int:
             add(f"training kwargs: UAVGBSVectorEnv x{N}, full_info=False + action_masks()", r,
                 f"{r[1] / single_t[1]:.1f}x (cpu), {r[0] / single_t[0]:.1f}x (wall) the single env with the "
                 f"training kwargs; {steps // N} steps of {N}, {ep} episodes")
+    if args.orders:
+        # the relaxed order computes every feasible node's features before cutting to K: its price
+        tkw = training_kwargs(inst)
+        steps = max(args.vec_steps, 50 * 256)
+        for order in ("b", "relaxed"):
+            r, ep = best(lambda order=order: run_masked(UAVGBSEnv(inst, observation="compact", candidate_order=order,
+                                                                  **tkw), args.steps), args.repeat)
+            add(f"candidate_order={order}: training kwargs, single UAVGBSEnv + masks", r,
+                f"{args.steps / max(ep, 1):.1f} steps/episode")
+            r, ep = best(lambda order=order: run_native_vector(inst, "compact", 256, steps, False,
+                                                               candidate_order=order, **tkw), args.repeat)
+            add(f"candidate_order={order}: training kwargs, UAVGBSVectorEnv x256, full_info=False", r,
+                f"{steps // 256} steps of 256, {ep} episodes")
     load_after = load_average()
     print(f"load average after: {load_after}")
 

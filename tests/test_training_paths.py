@@ -313,6 +313,17 @@ def test_candidate_order_round_trip_and_legacy_files(ds1, tmp_path):
     legacy = Agent.load(tmp_path / "legacy.zip")
     assert legacy.env_kwargs["candidate_order"] == "b"
     assert legacy.env_kwargs == {**Agent.load(tmp_path / "r.zip").env_kwargs, "candidate_order": "b"}
+    # decoding with the other order: the agent's envs follow; relaxed needs the to-go features
+    assert legacy.use_candidate_order("relaxed").env_kwargs["candidate_order"] == "relaxed"
+    from uavgbs_env.errors import ArgumentError
+
+    with pytest.raises(ArgumentError, match="expected one of"):
+        legacy.use_candidate_order("nearest")
+    cfg = TrainConfig(n_envs=2, n_steps=8, batch_size=16, to_go_features=False)
+    venv = SB3VecEnv(native_vec_env(2, instance=ds1, max_candidates=16, to_go_features=False), seed=0)
+    save_model(build_model(cfg, venv), tmp_path / "n.zip", cfg)
+    with pytest.raises(ArgumentError, match="stations-to-go features"):
+        Agent.load(tmp_path / "n.zip").use_candidate_order("relaxed")
 
 
 def test_logit_clip_bounds_the_logits_keeps_the_argmax_and_round_trips(ds1, tmp_path):
