@@ -26,7 +26,16 @@ def model_file(spec: str | Path) -> Path:
 
 def load(spec: str | Path = PRETRAINED, name: str | None = None) -> Any:
     """The agent (:class:`agents.rollout.Agent`) of a model file, a run folder, or the shipped
-    ``"pretrained"`` generalist; nothing in the file is unpickled."""
+    ``"pretrained"`` generalist (decoded in the candidate order its manifest names, where it
+    names one); nothing in the file is unpickled."""
     from .rollout import Agent
 
-    return Agent.load(model_file(spec), name=name or ("pretrained" if str(spec) == PRETRAINED else "agent"))
+    pretrained = str(spec) == PRETRAINED and not Path(spec).exists()
+    agent = Agent.load(model_file(spec), name=name or ("pretrained" if str(spec) == PRETRAINED else "agent"))
+    if pretrained:
+        from .pretrained import manifest
+
+        order = manifest().get("candidate_order")
+        if order:
+            agent.use_candidate_order(order)
+    return agent

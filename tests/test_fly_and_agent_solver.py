@@ -13,6 +13,7 @@ from pathlib import Path
 import pytest
 
 import agents
+from agents.modelio import ModelFile
 from agents.solver import solve_agent
 from baselines.labels import solve
 from uavgbs.cli import main
@@ -42,6 +43,18 @@ def test_pretrained_model_loads_and_solves_a_small_instance():
         assert plan.success_probability == pytest.approx(exact_probability(inst, plan.route))
         opt = solve(inst)
         assert (plan.count, plan.length) >= (opt.count, opt.length - 1e-6)
+
+
+def test_pretrained_decodes_in_its_manifests_candidate_order():
+    """The manifest may name the candidate order the shipped model is decoded with (chosen on
+    validation seeds); agents.load("pretrained") applies it, the bare file keeps its own."""
+    from agents import pretrained
+    from agents.rollout import Agent
+
+    m = pretrained.manifest()
+    assert agents.load("pretrained").candidate_order == m.get("candidate_order", "relaxed")
+    bare = Agent.load(pretrained.model_path())
+    assert bare.candidate_order == ModelFile(pretrained.model_path()).config().candidate_order
 
 
 def test_pretrained_sha_is_checked(tmp_path, monkeypatch):
