@@ -123,6 +123,17 @@ def _fewest_best(est: np.ndarray, n_go: np.ndarray, fewest) -> np.float32:
     return pick.min() if pick.size else np.float32(np.inf)
 
 
+assert len(GLOBAL_NAMES) == 18 and GLOBAL_NAMES[9] == "slack_v_at_v" and GLOBAL_NAMES[17] == "last_failed"
+
+BASE_CACHE_BYTES = 64 * 2**20
+# Finite observation bounds: features are clipped to +-OBS_BOUND (reached only by nodes
+# hundreds of reaches away; _Static decides per instance whether clipping is needed).
+OBS_BOUND = 1000.0
+
+_F = {name: k for k, name in enumerate(FEATURE_NAMES)}
+_F_LEN, _F_TO_GO, _F_DEAD, _F_IS_B = _F["to_go_length"], _F["to_go"], _F["dead_end"], _F["is_b"]
+_F_ROBUST = _F["robust_length"]
+
 CANDIDATE_ORDERS = ("relaxed", "b")
 
 
@@ -137,16 +148,7 @@ def relaxed_keys(planes: np.ndarray, failures: bool) -> tuple[np.ndarray, ...]:
     if failures:
         keys += (planes[_F_ROBUST],)
     return (*keys, np.float32(1.0) - planes[_F_IS_B])
-assert len(GLOBAL_NAMES) == 18 and GLOBAL_NAMES[9] == "slack_v_at_v" and GLOBAL_NAMES[17] == "last_failed"
 
-BASE_CACHE_BYTES = 64 * 2**20
-# Finite observation bounds: features are clipped to +-OBS_BOUND (reached only by nodes
-# hundreds of reaches away; _Static decides per instance whether clipping is needed).
-OBS_BOUND = 1000.0
-
-_F = {name: k for k, name in enumerate(FEATURE_NAMES)}
-_F_LEN, _F_TO_GO, _F_DEAD, _F_IS_B = _F["to_go_length"], _F["to_go"], _F["dead_end"], _F["is_b"]
-_F_ROBUST = _F["robust_length"]
 
 COMPACT_KEYS = ("position", "errors", "candidates", "candidate_mask", "candidate_features", "global")
 FULL_KEYS = ("position", "errors", "visited", "nodes", "candidates", "candidate_mask", "candidate_features", "global")
