@@ -136,16 +136,17 @@ def test_evaluate_takes_the_pretrained_model(tmp_path):
 
 
 def test_multistart_greedy_forces_each_first_candidate(ds1, capsys):
-    """--multistart K: one greedy rollout through each of the first K candidates at A (the
-    vector env's start routes), every route re-simulated; the kept plan is the best of them
+    """--multistart K: one greedy rollout through each of the first K of the agent's candidates at
+    A (its env's candidate order; the vector env's start routes), every route re-simulated; the kept plan is the best of them
     and the plain greedy one, and the same on every call (deterministic)."""
+    from agents.envs import eval_env
     from agents.rollout import run_agent
     from agents.solver import multistart_routes
 
     agent = agents.load("pretrained")
     routes = multistart_routes(agent, ds1, 6)
-    rules = ds1.rules
-    first = rules.next_targets(rules.start, 0.0, 0.0, None, order="b")[:6]
+    obs, _ = eval_env(ds1, **agent.env_kwargs).reset(seed=0)
+    first = obs["candidates"][obs["candidate_mask"] > 0][:6]
     heads = [r[1] for r in routes]  # in the order the rollouts reached B
     assert len(set(heads)) == len(heads) and set(heads) <= {int(ds1.ids[j]) for j in first}
     assert len(routes) >= 4 and routes == multistart_routes(agent, ds1, 6)

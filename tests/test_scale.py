@@ -141,21 +141,31 @@ def test_milp_refuses_large():
     assert inst._dist is None
 
 
-def test_env_on_contest_density():
+@pytest.mark.parametrize("order", ["b", "relaxed"])
+def test_env_on_contest_density(order):
     inst = generate(3000, seed=0, density="contest")
-    env = UAVGBSEnv(inst, observation="compact", max_candidates=16)
+    env = UAVGBSEnv(inst, observation="compact", max_candidates=16, candidate_order=order)
+    wide = UAVGBSEnv(inst, observation="compact", max_candidates=3000, candidate_order=order)
     obs, info = env.reset(seed=0)
+    wobs, _ = wide.reset(seed=0)
     rng = np.random.default_rng(0)
     for _ in range(40):
         m = env.action_masks()
         assert np.array_equal(m, _dense_mask(inst, env.current, env.v, env.h, env.visited))
         feas = np.flatnonzero(m)
-        order = sorted(feas, key=lambda j: (j != inst.dest, inst.dist[j, inst.dest], j))[:16]
         k = int(obs["candidate_mask"].sum())
-        assert list(obs["candidates"][:k]) == order
-        obs, _, term, trunc, _ = env.step(int(obs["candidates"][rng.integers(k)]))
+        if order == "b":
+            first = sorted(feas, key=lambda j: (j != inst.dest, inst.dist[j, inst.dest], j))[:16]
+        else:  # the first 16 of every feasible node in the relaxed order
+            assert sorted(wobs["candidates"][wobs["candidate_mask"] > 0]) == sorted(feas)
+            first = list(wobs["candidates"][:min(len(feas), 16)])
+        assert list(obs["candidates"][:k]) == first
+        a = int(obs["candidates"][rng.integers(k)])
+        obs, _, term, trunc, _ = env.step(a)
+        wobs, *_ = wide.step(a)
         if term or trunc:
             obs, _ = env.reset()
+            wobs, _ = wide.reset()
 
 
 @pytest.mark.parametrize("key", sorted(REFS))
