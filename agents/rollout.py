@@ -8,6 +8,7 @@ from typing import Any
 import numpy as np
 
 from baselines.heuristics import Episode
+from uavgbs_env.env import default_candidate_order
 from uavgbs_env.errors import ModelError
 from uavgbs_env.instance import Instance
 
@@ -57,7 +58,7 @@ class Agent:
     def candidate_order(self) -> str:
         """The env's candidate order the model was trained with (or, for the shipped model, chosen
         on validation seeds: ``agents/pretrained/manifest.json``)."""
-        return str(getattr(self.model, "candidate_order", None) or ("relaxed" if self.to_go_features else "b"))
+        return str(getattr(self.model, "candidate_order", None) or default_candidate_order(self.to_go_features))
 
     @property
     def max_candidates(self) -> int:

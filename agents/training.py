@@ -35,6 +35,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from baselines.heuristics import beam_search, failure_draws, greedy
 from baselines.labels import is_feasible, solve
 from baselines.plan import gap_to_optimum
+from uavgbs_env.env import default_candidate_order
 from uavgbs_env.errors import ArgumentError, UsageError
 from uavgbs_env.generator import GeneratorConfig, generate
 from uavgbs_env.instance import Instance
@@ -113,7 +114,7 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         if self.candidate_order is None:  # resolved here, so a saved config names the order it trained with
-            self.candidate_order = "relaxed" if self.to_go_features else "b"
+            self.candidate_order = default_candidate_order(self.to_go_features)
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> TrainConfig:

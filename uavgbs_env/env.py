@@ -137,6 +137,11 @@ _F_ROBUST = _F["robust_length"]
 CANDIDATE_ORDERS = ("relaxed", "b")
 
 
+def default_candidate_order(to_go_features: bool) -> str:
+    """``"relaxed"`` where the stations-to-go features exist to rank by, else ``"b"``."""
+    return "relaxed" if to_go_features else "b"
+
+
 def relaxed_keys(planes: np.ndarray, failures: bool) -> tuple[np.ndarray, ...]:
     """The sort keys of the ``"relaxed"`` candidate order, least significant first (for
     ``np.lexsort``), from the feature planes ``planes[k]`` of the feasible nodes (any column
@@ -599,7 +604,7 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
             raise ArgumentError(f"max_candidates={max_candidates!r} must be a positive integer")
         self.to_go_features = bool(to_go_features)
         if candidate_order is None:
-            candidate_order = "relaxed" if self.to_go_features else "b"
+            candidate_order = default_candidate_order(self.to_go_features)
         if candidate_order not in CANDIDATE_ORDERS:
             raise ArgumentError(f"candidate_order={candidate_order!r}: expected one of {CANDIDATE_ORDERS}")
         if candidate_order == "relaxed" and not self.to_go_features:

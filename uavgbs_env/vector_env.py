@@ -731,8 +731,7 @@ class UAVGBSVectorEnv(VectorEnv):
             # is stable on the row order, closest to B first), then keep the first K per slot
             o = np.lexsort((*relaxed_keys(cf.T, self.failures), r))
             cf, tgt = cf[o], tgt[o]
-            cand[pos] = tgt
-            candidates = cand[:NK].reshape(N, K)
+            cand[pos] = tgt  # `candidates` is a view of cand: it now lists them in this order
             top = pos < NK
             cf, pos = cf[top], pos[top]
         if dense:
