@@ -215,8 +215,10 @@ def adaptive_rows(instance: Instance, u: np.ndarray | None, budgets: int = 3,
 
 def evaluate(agents: Sequence[Agent], instances: Sequence[Instance], out: str | Path, episodes: int = 200,
              seed: int = 0, train_dir: str | Path | None = None, figures: int = 4, command: str = "",
-             failures: bool = True, adaptive_budgets: int = 3, log=print) -> dict[str, Any]:
-    """Evaluate, write ``report.md``, ``report.json`` and the PNG figures to ``out``."""
+             failures: bool = True, adaptive_budgets: int = 3, log=print,
+             models: dict[str, str] | None = None) -> dict[str, Any]:
+    """Evaluate, write ``report.md``, ``report.json`` and the PNG figures to ``out``.
+    ``models``: agent name -> which model it is (file, steps, selection), listed in the report."""
     from uavgbs_env.paths import make_output_dir
 
     out = make_output_dir(out, "--out")  # checked before the long evaluation
@@ -232,7 +234,7 @@ def evaluate(agents: Sequence[Agent], instances: Sequence[Instance], out: str | 
     if train_dir is not None and (Path(train_dir) / "eval.csv").exists():
         curve = _learning_curve(Path(train_dir) / "eval.csv", out / "learning_curve.png")
     report = {"command": command, "episodes": episodes, "seed": seed, "definitions": DEFINITIONS,
-              "agents": [a.name for a in agents], "instances": results,
+              "agents": [a.name for a in agents], "models": dict(models or {}), "instances": results,
               "aggregate": _aggregate(results) if len(results) > 1 else None,
               "learning_curve": curve, "figures": figs}
     from uavgbs_env.paths import atomic_write_text
@@ -458,7 +460,12 @@ def _markdown(rep: dict) -> str:
     if rep["command"]:
         L += [f"Command: `{rep['command']}`", ""]
     L += [f"Agents: {', '.join(rep['agents']) or 'none'}; failure episodes per policy and plan: {rep['episodes']} "
-          f"(seed {rep['seed']}).", "", "## Definitions", ""]
+          f"(seed {rep['seed']}).", ""]
+    if rep.get("models"):
+        L += ["## Models", "", "| agent | which model |", "|---|---|"]
+        L += [f"| {k} | {v} |" for k, v in rep["models"].items()]
+        L.append("")
+    L += ["## Definitions", ""]
     L += [f"- {d}" for d in rep["definitions"]]
     L.append("")
     if rep.get("aggregate"):

@@ -39,6 +39,7 @@ from typing import Any
 import numpy as np
 import torch as th
 
+from baselines.adaptive import deterministic_minimum, solve_adaptive
 from baselines.heuristics import (
     FlightState,
     GreedyChoice,
@@ -47,22 +48,22 @@ from baselines.heuristics import (
     ToGoLengthChoice,
     beam_route,
 )
+from uavgbs_env.distribution import InstanceDistribution
 from uavgbs_env.env import FEATURE_NAMES, UAVGBSEnv
 from uavgbs_env.errors import ArgumentError
 from uavgbs_env.generator import GeneratorConfig
 from uavgbs_env.instance import Instance
 
+from .config import FAILURE_TEACHERS, TEACHERS
 from .envs import make_env
+from .evaluate import AdaptiveChoice
 from .policy import REQUIRED_KEYS, CandidatePolicy
 
 EXPLORE = 0.3
 DEAD_END = FEATURE_NAMES.index("dead_end")  # states where every candidate is one: labels would be arbitrary
-TEACHERS = ("greedy", "beam", "to_go_length", "optimum")
-FAILURE_TEACHERS = ("none", "robust_length", "adaptive")
 ADAPTIVE_EXTRA = 2       # budget above the smallest one whose adaptive optimum reaches P = 1
 ADAPTIVE_MAX_EXTRA = 8   # budgets tried above the deterministic minimum for P = 1
 ADAPTIVE_REPEATS = 4     # failure episodes flown per solved instance
-DAGGER_SEED = 23_456     # DAgger round r draws its instances from default_rng([DAGGER_SEED + r, ep]): a training stream
 
 
 def env_state(env) -> FlightState:
@@ -100,9 +101,6 @@ def adaptive_teacher(instance: Instance, time_limit: float) -> tuple[Callable[[I
                                                                      dict[str, Any]]:
     """The exact adaptive optimum of ``instance`` as a choice rule (see the module docstring),
     or ``None`` with the reason; also its budget, P and ``E[L | success]``."""
-    from baselines.adaptive import deterministic_minimum, solve_adaptive
-
-    from .evaluate import AdaptiveChoice
 
     t0 = time.perf_counter()
     kmin = deterministic_minimum(instance)
@@ -124,29 +122,20 @@ def adaptive_teacher(instance: Instance, time_limit: float) -> tuple[Callable[[I
     return AdaptiveChoice(best.policy), info
 
 
-Actor = Callable[[Any, dict[str, np.ndarray], np.random.Generator], int]
-_ACTOR: Actor | None = None  # the learner of a DAgger round, inherited by the forked labelling workers
-
 
 def collect_parallel(cfg, inst: Instance | None, gcfg: GeneratorConfig | None, episodes: int, workers: int,
-                     seed: int = 12345, actor: Actor | None = None) -> dict[str, Any]:
+                     seed: int = 12345) -> dict[str, Any]:
     """:func:`collect` split over ``workers`` processes (contiguous episode ranges, each with
-    its own exploration stream); the same data for the same ``workers``. An ``actor``
-    reaches the workers through the fork (it holds a torch module: not pickled)."""
-    global _ACTOR
+    its own exploration stream); the same data for the same ``workers``."""
     if workers <= 1 or episodes < 2:
-        return collect(cfg, inst, gcfg, episodes, seed, actor=actor)
+        return collect(cfg, inst, gcfg, episodes, seed)
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor
 
     cuts = np.linspace(0, episodes, min(workers, episodes) + 1).astype(int)
-    _ACTOR = actor
-    try:
-        with ProcessPoolExecutor(len(cuts) - 1, mp_context=mp.get_context("fork")) as pool:
-            parts = list(pool.map(_collect_part, [(cfg, inst, gcfg, int(b - a), seed, int(a), actor is not None)
-                                                  for a, b in zip(cuts[:-1], cuts[1:])]))
-    finally:
-        _ACTOR = None
+    with ProcessPoolExecutor(len(cuts) - 1, mp_context=mp.get_context("fork")) as pool:
+        parts = list(pool.map(_collect_part, [(cfg, inst, gcfg, int(b - a), seed, int(a))
+                                              for a, b in zip(cuts[:-1], cuts[1:])]))
     return {"obs": {k: np.concatenate([p["obs"][k] for p in parts]) for k in REQUIRED_KEYS},
             "slot": np.concatenate([p["slot"] for p in parts]),
             "return": np.concatenate([p["return"] for p in parts]),
@@ -156,25 +145,21 @@ def collect_parallel(cfg, inst: Instance | None, gcfg: GeneratorConfig | None, e
 
 def _collect_part(args) -> dict[str, Any]:
     th.set_num_threads(1)
-    cfg, inst, gcfg, episodes, seed, first, acts = args
-    return collect(cfg, inst, gcfg, episodes, seed, first, actor=_ACTOR if acts else None)
+    cfg, inst, gcfg, episodes, seed, first = args
+    return collect(cfg, inst, gcfg, episodes, seed, first)
 
 
 def collect(cfg, inst: Instance | None, gcfg: GeneratorConfig | None, episodes: int,
-            seed: int = 12345, first: int = 0, actor: Actor | None = None) -> dict[str, Any]:
+            seed: int = 12345, first: int = 0) -> dict[str, Any]:
     """Teacher-labelled states: observation arrays, teacher slot, return-to-go, for the
     episodes ``first, ..., first + episodes - 1`` (and ``"failures"``: what the failure
     teacher did: episodes, states, and for the adaptive one the instances solved). With
     ``cfg.distribution`` every episode flies its own instance of the training distribution
     (``default_rng([seed, ep])``); failures off, the teacher plans the deterministic problem,
     unless ``cfg.bc_failures`` is set and draws the episode as a failure one
-    (``default_rng([seed, ep, 1])``, probability ``cfg.failure_share``) for that teacher.
-    With an ``actor`` (a DAgger round: the learner) the actor flies every move and the
-    teacher only labels (not with the adaptive failure teacher, defined on its own branches)."""
+    (``default_rng([seed, ep, 1])``, probability ``cfg.failure_share``) for that teacher."""
     dist = None
     if getattr(cfg, "distribution", False):
-        from uavgbs_env.distribution import InstanceDistribution
-
         dist = InstanceDistribution()
         env = None
     else:
@@ -186,8 +171,6 @@ def collect(cfg, inst: Instance | None, gcfg: GeneratorConfig | None, episodes: 
     fail_teacher = getattr(cfg, "bc_failures", "none")
     if fail_teacher not in FAILURE_TEACHERS:
         raise ArgumentError(f"unknown failure teacher {fail_teacher!r}; expected one of {FAILURE_TEACHERS}")
-    if actor is not None and fail_teacher == "adaptive":
-        raise ArgumentError("DAgger needs a failure teacher defined on every state: --bc-failures robust_length or none")
     share, budget_s = float(getattr(cfg, "failure_share", 0.5)), float(getattr(cfg, "bc_adaptive_time", 3.0))
     out: dict[str, Any] = {"obs": {k: [] for k in REQUIRED_KEYS}, "slot": [], "return": [], "episode": []}
     ad = {"instances": 0, "solved": 0, "seconds": 0.0, "episodes": 0, "states": 0}
@@ -204,7 +187,7 @@ def collect(cfg, inst: Instance | None, gcfg: GeneratorConfig | None, episodes: 
             failing = fail_teacher != "none" and bool(cfg.failures)
         assert env is not None
         if failing and fail_teacher == "robust_length":
-            ad["states"] += _episode(env, robust, seed + ep, rng, EXPLORE, cfg, out, ep, actor)  # a state rule: relabelled like --bc's
+            ad["states"] += _episode(env, robust, seed + ep, rng, EXPLORE, cfg, out, ep)  # a state rule: relabelled like --bc's
             ad["episodes"] += 1
         elif failing:
             instance = env.instance
@@ -220,7 +203,7 @@ def collect(cfg, inst: Instance | None, gcfg: GeneratorConfig | None, episodes: 
                 ad["states"] += _episode(env, rule, seed + ep * ADAPTIVE_REPEATS + r, rng, 0.0, cfg, out, ep)
                 ad["episodes"] += 1
         else:
-            _episode(env, choose, seed + ep, rng, EXPLORE, cfg, out, ep, actor)
+            _episode(env, choose, seed + ep, rng, EXPLORE, cfg, out, ep)
     if not out["slot"]:  # nothing labelled (e.g. every state a dead end): empty arrays of the right shapes
         spaces = env.observation_space.spaces if env is not None else {}  # type: ignore[attr-defined]
         empty = {k: np.zeros((0, *spaces[k].shape), dtype=spaces[k].dtype) for k in REQUIRED_KEYS if k in spaces}
@@ -232,9 +215,9 @@ def collect(cfg, inst: Instance | None, gcfg: GeneratorConfig | None, episodes: 
 
 
 def _episode(env, choose, reset_seed: int, rng: np.random.Generator, explore: float, cfg, out: dict[str, Any],
-             episode: int = 0, actor: Actor | None = None) -> int:
+             episode: int = 0) -> int:
     """Fly one episode, the teacher's move with probability ``1 - explore`` (else a random
-    candidate), or with an ``actor`` the actor's move, appending every labelled state to
+    candidate), appending every labelled state to
     ``out`` (with ``episode``, the index the validation split groups by); returns how many. With
     ``explore = 0`` (the adaptive teacher, defined only on its own branches) the episode
     ends where the teacher has no move."""
@@ -253,11 +236,7 @@ def _episode(env, choose, reset_seed: int, rng: np.random.Generator, explore: fl
             out["slot"].append(int(hit[0]))
             out["episode"].append(episode)
             recorded.append(t)
-        if actor is not None:
-            if not cmask.any():
-                break  # nowhere to fly (the env ends such an episode itself; kept for safety)
-            a = actor(env, obs, rng)
-        elif a_t is not None and len(hit) and (explore <= 0 or rng.random() >= explore):
+        if a_t is not None and len(hit) and (explore <= 0 or rng.random() >= explore):
             a = a_t
         elif explore <= 0:
             break  # the teacher aborts here (or chose outside the candidate list): nothing more to label
@@ -325,64 +304,7 @@ def behaviour_clone(model, cfg, inst: Instance | None, gcfg: GeneratorConfig | N
                 f"cross-entropy {val['validation_ce']:.3f}" if val else "")
     log(f"behaviour cloning from {cfg.bc}: {n} states, accuracy {100 * acc / n:.1f}%, cross-entropy {tot / n:.3f}"
         f"{held_msg}")
-    rounds = int(getattr(cfg, "dagger_rounds", 0))
-    if rounds > 0 and int(getattr(cfg, "dagger_episodes", 0)) > 0:
-        stats["dagger"] = dagger(model, cfg, inst, gcfg, {"obs": obs, "slot": slot, "return": ret},
-                                 (obs_all, slot_all, np.flatnonzero(held)), batch=batch, lr=lr, log=log, keep=keep)
     return stats
-
-
-def dagger(model, cfg, inst: Instance | None, gcfg: GeneratorConfig | None, data: dict[str, Any],
-           held: tuple[dict[str, th.Tensor], th.Tensor, np.ndarray] | None = None, batch: int = 256,
-           lr: float = 1e-3, log=print, keep: dict[str, Any] | None = None) -> list[dict[str, Any]]:
-    """DAgger (Ross, Gordon and Bagnell 2011) after the clone: ``cfg.dagger_rounds`` rounds, each
-    flying ``cfg.dagger_episodes`` fresh training episodes (``default_rng([DAGGER_SEED + r, ep])``,
-    the cloning episodes' failure mixture) with the *learner* choosing every move (sampled from its
-    own distribution), every visited state labelled by the teacher (the exact optimum from that
-    state; :func:`~baselines.heuristics.robust_length_greedy` on the failure episodes). The states
-    are added to ``data`` (the cloned ones) and the policy fitted ``cfg.dagger_epochs`` passes over
-    the aggregate, so its errors on the states its own mistakes lead to are corrected, which cloning
-    the teacher's trajectories cannot see. Per round: the learner's greedy agreement with the
-    teacher on its own states before the fit (the number DAgger drives up), the aggregate's size and
-    the held-out cloning accuracy after the fit. ``keep`` (the replay store) is given the aggregate."""
-    from .rollout import Agent
-
-    policy = model.policy
-    learner = Agent(model, "dagger")
-
-    def act(env, obs: dict[str, np.ndarray], rng: np.random.Generator) -> int:
-        return learner.act(env, obs, deterministic=False, rng=rng)
-
-    workers = int(getattr(cfg, "bc_workers", 1))
-    out: list[dict[str, Any]] = []
-    for r in range(int(cfg.dagger_rounds)):
-        t0 = time.perf_counter()
-        new = collect_parallel(cfg, inst, gcfg, int(cfg.dagger_episodes), workers, seed=DAGGER_SEED + r, actor=act)
-        m = len(new["slot"])
-        if m == 0:
-            out.append({"round": r + 1, "states": 0})
-            continue
-        new_obs = {k: th.as_tensor(v) for k, v in new["obs"].items()}
-        new_slot = th.as_tensor(new["slot"])
-        before = _held_out_fit(policy, new_obs, new_slot, np.arange(m), batch)
-        data = {"obs": {k: th.cat([v, new_obs[k]]) for k, v in data["obs"].items()},
-                "slot": th.cat([data["slot"], new_slot]),
-                "return": th.cat([data["return"], th.as_tensor(new["return"])])}
-        tot, acc = _fit(policy, data["obs"], data["slot"], data["return"], int(cfg.dagger_epochs), batch, lr, workers)
-        n = len(data["slot"])
-        val = _held_out_fit(policy, *held, batch) if held is not None else {}
-        row = {"round": r + 1, "episodes": int(cfg.dagger_episodes), "states": m,
-               "learner_agreement": before["validation_accuracy"], "aggregate": n, "epochs": int(cfg.dagger_epochs),
-               "train_accuracy": acc / n, "seconds": time.perf_counter() - t0, "failure_episodes": new["failures"],
-               **{f"held_out_{k.removeprefix('validation_')}": v for k, v in val.items()}}
-        out.append(row)
-        held_msg = (f"; held-out cloning states {100 * val['validation_accuracy']:.1f}%" if val else "")
-        log(f"DAgger round {r + 1}: {m} states flown by the learner, its greedy choice the teacher's on "
-            f"{100 * row['learner_agreement']:.1f}%; fitted {n} states x {cfg.dagger_epochs} epochs, accuracy "
-            f"{100 * acc / n:.1f}%{held_msg} ({row['seconds']:.0f} s)")
-    if keep is not None:
-        keep.update(obs=data["obs"], slot=data["slot"])
-    return out
 
 
 def _fit(policy, obs: dict[str, th.Tensor], slot: th.Tensor, ret: th.Tensor, epochs: int, batch: int, lr: float,

@@ -6,7 +6,9 @@ zip runs arbitrary code. This module never reads ``data``. Every zip we write al
 ``uavgbs.json``: the training configuration, the observation and action spaces (as plain
 JSON) and the step count; loading rebuilds the policy from it and takes the weights
 (``policy.pth``) and, for a resume, the optimizer state (``policy.optimizer.pth``) through
-``torch.load(weights_only=True)``, which reads tensors only. A zip without
+``torch.load(weights_only=True)``, which reads tensors only. ``uavgbs.json``'s ``env`` holds
+the observation the model reads (K, the stations-to-go columns, the candidate order):
+:func:`load_agent` builds the :class:`~agents.rollout.Agent` with it. A zip without
 ``uavgbs.json`` (not written by this project, or by a version before this format) is
 refused with a :class:`~uavgbs_env.errors.ModelError` rather than unpickled.
 """
@@ -24,7 +26,12 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
+from uavgbs_env.env import CANDIDATE_ORDERS
 from uavgbs_env.errors import ModelError
+
+from .config import TrainConfig, build_model, env_settings, removed_options_used
+from .pretrained import model_path
+from .rollout import Agent
 
 META_NAME = "uavgbs.json"
 META_FORMAT = "uavgbs-model"
@@ -96,7 +103,7 @@ def space_from_json(d: Any, where: str) -> spaces.Space:
 
 # -- saving -----------------------------------------------------------------------------------
 def model_meta(model, cfg) -> dict[str, Any]:
-    return {"format": META_FORMAT, "version": META_VERSION, "config": asdict(cfg),
+    return {"format": META_FORMAT, "version": META_VERSION, "config": asdict(cfg), "env": env_settings(cfg),
             "observation_space": space_to_json(model.observation_space),
             "action_space": space_to_json(model.action_space), "num_timesteps": int(model.num_timesteps)}
 
@@ -165,9 +172,11 @@ class ModelFile:
             raise ModelError(f"{p}: {META_NAME}: num_timesteps {nt!r} must be a non-negative integer")
         self.num_timesteps = nt
 
-    def config(self):
-        from .training import TrainConfig
-
+    def config(self) -> TrainConfig:
+        removed = removed_options_used(self.meta["config"])
+        if removed:
+            raise ModelError(f"{self.path}: trained with option(s) this version removed ({', '.join(removed)}); "
+                             f"load it with the version that trained it")
         try:
             # a model saved before candidate_order existed was trained on the "b" order
             return TrainConfig.from_dict({"candidate_order": "b", **self.meta["config"]})
@@ -224,11 +233,26 @@ class ModelFile:
                              f"{glob[0] if glob else '?'} global ones; this version's env gives {len(FEATURE_NAMES)} "
                              f"and {len(GLOBAL_NAMES)} (see docs/env.md): retrain it with train.py")
 
+    def env_settings(self) -> dict[str, Any]:
+        """The observation the model reads: ``uavgbs.json``'s ``env``, or for a file written
+        before it existed, its config's (K from the observation space)."""
+        env = self.meta.get("env")
+        if env is None:
+            env = env_settings(self.config())
+        if not isinstance(env, dict) or env.get("candidate_order") not in CANDIDATE_ORDERS or \
+                not isinstance(env.get("to_go_features"), bool):
+            raise ModelError(f"{self.path}: {META_NAME}: bad 'env' {env!r}")
+        if env["candidate_order"] == "relaxed" and not env["to_go_features"]:
+            raise ModelError(f"{self.path}: {META_NAME}: the relaxed candidate order needs the to-go features")
+        feats = self.observation_space.spaces.get("candidate_features") if isinstance(
+            self.observation_space, spaces.Dict) else None
+        k = int(feats.shape[0]) if feats is not None and feats.shape else int(env.get("max_candidates", 0))
+        return {"max_candidates": k, "to_go_features": env["to_go_features"],
+                "candidate_order": env["candidate_order"]}
+
     def build(self, venv=None):
         """A MaskablePPO with this file's policy and weights. With ``venv`` (a resume) the
         model trains on it and gets the optimizer state too; without, it only acts."""
-        from .training import build_model
-
         cfg = self.config()
         self.check_features()
         if venv is not None:
@@ -251,3 +275,24 @@ class ModelFile:
 def load_model(path: str | os.PathLike, venv=None):
     """The MaskablePPO saved at ``path`` (see the module docstring: nothing is unpickled)."""
     return ModelFile(path).build(venv)
+
+
+PRETRAINED = "pretrained"
+
+
+def model_file(spec: str | os.PathLike) -> Path:
+    """``"pretrained"``: the shipped model (SHA-256 checked); else the path (a .zip, or a
+    ``train.py`` folder: its ``best_model.zip``)."""
+    if str(spec) == PRETRAINED and not Path(spec).exists():
+        return model_path()
+    p = Path(spec)
+    return p / "best_model.zip" if p.is_dir() else p
+
+
+def load_agent(spec: str | os.PathLike = PRETRAINED, name: str | None = None) -> Agent:
+    """The :class:`~agents.rollout.Agent` of a model file, a run folder (its ``best_model.zip``)
+    or the shipped ``"pretrained"`` generalist, acting on the observation its file's metadata
+    names; nothing in the file is unpickled (a bad file is a :class:`ModelError`)."""
+    mf = ModelFile(model_file(spec))
+    label = name or (PRETRAINED if str(spec) == PRETRAINED else "agent")
+    return Agent(mf.build(), label, env=mf.env_settings())

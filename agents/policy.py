@@ -68,11 +68,8 @@ class CandidateNet(nn.Module):
     """Candidate embeddings -> (candidate logits (B, K), value (B,)); see the module docstring."""
 
     def __init__(self, n_features: int, n_global: int, embed_dim: int = 64, attention_layers: int = 0,
-                 heads: int = 4, set_context: bool = True, logit_clip: float = 0.0):
+                 heads: int = 4, set_context: bool = True):
         super().__init__()
-        if logit_clip < 0:
-            raise ValueError(f"logit_clip must be >= 0 (0: off), got {logit_clip}")
-        self.logit_clip = float(logit_clip)
         d = embed_dim
         self.embed = _mlp([n_features, d, d])
         self.context = _mlp([n_global, d, d])
@@ -100,11 +97,6 @@ class CandidateNet(nn.Module):
                 h = layer(h, src_key_padding_mask=~safe)
         first = cast(nn.Linear, self.score[0])
         logits = self.score[1:](_linear_pair(first, h, ctx)).squeeze(-1)  # (B, K): Linear, ReLU, Linear
-        if self.logit_clip > 0:
-            # Bello et al. (2016)'s logit clipping, as C tanh(x / C): the identity near 0, bounded by
-            # +-C, so no candidate's probability falls below exp(-2C) / K and sampling keeps
-            # exploring a choice the policy ranks low; argmax (greedy decoding) is unchanged.
-            logits = self.logit_clip * th.tanh(logits / self.logit_clip)
         mean = (h * m).sum(dim=1) / count
         if self.mix is not None and not len(self.attention):
             # h = relu(...) >= 0 here: zeroing the padding keeps every row's max (0 on an empty row)
@@ -116,25 +108,13 @@ class CandidateNet(nn.Module):
         return logits, value
 
 
-REGULARIZERS = ("entropy", "log-barrier")
-
-
 class CandidatePolicy(MaskableActorCriticPolicy):
     """MaskableActorCriticPolicy whose actor and critic are one :class:`CandidateNet`.
 
     ``net_kwargs``: ``embed_dim`` (64), ``attention_layers`` (0: self-attention costs about
     3x the training time on 2 cores), ``heads`` (4), ``set_context`` (True: a DeepSets
-    layer lets each candidate see the pooled candidate set), ``logit_clip`` (0: off; C > 0
-    bounds the logits by C tanh(x / C), so every candidate keeps probability >= exp(-2C) / K).
-
-    ``regularizer``: what PPO's ``ent_coef`` weighs. ``"entropy"`` (default): the Shannon entropy
-    of the candidate distribution. ``"log-barrier"``: minus the reverse KL divergence from the
-    uniform distribution over the real candidates, ``log K + (1/K) sum_a log pi(a)`` (Agarwal et
-    al. 2021, "On the theory of policy gradient methods", log-barrier regularisation). Its
-    gradient on candidate a's logit is ``(1/K - pi(a))``, which does not vanish as pi(a) -> 0,
-    while the entropy's, ``-pi(a) (log pi(a) + H)``, does: under the barrier an action the policy
-    has all but ruled out keeps being pulled back up, and is sampled often enough for its
-    advantage to count (the escape from softmax policy-gradient plateaus, Mei et al. 2020).
+    layer lets each candidate see the pooled candidate set). PPO's ``ent_coef`` weighs the
+    Shannon entropy of the candidate distribution.
 
     ``trim_padding`` (True): each batch is cut to its largest real candidate count before
     the network runs, so a batch whose rows have at most 7 real candidates costs 7 slots,
@@ -142,18 +122,14 @@ class CandidatePolicy(MaskableActorCriticPolicy):
     """
 
     def __init__(self, observation_space: spaces.Dict, action_space: spaces.Discrete, lr_schedule,
-                 net_kwargs: dict[str, Any] | None = None, trim_padding: bool = True,
-                 regularizer: str = "entropy", **kwargs: Any):
+                 net_kwargs: dict[str, Any] | None = None, trim_padding: bool = True, **kwargs: Any):
         if not isinstance(observation_space, spaces.Dict) or any(k not in observation_space.spaces
                                                                  for k in REQUIRED_KEYS):
             raise ValueError(f"CandidatePolicy needs a Dict observation with keys {REQUIRED_KEYS}")
         if not isinstance(action_space, spaces.Discrete):
             raise ValueError("CandidatePolicy needs a Discrete action space (node index)")
-        if regularizer not in REGULARIZERS:
-            raise ValueError(f"regularizer must be one of {REGULARIZERS}, got {regularizer!r}")
         self.net_kwargs = dict(net_kwargs or {})
         self.trim_padding = bool(trim_padding)
-        self.regularizer = regularizer
         kwargs.setdefault("features_extractor_class", _DictPassThrough)
         kwargs["ortho_init"] = False  # the candidate net keeps PyTorch's default init
         super().__init__(observation_space, action_space, lr_schedule, **kwargs)
@@ -171,7 +147,7 @@ class CandidatePolicy(MaskableActorCriticPolicy):
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
-        data.update(net_kwargs=self.net_kwargs, trim_padding=self.trim_padding, regularizer=self.regularizer)
+        data.update(net_kwargs=self.net_kwargs, trim_padding=self.trim_padding)
         return data
 
     # -- the network on an observation batch ------------------------------------------------
@@ -232,8 +208,7 @@ class CandidatePolicy(MaskableActorCriticPolicy):
     def evaluate_actions(self, obs, actions: th.Tensor, action_masks: th.Tensor | None = None):
         dist, value, idx, mask = self._candidate_dist(obs)
         k = slot_of(actions, idx, mask)
-        reg = masked_entropy(dist, mask) if self.regularizer == "entropy" else neg_kl_from_uniform(dist, mask)
-        return value.unsqueeze(-1), dist.log_prob(k), reg
+        return value.unsqueeze(-1), dist.log_prob(k), masked_entropy(dist, mask)
 
     def get_distribution(self, obs, action_masks: np.ndarray | None = None) -> MaskableDistribution:
         logits, _ = self._full_logits(obs)
@@ -254,14 +229,6 @@ def slot_of(actions: th.Tensor, idx: th.Tensor, mask: th.Tensor) -> th.Tensor:
 def masked_entropy(dist: th.distributions.Categorical, mask: th.Tensor) -> th.Tensor:
     p = dist.probs
     return -th.where(mask, p * dist.logits, th.zeros_like(p)).sum(dim=1)
-
-
-def neg_kl_from_uniform(dist: th.distributions.Categorical, mask: th.Tensor) -> th.Tensor:
-    """``-KL(U || pi) = log K + (1/K) sum_a log pi(a)`` over each row's K real candidates
-    (<= 0, 0 exactly at the uniform distribution; 0 on a row with one candidate)."""
-    k = mask.sum(dim=1).clamp(min=1).to(dist.logits.dtype)
-    logp = th.where(mask, dist.logits, th.zeros_like(dist.logits)).sum(dim=1)  # logits are normalised log-probs
-    return th.log(k) + logp / k
 
 
 def candidate_logits(policy: CandidatePolicy, obs: dict[str, np.ndarray]) -> tuple[th.Tensor, th.Tensor, th.Tensor]:

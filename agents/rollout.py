@@ -2,93 +2,78 @@
 
 from __future__ import annotations
 
-from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch as th
 
 from baselines.heuristics import Episode
-from uavgbs_env.env import default_candidate_order
-from uavgbs_env.errors import ModelError
+from uavgbs_env.env import CANDIDATE_ORDERS, default_candidate_order
+from uavgbs_env.errors import ArgumentError, ModelError
 from uavgbs_env.instance import Instance
 
 from .envs import eval_env
-from .policy import CandidatePolicy, pick_candidate
+from .policy import REQUIRED_KEYS, CandidatePolicy, candidate_logits, pick_candidate
 
 
 class Agent:
-    """A trained MaskablePPO model as a policy on any instance.
+    """A trained MaskablePPO candidate-scoring model as a policy on any instance (its
+    :class:`CandidatePolicy` reads only the candidate slots, so it runs on instances of any
+    size). ``env``: the observation it reads, ``{"max_candidates", "to_go_features",
+    "candidate_order"}`` (from the model file's metadata: :func:`agents.load`)."""
 
-    A :class:`CandidatePolicy` reads only the candidate slots, so it runs on instances of
-    any size; a plain MLP policy needs the instance it was trained on (same ``n``)."""
-
-    def __init__(self, model: Any, name: str = "agent"):
+    def __init__(self, model: Any, name: str = "agent", env: dict[str, Any] | None = None):
+        if not isinstance(model.policy, CandidatePolicy):
+            raise ModelError("an Agent needs a candidate-scoring policy (agents.policy.CandidatePolicy)")
         self.model = model
         self.policy = model.policy
         self.name = name
-        self.candidate = isinstance(self.policy, CandidatePolicy)
         self.policy.set_training_mode(False)
+        env = dict(env or {})
+        k = int(self.policy.observation_space.spaces["candidate_features"].shape[0])
+        to_go = bool(env.get("to_go_features", True))
+        order = env.get("candidate_order") or default_candidate_order(to_go)
+        if order not in CANDIDATE_ORDERS:
+            raise ArgumentError(f"candidate order {order!r}: expected one of {CANDIDATE_ORDERS}")
+        if order == "relaxed" and not to_go:
+            raise ArgumentError("the relaxed candidate order needs a model trained with the stations-to-go features")
+        self._env = {"max_candidates": k, "to_go_features": to_go, "candidate_order": str(order)}
+
+    @property
+    def env_kwargs(self) -> dict[str, Any]:
+        """The observation the model reads: ``eval_env(instance, **agent.env_kwargs)``."""
+        return dict(self._env)
 
     @property
     def to_go_features(self) -> bool:
-        """Whether the model was trained with the observation's stations-to-go columns."""
-        return bool(getattr(self.model, "to_go_features", True))
-
-    @property
-    def env_kwargs(self) -> dict:
-        """The observation the model was trained on: ``eval_env(instance, **agent.env_kwargs)``."""
-        return {"max_candidates": self.max_candidates, "to_go_features": self.to_go_features,
-                "candidate_order": self.candidate_order}
-
-    def use_candidate_order(self, order: str) -> Agent:
-        """Decode with the env's candidate ``order`` instead of the model's own (the network reads
-        a set of candidates, so it runs under either); returns the agent. ``"relaxed"`` needs a
-        model trained with the stations-to-go features (an :class:`ArgumentError` otherwise)."""
-        from uavgbs_env.env import CANDIDATE_ORDERS
-        from uavgbs_env.errors import ArgumentError
-
-        if order not in CANDIDATE_ORDERS:
-            raise ArgumentError(f"candidate order {order!r}: expected one of {CANDIDATE_ORDERS}")
-        if order == "relaxed" and not self.to_go_features:
-            raise ArgumentError("the relaxed candidate order needs a model trained with the stations-to-go features")
-        self.model.candidate_order = order
-        return self
+        """Whether the model reads the observation's stations-to-go columns."""
+        return bool(self._env["to_go_features"])
 
     @property
     def candidate_order(self) -> str:
-        """The env's candidate order the model was trained with (or, for the shipped model, chosen
-        on validation seeds: ``agents/pretrained/manifest.json``)."""
-        return str(getattr(self.model, "candidate_order", None) or default_candidate_order(self.to_go_features))
+        """The env's candidate order the agent decodes with."""
+        return str(self._env["candidate_order"])
 
     @property
     def max_candidates(self) -> int:
         """K, the candidate slots of the observation the model was trained on."""
-        return int(self.policy.observation_space.spaces["candidate_features"].shape[0])
+        return int(self._env["max_candidates"])
 
-    @classmethod
-    def load(cls, path: str | Path, name: str = "agent") -> Agent:
-        """The model at ``path`` (a .zip, or a train.py folder: its ``best_model.zip``),
-        rebuilt from its ``uavgbs.json`` and plain tensors: nothing in the file is
-        unpickled (:mod:`agents.modelio`); a bad file is a :class:`ModelError`."""
-        from .modelio import load_model
+    def with_candidate_order(self, order: str, name: str | None = None) -> Agent:
+        """A second agent on the same network, decoding with the env's candidate ``order`` (the
+        network reads a set of candidates, so it runs under either); this one is unchanged."""
+        return Agent(self.model, name or self.name, env={**self._env, "candidate_order": order})
 
-        p = Path(path)
-        if p.is_dir():
-            p = p / "best_model.zip"
-        if not p.exists():
-            raise ModelError(f"{p}: no such model file")
-        return cls(load_model(p), name)
-
-    def act(self, env, obs: dict[str, np.ndarray], deterministic: bool = True,
-            rng: np.random.Generator | None = None) -> int:
-        if self.candidate:
-            return pick_candidate(self.policy, obs, deterministic, rng)
-        n = int(self.policy.action_space.n)
-        if n != env.unwrapped.instance.n:
-            raise ValueError(f"this MLP policy was trained on {n} nodes; the instance has "
-                             f"{env.unwrapped.instance.n} (only the candidate policy transfers)")
-        a, _ = self.model.predict(obs, deterministic=deterministic, action_masks=env.unwrapped.action_masks())
-        return int(a)
+    def predict(self, observation: dict[str, np.ndarray], state: Any = None, episode_start: Any = None,
+                deterministic: bool = False, rng: np.random.Generator | None = None) -> tuple[np.ndarray, None]:
+        """Stable-Baselines3's ``predict``: ``(action, None)`` for one observation (an action of
+        shape ``()``) or a batch (shape ``(B,)``); ``deterministic`` takes the most likely
+        candidate, else one is sampled from ``rng`` (default: a fresh generator)."""
+        batched = np.asarray(observation["candidate_features"]).ndim == 3
+        rows = [observation] if not batched else [
+            {k: np.asarray(v)[b] for k, v in observation.items()} for b in range(len(observation["candidate_features"]))]
+        acts = np.array([pick_candidate(self.policy, o, deterministic, rng) for o in rows], dtype=np.int64)
+        return (acts if batched else acts[0]), None
 
 
 def run_agent(agent: Agent, instance: Instance, u: np.ndarray | None = None, env=None,
@@ -105,8 +90,8 @@ def run_agent(agent: Agent, instance: Instance, u: np.ndarray | None = None, env
     obs, info = env.reset(seed=seed, options={"failure_draws": u} if u is not None else None)
     rng = np.random.default_rng(seed)
     for _ in range(instance.n + 1):
-        a = agent.act(env, obs, deterministic, rng)
-        obs, _, term, trunc, info = env.step(a)
+        a, _ = agent.predict(obs, deterministic=deterministic, rng=rng)
+        obs, _, term, trunc, info = env.step(int(a))
         if term or trunc:
             break
     return Episode(bool(info["is_success"]), list(info["route"]), float(info["length"]), int(info["count"]),
@@ -120,14 +105,6 @@ def route_choices(agent: Agent, instance: Instance, route: list[int]) -> list[di
     candidates. Shows where a policy leaves a given route (an optimum) and how unlikely the
     route's choice has become. A route that breaks a rule, or leaves the candidate slots, is
     an :class:`ArgumentError` naming the leg."""
-    import torch as th
-
-    from uavgbs_env.errors import ArgumentError
-
-    from .policy import REQUIRED_KEYS, candidate_logits
-
-    if not agent.candidate:
-        raise ArgumentError("route_choices needs a candidate policy")
     if len(route) < 2 or route[0] != instance.start or route[-1] != instance.dest:
         raise ArgumentError(f"route must run from A ({instance.start}) to B ({instance.dest})")
     env = eval_env(instance, **agent.env_kwargs)

@@ -42,7 +42,7 @@ SEED0 = 900_000
 
 def family_instances(family: str, count: int, seed: int):
     """``count`` routable instances of one family, from ``default_rng(seed + j)``."""
-    from agents.training import held_out_instances
+    from agents.selection import held_out_instances
     from uavgbs_env.distribution import InstanceDistribution
 
     return held_out_instances(count, seed=seed, distribution=replace(InstanceDistribution(), families=(family,)))
@@ -155,7 +155,7 @@ def main(argv=None) -> int:
 
     agent = agents.load(a.model)
     if a.candidate_order:
-        agent.use_candidate_order(a.candidate_order)
+        agent = agent.with_candidate_order(a.candidate_order)
     agent_runner = AgentRunner(agent, "agent:" + a.model)  # the loaded agent, in its candidate order
     lines = ["# The generalist, zero-shot", "", machine(), "",
              f"Command: `python benchmarks/bench_generalist.py --per-family {a.per_family} --episodes {a.episodes} "

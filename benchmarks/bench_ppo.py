@@ -47,7 +47,8 @@ def _load() -> str:
 
 # -- train -----------------------------------------------------------------------------------------
 def cmd_train(a) -> None:
-    from agents.training import TrainConfig, train
+    from agents.config import TrainConfig
+    from agents.training import train
     from uavgbs_env.loaders import data_dir
 
     out = Path(a.runs) / f"ds{a.dataset}_{a.mode}"
@@ -63,7 +64,8 @@ def cmd_train(a) -> None:
 
 
 def cmd_generator(a) -> None:
-    from agents.training import TrainConfig, train
+    from agents.config import TrainConfig
+    from agents.training import train
 
     out = Path(a.runs) / "generator"
     cfg = TrainConfig(generator=True, generator_stations=a.stations, timesteps=a.timesteps,
@@ -126,8 +128,8 @@ def _f(x, fmt="{:.2f}") -> str:
 
 
 def cmd_report(a) -> None:
+    import agents as agents_pkg
     from agents.evaluate import evaluate
-    from agents.rollout import Agent
     from baselines.heuristics import beam_search, greedy
     from baselines.labels import solve
     from uavgbs_env.generator import GeneratorConfig, generate
@@ -188,14 +190,14 @@ def cmd_report(a) -> None:
                 break
         else:
             continue
-        agent = Agent.load(run / "best_model.zip", name=f"agent ({'BC+PPO' if mode == 'bc' else 'PPO'})")
+        agent = agents_pkg.load(run / "best_model.zip", name=f"agent ({'BC+PPO' if mode == 'bc' else 'PPO'})")
         agents = [agent]
         other = runs / f"ds{ds}_ppo"
         if mode == "bc" and (other / "best_model.zip").exists():
-            agents.append(Agent.load(other / "best_model.zip", name="agent (PPO)"))
+            agents.append(agents_pkg.load(other / "best_model.zip", name="agent (PPO)"))
         gen = runs / "generator"
         if (gen / "best_model.zip").exists():
-            agents.append(Agent.load(gen / "best_model.zip", name="agent (generator, zero-shot)"))
+            agents.append(agents_pkg.load(gen / "best_model.zip", name="agent (generator, zero-shot)"))
         rep = evaluate(agents, [inst], runs / f"report_ds{ds}", episodes=a.episodes, seed=0, train_dir=run,
                        adaptive_budgets=3, log=lambda *x: None)
         rows = rep["instances"][0]["rows"]
@@ -215,7 +217,7 @@ def cmd_report(a) -> None:
     # 3. zero-shot
     gen = runs / "generator"
     if (gen / "best_model.zip").exists():
-        agent = Agent.load(gen / "best_model.zip", name="agent")
+        agent = agents_pkg.load(gen / "best_model.zip", name="agent")
         meta = json.loads((gen / "bench.json").read_text()) if (gen / "bench.json").exists() else {}
         state = json.loads((gen / "state.json").read_text())
         cfg = state["config"]
@@ -282,14 +284,15 @@ def cmd_sample(a) -> None:
     from the policy find a better route than its greedy decoding?"""
     from collections import Counter
 
+    import agents as agents_pkg
     from agents.envs import eval_env
-    from agents.rollout import Agent, run_agent
+    from agents.rollout import run_agent
     from baselines.labels import solve
     from uavgbs_env.loaders import contest_instance
 
     inst = contest_instance(a.dataset)
     opt = solve(inst)
-    agent = Agent.load(a.model)
+    agent = agents_pkg.load(a.model)
     env = eval_env(inst, failures=False)
     t0 = time.perf_counter()
     greedy_ep = run_agent(agent, inst, env=env)

@@ -38,7 +38,8 @@ from common import RESULTS, machine  # noqa: E402
 
 
 def run(dataset: int, steps: int, out: Path, eval_freq: int, **kw) -> dict:
-    from agents.training import TrainConfig, train
+    from agents.config import TrainConfig
+    from agents.training import train
     from uavgbs_env.loaders import data_dir
 
     kw.setdefault("to_go_features", False)  # train.py's default for one --instance trained from scratch
@@ -83,7 +84,7 @@ def parse_variant(text: str, ap: argparse.ArgumentParser) -> tuple[str, dict]:
     TrainConfig lacks, or a value of the wrong type, is a one-line usage error."""
     from dataclasses import fields
 
-    from agents.training import TrainConfig
+    from agents.config import TrainConfig
 
     types = {f.name: type(getattr(TrainConfig(), f.name)) for f in fields(TrainConfig)}
     kw: dict = {}

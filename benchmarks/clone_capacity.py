@@ -44,8 +44,8 @@ def main(argv=None) -> int:
     import torch as th
 
     import agents
+    from agents.config import TrainConfig, build_model
     from agents.imitation import _fit, _held_out_fit, collect_parallel, validation_split
-    from agents.training import TrainConfig, build_model
 
     cfg = TrainConfig(distribution=True, bc="optimum", bc_failures="robust_length", max_candidates=16,
                       to_go_features=True, bc_workers=2)

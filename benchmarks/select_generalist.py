@@ -10,7 +10,7 @@ model's greedy route scored against the exact optimum; and ``--failure-per-famil
 (each instance's own ``p`` and ``cap``). None of these seeds is a training stream (``default_rng([seed, k])``),
 an instance of train.py's periodic evaluation (10 000+, 20 000+) or of ``bench_generalist.py`` (900 000+).
 
-The key is the one ``train.py --distribution`` selects checkpoints with (:func:`agents.training.score`): the
+The key is the one ``train.py --distribution`` selects checkpoints with (:func:`agents.selection.score`): the
 optimal-count rate plus the failure success rate, pooled over the families, then the share reaching B, then the
 mean length gap at the optimal count. Writes ``benchmarks/results/<name>.md`` and ``.json``.
 """
@@ -52,8 +52,8 @@ def main(argv=None) -> int:
     from bench_generalist import score as plan_score
 
     import agents
+    from agents.selection import evaluate_failures, score
     from agents.solver import solve_agent
-    from agents.training import evaluate_failures, score
     from baselines.labels import solve
     from uavgbs_env.distribution import FAMILIES
 
@@ -62,7 +62,7 @@ def main(argv=None) -> int:
         path, _, order = m.rpartition("@") if m.endswith(("@relaxed", "@b")) else (m, "", "")
         try:
             ag = agents.load(path)
-            loaded.append(ag.use_candidate_order(order) if order else ag)
+            loaded.append(ag.with_candidate_order(order) if order else ag)
         except Exception as exc:  # one clear line, no traceback
             print(f"error: {m}: {exc}", file=sys.stderr)
             return 2

@@ -15,10 +15,13 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 
 from agents.envs import env_factory, native_vec_env
 from agents.mixture import MixtureVecEnv
-from agents.training import TrainConfig, build_model, init_from, main_job_instance, score, train
+from agents.config import MAIN_JOB_INSTANCE, TrainConfig, build_model
+from agents.selection import score
+from agents.training import init_from, train
 from agents.vec import SB3VecEnv
 from baselines.labels import solve
 from uavgbs_env.distribution import InstanceDistribution
+from uavgbs_env.loaders import resolve_instance
 from uavgbs_env.params import PRESETS
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -119,7 +122,7 @@ def test_bc_replay_pulls_the_policy_back_to_the_teacher(tmp_path):
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     with pytest.raises(SystemExit):
-        mod.parse_args(["--distribution", "--bc-replay", "4"])
+        mod.parse_args(["--config", "recipes/generalist.yaml", "--bc", "none"])  # bc_replay 16 needs bc
     cfg2 = TrainConfig(instance="generated:150:4", bc="to_go_length", bc_episodes=4, bc_epochs=1, bc_replay=2,
                        timesteps=64, n_envs=2, n_steps=16, batch_size=16, n_epochs=1, eval_freq=10**9,
                        out=str(tmp_path / "replay"), progress=False)
@@ -150,7 +153,7 @@ def test_generalist_selection_weighs_count_and_failures():
 def test_failure_evaluation_flies_the_draws_fly_does(ds1):
     """The training-time failure evaluation and ``uavgbs fly`` meet the same failures for a seed."""
     import agents
-    from agents.training import evaluate_failures
+    from agents.selection import evaluate_failures
     from uavgbs.fly import fly
     from uavgbs.policies import make_runner
 
@@ -179,28 +182,53 @@ def test_fine_tuning_starts_from_the_shipped_weights(ds1):
 
 
 def test_main_job_defaults(tmp_path):
-    """python train.py: failures on, on an instance where they matter, from the shipped weights."""
+    """python train.py runs recipes/main.yaml: failures on, on an instance where they matter
+    (named by a spec), from the shipped weights in the shipped network's shape; the other
+    recipes parse, and the generalist's is budgeted in steps with its seed."""
     spec = importlib.util.spec_from_file_location("train_main", ROOT / "train.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
-    cfg, _ = mod.parse_args([])
-    assert cfg.failures and cfg.init == "pretrained" and cfg.instance is None
-    # the network's shape comes from the weights it starts from, unless typed
+    cfg, given, recipe = mod.parse_args([])
+    assert recipe == "recipes/main.yaml" and not given
+    assert cfg.failures and cfg.init == "pretrained" and cfg.instance == MAIN_JOB_INSTANCE
+    assert TrainConfig() != cfg and not TrainConfig().failures  # the recipe says so, not a hidden default
     from agents.modelio import ModelFile
     from agents.pretrained import model_path
 
     shipped = ModelFile(model_path()).meta["config"]
     assert (cfg.embed_dim, cfg.attention_layers) == (shipped["embed_dim"], shipped["attention_layers"])
-    assert mod.parse_args(["--attention-layers", "2"])[0].attention_layers == 2
-    import shutil
-
-    shutil.copyfile(model_path(), tmp_path / "best_model.zip")  # --init a run folder, as agents.load takes it
-    assert mod.parse_args(["--init", str(tmp_path)])[0].attention_layers == shipped["attention_layers"]
-    cfg, _ = mod.parse_args(["--instance", "generated:50:1"])
-    assert not cfg.failures and cfg.init == "none"
-    inst = main_job_instance()
-    opt = solve(inst)
+    assert mod.parse_args(["--set", "attention_layers=2"])[0].attention_layers == 2
+    gen, _, _ = mod.parse_args(["--config", "recipes/generalist.yaml"])
+    for key in ("distribution", "bc", "bc_episodes", "bc_failures", "bc_replay", "length_weight", "seed",
+                "attention_layers", "eval_freq", "eval_instances", "eval_failure_instances", "max_steps"):
+        assert getattr(gen, key) == shipped[key], key
+    assert gen.time_limit is None and gen.timesteps == 209 * gen.n_envs * gen.n_steps
+    single, _, _ = mod.parse_args(["--config", "recipes/single.yaml", "--instance", "generated:50:1"])
+    assert not single.failures and single.init == "none" and not single.to_go_features
+    opt = solve(resolve_instance(MAIN_JOB_INSTANCE))
     assert opt.success_probability < 0.5  # failures matter: the optimum fails more often than not
+
+
+def test_train_py_help_and_overrides(capsys):
+    """--help lists at most 25 options; --set reads YAML values and refuses unknown keys and
+    bad values in one line naming the key."""
+    spec = importlib.util.spec_from_file_location("train_main", ROOT / "train.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    n = sum(1 for a in mod.build_parser()._actions)
+    assert n <= 25, n
+    cfg = mod.parse_args(["--set", "learning_rate=1e-4", "--set", "to_go_features=false", "--set",
+                          "candidate_order=b", "--timesteps", "5000"])[0]
+    assert cfg.learning_rate == 1e-4 and not cfg.to_go_features and cfg.timesteps == 5000
+    for argv, msg in ((["--set", "nope=1"], "unknown key 'nope'"), (["--set", "n_epochs=two"], "n_epochs"),
+                      (["--set", "gamma=2"], "gamma"), (["--timesteps", "0"], "timesteps"),
+                      (["--config", "missing.yaml"], "missing.yaml"),
+                      (["--set", "to_go_features=false", "--set", "candidate_order=relaxed"],
+                       "relaxed needs to_go_features")):
+        with pytest.raises(SystemExit) as exc:
+            mod.parse_args(argv)
+        err = capsys.readouterr().err
+        assert exc.value.code == 2 and msg in err and "Traceback" not in err, (argv, err)
 
 
 def test_threads_auto_and_explicit(monkeypatch, capsys):
@@ -224,23 +252,11 @@ def test_threads_auto_and_explicit(monkeypatch, capsys):
     spec.loader.exec_module(mod)
     assert mod.parse_args([])[0].threads == 0 and mod.parse_args(["--threads", "auto"])[0].threads == 0
     assert mod.parse_args(["--threads", "2"])[0].threads == 2
-    for bad in ("0", "two"):
+    for bad in ("-1", "two"):
         with pytest.raises(SystemExit) as exc:
             mod.parse_args(["--threads", bad])
         assert exc.value.code == 2
         assert "--threads" in capsys.readouterr().err
-
-
-def test_entropy_schedule_is_linear_over_the_run():
-    from agents.training import entropy_coefficient
-
-    cfg = TrainConfig(ent_coef=0.2, ent_coef_end=0.0, timesteps=1000)
-    assert entropy_coefficient(cfg, 0, 0.0) == 0.2
-    assert abs(entropy_coefficient(cfg, 500, 0.0) - 0.1) < 1e-12
-    assert entropy_coefficient(cfg, 5000, 0.0) == 0.0  # clamped past the end
-    cfg.time_limit = 10.0  # the time limit counts when it comes first
-    assert abs(entropy_coefficient(cfg, 100, 7.5) - 0.05) < 1e-12
-    assert entropy_coefficient(TrainConfig(ent_coef=0.03), 999, 1e9) == 0.03  # constant without an end
 
 
 def test_length_weight_scales_the_length_and_shaping_terms(ds1):
@@ -256,25 +272,16 @@ def test_length_weight_scales_the_length_and_shaping_terms(ds1):
 
 
 def test_to_go_features_default_and_round_trip(ds1, tmp_path):
-    """train.py: off for one --instance from scratch, on otherwise; a saved model remembers
-    which, and the agent builds its evaluation envs with the same observation."""
+    """A saved model remembers whether it reads the stations-to-go columns (its file's
+    metadata), and the agent builds its evaluation envs with the same observation."""
+    import agents
     from agents.modelio import save_model
-    from agents.rollout import Agent
 
-    spec = importlib.util.spec_from_file_location("train_main", ROOT / "train.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    assert mod.parse_args([])[0].to_go_features
-    assert not mod.parse_args(["--instance", "generated:50:1"])[0].to_go_features
-    assert mod.parse_args(["--instance", "generated:50:1", "--to-go-features"])[0].to_go_features
-    assert mod.parse_args(["--instance", "generated:50:1", "--init", "pretrained"])[0].to_go_features
-    assert mod.parse_args(["--distribution"])[0].to_go_features
     cfg = TrainConfig(n_envs=2, n_steps=8, batch_size=16, to_go_features=False)
     venv = SB3VecEnv(native_vec_env(2, instance=ds1, max_candidates=16, to_go_features=False), seed=0)
     save_model(build_model(cfg, venv), tmp_path / "m.zip", cfg)
-    agent = Agent.load(tmp_path / "m.zip")
+    agent = agents.load(tmp_path / "m.zip")
     assert agent.env_kwargs == {"max_candidates": 16, "to_go_features": False, "candidate_order": "b"}
-    import agents
 
     assert agents.load("pretrained").env_kwargs["to_go_features"]
 
@@ -286,124 +293,41 @@ def test_candidate_order_round_trip_and_legacy_files(ds1, tmp_path):
     import json
     import zipfile
 
+    import agents
     from agents.modelio import META_NAME, save_model
-    from agents.rollout import Agent
 
-    spec = importlib.util.spec_from_file_location("train_main", ROOT / "train.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    assert mod.parse_args(["--candidate-order", "b"])[0].candidate_order == "b"
     assert TrainConfig().candidate_order == "relaxed" and TrainConfig(to_go_features=False).candidate_order == "b"
     cfg = TrainConfig(n_envs=2, n_steps=8, batch_size=16, candidate_order="b")
     venv = SB3VecEnv(native_vec_env(2, instance=ds1, max_candidates=16, candidate_order="b"), seed=0)
     save_model(build_model(cfg, venv), tmp_path / "m.zip", cfg)
-    assert Agent.load(tmp_path / "m.zip").env_kwargs["candidate_order"] == "b"
+    assert agents.load(tmp_path / "m.zip").env_kwargs["candidate_order"] == "b"
     cfg = TrainConfig(n_envs=2, n_steps=8, batch_size=16)
     venv = SB3VecEnv(native_vec_env(2, instance=ds1, max_candidates=16), seed=0)
     save_model(build_model(cfg, venv), tmp_path / "r.zip", cfg)
-    assert Agent.load(tmp_path / "r.zip").env_kwargs["candidate_order"] == "relaxed"
+    assert agents.load(tmp_path / "r.zip").env_kwargs["candidate_order"] == "relaxed"
     with zipfile.ZipFile(tmp_path / "r.zip") as z:
         entries = {i.filename: z.read(i.filename) for i in z.infolist()}
     meta = json.loads(entries[META_NAME])
-    del meta["config"]["candidate_order"]
+    del meta["config"]["candidate_order"], meta["env"]
     entries[META_NAME] = json.dumps(meta).encode()
     with zipfile.ZipFile(tmp_path / "legacy.zip", "w") as z:
         for name, data in entries.items():
             z.writestr(name, data)
-    legacy = Agent.load(tmp_path / "legacy.zip")
+    legacy = agents.load(tmp_path / "legacy.zip")
     assert legacy.env_kwargs["candidate_order"] == "b"
-    assert legacy.env_kwargs == {**Agent.load(tmp_path / "r.zip").env_kwargs, "candidate_order": "b"}
+    assert legacy.env_kwargs == {**agents.load(tmp_path / "r.zip").env_kwargs, "candidate_order": "b"}
     # decoding with the other order: the agent's envs follow; relaxed needs the to-go features
-    assert legacy.use_candidate_order("relaxed").env_kwargs["candidate_order"] == "relaxed"
+    assert legacy.with_candidate_order("relaxed").env_kwargs["candidate_order"] == "relaxed"
+    assert legacy.env_kwargs["candidate_order"] == "b"  # a second agent: this one is unchanged
     from uavgbs_env.errors import ArgumentError
 
     with pytest.raises(ArgumentError, match="expected one of"):
-        legacy.use_candidate_order("nearest")
+        legacy.with_candidate_order("nearest")
     cfg = TrainConfig(n_envs=2, n_steps=8, batch_size=16, to_go_features=False)
     venv = SB3VecEnv(native_vec_env(2, instance=ds1, max_candidates=16, to_go_features=False), seed=0)
     save_model(build_model(cfg, venv), tmp_path / "n.zip", cfg)
     with pytest.raises(ArgumentError, match="stations-to-go features"):
-        Agent.load(tmp_path / "n.zip").use_candidate_order("relaxed")
-
-
-def test_logit_clip_bounds_the_logits_keeps_the_argmax_and_round_trips(ds1, tmp_path):
-    """--logit-clip C: the logits are C tanh(x / C) of the unclipped net's (same weights), so
-    every |logit| <= C, the greedy choice is unchanged, and a saved model rebuilds the clip."""
-    from agents.modelio import save_model
-    from agents.policy import CandidateNet
-    from agents.rollout import Agent
-
-    th.manual_seed(0)
-    plain = CandidateNet(24, 12)
-    clipped = CandidateNet(24, 12, logit_clip=0.2)
-    clipped.load_state_dict(plain.state_dict())
-    feats, glob = 3.0 * th.randn(32, 10, 24), 3.0 * th.randn(32, 12)
-    mask = th.rand(32, 10) < 0.7
-    mask[:, 0] = True
-    with th.no_grad():
-        raw, v0 = plain(feats, glob, mask)
-        cl, v1 = clipped(feats, glob, mask)
-    assert float(raw.abs().max()) > 0.3  # the clip is exercised
-    assert float(cl.abs().max()) <= 0.2 and th.allclose(cl, 0.2 * th.tanh(raw / 0.2)) and th.equal(v0, v1)
-    neg = th.tensor(-1e9)
-    assert th.equal(th.where(mask, raw, neg).argmax(1), th.where(mask, cl, neg).argmax(1))
-    try:
-        CandidateNet(24, 12, logit_clip=-1.0)
-    except ValueError as e:
-        assert "logit_clip" in str(e)
-    else:
-        raise AssertionError("a negative clip must be refused")
-    cfg = TrainConfig(n_envs=2, n_steps=8, batch_size=16, logit_clip=2.0)
-    venv = SB3VecEnv(native_vec_env(2, instance=ds1, max_candidates=16), seed=0)
-    save_model(build_model(cfg, venv), tmp_path / "m.zip", cfg)
-    assert Agent.load(tmp_path / "m.zip").model.policy.net.logit_clip == 2.0
-
-
-def test_log_barrier_regularizer_values_gradient_and_round_trip(ds1, tmp_path):
-    """--regularizer log-barrier: the term is -KL(uniform || pi) over the real candidates (0 at
-    uniform and on a one-candidate row, < 0 otherwise, padding ignored); its gradient on a
-    candidate's logit is 1/K - pi (the entropy's vanishes as pi -> 0, the barrier's does not);
-    PPO's evaluate_actions returns it in the entropy's place; a saved model rebuilds it."""
-    from agents.modelio import save_model
-    from agents.policy import masked_entropy, neg_kl_from_uniform
-    from agents.rollout import Agent
-    from uavgbs_env.errors import ArgumentError
-
-    neg = -1e9
-    mask = th.tensor([[True, True, True, False], [True, False, False, False], [True, True, True, True]])
-    z = th.tensor([[0.0, 0.0, 0.0, neg], [2.0, neg, neg, neg], [6.0, 0.0, -3.0, -12.0]], requires_grad=True)
-    dist = th.distributions.Categorical(logits=th.where(mask, z, th.full_like(z, neg)))
-    reg = neg_kl_from_uniform(dist, mask)
-    r = reg.detach()
-    assert abs(float(r[0])) < 1e-6 and abs(float(r[1])) < 1e-6 and float(r[2]) < -1.0
-    p = dist.probs[2].detach()
-    expect = float(np.log(4) + np.mean(np.log(p.numpy())))
-    assert abs(float(r[2]) - expect) < 1e-5
-    (g,) = th.autograd.grad(reg[2], z)
-    assert th.allclose(g[2], 0.25 - p, atol=1e-6)  # the last candidate: p ~ 1e-8, pull ~ 1/K
-    assert float(g[2, 3]) > 0.24
-    (ge,) = th.autograd.grad(masked_entropy(th.distributions.Categorical(
-        logits=th.where(mask, z, th.full_like(z, neg))), mask)[2], z)
-    assert abs(float(ge[2, 3])) < 1e-5  # the entropy's pull on it has vanished
-    with pytest.raises(ValueError, match="regularizer"):
-        build_model(TrainConfig(n_envs=2, n_steps=8, batch_size=16, regularizer="kl"),
-                    SB3VecEnv(native_vec_env(2, instance=ds1, max_candidates=16), seed=0))
-    with pytest.raises(ArgumentError, match="regularizer"):
-        build_model(TrainConfig(n_envs=2, n_steps=8, batch_size=16, policy="mlp", regularizer="log-barrier"),
-                    SB3VecEnv(native_vec_env(2, instance=ds1, max_candidates=16), seed=0))
-    cfg = TrainConfig(n_envs=2, n_steps=8, batch_size=16, regularizer="log-barrier")
-    venv = SB3VecEnv(native_vec_env(2, instance=ds1, max_candidates=16), seed=0)
-    model = build_model(cfg, venv)
-    obs = venv.reset()
-    t = {k: th.as_tensor(v) for k, v in obs.items()}
-    with th.no_grad():
-        actions, _, _ = model.policy(t)
-        _, _, ret = model.policy.evaluate_actions(t, actions)
-        dist, _, _, cmask = model.policy._candidate_dist(t)
-    assert th.allclose(ret, neg_kl_from_uniform(dist, cmask))
-    model.learn(32)  # PPO's update runs on it
-    save_model(model, tmp_path / "m.zip", cfg)
-    assert Agent.load(tmp_path / "m.zip").model.policy.regularizer == "log-barrier"
+        agents.load(tmp_path / "n.zip").with_candidate_order("relaxed")
 
 
 def test_behaviour_cloning_data_and_fit():
@@ -551,15 +475,15 @@ def test_adaptive_failure_teacher_labels_its_own_branches(capsys):
     spec = importlib.util.spec_from_file_location("train_main", ROOT / "train.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
-    for argv, msg in ((["--distribution", "--bc-failures", "adaptive"], "--bc-failures needs --bc"),
-                      (["--instance", "generated:50:1", "--bc", "greedy", "--bc-failures", "adaptive"],
+    gen = ["--config", "recipes/generalist.yaml"]
+    for argv, msg in (([*gen, "--bc", "none", "--set", "bc_replay=0"], "bc_failures needs bc"),
+                      (["--config", "recipes/single.yaml", "--bc", "greedy", "--set", "bc_failures=adaptive"],
                        "needs failure episodes"),
-                      (["--distribution", "--bc", "greedy", "--bc-adaptive-time", "0"], "--bc-adaptive-time")):
+                      ([*gen, "--set", "bc_adaptive_time=0"], "bc_adaptive_time")):
         with pytest.raises(SystemExit) as exc:
             mod.parse_args(argv)
         assert exc.value.code == 2 and msg in capsys.readouterr().err
-    assert mod.parse_args(["--distribution", "--bc", "to_go_length", "--bc-failures", "adaptive"])[0].bc_failures \
-        == "adaptive"
+    assert mod.parse_args([*gen, "--set", "bc_failures=adaptive"])[0].bc_failures == "adaptive"
 
 
 def test_robust_length_failure_teacher_is_the_feature_argmin():
@@ -586,57 +510,3 @@ def test_robust_length_failure_teacher_is_the_feature_argmin():
     assert (~capped).sum() > 20 and np.all(data["obs"]["global"][:, GLOBAL_NAMES.index("p")] < 1)
 
 
-def test_dagger_flies_the_learner_and_labels_with_the_teacher(tmp_path):
-    """--dagger-rounds: with an actor the episode follows the actor's moves (not the
-    teacher's), every visited state is labelled with the teacher's choice from it (here the
-    exact optimum, re-solved), the worker split gets the actor through the fork and returns
-    the same data as one process; a round adds the learner's states to the cloned ones (the
-    replay store gets the aggregate); the options need --bc and a state teacher."""
-    from agents.envs import make_env
-    from agents.imitation import behaviour_clone, collect, collect_parallel
-    from baselines.labels import optimal_continuation
-    from uavgbs_env.generator import generate
-
-    cfg = TrainConfig(instance="generated:150:4", bc="optimum", bc_episodes=4, bc_epochs=2, max_candidates=16,
-                      n_envs=2, n_steps=8, batch_size=16, dagger_rounds=1, dagger_episodes=4, dagger_epochs=2)
-    inst = generate(150, 4)
-
-    def last_candidate(env, obs, rng):  # deterministic, and not the optimum's move
-        return int(obs["candidates"][np.flatnonzero(obs["candidate_mask"])[-1]])
-
-    data = collect(cfg, inst, None, 3, actor=last_candidate)
-    assert len(data["slot"]) >= 3
-    env = make_env(instance=inst, failures=False, seed=12345, max_candidates=16)
-    obs, _ = env.reset(seed=12345)
-    differ = 0
-    for t in range(len(data["slot"])):
-        if data["episode"][t] != 0:
-            break
-        s = env.unwrapped.flight_state()
-        rest = optimal_continuation(inst, s.node, s.v, s.h, s.visited)
-        assert rest is not None and int(obs["candidates"][data["slot"][t]]) == rest[1], t
-        a = last_candidate(env, obs, None)
-        differ += a != rest[1]
-        obs, _, term, trunc, _ = env.step(a)
-        if term or trunc:
-            break
-    assert differ >= 1  # the actor left the teacher's route: those are the states DAgger adds
-    both = collect_parallel(cfg, inst, None, 4, 2, seed=7, actor=last_candidate)
-    parts = [collect(cfg, inst, None, 2, 7, 0, actor=last_candidate), collect(cfg, inst, None, 2, 7, 2, actor=last_candidate)]
-    assert np.array_equal(both["slot"], np.concatenate([p["slot"] for p in parts]))
-    assert np.array_equal(both["obs"]["candidates"], np.concatenate([p["obs"]["candidates"] for p in parts]))
-
-    venv = SB3VecEnv(native_vec_env(2, instance=inst, max_candidates=16), seed=0)
-    keep: dict = {}
-    stats = behaviour_clone(build_model(cfg, venv), cfg, inst, None, log=lambda *_: None, keep=keep)
-    (row,) = stats["dagger"]
-    assert row["states"] > 0 and row["aggregate"] == stats["samples"] + row["states"] == len(keep["slot"])
-    assert 0 <= row["learner_agreement"] <= 1 and 0 <= row["train_accuracy"] <= 1
-    spec = importlib.util.spec_from_file_location("train_main", ROOT / "train.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    for bad in (["--distribution", "--dagger-rounds", "1"],
-                ["--distribution", "--bc", "optimum", "--bc-failures", "adaptive", "--dagger-rounds", "1"],
-                ["--bc", "optimum", "--dagger-rounds", "-1"], ["--bc", "optimum", "--dagger-episodes", "0"]):
-        with pytest.raises(SystemExit):
-            mod.parse_args(bad)

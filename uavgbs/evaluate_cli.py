@@ -20,7 +20,8 @@ def register(subparsers) -> None:
                    help="trained model (.zip, or a train.py output folder: its best_model.zip), or pretrained "
                         "(the shipped generalist); omit to evaluate only the heuristics and exact plans")
     p.add_argument("--instance", action="append", default=None, metavar="FILE|generated:N:SEED",
-                   help="instance file or generated instance (repeatable; default: generated)")
+                   help="instance file or generated instance (repeatable; default: with --model RUN_FOLDER the "
+                        "instance that run trained on, named in its state.json; else generated)")
     p.add_argument("--preset", choices=sorted(PRESETS), default=None,
                    help="parameter preset (required for .xlsx/.csv files; generated instances default to ds1)")
     p.add_argument("--episodes", type=int, default=200, metavar="K",
@@ -33,9 +34,22 @@ def register(subparsers) -> None:
     p.set_defaults(func=_cmd_evaluate)
 
 
+def _run_instance(run: Path, preset: str | None) -> tuple[list[str] | None, str | None]:
+    """The instance a ``train.py`` run folder trained on (its ``state.json`` config), if one."""
+    from agents.training import read_state
+
+    if not (run / "state.json").exists():
+        return None, preset
+    cfg = read_state(run / "state.json")["config"]
+    if cfg.get("distribution") or cfg.get("generator"):
+        return None, preset  # no single training instance
+    spec = cfg.get("instance") or "generated"
+    print(f"instance: {spec} (the one {run} trained on, from its state.json)")
+    return [spec], preset or cfg.get("preset")
+
+
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     from agents.evaluate import evaluate
-    from agents.rollout import Agent
     from uavgbs_env.errors import EXIT_INFEASIBLE, EXIT_OK, UsageError
     from uavgbs_env.loaders import resolve_instance
     from uavgbs_env.paths import check_output_dir
@@ -45,8 +59,10 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     if args.seed < 0:
         raise UsageError(f"--seed {args.seed}: the seed must be a non-negative integer")
     check_output_dir(args.out, "--out")
-    specs = args.instance or ["generated"]
-    instances = [resolve_instance(s, preset=args.preset) for s in specs]
+    specs, preset = args.instance, args.preset
+    if specs is None and args.model is not None and Path(args.model).is_dir():
+        specs, preset = _run_instance(Path(args.model), preset)
+    instances = [resolve_instance(s, preset=preset) for s in (specs or ["generated"])]
     agents = []
     train_dir = args.train_dir
     if args.model is not None:
@@ -59,7 +75,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
             mp = Path(args.model)
             if not mp.exists():
                 raise UsageError(f"--model {mp}: no such file or folder")
-            agents.append(Agent.load(mp, name=args.name))
+            agents.append(agents_pkg.load(mp, name=args.name))
             if train_dir is None:
                 train_dir = mp if mp.is_dir() else mp.parent
     rep = evaluate(agents, instances, args.out, episodes=args.episodes, seed=args.seed, train_dir=train_dir,

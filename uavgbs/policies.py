@@ -221,7 +221,7 @@ def make_runner(policy: Any, name: str | None = None) -> Runner:
     if not spec:
         raise UsageError("empty policy name")
     if spec.startswith("agent:"):
-        from agents.rollout import Agent
+        import agents
 
         target = spec[len("agent:"):]
         if target == "pretrained" and not Path(target).exists():
@@ -229,7 +229,7 @@ def make_runner(policy: Any, name: str | None = None) -> Runner:
         p = Path(target)
         if not p.exists():
             raise UsageError(f"policy {spec!r}: no such model file or folder {p}")
-        return AgentRunner(Agent.load(p, name=spec), name or spec)  # a bad file: ModelError (agents.modelio)
+        return AgentRunner(agents.load(p, name=spec), name or spec)  # a bad file: ModelError (agents.modelio)
     if ":" in spec:
         obj = _import_object(spec)
         if isinstance(obj, type) or (callable(obj) and not callable(getattr(obj, "act", None))):

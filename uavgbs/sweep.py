@@ -1,6 +1,6 @@
 """``uavgbs sweep --config sweep.yaml``: training sweeps on Ray Tune, one trial per configuration.
 
-The config (YAML or JSON) names :class:`agents.training.TrainConfig` fields::
+The config (YAML or JSON) names :class:`agents.config.TrainConfig` fields::
 
     name: lr-and-seeds
     out: runs/sweep                 # trial k trains into out/trial-k (train.py's output layout)
@@ -80,7 +80,7 @@ def load_config(path: str | Path) -> dict[str, Any]:
 
 def expand(cfg: dict[str, Any]) -> list[dict[str, Any]]:
     """The trials' TrainConfig dicts (base + each grid combination, then each explicit trial)."""
-    from agents.training import TrainConfig
+    from agents.config import TrainConfig
 
     known = set(TrainConfig.__dataclass_fields__)
     extra = sorted(set(cfg) - {"name", "out", "base", "grid", "trials", "max_concurrent", "cpus_per_trial"})
@@ -118,6 +118,7 @@ def _trial(space: dict[str, Any]) -> None:
 
     config = space["trial"]
     from agents import training
+    from agents.config import TrainConfig
 
     class _Reporting(training._Callback):
         def evaluate_now(self, model, tag: str = "") -> dict:
@@ -135,7 +136,7 @@ def _trial(space: dict[str, Any]) -> None:
 
     # this trial's process only (see the module docstring); setattr: rebinding a class name on purpose
     setattr(training, "_Callback", _Reporting)  # noqa: B010
-    cfg = training.TrainConfig.from_dict({**config["train"], "out": config["out"], "progress": False,
+    cfg = TrainConfig.from_dict({**config["train"], "out": config["out"], "progress": False,
                                           "resume": False})
     training.train(cfg, log=lambda *a, **k: None)
 

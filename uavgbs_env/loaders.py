@@ -364,18 +364,21 @@ def save_instance(instance: Instance, path: str | os.PathLike) -> None:
 
 def resolve_instance(spec: str | os.PathLike | Instance | None, preset: str | None = None,
                      overrides: Mapping[str, float] | None = None, params: Params | None = None) -> Instance:
-    """An instance from what a user typed: a file path, or ``generated[:N[:SEED]]``
-    (a seeded generated instance, no data needed). ``None`` means ``generated``."""
+    """An instance from what a user typed: a file path, or ``generated[:N[:SEED[:VARIANT]]]``
+    (a seeded generated instance, no data needed; ``VARIANT`` is ``contest``, the contest's
+    station density, or ``problem-R``, a share ``R`` of problem stations, e.g. the main job's
+    ``generated:200:4:problem-0.5``). ``None`` means ``generated``."""
     if isinstance(spec, Instance):
         inst = spec if params is None else spec.with_params(params)
         return inst.with_params(inst.params.with_overrides(overrides)) if overrides else inst
     text = GENERATED_PREFIX if spec is None else str(spec)
     if text == GENERATED_PREFIX or text.startswith(GENERATED_PREFIX + ":"):
-        from .generator import DEFAULT_SEED, DEFAULT_STATIONS, generate
+        from .generator import DEFAULT_SEED, DEFAULT_STATIONS, GeneratorConfig, generate
 
+        form = "generated[:N[:SEED[:contest|problem-R]]]"
         parts = text.split(":")[1:]
-        if len(parts) > 2:
-            raise InstanceError(f"instance {text!r}: expected generated[:N[:SEED]]")
+        if len(parts) > 3:
+            raise InstanceError(f"instance {text!r}: expected {form}")
         try:
             n = int(parts[0]) if parts and parts[0] else DEFAULT_STATIONS
         except ValueError:
@@ -391,7 +394,23 @@ def resolve_instance(spec: str | os.PathLike | Instance | None, preset: str | No
             raise InstanceError(f"instance {text!r}: the seed {seed} must be a non-negative integer")
         if params is None:
             params = get_preset(preset or "ds1")
-        inst = generate(n, seed=seed, params=params)
+        variant = parts[2] if len(parts) > 2 else ""
+        if not variant:
+            inst = generate(n, seed=seed, params=params)
+        elif variant == "contest":
+            inst = generate(n, seed=seed, params=params, density="contest")
+        elif variant.startswith("problem-"):
+            try:
+                ratio = float(variant[len("problem-"):])
+            except ValueError:
+                ratio = math.nan
+            if not 0.0 <= ratio <= 1.0:
+                raise InstanceError(f"instance {text!r}: the problem share R in problem-R must be a number in "
+                                    f"[0, 1]")
+            inst = generate(seed=seed, params=params, config=GeneratorConfig(n_stations=n, problem_ratio=ratio))
+            inst = Instance(inst.ids, inst.xyz, inst.kinds, inst.problem, inst.params, name=text)
+        else:
+            raise InstanceError(f"instance {text!r}: unknown variant {variant!r}; expected {form}")
         return inst.with_params(inst.params.with_overrides(overrides)) if overrides else inst
     return load_instance(text, params=params, preset=preset, overrides=overrides)
 
