@@ -158,7 +158,9 @@ def _params(cfg: TrainConfig):
 # On --resume, the options that may change (applied, recorded in state.json) and the
 # command-line flag of each config field (for the messages).
 RESUME_APPLIED = ("timesteps", "learning_rate", "time_limit", "eval_freq", "eval_episodes", "progress",
-                  "n_envs", "vec", "threads")
+                  "n_envs", "vec", "threads", "report_episodes")
+
+
 def flag_of(name: str) -> str:
     """How a user sets config field ``name``: its ``train.py`` flag, else ``--set name=...``."""
     flag = TrainConfig.__dataclass_fields__[name].metadata.get("flag")

@@ -13,11 +13,13 @@ import numpy as np
 import pytest
 import torch as th
 
+import agents
+from agents.config import TrainConfig
 from agents.envs import eval_env, make_env
 from agents.evaluate import evaluate
 from agents.policy import CandidatePolicy, pick_candidate
 from agents.rollout import Agent, run_agent
-from agents.training import TrainConfig, train
+from agents.training import train
 from baselines.heuristics import RandomChoice, failure_draws, route_from
 from baselines.labels import solve
 from uavgbs_env.generator import GeneratorConfig, generate
@@ -98,8 +100,9 @@ def test_candidate_policy_transfers_to_other_sizes(inst_file):
 @pytest.fixture(scope="module")
 def trained(inst_file, tmp_path_factory):
     out = tmp_path_factory.mktemp("run") / "agent"
-    rc = _train_py().main(["--instance", str(inst_file), "--timesteps", "3000", "--n-envs", "4", "--n-steps", "128",
-                           "--batch-size", "256", "--eval-freq", "1024", "--out", str(out), "--report-episodes", "20",
+    rc = _train_py().main(["--config", "recipes/single.yaml", "--instance", str(inst_file), "--set", "preset=null",
+                           "--timesteps", "3000", "--n-envs", "4", "--set", "n_steps=128", "--set", "batch_size=256",
+                           "--eval-freq", "1024", "--out", str(out), "--set", "report_episodes=20",
                            "--no-progress", "--seed", "3"])
     assert rc == 0
     return out
@@ -122,12 +125,33 @@ def test_train_py_writes_model_logs_and_report(trained, inst_file):
     opt = solve(load_instance(inst_file))
     assert ref["instances"][0]["optimum"]["count"] == opt.count
     # the saved model loads and flies a route the rules accept
-    agent = Agent.load(out)
+    agent = agents.load(out)
     inst = load_instance(inst_file)
     ep = run_agent(agent, inst)
     tr = simulate(inst, ep.route)
     assert all(r.ok for r in tr.legs) and tr.feasible == ep.success
-    assert "## Learning curve" in (out / "report" / "report.md").read_text()
+    md = (out / "report" / "report.md").read_text()
+    assert "## Learning curve" in md
+    # the report names each model: the best one (the answer), the final checkpoint if it differs
+    rep = json.loads((out / "report" / "report.json").read_text())
+    assert rep["agents"][0] == "agent (best)" and "## Models" in md
+    best, last = state["best_eval"]["timesteps"], state["last_eval"]["timesteps"]
+    assert (best == last) == (not any(a.startswith("agent (final") for a in rep["agents"]))
+
+
+def test_final_checkpoint_regression_is_flagged():
+    """A final evaluation below the best is flagged; the best model stays the answer."""
+    from agents.report import final_verdict
+
+    cfg = TrainConfig(instance="generated:30:1").to_dict()
+    good = {"timesteps": 100, "success_rate": 1.0, "optimal_count_rate": 1.0, "mean_count_gap": 0.0,
+            "mean_length_gap": 0.5}
+    bad = {**good, "timesteps": 200, "success_rate": 0.0, "optimal_count_rate": 0.0, "mean_count_gap": None}
+    v = final_verdict({"config": cfg, "best_eval": good, "last_eval": bad})
+    assert v == {"best_timesteps": 100, "final_timesteps": 200, "final_is_best": False, "final_regressed": True}
+    v = final_verdict({"config": cfg, "best_eval": good, "last_eval": {**good, "timesteps": 200}})
+    assert not v["final_is_best"] and not v["final_regressed"]  # a tie: kept the earlier, no regression
+    assert final_verdict({"config": cfg, "best_eval": good, "last_eval": good})["final_is_best"]
 
 
 def test_resume_continues_the_run(trained, tmp_path):
@@ -137,7 +161,7 @@ def test_resume_continues_the_run(trained, tmp_path):
     shutil.copytree(trained, out)
     before = json.loads((out / "state.json").read_text())["timesteps"]
     rc = _train_py().main(["--out", str(out), "--resume", "--timesteps", str(before + 1000), "--n-envs", "4",
-                           "--no-progress", "--report-episodes", "-1"])
+                           "--no-progress", "--set", "report_episodes=-1"])
     assert rc == 0
     state = json.loads((out / "state.json").read_text())
     assert state["timesteps"] >= before + 1000 and state["runs"] == 2
@@ -149,7 +173,7 @@ def test_resume_continues_the_run(trained, tmp_path):
 
 
 def test_train_py_bad_input(tmp_path, capsys):
-    rc = _train_py().main(["--instance", str(tmp_path / "missing.csv"), "--preset", "ds1", "--out",
+    rc = _train_py().main(["--config", "recipes/single.yaml", "--instance", str(tmp_path / "missing.csv"), "--out",
                            str(tmp_path / "o"), "--no-progress"])
     assert rc == 2
     err = capsys.readouterr().err.strip().splitlines()
@@ -157,11 +181,8 @@ def test_train_py_bad_input(tmp_path, capsys):
     rc = _train_py().main(["--out", str(tmp_path / "none"), "--resume", "--no-progress"])
     assert rc == 2
     capsys.readouterr()
-    for bad, says in ((["--generator", "--explore-starts", "0.3"], "--explore-starts"),
-                      (["--explore-starts", "1.5"], "--explore-starts"), (["--logit-clip", "-1"], "--logit-clip"),
-                      (["--bc-workers", "0"], "--bc-workers"),
-                      (["--policy", "mlp", "--regularizer", "log-barrier"], "--regularizer"),
-                      (["--regularizer", "kl"], "--regularizer")):
+    for bad, says in ((["--generator"], "give no instance"), (["--set", "bc_workers=0"], "bc_workers"),
+                      (["--explore-starts", "0.3"], "--explore-starts"), (["--set", "logit_clip=2"], "logit_clip")):
         with pytest.raises(SystemExit) as exc:
             _train_py().main([*bad, "--out", str(tmp_path / "o"), "--no-progress"])
         assert exc.value.code == 2 and says in capsys.readouterr().err
@@ -181,7 +202,7 @@ def test_short_training_beats_random(inst_file, tmp_path):
                       learning_rate=1e-3, n_epochs=10, eval_freq=100_000, out=str(tmp_path / "learn"),
                       progress=False, seed=0)
     train(cfg, log=lambda *a: None)
-    agent = Agent.load(tmp_path / "learn" / "checkpoint.zip")
+    agent = agents.load(tmp_path / "learn" / "checkpoint.zip")
     K = 200
     rand = [route_from(inst, RandomChoice(1000 + e)) for e in range(K)]
     rand_ok = [r for r, reason in rand if not reason]
@@ -201,7 +222,7 @@ def test_short_training_beats_random(inst_file, tmp_path):
 # -- the evaluation report ------------------------------------------------------------------------
 def test_report_exact_plans_equal_the_solvers(trained, inst_file, tmp_path):
     inst = load_instance(inst_file)
-    agent = Agent.load(trained)
+    agent = agents.load(trained)
     K = 60
     evaluate([agent], [inst], tmp_path / "rep", episodes=K, seed=5, train_dir=trained, adaptive_budgets=1,
                    log=lambda *a: None)
@@ -253,7 +274,7 @@ def test_evaluate_cli(trained, inst_file, tmp_path, capsys):
 def test_agent_closed_loop_uses_the_draws(trained, inst_file):
     """The agent under failures meets exactly the failures the draws dictate."""
     inst = load_instance(inst_file)
-    agent = Agent.load(trained)
+    agent = agents.load(trained)
     u = failure_draws(inst, 30, 9)
     env = eval_env(inst, failures=True)
     for e in range(30):
@@ -266,20 +287,6 @@ def test_agent_closed_loop_uses_the_draws(trained, inst_file):
         assert again.route == ep.route
 
 
-def test_mlp_policy_for_comparison(inst_file, tmp_path):
-    """The plain SB3 MultiInputPolicy trains, saves and flies on its own instance (only there)."""
-    inst = load_instance(inst_file)
-    cfg = TrainConfig(instance=str(inst_file), policy="mlp", timesteps=512, n_envs=2, n_steps=128, batch_size=128,
-                      n_epochs=2, eval_freq=100_000, out=str(tmp_path / "mlp"), progress=False)
-    train(cfg, log=lambda *a: None)
-    agent = Agent.load(tmp_path / "mlp")
-    assert not agent.candidate
-    ep = run_agent(agent, inst)
-    assert all(r.ok for r in simulate(inst, ep.route).legs)
-    with pytest.raises(ValueError, match="trained on 42 nodes"):
-        run_agent(agent, small(60, 60, 1))
-
-
 def test_subprocess_vector_env(inst_file, tmp_path):
     """--vec subproc (SubprocVecEnv) trains like the in-process vector env."""
     cfg = TrainConfig(instance=str(inst_file), vec="subproc", timesteps=256, n_envs=2, n_steps=128, batch_size=128,
@@ -288,33 +295,13 @@ def test_subprocess_vector_env(inst_file, tmp_path):
     assert state["timesteps"] >= 256 and (tmp_path / "sub" / "best_model.zip").exists()
 
 
-def test_linear_learning_rate_schedule(inst_file, tmp_path):
-    """--lr-schedule linear decays the rate to 0 over the timesteps and is kept in the saved model."""
-    from agents.training import build_model, make_vec_env
-
-    cfg = TrainConfig(instance=str(inst_file), lr_schedule="linear", learning_rate=2e-3, timesteps=256, n_envs=2,
-                      n_steps=128, batch_size=128, n_epochs=1, eval_freq=100_000, out=str(tmp_path / "lin"),
-                      progress=False)
-    venv = make_vec_env(cfg, load_instance(inst_file), None)
-    try:
-        model = build_model(cfg, venv)
-        assert model.lr_schedule(1.0) == pytest.approx(2e-3)
-        assert model.lr_schedule(0.25) == pytest.approx(5e-4)
-        with pytest.raises(ValueError, match="lr_schedule"):
-            build_model(TrainConfig(instance=str(inst_file), lr_schedule="cosine"), venv)
-    finally:
-        venv.close()
-    train(cfg, log=lambda *a: None)
-    assert Agent.load(tmp_path / "lin").model.lr_schedule(0.5) == pytest.approx(1e-3)
-
-
 def test_report_over_instances_with_different_adaptive_budgets(trained, tmp_path):
     """The adaptive rows are named by their budget (each instance's optimal count): the
     aggregate keeps the rows every instance has instead of failing (train.py --distribution)."""
     from uavgbs_env.generator import generate
     from uavgbs_env.params import PRESETS
 
-    agent = Agent.load(trained)
+    agent = agents.load(trained)
     insts = [generate(80, seed, PRESETS["ds1"], density="generator") for seed in (0, 1)]
     assert solve(insts[0]).count != solve(insts[1]).count  # so the adaptive rows' names differ
     rep = evaluate([agent], insts, tmp_path / "rep", episodes=0, seed=0, failures=False, adaptive_budgets=1,

@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 import torch as th
 
+from agents.config import TrainConfig
 from agents.envs import make_env
 from agents.policy import CandidatePolicy
-from agents.training import TrainConfig
 from baselines.labels import solve
 from uavgbs_env.env import UAVGBSEnv
 
@@ -73,7 +73,7 @@ def test_relaxed_order_keeps_the_optimal_choices_the_b_order_drops():
     """On generated clustered instances (many stations feasible at once) the 16 candidates
     closest to B miss some of the exact optimum's choices; the relaxed order (the default)
     keeps every one of them: the reason it is the default (docs/env.md, Candidate order)."""
-    from agents.training import held_out_instances
+    from agents.selection import held_out_instances
     from uavgbs_env.distribution import InstanceDistribution
 
     insts = held_out_instances(10, seed=123_000, distribution=InstanceDistribution(families=("clustered",)))

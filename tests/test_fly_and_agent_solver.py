@@ -45,16 +45,18 @@ def test_pretrained_model_loads_and_solves_a_small_instance():
         assert (plan.count, plan.length) >= (opt.count, opt.length - 1e-6)
 
 
-def test_pretrained_decodes_in_its_manifests_candidate_order():
-    """The manifest may name the candidate order the shipped model is decoded with (chosen on
-    validation seeds); agents.load("pretrained") applies it, the bare file keeps its own."""
+def test_pretrained_decodes_in_its_files_candidate_order():
+    """The shipped model's file names the candidate order it is decoded with (its metadata's
+    ``env``: chosen on validation seeds, not the 'b' order it trained on); agents.load applies
+    it, and with_candidate_order gives a second agent without changing the first."""
     from agents import pretrained
-    from agents.rollout import Agent
 
-    m = pretrained.manifest()
-    assert agents.load("pretrained").candidate_order == m.get("candidate_order", "relaxed")
-    bare = Agent.load(pretrained.model_path())
-    assert bare.candidate_order == ModelFile(pretrained.model_path()).config().candidate_order
+    mf = ModelFile(pretrained.model_path())
+    agent = agents.load("pretrained")
+    assert agent.candidate_order == mf.meta["env"]["candidate_order"] == "relaxed"
+    assert mf.config().candidate_order == "b"
+    other = agent.with_candidate_order("b")
+    assert other.candidate_order == "b" and agent.candidate_order == "relaxed" and other.model is agent.model
 
 
 def test_pretrained_sha_is_checked(tmp_path, monkeypatch):

@@ -278,8 +278,8 @@ def test_generate_feasible_too_few_stations_and_train_stations_0(capsys):
     assert code == EXIT_USAGE and not Path("/tmp/never-written.json").exists()
     one_line_error(err, "no instance with a feasible route")
     with pytest.raises(SystemExit) as e:
-        _train_py().main(["--generator", "--stations", "0", "--no-progress"])
-    assert e.value.code == 2 and "--stations must be >= 1" in capsys.readouterr().err
+        _train_py().main(["--set", "instance=null", "--generator", "--set", "generator_stations=0", "--no-progress"])
+    assert e.value.code == 2 and "generator_stations = 0" in capsys.readouterr().err
 
 
 # -- 6. no hang on an unreachable P = 1 ----------------------------------------------------------------------
@@ -378,7 +378,8 @@ def test_evaluate_without_a_route(tmp_path):
 # -- 2 and 10. training runs: resume, and model files that are code ------------------------------------------
 @pytest.fixture(scope="module")
 def run_dir(tmp_path_factory):
-    from agents.training import TrainConfig, train
+    from agents.config import TrainConfig
+    from agents.training import train
 
     base = tmp_path_factory.mktemp("rel")
     inst_path = base / "small.json"
@@ -395,9 +396,9 @@ def test_resume_refuses_identity_options_and_applies_budget_ones(run_dir, tmp_pa
     out = tmp_path / "r"
     shutil.copytree(run_dir, out)
     tp = _train_py()
-    for argv, flag in ((["--policy", "mlp"], "--policy"), (["--instance", "generated:30:1"], "--instance"),
-                       (["--preset", "ds2"], "--preset"), (["--n-steps", "64"], "--n-steps")):
-        rc = tp.main(["--out", str(out), "--resume", "--no-progress", "--report-episodes", "-1", *argv])
+    for argv, flag in ((["--set", "embed_dim=32"], "--set embed_dim"), (["--instance", "generated:30:1"], "--instance"),
+                       (["--preset", "ds2"], "--preset"), (["--set", "n_steps=64"], "--set n_steps")):
+        rc = tp.main(["--out", str(out), "--resume", "--no-progress", "--set", "report_episodes=-1", *argv])
         assert rc == EXIT_USAGE
         one_line_error(capsys.readouterr().err.replace("train.py: error:", "uavgbs: error:"), flag, "state.json")
     progress1 = (out / "logs" / "run-1" / "progress.csv").read_text()
@@ -409,7 +410,7 @@ def test_resume_refuses_identity_options_and_applies_budget_ones(run_dir, tmp_pa
     with open(out / "eval.csv", "a", newline="") as fh:
         csv.DictWriter(fh, fieldnames=list(rows[0])).writerow(stale)
     (out / "state.json").write_text(json.dumps({k: v for k, v in state.items() if k != "runs"}))  # interrupted
-    rc = tp.main(["--out", str(out), "--resume", "--no-progress", "--report-episodes", "-1",
+    rc = tp.main(["--out", str(out), "--resume", "--no-progress", "--set", "report_episodes=-1",
                   "--timesteps", str(state["timesteps"] + 256), "--lr", "0.0005"])
     assert rc == 0
     new = json.loads((out / "state.json").read_text())
@@ -460,7 +461,7 @@ class _Payload:
 
 
 def test_model_file_is_never_unpickled(run_dir, tmp_path):
-    from agents.rollout import Agent
+    import agents
 
     marker = tmp_path / "pwned"
     payload = base64.b64encode(pickle.dumps(_Payload(str(marker)))).decode()
@@ -475,12 +476,12 @@ def test_model_file_is_never_unpickled(run_dir, tmp_path):
 
     evil = tmp_path / "evil.zip"
     _rewrite_zip(run_dir / "best_model.zip", evil, poison)
-    agent = Agent.load(evil)  # rebuilt from uavgbs.json + weights: the payload is never read
-    assert agent.candidate and not marker.exists()
+    agent = agents.load(evil)  # rebuilt from uavgbs.json + weights: the payload is never read
+    assert agent.max_candidates == 16 and not marker.exists()
     bare = tmp_path / "bare.zip"  # a plain SB3 zip (no uavgbs.json): refused, not unpickled
     _rewrite_zip(evil, bare, lambda n, d: None if n == "uavgbs.json" else d)
     with pytest.raises(ModelError, match="bare.zip: not a uavgbs model"):
-        Agent.load(bare)
+        agents.load(bare)
     code, _, err = cli("evaluate", "--model", bare, "--instance", "generated:10:1", "--episodes", "0",
                        "--out", tmp_path / "rep")
     assert code == EXIT_USAGE and not marker.exists()
@@ -493,26 +494,26 @@ def test_model_file_is_never_unpickled(run_dir, tmp_path):
     pth = tmp_path / "pth.zip"
     _rewrite_zip(run_dir / "best_model.zip", pth, lambda n, d: buf.getvalue() if n == "policy.pth" else d)
     with pytest.raises(ModelError, match="policy.pth is corrupt or not plain tensors"):
-        Agent.load(pth)
+        agents.load(pth)
     assert not marker.exists()
 
 
 def test_corrupt_model_zips(run_dir, tmp_path):
-    from agents.rollout import Agent
+    import agents
 
     data = (run_dir / "best_model.zip").read_bytes()
     trunc = tmp_path / "trunc.zip"
     trunc.write_bytes(data[: len(data) * 2 // 3])
     with pytest.raises(ModelError, match="trunc.zip"):
-        Agent.load(trunc)
+        agents.load(trunc)
     garbage = tmp_path / "garbage.zip"
     _rewrite_zip(run_dir / "best_model.zip", garbage, lambda n, d: d[: len(d) // 2] if n == "policy.pth" else d)
     with pytest.raises(ModelError, match="garbage.zip: policy.pth"):
-        Agent.load(garbage)
+        agents.load(garbage)
     meta = tmp_path / "meta.zip"
     _rewrite_zip(run_dir / "best_model.zip", meta, lambda n, d: b"{" if n == "uavgbs.json" else d)
     with pytest.raises(ModelError, match="meta.zip: uavgbs.json is not valid JSON"):
-        Agent.load(meta)
+        agents.load(meta)
 
     def older_features(name, d):  # a model saved before the stations-to-go features existed
         if name != "uavgbs.json":
@@ -528,7 +529,7 @@ def test_corrupt_model_zips(run_dir, tmp_path):
     old = tmp_path / "old.zip"
     _rewrite_zip(run_dir / "best_model.zip", old, older_features)
     with pytest.raises(ModelError, match=r"old.zip: the model reads 21 candidate features .* retrain"):
-        Agent.load(old)
+        agents.load(old)
 
 
 # -- property: malformed rows give a valid instance or an InstanceError naming the row/file -----------------------

@@ -13,9 +13,9 @@ import pytest
 import torch as th
 from stable_baselines3.common.vec_env import DummyVecEnv
 
+from agents.config import MAIN_JOB_INSTANCE, TrainConfig, build_model
 from agents.envs import env_factory, native_vec_env
 from agents.mixture import MixtureVecEnv
-from agents.config import MAIN_JOB_INSTANCE, TrainConfig, build_model
 from agents.selection import score
 from agents.training import init_from, train
 from agents.vec import SB3VecEnv
