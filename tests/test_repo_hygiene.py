@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-# /work/..., /root/..., /home/NAME/..., /Users/NAME/..., C:\Users\... (built from parts: this file stays clean)
+# the roots /work, /root, /home, /Users (and a Windows user folder), built from parts so this file stays clean
 _ROOTS = "|".join(["wo" + "rk", "ro" + "ot", "ho" + "me", "Us" + "ers"])
 MACHINE_PATH = re.compile(rb"(?<![A-Za-z0-9_.~-])/(?:" + _ROOTS.encode() + rb")/[A-Za-z0-9_.-]"
                           rb"|[A-Za-z]:\\\\?Users\\\\?")
