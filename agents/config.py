@@ -188,6 +188,20 @@ def _range_text(m: typing.Mapping[str, Any]) -> str:
            f"{')' if m.get('high_open') or m.get('high') is None else ']'}"
 
 
+def markdown_table() -> str:
+    """The table of every key (docs/training.md shows it; a test keeps the two equal)."""
+    hints = typing.get_type_hints(TrainConfig)
+    rows = []
+    for f in fields(TrainConfig):
+        m = f.metadata
+        rng = (", ".join(map(str, m["choices"])) if m.get("choices") else
+               _range_text(m) if m.get("low") is not None or m.get("high") is not None else "")
+        flag = f"`{m['flag']}`" if m.get("flag") else ""
+        rows.append(f"| `{f.name}` | {_type_name(hints[f.name])} | `{field_default(f.name)}` | {flag} | {rng} | "
+                    f"{m['help']} |")
+    return "\n".join(rows)
+
+
 def field_default(name: str) -> Any:
     f = TrainConfig.__dataclass_fields__[name]
     return None if f.default is MISSING else f.default
