@@ -30,14 +30,14 @@ class Agent:
         self.name = name
         self.policy.set_training_mode(False)
         env = dict(env or {})
-        k = int(self.policy.observation_space.spaces["candidate_features"].shape[0])
+        k = int(self.policy.max_candidates)  # CandidatePolicy: the candidate slots of its observation
         to_go = bool(env.get("to_go_features", True))
         order = env.get("candidate_order") or default_candidate_order(to_go)
         if order not in CANDIDATE_ORDERS:
             raise ArgumentError(f"candidate order {order!r}: expected one of {CANDIDATE_ORDERS}")
         if order == "relaxed" and not to_go:
             raise ArgumentError("the relaxed candidate order needs a model trained with the stations-to-go features")
-        self._env = {"max_candidates": k, "to_go_features": to_go, "candidate_order": str(order)}
+        self._env: dict[str, Any] = {"max_candidates": k, "to_go_features": to_go, "candidate_order": str(order)}
 
     @property
     def env_kwargs(self) -> dict[str, Any]:

@@ -156,6 +156,7 @@ def ray_session():
         ray.shutdown()
 
 
+@pytest.mark.slow  # run by `pytest -m slow` (.ci/run)
 def test_ray_and_local_backends_identical(tmp_path, user_module, ray_session):
     specs = ["greedy", "beam16", "random", user_module]
     kw = dict(episodes=6, limit=3, seed=3)

@@ -123,6 +123,7 @@ def _check_admits(inst, route_ids, p_min, count, length):
         assert pyo.value(built.model.arr_h[j]) == pytest.approx(leg.h_arrival, abs=1e-9)
 
 
+@pytest.mark.slow  # run by `pytest -m slow` (.ci/run)
 def test_pruning_and_model_admit_label_optima(ds2):
     checked = 0
     for seed in SMALL_SEEDS:

@@ -98,6 +98,7 @@ def _check_curve(report: dict, instance, name: str) -> None:
             assert plan.count == s["count"] and plan.length == pytest.approx(s["length"], abs=1e-6)
 
 
+@pytest.mark.slow  # run by `pytest -m slow` (.ci/run)
 def test_reproduce_ds2_with_milp(tmp_path, data_dir, ds2):
     report = _run(tmp_path, data_dir, "--datasets", "2", "--milp-time-limit", "5", "--floor", "0.4")
     md = (tmp_path / "report.md").read_text()
@@ -130,6 +131,7 @@ def test_reproduce_ds2_with_milp(tmp_path, data_dir, ds2):
     assert len(gap_md) == sum(1 for g in report["model_gap"] if g["p_paper"] - g["p_exact"] > 1e-9)
 
 
+@pytest.mark.slow  # run by `pytest -m slow` (.ci/run)
 def test_reproduce_ds1_no_milp(tmp_path, data_dir, ds1):
     report = _run(tmp_path, data_dir, "--datasets", "1", "--no-milp")
     md = (tmp_path / "report.md").read_text()

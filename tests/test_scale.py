@@ -141,6 +141,7 @@ def test_milp_refuses_large():
     assert inst._dist is None
 
 
+@pytest.mark.slow  # run by `pytest -m slow` (.ci/run)
 @pytest.mark.parametrize("order", ["b", "relaxed"])
 def test_env_on_contest_density(order):
     inst = generate(3000, seed=0, density="contest")

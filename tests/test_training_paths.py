@@ -330,6 +330,7 @@ def test_candidate_order_round_trip_and_legacy_files(ds1, tmp_path):
         agents.load(tmp_path / "n.zip").with_candidate_order("relaxed")
 
 
+@pytest.mark.slow  # run by `pytest -m slow` (.ci/run)
 def test_behaviour_cloning_data_and_fit():
     """--bc: the labelled states split over workers are the same episodes as in one process
     (contiguous ranges), every label is a real candidate slot, the fit learns the teacher

@@ -242,6 +242,7 @@ def test_lockstep_candidate_orders(ds1, order):
     assert info["candidates_truncated"].all()  # the first case truncates
 
 
+@pytest.mark.slow  # run by `pytest -m slow` (.ci/run)
 def test_lockstep_generator_mode():
     cfg = GeneratorConfig(n_stations=50)
     lockstep(dict(generator=cfg, failures=True, observation="compact", max_candidates=16), 8, 250, seed=2)
