@@ -52,6 +52,7 @@ from uavgbs_env.instance import Instance
 from uavgbs_env.probability import MODELS, wilson_interval
 
 from .envs import eval_env
+from .figures import instance_figures, learning_curve_figure
 from .rollout import Agent, run_agent
 
 P_MINS = (1.0, 0.8, 0.64)
@@ -229,7 +230,7 @@ def evaluate(agents: Sequence[Agent], instances: Sequence[Instance], out: str | 
         log(f"evaluated {inst.name} ({r['seconds']:.1f} s)")
     figs: dict[str, list[str]] = {}
     for r, inst in list(zip(results, instances))[:figures]:
-        figs[r["instance"]] = _instance_figures(inst, r, out, agents)
+        figs[r["instance"]] = instance_figures(inst, r, out, agents)
     curve = None
     if train_dir is not None and (Path(train_dir) / "eval.csv").exists():
         curve = _learning_curve(Path(train_dir) / "eval.csv", out / "learning_curve.png")
@@ -274,131 +275,8 @@ def _aggregate(results: list[dict]) -> list[dict]:
     return agg
 
 
-# -- figures ----------------------------------------------------------------------------------------
-def _safe(name: str) -> str:
-    return "".join(c if c.isalnum() or c in "-_." else "_" for c in name)
-
-
-def _instance_figures(inst: Instance, r: dict, out: Path, agents: Sequence[Agent]) -> list[str]:
-    import matplotlib.pyplot as plt
-
-    from uavgbs_env.render import plot_error_profile, plot_route, plot_stations
-    from uavgbs_env.route import simulate
-
-    files = []
-    opt = r["optimum"]
-    for agent in agents:
-        row = next(x for x in r["rows"] if x["name"] == agent.name)
-        route = row["route"] or row.get("partial_route") or []
-        fig, axes = plt.subplots(1, 3, figsize=(17, 4.8), gridspec_kw={"width_ratios": [1.0, 1.1, 1.1]},
-                                 layout="constrained")
-        plot_stations(axes[0], inst)
-        if opt["route"]:
-            plot_route(axes[0], inst, opt["route"], label=f"optimum ({opt['count']} st, {opt['length']:,.0f} m)",
-                       color="#009E73", lw=2.4, alpha=0.6, annotate=False)
-        if len(route) > 1:
-            plot_route(axes[0], inst, route, label=f"{agent.name}", color="#222222", lw=1.3)
-        axes[0].legend(fontsize=7, loc="best")
-        axes[0].set_title(f"{inst.name}: {agent.name} vs optimum", fontsize=10)
-        if len(route) > 1:
-            tr = simulate(inst, route)
-            plot_error_profile(axes[1], tr, legend=False)
-            status = "reaches B" if row["feasible"] else f"does not reach B ({row.get('reason', '')})"
-            gap = ""
-            if row["feasible"]:
-                gap = f", count gap {row['count_gap']:+.0f}" + (
-                    f", length gap {row['length_gap']:.2f}%" if math.isfinite(row["length_gap"]) else "")
-            axes[1].set_title(f"{agent.name}: {tr.count} stations, {tr.length:,.0f} m, {status}{gap}", fontsize=9,
-                              pad=22)
-        if opt["route"]:
-            plot_error_profile(axes[2], simulate(inst, opt["route"]), legend=True)
-            axes[2].set_title(f"optimum: {opt['count']} stations, {opt['length']:,.0f} m", fontsize=9, pad=22)
-        f = f"route_{_safe(inst.name)}_{_safe(agent.name)}.png"
-        fig.savefig(out / f, dpi=130)
-        plt.close(fig)
-        files.append(f)
-    rows = [x for x in r["rows"] if "failures" in x and x["failures"]["episodes"] > 0]
-    if rows:
-        fig, ax = plt.subplots(figsize=(8.5, 5.5), layout="constrained")
-        colors = {"agent": "#D55E00", "heuristic": "#0072B2", "exact plan": "#009E73", "adaptive": "#CC79A7"}
-        markers = {"agent": "*", "heuristic": "o", "exact plan": "s", "adaptive": "D"}
-        groups: dict[tuple, list[dict]] = {}
-        for x in rows:  # identical results (e.g. the same route from two models) share one label
-            fs = x["failures"]
-            if math.isfinite(fs["mean_length"]):
-                groups.setdefault((round(fs["mean_length"], 3), fs["successes"]), []).append(x)
-        points = []
-        for xs in groups.values():
-            fs, kind = xs[0]["failures"], xs[0]["kind"]
-            y = fs["success_rate"]
-            ax.errorbar([fs["mean_length"] / 1000], [y], yerr=[[y - fs["ci_low"]], [fs["ci_high"] - y]],
-                        fmt=markers[kind], color=colors[kind], ms=9 if kind == "agent" else 6, capsize=3)
-            points.append((fs["mean_length"] / 1000, y, ", ".join(x["name"] for x in xs), colors[kind]))
-        place_labels(ax, points)
-        ax.set_xlabel("mean length of the successful episodes (km)")
-        ax.set_ylabel("success rate under failures (95 % Wilson interval)")
-        ax.set_title(f"{inst.name}: {r['episodes']} failure episodes, common random numbers", fontsize=10)
-        ax.grid(True, lw=0.3, alpha=0.5)
-        from matplotlib.lines import Line2D
-
-        present = {x["kind"] for x in rows}
-        ax.legend(handles=[Line2D([], [], ls="", marker=markers[k], color=c, label=k) for k, c in colors.items()
-                           if k in present], fontsize=8, loc="best")
-        f = f"failures_{_safe(inst.name)}.png"
-        fig.savefig(out / f, dpi=130)
-        plt.close(fig)
-        files.append(f)
-    return files
-
-
-def place_labels(ax, points: Sequence[tuple[float, float, str, str]], fontsize: int = 7) -> None:
-    """Label ``(x, y, text, colour)`` points without overlap: labels are stacked in axes
-    coordinates (greedy, in order of height), each joined to its point by a thin line when
-    it had to move."""
-    if not points:
-        return
-    xs = np.array([p[0] for p in points])
-    ys = np.array([p[1] for p in points])
-    x0, x1 = (xs.min(), xs.max()) if np.ptp(xs) > 0 else (xs.min() - 1, xs.max() + 1)
-    y0, y1 = (ys.min(), ys.max()) if np.ptp(ys) > 0 else (ys.min() - 0.05, ys.max() + 0.05)
-    pad_x, pad_y = 0.08 * (x1 - x0), 0.12 * (y1 - y0)
-    ax.set_xlim(x0 - pad_x, x1 + 3 * pad_x)
-    ax.set_ylim(y0 - pad_y, y1 + 2 * pad_y)
-    lx0, lx1 = ax.get_xlim()
-    ly0, ly1 = ax.get_ylim()
-    placed: list[tuple[float, float, float]] = []  # (x, y, width) in axes fractions
-    sep = 0.045 * fontsize / 7
-    for k in np.argsort(ys, kind="stable"):
-        x, y, text, colour = points[k]
-        fx, fy = (x - lx0) / (lx1 - lx0) + 0.012, (y - ly0) / (ly1 - ly0)
-        w = 0.0105 * len(text) * fontsize / 7
-        ty = fy
-        for _ in range(200):
-            if all(abs(ty - py) >= sep or fx + w < px or px + pw < fx for px, py, pw in placed):
-                break
-            ty += sep / 2
-        placed.append((fx, ty, w))
-        moved = abs(ty - fy) > 1e-9
-        ax.annotate(text, (x, y), xytext=(fx, ty), textcoords="axes fraction", fontsize=fontsize, va="center",
-                    color="0.15", arrowprops=dict(arrowstyle="-", color=colour, lw=0.6, alpha=0.7) if moved else None)
-
-
-def _training_returns(csv_path: Path) -> tuple[np.ndarray, np.ndarray]:
-    """(timesteps, mean episode return) from SB3's logs next to ``eval.csv`` (every run-K)."""
-    t, r = [], []
-    for prog in sorted(csv_path.parent.glob("logs/run-*/progress.csv")):
-        with open(prog, newline="") as fh:
-            for row in csv.DictReader(fh):
-                if row.get("rollout/ep_rew_mean") not in (None, "") and row.get("time/total_timesteps"):
-                    t.append(float(row["time/total_timesteps"]))
-                    r.append(float(row["rollout/ep_rew_mean"]))
-    order = np.argsort(t, kind="stable")
-    return np.asarray(t)[order], np.asarray(r)[order]
-
-
+# -- figures (agents.figures) ----------------------------------------------------------------------------
 def _learning_curve(csv_path: Path, png: Path) -> dict[str, Any]:
-    import matplotlib.pyplot as plt
-
     with open(csv_path, newline="") as fh:
         rows = list(csv.DictReader(fh))
 
@@ -406,38 +284,9 @@ def _learning_curve(csv_path: Path, png: Path) -> dict[str, Any]:
         return np.array([float(x[k]) if x.get(k) not in (None, "") else np.nan for x in rows])
 
     t, wall = col("timesteps"), col("wall_seconds")
-    succ, cg, lg = col("success_rate"), col("mean_count_gap"), col("mean_length_gap")
-    ratio = col("mean_length_ratio") if rows and "mean_length_ratio" in rows[0] else np.full(len(rows), np.nan)
-    fig, axes = plt.subplots(1, 4, figsize=(19, 4), layout="constrained")
-    axes[0].plot(t, succ, "o-", ms=3, label="deterministic route reaches B")
-    axes[0].set_ylabel("rate")
-    axes[0].set_ylim(-0.03, 1.03)
-    axes[1].plot(t, cg, "o-", ms=3)
-    axes[1].axhline(0, color="0.6", lw=0.8)
-    axes[1].set_ylabel("count gap (stations)")
-    # the length at ANY count (the ratio to the optimum's) moves even while the count gap is not 0
-    axes[2].plot(t, 100 * (ratio - 1), "o-", ms=3, label="length / optimum's, any count")
-    axes[2].plot(t, lg, "s--", ms=3, label="at equal count")
-    axes[2].axhline(0, color="0.6", lw=0.8)
-    axes[2].set_ylabel("length above the optimum (%)")
-    axes[2].legend(fontsize=8)
-    tr, ret = _training_returns(csv_path)
-    if tr.size:
-        axes[3].plot(tr, ret, "-", lw=1)
-    else:
-        axes[3].text(0.5, 0.5, "no SB3 progress.csv next to eval.csv", ha="center", transform=axes[3].transAxes)
-    axes[3].set_ylabel("mean training episode return")
-    for ax in axes:
-        ax.set_xlabel("environment steps")
-        ax.grid(True, lw=0.3, alpha=0.5)
-    fs = col("failure_success_rate")
-    if np.isfinite(fs).any():
-        axes[0].plot(t, fs, "s-", ms=3, label="success under failures")
-    axes[0].legend(fontsize=8)
-    fig.suptitle(f"learning curve ({csv_path})", fontsize=10)
-    fig.savefig(png, dpi=120)
-    plt.close(fig)
-    return {"file": png.name, "source": str(csv_path), "points": len(rows),
+    cg, lg = col("mean_count_gap"), col("mean_length_gap")
+    learning_curve_figure(rows, csv_path).savefig(png, dpi=120)
+    return {"file": png.name, "source": csv_path.name, "points": len(rows),
             "final": rows[-1] if rows else None,
             "first_zero_count_gap": _first(t, wall, cg == 0),
             "first_length_gap_le_1pct": _first(t, wall, (cg == 0) & (lg <= 1.0))}

@@ -396,13 +396,17 @@ def write_outputs(board: dict[str, Any], out: str | Path, command: str = "") -> 
     return paths
 
 
-def _figures(board: dict[str, Any], out: Path) -> dict[str, Path]:
+def figures(board: dict[str, Any]) -> dict[str, Any]:
+    """The leaderboard's figures (matplotlib ``Figure`` objects, by file stem): policy names on the
+    vertical axis of the box plots (any length reads), legends outside the plots."""
     from matplotlib.figure import Figure
+    from matplotlib.ticker import MaxNLocator
 
     pols = board["policies"]
     names = list(pols)
-    paths = {}
-    fig = Figure(figsize=(9, 4), layout="constrained")
+    figs: dict[str, Any] = {}
+    tall = 1.2 + 0.35 * len(names)
+    fig = Figure(figsize=(10, max(4.0, tall)), layout="constrained")
     a1, a2 = fig.subplots(1, 2)
     cgs = [[r["count_gap"] for r in pols[n]["per_instance"] if r["count_gap"] is not None] for n in names]
     lgs = [[r["length_gap_pct"] for r in pols[n]["per_instance"] if r["length_gap_pct"] is not None] for n in names]
@@ -412,40 +416,48 @@ def _figures(board: dict[str, Any], out: Path) -> dict[str, Path]:
         if c:
             a1.hist(c, bins=bins, histtype="step", label=n, linewidth=1.5)
     a1.set(xlabel="count gap (stations)", ylabel="instances", title="count gap (reached instances)")
+    a1.xaxis.set_major_locator(MaxNLocator(integer=True, nbins=8))
     if any(cgs):
-        a1.legend(fontsize=8)
+        a1.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.15), ncol=2, frameon=False)
     _boxplot(a2, [x if x else [np.nan] for x in lgs], names)
-    a2.set(ylabel="length gap (%)", title="length gap at the optimal count")
-    a2.tick_params(axis="x", labelrotation=20)
-    paths["fig_gaps"] = out / "gap_distribution.png"
-    fig.savefig(paths["fig_gaps"], dpi=110)
+    a2.set(xlabel="length gap (%)", title="length gap at the optimal count")
+    figs["gap_distribution"] = fig
 
-    fig = Figure(figsize=(6, 4), layout="constrained")
+    fig = Figure(figsize=(7, 4.5), layout="constrained")
     ax = fig.subplots()
     for k, n in enumerate(names):
         xs = [r["n_stations"] + (k - len(names) / 2) * 2 for r in pols[n]["per_instance"] if r["count_gap"] is not None]
         ys = [r["count_gap"] for r in pols[n]["per_instance"] if r["count_gap"] is not None]
         ax.scatter(xs, ys, s=12, alpha=0.6, label=n)
-    ax.set(xlabel="stations in the instance", ylabel="count gap", title="gap against instance size")
+    ax.set(xlabel="stations in the instance (policies side by side)", ylabel="count gap",
+           title="gap against instance size")
     if any(cgs):
-        ax.legend(fontsize=8)
-    paths["fig_size"] = out / "gap_vs_size.png"
-    fig.savefig(paths["fig_size"], dpi=110)
+        fig.legend(fontsize=8, loc="outside right upper", frameon=False)
+    figs["gap_vs_size"] = fig
 
-    fig = Figure(figsize=(6, 4), layout="constrained")
+    fig = Figure(figsize=(7, max(4.0, tall)), layout="constrained")
     ax = fig.subplots()
     secs = [[r["seconds"] for r in pols[n]["per_instance"]] for n in names]
     _boxplot(ax, secs, names)
-    ax.set_yscale("log")
-    ax.set(ylabel="seconds per nominal episode", title="time per instance")
-    ax.tick_params(axis="x", labelrotation=20)
-    paths["fig_time"] = out / "time.png"
-    fig.savefig(paths["fig_time"], dpi=110)
+    ax.set_xscale("log")
+    ax.set(xlabel="seconds per nominal episode (log scale)", title="time per instance")
+    figs["time"] = fig
+    return figs
+
+
+def _figures(board: dict[str, Any], out: Path) -> dict[str, Path]:
+    paths = {}
+    made = figures(board)
+    for stem, key in (("gap_distribution", "fig_gaps"), ("gap_vs_size", "fig_size"), ("time", "fig_time")):
+        paths[key] = out / f"{stem}.png"
+        made[stem].savefig(paths[key], dpi=110)
     return paths
 
 
 def _boxplot(ax, data, names) -> None:
-    try:  # matplotlib >= 3.9 names it tick_labels; 3.8 only has labels
-        ax.boxplot(data, tick_labels=names)
+    """Horizontal box plots, one row per policy, its name on the vertical axis."""
+    try:  # matplotlib >= 3.10: orientation and tick_labels; 3.8: vert and labels
+        ax.boxplot(data, tick_labels=names, orientation="horizontal")
     except TypeError:
-        ax.boxplot(data, labels=names)
+        ax.boxplot(data, labels=names, vert=False)
+    ax.invert_yaxis()  # the first policy on top, as in the table

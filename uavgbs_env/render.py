@@ -83,16 +83,20 @@ def plot_stations(ax, instance: Instance, size: float = 9.0, legend: bool = True
     ax.set_aspect("equal", adjustable="datalim")
     ax.grid(True, lw=0.3, alpha=0.5)
     if legend:
-        handles = [
-            Line2D([], [], ls="", marker="^", color=V_COLOR, label="V station (corrects v)"),
-            Line2D([], [], ls="", marker="s", color=H_COLOR, label="H station (corrects h)"),
-            Line2D([], [], ls="", marker="o", mfc="0.6", mec="black", mew=0.9, label="problem station (may fail)"),
-            Line2D([], [], ls="", marker="*", ms=11, color=A_COLOR, mec="black", label="A (start)"),
-            Line2D([], [], ls="", marker="*", ms=11, mfc="white", mec=B_COLOR, label="B (destination)"),
-        ]
-        ax.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, -0.13), ncol=3, fontsize=7.5,
-                  frameon=False)
+        ax.legend(handles=station_legend_handles(), loc="upper center", bbox_to_anchor=(0.5, -0.13), ncol=3,
+                  fontsize=7.5, frameon=False)
     return ax
+
+
+def station_legend_handles() -> list:
+    """Legend entries for every marker :func:`plot_stations` draws (for a legend of one's own)."""
+    return [
+        Line2D([], [], ls="", marker="^", color=V_COLOR, label="V station (corrects v)"),
+        Line2D([], [], ls="", marker="s", color=H_COLOR, label="H station (corrects h)"),
+        Line2D([], [], ls="", marker="o", mfc="0.6", mec="black", mew=0.9, label="problem station (may fail)"),
+        Line2D([], [], ls="", marker="*", ms=11, color=A_COLOR, mec="black", label="A (start)"),
+        Line2D([], [], ls="", marker="*", ms=11, mfc="white", mec=B_COLOR, label="B (destination)"),
+    ]
 
 
 def _route_indices(instance: Instance, route_ids: Sequence[int]) -> list[int]:
