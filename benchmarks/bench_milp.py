@@ -5,7 +5,7 @@ MILP (both lexicographic stages, with and without the label solver's warm start)
 the label solver in the same process, which also checks the MILP's optimum. A second
 pass measures the peak Python heap with tracemalloc (its timings are not used: tracing
 slows Pyomo's model building). An ablation shows what the deepening rounds and the
-error-state pruning buy (rules 6-7 of baselines/milp.py).
+error-state pruning buy (rules 6-7 of baselines/milp/).
 
     python benchmarks/bench_milp.py                    # everything (about 15 min on 2 cores)
     python benchmarks/bench_milp.py --data 2 --p-min none,0.8 --no-ablation --no-write
