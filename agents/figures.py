@@ -60,7 +60,8 @@ def _texts(fig: Figure) -> list[Text]:
     for ax in fig.axes:
         if not ax.get_visible():
             continue
-        out += [ax.title, ax._left_title, ax._right_title, ax.xaxis.label, ax.yaxis.label,
+        out += [ax.title, getattr(ax, "_left_title", ax.title), getattr(ax, "_right_title", ax.title),
+                ax.xaxis.label, ax.yaxis.label,
                 ax.xaxis.get_offset_text(), ax.yaxis.get_offset_text(), *ax.texts]
         for axis, lim in ((ax.xaxis, ax.get_xlim()), (ax.yaxis, ax.get_ylim())):
             lo, hi = min(lim), max(lim)
@@ -68,11 +69,10 @@ def _texts(fig: Figure) -> list[Text]:
             for loc, lab in zip(axis.get_majorticklocs(), axis.get_majorticklabels()):
                 if lo - tol <= loc <= hi + tol:
                     out.append(lab)
-        leg = ax.get_legend()
-        if leg is not None:
-            out += list(leg.get_texts())
-    seen: set[int] = set()
-    unique = [t for t in out if not (id(t) in seen or seen.add(id(t)))]  # a suptitle is also in fig.texts
+        ax_legend = ax.get_legend()
+        if ax_legend is not None:
+            out += list(ax_legend.get_texts())
+    unique = list({id(t): t for t in out}.values())  # a suptitle is also in fig.texts
     return [t for t in unique if t.get_visible() and t.get_text().strip()]
 
 
