@@ -127,6 +127,7 @@ def test_csv_without_preset_is_an_error_everywhere(tmp_path):
 
 
 # -- 4. output paths --------------------------------------------------------------------------------------
+@pytest.mark.slow  # run by `pytest -m slow` (.ci/run)
 def test_output_paths_one_line_before_work(tmp_path):
     afile = tmp_path / "afile"
     afile.write_text("x")
@@ -366,6 +367,7 @@ def test_messages_name_the_option(capsys):
     one_line_error(capsys.readouterr().err, "the seed -1")
 
 
+@pytest.mark.slow  # run by `pytest -m slow` (.ci/run)
 def test_evaluate_without_a_route(tmp_path):
     inst = resolve_instance("generated:60:1", overrides={"theta": 0.001})  # stations reachable, B never
     path = tmp_path / "noroute.json"

@@ -68,6 +68,7 @@ def test_distribution_is_seeded_and_in_range():
         assert inst.params.alpha1 >= lo["alpha1"] * 0.5 and inst.params.theta >= lo["theta"] * 0.5
 
 
+@pytest.mark.slow  # run by `pytest -m slow` (.ci/run)
 def test_mixture_env_trains_and_pads(tmp_path):
     env = MixtureVecEnv(4, seed=0, max_candidates=16, episodes_per_instance=1)
     obs = env.reset()

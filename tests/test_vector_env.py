@@ -199,6 +199,7 @@ def lockstep(kwargs, num_envs, steps, seed=0, unmasked=0.0):
     return steps * num_envs, episodes
 
 
+@pytest.mark.slow  # run by `pytest -m slow` (.ci/run)
 def test_lockstep_ds1_compact_no_failures(ds1):
     n, ep = lockstep(dict(instance=ds1, failures=False, observation="compact"), 16, 650)
     assert n >= 10_000 and ep >= 100
