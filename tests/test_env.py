@@ -109,7 +109,7 @@ def test_masks_equal_brute_force_on_random_states():
     rng = np.random.default_rng(0)
     checked = 0
     for seed in range(4):
-        env = UAVGBSEnv(generate(80, seed=seed), max_candidates=16)
+        env = UAVGBSEnv(generate(80, seed=seed), max_candidates=16, observation="full")
         obs, _ = env.reset(seed=seed)
         for _ in range(120):
             mask = env.action_masks()
@@ -147,8 +147,8 @@ def test_compact_observation_equals_full():
 @pytest.mark.parametrize("order,failures", [("relaxed", True), ("relaxed", False), ("b", True)])
 def test_observation_contents(order, failures):
     inst = generate(300, seed=5)
-    env = UAVGBSEnv(inst, max_candidates=5, candidate_order=order, failures=failures)
-    full_env = UAVGBSEnv(inst, max_candidates=400, candidate_order=order, failures=failures)
+    env = UAVGBSEnv(inst, max_candidates=5, candidate_order=order, failures=failures, observation="full")
+    full_env = UAVGBSEnv(inst, max_candidates=400, candidate_order=order, failures=failures, observation="full")
     fobs, _ = full_env.reset(seed=3)
     rng = np.random.default_rng(1)
     obs, info = env.reset(seed=3)

@@ -1,0 +1,598 @@
+"""The env core: N episodes of ``UAVGBS-v1`` as one batched numpy state, the one
+implementation of the transition, the action mask, failures, rewards and episode ends
+(and, through :class:`~uavgbs_env.observe.Observer`, of the observation).
+
+:class:`~uavgbs_env.vector_env.UAVGBSVectorEnv` is this core with Gymnasium's vector API;
+:class:`~uavgbs_env.env.UAVGBSEnv` is a view of it at N = 1.
+
+- each node's flyable legs come from :mod:`uavgbs_env.leggraph`, padded to the largest
+  out-degree D and listed closest to B first, so the feasibility of every next node of
+  every episode is one (N, D) comparison (:func:`rules.leg_ok_gathered` on the targets'
+  limits gathered once per instance) and the candidate list is "the first K feasible slots";
+- what depends only on a leg (the candidate features other than the error-dependent
+  ones) is a per-leg float32 table built once per instance, so a candidate's features are
+  one row gather plus float32 arithmetic on the errors; the (N, n) action mask is a
+  scatter of the feasible legs into a reused buffer (O(N D) per step, not O(N n));
+- corrections go through :meth:`Rules.correct_batch`, failures through
+  :meth:`Rules.draw_failure` with uniforms from per-slot generators (seeded as Gymnasium
+  seeds sub-environments), drawn ahead in blocks of the same stream, or from the
+  ``failure_draws`` a reset gave the slot (common random numbers).
+
+With a generator each slot has its own instance stream; all instances then have the
+same node count, and the padded tables are widened when a new instance has a larger
+out-degree. Nothing is ``n x n``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from gymnasium.utils import seeding
+
+from .errors import ArgumentError
+from .features import FEATURE_NAMES, EnvConfig, _Static
+from .flight import fly, start_from
+from .generator import sample_reachable
+from .leggraph import LENGTH_GRID, ROBUST_GRID, TO_GO_LEVELS, leg_graph
+from .observe import Observer
+from .rules import StackedRules, leg_ok_gathered
+
+F = len(FEATURE_NAMES)
+REASONS = np.array(["", "success", "dead_end", "", "max_steps", "", "", "", "invalid_action"], dtype=object)
+R_NONE, R_SUCCESS, R_DEAD, R_MAXSTEPS, R_INVALID = 0, 1, 2, 4, 8
+DRAW_BLOCK = 64
+
+
+class _Draws:
+    """Per-slot ``np_random`` generators, read ahead in blocks. ``random(k)`` yields the
+    same doubles as ``k`` calls of ``random()``, so a slot's failures are those its
+    scalar env would draw; :meth:`generator` rewinds to the logical position when the
+    generator itself is needed (drawing an instance)."""
+
+    def __init__(self, n: int) -> None:
+        self.rngs: list[np.random.Generator | None] = [None] * n
+        self.saved: list[Any] = [None] * n
+        self.buf = np.zeros((n, DRAW_BLOCK))
+        self.ptr = np.full(n, DRAW_BLOCK, dtype=np.int64)
+
+    def seed(self, e: int, seed: int | None) -> None:
+        if seed is not None or self.rngs[e] is None:
+            self.rngs[e], _ = seeding.np_random(seed)
+            self.ptr[e] = DRAW_BLOCK
+
+    def attach(self, e: int, rng: np.random.Generator) -> None:
+        """Slot ``e`` draws from ``rng`` from now on (the scalar env's ``np_random``)."""
+        self.rngs[e] = rng
+        self.ptr[e] = DRAW_BLOCK
+
+    def generator(self, e: int) -> np.random.Generator:
+        rng = self.rngs[e]
+        assert rng is not None  # seed() runs for every slot at reset
+        if self.ptr[e] < DRAW_BLOCK:
+            rng.bit_generator.state = self.saved[e]
+            rng.random(int(self.ptr[e]))
+            self.ptr[e] = DRAW_BLOCK
+        return rng
+
+    def take(self, idx: np.ndarray) -> np.ndarray:
+        for e in idx[self.ptr[idx] >= DRAW_BLOCK]:  # one refill per DRAW_BLOCK draws of a slot
+            rng = self.rngs[e]
+            self.saved[e] = rng.bit_generator.state
+            self.buf[e] = rng.random(DRAW_BLOCK)
+            self.ptr[e] = 0
+        u = self.buf[idx, self.ptr[idx]]
+        self.ptr[idx] += 1
+        return u
+
+
+class EnvCore(Observer):
+    """``num_envs`` episodes in one batched state (see the module docstring), built from the
+    validated arguments ``cfg`` (:func:`uavgbs_env.features.configure`)."""
+
+    def _setup(self, cfg: EnvConfig, num_envs: int, full_info: bool) -> None:
+        N = self.num_envs = int(num_envs)
+        self.full_info = bool(full_info)
+        self.weights = cfg.weights
+        self.failures = cfg.failures
+        self.invalid_action = cfg.invalid_action
+        self.observation_mode = cfg.observation_mode
+        self.max_candidates = cfg.max_candidates
+        self.to_go_features = cfg.to_go_features
+        self.candidate_order = cfg.candidate_order
+        self._relaxed = self.candidate_order == "relaxed"
+        self.max_steps = cfg.max_steps
+        self.generator_config = cfg.generator_config
+        self._params = cfg.params
+        self.mask_in_observation = cfg.mask_in_observation
+        self._set_max_steps(cfg.max_steps)
+        # a spaces.Dict at run time; gymnasium types Dict as Space[dict[str, Space]], so no isinstance narrowing
+        self._obs_keys = tuple(cfg.observation_space.spaces)
+        s0 = _Static(cfg.first)
+        self.n = n = s0.n
+        self.E, self.L = s0.E, s0.L
+        self._delta = s0.rules.delta
+        self.lims_e = np.array(s0.lims_e)
+        self.p, self.cap_over_e = s0.p, s0.cap_over_e
+        self.start, self.dest = s0.start, s0.dest
+        self.P = N if self.generator_config is not None else 1
+        self._pool = np.arange(N) if self.P > 1 else np.zeros(N, dtype=np.int64)
+        self._base = self._pool * n  # flat node index offset of each slot
+        self._alloc_pool(leg_graph(s0.inst).max_degree)
+        for k in range(self.P):
+            self._set_entry(k, s0)
+        self._draws = _Draws(N)
+        self._rows = np.arange(N)
+        self._gbuf: np.ndarray | None = None
+        self._init_state()
+
+    def _set_max_steps(self, max_steps: int) -> None:
+        """The truncation and the failure penalty that depends on it."""
+        self.max_steps = int(max_steps)
+        w = self.weights.failure
+        self.failure_penalty = float(self.weights.station * self.max_steps + 1) if w is None else float(w)
+
+    # -- per-instance tables ------------------------------------------------------------
+    def _alloc_pool(self, D: int) -> None:
+        P, n = self.P, self.n
+        self.D = D = max(int(D), 1)
+        self._T = np.full((P * n, D), -1, dtype=np.int64)    # targets (node index), -1 pad
+        self._Gr = np.full((P * n, D), np.inf)               # growth, inf pad
+        self._Dm = np.zeros((P * n, D))                      # metres
+        self._Ds = np.zeros((P * n, D), dtype=np.float32)    # distance / L
+        self._Ge = np.zeros((P * n, D), dtype=np.float32)    # growth / E
+        # per row: (growth, lim_v, lim_h) of the legs (limits of the targets, tolerance in,
+        # -inf pad), one gather for the feasibility of a slot
+        self._GL = np.full((P * n, 3, D), -np.inf)
+        self._TV = np.zeros((P * n, D), dtype=np.int64)      # targets, padded with A (always visited)
+        f32 = np.float32
+        # per leg (row, slot): every candidate feature that does not depend on the errors
+        # (float32, as the scalar env computes them), growth / E in the place of feature 10
+        # (overwritten), so a candidate's row is one gather; per node, the planes of
+        # ``_Static.dyn`` the error-dependent features need. One more all-zero row / column
+        # each: the empty candidate slots gather zeros.
+        self._LF = np.zeros((P * n * D + 1, F), f32)
+        self._dyn_z = np.zeros((9, P * n + 1), f32)
+        # per flat node, the stations-to-go tables (``_Static.to_go_e``: best / E, via in the
+        # instance's own numbering, second / E); the extra row (empty slots) is +inf, via -1:
+        # 0 stations to go, no dead end, so zeros as features
+        L1 = TO_GO_LEVELS + 1
+        self._to_go: tuple[np.ndarray, np.ndarray, np.ndarray] = (
+            np.full((P * n + 1, L1), np.inf, f32), np.full((P * n + 1, L1), -1, np.int64),
+            np.full((P * n + 1, L1), np.inf, f32))
+        self._safe_to_go: tuple[np.ndarray, np.ndarray, np.ndarray] = (  # the same, safe=True
+            self._to_go[0].copy(), self._to_go[1].copy(), self._to_go[2].copy())
+        self._to_go_scale = np.zeros(P, f32)
+        # per flat node, the relaxed lengths to B / |AB| and E / grid step (``_Static.length_to_go``);
+        # the extra row is 0: the empty slots' to_go_length is 0 (their excess is zeroed)
+        self._len_t = np.zeros((P * n + 1, LENGTH_GRID), f32)
+        self._len_inv = np.zeros(P * n + 1, f32)
+        self._l_over_ab = np.zeros(P, f32)
+        # failures on: the robust tables (``_Static.robust_length``), the extra row 0 as above
+        # (failures off never reads them: one row)
+        rows_r = P * n + 1 if self.failures else 1
+        self._rob_f = np.zeros((rows_r, ROBUST_GRID), f32)
+        self._rob_s = np.zeros((rows_r, ROBUST_GRID), f32)
+        self._rob_inv = np.zeros(rows_r, f32)
+        self._rob_pr = np.zeros(rows_r, f32)
+        self._cap32 = np.float32(0.0)
+        # per flat node, float64 copies for the global features
+        self._dist_b_s64 = np.zeros(P * n)
+        self._b_reach64 = np.zeros(P * n)
+        self._is_station_f = np.zeros(P * n, bool)
+        self._dist_b_f = np.zeros(P * n)
+        self._xyz_s = np.zeros((3, P * n), f32)  # feature-major, flat node index
+        self._xyz = np.zeros((P, n, 3))                      # metres (full mode's distance rows)
+        self._dist_b_s = np.zeros((P, n), f32)
+        self._dist_b = np.zeros((P, n))
+        self._static = np.zeros((F, P * n), f32)
+        self._pos01 = np.zeros((P, n, 3), f32)
+        self._is_station = np.zeros((P, n), bool)
+        self._ids = np.zeros((P, n), np.int64)
+        self._ab = np.zeros(P)
+        self._legs_needed = np.zeros(P)
+        self._length_w = np.zeros(P)
+        self._clip_f = np.zeros(P, bool)
+        self._clip_g = np.zeros(P, bool)
+        self._statics: list[_Static | None] = [None] * P
+        self._rules: StackedRules | None = None
+
+    def _widen(self, D: int) -> None:
+        old = (self._T, self._Gr, self._Dm, self._Ds, self._Ge)
+        statics = list(self._statics)
+        self._alloc_pool(D)
+        for k, s in enumerate(statics):
+            if s is not None:
+                self._set_entry(k, s)
+        del old
+        if hasattr(self, "_feas"):  # the per-slot feasibility of the (now wider) rows
+            feas = np.zeros((self.num_envs, self.D), bool)
+            feas[:, :self._feas.shape[1]] = self._feas
+            self._feas: np.ndarray = feas
+
+    def _set_entry(self, k: int, s: _Static) -> None:
+        n = self.n
+        g = leg_graph(s.inst)
+        if g.max_degree > self.D:
+            self._widen(g.max_degree)
+        T, Gr, Dm = g.padded(self.D)
+        rows = slice(k * n, (k + 1) * n)
+        self._T[rows], self._Gr[rows], self._Dm[rows] = T, Gr, Dm
+        real = T >= 0
+        # the dense (dist / L) and (growth / E) float32 values, per leg (bit for bit)
+        self._Ds[rows] = np.where(real, (Dm / s.L).astype(np.float32), 0)
+        self._Ge[rows] = np.where(real, (np.where(real, Gr, 0.0) / s.E).astype(np.float32), 0)
+        Tc = np.where(real, T, s.start)
+        r = s.rules
+        ok = real & r.target[Tc]
+        self._GL[rows, 0] = Gr
+        self._GL[rows, 1] = np.where(ok, r.lim_v[Tc], -np.inf)
+        self._GL[rows, 2] = np.where(ok, r.lim_h[Tc], -np.inf)
+        self._TV[rows] = Tc
+        # the scalar env's float32 arithmetic (``_candidate_features``), per leg
+        lf = self._LF[:-1].reshape(self.P, n, self.D, F)[k]
+        lf[...] = s.cand_static.T[Tc]
+        for a in range(3):
+            np.subtract(s.xyz_s[a][Tc], s.xyz_s[a][:, None], out=lf[:, :, a])
+        lf[:, :, 3] = self._Ds[rows]
+        det = np.add(self._Ds[rows], s.dist_b_s[Tc])
+        det -= s.dist_b_s[:, None]
+        lf[:, :, 18] = det
+        lf[:, :, 10] = self._Ge[rows]
+        self._dyn_z[:, rows] = s.dyn[[0, 1, 2, 3, 4, 5, 6, 7, 10]]
+        # cap / E is the same for every node: a float32 scalar in the minimum (exact)
+        assert np.all(s.dyn[8:10] == s.dyn[8, 0])
+        self._cap32 = s.dyn[8, 0] if n else np.float32(0.0)
+        if self.to_go_features:
+            (best, via, second), (s_best, s_via, s_second) = self._to_go, self._safe_to_go
+            best[rows], via[rows], second[rows] = s.to_go_e
+            s_best[rows], s_via[rows], s_second[rows] = s.safe_to_go_e
+            self._len_t[rows], self._len_inv[rows] = s.length_to_go
+            self._l_over_ab[k] = s.l_over_ab
+            if self.failures:
+                self._rob_f[rows], self._rob_s[rows], self._rob_inv[rows], self._rob_pr[rows] = s.robust_length
+        self._to_go_scale[k] = s.to_go_scale
+        self._dist_b_s64[rows] = s.dist_b_s
+        self._b_reach64[rows] = s.dyn[10]
+        self._is_station_f[rows] = s.is_station
+        self._dist_b_f[rows] = s.dist_b
+        self._xyz[k] = s.inst.xyz
+        self._xyz_s[:, rows], self._dist_b_s[k], self._dist_b[k] = s.xyz_s, s.dist_b_s, s.dist_b
+        self._static[:, rows] = s.static
+        self._pos01[k] = s.pos01
+        self._is_station[k], self._ids[k] = s.is_station, s.ids
+        self._ab[k], self._legs_needed[k] = s.ab, s.legs_needed
+        w = self.weights.length
+        self._length_w[k] = self.weights.station / s.length_bound if w is None else float(w)
+        self._clip_f[k], self._clip_g[k] = s.clip_features, s.clip_global
+        self._statics[k] = s
+        if self._rules is None:
+            full = [x for x in self._statics if x is not None]
+            if len(full) == len(self._statics):
+                self._rules = StackedRules([x.rules for x in full])
+        else:
+            self._rules.set_block(k, s.rules)
+
+    @property
+    def instance(self):
+        """The instance of slot 0 (all slots' when not in generator mode)."""
+        s = self._statics[int(self._pool[0])]
+        assert s is not None  # every pooled slot has its entry
+        return s.inst
+
+    def instances(self) -> list:
+        out = []
+        for k in self._pool:
+            s = self._statics[int(k)]
+            assert s is not None  # every pooled slot has its entry
+            out.append(s.inst)
+        return out
+
+    # -- state ----------------------------------------------------------------------------
+    def _init_state(self) -> None:
+        N, n, D = self.num_envs, self.n, self.D
+        self._cur = np.full(N, self.start, dtype=np.int64)
+        self._v = np.zeros(N)
+        self._h = np.zeros(N)
+        self._visited = np.zeros((N, n), bool)
+        self._length = np.zeros(N)
+        self._count = np.zeros(N, np.int64)
+        self._steps = np.zeros(N, np.int64)
+        self._done = np.zeros(N, bool)
+        self._success = np.zeros(N, bool)
+        self._reason = np.zeros(N, np.int8)
+        self._last_failed = np.zeros(N, bool)
+        self._routes: list[list[int]] = [[] for _ in range(N)]  # node ids, as the scalar env's info
+        self._failed_ids: list[list[int]] = [[] for _ in range(N)]
+        self._start_routes: list[list[int]] = [[self.start] for _ in range(N)]
+        self._feas = np.zeros((N, D), bool)
+        self._mask = np.zeros((N, n), bool)
+        self._mask_pos = np.zeros(0, np.int64)
+        self._col = np.zeros((N, n), np.int64)  # column (slot) of each feasible target in its padded row
+        self._autoreset = np.zeros(N, bool)
+        self._cand_trunc = np.zeros(N, bool)
+        self._crn = np.zeros((N, n))   # reset(options={"failure_draws": u}) per slot
+        self._crn_on = np.zeros(N, bool)
+        self._last_invalid = np.full(N, -1, np.int64)
+        self._reset_slots(np.arange(N), draw=False)  # as the scalar env: instances are drawn at reset
+        self._observe()  # the mask (action_masks() before the first reset)
+
+    def _reset_slots(self, idx: np.ndarray, draw: bool = True, feasible: bool = True) -> None:
+        if draw and self.generator_config is not None:
+            assert self._params is not None  # set together with generator_config
+            for e in idx:  # drawing an instance: per-slot work by nature
+                rng = self._draws.generator(int(e))
+                inst = sample_reachable(self.generator_config, rng, self._params,
+                                        f"generated:{self.generator_config.n_stations}:reset")
+                self._set_entry(int(self._pool[e]), _Static(inst))
+        self._cur[idx] = self.start
+        self._v[idx] = 0.0
+        self._h[idx] = 0.0
+        self._visited[idx] = False
+        self._visited[idx, self.start] = True
+        self._length[idx] = 0.0
+        self._count[idx] = 0
+        self._steps[idx] = 0
+        self._done[idx] = False
+        self._success[idx] = False
+        self._reason[idx] = R_NONE
+        self._last_failed[idx] = False
+        self._crn_on[idx] = False
+        self._last_invalid[idx] = -1
+        a_ids = self._ids[self._pool[idx], self.start].tolist()
+        for e, a in zip(idx.tolist(), a_ids):
+            self._routes[e] = [a]
+            self._failed_ids[e] = []
+            self._start_routes[e] = [self.start]
+        if feasible:
+            self._update_feasible(idx)
+
+    def _update_feasible(self, idx: np.ndarray, at_dest: np.ndarray | None = None) -> np.ndarray:
+        """Feasibility of the legs out of each slot's node (the scalar env's ``_mask``), in
+        the (N, D) slot space; the (N, n) mask is scattered from it once per step
+        (:meth:`_scatter_mask`)."""
+        every = idx.size == self.num_envs  # idx is then arange(N): slices, no gathers
+        row = self._base + self._cur if every else self._base[idx] + self._cur[idx]
+        gl = np.take(self._GL, row, axis=0)
+        v, h = (self._v, self._h) if every else (self._v[idx], self._h[idx])
+        feas = leg_ok_gathered(gl[:, 0], gl[:, 1], gl[:, 2], v[:, None], h[:, None])
+        # rule 5; padding slots point at A, which is always visited
+        vi = np.take(self._TV, row, axis=0)
+        vi += (self._rows[:, None] if every else idx[:, None]) * self.n
+        vis = np.take(self._visited.reshape(-1), vi)
+        np.greater(feas, vis, out=feas)  # feas & ~visited
+        if at_dest is not None and at_dest.any():
+            feas[at_dest] = False
+        if every:
+            self._feas = feas
+        else:
+            self._feas[idx] = feas
+        return feas
+
+    def _scatter_mask(self, r: np.ndarray, tgt: np.ndarray, c: np.ndarray) -> None:
+        """The raw (N, n) mask (feasible next nodes, finished rows included, as the scalar
+        env's ``_mask``) from the feasible (slot, target, column) triples: the previous
+        step's entries are cleared, so the work is O(feasible legs), not O(N n). The column
+        of each feasible target is kept for :meth:`_move`."""
+        flat = self._mask.reshape(-1)
+        flat[self._mask_pos] = False
+        pos = r * self.n + tgt
+        flat[pos] = True
+        self._mask_pos = pos
+        self._col.reshape(-1)[pos] = c
+
+    def _snapshot(self, copies: dict[int, int], mask: np.ndarray, starts: dict) -> dict[int, tuple]:
+        """The state of each ``copy_from`` source, checked (see the class docstring)."""
+        N = self.num_envs
+        snap: dict[int, tuple] = {}
+        if copies and self.generator_config is not None:
+            raise ArgumentError("reset(options={'copy_from': ...}): the generator draws a new instance at every "
+                                "reset, so there is no state to copy into it")
+        for d, src in copies.items():
+            if not (0 <= d < N and mask[d]):
+                raise ArgumentError(f"reset(options={{'copy_from': ...}}): slot {d} is not reset here")
+            if any(int(k) == d for k in starts):
+                raise ArgumentError(f"reset(options=...): slot {d} has both a start route and a copy_from source")
+            if not 0 <= src < N:
+                raise ArgumentError(f"copy_from[{d}]: no slot {src} (num_envs={N})")
+            if self._done[src] or self._autoreset[src]:
+                raise ArgumentError(f"copy_from[{d}]: slot {src}'s episode is over: no state to copy")
+            if self._failed_ids[src]:
+                raise ArgumentError(f"copy_from[{d}]: slot {src} flew with a failed correction; copies start "
+                                    "from failure-free states, as start routes do")
+            if self._pool[src] != self._pool[d]:
+                raise ArgumentError(f"copy_from[{d}]: slot {src} flies another instance")
+            if src not in snap:
+                snap[src] = (int(self._cur[src]), float(self._v[src]), float(self._h[src]),
+                             self._visited[src].copy(), float(self._length[src]), int(self._count[src]),
+                             int(self._steps[src]), list(self._routes[src]))
+        return snap
+
+    def _copy_into(self, e: int, state: tuple) -> None:
+        """Slot ``e`` (just reset) at a snapshot of :meth:`_snapshot`; the caller updates the
+        feasibility."""
+        cur, v, h, visited, length, count, steps, route_ids = state
+        self._cur[e], self._v[e], self._h[e] = cur, v, h
+        self._visited[e] = visited
+        self._length[e], self._count[e], self._steps[e] = length, count, steps
+        self._routes[e] = list(route_ids)
+        s = self._statics[int(self._pool[e])]
+        assert s is not None  # every pooled slot has its entry
+        self._start_routes[e] = s.inst.indices_of(route_ids)
+
+    def set_failure_draws(self, idx: np.ndarray, u) -> None:
+        """The (just reset) slots ``idx`` draw their failures from ``u`` (one uniform on
+        [0, 1) per node and slot: (len(idx), n), or (n,) for all of them) this episode."""
+        if not self.failures:
+            raise ArgumentError("reset(options={'failure_draws': u}) needs failures=True")
+        u = np.asarray(u, dtype=float)
+        n = self.n
+        if u.shape == (n,):
+            u = np.broadcast_to(u, (idx.size, n))
+        if u.shape != (idx.size, n) or not np.all((u >= 0.0) & (u < 1.0)):
+            want = f"({n},)" if idx.size == 1 else f"({idx.size}, {n}) (or ({n},))"
+            raise ArgumentError(f"reset(options={{'failure_draws': u}}): u must be {want} uniforms in [0, 1), "
+                                "one per node")
+        self._crn[idx] = u
+        self._crn_on[idx] = True
+
+    def _start_from(self, e: int, route: list[int], branch: bool, label: str = "") -> None:
+        """Slot ``e`` (just reset) at :func:`uavgbs_env.flight.start_from` of ``route`` (flown
+        from A, nothing failed); the branch is drawn from the slot's generator. The caller
+        updates the feasibility."""
+        s = self._statics[int(self._pool[e])]
+        assert s is not None  # every pooled slot has its entry
+        rng = self._draws.generator(e) if branch else None
+        try:
+            state = start_from(s.rules, route, rng, self.max_candidates, self.max_steps)
+        except ValueError as err:
+            raise ArgumentError(f"{label or f'start_routes[{e}]'}: {err}") from None
+        self._cur[e] = state.node
+        self._v[e], self._h[e] = state.v, state.h
+        self._visited[e, list(state.visited)] = True
+        self._length[e] = state.length
+        self._count[e] = state.stations
+        self._steps[e] = len(state.route) - 1
+        self._routes[e] = self._ids[self._pool[e], list(state.route)].tolist()
+        self._start_routes[e] = list(state.route)
+
+    def start_route(self, e: int) -> list[int]:
+        """The route (node indices, A first) slot ``e``'s episode started from: ``[A]`` unless
+        ``reset(options={"start_routes": ...})`` set it."""
+        return list(self._start_routes[e])
+
+    def action_masks(self) -> np.ndarray:
+        """(N, n) bool: the valid next nodes of each episode (all False once it is over)."""
+        m = self._mask.copy()
+        done = np.flatnonzero(self._done)
+        if done.size:
+            m[done] = False
+        return m
+
+    # -- transition ---------------------------------------------------------------------------
+    def _advance(self, act: np.ndarray, j: np.ndarray, reset_idx: np.ndarray | None = None):
+        """One step of the slots ``act`` to the nodes ``j`` (in range, their episodes live);
+        the slots ``reset_idx`` are reset in the same pass (autoreset). Returns (N,) rewards,
+        terminations and truncations (zeros elsewhere)."""
+        N = self.num_envs
+        valid = self._mask[act, j]
+        rewards = np.zeros(N)
+        term = np.zeros(N, bool)
+        trunc = np.zeros(N, bool)
+        if not valid.all():
+            bad = np.flatnonzero(~valid)
+            if self.invalid_action == "raise":
+                raise ArgumentError(self._why_invalid(int(act[bad[0]]), int(j[bad[0]])))
+            inv = act[bad]
+            self._steps[inv] += 1
+            self._done[inv] = True
+            self._reason[inv] = R_INVALID
+            self._last_invalid[inv] = j[bad]
+            rewards[inv] = -self._failure_cost(self._steps[inv])
+            term[inv] = True
+        mv, jm = (act, j) if valid.all() else (act[valid], j[valid])
+        moved = self._move(mv, jm) if mv.size else None
+        if reset_idx is not None and reset_idx.size:
+            self._reset_slots(reset_idx, feasible=False)
+        # one feasibility update for every slot (moved, reset, or unchanged after an invalid
+        # action: the same state, so the same feasibility)
+        feas = self._update_feasible(self._rows, self._cur == self.dest)
+        if moved is not None:
+            self._finish(*moved, feas, rewards, term, trunc)
+        return rewards, term, trunc
+
+    def _why_invalid(self, e: int, j: int) -> str:
+        """Why node ``j`` is not a valid action of slot ``e`` (the strict mode's message)."""
+        s = self._statics[int(self._pool[e])]
+        assert s is not None  # every pooled slot has its entry
+        ids, cur = s.ids, int(self._cur[e])
+        v, h = float(self._v[e]), float(self._h[e])
+        where = f"invalid action {j} (node id {ids[j]}, kind {s.inst.kinds[j]}) from node id {ids[cur]}"
+        if self.num_envs > 1:
+            where += f" in env {e}"
+        if j == s.start:
+            why = "A cannot be flown to"
+        elif j == cur:
+            why = "it is the current node"
+        elif self._visited[e, j]:
+            why = "the station was already visited (rule 5)"
+        else:
+            bad = fly(s.rules, cur, j, v, h).violation
+            why = ("arrival limit broken: " + bad.describe(int(ids[j]))) if bad else "not in the action mask"
+        return f"{where}: {why}; use action_masks() to pick a valid node"
+
+    def _move(self, e: np.ndarray, j: np.ndarray):
+        """Fly the legs of the slots ``e`` to ``j``; returns ``(e, reward so far, at B)``
+        (:meth:`_finish` completes the step once the feasibility is updated)."""
+        rules, w, n = self._rules, self.weights, self.n
+        assert rules is not None  # built once every slot has its entry
+        pool = self._pool[e]
+        i = self._cur[e]
+        row = self._base[e] + i
+        col = np.take(self._col, e * n + j)  # j is feasible: its column was kept with the mask
+        leg = row * self.D + col
+        g = np.take(self._Gr, leg)
+        d = np.take(self._Dm, leg)
+        fj = self._base[e] + j  # flat node index (StackedRules)
+        va, ha = self._v[e] + g, self._h[e] + g  # rule 1 (as Rules.leg: v + growth)
+        failed = np.zeros(len(e), bool)
+        if self.failures and rules.p < 1.0:
+            draw = rules.problem[fj]  # Rules.can_fail: a uniform is drawn only there
+            if draw.any():
+                ed, jd = e[draw], j[draw]
+                crn = self._crn_on[ed]
+                if crn.any():  # reset(options={"failure_draws": u}): the slot's own uniforms
+                    u = np.empty(ed.size)
+                    u[crn] = self._crn[ed[crn], jd[crn]]
+                    if not crn.all():
+                        u[~crn] = self._draws.take(ed[~crn])
+                else:
+                    u = self._draws.take(ed)
+                failed[draw] = rules.draw_failure(fj[draw], u)
+        vo, ho = rules.correct_batch(fj, va, ha, failed)
+        self._v[e], self._h[e] = vo, ho
+        self._length[e] += d
+        self._steps[e] += 1
+        self._cur[e] = j
+        self._visited.reshape(-1)[e * n + j] = True
+        if self.full_info:  # the info's Python lists: an append per moving slot
+            routes = self._routes
+            for k, x in zip(e.tolist(), self._ids[pool, j].tolist()):
+                routes[k].append(x)
+        self._last_failed[e] = failed
+        fe = e[failed]
+        if fe.size:
+            for k, x in zip(fe.tolist(), self._ids[pool[failed], j[failed]].tolist()):
+                self._failed_ids[k].append(x)
+        lw = self._length_w[0] if self.P == 1 else self._length_w[pool]
+        r = -lw * d
+        st = np.take(self._is_station_f, fj)
+        self._count[e] += st
+        r = np.where(st, r - w.station, r)
+        if w.shaping:
+            ab = self._ab[0] if self.P == 1 else self._ab[pool]
+            r = r + w.shaping * (np.take(self._dist_b_f, row) - np.take(self._dist_b_f, fj)) / ab
+        at_b = j == self.dest
+        r = np.where(at_b, r + w.success, r)
+        return e, r, at_b
+
+    def _failure_cost(self, steps: np.ndarray) -> np.ndarray:
+        """:meth:`UAVGBSEnv.failure_cost` per slot (the same float64 arithmetic)."""
+        left = np.maximum(self.max_steps - steps, 0).astype(float)
+        return self.failure_penalty + self.weights.failure_per_step_left * left
+
+    def _finish(self, e, r, at_b, feas, rewards, term, trunc) -> None:
+        any_feas = feas.any(axis=1)
+        dead = ~(any_feas if e.size == self.num_envs else any_feas[e])
+        dead &= ~at_b
+        r = np.where(dead, r - self._failure_cost(self._steps[e]), r)
+        maxed = self._steps[e] >= self.max_steps
+        maxed &= ~at_b
+        maxed &= ~dead
+        self._success[e] = at_b
+        # the reasons are exclusive: R_SUCCESS = 1, R_DEAD = 2, R_MAXSTEPS = 4
+        self._reason[e] = at_b.view(np.int8) + 2 * dead.view(np.int8) + 4 * maxed.view(np.int8)
+        rewards[e] = r
+        term[e] = at_b | dead
+        trunc[e] = maxed
+        self._done[e] = at_b | dead | maxed
