@@ -123,7 +123,7 @@ class EnvCore(Observer):
             self._set_entry(k, s0)
         self._draws = _Draws(N)
         self._rows = np.arange(N)
-        self._gbuf: np.ndarray | None = None
+        self._gbuf = None
         self._init_state()
 
     def _set_max_steps(self, max_steps: int) -> None:
@@ -498,7 +498,8 @@ class EnvCore(Observer):
         # action: the same state, so the same feasibility)
         feas = self._update_feasible(self._rows, self._cur == self.dest)
         if moved is not None:
-            self._finish(*moved, feas, rewards, term, trunc)
+            e, r, at_b = moved
+            self._finish(e, r, at_b, feas, rewards, term, trunc)
         return rewards, term, trunc
 
     def _why_invalid(self, e: int, j: int) -> str:

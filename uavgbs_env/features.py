@@ -8,7 +8,6 @@ from __future__ import annotations
 import os
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 from gymnasium import spaces
@@ -402,7 +401,7 @@ def configure(instance: Instance | str | os.PathLike | None = None, preset: str 
         "global": spaces.Box(-B, B, (G,), np.float32),
         "action_mask": spaces.MultiBinary(n),
     }
-    keys = FULL_KEYS if observation == "full" else COMPACT_KEYS
+    keys: tuple[str, ...] = FULL_KEYS if observation == "full" else COMPACT_KEYS
     if mask_in_observation:
         keys += ("action_mask",)
     return EnvConfig(first, gen, params, bool(failures), invalid_action, observation, K, to_go_features,

@@ -26,7 +26,11 @@ F, G = len(FEATURE_NAMES), len(GLOBAL_NAMES)
 class Observer:
     """The observation kernels of :class:`uavgbs_env.core.EnvCore` (read its state only)."""
 
-    if TYPE_CHECKING:  # the state and tables are EnvCore's
+    _to_go: tuple[np.ndarray, np.ndarray, np.ndarray]
+    _safe_to_go: tuple[np.ndarray, np.ndarray, np.ndarray]
+    _gbuf: np.ndarray | None
+
+    if TYPE_CHECKING:  # the other state and tables are EnvCore's
         def __getattr__(self, name: str) -> Any: ...
 
     def _observe(self) -> dict[str, np.ndarray]:
