@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 from gymnasium.utils import seeding
 
+from . import kernels
 from .errors import ArgumentError
 from .features import FEATURE_NAMES, EnvConfig, _Static
 from .flight import fly, start_from
@@ -90,7 +91,12 @@ class EnvCore(Observer):
     """``num_envs`` episodes in one batched state (see the module docstring), built from the
     validated arguments ``cfg`` (:func:`uavgbs_env.features.configure`)."""
 
-    def _setup(self, cfg: EnvConfig, num_envs: int, full_info: bool) -> None:
+    def _setup(self, cfg: EnvConfig, num_envs: int, full_info: bool, compiled: bool | None = None) -> None:
+        """``compiled``: run the candidate kernel compiled (:mod:`uavgbs_env.kernels`; None:
+        when numba is installed and ``UAVGBS_NUMBA`` is not 0) or in numpy (False)."""
+        if compiled and not kernels.AVAILABLE:
+            raise ArgumentError("compiled=True needs numba (pip install 'uavgbs[fast]')")
+        self._compiled = kernels.ENABLED if compiled is None else bool(compiled)
         N = self.num_envs = int(num_envs)
         self.full_info = bool(full_info)
         self.weights = cfg.weights
@@ -121,6 +127,8 @@ class EnvCore(Observer):
         self._alloc_pool(leg_graph(s0.inst).max_degree)
         for k in range(self.P):
             self._set_entry(k, s0)
+        self._kcfg = np.array([self._relaxed, self.failures, self.to_go_features, TO_GO_LEVELS, LENGTH_GRID,
+                               ROBUST_GRID], np.int64)
         self._draws = _Draws(N)
         self._rows = np.arange(N)
         self._gbuf = None
@@ -152,30 +160,31 @@ class EnvCore(Observer):
         # ``_Static.dyn`` the error-dependent features need. One more all-zero row / column
         # each: the empty candidate slots gather zeros.
         self._LF = np.zeros((P * n * D + 1, F), f32)
-        self._dyn_z = np.zeros((9, P * n + 1), f32)
+        # Packed per flat node (the compiled kernels take few arguments; the names are views):
+        # the planes of ``_Static.dyn`` the error-dependent features need (0-8), E / grid step of
+        # the relaxed (9) and robust (10) lengths, the robust mixing probability (11).
+        rows = P * n + 1
+        self._nodef = np.zeros((12, rows), f32)
+        self._dyn_z = self._nodef[:9]
+        self._len_inv, self._rob_inv, self._rob_pr = self._nodef[9], self._nodef[10], self._nodef[11]
         # per flat node, the stations-to-go tables (``_Static.to_go_e``: best / E, via in the
-        # instance's own numbering, second / E); the extra row (empty slots) is +inf, via -1:
-        # 0 stations to go, no dead end, so zeros as features
+        # instance's own numbering, second / E; plain, then safe); the extra row (empty slots)
+        # is +inf, via -1: 0 stations to go, no dead end, so zeros as features
         L1 = TO_GO_LEVELS + 1
-        self._to_go: tuple[np.ndarray, np.ndarray, np.ndarray] = (
-            np.full((P * n + 1, L1), np.inf, f32), np.full((P * n + 1, L1), -1, np.int64),
-            np.full((P * n + 1, L1), np.inf, f32))
-        self._safe_to_go: tuple[np.ndarray, np.ndarray, np.ndarray] = (  # the same, safe=True
-            self._to_go[0].copy(), self._to_go[1].copy(), self._to_go[2].copy())
-        self._to_go_scale = np.zeros(P, f32)
-        # per flat node, the relaxed lengths to B / |AB| and E / grid step (``_Static.length_to_go``);
-        # the extra row is 0: the empty slots' to_go_length is 0 (their excess is zeroed)
-        self._len_t = np.zeros((P * n + 1, LENGTH_GRID), f32)
-        self._len_inv = np.zeros(P * n + 1, f32)
-        self._l_over_ab = np.zeros(P, f32)
-        # failures on: the robust tables (``_Static.robust_length``), the extra row 0 as above
-        # (failures off never reads them: one row)
-        rows_r = P * n + 1 if self.failures else 1
-        self._rob_f = np.zeros((rows_r, ROBUST_GRID), f32)
-        self._rob_s = np.zeros((rows_r, ROBUST_GRID), f32)
-        self._rob_inv = np.zeros(rows_r, f32)
-        self._rob_pr = np.zeros(rows_r, f32)
-        self._cap32 = np.float32(0.0)
+        self._thr = np.full((4, rows, L1), np.inf, f32)
+        self._via = np.full((2, rows, L1), -1, np.int64)
+        self._to_go = (self._thr[0], self._via[0], self._thr[1])
+        self._safe_to_go = (self._thr[2], self._via[1], self._thr[3])
+        # per flat node, the relaxed lengths to B / |AB| (``_Static.length_to_go``); the extra
+        # row is 0: the empty slots' to_go_length is 0 (their excess is zeroed)
+        self._len_t = np.zeros((rows, LENGTH_GRID), f32)
+        # failures on: the robust tables (``_Static.robust_length``, after failure / success),
+        # the extra row 0 as above (failures off never reads them: one row)
+        self._rob = np.zeros((2, rows if self.failures else 1, ROBUST_GRID), f32)
+        self._rob_f, self._rob_s = self._rob[0], self._rob[1]
+        # per instance: L / |AB|, 1 / legs needed, the clip flag, cap / E (the same at every node)
+        self._pool32 = np.zeros((4, P), f32)
+        self._l_over_ab, self._to_go_scale = self._pool32[0], self._pool32[1]
         # per flat node, float64 copies for the global features
         self._dist_b_s64 = np.zeros(P * n)
         self._b_reach64 = np.zeros(P * n)
@@ -209,6 +218,8 @@ class EnvCore(Observer):
             feas = np.zeros((self.num_envs, self.D), bool)
             feas[:, :self._feas.shape[1]] = self._feas
             self._feas: np.ndarray = feas
+            self._mask[:] = False  # every row is scattered again at the next observation
+            self._prev = np.full((self.num_envs, self.D), -1, np.int64)
 
     def _set_entry(self, k: int, s: _Static) -> None:
         n = self.n
@@ -242,7 +253,7 @@ class EnvCore(Observer):
         self._dyn_z[:, rows] = s.dyn[[0, 1, 2, 3, 4, 5, 6, 7, 10]]
         # cap / E is the same for every node: a float32 scalar in the minimum (exact)
         assert np.all(s.dyn[8:10] == s.dyn[8, 0])
-        self._cap32 = s.dyn[8, 0] if n else np.float32(0.0)
+        self._pool32[3, k] = s.dyn[8, 0] if n else np.float32(0.0)
         if self.to_go_features:
             (best, via, second), (s_best, s_via, s_second) = self._to_go, self._safe_to_go
             best[rows], via[rows], second[rows] = s.to_go_e
@@ -265,6 +276,7 @@ class EnvCore(Observer):
         w = self.weights.length
         self._length_w[k] = self.weights.station / s.length_bound if w is None else float(w)
         self._clip_f[k], self._clip_g[k] = s.clip_features, s.clip_global
+        self._pool32[2, k] = s.clip_features
         self._statics[k] = s
         if self._rules is None:
             full = [x for x in self._statics if x is not None]
@@ -308,6 +320,7 @@ class EnvCore(Observer):
         self._feas = np.zeros((N, D), bool)
         self._mask = np.zeros((N, n), bool)
         self._mask_pos = np.zeros(0, np.int64)
+        self._prev = np.full((N, D), -1, np.int64)  # the compiled kernel's mask_pos: last feasible targets
         self._col = np.zeros((N, n), np.int64)  # column (slot) of each feasible target in its padded row
         self._autoreset = np.zeros(N, bool)
         self._cand_trunc = np.zeros(N, bool)

@@ -8,9 +8,11 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from . import kernels
 from .features import (
     FEATURE_NAMES,
     GLOBAL_NAMES,
+    LENGTH_EXCESS_CAP,
     OBS_BOUND,
     _length_planes,
     _robust_completion,
@@ -37,89 +39,95 @@ class Observer:
         N, K, D = self.num_envs, self.max_candidates, self.D
         f32 = np.float32
         pool, cur = self._pool, self._cur
-        # every feasible leg, row-major: per slot, in row order (targets closest to B first)
-        feas = self._feas
-        n_feas = feas.sum(axis=1)
-        self._cand_trunc = n_feas > K
-        fl = np.flatnonzero(feas)
-        r = np.repeat(self._rows, n_feas)
-        c = fl - r * D
-        fi = self._base + cur  # flat index of each slot's node
-        leg = fi[r] * D + c    # flat (row, slot) index of each feasible leg
-        tgt = np.take(self._T, leg)
-        self._scatter_mask(r, tgt, c)
-        # the candidates: the first K feasible slots of each row, at positions r * K + rank
-        # (N K, past the end, for the others)
-        NK = N * K
-        rank = np.arange(r.size) - np.repeat(np.cumsum(n_feas) - n_feas, n_feas)
-        pos = r * K + rank
-        pos[rank >= K] = NK
-        cand = np.zeros(NK + 1, np.int64)
-        cand[pos] = tgt
-        cm = np.zeros(NK + 1, np.int8)
-        cm[pos] = 1
-        candidates = cand[:NK].reshape(N, K)
-        cmask = cm[:NK].reshape(N, K)
-        ve = self._v / self.E
-        he = self._h / self.E
-        ve32 = ve.astype(f32)
-        he32 = he.astype(f32)
-        # candidate features: each candidate's leg row (every feature that does not depend
-        # on the errors), then the scalar env's float32 arithmetic (``_candidate_features``)
-        # on the error-dependent ones, contiguous per feature. Most slots filled (the
-        # training K = 16): gathered straight into the (N K, F) output, the empty slots from
-        # the zero row; few filled (K = 64): computed on the candidates only, then scattered.
-        # "relaxed" order: every feasible leg's features first (the sparse path), ranked below
-        kept = rank < K if not self._relaxed else np.ones(r.size, dtype=bool)
-        M = int(np.count_nonzero(kept))
-        dense = 5 * M >= 3 * NK and not self._relaxed
-        if dense:
-            legs = np.full(NK + 1, self._LF.shape[0] - 1)
-            legs[pos] = leg
-            legs = legs[:NK]
-            node = np.full(NK + 1, self._dyn_z.shape[1] - 1)
-            node[pos] = tgt if self.P == 1 else self._base[r] + tgt  # flat node index of each candidate
-            node = node[:NK]
-            # errors / E per slot; +0 in the empty slots (errors are >= 0, so x * 0 == +0,
-            # and every error-dependent feature of a zero row with zero errors is +0)
-            cmf = cm[:NK]
-            vs = np.repeat(ve32, K)
-            vs *= cmf
-            hs = np.repeat(he32, K)
-            hs *= cmf
+        if self._compiled:
+            candidates, cmask, cfeat, n_feas, fewest, best, best_r = self._candidates_compiled()
+            ve, he = self._v / self.E, self._h / self.E
+            ve32, he32 = ve.astype(f32), he.astype(f32)
+            fi = self._base + cur
         else:
-            if M < r.size:
-                r, leg, tgt, pos = r[kept], leg[kept], tgt[kept], pos[kept]
-            legs = leg
-            node = tgt if self.P == 1 else self._base[r] + tgt
-            vs = ve32[r]
-            hs = he32[r]
-        cf = np.take(self._LF, legs, axis=0)  # (slots, F); growth / E in column 10
-        np.add(vs, cf[:, 10], out=vs)  # errors on arrival / E (ge + v, as the scalar env)
-        np.add(hs, cf[:, 10], out=hs)
-        dyn = np.empty((18, cf.shape[0]), f32)  # planes 10-17 (rows 0-9 unused)
-        self._fill_dynamic(dyn, np.take(self._dyn_z, node, axis=1), vs, hs)
-        cf[:, 10:18] = dyn[10:].T
-        # stations to go (planes 21-23): the scalar env's to_go_counts on gathered thresholds
-        fewest, best, best_r = np.zeros(N, np.int64), np.full(N, np.inf, f32), np.full(N, np.inf, f32)
-        if self.to_go_features:
-            fewest, best, best_r = self._to_go_fill(cf, node, cm, r, pool, dense)
-        if self._clip_f.any():
-            clip = np.repeat(self._clip_f[pool], K) if dense else self._clip_f[pool[r]]
-            cf[clip] = np.clip(cf[clip], -OBS_BOUND, OBS_BOUND)
-        if self._relaxed and r.size:
-            # rank each slot's feasible legs (r is sorted: the slots stay grouped, and the sort
-            # is stable on the row order, closest to B first), then keep the first K per slot
-            o = np.lexsort((*relaxed_keys(cf.T, self.failures), r))
-            cf, tgt = cf[o], tgt[o]
-            cand[pos] = tgt  # `candidates` is a view of cand: it now lists them in this order
-            top = pos < NK
-            cf, pos = cf[top], pos[top]
-        if dense:
-            cfeat = cf.reshape(N, K, F)
-        else:
-            cfeat = np.zeros((N, K, F), f32)
-            cfeat.reshape(NK, F)[pos] = cf
+            # every feasible leg, row-major: per slot, in row order (targets closest to B first)
+            feas = self._feas
+            n_feas = feas.sum(axis=1)
+            self._cand_trunc = n_feas > K
+            fl = np.flatnonzero(feas)
+            r = np.repeat(self._rows, n_feas)
+            c = fl - r * D
+            fi = self._base + cur  # flat index of each slot's node
+            leg = fi[r] * D + c    # flat (row, slot) index of each feasible leg
+            tgt = np.take(self._T, leg)
+            self._scatter_mask(r, tgt, c)
+            # the candidates: the first K feasible slots of each row, at positions r * K + rank
+            # (N K, past the end, for the others)
+            NK = N * K
+            rank = np.arange(r.size) - np.repeat(np.cumsum(n_feas) - n_feas, n_feas)
+            pos = r * K + rank
+            pos[rank >= K] = NK
+            cand = np.zeros(NK + 1, np.int64)
+            cand[pos] = tgt
+            cm = np.zeros(NK + 1, np.int8)
+            cm[pos] = 1
+            candidates = cand[:NK].reshape(N, K)
+            cmask = cm[:NK].reshape(N, K)
+            ve = self._v / self.E
+            he = self._h / self.E
+            ve32 = ve.astype(f32)
+            he32 = he.astype(f32)
+            # candidate features: each candidate's leg row (every feature that does not depend
+            # on the errors), then the scalar env's float32 arithmetic (``_candidate_features``)
+            # on the error-dependent ones, contiguous per feature. Most slots filled (the
+            # training K = 16): gathered straight into the (N K, F) output, the empty slots from
+            # the zero row; few filled (K = 64): computed on the candidates only, then scattered.
+            # "relaxed" order: every feasible leg's features first (the sparse path), ranked below
+            kept = rank < K if not self._relaxed else np.ones(r.size, dtype=bool)
+            M = int(np.count_nonzero(kept))
+            dense = 5 * M >= 3 * NK and not self._relaxed
+            if dense:
+                legs = np.full(NK + 1, self._LF.shape[0] - 1)
+                legs[pos] = leg
+                legs = legs[:NK]
+                node = np.full(NK + 1, self._dyn_z.shape[1] - 1)
+                node[pos] = tgt if self.P == 1 else self._base[r] + tgt  # flat node index of each candidate
+                node = node[:NK]
+                # errors / E per slot; +0 in the empty slots (errors are >= 0, so x * 0 == +0,
+                # and every error-dependent feature of a zero row with zero errors is +0)
+                cmf = cm[:NK]
+                vs = np.repeat(ve32, K)
+                vs *= cmf
+                hs = np.repeat(he32, K)
+                hs *= cmf
+            else:
+                if M < r.size:
+                    r, leg, tgt, pos = r[kept], leg[kept], tgt[kept], pos[kept]
+                legs = leg
+                node = tgt if self.P == 1 else self._base[r] + tgt
+                vs = ve32[r]
+                hs = he32[r]
+            cf = np.take(self._LF, legs, axis=0)  # (slots, F); growth / E in column 10
+            np.add(vs, cf[:, 10], out=vs)  # errors on arrival / E (ge + v, as the scalar env)
+            np.add(hs, cf[:, 10], out=hs)
+            dyn = np.empty((18, cf.shape[0]), f32)  # planes 10-17 (rows 0-9 unused)
+            self._fill_dynamic(dyn, np.take(self._dyn_z, node, axis=1), vs, hs)
+            cf[:, 10:18] = dyn[10:].T
+            # stations to go (planes 21-23): the scalar env's to_go_counts on gathered thresholds
+            fewest, best, best_r = np.zeros(N, np.int64), np.full(N, np.inf, f32), np.full(N, np.inf, f32)
+            if self.to_go_features:
+                fewest, best, best_r = self._to_go_fill(cf, node, cm, r, pool, dense)
+            if self._clip_f.any():
+                clip = np.repeat(self._clip_f[pool], K) if dense else self._clip_f[pool[r]]
+                cf[clip] = np.clip(cf[clip], -OBS_BOUND, OBS_BOUND)
+            if self._relaxed and r.size:
+                # rank each slot's feasible legs (r is sorted: the slots stay grouped, and the sort
+                # is stable on the row order, closest to B first), then keep the first K per slot
+                o = np.lexsort((*relaxed_keys(cf.T, self.failures), r))
+                cf, tgt = cf[o], tgt[o]
+                cand[pos] = tgt  # `candidates` is a view of cand: it now lists them in this order
+                top = pos < NK
+                cf, pos = cf[top], pos[top]
+            if dense:
+                cfeat = cf.reshape(N, K, F)
+            else:
+                cfeat = np.zeros((N, K, F), f32)
+                cfeat.reshape(NK, F)[pos] = cf
         ve32 = ve32[:, None]
         he32 = he32[:, None]
         obs: dict[str, np.ndarray] = {}
@@ -138,6 +146,33 @@ class Observer:
         if self.mask_in_observation:
             obs["action_mask"] = self.action_masks().view(np.int8)
         return {key: obs[key] for key in self._obs_keys}
+
+    def _candidates_compiled(self):
+        """The candidates from :func:`uavgbs_env.kernels.candidates` (the same values as the
+        numpy path above), then the log scale of planes 25 and 29 in numpy."""
+        N, K = self.num_envs, self.max_candidates
+        f32 = np.float32
+        err32 = np.empty((2, N), f32)
+        err32[0] = self._v / self.E
+        err32[1] = self._h / self.E
+        cand = np.zeros((N, K), np.int64)
+        cm = np.zeros((N, K), np.int8)
+        cf = np.zeros((N, K, F), f32)
+        outi = np.zeros((2, N), np.int64)
+        outf = np.zeros((2, N), f32)
+        kernels.candidates(self._feas, self._cur, err32, self._base, self._pool, self._T, self._LF, self._nodef,
+                           self._thr, self._via, self._len_t, self._rob, self._pool32, self._kcfg,
+                           cand, cm, cf, outi, outf, self._mask, self._col, self._prev)
+        if self.to_go_features:
+            for k in ((25, 29) if self.failures else (25,)):
+                x = np.ascontiguousarray(cf[:, :, k])
+                y = np.log2(f32(1.0) + np.abs(x))
+                np.copysign(y, x, out=y)
+                y[~np.isfinite(y)] = LENGTH_EXCESS_CAP
+                np.clip(y, -LENGTH_EXCESS_CAP, LENGTH_EXCESS_CAP, out=cf[:, :, k])
+        n_feas = outi[1]
+        self._cand_trunc = n_feas > K
+        return cand, cm, cf, n_feas, outi[0], outf[0], outf[1]
 
     def _to_go_fill(self, cf, node, cm, r, pool, dense) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Planes 21-29 of the candidate rows ``cf`` (``node``: their flat node indices);
@@ -194,7 +229,7 @@ class Observer:
     def _fill_dynamic(self, out, d, arr_v, arr_h) -> None:
         """Feature planes 10-17 (``out[k]``) from the arrival errors / E; ``d[k]`` are the
         planes 0-7 and 10 of ``_Static.dyn`` for the same nodes (the scalar env's
-        arithmetic; its planes 8-9, cap / E, are the same at every node: ``_cap32``)."""
+        arithmetic; its planes 8-9, cap / E, are the same at every node: ``_pool32[3]``)."""
         np.multiply(arr_v, d[0], out=out[10])
         np.multiply(arr_h, d[1], out=out[11])
         np.subtract(d[2], arr_v, out=out[12])
@@ -203,9 +238,9 @@ class Observer:
         np.multiply(arr_h, d[5], out=out[15])
         np.maximum(out[14], out[15], out=out[16])
         np.subtract(d[8], out[16], out=out[16])
-        np.minimum(arr_v, self._cap32, out=arr_v)
+        np.minimum(arr_v, self._pool32[3, 0], out=arr_v)
         arr_v *= d[6]
-        np.minimum(arr_h, self._cap32, out=arr_h)
+        np.minimum(arr_h, self._pool32[3, 0], out=arr_h)
         arr_h *= d[7]
         np.add(arr_v, arr_h, out=out[17])
 

@@ -73,7 +73,7 @@ class UAVGBSVectorEnv(EnvCore, VectorEnv):
 
     def __init__(self, num_envs: int = 1, full_info: bool = True, render_mode: str | None = None,
                  autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP,
-                 max_episode_steps: int | None = None, **kwargs: Any) -> None:
+                 max_episode_steps: int | None = None, compiled: bool | None = None, **kwargs: Any) -> None:
         if render_mode is not None:
             raise ArgumentError("UAVGBSVectorEnv does not render; use gym.make_vec(..., vectorization_mode='sync')")
         if isinstance(num_envs, (bool, np.bool_)) or int(num_envs) != num_envs or num_envs < 1:
@@ -89,7 +89,7 @@ class UAVGBSVectorEnv(EnvCore, VectorEnv):
                 raise ArgumentError("give max_steps or max_episode_steps, not both")
             kwargs["max_steps"] = max_episode_steps
         cfg = configure(**kwargs)
-        self._setup(cfg, int(num_envs), full_info)
+        self._setup(cfg, int(num_envs), full_info, compiled)
         self.render_mode = None
         self.single_observation_space = cfg.observation_space
         self.single_action_space = cfg.action_space

@@ -1,0 +1,179 @@
+"""Compiled form of the env core's candidate kernel (numba, an optional dependency).
+
+:func:`candidates` computes, per slot, what :meth:`uavgbs_env.observe.Observer._observe`'s
+numpy path computes for the candidates (the mask scatter, the feasible legs' feature rows,
+the stations-to-go and length planes, the relaxed ranking, the cut to K) in one call, with
+the same float32 operations in the same order, so the two paths are bit for bit equal
+(``tests/test_vector_env.py`` checks it). The one step left to numpy is the signed log2
+scale of planes 25 and 29 (:func:`uavgbs_env.features._length_planes`): numpy's SIMD
+``log2`` and libm's differ in the last bit, so the kernel leaves ``1e4 (est - best)`` there.
+
+Without numba (or with ``UAVGBS_NUMBA=0``) the core runs its numpy path.
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+try:  # pragma: no cover - which branch runs depends on the installation
+    import numba
+except ImportError:  # pragma: no cover
+    numba = None
+
+AVAILABLE = numba is not None
+ENABLED = AVAILABLE and os.environ.get("UAVGBS_NUMBA", "1") != "0"
+
+_ONE = np.float32(1.0)
+_E4 = np.float32(1e4)
+_CAP_LEN = np.float32(4.0)
+_BOUND = np.float32(1000.0)
+_INF = np.float32(np.inf)
+
+
+def _njit(f):
+    return numba.njit(cache=True, nogil=True)(f) if numba is not None else f
+
+
+@_njit
+def _counts(thr, via, k, node, prev, e, levels):
+    """:func:`leggraph.to_go_counts` of :func:`leggraph.gather_to_go` for one leg."""
+    n_go = 0
+    for lv in range(levels):
+        t = thr[k + 1, node, lv] if via[k // 2, node, lv] == prev else thr[k, node, lv]
+        if t < e:
+            n_go += 1
+    t = thr[k + 1, node, levels] if via[k // 2, node, levels] == prev else thr[k, node, levels]
+    dead = e > t
+    return (levels if dead else n_go), dead
+
+
+@_njit
+def _bin(x, grid):
+    """:func:`leggraph.length_bins` of one float32 product."""
+    b = np.floor(x)
+    if b < 0:
+        return 0
+    if b > grid - 1:
+        return grid - 1
+    return int(b)
+
+
+@_njit
+def candidates(feas, cur, err32, base, pool, T, LF, nodef, thr, via, len_t, rob, pool32, cfg,
+               cand, cm, cf, outi, outf, mask, col, prev):
+    """See the module docstring. ``cfg``: (relaxed, failures, to_go, levels, length grid,
+    robust grid); outputs ``cand, cm, cf`` (zeroed by the caller), ``outi`` (fewest, number
+    feasible), ``outf`` (best relaxed length, best robust length) per slot; ``mask``/``col``
+    are the (N, n) mask and columns, ``prev`` (N, D) last step's feasible targets (-1 pad)."""
+    N, D = feas.shape
+    K = cand.shape[1]
+    F = cf.shape[2]
+    relaxed, failures, to_go = cfg[0] != 0, cfg[1] != 0, cfg[2] != 0
+    levels, lgrid, rgrid = cfg[3], cfg[4], cfg[5]
+    cap = pool32[3, 0]
+    rows = np.zeros((D, F), np.float32)
+    tgts = np.zeros(D, np.int64)
+    ngo = np.zeros(D, np.int64)
+    est = np.zeros(D, np.float32)
+    estr = np.zeros(D, np.float32)
+    for e in range(N):
+        for q in range(D):
+            t = prev[e, q]
+            if t < 0:
+                break
+            mask[e, t] = False
+            prev[e, q] = -1
+        fi = base[e] + cur[e]
+        pl = pool[e]
+        loab, scale, clip = pool32[0, pl], pool32[1, pl], pool32[2, pl] != 0
+        ve, he = err32[0, e], err32[1, e]
+        m = 0
+        nf = 0
+        for c in range(D):
+            if not feas[e, c]:
+                continue
+            t = T[fi, c]
+            mask[e, t] = True
+            col[e, t] = c
+            prev[e, nf] = t
+            nf += 1
+            if m >= K and not relaxed:
+                continue
+            row = rows[m]
+            leg = fi * D + c
+            for f in range(F):
+                row[f] = LF[leg, f]
+            node = base[e] + t
+            g = row[10]
+            av = ve + g
+            ah = he + g
+            row[10] = av * nodef[0, node]
+            row[11] = ah * nodef[1, node]
+            row[12] = nodef[2, node] - av
+            row[13] = nodef[3, node] - ah
+            row[14] = av * nodef[4, node]
+            row[15] = ah * nodef[5, node]
+            row[16] = nodef[8, node] - max(row[14], row[15])
+            row[17] = min(av, cap) * nodef[6, node] + min(ah, cap) * nodef[7, node]
+            tgts[m] = t
+            if to_go:
+                ea = max(row[14], row[15])
+                ngo[m], dead = _counts(thr, via, 0, node, cur[e], ea, levels)
+                row[21] = np.float32(ngo[m]) * scale
+                row[23] = np.float32(1.0) if dead else np.float32(0.0)
+                est[m] = len_t[node, _bin(ea * nodef[9, node], lgrid)] + row[3] * loab
+                s_go, s_dead = _counts(thr, via, 2, node, cur[e], ea, levels)
+                row[26] = np.float32(s_go) * scale
+                row[27] = np.float32(1.0) if s_dead else np.float32(0.0)
+                if failures:
+                    rb = _bin(ea * nodef[10, node], rgrid)
+                    fr, sr, pr = rob[0, node, rb], rob[1, node, rb], nodef[11, node]
+                    x = pr * sr + (_ONE - pr) * fr if pr > 0 else fr
+                    estr[m] = (_INF if dead else x) + row[3] * loab
+            m += 1
+        outi[1, e] = nf
+        fewest = levels + 1
+        best = _INF
+        best_r = _INF
+        if to_go:
+            for q in range(m):
+                fewest = min(fewest, ngo[q])
+            for q in range(m):
+                if ngo[q] == fewest:
+                    best = min(best, est[q])
+                best_r = min(best_r, estr[q])
+            for q in range(m):
+                row = rows[q]
+                row[22] = np.float32(min(max(ngo[q] - fewest, 0), 4))
+                row[24] = min(est[q], _CAP_LEN)
+                row[25] = (est[q] - best) * _E4
+                if failures:
+                    row[28] = min(estr[q], _CAP_LEN)
+                    row[29] = (estr[q] - best_r) * _E4
+                else:
+                    row[28] = np.float32(0.0)
+                    row[29] = np.float32(0.0)
+        outi[0, e] = 0 if fewest == levels + 1 else fewest
+        outf[0, e] = best
+        outf[1, e] = best_r
+        if clip:  # planes 25 and 29 are raw here; the log scale keeps them within +-10
+            for q in range(m):
+                for f in range(F):
+                    if f != 25 and f != 29:
+                        rows[q, f] = min(max(rows[q, f], -_BOUND), _BOUND)
+        order = np.arange(m)
+        if relaxed and m > 1:  # np.lexsort(relaxed_keys(...)): stable passes, least significant first
+            order = order[np.argsort(rows[:m, 24], kind="mergesort")]
+            order = order[np.argsort(rows[order, 21], kind="mergesort")]
+            order = order[np.argsort(rows[order, 23], kind="mergesort")]
+            if failures:
+                order = order[np.argsort(rows[order, 28], kind="mergesort")]
+            order = order[np.argsort(_ONE - rows[order, 7], kind="mergesort")]
+        for q in range(min(m, K)):
+            o = order[q]
+            cand[e, q] = tgts[o]
+            cm[e, q] = 1
+            for f in range(F):
+                cf[e, q, f] = rows[o, f]
