@@ -172,7 +172,7 @@ class EnvCore(Observer):
         # is +inf, via -1: 0 stations to go, no dead end, so zeros as features
         L1 = TO_GO_LEVELS + 1
         self._thr = np.full((4, rows, L1), np.inf, f32)
-        self._via = np.full((2, rows, L1), -1, np.int64)
+        self._via = np.full((2, rows, L1), -1, np.int32)  # node numbers: int32 halves the gathers
         self._to_go = (self._thr[0], self._via[0], self._thr[1])
         self._safe_to_go = (self._thr[2], self._via[1], self._thr[3])
         # per flat node, the relaxed lengths to B / |AB| (``_Static.length_to_go``); the extra

@@ -39,12 +39,12 @@ def _njit(f):
 @_njit
 def _counts(thr, via, k, node, prev, e, levels):
     """:func:`leggraph.to_go_counts` of :func:`leggraph.gather_to_go` for one leg."""
+    best, second, back = thr[k, node], thr[k + 1, node], via[k // 2, node]
     n_go = 0
     for lv in range(levels):
-        t = thr[k + 1, node, lv] if via[k // 2, node, lv] == prev else thr[k, node, lv]
-        if t < e:
-            n_go += 1
-    t = thr[k + 1, node, levels] if via[k // 2, node, levels] == prev else thr[k, node, levels]
+        t = second[lv] if back[lv] == prev else best[lv]
+        n_go += t < e
+    t = second[levels] if back[levels] == prev else best[levels]
     dead = e > t
     return (levels if dead else n_go), dead
 
@@ -58,6 +58,21 @@ def _bin(x, grid):
     if b > grid - 1:
         return grid - 1
     return int(b)
+
+
+@_njit
+def _before(rows, a, b, failures):
+    """Whether leg row ``a`` ranks strictly before ``b`` in the relaxed order
+    (:func:`uavgbs_env.features.relaxed_keys`, most significant key first)."""
+    ka, kb = _ONE - rows[a, 7], _ONE - rows[b, 7]
+    if ka != kb:
+        return ka < kb
+    if failures and rows[a, 28] != rows[b, 28]:
+        return rows[a, 28] < rows[b, 28]
+    for f in (23, 21, 24):
+        if rows[a, f] != rows[b, f]:
+            return rows[a, f] < rows[b, f]
+    return False
 
 
 @_njit
@@ -78,6 +93,7 @@ def candidates(feas, cur, err32, base, pool, T, LF, nodef, thr, via, len_t, rob,
     ngo = np.zeros(D, np.int64)
     est = np.zeros(D, np.float32)
     estr = np.zeros(D, np.float32)
+    order = np.zeros(D, np.int64)
     for e in range(N):
         for q in range(D):
             t = prev[e, q]
@@ -163,14 +179,16 @@ def candidates(feas, cur, err32, base, pool, T, LF, nodef, thr, via, len_t, rob,
                 for f in range(F):
                     if f != 25 and f != 29:
                         rows[q, f] = min(max(rows[q, f], -_BOUND), _BOUND)
-        order = np.arange(m)
-        if relaxed and m > 1:  # np.lexsort(relaxed_keys(...)): stable passes, least significant first
-            order = order[np.argsort(rows[:m, 24], kind="mergesort")]
-            order = order[np.argsort(rows[order, 21], kind="mergesort")]
-            order = order[np.argsort(rows[order, 23], kind="mergesort")]
-            if failures:
-                order = order[np.argsort(rows[order, 28], kind="mergesort")]
-            order = order[np.argsort(_ONE - rows[order, 7], kind="mergesort")]
+        for q in range(m):
+            order[q] = q
+        if relaxed:  # np.lexsort(relaxed_keys(...)): a stable insertion sort on the same keys
+            for q in range(1, m):
+                o = order[q]
+                p = q
+                while p > 0 and _before(rows, o, order[p - 1], failures):
+                    order[p] = order[p - 1]
+                    p -= 1
+                order[p] = o
         for q in range(min(m, K)):
             o = order[q]
             cand[e, q] = tgts[o]

@@ -164,12 +164,16 @@ class Observer:
                            self._thr, self._via, self._len_t, self._rob, self._pool32, self._kcfg,
                            cand, cm, cf, outi, outf, self._mask, self._col, self._prev)
         if self.to_go_features:
-            for k in ((25, 29) if self.failures else (25,)):
-                x = np.ascontiguousarray(cf[:, :, k])
-                y = np.log2(f32(1.0) + np.abs(x))
-                np.copysign(y, x, out=y)
-                y[~np.isfinite(y)] = LENGTH_EXCESS_CAP
-                np.clip(y, -LENGTH_EXCESS_CAP, LENGTH_EXCESS_CAP, out=cf[:, :, k])
+            planes = (25, 29) if self.failures else (25,)
+            x = np.ascontiguousarray(cf[:, :, planes])
+            y = np.abs(x)
+            y += f32(1.0)
+            np.log2(y, out=y)
+            np.copysign(y, x, out=y)
+            y[~np.isfinite(y)] = LENGTH_EXCESS_CAP  # no NaN left: the clip is a min and a max
+            np.maximum(y, f32(-LENGTH_EXCESS_CAP), out=y)
+            np.minimum(y, f32(LENGTH_EXCESS_CAP), out=y)
+            cf[:, :, planes] = y
         n_feas = outi[1]
         self._cand_trunc = n_feas > K
         return cand, cm, cf, n_feas, outi[0], outf[0], outf[1]
