@@ -41,14 +41,59 @@ def brute_force_mask(env: UAVGBSEnv) -> np.ndarray:
 
 # -- registration and API ------------------------------------------------------------------
 def test_registered_and_make():
-    assert "UAVGBS-v0" in gym.registry
+    assert "UAVGBS-v1" in gym.registry and "UAVGBS-v0" in gym.registry
     uavgbs_env._register_env()  # a second registration is a no-op, not an error
-    for env_id in ("UAVGBS-v0", "uavgbs_env:UAVGBS-v0"):
+    for env_id in ("UAVGBS-v1", "uavgbs_env:UAVGBS-v1"):
         env = gym.make(env_id, instance="generated:20:3", observation="compact")
         obs, info = env.reset(seed=0)
         assert env.observation_space.contains(obs)
         assert info["route"] == [0] and info["count"] == 0
         env.close()
+    # v1's default observation is the compact one; v0 is the same env with its old default, full
+    assert "nodes" not in gym.make("UAVGBS-v1", instance="generated:20:3").observation_space.spaces
+    assert "nodes" in gym.make("UAVGBS-v0", instance="generated:20:3").observation_space.spaces
+    assert uavgbs_env.UAVGBSEnv is UAVGBSEnv and uavgbs_env.UAVGBSVectorEnv.__name__ == "UAVGBSVectorEnv"
+
+
+@pytest.mark.parametrize("bad", [3.0, 3.9, "3", True, np.bool_(True), None, np.float32(2.0), [3, 4]])
+def test_actions_must_be_integer_node_indices(bad):
+    """The one action rule of both envs: integers (numpy ones too) only, nothing read as one."""
+    from uavgbs_env.vector_env import UAVGBSVectorEnv
+
+    env = UAVGBSEnv("generated:20:3")
+    env.reset(seed=0)
+    j = int(np.flatnonzero(env.action_masks())[0])
+    with pytest.raises(ValueError, match="not a node index"):
+        env.step(bad)
+    assert env.steps == 0
+    env.step(np.int32(j))  # numpy integers are node indices
+    venv = UAVGBSVectorEnv(2, instance="generated:20:3")
+    venv.reset(seed=0)
+    with pytest.raises(ValueError, match="node ind|shape"):
+        venv.step(np.array([bad, bad], dtype=object) if not isinstance(bad, list) else np.array([bad, bad]))
+    with pytest.raises(ValueError, match="not node indices"):
+        venv.step(np.array([j + 0.9, j + 0.9]))
+    with pytest.raises(ValueError, match="seed"):
+        venv.reset(seed="abc")  # not three seeds
+    venv.step(np.array([j, j], dtype=np.int16))
+
+
+def test_time_limit_mask_in_observation_and_reason_code():
+    env = gym.make("UAVGBS-v1", instance="generated:200:0", failures=False, max_steps=2,
+                   mask_in_observation=True)
+    obs, info = env.reset(seed=0)
+    assert np.array_equal(obs["action_mask"], info["action_mask"].astype(np.int8))
+    assert env.observation_space.contains(obs) and info["reason_code"] == 0
+    for _ in range(2):
+        mask = env.unwrapped.action_masks()
+        mask[env.unwrapped.instance.dest] = False
+        obs, _, term, trunc, info = env.step(int(np.flatnonzero(mask)[0]))
+    assert trunc and not term and info["reason"] == "max_steps" and info["reason_code"] == 4
+    assert not obs["action_mask"].any()
+    assert UAVGBSEnv("generated:20:3", candidate_order="distance").candidate_order == "b"
+    venv = gym.make_vec("UAVGBS-v1", num_envs=2, vectorization_mode="vector_entry_point",
+                        instance="generated:200:0", max_episode_steps=5)
+    assert venv.unwrapped.max_steps == 5
 
 
 @pytest.mark.parametrize("observation", ["full", "compact"])
@@ -524,7 +569,7 @@ def test_failure_penalty_per_step_left(ds1):
     bad = int(np.flatnonzero(~env.action_masks())[1])
     _, r, term, _, info = env.step(bad)
     assert term and info["reason"] == "invalid_action" and r == -(10.0 + 2.0 * 19)
-    venv = gym.make_vec("UAVGBS-v0", num_envs=2, vectorization_mode="vector_entry_point", **kw)
+    venv = gym.make_vec("UAVGBS-v1", num_envs=2, vectorization_mode="vector_entry_point", **kw)
     venv.reset(seed=0)
     _, rv, tv, _, _ = venv.step(np.array([bad, bad]))
     assert tv.all() and np.all(rv == r)

@@ -13,6 +13,7 @@ from uavgbs_env.flight import FlightState, advance, advance_batch
 from uavgbs_env.generator import GeneratorConfig, generate
 from uavgbs_env.leggraph import LegGraph
 from uavgbs_env.route import simulate, simulate_batch
+from uavgbs_env import kernels
 from uavgbs_env.vector_env import UAVGBSVectorEnv
 
 
@@ -172,14 +173,18 @@ def _cmp(a, b, path=""):
 
 def lockstep(kwargs, num_envs, steps, seed=0, unmasked=0.0):
     """Drive both vector envs with the same seeded random valid actions; returns env-steps."""
-    mine = gym.make_vec("UAVGBS-v0", num_envs=num_envs, vectorization_mode="vector_entry_point", **kwargs)
-    ref = gym.make_vec("UAVGBS-v0", num_envs=num_envs, vectorization_mode="sync", **kwargs)
+    mine = gym.make_vec("UAVGBS-v1", num_envs=num_envs, vectorization_mode="vector_entry_point", **kwargs)
+    ref = gym.make_vec("UAVGBS-v1", num_envs=num_envs, vectorization_mode="sync", **kwargs)
+    # the core's other path (numpy where numba compiles, or compiled where it runs numpy): bit for bit
+    plain = UAVGBSVectorEnv(num_envs, compiled=not mine.unwrapped._compiled, **kwargs) if kernels.AVAILABLE else None
     assert isinstance(mine.unwrapped, UAVGBSVectorEnv)
     assert mine.observation_space == ref.observation_space and mine.action_space == ref.action_space
     o1, i1 = mine.reset(seed=seed)
     o2, i2 = ref.reset(seed=seed)
     _cmp(o1, o2, "reset/obs")
     _cmp(i1, i2, "reset/info")
+    if plain is not None:
+        _cmp(o1, plain.reset(seed=seed)[0], "reset/obs (other path)")
     rng = np.random.default_rng(seed)
     episodes = 0
     for t in range(steps):
@@ -193,6 +198,9 @@ def lockstep(kwargs, num_envs, steps, seed=0, unmasked=0.0):
         out1, out2 = mine.step(acts), ref.step(acts)
         for name, x, y in zip(("obs", "reward", "terminated", "truncated", "info"), out1, out2):
             _cmp(x, y, f"t{t}/{name}")
+        if plain is not None:
+            for name, x, y in zip(("obs", "reward", "terminated", "truncated", "info"), out1, plain.step(acts)):
+                _cmp(x, y, f"t{t}/{name} (other path)")
         episodes += int(np.sum(out1[2] | out1[3]))
     mine.close()
     ref.close()
@@ -296,7 +304,7 @@ def test_masks_equal_brute_force(ds1):
 
 
 def test_vector_api_and_metadata(ds1):
-    env = gym.make_vec("UAVGBS-v0", num_envs=3, vectorization_mode="vector_entry_point",
+    env = gym.make_vec("UAVGBS-v1", num_envs=3, vectorization_mode="vector_entry_point",
                        instance="generated:40:1", observation="compact", invalid_action="raise")
     assert env.metadata["autoreset_mode"] == AutoresetMode.NEXT_STEP
     obs, info = env.reset(seed=0)
@@ -327,7 +335,7 @@ def test_vector_api_and_metadata(ds1):
     with pytest.raises(ValueError):
         UAVGBSVectorEnv(2, instance="generated:40:1", render_mode="human")
     env.close()
-    assert "UAVGBS-v0" in gym.registry and gym.registry["UAVGBS-v0"].vector_entry_point
+    assert "UAVGBS-v1" in gym.registry and gym.registry["UAVGBS-v1"].vector_entry_point
 
 
 def test_generator_slots_draw_their_own_instances():
@@ -345,10 +353,10 @@ def test_lockstep_without_to_go_features(ds1):
     """to_go_features=False: both envs leave the nine columns 0, and still agree bit for bit."""
     kw = dict(instance=ds1, max_candidates=16, observation="full", to_go_features=False)
     lockstep(kw, num_envs=4, steps=300)
-    env = gym.make("UAVGBS-v0", **kw)
+    env = gym.make("UAVGBS-v1", **kw)
     obs, _ = env.reset(seed=0)
     assert not obs["candidate_features"][:, 21:30].any() and not obs["nodes"][:, 21:30].any()
-    on = gym.make("UAVGBS-v0", instance=ds1).reset(seed=0)[0]
+    on = gym.make("UAVGBS-v1", instance=ds1, observation="full").reset(seed=0)[0]
     assert on["nodes"][:, 21].any() and on["nodes"][:, 24].any() and on["candidate_features"][:, 25].any()
     assert on["candidate_features"][:, 28].any() and on["nodes"][:, 28].any()  # failures on: the robust columns
 
@@ -397,7 +405,7 @@ def test_start_routes_resume_the_flight_and_branch_within_the_candidates(ds1):
 def _candidates_after(inst, route):
     """The first 16 feasible nodes after ``route`` closest to B (the scalar env's candidates in
     the ``"b"`` order: where an exploring start's branch is drawn, whatever the env's order)."""
-    env = gym.make("UAVGBS-v0", instance=inst, max_candidates=16, candidate_order="b").unwrapped
+    env = gym.make("UAVGBS-v1", instance=inst, max_candidates=16, candidate_order="b").unwrapped
     env.reset(seed=0)
     for j in route[1:]:
         obs, *_ = env.step(j)
@@ -441,7 +449,7 @@ def test_start_routes_lockstep_with_the_scalar_env(ds1):
     r = [ds1.index_of(x) for x in solve(ds1).route]
     kw = dict(instance=ds1, failures=False, observation="compact", max_candidates=16)
     mine = UAVGBSVectorEnv(num_envs=4, **kw)
-    refs = [gym.make("UAVGBS-v0", **kw).unwrapped for _ in range(4)]
+    refs = [gym.make("UAVGBS-v1", **kw).unwrapped for _ in range(4)]
     rng = np.random.default_rng(0)
     for rep in range(8):
         starts = {e: r[:int(rng.integers(1, len(r)))] for e in range(4)}
@@ -468,7 +476,7 @@ def test_start_routes_lockstep_with_the_scalar_env(ds1):
                     live[e] = not (te2 or tr2)
             if not live.any():
                 break
-    env = gym.make("UAVGBS-v0", **kw).unwrapped
+    env = gym.make("UAVGBS-v1", **kw).unwrapped
     for seed in range(5):
         obs, info = env.reset(seed=seed, options={"start_route": r[:3], "branch": True})
         assert env.route[:3] == r[:3] and len(env.route) == 4 and env.route[3] in set(_candidates_after(ds1, r[:3]))
@@ -526,3 +534,65 @@ def test_copy_from_is_start_routes_without_the_replay(ds1):
     gen.reset(seed=0)
     with pytest.raises(ArgumentError, match="generator"):
         gen.reset(options={"copy_from": {0: 1}})
+
+
+# -- the one core: autoreset modes, common random numbers --------------------------------------
+@pytest.mark.parametrize("mode", ["same_step", "disabled"])
+def test_autoreset_modes(mode):
+    """SAME_STEP and DISABLED against the sync vector env over the same core's scalar envs."""
+    kw = dict(instance="generated:60:2", failures=True, max_candidates=8, max_steps=6)
+    mine = UAVGBSVectorEnv(4, autoreset_mode=mode, **kw)
+    ref = gym.vector.SyncVectorEnv([lambda: gym.make("UAVGBS-v1", **kw) for _ in range(4)],
+                                   autoreset_mode=AutoresetMode[mode.upper()])
+    assert mine.autoreset_mode == AutoresetMode[mode.upper()] == mine.metadata["autoreset_mode"]
+    o1, _ = mine.reset(seed=3)
+    o2, _ = ref.reset(seed=3)
+    rng = np.random.default_rng(0)
+    ended = 0
+    for t in range(120):
+        m = mine.action_masks()
+        acts = np.array([rng.choice(np.flatnonzero(x)) if x.any() else 0 for x in m])
+        o1, r1, te1, tr1, i1 = mine.step(acts)
+        o2, r2, te2, tr2, i2 = ref.step(acts)
+        _cmp(o1, o2, f"t{t}/obs")
+        _cmp((r1, te1, tr1), (r2, te2, tr2), f"t{t}/step")
+        done = te1 | tr1
+        ended += int(done.sum())
+        if mode == "same_step" and done.any():
+            assert np.array_equal(i1["_final_obs"], done)
+            for e in np.flatnonzero(done):
+                _cmp(i1["final_obs"][e], i2["final_obs"][e], f"t{t}/final_obs")
+            _cmp(i1["final_info"], i2["final_info"], f"t{t}/final_info")
+            _cmp({k: v for k, v in i1.items() if "final" not in k}, {k: v for k, v in i2.items() if "final" not in k})
+        if mode == "disabled" and done.any():
+            with pytest.raises(RuntimeError, match="reset"):
+                mine.step(acts)
+            mine.reset(options={"reset_mask": done})
+            ref.reset(options={"reset_mask": done})
+    assert ended >= 20
+    with pytest.raises(ValueError, match="autoreset_mode"):
+        UAVGBSVectorEnv(2, autoreset_mode="later", **kw)
+
+
+def test_failure_draws_are_common_random_numbers(ds1):
+    """reset(options={"failure_draws": u}) on the vector env flies the failures the scalar env
+    flies with the same u, slot by slot (what the many-episode flyers rely on)."""
+    from baselines.heuristics import failure_draws
+
+    u = failure_draws(ds1, 6, seed=0)
+    venv = UAVGBSVectorEnv(6, instance=ds1, max_candidates=16)
+    venv.reset(seed=0, options={"failure_draws": u})
+    envs = [uavgbs_env.env.UAVGBSEnv(ds1, max_candidates=16) for _ in range(6)]
+    for e, env in enumerate(envs):
+        env.reset(seed=100 + e, options={"failure_draws": u[e]})
+    live = np.ones(6, bool)
+    while live.any():
+        m = venv.action_masks()
+        acts = np.array([int(np.flatnonzero(x)[0]) if x.any() else 0 for x in m])  # the first valid node
+        _, r, te, tr, info = venv.step(acts)
+        for e in np.flatnonzero(live):
+            _, rs, tes, trs, inf = envs[e].step(int(acts[e]))
+            assert rs == r[e] and tes == te[e] and trs == tr[e] and inf["failed"] == info["failed"][e]
+        live &= ~(te | tr)
+    with pytest.raises(ValueError, match="failure_draws"):
+        venv.reset(options={"failure_draws": u[:, :5]})

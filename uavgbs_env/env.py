@@ -199,9 +199,10 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
     ``length`` (m), ``count`` (stations), ``errors`` ``(v, h)``, ``failed`` (ids of the
     failed corrections), ``is_success``, ``reason`` (``""`` while flying, or
     ``"max_steps"``), ``reason_code`` (0 flying, 1 success, 2 dead end, 4 max steps, 8
-    invalid action), ``action_mask`` and ``candidates_truncated``. A ``TimeLimit`` wrapper
-    (``gym.make(..., max_episode_steps=k)``) is read as ``max_steps=k`` (the env's own cut,
-    reason ``"max_steps"``).
+    invalid action), ``action_mask`` and ``candidates_truncated``. Prefer ``max_steps=k`` to
+    ``gym.make(..., max_episode_steps=k)``: a ``TimeLimit`` wrapper cuts without the env
+    knowing (no reason, and ``steps / max_steps`` in the observation does not see it); the
+    vector entry point reads ``max_episode_steps`` as ``max_steps``.
 
     ## Arguments
 
@@ -262,7 +263,8 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
       its steps equal the vector env's. The default observation became ``"compact"``
       (``UAVGBS-v0`` is still registered, with ``observation="full"``, its old default);
       ``mask_in_observation``, ``info["reason_code"]``, ``candidate_order="distance"`` (the
-      name of ``"b"``) and ``TimeLimit`` read as ``max_steps`` were added. Observations,
+      same order as ``"b"``) and, in the vector env, ``autoreset_mode``, ``failure_draws``
+      and ``max_episode_steps`` were added. Observations,
       rewards and episode ends are unchanged for the same arguments.
     """
     metadata = {"render_modes": ["human", "rgb_array", "ansi"], "render_fps": 4}
@@ -281,7 +283,6 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
             raise ArgumentError(f"render_mode={render_mode!r}: expected None or one of {self.metadata['render_modes']}")
         cfg = configure(instance, preset, params, overrides, generator, failures, invalid_action, max_steps, reward,
                         max_candidates, observation, to_go_features, candidate_order, mask_in_observation)
-        self._max_steps_given = max_steps is not None
         self._core = core = EnvCore.__new__(EnvCore)
         core._setup(cfg, 1, True)
         self.render_mode = render_mode
@@ -380,9 +381,6 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
                                 f"UAVGBS-v1 takes 'failure_draws', 'start_route' and 'branch'")
         super().reset(seed=seed)
         core = self._core
-        limit = getattr(self.spec, "max_episode_steps", None)
-        if limit is not None and not self._max_steps_given and limit != core.max_steps:
-            core._set_max_steps(int(limit))  # a TimeLimit wrapper's cut is the env's own
         if self.np_random is not self._rng_seen:  # a new generator (seeded, or set by the user)
             core._draws.attach(0, self.np_random)
             self._rng_seen = self.np_random

@@ -7,10 +7,10 @@ truncations and infos of ``gym.make_vec(..., vectorization_mode="sync")`` (teste
 it is the env core (:class:`uavgbs_env.core.EnvCore`) with Gymnasium's vector API, no Python
 loop over the sub-environments in ``step``.
 
-``autoreset_mode``: ``"next_step"`` (Gymnasium's default: the step after an episode ends
+``autoreset_mode`` (an :class:`AutoresetMode` or its name or value): ``"next_step"`` (Gymnasium's default: the step after an episode ends
 resets that slot and ignores its action), ``"same_step"`` (the slot is reset in the step
-that ends it; ``info["final_obs"]`` and ``info["final_info"]`` hold what that step returned,
-masked by ``info["_final_obs"]``) or ``"disabled"`` (reset the finished slots yourself with
+that ends it; ``info["final_obs"]`` (an object array of obs dicts) and ``info["final_info"]``
+hold what that step returned for the ended slots, as ``SyncVectorEnv`` does) or ``"disabled"`` (reset the finished slots yourself with
 ``reset(options={"reset_mask": ...})``).
 """
 
@@ -78,11 +78,13 @@ class UAVGBSVectorEnv(EnvCore, VectorEnv):
             raise ArgumentError("UAVGBSVectorEnv does not render; use gym.make_vec(..., vectorization_mode='sync')")
         if isinstance(num_envs, (bool, np.bool_)) or int(num_envs) != num_envs or num_envs < 1:
             raise ArgumentError(f"num_envs={num_envs!r} must be a positive integer")
-        try:
-            self.autoreset_mode = AutoresetMode(autoreset_mode)
-        except ValueError:
-            raise ArgumentError(f"autoreset_mode={autoreset_mode!r}: expected one of "
-                                f"{[m.value for m in AutoresetMode]}") from None
+        modes = {**{m.value: m for m in AutoresetMode}, **{m.name.lower(): m for m in AutoresetMode}}
+        if isinstance(autoreset_mode, AutoresetMode):
+            self.autoreset_mode = autoreset_mode
+        elif autoreset_mode in modes:
+            self.autoreset_mode = modes[autoreset_mode]
+        else:
+            raise ArgumentError(f"autoreset_mode={autoreset_mode!r}: expected one of {sorted(modes)}")
         self.metadata = {**self.metadata, "autoreset_mode": self.autoreset_mode}
         if max_episode_steps is not None:
             if kwargs.get("max_steps") not in (None, max_episode_steps):
@@ -153,12 +155,15 @@ class UAVGBSVectorEnv(EnvCore, VectorEnv):
             raise ArgumentError(f"env {bad}: action {j_all[bad]!r} out of range: expected a node index in 0..{n - 1}")
         rewards, term, trunc = self._advance(act, j, np.flatnonzero(ar))
         ended = term | trunc
-        self._autoreset = ended
+        self._autoreset = ended.copy()
         obs = self._observe()
         info = self._info(self._rows)
         if self.autoreset_mode == AutoresetMode.SAME_STEP and ended.any():
             idx = np.flatnonzero(ended)
-            final_obs, final_info = obs, info
+            final_obs = np.full(N, None, dtype=object)  # as SyncVectorEnv: one obs dict per ended slot
+            for e in idx.tolist():
+                final_obs[e] = {k: x[e] for k, x in obs.items()}
+            final_info = self._info(idx)
             for e in idx:
                 self._draws.seed(int(e), None)
             self._reset_slots(idx)
