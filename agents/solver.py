@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 import torch as th
 
+from baselines.heuristics import Episode
 from baselines.plan import Plan, make_plan
 from uavgbs_env.instance import Instance
 
@@ -198,6 +199,46 @@ def _decode(agent: Agent, instance: Instance, venv, obs, pick) -> list[list[int]
     finally:
         venv.close()
     return routes
+
+
+def fly_episodes(agent: Agent, instance: Instance, u: np.ndarray | None, episodes: int = 1,
+                 batch: int = 1024) -> list[Episode]:
+    """Deterministic episodes of ``agent`` flown together in the batched env, ``batch`` at a time:
+    episode ``e`` draws its failures from ``u[e]`` (``u`` (E, n): common random numbers with
+    :func:`baselines.heuristics.fly_closed_loop`; ``None``: ``episodes`` episodes, failures off).
+    The same episodes as :func:`run_agent` one at a time (one network call per step for the
+    batch; tested); a policy that is not a candidate policy flies them one at a time."""
+    from uavgbs_env.vector_env import UAVGBSVectorEnv
+
+    from .policy import REQUIRED_KEYS
+
+    E = len(u) if u is not None else int(episodes)
+    if not agent.candidate:
+        return [run_agent(agent, instance, None if u is None else u[e]) for e in range(E)]
+    out: list[Episode] = []
+    for lo in range(0, E, batch):
+        N = min(batch, E - lo)
+        venv = UAVGBSVectorEnv(num_envs=N, instance=instance, failures=u is not None, observation="compact",
+                               **agent.env_kwargs)
+        obs, _ = venv.reset(seed=0, options={"failure_draws": u[lo:lo + N]} if u is not None else None)
+        ends: list[Episode | None] = [None] * N
+        live = np.ones(N, dtype=bool)
+        for _ in range(instance.n + 1):
+            rows = np.flatnonzero(live)
+            logits, idx, _ = candidate_logits(agent.policy, {k: obs[k][rows] for k in REQUIRED_KEYS})
+            actions = np.zeros(N, dtype=np.int64)  # the finished slots' actions are ignored (autoreset)
+            actions[rows] = idx.gather(1, th.argmax(logits, dim=1)[:, None]).squeeze(1).numpy()
+            obs, _, term, trunc, info = venv.step(actions)
+            for e in np.flatnonzero((term | trunc) & live).tolist():
+                ends[e] = Episode(bool(info["is_success"][e]), list(info["route"][e]), float(info["length"][e]),
+                                  int(info["count"][e]), list(info["failed"][e]), str(info["reason"][e]))
+            live &= ~(term | trunc)
+            if not live.any():
+                break
+        venv.close()
+        assert all(x is not None for x in ends)  # max_steps <= n_stations + 1 legs: every episode ends
+        out += [x for x in ends if x is not None]
+    return out
 
 
 SAMPLING = ("distinct", "iid")

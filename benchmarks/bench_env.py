@@ -1,9 +1,12 @@
-"""Steps per second of UAVGBS-v0 on a dataset-1-sized instance, with CartPole-v1 as yardstick.
+"""Steps per second of UAVGBS-v1 on a dataset-1-sized instance, with CartPole-v1 as yardstick.
 
 Every UAVGBS measurement calls ``action_masks()`` before each step (as MaskablePPO does) and
 picks a uniformly random valid node; episodes are reset inside the timed loop. Vectorised
 runs count the steps of all sub-environments; the native batched ``UAVGBSVectorEnv`` is
-measured for N = 1, 16, 64, 256, 1024. Each figure is the best of ``--repeat`` runs.
+measured for N = 1, 16, 64, 256, 1024. Each figure is the best of ``--repeat`` runs; the
+"x CartPole" column divides by the single CartPole env measured in the same run. Rows marked
+"numpy" run the core's numpy path (``compiled=False``), the others its numba kernel when
+numba is installed (``uavgbs_env.kernels``).
 
     python benchmarks/bench_env.py                 # contest dataset 1 if found, else generated:611
     python benchmarks/bench_env.py --steps 5000 --no-vec --profile
@@ -37,6 +40,12 @@ def load_average() -> str:
         return " ".join(f"{x:.2f}" for x in os.getloadavg())
     except OSError:
         return "n/a"
+
+
+def numba_version() -> str:
+    from uavgbs_env import kernels
+
+    return f"{kernels.numba.__version__}, kernel {'on' if kernels.ENABLED else 'off'}" if kernels.AVAILABLE else "absent"
 
 
 def pick_instance(spec: str | None):
@@ -161,7 +170,7 @@ def run_native_vector(instance, observation: str, n_envs: int, steps: int, full_
     node per episode drawn from the (N, n) mask in numpy (:func:`pick_valid`), so the
     action sampling is batched too and counted in the timing. ``kwargs``: more env kwargs
     (the training ones)."""
-    venv = gym.make_vec("UAVGBS-v0", num_envs=n_envs, vectorization_mode="vector_entry_point",
+    venv = gym.make_vec("UAVGBS-v1", num_envs=n_envs, vectorization_mode="vector_entry_point",
                         instance=instance, observation=observation, full_info=full_info, **kwargs)
     try:
         venv.reset(seed=0)
@@ -243,19 +252,24 @@ def main(argv=None) -> int:
         wall, cpu = rates
         rows.append((name, wall, cpu if cpu_ok else None, note))
         cpu_txt = f"{cpu:>10,.0f}" if cpu_ok else f"{'n/a':>10}"
-        print(f"{name:<62} {wall:>10,.0f} wall {cpu_txt} cpu steps/s  {note}", flush=True)
+        print(f"{name:<62} {wall:>10,.0f} wall {cpu_txt} cpu steps/s  {wall / rows[0][1]:.3f}x  {note}", flush=True)
 
     print(f"instance: {inst.summary()}  ({inst.n} nodes); load average before: {load_before}")
     r, ep = best(lambda: run_cartpole(args.steps), args.repeat)
     add("CartPole-v1, gym.make, single env (yardstick)", r, f"{ep} episodes")
+    cart = rows[0][1]
     for obs in ("full", "compact"):
         r, ep = best(lambda obs=obs: run_masked(UAVGBSEnv(inst, observation=obs), args.steps), args.repeat)
         add(f"UAVGBSEnv observation={obs}, single env + action_masks()", r,
             f"{args.steps / max(ep, 1):.1f} steps/episode")
-    for obs in ("full", "compact"):
-        r, ep = best(lambda obs=obs: run_masked(gym.make("UAVGBS-v0", instance=inst, observation=obs), args.steps),
-                     args.repeat)
-        add(f"gym.make('UAVGBS-v0', observation={obs}) (+ wrappers) + masks", r, "")
+    r, ep = best(lambda: run_masked(UAVGBSEnv(inst, compiled=False), args.steps), args.repeat)
+    add("UAVGBSEnv compact, numpy path (compiled=False) + action_masks()", r, "")
+    r, ep = best(lambda: run_masked(gym.make("UAVGBS-v1", instance=inst, preset="ds1"), args.steps), args.repeat)
+    add("gym.make('UAVGBS-v1', instance=ds1, preset='ds1') defaults (+ wrappers) + masks", r,
+        "compact, failures on, K = 64 (target >= 0.25x CartPole)")
+    r, ep = best(lambda: run_masked(gym.make("UAVGBS-v1", instance=inst, observation="full"), args.steps),
+                 args.repeat)
+    add("gym.make('UAVGBS-v1', observation=full) (+ wrappers) + masks", r, "")
     r, ep = best(lambda: run_masked(UAVGBSEnv(inst, observation="compact", failures=False), args.steps),
                  args.repeat)
     add("UAVGBSEnv compact, failures=False, + action_masks()", r, f"{args.steps / max(ep, 1):.1f} steps/episode")
@@ -287,6 +301,9 @@ def main(argv=None) -> int:
             single_f = next(w for name, w, _, _ in rows if name.startswith("UAVGBSEnv observation=full"))
             add(f"UAVGBSVectorEnv full x{N} + action_masks() (native, batched)", r,
                 f"{r[0] / single_f:.1f}x the single full env")
+            r, _ = best(lambda N=N: run_native_vector(inst, "compact", N, max(args.vec_steps, 50 * N), False,
+                                                      compiled=False), args.repeat)
+            add(f"UAVGBSVectorEnv compact x{N}, full_info=False, numpy path (compiled=False)", r, "")
         del single
         # the training configuration (issue 13's target: >= 10x the single env per CPU second at N = 256)
         tkw = training_kwargs(inst)
@@ -301,6 +318,11 @@ def main(argv=None) -> int:
             add(f"training kwargs: UAVGBSVectorEnv x{N}, full_info=False + action_masks()", r,
                 f"{r[1] / single_t[1]:.1f}x (cpu), {r[0] / single_t[0]:.1f}x (wall) the single env with the "
                 f"training kwargs; {steps // N} steps of {N}, {ep} episodes")
+            if N == max(args.train_n):
+                r, ep = best(lambda N=N, steps=steps: run_native_vector(inst, "compact", N, steps, False,
+                                                                        compiled=False, **tkw), args.repeat)
+                add(f"training kwargs: UAVGBSVectorEnv x{N}, full_info=False, numpy path (compiled=False)", r,
+                    f"{steps // N} steps of {N}, {ep} episodes")
     if args.orders:
         # the relaxed order computes every feasible node's features before cutting to K: its price
         tkw = training_kwargs(inst)
@@ -332,7 +354,7 @@ def main(argv=None) -> int:
     if args.out:
         cmd = "python benchmarks/bench_env.py " + " ".join(argv if argv is not None else sys.argv[1:])
         lines = [
-            "# UAVGBS-v0 environment speed",
+            "# UAVGBS-v1 environment speed",
             "",
             f"- command: `{cmd.strip()}`",
             f"- date: {_dt.datetime.now().isoformat(timespec='seconds')}",
@@ -357,10 +379,12 @@ def main(argv=None) -> int:
             "(leaves out the time spent waiting for a core, not the slowdown from caches shared with other "
             "jobs; n/a for subprocess envs, whose work is in other processes)",
             "",
-            "| setting | steps/s (wall) | steps/s (cpu) | note |",
-            "|---|---:|---:|---|",
+            f"- numba: {numba_version()} (the rows without 'numpy path' use the compiled kernel when it is there)",
+            "",
+            "| setting | steps/s (wall) | steps/s (cpu) | x CartPole (wall) | note |",
+            "|---|---:|---:|---:|---|",
         ]
-        lines += [f"| {name} | {wall:,.0f} | {'n/a' if cpu is None else f'{cpu:,.0f}'} | {note} |"
+        lines += [f"| {name} | {wall:,.0f} | {'n/a' if cpu is None else f'{cpu:,.0f}'} | {wall / cart:.3f} | {note} |"
                   for name, wall, cpu, note in rows]
         if prof_text:
             lines += ["", "cProfile of the single full-observation env (tottime):", "", "```", prof_text.strip(), "```"]

@@ -135,6 +135,17 @@ class AgentRunner(Runner):
         return Outcome(ep.success, list(ep.route), list(ep.failed), ep.reason, time.perf_counter() - t0)
 
 
+    def fly_batch(self, instance: Instance, u: np.ndarray) -> list[Outcome]:
+        """Every episode of the draws ``u`` (E, n) at once in the batched env
+        (:func:`agents.solver.fly_episodes`): the same outcomes as :meth:`fly` one by one."""
+        from agents.solver import fly_episodes
+
+        t0 = time.perf_counter()
+        eps = fly_episodes(self.agent, instance, u)
+        per = (time.perf_counter() - t0) / max(len(eps), 1)
+        return [Outcome(ep.success, list(ep.route), list(ep.failed), ep.reason, per) for ep in eps]
+
+
 class ProtocolRunner(Runner):
     """Any object with ``act(obs, info)`` driven through the ``UAVGBS-v0`` env."""
 

@@ -239,6 +239,9 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
       candidate list keeps and in which order (see the Observation Space).
     - ``observation``: ``"compact"`` (default) or ``"full"``.
     - ``mask_in_observation``: add ``action_mask`` to the observation (default False).
+    - ``compiled``: run the core's candidate kernel compiled by numba (``None``, the default:
+      when numba is installed and ``UAVGBS_NUMBA`` is not ``0``) or in numpy (``False``); the
+      two are bit for bit equal (:mod:`uavgbs_env.kernels`).
     - ``render_mode``: ``None``, ``"human"``, ``"rgb_array"`` or ``"ansi"``.
     - ``to_go_features``: fill ``to_go``, ``to_go_excess``, ``dead_end``, ``to_go_length``,
       ``to_go_length_excess``, ``safe_to_go``, ``safe_dead_end`` and (failures on)
@@ -278,13 +281,14 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
                  invalid_action: str = "terminate", max_steps: int | None = None,
                  reward: RewardWeights | Mapping[str, float] | None = None, max_candidates: int = 64,
                  observation: str = "compact", render_mode: str | None = None, to_go_features: bool = True,
-                 candidate_order: str | None = None, mask_in_observation: bool = False) -> None:
+                 candidate_order: str | None = None, mask_in_observation: bool = False,
+                 compiled: bool | None = None) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ArgumentError(f"render_mode={render_mode!r}: expected None or one of {self.metadata['render_modes']}")
         cfg = configure(instance, preset, params, overrides, generator, failures, invalid_action, max_steps, reward,
                         max_candidates, observation, to_go_features, candidate_order, mask_in_observation)
         self._core = core = EnvCore.__new__(EnvCore)
-        core._setup(cfg, 1, True)
+        core._setup(cfg, 1, True, compiled)
         self.render_mode = render_mode
         # gymnasium types Dict as Space[dict[str, Any]] and Discrete as Space[np.int64]: the stubs, not the env
         self.observation_space = cfg.observation_space  # type: ignore[assignment]
