@@ -596,3 +596,19 @@ def test_failure_draws_are_common_random_numbers(ds1):
         live &= ~(te | tr)
     with pytest.raises(ValueError, match="failure_draws"):
         venv.reset(options={"failure_draws": u[:, :5]})
+
+
+def test_batched_agent_episodes_are_the_one_at_a_time_episodes(ds1):
+    """fly_episodes (what `uavgbs fly --policy agent:...` uses) flies every episode of the same
+    draws together in the vector env and gets run_agent's outcomes, episode by episode."""
+    import agents
+    from agents.rollout import run_agent
+    from agents.solver import fly_episodes
+    from baselines.heuristics import failure_draws
+
+    agent = agents.load("pretrained")
+    inst = generate(120, seed=4)
+    u = failure_draws(inst, 24, seed=1)
+    batched = fly_episodes(agent, inst, u, batch=10)  # three batches, the last one short
+    assert batched == [run_agent(agent, inst, u[e]) for e in range(24)]
+    assert fly_episodes(agent, inst, None, episodes=2) == [run_agent(agent, inst)] * 2
