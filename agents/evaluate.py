@@ -53,6 +53,7 @@ from uavgbs_env.probability import MODELS, wilson_interval
 
 from .envs import eval_env
 from .rollout import Agent, run_agent
+from .solver import fly_episodes
 
 P_MINS = (1.0, 0.8, 0.64)
 BEAM_WIDTH = 16
@@ -112,9 +113,8 @@ def evaluate_instance(instance: Instance, agents: Sequence[Agent], episodes: int
         return row
 
     for agent in agents:
-        fenv = eval_env(instance, failures=True, **agent.env_kwargs) if u is not None else None
         ep = run_agent(agent, instance, None, env=eval_env(instance, failures=False, **agent.env_kwargs))
-        fe = [run_agent(agent, instance, u[e], env=fenv) for e in range(len(u))] if u is not None else None
+        fe = fly_episodes(agent, instance, u) if u is not None else None  # batched: run_agent's episodes
         add(agent.name, "agent", ep.success, ep.count, ep.length, ep.route, fe,
             {"reason": ep.reason, "partial_route": ep.route})
     # each heuristic's open-loop plan and, under failures, its choice rule re-deciding after each failure

@@ -41,8 +41,9 @@ from uavgbs_env.generator import GeneratorConfig, generate
 from uavgbs_env.instance import Instance
 from uavgbs_env.loaders import resolve_instance
 
-from .envs import TRAIN_MAX_STEPS, env_factory, eval_env, native_vec_env
+from .envs import TRAIN_MAX_STEPS, env_factory, native_vec_env
 from .rollout import Agent, run_agent
+from .solver import fly_episodes
 
 HELD_OUT_SEED = 10_000  # generated evaluation instances use seeds from here (training draws from the env's rng)
 
@@ -184,10 +185,8 @@ def evaluate_failures(agent: Agent, instances: list[Instance], episodes: int, se
     ok: list[tuple[float, int, float]] = []
     for inst in instances:
         u = failure_draws(inst, episodes, seed)
-        env = eval_env(inst, failures=True, **agent.env_kwargs)
         ab = inst.distance(inst.start, inst.dest)
-        for e in range(episodes):
-            ep = run_agent(agent, inst, u[e], env=env)
+        for ep in fly_episodes(agent, inst, u):  # batched: run_agent's episodes
             if ep.success:
                 ok.append((ep.length, ep.count, ep.length / ab))
     total = episodes * len(instances)

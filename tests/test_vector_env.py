@@ -9,11 +9,11 @@ import pytest
 from gymnasium.vector import AutoresetMode
 
 import uavgbs_env
+from uavgbs_env import kernels
 from uavgbs_env.flight import FlightState, advance, advance_batch
 from uavgbs_env.generator import GeneratorConfig, generate
 from uavgbs_env.leggraph import LegGraph
 from uavgbs_env.route import simulate, simulate_batch
-from uavgbs_env import kernels
 from uavgbs_env.vector_env import UAVGBSVectorEnv
 
 

@@ -95,9 +95,7 @@ def fly(instance: Instance, runner: Runner, episodes: int, seed: int = 0) -> dic
     u = failure_draws(instance, episodes, seed)
     t0 = time.perf_counter()
     ok_len, ok_count = [], []
-    batch = getattr(runner, "fly_batch", None)  # the agent: every episode at once in the batched env
-    outs = batch(instance, u) if batch is not None else (runner.fly(instance, u[e]) for e in range(episodes))
-    for e, out in enumerate(outs):
+    for e, out in enumerate(runner.fly_many(instance, u)):  # the agent: all at once in the batched env
         if not out.success:
             continue
         tr = simulate(instance, out.route, failed=out.failed)  # every success re-checked by the rules

@@ -136,8 +136,7 @@ def _eval_batch(items: list, suite: Suite | None, policies: Sequence[Any], names
             row = {**_resim(inst, nom), "seconds": nom.seconds, "route": nom.route}
             if u is not None:
                 ok, lens = 0, []
-                for e in range(episodes):
-                    out = r.fly(inst, u[e])
+                for out in r.fly_many(inst, u):  # the agent: every episode at once in the batched env
                     s = _resim(inst, out)
                     if s["reached"]:
                         ok += 1

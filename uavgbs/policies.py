@@ -73,6 +73,11 @@ class Runner:
     def fly(self, instance: Instance, u: np.ndarray | None) -> Outcome:
         raise NotImplementedError
 
+    def fly_many(self, instance: Instance, u: np.ndarray) -> list[Outcome]:
+        """One episode per row of the failure draws ``u`` (E, n), in order (a batched runner
+        flies them together: :meth:`AgentRunner.fly_many`)."""
+        return [self.fly(instance, u[e]) for e in range(len(u))]
+
 
 def _seed_of(instance: Instance, salt: int) -> int:
     from .suites import content_hash
@@ -135,7 +140,7 @@ class AgentRunner(Runner):
         return Outcome(ep.success, list(ep.route), list(ep.failed), ep.reason, time.perf_counter() - t0)
 
 
-    def fly_batch(self, instance: Instance, u: np.ndarray) -> list[Outcome]:
+    def fly_many(self, instance: Instance, u: np.ndarray) -> list[Outcome]:
         """Every episode of the draws ``u`` (E, n) at once in the batched env
         (:func:`agents.solver.fly_episodes`): the same outcomes as :meth:`fly` one by one."""
         from agents.solver import fly_episodes

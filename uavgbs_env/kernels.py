@@ -20,7 +20,7 @@ import numpy as np
 try:  # pragma: no cover - which branch runs depends on the installation
     import numba
 except ImportError:  # pragma: no cover
-    numba = None
+    numba = None  # type: ignore[assignment]
 
 AVAILABLE = numba is not None
 ENABLED = AVAILABLE and os.environ.get("UAVGBS_NUMBA", "1") != "0"
