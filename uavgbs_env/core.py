@@ -37,7 +37,7 @@ from .flight import fly, start_from
 from .generator import sample_reachable
 from .leggraph import LENGTH_GRID, ROBUST_GRID, TO_GO_LEVELS, leg_graph
 from .observe import Observer
-from .rules import StackedRules, leg_ok_gathered
+from .rules import H_AXIS, V_AXIS, StackedRules, leg_ok_gathered
 
 F = len(FEATURE_NAMES)
 REASONS = np.array(["", "success", "dead_end", "", "max_steps", "", "", "", "invalid_action"], dtype=object)
@@ -127,11 +127,14 @@ class EnvCore(Observer):
         self._alloc_pool(leg_graph(s0.inst).max_degree)
         for k in range(self.P):
             self._set_entry(k, s0)
+        w = self.weights
+        self._wts = np.array([w.station, w.shaping, w.success], float)
         self._kcfg = np.array([self._relaxed, self.failures, self.to_go_features, TO_GO_LEVELS, LENGTH_GRID,
                                ROBUST_GRID], np.int64)
         self._draws = _Draws(N)
         self._rows = np.arange(N)
         self._gbuf = None
+        self._gconst = None
         self._init_state()
 
     def _set_max_steps(self, max_steps: int) -> None:
@@ -198,8 +201,8 @@ class EnvCore(Observer):
         self._pos01 = np.zeros((P, n, 3), f32)
         self._is_station = np.zeros((P, n), bool)
         self._ids = np.zeros((P, n), np.int64)
-        self._ab = np.zeros(P)
-        self._legs_needed = np.zeros(P)
+        self._pool64 = np.zeros((3, P))  # per instance: legs needed, |AB|, the global clip flag
+        self._legs_needed, self._ab = self._pool64[0], self._pool64[1]
         self._length_w = np.zeros(P)
         self._clip_f = np.zeros(P, bool)
         self._clip_g = np.zeros(P, bool)
@@ -276,6 +279,7 @@ class EnvCore(Observer):
         w = self.weights.length
         self._length_w[k] = self.weights.station / s.length_bound if w is None else float(w)
         self._clip_f[k], self._clip_g[k] = s.clip_features, s.clip_global
+        self._pool64[2, k] = s.clip_global
         self._pool32[2, k] = s.clip_features
         self._statics[k] = s
         if self._rules is None:
@@ -541,14 +545,7 @@ class EnvCore(Observer):
         rules, w, n = self._rules, self.weights, self.n
         assert rules is not None  # built once every slot has its entry
         pool = self._pool[e]
-        i = self._cur[e]
-        row = self._base[e] + i
-        col = np.take(self._col, e * n + j)  # j is feasible: its column was kept with the mask
-        leg = row * self.D + col
-        g = np.take(self._Gr, leg)
-        d = np.take(self._Dm, leg)
         fj = self._base[e] + j  # flat node index (StackedRules)
-        va, ha = self._v[e] + g, self._h[e] + g  # rule 1 (as Rules.leg: v + growth)
         failed = np.zeros(len(e), bool)
         if self.failures and rules.p < 1.0:
             draw = rules.problem[fj]  # Rules.can_fail: a uniform is drawn only there
@@ -563,21 +560,29 @@ class EnvCore(Observer):
                 else:
                     u = self._draws.take(ed)
                 failed[draw] = rules.draw_failure(fj[draw], u)
+        if self._compiled:
+            r = np.empty(len(e))
+            kernels.move(e, j, fj, failed, self._col, self._Gr, self._Dm, self._base, self._cur, self._v, self._h,
+                         self._length, self._steps, self._visited, self._last_failed, self._count,
+                         rules.corr_axis, float(rules.cap), self._is_station_f, self._dist_b_f, self._length_w,
+                         self._ab, self._pool, self._wts, V_AXIS, H_AXIS, r)
+            self._move_infos(e, j, pool, failed)
+            at_b = j == self.dest
+            return e, np.where(at_b, r + w.success, r), at_b
+        row = self._base[e] + self._cur[e]
+        col = np.take(self._col, e * n + j)  # j is feasible: its column was kept with the mask
+        leg = row * self.D + col
+        g = np.take(self._Gr, leg)
+        d = np.take(self._Dm, leg)
+        va, ha = self._v[e] + g, self._h[e] + g  # rule 1 (as Rules.leg: v + growth)
         vo, ho = rules.correct_batch(fj, va, ha, failed)
         self._v[e], self._h[e] = vo, ho
         self._length[e] += d
         self._steps[e] += 1
         self._cur[e] = j
         self._visited.reshape(-1)[e * n + j] = True
-        if self.full_info:  # the info's Python lists: an append per moving slot
-            routes = self._routes
-            for k, x in zip(e.tolist(), self._ids[pool, j].tolist()):
-                routes[k].append(x)
+        self._move_infos(e, j, pool, failed)
         self._last_failed[e] = failed
-        fe = e[failed]
-        if fe.size:
-            for k, x in zip(fe.tolist(), self._ids[pool[failed], j[failed]].tolist()):
-                self._failed_ids[k].append(x)
         lw = self._length_w[0] if self.P == 1 else self._length_w[pool]
         r = -lw * d
         st = np.take(self._is_station_f, fj)
@@ -589,6 +594,16 @@ class EnvCore(Observer):
         at_b = j == self.dest
         r = np.where(at_b, r + w.success, r)
         return e, r, at_b
+
+    def _move_infos(self, e: np.ndarray, j: np.ndarray, pool: np.ndarray, failed: np.ndarray) -> None:
+        """The info's Python lists: an append per moving slot (the route only with full_info)."""
+        if self.full_info:
+            routes = self._routes
+            for k, x in zip(e.tolist(), self._ids[pool, j].tolist()):
+                routes[k].append(x)
+        if failed.any():
+            for k, x in zip(e[failed].tolist(), self._ids[pool[failed], j[failed]].tolist()):
+                self._failed_ids[k].append(x)
 
     def _failure_cost(self, steps: np.ndarray) -> np.ndarray:
         """:meth:`UAVGBSEnv.failure_cost` per slot (the same float64 arithmetic)."""

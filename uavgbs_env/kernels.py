@@ -195,3 +195,57 @@ def candidates(feas, cur, err32, base, pool, T, LF, nodef, thr, via, len_t, rob,
             cm[e, q] = 1
             for f in range(F):
                 cf[e, q, f] = rows[o, f]
+
+
+@_njit
+def global_features(ve, he, fi, pool, steps, count, length, last_failed, n_feas, dist_b, b_reach, per_pool,
+                    consts, max_steps, K, out):
+    """:meth:`uavgbs_env.observe.Observer._global` (float64, cast once): ``per_pool`` (3, P):
+    legs needed, |AB| and the clip flag; ``consts`` the six limits / E (alpha1, alpha2, beta1,
+    beta2, theta, theta), ``p`` (1 without failures) and cap / E."""
+    for e in range(ve.size):
+        v, h, pl = ve[e], he[e], pool[e]
+        g = (v, h, dist_b[fi[e]], b_reach[fi[e]] - max(v, h), steps[e] / max_steps, count[e] / per_pool[0, pl],
+             length[e] / per_pool[1, pl], min(n_feas[e], K) / K, 1.0 if n_feas[e] > K else 0.0,
+             consts[0] - v, consts[1] - h, consts[2] - v, consts[3] - h, consts[4] - v, consts[5] - h,
+             consts[6], consts[7], 1.0 if last_failed[e] else 0.0)
+        clip = per_pool[2, pl] != 0
+        for k in range(18):
+            x = np.float32(g[k])
+            out[e, k] = min(max(x, -_BOUND), _BOUND) if clip else x
+
+
+@_njit
+def move(e, j, fj, failed, col, Gr, Dm, base, cur, v, h, length, steps, visited, last_failed, count, corr_axis,
+         cap, is_station, dist_b, length_w, ab, pool, weights, v_axis, h_axis, r_out):
+    """:meth:`uavgbs_env.core.EnvCore._move`'s arithmetic for the slots ``e`` flying to ``j``
+    (``fj``: flat node indices; ``failed``: drawn by the caller): rule 1, the correction
+    (:meth:`Rules.correct_batch`), the counters and the reward so far into ``r_out``.
+    ``weights``: (station, shaping, success)."""
+    D = Gr.shape[1]
+    for q in range(e.size):
+        s, t, ft = e[q], j[q], fj[q]
+        row = base[s] + cur[s]
+        leg_c = col[s, t]
+        g, d = Gr[row, leg_c], Dm[row, leg_c]
+        va, ha = v[s] + g, h[s] + g
+        ax = corr_axis[ft]
+        if ax == v_axis:
+            va = min(va, cap) if failed[q] else 0.0
+        elif ax == h_axis:
+            ha = min(ha, cap) if failed[q] else 0.0
+        v[s], h[s] = va, ha
+        length[s] += d
+        steps[s] += 1
+        cur[s] = t
+        visited[s, t] = True
+        last_failed[s] = failed[q]
+        pl = pool[s]
+        r = -length_w[pl] * d
+        if is_station[ft]:
+            count[s] += 1
+            r = r - weights[0]
+        if weights[1] != 0.0:
+            r = r + weights[1] * (dist_b[row] - dist_b[ft]) / ab[pl]
+        r_out[q] = r
+    return D

@@ -31,6 +31,7 @@ class Observer:
     _to_go: tuple[np.ndarray, np.ndarray, np.ndarray]
     _safe_to_go: tuple[np.ndarray, np.ndarray, np.ndarray]
     _gbuf: np.ndarray | None
+    _gconst: np.ndarray | None
 
     if TYPE_CHECKING:  # the other state and tables are EnvCore's
         def __getattr__(self, name: str) -> Any: ...
@@ -317,6 +318,15 @@ class Observer:
         N, K = self.num_envs, self.max_candidates
         pool = self._pool
         fi = self._base + self._cur
+        if self._compiled:
+            out = np.empty((N, G), np.float32)
+            if self._gconst is None:
+                self._gconst = np.array([*np.array(self.lims_e)[[0, 1, 2, 3, 4, 4]],
+                                         self.p if self.failures else 1.0, self.cap_over_e])
+            kernels.global_features(ve, he, fi, pool, self._steps, self._count, self._length, self._last_failed,
+                                    np.asarray(n_feas, np.int64), self._dist_b_s64, self._b_reach64, self._pool64,
+                                    self._gconst, self.max_steps, K, out)
+            return out
         g = self._gbuf
         if g is None:
             g = self._gbuf = np.empty((G, N))
