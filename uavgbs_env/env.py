@@ -239,6 +239,9 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
       candidate list keeps and in which order (see the Observation Space).
     - ``observation``: ``"compact"`` (default) or ``"full"``.
     - ``mask_in_observation``: add ``action_mask`` to the observation (default False).
+    - ``full_info``: ``False`` keeps only the fixed-shape numeric infos (``length``, ``count``,
+      ``is_success``, ``reason_code``, ``action_mask``, ``candidates_truncated``, numpy
+      scalars), what TorchRL's info readers and Tianshou's replay buffers store.
     - ``compiled``: run the core's candidate kernel compiled by numba (``None``, the default:
       when numba is installed and ``UAVGBS_NUMBA`` is not ``0``) or in numpy (``False``); the
       two are bit for bit equal (:mod:`uavgbs_env.kernels`).
@@ -282,13 +285,14 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
                  reward: RewardWeights | Mapping[str, float] | None = None, max_candidates: int = 64,
                  observation: str = "compact", render_mode: str | None = None, to_go_features: bool = True,
                  candidate_order: str | None = None, mask_in_observation: bool = False,
-                 compiled: bool | None = None) -> None:
+                 compiled: bool | None = None, full_info: bool = True) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ArgumentError(f"render_mode={render_mode!r}: expected None or one of {self.metadata['render_modes']}")
         cfg = configure(instance, preset, params, overrides, generator, failures, invalid_action, max_steps, reward,
                         max_candidates, observation, to_go_features, candidate_order, mask_in_observation)
         self._core = core = EnvCore.__new__(EnvCore)
         core._setup(cfg, 1, True, compiled)
+        self.full_info = bool(full_info)
         self.render_mode = render_mode
         # gymnasium types Dict as Space[dict[str, Any]] and Discrete as Space[np.int64]: the stubs, not the env
         self.observation_space = cfg.observation_space  # type: ignore[assignment]
@@ -433,6 +437,10 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
 
     def _info(self) -> dict[str, Any]:
         core = self._core
+        if not self.full_info:  # fixed shapes, numpy scalars: what replay buffers and info readers store
+            return {"length": core._length[0].copy(), "count": core._count[0].copy(),
+                    "is_success": core._success[0].copy(), "reason_code": np.int64(core._reason[0]),
+                    "action_mask": self.action_masks(), "candidates_truncated": core._cand_trunc[0].copy()}
         return {
             "route": list(core._routes[0]),
             "length": float(core._length[0]),

@@ -51,8 +51,9 @@ class UAVGBSVectorEnv(EnvCore, VectorEnv):
     as the scalar env); ``call("action_masks")`` returns the same. Infos are Gymnasium
     vector infos (arrays plus ``_key`` masks) with the scalar env's keys; ``route``,
     ``failed`` and ``errors`` are object arrays of lists / tuples, as the sync vector env
-    builds them (``full_info=False`` leaves those three out: they are the one per-slot
-    Python work of a step). ``reset(options={"reset_mask": mask})`` resets only the
+    builds them (``full_info=False`` leaves those three and the ``reason`` text out, as the
+    scalar env's ``full_info=False``: fixed-shape numeric arrays only, ``reason_code`` in place
+    of the text). ``reset(options={"reset_mask": mask})`` resets only the
     masked slots, as ``SyncVectorEnv``; ``"failure_draws": u`` ((N, n) uniforms, or the
     rows of the reset slots) fixes their failures as the scalar env's option does.
 
@@ -194,14 +195,15 @@ class UAVGBSVectorEnv(EnvCore, VectorEnv):
             put("errors", errors)
             put("failed", failed)
         put("is_success", self._success & sel)
-        reason = np.full(N, None, dtype=object)
-        if idx.size == N:
-            reason[:] = ""
-            ended = np.flatnonzero(self._reason)
-            reason[ended] = REASONS[self._reason[ended]]
-        else:
-            reason[idx] = REASONS[self._reason[idx]]
-        put("reason", reason)
+        if self.full_info:
+            reason = np.full(N, None, dtype=object)
+            if idx.size == N:
+                reason[:] = ""
+                ended = np.flatnonzero(self._reason)
+                reason[ended] = REASONS[self._reason[ended]]
+            else:
+                reason[idx] = REASONS[self._reason[idx]]
+            put("reason", reason)
         put("reason_code", np.where(sel, self._reason, 0).astype(np.int64))
         mask = self.action_masks()
         if idx.size < N:
