@@ -63,7 +63,7 @@ def main(argv=None) -> int:
     obs, _ = envs.reset(seed=a.seed)
     ended, successes, t0 = 0, 0, time.time()
     history: list[float] = []
-    for update in range(max(1, a.total_steps // (N * T))):
+    for _update in range(max(1, a.total_steps // (N * T))):
         buf: dict[str, list] = {k: [] for k in ("cf", "g", "m", "slot", "logp", "v", "r", "done")}
         for _ in range(T):
             cf, g, m = obs_tensors(obs)
