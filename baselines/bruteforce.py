@@ -74,15 +74,14 @@ def exact_probability_bruteforce(instance: Instance, route: Sequence[int], ids: 
     idx = instance.indices_of(route) if ids else list(route)
     if not simulate(instance, idx, ids=False).feasible:
         return 0.0
-    p = instance.params.p
     risky = [pos for pos, k in enumerate(idx) if instance.problem[k]]
+    p = np.array([instance.reliability[idx[pos]] for pos in risky])  # each station's own p_j
     patterns = np.array(list(itertools.product((False, True), repeat=len(risky))), dtype=bool)
     patterns = patterns.reshape(2 ** len(risky), len(risky))
     failed = np.zeros((len(patterns), len(idx)), dtype=bool)
     failed[:, risky] = patterns
     ok = simulate_batch(instance, idx, failed, ids=False)
-    nfail = patterns.sum(axis=1)
-    weights = (1 - p) ** nfail * p ** (len(risky) - nfail)
+    weights = np.where(patterns, 1 - p[None, :], p[None, :]).prod(axis=1)
     return float(weights[ok].sum())
 
 
@@ -90,5 +89,6 @@ def paper_probability_bruteforce(instance: Instance, route: Sequence[int], ids: 
     idx = instance.indices_of(route) if ids else list(route)
     if not simulate(instance, idx, ids=False).feasible:
         return 0.0
-    b = sum(1 for k in idx if instance.problem[k] and not simulate(instance, idx, failed=[k], ids=False).feasible)
-    return instance.params.p ** b
+    ps = [instance.reliability[k] for k in idx
+          if instance.problem[k] and not simulate(instance, idx, failed=[k], ids=False).feasible]
+    return float(np.prod(ps)) if ps else 1.0

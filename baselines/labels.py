@@ -29,8 +29,9 @@ common completion; (ii) ``a``'s nominal errors are <= ``b``'s on both axes, so e
 completion feasible for ``b`` is feasible for ``a``; (iii) ``a``'s probability state is at
 least as good under every completion (exact model: the per-axis distributions of the
 current error stochastically dominate ``b``'s, and the future success of an axis is a
-non-increasing function of its error; paper model: no more stations already counted as
-breaking, and each pending lone-failure scenario has no larger error); and (iv) ``a``'s
+non-increasing function of its error; paper model: no smaller log-probability of the stations already counted as
+breaking, each pending lone-failure scenario has no larger error, and under every set of
+pending scenarios that may still break, ``a`` keeps at least ``b``'s log-probability); and (iv) ``a``'s
 visited critical stations are a subset of ``b``'s. A dominated label is discarded: some
 optimal route survives.
 
@@ -49,8 +50,9 @@ Chance constraint
 The success probability can only fall along a route (failure patterns only die), so a
 label below ``p_min`` is pruned. Exact model: per axis the distribution of the current
 error over surviving failure patterns, as atoms (:mod:`uavgbs_env.probability`). Paper
-model: the number ``b`` of stations whose lone failure already broke the route, and per
-axis the error of the pending lone-failure scenario of the last correction on that axis
+model: the sum of ``log p_j`` over the stations whose lone failure already broke the
+route (``b log p`` with one scalar ``p``), and per axis the error (and ``log p_j``) of the
+pending lone-failure scenario of the last correction on that axis
 (after the next successful correction of that axis the scenario coincides with the
 nominal one, so only one pending scenario per axis exists).
 """
@@ -72,7 +74,8 @@ from uavgbs_env.probability import (
     atoms_dominate,
     atoms_leg,
     atoms_mass,
-    paper_breaks_allowed,
+    log_p,
+    paper_log_floor,
 )
 from uavgbs_env.rules import H_AXIS, V_AXIS, Rules
 
@@ -134,39 +137,56 @@ class _Exact:
 
 
 class _Paper:
-    """Probability state ``(pending_v, pending_h, b)`` of the paper model; a pending
-    value < 0 means no pending lone-failure scenario on that axis."""
+    """Probability state ``(pending_v, pending_h, logp, lp_v, lp_h)`` of the paper model:
+    per axis the error of the pending lone-failure scenario (< 0: none) and ``log p_j`` of
+    the station ``j`` whose failure it is, and ``logp``, the sum of ``log p_j`` over the
+    stations whose lone failure already broke the route (``b log p`` with one scalar ``p``)."""
 
     def __init__(self, rules: Rules, p_min: float):
         self.rules, self.p_min = rules, p_min
-        self.max_b = paper_breaks_allowed(rules.p, p_min)
-        self.initial = (-1.0, -1.0, 0)
+        self.floor = paper_log_floor(p_min)
+        self.log_p = [log_p(q) for q in rules.p_list]
+        self.risky = rules.risky.tolist()
+        self.initial = (-1.0, -1.0, 0.0, 0.0, 0.0)
 
     def step(self, extra, i, j, g, va, ha, nv, nh):
         r = self.rules
-        pv, ph, b = extra
+        pv, ph, lp, lv, lh = extra
         if pv >= 0:
             pv += g
             if pv > r.lim_v[j]:
-                b, pv = b + 1, -1.0
+                lp, pv, lv = lp + lv, -1.0, 0.0
         if ph >= 0:
             ph += g
             if ph > r.lim_h[j]:
-                b, ph = b + 1, -1.0
-        if b > self.max_b:
+                lp, ph, lh = lp + lh, -1.0, 0.0
+        if lp < self.floor:
             return None, False
         axis = r.corr_axis[j]
         if axis == V_AXIS:
-            pv = float(r.residual(va)) if r.can_fail(j) else -1.0
+            pv, lv = (float(r.residual(va)), self.log_p[j]) if self.risky[j] else (-1.0, 0.0)
         elif axis == H_AXIS:
-            ph = float(r.residual(ha)) if r.can_fail(j) else -1.0
-        return (pv, ph, b), True
+            ph, lh = (float(r.residual(ha)), self.log_p[j]) if self.risky[j] else (-1.0, 0.0)
+        return (pv, ph, lp, lv, lh), True
 
     def dominates(self, a, b, nva, nha, nvb, nhb) -> bool:
-        if a[2] > b[2]:
+        # a's pending scenario breaks only where b's (no smaller error) breaks too; b without one
+        # on that axis then breaks outright. So a is no worse under every set of axes whose
+        # pending scenarios both break, each costing its station's log p.
+        if a[2] < b[2]:
             return False
-        return ((a[0] if a[0] >= 0 else nva) <= (b[0] if b[0] >= 0 else nvb)
-                and (a[1] if a[1] >= 0 else nha) <= (b[1] if b[1] >= 0 else nhb))
+        if not ((a[0] if a[0] >= 0 else nva) <= (b[0] if b[0] >= 0 else nvb)
+                and (a[1] if a[1] >= 0 else nha) <= (b[1] if b[1] >= 0 else nhb)):
+            return False
+        bv = a[0] >= 0 and b[0] >= 0 and a[3] < b[3]  # a's pending v failure costs more than b's
+        bh = a[1] >= 0 and b[1] >= 0 and a[4] < b[4]
+        if bv and a[2] + a[3] < b[2] + b[3]:
+            return False
+        if bh and a[2] + a[4] < b[2] + b[4]:
+            return False
+        if (a[0] >= 0 and b[0] >= 0) and (a[1] >= 0 and b[1] >= 0) and (bv or bh):
+            return a[2] + a[3] + a[4] >= b[2] + b[3] + b[4]
+        return True
 
 
 def _search(rules: Rules, order: str, model, critical: dict[int, int], hop: np.ndarray,

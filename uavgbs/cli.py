@@ -274,7 +274,7 @@ def _cmd_generate(args: argparse.Namespace) -> int:
     from baselines.labels import is_feasible
 
     inst = generate(args.stations, seed=args.seed, params=params, require_feasible=is_feasible if args.feasible else None,
-                    density=args.density)
+                    density=args.density, reliability=args.reliability)
     save_instance(inst, out)
     print(f"{inst.summary()}\nwritten to {out}")
     return 0
@@ -345,6 +345,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="NAME=VALUE")
     p.add_argument("--feasible", action="store_true", help="redraw until a route to B exists")
     p.add_argument("--density", choices=["contest", "generator"], default=None, help="grow the box with --stations at this station density (contest: dataset 1's)")
+    p.add_argument("--reliability", default=None, metavar="beta:A,B|uniform:LO,HI",
+                   help="draw each problem station's own success probability p_j (seeded by --seed), "
+                        "e.g. beta:8,2; written as the p column / field")
     p.set_defaults(func=_cmd_generate)
 
     for module in EXTRA_COMMANDS:

@@ -33,8 +33,10 @@ HASH_FORMAT = "uavgbs-instance-sha256/1"
 
 def content_hash(instance: Instance) -> str:
     """SHA-256 of the instance's content: ids (int64), coordinates (float64 bits), kinds,
-    problem flags, in node order, and the eight parameters (float64 bits, field order).
-    The name and source path are not part of it."""
+    problem flags, in node order, the eight parameters (float64 bits, field order) and, only
+    when some station's own ``p`` differs from the instance's (:attr:`Instance.heterogeneous`),
+    every node's success probability (float64 bits): an instance with the scalar ``p`` hashes
+    as before. The name and source path are not part of it."""
     h = hashlib.sha256(HASH_FORMAT.encode())
     h.update(struct.pack("<q", instance.n))
     h.update(np.ascontiguousarray(instance.ids, dtype="<i8").tobytes())
@@ -44,6 +46,8 @@ def content_hash(instance: Instance) -> str:
     pr = instance.params.to_dict()
     for k in ("alpha1", "alpha2", "beta1", "beta2", "theta", "delta", "p", "cap"):
         h.update(k.encode() + struct.pack("<d", float(pr[k])))
+    if instance.heterogeneous:
+        h.update(b"p_j" + np.ascontiguousarray(instance.reliability, dtype="<f8").tobytes())
     return h.hexdigest()
 
 
@@ -63,6 +67,7 @@ class Suite:
     preset: str | None = None
     seed: int = 0
     description: str = ""
+    reliability: str | None = None  # per-station p_j of problem stations (generator spec, e.g. "beta:8,2")
 
     def __len__(self) -> int:
         return self.size
@@ -82,7 +87,8 @@ class Suite:
             stations = str(self.n_stations)
         return {"name": self.name, "version": self.version, "size": self.size, "family": self.family,
                 "stations": stations, "preset": self.preset or "ds1 / ds2", "seed": self.seed,
-                "params": params, "description": self.description}
+                "params": params, "description": self.description,
+                **({"reliability": self.reliability} if self.reliability else {})}
 
     def instance(self, k: int) -> Instance:
         """Instance ``k`` (0-based), built afresh (not cached: 1 000 instances of 800 stations
@@ -104,7 +110,8 @@ class Suite:
 
         assert self.preset is not None and self.n_stations is not None  # every generator suite (SUITES) sets both
         return generate_family(self.family, int(self.n_stations), self.seed + k, get_preset(self.preset),
-                               require_feasible=is_feasible, name=f"{self.name}/{k:04d}")
+                               require_feasible=is_feasible, name=f"{self.name}/{k:04d}",
+                               reliability=self.reliability)
 
     def instances(self, limit: int | None = None) -> Iterator[Instance]:
         for k in range(self.size if limit is None else min(limit, self.size)):
@@ -112,7 +119,7 @@ class Suite:
 
 
 def _renamed(inst: Instance, name: str) -> Instance:
-    return Instance(inst.ids, inst.xyz, inst.kinds, inst.problem, inst.params, name, inst.source, inst._dist)
+    return inst.renamed(name)
 
 
 SUITES: dict[str, Suite] = {s.name: s for s in (
@@ -125,6 +132,9 @@ SUITES: dict[str, Suite] = {s.name: s for s in (
     Suite("gen800", 1, "uniform", 100, 800, "ds1", 1_900_000, "uniform box, 800 stations, ds1 limits"),
     Suite("gen200-ds1-1k", 1, "uniform", 1000, 200, "ds1", 1_500_000,
           "1 000 instances of gen200-ds1's stream (its first 100 are gen200-ds1)"),
+    Suite("hetp200", 1, "uniform", 100, 200, "ds1", 2_000_000,
+          "uniform box, ds1 limits; each problem station has its own p_j ~ Beta(4, 1) (mean 0.8)",
+          reliability="beta:4,1"),
 )}
 
 

@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .errors import ArgumentError
-from .generator import SUITE_FAMILIES, GenerationError, GeneratorConfig
+from .generator import SUITE_FAMILIES, GenerationError, GeneratorConfig, Reliability
 from .instance import Instance
 from .params import PRESETS, Params
 
@@ -51,6 +51,7 @@ class InstanceDistribution:
     p_range: tuple[float, float] = (0.6, 1.0)
     cap_range: tuple[float, float] = (2.0, 8.0)
     presets: tuple[str, str] = field(default=("ds1", "ds2"))
+    reliability: str | None = None  # per-station p_j of problem stations ("beta:A,B", "uniform:LO,HI")
 
     def __post_init__(self) -> None:
         unknown = [f for f in self.families if f not in FAMILIES]
@@ -61,6 +62,8 @@ class InstanceDistribution:
             raise ArgumentError(f"n_range={self.n_range!r}: expected 1 <= low <= high")
         if not 0.0 <= self.jitter < 1.0:
             raise ArgumentError(f"jitter={self.jitter!r} must be in [0, 1)")
+        if self.reliability is not None:
+            Reliability.parse(self.reliability)  # a bad spec fails here, not at the first draw
 
     def sample_params(self, rng: np.random.Generator) -> Params:
         a, b = (PRESETS[k].to_dict() for k in self.presets)
@@ -90,7 +93,10 @@ class InstanceDistribution:
                               v_ratio=float(rng.uniform(*self.v_ratio)),
                               problem_ratio=float(rng.uniform(*self.problem_ratio)))
         sampler = SUITE_FAMILIES["uniform" if family == "long" else family]
-        return sampler(cfg, rng, params, f"{name}:{family}:{n}")
+        inst = sampler(cfg, rng, params, f"{name}:{family}:{n}")
+        if self.reliability is not None:  # drawn after the layout: without it, the stream is unchanged
+            inst = Reliability.parse(self.reliability).draw(inst, rng)
+        return inst
 
     def sample_routable(self, rng: np.random.Generator, name: str = "distribution", tries: int = 100) -> Instance:
         """:meth:`sample`, redrawn from ``rng`` (at most ``tries`` times) until B is reachable in

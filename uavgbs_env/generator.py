@@ -96,10 +96,68 @@ def sample_reachable(config: GeneratorConfig, rng: np.random.Generator, params: 
                           f"use more stations, a smaller box or looser limits")
 
 
+# -- per-station reliability (rule 6's p_j) ------------------------------------------------------
+RELIABILITY_KINDS = ("beta", "uniform")
+P_FLOOR = 1e-6  # drawn p_j are clipped to [P_FLOOR, 1 - P_FLOOR]: in (0, 1) and a problem station still
+
+
+@dataclass(frozen=True)
+class Reliability:
+    """How to draw each problem station's own success probability ``p_j``: ``beta:A,B``
+    (``p_j ~ Beta(A, B)``, mean ``A / (A + B)``) or ``uniform:LO,HI`` (``p_j ~ U(LO, HI)``)."""
+
+    kind: str
+    a: float
+    b: float
+
+    def __post_init__(self) -> None:
+        if self.kind not in RELIABILITY_KINDS:
+            raise ArgumentError(f"reliability {self.kind!r}: expected one of {', '.join(RELIABILITY_KINDS)}")
+        if self.kind == "beta" and not (self.a > 0 and self.b > 0 and math.isfinite(self.a + self.b)):
+            raise ArgumentError(f"reliability beta:{self.a:g},{self.b:g}: A and B must be positive numbers")
+        if self.kind == "uniform" and not 0.0 < self.a <= self.b <= 1.0:
+            raise ArgumentError(f"reliability uniform:{self.a:g},{self.b:g}: expected 0 < LO <= HI <= 1")
+
+    @classmethod
+    def parse(cls, text: str | Reliability) -> Reliability:
+        """``beta:A,B`` or ``uniform:LO,HI`` (the CLI's ``--reliability``)."""
+        if isinstance(text, Reliability):
+            return text
+        kind, sep, rest = str(text).partition(":")
+        parts = rest.split(",")
+        try:
+            if not sep or len(parts) != 2:
+                raise ValueError
+            a, b = float(parts[0]), float(parts[1])
+        except ValueError:
+            raise ArgumentError(f"reliability {text!r}: expected beta:A,B or uniform:LO,HI, e.g. beta:8,2") from None
+        return cls(kind.strip().lower(), a, b)
+
+    def __str__(self) -> str:
+        return f"{self.kind}:{self.a:g},{self.b:g}"
+
+    def draw(self, instance: Instance, rng: np.random.Generator) -> Instance:
+        """``instance`` with a ``p_j`` drawn from ``rng`` for each problem station (index order)."""
+        k = int(instance.problem.sum())
+        q = rng.beta(self.a, self.b, size=k) if self.kind == "beta" else rng.uniform(self.a, self.b, size=k)
+        ps = np.full(instance.n, np.nan)
+        ps[instance.problem] = np.clip(q, P_FLOOR, 1.0 - P_FLOOR)
+        return instance.with_reliability(ps)
+
+
+def with_reliability(instance: Instance, reliability: str | Reliability, seed: int) -> Instance:
+    """``instance`` with per-station ``p_j`` drawn by ``reliability`` from its own stream
+    (``default_rng([seed, 1])``: the layout's stream is untouched), named ``...:p-<spec>``."""
+    spec = Reliability.parse(reliability)
+    inst = spec.draw(instance, np.random.default_rng([int(seed), 1]))
+    return inst.renamed(f"{instance.name}:p-{spec}")
+
+
 def generate(n_stations: int = DEFAULT_STATIONS, seed: int = DEFAULT_SEED, params: Params | None = None,
              config: GeneratorConfig | None = None,
              require_feasible: Callable[[Instance], bool] | None = None,
-             max_tries: int = 100, density: str | None = None) -> Instance:
+             max_tries: int = 100, density: str | None = None,
+             reliability: str | Reliability | None = None) -> Instance:
     """A seeded instance with ``n_stations`` stations (A = id 0, B = id n+1).
 
     ``density`` (without ``config``): as :attr:`GeneratorConfig.density` (``"contest"``:
@@ -109,7 +167,8 @@ def generate(n_stations: int = DEFAULT_STATIONS, seed: int = DEFAULT_SEED, param
     With ``require_feasible`` (a predicate, e.g. ``baselines.labels.is_feasible``, the
     exact solver) the instance is redrawn from the same random stream until the predicate
     holds (at most ``max_tries`` draws). The predicate is passed in: this layer never
-    imports the solvers.
+    imports the solvers. ``reliability`` (``beta:A,B``, ``uniform:LO,HI``): each problem
+    station then gets its own ``p_j`` (:func:`with_reliability`, seeded by ``seed``).
     """
     cfg = config if config is not None else GeneratorConfig(n_stations=n_stations, density=density)
     if config is not None and n_stations != cfg.n_stations and n_stations != DEFAULT_STATIONS:
@@ -124,7 +183,7 @@ def generate(n_stations: int = DEFAULT_STATIONS, seed: int = DEFAULT_SEED, param
     for _ in range(max_tries):
         inst = sample(cfg, rng, params, name)
         if require_feasible is None or require_feasible(inst):
-            return inst
+            return inst if reliability is None else with_reliability(inst, reliability, seed)
     raise GenerationError(f"{name}: no instance with a feasible route in {max_tries} draws; "
                        f"use more stations, a smaller box or looser limits")
 
@@ -181,9 +240,10 @@ SUITE_FAMILIES: dict[str, Callable[..., Instance]] = {
 
 def generate_family(family: str, n_stations: int, seed: int, params: Params,
                     require_feasible: Callable[[Instance], bool] | None = None, max_tries: int = 100,
-                    name: str | None = None) -> Instance:
+                    name: str | None = None, reliability: str | Reliability | None = None) -> Instance:
     """A seeded instance of one of :data:`SUITE_FAMILIES` (``uniform`` is exactly
-    :func:`generate`'s stream), redrawn from the same stream until ``require_feasible``."""
+    :func:`generate`'s stream), redrawn from the same stream until ``require_feasible``;
+    with ``reliability``, per-station ``p_j`` drawn as in :func:`generate` (the name kept)."""
     try:
         sampler = SUITE_FAMILIES[family]
     except KeyError:
@@ -194,5 +254,5 @@ def generate_family(family: str, n_stations: int, seed: int, params: Params,
     for _ in range(max_tries):
         inst = sampler(cfg, rng, params, label)
         if require_feasible is None or require_feasible(inst):
-            return inst
+            return inst if reliability is None else with_reliability(inst, reliability, seed).renamed(label)
     raise RuntimeError(f"{label}: no instance with a feasible route in {max_tries} draws")

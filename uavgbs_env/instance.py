@@ -73,6 +73,9 @@ class Instance:
     name: str = "instance"
     source: str | None = None
     _dist: np.ndarray | None = field(default=None, repr=False)
+    # (n,) float64 per-station success probability of the correction (rule 6), NaN where the
+    # station takes the instance's ``params.p``; ``None``: every station takes it (the scalar case)
+    p_station: np.ndarray | None = field(default=None, repr=False)
 
     def __post_init__(self) -> None:
         ids = np.asarray(self.ids)
@@ -101,6 +104,13 @@ class Instance:
             raise InstanceError(f"{self.name}: A and B cannot be problem stations")
         if not isinstance(self.params, Params):
             raise InstanceError(f"{self.name}: params must be a Params object")
+        p_station = self._check_p_station(ids, problem)
+        if p_station is not None:
+            problem = problem & ~(p_station == 1.0)  # a station is a problem station iff its p < 1
+            p_station = np.where(problem, p_station, np.nan)
+            if np.isnan(p_station).all():
+                p_station = None
+        object.__setattr__(self, "p_station", None if p_station is None else _readonly(p_station))
         object.__setattr__(self, "ids", _readonly(ids.astype(np.int64)))
         object.__setattr__(self, "xyz", _readonly(xyz))
         object.__setattr__(self, "kinds", _readonly(kinds))
@@ -110,6 +120,41 @@ class Instance:
             bad = int(np.flatnonzero(big.any(axis=1))[0])
             raise InstanceError(f"{self.name}: node id {ids[bad]} has a coordinate of magnitude >= {MAX_COORD:g} m "
                                 f"(the bound keeps distances and observations finite)")
+
+    def _check_p_station(self, ids: np.ndarray, problem: np.ndarray) -> np.ndarray | None:
+        """The per-station p as float64, validated: each NaN (the instance's p) or in (0, 1],
+        and below 1 only at problem stations."""
+        if self.p_station is None:
+            return None
+        ps = np.asarray(self.p_station, dtype=np.float64)
+        if ps.shape != (len(ids),):
+            raise InstanceError(f"{self.name}: p_station must have n={len(ids)} entries")
+        given = ~np.isnan(ps)
+        bad = given & ~((ps > 0.0) & (ps <= 1.0))
+        if bad.any():
+            k = int(np.flatnonzero(bad)[0])
+            raise InstanceError(f"{self.name}: node id {ids[k]}: p={ps[k]!r} must be in (0, 1]")
+        bad = given & (ps < 1.0) & ~problem
+        if bad.any():
+            k = int(np.flatnonzero(bad)[0])
+            raise InstanceError(f"{self.name}: node id {ids[k]}: p={ps[k]!r} < 1 on a station that is not a "
+                                f"problem station (problem = 0)")
+        return ps
+
+    @cached_property
+    def reliability(self) -> np.ndarray:
+        """(n,) read-only: the probability that the correction at each node succeeds (rule 6):
+        the station's own ``p`` (:attr:`p_station`), else ``params.p``, at problem stations;
+        1 everywhere else. The one source of the per-station ``p`` for every layer."""
+        r = np.where(self.problem, self.params.p, 1.0)
+        if self.p_station is not None:
+            r = np.where(np.isnan(self.p_station), r, self.p_station)
+        return _readonly(r)
+
+    @property
+    def heterogeneous(self) -> bool:
+        """Whether some station's ``p`` differs from the instance's (a per-station ``p`` is set)."""
+        return self.p_station is not None and bool((self.reliability[self.problem] != self.params.p).any())
 
     # -- basic facts -------------------------------------------------------------
     @property
@@ -198,11 +243,26 @@ class Instance:
 
     def with_params(self, params: Params) -> Instance:
         """The same nodes under other parameters (the dense distance matrix, if built, is shared)."""
-        return Instance(self.ids, self.xyz, self.kinds, self.problem, params, self.name, self.source, self._dist)
+        return Instance(self.ids, self.xyz, self.kinds, self.problem, params, self.name, self.source, self._dist,
+                        self.p_station)
+
+    def renamed(self, name: str) -> Instance:
+        """The same instance under another name (the dense distance matrix, if built, is shared)."""
+        return Instance(self.ids, self.xyz, self.kinds, self.problem, self.params, name, self.source, self._dist,
+                        self.p_station)
+
+    def with_reliability(self, p_station) -> Instance:
+        """The same nodes with per-station ``p`` (``(n,)``, NaN: the instance's ``p``; ``None``: all)."""
+        return Instance(self.ids, self.xyz, self.kinds, self.problem, self.params, self.name, self.source,
+                        self._dist, p_station)
 
     def summary(self) -> str:
         nv, nh, npb = int(self.is_v.sum()), int(self.is_h.sum()), int(self.problem.sum())
-        return (f"{self.name}: {self.n_stations} stations ({nv} V, {nh} H, {npb} problem), "
+        het = ""
+        if self.heterogeneous:
+            rp = self.reliability[self.problem]
+            het = f", p {rp.min():.3g}..{rp.max():.3g}"
+        return (f"{self.name}: {self.n_stations} stations ({nv} V, {nh} H, {npb} problem{het}), "
                 f"A={self.ids[self.start]} B={self.ids[self.dest]}, |AB|={self.distance(self.start, self.dest):.1f} m")
 
     def __repr__(self) -> str:

@@ -363,8 +363,8 @@ class LegGraph:
         src, dst, g, d = self.sources[keep], self.indices[keep], self.growth[keep], self.dist[keep]
         o = corr[src]
         g_o = g  # growth on the axis the source corrects, plus its residual
-        if robust and rules.p < 1.0:
-            g_o = g + np.where(rules.problem[src].astype(bool), float(rules.cap), 0.0)
+        if robust and rules.risky.any():
+            g_o = g + np.where(rules.risky[src], float(rules.cap), 0.0)
         to_b = dst == dest
         same = (corr[dst] == o) & ~to_b
         e = np.arange(G) * step[src][:, None]  # (m, G) the grid errors at each leg's source
@@ -429,7 +429,7 @@ class LegGraph:
     def robust_length_at(self, nodes, e, d, grid: int = ROBUST_GRID) -> np.ndarray:
         """(k,) metres: the failure-aware estimate of flying ``d`` (k,) metres to each of
         ``nodes`` and on to B, its correction leaving ``e`` on the other axis:
-        ``d + p after_success + (1 - p) after_failure`` at a problem station (``p < 1``: the
+        ``d + p_j after_success + (1 - p_j) after_failure`` at a problem station (``p_j < 1``: the
         expected robust completion once the outcome there is known), ``d + after_failure``
         elsewhere (see :meth:`robust_length_to_go`; ``inf`` where the failure branch has no
         robust route: such a move may lose the mission)."""
@@ -438,9 +438,10 @@ class LegGraph:
         js = np.asarray(nodes, dtype=np.int64)
         b = length_bins(np.asarray(e, dtype=float).reshape(-1), 1.0 / step[js], grid)
         f, s = fail[js, b], succ[js, b]
-        risky = rules.problem[js].astype(bool) & (rules.p < 1.0)
+        risky = rules.risky[js]
+        p = rules.p_success[js]  # each station's own p_j
         with np.errstate(invalid="ignore"):  # inf * 0 never taken: f = inf gives inf
-            mix = np.where(np.isfinite(f), rules.p * s + (1.0 - rules.p) * f, np.inf)
+            mix = np.where(np.isfinite(f), p * s + (1.0 - p) * f, np.inf)
         return np.asarray(d, dtype=float).reshape(-1) + np.where(risky, mix, f)
 
     def length_to_go_at(self, nodes, e, grid: int = LENGTH_GRID) -> np.ndarray:

@@ -23,6 +23,7 @@ from .params import ParameterError, Params, get_preset
 from .paths import atomic_write, atomic_write_text
 
 CSV_COLUMNS = ("id", "x", "y", "z", "kind", "problem")
+OPTIONAL_COLUMNS = ("p",)  # per-station success probability of the correction (empty: the instance's p)
 DATA_ENV = "UAVGBS_DATA"
 GENERATED_PREFIX = "generated"
 
@@ -108,10 +109,24 @@ def _flag(path: str, row: _Row, col: str) -> bool:
     return value == 1.0
 
 
+def _reliability(path: str, row: _Row, flag: bool) -> float:
+    """The optional ``p`` cell: NaN when absent or empty (the instance's ``p``), else a number
+    in (0, 1], below 1 only on a problem row."""
+    raw = row.cells.get("p")
+    if raw is None or (isinstance(raw, str) and not raw.strip()):
+        return math.nan
+    value = _number(path, row, "p")
+    if not 0.0 < value <= 1.0:
+        raise _err(path, row.where, "p", f"{raw!r} must be in (0, 1] (the probability that the correction succeeds)")
+    if value < 1.0 and not flag:
+        raise _err(path, row.where, "p", f"{raw!r} < 1 on a row with problem = 0 (only problem stations can fail)")
+    return value
+
+
 def _build(path: str, rows: Sequence[_Row], params: Params, name: str) -> Instance:
     if not rows:
         raise InstanceError(f"{path}: no data rows (the file is empty or holds only a header)")
-    ids, xyz, kinds, problem = [], [], [], []
+    ids, xyz, kinds, problem, p_station = [], [], [], [], []
     first_row_of: dict[int, str] = {}
     for row in rows:
         node_id = _integer(path, row, "id")
@@ -127,6 +142,7 @@ def _build(path: str, rows: Sequence[_Row], params: Params, name: str) -> Instan
         flag = _flag(path, row, "problem")
         if flag and kind in "AB":
             raise _err(path, row.where, "problem", f"{kind} cannot be a problem station (flag must be 0)")
+        p_station.append(_reliability(path, row, flag))
         ids.append(node_id)
         xyz.append(coords)
         kinds.append(kind)
@@ -136,13 +152,15 @@ def _build(path: str, rows: Sequence[_Row], params: Params, name: str) -> Instan
         if len(where) != 1:
             found = "none" if not where else f"{len(where)}, at " + ", ".join(where)
             raise InstanceError(f"{path}: column 'kind': expected exactly one {k} node, found {found}")
+    ps = np.array(p_station, dtype=np.float64)
     return Instance(np.array(ids, dtype=np.int64), np.array(xyz), np.array(kinds), np.array(problem),
-                    params, name=name, source=path)
+                    params, name=name, source=path, p_station=None if np.isnan(ps).all() else ps)
 
 
 # -- CSV ------------------------------------------------------------------------------
 def read_csv(path: str | os.PathLike, params: Params, name: str | None = None) -> Instance:
-    """Read the CSV layout ``id,x,y,z,kind,problem`` (kind in A, B, V, H)."""
+    """Read the CSV layout ``id,x,y,z,kind,problem[,p]`` (kind in A, B, V, H; the optional
+    ``p``: the station's own success probability, empty for the instance's ``p``)."""
     p = str(path)
     try:
         with open(p, newline="", encoding="utf-8-sig") as fh:
@@ -152,14 +170,15 @@ def read_csv(path: str | os.PathLike, params: Params, name: str | None = None) -
                 raise InstanceError(f"{p}: the file is empty (expected a header {','.join(CSV_COLUMNS)})")
             cols = [c.strip().lower() for c in header]
             missing = [c for c in CSV_COLUMNS if c not in cols]
-            extra = [header[i] for i, c in enumerate(cols) if c not in CSV_COLUMNS]
+            extra = [header[i] for i, c in enumerate(cols) if c not in CSV_COLUMNS + OPTIONAL_COLUMNS]
             if missing or extra:
                 parts = []
                 if missing:
                     parts.append(f"missing column(s) {', '.join(missing)}")
                 if extra:
                     parts.append(f"unexpected column(s) {', '.join(map(repr, extra))}")
-                raise InstanceError(f"{p}: row 1 (header): {'; '.join(parts)}; expected {','.join(CSV_COLUMNS)}")
+                raise InstanceError(f"{p}: row 1 (header): {'; '.join(parts)}; expected {','.join(CSV_COLUMNS)} "
+                                    f"and optionally {','.join(OPTIONAL_COLUMNS)}")
             dup = sorted({c for c in cols if cols.count(c) > 1})
             if dup:
                 raise InstanceError(f"{p}: row 1 (header): duplicate column(s) {', '.join(dup)}")
@@ -179,20 +198,33 @@ def read_csv(path: str | os.PathLike, params: Params, name: str | None = None) -
     return _build(p, rows, params, name or Path(p).stem)
 
 
+def _p_cell(instance: Instance, k: int) -> float | None:
+    """The station's own ``p`` as written to a file (``None``: it takes the instance's)."""
+    ps = instance.p_station
+    return None if ps is None or math.isnan(ps[k]) else float(ps[k])
+
+
 def write_csv(instance: Instance, path: str | os.PathLike) -> None:
+    """The CSV layout; the ``p`` column only when some station has its own ``p``."""
+    own = instance.p_station is not None
     with atomic_write(path, "w", newline="") as fh:
         w = csv.writer(fh)
-        w.writerow(CSV_COLUMNS)
+        w.writerow(CSV_COLUMNS + (OPTIONAL_COLUMNS if own else ()))
         for k in range(instance.n):
             x, y, z = (repr(float(c)) for c in instance.xyz[k])
-            w.writerow([int(instance.ids[k]), x, y, z, instance.kinds[k], int(instance.problem[k])])
+            row = [int(instance.ids[k]), x, y, z, instance.kinds[k], int(instance.problem[k])]
+            if own:
+                q = _p_cell(instance, k)
+                row.append("" if q is None else repr(q))
+            w.writerow(row)
 
 
 # -- XLSX (the contest's original workbook) ------------------------------------------------
 def read_xlsx(path: str | os.PathLike, params: Params, name: str | None = None,
               sheet: str | None = None) -> Instance:
     """Read the contest workbook: a note row, a header row, then id, X, Y, Z, kind
-    (1 = V, 0 = H, ``A点``, ``B点``), problem flag. The first sheet with data rows is used."""
+    (1 = V, 0 = H, ``A点``, ``B点``), problem flag and an optional seventh column ``p`` (the
+    station's own success probability; empty: the instance's). The first sheet with data rows is used."""
     import warnings
 
     import openpyxl
@@ -222,7 +254,7 @@ def _read_xlsx(p, params, name, sheet, openpyxl, get_column_letter) -> Instance:
             first = next((r for r, cells in enumerate(grid) if cells and _is_int_like(cells[0])), None)
             if first is None:
                 continue
-            cols = CSV_COLUMNS
+            cols = CSV_COLUMNS + OPTIONAL_COLUMNS
             rows = []
             for r in range(first, len(grid)):
                 cells = list(grid[r] or ())
@@ -233,9 +265,10 @@ def _read_xlsx(p, params, name, sheet, openpyxl, get_column_letter) -> Instance:
                 if extra:
                     i = extra[0]
                     raise InstanceError(f"{p}: {where}, column {get_column_letter(i + 1)}: unexpected extra "
-                                        f"value {cells[i]!r}; expected {len(cols)} columns (id, X, Y, Z, kind, problem)")
+                                        f"value {cells[i]!r}; expected {len(CSV_COLUMNS)} columns (id, X, Y, Z, "
+                                        f"kind, problem) and an optional seventh, p")
                 cells += [None] * (len(cols) - len(cells))
-                missing = [c for c, v in zip(cols, cells) if not _present(v)]
+                missing = [c for c, v in zip(CSV_COLUMNS, cells) if not _present(v)]
                 if missing:
                     letter = get_column_letter(cols.index(missing[0]) + 1)
                     raise InstanceError(f"{p}: {where}, column {letter} ({missing[0]}): missing value")
@@ -261,13 +294,16 @@ def _is_int_like(c: Any) -> bool:
 
 # -- JSON -------------------------------------------------------------------------
 def write_json(instance: Instance, path: str | os.PathLike) -> None:
-    doc = {
-        "name": instance.name,
-        "params": instance.params.to_dict(),
-        "nodes": [{"id": int(instance.ids[k]), "x": float(instance.xyz[k, 0]), "y": float(instance.xyz[k, 1]),
-                   "z": float(instance.xyz[k, 2]), "kind": str(instance.kinds[k]), "problem": int(instance.problem[k])}
-                  for k in range(instance.n)],
-    }
+    nodes = []
+    for k in range(instance.n):
+        node: dict[str, Any] = {"id": int(instance.ids[k]), "x": float(instance.xyz[k, 0]),
+                                "y": float(instance.xyz[k, 1]), "z": float(instance.xyz[k, 2]),
+                                "kind": str(instance.kinds[k]), "problem": int(instance.problem[k])}
+        q = _p_cell(instance, k)
+        if q is not None:
+            node["p"] = q
+        nodes.append(node)
+    doc = {"name": instance.name, "params": instance.params.to_dict(), "nodes": nodes}
     atomic_write_text(path, json.dumps(doc, indent=1, allow_nan=False))
 
 
@@ -310,7 +346,7 @@ def read_json(path: str | os.PathLike, params: Params | None = None, name: str |
         where = f"nodes[{k}]"
         if not isinstance(node, dict):
             raise InstanceError(f"{p}: {where}: expected an object")
-        extra = sorted(set(node) - set(CSV_COLUMNS))
+        extra = sorted(set(node) - set(CSV_COLUMNS) - set(OPTIONAL_COLUMNS))
         missing = [c for c in CSV_COLUMNS if c not in node]
         if extra or missing:
             raise InstanceError(f"{p}: {where}: " + "; ".join(

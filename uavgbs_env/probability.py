@@ -5,13 +5,15 @@ route. The two errors evolve independently (a V station's correction never touch
 ``h`` and vice versa, and each arrival condition is one test on ``v`` and one on ``h``),
 so success = (every v test holds) and (every h test holds), two independent events. Per
 axis we carry the distribution of the current error over the surviving failure patterns
-as a few *atoms* (value, mass): a correction sends an atom to 0 with probability ``p``
-and to ``min(e, cap)`` otherwise, and equal values merge, so the cost is linear in the
+as a few *atoms* (value, mass): a correction at station ``j`` sends an atom to 0 with
+probability ``p_j`` (the station's reliability, :attr:`Instance.reliability`) and to
+``min(e, cap)`` otherwise, and equal values merge, so the cost is linear in the
 route length in practice instead of ``2^m`` for ``m`` problem stations.
 
-``paper``: the seed paper's figure, ``p ** b`` with ``b`` the number of problem
-stations whose failure alone (every other correction succeeding) breaks the route.
-It is never below ``exact``.
+``paper``: the seed paper's figure, the product of ``p_j`` over the problem stations
+whose failure alone (every other correction succeeding) breaks the route (``p ** b``
+with one scalar ``p``). It is never below ``exact``. Its chance constraint is one test
+in log space, :func:`paper_log_floor`, shared by the label solver and the MILP.
 
 The same atom arithmetic drives the chance-constrained label solver, so the solver and
 the evaluator cannot disagree about a route's probability.
@@ -34,6 +36,7 @@ from .rules import Rules
 Atoms = tuple[tuple[float, float], ...]  # (error value, probability mass), sorted by value
 MODELS = ("exact", "paper")  # the probability models of PROBLEM.md: the one list
 EPS_P = 1e-12  # probability comparisons: 0.8 ** 2 is 0.6400000000000001, 0.8 * 0.8 + 0.2 * 0.8 is not 0.8
+LOG_P_TOL = 1e-9  # the paper model's log-space comparisons get this slack (0.8 ** 2 is 0.6400000000000001)
 
 
 # -- atom arithmetic (one axis) ----------------------------------------------------------
@@ -44,11 +47,11 @@ def atoms_leg(atoms: Atoms, growth: float, limit: float) -> Atoms:
 
 
 def atoms_correct(atoms: Atoms, rules: Rules, j: int) -> Atoms:
-    """Correct this axis at station ``j`` (rules 2/3 and 6)."""
+    """Correct this axis at station ``j`` (rules 2/3 and 6; success with probability ``p_j``)."""
     total = sum(m for _, m in atoms)
-    if not rules.can_fail(j):
+    p = rules.p_list[j]
+    if p >= 1.0:  # Rules.can_fail(j) is false
         return ((0.0, total),) if total > 0 else ()
-    p = rules.p
     merged: dict[float, float] = {0.0: p * total} if p > 0 else {}
     for e, m in atoms:
         r = float(rules.residual(e))
@@ -105,21 +108,65 @@ def breaking_stations(instance: Instance, route: Sequence[int], ids: bool = True
     return out
 
 
-def paper_breaks_allowed(p: float, p_min: float) -> float:
-    """The paper model's chance constraint as a count: the largest number ``b`` of stations
-    whose lone failure breaks the route with ``p ** b >= p_min`` (``inf``: any number)."""
-    if p >= 1.0 or p_min <= 0:
+def paper_log_floor(p_min: float) -> float:
+    """The paper model's chance constraint ``prod p_j >= p_min`` in log space: a route whose
+    breaking stations' ``sum log p_j`` is at least this value meets it (``-inf``: any route;
+    0: no breaking station). The one test of the label solver, the MILP and its pruning."""
+    if p_min <= 0:
+        return -math.inf
+    if p_min >= 1.0:
+        return 0.0
+    return math.log(p_min) - LOG_P_TOL
+
+
+def log_p(p: float) -> float:
+    """``log p`` of a success probability (``-inf`` at 0: that station's break is never allowed)."""
+    return math.log(p) if p > 0 else -math.inf
+
+
+def paper_breaks_allowed(p_values: float | Sequence[float], p_min: float) -> float:
+    """The most stations whose lone failure may break a route under the paper constraint,
+    the breaking stations drawn from ``p_values`` (their success probabilities; one float:
+    any number of stations of that ``p``), most reliable first (``inf``: any number). With one
+    ``p`` this is the largest ``b`` with ``p ** b >= p_min``; with several, an upper bound
+    on the breaking stations of any route that meets the constraint."""
+    floor = paper_log_floor(p_min)
+    if isinstance(p_values, (int, float)):
+        if p_values >= 1.0 or floor == -math.inf:
+            return math.inf
+        lp = log_p(float(p_values))
+        if lp == -math.inf or floor >= 0.0:
+            return 0
+        return math.floor(floor / lp + 1e-9)  # slack: an upper bound on what the sums allow
+    ps = sorted((float(q) for q in p_values if q < 1.0), reverse=True)
+    if floor == -math.inf:
         return math.inf
-    if p <= 0.0 or p_min >= 1.0:
-        return 0
-    return math.floor(math.log(p_min) / math.log(p) + 1e-9)
+    total, b = 0.0, 0
+    for q in ps:
+        total += log_p(q)
+        if total < floor - LOG_P_TOL:  # slack, as above
+            break
+        b += 1
+    return b
+
+
+def paper_product(p_values: Sequence[float]) -> float:
+    """The paper model's figure from the breaking stations' ``p_j``: the product over the
+    distinct values ``q`` of ``q ** (how many)``, so one scalar ``p`` gives ``p ** b`` exactly."""
+    counts: dict[float, int] = {}
+    for q in p_values:
+        counts[float(q)] = counts.get(float(q), 0) + 1
+    return math.prod(q ** c for q, c in sorted(counts.items()))
 
 
 def paper_probability(instance: Instance, route: Sequence[int], ids: bool = True) -> float:
-    """The seed paper's figure: ``p ** (number of stations whose lone failure breaks the route)``."""
+    """The seed paper's figure: the product of ``p_j`` over the stations whose lone failure
+    breaks the route (``p ** b`` with one scalar ``p``)."""
     if not simulate(instance, route, ids=ids).feasible:
         return 0.0
-    return float(instance.params.p ** len(breaking_stations(instance, route, ids=ids)))
+    brk = breaking_stations(instance, route, ids=ids)
+    idx = instance.indices_of(brk) if ids else brk
+    return float(paper_product([instance.reliability[k] for k in idx]))
 
 
 # -- Monte Carlo ----------------------------------------------------------------------------------

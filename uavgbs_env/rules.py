@@ -12,7 +12,8 @@ Rules, for a leg from node ``i`` to node ``j`` with errors ``(v, h)`` on leaving
 3. arriving at an H station needs ``v <= beta1`` and ``h <= beta2``; it sets ``h := 0``;
 4. arriving at B needs ``v <= theta`` and ``h <= theta``;
 5. a station is visited at most once (``visited`` masks);
-6. at a problem station the correction succeeds with probability ``p``; a failed
+6. at a problem station ``j`` the correction succeeds with probability ``p_j``
+   (:attr:`Instance.reliability`: the station's own ``p``, else the instance's); a failed
    correction leaves the corrected axis at ``min(e, cap)``.
 
 Limits are inclusive with a tolerance of ``TOL = 1e-9``.
@@ -52,7 +53,10 @@ class Rules:
     Attributes are read-only arrays indexed by node: ``lim`` (n, 2) arrival limits of
     (v, h) (``inf`` at A, which can never be arrived at), ``corr_axis`` (the axis a
     node corrects: 0 = v at V, 1 = h at H, -1 at A and B), ``problem``, ``target``
-    (nodes one may fly to: all but A).
+    (nodes one may fly to: all but A), ``p_success`` (the success probability of each node's
+    correction, rule 6: ``Instance.reliability``; 1 where nothing can fail), ``risky``
+    (``p_success < 1``: the corrections that can fail) and ``p_list`` (``p_success`` as
+    Python floats, for the per-label loops). ``p`` is the instance's scalar ``params.p``.
 
     Which legs exist is :attr:`graph` (the sparse leg graph, CSR, built once with a k-d
     tree): :meth:`next_targets` and :meth:`next_mask` read one row of it (``O(degree)``),
@@ -84,6 +88,9 @@ class Rules:
         corr[instance.is_h] = H_AXIS
         self.corr_axis = _ro(corr)
         self.problem = instance.problem
+        self.p_success = instance.reliability
+        self.risky = _ro(self.p_success < 1.0)
+        self.p_list = self.p_success.tolist()
         self._growth: np.ndarray | None = None
         target = np.ones(n, dtype=bool)
         target[instance.start] = False
@@ -173,12 +180,14 @@ class Rules:
         return np.full(np.shape(v), np.inf)
 
     def can_fail(self, j: int) -> bool:
-        return bool(self.problem[j]) and self.p < 1.0
+        """Whether the correction at ``j`` can fail (a problem station with ``p_j < 1``)."""
+        return bool(self.risky[j])
 
-    def draw_failure(self, j: int, u):
+    def draw_failure(self, j, u):
         """Rule 6 sampling convention shared by the env and Monte Carlo: with ``u`` uniform
-        on [0, 1), the correction at ``j`` fails iff ``j`` is a problem station and ``u >= p``."""
-        return self.problem[j] & (u >= self.p)
+        on [0, 1), the correction at ``j`` fails iff ``j`` is a problem station and ``u >= p_j``
+        (``j`` and ``u`` scalars or arrays, broadcasting)."""
+        return self.problem[j] & (u >= self.p_success[j])
 
     # -- one whole leg -----------------------------------------------------------
     def step(self, i: int, j: int, v: float, h: float, failed: bool = False):
@@ -279,8 +288,9 @@ class StackedRules(Rules):
         self.instance = None
         self.n = first.n * len(rules)
         self.delta, self.p, self.cap = first.delta, first.p, first.cap
-        for name in ("lim", "lim_v", "lim_h", "corr_axis", "problem", "target"):
+        for name in ("lim", "lim_v", "lim_h", "corr_axis", "problem", "target", "p_success", "risky"):
             setattr(self, name, _ro(np.concatenate([getattr(r, name) for r in rules])))
+        self.p_list = self.p_success.tolist()
         self.limit_names = np.concatenate([r.limit_names for r in rules])
 
     def set_block(self, k: int, rules: Rules) -> None:
@@ -288,11 +298,12 @@ class StackedRules(Rules):
         if (rules.delta, rules.p, rules.cap) != (self.delta, self.p, self.cap):
             raise ValueError("StackedRules.set_block: different parameters")
         n = rules.n
-        for name in ("lim", "lim_v", "lim_h", "corr_axis", "problem", "target"):
+        for name in ("lim", "lim_v", "lim_h", "corr_axis", "problem", "target", "p_success", "risky"):
             a = getattr(self, name)
             a.setflags(write=True)
             a[k * n:(k + 1) * n] = getattr(rules, name)
             a.setflags(write=False)
+        self.p_list[k * n:(k + 1) * n] = rules.p_list
         self.limit_names[k * n:(k + 1) * n] = rules.limit_names
 
 

@@ -129,8 +129,10 @@ def to_policy(instance: Instance, search: Search, entry: _Entry, K: int) -> Adap
             node.success, node.failure = build(e.succ), build(e.fail)
         return node
 
+    own = {int(ids[j]): float(instance.reliability[j]) for j in np.flatnonzero(instance.problem)
+           if instance.reliability[j] != instance.params.p}  # per-station p_j where it differs from p
     return AdaptivePolicy(build(entry), ids.tolist(), int(ids[instance.start]), int(ids[instance.dest]), K,
-                          instance.name, instance.params.p)
+                          instance.name, instance.params.p, own)
 
 
 def deterministic_minimum(instance: Instance, time_limit: float | None = None) -> int | None:

@@ -40,7 +40,6 @@ def evaluate_policy(instance: Instance, policy: AdaptivePolicy, allow_repeats: b
     rules = instance.rules
     if policy.node_ids != [int(x) for x in instance.ids]:
         raise PolicyError(f"the policy was made for another instance ({policy.instance!r})")
-    p = rules.p
     ev = Evaluation()
     start, dest = instance.start, instance.dest
 
@@ -82,6 +81,7 @@ def evaluate_policy(instance: Instance, policy: AdaptivePolicy, allow_repeats: b
                     assert node.success is not None and node.failure is not None  # reveals: both are set
                     Ps, Ls, LSs = walk(node.success, j, ok.v_out, ok.h_out, seen, count)
                     Pf, Lf, LSf = walk(node.failure, j, bad_leg.v_out, bad_leg.h_out, seen, count)
+                    p = rules.p_list[j]
                     P = p * Ps + (1 - p) * Pf
                     out = (P, ln + p * Ls + (1 - p) * Lf, ln * P + p * LSs + (1 - p) * LSf)
                     break

@@ -76,12 +76,18 @@ class AdaptivePolicy:
     FORMAT = "uavgbs-adaptive-policy"
 
     def __init__(self, root: PolicyNode, node_ids: list[int], start_id: int, dest_id: int, budget: int,
-                 instance: str = "", p: float = 0.8) -> None:
+                 instance: str = "", p: float = 0.8, p_station: dict[int, float] | None = None) -> None:
         self.root = root
         self.node_ids = [int(x) for x in node_ids]
         self._index = {x: k for k, x in enumerate(self.node_ids)}
         self.start_id, self.dest_id = int(start_id), int(dest_id)
         self.budget, self.instance, self.p = int(budget), instance, float(p)
+        # node id -> its own success probability where it differs from ``p`` (per-station p_j)
+        self.p_station = {int(k): float(v) for k, v in (p_station or {}).items()}
+
+    def p_of(self, node_id: int) -> float:
+        """The success probability of the correction at ``node_id`` (its own, else ``p``)."""
+        return self.p_station.get(int(node_id), self.p)
 
     # -- values ------------------------------------------------------------------------------
     @property
@@ -101,8 +107,9 @@ class AdaptivePolicy:
             if node.reveals:
                 q = node.segment[-1]
                 assert node.success is not None and node.failure is not None  # reveals: both are set
-                walk(node.success, route, failed, prob * self.p)
-                walk(node.failure, route, failed + [q], prob * (1 - self.p))
+                pq = self.p_of(q)
+                walk(node.success, route, failed, prob * pq)
+                walk(node.failure, route, failed + [q], prob * (1 - pq))
             else:
                 out.append((route, failed, node, prob))
 
@@ -191,6 +198,7 @@ class AdaptivePolicy:
     def to_dict(self) -> dict[str, Any]:
         return {"format": self.FORMAT, "version": 1, "instance": self.instance, "budget": self.budget,
                 "p": self.p, "start": self.start_id, "dest": self.dest_id, "node_ids": self.node_ids,
+                **({"p_station": {str(k): v for k, v in self.p_station.items()}} if self.p_station else {}),
                 "success_probability": self.success_probability, "expected_length": self.expected_length,
                 "tree": self.root.to_dict()}
 
@@ -200,7 +208,7 @@ class AdaptivePolicy:
             raise PolicyError(f"not an adaptive policy (expected \"format\": \"{cls.FORMAT}\")")
         try:
             return cls(PolicyNode.from_dict(d["tree"]), d["node_ids"], d["start"], d["dest"], d["budget"],
-                       d.get("instance", ""), d.get("p", 0.8))
+                       d.get("instance", ""), d.get("p", 0.8), d.get("p_station"))
         except KeyError as exc:
             raise PolicyError(f"adaptive policy: missing key {exc.args[0]!r}") from None
 

@@ -139,7 +139,7 @@ class Search:
         self.n, self.A, self.B = r.n, r.start, r.dest
         self.growth, self.dist = r.growth, r.dist
         self.lim_v, self.lim_h, self.corr = r.lim_v, r.lim_h, r.corr_axis
-        self.p = r.p
+        self.p_of = r.p_list  # each station's success probability p_j
         self.reach = reach if reach is not None else _Reach(r)
         self.risky = self.reach.risky
         self.is_station = self.corr >= 0
@@ -253,7 +253,7 @@ class Search:
 
     # -- one state -------------------------------------------------------------------------
     def _solve(self, j: int, v: float, h: float, r: int, mask: int) -> _Entry:
-        rules, p = self.rules, self.p
+        rules, p_of = self.rules, self.p_of
         inc = self.incumbent(j, v, h, r, mask)
         if inc.P < 1.0 - EPS_P and self.reachable(j, v, h, r, safe=True):
             pure = self.pure_path(j, v, h, r, mask)
@@ -274,12 +274,14 @@ class Search:
             if ub_s <= 0:
                 continue
             ub_f = min(ub_s, self.ub(q, float(F[0]), float(F[1]), rr, m))
+            p = p_of[q]
             cands.append((-(p * ub_s + (1 - p) * ub_f), ln, q, rr, m, path, S, F, ub_f))
         cands.sort(key=lambda c: (c[0], c[1]))
         for negub, ln, q, rr, m, path, S, F, ub_f in cands:
             if self._prune(-negub, ln, q, inc):
                 continue
             self.stats["options"] += 1
+            p = p_of[q]
             es = self.value(q, float(S[0]), float(S[1]), rr, m)
             if self._prune(p * es.P + (1 - p) * min(es.P, ub_f), ln, q, inc):
                 continue

@@ -134,7 +134,9 @@ from .backends import (
     run_pyomo,
 )
 from .driver import DEEPEN_EPS, LENGTH_TOL, MILP_MAX_NODES, SLICE_SECONDS, route_length, solve_milp
-from .model import LOG_P_TOL, build_model, extract_route, max_violation, route_values, set_values
+from uavgbs_env.probability import LOG_P_TOL
+
+from .model import build_model, extract_route, max_violation, route_values, set_values
 from .pruning import C_LEVELS, RHO_LEVELS, ArcSet, max_breaks, prune_arcs, state_keep_arcs, state_length_lb
 
 __all__ = [

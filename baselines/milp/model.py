@@ -11,13 +11,12 @@ from typing import Any
 import numpy as np
 
 from uavgbs_env.instance import Instance
-from uavgbs_env.probability import breaking_stations
+from uavgbs_env.probability import breaking_stations, paper_log_floor
 from uavgbs_env.rules import H_AXIS, V_AXIS, Rules
 
 from ..plan import SolverBug
 from .pruning import ArcSet
 
-LOG_P_TOL = 1e-9  # 0.8 ** 2 is 0.6400000000000001: log-space comparisons get this slack
 
 
 @dataclass
@@ -37,7 +36,7 @@ class _Built:
 
 
 def _chance_active(rules: Rules, p_min: float | None) -> bool:
-    return p_min is not None and p_min > 0 and rules.p < 1.0 and bool(rules.problem.any())
+    return p_min is not None and p_min > 0 and bool(rules.risky.any())
 
 
 def build_model(instance: Instance, arcs: ArcSet, objective: str, p_min: float | None = None,
@@ -78,7 +77,7 @@ def build_model(instance: Instance, arcs: ArcSet, objective: str, p_min: float |
 
     w_arcs = np.flatnonzero(station[tail])
     problem_nodes = [j for j in nodes if chance and rules.can_fail(j)]
-    emit_arcs = np.flatnonzero(rules.problem[tail] & station[tail]) if chance else np.zeros(0, dtype=int)
+    emit_arcs = np.flatnonzero(rules.risky[tail] & station[tail]) if chance else np.zeros(0, dtype=int)
     pass_arcs = w_arcs if chance else np.zeros(0, dtype=int)
 
     m = pyo.ConcreteModel(name=f"uavgbs_milp_{instance.name}")
@@ -182,7 +181,7 @@ def build_model(instance: Instance, arcs: ArcSet, objective: str, p_min: float |
                 if carried[i] == carried[j]:
                     terms_c.append(1.0)
                     terms_v.append(rp[e])
-                elif rules.problem[i]:  # i corrected the axis j carries: its pending residual arrives
+                elif rules.risky[i]:  # i corrected the axis j carries: its pending residual arrives
                     terms_c.append(1.0)
                     terms_v.append(re[e])
             return lin(terms_c, terms_v)
@@ -241,12 +240,13 @@ def build_model(instance: Instance, arcs: ArcSet, objective: str, p_min: float |
         m.residual_e = pyo.Constraint([j for j in problem_nodes if not e_lo[j] >= cap], rule=res_e)
         m.residual_cap = pyo.Constraint(problem_nodes, rule=res_cap)
         m.z_t = pyo.Constraint(z_nodes, rule=lambda _m, j: m.z[j] - m.t[j] <= 0)
-        logp = math.log(rules.p) if rules.p > 0 else -1e6  # p = 0: no breaking station allowed
+        # per-station weights log p_j: a visited station j that is not tolerated breaks the route
+        logp = {j: math.log(rules.p_list[j]) if rules.p_list[j] > 0 else -1e6 for j in problem_nodes}  # p = 0: never
         assert p_min is not None  # chance is active only with a p_min
         m.chance = pyo.Constraint(expr=scalar(lin(
-            [logp] * sum(len(in_arcs[j]) for j in problem_nodes) + [-logp] * len(problem_nodes),
+            [logp[j] for j in problem_nodes for _ in in_arcs[j]] + [-logp[j] for j in problem_nodes],
             [x[e] for j in problem_nodes for e in in_arcs[j]] + [m.t[j] for j in problem_nodes])
-            >= math.log(p_min) - LOG_P_TOL))
+            >= paper_log_floor(p_min)))
 
     m.obj = pyo.Objective(expr=m.count if objective == "count" else m.length, sense=pyo.minimize)
     arc_index = {(int(tail[e]), int(head[e])): e for e in range(E)}

@@ -78,11 +78,14 @@ RHO_LEVELS = 6  # pending residuals rounded down to this many levels in [0, cap]
 
 
 def max_breaks(rules: Rules, p_min: float | None) -> int | None:
-    """How many stations whose lone failure breaks the route ``p ** b >= p_min`` allows
-    (``None``: no chance constraint to model), as in the label solver."""
-    if p_min is None or not rules.problem.any():
+    """How many stations whose lone failure breaks the route the paper constraint allows
+    (``p ** b >= p_min`` with one ``p``; with per-station ``p_j``, the most reliable stations
+    counted first: an upper bound), as in the label solver (``None``: no chance constraint
+    to model)."""
+    if p_min is None or not rules.risky.any():
         return None
-    b = paper_breaks_allowed(rules.p, p_min)
+    ps = rules.p_success[rules.risky]
+    b = paper_breaks_allowed(float(ps[0]) if (ps == ps[0]).all() else ps.tolist(), p_min)
     return None if b == math.inf else int(b)
 
 
@@ -130,7 +133,7 @@ def state_keep_arcs(rules: Rules, ok: np.ndarray, k_max: float, carry_lo: np.nda
     cap = float(rules.cap)
     levels = np.linspace(0.0, cap, RHO_LEVELS) if chance and cap > 0 else np.zeros(1)
     Lr = len(levels)
-    prob = (rules.problem & st) if chance else np.zeros(n, dtype=bool)
+    prob = (rules.risky & st) if chance else np.zeros(n, dtype=bool)
 
     def lvl(x: np.ndarray) -> np.ndarray:
         return np.clip(np.searchsorted(levels, x, side="right") - 1, 0, Lr - 1)
@@ -276,7 +279,7 @@ def state_length_lb(rules: Rules, ok: np.ndarray, carry_lo: np.ndarray, dist_fro
     step = cmax / (C_LEVELS - 1) if cmax > 0 else 1.0
     Lc = C_LEVELS
     cl = np.arange(Lc) * step
-    prob = (rules.problem & st) if chance else np.zeros(n, dtype=bool)
+    prob = (rules.risky & st) if chance else np.zeros(n, dtype=bool)
 
     def lv_r(x):
         return np.clip(np.searchsorted(rl, x, side="right") - 1, 0, Lr - 1)
@@ -469,9 +472,9 @@ def prune_arcs(rules: Rules, max_count: float | None = None, max_length: float |
                     over = lmax * (1 + 1e-12)
                     tol_forbidden, tol_required = lb_tol > over, lb_untol > over
                     htol_forbidden, htol_required = lb_htol > over, lb_huntol > over
-                    arc_lb = np.where(rules.problem[:, None], np.maximum(arc_lb, np.minimum(lb_tol, lb_untol)),
+                    arc_lb = np.where(rules.risky[:, None], np.maximum(arc_lb, np.minimum(lb_tol, lb_untol)),
                                       arc_lb)
-                    arc_lb = np.where(rules.problem[None, :], np.maximum(arc_lb, np.minimum(lb_htol, lb_huntol)),
+                    arc_lb = np.where(rules.risky[None, :], np.maximum(arc_lb, np.minimum(lb_htol, lb_huntol)),
                                       arc_lb)
                 bad = ok & (arc_lb > lmax * (1 + 1e-12))
                 removed["length bound, error states"] = (removed.get("length bound, error states", 0)
