@@ -19,7 +19,15 @@ def _positive(value: str) -> int:
 
 
 def _add_run_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--suite", required=True, help="suite name (see `uavgbs suites`)")
+    p.add_argument("--suite", required=True, metavar="NAME|DIR",
+                   help="suite name (see `uavgbs suites`) or a folder of .json/.csv/.xlsx instance files "
+                        "(optional suite.yaml; docs/benchmark.md)")
+    p.add_argument("--preset", default=None, metavar="NAME",
+                   help="folder suites: parameter preset of the CSV/XLSX files that suite.yaml gives none")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="NAME=VALUE",
+                   help="folder suites: override one parameter of every file (repeatable)")
+    p.add_argument("--skip-bad", action="store_true",
+                   help="folder suites: leave out files that cannot be read (each reported) and run the others")
     p.add_argument("--limit", type=_positive, default=None, metavar="N", help="only the first N instances")
     p.add_argument("--backend", choices=("local", "ray"), default="local",
                    help="local: this process (--workers 1) or a process pool; ray: Ray tasks (default: local)")
@@ -43,7 +51,7 @@ def register(subparsers) -> None:
     p = subparsers.add_parser("suite", help="benchmark suite tools: export")
     ss = p.add_subparsers(dest="suite_command", required=True, metavar="ACTION")
     e = ss.add_parser("export", help="write a suite's instances (JSON with parameters, CSV) and a manifest")
-    e.add_argument("name", help="suite name")
+    e.add_argument("name", help="suite name or a folder suite")
     e.add_argument("--out", required=True, metavar="DIR")
     e.add_argument("--limit", type=_positive, default=None, metavar="N")
     e.add_argument("--format", default="json,csv", help="json, csv or json,csv (default)")
@@ -80,12 +88,20 @@ def _cmd_suites(args) -> int:
     return 0
 
 
-def _cmd_export(args) -> int:
-    from .suites import export_suite, get_suite
+def _suite(args):
+    from .folder_suite import resolve_suite
 
-    suite = get_suite(args.name)
+    return resolve_suite(args.suite, args.preset, args.overrides, args.skip_bad)
+
+
+def _cmd_export(args) -> int:
+    from .folder_suite import resolve_suite
+    from .suites import export_suite
+
+    suite = resolve_suite(args.name)
     m = export_suite(suite, args.out, args.limit, [f.strip() for f in args.format.split(",") if f.strip()])
-    print(f"{suite.ident}: {m['exported']} instances written to {args.out} (manifest.json, manifest.csv)")
+    print(f"{suite.ident}: {m['exported']} instances written to {args.out} (manifest.json, manifest.csv, "
+          f"suite.yaml: a folder suite)")
     return 0
 
 
@@ -97,9 +113,8 @@ def _progress(stage: str, done: int, total: int) -> None:
 def _cmd_label(args) -> int:
     from .leaderboard import label
     from .store import ReferenceStore
-    from .suites import get_suite
 
-    suite = get_suite(args.suite)
+    suite = _suite(args)
     with ReferenceStore(args.store) as st:
         r = label(suite, st, args.limit, args.backend, args.workers, args.ray_address, args.adaptive_time_limit,
                   args.batch_size, lambda d, t: _progress("label", d, t))
@@ -122,12 +137,11 @@ def _cmd_benchmark(args) -> int:
 
     from .leaderboard import benchmark, table, write_outputs
     from .policies import parse_policies
-    from .suites import get_suite
 
     if args.episodes is not None and not args.failures:
         raise UsageError("--episodes needs --failures")
     episodes = (args.episodes or 100) if args.failures else 0
-    suite = get_suite(args.suite)
+    suite = _suite(args)
     specs = parse_policies(args.policies)
     board = benchmark(suite, specs, episodes=episodes, seed=args.seed, limit=args.limit, backend=args.backend,
                       workers=args.workers, address=args.ray_address, store=args.store,

@@ -44,7 +44,8 @@ from uavgbs_env.instance import Instance
 from .backends import batches, run_batches
 from .policies import Outcome, make_runner
 from .store import ADAPTIVE_TIME_LIMIT, ReferenceStore, compute_reference
-from .suites import Suite, content_hash, get_suite
+from .folder_suite import resolve_suite
+from .suites import Suite, content_hash
 
 SUMMARY_KEYS = ("instances", "reach_rate", "optimal_count_rate", "mean_count_gap", "mean_length_gap_pct",
                 "mean_seconds")
@@ -159,9 +160,11 @@ def label(suite: Suite | Sequence[Instance] | str, store: ReferenceStore, limit:
     "refs": {hash: ref}, "computed": k, "seconds": ...}``."""
     t0 = time.perf_counter()
     su, items = _items(suite, limit)
-    if su is not None:  # instance k's hash, cached from an earlier run (checked again at evaluation)
+    if su is not None and su.index_cache:  # instance k's hash, cached from an earlier run (checked again at evaluation)
         cached = store.suite_hashes(su.name, su.version)
         pre = {k: cached.get(k) for k in items}
+    elif su is not None:  # a folder: its files may change between runs, so hash what they hold now
+        pre = {k: content_hash(su.instance(k)) for k in items}
     else:
         pre = {k: content_hash(inst) for k, inst in enumerate(items)}
     have = store.get_many(h for h in pre.values() if h)
@@ -181,7 +184,7 @@ def label(suite: Suite | Sequence[Instance] | str, store: ReferenceStore, limit:
                 cpu += ref["seconds"]
     if su is not None:
         hashes = [new_hashes.get(k, pre[k]) for k in items]
-        if new_hashes:
+        if new_hashes and su.index_cache:
             store.put_suite_hashes(su.name, su.version, {k: h for k, h in new_hashes.items()})
     else:
         hashes = [pre[k] for k in range(len(items))]
@@ -194,8 +197,8 @@ def label(suite: Suite | Sequence[Instance] | str, store: ReferenceStore, limit:
 
 
 def _items(suite: Suite | Sequence[Instance] | str, limit: int | None) -> tuple[Suite | None, list]:
-    if isinstance(suite, str):
-        suite = get_suite(suite)
+    if isinstance(suite, (str, Path)):
+        suite = resolve_suite(str(suite))  # a built-in suite's name or a folder of instance files
     if limit is not None and limit < 1:
         raise UsageError(f"--limit {limit}: must be >= 1")
     if isinstance(suite, Suite):

@@ -68,6 +68,7 @@ class Suite:
     seed: int = 0
     description: str = ""
     reliability: str | None = None  # per-station p_j of problem stations (generator spec, e.g. "beta:8,2")
+    index_cache = True  # the store may remember instance k's hash (a recipe's instances never change)
 
     def __len__(self) -> int:
         return self.size
@@ -181,9 +182,24 @@ def export_suite(suite: Suite, out: str | Path, limit: int | None = None, format
         k: v for k, v in suite.info().items() if k not in ("name", "version")}, "exported": len(rows),
         "instances": rows}
     (out / "manifest.json").write_text(json.dumps(manifest, indent=1))
+    _write_suite_yaml(out, suite, [r["files"]["json"] if "json" in r["files"] else r["files"]["csv"] for r in rows],
+                      None if "json" in formats else (suite.preset or "ds1"))
     with open(out / "manifest.csv", "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(["index", "name", "n_stations", "hash", *[f"file_{f}" for f in formats]])
         for r in rows:
             w.writerow([r["index"], r["name"], r["n_stations"], r["hash"], *[r["files"][f] for f in formats]])
     return manifest
+
+
+def _write_suite_yaml(out: Path, suite: Suite, files: list[str], preset: str | None) -> None:
+    """``suite.yaml``: the export is itself a folder suite (``uavgbs benchmark --suite DIR``) of
+    its JSON files (they carry their parameters; CSV only: under ``preset``), in suite order."""
+    lines = [f"# written by `uavgbs suite export {suite.name}`: a folder suite (uavgbs benchmark --suite DIR)",
+             f"name: {json.dumps(suite.name)}", f"version: {int(suite.version)}",
+             f"description: {json.dumps(suite.description or suite.name)}"]
+    if preset is not None:
+        lines.append(f"preset: {preset}")
+    lines.append("files:")
+    lines += [f"  - {json.dumps(f)}" for f in files]
+    (out / "suite.yaml").write_text("\n".join(lines) + "\n")
