@@ -170,6 +170,8 @@ def export_suite(suite: Suite, out: str | Path, limit: int | None = None, format
     rows: list[dict[str, Any]] = []
     for k, inst in enumerate(suite.instances(limit)):
         stem = inst.name.split("/")[-1]
+        if Path(stem).suffix.lower() in (".json", ".csv", ".xlsx"):  # a folder suite's instance: named by its file
+            stem = Path(stem).stem
         files = {}
         for fmt in formats:
             path = out / f"{stem}.{fmt}"
