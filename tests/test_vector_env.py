@@ -31,7 +31,7 @@ def _graph_instances(ds1, ds2):
 
 def test_leg_graph_equals_dense_definition(ds1, ds2):
     for inst in _graph_instances(ds1, ds2):
-        g = LegGraph(inst)
+        g = LegGraph(inst.rules)
         assert np.array_equal(g.dense(), dense_legs(inst)), inst.name
         # bit-identical distances and growth, CSR consistency
         assert np.array_equal(g.dist, inst.dist[g.sources, g.indices])
@@ -54,7 +54,7 @@ def test_leg_graph_equals_dense_definition(ds1, ds2):
 
 
 def test_hop_bounds_are_bfs_to_b(ds1):
-    g = LegGraph(ds1)
+    g = LegGraph(ds1.rules)
     hops = g.hop_bounds()
     assert hops[ds1.dest] == 0
     adj = g.dense()

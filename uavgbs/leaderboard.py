@@ -42,9 +42,9 @@ from uavgbs_env.errors import UsageError
 from uavgbs_env.instance import Instance
 
 from .backends import batches, run_batches
+from .folder_suite import resolve_suite
 from .policies import Outcome, make_runner
 from .store import ADAPTIVE_TIME_LIMIT, ReferenceStore, compute_reference
-from .folder_suite import resolve_suite
 from .suites import Suite, content_hash
 
 SUMMARY_KEYS = ("instances", "reach_rate", "optimal_count_rate", "mean_count_gap", "mean_length_gap_pct",

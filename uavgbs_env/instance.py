@@ -10,6 +10,7 @@ import numpy as np
 
 from .errors import UAVGBSError
 from .params import Params
+from .rules import Rules
 
 KINDS = ("A", "B", "V", "H")
 # Coordinates (metres) must be below this in magnitude: squared distances stay far from
@@ -235,10 +236,9 @@ class Instance:
         return [int(self.ids[i]) for i in indices]
 
     @cached_property
-    def rules(self):  # -> rules.Rules (import here: rules imports this module)
-        """The correction rules bound to this instance (see :mod:`uavgbs_env.rules`)."""
-        from .rules import Rules
-
+    def rules(self) -> Rules:
+        """The correction rules bound to this instance (see :mod:`uavgbs_env.rules`; the
+        rules module never imports this one: imports point instance -> rules -> leggraph)."""
         return Rules(self)
 
     def with_params(self, params: Params) -> Instance:

@@ -20,12 +20,16 @@ equal the dense matrices bit for bit (tested).
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra, shortest_path
 from scipy.spatial import cKDTree
 
-from .instance import Instance
+if TYPE_CHECKING:  # annotations only: imports point instance -> rules -> leggraph, never back
+    from .instance import Instance
+    from .rules import Rules
 
 TO_GO_LEVELS = 32  # stations-to-go levels kept (the count saturates there; dead ends stay exact)
 LENGTH_GRID = 16  # error grid points per station of the length-to-go relaxation (LegGraph.length_to_go)
@@ -78,7 +82,8 @@ def order_to_b(instance: Instance) -> np.ndarray:
 
 
 class LegGraph:
-    """CSR arrays of the flyable legs of ``instance`` under ``instance.rules``.
+    """CSR arrays of the flyable legs of ``rules.instance`` under ``rules`` (given the rules,
+    so this module imports neither :mod:`uavgbs_env.rules` nor :mod:`uavgbs_env.instance`).
 
     - ``indptr`` (n + 1,) int64, ``indices`` (m,) int64: row ``i`` targets are
       ``indices[indptr[i]:indptr[i + 1]]``, closest to B first;
@@ -87,10 +92,10 @@ class LegGraph:
       (position of each node in the B-first order).
     """
 
-    def __init__(self, instance: Instance) -> None:
-        rules = instance.rules
+    def __init__(self, rules: Rules) -> None:
+        instance = rules.instance
         n = instance.n
-        self.instance, self.n = instance, n
+        self.rules, self.instance, self.n = rules, instance, n
         self.delta = float(rules.delta)
         reach = np.minimum(rules.lim_v, rules.lim_h)  # growth limit of a leg into each node
         reach = np.where(rules.target, reach, -np.inf)  # A: never a target
@@ -233,7 +238,7 @@ class LegGraph:
         hit = self.__dict__.get(key)
         if hit is not None:
             return hit
-        rules = self.instance.rules
+        rules = self.rules
         n, dest = self.n, self.instance.dest
         src, dst, g = self.sources, self.indices, self.growth
         corr = rules.corr_axis
@@ -350,7 +355,7 @@ class LegGraph:
         that station corrects (its worst residual after a failure, :meth:`robust_length_to_go`)."""
         if G < 2:
             raise ValueError(f"the error grid needs at least 2 points, got {G}")
-        rules = self.instance.rules
+        rules = self.rules
         n, dest = self.n, self.instance.dest
         corr = rules.corr_axis
         lim = np.stack([rules.lim_v, rules.lim_h])  # (2, n), tolerance folded in
@@ -434,7 +439,7 @@ class LegGraph:
         elsewhere (see :meth:`robust_length_to_go`; ``inf`` where the failure branch has no
         robust route: such a move may lose the mission)."""
         fail, succ, step = self.robust_length_to_go(grid)
-        rules = self.instance.rules
+        rules = self.rules
         js = np.asarray(nodes, dtype=np.int64)
         b = length_bins(np.asarray(e, dtype=float).reshape(-1), 1.0 / step[js], grid)
         f, s = fail[js, b], succ[js, b]

@@ -21,11 +21,14 @@ Limits are inclusive with a tolerance of ``TOL = 1e-9``.
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
-from .instance import Instance
+from .leggraph import LegGraph
+
+if TYPE_CHECKING:  # for annotations only: instance imports this module (instance -> rules -> leggraph)
+    from .instance import Instance
 
 TOL = 1e-9
 V_AXIS, H_AXIS = 0, 1
@@ -99,13 +102,11 @@ class Rules:
 
     # -- the legs ----------------------------------------------------------------
     @property
-    def graph(self):  # -> leggraph.LegGraph
+    def graph(self) -> LegGraph:
         """The sparse leg graph of this instance under these rules (built on first use)."""
         g = self.__dict__.get("_graph")
         if g is None:
-            from .leggraph import LegGraph
-
-            g = self.__dict__["_graph"] = LegGraph(self.instance)
+            g = self.__dict__["_graph"] = LegGraph(self)
         return g
 
     @property
@@ -131,8 +132,9 @@ class Rules:
         return self.delta * self.instance.distance(i, j)
 
     # -- rule 1 ------------------------------------------------------------------
-    def leg(self, i: int, j: int, v, h):
-        """Errors on arrival at ``j`` after flying from ``i`` with ``(v, h)``."""
+    def leg(self, i, j, v, h):
+        """Errors on arrival at ``j`` after flying from ``i`` with ``(v, h)`` (``i``, ``j``
+        node indices or index arrays, broadcasting)."""
         g = self.leg_growth(i, j)
         return v + g, h + g
 

@@ -124,6 +124,8 @@ Removing arcs changes the bounds, so rules 2-7 repeat until nothing changes. Eve
 route the label solver finds must survive them; the tests check that on many instances.
 """
 
+from uavgbs_env.probability import LOG_P_TOL
+
 from .backends import (
     HIGHS_NAMES,
     SolverUnavailable,
@@ -134,8 +136,6 @@ from .backends import (
     run_pyomo,
 )
 from .driver import DEEPEN_EPS, LENGTH_TOL, MILP_MAX_NODES, SLICE_SECONDS, route_length, solve_milp
-from uavgbs_env.probability import LOG_P_TOL
-
 from .model import build_model, extract_route, max_violation, route_values, set_values
 from .pruning import C_LEVELS, RHO_LEVELS, ArcSet, max_breaks, prune_arcs, state_keep_arcs, state_length_lb
 

@@ -18,7 +18,6 @@ from ..plan import SolverBug
 from .pruning import ArcSet
 
 
-
 @dataclass
 class _Built:
     """A Pyomo model and the index maps needed to read and seed it."""
