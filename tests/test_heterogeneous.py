@@ -321,6 +321,31 @@ def test_adaptive_optimum_equals_backward_induction():
     assert checked >= 5
 
 
+def test_adaptive_policy_keeps_its_stations_p_in_json(tmp_path):
+    from baselines.adaptive import AdaptivePolicy, PolicyError, evaluate_policy
+
+    def cases():
+        for seed in range(6):
+            base = generate(config=GeneratorConfig(n_stations=8 + seed % 2, box=(35000.0, 15000.0, 3000.0),
+                                                   problem_ratio=0.5), seed=seed,
+                            params=get_preset("ds1").with_overrides({"cap": 15}))
+            inst = with_reliability(base, "uniform:0.3,0.95", seed)
+            for K in range(inst.n_stations + 1):
+                yield inst, solve_adaptive(inst, budget=K)
+
+    inst, res = next((i, r) for i, r in cases() if 0 < r.success_probability < 1 and r.policy.branches > 1)
+    assert res.policy.p_station
+    res.policy.save(tmp_path / "pol.json")
+    back = AdaptivePolicy.load(tmp_path / "pol.json")
+    won = sum(prob for route, _f, _leaf, prob in back.leaves() if route[-1] == int(inst.ids[inst.dest]))
+    assert won == pytest.approx(res.success_probability, abs=1e-12)
+    assert evaluate_policy(inst, back).success_probability == pytest.approx(res.success_probability, abs=1e-12)
+    d = back.to_dict()
+    d["p_station"] = {"x": 2}
+    with pytest.raises(PolicyError, match="p_station"):
+        AdaptivePolicy.from_dict(d)
+
+
 # -- Monte Carlo on larger instances ---------------------------------------------------------------
 def test_monte_carlo_within_four_standard_errors():
     suite = get_suite("hetp200")

@@ -206,9 +206,14 @@ class AdaptivePolicy:
     def from_dict(cls, d: Any) -> AdaptivePolicy:
         if not isinstance(d, dict) or d.get("format") != cls.FORMAT:
             raise PolicyError(f"not an adaptive policy (expected \"format\": \"{cls.FORMAT}\")")
+        own = d.get("p_station")
+        if own is not None and not (isinstance(own, dict) and all(
+                isinstance(v, (int, float)) and not isinstance(v, bool) and 0 < v <= 1 and str(k).lstrip("-").isdigit()
+                for k, v in own.items())):
+            raise PolicyError("adaptive policy: 'p_station' must map node ids to probabilities in (0, 1]")
         try:
             return cls(PolicyNode.from_dict(d["tree"]), d["node_ids"], d["start"], d["dest"], d["budget"],
-                       d.get("instance", ""), d.get("p", 0.8), d.get("p_station"))
+                       d.get("instance", ""), d.get("p", 0.8), own)
         except KeyError as exc:
             raise PolicyError(f"adaptive policy: missing key {exc.args[0]!r}") from None
 
