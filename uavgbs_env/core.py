@@ -288,6 +288,8 @@ class EnvCore(Observer):
                 self._rules = StackedRules([x.rules for x in full])
         else:
             self._rules.set_block(k, s.rules)
+        # some correction can fail (then a uniform is drawn at each such station; monotone)
+        self._any_risky = getattr(self, "_any_risky", False) or bool(s.rules.risky.any())
 
     @property
     def instance(self):
@@ -547,8 +549,8 @@ class EnvCore(Observer):
         pool = self._pool[e]
         fj = self._base[e] + j  # flat node index (StackedRules)
         failed = np.zeros(len(e), bool)
-        if self.failures and rules.p < 1.0:
-            draw = rules.problem[fj]  # Rules.can_fail: a uniform is drawn only there
+        if self.failures and self._any_risky:
+            draw = rules.risky[fj]  # Rules.can_fail: a uniform is drawn only there
             if draw.any():
                 ed, jd = e[draw], j[draw]
                 crn = self._crn_on[ed]

@@ -255,13 +255,13 @@ class _Static:
     @property
     def robust_length(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """``(after_failure / |AB|, after_success / |AB|, E / step, pr)`` float32
-        (``LegGraph.robust_length_to_go``; ``pr``: ``p`` at problem stations when ``p < 1``,
-        else 0), computed on first use (an env without failures never pays for them)."""
+        (``LegGraph.robust_length_to_go``; ``pr``: ``p_j`` where the correction can fail
+        (``Rules.risky``), else 0), computed on first use (an env without failures never pays for them)."""
         t = self.__dict__.get("_robust")
         if t is None:
             fail, succ, step = self.rules.graph.robust_length_to_go()
             r = self.rules
-            pr = np.where(r.problem.astype(bool) & (r.p < 1.0), r.p, 0.0).astype(np.float32)
+            pr = np.where(r.risky, r.p_success, 0.0).astype(np.float32)  # each station's own p_j
             t = self.__dict__["_robust"] = ((fail / self.ab).astype(np.float32), (succ / self.ab).astype(np.float32),
                                             (self.E / step).astype(np.float32), pr)
         return t
