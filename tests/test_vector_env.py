@@ -612,3 +612,25 @@ def test_batched_agent_episodes_are_the_one_at_a_time_episodes(ds1):
     batched = fly_episodes(agent, inst, u, batch=10)  # three batches, the last one short
     assert batched == [run_agent(agent, inst, u[e]) for e in range(24)]
     assert fly_episodes(agent, inst, None, episodes=2) == [run_agent(agent, inst)] * 2
+
+
+def test_per_station_reliability_in_the_env(ds1):
+    """Rule 6 with each station's own p_j (Instance.reliability): a problem station with
+    p_j = 1e-12 fails (for any u >= 1e-12) even where the instance's p is 1, the others never."""
+    from baselines.labels import solve
+
+    inst = ds1.with_reliability(None)
+    route = inst.indices_of(solve(inst).route)
+    probs = [j for j in route if inst.problem[j]]
+    assert probs
+    p = np.full(inst.n, np.nan)
+    p[probs[0]] = 1e-12  # fails unless u < 1e-12
+    het = ds1.__class__(inst.ids, inst.xyz, inst.kinds, inst.problem, inst.params.with_overrides({"p": 1.0}),
+                        "het", None, None, p)
+    env = UAVGBSVectorEnv(3, instance=het, observation="compact")
+    env.reset(seed=0)
+    for j in route[1:]:
+        _, _, te, tr, info = env.step(np.full(3, j))
+        if te.any() or tr.any():
+            break
+    assert all(f == [int(het.ids[probs[0]])] for f in info["failed"])
