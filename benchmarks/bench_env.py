@@ -252,12 +252,13 @@ def main(argv=None) -> int:
         wall, cpu = rates
         rows.append((name, wall, cpu if cpu_ok else None, note))
         cpu_txt = f"{cpu:>10,.0f}" if cpu_ok else f"{'n/a':>10}"
-        print(f"{name:<62} {wall:>10,.0f} wall {cpu_txt} cpu steps/s  {wall / rows[0][1]:.3f}x  {note}", flush=True)
+        ratio = cpu / rows[0][2] if cpu_ok else wall / rows[0][1]
+        print(f"{name:<62} {wall:>10,.0f} wall {cpu_txt} cpu steps/s  {ratio:.3f}x CartPole  {note}", flush=True)
 
     print(f"instance: {inst.summary()}  ({inst.n} nodes); load average before: {load_before}")
     r, ep = best(lambda: run_cartpole(args.steps), args.repeat)
     add("CartPole-v1, gym.make, single env (yardstick)", r, f"{ep} episodes")
-    cart = rows[0][1]
+    cart, cart_cpu = rows[0][1], rows[0][2]
     for obs in ("full", "compact"):
         r, ep = best(lambda obs=obs: run_masked(UAVGBSEnv(inst, observation=obs), args.steps), args.repeat)
         add(f"UAVGBSEnv observation={obs}, single env + action_masks()", r,
@@ -381,10 +382,14 @@ def main(argv=None) -> int:
             "",
             f"- numba: {numba_version()} (the rows without 'numpy path' use the compiled kernel when it is there)",
             "",
-            "| setting | steps/s (wall) | steps/s (cpu) | x CartPole (wall) | note |",
+            "- 'x CartPole' = steps per CPU second / CartPole's steps per CPU second in the same run (per wall "
+            "second where the work is in other processes): the load of the shared machine moves the wall rates",
+            "",
+            "| setting | steps/s (wall) | steps/s (cpu) | x CartPole | note |",
             "|---|---:|---:|---:|---|",
         ]
-        lines += [f"| {name} | {wall:,.0f} | {'n/a' if cpu is None else f'{cpu:,.0f}'} | {wall / cart:.3f} | {note} |"
+        lines += [f"| {name} | {wall:,.0f} | {'n/a' if cpu is None else f'{cpu:,.0f}'} | "
+                  f"{(cpu if cpu is not None else wall) / (cart_cpu if cpu is not None else cart):.3f} | {note} |"
                   for name, wall, cpu, note in rows]
         if prof_text:
             lines += ["", "cProfile of the single full-observation env (tottime):", "", "```", prof_text.strip(), "```"]
