@@ -25,14 +25,11 @@ out-degree. Nothing is ``n x n``.
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
-from gymnasium.utils import seeding
 
 from . import kernels
 from .errors import ArgumentError
-from .features import FEATURE_NAMES, EnvConfig, _Static
+from .features import FEATURE_NAMES, EnvConfig, _Draws, _Static
 from .flight import fly, start_from
 from .generator import sample_reachable
 from .leggraph import LENGTH_GRID, ROBUST_GRID, TO_GO_LEVELS, leg_graph
@@ -42,49 +39,6 @@ from .rules import H_AXIS, V_AXIS, StackedRules, leg_ok_gathered
 F = len(FEATURE_NAMES)
 REASONS = np.array(["", "success", "dead_end", "", "max_steps", "", "", "", "invalid_action"], dtype=object)
 R_NONE, R_SUCCESS, R_DEAD, R_MAXSTEPS, R_INVALID = 0, 1, 2, 4, 8
-DRAW_BLOCK = 64
-
-
-class _Draws:
-    """Per-slot ``np_random`` generators, read ahead in blocks. ``random(k)`` yields the
-    same doubles as ``k`` calls of ``random()``, so a slot's failures are those its
-    scalar env would draw; :meth:`generator` rewinds to the logical position when the
-    generator itself is needed (drawing an instance)."""
-
-    def __init__(self, n: int) -> None:
-        self.rngs: list[np.random.Generator | None] = [None] * n
-        self.saved: list[Any] = [None] * n
-        self.buf = np.zeros((n, DRAW_BLOCK))
-        self.ptr = np.full(n, DRAW_BLOCK, dtype=np.int64)
-
-    def seed(self, e: int, seed: int | None) -> None:
-        if seed is not None or self.rngs[e] is None:
-            self.rngs[e], _ = seeding.np_random(seed)
-            self.ptr[e] = DRAW_BLOCK
-
-    def attach(self, e: int, rng: np.random.Generator) -> None:
-        """Slot ``e`` draws from ``rng`` from now on (the scalar env's ``np_random``)."""
-        self.rngs[e] = rng
-        self.ptr[e] = DRAW_BLOCK
-
-    def generator(self, e: int) -> np.random.Generator:
-        rng = self.rngs[e]
-        assert rng is not None  # seed() runs for every slot at reset
-        if self.ptr[e] < DRAW_BLOCK:
-            rng.bit_generator.state = self.saved[e]
-            rng.random(int(self.ptr[e]))
-            self.ptr[e] = DRAW_BLOCK
-        return rng
-
-    def take(self, idx: np.ndarray) -> np.ndarray:
-        for e in idx[self.ptr[idx] >= DRAW_BLOCK]:  # one refill per DRAW_BLOCK draws of a slot
-            rng = self.rngs[e]
-            self.saved[e] = rng.bit_generator.state
-            self.buf[e] = rng.random(DRAW_BLOCK)
-            self.ptr[e] = 0
-        u = self.buf[idx, self.ptr[idx]]
-        self.ptr[idx] += 1
-        return u
 
 
 class EnvCore(Observer):

@@ -8,9 +8,11 @@ from __future__ import annotations
 import os
 from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from gymnasium import spaces
+from gymnasium.utils import seeding
 
 from .errors import ArgumentError
 from .generator import GeneratorConfig, sample
@@ -286,6 +288,51 @@ class _Static:
     def safe_to_go_e(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The same for ``LegGraph.to_go_tables(safe=True)`` (no problem station after the current one)."""
         return self._thresholds_e(True)
+
+
+DRAW_BLOCK = 64
+
+
+class _Draws:
+    """Per-slot ``np_random`` generators, read ahead in blocks. ``random(k)`` yields the
+    same doubles as ``k`` calls of ``random()``, so a slot's failures are those its
+    scalar env would draw; :meth:`generator` rewinds to the logical position when the
+    generator itself is needed (drawing an instance)."""
+
+    def __init__(self, n: int) -> None:
+        self.rngs: list[np.random.Generator | None] = [None] * n
+        self.saved: list[Any] = [None] * n
+        self.buf = np.zeros((n, DRAW_BLOCK))
+        self.ptr = np.full(n, DRAW_BLOCK, dtype=np.int64)
+
+    def seed(self, e: int, seed: int | None) -> None:
+        if seed is not None or self.rngs[e] is None:
+            self.rngs[e], _ = seeding.np_random(seed)
+            self.ptr[e] = DRAW_BLOCK
+
+    def attach(self, e: int, rng: np.random.Generator) -> None:
+        """Slot ``e`` draws from ``rng`` from now on (the scalar env's ``np_random``)."""
+        self.rngs[e] = rng
+        self.ptr[e] = DRAW_BLOCK
+
+    def generator(self, e: int) -> np.random.Generator:
+        rng = self.rngs[e]
+        assert rng is not None  # seed() runs for every slot at reset
+        if self.ptr[e] < DRAW_BLOCK:
+            rng.bit_generator.state = self.saved[e]
+            rng.random(int(self.ptr[e]))
+            self.ptr[e] = DRAW_BLOCK
+        return rng
+
+    def take(self, idx: np.ndarray) -> np.ndarray:
+        for e in idx[self.ptr[idx] >= DRAW_BLOCK]:  # one refill per DRAW_BLOCK draws of a slot
+            rng = self.rngs[e]
+            self.saved[e] = rng.bit_generator.state
+            self.buf[e] = rng.random(DRAW_BLOCK)
+            self.ptr[e] = 0
+        u = self.buf[idx, self.ptr[idx]]
+        self.ptr[idx] += 1
+        return u
 
 
 def node_index(action) -> int:
