@@ -26,8 +26,8 @@ so the same rule builds an open-loop route (no failures) and flies a closed-loop
 - :func:`robust_length_greedy`: the failure-aware rule: fly to B when feasible, else to the
   feasible station with the shortest *robust* completion ``LegGraph.robust_length_at``
   (a relaxation in which every later problem correction may fail and leave ``cap``; at a
-  problem station the expected value over its own outcome, ``p`` after success and
-  ``1 - p`` after failure), so it takes a problem station only where a failure there still
+  problem station the expected value over its own outcome, ``p_j`` (the station's own
+  reliability) after success and ``1 - p_j`` after failure), so it takes a problem station only where a failure there still
   leaves a way to B, and re-decides after every outcome. Stations are not counted: under
   failures it trades them for certainty and length. Candidates that the stations-to-go bound
   proves dead ends are never taken (the relaxation's rounded grid can promise them a way);
