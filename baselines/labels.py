@@ -108,11 +108,12 @@ class _Deterministic:
 
 
 class _Exact:
-    """Probability state: per-axis atoms of the current error (exact model)."""
+    """Probability state ``(atoms_v, atoms_h, mass_v, mass_h)``: per-axis atoms of the current
+    error and their total masses (exact model)."""
 
     def __init__(self, rules: Rules, p_min: float):
         self.rules, self.p_min = rules, p_min
-        self.initial = (((0.0, 1.0),), ((0.0, 1.0),))
+        self.initial = (((0.0, 1.0),), ((0.0, 1.0),), 1.0, 1.0)
         # Python scalars of the per-node limits and axes (the same values; faster per label)
         self.lim_v, self.lim_h, self.corr = rules.lim_v.tolist(), rules.lim_h.tolist(), rules.corr_axis.tolist()
 
@@ -125,15 +126,18 @@ class _Exact:
             av = atoms_correct(av, r, j)
         elif axis == H_AXIS:
             ah = atoms_correct(ah, r, j)
-        if atoms_mass(av) * atoms_mass(ah) < self.p_min - EPS_P:
+        mv, mh = atoms_mass(av), atoms_mass(ah)
+        if mv * mh < self.p_min - EPS_P:
             return None, False
-        return (av, ah), True
+        return (av, ah, mv, mh), True
 
     def dominates(self, a, b, nva, nha, nvb, nhb) -> bool:
-        return atoms_dominate(a[0], b[0]) and atoms_dominate(a[1], b[1])
+        # the total masses first: a cheap necessary condition of the dominance (its last step)
+        return (a[2] >= b[2] - 1e-12 and a[3] >= b[3] - 1e-12
+                and atoms_dominate(a[0], b[0]) and atoms_dominate(a[1], b[1]))
 
     def probability(self, extra) -> float:
-        return atoms_mass(extra[0]) * atoms_mass(extra[1])
+        return extra[2] * extra[3]
 
 
 class _Paper:
