@@ -40,9 +40,9 @@ def run(scalar, spec: str, seed: int, repeat: int) -> tuple[str, list[float]]:
         plans = {}
         for _ in range(repeat):  # interleaved: a load change hits both alike
             for key, inst in (("scalar", scalar), ("het", het)):
-                t0 = time.perf_counter()
+                t0 = time.process_time()  # CPU seconds: less sensitive than wall time to a loaded machine
                 plans[key] = solve(inst, p_min=p_min, prob_model=model)
-                times[key].append(time.perf_counter() - t0)
+                times[key].append(time.process_time() - t0)
         ms = {k: statistics.median(v) * 1000 for k, v in times.items()}
         ratio = ms["het"] / ms["scalar"]
         ratios.append(ratio)
@@ -53,11 +53,11 @@ def run(scalar, spec: str, seed: int, repeat: int) -> tuple[str, list[float]]:
                      s.stats["labels"], h.stats["labels"], f"{ms['scalar']:.1f}", f"{ms['het']:.1f}", f"{ratio:.2f}"])
         print(spec, " ".join(map(str, rows[-1])), flush=True)
     headers = ["p_min", "model", "count scalar / het", "P scalar / het", "labels scalar", "labels het",
-               "median ms scalar", "median ms het", "ratio het / scalar"]
+               "median CPU ms scalar", "median CPU ms het", "ratio het / scalar"]
     body = (f"## p_j ~ {spec}\n\nDataset 2 (ds2), {int(het.problem.sum())} problem stations, each with its own "
             f"p_j ~ {spec} (seed {seed}): range {rp.min():.3f}..{rp.max():.3f}, mean {rp.mean():.3f}.\n\n"
             + md_table(headers, rows)
-            + f"\n\nMedian of {repeat} interleaved runs per case. Largest ratio: {max(ratios):.2f}; "
+            + f"\n\nMedian CPU time (time.process_time) of {repeat} interleaved runs per case. Largest ratio: {max(ratios):.2f}; "
               f"geometric mean {statistics.geometric_mean(ratios):.2f}.")
     return body, ratios
 

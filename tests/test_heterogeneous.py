@@ -253,22 +253,26 @@ def test_milp_equals_labels_on_the_paper_model(oracles):
 
 
 def test_cli_check_and_solve_equal_brute_force(oracles, tmp_path):
-    o = next(o for o in oracles if o.optimum("count-first", 0.6, "exact") != o.optimum("count-first", None, "exact"))
-    path = tmp_path / "held_out.json"
-    save_instance(o.inst, path)
-    for p_min in (0.9, 0.6, 0.3):
-        code, out, err = cli("solve", "--instance", path, "--p-min", p_min, "--json")
-        want = o.optimum("count-first", p_min, "exact")
-        if want is None:
-            assert code != 0
-            continue
-        doc = json.loads(out)
-        assert (doc["count"], pytest.approx(doc["length"], rel=1e-9)) == (want[0], want[1]), (p_min, err)
-    _c, _l, r = max(o.rows, key=lambda t: (len(t[2]), t[1]))
-    pe = o.prob(r)[0]
-    code, out, err = cli("check", "--instance", path, "--route", " ".join(map(str, o.inst.ids_of(r))), "--json")
-    assert code == 0, err
-    assert json.loads(out)["success_probability"] == pytest.approx(pe, abs=1e-12)
+    """Held-out files with a ``p`` column: ``check --json`` and ``solve --p-min P --json``."""
+    held = [o for o in oracles if o.optimum("count-first", 0.6, "exact") != o.optimum("count-first", None, "exact")]
+    assert len(held) >= 2
+    for o in held[:2]:
+        path = tmp_path / f"{o.inst.name.replace(':', '_')}.csv"
+        save_instance(o.inst, path)
+        assert "p" in path.read_text().splitlines()[0].split(",")
+        for p_min in (0.9, 0.6, 0.3):
+            code, out, err = cli("solve", "--instance", path, "--preset", "ds1", "--p-min", p_min, "--json")
+            want = o.optimum("count-first", p_min, "exact")
+            if want is None:
+                assert code == 1, err
+                continue
+            doc = json.loads(out)
+            assert (doc["count"], pytest.approx(doc["length"], rel=1e-9)) == (want[0], want[1]), (p_min, err)
+        _c, _l, r = max(o.rows, key=lambda t: (len(t[2]), t[1]))
+        code, out, err = cli("check", "--instance", path, "--preset", "ds1", "--route",
+                             " ".join(map(str, o.inst.ids_of(r))), "--json")
+        assert code == 0, err
+        assert json.loads(out)["success_probability"] == pytest.approx(o.prob(r)[0], abs=1e-12)
 
 
 # -- the closed loop -------------------------------------------------------------------------------
