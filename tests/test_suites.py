@@ -33,6 +33,8 @@ PINNED = {
     ("clustered200", 0): "9cde03a512b389c126393a417962c9a16115fd4e3a6a45eddc89297b3bcaed42",
     ("corridor200", 0): "34f1a18ddaa58ba01e14277e478b03024506b32a0bbc84baf42b026e4280ce52",
     ("gen200-ds1-1k", 1): "5646dff450c652573870c07f44d3c2fa72f4f8750dd9a1d9e0cbde138040ad9d",  # shares the stream
+    ("failure-heavy", 0): "61245809dd39e94cf4457757bd4b1817adac7fdde147571fe3b455c4193af9b1",
+    ("failure-heavy", 1): "d786fe031f24fa9cdd3cf32dd817b338d17ec9f815fbe40d37949c42bf32e1a9",
 }
 
 
@@ -41,7 +43,8 @@ def test_generation_deterministic(name, k):
     s = get_suite(name)
     a, b = s.instance(k), s.instance(k)
     assert content_hash(a) == content_hash(b) == PINNED[(name, k)]
-    assert a.name == f"{name}/{k:04d}" and a.n_stations == s.n_stations
+    assert a.name.startswith(f"{name}/{k:04d}")
+    assert s.n_stations is None or a.n_stations == s.n_stations
     assert a.params == get_preset(s.preset)
 
 
@@ -200,6 +203,9 @@ def test_every_generated_suite_is_feasible_at_its_head():
     from baselines.labels import is_feasible
 
     for s in SUITES.values():
-        if s.family != "contest" and s.n_stations <= 200:
-            assert is_feasible(s.instance(0))
-            assert np.all(s.instance(0).ids == np.arange(s.n_stations + 2))
+        if s.family != "contest" and (s.n_stations or 0) <= 200:
+            inst = s.instance(0)
+            assert is_feasible(inst)
+            assert np.all(inst.ids == np.arange(inst.n_stations + 2))
+            if s.n_stations is not None:
+                assert inst.n_stations == s.n_stations

@@ -120,7 +120,7 @@ def _cmd_label(args) -> int:
 def _cmd_benchmark(args) -> int:
     from uavgbs_env.errors import UsageError
 
-    from .leaderboard import benchmark, table, write_outputs
+    from .leaderboard import agreement_table, benchmark, table, write_outputs
     from .policies import parse_policies
     from .suites import get_suite
 
@@ -142,5 +142,7 @@ def _cmd_benchmark(args) -> int:
         print(f"{suite.ident}: {m['instances']} instances, {m['references_computed']} references computed "
               f"(store {m['store']})")
         print(table(board))
+        print("same route as (share of instances):")
+        print(agreement_table(board))
         print(f"leaderboard written to {paths['md']}")
     return 0

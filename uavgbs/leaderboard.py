@@ -22,7 +22,18 @@ Definitions (per policy, over the instances of the run):
 - ``mean_seconds``: mean wall time of the nominal episode (the only field that depends on
   the machine and backend);
 - with failures: ``success_rate`` (successful episodes / all episodes) and ``mean_length``
-  (mean metres over the successful episodes).
+  (mean metres over the successful episodes);
+- with failures, on suites whose references hold the closed-loop ceiling (``failure-heavy``):
+  ``ceiling_success_gap``, the mean over instances of (the policy's success rate - the
+  ceiling's success probability P*); ``ceiling_length_gap_pct``, the mean over instances with
+  a success of ``100 (mean length / E*[L | success] - 1)`` (where P* = 1, E*[L | success] is
+  the ceiling's expected length E[L]); ``ceiling_within_noise``: the instances whose success
+  rate is at least ``P* - 2.5 sqrt(P* (1 - P*) / episodes)`` (at P* = 1: no failed episode),
+  out of ``ceiling_instances`` (those with a ceiling P*: a ceiling cut short by its time limit
+  is a lower bound and counts too, flagged in the per-instance rows);
+- ``agreement``: per built-in heuristic of :data:`AGREEMENT_RULES` (and ``optimum``, the
+  reference's exact route), the share of instances where the policy's nominal route is that
+  heuristic's route, node for node.
 """
 
 from __future__ import annotations
@@ -46,12 +57,17 @@ from .policies import Outcome, make_runner
 from .store import ADAPTIVE_TIME_LIMIT, ReferenceStore, compute_reference
 from .suites import Suite, content_hash, get_suite
 
+AGREEMENT_RULES = ("greedy", "slack_greedy", "to_go_greedy", "to_go_length_greedy", "robust_length_greedy")
+CEILING_SE = 2.5  # the success target's noise band, in standard errors of the ceiling's P
+
 SUMMARY_KEYS = ("instances", "reach_rate", "optimal_count_rate", "mean_count_gap", "mean_length_gap_pct",
                 "mean_seconds")
 FAILURE_KEYS = ("success_rate", "mean_length")
 CSV_KEYS = ("policy", "instance", "hash", "n_stations", "opt_count", "opt_length", "p1_count", "p1_length",
             "p08_count", "p08_length", "adaptive_p", "reached", "count", "length", "count_gap", "length_gap_pct",
-            "seconds", "reason", "policy_reason", "resim_rejected", "episodes", "successes", "success_rate", "mean_length")
+            "seconds", "reason", "policy_reason", "resim_rejected", "episodes", "successes", "success_rate", "mean_length",
+            "ceiling_status", "ceiling_budget", "ceiling_p", "ceiling_expected_length", "ceiling_length",
+            "ceiling_success_gap", "ceiling_length_gap_pct", "ceiling_within_noise", "same_route_as")
 
 
 # -- work items ------------------------------------------------------------------------------------
@@ -62,7 +78,8 @@ def _item_instance(item: Any, suite: Suite | None) -> Instance:
     return suite.instance(int(item))
 
 
-def _label_batch(items: list, suite: Suite | None, known: frozenset, adaptive_time_limit: float | None) -> tuple[list, dict[str, Any]]:
+def _label_batch(items: list, suite: Suite | None, known: frozenset, adaptive_time_limit: float | None,
+                 ceiling: bool = False) -> tuple[list, dict[str, Any]]:
     """(hash, name, reference or None if already known, seconds) per item."""
     c0 = time.process_time()
     out = []
@@ -70,7 +87,7 @@ def _label_batch(items: list, suite: Suite | None, known: frozenset, adaptive_ti
         t0 = time.perf_counter()
         inst = _item_instance(it, suite)
         h = content_hash(inst)
-        ref = None if h in known else compute_reference(inst, adaptive_time_limit)
+        ref = None if h in known else compute_reference(inst, adaptive_time_limit, ceiling=ceiling)
         out.append((h, inst.name, ref, time.perf_counter() - t0))
     return out, _worker_stats(c0)
 
@@ -144,8 +161,11 @@ def _eval_batch(items: list, suite: Suite | None, policies: Sequence[Any], names
                         lens.append(s["length"])
                 row.update(episodes=episodes, successes=ok, length_sum=float(sum(lens)))
             res[name] = row
+        # the built-in heuristics' nominal routes, for the agreement table (a policy that is one of them: its own)
+        heur = {h: res[n]["route"] for h in AGREEMENT_RULES for pol, n in zip(policies, names) if pol == h}
+        heur.update({h: _runner(h).fly(inst, None).route for h in AGREEMENT_RULES if h not in heur})
         rows.append({"hash": content_hash(inst), "instance": inst.name, "n_stations": inst.n_stations,
-                     "results": res})
+                     "results": res, "heuristic_routes": heur})
     return rows, _worker_stats(c0)
 
 
@@ -153,22 +173,28 @@ def _eval_batch(items: list, suite: Suite | None, policies: Sequence[Any], names
 def label(suite: Suite | Sequence[Instance] | str, store: ReferenceStore, limit: int | None = None,
           backend: str = "local", workers: int = 1, address: str | None = None,
           adaptive_time_limit: float | None = ADAPTIVE_TIME_LIMIT, batch_size: int | None = None,
-          progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
+          progress: Callable[[int, int], None] | None = None, ceiling: bool | None = None) -> dict[str, Any]:
     """Certified references of the suite's instances: from the store, the missing ones
-    computed by the backend and stored (one transaction each). Returns ``{"hashes": [...],
-    "refs": {hash: ref}, "computed": k, "seconds": ...}``."""
+    computed by the backend and stored (one transaction each). ``ceiling`` (default: the
+    suite's own flag, off for a list of instances): the references must hold the closed-loop
+    ceiling; a stored one without it is computed again and replaced. Returns
+    ``{"hashes": [...], "refs": {hash: ref}, "computed": k, "seconds": ...}``."""
     t0 = time.perf_counter()
     su, items = _items(suite, limit)
+    if ceiling is None:
+        ceiling = bool(su is not None and su.ceiling)
     if su is not None:  # instance k's hash, cached from an earlier run (checked again at evaluation)
         cached = store.suite_hashes(su.name, su.version)
         pre = {k: cached.get(k) for k in items}
     else:
         pre = {k: content_hash(inst) for k, inst in enumerate(items)}
     have = store.get_many(h for h in pre.values() if h)
+    stale = {h for h, ref in have.items() if ceiling and "ceiling" not in ref}
+    have = {h: ref for h, ref in have.items() if h not in stale}
     todo = [it for k, it in zip(pre, items) if pre[k] not in have]
     work = batches(todo, workers, batch_size)
-    got = run_batches(_label_batch, work, (su, frozenset(have), adaptive_time_limit), backend, workers, address,
-                      progress)
+    got = run_batches(_label_batch, work, (su, frozenset(have), adaptive_time_limit, ceiling), backend, workers,
+                      address, progress)
     computed, cpu = 0, 0.0
     new_hashes = {}
     workers_used = _merge_stats([g[1] for g in got])
@@ -177,7 +203,7 @@ def label(suite: Suite | Sequence[Instance] | str, store: ReferenceStore, limit:
         for (h, _name, ref, _sec), it in zip(batch, b_items):
             new_hashes[it] = h
             if ref is not None:
-                computed += store.put(h, ref)
+                computed += store.put(h, ref, replace=ceiling)
                 cpu += ref["seconds"]
     if su is not None:
         hashes = [new_hashes.get(k, pre[k]) for k in items]
@@ -217,10 +243,11 @@ def benchmark(suite: Suite | Sequence[Instance] | str, policies: Sequence[Any], 
               limit: int | None = None, backend: str = "local", workers: int = 1, address: str | None = None,
               store: ReferenceStore | str | Path | None = None,
               adaptive_time_limit: float | None = ADAPTIVE_TIME_LIMIT, batch_size: int | None = None,
-              names: Sequence[str] | None = None, progress: Callable[[str, int, int], None] | None = None) \
-        -> dict[str, Any]:
+              names: Sequence[str] | None = None, progress: Callable[[str, int, int], None] | None = None,
+              ceiling: bool | None = None) -> dict[str, Any]:
     """Score ``policies`` (spec strings or policy objects, see :mod:`uavgbs.policies`) on a
-    suite; returns the leaderboard dict (what ``leaderboard.json`` holds)."""
+    suite; returns the leaderboard dict (what ``leaderboard.json`` holds). ``ceiling``: as
+    :func:`label` (default: the suite's own flag)."""
     if episodes < 0:
         raise UsageError(f"--episodes {episodes}: must be >= 0")
     if not policies:
@@ -236,7 +263,7 @@ def benchmark(suite: Suite | Sequence[Instance] | str, policies: Sequence[Any], 
     try:
         t0 = time.perf_counter()
         lab = label(suite, st, limit, backend, workers, address, adaptive_time_limit, batch_size,
-                    (lambda d, t: progress("label", d, t)) if progress else None)
+                    (lambda d, t: progress("label", d, t)) if progress else None, ceiling)
         su, items = _items(suite, limit)
         t1 = time.perf_counter()
         work = batches(items, workers, batch_size)
@@ -265,10 +292,33 @@ def benchmark(suite: Suite | Sequence[Instance] | str, policies: Sequence[Any], 
 
 def _ref_fields(ref: dict[str, Any]) -> dict[str, Any]:
     o, p1, p8, ad = ref["optimum"], ref["p_min=1"], ref["p_min=0.8"], ref["adaptive"]
-    return {"opt_status": o["status"], "opt_count": o["count"], "opt_length": o["length"],
-            "p1_count": p1["count"], "p1_length": p1["length"], "p08_count": p8["count"], "p08_length": p8["length"],
-            "adaptive_p": ad.get("success_probability"),
-            "adaptive_note": ad.get("reason", "") if ad.get("success_probability") is None else ""}
+    out = {"opt_status": o["status"], "opt_count": o["count"], "opt_length": o["length"],
+           "p1_count": p1["count"], "p1_length": p1["length"], "p08_count": p8["count"], "p08_length": p8["length"],
+           "adaptive_p": ad.get("success_probability"),
+           "adaptive_note": ad.get("reason", "") if ad.get("success_probability") is None else ""}
+    c = ref.get("ceiling")
+    if c is not None:
+        out.update(ceiling_status=c["status"], ceiling_budget=c.get("budget"), ceiling_p=c.get("success_probability"),
+                   ceiling_expected_length=c.get("expected_length"),
+                   ceiling_length=c.get("expected_length_given_success"), ceiling_note=c.get("reason", ""))
+    return out
+
+
+def _ceiling_gaps(row: dict[str, Any]) -> dict[str, Any]:
+    """A failure row's gaps to the closed-loop ceiling (see the definitions)."""
+    pc, n = row.get("ceiling_p"), row["episodes"]
+    if pc is None:
+        return {"ceiling_success_gap": None, "ceiling_length_gap_pct": None, "ceiling_within_noise": None}
+    lc, ml = row.get("ceiling_length"), row["mean_length"]
+    return {"ceiling_success_gap": row["success_rate"] - pc,
+            "ceiling_length_gap_pct": 100.0 * (ml / lc - 1.0) if ml is not None and lc else None,
+            "ceiling_within_noise": bool(row["success_rate"] >= pc - CEILING_SE * math.sqrt(pc * (1 - pc) / n)
+                                         - 1e-12)}
+
+
+def _same_routes(route: list[int], heur: dict[str, list[int]], opt_route: list[int] | None) -> list[str]:
+    same = [h for h in AGREEMENT_RULES if list(heur[h]) == list(route)]
+    return same + (["optimum"] if opt_route and list(opt_route) == list(route) else [])
 
 
 def _assemble(rows: list, refs: dict, names: Sequence[str], episodes: int) -> dict[str, Any]:
@@ -278,6 +328,7 @@ def _assemble(rows: list, refs: dict, names: Sequence[str], episodes: int) -> di
         per = []
         for r in rows:
             ref = _ref_fields(refs[r["hash"]])
+            same = _same_routes(r["results"][name]["route"], r["heuristic_routes"], refs[r["hash"]]["optimum"]["route"])
             x = r["results"][name]
             opt_ok = ref["opt_count"] is not None
             cg = (x["count"] - ref["opt_count"]) if x["reached"] and opt_ok else None
@@ -286,12 +337,14 @@ def _assemble(rows: list, refs: dict, names: Sequence[str], episodes: int) -> di
                    **ref, "reached": x["reached"], "count": x["count"], "length": x["length"], "count_gap": cg,
                    "length_gap_pct": lg, "seconds": x["seconds"], "reason": x["reason"],
                    "policy_reason": x["policy_reason"],
-                   "resim_rejected": x["resim_rejected"], "route": x["route"]}
+                   "resim_rejected": x["resim_rejected"], "route": x["route"], "same_route_as": " ".join(same)}
             if episodes > 0:
                 row.update(episodes=x["episodes"], successes=x["successes"],
                            success_rate=x["successes"] / x["episodes"],
                            mean_length=x["length_sum"] / x["successes"] if x["successes"] else None,
                            length_sum=x["length_sum"])
+                if "ceiling_status" in row:
+                    row.update(_ceiling_gaps(row))
             per.append(row)
         n = len(per)
         s = {"instances": n,
@@ -300,7 +353,9 @@ def _assemble(rows: list, refs: dict, names: Sequence[str], episodes: int) -> di
              "mean_count_gap": _mean(p["count_gap"] for p in per),
              "mean_length_gap_pct": _mean(p["length_gap_pct"] for p in per),
              "mean_seconds": _mean(p["seconds"] for p in per),
-             "resim_rejected": sum(p["resim_rejected"] for p in per)}
+             "resim_rejected": sum(p["resim_rejected"] for p in per),
+             "agreement": {h: sum(h in p["same_route_as"].split() for p in per) / n if n else None
+                           for h in (*AGREEMENT_RULES, "optimum")}}
         if episodes > 0:
             tot = sum(p["episodes"] for p in per)
             ok = sum(p["successes"] for p in per)
@@ -308,6 +363,12 @@ def _assemble(rows: list, refs: dict, names: Sequence[str], episodes: int) -> di
             s["mean_length"] = sum(p["length_sum"] for p in per) / ok if ok else None
             for p in per:
                 p.pop("length_sum")
+            ceil = [p for p in per if p.get("ceiling_p") is not None]
+            if ceil:
+                s["ceiling_instances"] = len(ceil)
+                s["ceiling_success_gap"] = _mean(p["ceiling_success_gap"] for p in ceil)
+                s["ceiling_length_gap_pct"] = _mean(p["ceiling_length_gap_pct"] for p in ceil)
+                s["ceiling_within_noise"] = sum(bool(p["ceiling_within_noise"]) for p in ceil)
         out["policies"][name] = {**s, "per_instance": per}
     return out
 
@@ -331,8 +392,11 @@ def _fmt(x: Any, spec: str) -> str:
 def table(board: dict[str, Any]) -> str:
     fail = board["meta"]["episodes"] > 0
     head = ["policy", "instances", "reach", "optimal count", "mean count gap", "mean length gap %", "mean s"]
+    ceil = fail and any("ceiling_instances" in p for p in board["policies"].values())
     if fail:
         head += [f"success ({board['meta']['episodes']} ep.)", "mean length (m)"]
+    if ceil:
+        head += ["gap to the closed-loop ceiling: success", "length %", f"within {CEILING_SE:g} SE of P*"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for name, p in board["policies"].items():
         cells = [name, str(p["instances"]), _fmt(100 * p["reach_rate"], ".1f") + " %",
@@ -340,7 +404,20 @@ def table(board: dict[str, Any]) -> str:
                  _fmt(p["mean_length_gap_pct"], ".3f"), _fmt(p["mean_seconds"], ".4f")]
         if fail:
             cells += [_fmt(100 * p["success_rate"], ".1f") + " %", _fmt(p["mean_length"], ",.1f")]
+        if ceil:
+            cells += [_fmt(p.get("ceiling_success_gap"), "+.3f"), _fmt(p.get("ceiling_length_gap_pct"), "+.2f"),
+                      f"{p.get('ceiling_within_noise', '-')} / {p.get('ceiling_instances', '-')}"]
         lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def agreement_table(board: dict[str, Any]) -> str:
+    """Per policy, the share of instances where its nominal route is each built-in heuristic's
+    (and the exact optimum's) route."""
+    cols = (*AGREEMENT_RULES, "optimum")
+    lines = ["| policy | " + " | ".join(cols) + " |", "|" + "---|" * (len(cols) + 1)]
+    for name, p in board["policies"].items():
+        lines.append(f"| {name} | " + " | ".join(_fmt(100 * p["agreement"][c], ".1f") + " %" for c in cols) + " |")
     return "\n".join(lines)
 
 
@@ -387,6 +464,10 @@ def write_outputs(board: dict[str, Any], out: str | Path, command: str = "") -> 
            f"evaluation {m['evaluate_seconds']:.1f} s"
            + (f"; {m['episodes']} failure episodes per instance (common random numbers, seed {m['seed']})."
               if m["episodes"] else "; failures off."), "", table(board), "",
+           "## Same route as a heuristic", "",
+           "Share of instances where the policy's nominal route (failures off) is node for node the route of "
+           "each built-in heuristic (and of the exact optimum):", "", agreement_table(board), "",
+           *_ceiling_notes(refs),
            "## Definitions", "", board["definitions"], "", "## Files", "",
            "- `leaderboard.json`: the summary per policy and its `per_instance` rows (optimum's count and length "
            "beside the policy's; chance-constrained optima p_min 1 and 0.8; adaptive P)",
@@ -394,6 +475,23 @@ def write_outputs(board: dict[str, Any], out: str | Path, command: str = "") -> 
            *[f"- `{p.name}`" for p in figs.values()], ""]
     paths["md"].write_text("\n".join(md))
     return paths
+
+
+def _ceiling_notes(refs: list[dict[str, Any]]) -> list[str]:
+    rows = [r for r in refs if "ceiling_status" in r]
+    if not rows:
+        return []
+    cut = [r for r in rows if r["ceiling_status"] == "time_limit"]
+    lines = ["## The closed-loop ceiling", "",
+             f"Best adaptive optimum over the budgets from the optimum's count up to +10 (success first, then "
+             f"E[L]) on {len(rows)} instances; {len(rows) - len(cut)} reached, {len(cut)} cut short by the time "
+             "limit (a lower bound: the best of the budgets solved):", "",
+             "| instance | status | budget | P* | E[L] (m) | E[L given success] (m) | note |", "|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['instance']} | {r['ceiling_status']} | {_fmt(r['ceiling_budget'], 'd')} | "
+                     f"{_fmt(r['ceiling_p'], '.4f')} | {_fmt(r['ceiling_expected_length'], ',.0f')} | "
+                     f"{_fmt(r['ceiling_length'], ',.0f')} | {r.get('ceiling_note') or ''} |")
+    return lines + [""]
 
 
 def _figures(board: dict[str, Any], out: Path) -> dict[str, Path]:

@@ -7,7 +7,12 @@ One row per (instance content hash, solver version) holds, as JSON:
 - ``p_min=1`` and ``p_min=0.8``: the chance-constrained optima under the exact model;
 - ``adaptive``: the exact closed-loop optimum's success probability at the deterministic
   optimum's station budget (:func:`baselines.adaptive.solve_adaptive`), or ``null`` with
-  the reason (for instance its time limit, :data:`ADAPTIVE_TIME_LIMIT` s by default).
+  the reason (for instance its time limit, :data:`ADAPTIVE_TIME_LIMIT` s by default);
+- ``ceiling`` (suites that ask for it, e.g. ``failure-heavy``): the exact closed-loop ceiling,
+  the best adaptive optimum over the budgets from the optimum's count up to
+  :data:`CEILING_EXTRA` more (:func:`baselines.adaptive.closed_loop_ceiling`: success first,
+  then expected length), its budget, ``E[L]`` and ``E[L | success]``, and where the
+  :data:`CEILING_TIME_LIMIT` s limit ran out its status ``time_limit`` and the reason.
 
 Concurrency and crashes: the database runs in WAL mode with a busy timeout; each row is
 written in its own transaction with ``INSERT OR IGNORE`` (two writers computing the same
@@ -34,6 +39,8 @@ from uavgbs_env.instance import Instance
 SOLVER_VERSION = "labels-1/adaptive-1"
 STORE_ENV = "UAVGBS_STORE"
 ADAPTIVE_TIME_LIMIT = 5.0
+CEILING_EXTRA = 10
+CEILING_TIME_LIMIT = 60.0
 P_MINS = (1.0, 0.8)
 
 SCHEMA = """
@@ -72,10 +79,20 @@ def _plan_row(plan) -> dict[str, Any]:
             "success_probability": plan.success_probability, "seconds": plan.seconds}
 
 
-def compute_reference(instance: Instance, adaptive_time_limit: float | None = ADAPTIVE_TIME_LIMIT) -> dict[str, Any]:
+def compute_ceiling(instance: Instance, opt_count: int | None, time_limit: float = CEILING_TIME_LIMIT) -> dict[str, Any]:
+    """The ``ceiling`` entry of a reference (see the module docstring), ``opt_count`` the optimum's count."""
+    from baselines.adaptive import closed_loop_ceiling
+
+    c = closed_loop_ceiling(instance, CEILING_EXTRA, time_limit, k0=opt_count)
+    return {**c, "extra": CEILING_EXTRA, "time_limit": time_limit}
+
+
+def compute_reference(instance: Instance, adaptive_time_limit: float | None = ADAPTIVE_TIME_LIMIT,
+                      ceiling: bool = False) -> dict[str, Any]:
     """The certified references of one instance (see the module docstring). No time limit
     on the exact optima: a reference is proven or not stored. ``adaptive_time_limit=None``
-    or ``0`` skips the adaptive optimum (recorded as skipped)."""
+    or ``0`` skips the adaptive optimum (recorded as skipped); ``ceiling``: add the
+    closed-loop ceiling."""
     from baselines.labels import solve
 
     t0 = time.perf_counter()
@@ -99,6 +116,10 @@ def compute_reference(instance: Instance, adaptive_time_limit: float | None = AD
         else:
             ref["adaptive"] = {"status": ad.status, "budget": opt.count, "success_probability": ad.success_probability,
                                "expected_length": ad.expected_length, "seconds": ad.seconds}
+    if ceiling:
+        ref["ceiling"] = compute_ceiling(instance, opt.count) if opt.found else \
+            {"status": "infeasible", "success_probability": 0.0, "reason": "no deterministic route",
+             "extra": CEILING_EXTRA, "time_limit": CEILING_TIME_LIMIT}
     ref["seconds"] = time.perf_counter() - t0
     return ref
 
@@ -155,14 +176,16 @@ class ReferenceStore:
                 out[h] = json.loads(payload)
         return out
 
-    def put(self, instance_hash: str, ref: dict[str, Any]) -> bool:
-        """Store one reference in its own transaction; ``False`` if the row was already there."""
+    def put(self, instance_hash: str, ref: dict[str, Any], replace: bool = False) -> bool:
+        """Store one reference in its own transaction; ``False`` if the row was already there
+        (``replace``: overwrite it, for a reference that gained an entry such as ``ceiling``)."""
         opt = ref["optimum"]
         payload = json.dumps(ref, allow_nan=False, default=_json_default)
         cur = self.conn.cursor()
         cur.execute("BEGIN IMMEDIATE")
         try:
-            cur.execute("INSERT OR IGNORE INTO refs (instance_hash, solver_version, instance_name, n_stations, "
+            verb = "REPLACE" if replace else "IGNORE"
+            cur.execute(f"INSERT OR {verb} INTO refs (instance_hash, solver_version, instance_name, n_stations, "
                         "opt_status, opt_count, opt_length, seconds, created, payload) VALUES (?,?,?,?,?,?,?,?,?,?)",
                         (instance_hash, self.solver_version, ref["instance"], int(ref["n_stations"]), opt["status"],
                          opt["count"], opt["length"], float(ref["seconds"]), time.time(), payload))

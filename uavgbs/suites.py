@@ -6,7 +6,11 @@ generated suite is :func:`uavgbs_env.generator.generate_family` with seed ``seed
 redrawn from the same stream until :func:`baselines.labels.is_feasible`). The same name
 and version give the same instances on every machine; :func:`content_hash` identifies an
 instance by what it *is* (ids, coordinates, kinds, problem flags and parameters, never its
-name), and the reference store is keyed by that hash.
+name), and the reference store is keyed by that hash. The ``failure-heavy`` suite is the
+held-out split of :data:`uavgbs_env.distribution.FAILURE_HEAVY` (instance ``k``:
+:func:`~uavgbs_env.distribution.failure_heavy_instance` of split ``held_out``, the families
+alternating, tight boxes at even ``k``), and its references also hold the exact closed-loop
+ceiling (``ceiling=True``, :func:`uavgbs.store.compute_ceiling`).
 
 A change to a suite's recipe must bump its ``version``.
 """
@@ -51,9 +55,10 @@ def content_hash(instance: Instance) -> str:
 class Suite:
     """A named, versioned instance set.
 
-    ``family``: ``contest`` (the two datasets) or a generator family (``uniform``,
-    ``clustered``, ``corridor``); ``size``: number of instances; ``seed``: seed of instance 0
-    (instance ``k`` uses ``seed + k``)."""
+    ``family``: ``contest`` (the two datasets), ``failure-heavy`` (see the module docstring) or
+    a generator family (``uniform``, ``clustered``, ``corridor``); ``size``: number of
+    instances; ``seed``: seed of instance 0 (instance ``k`` uses ``seed + k``); ``ceiling``:
+    its references hold the closed-loop ceiling."""
 
     name: str
     version: int
@@ -63,6 +68,7 @@ class Suite:
     preset: str | None = None
     seed: int = 0
     description: str = ""
+    ceiling: bool = False
 
     def __len__(self) -> int:
         return self.size
@@ -76,13 +82,19 @@ class Suite:
         if self.family == "contest":
             params = {"ds1": get_preset("ds1").to_dict(), "ds2": get_preset("ds2").to_dict()}
             stations = "611 / 325"
+        elif self.family == "failure-heavy":
+            from uavgbs_env.distribution import FAILURE_HEAVY
+
+            assert self.preset is not None  # the failure-heavy suite names its preset (ds2)
+            params = get_preset(self.preset).to_dict()
+            stations = "{}-{} / {}-{}".format(*FAILURE_HEAVY.tight_n, *FAILURE_HEAVY.n_range)
         else:
             assert self.preset is not None  # every generator suite (SUITES) names its preset
             params = get_preset(self.preset).to_dict()
             stations = str(self.n_stations)
         return {"name": self.name, "version": self.version, "size": self.size, "family": self.family,
                 "stations": stations, "preset": self.preset or "ds1 / ds2", "seed": self.seed,
-                "params": params, "description": self.description}
+                "params": params, "description": self.description, "ceiling": self.ceiling}
 
     def instance(self, k: int) -> Instance:
         """Instance ``k`` (0-based), built afresh (not cached: 1 000 instances of 800 stations
@@ -100,6 +112,13 @@ class Suite:
             inst = inst.with_params(get_preset(f"ds{ds}"))
             return _renamed(inst, f"{self.name}/ds{ds}")
         from baselines.labels import is_feasible  # the feasibility predicate (L1, imported here by L3)
+
+        if self.family == "failure-heavy":
+            from uavgbs_env.distribution import FAILURE_HEAVY, failure_heavy_instance
+
+            fam = FAILURE_HEAVY.families[k % len(FAILURE_HEAVY.families)]
+            inst = failure_heavy_instance("held_out", self.seed + k, require=is_feasible, family=fam)
+            return _renamed(inst, f"{self.name}/{k:04d}-{fam}")
         from uavgbs_env.generator import generate_family
 
         assert self.preset is not None and self.n_stations is not None  # every generator suite (SUITES) sets both
@@ -125,6 +144,9 @@ SUITES: dict[str, Suite] = {s.name: s for s in (
     Suite("gen800", 1, "uniform", 100, 800, "ds1", 1_900_000, "uniform box, 800 stations, ds1 limits"),
     Suite("gen200-ds1-1k", 1, "uniform", 1000, 200, "ds1", 1_500_000,
           "1 000 instances of gen200-ds1's stream (its first 100 are gen200-ds1)"),
+    Suite("failure-heavy", 1, "failure-heavy", 10, None, "ds2", 0,
+          "held-out tight boxes and long missions, ds2, problem share 0.5-0.7; references hold the exact "
+          "closed-loop ceiling", ceiling=True),
 )}
 
 

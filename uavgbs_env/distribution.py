@@ -2,7 +2,8 @@
 
 One policy meant for any instance has to see many: :class:`InstanceDistribution` draws
 an instance from a mixture of station layouts (the generator's ``uniform``,
-``clustered`` and ``corridor`` families, and ``long`` missions in a longer box), station
+``clustered`` and ``corridor`` families, ``long`` missions in a longer box, and ``tight``
+boxes: uniform stations at a sparse density with their own station counts), station
 counts from ``n_range``, box sizes, V/H mix and problem share, and *mission parameters*
 sampled around and between the two contest presets:
 
@@ -10,6 +11,13 @@ sampled around and between the two contest presets:
   (``t`` outside [0, 1] extrapolates), each then scaled by ``U(1 - jitter, 1 + jitter)``;
 - ``delta`` is scaled by ``U(1 - jitter, 1 + jitter)``; ``p ~ U(p_range)``,
   ``cap ~ U(cap_range)``.
+
+:data:`FAILURE_HEAVY` is the failure-heavy family: tight boxes and long missions with dataset
+2's parameters exactly and a high problem share, where the closed loop matters (the best
+closed-loop policy's success probability is often well below 1 and the heuristics fall
+short of it). Its instances come in three splits that never meet, each from its own seed
+streams (:func:`failure_heavy_rng`): ``train``, ``validation`` and ``held_out`` (the
+``failure-heavy`` suite of :mod:`uavgbs.suites`).
 
 Randomness comes only from the ``numpy.random.Generator`` passed to :meth:`sample`, so a
 seeded stream gives the same instances on any machine. The observation scales distances
@@ -20,7 +28,8 @@ parameter it needs.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -31,6 +40,7 @@ from .params import PRESETS, Params
 
 LIMITS = ("alpha1", "alpha2", "beta1", "beta2", "theta")
 FAMILIES = ("uniform", "clustered", "corridor", "long")
+EXTRA_FAMILIES = ("tight",)  # drawn only where named (the default mixture keeps its streams)
 
 
 @dataclass(frozen=True)
@@ -51,16 +61,24 @@ class InstanceDistribution:
     p_range: tuple[float, float] = (0.6, 1.0)
     cap_range: tuple[float, float] = (2.0, 8.0)
     presets: tuple[str, str] = field(default=("ds1", "ds2"))
+    tight_n: tuple[int, int] = (120, 200)              # station counts of ``tight`` boxes
+    tight_density: tuple[float, float] = (0.02, 0.03)  # their stations per km^2 (sparse: few ways to B)
 
     def __post_init__(self) -> None:
-        unknown = [f for f in self.families if f not in FAMILIES]
+        unknown = [f for f in self.families if f not in FAMILIES + EXTRA_FAMILIES]
         if not self.families or unknown:
-            raise ArgumentError(f"families={self.families!r}: expected some of {FAMILIES}")
-        lo, hi = self.n_range
-        if not 1 <= lo <= hi:
-            raise ArgumentError(f"n_range={self.n_range!r}: expected 1 <= low <= high")
+            raise ArgumentError(f"families={self.families!r}: expected some of {FAMILIES + EXTRA_FAMILIES}")
+        for name in ("n_range", "tight_n"):
+            lo, hi = getattr(self, name)
+            if not 1 <= lo <= hi:
+                raise ArgumentError(f"{name}={getattr(self, name)!r}: expected 1 <= low <= high")
         if not 0.0 <= self.jitter < 1.0:
             raise ArgumentError(f"jitter={self.jitter!r} must be in [0, 1)")
+
+    @property
+    def max_stations(self) -> int:
+        """The largest station count :meth:`sample` can draw (over the families named)."""
+        return max(self.tight_n[1] if f == "tight" else self.n_range[1] for f in self.families)
 
     def sample_params(self, rng: np.random.Generator) -> Params:
         a, b = (PRESETS[k].to_dict() for k in self.presets)
@@ -75,21 +93,22 @@ class InstanceDistribution:
     def sample(self, rng: np.random.Generator, name: str = "distribution") -> Instance:
         """One instance (layout, size, parameters) drawn from ``rng``."""
         family = self.families[int(rng.integers(len(self.families)))]
+        tight = family == "tight"
         params = self.sample_params(rng)
-        lo, hi = self.n_range
+        lo, hi = self.tight_n if tight else self.n_range
         n = int(rng.integers(lo, hi + 1))
         side = rng.uniform(*(self.long_km if family == "long" else self.side_km))
         y = side * rng.uniform(*self.aspect)
         # the box follows the station count where the density would leave the range
         dens = n / (side * y)
-        d_lo, d_hi = self.density
+        d_lo, d_hi = self.tight_density if tight else self.density
         if not d_lo <= dens <= d_hi:
             scale = np.sqrt(dens / np.clip(dens, d_lo, d_hi))
             side, y = side * scale, y * scale
         cfg = GeneratorConfig(n_stations=n, box=(side * 1000.0, y * 1000.0, self.height_km * 1000.0),
                               v_ratio=float(rng.uniform(*self.v_ratio)),
                               problem_ratio=float(rng.uniform(*self.problem_ratio)))
-        sampler = SUITE_FAMILIES["uniform" if family == "long" else family]
+        sampler = SUITE_FAMILIES["uniform" if family in ("long", "tight") else family]
         return sampler(cfg, rng, params, f"{name}:{family}:{n}")
 
     def sample_routable(self, rng: np.random.Generator, name: str = "distribution", tries: int = 100) -> Instance:
@@ -100,3 +119,44 @@ class InstanceDistribution:
             if np.isfinite(inst.rules.graph.hop_bounds()[inst.start]):
                 return inst
         raise GenerationError(f"{name}: {tries} drawn instances in a row without a relaxed route to B")
+
+
+# -- the failure-heavy family and its splits ---------------------------------------------------------
+FAILURE_HEAVY = InstanceDistribution(
+    families=("tight", "long"), n_range=(400, 600), long_km=(120.0, 150.0), density=(0.035, 0.06),
+    problem_ratio=(0.5, 0.7), t_range=(1.0, 1.0), jitter=0.0, p_range=(0.8, 0.8), cap_range=(5.0, 5.0))
+"""Tight boxes (120-200 stations at 0.02-0.03 per km^2) and long missions (400-600 stations in a
+120-150 km box), dataset 2's parameters exactly (t = 1, no jitter, p = 0.8, cap = 5), half to
+seven tenths of the stations problem stations."""
+
+FAILURE_HEAVY_TAG = 30_030  # first word of every failure-heavy seed: no other stream of the project starts so
+SPLITS = {"train": 1, "validation": 2, "held_out": 3}
+
+
+def failure_heavy_rng(split: str, index: int) -> np.random.Generator:
+    """The stream of instance ``index`` of a failure-heavy split: ``default_rng([TAG, split, index])``.
+    Three words, the first :data:`FAILURE_HEAVY_TAG`: distinct from every other split's and from the
+    project's other streams (training slots ``default_rng([seed, k])``, evaluation ``default_rng(seed)``)."""
+    if split not in SPLITS:
+        raise ArgumentError(f"split={split!r}: expected one of {', '.join(SPLITS)}")
+    if isinstance(index, bool) or not isinstance(index, (int, np.integer)) or index < 0:
+        raise ArgumentError(f"index={index!r} must be a non-negative integer")
+    return np.random.default_rng([FAILURE_HEAVY_TAG, SPLITS[split], int(index)])
+
+
+def failure_heavy_instance(split: str, index: int, require: Callable[[Instance], bool] | None = None,
+                           family: str | None = None, tries: int = 100) -> Instance:
+    """Instance ``index`` of a failure-heavy split: :data:`FAILURE_HEAVY`'s routable draws from
+    :func:`failure_heavy_rng` (``family``: only that family of it), redrawn from the same stream
+    until ``require`` holds (e.g. ``baselines.labels.is_feasible``: passed in, this layer never
+    imports the solvers)."""
+    if family is not None and family not in FAILURE_HEAVY.families:
+        raise ArgumentError(f"family={family!r}: the failure-heavy families are {', '.join(FAILURE_HEAVY.families)}")
+    dist = FAILURE_HEAVY if family is None else replace(FAILURE_HEAVY, families=(family,))
+    rng = failure_heavy_rng(split, index)
+    name = f"failure-heavy:{split}:{index}"
+    for _ in range(tries):
+        inst = dist.sample_routable(rng, name)
+        if require is None or require(inst):
+            return inst
+    raise GenerationError(f"{name}: {tries} draws in a row without a route")

@@ -97,6 +97,7 @@ from .driver import (
     AdaptiveSolver,
     adaptive_vs_fixed_table,
     best_fixed_route,
+    closed_loop_ceiling,
     deterministic_minimum,
     fixed_route_levels,
     solve_adaptive,
@@ -109,6 +110,6 @@ from .search import EPS_L, EPS_P, MARGIN, Search
 __all__ = [
     "EPS_L", "EPS_P", "MARGIN", "STATUSES", "AdaptivePolicy",
     "AdaptiveResult", "AdaptiveSolver", "Evaluation", "PolicyError", "PolicyNode", "Search",
-    "adaptive_vs_fixed_table", "best_fixed_route", "deterministic_minimum", "evaluate_policy", "fixed_route_levels",
+    "adaptive_vs_fixed_table", "best_fixed_route", "closed_loop_ceiling", "deterministic_minimum", "evaluate_policy", "fixed_route_levels",
     "monte_carlo_policy", "solve_adaptive", "to_policy",
 ]

@@ -210,6 +210,69 @@ def solve_adaptive(instance: Instance, budget: int | None = None, p_min: float |
     return done("infeasible", K, levels=levels)
 
 
+def closed_loop_ceiling(instance: Instance, extra: int = 10, time_limit: float | None = None,
+                        k0: int | None = None, keep_policy: bool = False) -> dict[str, Any]:
+    """The exact closed-loop ceiling: the best adaptive optimum over the budgets from the
+    deterministic optimum's count ``k0`` up to ``k0 + extra`` (at most the station count):
+    the highest success probability, then the least expected length ``E[L]`` (ties in P within
+    ``EPS_P``). One memo serves every budget. Returns ``status`` (``optimal``: every budget
+    solved; ``time_limit``: the limit ran out, ``reason`` says at which budget, and the best of
+    the budgets solved before it is kept, a lower bound on the ceiling; ``infeasible``: no
+    deterministic route), ``budget``, ``success_probability``, ``expected_length``,
+    ``expected_length_given_success``, ``budgets`` (``[k0, last]`` asked), ``levels`` (each
+    budget's P and E[L]), ``seconds``; with ``keep_policy`` also ``policy`` (the best budget's
+    :class:`AdaptivePolicy`)."""
+    if isinstance(extra, bool) or not isinstance(extra, (int, np.integer)) or extra < 0:
+        raise ArgumentError(f"extra={extra!r} must be a non-negative integer (budgets above the optimal count)")
+    t0 = time.perf_counter()
+    deadline = t0 + time_limit if time_limit is not None else math.inf
+    out: dict[str, Any] = {"status": "infeasible", "budget": None, "success_probability": 0.0, "expected_length": None,
+                           "expected_length_given_success": None, "budgets": None, "levels": [], "reason": ""}
+    if k0 is None:
+        from ..labels import solve
+
+        det = solve(instance, time_limit=time_limit)
+        if det.status == "time_limit":
+            out.update(status="time_limit", success_probability=None, seconds=time.perf_counter() - t0,
+                       reason=f"the {time_limit:g} s limit ran out before the optimal count was known")
+            return out
+        k0 = det.count
+    if k0 is None:
+        out.update(reason="no deterministic route", seconds=time.perf_counter() - t0)
+        return out
+    top = min(int(k0) + int(extra), instance.n_stations)
+    out["budgets"] = [int(k0), top]
+    solver = AdaptiveSolver(instance, deadline)
+    best: tuple[float, float, int, AdaptivePolicy, Evaluation] | None = None
+    status = "optimal"
+    for K in range(int(k0), top + 1):
+        try:
+            policy, ev = solver.solve(K)
+        except _Timeout:
+            status = "time_limit"
+            out["reason"] = (f"the {time_limit:g} s limit ran out at budget {K}"
+                             + (f"; the best of budgets {k0}-{K - 1} is kept (a lower bound)" if K > k0 else ""))
+            break
+        out["levels"].append({"budget": K, "success_probability": ev.success_probability,
+                              "expected_length": ev.expected_length})
+        P, L = ev.success_probability, ev.expected_length
+        if best is None or P > best[0] + EPS_P or (P >= best[0] - EPS_P and L < best[1] - 1e-6 * max(1.0, L)):
+            best = (P, L, K, policy, ev)
+    out["status"] = status
+    if best is not None and best[0] > 0:
+        P, L, K, policy, ev = best
+        out.update(budget=K, success_probability=P, expected_length=L,
+                   expected_length_given_success=ev.expected_length_given_success)
+        if keep_policy:
+            out["policy"] = policy
+    elif status == "optimal":
+        out["reason"] = f"no closed-loop policy reaches B within {top} stations"
+    else:
+        out["success_probability"] = None
+    out["seconds"] = time.perf_counter() - t0
+    return out
+
+
 # =============================================================================================
 # Comparison with the best fixed route
 # =============================================================================================
