@@ -1,0 +1,228 @@
+"""The closed loop under failures: the shipped agent against the exact closed-loop ceiling, what
+its routes share with the heuristics, and one attempt to learn the closed loop from the ceiling.
+
+    PYTHONPATH=. python benchmarks/bench_closed_loop.py [--episodes 400] [--agreement-per-family 25]
+        [--clone-instances 12] [--clone-time 20] [--clone-repeats 16] [--validation-instances 8]
+        [--validation-episodes 100] [--no-clone] [--store FILE]
+
+1. **Heuristic agreement** on the agent's own held-out sets (``bench_generalist.held_out``: the
+   first ``--agreement-per-family`` instances of each family of the training distribution):
+   the leaderboard's agreement table (the share of instances where the nominal route is each
+   heuristic's route, node for node) for ``agent:pretrained`` beside ``to_go_length_greedy`` and
+   ``robust_length_greedy``.
+2. **Clone of the ceiling** (``--no-clone`` skips it): the exact closed-loop ceiling
+   (:func:`baselines.adaptive.closed_loop_ceiling`, ``--clone-time`` s per instance) of the
+   first ``--clone-instances`` instances of the failure-heavy ``train`` split is flown
+   ``--clone-repeats`` times under fresh failures in the agent's training env, every state
+   labelled with the ceiling policy's next station (the optimal move from the true state with
+   its budget), and a copy of the shipped weights is fitted to those states
+   (:func:`agents.imitation._fit`: cross-entropy plus the value regression, ``--clone-epochs``
+   passes, lr ``--clone-lr``, one thread). The clone and the shipped agent are compared on
+   ``--validation-instances`` instances of the ``validation`` split (``--validation-episodes``
+   episodes each, common random numbers), then flown on the held-out suite below.
+3. **The failure-heavy suite** (``failure-heavy``, held out): ``robust_length_greedy``,
+   ``to_go_length_greedy``, ``agent:pretrained`` (and the clone) with ``--episodes`` failure
+   episodes per instance, scored by the leaderboard against the ceiling held in the references.
+
+Writes ``benchmarks/results/closed_loop.md`` (one file).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+from common import RESULTS, machine  # noqa: E402
+
+HEURISTICS = ("robust_length_greedy", "to_go_length_greedy")
+
+
+def clone_of_the_ceiling(a, log=print) -> tuple[object, dict]:
+    """The shipped weights fitted to the ceiling's moves on the failure-heavy training split."""
+    import torch as th
+
+    import agents
+    from agents.envs import make_env
+    from agents.evaluate import AdaptiveChoice
+    from agents.imitation import _episode, _fit
+    from agents.policy import REQUIRED_KEYS
+    from agents.rollout import Agent
+    from baselines.adaptive import closed_loop_ceiling
+    from baselines.labels import is_feasible
+    from uavgbs_env.distribution import failure_heavy_instance
+
+    base = agents.load("pretrained")
+    model = agents.load("pretrained").model  # a second copy: the one fitted
+    kw = base.env_kwargs
+    cfg = SimpleNamespace(max_steps=200, to_go_features=kw["to_go_features"])
+    out: dict = {"obs": {k: [] for k in REQUIRED_KEYS}, "slot": [], "return": [], "episode": []}
+    rng = np.random.default_rng(0)
+    stats = {"instances": 0, "with_policy": 0, "teacher_seconds": 0.0, "states": 0, "ceilings": []}
+    t0 = time.perf_counter()
+    for j in range(a.clone_instances):
+        inst = failure_heavy_instance("train", j, require=is_feasible)
+        c = closed_loop_ceiling(inst, 10, a.clone_time, keep_policy=True)
+        stats["instances"] += 1
+        stats["teacher_seconds"] += c["seconds"]
+        stats["ceilings"].append((inst.name, c["status"], c["budget"], c["success_probability"]))
+        if "policy" not in c:
+            continue
+        stats["with_policy"] += 1
+        env = make_env(instance=inst, failures=True, max_steps=cfg.max_steps, **kw)
+        rule = AdaptiveChoice(c["policy"])
+        for r in range(a.clone_repeats):
+            stats["states"] += _episode(env, rule, 1000 * j + r, rng, 0.0, cfg, out, j)
+        log(f"clone: {inst.name} ceiling {c['status']} K={c['budget']} P={c['success_probability']}, "
+            f"{stats['states']} states so far ({time.perf_counter() - t0:.0f} s)")
+    stats["label_seconds"] = time.perf_counter() - t0
+    obs = {k: th.as_tensor(np.stack(v)) for k, v in out["obs"].items()}
+    slot = th.as_tensor(np.array(out["slot"], dtype=np.int64))
+    ret = th.as_tensor(np.array(out["return"], dtype=np.float32))
+    with th.no_grad():
+        before = float((model.policy.masked_scores(obs)[0].argmax(1) == slot).float().mean())
+    t1 = time.perf_counter()
+    _, acc = _fit(model.policy, obs, slot, ret, a.clone_epochs, 256, a.clone_lr, 1)
+    stats.update(fit_seconds=time.perf_counter() - t1, accuracy_before=before, accuracy_after=acc / len(slot))
+    clone = Agent(model, "clone-of-ceiling")
+    clone.use_candidate_order(base.candidate_order)
+    return clone, stats
+
+
+def validation(runners, count: int, episodes: int) -> dict:
+    """Pooled success rate and mean length of the successes (metres) per runner on the first
+    ``count`` instances of the failure-heavy validation split (common random numbers)."""
+    from baselines.heuristics import failure_draws
+    from baselines.labels import is_feasible
+    from uavgbs_env.distribution import failure_heavy_instance
+    from uavgbs_env.route import simulate
+
+    res: dict = {r.name: {"ok": 0, "n": 0, "lengths": []} for r in runners}
+    for j in range(count):
+        inst = failure_heavy_instance("validation", j, require=is_feasible)
+        u = failure_draws(inst, episodes, 0)
+        for r in runners:
+            for e in range(episodes):
+                o = r.fly(inst, u[e])
+                res[r.name]["n"] += 1
+                tr = simulate(inst, o.route, failed=o.failed) if o.success else None
+                if tr is not None and tr.feasible:
+                    res[r.name]["ok"] += 1
+                    res[r.name]["lengths"].append(tr.length)
+    return {k: {"success": v["ok"] / max(v["n"], 1), "episodes": v["n"],
+                "mean_length": float(np.mean(v["lengths"])) if v["lengths"] else math.nan} for k, v in res.items()}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--episodes", type=int, default=400)
+    ap.add_argument("--agreement-per-family", type=int, default=25)
+    ap.add_argument("--clone-instances", type=int, default=12)
+    ap.add_argument("--clone-time", type=float, default=20.0)
+    ap.add_argument("--clone-repeats", type=int, default=16)
+    ap.add_argument("--clone-epochs", type=int, default=20)
+    ap.add_argument("--clone-lr", type=float, default=1e-4)
+    ap.add_argument("--validation-instances", type=int, default=8)
+    ap.add_argument("--validation-episodes", type=int, default=100)
+    ap.add_argument("--no-clone", action="store_true")
+    ap.add_argument("--store", default=None, help="reference store (default: uavgbs's)")
+    ap.add_argument("--name", default="closed_loop")
+    a = ap.parse_args(argv)
+    import torch as th
+
+    th.set_num_threads(1)
+    from bench_generalist import held_out
+
+    from agents.rollout import Agent
+    from uavgbs.leaderboard import agreement_table, benchmark, table
+    from uavgbs.policies import AgentRunner, make_runner
+    from uavgbs.store import ReferenceStore
+    from uavgbs_env.distribution import FAMILIES
+
+    args = list(argv if argv is not None else sys.argv[1:])
+    shown = [("FILE" if k > 0 and args[k - 1] == "--store" else x) for k, x in enumerate(args)]  # a cache: no path
+    lines = ["# The closed loop: the shipped agent, the heuristics and the exact closed-loop ceiling", "",
+             machine(), "", "Command: `PYTHONPATH=. python benchmarks/bench_closed_loop.py " + " ".join(shown) + "`",
+             ""]
+    t0 = time.perf_counter()
+    with ReferenceStore(a.store) as st:
+        # 1. agreement on the agent's own held-out sets
+        lines += ["## 1. Same route as a heuristic, on the agent's held-out sets", "",
+                  f"The first {a.agreement_per_family} held-out instances per family (`bench_generalist.held_out`, "
+                  "failures off): the share of instances where the nominal route is each heuristic's, node for node.",
+                  ""]
+        for fam in FAMILIES:
+            b = benchmark(held_out(fam, a.agreement_per_family), ["agent:pretrained", *HEURISTICS], store=st,
+                          adaptive_time_limit=0)  # the agreement needs the optimum's route, not the adaptive P
+            lines += [f"**{fam}**", "", agreement_table(b), ""]
+            print(f"agreement {fam} done ({time.perf_counter() - t0:.0f} s)", flush=True)
+        # 2. the clone of the ceiling
+        extra = []
+        if not a.no_clone:
+            clone, cs = clone_of_the_ceiling(a)
+            shipped = make_runner("agent:pretrained")
+            cr = AgentRunner(clone, "clone-of-ceiling")
+            assert isinstance(clone, Agent)
+            val = validation([shipped, cr, make_runner("robust_length_greedy")], a.validation_instances,
+                             a.validation_episodes)
+            lines += ["## 2. Behaviour cloning of the ceiling (from the shipped weights)", "",
+                      f"Teacher: the exact closed-loop ceiling of the first {cs['instances']} instances of the "
+                      f"failure-heavy `train` split ({cs['with_policy']} with a policy; {a.clone_time:g} s each, "
+                      f"{cs['teacher_seconds']:.0f} s in all), flown {a.clone_repeats} times each: {cs['states']} "
+                      f"labelled states ({cs['label_seconds']:.0f} s). The shipped network chose the ceiling's "
+                      f"move on {100 * cs['accuracy_before']:.1f} % of them before the fit and "
+                      f"{100 * cs['accuracy_after']:.1f} % after ({a.clone_epochs} epochs, lr {a.clone_lr:g}, "
+                      f"{cs['fit_seconds']:.0f} s, one thread).", "",
+                      f"Validation split ({a.validation_instances} instances x {a.validation_episodes} episodes, "
+                      "common random numbers), pooled success:", "",
+                      "| policy | success | SE | mean length of the successes (m) |", "|---|---|---|---|"]
+            for k, v in val.items():
+                se = math.sqrt(v["success"] * (1 - v["success"]) / v["episodes"])
+                lines.append(f"| {k} | {v['success']:.4f} | {se:.4f} | {v['mean_length']:,.0f} |")
+            lines.append("")
+            extra = [cr]
+            print(f"clone done ({time.perf_counter() - t0:.0f} s)", flush=True)
+        # 3. the failure-heavy suite
+        b = benchmark("failure-heavy", [*HEURISTICS, "agent:pretrained", *extra], episodes=a.episodes, store=st)
+    lines += ["## 3. The failure-heavy suite (held out) against the closed-loop ceiling", "",
+              f"`failure-heavy@v1`, {b['meta']['instances']} instances, {a.episodes} failure episodes each "
+              "(common random numbers, seed 0); references from the store (the ceiling: best over budgets from "
+              "the optimal count to +10, 60 s per instance).", "", table(b), ""]
+    pols = b["policies"]
+    names = list(pols)
+    head = "| instance | P* (budget) | E*[L given success] | " + " | ".join(names) + " |"
+    lines += ["Per instance: success rate (* = within 2.5 SE of P*) and mean length gap to E*[L given success]:",
+              "", head, "|" + "---|" * (len(names) + 3)]
+    for k, ref in enumerate(pols[names[0]]["per_instance"]):
+        cells = []
+        for n in names:
+            r = pols[n]["per_instance"][k]
+            lg = r.get("ceiling_length_gap_pct")
+            cells.append(f"{r['success_rate']:.3f}{'*' if r.get('ceiling_within_noise') else ''}, "
+                         + (f"{lg:+.2f} %" if lg is not None else "-"))
+        pc = ref.get("ceiling_p")
+        lines.append(f"| {ref['instance']} ({ref['ceiling_status']}) | "
+                     + (f"{pc:.4f} ({ref['ceiling_budget']})" if pc is not None else "-") + " | "
+                     + (f"{ref['ceiling_length']:,.0f}" if ref.get("ceiling_length") else "-") + " | "
+                     + " | ".join(cells) + " |")
+    lines += ["", "Same route as a heuristic on the suite (failures off):", "", agreement_table(b), "",
+              f"Total {time.perf_counter() - t0:.0f} s."]
+    RESULTS.mkdir(exist_ok=True)
+    out = RESULTS / f"{a.name}.md"
+    out.write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    print(f"written to {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
