@@ -516,13 +516,14 @@ def failure_draws(instance: Instance, episodes: int, seed: int = 0) -> np.ndarra
 
 
 def fly_closed_loop(instance: Instance, choose: Callable[[Instance, FlightState], int | None],
-                    u: np.ndarray | None) -> Episode:
+                    u: np.ndarray | None, state: FlightState | None = None) -> Episode:
     """Fly a choice rule under the failures drawn by ``u`` (``None``: no failures); the rule
-    sees the true errors after each correction and decides again."""
+    sees the true errors after each correction and decides again. ``state``: start there
+    (a rollout from a true state; the episode's route, length and count include the part flown)."""
     rules = instance.rules
     if hasattr(choose, "reset"):
         choose.reset()
-    s = start_state(instance)
+    s = start_state(instance) if state is None else state.copy()
 
     def episode(success: bool, reason: str) -> Episode:
         return Episode(success, instance.ids_of(s.route), s.length, s.stations, instance.ids_of(s.failed), reason)

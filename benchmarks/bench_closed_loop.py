@@ -3,14 +3,14 @@ its routes share with the heuristics, and one attempt to learn the closed loop f
 
     PYTHONPATH=. python benchmarks/bench_closed_loop.py [--episodes 400] [--agreement-per-family 25]
         [--clone-instances 12] [--clone-time 20] [--clone-repeats 16] [--validation-instances 8]
-        [--validation-episodes 100] [--no-clone] [--store FILE]
+        [--validation-episodes 100] [--parts agreement,clone,search,suite] [--append] [--store FILE]
 
 1. **Heuristic agreement** on the agent's own held-out sets (``bench_generalist.held_out``: the
    first ``--agreement-per-family`` instances of each family of the training distribution):
    the leaderboard's agreement table (the share of instances where the nominal route is each
    heuristic's route, node for node) for ``agent:pretrained`` beside ``to_go_length_greedy`` and
    ``robust_length_greedy``.
-2. **Clone of the ceiling** (``--no-clone`` skips it): the exact closed-loop ceiling
+2. **Clone of the ceiling**: the exact closed-loop ceiling
    (:func:`baselines.adaptive.closed_loop_ceiling`, ``--clone-time`` s per instance) of the
    first ``--clone-instances`` instances of the failure-heavy ``train`` split is flown
    ``--clone-repeats`` times under fresh failures in the agent's training env, every state
@@ -43,6 +43,8 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from common import RESULTS, machine  # noqa: E402
+
+from uavgbs.policies import Outcome, Runner  # noqa: E402
 
 HEURISTICS = ("robust_length_greedy", "to_go_length_greedy")
 
@@ -98,6 +100,63 @@ def clone_of_the_ceiling(a, log=print) -> tuple[object, dict]:
     return clone, stats
 
 
+class SearchAtFailures(Runner):
+    """Decision-time search after a failed correction: the agent flies, and at every state just
+    after a failure its ``top`` most likely candidates are each tried in ``rollouts`` simulated
+    continuations (fresh failure draws from its own stream, never the episode's: ``robust_length_greedy``
+    flies the rest from the true state); the candidate with the most successes, then the shortest
+    mean length, is flown."""
+
+    def __init__(self, agent, top: int = 3, rollouts: int = 8, seed: int = 0, name: str = "agent+search"):
+        self.agent, self.top, self.rollouts, self.seed, self.name = agent, top, rollouts, seed, name
+        self.searches = 0
+
+    def fly(self, instance, u, episode: int = -1):
+        import torch as th
+
+        from agents.envs import eval_env
+        from agents.policy import REQUIRED_KEYS, candidate_logits
+        from baselines.heuristics import RobustLengthChoice, advance, fly_closed_loop
+
+        t0 = time.perf_counter()
+        # the rollouts' own stream, seeded per episode by A's draw (A never corrects: it tells nothing of the failures)
+        rng = np.random.default_rng([self.seed, int(2**32 * float(u[0])) if u is not None else 0])
+        env = eval_env(instance, failures=u is not None, **self.agent.env_kwargs)
+        obs, info = env.reset(seed=0, options={"failure_draws": u} if u is not None else None)
+        rule, rules = RobustLengthChoice(), instance.rules
+        n_failed = 0
+        for _ in range(instance.n + 1):
+            if len(info["failed"]) > n_failed:  # a correction just failed: search from the true state
+                n_failed = len(info["failed"])
+                logits, idx, mask = candidate_logits(self.agent.policy, {k: np.asarray(obs[k])[None]
+                                                                         for k in REQUIRED_KEYS})
+                order = [int(idx[0, k]) for k in th.argsort(logits[0], descending=True).tolist() if bool(mask[0, k])]
+                s = env.unwrapped.flight_state()
+                best = None
+                for j in order[: self.top]:
+                    ok, lens = 0, []
+                    for _r in range(self.rollouts):
+                        fail = bool(rules.draw_failure(j, rng.random())) if j != instance.dest else False
+                        s1 = advance(instance, s, j, fail)
+                        ep = fly_closed_loop(instance, rule, rng.random(instance.n), state=s1) \
+                            if j != instance.dest else None
+                        if ep is None or ep.success:
+                            ok += 1
+                            lens.append(ep.length if ep is not None else s1.length)
+                    key = (ok, -float(np.mean(lens)) if lens else -math.inf)
+                    if best is None or key > best[0]:
+                        best = (key, j)
+                self.searches += 1
+                a = best[1] if best is not None else self.agent.act(env, obs)
+            else:
+                a = self.agent.act(env, obs)
+            obs, _, term, trunc, info = env.step(a)
+            if term or trunc:
+                break
+        return Outcome(bool(info["is_success"]), list(info["route"]), list(info["failed"]), info["reason"],
+                       time.perf_counter() - t0)
+
+
 def validation(runners, count: int, episodes: int) -> dict:
     """Pooled success rate and mean length of the successes (metres) per runner on the first
     ``count`` instances of the failure-heavy validation split (common random numbers)."""
@@ -122,8 +181,12 @@ def validation(runners, count: int, episodes: int) -> dict:
                 "mean_length": float(np.mean(v["lengths"])) if v["lengths"] else math.nan} for k, v in res.items()}
 
 
+PARTS = ("agreement", "clone", "search", "suite")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--parts", default="agreement,clone,suite", help=f"comma-separated, of {', '.join(PARTS)}")
     ap.add_argument("--episodes", type=int, default=400)
     ap.add_argument("--agreement-per-family", type=int, default=25)
     ap.add_argument("--clone-instances", type=int, default=12)
@@ -131,18 +194,23 @@ def main(argv=None) -> int:
     ap.add_argument("--clone-repeats", type=int, default=16)
     ap.add_argument("--clone-epochs", type=int, default=20)
     ap.add_argument("--clone-lr", type=float, default=1e-4)
+    ap.add_argument("--search-top", type=int, default=3)
+    ap.add_argument("--search-rollouts", type=int, default=8)
     ap.add_argument("--validation-instances", type=int, default=8)
     ap.add_argument("--validation-episodes", type=int, default=100)
-    ap.add_argument("--no-clone", action="store_true")
     ap.add_argument("--store", default=None, help="reference store (default: uavgbs's)")
     ap.add_argument("--name", default="closed_loop")
+    ap.add_argument("--append", action="store_true", help="add this run's sections (with its command) to the file")
     a = ap.parse_args(argv)
+    parts = [x.strip() for x in a.parts.split(",") if x.strip()]
+    if not parts or set(parts) - set(PARTS):
+        ap.error(f"--parts {a.parts!r}: expected some of {', '.join(PARTS)}")
     import torch as th
 
     th.set_num_threads(1)
     from bench_generalist import held_out
 
-    from agents.rollout import Agent
+    import agents
     from uavgbs.leaderboard import agreement_table, benchmark, table
     from uavgbs.policies import AgentRunner, make_runner
     from uavgbs.store import ReferenceStore
@@ -150,58 +218,86 @@ def main(argv=None) -> int:
 
     args = list(argv if argv is not None else sys.argv[1:])
     shown = [("FILE" if k > 0 and args[k - 1] == "--store" else x) for k, x in enumerate(args)]  # a cache: no path
-    lines = ["# The closed loop: the shipped agent, the heuristics and the exact closed-loop ceiling", "",
-             machine(), "", "Command: `PYTHONPATH=. python benchmarks/bench_closed_loop.py " + " ".join(shown) + "`",
-             ""]
+    command = "`PYTHONPATH=. python benchmarks/bench_closed_loop.py " + " ".join(shown) + "`"
+    lines = ([f"# Appended by {command}", "", machine(), ""] if a.append else
+             ["# The closed loop: the shipped agent, the heuristics and the exact closed-loop ceiling", "",
+              machine(), "", f"Command: {command}", ""])
     t0 = time.perf_counter()
+    extra: list = []
     with ReferenceStore(a.store) as st:
-        # 1. agreement on the agent's own held-out sets
-        lines += ["## 1. Same route as a heuristic, on the agent's held-out sets", "",
-                  f"The first {a.agreement_per_family} held-out instances per family (`bench_generalist.held_out`, "
-                  "failures off): the share of instances where the nominal route is each heuristic's, node for node.",
-                  ""]
-        for fam in FAMILIES:
-            b = benchmark(held_out(fam, a.agreement_per_family), ["agent:pretrained", *HEURISTICS], store=st,
-                          adaptive_time_limit=0)  # the agreement needs the optimum's route, not the adaptive P
-            lines += [f"**{fam}**", "", agreement_table(b), ""]
-            print(f"agreement {fam} done ({time.perf_counter() - t0:.0f} s)", flush=True)
-        # 2. the clone of the ceiling
-        extra = []
-        if not a.no_clone:
+        if "agreement" in parts:
+            lines += ["## Same route as a heuristic, on the agent's held-out sets", "",
+                      f"The first {a.agreement_per_family} held-out instances per family (`bench_generalist.held_out`, "
+                      "failures off): the share of instances where the nominal route is each heuristic's, node for "
+                      "node.", ""]
+            for fam in FAMILIES:
+                b = benchmark(held_out(fam, a.agreement_per_family), ["agent:pretrained", *HEURISTICS], store=st,
+                              adaptive_time_limit=0)  # the agreement needs the optimum's route, not the adaptive P
+                lines += [f"**{fam}**", "", agreement_table(b), ""]
+                print(f"agreement {fam} done ({time.perf_counter() - t0:.0f} s)", flush=True)
+        shipped = make_runner("agent:pretrained")
+        if "clone" in parts:
             clone, cs = clone_of_the_ceiling(a)
-            shipped = make_runner("agent:pretrained")
             cr = AgentRunner(clone, "clone-of-ceiling")
-            assert isinstance(clone, Agent)
             val = validation([shipped, cr, make_runner("robust_length_greedy")], a.validation_instances,
                              a.validation_episodes)
-            lines += ["## 2. Behaviour cloning of the ceiling (from the shipped weights)", "",
+            lines += ["## Experiment: behaviour cloning of the ceiling (from the shipped weights)", "",
                       f"Teacher: the exact closed-loop ceiling of the first {cs['instances']} instances of the "
                       f"failure-heavy `train` split ({cs['with_policy']} with a policy; {a.clone_time:g} s each, "
                       f"{cs['teacher_seconds']:.0f} s in all), flown {a.clone_repeats} times each: {cs['states']} "
                       f"labelled states ({cs['label_seconds']:.0f} s). The shipped network chose the ceiling's "
                       f"move on {100 * cs['accuracy_before']:.1f} % of them before the fit and "
                       f"{100 * cs['accuracy_after']:.1f} % after ({a.clone_epochs} epochs, lr {a.clone_lr:g}, "
-                      f"{cs['fit_seconds']:.0f} s, one thread).", "",
-                      f"Validation split ({a.validation_instances} instances x {a.validation_episodes} episodes, "
-                      "common random numbers), pooled success:", "",
-                      "| policy | success | SE | mean length of the successes (m) |", "|---|---|---|---|"]
-            for k, v in val.items():
-                se = math.sqrt(v["success"] * (1 - v["success"]) / v["episodes"])
-                lines.append(f"| {k} | {v['success']:.4f} | {se:.4f} | {v['mean_length']:,.0f} |")
-            lines.append("")
-            extra = [cr]
+                      f"{cs['fit_seconds']:.0f} s, one thread).", "", *_validation_lines(a, val)]
+            extra.append(cr)
             print(f"clone done ({time.perf_counter() - t0:.0f} s)", flush=True)
-        # 3. the failure-heavy suite
-        b = benchmark("failure-heavy", [*HEURISTICS, "agent:pretrained", *extra], episodes=a.episodes, store=st)
-    lines += ["## 3. The failure-heavy suite (held out) against the closed-loop ceiling", "",
-              f"`failure-heavy@v1`, {b['meta']['instances']} instances, {a.episodes} failure episodes each "
-              "(common random numbers, seed 0); references from the store (the ceiling: best over budgets from "
-              "the optimal count to +10, 60 s per instance).", "", table(b), ""]
+        if "search" in parts:
+            srch = SearchAtFailures(agents.load("pretrained"), a.search_top, a.search_rollouts)
+            t1 = time.perf_counter()
+            val = validation([shipped, srch, make_runner("robust_length_greedy")], a.validation_instances,
+                             a.validation_episodes)
+            lines += ["## Experiment: decision-time search after each failure (the shipped agent as prior)", "",
+                      f"After every failed correction the agent's {a.search_top} most likely candidates are each "
+                      f"tried in {a.search_rollouts} simulated continuations from the true state "
+                      "(`robust_length_greedy` flies the rest, fresh failure draws); the most successes, then the "
+                      f"shortest mean, is flown. {srch.searches} searches, {time.perf_counter() - t1:.0f} s for "
+                      "the whole validation run below.", "", *_validation_lines(a, val)]
+            extra.append(srch)
+        if "suite" in parts:
+            b = benchmark("failure-heavy", [*HEURISTICS, "agent:pretrained", *extra], episodes=a.episodes, store=st)
+            lines += _suite_lines(a, b, agreement_table, table)
+    lines += [f"Total {time.perf_counter() - t0:.0f} s.", ""]
+    RESULTS.mkdir(exist_ok=True)
+    out = RESULTS / f"{a.name}.md"
+    text = "\n".join(lines) + "\n"
+    if a.append and out.exists():
+        text = out.read_text() + "\n" + text
+    out.write_text(text)
+    print("\n".join(lines))
+    print(f"written to {out}")
+    return 0
+
+
+def _validation_lines(a, val: dict) -> list[str]:
+    out = [f"Failure-heavy `validation` split ({a.validation_instances} instances x {a.validation_episodes} "
+           "episodes, common random numbers), pooled:", "",
+           "| policy | success | SE | mean length of the successes (m) |", "|---|---|---|---|"]
+    for k, v in val.items():
+        se = math.sqrt(v["success"] * (1 - v["success"]) / v["episodes"])
+        out.append(f"| {k} | {v['success']:.4f} | {se:.4f} | {v['mean_length']:,.0f} |")
+    return out + [""]
+
+
+def _suite_lines(a, b: dict, agreement_table, table) -> list[str]:
+    lines = ["## The failure-heavy suite (held out) against the closed-loop ceiling", "",
+             f"`failure-heavy@v1`, {b['meta']['instances']} instances, {a.episodes} failure episodes each "
+             "(common random numbers, seed 0); references from the store (the ceiling: best over budgets from "
+             "the optimal count to +10, 60 s per instance).", "", table(b), ""]
     pols = b["policies"]
     names = list(pols)
-    head = "| instance | P* (budget) | E*[L given success] | " + " | ".join(names) + " |"
     lines += ["Per instance: success rate (* = within 2.5 SE of P*) and mean length gap to E*[L given success]:",
-              "", head, "|" + "---|" * (len(names) + 3)]
+              "", "| instance | P* (budget) | E*[L given success] | " + " | ".join(names) + " |",
+              "|" + "---|" * (len(names) + 3)]
     for k, ref in enumerate(pols[names[0]]["per_instance"]):
         cells = []
         for n in names:
@@ -214,14 +310,7 @@ def main(argv=None) -> int:
                      + (f"{pc:.4f} ({ref['ceiling_budget']})" if pc is not None else "-") + " | "
                      + (f"{ref['ceiling_length']:,.0f}" if ref.get("ceiling_length") else "-") + " | "
                      + " | ".join(cells) + " |")
-    lines += ["", "Same route as a heuristic on the suite (failures off):", "", agreement_table(b), "",
-              f"Total {time.perf_counter() - t0:.0f} s."]
-    RESULTS.mkdir(exist_ok=True)
-    out = RESULTS / f"{a.name}.md"
-    out.write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
-    print(f"written to {out}")
-    return 0
+    return lines + ["", "Same route as a heuristic on the suite (failures off):", "", agreement_table(b), ""]
 
 
 if __name__ == "__main__":

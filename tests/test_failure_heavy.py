@@ -185,3 +185,19 @@ def test_compute_reference_without_ceiling_has_none():
     inst = _small(8)
     assert "ceiling" not in compute_reference(inst, adaptive_time_limit=None)
     assert compute_reference(inst, adaptive_time_limit=None, ceiling=True)["ceiling"]["extra"] == 10
+
+
+def test_closed_loop_from_a_true_state_continues_the_episode():
+    from baselines.heuristics import RobustLengthChoice, advance, failure_draws, fly_closed_loop, start_state
+
+    inst = get_suite("failure-heavy").instance(0)
+    u = failure_draws(inst, 6, 0)
+    for e in range(6):
+        full = fly_closed_loop(inst, RobustLengthChoice(), u[e])
+        idx = inst.indices_of(full.route)
+        s = start_state(inst)
+        for j in idx[1:3]:  # replay the first two moves with the failures they met
+            s = advance(inst, s, j, bool(inst.rules.draw_failure(j, u[e, j])))
+        tail = fly_closed_loop(inst, RobustLengthChoice(), u[e], state=s)
+        assert (tail.success, tail.route, tail.failed) == (full.success, full.route, full.failed)
+        assert tail.length == pytest.approx(full.length) and tail.count == full.count
