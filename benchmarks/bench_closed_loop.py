@@ -16,8 +16,9 @@ its routes share with the heuristics, and one attempt to learn the closed loop f
    ``--clone-repeats`` times under fresh failures in the agent's training env, every state
    labelled with the ceiling policy's next station (the optimal move from the true state with
    its budget), and a copy of the shipped weights is fitted to those states
-   (:func:`agents.imitation._fit`: cross-entropy plus the value regression, ``--clone-epochs``
-   passes, lr ``--clone-lr``, one thread). The clone and the shipped agent are compared on
+   (``--clone-loss ce+value``: :func:`agents.imitation._fit`, cross-entropy plus the value
+   regression; ``ce``: the cross-entropy alone; ``--clone-epochs`` passes, lr ``--clone-lr``,
+   one thread). The clone and the shipped agent are compared on
    ``--validation-instances`` instances of the ``validation`` split (``--validation-episodes``
    episodes each, common random numbers), then flown on the held-out suite below.
 3. **The failure-heavy suite** (``failure-heavy``, held out): ``robust_length_greedy``,
@@ -93,11 +94,37 @@ def clone_of_the_ceiling(a, log=print) -> tuple[object, dict]:
     with th.no_grad():
         before = float((model.policy.masked_scores(obs)[0].argmax(1) == slot).float().mean())
     t1 = time.perf_counter()
-    _, acc = _fit(model.policy, obs, slot, ret, a.clone_epochs, 256, a.clone_lr, 1)
+    if a.clone_loss == "ce+value":
+        _, acc = _fit(model.policy, obs, slot, ret, a.clone_epochs, 256, a.clone_lr, 1)
+    else:  # the cross-entropy alone: the value head (and its pull on the shared trunk) left as shipped
+        acc = _fit_choices(model.policy, obs, slot, a.clone_epochs, a.clone_lr)
     stats.update(fit_seconds=time.perf_counter() - t1, accuracy_before=before, accuracy_after=acc / len(slot))
     clone = Agent(model, "clone-of-ceiling")
     clone.use_candidate_order(base.candidate_order)
     return clone, stats
+
+
+def _fit_choices(policy, obs, slot, epochs: int, lr: float, batch: int = 256) -> float:
+    """``epochs`` passes of Adam on the candidate cross-entropy only; the last pass's correct count."""
+    import torch as th
+
+    opt = th.optim.Adam(policy.parameters(), lr=lr)
+    g = th.Generator().manual_seed(0)
+    n, acc = len(slot), 0.0
+    policy.set_training_mode(True)
+    for _ep in range(epochs):
+        perm, acc = th.randperm(n, generator=g), 0.0
+        for b in range(0, n, batch):
+            ix = perm[b:b + batch]
+            logits = policy.masked_scores({k: v[ix] for k, v in obs.items()})[0]
+            loss = th.nn.functional.cross_entropy(logits, slot[ix])
+            opt.zero_grad()
+            loss.backward()
+            th.nn.utils.clip_grad_norm_(policy.parameters(), 0.5)
+            opt.step()
+            acc += float((logits.argmax(1) == slot[ix]).float().sum())
+    policy.set_training_mode(False)
+    return acc
 
 
 class SearchAtFailures(Runner):
@@ -194,6 +221,8 @@ def main(argv=None) -> int:
     ap.add_argument("--clone-repeats", type=int, default=16)
     ap.add_argument("--clone-epochs", type=int, default=20)
     ap.add_argument("--clone-lr", type=float, default=1e-4)
+    ap.add_argument("--clone-loss", choices=("ce+value", "ce"), default="ce+value",
+                    help="the fit: cross-entropy plus the value regression (agents.imitation's), or the cross-entropy alone")
     ap.add_argument("--search-top", type=int, default=3)
     ap.add_argument("--search-rollouts", type=int, default=8)
     ap.add_argument("--validation-instances", type=int, default=8)
@@ -247,7 +276,7 @@ def main(argv=None) -> int:
                       f"{cs['teacher_seconds']:.0f} s in all), flown {a.clone_repeats} times each: {cs['states']} "
                       f"labelled states ({cs['label_seconds']:.0f} s). The shipped network chose the ceiling's "
                       f"move on {100 * cs['accuracy_before']:.1f} % of them before the fit and "
-                      f"{100 * cs['accuracy_after']:.1f} % after ({a.clone_epochs} epochs, lr {a.clone_lr:g}, "
+                      f"{100 * cs['accuracy_after']:.1f} % after ({a.clone_epochs} epochs, lr {a.clone_lr:g}, loss {a.clone_loss}, "
                       f"{cs['fit_seconds']:.0f} s, one thread).", "", *_validation_lines(a, val)]
             extra.append(cr)
             print(f"clone done ({time.perf_counter() - t0:.0f} s)", flush=True)
