@@ -148,10 +148,10 @@ def failures_figure(rows: list[dict[str, Any]], title: str) -> Figure | None:
     """Success rate (Wilson interval) against the mean length of the successes, one legend entry per
     policy (identical results share one); None when no row has a finite length."""
     groups: dict[tuple, list[dict]] = {}
-    for x in rows:  # identical results (e.g. the same route from two models) share one entry
+    for x in rows:  # identical results of one kind (e.g. the same route from two models) share one entry
         fs = x["failures"]
         if math.isfinite(fs["mean_length"]):
-            groups.setdefault((round(fs["mean_length"], 3), fs["successes"]), []).append(x)
+            groups.setdefault((round(fs["mean_length"], 3), fs["successes"], x["kind"]), []).append(x)
     if not groups:
         return None
     lengths = [xs[0]["failures"]["mean_length"] / 1000 for xs in groups.values()]
