@@ -39,7 +39,8 @@ def main() -> None:
     ru = resource.getrusage(resource.RUSAGE_CHILDREN)
     if proc.returncode != 0:
         sys.exit(f"train.py failed ({proc.returncode}):\n{proc.stderr[-2000:]}")
-    tail = [ln for ln in proc.stdout.splitlines() if not ln.startswith("[")]  # drop the periodic evaluations
+    # drop the periodic evaluations; the temporary folder is named $TMP (no machine path in the result)
+    tail = [ln.replace(str(tmp), "$TMP") for ln in proc.stdout.splitlines() if not ln.startswith("[")]
     load1 = os.getloadavg()
     body = "\n".join([
         f"Load average (1, 5, 15 min) before: {' '.join(f'{x:.2f}' for x in load0)}; after: "
