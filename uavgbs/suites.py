@@ -37,8 +37,10 @@ HASH_FORMAT = "uavgbs-instance-sha256/1"
 
 def content_hash(instance: Instance) -> str:
     """SHA-256 of the instance's content: ids (int64), coordinates (float64 bits), kinds,
-    problem flags, in node order, and the eight parameters (float64 bits, field order).
-    The name and source path are not part of it."""
+    problem flags, in node order, the eight parameters (float64 bits, field order) and, only
+    when some station's own ``p`` differs from the instance's (:attr:`Instance.heterogeneous`),
+    every node's success probability (float64 bits): an instance with the scalar ``p`` hashes
+    as before. The name and source path are not part of it."""
     h = hashlib.sha256(HASH_FORMAT.encode())
     h.update(struct.pack("<q", instance.n))
     h.update(np.ascontiguousarray(instance.ids, dtype="<i8").tobytes())
@@ -48,6 +50,8 @@ def content_hash(instance: Instance) -> str:
     pr = instance.params.to_dict()
     for k in ("alpha1", "alpha2", "beta1", "beta2", "theta", "delta", "p", "cap"):
         h.update(k.encode() + struct.pack("<d", float(pr[k])))
+    if instance.heterogeneous:
+        h.update(b"p_j" + np.ascontiguousarray(instance.reliability, dtype="<f8").tobytes())
     return h.hexdigest()
 
 
@@ -68,7 +72,9 @@ class Suite:
     preset: str | None = None
     seed: int = 0
     description: str = ""
+    reliability: str | None = None  # per-station p_j of problem stations (generator spec, e.g. "beta:8,2")
     ceiling: bool = False
+    index_cache = True  # the store may remember instance k's hash (a recipe's instances never change)
 
     def __len__(self) -> int:
         return self.size
@@ -94,7 +100,8 @@ class Suite:
             stations = str(self.n_stations)
         return {"name": self.name, "version": self.version, "size": self.size, "family": self.family,
                 "stations": stations, "preset": self.preset or "ds1 / ds2", "seed": self.seed,
-                "params": params, "description": self.description, "ceiling": self.ceiling}
+                "params": params, "description": self.description, "ceiling": self.ceiling,
+                **({"reliability": self.reliability} if self.reliability else {})}
 
     def instance(self, k: int) -> Instance:
         """Instance ``k`` (0-based), built afresh (not cached: 1 000 instances of 800 stations
@@ -123,7 +130,8 @@ class Suite:
 
         assert self.preset is not None and self.n_stations is not None  # every generator suite (SUITES) sets both
         return generate_family(self.family, int(self.n_stations), self.seed + k, get_preset(self.preset),
-                               require_feasible=is_feasible, name=f"{self.name}/{k:04d}")
+                               require_feasible=is_feasible, name=f"{self.name}/{k:04d}",
+                               reliability=self.reliability)
 
     def instances(self, limit: int | None = None) -> Iterator[Instance]:
         for k in range(self.size if limit is None else min(limit, self.size)):
@@ -131,7 +139,7 @@ class Suite:
 
 
 def _renamed(inst: Instance, name: str) -> Instance:
-    return Instance(inst.ids, inst.xyz, inst.kinds, inst.problem, inst.params, name, inst.source, inst._dist)
+    return inst.renamed(name)
 
 
 SUITES: dict[str, Suite] = {s.name: s for s in (
@@ -144,6 +152,9 @@ SUITES: dict[str, Suite] = {s.name: s for s in (
     Suite("gen800", 1, "uniform", 100, 800, "ds1", 1_900_000, "uniform box, 800 stations, ds1 limits"),
     Suite("gen200-ds1-1k", 1, "uniform", 1000, 200, "ds1", 1_500_000,
           "1 000 instances of gen200-ds1's stream (its first 100 are gen200-ds1)"),
+    Suite("hetp200", 1, "uniform", 100, 200, "ds1", 2_000_000,
+          "uniform box, ds1 limits; each problem station has its own p_j ~ Beta(4, 1) (mean 0.8)",
+          reliability="beta:4,1"),
     Suite("failure-heavy", 1, "failure-heavy", 10, None, "ds2", 0,
           "held-out tight boxes and long missions, ds2, problem share 0.5-0.7; references hold the exact "
           "closed-loop ceiling", ceiling=True),
@@ -181,6 +192,8 @@ def export_suite(suite: Suite, out: str | Path, limit: int | None = None, format
     rows: list[dict[str, Any]] = []
     for k, inst in enumerate(suite.instances(limit)):
         stem = inst.name.split("/")[-1]
+        if Path(stem).suffix.lower() in (".json", ".csv", ".xlsx"):  # a folder suite's instance: named by its file
+            stem = Path(stem).stem
         files = {}
         for fmt in formats:
             path = out / f"{stem}.{fmt}"
@@ -193,9 +206,24 @@ def export_suite(suite: Suite, out: str | Path, limit: int | None = None, format
         k: v for k, v in suite.info().items() if k not in ("name", "version")}, "exported": len(rows),
         "instances": rows}
     (out / "manifest.json").write_text(json.dumps(manifest, indent=1))
+    _write_suite_yaml(out, suite, [r["files"]["json"] if "json" in r["files"] else r["files"]["csv"] for r in rows],
+                      None if "json" in formats else (suite.preset or "ds1"))
     with open(out / "manifest.csv", "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(["index", "name", "n_stations", "hash", *[f"file_{f}" for f in formats]])
         for r in rows:
             w.writerow([r["index"], r["name"], r["n_stations"], r["hash"], *[r["files"][f] for f in formats]])
     return manifest
+
+
+def _write_suite_yaml(out: Path, suite: Suite, files: list[str], preset: str | None) -> None:
+    """``suite.yaml``: the export is itself a folder suite (``uavgbs benchmark --suite DIR``) of
+    its JSON files (they carry their parameters; CSV only: under ``preset``), in suite order."""
+    lines = [f"# written by `uavgbs suite export {suite.name}`: a folder suite (uavgbs benchmark --suite DIR)",
+             f"name: {json.dumps(suite.name)}", f"version: {int(suite.version)}",
+             f"description: {json.dumps(suite.description or suite.name)}"]
+    if preset is not None:
+        lines.append(f"preset: {preset}")
+    lines.append("files:")
+    lines += [f"  - {json.dumps(f)}" for f in files]
+    (out / "suite.yaml").write_text("\n".join(lines) + "\n")
