@@ -73,8 +73,8 @@ class Suite:
     seed: int = 0
     description: str = ""
     reliability: str | None = None  # per-station p_j of problem stations (generator spec, e.g. "beta:8,2")
-    ceiling: bool = False
     index_cache = True  # the store may remember instance k's hash (a recipe's instances never change)
+    ceiling: bool = False
 
     def __len__(self) -> int:
         return self.size
