@@ -99,9 +99,7 @@ def clone_of_the_ceiling(a, log=print) -> tuple[object, dict]:
     else:  # the cross-entropy alone: the value head (and its pull on the shared trunk) left as shipped
         acc = _fit_choices(model.policy, obs, slot, a.clone_epochs, a.clone_lr)
     stats.update(fit_seconds=time.perf_counter() - t1, accuracy_before=before, accuracy_after=acc / len(slot))
-    clone = Agent(model, "clone-of-ceiling")
-    clone.use_candidate_order(base.candidate_order)
-    return clone, stats
+    return Agent(model, "clone-of-ceiling", env=base.env_kwargs), stats
 
 
 def _fit_choices(policy, obs, slot, epochs: int, lr: float, batch: int = 256) -> float:
@@ -174,9 +172,9 @@ class SearchAtFailures(Runner):
                     if best is None or key > best[0]:
                         best = (key, j)
                 self.searches += 1
-                a = best[1] if best is not None else self.agent.act(env, obs)
+                a = best[1] if best is not None else int(self.agent.predict(obs, deterministic=True)[0])
             else:
-                a = self.agent.act(env, obs)
+                a = int(self.agent.predict(obs, deterministic=True)[0])
             obs, _, term, trunc, info = env.step(a)
             if term or trunc:
                 break
