@@ -390,3 +390,14 @@ def test_distribution_reliability_is_additive():
     a = plain.sample(np.random.default_rng(3))
     b = hetero.sample(np.random.default_rng(3))
     assert np.array_equal(a.xyz, b.xyz) and a.params == b.params and not a.heterogeneous and b.heterogeneous
+
+
+def test_heterogeneous_suite_is_pinned():
+    """hetp200's instances are the same on every machine (PCG64 streams, float64 bits, hashed);
+    their layouts are gen-style uniform draws and only the p_j are added."""
+    s = get_suite("hetp200")
+    a = s.instance(0)
+    assert content_hash(a) == "ee6f74aa1cadc7e5ae428a5b592778037ef95debe76eed27b055809ba3b734fa"
+    assert a.name == "hetp200/0000" and a.heterogeneous and s.info()["reliability"] == "beta:4,1"
+    plain = a.with_reliability(None)
+    assert not plain.heterogeneous and content_hash(plain) != content_hash(a)
