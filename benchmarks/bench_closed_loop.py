@@ -99,8 +99,7 @@ def clone_of_the_ceiling(a, log=print) -> tuple[object, dict]:
     else:  # the cross-entropy alone: the value head (and its pull on the shared trunk) left as shipped
         acc = _fit_choices(model.policy, obs, slot, a.clone_epochs, a.clone_lr)
     stats.update(fit_seconds=time.perf_counter() - t1, accuracy_before=before, accuracy_after=acc / len(slot))
-    clone = Agent(model, "clone-of-ceiling", env=base.env_kwargs)  # the shipped model's observation
-    return clone, stats
+    return Agent(model, "clone-of-ceiling", env=base.env_kwargs), stats
 
 
 def _fit_choices(policy, obs, slot, epochs: int, lr: float, batch: int = 256) -> float:
