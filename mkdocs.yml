@@ -40,6 +40,7 @@ nav:
   - Commands: commands.md
   - The environment: env.md
   - Regional scale: scale.md
+  - Per-station reliability: reliability.md
   - Solvers:
       - MILP: milp.md
       - Closed-loop optimum: adaptive.md
