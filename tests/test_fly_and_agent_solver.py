@@ -107,6 +107,7 @@ def test_fly_route_matches_the_exact_probability(ds1):
     assert res["mean_stations"] == opt.count and res["mean_length"] == pytest.approx(opt.length)
 
 
+@pytest.mark.slow  # run by `pytest -m slow` (.ci/run)
 def test_fly_cli_contract_and_common_random_numbers(data_dir, tmp_path):
     base = ["fly", "--instance", str(data_dir / "contest2019_dataset1.csv"), "--preset", "ds1", "--episodes", "50",
             "--seed", "3", "--json"]
@@ -200,6 +201,7 @@ def _policy_episodes(agent, inst, temperature: float = 1.0) -> dict[tuple, float
     return out
 
 
+@pytest.mark.slow  # run by `pytest -m slow` (.ci/run)
 def test_distinct_samples_are_the_policys_episodes_without_replacement(capsys):
     """Stochastic beam search: with K at least the policy's number of episodes it returns each
     exactly once with its log-probability (they sum to probability 1); with fewer, K distinct
