@@ -325,6 +325,10 @@ class EnvCore(Observer):
         the (N, D) slot space; the (N, n) mask is scattered from it once per step
         (:meth:`_scatter_mask`)."""
         every = idx.size == self.num_envs  # idx is then arange(N): slices, no gathers
+        if self._compiled:
+            kernels.feasible(self._GL, self._TV, self._visited, self._base, self._cur, self._v, self._h, idx,
+                             self.dest, at_dest is not None, self._feas)
+            return self._feas
         row = self._base + self._cur if every else self._base[idx] + self._cur[idx]
         gl = np.take(self._GL, row, axis=0)
         v, h = (self._v, self._h) if every else (self._v[idx], self._h[idx])
@@ -567,6 +571,11 @@ class EnvCore(Observer):
         return self.failure_penalty + self.weights.failure_per_step_left * left
 
     def _finish(self, e, r, at_b, feas, rewards, term, trunc) -> None:
+        if self._compiled:
+            kernels.finish(e, r, at_b, feas, self._steps, self.max_steps, self.failure_penalty,
+                           float(self.weights.failure_per_step_left), self._success, self._reason, self._done,
+                           rewards, term, trunc)
+            return
         any_feas = feas.any(axis=1)
         dead = ~(any_feas if e.size == self.num_envs else any_feas[e])
         dead &= ~at_b

@@ -249,3 +249,42 @@ def move(e, j, fj, failed, col, Gr, Dm, base, cur, v, h, length, steps, visited,
             r = r + weights[1] * (dist_b[row] - dist_b[ft]) / ab[pl]
         r_out[q] = r
     return D
+
+
+@_njit
+def feasible(GL, TV, visited, base, cur, v, h, idx, dest, clear_dest, feas):
+    """:meth:`uavgbs_env.core.EnvCore._update_feasible` for the slots ``idx``: the exact
+    comparison of :func:`rules.leg_ok_gathered` (``g <= min(lim_v - v, lim_h - h)``) and
+    rule 5 through ``visited`` (padding legs point at A, always visited)."""
+    D = feas.shape[1]
+    for e in idx:
+        row = base[e] + cur[e]
+        at_dest = clear_dest and cur[e] == dest
+        for c in range(D):
+            ok = GL[row, 0, c] <= min(GL[row, 1, c] - v[e], GL[row, 2, c] - h[e])
+            feas[e, c] = ok and not visited[e, TV[row, c]] and not at_dest
+
+
+@_njit
+def finish(e, r, at_b, feas, steps, max_steps, penalty, per_step_left, success, reason, done, rewards, term,
+           trunc):
+    """:meth:`uavgbs_env.core.EnvCore._finish`: dead ends (no feasible leg, not at B) pay the
+    failure cost, ``max_steps`` truncates; the exclusive reason codes 1, 2, 4."""
+    for q in range(e.size):
+        s = e[q]
+        dead = not at_b[q]
+        if dead:
+            for c in range(feas.shape[1]):
+                if feas[s, c]:
+                    dead = False
+                    break
+        x = r[q]
+        if dead:
+            x = x - (penalty + per_step_left * float(max(max_steps - steps[s], 0)))
+        maxed = steps[s] >= max_steps and not at_b[q] and not dead
+        success[s] = at_b[q]
+        reason[s] = (1 if at_b[q] else 0) + (2 if dead else 0) + (4 if maxed else 0)
+        rewards[s] = x
+        term[s] = at_b[q] or dead
+        trunc[s] = maxed
+        done[s] = at_b[q] or dead or maxed
