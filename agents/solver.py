@@ -207,14 +207,12 @@ def fly_episodes(agent: Agent, instance: Instance, u: np.ndarray | None, episode
     episode ``e`` draws its failures from ``u[e]`` (``u`` (E, n): common random numbers with
     :func:`baselines.heuristics.fly_closed_loop`; ``None``: ``episodes`` episodes, failures off).
     The same episodes as :func:`run_agent` one at a time (one network call per step for the
-    batch; tested); a policy that is not a candidate policy flies them one at a time."""
+    batch; tested)."""
     from uavgbs_env.vector_env import UAVGBSVectorEnv
 
     from .policy import REQUIRED_KEYS
 
     E = len(u) if u is not None else int(episodes)
-    if not agent.candidate:
-        return [run_agent(agent, instance, None if u is None else u[e]) for e in range(E)]
     out: list[Episode] = []
     for lo in range(0, E, batch):
         N = min(batch, E - lo)
