@@ -10,8 +10,8 @@ none is a repeat of another; ``multistart = K``
 adds POMO-style multi-start greedy decoding (one greedy rollout forced through each of
 the first K candidates at A, also batched: deterministic). The plan
 comes from :func:`baselines.plan.make_plan`, which re-simulates the route through the
-rules; its status is ``feasible`` (a route, not proven optimal) or ``infeasible`` (the
-policy found none: *not* a proof that none exists).
+rules; its status is ``feasible`` (a route, not proven optimal) or ``no_route`` (the
+policy found none: *not* a proof that none exists; exit status 4 on the command line).
 """
 
 from __future__ import annotations
@@ -236,7 +236,7 @@ def solve_agent(instance: Instance, agent: Agent, samples: int = 0, seed: int = 
                              "multistart": int(multistart),
                              "routes_reaching_b": len(candidates)}
     if not candidates:
-        return make_plan(instance, None, "infeasible", method, time.perf_counter() - t0, stats=extra)
+        return make_plan(instance, None, "no_route", method, time.perf_counter() - t0, stats=extra)
     plans = [make_plan(instance, r, "feasible", method, 0.0, ids=True) for r in candidates]
     best = min(plans, key=lambda p: (p.count, p.length))
     return make_plan(instance, best.route, "feasible", method, time.perf_counter() - t0, ids=True, stats=extra)

@@ -40,7 +40,7 @@ so the same rule builds an open-loop route (no failures) and flies a closed-loop
   A* key), with per-node dominance pruning; ``width`` labels survive each depth.
 
 Each returns a :class:`baselines.plan.Plan` (``status="feasible"`` with a re-simulated
-route, or ``"infeasible"`` when the rule dead-ends: no claim that no route exists).
+route, or ``"no_route"`` when the rule dead-ends: no claim that no route exists).
 """
 
 from __future__ import annotations
@@ -341,7 +341,7 @@ def route_from(instance: Instance, choose: Callable[[Instance, FlightState], int
 
 def _plan(instance: Instance, route: list[int], reason: str, method: str, t0: float, **stats) -> Plan:
     if reason:
-        return make_plan(instance, None, "infeasible", method, time.perf_counter() - t0,
+        return make_plan(instance, None, "no_route", method, time.perf_counter() - t0,
                          stats={"reason": reason, "partial_route": instance.ids_of(route), **stats})
     return make_plan(instance, route, "feasible", method, time.perf_counter() - t0, stats=stats)
 
@@ -478,7 +478,7 @@ def beam_search(instance: Instance, width: int = 64, order: str = "count-first")
     stats: dict = {"width": width}
     route = beam_route(instance, None, width, order, stats)
     if route is None:
-        return make_plan(instance, None, "infeasible", "beam", time.perf_counter() - t0, order=order, stats=stats)
+        return make_plan(instance, None, "no_route", "beam", time.perf_counter() - t0, order=order, stats=stats)
     return make_plan(instance, route, "feasible", "beam", time.perf_counter() - t0, order=order, stats=stats)
 
 
@@ -513,6 +513,19 @@ def failure_draws(instance: Instance, episodes: int, seed: int = 0) -> np.ndarra
     visited at most once, so every policy and plan flown on episode ``e`` meets the same
     outcome at the same station."""
     return np.random.default_rng(seed).random((episodes, instance.n))
+
+
+DRAW_CHUNK_BYTES = 64 << 20  # failure_draw_chunks: at most this much of the draws in memory at once
+
+
+def failure_draw_chunks(instance: Instance, episodes: int, seed: int = 0):
+    """:func:`failure_draws` in consecutive blocks of rows (the same numbers: one generator
+    drawn row after row), at most :data:`DRAW_CHUNK_BYTES` each, so 10^7 episodes need no
+    gigabytes. Yields ``(first episode, block)``."""
+    rng = np.random.default_rng(seed)
+    rows = max(1, DRAW_CHUNK_BYTES // (8 * max(1, instance.n)))
+    for e0 in range(0, episodes, rows):
+        yield e0, rng.random((min(rows, episodes - e0), instance.n))
 
 
 def fly_closed_loop(instance: Instance, choose: Callable[[Instance, FlightState], int | None],

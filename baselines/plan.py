@@ -15,7 +15,7 @@ from uavgbs_env.route import simulate
 
 ORDERS = ("count-first", "length-first")
 EXACT_STATUSES = ("optimal", "infeasible", "time_limit")  # an exact solver's (and the adaptive solver's) verdicts
-STATUSES = EXACT_STATUSES + ("feasible",)  # a heuristic's route: feasible, no optimality claim
+STATUSES = EXACT_STATUSES + ("feasible", "no_route")  # a heuristic's route, no optimality claim; or none found (no proof)
 
 
 class SolverBug(AssertionError):
@@ -28,7 +28,8 @@ class Plan:
 
     ``status``: ``optimal`` (proven), ``infeasible`` (proven: no route satisfies the
     constraints), ``time_limit`` (stopped early; ``route`` is the incumbent, possibly
-    empty), ``feasible`` (a heuristic's route, no optimality claim).
+    empty), ``feasible`` (a heuristic's route, no optimality claim), ``no_route`` (a heuristic or
+    learned solver found no route: *not* a proof that none exists).
     ``route`` holds node ids as in the file, A first and B last.
     """
 
@@ -134,11 +135,13 @@ def check_time_limit(time_limit: float | None, name: str = "time_limit") -> floa
 def exit_status(status: str, found: bool) -> int:
     """The exit code of a solver answer (docs/errors.md): 0 with a route (optimal, a
     heuristic's, or the incumbent at a time limit), 1 proven infeasible, 3 stopped by a
-    limit with no route."""
-    from uavgbs_env.errors import EXIT_INFEASIBLE, EXIT_LIMIT, EXIT_OK
+    limit with no route, 4 a heuristic or learned solver found no route (no proof)."""
+    from uavgbs_env.errors import EXIT_INFEASIBLE, EXIT_LIMIT, EXIT_NO_ROUTE, EXIT_OK
 
     if found:
         return EXIT_OK
+    if status == "no_route":
+        return EXIT_NO_ROUTE
     return EXIT_INFEASIBLE if status == "infeasible" else EXIT_LIMIT
 
 

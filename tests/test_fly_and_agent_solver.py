@@ -25,7 +25,7 @@ ROOT = Path(__file__).resolve().parents[1]
 PLAN_KEYS = {"status", "route", "count", "length", "success_probability", "paper_probability", "seconds", "method",
              "order", "p_min", "prob_model", "instance", "bound", "gap", "stats"}
 FLY_KEYS = {"policy", "instance", "episodes", "seed", "successes", "success_rate", "ci_low", "ci_high",
-            "mean_length", "mean_stations", "seconds"}
+            "mean_length", "mean_stations", "seconds", "episodes_asked", "resim_rejected", "stopped"}
 
 
 def _cli(*args: str) -> subprocess.CompletedProcess:
@@ -38,7 +38,7 @@ def test_pretrained_model_loads_and_solves_a_small_instance():
     agent = agents.load("pretrained")
     inst = generate(60, seed=3)
     plan = solve_agent(inst, agent, samples=8)
-    assert plan.status in ("feasible", "infeasible") and plan.method == "agent"
+    assert plan.status in ("feasible", "no_route") and plan.method == "agent"
     if plan.found:  # the route is re-simulated by make_plan; check it independently too
         assert plan.success_probability == pytest.approx(exact_probability(inst, plan.route))
         opt = solve(inst)
@@ -76,10 +76,10 @@ def test_pretrained_sha_is_checked(tmp_path, monkeypatch):
 def test_solve_method_agent_json_contract(data_dir):
     r = _cli("solve", "--instance", str(data_dir / "contest2019_dataset1.csv"), "--preset", "ds1", "--method",
              "agent", "--model", "pretrained", "--samples", "4", "--json")
-    assert r.returncode in (0, 1), r.stderr
+    assert r.returncode in (0, 4), r.stderr  # 4: no route found (not a proof of infeasibility)
     out = json.loads(r.stdout)
     assert set(out) == PLAN_KEYS and out["method"] == "agent"
-    assert out["status"] == ("feasible" if r.returncode == 0 else "infeasible")
+    assert out["status"] == ("feasible" if r.returncode == 0 else "no_route")
     assert out["status"] != "optimal"
 
 

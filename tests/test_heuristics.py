@@ -49,9 +49,9 @@ def test_heuristics_never_beat_the_optimum(generated, name):
     for inst, opt in generated:
         plan = HEURISTICS[name](inst)
         if opt.status == "infeasible":
-            assert plan.status == "infeasible"
+            assert plan.status == "no_route"  # a heuristic proves nothing: it found no route
             continue
-        if plan.status == "infeasible":
+        if plan.status == "no_route":
             assert plan.route == [] and plan.stats["reason"].startswith("dead end")
             continue
         found += 1

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import shlex
 import sys
 
@@ -15,6 +16,35 @@ def _positive(value: str) -> int:
         raise argparse.ArgumentTypeError(f"{value!r} is not an integer") from None
     if k < 1:
         raise argparse.ArgumentTypeError(f"{value!r} must be >= 1")
+    return k
+
+
+def _seconds_or_zero(value: str) -> float:
+    """``--adaptive-time-limit``: a finite number of seconds >= 0 (0: skip)."""
+    try:
+        x = float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{value!r} is not a number") from None
+    if not math.isfinite(x) or x < 0:
+        raise argparse.ArgumentTypeError(f"{value!r} must be a finite number of seconds >= 0 (0: skip them)")
+    return x
+
+
+def _seconds(value: str) -> float:
+    """A time limit: a finite number of seconds > 0."""
+    x = _seconds_or_zero(value)
+    if x == 0:
+        raise argparse.ArgumentTypeError(f"{value!r} must be a finite number of seconds > 0")
+    return x
+
+
+def _seed(value: str) -> int:
+    try:
+        k = int(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{value!r} is not an integer") from None
+    if k < 0:
+        raise argparse.ArgumentTypeError(f"{value!r}: the seed must be a non-negative integer")
     return k
 
 
@@ -30,9 +60,11 @@ def _add_run_args(p: argparse.ArgumentParser) -> None:
                    help="instances per task (default: about four tasks per worker)")
     p.add_argument("--store", default=None, metavar="FILE.sqlite",
                    help="reference store (default: $UAVGBS_STORE, else ~/.cache/uavgbs/references.sqlite)")
-    p.add_argument("--adaptive-time-limit", type=float, default=5.0, metavar="S",
+    p.add_argument("--adaptive-time-limit", type=_seconds_or_zero, default=5.0, metavar="S",
                    help="time limit of each adaptive reference; over it the reference is skipped with the reason "
-                        "recorded (0: skip all; default 5)")
+                        "recorded, and computed again by a later run with a larger S (0: skip all; default 5)")
+    p.add_argument("--time-limit", type=_seconds, default=None, metavar="S",
+                   help="stop building references after S seconds, keeping those done (exit status 3)")
 
 
 def register(subparsers) -> None:
@@ -63,8 +95,11 @@ def register(subparsers) -> None:
     p.add_argument("--policies", required=True, help="comma-separated, e.g. greedy,beam16,agent:runs/x,mymod:MyPolicy")
     p.add_argument("--failures", action="store_true", help="also fly K closed-loop episodes under failures")
     p.add_argument("--episodes", type=_positive, default=None, metavar="K",
-                   help="failure episodes per instance and policy (with --failures; default 100)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the failure draws (default 0)")
+                   help="failure episodes per instance and policy (with --failures; default 100; at most 100 000)")
+    p.add_argument("--seed", type=_seed, default=0, help="seed of the failure draws (default 0)")
+    p.add_argument("--decision-time-limit", type=_seconds, default=10.0, metavar="S",
+                   help="seconds one decision (act / reset) of a user's policy may take; past it the policy is "
+                        "rejected on that instance (default 10)")
     p.add_argument("--out", default="leaderboard", metavar="DIR", help="output folder (default: leaderboard)")
     p.add_argument("--json", action="store_true", help="print leaderboard.json's summary as one JSON object")
     p.set_defaults(func=_cmd_benchmark)
@@ -81,11 +116,14 @@ def _cmd_suites(args) -> int:
 
 
 def _cmd_export(args) -> int:
+    from uavgbs_env.paths import quote
+
     from .suites import export_suite, get_suite
 
     suite = get_suite(args.name)
     m = export_suite(suite, args.out, args.limit, [f.strip() for f in args.format.split(",") if f.strip()])
-    print(f"{suite.ident}: {m['exported']} instances written to {args.out} (manifest.json, manifest.csv)")
+    print(f"{suite.ident}: {m['exported']} instances written to {quote(args.out)} ({', '.join(m['formats'])}; "
+          f"manifest.json, manifest.csv)")
     return 0
 
 
@@ -94,17 +132,35 @@ def _progress(stage: str, done: int, total: int) -> None:
         print(f"\r{stage}: {done}/{total} batches", end="" if done < total else "\n", file=sys.stderr, flush=True)
 
 
+def _check_ray(args) -> None:
+    from .backends import check_ray_address
+
+    if args.ray_address is not None:
+        if args.backend != "ray":
+            from uavgbs_env.errors import UsageError
+
+            raise UsageError("--ray-address needs --backend ray")
+        check_ray_address(args.ray_address)
+
+
+def _note(text: str) -> None:
+    from uavgbs_env.errors import one_line
+
+    print(f"uavgbs: note: {one_line(text)}", file=sys.stderr, flush=True)
+
+
 def _cmd_label(args) -> int:
     from .leaderboard import label
     from .store import ReferenceStore
     from .suites import get_suite
 
     suite = get_suite(args.suite)
+    _check_ray(args)
     with ReferenceStore(args.store) as st:
         r = label(suite, st, args.limit, args.backend, args.workers, args.ray_address, args.adaptive_time_limit,
-                  args.batch_size, lambda d, t: _progress("label", d, t))
+                  args.batch_size, lambda d, t: _progress("label", d, t), args.time_limit, _note)
         refs = [r["refs"][h] for h in r["hashes"]]
-        out = {"suite": suite.ident, "instances": len(refs), "computed": r["computed"],
+        out = {"suite": suite.ident, "instances": len(refs), "computed": r["computed"], "replaced": r["replaced"],
                "seconds": r["seconds"], "solve_seconds": r["solve_seconds"], "store": str(st.path),
                "optimal": sum(x["optimum"]["status"] == "optimal" for x in refs),
                "adaptive": sum(x["adaptive"].get("success_probability") is not None for x in refs)}
@@ -112,6 +168,7 @@ def _cmd_label(args) -> int:
         print(json.dumps(out))
     else:
         print(f"{out['suite']}: {out['instances']} references ({out['computed']} computed now, "
+              + (f"{out['replaced']} replaced, " if out["replaced"] else "") +
               f"{out['optimal']} optima proven, adaptive P on {out['adaptive']}) in {out['seconds']:.1f} s; "
               f"store {out['store']}")
     return 0
@@ -120,18 +177,23 @@ def _cmd_label(args) -> int:
 def _cmd_benchmark(args) -> int:
     from uavgbs_env.errors import UsageError
 
-    from .leaderboard import benchmark, table, write_outputs
+    from .leaderboard import MAX_EPISODES, benchmark, check_outputs, table, write_outputs
     from .policies import parse_policies
     from .suites import get_suite
 
     if args.episodes is not None and not args.failures:
         raise UsageError("--episodes needs --failures")
+    if args.episodes is not None and args.episodes > MAX_EPISODES:
+        raise UsageError(f"--episodes {args.episodes}: at most {MAX_EPISODES:,} per instance and policy")
     episodes = (args.episodes or 100) if args.failures else 0
+    check_outputs(args.out)  # before any work: a link, folder or read-only file there is refused now
+    _check_ray(args)
     suite = get_suite(args.suite)
     specs = parse_policies(args.policies)
     board = benchmark(suite, specs, episodes=episodes, seed=args.seed, limit=args.limit, backend=args.backend,
                       workers=args.workers, address=args.ray_address, store=args.store,
-                      adaptive_time_limit=args.adaptive_time_limit, batch_size=args.batch_size, progress=_progress)
+                      adaptive_time_limit=args.adaptive_time_limit, batch_size=args.batch_size, progress=_progress,
+                      time_limit=args.time_limit, decision_time_limit=args.decision_time_limit, notes=_note)
     cmd = "uavgbs " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[1:2] == ["benchmark"] else ""
     paths = write_outputs(board, args.out, cmd)
     if args.json:

@@ -7,13 +7,14 @@ stderr with exit status 2; anything else is a bug and keeps its traceback.
 from __future__ import annotations
 
 import argparse
+import errno
 import importlib
 import importlib.util
 import math
 import sys
 from collections.abc import Callable, Sequence
 
-from uavgbs_env.errors import EXIT_USAGE, UAVGBSError, UsageError
+from uavgbs_env.errors import EXIT_INTERRUPTED, EXIT_LIMIT, EXIT_USAGE, LimitError, UAVGBSError, UsageError, one_line
 from uavgbs_env.instance import Instance
 from uavgbs_env.params import PRESETS, parse_overrides
 
@@ -72,6 +73,15 @@ def _check_plot(path: str | None, what: str = "--plot"):
     return check_figure_path(path, what)
 
 
+def check_budget(k: int, option: str) -> int:
+    """The one rule of a station budget on the command line (``solve --adaptive --budget K``,
+    ``fly --policy adaptive:K``): an integer >= 1 (a budget of 0 is refused, not flown at 0 %).
+    A budget above the instance's station count means that count (the solvers cap it)."""
+    if isinstance(k, bool) or not isinstance(k, int) or k < 1:
+        raise UsageError(f"{option}: a station budget must be an integer >= 1 (got {k})")
+    return k
+
+
 def _print_json(obj) -> None:
     from baselines.plan import strict_json
 
@@ -110,6 +120,9 @@ def _cmd_solve(args: argparse.Namespace) -> int:
         print(plan.to_json())
     else:
         print(plan.summary())
+        if plan.status == "no_route":
+            print(f"  no route found by {plan.method} (a heuristic proves nothing: a route may exist; "
+                  f"try --method labels; exit status 4)")
         if plan.status == "time_limit":
             print("  stopped by the time limit: " + ("the route above is the best found, not proven optimal"
                                                       if plan.found else "no route found yet (exit status 3)"))
@@ -144,8 +157,8 @@ def _solve_adaptive(instance: Instance, args: argparse.Namespace, tl: float | No
     budget, p_min = args.budget, args.p_min
     if (budget is None) == (p_min is None):
         raise UsageError("--adaptive needs exactly one of --budget K or --p-min P")
-    if budget is not None and budget < 0:
-        raise UsageError(f"--budget {budget}: must be a non-negative integer (stations per branch)")
+    if budget is not None:
+        check_budget(budget, "--budget")
     if args.method != "labels":
         raise UsageError("--adaptive has its own exact solver; drop --method")
     if args.prob_model != "exact":
@@ -284,8 +297,21 @@ def _cmd_generate(args: argparse.Namespace) -> int:
 Command = Callable[[argparse.Namespace], int]
 
 
+class Parser(argparse.ArgumentParser):
+    """argparse with one-line errors: ``uavgbs solve: error: ... (see uavgbs solve --help)``,
+    exit status 2 (every subcommand's parser is one of these)."""
+
+    def error(self, message: str):  # type: ignore[override]
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {one_line(message)} (see {self.prog} --help)\n")
+
+
+# errno values that name a path the user gave (a long name, a link loop, a missing or unreadable file)
+_PATH_ERRNOS = {errno.ENAMETOOLONG, errno.ELOOP, errno.ENOENT, errno.EACCES, errno.ENOTDIR, errno.EISDIR,
+                errno.EROFS, errno.EPERM}
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="uavgbs", description="UAV routing under navigation drift with "
+    parser = Parser(prog="uavgbs", description="UAV routing under navigation drift with "
                                      "ground-based correction stations (PROBLEM.md).")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
@@ -365,11 +391,22 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return int(args.func(args) or 0)
     except UAVGBSError as exc:
-        print(f"uavgbs: error: {exc}", file=sys.stderr)
+        print(f"uavgbs: error: {one_line(exc)}", file=sys.stderr)
         return EXIT_USAGE
+    except OSError as exc:
+        if exc.errno not in _PATH_ERRNOS or exc.filename is None:
+            raise
+        from uavgbs_env.paths import quote
+
+        name = quote(str(exc.filename)[:60] + "..." if len(str(exc.filename)) > 120 else exc.filename)
+        print(f"uavgbs: error: {one_line(name)}: {exc.strerror}", file=sys.stderr)
+        return EXIT_USAGE
+    except LimitError as exc:
+        print(f"uavgbs: stopped: {one_line(exc)}", file=sys.stderr)
+        return EXIT_LIMIT
     except KeyboardInterrupt:
         print("uavgbs: interrupted", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
     except BrokenPipeError:  # e.g. `uavgbs solve | head`: the reader left, nothing to report
         sys.stderr.close()
         return 0

@@ -10,12 +10,15 @@ failure breaks it), ``agent:pretrained`` / ``agent:PATH``, ``greedy``, ``slack_g
 same seed meets the same failure at the same station (common random numbers).
 
 Prints ``episodes``, ``successes``, ``success_rate`` with its Wilson 95 % interval, and
-``mean_length`` / ``mean_stations`` over the successes (``null`` with none). Exit 0.
+``mean_length`` / ``mean_stations`` over the successes (``null`` with none). Exit 0; 3 when
+``--time-limit`` stopped it (the episodes flown are reported). A budget ``adaptive:K`` must be
+>= 1; above the station count it means the station count.
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from typing import Any
 
@@ -58,6 +61,11 @@ class AdaptiveRunner(Runner):
 
         self.name = f"adaptive:{budget}"
         res = solve_adaptive(instance, budget=budget, time_limit=time_limit)
+        if res.status == "time_limit":
+            from uavgbs_env.errors import LimitError
+
+            raise LimitError(f"--policy adaptive:{budget}: the exact search ran out of --time-limit "
+                             f"{time_limit:g} s before a policy")
         if res.policy is None:
             raise UsageError(f"--policy adaptive:{budget}: no policy ({res.status}); "
                              f"the budget may be below the fewest stations of any route")
@@ -80,60 +88,88 @@ def make_fly_runner(spec: str, instance: Instance, time_limit: float | None = No
             k = int(spec[len("adaptive:"):])
         except ValueError:
             raise UsageError(f"--policy {spec!r}: expected adaptive:K with K a station budget") from None
-        if k < 0:
-            raise UsageError(f"--policy {spec!r}: the budget must be >= 0")
-        return AdaptiveRunner(k, instance, time_limit)
+        from .cli import check_budget
+
+        return AdaptiveRunner(check_budget(k, f"--policy {spec}"), instance, time_limit)
     return make_runner(spec)
 
 
-def fly(instance: Instance, runner: Runner, episodes: int, seed: int = 0) -> dict[str, Any]:
-    """Fly ``episodes`` episodes of ``runner`` under the common failure draws of ``seed``."""
-    from baselines.heuristics import failure_draws
+MAX_EPISODES = 10_000_000  # --episodes: drawn in blocks (no gigabytes), stopped by --time-limit
+
+
+def fly(instance: Instance, runner: Runner, episodes: int, seed: int = 0,
+        deadline: float | None = None) -> dict[str, Any]:
+    """Fly ``episodes`` episodes of ``runner`` under the common failure draws of ``seed``
+    (drawn in blocks, :func:`baselines.heuristics.failure_draw_chunks`). At ``deadline``
+    (``time.perf_counter()`` seconds) it stops: the result covers the episodes flown and says
+    ``"stopped": "time_limit"``. A success the rules reject counts as a failure
+    (``resim_rejected``)."""
+    from baselines.heuristics import failure_draw_chunks
     from uavgbs_env.probability import wilson_interval
     from uavgbs_env.route import simulate
 
-    u = failure_draws(instance, episodes, seed)
     t0 = time.perf_counter()
-    ok_len, ok_count = [], []
-    for e in range(episodes):
-        out = runner.fly(instance, u[e])
-        if not out.success:
-            continue
-        tr = simulate(instance, out.route, failed=out.failed)  # every success re-checked by the rules
-        if not tr.feasible:
-            raise AssertionError(f"{runner.name}: episode {e} claims success but the rules reject it ({tr.reason})")
-        ok_len.append(tr.length)
-        ok_count.append(tr.count)
+    ok_len: list[float] = []
+    ok_count: list[int] = []
+    flown, rejected, stopped = 0, 0, None
+    for _, block in failure_draw_chunks(instance, episodes, seed):
+        for k in range(block.shape[0]):
+            if deadline is not None and time.perf_counter() > deadline:
+                stopped = "time_limit"
+                break
+            out = runner.fly(instance, block[k])
+            flown += 1
+            if not out.success:
+                continue
+            tr = simulate(instance, out.route, failed=out.failed)  # every success re-checked by the rules
+            if not tr.feasible:
+                rejected += 1
+                continue
+            ok_len.append(tr.length)
+            ok_count.append(tr.count)
+        if stopped:
+            break
     s = len(ok_len)
-    ci = wilson_interval(s, episodes)
-    return {"policy": runner.name, "instance": instance.name, "episodes": episodes, "seed": seed, "successes": s,
-            "success_rate": s / episodes, "ci_low": ci.low, "ci_high": ci.high,
+    ci = wilson_interval(s, flown) if flown else None
+    return {"policy": runner.name, "instance": instance.name, "episodes": flown, "episodes_asked": episodes,
+            "seed": seed, "successes": s, "success_rate": s / flown if flown else None,
+            "ci_low": ci.low if ci else None, "ci_high": ci.high if ci else None,
             "mean_length": float(np.mean(ok_len)) if s else None,
-            "mean_stations": float(np.mean(ok_count)) if s else None,
-            "seconds": time.perf_counter() - t0}
+            "mean_stations": float(np.mean(ok_count)) if s else None, "resim_rejected": rejected,
+            "stopped": stopped, "seconds": time.perf_counter() - t0}
 
 
 def _cmd_fly(args: argparse.Namespace) -> int:
-    from baselines.plan import strict_json
+    from baselines.plan import check_time_limit, strict_json
+    from uavgbs_env.errors import EXIT_LIMIT
 
     from .cli import _check_plot, instance_from_args
 
-    if args.episodes < 1:
-        raise UsageError(f"--episodes {args.episodes}: must be >= 1")
+    if not 1 <= args.episodes <= MAX_EPISODES:
+        raise UsageError(f"--episodes {args.episodes}: must be in 1..{MAX_EPISODES:,}")
     if args.seed < 0:
         raise UsageError(f"--seed {args.seed}: the seed must be a non-negative integer")
+    try:
+        tl = check_time_limit(args.time_limit, "--time-limit")
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
     plot = _check_plot(args.plot)
+    t0 = time.perf_counter()
     inst = instance_from_args(args)
-    runner = make_fly_runner(args.policy, inst, args.time_limit)
-    res = fly(inst, runner, args.episodes, args.seed)
+    runner = make_fly_runner(args.policy, inst, tl)
+    res = fly(inst, runner, args.episodes, args.seed, deadline=None if tl is None else t0 + tl)
     if args.json:
         print(strict_json(res))
-    else:
+    elif res["episodes"]:
         ml = f"{res['mean_length']:,.1f} m" if res["mean_length"] is not None else "-"
         ms = f"{res['mean_stations']:.2f}" if res["mean_stations"] is not None else "-"
         print(f"{res['policy']} on {inst.name}: {res['successes']}/{res['episodes']} episodes reach B, "
               f"success rate {res['success_rate']:.4f} (95 % Wilson [{res['ci_low']:.4f}, {res['ci_high']:.4f}]); "
               f"over the successes: mean length {ml}, mean stations {ms} (seed {args.seed}, {res['seconds']:.1f} s)")
+    if res["stopped"]:
+        print(f"uavgbs fly: stopped by --time-limit {tl:g} s after {res['episodes']:,} of {args.episodes:,} "
+              f"episodes (exit status 3)", file=sys.stderr)
+        return EXIT_LIMIT
     if plot is not None:
         _plot(inst, runner, args.seed, plot)
         if not args.json:
@@ -162,7 +198,8 @@ def register(subparsers) -> None:
     p.add_argument("--episodes", type=int, default=1000, help="episodes (default 1000)")
     p.add_argument("--seed", type=int, default=0, help="seed of the failure draws (the same for every policy)")
     p.add_argument("--time-limit", type=float, default=600.0, metavar="S",
-                   help="adaptive:K: time limit of the exact search (default 600)")
+                   help="time limit of the whole run: the exact search of adaptive:K and the episodes (default "
+                        "600; past it the episodes flown are reported, exit status 3)")
     p.add_argument("--plot", default=None, metavar="FILE.png", help="the first episode's route and error profile")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_cmd_fly)

@@ -22,7 +22,10 @@ Definitions (per policy, over the instances of the run):
 - ``mean_seconds``: mean wall time of the nominal episode (the only field that depends on
   the machine and backend);
 - with failures: ``success_rate`` (successful episodes / all episodes) and ``mean_length``
-  (mean metres over the successful episodes).
+  (mean metres over the successful episodes);
+- ``rejected_instances``: instances where the policy broke the protocol (it raised, hung past
+  the per-decision time limit, answered something that is not an integer node index, or could
+  not be built); such a row does not reach B and ``rejected`` says why.
 """
 
 from __future__ import annotations
@@ -30,7 +33,6 @@ from __future__ import annotations
 import csv
 import json
 import math
-import os
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -42,169 +44,90 @@ from uavgbs_env.errors import UsageError
 from uavgbs_env.instance import Instance
 
 from .backends import batches, run_batches
-from .policies import Outcome, make_runner
-from .store import ADAPTIVE_TIME_LIMIT, ReferenceStore, compute_reference
-from .suites import Suite, content_hash, get_suite
+from .labelling import check_adaptive_time_limit, item_instance, items_of, label, merge_stats, worker_stats
+from .policies import DECISION_TIME_LIMIT, Outcome, make_runner
+from .store import ADAPTIVE_TIME_LIMIT, ReferenceStore
+from .suites import Suite, content_hash
 
 SUMMARY_KEYS = ("instances", "reach_rate", "optimal_count_rate", "mean_count_gap", "mean_length_gap_pct",
                 "mean_seconds")
 FAILURE_KEYS = ("success_rate", "mean_length")
 CSV_KEYS = ("policy", "instance", "hash", "n_stations", "opt_count", "opt_length", "p1_count", "p1_length",
             "p08_count", "p08_length", "adaptive_p", "reached", "count", "length", "count_gap", "length_gap_pct",
-            "seconds", "reason", "policy_reason", "resim_rejected", "episodes", "successes", "success_rate", "mean_length")
+            "seconds", "reason", "policy_reason", "rejected", "resim_rejected", "episodes", "successes", "success_rate",
+            "mean_length")
 
 
 # -- work items ------------------------------------------------------------------------------------
-def _item_instance(item: Any, suite: Suite | None) -> Instance:
-    if isinstance(item, Instance):
-        return item
-    assert suite is not None  # index items come only with a suite (see _items)
-    return suite.instance(int(item))
+MAX_EPISODES = 100_000  # --episodes per instance and policy (drawn in blocks: no gigabytes)
+
+_RUNNERS: dict[tuple[str, float | None], Any] = {}
 
 
-def _label_batch(items: list, suite: Suite | None, known: frozenset, adaptive_time_limit: float | None) -> tuple[list, dict[str, Any]]:
-    """(hash, name, reference or None if already known, seconds) per item."""
-    c0 = time.process_time()
-    out = []
-    for it in items:
-        t0 = time.perf_counter()
-        inst = _item_instance(it, suite)
-        h = content_hash(inst)
-        ref = None if h in known else compute_reference(inst, adaptive_time_limit)
-        out.append((h, inst.name, ref, time.perf_counter() - t0))
-    return out, _worker_stats(c0)
-
-
-def _worker_stats(cpu0: float) -> dict[str, Any]:
-    """Which process ran a batch, its peak resident memory (the benchmark's memory per worker)
-    and the batch's CPU seconds (less sensitive than wall time to a loaded machine)."""
-    import resource
-
-    return {"pid": os.getpid(), "max_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
-            "cpu_seconds": time.process_time() - cpu0}
-
-
-def _merge_stats(stats: list[dict[str, Any]]) -> dict[str, Any]:
-    per_pid: dict[int, float] = {}
-    for st in stats:
-        per_pid[st["pid"]] = max(per_pid.get(st["pid"], 0.0), st["max_rss_mib"])
-    return {"processes": len(per_pid), "max_rss_mib": max(per_pid.values()) if per_pid else None,
-            "cpu_seconds": sum(st["cpu_seconds"] for st in stats)}
-
-
-_RUNNERS: dict[str, Any] = {}
-
-
-def _runner(policy: Any):
+def _runner(policy: Any, decision_time_limit: float | None = DECISION_TIME_LIMIT):
     if isinstance(policy, str):
-        r = _RUNNERS.get(policy)
+        key = (policy, decision_time_limit)
+        r = _RUNNERS.get(key)
         if r is None:
-            r = _RUNNERS[policy] = make_runner(policy)
+            r = _RUNNERS[key] = make_runner(policy, decision_time_limit=decision_time_limit)
         return r
-    return make_runner(policy)
+    return make_runner(policy, decision_time_limit=decision_time_limit)
 
 
 def _resim(inst: Instance, out: Outcome) -> dict[str, Any]:
     from uavgbs_env.route import simulate
 
+    if out.rejected:
+        return {"reached": False, "count": None, "length": None, "reason": f"rejected: {out.rejected}",
+                "policy_reason": out.reason, "resim_rejected": False, "rejected": out.rejected}
     try:
         tr = simulate(inst, out.route, failed=out.failed)
     except Exception as exc:  # a route the checker cannot even read: the policy's fault
         return {"reached": False, "count": None, "length": None, "reason": f"invalid route: {exc}",
-                "policy_reason": out.reason, "resim_rejected": bool(out.success)}
+                "policy_reason": out.reason, "resim_rejected": bool(out.success), "rejected": ""}
     ok = bool(tr.feasible)  # the checker's verdict wins over the policy's claim
     rejected = bool(out.success and not ok)
     return {"reached": ok,
             "count": tr.count if ok else None, "length": tr.length if ok else None,
             "reason": "" if ok else tr.reason, "policy_reason": "" if ok else out.reason,
-            "resim_rejected": rejected}
+            "resim_rejected": rejected, "rejected": ""}
 
 
 def _eval_batch(items: list, suite: Suite | None, policies: Sequence[Any], names: Sequence[str],
-                episodes: int, seed: int) -> tuple[list, dict[str, Any]]:
-    from baselines.heuristics import failure_draws
+                episodes: int, seed: int, decision_time_limit: float | None = DECISION_TIME_LIMIT) \
+        -> tuple[list, dict[str, Any]]:
+    from baselines.heuristics import failure_draw_chunks
 
     c0 = time.process_time()
     rows = []
     for it in items:
-        inst = _item_instance(it, suite)
-        u = failure_draws(inst, episodes, seed) if episodes > 0 else None
+        inst = item_instance(it, suite)
         res = {}
         for pol, name in zip(policies, names):
-            r = _runner(pol)
+            r = _runner(pol, decision_time_limit)
             nom = r.fly(inst, None)
             row = {**_resim(inst, nom), "seconds": nom.seconds, "route": nom.route}
-            if u is not None:
-                ok, lens = 0, []
-                for e in range(episodes):
-                    out = r.fly(inst, u[e])
-                    s = _resim(inst, out)
-                    if s["reached"]:
-                        ok += 1
-                        lens.append(s["length"])
-                row.update(episodes=episodes, successes=ok, length_sum=float(sum(lens)))
+            if episodes > 0:
+                ok, total = 0, 0.0
+                if not nom.rejected:
+                    for _, block in failure_draw_chunks(inst, episodes, seed):
+                        for e in range(block.shape[0]):
+                            s = _resim(inst, r.fly(inst, block[e]))
+                            if s["rejected"]:
+                                row.update(reached=False, rejected=s["rejected"],
+                                           reason=f"rejected under failures: {s['rejected']}")
+                                break
+                            if s["reached"]:
+                                ok += 1
+                                total += s["length"]
+                        if row["rejected"]:
+                            break
+                row.update(episodes=episodes, successes=ok if not row["rejected"] else 0,
+                           length_sum=total if not row["rejected"] else 0.0)
             res[name] = row
         rows.append({"hash": content_hash(inst), "instance": inst.name, "n_stations": inst.n_stations,
                      "results": res})
-    return rows, _worker_stats(c0)
-
-
-# -- references --------------------------------------------------------------------------------------
-def label(suite: Suite | Sequence[Instance] | str, store: ReferenceStore, limit: int | None = None,
-          backend: str = "local", workers: int = 1, address: str | None = None,
-          adaptive_time_limit: float | None = ADAPTIVE_TIME_LIMIT, batch_size: int | None = None,
-          progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
-    """Certified references of the suite's instances: from the store, the missing ones
-    computed by the backend and stored (one transaction each). Returns ``{"hashes": [...],
-    "refs": {hash: ref}, "computed": k, "seconds": ...}``."""
-    t0 = time.perf_counter()
-    su, items = _items(suite, limit)
-    if su is not None:  # instance k's hash, cached from an earlier run (checked again at evaluation)
-        cached = store.suite_hashes(su.name, su.version)
-        pre = {k: cached.get(k) for k in items}
-    else:
-        pre = {k: content_hash(inst) for k, inst in enumerate(items)}
-    have = store.get_many(h for h in pre.values() if h)
-    todo = [it for k, it in zip(pre, items) if pre[k] not in have]
-    work = batches(todo, workers, batch_size)
-    got = run_batches(_label_batch, work, (su, frozenset(have), adaptive_time_limit), backend, workers, address,
-                      progress)
-    computed, cpu = 0, 0.0
-    new_hashes = {}
-    workers_used = _merge_stats([g[1] for g in got])
-    got = [g[0] for g in got]
-    for batch, b_items in zip(got, work):
-        for (h, _name, ref, _sec), it in zip(batch, b_items):
-            new_hashes[it] = h
-            if ref is not None:
-                computed += store.put(h, ref)
-                cpu += ref["seconds"]
-    if su is not None:
-        hashes = [new_hashes.get(k, pre[k]) for k in items]
-        if new_hashes:
-            store.put_suite_hashes(su.name, su.version, {k: h for k, h in new_hashes.items()})
-    else:
-        hashes = [pre[k] for k in range(len(items))]
-    refs = store.get_many(h for h in hashes if h is not None)  # (a None would match no row anyway)
-    missing = [h for h in hashes if h not in refs]
-    if missing:
-        raise RuntimeError(f"references missing from the store after labelling: {missing[:3]}")
-    return {"hashes": hashes, "refs": refs, "computed": computed, "solve_seconds": cpu,
-            "seconds": time.perf_counter() - t0, "workers_used": workers_used}
-
-
-def _items(suite: Suite | Sequence[Instance] | str, limit: int | None) -> tuple[Suite | None, list]:
-    if isinstance(suite, str):
-        suite = get_suite(suite)
-    if limit is not None and limit < 1:
-        raise UsageError(f"--limit {limit}: must be >= 1")
-    if isinstance(suite, Suite):
-        n = suite.size if limit is None else min(limit, suite.size)
-        return suite, list(range(n))
-    items = list(suite)
-    if not all(isinstance(i, Instance) for i in items):
-        raise UsageError("a suite is a suite name, a Suite, or a list of Instance objects")
-    return None, items[:limit] if limit is not None else items
+    return rows, worker_stats(c0)
 
 
 # -- the leaderboard ---------------------------------------------------------------------------------
@@ -217,12 +140,20 @@ def benchmark(suite: Suite | Sequence[Instance] | str, policies: Sequence[Any], 
               limit: int | None = None, backend: str = "local", workers: int = 1, address: str | None = None,
               store: ReferenceStore | str | Path | None = None,
               adaptive_time_limit: float | None = ADAPTIVE_TIME_LIMIT, batch_size: int | None = None,
-              names: Sequence[str] | None = None, progress: Callable[[str, int, int], None] | None = None) \
-        -> dict[str, Any]:
+              names: Sequence[str] | None = None, progress: Callable[[str, int, int], None] | None = None,
+              time_limit: float | None = None, decision_time_limit: float | None = DECISION_TIME_LIMIT,
+              notes: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Score ``policies`` (spec strings or policy objects, see :mod:`uavgbs.policies`) on a
-    suite; returns the leaderboard dict (what ``leaderboard.json`` holds)."""
-    if episodes < 0:
-        raise UsageError(f"--episodes {episodes}: must be >= 0")
+    suite; returns the leaderboard dict (what ``leaderboard.json`` holds). ``time_limit``
+    bounds the reference building (:func:`uavgbs.labelling.label`); ``decision_time_limit``
+    each decision of a user's policy (past it the policy is rejected on that instance)."""
+    if isinstance(episodes, bool) or not isinstance(episodes, int) or not 0 <= episodes <= MAX_EPISODES:
+        raise UsageError(f"--episodes {episodes}: must be in 0..{MAX_EPISODES:,}")
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise UsageError(f"--seed {seed}: the seed must be a non-negative integer")
+    if decision_time_limit is not None and not (math.isfinite(decision_time_limit) and decision_time_limit > 0):
+        raise UsageError(f"--decision-time-limit {decision_time_limit}: must be a finite number of seconds > 0")
+    adaptive_time_limit = check_adaptive_time_limit(adaptive_time_limit)
     if not policies:
         raise UsageError("no policies to score")
     names = list(names) if names is not None else [
@@ -230,20 +161,20 @@ def benchmark(suite: Suite | Sequence[Instance] | str, policies: Sequence[Any], 
     if len(set(names)) != len(names):
         raise UsageError(f"two policies share a name: {names}")
     for p in policies:  # fail fast, in this process, on a bad spec (one clear line)
-        _runner(p)
+        _runner(p, decision_time_limit)
     own = not isinstance(store, ReferenceStore)
     st = store if isinstance(store, ReferenceStore) else ReferenceStore(store)
     try:
         t0 = time.perf_counter()
         lab = label(suite, st, limit, backend, workers, address, adaptive_time_limit, batch_size,
-                    (lambda d, t: progress("label", d, t)) if progress else None)
-        su, items = _items(suite, limit)
+                    (lambda d, t: progress("label", d, t)) if progress else None, time_limit, notes)
+        su, items = items_of(suite, limit)
         t1 = time.perf_counter()
         work = batches(items, workers, batch_size)
-        got = run_batches(_eval_batch, work, (su, list(policies), names, episodes, seed), backend, workers, address,
-                          (lambda d, t: progress("evaluate", d, t)) if progress else None)
+        got = run_batches(_eval_batch, work, (su, list(policies), names, episodes, seed, decision_time_limit),
+                          backend, workers, address, (lambda d, t: progress("evaluate", d, t)) if progress else None)
         t2 = time.perf_counter()
-        eval_workers = _merge_stats([g[1] for g in got])
+        eval_workers = merge_stats([g[1] for g in got])
         rows = [r for b in got for r in b[0]]
         for h, r in zip(lab["hashes"], rows):
             if h != r["hash"]:
@@ -253,7 +184,9 @@ def benchmark(suite: Suite | Sequence[Instance] | str, policies: Sequence[Any], 
             "suite": su.info() if su is not None else {"name": "custom", "size": len(items)},
             "instances": len(items), "episodes": episodes, "seed": seed, "backend": backend, "workers": workers,
             "solver_version": st.solver_version, "store": str(st.path),
-            "references_computed": lab["computed"], "label_seconds": lab["seconds"],
+            "references_computed": lab["computed"], "references_replaced": lab["replaced"],
+            "reference_notes": lab["notes"], "label_seconds": lab["seconds"],
+            "decision_time_limit": decision_time_limit,
             "evaluate_seconds": t2 - t1, "seconds": t2 - t0,
             "label_workers": lab["workers_used"], "evaluate_workers": eval_workers,
         }
@@ -285,7 +218,7 @@ def _assemble(rows: list, refs: dict, names: Sequence[str], episodes: int) -> di
             row = {"policy": name, "instance": r["instance"], "hash": r["hash"], "n_stations": r["n_stations"],
                    **ref, "reached": x["reached"], "count": x["count"], "length": x["length"], "count_gap": cg,
                    "length_gap_pct": lg, "seconds": x["seconds"], "reason": x["reason"],
-                   "policy_reason": x["policy_reason"],
+                   "policy_reason": x["policy_reason"], "rejected": x.get("rejected", ""),
                    "resim_rejected": x["resim_rejected"], "route": x["route"]}
             if episodes > 0:
                 row.update(episodes=x["episodes"], successes=x["successes"],
@@ -300,7 +233,9 @@ def _assemble(rows: list, refs: dict, names: Sequence[str], episodes: int) -> di
              "mean_count_gap": _mean(p["count_gap"] for p in per),
              "mean_length_gap_pct": _mean(p["length_gap_pct"] for p in per),
              "mean_seconds": _mean(p["seconds"] for p in per),
-             "resim_rejected": sum(p["resim_rejected"] for p in per)}
+             "resim_rejected": sum(p["resim_rejected"] for p in per),
+             "rejected_instances": sum(bool(p["rejected"]) for p in per),
+             "rejected_reason": next((p["rejected"] for p in per if p["rejected"]), "")}
         if episodes > 0:
             tot = sum(p["episodes"] for p in per)
             ok = sum(p["successes"] for p in per)
@@ -341,6 +276,10 @@ def table(board: dict[str, Any]) -> str:
         if fail:
             cells += [_fmt(100 * p["success_rate"], ".1f") + " %", _fmt(p["mean_length"], ",.1f")]
         lines.append("| " + " | ".join(cells) + " |")
+    for name, p in board["policies"].items():
+        if p.get("rejected_instances"):
+            lines.append(f"\n{name}: rejected on {p['rejected_instances']} of {p['instances']} instances "
+                         f"({p['rejected_reason']}); those rows count as not reaching B")
     return "\n".join(lines)
 
 
@@ -356,14 +295,28 @@ def _jsonable(x: Any) -> Any:
     return x
 
 
-def write_outputs(board: dict[str, Any], out: str | Path, command: str = "") -> dict[str, Path]:
-    """``leaderboard.md``, ``leaderboard.json``, ``per_instance.csv`` and three figures."""
-    from uavgbs_env.paths import make_output_dir
+OUTPUT_FILES = ("leaderboard.json", "leaderboard.md", "per_instance.csv", "gap_distribution.png", "gap_vs_size.png",
+                "time.png")
 
+
+def check_outputs(out: str | Path) -> Path:
+    """The output folder and every file :func:`write_outputs` writes there, checked before any
+    work (a link, a folder or a read-only file under one of the names: one line, exit 2)."""
+    from uavgbs_env.paths import check_output_files
+
+    return check_output_files(out, OUTPUT_FILES, "--out")
+
+
+def write_outputs(board: dict[str, Any], out: str | Path, command: str = "") -> dict[str, Path]:
+    """``leaderboard.md``, ``leaderboard.json``, ``per_instance.csv`` and three figures, each
+    written atomically (:func:`uavgbs_env.paths.atomic_write`: never through a link)."""
+    from uavgbs_env.paths import atomic_write, atomic_write_text, make_output_dir
+
+    check_outputs(out)
     out = make_output_dir(out, "--out")
     paths = {"json": out / "leaderboard.json", "md": out / "leaderboard.md", "csv": out / "per_instance.csv"}
-    paths["json"].write_text(json.dumps(_jsonable(board), indent=1))
-    with open(paths["csv"], "w", newline="") as fh:
+    atomic_write_text(paths["json"], json.dumps(_jsonable(board), indent=1), "--out")
+    with atomic_write(paths["csv"], "w", "--out", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=CSV_KEYS, extrasaction="ignore")
         w.writeheader()
         for p in board["policies"].values():
@@ -392,8 +345,18 @@ def write_outputs(board: dict[str, Any], out: str | Path, command: str = "") -> 
            "beside the policy's; chance-constrained optima p_min 1 and 0.8; adaptive P)",
            "- `per_instance.csv`: the same rows, flat",
            *[f"- `{p.name}`" for p in figs.values()], ""]
-    paths["md"].write_text("\n".join(md))
+    atomic_write_text(paths["md"], "\n".join(md), "--out")
     return paths
+
+
+def _save(fig, path: Path, dpi: int) -> None:
+    import io
+
+    from uavgbs_env.paths import atomic_write_bytes
+
+    buf = io.BytesIO()
+    fig.savefig(buf, dpi=dpi, format="png")
+    atomic_write_bytes(path, buf.getvalue(), "--out")
 
 
 def _figures(board: dict[str, Any], out: Path) -> dict[str, Path]:
@@ -418,7 +381,7 @@ def _figures(board: dict[str, Any], out: Path) -> dict[str, Path]:
     a2.set(ylabel="length gap (%)", title="length gap at the optimal count")
     a2.tick_params(axis="x", labelrotation=20)
     paths["fig_gaps"] = out / "gap_distribution.png"
-    fig.savefig(paths["fig_gaps"], dpi=110)
+    _save(fig, paths["fig_gaps"], 110)
 
     fig = Figure(figsize=(6, 4), layout="constrained")
     ax = fig.subplots()
@@ -430,7 +393,7 @@ def _figures(board: dict[str, Any], out: Path) -> dict[str, Path]:
     if any(cgs):
         ax.legend(fontsize=8)
     paths["fig_size"] = out / "gap_vs_size.png"
-    fig.savefig(paths["fig_size"], dpi=110)
+    _save(fig, paths["fig_size"], 110)
 
     fig = Figure(figsize=(6, 4), layout="constrained")
     ax = fig.subplots()
@@ -440,7 +403,7 @@ def _figures(board: dict[str, Any], out: Path) -> dict[str, Path]:
     ax.set(ylabel="seconds per nominal episode", title="time per instance")
     ax.tick_params(axis="x", labelrotation=20)
     paths["fig_time"] = out / "time.png"
-    fig.savefig(paths["fig_time"], dpi=110)
+    _save(fig, paths["fig_time"], 110)
     return paths
 
 

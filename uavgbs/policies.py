@@ -9,7 +9,14 @@ the next node (``info["action_mask"]`` marks the valid ones). Optional:
 - ``reset(instance)``: called before every episode with the :class:`Instance` flown;
 - ``observation = "compact"``: the env's compact observation (default ``"full"``).
 
-An invalid action ends the episode as a failure (the env's ``invalid_action="terminate"``).
+An invalid action (an integer that is not a valid move) ends the episode as a failure (the
+env's ``invalid_action="terminate"``).
+
+A user's policy is untrusted code: an action that is not an integer node index (a float such
+as ``3.9`` or ``inf``, a string, a bool), an exception from ``act``, ``reset`` or the
+constructor (a class that needs arguments), or a decision that takes longer than
+:data:`DECISION_TIME_LIMIT` seconds (``--decision-time-limit``) makes the policy *rejected* on
+that instance: its row says why, and the rest of the board is kept.
 Under failures the env draws each correction's outcome from the common random numbers
 of :func:`baselines.heuristics.failure_draws`, so every policy meets the same failures.
 
@@ -39,7 +46,7 @@ from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from uavgbs_env.errors import ModelError, UsageError
+from uavgbs_env.errors import ArgumentError, ModelError, UsageError, one_line
 from uavgbs_env.instance import Instance
 
 if TYPE_CHECKING:
@@ -62,7 +69,47 @@ class Outcome:
     failed: list[int]
     reason: str
     seconds: float
+    rejected: str = ""  # why the policy broke the protocol (it raised, hung, or answered garbage)
 
+
+DECISION_TIME_LIMIT = 10.0  # seconds one act() / reset() of a user's policy may take
+
+
+class PolicyTimeout(BaseException):
+    """A user policy's decision ran past its time limit (a BaseException: a policy's own
+    ``except Exception`` cannot swallow it)."""
+
+
+def call_limited(fn, limit: float | None, *args: Any) -> Any:
+    """``fn(*args)`` under a wall-clock limit: SIGALRM interrupts it in the main thread (a
+    ``time.sleep`` or a Python loop); elsewhere the call is timed and refused afterwards."""
+    import signal
+    import threading
+
+    if not limit:
+        return fn(*args)
+    main = threading.current_thread() is threading.main_thread() and hasattr(signal, "setitimer")
+    t0 = time.perf_counter()
+    if not main:
+        out = fn(*args)
+        if time.perf_counter() - t0 > limit:
+            raise PolicyTimeout
+        return out
+
+    def alarm(signum, frame):
+        raise PolicyTimeout
+
+    old = signal.signal(signal.SIGALRM, alarm)
+    signal.setitimer(signal.ITIMER_REAL, limit)
+    try:
+        return fn(*args)
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, old)
+
+
+def describe_exception(exc: BaseException) -> str:
+    return one_line(f"{type(exc).__name__}: {exc}")[:200]
 
 class Runner:
     """Flies one policy: ``fly(instance, u)`` with ``u`` the failure draws of one episode
@@ -138,11 +185,13 @@ class AgentRunner(Runner):
 class ProtocolRunner(Runner):
     """Any object with ``act(obs, info)`` driven through the ``UAVGBS-v0`` env."""
 
-    def __init__(self, policy: Any, name: str):
+    def __init__(self, policy: Any, name: str, decision_time_limit: float | None = DECISION_TIME_LIMIT):
         if not callable(getattr(policy, "act", None)):
             raise UsageError(f"{name}: {type(policy).__name__} has no act(obs, info) method")
         self.policy, self.name = policy, name
-        self.observation = getattr(policy, "observation", "full")
+        self.decision_time_limit = decision_time_limit
+        obs = getattr(policy, "observation", "full")
+        self.observation = obs if obs in ("full", "compact") else "full"
         self._env: UAVGBSEnv | None = None
 
     def fly(self, instance: Instance, u: np.ndarray | None, episode: int = -1) -> Outcome:
@@ -153,24 +202,41 @@ class ProtocolRunner(Runner):
             env = self._env = UAVGBSEnv(instance=instance, failures=u is not None, invalid_action="terminate",
                                         observation=self.observation)
         t0 = time.perf_counter()
-        if callable(getattr(self.policy, "reset", None)):
-            self.policy.reset(instance)
         obs, info = env.reset(seed=0, options={"failure_draws": u} if u is not None else None)
-        for _ in range(instance.n + 1):
-            a = self.policy.act(obs, info)
-            try:
-                a = int(a)
-            except (TypeError, ValueError):
-                return Outcome(False, list(info["route"]), list(info["failed"]),
-                               f"action {a!r} is not a node index", time.perf_counter() - t0)
-            if not 0 <= a < instance.n:
-                return Outcome(False, list(info["route"]), list(info["failed"]),
-                               f"action {a} out of range", time.perf_counter() - t0)
-            obs, _, term, trunc, info = env.step(a)
-            if term or trunc:
-                break
+
+        def rejected(why: str) -> Outcome:
+            return Outcome(False, list(info["route"]), list(info["failed"]), why, time.perf_counter() - t0, why)
+
+        limit = self.decision_time_limit
+        try:
+            if callable(getattr(self.policy, "reset", None)):
+                call_limited(self.policy.reset, limit, instance)
+            for _ in range(instance.n + 1):
+                a = call_limited(self.policy.act, limit, obs, info)
+                try:  # the env's one rule of an action: an integer node index (invalid moves end the episode)
+                    obs, _, term, trunc, info = env.step(a)
+                except ArgumentError:
+                    return rejected(f"action {_short_repr(a)} is not an integer node index")
+                except ValueError:  # an integer outside 0..n-1: a miss, as any invalid move
+                    return Outcome(False, list(info["route"]), list(info["failed"]),
+                                   f"action {_short_repr(a)} out of range", time.perf_counter() - t0)
+                if term or trunc:
+                    break
+        except PolicyTimeout:
+            return rejected(f"a decision took longer than the {limit:g} s limit (--decision-time-limit)")
+        except Exception as exc:  # the policy's own code failed: its row says so, the board goes on
+            return rejected(f"the policy raised {describe_exception(exc)}")
         return Outcome(bool(info["is_success"]), list(info["route"]), list(info["failed"]), info["reason"],
                        time.perf_counter() - t0)
+
+
+
+def _short_repr(a: Any) -> str:
+    try:
+        r = repr(a)
+    except Exception:  # a garbage object whose repr raises
+        r = f"<{type(a).__name__}>"
+    return r if len(r) <= 60 else r[:57] + "..."
 
 
 def _import_object(spec: str) -> Any:
@@ -211,12 +277,25 @@ def load_pretrained():
         raise ModelError(f"agent:pretrained: {exc}") from None
 
 
-def make_runner(policy: Any, name: str | None = None) -> Runner:
+class RejectedRunner(Runner):
+    """A user policy that could not even be built (its import or constructor raised, or it
+    needs arguments): every episode is a rejected one, with the reason."""
+
+    def __init__(self, name: str, reason: str):
+        self.name, self.reason = name, reason
+
+    def fly(self, instance: Instance, u: np.ndarray | None, episode: int = -1) -> Outcome:
+        return Outcome(False, [int(instance.ids[instance.start])], [], self.reason, 0.0, self.reason)
+
+
+def make_runner(policy: Any, name: str | None = None,
+                decision_time_limit: float | None = DECISION_TIME_LIMIT) -> Runner:
     """A runner for a spec string (see the module docstring), a runner, or a policy object."""
     if isinstance(policy, Runner):
         return policy
     if not isinstance(policy, str):
-        return ProtocolRunner(policy, name or getattr(policy, "name", None) or type(policy).__name__)
+        return ProtocolRunner(policy, name or getattr(policy, "name", None) or type(policy).__name__,
+                              decision_time_limit)
     spec = policy.strip()
     if not spec:
         raise UsageError("empty policy name")
@@ -224,17 +303,26 @@ def make_runner(policy: Any, name: str | None = None) -> Runner:
         from agents.rollout import Agent
 
         target = spec[len("agent:"):]
+        if not target.strip():
+            raise UsageError(f"policy {spec!r}: give a model, e.g. agent:pretrained or agent:runs/x/best_model.zip")
         if target == "pretrained" and not Path(target).exists():
             return AgentRunner(load_pretrained(), name or spec)
         p = Path(target)
         if not p.exists():
-            raise UsageError(f"policy {spec!r}: no such model file or folder {p}")
+            raise UsageError(f"policy {one_line(repr(spec))}: no such model file or folder {one_line(p)}")
         return AgentRunner(Agent.load(p, name=spec), name or spec)  # a bad file: ModelError (agents.modelio)
     if ":" in spec:
-        obj = _import_object(spec)
-        if isinstance(obj, type) or (callable(obj) and not callable(getattr(obj, "act", None))):
-            obj = obj()
-        return ProtocolRunner(obj, name or spec)
+        try:
+            obj = _import_object(spec)
+            if isinstance(obj, type) or (callable(obj) and not callable(getattr(obj, "act", None))):
+                obj = call_limited(obj, decision_time_limit)
+            return ProtocolRunner(obj, name or spec, decision_time_limit)
+        except UsageError:
+            raise
+        except PolicyTimeout:
+            return RejectedRunner(name or spec, f"building it took longer than {decision_time_limit:g} s")
+        except Exception as exc:  # the user's module or constructor failed (e.g. it needs arguments)
+            return RejectedRunner(name or spec, f"cannot be built: {describe_exception(exc)}")
     return HeuristicRunner(spec)
 
 

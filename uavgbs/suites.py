@@ -91,6 +91,10 @@ class Suite:
             raise UsageError(f"suite {self.name}: instance {k} out of range 0..{self.size - 1}")
         return self._build(k)
 
+    def instance_name(self, k: int) -> str:
+        """The name of instance ``k`` (its last part is the stem of its exported files)."""
+        return f"{self.name}/ds{k + 1}" if self.family == "contest" else f"{self.name}/{k:04d}"
+
     def _build(self, k: int) -> Instance:
         if self.family == "contest":
             from uavgbs_env.loaders import contest_instance
@@ -98,13 +102,13 @@ class Suite:
             ds = k + 1
             inst = contest_instance(ds)
             inst = inst.with_params(get_preset(f"ds{ds}"))
-            return _renamed(inst, f"{self.name}/ds{ds}")
+            return _renamed(inst, self.instance_name(k))
         from baselines.labels import is_feasible  # the feasibility predicate (L1, imported here by L3)
         from uavgbs_env.generator import generate_family
 
         assert self.preset is not None and self.n_stations is not None  # every generator suite (SUITES) sets both
         return generate_family(self.family, int(self.n_stations), self.seed + k, get_preset(self.preset),
-                               require_feasible=is_feasible, name=f"{self.name}/{k:04d}")
+                               require_feasible=is_feasible, name=self.instance_name(k))
 
     def instances(self, limit: int | None = None) -> Iterator[Instance]:
         for k in range(self.size if limit is None else min(limit, self.size)):
@@ -148,17 +152,26 @@ def suites_table(suites: Sequence[Suite] | None = None) -> str:
 def export_suite(suite: Suite, out: str | Path, limit: int | None = None, formats: Sequence[str] = ("json", "csv")) \
         -> dict:
     """Write every instance as ``<k>.json`` (nodes and parameters) and ``<k>.csv`` (nodes) and
-    ``manifest.json`` (suite, version, parameters, per instance file names and content hash)."""
+    ``manifest.json`` (suite, version, parameters, per instance file names and content hash).
+    Every target is checked before the first instance is built and written atomically
+    (:mod:`uavgbs_env.paths`: a link planted in the folder is refused, never written through)."""
     from uavgbs_env.loaders import save_instance
-    from uavgbs_env.paths import make_output_dir
+    from uavgbs_env.paths import atomic_write, atomic_write_text, check_output_files, make_output_dir
 
-    out = make_output_dir(out, "--out")
+    formats = list(dict.fromkeys(formats))
+    if not formats:
+        raise UsageError("--format: give json, csv or json,csv")
     bad = sorted(set(formats) - {"json", "csv"})
     if bad:
         raise UsageError(f"unknown export format(s) {bad}; use json and/or csv")
+    n = suite.size if limit is None else min(limit, suite.size)
+    stems = [suite.instance_name(k).split("/")[-1] for k in range(n)]
+    check_output_files(out, ["manifest.json", "manifest.csv", *[f"{s}.{f}" for s in stems for f in formats]],
+                       "--out")
+    out = make_output_dir(out, "--out")
     rows: list[dict[str, Any]] = []
     for k, inst in enumerate(suite.instances(limit)):
-        stem = inst.name.split("/")[-1]
+        stem = stems[k]
         files = {}
         for fmt in formats:
             path = out / f"{stem}.{fmt}"
@@ -169,9 +182,9 @@ def export_suite(suite: Suite, out: str | Path, limit: int | None = None, format
                      "file_sha256": {f: hashlib.sha256((out / p).read_bytes()).hexdigest() for f, p in files.items()}})
     manifest = {"suite": suite.name, "version": suite.version, "hash_format": HASH_FORMAT, **{
         k: v for k, v in suite.info().items() if k not in ("name", "version")}, "exported": len(rows),
-        "instances": rows}
-    (out / "manifest.json").write_text(json.dumps(manifest, indent=1))
-    with open(out / "manifest.csv", "w", newline="") as fh:
+        "formats": formats, "instances": rows}
+    atomic_write_text(out / "manifest.json", json.dumps(manifest, indent=1), "--out")
+    with atomic_write(out / "manifest.csv", "w", "--out", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(["index", "name", "n_stations", "hash", *[f"file_{f}" for f in formats]])
         for r in rows:

@@ -13,16 +13,20 @@ code   meaning
 1      proven infeasible: no route meets the constraints (or a checked route breaks a rule)
 2      usage or input error: bad option, file, parameter, route or output path
 3      stopped by a limit (time, iterations) without an answer
+4      no route found by a heuristic or learned solver (not a proof that none exists)
 130    interrupted (Ctrl-C)
 =====  ===================================================================
 """
 
 from __future__ import annotations
 
+import re
+
 EXIT_OK = 0
 EXIT_INFEASIBLE = 1
 EXIT_USAGE = 2
 EXIT_LIMIT = 3
+EXIT_NO_ROUTE = 4
 EXIT_INTERRUPTED = 130
 
 
@@ -42,5 +46,20 @@ class ModelError(UAVGBSError):
     """A model file that cannot be loaded (corrupt, truncated, or not one of ours)."""
 
 
+class LimitError(Exception):
+    """Stopped by a limit the user set (``--time-limit``) before an answer: one line on the
+    command line, exit status :data:`EXIT_LIMIT` (what was done is kept, e.g. in the store)."""
+
+
 class ArgumentError(UAVGBSError, ValueError):
     """A bad argument to a public function (also a ``ValueError`` for Python callers)."""
+
+
+_ANSI = re.compile(r"\x1b\[[0-9;?]*[ -/]*[@-~]")
+
+
+def one_line(message: object) -> str:
+    """A message as one line: ANSI colour codes stripped, control characters (a newline in a
+    file name) escaped."""
+    text = _ANSI.sub("", str(message))
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)

@@ -274,8 +274,7 @@ def check_figure_path(path, what: str = "--plot"):
     from .errors import OutputPathError
     from .paths import check_output_file
 
-    p = Path(path)
-    p = check_output_file(p, what, suffix=None if p.suffix else ".png")
+    p = check_output_file(path, what, suffix=None if Path(path).suffix else ".png")  # "d/" stays a folder
     fmt = p.suffix[1:].lower()
     supported = new_figure().canvas.get_supported_filetypes()
     if fmt not in supported:

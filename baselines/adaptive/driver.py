@@ -170,6 +170,7 @@ def solve_adaptive(instance: Instance, budget: int | None = None, p_min: float |
                               ev, levels)
 
     if budget is not None:
+        budget = min(int(budget), instance.n_stations)  # no branch visits a station twice: more changes nothing
         try:
             policy, ev = solver.solve(int(budget))
         except _Timeout:

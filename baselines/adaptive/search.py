@@ -90,6 +90,8 @@ class _Reach:
         r = self.rules
         allowed = self.is_station & ~self.risky if safe else self.is_station
         while len(tabs) <= rest:
+            if len(tabs) >= 2 and np.array_equal(tabs[-1], tabs[-2]):
+                return tabs[-1]  # a fixpoint: one more station changes nothing (so no level past it does)
             prev = tabs[-1] if tabs else None
             T = np.full(r.n, -INF)
             for axis in (V_AXIS, H_AXIS):
