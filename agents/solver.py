@@ -200,6 +200,29 @@ def _decode(agent: Agent, instance: Instance, venv, obs, pick) -> list[list[int]
     return routes
 
 
+MEMORY_BUDGET = 2 << 30  # bytes the batched rollouts of solve_agent may hold
+# measured: 4 096 distinct samples on dataset 1 (613 nodes) peaked at 417 MiB more resident memory, 174 bytes
+# per sample and node (1 024: 142 MiB); 256 keeps a margin for the network's activations
+SAMPLE_BYTES_PER_NODE = 256
+
+
+def max_samples(instance: Instance) -> int:
+    """The most ``samples`` whose batched rollouts fit :data:`MEMORY_BUDGET` on ``instance``."""
+    return max(1, MEMORY_BUDGET // (SAMPLE_BYTES_PER_NODE * max(1, instance.n)))
+
+
+def check_samples(instance: Instance, samples: int, option: str = "--samples") -> None:
+    """``samples`` rollouts are stepped together: refuse, before any allocation, a count whose
+    estimated memory exceeds :data:`MEMORY_BUDGET`."""
+    from uavgbs_env.errors import ArgumentError
+
+    top = max_samples(instance)
+    if samples > top:
+        est = samples * SAMPLE_BYTES_PER_NODE * instance.n / 2**30
+        raise ArgumentError(f"{option} {samples}: about {est:,.1f} GiB for {instance.n} nodes; at most {top:,} "
+                            f"samples fit the {MEMORY_BUDGET / 2**30:g} GiB budget on this instance")
+
+
 SAMPLING = ("distinct", "iid")
 # the default T of the --samples rollouts, per sampling: distinct samples at 0.25 (chosen on validation seeds,
 # benchmarks/results/sampling_temperature.md); iid samples at T < 1 mostly repeat the greedy route (held out, 64
@@ -225,6 +248,7 @@ def solve_agent(instance: Instance, agent: Agent, samples: int = 0, seed: int = 
         temperature = TEMPERATURE[sampling]
     if not temperature > 0:
         raise ValueError(f"temperature={temperature}: must be > 0")
+    check_samples(instance, samples)
     t0 = time.perf_counter()
     ep = run_agent(agent, instance)
     candidates: list[list[int]] = [list(ep.route)] if ep.success else []

@@ -393,6 +393,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except UAVGBSError as exc:
         print(f"uavgbs: error: {one_line(exc)}", file=sys.stderr)
         return EXIT_USAGE
+    except BrokenPipeError:  # e.g. `uavgbs solve | head`: the reader left, nothing to report
+        sys.stderr.close()
+        return 0
     except OSError as exc:
         if exc.errno not in _PATH_ERRNOS or exc.filename is None:
             raise
@@ -407,9 +410,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("uavgbs: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
-    except BrokenPipeError:  # e.g. `uavgbs solve | head`: the reader left, nothing to report
-        sys.stderr.close()
-        return 0
     return 0
 
 

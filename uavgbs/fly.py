@@ -156,7 +156,7 @@ def _cmd_fly(args: argparse.Namespace) -> int:
     plot = _check_plot(args.plot)
     t0 = time.perf_counter()
     inst = instance_from_args(args)
-    runner = make_fly_runner(args.policy, inst, tl)
+    runner = make_fly_runner(args.policy, inst, None if tl is None else max(1e-3, tl - (time.perf_counter() - t0)))
     res = fly(inst, runner, args.episodes, args.seed, deadline=None if tl is None else t0 + tl)
     if args.json:
         print(strict_json(res))

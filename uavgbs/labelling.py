@@ -105,6 +105,9 @@ def _label_batch(items: list, suite: Suite | None, known: dict[str, dict], adapt
     st = _worker_store(store_path, solver_version)
     out: list[tuple[str, str, dict[str, Any] | None, bool, str, bool]] = []
     for it in items:
+        if deadline is not None and time.time() > deadline:
+            out.append(("", str(it), None, False, "--time-limit reached", True))
+            break
         inst = item_instance(it, suite)
         h = content_hash(inst)
         ref = known.get(h)
@@ -176,7 +179,7 @@ def label(suite: Suite | Sequence[Instance] | str, store: ReferenceStore, limit:
         state["stats"].append(stats)
         for pos, (h, _name, ref, replace, note, stopped) in enumerate(rows):
             if stopped:
-                state["stopped"] = note
+                state["stopped"] = state["stopped"] or note  # the first stop says where
                 continue
             hashes[offsets[k] + pos] = h
             if note:

@@ -245,8 +245,12 @@ def _import_object(spec: str) -> Any:
         raise UsageError(f"policy {spec!r}: expected module.path:Name or file.py:Name")
     if mod_name.endswith(".py"):
         path = Path(mod_name)
-        if not path.is_file():
-            raise UsageError(f"policy {spec!r}: no such file {path}")
+        try:
+            found = path.is_file()
+        except OSError as exc:  # e.g. a name over 255 bytes
+            raise UsageError(f"policy {one_line(repr(spec[:80]))}...: {exc.strerror}") from None
+        if not found:
+            raise UsageError(f"policy {one_line(repr(spec))}: no such file {one_line(path)}")
         key = "uavgbs_user_policy_" + hashlib.sha1(str(path.resolve()).encode()).hexdigest()[:10]
         module = sys.modules.get(key)
         if module is None:

@@ -37,7 +37,7 @@ def _milp(inst: Instance, args: argparse.Namespace, tl: float | None) -> Plan:
 
 def _agent(inst: Instance, args: argparse.Namespace, tl: float | None) -> Plan:
     import agents
-    from agents.solver import solve_agent
+    from agents.solver import check_samples, solve_agent
 
     if args.p_min is not None or args.order != "count-first" or args.prob_model != "exact":
         raise UsageError("--method agent flies the deterministic problem (fewest stations, then shortest): "
@@ -53,8 +53,13 @@ def _agent(inst: Instance, args: argparse.Namespace, tl: float | None) -> Plan:
     if args.temperature is not None and not args.temperature > 0:  # also refuses nan
         raise UsageError(f"--temperature {args.temperature}: must be > 0")
     if args.multistart < 0:
-        raise UsageError(f"--multistart {args.multistart}: must be >= 0")
-    agent = agents.load(args.model or agents.PRETRAINED)
+        raise UsageError(f"--multistart {args.multistart}: must be >= 0 (more than the candidates at A means all)")
+    if args.seed < 0:
+        raise UsageError(f"--seed {args.seed}: the seed must be a non-negative integer")
+    if args.model is not None and not args.model.strip():
+        raise UsageError("--model '': give a model .zip, a train.py folder, or pretrained")
+    check_samples(inst, args.samples)
+    agent = agents.load(args.model if args.model is not None else agents.PRETRAINED)
     return solve_agent(inst, agent, samples=args.samples, seed=args.seed, multistart=args.multistart,
                        sampling=args.sampling, temperature=args.temperature)  # None: the sampling's default
 

@@ -38,12 +38,20 @@ import itertools
 import json
 import math
 import os
+import re
 from pathlib import Path
 from typing import Any
 
 from uavgbs_env.errors import UsageError
 
 METRICS = ("success_rate", "optimal_count_rate", "mean_count_gap", "mean_length_gap")
+MAX_TRIALS = 10_000  # a grid is counted (the product of its list lengths) before any trial is built
+# TrainConfig fields that count something (train.py refuses < 1 for the same ones) and rates that must be > 0
+POSITIVE_INTS = ("timesteps", "n_envs", "eval_freq", "n_steps", "batch_size", "n_epochs", "bc_episodes",
+                 "generator_stations", "max_candidates", "eval_instances", "bc_workers", "bc_epochs",
+                 "dagger_episodes", "dagger_epochs", "episodes_per_instance", "embed_dim", "max_steps")
+POSITIVE_FLOATS = ("learning_rate", "bc_learning_rate", "bc_adaptive_time")
+OUTPUT_FILES = ("sweep_results.json", "sweep_results.csv")
 
 
 def objective(row: dict[str, Any]) -> float:
@@ -87,6 +95,10 @@ def expand(cfg: dict[str, Any]) -> list[dict[str, Any]]:
     if extra:
         raise UsageError(f"sweep config: unknown key(s) {extra}; expected name, out, base, grid, trials, "
                          f"max_concurrent, cpus_per_trial")
+    for key, kind in (("base", dict), ("grid", dict), ("trials", list)):
+        if cfg.get(key) is not None and not isinstance(cfg[key], kind):
+            raise UsageError(f"sweep config: {key} must be a {'mapping' if kind is dict else 'list'}, "
+                             f"not {type(cfg[key]).__name__}")
     base = dict(cfg.get("base") or {})
     grid = dict(cfg.get("grid") or {})
     explicit = list(cfg.get("trials") or [])
@@ -101,6 +113,14 @@ def expand(cfg: dict[str, Any]) -> list[dict[str, Any]]:
     for k, v in grid.items():
         if not isinstance(v, list) or not v:
             raise UsageError(f"sweep config: grid.{k} must be a non-empty list")
+    n_grid = math.prod(len(v) for v in grid.values()) if grid else 0
+    if n_grid + len(explicit) > MAX_TRIALS:
+        raise UsageError(f"sweep config: {n_grid:,} grid combinations and {len(explicit)} trials; at most "
+                         f"{MAX_TRIALS:,} trials per sweep")
+    for k in ("max_concurrent", "cpus_per_trial"):
+        v = cfg.get(k)
+        if v is not None and (isinstance(v, bool) or not isinstance(v, int) or v < (0 if k == "max_concurrent" else 1)):
+            raise UsageError(f"sweep config: {k} {v!r}: must be an integer >= {0 if k == 'max_concurrent' else 1}")
     trials = []
     if grid:
         keys = list(grid)
@@ -109,7 +129,33 @@ def expand(cfg: dict[str, Any]) -> list[dict[str, Any]]:
     trials += [{**base, **t} for t in explicit]
     if not trials:
         trials = [base]
+    for k, t in enumerate(trials):
+        check_trial(t, f"trial {k}")
     return trials
+
+
+def check_trial(t: dict[str, Any], where: str) -> None:
+    """A trial's values have their TrainConfig field's type and range (a trial with ``timesteps:
+    -5`` is refused here, not "completed")."""
+    from agents.training import TrainConfig
+
+    defaults = TrainConfig()
+    for name, v in t.items():
+        d = getattr(defaults, name)
+        if name in POSITIVE_INTS or (isinstance(d, int) and not isinstance(d, bool)):
+            if isinstance(v, bool) or not isinstance(v, int):
+                raise UsageError(f"sweep config: {where}: {name} {v!r} must be an integer")
+            if name in POSITIVE_INTS and v < 1:
+                raise UsageError(f"sweep config: {where}: {name} {v} must be >= 1")
+        elif isinstance(d, bool) and not isinstance(v, bool):
+            raise UsageError(f"sweep config: {where}: {name} {v!r} must be true or false")
+        elif isinstance(d, float) and v is not None:
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise UsageError(f"sweep config: {where}: {name} {v!r} must be a finite number")
+            if name in POSITIVE_FLOATS and not v > 0:
+                raise UsageError(f"sweep config: {where}: {name} {v} must be > 0")
+        elif isinstance(d, str) and not isinstance(v, str):
+            raise UsageError(f"sweep config: {where}: {name} {v!r} must be a string")
 
 
 def _trial(space: dict[str, Any]) -> None:
@@ -142,14 +188,19 @@ def _trial(space: dict[str, Any]) -> None:
 
 def run_sweep(cfg: dict[str, Any], out: str | Path | None = None, workers: int | None = None,
               address: str | None = None) -> dict[str, Any]:
+    from uavgbs_env.paths import atomic_write, atomic_write_text, check_output_files, make_output_dir
+
     from .backends import init_ray, require_ray
 
+    trials = expand(cfg)
+    out_arg = out or cfg.get("out") or "runs/sweep"
+    if not isinstance(out_arg, (str, Path)):
+        raise UsageError(f"sweep config: out {out_arg!r} must be a folder name")
+    check_output_files(out_arg, OUTPUT_FILES, "--out")  # before any trial runs
     require_ray()
     from ray import tune
 
-    trials = expand(cfg)
-    out = Path(out or cfg.get("out") or "runs/sweep").resolve()
-    out.mkdir(parents=True, exist_ok=True)
+    out = make_output_dir(out_arg, "--out").resolve()
     cpus = int(cfg.get("cpus_per_trial", 1))
     init_ray(workers or min(len(trials), os.cpu_count() or 1), address)
     space = [{"train": t, "out": str(out / f"trial-{k:03d}"), "index": k} for k, t in enumerate(trials)]
@@ -174,19 +225,30 @@ def run_sweep(cfg: dict[str, Any], out: str | Path | None = None, workers: int |
                      "success_rate": last.get("success_rate"), "mean_count_gap": last.get("mean_count_gap"),
                      "mean_length_gap": last.get("mean_length_gap"),
                      "best_model": str(Path(t["out"]) / "best_model.zip"),
-                     "error": str(res.error).splitlines()[0] if res.error else ""})
+                     "error": error_line(res.error) if res.error else ""})
     rows.sort(key=lambda r: r["trial"])
     ok = [r for r in rows if r["best_objective"] is not None and not r["error"]]
     best = min(ok, key=lambda r: (r["best_objective"], r["trial"])) if ok else None
     summary = {"name": cfg.get("name", "sweep"), "out": str(out), "trials": rows,
                "best": best, "best_checkpoint": best["best_model"] if best else None}
-    (out / "sweep_results.json").write_text(json.dumps(summary, indent=1, default=str))
+    atomic_write_text(out / "sweep_results.json", json.dumps(summary, indent=1, default=str), "--out")
     keys = list(dict.fromkeys(k for r in rows for k in r))
-    with open(out / "sweep_results.csv", "w", newline="") as fh:
+    with atomic_write(out / "sweep_results.csv", "w", "--out", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=keys)
         w.writeheader()
         w.writerows(rows)
     return summary
+
+
+def error_line(error: BaseException | str) -> str:
+    """A failed trial's error as one line: its last line that names the exception (Ray's first
+    line is ``ray::ImplicitFunc.train() (pid=..)``), colour codes stripped, at most 200 characters."""
+    from uavgbs_env.errors import one_line
+
+    lines = [one_line(x).strip() for x in str(error).splitlines()]
+    lines = [x for x in lines if x]
+    named = [x for x in lines if re.match(r"^[A-Za-z_][\w.]*(Error|Exception|Interrupt)\b", x)]
+    return (named[-1] if named else lines[0] if lines else type(error).__name__)[:200]
 
 
 def results_table(summary: dict[str, Any]) -> str:
@@ -213,7 +275,9 @@ def register(subparsers) -> None:
                               description=__doc__.split("\n\n")[0])
     p.add_argument("--config", required=True, metavar="FILE.yaml|FILE.json")
     p.add_argument("--out", default=None, metavar="DIR", help="output folder (default: the config's out)")
-    p.add_argument("--workers", type=int, default=None, metavar="W", help="CPUs of the local Ray")
+    from .benchmark_cli import _positive
+
+    p.add_argument("--workers", type=_positive, default=None, metavar="W", help="CPUs of the local Ray")
     p.add_argument("--ray-address", default=None, metavar="ADDR", help="join this Ray cluster")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.set_defaults(func=_cmd_sweep)

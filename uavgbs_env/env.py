@@ -170,6 +170,16 @@ class RewardWeights:
     shaping: float = 0.0            # potential-based shaping weight toward B (Phi = -shaping * d(., B) / |AB|)
     failure_per_step_left: float = 0.0  # extra failure penalty per step left before max_steps
 
+    def __post_init__(self) -> None:
+        for name in self.__dataclass_fields__:
+            v = getattr(self, name)
+            if v is None and name in ("length", "failure"):
+                continue
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) \
+                    or not np.isfinite(v):
+                raise ArgumentError(f"reward weight {name}={v!r}: must be a finite number"
+                                    + (" (or None: automatic)" if name in ("length", "failure") else ""))
+
 
 class _Static:
     """What the env precomputes once per instance (a pure function of the instance).

@@ -24,9 +24,17 @@ def manifest() -> dict[str, Any]:
     if not MANIFEST.exists():
         raise ModelError(f"{MANIFEST}: no pretrained model in this install")
     try:
-        return json.loads(MANIFEST.read_text())
+        man = json.loads(MANIFEST.read_text())
     except (OSError, ValueError) as exc:
         raise ModelError(f"{MANIFEST}: unreadable ({exc})") from None
+    if not isinstance(man, dict):
+        raise ModelError(f"{MANIFEST}: expected a JSON object, found a {type(man).__name__}")
+    for key in ("file", "sha256"):
+        if not isinstance(man.get(key), str) or not man[key]:
+            raise ModelError(f"{MANIFEST}: no {key!r} (a string) in the manifest")
+    if Path(man["file"]).name != man["file"] or man["file"] in (".", ".."):
+        raise ModelError(f"{MANIFEST}: 'file' must name a file beside the manifest, not {man['file']!r}")
+    return man
 
 
 def sha256(path: Path) -> str:
