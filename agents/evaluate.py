@@ -49,6 +49,7 @@ from baselines.heuristics import (
 from baselines.labels import solve
 from baselines.plan import gap_to_optimum, to_jsonable
 from uavgbs_env.instance import Instance
+from uavgbs_env.paths import atomic_savefig
 from uavgbs_env.probability import MODELS, wilson_interval
 
 from .envs import eval_env
@@ -312,7 +313,7 @@ def _instance_figures(inst: Instance, r: dict, out: Path, agents: Sequence[Agent
             plot_error_profile(axes[2], simulate(inst, opt["route"]), legend=True)
             axes[2].set_title(f"optimum: {opt['count']} stations, {opt['length']:,.0f} m", fontsize=9, pad=22)
         f = f"route_{_safe(inst.name)}_{_safe(agent.name)}.png"
-        fig.savefig(out / f, dpi=130)
+        atomic_savefig(fig, out / f, 130, "--out")
         plt.close(fig)
         files.append(f)
     rows = [x for x in r["rows"] if "failures" in x and x["failures"]["episodes"] > 0]
@@ -343,7 +344,7 @@ def _instance_figures(inst: Instance, r: dict, out: Path, agents: Sequence[Agent
         ax.legend(handles=[Line2D([], [], ls="", marker=markers[k], color=c, label=k) for k, c in colors.items()
                            if k in present], fontsize=8, loc="best")
         f = f"failures_{_safe(inst.name)}.png"
-        fig.savefig(out / f, dpi=130)
+        atomic_savefig(fig, out / f, 130, "--out")
         plt.close(fig)
         files.append(f)
     return files
@@ -433,7 +434,7 @@ def _learning_curve(csv_path: Path, png: Path) -> dict[str, Any]:
         axes[0].plot(t, fs, "s-", ms=3, label="success under failures")
     axes[0].legend(fontsize=8)
     fig.suptitle(f"learning curve ({csv_path})", fontsize=10)
-    fig.savefig(png, dpi=120)
+    atomic_savefig(fig, png, 120, "--out")
     plt.close(fig)
     return {"file": png.name, "source": str(csv_path), "points": len(rows),
             "final": rows[-1] if rows else None,

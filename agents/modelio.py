@@ -102,17 +102,18 @@ def model_meta(model, cfg) -> dict[str, Any]:
 
 
 def save_model(model, path: str | os.PathLike, cfg) -> None:
-    """``model.save`` to a temporary file beside ``path``, add ``uavgbs.json``, then
-    ``os.replace`` into place (a reader never sees a half-written zip)."""
-    p = Path(path)
-    tmp = p.with_name(f".{p.stem}.tmp.zip")
-    try:
-        model.save(str(tmp))
-        with zipfile.ZipFile(tmp, "a") as zf:
-            zf.writestr(META_NAME, json.dumps(model_meta(model, cfg), indent=1, allow_nan=False))
-        os.replace(tmp, p)
-    finally:
-        tmp.unlink(missing_ok=True)
+    """``model.save`` in memory, add ``uavgbs.json``, then write it with the atomic writer
+    (:func:`uavgbs_env.paths.atomic_write_bytes`: a reader never sees a half-written zip, and
+    a link planted at ``path`` is refused, never written through)."""
+    import io
+
+    from uavgbs_env.paths import atomic_write_bytes
+
+    buf = io.BytesIO()
+    model.save(buf)
+    with zipfile.ZipFile(buf, "a") as zf:
+        zf.writestr(META_NAME, json.dumps(model_meta(model, cfg), indent=1, allow_nan=False))
+    atomic_write_bytes(path, buf.getvalue(), "--out")
 
 
 # -- loading ----------------------------------------------------------------------------------

@@ -236,9 +236,9 @@ def save_model_atomic(model, path: Path, cfg: TrainConfig) -> None:
 
 
 def write_json_atomic(obj: Any, path: Path) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(obj, indent=1, default=_json_default))
-    os.replace(tmp, path)
+    from uavgbs_env.paths import atomic_write_text
+
+    atomic_write_text(path, json.dumps(obj, indent=1, default=_json_default), "--out")
 
 
 def _json_default(x):

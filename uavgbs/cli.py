@@ -121,7 +121,7 @@ def _cmd_solve(args: argparse.Namespace) -> int:
     else:
         print(plan.summary())
         if plan.status == "no_route":
-            print(f"  no route found by {plan.method} (a heuristic proves nothing: a route may exist; "
+            print(f"  no route found by {plan.method}: not a proof that none exists (a route may exist; "
                   f"try --method labels; exit status 4)")
         if plan.status == "time_limit":
             print("  stopped by the time limit: " + ("the route above is the best found, not proven optimal"

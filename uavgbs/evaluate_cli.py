@@ -33,6 +33,9 @@ def register(subparsers) -> None:
     p.set_defaults(func=_cmd_evaluate)
 
 
+MAX_EPISODES = 100_000  # --episodes: 10^5 x 613 nodes of dataset 1 is 0.5 GB of failure draws
+
+
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     from agents.evaluate import evaluate
     from agents.rollout import Agent
@@ -40,8 +43,10 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     from uavgbs_env.loaders import resolve_instance
     from uavgbs_env.paths import check_output_dir
 
-    if args.episodes < 0:
-        raise UsageError(f"--episodes {args.episodes}: must be >= 0")
+    if not 0 <= args.episodes <= MAX_EPISODES:  # the failure draws of an instance are held at once
+        raise UsageError(f"--episodes {args.episodes}: must be in 0..{MAX_EPISODES:,}")
+    if args.model is not None and not args.model.strip():
+        raise UsageError("--model '': give a model .zip, a train.py folder, or pretrained")
     if args.seed < 0:
         raise UsageError(f"--seed {args.seed}: the seed must be a non-negative integer")
     check_output_dir(args.out, "--out")

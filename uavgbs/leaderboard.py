@@ -350,13 +350,9 @@ def write_outputs(board: dict[str, Any], out: str | Path, command: str = "") -> 
 
 
 def _save(fig, path: Path, dpi: int) -> None:
-    import io
+    from uavgbs_env.paths import atomic_savefig
 
-    from uavgbs_env.paths import atomic_write_bytes
-
-    buf = io.BytesIO()
-    fig.savefig(buf, dpi=dpi, format="png")
-    atomic_write_bytes(path, buf.getvalue(), "--out")
+    atomic_savefig(fig, path, dpi, "--out")
 
 
 def _figures(board: dict[str, Any], out: Path) -> dict[str, Path]:

@@ -247,8 +247,8 @@ def error_line(error: BaseException | str) -> str:
 
     lines = [one_line(x).strip() for x in str(error).splitlines()]
     lines = [x for x in lines if x]
-    named = [x for x in lines if re.match(r"^[A-Za-z_][\w.]*(Error|Exception|Interrupt)\b", x)]
-    return (named[-1] if named else lines[0] if lines else type(error).__name__)[:200]
+    named = [m for m in (re.search(r"\b[A-Za-z_][\w.]*(Error|Exception|Interrupt)\b.*", x) for x in lines) if m]
+    return (named[-1].group(0) if named else lines[0] if lines else type(error).__name__)[:200]
 
 
 def results_table(summary: dict[str, Any]) -> str:

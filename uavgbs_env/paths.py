@@ -178,3 +178,15 @@ def atomic_write_text(path: str | os.PathLike, text: str, what: str = "output") 
 def atomic_write_bytes(path: str | os.PathLike, data: bytes, what: str = "output") -> None:
     with atomic_write(path, "wb", what=what) as fh:
         fh.write(data)
+
+
+def atomic_savefig(fig, path: str | os.PathLike, dpi: int = 110, what: str = "output", fmt: str | None = None) -> Path:
+    """A matplotlib figure (anything with ``savefig``) rendered in memory, then written with
+    :func:`atomic_write_bytes`; the format is the extension's unless ``fmt`` names one."""
+    import io
+
+    p = Path(path)
+    buf = io.BytesIO()
+    fig.savefig(buf, dpi=dpi, format=fmt or (p.suffix[1:].lower() or "png"))
+    atomic_write_bytes(p, buf.getvalue(), what)
+    return p

@@ -287,15 +287,11 @@ def save_route_figure(instance: Instance, route_ids: Sequence[int], path, failed
     """Write the map + error profile of ``route_ids`` (ids, A first; ``failed`` = stations whose
     correction fails) to ``path`` (PNG, or any format matplotlib knows by the extension;
     ``.png`` appended when there is none), atomically; returns the path written."""
-    import io
-
-    from .paths import atomic_write_bytes
+    from .paths import atomic_savefig
 
     p = check_figure_path(path, what)
     fig = route_figure(instance, route_ids, failed=failed, title=title)
-    buf = io.BytesIO()
-    fig.savefig(buf, dpi=dpi, format=p.suffix[1:].lower())
-    atomic_write_bytes(p, buf.getvalue(), what=what)
+    atomic_savefig(fig, p, dpi, what)
     return p
 
 
