@@ -323,3 +323,28 @@ def test_schema_1_store_is_migrated_in_place(tmp_path):
         assert st.conn.execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION
     again, _ = _label(db, limit=1)
     assert again["computed"] == 0 and again["hashes"] == first["hashes"]
+
+
+def test_ctrl_c_stops_a_sleeping_user_policy_in_a_pool_worker(tmp_path):
+    """Before: a policy sleeping in a pool worker ignored Ctrl-C and the run went on."""
+    pol = tmp_path / "sleepy.py"
+    pol.write_text("import time\nclass Sleepy:\n    def act(self, obs, info):\n        time.sleep(600)\n")
+    db = tmp_path / "refs.sqlite"
+    p = subprocess.Popen([sys.executable, "-m", "uavgbs.cli", "benchmark", "--suite", "gen200-ds1", "--limit", "2",
+                          "--workers", "2", "--batch-size", "1", "--policies", f"{pol}:Sleepy", "--store", str(db),
+                          "--out", str(tmp_path / "lb"), "--decision-time-limit", "600"], env=ENV, cwd=str(ROOT),
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        _wait_rows(db, p, 2)  # the references are done: the evaluation (the sleeping policy) runs now
+        time.sleep(2)
+        kids = _children(p.pid)
+        os.killpg(p.pid, signal.SIGINT)
+        code = p.wait(timeout=60)
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+    assert code == EXIT_INTERRUPTED
+    deadline = time.time() + 10
+    while any(_alive(k) for k in kids) and time.time() < deadline:
+        time.sleep(0.1)
+    assert not any(_alive(k) for k in kids)

@@ -356,3 +356,44 @@ def test_a_bad_pretrained_manifest_is_one_model_error(tmp_path, monkeypatch, man
     monkeypatch.setattr(pre, "MANIFEST", m)
     with pytest.raises(ModelError, match="manifest"):
         pre.model_path()
+
+
+@given(x=st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(-10**6, 10**6)))
+@settings(max_examples=60, deadline=None)
+def test_time_limit_options_are_finite_seconds_or_refused(x):
+    import argparse
+
+    from uavgbs.benchmark_cli import _seconds, _seconds_or_zero
+    from uavgbs.labelling import check_adaptive_time_limit
+
+    for parse, low_ok in ((_seconds_or_zero, True), (_seconds, False)):
+        try:
+            v = parse(repr(x) if isinstance(x, float) else str(x))
+        except argparse.ArgumentTypeError:
+            assert not (np.isfinite(x) and (x > 0 or (low_ok and x == 0)))
+        else:
+            assert np.isfinite(v) and (v > 0 or (low_ok and v == 0))
+    try:
+        v = check_adaptive_time_limit(x)
+    except UsageError:
+        assert not (np.isfinite(x) and x >= 0)
+    else:
+        assert v is not None and np.isfinite(v) and v >= 0
+
+
+@given(k=st.integers(-5, 10**30))
+@settings(max_examples=40, deadline=None)
+def test_station_budgets_are_integers_of_at_least_one(k):
+    from uavgbs.cli import check_budget
+
+    if k < 1:
+        with pytest.raises(UsageError, match=">= 1"):
+            check_budget(k, "--budget")
+    else:
+        assert check_budget(k, "--budget") == k
+
+
+def test_workers_bounded():
+    code, _, err = cli("label", "--suite", "contest", "--workers", "100000")
+    assert code == EXIT_USAGE
+    one_line(err, "--workers")

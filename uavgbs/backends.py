@@ -24,6 +24,7 @@ from typing import Any
 from uavgbs_env.errors import UsageError
 
 BACKENDS = ("local", "ray")
+MAX_WORKERS = 1024  # --workers: processes / Ray CPUs (a pool never starts more than it has batches)
 
 
 def require_ray():
@@ -131,8 +132,8 @@ def run_batches(fn: Callable[..., Any], work: Sequence[list[Any]], args: tuple =
     an error the workers are stopped before the exception goes on."""
     if backend not in BACKENDS:
         raise UsageError(f"unknown backend {backend!r}; expected one of {', '.join(BACKENDS)}")
-    if workers < 1:
-        raise UsageError(f"--workers {workers}: must be >= 1")
+    if not 1 <= workers <= MAX_WORKERS:
+        raise UsageError(f"--workers {workers}: must be in 1..{MAX_WORKERS}")
     total = len(work)
     out: list[Any] = [None] * total
 
@@ -150,7 +151,8 @@ def run_batches(fn: Callable[..., Any], work: Sequence[list[Any]], args: tuple =
     if backend == "local":
         from concurrent.futures import as_completed
 
-        pool = ProcessPoolExecutor(max_workers=workers, initializer=_worker_init, initargs=(os.getpid(),))
+        pool = ProcessPoolExecutor(max_workers=min(workers, total), initializer=_worker_init,
+                                   initargs=(os.getpid(),))
         try:
             futs = {pool.submit(fn, b, *args): k for k, b in enumerate(work)}
             for done, f in enumerate(as_completed(futs), 1):

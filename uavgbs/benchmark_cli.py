@@ -19,6 +19,15 @@ def _positive(value: str) -> int:
     return k
 
 
+def _workers(value: str) -> int:
+    from .backends import MAX_WORKERS
+
+    k = _positive(value)
+    if k > MAX_WORKERS:
+        raise argparse.ArgumentTypeError(f"{value!r} must be at most {MAX_WORKERS}")
+    return k
+
+
 def _seconds_or_zero(value: str) -> float:
     """``--adaptive-time-limit``: a finite number of seconds >= 0 (0: skip)."""
     try:
@@ -53,7 +62,7 @@ def _add_run_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--limit", type=_positive, default=None, metavar="N", help="only the first N instances")
     p.add_argument("--backend", choices=("local", "ray"), default="local",
                    help="local: this process (--workers 1) or a process pool; ray: Ray tasks (default: local)")
-    p.add_argument("--workers", type=_positive, default=1, metavar="W", help="processes / Ray CPUs (default 1)")
+    p.add_argument("--workers", type=_workers, default=1, metavar="W", help="processes / Ray CPUs (default 1)")
     p.add_argument("--ray-address", default=None, metavar="ADDR",
                    help="join this Ray cluster (e.g. ray://head:10001 or auto) instead of starting a local Ray")
     p.add_argument("--batch-size", type=_positive, default=None, metavar="B",
