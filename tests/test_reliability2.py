@@ -348,3 +348,38 @@ def test_ctrl_c_stops_a_sleeping_user_policy_in_a_pool_worker(tmp_path):
     while any(_alive(k) for k in kids) and time.time() < deadline:
         time.sleep(0.1)
     assert not any(_alive(k) for k in kids)
+
+
+def test_edited_contest_data_gets_its_own_reference_and_the_benchmark_runs(tmp_path, data_dir):
+    """Edit a station of dataset 2 after labelling: the index is revalidated, the edited instance
+    gets a new reference (before: the old "certified" one was reused and every benchmark crashed)."""
+    import csv as csv_mod
+    import shutil
+
+    data = tmp_path / "data"
+    data.mkdir()
+    for ds in (1, 2):
+        shutil.copy(data_dir / f"contest2019_dataset{ds}.csv", data / f"contest2019_dataset{ds}.csv")
+    env = {**ENV, "UAVGBS_DATA": str(data)}
+    db = tmp_path / "refs.sqlite"
+    base = ["label", "--suite", "contest", "--store", str(db), "--adaptive-time-limit", "0", "--json"]
+
+    def run(*argv):
+        r = subprocess.run([sys.executable, "-m", "uavgbs.cli", *argv], capture_output=True, text=True, env=env,
+                           cwd=str(ROOT), timeout=600)
+        assert r.returncode == 0, r.stderr
+        return json.loads(r.stdout)
+
+    first = run(*base)
+    assert first["computed"] == 2
+    path = data / "contest2019_dataset2.csv"
+    with open(path, newline="") as fh:
+        table = list(csv_mod.reader(fh))
+    table[5][1] = str(float(table[5][1]) + 1234.5)  # move one station 1.2 km in x
+    with open(path, "w", newline="") as fh:
+        csv_mod.writer(fh).writerows(table)
+    again = run(*base)
+    assert again["computed"] == 1  # the edited dataset only
+    board = run("benchmark", "--suite", "contest", "--store", str(db), "--adaptive-time-limit", "0",
+                "--policies", "greedy", "--out", str(tmp_path / "lb"), "--json")
+    assert board["meta"]["instances"] == 2

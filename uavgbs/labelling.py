@@ -195,7 +195,7 @@ def label(suite: Suite | Sequence[Instance] | str, store: ReferenceStore, limit:
             store.put_suite_hashes(su.name, su.version, {items[offsets[k] + p]: hashes[offsets[k] + p]
                                                          for p in range(len(rows)) if offsets[k] + p in hashes})
 
-    run_batches(_label_batch, work, (su, have, adaptive_time_limit, str(store.path) if local else None,
+    run_batches(_label_batch, work, (su, have, adaptive_time_limit, str(store.path.resolve()) if local else None,
                                      store.solver_version, deadline),
                 backend, workers, address, progress, on_result=commit)
     if state["stopped"]:
