@@ -22,12 +22,13 @@ from pathlib import Path
 from agents.imitation import FAILURE_TEACHERS, TEACHERS
 from agents.policy import REGULARIZERS
 from agents.training import TrainConfig
+from uavgbs.cli import Parser
 from uavgbs_env.params import PRESETS
 
 
 def parse_args(argv=None) -> tuple[TrainConfig, argparse.Namespace]:
     d = TrainConfig()
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+    p = Parser(description=__doc__.split("\n\n")[0],  # one-line errors with a pointer to --help
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--instance", default=None, metavar="FILE|generated[:N[:SEED]]",
                    help="training instance (default: the env's generated default, 200 stations, seed 0)")
