@@ -95,6 +95,7 @@ def make_fly_runner(spec: str, instance: Instance, time_limit: float | None = No
 
 
 MAX_EPISODES = 10_000_000  # --episodes: drawn in blocks (no gigabytes), stopped by --time-limit
+FLY_SLICE = 1024  # episodes a batched runner flies between two looks at the deadline (one at a time: 1)
 
 
 def fly(instance: Instance, runner: Runner, episodes: int, seed: int = 0,
@@ -112,21 +113,23 @@ def fly(instance: Instance, runner: Runner, episodes: int, seed: int = 0,
     ok_len: list[float] = []
     ok_count: list[int] = []
     flown, rejected, stopped = 0, 0, None
+    step = FLY_SLICE if type(runner).fly_many is not Runner.fly_many else 1
     for _, block in failure_draw_chunks(instance, episodes, seed):
-        for k in range(block.shape[0]):
+        for lo in range(0, block.shape[0], step):
             if deadline is not None and time.perf_counter() > deadline:
                 stopped = "time_limit"
                 break
-            out = runner.fly(instance, block[k])
-            flown += 1
-            if not out.success:
-                continue
-            tr = simulate(instance, out.route, failed=out.failed)  # every success re-checked by the rules
-            if not tr.feasible:
-                rejected += 1
-                continue
-            ok_len.append(tr.length)
-            ok_count.append(tr.count)
+            # the agent: a slice at once in the batched env (Runner.fly_many)
+            for out in runner.fly_many(instance, block[lo:lo + step]):
+                flown += 1
+                if not out.success:
+                    continue
+                tr = simulate(instance, out.route, failed=out.failed)  # every success re-checked by the rules
+                if not tr.feasible:
+                    rejected += 1
+                    continue
+                ok_len.append(tr.length)
+                ok_count.append(tr.count)
         if stopped:
             break
     s = len(ok_len)

@@ -19,12 +19,14 @@ import math
 import os
 import time
 from collections.abc import Callable, Sequence
+from pathlib import Path
 from typing import Any
 
 from uavgbs_env.errors import LimitError, UsageError
 from uavgbs_env.instance import Instance
 
 from .backends import batches, run_batches
+from .folder_suite import resolve_suite
 from .store import (
     ADAPTIVE_TIME_LIMIT,
     ReferenceStore,
@@ -33,7 +35,7 @@ from .store import (
     compute_reference,
     verify_reference,
 )
-from .suites import Suite, content_hash, get_suite
+from .suites import Suite, content_hash
 
 
 def check_adaptive_time_limit(value: float | None, option: str = "--adaptive-time-limit") -> float | None:
@@ -53,8 +55,8 @@ def item_instance(item: Any, suite: Suite | None) -> Instance:
 
 
 def items_of(suite: Suite | Sequence[Instance] | str, limit: int | None) -> tuple[Suite | None, list]:
-    if isinstance(suite, str):
-        suite = get_suite(suite)
+    if isinstance(suite, (str, Path)):
+        suite = resolve_suite(str(suite))  # a built-in suite's name or a folder of instance files
     if limit is not None and limit < 1:
         raise UsageError(f"--limit {limit}: must be >= 1")
     if isinstance(suite, Suite):
@@ -163,7 +165,7 @@ def label(suite: Suite | Sequence[Instance] | str, store: ReferenceStore, limit:
     deadline = None if time_limit is None else time.time() + time_limit
     su, items = items_of(suite, limit)
     if su is not None:  # the hashes recorded by an earlier run: their references travel with the work
-        cached = store.suite_hashes(su.name, su.version)
+        cached = store.suite_hashes(su.name, su.version) if su.index_cache else {}
         hint = {k: cached[k] for k in items if k in cached}
     else:
         hint = {k: content_hash(inst) for k, inst in enumerate(items)}
@@ -191,7 +193,7 @@ def label(suite: Suite | Sequence[Instance] | str, store: ReferenceStore, limit:
                     store.put(h, ref, replace=replace)  # (local workers committed it themselves)
                 state["replaced" if replace else "computed"] += 1
                 state["cpu"] += ref["seconds"]
-        if su is not None:
+        if su is not None and su.index_cache:  # (a folder suite's files may change: never indexed)
             store.put_suite_hashes(su.name, su.version, {items[offsets[k] + p]: hashes[offsets[k] + p]
                                                          for p in range(len(rows)) if offsets[k] + p in hashes})
 

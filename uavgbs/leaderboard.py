@@ -111,8 +111,8 @@ def _eval_batch(items: list, suite: Suite | None, policies: Sequence[Any], names
                 ok, total = 0, 0.0
                 if not nom.rejected:
                     for _, block in failure_draw_chunks(inst, episodes, seed):
-                        for e in range(block.shape[0]):
-                            s = _resim(inst, r.fly(inst, block[e]))
+                        for out in r.fly_many(inst, block):  # the agent: a block at once in the batched env
+                            s = _resim(inst, out)
                             if s["rejected"]:
                                 row.update(reached=False, rejected=s["rejected"],
                                            reason=f"rejected under failures: {s['rejected']}")

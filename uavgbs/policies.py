@@ -120,6 +120,11 @@ class Runner:
     def fly(self, instance: Instance, u: np.ndarray | None) -> Outcome:
         raise NotImplementedError
 
+    def fly_many(self, instance: Instance, u: np.ndarray) -> list[Outcome]:
+        """One episode per row of the failure draws ``u`` (E, n), in order (a batched runner
+        flies them together: :meth:`AgentRunner.fly_many`)."""
+        return [self.fly(instance, u[e]) for e in range(len(u))]
+
 
 def _seed_of(instance: Instance, salt: int) -> int:
     from .suites import content_hash
@@ -180,6 +185,17 @@ class AgentRunner(Runner):
         t0 = time.perf_counter()
         ep = run_agent(self.agent, instance, u, env=env)
         return Outcome(ep.success, list(ep.route), list(ep.failed), ep.reason, time.perf_counter() - t0)
+
+
+    def fly_many(self, instance: Instance, u: np.ndarray) -> list[Outcome]:
+        """Every episode of the draws ``u`` (E, n) at once in the batched env
+        (:func:`agents.solver.fly_episodes`): the same outcomes as :meth:`fly` one by one."""
+        from agents.solver import fly_episodes
+
+        t0 = time.perf_counter()
+        eps = fly_episodes(self.agent, instance, u)
+        per = (time.perf_counter() - t0) / max(len(eps), 1)
+        return [Outcome(ep.success, list(ep.route), list(ep.failed), ep.reason, per) for ep in eps]
 
 
 class ProtocolRunner(Runner):

@@ -33,8 +33,10 @@ HASH_FORMAT = "uavgbs-instance-sha256/1"
 
 def content_hash(instance: Instance) -> str:
     """SHA-256 of the instance's content: ids (int64), coordinates (float64 bits), kinds,
-    problem flags, in node order, and the eight parameters (float64 bits, field order).
-    The name and source path are not part of it."""
+    problem flags, in node order, the eight parameters (float64 bits, field order) and, only
+    when some station's own ``p`` differs from the instance's (:attr:`Instance.heterogeneous`),
+    every node's success probability (float64 bits): an instance with the scalar ``p`` hashes
+    as before. The name and source path are not part of it."""
     h = hashlib.sha256(HASH_FORMAT.encode())
     h.update(struct.pack("<q", instance.n))
     h.update(np.ascontiguousarray(instance.ids, dtype="<i8").tobytes())
@@ -44,6 +46,8 @@ def content_hash(instance: Instance) -> str:
     pr = instance.params.to_dict()
     for k in ("alpha1", "alpha2", "beta1", "beta2", "theta", "delta", "p", "cap"):
         h.update(k.encode() + struct.pack("<d", float(pr[k])))
+    if instance.heterogeneous:
+        h.update(b"p_j" + np.ascontiguousarray(instance.reliability, dtype="<f8").tobytes())
     return h.hexdigest()
 
 
@@ -63,6 +67,8 @@ class Suite:
     preset: str | None = None
     seed: int = 0
     description: str = ""
+    reliability: str | None = None  # per-station p_j of problem stations (generator spec, e.g. "beta:8,2")
+    index_cache = True  # the store may remember instance k's hash (a recipe's instances never change)
 
     def __len__(self) -> int:
         return self.size
@@ -82,7 +88,8 @@ class Suite:
             stations = str(self.n_stations)
         return {"name": self.name, "version": self.version, "size": self.size, "family": self.family,
                 "stations": stations, "preset": self.preset or "ds1 / ds2", "seed": self.seed,
-                "params": params, "description": self.description}
+                "params": params, "description": self.description,
+                **({"reliability": self.reliability} if self.reliability else {})}
 
     def instance(self, k: int) -> Instance:
         """Instance ``k`` (0-based), built afresh (not cached: 1 000 instances of 800 stations
@@ -108,7 +115,8 @@ class Suite:
 
         assert self.preset is not None and self.n_stations is not None  # every generator suite (SUITES) sets both
         return generate_family(self.family, int(self.n_stations), self.seed + k, get_preset(self.preset),
-                               require_feasible=is_feasible, name=self.instance_name(k))
+                               require_feasible=is_feasible, name=self.instance_name(k),
+                               reliability=self.reliability)
 
     def instances(self, limit: int | None = None) -> Iterator[Instance]:
         for k in range(self.size if limit is None else min(limit, self.size)):
@@ -116,7 +124,7 @@ class Suite:
 
 
 def _renamed(inst: Instance, name: str) -> Instance:
-    return Instance(inst.ids, inst.xyz, inst.kinds, inst.problem, inst.params, name, inst.source, inst._dist)
+    return inst.renamed(name)
 
 
 SUITES: dict[str, Suite] = {s.name: s for s in (
@@ -129,6 +137,9 @@ SUITES: dict[str, Suite] = {s.name: s for s in (
     Suite("gen800", 1, "uniform", 100, 800, "ds1", 1_900_000, "uniform box, 800 stations, ds1 limits"),
     Suite("gen200-ds1-1k", 1, "uniform", 1000, 200, "ds1", 1_500_000,
           "1 000 instances of gen200-ds1's stream (its first 100 are gen200-ds1)"),
+    Suite("hetp200", 1, "uniform", 100, 200, "ds1", 2_000_000,
+          "uniform box, ds1 limits; each problem station has its own p_j ~ Beta(4, 1) (mean 0.8)",
+          reliability="beta:4,1"),
 )}
 
 
@@ -165,9 +176,9 @@ def export_suite(suite: Suite, out: str | Path, limit: int | None = None, format
     if bad:
         raise UsageError(f"unknown export format(s) {bad}; use json and/or csv")
     n = suite.size if limit is None else min(limit, suite.size)
-    stems = [suite.instance_name(k).split("/")[-1] for k in range(n)]
-    check_output_files(out, ["manifest.json", "manifest.csv", *[f"{s}.{f}" for s in stems for f in formats]],
-                       "--out")
+    stems = [_stem(suite.instance_name(k)) for k in range(n)]
+    check_output_files(out, ["manifest.json", "manifest.csv", "suite.yaml",
+                             *[f"{s}.{f}" for s in stems for f in formats]], "--out")
     out = make_output_dir(out, "--out")
     rows: list[dict[str, Any]] = []
     for k, inst in enumerate(suite.instances(limit)):
@@ -184,9 +195,33 @@ def export_suite(suite: Suite, out: str | Path, limit: int | None = None, format
         k: v for k, v in suite.info().items() if k not in ("name", "version")}, "exported": len(rows),
         "formats": formats, "instances": rows}
     atomic_write_text(out / "manifest.json", json.dumps(manifest, indent=1), "--out")
+    _write_suite_yaml(out, suite, [r["files"]["json"] if "json" in r["files"] else r["files"]["csv"] for r in rows],
+                      None if "json" in formats else (suite.preset or "ds1"))
     with atomic_write(out / "manifest.csv", "w", "--out", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(["index", "name", "n_stations", "hash", *[f"file_{f}" for f in formats]])
         for r in rows:
             w.writerow([r["index"], r["name"], r["n_stations"], r["hash"], *[r["files"][f] for f in formats]])
     return manifest
+
+
+def _stem(name: str) -> str:
+    """The stem of an instance's exported files: the last part of its name (a folder suite's
+    instance, named by its file, without the file's extension)."""
+    stem = name.split("/")[-1]
+    return Path(stem).stem if Path(stem).suffix.lower() in (".json", ".csv", ".xlsx") else stem
+
+
+def _write_suite_yaml(out: Path, suite: Suite, files: list[str], preset: str | None) -> None:
+    """``suite.yaml``: the export is itself a folder suite (``uavgbs benchmark --suite DIR``) of
+    its JSON files (they carry their parameters; CSV only: under ``preset``), in suite order."""
+    from uavgbs_env.paths import atomic_write_text
+
+    lines = [f"# written by `uavgbs suite export {suite.name}`: a folder suite (uavgbs benchmark --suite DIR)",
+             f"name: {json.dumps(suite.name)}", f"version: {int(suite.version)}",
+             f"description: {json.dumps(suite.description or suite.name)}"]
+    if preset is not None:
+        lines.append(f"preset: {preset}")
+    lines.append("files:")
+    lines += [f"  - {json.dumps(f)}" for f in files]
+    atomic_write_text(out / "suite.yaml", "\n".join(lines) + "\n", "--out")
