@@ -47,6 +47,7 @@ from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 import numpy as np
 
 from uavgbs_env.errors import ArgumentError, ModelError, UsageError, one_line
+from uavgbs_env.features import node_index
 from uavgbs_env.instance import Instance
 
 if TYPE_CHECKING:
@@ -229,13 +230,14 @@ class ProtocolRunner(Runner):
                 call_limited(self.policy.reset, limit, instance)
             for _ in range(instance.n + 1):
                 a = call_limited(self.policy.act, limit, obs, info)
-                try:  # the env's one rule of an action: an integer node index (invalid moves end the episode)
-                    obs, _, term, trunc, info = env.step(a)
+                try:  # the envs' one rule of an action: an integer node index
+                    j = node_index(a)
                 except ArgumentError:
                     return rejected(f"action {_short_repr(a)} is not an integer node index")
-                except ValueError:  # an integer outside 0..n-1: a miss, as any invalid move
+                if not 0 <= j < instance.n:  # an integer outside 0..n-1: a miss, as any invalid move
                     return Outcome(False, list(info["route"]), list(info["failed"]),
-                                   f"action {_short_repr(a)} out of range", time.perf_counter() - t0)
+                                   f"action {j} out of range", time.perf_counter() - t0)
+                obs, _, term, trunc, info = env.step(j)  # an invalid move ends the episode (a miss)
                 if term or trunc:
                     break
         except PolicyTimeout:
