@@ -383,3 +383,30 @@ def test_edited_contest_data_gets_its_own_reference_and_the_benchmark_runs(tmp_p
     board = run("benchmark", "--suite", "contest", "--store", str(db), "--adaptive-time-limit", "0",
                 "--policies", "greedy", "--out", str(tmp_path / "lb"), "--json")
     assert board["meta"]["instances"] == 2
+
+
+def test_folder_suite_gets_the_same_checks(tmp_path):
+    """The hostile inputs of the built-in suites, on a folder suite (``--suite DIR``): a tampered
+    reference is recomputed, a link planted in the export folder is refused."""
+    exp = tmp_path / "suite"
+    code, _, err = cli("suite", "export", "gen200-ds1", "--limit", "2", "--out", exp)
+    assert code == 0, err
+    db = tmp_path / "refs.sqlite"
+    code, out, err = cli("label", "--suite", exp, "--store", db, "--adaptive-time-limit", "0", "--json")
+    assert code == 0 and json.loads(out)["computed"] == 2, err
+    with sqlite3.connect(db) as c:
+        h, payload = c.execute("SELECT instance_hash, payload FROM refs LIMIT 1").fetchone()
+        ref = json.loads(payload)
+        ref["optimum"]["length"] *= 0.5  # a "certified" optimum half as long as its route flies
+        c.execute("UPDATE refs SET payload = ? WHERE instance_hash = ?", (json.dumps(ref), h))
+    code, out, err = cli("label", "--suite", exp, "--store", db, "--adaptive-time-limit", "0", "--json")
+    assert code == 0 and json.loads(out)["replaced"] == 1 and "does not hold" in err, err
+    victim = tmp_path / "victim"
+    victim.write_text("keep")
+    again = tmp_path / "again"
+    again.mkdir()
+    (again / "suite.yaml").symlink_to(victim)
+    code, _, err = cli("suite", "export", exp, "--out", again)
+    assert code == EXIT_USAGE
+    one_line(err, "suite.yaml", "symbolic link")
+    assert victim.read_text() == "keep"
