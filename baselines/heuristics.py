@@ -26,8 +26,8 @@ so the same rule builds an open-loop route (no failures) and flies a closed-loop
 - :func:`robust_length_greedy`: the failure-aware rule: fly to B when feasible, else to the
   feasible station with the shortest *robust* completion ``LegGraph.robust_length_at``
   (a relaxation in which every later problem correction may fail and leave ``cap``; at a
-  problem station the expected value over its own outcome, ``p`` after success and
-  ``1 - p`` after failure), so it takes a problem station only where a failure there still
+  problem station the expected value over its own outcome, ``p_j`` (the station's own
+  reliability) after success and ``1 - p_j`` after failure), so it takes a problem station only where a failure there still
   leaves a way to B, and re-decides after every outcome. Stations are not counted: under
   failures it trades them for certainty and length. Candidates that the stations-to-go bound
   proves dead ends are never taken (the relaxation's rounded grid can promise them a way);
@@ -529,13 +529,14 @@ def failure_draw_chunks(instance: Instance, episodes: int, seed: int = 0):
 
 
 def fly_closed_loop(instance: Instance, choose: Callable[[Instance, FlightState], int | None],
-                    u: np.ndarray | None) -> Episode:
+                    u: np.ndarray | None, state: FlightState | None = None) -> Episode:
     """Fly a choice rule under the failures drawn by ``u`` (``None``: no failures); the rule
-    sees the true errors after each correction and decides again."""
+    sees the true errors after each correction and decides again. ``state``: start there
+    (a rollout from a true state; the episode's route, length and count include the part flown)."""
     rules = instance.rules
     if hasattr(choose, "reset"):
         choose.reset()
-    s = start_state(instance)
+    s = start_state(instance) if state is None else state.copy()
 
     def episode(success: bool, reason: str) -> Episode:
         return Episode(success, instance.ids_of(s.route), s.length, s.stations, instance.ids_of(s.failed), reason)

@@ -32,6 +32,7 @@ from .store import (
     ReferenceStore,
     adaptive_limit_tried,
     adaptive_reference,
+    ceiling_reference,
     compute_reference,
     verify_reference,
 )
@@ -100,7 +101,8 @@ def _worker_store(path: str | None, version: str) -> ReferenceStore | None:
 
 
 def _label_batch(items: list, suite: Suite | None, known: dict[str, dict], adaptive_time_limit: float | None,
-                 store_path: str | None, solver_version: str, deadline: float | None) -> tuple[list, dict[str, Any]]:
+                 store_path: str | None, solver_version: str, deadline: float | None,
+                 ceiling: bool = False) -> tuple[list, dict[str, Any]]:
     """Per item ``(hash, name, reference or None if the stored one holds, replace?, note, stopped?)``;
     each new or replaced reference is committed to the store here, at once."""
     c0 = time.process_time()
@@ -120,12 +122,12 @@ def _label_batch(items: list, suite: Suite | None, known: dict[str, dict], adapt
         try:
             if present and ref is None:
                 note = f"{inst.name}: the stored reference does not parse; recomputed"
-                ref, replace = compute_reference(inst, adaptive_time_limit, deadline), True
+                ref, replace = compute_reference(inst, adaptive_time_limit, deadline, ceiling), True
             elif ref is not None:
                 why = verify_reference(inst, ref)
                 if why:
                     note = f"{inst.name}: the stored reference does not hold ({why}); recomputed"
-                    ref, replace = compute_reference(inst, adaptive_time_limit, deadline), True
+                    ref, replace = compute_reference(inst, adaptive_time_limit, deadline, ceiling), True
                 else:
                     tried = adaptive_limit_tried(ref["adaptive"])
                     if tried is not None and adaptive_time_limit and adaptive_time_limit > tried:
@@ -133,10 +135,14 @@ def _label_batch(items: list, suite: Suite | None, known: dict[str, dict], adapt
                         note = (f"{inst.name}: adaptive reference computed again with {adaptive_time_limit:g} s "
                                 f"(skipped at {tried:g} s): {ad['status']}")
                         ref, replace = {**ref, "adaptive": ad}, True
+                        if ceiling and "ceiling" not in ref:
+                            ref["ceiling"] = ceiling_reference(inst, ref, deadline)
+                    elif ceiling and "ceiling" not in ref:  # a suite that asks for the closed-loop ceiling
+                        ref, replace = {**ref, "ceiling": ceiling_reference(inst, ref, deadline)}, True
                     else:
                         ref = None  # the stored one holds
             else:
-                ref = compute_reference(inst, adaptive_time_limit, deadline)
+                ref = compute_reference(inst, adaptive_time_limit, deadline, ceiling)
         except LimitError as exc:
             out.append((h, inst.name, None, False, str(exc), True))
             break
@@ -150,8 +156,10 @@ def label(suite: Suite | Sequence[Instance] | str, store: ReferenceStore, limit:
           backend: str = "local", workers: int = 1, address: str | None = None,
           adaptive_time_limit: float | None = ADAPTIVE_TIME_LIMIT, batch_size: int | None = None,
           progress: Callable[[int, int], None] | None = None, time_limit: float | None = None,
-          notes: Callable[[str], None] | None = None) -> dict[str, Any]:
-    """Certified references of the suite's instances (see the module docstring). Returns
+          notes: Callable[[str], None] | None = None, ceiling: bool | None = None) -> dict[str, Any]:
+    """Certified references of the suite's instances (see the module docstring). ``ceiling``
+    (default: the suite's own flag, off for a list of instances): the references must hold the
+    closed-loop ceiling; a stored one without it gains it and is replaced. Returns
     ``{"hashes": [...], "refs": {hash: ref}, "computed": k, "replaced": r, "notes": [...],
     "seconds": ...}``; ``notes`` also gets each note as it comes (a replaced reference)."""
     from baselines.plan import check_time_limit
@@ -164,6 +172,8 @@ def label(suite: Suite | Sequence[Instance] | str, store: ReferenceStore, limit:
     t0 = time.perf_counter()
     deadline = None if time_limit is None else time.time() + time_limit
     su, items = items_of(suite, limit)
+    if ceiling is None:
+        ceiling = bool(su is not None and su.ceiling)
     if su is not None:  # the hashes recorded by an earlier run: their references travel with the work
         cached = store.suite_hashes(su.name, su.version) if su.index_cache else {}
         hint = {k: cached[k] for k in items if k in cached}
@@ -198,7 +208,7 @@ def label(suite: Suite | Sequence[Instance] | str, store: ReferenceStore, limit:
                                                          for p in range(len(rows)) if offsets[k] + p in hashes})
 
     run_batches(_label_batch, work, (su, have, adaptive_time_limit, str(store.path.resolve()) if local else None,
-                                     store.solver_version, deadline),
+                                     store.solver_version, deadline, ceiling),
                 backend, workers, address, progress, on_result=commit)
     if state["stopped"]:
         raise LimitError(f"{state['stopped']}; {len(hashes)} of {len(items)} references done and kept in "

@@ -23,9 +23,20 @@ Definitions (per policy, over the instances of the run):
   the machine and backend);
 - with failures: ``success_rate`` (successful episodes / all episodes) and ``mean_length``
   (mean metres over the successful episodes);
+- with failures, on suites whose references hold the closed-loop ceiling (``failure-heavy``):
+  ``ceiling_success_gap``, the mean over instances of (the policy's success rate - the
+  ceiling's success probability P*); ``ceiling_length_gap_pct``, the mean over instances with
+  a success of ``100 (mean length / E*[L | success] - 1)`` (where P* = 1, E*[L | success] is
+  the ceiling's expected length E[L]); ``ceiling_within_noise``: the instances whose success
+  rate is at least ``P* - 2.5 sqrt(P* (1 - P*) / episodes)`` (at P* = 1: no failed episode),
+  out of ``ceiling_instances`` (those with a ceiling P*: a ceiling cut short by its time limit
+  is a lower bound and counts too, flagged in the per-instance rows);
 - ``rejected_instances``: instances where the policy broke the protocol (it raised, hung past
   the per-decision time limit, answered something that is not an integer node index, or could
-  not be built); such a row does not reach B and ``rejected`` says why.
+  not be built); such a row does not reach B and ``rejected`` says why;
+- ``agreement``: per built-in heuristic of :data:`AGREEMENT_RULES` (and ``optimum``, the
+  reference's exact route), the share of instances where the policy's nominal route is that
+  heuristic's route, node for node.
 """
 
 from __future__ import annotations
@@ -49,13 +60,18 @@ from .policies import DECISION_TIME_LIMIT, Outcome, make_runner
 from .store import ADAPTIVE_TIME_LIMIT, ReferenceStore
 from .suites import Suite, content_hash
 
+AGREEMENT_RULES = ("greedy", "slack_greedy", "to_go_greedy", "to_go_length_greedy", "robust_length_greedy")
+CEILING_SE = 2.5  # the success target's noise band, in standard errors of the ceiling's P
+
 SUMMARY_KEYS = ("instances", "reach_rate", "optimal_count_rate", "mean_count_gap", "mean_length_gap_pct",
                 "mean_seconds")
 FAILURE_KEYS = ("success_rate", "mean_length")
 CSV_KEYS = ("policy", "instance", "hash", "n_stations", "opt_count", "opt_length", "p1_count", "p1_length",
             "p08_count", "p08_length", "adaptive_p", "reached", "count", "length", "count_gap", "length_gap_pct",
             "seconds", "reason", "policy_reason", "rejected", "resim_rejected", "episodes", "successes", "success_rate",
-            "mean_length")
+            "mean_length",
+            "ceiling_status", "ceiling_budget", "ceiling_p", "ceiling_expected_length", "ceiling_length",
+            "ceiling_success_gap", "ceiling_length_gap_pct", "ceiling_within_noise", "same_route_as")
 
 
 # -- work items ------------------------------------------------------------------------------------
@@ -125,8 +141,11 @@ def _eval_batch(items: list, suite: Suite | None, policies: Sequence[Any], names
                 row.update(episodes=episodes, successes=ok if not row["rejected"] else 0,
                            length_sum=total if not row["rejected"] else 0.0)
             res[name] = row
+        # the built-in heuristics' nominal routes, for the agreement table (a policy that is one of them: its own)
+        heur = {h: res[n]["route"] for h in AGREEMENT_RULES for pol, n in zip(policies, names) if pol == h}
+        heur.update({h: _runner(h).fly(inst, None).route for h in AGREEMENT_RULES if h not in heur})
         rows.append({"hash": content_hash(inst), "instance": inst.name, "n_stations": inst.n_stations,
-                     "results": res})
+                     "results": res, "heuristic_routes": heur})
     return rows, worker_stats(c0)
 
 
@@ -141,12 +160,14 @@ def benchmark(suite: Suite | Sequence[Instance] | str, policies: Sequence[Any], 
               store: ReferenceStore | str | Path | None = None,
               adaptive_time_limit: float | None = ADAPTIVE_TIME_LIMIT, batch_size: int | None = None,
               names: Sequence[str] | None = None, progress: Callable[[str, int, int], None] | None = None,
-              time_limit: float | None = None, decision_time_limit: float | None = DECISION_TIME_LIMIT,
+              ceiling: bool | None = None, time_limit: float | None = None,
+              decision_time_limit: float | None = DECISION_TIME_LIMIT,
               notes: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Score ``policies`` (spec strings or policy objects, see :mod:`uavgbs.policies`) on a
-    suite; returns the leaderboard dict (what ``leaderboard.json`` holds). ``time_limit``
-    bounds the reference building (:func:`uavgbs.labelling.label`); ``decision_time_limit``
-    each decision of a user's policy (past it the policy is rejected on that instance)."""
+    suite; returns the leaderboard dict (what ``leaderboard.json`` holds). ``ceiling``: as
+    :func:`uavgbs.labelling.label` (default: the suite's own flag); ``time_limit`` bounds the
+    reference building; ``decision_time_limit`` each decision of a user's policy (past it the
+    policy is rejected on that instance)."""
     if isinstance(episodes, bool) or not isinstance(episodes, int) or not 0 <= episodes <= MAX_EPISODES:
         raise UsageError(f"--episodes {episodes}: must be in 0..{MAX_EPISODES:,}")
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
@@ -167,7 +188,7 @@ def benchmark(suite: Suite | Sequence[Instance] | str, policies: Sequence[Any], 
     try:
         t0 = time.perf_counter()
         lab = label(suite, st, limit, backend, workers, address, adaptive_time_limit, batch_size,
-                    (lambda d, t: progress("label", d, t)) if progress else None, time_limit, notes)
+                    (lambda d, t: progress("label", d, t)) if progress else None, time_limit, notes, ceiling)
         su, items = items_of(suite, limit)
         t1 = time.perf_counter()
         work = batches(items, workers, batch_size)
@@ -198,10 +219,33 @@ def benchmark(suite: Suite | Sequence[Instance] | str, policies: Sequence[Any], 
 
 def _ref_fields(ref: dict[str, Any]) -> dict[str, Any]:
     o, p1, p8, ad = ref["optimum"], ref["p_min=1"], ref["p_min=0.8"], ref["adaptive"]
-    return {"opt_status": o["status"], "opt_count": o["count"], "opt_length": o["length"],
-            "p1_count": p1["count"], "p1_length": p1["length"], "p08_count": p8["count"], "p08_length": p8["length"],
-            "adaptive_p": ad.get("success_probability"),
-            "adaptive_note": ad.get("reason", "") if ad.get("success_probability") is None else ""}
+    out = {"opt_status": o["status"], "opt_count": o["count"], "opt_length": o["length"],
+           "p1_count": p1["count"], "p1_length": p1["length"], "p08_count": p8["count"], "p08_length": p8["length"],
+           "adaptive_p": ad.get("success_probability"),
+           "adaptive_note": ad.get("reason", "") if ad.get("success_probability") is None else ""}
+    c = ref.get("ceiling")
+    if c is not None:
+        out.update(ceiling_status=c["status"], ceiling_budget=c.get("budget"), ceiling_p=c.get("success_probability"),
+                   ceiling_expected_length=c.get("expected_length"),
+                   ceiling_length=c.get("expected_length_given_success"), ceiling_note=c.get("reason", ""))
+    return out
+
+
+def _ceiling_gaps(row: dict[str, Any]) -> dict[str, Any]:
+    """A failure row's gaps to the closed-loop ceiling (see the definitions)."""
+    pc, n = row.get("ceiling_p"), row["episodes"]
+    if pc is None:
+        return {"ceiling_success_gap": None, "ceiling_length_gap_pct": None, "ceiling_within_noise": None}
+    lc, ml = row.get("ceiling_length"), row["mean_length"]
+    return {"ceiling_success_gap": row["success_rate"] - pc,
+            "ceiling_length_gap_pct": 100.0 * (ml / lc - 1.0) if ml is not None and lc else None,
+            "ceiling_within_noise": bool(row["success_rate"] >= pc - CEILING_SE * math.sqrt(pc * (1 - pc) / n)
+                                         - 1e-12)}
+
+
+def _same_routes(route: list[int], heur: dict[str, list[int]], opt_route: list[int] | None) -> list[str]:
+    same = [h for h in AGREEMENT_RULES if list(heur[h]) == list(route)]
+    return same + (["optimum"] if opt_route and list(opt_route) == list(route) else [])
 
 
 def _assemble(rows: list, refs: dict, names: Sequence[str], episodes: int) -> dict[str, Any]:
@@ -211,6 +255,7 @@ def _assemble(rows: list, refs: dict, names: Sequence[str], episodes: int) -> di
         per = []
         for r in rows:
             ref = _ref_fields(refs[r["hash"]])
+            same = _same_routes(r["results"][name]["route"], r["heuristic_routes"], refs[r["hash"]]["optimum"]["route"])
             x = r["results"][name]
             opt_ok = ref["opt_count"] is not None
             cg = (x["count"] - ref["opt_count"]) if x["reached"] and opt_ok else None
@@ -219,12 +264,14 @@ def _assemble(rows: list, refs: dict, names: Sequence[str], episodes: int) -> di
                    **ref, "reached": x["reached"], "count": x["count"], "length": x["length"], "count_gap": cg,
                    "length_gap_pct": lg, "seconds": x["seconds"], "reason": x["reason"],
                    "policy_reason": x["policy_reason"], "rejected": x.get("rejected", ""),
-                   "resim_rejected": x["resim_rejected"], "route": x["route"]}
+                   "resim_rejected": x["resim_rejected"], "route": x["route"], "same_route_as": " ".join(same)}
             if episodes > 0:
                 row.update(episodes=x["episodes"], successes=x["successes"],
                            success_rate=x["successes"] / x["episodes"],
                            mean_length=x["length_sum"] / x["successes"] if x["successes"] else None,
                            length_sum=x["length_sum"])
+                if "ceiling_status" in row:
+                    row.update(_ceiling_gaps(row))
             per.append(row)
         n = len(per)
         s = {"instances": n,
@@ -235,7 +282,9 @@ def _assemble(rows: list, refs: dict, names: Sequence[str], episodes: int) -> di
              "mean_seconds": _mean(p["seconds"] for p in per),
              "resim_rejected": sum(p["resim_rejected"] for p in per),
              "rejected_instances": sum(bool(p["rejected"]) for p in per),
-             "rejected_reason": next((p["rejected"] for p in per if p["rejected"]), "")}
+             "rejected_reason": next((p["rejected"] for p in per if p["rejected"]), ""),
+             "agreement": {h: sum(h in p["same_route_as"].split() for p in per) / n if n else None
+                           for h in (*AGREEMENT_RULES, "optimum")}}
         if episodes > 0:
             tot = sum(p["episodes"] for p in per)
             ok = sum(p["successes"] for p in per)
@@ -243,6 +292,12 @@ def _assemble(rows: list, refs: dict, names: Sequence[str], episodes: int) -> di
             s["mean_length"] = sum(p["length_sum"] for p in per) / ok if ok else None
             for p in per:
                 p.pop("length_sum")
+            ceil = [p for p in per if p.get("ceiling_p") is not None]
+            if ceil:
+                s["ceiling_instances"] = len(ceil)
+                s["ceiling_success_gap"] = _mean(p["ceiling_success_gap"] for p in ceil)
+                s["ceiling_length_gap_pct"] = _mean(p["ceiling_length_gap_pct"] for p in ceil)
+                s["ceiling_within_noise"] = sum(bool(p["ceiling_within_noise"]) for p in ceil)
         out["policies"][name] = {**s, "per_instance": per}
     return out
 
@@ -266,8 +321,11 @@ def _fmt(x: Any, spec: str) -> str:
 def table(board: dict[str, Any]) -> str:
     fail = board["meta"]["episodes"] > 0
     head = ["policy", "instances", "reach", "optimal count", "mean count gap", "mean length gap %", "mean s"]
+    ceil = fail and any("ceiling_instances" in p for p in board["policies"].values())
     if fail:
         head += [f"success ({board['meta']['episodes']} ep.)", "mean length (m)"]
+    if ceil:
+        head += ["gap to the closed-loop ceiling: success", "length %", f"within {CEILING_SE:g} SE of P*"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for name, p in board["policies"].items():
         cells = [name, str(p["instances"]), _fmt(100 * p["reach_rate"], ".1f") + " %",
@@ -275,11 +333,24 @@ def table(board: dict[str, Any]) -> str:
                  _fmt(p["mean_length_gap_pct"], ".3f"), _fmt(p["mean_seconds"], ".4f")]
         if fail:
             cells += [_fmt(100 * p["success_rate"], ".1f") + " %", _fmt(p["mean_length"], ",.1f")]
+        if ceil:
+            cells += [_fmt(p.get("ceiling_success_gap"), "+.3f"), _fmt(p.get("ceiling_length_gap_pct"), "+.2f"),
+                      f"{p.get('ceiling_within_noise', '-')} / {p.get('ceiling_instances', '-')}"]
         lines.append("| " + " | ".join(cells) + " |")
     for name, p in board["policies"].items():
         if p.get("rejected_instances"):
             lines.append(f"\n{name}: rejected on {p['rejected_instances']} of {p['instances']} instances "
                          f"({p['rejected_reason']}); those rows count as not reaching B")
+    return "\n".join(lines)
+
+
+def agreement_table(board: dict[str, Any]) -> str:
+    """Per policy, the share of instances where its nominal route is each built-in heuristic's
+    (and the exact optimum's) route."""
+    cols = (*AGREEMENT_RULES, "optimum")
+    lines = ["| policy | " + " | ".join(cols) + " |", "|" + "---|" * (len(cols) + 1)]
+    for name, p in board["policies"].items():
+        lines.append(f"| {name} | " + " | ".join(_fmt(100 * p["agreement"][c], ".1f") + " %" for c in cols) + " |")
     return "\n".join(lines)
 
 
@@ -340,6 +411,10 @@ def write_outputs(board: dict[str, Any], out: str | Path, command: str = "") -> 
            f"evaluation {m['evaluate_seconds']:.1f} s"
            + (f"; {m['episodes']} failure episodes per instance (common random numbers, seed {m['seed']})."
               if m["episodes"] else "; failures off."), "", table(board), "",
+           "## Same route as a heuristic", "",
+           "Share of instances where the policy's nominal route (failures off) is node for node the route of "
+           "each built-in heuristic (and of the exact optimum):", "", agreement_table(board), "",
+           *_ceiling_notes(refs),
            "## Definitions", "", board["definitions"], "", "## Files", "",
            "- `leaderboard.json`: the summary per policy and its `per_instance` rows (optimum's count and length "
            "beside the policy's; chance-constrained optima p_min 1 and 0.8; adaptive P)",
@@ -349,19 +424,34 @@ def write_outputs(board: dict[str, Any], out: str | Path, command: str = "") -> 
     return paths
 
 
-def _save(fig, path: Path, dpi: int) -> None:
-    from uavgbs_env.paths import atomic_savefig
+def _ceiling_notes(refs: list[dict[str, Any]]) -> list[str]:
+    rows = [r for r in refs if "ceiling_status" in r]
+    if not rows:
+        return []
+    cut = [r for r in rows if r["ceiling_status"] == "time_limit"]
+    lines = ["## The closed-loop ceiling", "",
+             f"Best adaptive optimum over the budgets from the optimum's count up to +10 (success first, then "
+             f"E[L]) on {len(rows)} instances; {len(rows) - len(cut)} reached, {len(cut)} cut short by the time "
+             "limit (a lower bound: the best of the budgets solved):", "",
+             "| instance | status | budget | P* | E[L] (m) | E[L given success] (m) | note |", "|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['instance']} | {r['ceiling_status']} | {_fmt(r['ceiling_budget'], 'd')} | "
+                     f"{_fmt(r['ceiling_p'], '.4f')} | {_fmt(r['ceiling_expected_length'], ',.0f')} | "
+                     f"{_fmt(r['ceiling_length'], ',.0f')} | {r.get('ceiling_note') or ''} |")
+    return lines + [""]
 
-    atomic_savefig(fig, path, dpi, "--out")
 
-
-def _figures(board: dict[str, Any], out: Path) -> dict[str, Path]:
+def figures(board: dict[str, Any]) -> dict[str, Any]:
+    """The leaderboard's figures (matplotlib ``Figure`` objects, by file stem): policy names on the
+    vertical axis of the box plots (any length reads), legends outside the plots."""
     from matplotlib.figure import Figure
+    from matplotlib.ticker import MaxNLocator
 
     pols = board["policies"]
     names = list(pols)
-    paths = {}
-    fig = Figure(figsize=(9, 4), layout="constrained")
+    figs: dict[str, Any] = {}
+    tall = 1.2 + 0.35 * len(names)
+    fig = Figure(figsize=(10, max(4.0, tall)), layout="constrained")
     a1, a2 = fig.subplots(1, 2)
     cgs = [[r["count_gap"] for r in pols[n]["per_instance"] if r["count_gap"] is not None] for n in names]
     lgs = [[r["length_gap_pct"] for r in pols[n]["per_instance"] if r["length_gap_pct"] is not None] for n in names]
@@ -371,40 +461,50 @@ def _figures(board: dict[str, Any], out: Path) -> dict[str, Path]:
         if c:
             a1.hist(c, bins=bins, histtype="step", label=n, linewidth=1.5)
     a1.set(xlabel="count gap (stations)", ylabel="instances", title="count gap (reached instances)")
+    a1.xaxis.set_major_locator(MaxNLocator(integer=True, nbins=8))
     if any(cgs):
-        a1.legend(fontsize=8)
+        a1.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.15), ncol=2, frameon=False)
     _boxplot(a2, [x if x else [np.nan] for x in lgs], names)
-    a2.set(ylabel="length gap (%)", title="length gap at the optimal count")
-    a2.tick_params(axis="x", labelrotation=20)
-    paths["fig_gaps"] = out / "gap_distribution.png"
-    _save(fig, paths["fig_gaps"], 110)
+    a2.set(xlabel="length gap (%)", title="length gap at the optimal count")
+    figs["gap_distribution"] = fig
 
-    fig = Figure(figsize=(6, 4), layout="constrained")
+    fig = Figure(figsize=(7, 4.5), layout="constrained")
     ax = fig.subplots()
     for k, n in enumerate(names):
         xs = [r["n_stations"] + (k - len(names) / 2) * 2 for r in pols[n]["per_instance"] if r["count_gap"] is not None]
         ys = [r["count_gap"] for r in pols[n]["per_instance"] if r["count_gap"] is not None]
         ax.scatter(xs, ys, s=12, alpha=0.6, label=n)
-    ax.set(xlabel="stations in the instance", ylabel="count gap", title="gap against instance size")
+    ax.set(xlabel="stations in the instance (policies side by side)", ylabel="count gap",
+           title="gap against instance size")
     if any(cgs):
-        ax.legend(fontsize=8)
-    paths["fig_size"] = out / "gap_vs_size.png"
-    _save(fig, paths["fig_size"], 110)
+        fig.legend(fontsize=8, loc="outside right upper", frameon=False)
+    figs["gap_vs_size"] = fig
 
-    fig = Figure(figsize=(6, 4), layout="constrained")
+    fig = Figure(figsize=(7, max(4.0, tall)), layout="constrained")
     ax = fig.subplots()
     secs = [[r["seconds"] for r in pols[n]["per_instance"]] for n in names]
     _boxplot(ax, secs, names)
-    ax.set_yscale("log")
-    ax.set(ylabel="seconds per nominal episode", title="time per instance")
-    ax.tick_params(axis="x", labelrotation=20)
-    paths["fig_time"] = out / "time.png"
-    _save(fig, paths["fig_time"], 110)
+    ax.set_xscale("log")
+    ax.set(xlabel="seconds per nominal episode (log scale)", title="time per instance")
+    figs["time"] = fig
+    return figs
+
+
+def _figures(board: dict[str, Any], out: Path) -> dict[str, Path]:
+    from uavgbs_env.paths import atomic_savefig
+
+    paths = {}
+    made = figures(board)
+    for stem, key in (("gap_distribution", "fig_gaps"), ("gap_vs_size", "fig_size"), ("time", "fig_time")):
+        paths[key] = out / f"{stem}.png"
+        atomic_savefig(made[stem], paths[key], 110, "--out")
     return paths
 
 
 def _boxplot(ax, data, names) -> None:
-    try:  # matplotlib >= 3.9 names it tick_labels; 3.8 only has labels
-        ax.boxplot(data, tick_labels=names)
+    """Horizontal box plots, one row per policy, its name on the vertical axis."""
+    try:  # matplotlib >= 3.10: orientation and tick_labels; 3.8: vert and labels
+        ax.boxplot(data, tick_labels=names, orientation="horizontal")
     except TypeError:
-        ax.boxplot(data, labels=names)
+        ax.boxplot(data, labels=names, vert=False)
+    ax.invert_yaxis()  # the first policy on top, as in the table

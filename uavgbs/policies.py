@@ -322,7 +322,7 @@ def make_runner(policy: Any, name: str | None = None,
     if not spec:
         raise UsageError("empty policy name")
     if spec.startswith("agent:"):
-        from agents.rollout import Agent
+        import agents
 
         target = spec[len("agent:"):]
         if not target.strip():
@@ -332,7 +332,7 @@ def make_runner(policy: Any, name: str | None = None,
         p = Path(target)
         if not p.exists():
             raise UsageError(f"policy {one_line(repr(spec))}: no such model file or folder {one_line(p)}")
-        return AgentRunner(Agent.load(p, name=spec), name or spec)  # a bad file: ModelError (agents.modelio)
+        return AgentRunner(agents.load(p, name=spec), name or spec)  # a bad file: ModelError (agents.modelio)
     if ":" in spec:
         try:
             obj = _import_object(spec)

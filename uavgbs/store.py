@@ -8,7 +8,12 @@ One row per (instance content hash, solver version) holds, as JSON:
 - ``adaptive``: the exact closed-loop optimum's success probability at the deterministic
   optimum's station budget (:func:`baselines.adaptive.solve_adaptive`), or ``null`` with
   the reason (for instance its time limit, :data:`ADAPTIVE_TIME_LIMIT` s by default, kept in
-  ``time_limit``: a later run with a larger limit computes it again).
+  ``time_limit``: a later run with a larger limit computes it again);
+- ``ceiling`` (suites that ask for it, e.g. ``failure-heavy``): the exact closed-loop ceiling,
+  the best adaptive optimum over the budgets from the optimum's count up to
+  :data:`CEILING_EXTRA` more (:func:`baselines.adaptive.closed_loop_ceiling`: success first,
+  then expected length), its budget, ``E[L]`` and ``E[L | success]``, and where the
+  :data:`CEILING_TIME_LIMIT` s limit ran out its status ``time_limit`` and the reason.
 
 Trust: a reference read back is checked against its instance (:func:`verify_reference`: every
 route re-simulated to its count and length) before it is used; a row that fails (or whose
@@ -47,6 +52,8 @@ from uavgbs_env.instance import Instance
 SOLVER_VERSION = "labels-1/adaptive-1"
 STORE_ENV = "UAVGBS_STORE"
 ADAPTIVE_TIME_LIMIT = 5.0
+CEILING_EXTRA = 10
+CEILING_TIME_LIMIT = 60.0
 P_MINS = (1.0, 0.8)
 FORMAT = "uavgbs-references"
 SCHEMA_VERSION = 2  # 1: refs + suite_index; 2: + meta (format, schema)
@@ -105,13 +112,31 @@ def _remaining(deadline: float | None, what: str, instance: Instance) -> float |
     return left
 
 
+def compute_ceiling(instance: Instance, opt_count: int | None, time_limit: float = CEILING_TIME_LIMIT) -> dict[str, Any]:
+    """The ``ceiling`` entry of a reference (see the module docstring), ``opt_count`` the optimum's count."""
+    from baselines.adaptive import closed_loop_ceiling
+
+    c = closed_loop_ceiling(instance, CEILING_EXTRA, time_limit, k0=opt_count)
+    return {**c, "extra": CEILING_EXTRA, "time_limit": time_limit}
+
+
+def ceiling_reference(instance: Instance, ref: dict[str, Any], deadline: float | None = None) -> dict[str, Any]:
+    """The ``ceiling`` entry of ``ref`` (whose ``optimum`` is known), within ``deadline``."""
+    count = ref["optimum"]["count"]
+    if count is None:
+        return {"status": "infeasible", "success_probability": 0.0, "reason": "no deterministic route",
+                "extra": CEILING_EXTRA, "time_limit": CEILING_TIME_LIMIT}
+    left = _remaining(deadline, "ceiling", instance)
+    return compute_ceiling(instance, count, CEILING_TIME_LIMIT if left is None else min(CEILING_TIME_LIMIT, left))
+
+
 def compute_reference(instance: Instance, adaptive_time_limit: float | None = ADAPTIVE_TIME_LIMIT,
-                      deadline: float | None = None) -> dict[str, Any]:
+                      deadline: float | None = None, ceiling: bool = False) -> dict[str, Any]:
     """The certified references of one instance (see the module docstring). The exact optima
     are proven or not stored: with ``deadline`` (``time.time()`` seconds, the run's
     ``--time-limit``) a solve still running then raises :class:`~uavgbs_env.errors.LimitError`
     and nothing is returned. ``adaptive_time_limit=None`` or ``0`` skips the adaptive optimum
-    (recorded as skipped)."""
+    (recorded as skipped); ``ceiling``: add the closed-loop ceiling."""
     from baselines.labels import solve
 
     t0 = time.perf_counter()
@@ -123,6 +148,8 @@ def compute_reference(instance: Instance, adaptive_time_limit: float | None = AD
             raise LimitError(f"{instance.name}: --time-limit reached while proving its {key} reference")
         ref[key] = _plan_row(plan)
     ref["adaptive"] = adaptive_reference(instance, ref, adaptive_time_limit, deadline)
+    if ceiling:
+        ref["ceiling"] = ceiling_reference(instance, ref, deadline)
     ref["seconds"] = time.perf_counter() - t0
     return ref
 
@@ -346,8 +373,8 @@ class ReferenceStore:
 
     def put(self, instance_hash: str, ref: dict[str, Any], replace: bool = False) -> bool:
         """Store one reference in its own transaction; ``False`` if the row was already there
-        (``replace=True``: overwrite it, for a row found wrong or an adaptive reference computed
-        again)."""
+        (``replace=True``: overwrite it, for a row found wrong, an adaptive reference computed
+        again, or a reference that gained an entry such as ``ceiling``)."""
         opt = ref["optimum"]
         payload = json.dumps(ref, allow_nan=False, default=_json_default)
         cur = self.conn.cursor()

@@ -6,7 +6,11 @@ generated suite is :func:`uavgbs_env.generator.generate_family` with seed ``seed
 redrawn from the same stream until :func:`baselines.labels.is_feasible`). The same name
 and version give the same instances on every machine; :func:`content_hash` identifies an
 instance by what it *is* (ids, coordinates, kinds, problem flags and parameters, never its
-name), and the reference store is keyed by that hash.
+name), and the reference store is keyed by that hash. The ``failure-heavy`` suite is the
+held-out split of :data:`uavgbs_env.distribution.FAILURE_HEAVY` (instance ``k``:
+:func:`~uavgbs_env.distribution.failure_heavy_instance` of split ``held_out``, the families
+alternating, tight boxes at even ``k``), and its references also hold the exact closed-loop
+ceiling (``ceiling=True``, :func:`uavgbs.store.compute_ceiling`).
 
 A change to a suite's recipe must bump its ``version``.
 """
@@ -55,9 +59,10 @@ def content_hash(instance: Instance) -> str:
 class Suite:
     """A named, versioned instance set.
 
-    ``family``: ``contest`` (the two datasets) or a generator family (``uniform``,
-    ``clustered``, ``corridor``); ``size``: number of instances; ``seed``: seed of instance 0
-    (instance ``k`` uses ``seed + k``)."""
+    ``family``: ``contest`` (the two datasets), ``failure-heavy`` (see the module docstring) or
+    a generator family (``uniform``, ``clustered``, ``corridor``); ``size``: number of
+    instances; ``seed``: seed of instance 0 (instance ``k`` uses ``seed + k``); ``ceiling``:
+    its references hold the closed-loop ceiling."""
 
     name: str
     version: int
@@ -69,6 +74,7 @@ class Suite:
     description: str = ""
     reliability: str | None = None  # per-station p_j of problem stations (generator spec, e.g. "beta:8,2")
     index_cache = True  # the store may remember instance k's hash (a recipe's instances never change)
+    ceiling: bool = False
 
     def __len__(self) -> int:
         return self.size
@@ -82,13 +88,19 @@ class Suite:
         if self.family == "contest":
             params = {"ds1": get_preset("ds1").to_dict(), "ds2": get_preset("ds2").to_dict()}
             stations = "611 / 325"
+        elif self.family == "failure-heavy":
+            from uavgbs_env.distribution import FAILURE_HEAVY
+
+            assert self.preset is not None  # the failure-heavy suite names its preset (ds2)
+            params = get_preset(self.preset).to_dict()
+            stations = "{}-{} / {}-{}".format(*FAILURE_HEAVY.tight_n, *FAILURE_HEAVY.n_range)
         else:
             assert self.preset is not None  # every generator suite (SUITES) names its preset
             params = get_preset(self.preset).to_dict()
             stations = str(self.n_stations)
         return {"name": self.name, "version": self.version, "size": self.size, "family": self.family,
                 "stations": stations, "preset": self.preset or "ds1 / ds2", "seed": self.seed,
-                "params": params, "description": self.description,
+                "params": params, "description": self.description, "ceiling": self.ceiling,
                 **({"reliability": self.reliability} if self.reliability else {})}
 
     def instance(self, k: int) -> Instance:
@@ -111,6 +123,13 @@ class Suite:
             inst = inst.with_params(get_preset(f"ds{ds}"))
             return _renamed(inst, self.instance_name(k))
         from baselines.labels import is_feasible  # the feasibility predicate (L1, imported here by L3)
+
+        if self.family == "failure-heavy":
+            from uavgbs_env.distribution import FAILURE_HEAVY, failure_heavy_instance
+
+            fam = FAILURE_HEAVY.families[k % len(FAILURE_HEAVY.families)]
+            inst = failure_heavy_instance("held_out", self.seed + k, require=is_feasible, family=fam)
+            return _renamed(inst, f"{self.name}/{k:04d}-{fam}")
         from uavgbs_env.generator import generate_family
 
         assert self.preset is not None and self.n_stations is not None  # every generator suite (SUITES) sets both
@@ -140,6 +159,9 @@ SUITES: dict[str, Suite] = {s.name: s for s in (
     Suite("hetp200", 1, "uniform", 100, 200, "ds1", 2_000_000,
           "uniform box, ds1 limits; each problem station has its own p_j ~ Beta(4, 1) (mean 0.8)",
           reliability="beta:4,1"),
+    Suite("failure-heavy", 1, "failure-heavy", 10, None, "ds2", 0,
+          "held-out tight boxes and long missions, ds2, problem share 0.5-0.7; references hold the exact "
+          "closed-loop ceiling", ceiling=True),
 )}
 
 

@@ -1,6 +1,6 @@
 """``uavgbs sweep --config sweep.yaml``: training sweeps on Ray Tune, one trial per configuration.
 
-The config (YAML or JSON) names :class:`agents.training.TrainConfig` fields::
+The config (YAML or JSON) names :class:`agents.config.TrainConfig` fields::
 
     name: lr-and-seeds
     out: runs/sweep                 # trial k trains into out/trial-k (train.py's output layout)
@@ -46,11 +46,6 @@ from uavgbs_env.errors import UsageError
 
 METRICS = ("success_rate", "optimal_count_rate", "mean_count_gap", "mean_length_gap")
 MAX_TRIALS = 10_000  # a grid is counted (the product of its list lengths) before any trial is built
-# TrainConfig fields that count something (train.py refuses < 1 for the same ones) and rates that must be > 0
-POSITIVE_INTS = ("timesteps", "n_envs", "eval_freq", "n_steps", "batch_size", "n_epochs", "bc_episodes",
-                 "generator_stations", "max_candidates", "eval_instances", "bc_workers", "bc_epochs",
-                 "dagger_episodes", "dagger_epochs", "episodes_per_instance", "embed_dim", "max_steps")
-POSITIVE_FLOATS = ("learning_rate", "bc_learning_rate", "bc_adaptive_time")
 OUTPUT_FILES = ("sweep_results.json", "sweep_results.csv")
 
 
@@ -88,7 +83,7 @@ def load_config(path: str | Path) -> dict[str, Any]:
 
 def expand(cfg: dict[str, Any]) -> list[dict[str, Any]]:
     """The trials' TrainConfig dicts (base + each grid combination, then each explicit trial)."""
-    from agents.training import TrainConfig
+    from agents.config import TrainConfig
 
     known = set(TrainConfig.__dataclass_fields__)
     extra = sorted(set(cfg) - {"name", "out", "base", "grid", "trials", "max_concurrent", "cpus_per_trial"})
@@ -135,27 +130,16 @@ def expand(cfg: dict[str, Any]) -> list[dict[str, Any]]:
 
 
 def check_trial(t: dict[str, Any], where: str) -> None:
-    """A trial's values have their TrainConfig field's type and range (a trial with ``timesteps:
-    -5`` is refused here, not "completed")."""
-    from agents.training import TrainConfig
+    """A trial's values under TrainConfig's one rule (:meth:`agents.config.TrainConfig.validate`:
+    types, ranges, combinations): a trial with ``timesteps: -5`` is refused here, not "completed"."""
+    from agents.config import TrainConfig, coerce
+    from uavgbs_env.errors import ArgumentError
 
-    defaults = TrainConfig()
-    for name, v in t.items():
-        d = getattr(defaults, name)
-        if name in POSITIVE_INTS or (isinstance(d, int) and not isinstance(d, bool)):
-            if isinstance(v, bool) or not isinstance(v, int):
-                raise UsageError(f"sweep config: {where}: {name} {v!r} must be an integer")
-            if name in POSITIVE_INTS and v < 1:
-                raise UsageError(f"sweep config: {where}: {name} {v} must be >= 1")
-        elif isinstance(d, bool) and not isinstance(v, bool):
-            raise UsageError(f"sweep config: {where}: {name} {v!r} must be true or false")
-        elif isinstance(d, float) and v is not None:
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise UsageError(f"sweep config: {where}: {name} {v!r} must be a finite number")
-            if name in POSITIVE_FLOATS and not v > 0:
-                raise UsageError(f"sweep config: {where}: {name} {v} must be > 0")
-        elif isinstance(d, str) and not isinstance(v, str):
-            raise UsageError(f"sweep config: {where}: {name} {v!r} must be a string")
+    try:
+        TrainConfig(**{k: coerce(k, v, f"sweep config: {where}") for k, v in t.items()}).validate()
+    except ArgumentError as exc:
+        msg = str(exc)
+        raise UsageError(msg if msg.startswith("sweep config") else f"sweep config: {where}: {msg}") from None
 
 
 def _trial(space: dict[str, Any]) -> None:
@@ -164,6 +148,7 @@ def _trial(space: dict[str, Any]) -> None:
 
     config = space["trial"]
     from agents import training
+    from agents.config import TrainConfig
 
     class _Reporting(training._Callback):
         def evaluate_now(self, model, tag: str = "") -> dict:
@@ -181,7 +166,7 @@ def _trial(space: dict[str, Any]) -> None:
 
     # this trial's process only (see the module docstring); setattr: rebinding a class name on purpose
     setattr(training, "_Callback", _Reporting)  # noqa: B010
-    cfg = training.TrainConfig.from_dict({**config["train"], "out": config["out"], "progress": False,
+    cfg = TrainConfig.from_dict({**config["train"], "out": config["out"], "progress": False,
                                           "resume": False})
     training.train(cfg, log=lambda *a, **k: None)
 
