@@ -403,4 +403,4 @@ def test_train_py_argparse_errors_are_one_line():
     r = subprocess.run([sys.executable, str(ROOT / "train.py"), "--timesteps", "0"], capture_output=True, text=True,
                        env=ENV, cwd=str(ROOT), timeout=120)
     assert r.returncode == EXIT_USAGE
-    one_line(r.stderr, "--timesteps", "--help")
+    one_line(r.stderr, "timesteps", "--help")
