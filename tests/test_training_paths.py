@@ -256,7 +256,8 @@ def test_threads_auto_and_explicit(monkeypatch, capsys):
         with pytest.raises(SystemExit) as exc:
             mod.parse_args(["--threads", bad])
         assert exc.value.code == 2
-        assert "--threads" in capsys.readouterr().err
+        err = capsys.readouterr().err  # one line (uavgbs.cli.Parser): the key and a pointer to --help
+        assert "threads" in err and "--help" in err and len(err.strip().splitlines()) == 1
 
 
 def test_length_weight_scales_the_length_and_shaping_terms(ds1):
