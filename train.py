@@ -24,6 +24,7 @@ from dataclasses import fields
 from pathlib import Path
 
 from agents.config import TrainConfig, coerce, field_default, load_recipe, parse_set
+from uavgbs.cli import Parser
 from uavgbs_env.errors import UAVGBSError
 
 RECIPES = Path(__file__).resolve().parent / "recipes"
@@ -50,7 +51,7 @@ def _value(name: str):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], argument_default=argparse.SUPPRESS)
+    p = Parser(description=__doc__.split("\n\n")[0], argument_default=argparse.SUPPRESS)  # one-line errors
     p.add_argument("--config", metavar="RECIPE.yaml",
                    help=f"the recipe: TrainConfig fields in YAML (default {DEFAULT_RECIPE}, the main job)")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", dest="overrides",

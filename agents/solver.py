@@ -10,8 +10,8 @@ none is a repeat of another; ``multistart = K``
 adds POMO-style multi-start greedy decoding (one greedy rollout forced through each of
 the first K candidates at A, also batched: deterministic). The plan
 comes from :func:`baselines.plan.make_plan`, which re-simulates the route through the
-rules; its status is ``feasible`` (a route, not proven optimal) or ``infeasible`` (the
-policy found none: *not* a proof that none exists).
+rules; its status is ``feasible`` (a route, not proven optimal) or ``no_route`` (the
+policy found none: *not* a proof that none exists; exit status 4 on the command line).
 """
 
 from __future__ import annotations
@@ -201,6 +201,29 @@ def _decode(agent: Agent, instance: Instance, venv, obs, pick) -> list[list[int]
     return routes
 
 
+MEMORY_BUDGET = 2 << 30  # bytes the batched rollouts of solve_agent may hold
+# measured: 4 096 distinct samples on dataset 1 (613 nodes) peaked at 417 MiB more resident memory, 174 bytes
+# per sample and node (1 024: 142 MiB); 256 keeps a margin for the network's activations
+SAMPLE_BYTES_PER_NODE = 256
+
+
+def max_samples(instance: Instance) -> int:
+    """The most ``samples`` whose batched rollouts fit :data:`MEMORY_BUDGET` on ``instance``."""
+    return max(1, MEMORY_BUDGET // (SAMPLE_BYTES_PER_NODE * max(1, instance.n)))
+
+
+def check_samples(instance: Instance, samples: int, option: str = "--samples") -> None:
+    """``samples`` rollouts are stepped together: refuse, before any allocation, a count whose
+    estimated memory exceeds :data:`MEMORY_BUDGET`."""
+    from uavgbs_env.errors import ArgumentError
+
+    top = max_samples(instance)
+    if samples > top:
+        est = samples * SAMPLE_BYTES_PER_NODE * instance.n / 2**30
+        raise ArgumentError(f"{option} {samples}: about {est:,.1f} GiB for {instance.n} nodes; at most {top:,} "
+                            f"samples fit the {MEMORY_BUDGET / 2**30:g} GiB budget on this instance")
+
+
 def fly_episodes(agent: Agent, instance: Instance, u: np.ndarray | None, episodes: int = 1,
                  batch: int = 1024) -> list[Episode]:
     """Deterministic episodes of ``agent`` flown together in the batched env, ``batch`` at a time:
@@ -264,6 +287,7 @@ def solve_agent(instance: Instance, agent: Agent, samples: int = 0, seed: int = 
         temperature = TEMPERATURE[sampling]
     if not temperature > 0:
         raise ValueError(f"temperature={temperature}: must be > 0")
+    check_samples(instance, samples)
     t0 = time.perf_counter()
     ep = run_agent(agent, instance)
     candidates: list[list[int]] = [list(ep.route)] if ep.success else []
@@ -275,7 +299,7 @@ def solve_agent(instance: Instance, agent: Agent, samples: int = 0, seed: int = 
                              "multistart": int(multistart),
                              "routes_reaching_b": len(candidates)}
     if not candidates:
-        return make_plan(instance, None, "infeasible", method, time.perf_counter() - t0, stats=extra)
+        return make_plan(instance, None, "no_route", method, time.perf_counter() - t0, stats=extra)
     plans = [make_plan(instance, r, "feasible", method, 0.0, ids=True) for r in candidates]
     best = min(plans, key=lambda p: (p.count, p.length))
     return make_plan(instance, best.route, "feasible", method, time.perf_counter() - t0, ids=True, stats=extra)

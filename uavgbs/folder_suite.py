@@ -65,6 +65,9 @@ class FolderSuite(Suite):
                 "files": [f.file for f in self.files], "skipped": list(self.skipped),
                 "params": {}, "description": self.description}
 
+    def instance_name(self, k: int) -> str:
+        return self.files[k].file  # (as _load names it)
+
     def _build(self, k: int) -> Instance:
         return _load(Path(self.folder), self.files[k])
 
