@@ -49,6 +49,7 @@ from baselines.heuristics import (
 from baselines.labels import solve
 from baselines.plan import gap_to_optimum, to_jsonable
 from uavgbs_env.instance import Instance
+from uavgbs_env.paths import atomic_savefig
 from uavgbs_env.probability import MODELS, wilson_interval
 
 from .envs import eval_env
@@ -285,7 +286,7 @@ def _learning_curve(csv_path: Path, png: Path) -> dict[str, Any]:
 
     t, wall = col("timesteps"), col("wall_seconds")
     cg, lg = col("mean_count_gap"), col("mean_length_gap")
-    learning_curve_figure(rows, csv_path).savefig(png, dpi=120)
+    atomic_savefig(learning_curve_figure(rows, csv_path), png, 120, "--out")
     return {"file": png.name, "source": csv_path.name, "points": len(rows),
             "final": rows[-1] if rows else None,
             "first_zero_count_gap": _first(t, wall, cg == 0),

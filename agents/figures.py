@@ -26,6 +26,7 @@ from matplotlib.text import Text
 from matplotlib.ticker import FuncFormatter, MaxNLocator
 
 from uavgbs_env.instance import Instance
+from uavgbs_env.paths import atomic_savefig
 from uavgbs_env.render import plot_error_profile, plot_route, plot_stations, station_legend_handles
 from uavgbs_env.route import simulate
 
@@ -264,12 +265,12 @@ def instance_figures(inst: Instance, r: dict, out: Path, agents: Sequence[Agent]
         row = next(x for x in r["rows"] if x["name"] == agent.name)
         fig = route_figure(inst, row, r["optimum"], agent.name)
         f = f"route_{safe(inst.name)}_{safe(agent.name)}.png"
-        fig.savefig(out / f, dpi=130)
+        atomic_savefig(fig, out / f, 130, "--out")
         files.append(f)
     rows = [x for x in r["rows"] if "failures" in x and x["failures"]["episodes"] > 0]
     fig2 = failures_figure(rows, f"{inst.name}: {r['episodes']} failure episodes, common random numbers")
     if fig2 is not None:
         f = f"failures_{safe(inst.name)}.png"
-        fig2.savefig(out / f, dpi=130)
+        atomic_savefig(fig2, out / f, 130, "--out")
         files.append(f)
     return files
