@@ -65,6 +65,8 @@ class EnvCore(Observer):
         self.generator_config = cfg.generator_config
         self._params = cfg.params
         self.mask_in_observation = cfg.mask_in_observation
+        self.reliability_feature = cfg.reliability_feature
+        self._nf = F + cfg.reliability_feature  # feature columns (fail_prob last, Observer reads _nf)
         self._set_max_steps(cfg.max_steps)
         # a spaces.Dict at run time; gymnasium types Dict as Space[dict[str, Space]], so no isinstance narrowing
         self._obs_keys = tuple(cfg.observation_space.spaces)
@@ -116,7 +118,7 @@ class EnvCore(Observer):
         # (overwritten), so a candidate's row is one gather; per node, the planes of
         # ``_Static.dyn`` the error-dependent features need. One more all-zero row / column
         # each: the empty candidate slots gather zeros.
-        self._LF = np.zeros((P * n * D + 1, F), f32)
+        self._LF = np.zeros((P * n * D + 1, self._nf), f32)
         # Packed per flat node (the compiled kernels take few arguments; the names are views):
         # the planes of ``_Static.dyn`` the error-dependent features need (0-8), E / grid step of
         # the relaxed (9) and robust (10) lengths, the robust mixing probability (11).
@@ -151,7 +153,7 @@ class EnvCore(Observer):
         self._xyz = np.zeros((P, n, 3))                      # metres (full mode's distance rows)
         self._dist_b_s = np.zeros((P, n), f32)
         self._dist_b = np.zeros((P, n))
-        self._static = np.zeros((F, P * n), f32)
+        self._static = np.zeros((self._nf, P * n), f32)
         self._pos01 = np.zeros((P, n, 3), f32)
         self._is_station = np.zeros((P, n), bool)
         self._ids = np.zeros((P, n), np.int64)
@@ -198,8 +200,9 @@ class EnvCore(Observer):
         self._GL[rows, 2] = np.where(ok, r.lim_h[Tc], -np.inf)
         self._TV[rows] = Tc
         # the scalar env's float32 arithmetic (``_candidate_features``), per leg
-        lf = self._LF[:-1].reshape(self.P, n, self.D, F)[k]
-        lf[...] = s.cand_static.T[Tc]
+        static, cand_static = s.static_planes(self.reliability_feature, self.failures)
+        lf = self._LF[:-1].reshape(self.P, n, self.D, self._nf)[k]
+        lf[...] = cand_static.T[Tc]
         for a in range(3):
             np.subtract(s.xyz_s[a][Tc], s.xyz_s[a][:, None], out=lf[:, :, a])
         lf[:, :, 3] = self._Ds[rows]
@@ -226,7 +229,7 @@ class EnvCore(Observer):
         self._dist_b_f[rows] = s.dist_b
         self._xyz[k] = s.inst.xyz
         self._xyz_s[:, rows], self._dist_b_s[k], self._dist_b[k] = s.xyz_s, s.dist_b_s, s.dist_b
-        self._static[:, rows] = s.static
+        self._static[:, rows] = static
         self._pos01[k] = s.pos01
         self._is_station[k], self._ids[k] = s.is_station, s.ids
         self._ab[k], self._legs_needed[k] = s.ab, s.legs_needed

@@ -125,6 +125,8 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
                                 (also where ``dead_end``)
       ``robust_length_excess``  failures on only: that minus the least over the candidates,
                                 on ``to_go_length_excess``'s signed log2 scale
+      ``fail_prob``             ``reliability_feature=True`` only (the last column): 1 - p_j
+                                at problem stations with failures on, else 0
       ========================  ============================================================
 
     - ``candidates`` (K,) int64, ``K = max_candidates``: the feasible next nodes (node
@@ -250,6 +252,13 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
       ``to_go_length_excess``, ``safe_to_go``, ``safe_dead_end`` and (failures on)
       ``robust_length``, ``robust_length_excess`` (default True; False leaves those nine
       columns 0, the observation of a policy trained without them).
+    - ``reliability_feature``: append one column, ``fail_prob``, to ``nodes`` and
+      ``candidate_features`` (F 30 -> 31; default False, the observation of the shipped
+      model): ``1 - p_j`` at problem stations (``Instance.reliability``, the chance that
+      the correction there fails, :meth:`Rules.draw_failure`), 0 at every other node; with
+      ``failures=False`` nothing can fail, so it is 0 everywhere (as ``global``'s ``p`` is
+      1). A per-instance constant, so it reads heterogeneous reliability per station where
+      ``global``'s ``p`` is the instance's scalar ``p`` only.
 
     ## Version History
 
@@ -271,7 +280,9 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
       ``mask_in_observation``, ``info["reason_code"]``, ``candidate_order="distance"`` (the
       same order as ``"b"``) and, in the vector env, ``autoreset_mode``, ``failure_draws``
       and ``max_episode_steps`` were added. Observations,
-      rewards and episode ends are unchanged for the same arguments.
+      rewards and episode ends are unchanged for the same arguments. Later,
+      ``reliability_feature`` (opt-in, default off: the default observation is unchanged)
+      added the per-station ``fail_prob`` column.
     """
     metadata = {"render_modes": ["human", "rgb_array", "ansi"], "render_fps": 4}
 
@@ -285,14 +296,16 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
                  reward: RewardWeights | Mapping[str, float] | None = None, max_candidates: int = 64,
                  observation: str = "compact", render_mode: str | None = None, to_go_features: bool = True,
                  candidate_order: str | None = None, mask_in_observation: bool = False,
-                 compiled: bool | None = None, full_info: bool = True) -> None:
+                 compiled: bool | None = None, full_info: bool = True, reliability_feature: bool = False) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ArgumentError(f"render_mode={render_mode!r}: expected None or one of {self.metadata['render_modes']}")
         cfg = configure(instance, preset, params, overrides, generator, failures, invalid_action, max_steps, reward,
-                        max_candidates, observation, to_go_features, candidate_order, mask_in_observation)
+                        max_candidates, observation, to_go_features, candidate_order, mask_in_observation,
+                        reliability_feature)
         self._core = core = EnvCore.__new__(EnvCore)
         core._setup(cfg, 1, True, compiled)
         self.full_info = bool(full_info)
+        self.feature_names = cfg.feature_names
         self.render_mode = render_mode
         # gymnasium types Dict as Space[dict[str, Any]] and Discrete as Space[np.int64]: the stubs, not the env
         self.observation_space = cfg.observation_space  # type: ignore[assignment]
@@ -506,4 +519,4 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
 
 _CORE_ATTRS = frozenset({"weights", "failures", "invalid_action", "observation_mode", "max_candidates",
                          "to_go_features", "candidate_order", "max_steps", "generator_config", "failure_penalty",
-                         "mask_in_observation", "_params"})
+                         "mask_in_observation", "reliability_feature", "_params"})

@@ -45,6 +45,9 @@ FEATURE_NAMES: tuple[str, ...] = (
     "robust_length",             # failures on: (d(cur, j) + failure-robust completion, LegGraph.robust_length_at) / |AB| (capped at 4); 0 off
     "robust_length_excess",      # failures on: that length minus the least over the candidates, signed log2 scale as to_go_length_excess; 0 off
 )
+# reliability_feature=True appends this column (last) to the node and candidate features:
+# 1 - p_j at problem stations with failures on (Rules.draw_failure's chance of failing), else 0
+RELIABILITY_FEATURE = "fail_prob"
 
 GLOBAL_NAMES: tuple[str, ...] = (
     "v", "h",                    # current errors / E
@@ -235,6 +238,8 @@ class _Static:
         # is_current are 0 for every candidate by definition).
         self.cand_static = static.copy()
         self.cand_static[_F["feasible"]] = 1.0
+        # the chance that a correction there fails (rule 6's 1 - p_j; 0 where it cannot fail)
+        self.fail_prob = np.where(r.problem, 1.0 - r.p_success, 0.0).astype(f32)
         self.lims_e = tuple(float(x) / self.E for x in lims)  # Python floats: scalar maths in the step
         self.p, self.cap_over_e = float(pr.p), float(pr.cap) / self.E
         # Longest leg any route can fly: both errors start >= 0 and grow by the same amount,
@@ -251,6 +256,14 @@ class _Static:
         # global: count / legs_needed <= n_stations / legs_needed, length / |AB| <= Lbound / |AB|
         g_extent = max(1.0 + diam / self.L, inst.n_stations / self.legs_needed, self.length_bound / self.ab)
         self.clip_global = g_extent >= OBS_BOUND
+
+    def static_planes(self, reliability: bool, failures: bool) -> tuple[np.ndarray, np.ndarray]:
+        """``(static, cand_static)``, with the ``fail_prob`` plane appended when ``reliability``
+        (zeros when ``failures`` is off: nothing can fail)."""
+        if not reliability:
+            return self.static, self.cand_static
+        fp = self.fail_prob[None, :] if failures else np.zeros((1, self.n), np.float32)
+        return np.concatenate([self.static, fp]), np.concatenate([self.cand_static, fp])
 
     @property
     def length_to_go(self) -> tuple[np.ndarray, np.ndarray]:
@@ -386,8 +399,15 @@ class EnvConfig:
     weights: RewardWeights
     max_steps: int
     mask_in_observation: bool
+    reliability_feature: bool
     observation_space: spaces.Dict
     action_space: spaces.Discrete
+
+    @property
+    def feature_names(self) -> tuple[str, ...]:
+        """The node / candidate feature columns: :data:`FEATURE_NAMES`, then ``fail_prob``
+        with ``reliability_feature``."""
+        return FEATURE_NAMES + ((RELIABILITY_FEATURE,) if self.reliability_feature else ())
 
 
 def _reward_weights(reward) -> RewardWeights:
@@ -410,7 +430,7 @@ def configure(instance: Instance | str | os.PathLike | None = None, preset: str 
               invalid_action: str = "terminate", max_steps: int | None = None,
               reward: RewardWeights | Mapping[str, float] | None = None, max_candidates: int = 64,
               observation: str = "compact", to_go_features: bool = True, candidate_order: str | None = None,
-              mask_in_observation: bool = False) -> EnvConfig:
+              mask_in_observation: bool = False, reliability_feature: bool = False) -> EnvConfig:
     """Validate the env's keyword arguments (one clear :class:`ArgumentError` each), load or
     draw the first instance and build the spaces (see :class:`~uavgbs_env.env.UAVGBSEnv`)."""
     from .loaders import resolve_instance
@@ -425,6 +445,8 @@ def configure(instance: Instance | str | os.PathLike | None = None, preset: str 
     candidate_order = canonical_order(candidate_order, to_go_features)
     if not isinstance(failures, (bool, np.bool_)):
         raise ArgumentError(f"failures={failures!r}: expected True or False")
+    if not isinstance(reliability_feature, (bool, np.bool_)):
+        raise ArgumentError(f"reliability_feature={reliability_feature!r}: expected True or False")
     weights = _reward_weights(reward)
     if generator is not None and generator is not False:
         if instance is not None:
@@ -446,7 +468,7 @@ def configure(instance: Instance | str | os.PathLike | None = None, preset: str 
     if max_steps is not None and (int(max_steps) != max_steps or max_steps < 1):
         raise ArgumentError(f"max_steps={max_steps!r} must be a positive integer")
     n, K = first.n, int(max_candidates)
-    F, G, B = len(FEATURE_NAMES), len(GLOBAL_NAMES), OBS_BOUND
+    F, G, B = len(FEATURE_NAMES) + bool(reliability_feature), len(GLOBAL_NAMES), OBS_BOUND
     space = {
         "position": spaces.Box(0.0, 1.0, (3,), np.float32),
         "errors": spaces.Box(0.0, 1.001, (2,), np.float32),  # <= (limit + TOL) / E
@@ -463,7 +485,7 @@ def configure(instance: Instance | str | os.PathLike | None = None, preset: str 
         keys += ("action_mask",)
     return EnvConfig(first, gen, params, bool(failures), invalid_action, observation, K, to_go_features,
                      candidate_order, weights, int(max_steps) if max_steps is not None else first.n_stations + 1,
-                     bool(mask_in_observation), spaces.Dict({k: space[k] for k in keys}), spaces.Discrete(n))
+                     bool(mask_in_observation), bool(reliability_feature), spaces.Dict({k: space[k] for k in keys}), spaces.Discrete(n))
 
 
 def canonical_order(candidate_order: str | None, to_go_features: bool) -> str:

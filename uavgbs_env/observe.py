@@ -125,10 +125,10 @@ class Observer:
                 top = pos < NK
                 cf, pos = cf[top], pos[top]
             if dense:
-                cfeat = cf.reshape(N, K, F)
+                cfeat = cf.reshape(N, K, self._nf)
             else:
-                cfeat = np.zeros((N, K, F), f32)
-                cfeat.reshape(NK, F)[pos] = cf
+                cfeat = np.zeros((N, K, self._nf), f32)
+                cfeat.reshape(NK, self._nf)[pos] = cf
         ve32 = ve32[:, None]
         he32 = he32[:, None]
         obs: dict[str, np.ndarray] = {}
@@ -158,7 +158,7 @@ class Observer:
         err32[1] = self._h / self.E
         cand = np.zeros((N, K), np.int64)
         cm = np.zeros((N, K), np.int8)
-        cf = np.zeros((N, K, F), f32)
+        cf = np.zeros((N, K, self._nf), f32)
         outi = np.zeros((2, N), np.int64)
         outf = np.zeros((2, N), f32)
         kernels.candidates(self._feas, self._cur, err32, self._base, self._pool, self._T, self._LF, self._nodef,

@@ -93,6 +93,7 @@ class UAVGBSVectorEnv(EnvCore, VectorEnv):
             kwargs["max_steps"] = max_episode_steps
         cfg = configure(**kwargs)
         self._setup(cfg, int(num_envs), full_info, compiled)
+        self.feature_names = cfg.feature_names
         self.render_mode = None
         self.single_observation_space = cfg.observation_space
         self.single_action_space = cfg.action_space
