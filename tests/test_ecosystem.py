@@ -42,6 +42,7 @@ def test_torchrl_gym_wrapper_over_the_native_vector_env(mode):
     assert env.batch_size == (4,)
 
 
+@pytest.mark.slow  # run by `pytest -m slow` (.ci/run)
 def test_tianshou_collector_over_dummy_vector_env():
     pytest.importorskip("tianshou")
     from tianshou.algorithm.algorithm_base import RandomActionPolicy
@@ -67,6 +68,7 @@ def test_tianshou_collector_over_dummy_vector_env():
     assert np.isin(codes, [0, 1, 2, 4]).all() and (codes > 0).any()  # episodes ended, none on an invalid action
 
 
+@pytest.mark.slow  # run by `pytest -m slow` (.ci/run)
 def test_cleanrl_style_ppo_example_runs():
     """examples/cleanrl_ppo.py: PPO over the native vector env with candidate-slot actions."""
     pytest.importorskip("torch")

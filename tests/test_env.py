@@ -331,6 +331,7 @@ def test_published_ds1_route_success_rate_with_failures(ds1):
 
 
 # -- random rollouts never break a rule ---------------------------------------------------------
+@pytest.mark.slow  # run by `pytest -m slow` (.ci/run)
 def test_random_masked_rollouts_respect_the_rules():
     rng = np.random.default_rng(3)
     steps = episodes = successes = dead = 0

@@ -462,6 +462,7 @@ class _Payload:
         return (open, (self.path, "w"))
 
 
+@pytest.mark.slow  # run by `pytest -m slow` (.ci/run)
 def test_model_file_is_never_unpickled(run_dir, tmp_path):
     import agents
 

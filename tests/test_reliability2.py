@@ -155,6 +155,7 @@ def _alive(pid: int) -> bool:
         return False
 
 
+@pytest.mark.slow  # run by `pytest -m slow` (.ci/run)
 def test_kill_during_label_keeps_every_reference_done(tmp_path):
     """One batch of 30 instances: before, a kill lost the whole batch; now each reference is
     committed as soon as it is computed."""
@@ -350,6 +351,7 @@ def test_ctrl_c_stops_a_sleeping_user_policy_in_a_pool_worker(tmp_path):
     assert not any(_alive(k) for k in kids)
 
 
+@pytest.mark.slow  # run by `pytest -m slow` (.ci/run)
 def test_edited_contest_data_gets_its_own_reference_and_the_benchmark_runs(tmp_path, data_dir):
     """Edit a station of dataset 2 after labelling: the index is revalidated, the edited instance
     gets a new reference (before: the old "certified" one was reused and every benchmark crashed)."""

@@ -86,6 +86,7 @@ def policy_file(tmp_path):
     return p
 
 
+@pytest.mark.slow  # run by `pytest -m slow` (.ci/run)
 def test_bad_policies_are_rejected_rows_and_the_board_is_kept(tmp_path, policy_file):
     names = ["Raises", "Inf", "Frac", "Text", "NeedsArgs", "Sleeps", "First"]
     specs = ",".join(["beam4"] + [f"{policy_file}:{n}" for n in names])
@@ -196,6 +197,7 @@ def test_adaptive_budget_is_capped_at_the_station_count_and_tables_stop_at_a_fix
     assert len(reach._tables[False]) <= inst.n + 2
 
 
+@pytest.mark.slow  # run by `pytest -m slow` (.ci/run)
 def test_fly_adaptive_huge_budget_honours_the_time_limit():
     code, _, err = cli("fly", "--instance", "generated:20:1", "--policy", "adaptive:99999999999999999999",
                        "--episodes", "20", "--time-limit", "60", "--json")
@@ -209,6 +211,7 @@ def test_budget_zero_refused_the_same_way_everywhere():
         one_line(err, "station budget must be an integer >= 1")
 
 
+@pytest.mark.slow  # run by `pytest -m slow` (.ci/run)
 def test_agent_samples_refused_by_memory_estimate():
     from agents.solver import MEMORY_BUDGET, SAMPLE_BYTES_PER_NODE, check_samples, max_samples
     from uavgbs_env.loaders import resolve_instance
@@ -224,6 +227,7 @@ def test_agent_samples_refused_by_memory_estimate():
         check_samples(inst, top + 1)
 
 
+@pytest.mark.slow  # run by `pytest -m slow` (.ci/run)
 def test_sweep_grid_is_counted_before_it_is_built_and_trials_are_checked():
     from uavgbs.sweep import MAX_TRIALS, expand
 
@@ -261,6 +265,7 @@ def test_nan_reward_weights_refused():
 
 
 # -- honest statuses -----------------------------------------------------------------------------------
+@pytest.mark.slow  # run by `pytest -m slow` (.ci/run)
 def test_agent_without_a_route_says_no_route_found_with_its_own_exit_code():
     # alpha1 = 5 m: a few first legs exist, no route reaches B (the label solver proves it: exit 1)
     assert cli("solve", "--instance", "generated:30:1", "--set", "alpha1=5")[0] == 1
@@ -320,6 +325,7 @@ def test_file_names_are_escaped_in_messages(tmp_path):
     assert "a\\nb" in line
 
 
+@pytest.mark.slow  # run by `pytest -m slow` (.ci/run)
 def test_empty_agent_and_model_names_do_not_fall_back():
     for argv, needle in ((["solve", "--method", "agent", "--model", ""], "--model"),
                          (["fly", "--policy", "agent:", "--episodes", "2"], "agent:")):
@@ -328,6 +334,7 @@ def test_empty_agent_and_model_names_do_not_fall_back():
         one_line(err, needle)
 
 
+@pytest.mark.slow  # run by `pytest -m slow` (.ci/run)
 def test_seed_minus_one_refused_for_the_agent_solver():
     code, _, err = cli("solve", "--method", "agent", "--seed", "-1")
     assert code == EXIT_USAGE

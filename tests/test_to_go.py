@@ -265,6 +265,7 @@ def test_robust_relaxation_tables(ds2):
     assert np.array_equal(sure[0], sure[1])
 
 
+@pytest.mark.slow  # run by `pytest -m slow` (.ci/run)
 def test_robust_length_greedy_on_the_contest_data(ds1, ds2):
     """The failure-aware heuristic under 1000 failure episodes (common random numbers, seed
     0): success >= 0.99 with a mean length below the best fixed route with P = 1 on both
