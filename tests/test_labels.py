@@ -89,6 +89,7 @@ def test_reference_points_ds2(ds2):
     assert simulate(ds2, plan.route).feasible
 
 
+@pytest.mark.slow  # the brute-force family (a 30-40 s fixture): run by `pytest -m slow` (.ci/run)
 def test_brute_force_family_is_meaningful(cases):
     """The comparison below exercises what it should: feasible and infeasible instances,
     binding chance constraints, the two models disagreeing, and revisits."""
@@ -101,6 +102,7 @@ def test_brute_force_family_is_meaningful(cases):
     assert len(revisits) >= 10
 
 
+@pytest.mark.slow  # the brute-force family (a 30-40 s fixture): run by `pytest -m slow` (.ci/run)
 @pytest.mark.parametrize("order,p_min,model", QUERIES)
 def test_solver_equals_brute_force(cases, order, p_min, model):
     for case in cases:
