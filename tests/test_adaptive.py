@@ -401,3 +401,23 @@ def test_cli(data_dir, capsys):
         assert main(base + bad) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and "--" in err[0]
+
+
+def test_a_budget_deeper_than_the_recursion_limit_is_solved():
+    """The search recurses once per station of a branch: a budget capped at the station count
+    (611 on dataset 1) once raised RecursionError past Python's 1 000 frames. Reproduced small:
+    with the interpreter's limit at 150, budget 200 must still be solved, and the limit restored."""
+    import sys
+
+    from baselines.adaptive import solve_adaptive
+    from uavgbs_env.loaders import resolve_instance
+
+    inst = resolve_instance("generated:200:0")
+    old = sys.getrecursionlimit()
+    sys.setrecursionlimit(150)
+    try:
+        res = solve_adaptive(inst, budget=200, time_limit=60)
+        assert sys.getrecursionlimit() == 150
+    finally:
+        sys.setrecursionlimit(old)
+    assert res.status == "optimal" and res.success_probability > 0

@@ -4,6 +4,7 @@ comparison with the best fixed route."""
 from __future__ import annotations
 
 import math
+import sys
 import time
 from typing import Any
 
@@ -80,6 +81,21 @@ class AdaptiveSolver:
         self.stats: dict[str, Any] = {"dssr_iterations": 0, "states": 0, "labels": 0}
 
     def solve(self, K: int) -> tuple[AdaptivePolicy, Evaluation]:
+        """The optimum for budget ``K``. The search, the policy's construction and its evaluation
+        recurse once per station of a branch (a few frames each), so the interpreter's recursion
+        limit is raised for the call to what ``K`` needs (a budget capped at the station count of
+        dataset 1 is 611 levels: past Python's default of 1 000 frames) and restored after."""
+        need = 4 * int(K) + 1_000
+        old = sys.getrecursionlimit()
+        if need > old:
+            sys.setrecursionlimit(need)
+        try:
+            return self._solve(K)
+        finally:
+            if need > old:
+                sys.setrecursionlimit(old)
+
+    def _solve(self, K: int) -> tuple[AdaptivePolicy, Evaluation]:
         inst = self.instance
         if len(self.critical) > self.seeded:
             # a critical set grown for another budget would split this budget's memo for
