@@ -50,3 +50,39 @@ def revisit_instance(seed: int, extra: int = 8) -> Instance:
     problem[1:-1] = rng.uniform(size=n - 2) < 0.4
     return Instance(np.arange(n), np.array(pts), np.array(kinds), problem, get_preset("ds1"),
                     name=f"revisit:{seed}")
+
+
+def brute_force_adaptive(inst: Instance, K: int) -> tuple[float, float, float]:
+    """(P, E[L], E[L * 1{success}]) of the lexicographic adaptive optimum with budget ``K``, by
+    backward induction over full histories (every next node at every history; full visited set, no
+    memo, no bounds, no segments): the outcome of each correction that can fail branched with its
+    station's own weights ``p_j`` and ``1 - p_j`` (``Instance.reliability``: the instance's ``p``
+    at every problem station in the scalar case), a state without any successful continuation
+    worth (0, 0) (the mission is aborted there)."""
+    r = inst.rules
+
+    def V(i, v, h, k, visited):
+        best = (0.0, 0.0, 0.0)
+        for j in range(inst.n):
+            if j in visited or j == inst.start or (inst.is_station[j] and k + 1 > K):
+                continue
+            va, ha = r.leg(i, j, v, h)
+            if r.violation(j, va, ha) is not None:
+                continue
+            d = float(inst.dist[i, j])
+            if j == inst.dest:
+                val = (1.0, d, d)
+            else:
+                q = float(inst.reliability[j])
+                outs = [(q, False), (1 - q, True)] if r.can_fail(j) else [(1.0, False)]
+                P = L = LS = 0.0
+                for w, failed in outs:
+                    vo, ho = r.correct(j, va, ha, failed)
+                    Pc, Lc, LSc = V(j, float(vo), float(ho), k + 1, visited | {j})
+                    P, L, LS = P + w * Pc, L + w * Lc, LS + w * LSc
+                val = (P, d + L, d * P + LS) if P > 0 else (0.0, 0.0, 0.0)
+            if val[0] > best[0] + 1e-12 or (val[0] >= best[0] - 1e-12 and val[1] < best[1] - 1e-6):
+                best = val
+        return best
+
+    return V(inst.start, 0.0, 0.0, 0, frozenset([inst.start]))

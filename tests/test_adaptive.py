@@ -8,6 +8,7 @@ import math
 
 import numpy as np
 import pytest
+from reference_instances import brute_force_adaptive
 
 from baselines.adaptive import (
     AdaptivePolicy,
@@ -27,43 +28,7 @@ from uavgbs_env.probability import wilson_interval
 from uavgbs_env.route import simulate
 
 
-# -- the reference: backward induction over full histories ------------------------------------------
-def brute_force_adaptive(inst, K: int) -> tuple[float, float, float]:
-    """(P, E[L], E[L * 1{success}]) of the lexicographic optimum, by trying every next node at
-    every history (full visited set, no memo, no bounds, no segments): node by node, the
-    outcome of each correction at a problem station branched with weights p and 1 - p, a
-    state without any successful continuation worth (0, 0) (the mission is aborted there)."""
-    r = inst.rules
-    p = r.p
-
-    def V(i, v, h, k, visited):
-        best = (0.0, 0.0, 0.0)
-        for j in range(inst.n):
-            if j in visited or j == inst.start:
-                continue
-            if inst.is_station[j] and k + 1 > K:
-                continue
-            va, ha = r.leg(i, j, v, h)
-            if r.violation(j, va, ha) is not None:
-                continue
-            d = float(inst.dist[i, j])
-            if j == inst.dest:
-                val = (1.0, d, d)
-            else:
-                outs = [(p, False), (1 - p, True)] if r.can_fail(j) else [(1.0, False)]
-                P = L = LS = 0.0
-                for w, failed in outs:
-                    vo, ho = r.correct(j, va, ha, failed)
-                    Pc, Lc, LSc = V(j, float(vo), float(ho), k + 1, visited | {j})
-                    P, L, LS = P + w * Pc, L + w * Lc, LS + w * LSc
-                val = (P, d + L, d * P + LS) if P > 0 else (0.0, 0.0, 0.0)
-            if val[0] > best[0] + 1e-12 or (val[0] >= best[0] - 1e-12 and val[1] < best[1] - 1e-6):
-                best = val
-        return best
-
-    return V(inst.start, 0.0, 0.0, 0, frozenset([inst.start]))
-
-
+# -- the reference: backward induction over full histories (reference_instances.brute_force_adaptive)
 def fixed_by_k(inst) -> dict[int, tuple[float, float]]:
     """Best fixed route per budget by brute force: {K: (max P, shortest length at that P)}."""
     rows = []

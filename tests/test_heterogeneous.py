@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from reference_instances import small_instance
+from reference_instances import brute_force_adaptive, small_instance
 
 from baselines.adaptive import solve_adaptive
 from baselines.bruteforce import enumerate_routes, exact_probability_bruteforce, paper_probability_bruteforce
@@ -276,38 +276,6 @@ def test_cli_check_and_solve_equal_brute_force(oracles, tmp_path):
 
 
 # -- the closed loop -------------------------------------------------------------------------------
-def backward_induction(inst, K):
-    """(P, E[L]) of the lexicographic adaptive optimum by trying every next node at every history,
-    each correction's outcome branched with its station's own p_j."""
-    r = inst.rules
-
-    def V(i, v, h, k, visited):
-        best = (0.0, 0.0)
-        for j in range(inst.n):
-            if j in visited or j == inst.start or (inst.is_station[j] and k + 1 > K):
-                continue
-            va, ha = r.leg(i, j, v, h)
-            if r.violation(j, va, ha) is not None:
-                continue
-            d = float(inst.dist[i, j])
-            if j == inst.dest:
-                val = (1.0, d)
-            else:
-                q = float(inst.reliability[j])
-                outs = [(q, False), (1 - q, True)] if q < 1 else [(1.0, False)]
-                P = L = 0.0
-                for w, failed in outs:
-                    vo, ho = r.correct(j, va, ha, failed)
-                    Pc, Lc = V(j, float(vo), float(ho), k + 1, visited | {j})
-                    P, L = P + w * Pc, L + w * Lc
-                val = (P, d + L) if P > 0 else (0.0, 0.0)
-            if val[0] > best[0] + 1e-12 or (val[0] >= best[0] - 1e-12 and val[1] < best[1] - 1e-6):
-                best = val
-        return best
-
-    return V(inst.start, 0.0, 0.0, 0, frozenset([inst.start]))
-
-
 def test_adaptive_optimum_equals_backward_induction():
     box = (35000.0, 15000.0, 3000.0)
     checked = 0
@@ -317,7 +285,7 @@ def test_adaptive_optimum_equals_backward_induction():
         inst = with_reliability(base, "uniform:0.3,0.95", seed)
         for K in range(inst.n_stations + 1):
             res = solve_adaptive(inst, budget=K)
-            P, L = backward_induction(inst, K)
+            P, L, _ = brute_force_adaptive(inst, K)
             assert res.success_probability == pytest.approx(P, abs=1e-9), (seed, K)
             if P > 0:
                 assert res.expected_length == pytest.approx(L, rel=1e-6), (seed, K)
