@@ -164,31 +164,13 @@ def evaluate_instance(instance: Instance, agents: Sequence[Agent], episodes: int
             "optimum": {"count": opt.count, "length": opt.length, "route": opt.route, "status": opt.status}}
 
 
-class AdaptiveChoice:
-    """An exact adaptive policy (:class:`baselines.adaptive.AdaptivePolicy`) as a choice rule,
-    so it flies the same failure draws as everything else."""
-
-    def __init__(self, policy):
-        self.policy = policy
-        self.name = f"adaptive K={policy.budget}"
-
-    def __call__(self, instance: Instance, s) -> int | None:
-        nid = self.policy.next_id(instance.ids_of(s.route), instance.ids_of(s.failed))
-        return None if nid is None else instance.index_of(nid)
-
-
 def adaptive_rows(instance: Instance, u: np.ndarray | None, budgets: int = 3,
                   time_limit: float = 60.0) -> tuple[list[dict[str, Any]], str]:
     """The exact adaptive (closed-loop) optimum for station budgets ``K_min .. K_min + budgets - 1``
-    (``K_min`` = the deterministic minimum), flown on the same draws; ``("", note)`` when
-    :mod:`baselines.adaptive` is not available."""
-    import importlib.util
-
+    (``K_min`` = the deterministic minimum), flown on the same draws; ``([], note)`` when none is asked for or no route exists."""
     if budgets <= 0:
         return [], "adaptive rows not requested"
-    if importlib.util.find_spec("baselines.adaptive") is None:
-        return [], "baselines.adaptive is not available in this checkout"
-    from baselines.adaptive import deterministic_minimum, solve_adaptive
+    from baselines.adaptive import AdaptiveChoice, deterministic_minimum, solve_adaptive
 
     kmin = deterministic_minimum(instance)
     if kmin is None:

@@ -39,7 +39,7 @@ from typing import Any
 import numpy as np
 import torch as th
 
-from baselines.adaptive import deterministic_minimum, solve_adaptive
+from baselines.adaptive import AdaptiveChoice, deterministic_minimum, solve_adaptive
 from baselines.heuristics import (
     FlightState,
     GreedyChoice,
@@ -56,7 +56,6 @@ from uavgbs_env.instance import Instance
 
 from .config import FAILURE_TEACHERS, TEACHERS
 from .envs import make_env
-from .evaluate import AdaptiveChoice
 from .policy import REQUIRED_KEYS, CandidatePolicy
 
 EXPLORE = 0.3
@@ -119,6 +118,7 @@ def adaptive_teacher(instance: Instance, time_limit: float) -> tuple[Callable[[I
     info = {"status": "optimal", "budget": best.budget, "success_probability": best.success_probability,
             "expected_length_given_success": best.expected_length_given_success,
             "seconds": time.perf_counter() - t0}
+    assert best.policy is not None  # both branches above keep a policy
     return AdaptiveChoice(best.policy), info
 
 

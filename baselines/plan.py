@@ -120,15 +120,17 @@ def check_solve_args(order: str, prob_model: str, p_min: float | None) -> None:
         raise ArgumentError(f"p_min={p_min!r} must be a probability in [0, 1]")
 
 
-def check_time_limit(time_limit: float | None, name: str = "time_limit") -> float | None:
-    """The one check of a solver time limit (labels, MILP, adaptive, the CLI): ``None``
-    (no limit) or a finite number of seconds > 0; ``0``, negatives, NaN and infinity are
-    refused with the same message."""
-    if time_limit is None:
-        return None
+def check_time_limit(time_limit: float | None, name: str = "time_limit", allow_zero: bool = False) -> float | None:
+    """The one check of a time limit (labels, MILP, adaptive, every CLI option of seconds):
+    ``None`` (no limit) or a finite number of seconds > 0; ``0``, negatives, NaN and
+    infinity are refused with the same message. ``allow_zero``: 0 is accepted too (it
+    means "skip", e.g. ``--adaptive-time-limit 0``)."""
+    if time_limit is None or (allow_zero and time_limit == 0 and not isinstance(time_limit, bool)):
+        return None if time_limit is None else 0.0
     if isinstance(time_limit, bool) or not isinstance(time_limit, (int, float)) \
             or not math.isfinite(time_limit) or time_limit <= 0:
-        raise ArgumentError(f"{name}={time_limit!r}: must be a finite number of seconds > 0 (omit it for no limit)")
+        what = ">= 0 (0: skip them)" if allow_zero else "> 0 (omit it for no limit)"
+        raise ArgumentError(f"{name}={time_limit!r}: must be a finite number of seconds {what}")
     return float(time_limit)
 
 

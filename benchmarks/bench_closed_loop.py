@@ -56,11 +56,10 @@ def clone_of_the_ceiling(a, log=print) -> tuple[object, dict]:
 
     import agents
     from agents.envs import make_env
-    from agents.evaluate import AdaptiveChoice
     from agents.imitation import _episode, _fit
     from agents.policy import REQUIRED_KEYS
     from agents.rollout import Agent
-    from baselines.adaptive import closed_loop_ceiling
+    from baselines.adaptive import AdaptiveChoice, closed_loop_ceiling
     from baselines.labels import is_feasible
     from uavgbs_env.distribution import failure_heavy_instance
 

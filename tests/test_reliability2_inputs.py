@@ -148,10 +148,10 @@ def test_adaptive_time_limit_must_be_finite_and_non_negative(value):
     code, _, err = cli("label", "--suite", "gen200-ds1", "--limit", "1", "--adaptive-time-limit", value)
     assert code == EXIT_USAGE
     one_line(err, "--adaptive-time-limit", "--help")
-    from uavgbs.labelling import check_adaptive_time_limit
+    from baselines.plan import check_time_limit
 
-    with pytest.raises(UsageError):
-        check_adaptive_time_limit(float("nan"))
+    with pytest.raises(ArgumentError, match="--adaptive-time-limit"):
+        check_time_limit(float("nan"), "--adaptive-time-limit", allow_zero=True)
 
 
 def test_benchmark_seed_and_episodes_bounds(tmp_path):
@@ -178,7 +178,8 @@ def test_fly_episodes_are_bounded_and_drawn_in_blocks(monkeypatch):
 
 
 def test_fly_time_limit_stops_and_reports_the_episodes_flown():
-    code, out, err = cli("fly", "--policy", "greedy", "--episodes", "10000000", "--time-limit", "1", "--json")
+    # the limit counts from the start (imports included): 6 s leave time for some episodes on a loaded machine
+    code, out, err = cli("fly", "--policy", "greedy", "--episodes", "10000000", "--time-limit", "6", "--json")
     assert code == EXIT_LIMIT, err
     res = json.loads(out)
     assert res["stopped"] == "time_limit" and 0 < res["episodes"] < 10_000_000 and res["episodes_asked"] == 10_000_000
@@ -202,6 +203,44 @@ def test_fly_adaptive_huge_budget_honours_the_time_limit():
     code, _, err = cli("fly", "--instance", "generated:20:1", "--policy", "adaptive:99999999999999999999",
                        "--episodes", "20", "--time-limit", "60", "--json")
     assert code == 0, err
+
+
+@pytest.mark.slow  # run by `pytest -m slow` (.ci/run)
+def test_fly_time_limit_is_of_the_whole_process_on_a_contest_dataset(data_dir):
+    """``--time-limit`` counts from the start of the command line (imports, instance loading) and
+    keeps a reserve for the exit: the exact search on dataset 1 with an absurd budget stops in
+    time (it ran to 12.8-16.7 s for a 10 s limit when the search looked at the clock every 64
+    states and the limit started after the imports). The 1.25 factor is slack for a loaded
+    machine, not a speed claim."""
+    import time
+
+    from uavgbs.args import EXIT_RESERVE
+
+    data = data_dir / "contest2019_dataset1.csv"
+    t0 = time.perf_counter()
+    code, _, err = cli("fly", "--instance", data, "--preset", "ds1", "--policy", "adaptive:99999999999999999999",
+                       "--time-limit", "5")
+    wall = time.perf_counter() - t0
+    assert code == EXIT_LIMIT, err
+    one_line(err, "--time-limit", "before a policy")
+    assert wall < 5 * 1.25, wall
+    assert EXIT_RESERVE < 5
+
+
+def test_the_deadline_of_a_whole_run_counts_from_the_package_import():
+    import time
+
+    import uavgbs
+    from uavgbs.args import EXIT_RESERVE, deadline, remaining
+
+    assert deadline(None) is None and remaining(None) is None
+    assert deadline(10.0) == pytest.approx(uavgbs.STARTED + 10.0 - EXIT_RESERVE)
+    assert deadline(1.0) == pytest.approx(uavgbs.STARTED + 0.9)  # the reserve: at most a tenth
+    before = time.perf_counter()
+    left = remaining(1e6)  # this process imported uavgbs a while ago: a limit it has not used up
+    after = time.perf_counter()
+    assert left is not None and 1e6 - 0.5 - (after - uavgbs.STARTED) <= left <= 1e6 - 0.5 - (before - uavgbs.STARTED)
+    assert remaining(1e-9) == 1e-3  # never 0: a solver given 0 would refuse it
 
 
 def test_budget_zero_refused_the_same_way_everywhere():
@@ -370,10 +409,10 @@ def test_a_bad_pretrained_manifest_is_one_model_error(tmp_path, monkeypatch, man
 def test_time_limit_options_are_finite_seconds_or_refused(x):
     import argparse
 
-    from uavgbs.benchmark_cli import _seconds, _seconds_or_zero
-    from uavgbs.labelling import check_adaptive_time_limit
+    from baselines.plan import check_time_limit
+    from uavgbs.args import seconds, seconds_or_zero
 
-    for parse, low_ok in ((_seconds_or_zero, True), (_seconds, False)):
+    for parse, low_ok in ((seconds_or_zero, True), (seconds, False)):
         try:
             v = parse(repr(x) if isinstance(x, float) else str(x))
         except argparse.ArgumentTypeError:
@@ -381,8 +420,8 @@ def test_time_limit_options_are_finite_seconds_or_refused(x):
         else:
             assert np.isfinite(v) and (v > 0 or (low_ok and v == 0))
     try:
-        v = check_adaptive_time_limit(x)
-    except UsageError:
+        v = check_time_limit(x, "--adaptive-time-limit", allow_zero=True)
+    except ArgumentError:
         assert not (np.isfinite(x) and x >= 0)
     else:
         assert v is not None and np.isfinite(v) and v >= 0
@@ -391,7 +430,7 @@ def test_time_limit_options_are_finite_seconds_or_refused(x):
 @given(k=st.integers(-5, 10**30))
 @settings(max_examples=40, deadline=None)
 def test_station_budgets_are_integers_of_at_least_one(k):
-    from uavgbs.cli import check_budget
+    from uavgbs.args import check_budget
 
     if k < 1:
         with pytest.raises(UsageError, match=">= 1"):

@@ -12,4 +12,9 @@ The four layers, imports pointing down only (enforced by import-linter, see
 - :mod:`uavgbs` (L3): CLI, reports, reproduction, benchmark suites.
 """
 
+import time
+
 __version__ = "0.1.0"
+# when this package was first imported (by the command line: before any heavy import), the
+# start of a --time-limit of the whole run (uavgbs.args.deadline)
+STARTED = time.perf_counter()

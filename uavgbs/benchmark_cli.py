@@ -4,56 +4,18 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import shlex
 import sys
 
-
-def _positive(value: str) -> int:
-    try:
-        k = int(value)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{value!r} is not an integer") from None
-    if k < 1:
-        raise argparse.ArgumentTypeError(f"{value!r} must be >= 1")
-    return k
+from .args import positive, remaining, seconds, seconds_or_zero, seed
 
 
 def _workers(value: str) -> int:
     from .backends import MAX_WORKERS
 
-    k = _positive(value)
+    k = positive(value)
     if k > MAX_WORKERS:
         raise argparse.ArgumentTypeError(f"{value!r} must be at most {MAX_WORKERS}")
-    return k
-
-
-def _seconds_or_zero(value: str) -> float:
-    """``--adaptive-time-limit``: a finite number of seconds >= 0 (0: skip)."""
-    try:
-        x = float(value)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{value!r} is not a number") from None
-    if not math.isfinite(x) or x < 0:
-        raise argparse.ArgumentTypeError(f"{value!r} must be a finite number of seconds >= 0 (0: skip them)")
-    return x
-
-
-def _seconds(value: str) -> float:
-    """A time limit: a finite number of seconds > 0."""
-    x = _seconds_or_zero(value)
-    if x == 0:
-        raise argparse.ArgumentTypeError(f"{value!r} must be a finite number of seconds > 0")
-    return x
-
-
-def _seed(value: str) -> int:
-    try:
-        k = int(value)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{value!r} is not an integer") from None
-    if k < 0:
-        raise argparse.ArgumentTypeError(f"{value!r}: the seed must be a non-negative integer")
     return k
 
 
@@ -67,20 +29,20 @@ def _add_run_args(p: argparse.ArgumentParser) -> None:
                    help="folder suites: override one parameter of every file (repeatable)")
     p.add_argument("--skip-bad", action="store_true",
                    help="folder suites: leave out files that cannot be read (each reported) and run the others")
-    p.add_argument("--limit", type=_positive, default=None, metavar="N", help="only the first N instances")
+    p.add_argument("--limit", type=positive, default=None, metavar="N", help="only the first N instances")
     p.add_argument("--backend", choices=("local", "ray"), default="local",
                    help="local: this process (--workers 1) or a process pool; ray: Ray tasks (default: local)")
     p.add_argument("--workers", type=_workers, default=1, metavar="W", help="processes / Ray CPUs (default 1)")
     p.add_argument("--ray-address", default=None, metavar="ADDR",
                    help="join this Ray cluster (e.g. ray://head:10001 or auto) instead of starting a local Ray")
-    p.add_argument("--batch-size", type=_positive, default=None, metavar="B",
+    p.add_argument("--batch-size", type=positive, default=None, metavar="B",
                    help="instances per task (default: about four tasks per worker)")
     p.add_argument("--store", default=None, metavar="FILE.sqlite",
                    help="reference store (default: $UAVGBS_STORE, else ~/.cache/uavgbs/references.sqlite)")
-    p.add_argument("--adaptive-time-limit", type=_seconds_or_zero, default=5.0, metavar="S",
+    p.add_argument("--adaptive-time-limit", type=seconds_or_zero, default=5.0, metavar="S",
                    help="time limit of each adaptive reference; over it the reference is skipped with the reason "
                         "recorded, and computed again by a later run with a larger S (0: skip all; default 5)")
-    p.add_argument("--time-limit", type=_seconds, default=None, metavar="S",
+    p.add_argument("--time-limit", type=seconds, default=None, metavar="S",
                    help="stop building references after S seconds, keeping those done (exit status 3)")
 
 
@@ -94,7 +56,7 @@ def register(subparsers) -> None:
     e = ss.add_parser("export", help="write a suite's instances (JSON with parameters, CSV) and a manifest")
     e.add_argument("name", help="suite name or a folder suite")
     e.add_argument("--out", required=True, metavar="DIR")
-    e.add_argument("--limit", type=_positive, default=None, metavar="N")
+    e.add_argument("--limit", type=positive, default=None, metavar="N")
     e.add_argument("--format", default="json,csv", help="json, csv or json,csv (default)")
     e.set_defaults(func=_cmd_export)
 
@@ -111,10 +73,10 @@ def register(subparsers) -> None:
     _add_run_args(p)
     p.add_argument("--policies", required=True, help="comma-separated, e.g. greedy,beam16,agent:runs/x,mymod:MyPolicy")
     p.add_argument("--failures", action="store_true", help="also fly K closed-loop episodes under failures")
-    p.add_argument("--episodes", type=_positive, default=None, metavar="K",
+    p.add_argument("--episodes", type=positive, default=None, metavar="K",
                    help="failure episodes per instance and policy (with --failures; default 100; at most 100 000)")
-    p.add_argument("--seed", type=_seed, default=0, help="seed of the failure draws (default 0)")
-    p.add_argument("--decision-time-limit", type=_seconds, default=10.0, metavar="S",
+    p.add_argument("--seed", type=seed, default=0, help="seed of the failure draws (default 0)")
+    p.add_argument("--decision-time-limit", type=seconds, default=10.0, metavar="S",
                    help="seconds one decision (act / reset) of a user's policy may take; past it the policy is "
                         "rejected on that instance (default 10)")
     p.add_argument("--out", default="leaderboard", metavar="DIR", help="output folder (default: leaderboard)")
@@ -181,7 +143,7 @@ def _cmd_label(args) -> int:
     _check_ray(args)
     with ReferenceStore(args.store) as st:
         r = label(suite, st, args.limit, args.backend, args.workers, args.ray_address, args.adaptive_time_limit,
-                  args.batch_size, lambda d, t: _progress("label", d, t), args.time_limit, _note)
+                  args.batch_size, lambda d, t: _progress("label", d, t), remaining(args.time_limit), _note)
         refs = [r["refs"][h] for h in r["hashes"]]
         out = {"suite": suite.ident, "instances": len(refs), "computed": r["computed"], "replaced": r["replaced"],
                "seconds": r["seconds"], "solve_seconds": r["solve_seconds"], "store": str(st.path),
@@ -215,7 +177,7 @@ def _cmd_benchmark(args) -> int:
     board = benchmark(suite, specs, episodes=episodes, seed=args.seed, limit=args.limit, backend=args.backend,
                       workers=args.workers, address=args.ray_address, store=args.store,
                       adaptive_time_limit=args.adaptive_time_limit, batch_size=args.batch_size, progress=_progress,
-                      time_limit=args.time_limit, decision_time_limit=args.decision_time_limit, notes=_note)
+                      time_limit=remaining(args.time_limit), decision_time_limit=args.decision_time_limit, notes=_note)
     cmd = "uavgbs " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[1:2] == ["benchmark"] else ""
     paths = write_outputs(board, args.out, cmd)
     if args.json:

@@ -18,69 +18,18 @@ from uavgbs_env.errors import EXIT_INTERRUPTED, EXIT_LIMIT, EXIT_USAGE, LimitErr
 from uavgbs_env.instance import Instance
 from uavgbs_env.params import PRESETS, parse_overrides
 
+from .args import (
+    add_instance_args,
+    check_budget,
+    check_plot,
+    instance_from_args,
+    p_min_type,
+    parse_route,
+    remaining,
+    time_limit,
+)
+
 TEXT_TREE_BRANCHES, TEXT_TREE_DEPTH = 64, 3  # the text tree of --adaptive is cut for larger policies
-
-def add_instance_args(p: argparse.ArgumentParser, required: bool = False) -> None:
-    """The instance options every command shares."""
-    p.add_argument("--instance", default="generated", required=required, metavar="FILE|generated[:N[:SEED]]",
-                   help="instance file (.xlsx, .csv, .json) or a generated instance (default: generated, "
-                        "i.e. 200 stations, seed 0)")
-    p.add_argument("--preset", choices=sorted(PRESETS), default=None,
-                   help="parameter preset (required for .xlsx/.csv files; generated instances default to ds1)")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="NAME=VALUE",
-                   help="override one parameter, e.g. --set alpha1=20 --set p=0.9 (repeatable)")
-
-
-def instance_from_args(args: argparse.Namespace) -> Instance:
-    from uavgbs_env.loaders import resolve_instance
-
-    return resolve_instance(args.instance, preset=args.preset, overrides=parse_overrides(args.overrides))
-
-
-def _parse_route(text: str, option: str = "--route") -> list[int]:
-    parts = text.replace(",", " ").split()
-    try:
-        return [int(x) for x in parts]
-    except ValueError:
-        example = '"0 503 294 612"' if option == "--route" else '"503,294"'
-        raise UsageError(f"{option} {text!r}: expected node ids separated by spaces or commas, e.g. {example}") from None
-
-
-def _parse_p_min(value: str) -> float:
-    try:
-        p = float(value)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{value!r} is not a number") from None
-    if not 0.0 <= p <= 1.0:
-        raise argparse.ArgumentTypeError(f"{value!r} must be a probability in [0, 1]")
-    return p
-
-
-def _time_limit(args: argparse.Namespace) -> float | None:
-    from baselines.plan import check_time_limit
-
-    try:
-        return check_time_limit(args.time_limit, "--time-limit")
-    except ValueError as exc:
-        raise UsageError(str(exc)) from None
-
-
-def _check_plot(path: str | None, what: str = "--plot"):
-    if path is None:
-        return None
-    from uavgbs_env.render import check_figure_path
-
-    return check_figure_path(path, what)
-
-
-def check_budget(k: int, option: str) -> int:
-    """The one rule of a station budget on the command line (``solve --adaptive --budget K``,
-    ``fly --policy adaptive:K``): an integer >= 1 (a budget of 0 is refused, not flown at 0 %).
-    A budget above the instance's station count means that count (the solvers cap it)."""
-    if isinstance(k, bool) or not isinstance(k, int) or k < 1:
-        raise UsageError(f"{option}: a station budget must be an integer >= 1 (got {k})")
-    return k
-
 
 def _print_json(obj) -> None:
     from baselines.plan import strict_json
@@ -95,8 +44,8 @@ DEFAULT_ADAPTIVE_TIME_LIMIT = 600.0  # seconds: --adaptive can search for a long
 def _cmd_solve(args: argparse.Namespace) -> int:
     from baselines.plan import exit_status
 
-    tl = _time_limit(args)
-    plot = _check_plot(args.plot)
+    tl = time_limit(args)
+    plot = check_plot(args.plot)
     if args.adaptive:
         if args.max_stations is not None:
             raise UsageError("--max-stations is for the fixed-route solvers; with --adaptive use --budget K")
@@ -114,7 +63,7 @@ def _cmd_solve(args: argparse.Namespace) -> int:
 
         check_output_file(args.export, "--export")
     inst = instance_from_args(args)
-    plan = SOLVERS[args.method].run(inst, args, tl)
+    plan = SOLVERS[args.method].run(inst, args, remaining(tl))  # the limit is of the whole run
     code = exit_status(plan.status, plan.found)
     if args.json:
         print(plan.to_json())
@@ -171,6 +120,8 @@ def _solve_adaptive(instance: Instance, args: argparse.Namespace, tl: float | No
     if tl is None:
         tl = DEFAULT_ADAPTIVE_TIME_LIMIT
         print(f"uavgbs: --adaptive: time limit {tl:g} s (default; set --time-limit S)", file=sys.stderr)
+    limit, tl = tl, remaining(tl)  # of the whole run: what the imports and loading left
+    assert tl is not None
     t0 = time.perf_counter()
     max_budget = None
     if p_min is not None and p_min >= 1.0:
@@ -199,7 +150,7 @@ def _solve_adaptive(instance: Instance, args: argparse.Namespace, tl: float | No
     if args.json:
         d = res.to_dict()
         if res.status == "time_limit":
-            d.setdefault("reason", f"stopped by the time limit ({tl:g} s) without an answer")
+            d.setdefault("reason", f"stopped by the time limit ({limit:g} s) without an answer")
         _print_json(d)
     else:
         print(res.summary())
@@ -231,9 +182,9 @@ def _cmd_check(args: argparse.Namespace) -> int:
     from uavgbs_env.probability import breaking_stations, exact_probability, paper_probability
     from uavgbs_env.route import simulate
 
-    plot = _check_plot(args.plot)
-    route = _parse_route(args.route, "--route")
-    failed = _parse_route(args.fail, "--fail") if args.fail else []
+    plot = check_plot(args.plot)
+    route = parse_route(args.route, "--route")
+    failed = parse_route(args.fail, "--fail") if args.fail else []
     inst = instance_from_args(args)
     trace = simulate(inst, route, failed=failed)
     nominal_ok = simulate(inst, route).feasible if failed else trace.feasible
@@ -317,7 +268,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("solve", help="exact lexicographic optimum (labels or MILP), or the adaptive optimum")
     add_instance_args(p)
-    p.add_argument("--p-min", type=_parse_p_min, default=None, help="chance constraint: success probability >= P")
+    p.add_argument("--p-min", type=p_min_type, default=None, help="chance constraint: success probability >= P")
     p.add_argument("--prob-model", choices=("exact", "paper"), default="exact",
                    help="probability model of the chance constraint (default: exact)")
     p.add_argument("--order", choices=("count-first", "length-first"), default="count-first",
@@ -343,7 +294,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-stations", type=int, default=None, metavar="K",
                    help="station budget (labels): e.g. with --order length-first, the shortest route with <= K stations")
     p.add_argument("--solver", default="highs", help="Pyomo solver for --method milp (default: highs)")
-    p.add_argument("--time-limit", type=float, default=None, metavar="S", help="time limit in seconds")
+    p.add_argument("--time-limit", type=float, default=None, metavar="S",
+                   help="time limit of the whole run in seconds (start-up and loading count)")
     p.add_argument("--mip-gap", type=float, default=None, help="relative MIP gap for --method milp")
     p.add_argument("--threads", type=int, default=None, help="solver threads for --method milp")
     p.add_argument("--warm-start", action="store_true", help="--method milp: start from the labels solver's route")

@@ -27,6 +27,16 @@ import numpy as np
 from uavgbs_env.errors import UsageError
 from uavgbs_env.instance import Instance
 
+from .args import (
+    add_instance_args,
+    check_budget,
+    check_plot,
+    deadline,
+    instance_from_args,
+    parse_route,
+    remaining,
+    time_limit,
+)
 from .policies import Outcome, Runner, make_runner
 
 
@@ -36,10 +46,8 @@ class RouteRunner(Runner):
     def __init__(self, text: str, instance: Instance):
         from uavgbs_env.route import simulate
 
-        from .cli import _parse_route
-
         self.name = "route"
-        self.route = _parse_route(text, "--policy route:")
+        self.route = parse_route(text, "--policy route:")
         trace = simulate(instance, self.route)
         if not trace.feasible:
             raise UsageError(f"--policy route:...: the route breaks a rule without any failure ({trace.reason})")
@@ -56,16 +64,15 @@ class AdaptiveRunner(Runner):
     """The exact adaptive optimum with budget K, flown as a choice rule."""
 
     def __init__(self, budget: int, instance: Instance, time_limit: float | None):
-        from agents.evaluate import AdaptiveChoice
-        from baselines.adaptive import solve_adaptive
+        from baselines.adaptive import AdaptiveChoice, solve_adaptive
 
         self.name = f"adaptive:{budget}"
         res = solve_adaptive(instance, budget=budget, time_limit=time_limit)
         if res.status == "time_limit":
             from uavgbs_env.errors import LimitError
 
-            raise LimitError(f"--policy adaptive:{budget}: the exact search ran out of --time-limit "
-                             f"{time_limit:g} s before a policy")
+            raise LimitError(f"--policy adaptive:{budget}: the exact search ran out of the --time-limit "
+                             f"({time_limit:.3g} s of it were left for the search) before a policy")
         if res.policy is None:
             raise UsageError(f"--policy adaptive:{budget}: no policy ({res.status}); "
                              f"the budget may be below the fewest stations of any route")
@@ -88,8 +95,6 @@ def make_fly_runner(spec: str, instance: Instance, time_limit: float | None = No
             k = int(spec[len("adaptive:"):])
         except ValueError:
             raise UsageError(f"--policy {spec!r}: expected adaptive:K with K a station budget") from None
-        from .cli import check_budget
-
         return AdaptiveRunner(check_budget(k, f"--policy {spec}"), instance, time_limit)
     return make_runner(spec)
 
@@ -143,24 +148,18 @@ def fly(instance: Instance, runner: Runner, episodes: int, seed: int = 0,
 
 
 def _cmd_fly(args: argparse.Namespace) -> int:
-    from baselines.plan import check_time_limit, strict_json
+    from baselines.plan import strict_json
     from uavgbs_env.errors import EXIT_LIMIT
-
-    from .cli import _check_plot, instance_from_args
 
     if not 1 <= args.episodes <= MAX_EPISODES:
         raise UsageError(f"--episodes {args.episodes}: must be in 1..{MAX_EPISODES:,}")
     if args.seed < 0:
         raise UsageError(f"--seed {args.seed}: the seed must be a non-negative integer")
-    try:
-        tl = check_time_limit(args.time_limit, "--time-limit")
-    except ValueError as exc:
-        raise UsageError(str(exc)) from None
-    plot = _check_plot(args.plot)
-    t0 = time.perf_counter()
+    tl = time_limit(args)  # of the whole run, from the start of the command line (uavgbs.args)
+    plot = check_plot(args.plot)
     inst = instance_from_args(args)
-    runner = make_fly_runner(args.policy, inst, None if tl is None else max(1e-3, tl - (time.perf_counter() - t0)))
-    res = fly(inst, runner, args.episodes, args.seed, deadline=None if tl is None else t0 + tl)
+    runner = make_fly_runner(args.policy, inst, remaining(tl))
+    res = fly(inst, runner, args.episodes, args.seed, deadline=deadline(tl))
     if args.json:
         print(strict_json(res))
     elif res["episodes"]:
@@ -192,8 +191,6 @@ def _plot(inst: Instance, runner: Runner, seed: int, path) -> None:
 
 
 def register(subparsers) -> None:
-    from .cli import add_instance_args
-
     p = subparsers.add_parser("fly", help="closed-loop episodes of a policy under random correction failures")
     add_instance_args(p)
     p.add_argument("--policy", required=True,

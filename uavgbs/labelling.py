@@ -15,7 +15,6 @@ exit status 3).
 
 from __future__ import annotations
 
-import math
 import os
 import time
 from collections.abc import Callable, Sequence
@@ -37,15 +36,6 @@ from .store import (
     verify_reference,
 )
 from .suites import Suite, content_hash
-
-
-def check_adaptive_time_limit(value: float | None, option: str = "--adaptive-time-limit") -> float | None:
-    """``None`` or ``0`` (skip the adaptive references) or a finite number of seconds > 0."""
-    if value is None or value == 0:
-        return value
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
-        raise UsageError(f"{option} {value!r}: must be a finite number of seconds >= 0 (0: skip them)")
-    return float(value)
 
 
 def item_instance(item: Any, suite: Suite | None) -> Instance:
@@ -164,11 +154,8 @@ def label(suite: Suite | Sequence[Instance] | str, store: ReferenceStore, limit:
     "seconds": ...}``; ``notes`` also gets each note as it comes (a replaced reference)."""
     from baselines.plan import check_time_limit
 
-    adaptive_time_limit = check_adaptive_time_limit(adaptive_time_limit)
-    try:
-        time_limit = check_time_limit(time_limit, "--time-limit")
-    except ValueError as exc:
-        raise UsageError(str(exc)) from None
+    adaptive_time_limit = check_time_limit(adaptive_time_limit, "--adaptive-time-limit", allow_zero=True)
+    time_limit = check_time_limit(time_limit, "--time-limit")
     t0 = time.perf_counter()
     deadline = None if time_limit is None else time.time() + time_limit
     su, items = items_of(suite, limit)

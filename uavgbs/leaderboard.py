@@ -51,11 +51,12 @@ from typing import Any
 
 import numpy as np
 
+from baselines.plan import check_time_limit
 from uavgbs_env.errors import UsageError
 from uavgbs_env.instance import Instance
 
 from .backends import batches, run_batches
-from .labelling import check_adaptive_time_limit, item_instance, items_of, label, merge_stats, worker_stats
+from .labelling import item_instance, items_of, label, merge_stats, worker_stats
 from .policies import DECISION_TIME_LIMIT, Outcome, make_runner
 from .store import ADAPTIVE_TIME_LIMIT, ReferenceStore
 from .suites import Suite, content_hash
@@ -172,9 +173,8 @@ def benchmark(suite: Suite | Sequence[Instance] | str, policies: Sequence[Any], 
         raise UsageError(f"--episodes {episodes}: must be in 0..{MAX_EPISODES:,}")
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise UsageError(f"--seed {seed}: the seed must be a non-negative integer")
-    if decision_time_limit is not None and not (math.isfinite(decision_time_limit) and decision_time_limit > 0):
-        raise UsageError(f"--decision-time-limit {decision_time_limit}: must be a finite number of seconds > 0")
-    adaptive_time_limit = check_adaptive_time_limit(adaptive_time_limit)
+    decision_time_limit = check_time_limit(decision_time_limit, "--decision-time-limit")
+    adaptive_time_limit = check_time_limit(adaptive_time_limit, "--adaptive-time-limit", allow_zero=True)
     if not policies:
         raise UsageError("no policies to score")
     names = list(names) if names is not None else [

@@ -260,9 +260,9 @@ def register(subparsers) -> None:
                               description=__doc__.split("\n\n")[0])
     p.add_argument("--config", required=True, metavar="FILE.yaml|FILE.json")
     p.add_argument("--out", default=None, metavar="DIR", help="output folder (default: the config's out)")
-    from .benchmark_cli import _positive
+    from .args import positive
 
-    p.add_argument("--workers", type=_positive, default=None, metavar="W", help="CPUs of the local Ray")
+    p.add_argument("--workers", type=positive, default=None, metavar="W", help="CPUs of the local Ray")
     p.add_argument("--ray-address", default=None, metavar="ADDR", help="join this Ray cluster")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.set_defaults(func=_cmd_sweep)

@@ -104,11 +104,11 @@ from .driver import (
     to_policy,
 )
 from .evaluation import Evaluation, evaluate_policy, monte_carlo_policy
-from .policy import AdaptivePolicy, PolicyError, PolicyNode
+from .policy import AdaptiveChoice, AdaptivePolicy, PolicyError, PolicyNode
 from .search import EPS_L, EPS_P, MARGIN, Search
 
 __all__ = [
-    "EPS_L", "EPS_P", "MARGIN", "STATUSES", "AdaptivePolicy",
+    "EPS_L", "EPS_P", "MARGIN", "STATUSES", "AdaptiveChoice", "AdaptivePolicy",
     "AdaptiveResult", "AdaptiveSolver", "Evaluation", "PolicyError", "PolicyNode", "Search",
     "adaptive_vs_fixed_table", "best_fixed_route", "closed_loop_ceiling", "deterministic_minimum", "evaluate_policy", "fixed_route_levels",
     "monte_carlo_policy", "solve_adaptive", "to_policy",

@@ -234,3 +234,17 @@ class AdaptivePolicy:
             raise PolicyError(f"{path}: not JSON ({exc})") from None
         return cls.from_dict(d)
 
+
+
+class AdaptiveChoice:
+    """An exact adaptive policy as a choice rule of :mod:`baselines.heuristics`
+    (``rule(instance, state) -> next node index or None``), so it flies the same failure
+    draws as every other policy."""
+
+    def __init__(self, policy: AdaptivePolicy) -> None:
+        self.policy = policy
+        self.name = f"adaptive K={policy.budget}"
+
+    def __call__(self, instance, s) -> int | None:
+        nid = self.policy.next_id(instance.ids_of(s.route), instance.ids_of(s.failed))
+        return None if nid is None else instance.index_of(nid)

@@ -161,7 +161,6 @@ class Search:
         self.prev_bits = (1 << len(prev.critical)) - 1 if prev is not None else 0
         self.stats = {"states": 0, "hits": 0, "labels": 0, "options": 0, "pruned": 0}
         self._reachable: dict[tuple[int, float, float, int, bool], bool] = {}
-        self._tick = 0
 
     def thresholds(self, rest: int, safe: bool = False) -> np.ndarray:
         return self.reach.table(rest, safe)
@@ -242,8 +241,7 @@ class Search:
             if e.v <= v <= e.v + e.sv and e.h <= h <= e.h + e.sh:
                 self.stats["hits"] += 1
                 return e
-        self._tick += 1
-        if self._tick & 63 == 0 and time.perf_counter() > self.deadline:
+        if time.perf_counter() > self.deadline:  # every new state: one can take 0.1 s on 600 stations
             raise _Timeout
         self.stats["states"] += 1
         if not self.reachable(j, v, h, r):
@@ -364,7 +362,9 @@ class Search:
         seq = 0
         settled: dict[int, list[tuple[float, int, float, int]]] = {}
         while heap:
-            _, _, lid = heapq.heappop(heap)
+            _, seq_k, lid = heapq.heappop(heap)
+            if seq_k & 255 == 0 and time.perf_counter() > self.deadline:
+                raise _Timeout
             node, lv, lh, used, ln, lm = L_node[lid], L_v[lid], L_h[lid], L_used[lid], L_len[lid], L_mask[lid]
             if node == B:
                 out = []
@@ -429,6 +429,8 @@ class Search:
         settled: dict[int, list[tuple[float, float, int]]] = {}  # node -> (other, len, mask)
         layer = [0]
         for t in range(r + 1):
+            if time.perf_counter() > self.deadline:  # a layer of a large instance: milliseconds
+                raise _Timeout
             nxt: list[int] = []
             rest = r - t - 1
             T = self.thresholds(rest) if rest >= 0 else None
