@@ -225,12 +225,14 @@ def check_samples(instance: Instance, samples: int, option: str = "--samples") -
 
 
 def fly_episodes(agent: Agent, instance: Instance, u: np.ndarray | None, episodes: int = 1,
-                 batch: int = 1024) -> list[Episode]:
+                 batch: int = 1024, envs: dict | None = None) -> list[Episode]:
     """Deterministic episodes of ``agent`` flown together in the batched env, ``batch`` at a time:
     episode ``e`` draws its failures from ``u[e]`` (``u`` (E, n): common random numbers with
     :func:`baselines.heuristics.fly_closed_loop`; ``None``: ``episodes`` episodes, failures off).
     The same episodes as :func:`run_agent` one at a time (one network call per step for the
-    batch; tested)."""
+    batch; tested). ``envs``: a dict the caller keeps to reuse the batched envs (keyed by the
+    instance, the batch size and the failures flag) across calls; without it each call builds
+    its own and closes it."""
     from uavgbs_env.vector_env import UAVGBSVectorEnv
 
     from .policy import REQUIRED_KEYS
@@ -239,8 +241,15 @@ def fly_episodes(agent: Agent, instance: Instance, u: np.ndarray | None, episode
     out: list[Episode] = []
     for lo in range(0, E, batch):
         N = min(batch, E - lo)
-        venv = UAVGBSVectorEnv(num_envs=N, instance=instance, failures=u is not None, observation="compact",
-                               **agent.env_kwargs)
+        key = (id(instance), N, u is not None)
+        venv = envs.get(key) if envs is not None else None
+        if venv is None or venv.instance is not instance:
+            venv = UAVGBSVectorEnv(num_envs=N, instance=instance, failures=u is not None, observation="compact",
+                                   **agent.env_kwargs)
+            if envs is not None:
+                for k in [k for k, v in envs.items() if v.instance is not instance]:
+                    envs.pop(k).close()  # another instance's envs: not needed again
+                envs[key] = venv
         obs, _ = venv.reset(seed=0, options={"failure_draws": u[lo:lo + N]} if u is not None else None)
         ends: list[Episode | None] = [None] * N
         live = np.ones(N, dtype=bool)
@@ -256,7 +265,8 @@ def fly_episodes(agent: Agent, instance: Instance, u: np.ndarray | None, episode
             live &= ~(term | trunc)
             if not live.any():
                 break
-        venv.close()
+        if envs is None:
+            venv.close()
         assert all(x is not None for x in ends)  # max_steps <= n_stations + 1 legs: every episode ends
         out += [x for x in ends if x is not None]
     return out

@@ -214,7 +214,7 @@ def test_fly_time_limit_is_of_the_whole_process_on_a_contest_dataset(data_dir):
     machine, not a speed claim."""
     import time
 
-    from uavgbs.args import EXIT_RESERVE
+    from uavgbs.args import exit_reserve
 
     data = data_dir / "contest2019_dataset1.csv"
     t0 = time.perf_counter()
@@ -224,22 +224,63 @@ def test_fly_time_limit_is_of_the_whole_process_on_a_contest_dataset(data_dir):
     assert code == EXIT_LIMIT, err
     one_line(err, "--time-limit", "before a policy")
     assert wall < 5 * 1.25, wall
-    assert EXIT_RESERVE < 5
+    assert exit_reserve(5) < 5
+
+
+@pytest.mark.parametrize("command", [["solve"], ["solve", "--p-min", "0.8"], ["fly", "--policy", "greedy", "--episodes", "5"]])
+def test_a_leg_graph_over_the_memory_budget_is_refused_before_it_is_built(command):
+    """generated:20000 puts 20 000 stations in the default box: 31.7 M candidate legs, 3.6 GB
+    to build (``solve --p-min 0.8 --time-limit 5`` ran 34.6 s at 3.6 GB; 100 000 stations were
+    killed at 23 GB); the estimate refuses it in one line, exit 2 (``check`` builds no graph: it runs)."""
+    code, _, err = cli(*command, "--instance", "generated:20000", "--time-limit", "5")
+    assert code == EXIT_USAGE, err
+    one_line(err, "generated:20000:0", "candidate legs", "GiB", "leg graph")
+
+
+def test_the_leg_graph_estimate_is_exact_below_the_sample_and_close_above():
+    from scipy.spatial import cKDTree
+
+    from uavgbs_env import leggraph
+    from uavgbs_env.errors import TooLargeError
+    from uavgbs_env.loaders import resolve_instance
+
+    for spec in ("generated:300", "generated:3000:1"):
+        inst = resolve_instance(spec)
+        g = inst.rules.graph
+        r = inst.rules
+        reach = np.where(r.target, np.minimum(r.lim_v, r.lim_h), -np.inf)
+        tree, exact = cKDTree(inst.xyz), 0
+        for rr in np.unique(reach[np.isfinite(reach) & (reach >= 0)]):
+            t = np.flatnonzero(reach == rr)
+            exact += tree.count_neighbors(cKDTree(inst.xyz[t]), float(rr) / r.delta * (1 + 1e-9) + 1e-6)
+        assert g.n_legs <= exact
+        budget = leggraph.MAX_GRAPH_BYTES
+        try:  # a budget just below the exact need refuses it (within the estimate's sampling error)
+            leggraph.MAX_GRAPH_BYTES = int(exact * leggraph.BYTES_PER_CANDIDATE * (0.999 if inst.n < 1024 else 0.8))
+            with pytest.raises(TooLargeError, match="candidate legs"):
+                leggraph.LegGraph(r)
+            leggraph.MAX_GRAPH_BYTES = int(exact * leggraph.BYTES_PER_CANDIDATE * (1.001 if inst.n < 1024 else 1.2))
+            assert leggraph.LegGraph(r).n_legs == g.n_legs
+        finally:
+            leggraph.MAX_GRAPH_BYTES = budget
 
 
 def test_the_deadline_of_a_whole_run_counts_from_the_package_import():
     import time
 
     import uavgbs
-    from uavgbs.args import EXIT_RESERVE, deadline, remaining
+    from uavgbs.args import deadline, exit_reserve, remaining
 
     assert deadline(None) is None and remaining(None) is None
-    assert deadline(10.0) == pytest.approx(uavgbs.STARTED + 10.0 - EXIT_RESERVE)
-    assert deadline(1.0) == pytest.approx(uavgbs.STARTED + 0.9)  # the reserve: at most a tenth
+    reserve = exit_reserve(10.0)
+    assert 0.5 <= reserve <= 2.0  # 0.5 s, 1.5 s once torch is imported; at most a fifth
+    assert deadline(10.0) == pytest.approx(uavgbs.STARTED + 10.0 - reserve)
+    assert deadline(1.0) == pytest.approx(uavgbs.STARTED + 0.8)  # the reserve: at most a fifth
     before = time.perf_counter()
     left = remaining(1e6)  # this process imported uavgbs a while ago: a limit it has not used up
     after = time.perf_counter()
-    assert left is not None and 1e6 - 0.5 - (after - uavgbs.STARTED) <= left <= 1e6 - 0.5 - (before - uavgbs.STARTED)
+    r = exit_reserve(1e6)
+    assert left is not None and 1e6 - r - (after - uavgbs.STARTED) <= left <= 1e6 - r - (before - uavgbs.STARTED)
     assert remaining(1e-9) == 1e-3  # never 0: a solver given 0 would refuse it
 
 

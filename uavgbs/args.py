@@ -8,6 +8,7 @@ was imported, before any heavy import): imports and instance loading count again
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 
 from uavgbs_env.errors import UsageError
@@ -63,15 +64,24 @@ def time_limit(args: argparse.Namespace) -> float | None:
 
 
 # What the interpreter needs before :data:`STARTED` and after the work (start-up, printing,
-# freeing a large search at exit): measured 0.2-0.45 s with the exact search on dataset 1
-# and 2 (``fly --policy adaptive:<huge> --time-limit 10``); the work stops this much early.
+# freeing a large search, module teardown at exit): measured 0.2-0.45 s with the exact search
+# on dataset 1 and 2 (``fly --policy adaptive:<huge> --time-limit 10``), and 0.6-0.9 s more once
+# torch is loaded (an agent run: ``import torch, sb3_contrib`` exits 0.6-0.9 s slower than with
+# ``os._exit``, load 3-4); the work stops this much early, at most a fifth of the limit.
 EXIT_RESERVE = 0.5
+TORCH_EXIT_RESERVE = 1.0
+
+
+def exit_reserve(limit: float) -> float:
+    """The seconds the work of a ``limit``-second run leaves for the exit (see above)."""
+    need = EXIT_RESERVE + (TORCH_EXIT_RESERVE if "torch" in sys.modules else 0.0)
+    return min(need, 0.2 * limit)
 
 
 def deadline(limit: float | None) -> float | None:
     """The ``time.perf_counter()`` instant the work of a ``--time-limit`` of the whole run must
-    stop: ``limit`` after :data:`STARTED`, less :data:`EXIT_RESERVE` (at most a tenth of it)."""
-    return None if limit is None else STARTED + limit - min(EXIT_RESERVE, 0.1 * limit)
+    stop: ``limit`` after :data:`STARTED`, less :func:`exit_reserve`."""
+    return None if limit is None else STARTED + limit - exit_reserve(limit)
 
 
 def remaining(limit: float | None, floor: float = 1e-3) -> float | None:

@@ -118,14 +118,22 @@ def fly(instance: Instance, runner: Runner, episodes: int, seed: int = 0,
     ok_len: list[float] = []
     ok_count: list[int] = []
     flown, rejected, stopped = 0, 0, None
-    step = FLY_SLICE if type(runner).fly_many is not Runner.fly_many else 1
+    batched = type(runner).fly_many is not Runner.fly_many
+    # the agent flies a slice at once in the batched env (Runner.fly_many): under a deadline the
+    # first slice is one episode and the next ones are sized from the time per episode so far, so a
+    # slice ends before the deadline (1 024 agent episodes on 200 stations: 2-6 s on 2 cores)
+    step = FLY_SLICE if batched and deadline is None else 1  # the first slice also loads the kernels
     for _, block in failure_draw_chunks(instance, episodes, seed):
-        for lo in range(0, block.shape[0], step):
-            if deadline is not None and time.perf_counter() > deadline:
+        lo = 0
+        while lo < block.shape[0]:
+            now = time.perf_counter()
+            if deadline is not None and now > deadline:
                 stopped = "time_limit"
                 break
-            # the agent: a slice at once in the batched env (Runner.fly_many)
-            for out in runner.fly_many(instance, block[lo:lo + step]):
+            chunk = block[lo:lo + step]
+            lo += len(chunk)
+            t_slice = time.perf_counter()
+            for out in runner.fly_many(instance, chunk):
                 flown += 1
                 if not out.success:
                     continue
@@ -135,6 +143,11 @@ def fly(instance: Instance, runner: Runner, episodes: int, seed: int = 0,
                     continue
                 ok_len.append(tr.length)
                 ok_count.append(tr.count)
+            if batched and deadline is not None:
+                per = (time.perf_counter() - t_slice) / max(len(chunk), 1)
+                left = deadline - time.perf_counter()
+                fit = int(min(FLY_SLICE, max(1, 0.5 * left / max(per, 1e-9))))
+                step = 1 << (fit.bit_length() - 1)  # a power of 2: the runner reuses its batched env per size
         if stopped:
             break
     s = len(ok_len)

@@ -171,8 +171,12 @@ class AgentRunner(Runner):
     """A trained MaskablePPO model (deterministic actions)."""
 
     def __init__(self, agent, name: str):
+        import agents
+
+        agents.use_inference_threads()
         self.agent, self.name = agent, name
         self._envs: dict[tuple[int, bool], Any] = {}
+        self._venvs: dict[tuple[int, int, bool], Any] = {}  # fly_many's batched envs, per size
 
     def fly(self, instance: Instance, u: np.ndarray | None, episode: int = -1) -> Outcome:
         from agents.envs import eval_env
@@ -194,7 +198,7 @@ class AgentRunner(Runner):
         from agents.solver import fly_episodes
 
         t0 = time.perf_counter()
-        eps = fly_episodes(self.agent, instance, u)
+        eps = fly_episodes(self.agent, instance, u, envs=self._venvs)
         per = (time.perf_counter() - t0) / max(len(eps), 1)
         return [Outcome(ep.success, list(ep.route), list(ep.failed), ep.reason, per) for ep in eps]
 

@@ -60,6 +60,7 @@ def _agent(inst: Instance, args: argparse.Namespace, tl: float | None) -> Plan:
         raise UsageError("--model '': give a model .zip, a train.py folder, or pretrained")
     check_samples(inst, args.samples)
     agent = agents.load(args.model if args.model is not None else agents.PRETRAINED)
+    agents.use_inference_threads()
     return solve_agent(inst, agent, samples=args.samples, seed=args.seed, multistart=args.multistart,
                        sampling=args.sampling, temperature=args.temperature)  # None: the sampling's default
 

@@ -46,6 +46,11 @@ class ModelError(UAVGBSError):
     """A model file that cannot be loaded (corrupt, truncated, or not one of ours)."""
 
 
+class TooLargeError(UAVGBSError, MemoryError):
+    """An instance or a request whose memory estimate is over the budget (refused before any
+    work, with the estimate: exit status 2)."""
+
+
 class LimitError(Exception):
     """Stopped by a limit the user set (``--time-limit``) before an answer: one line on the
     command line, exit status :data:`EXIT_LIMIT` (what was done is kept, e.g. in the store)."""

@@ -27,6 +27,8 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra, shortest_path
 from scipy.spatial import cKDTree
 
+from .errors import TooLargeError
+
 if TYPE_CHECKING:  # annotations only: imports point instance -> rules -> leggraph, never back
     from .instance import Instance
     from .rules import Rules
@@ -36,6 +38,15 @@ LENGTH_GRID = 16  # error grid points per station of the length-to-go relaxation
 ROBUST_GRID = 64  # the same for the failure-robust relaxation (LegGraph.robust_length_to_go): coarser grids
 #                   admit routes that are not there (measured, robust_length_greedy: with 16 dataset 2 drops to
 #                   0.19 success; with 32, 736 of 800 held-out failure episodes against 766 with 64)
+
+
+# Building the graph holds about this many bytes per candidate pair from the k-d trees (pairs,
+# filtered copies, distances, the sort: 113 measured as peak RSS on generated:20000, 31.7 M
+# pairs, 3.6 GB); a graph whose estimate is over MAX_GRAPH_BYTES is refused before it is built
+# (density-preserving 100 000 stations, bench_scale: 5.6 M legs, fits).
+BYTES_PER_CANDIDATE = 120
+MAX_GRAPH_BYTES = 3 * 2**29  # 1.5 GiB: with the solver's own memory, a command stays under 2 GB
+ESTIMATE_SAMPLE = 1024  # source nodes sampled (evenly spaced) for the estimate; all of them below that
 
 
 def length_bins(e: np.ndarray, inv_step: np.ndarray, grid: int = LENGTH_GRID) -> np.ndarray:
@@ -81,6 +92,23 @@ def order_to_b(instance: Instance) -> np.ndarray:
     return np.concatenate([[instance.dest], order[order != instance.dest]]).astype(np.int64)
 
 
+def _check_size(instance: Instance, xyz: np.ndarray, queries) -> None:
+    """Refuse (:class:`TooLargeError`) a graph whose candidate pairs would need more than
+    :data:`MAX_GRAPH_BYTES` to build: counted exactly on up to :data:`ESTIMATE_SAMPLE` evenly
+    spaced source nodes and scaled to all ``n`` (milliseconds; exact below the sample size)."""
+    n = len(xyz)
+    sample = np.unique(np.linspace(0, n - 1, min(n, ESTIMATE_SAMPLE)).astype(np.int64))
+    per = sum(int(t_tree.query_ball_point(xyz[sample], radius, return_length=True).sum())
+              for _, t_tree, radius in queries)
+    est = per * n / max(len(sample), 1)
+    need = est * BYTES_PER_CANDIDATE
+    if need > MAX_GRAPH_BYTES:
+        raise TooLargeError(f"{instance.name}: {n:,} nodes with about {est / 1e6:,.1f} M candidate legs need about "
+                            f"{need / 2**30:.1f} GiB to build the leg graph (limit {MAX_GRAPH_BYTES / 2**30:g} GiB): "
+                            f"too dense (a smaller box or fewer stations; generated:N:SEED:contest keeps the contest's "
+                            f"density)")
+
+
 class LegGraph:
     """CSR arrays of the flyable legs of ``rules.instance`` under ``rules`` (given the rules,
     so this module imports neither :mod:`uavgbs_env.rules` nor :mod:`uavgbs_env.instance`).
@@ -112,11 +140,14 @@ class LegGraph:
             # candidate pairs from k-d trees, one query per distinct reach (one per node kind:
             # V, H, B), each with its own radius; generous radii, the exact test below decides
             tree = cKDTree(xyz)
-            srcs, dsts = [], []
+            queries = []
             for r in np.unique(reach[np.isfinite(reach) & (reach >= 0)]):
                 targets = np.flatnonzero(reach == r)
-                radius = float(r) / self.delta * (1 + 1e-9) + 1e-6
-                pairs = tree.sparse_distance_matrix(cKDTree(xyz[targets]), radius, output_type="ndarray")
+                queries.append((targets, cKDTree(xyz[targets]), float(r) / self.delta * (1 + 1e-9) + 1e-6))
+            _check_size(instance, xyz, queries)
+            srcs, dsts = [], []
+            for targets, t_tree, radius in queries:
+                pairs = tree.sparse_distance_matrix(t_tree, radius, output_type="ndarray")
                 srcs.append(pairs["i"].astype(np.int64))
                 dsts.append(targets[pairs["j"]])
             src = np.concatenate(srcs) if srcs else np.zeros(0, dtype=np.int64)
