@@ -27,9 +27,14 @@ search space (A* with a consistent heuristic).
 popped first, so ``g(a) <=_lex g(b)``, which the lexicographic sum preserves under any
 common completion; (ii) ``a``'s nominal errors are <= ``b``'s on both axes, so every
 completion feasible for ``b`` is feasible for ``a``; (iii) ``a``'s probability state is at
-least as good under every completion (exact model: the per-axis distributions of the
-current error stochastically dominate ``b``'s, and the future success of an axis is a
-non-increasing function of its error; paper model: no smaller log-probability of the stations already counted as
+least as good under every completion (exact model: with ``r_x`` the smallest ratio over
+``t`` of ``a``'s to ``b``'s mass on errors ``[0, t]`` of axis ``x``
+(:func:`~uavgbs_env.probability.atoms_ratio`), ``r_v r_h >= 1``: the future success of an
+axis is a non-increasing function of its error, so ``a``'s expected future success on axis
+``x`` is at least ``r_x`` times ``b``'s under every completion, and the two axes are
+independent, so the route's success probability multiplies them; per-axis stochastic
+dominance is the case ``r_v, r_h >= 1``, and a shortfall on one axis may be made up on the
+other, which with per-station ``p_j`` (masses rarely tie) is what keeps the fronts small; paper model: no smaller log-probability of the stations already counted as
 breaking, each pending lone-failure scenario has no larger error, and under every set of
 pending scenarios that may still break, ``a`` keeps at least ``b``'s log-probability); and (iv) ``a``'s
 visited critical stations are a subset of ``b``'s. A dominated label is discarded: some
@@ -48,7 +53,11 @@ they are detected on the returned route and excluded exactly.
 Chance constraint
 -----------------
 The success probability can only fall along a route (failure patterns only die), so a
-label below ``p_min`` is pruned. Exact model: per axis the distribution of the current
+label below ``p_min`` is pruned. A failure pattern whose error on leaving a node is above
+:meth:`~uavgbs_env.leggraph.LegGraph.survival_limits` there breaks on every route from that
+node (an upper bound over the leg graph, rule 5 relaxed, tested by brute force): the exact
+model drops its atom at once and the paper model counts its lone failure as breaking at
+once, so the pruning and the dominance see the probability that can still be had. Exact model: per axis the distribution of the current
 error over surviving failure patterns, as atoms (:mod:`uavgbs_env.probability`). Paper
 model: the sum of ``log p_j`` over the stations whose lone failure already broke the
 route (``b log p`` with one scalar ``p``), and per axis the error (and ``log p_j``) of the
@@ -74,12 +83,15 @@ from uavgbs_env.probability import (
     atoms_dominate,
     atoms_leg,
     atoms_mass,
+    atoms_ratio,
     log_p,
     paper_log_floor,
 )
 from uavgbs_env.rules import H_AXIS, V_AXIS, Rules
 
 from .plan import Plan, check_solve_args, check_time_limit, make_plan
+
+SURVIVAL_SLACK = 1e-9  # on LegGraph.survival_limits: rounding never drops an atom that may survive
 
 
 def hop_lower_bounds(rules: Rules) -> np.ndarray:
@@ -116,6 +128,10 @@ class _Exact:
         self.initial = (((0.0, 1.0),), ((0.0, 1.0),), 1.0, 1.0)
         # Python scalars of the per-node limits and axes (the same values; faster per label)
         self.lim_v, self.lim_h, self.corr = rules.lim_v.tolist(), rules.lim_h.tolist(), rules.corr_axis.tolist()
+        # atoms above these on leaving a node break on every route from there: dropped at once
+        # (slack: a kept atom is only ever one that might survive)
+        surv = rules.graph.survival_limits() + SURVIVAL_SLACK
+        self.surv_v, self.surv_h = surv[0].tolist(), surv[1].tolist()
 
     def step(self, extra, i, j, g, va, ha, nv, nh):
         r = self.rules
@@ -126,6 +142,12 @@ class _Exact:
             av = atoms_correct(av, r, j)
         elif axis == H_AXIS:
             ah = atoms_correct(ah, r, j)
+        if av and av[-1][0] > self.surv_v[j]:  # atoms sorted by error
+            t = self.surv_v[j]
+            av = tuple(x for x in av if x[0] <= t)
+        if ah and ah[-1][0] > self.surv_h[j]:
+            t = self.surv_h[j]
+            ah = tuple(x for x in ah if x[0] <= t)
         mv, mh = atoms_mass(av), atoms_mass(ah)
         if mv * mh < self.p_min - EPS_P:
             return None, False
@@ -133,8 +155,15 @@ class _Exact:
 
     def dominates(self, a, b, nva, nha, nvb, nhb) -> bool:
         # the total masses first: a cheap necessary condition of the dominance (its last step)
-        return (a[2] >= b[2] - 1e-12 and a[3] >= b[3] - 1e-12
-                and atoms_dominate(a[0], b[0]) and atoms_dominate(a[1], b[1]))
+        if (a[2] >= b[2] - 1e-12 and a[3] >= b[3] - 1e-12
+                and atoms_dominate(a[0], b[0]) and atoms_dominate(a[1], b[1])):
+            return True
+        # across the axes: success is the product of the two axes' futures, so a shortfall on
+        # one axis may be made up on the other (the product of the masses: necessary)
+        if a[2] * a[3] < b[2] * b[3] - 1e-12:
+            return False
+        rv = atoms_ratio(a[0], b[0])
+        return rv > 0 and rv * atoms_ratio(a[1], b[1]) >= 1.0 - 1e-12
 
     def probability(self, extra) -> float:
         return extra[2] * extra[3]
@@ -152,6 +181,9 @@ class _Paper:
         self.log_p = [log_p(q) for q in rules.p_list]
         self.risky = rules.risky.tolist()
         self.initial = (-1.0, -1.0, 0.0, 0.0, 0.0)
+        # a pending scenario above these on leaving a node breaks on every route from there
+        surv = rules.graph.survival_limits() + SURVIVAL_SLACK
+        self.surv_v, self.surv_h = surv[0].tolist(), surv[1].tolist()
 
     def step(self, extra, i, j, g, va, ha, nv, nh):
         r = self.rules
@@ -171,6 +203,12 @@ class _Paper:
             pv, lv = (float(r.residual(va)), self.log_p[j]) if self.risky[j] else (-1.0, 0.0)
         elif axis == H_AXIS:
             ph, lh = (float(r.residual(ha)), self.log_p[j]) if self.risky[j] else (-1.0, 0.0)
+        if pv > self.surv_v[j]:  # broken whatever follows: counted now
+            lp, pv, lv = lp + lv, -1.0, 0.0
+        if ph > self.surv_h[j]:
+            lp, ph, lh = lp + lh, -1.0, 0.0
+        if lp < self.floor:
+            return None, False
         return (pv, ph, lp, lv, lh), True
 
     def dominates(self, a, b, nva, nha, nvb, nhb) -> bool:

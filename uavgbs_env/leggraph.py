@@ -187,6 +187,52 @@ class LegGraph:
             self.__dict__["_hops"] = hops
         return hops
 
+    def survival_limits(self) -> np.ndarray:
+        """(2, n) float: ``T[x, j]``, an upper bound on the error on axis ``x`` (0 = v, 1 = h)
+        that any failure pattern can carry *on leaving* node ``j`` and still pass the next
+        arrival that corrects ``x`` or is B (``-inf``: none can; ``inf`` at B). A failure pattern
+        whose error on ``x`` exceeds ``T[x, j]`` breaks at some later arrival on every route
+        from ``j``: a chance-constrained search may count it as lost at ``j`` already.
+
+        Why it is an upper bound: a route from ``j`` flies legs ``j -> k1 -> ... -> km`` up to
+        the first ``km`` that corrects ``x`` or is B; the error on ``x`` only grows on the way
+        (nothing corrects it) and must pass every arrival limit, so
+        ``e <= min over t of (lim_x(k_t) - growth(j..k_t))``. With ``U(k) = lim_x(k)`` at a node
+        correcting ``x`` or at B, else ``min(lim_x(k), T[x, k])``, the recursion
+        ``T[x, j] = max over legs j -> k of U(k) - growth(j, k)`` (legs outside the leg graph
+        exist for no state) is iterated downward from ``inf``: every iterate bounds the true
+        value from above (rule 5 relaxed), so stopping after a fixed number of rounds is safe.
+        Failures (rule 6) only add to the errors and the correction at a node it corrects is
+        not needed to succeed: the bound holds for every pattern. Computed once (cached)."""
+        hit = self.__dict__.get("_survival")
+        if hit is not None:
+            return hit
+        rules = self.rules
+        n, dest = self.n, self.instance.dest
+        dst, g = self.indices, self.growth
+        has = self.out_degree > 0
+        rows = self.indptr[:-1][has]
+        live = np.isfinite(self.hop_bounds())[dst]  # legs into nodes from which B is reachable
+        out = np.full((2, n), -np.inf)
+        for x, lim in enumerate((rules.lim_v, rules.lim_h)):
+            ends = (rules.corr_axis == x) | (np.arange(n) == dest)
+            t = np.full(n, np.inf)
+            t[~has] = -np.inf
+            t[dest] = np.inf
+            for _ in range(max(n, 64)):  # a round follows one more leg; every iterate is a bound
+                u = np.where(ends, lim, np.minimum(lim, t))
+                new = np.full(n, -np.inf)
+                if dst.size:
+                    new[has] = np.maximum.reduceat(np.where(live, u[dst] - g, -np.inf), rows)
+                new[dest] = np.inf
+                if np.array_equal(new, t):
+                    break
+                t = new
+            out[x] = t
+        out.setflags(write=False)
+        self.__dict__["_survival"] = out
+        return out
+
     def to_go_tables(self, levels: int = TO_GO_LEVELS, safe: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(best, via, second)``, each (n, levels + 1): the stations-to-go thresholds of
         every leg into every node, stored per node (:func:`gather_to_go` reads them; the

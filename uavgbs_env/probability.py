@@ -78,6 +78,26 @@ def atoms_dominate(a: Atoms, b: Atoms, eps: float = 1e-12) -> bool:
     return True
 
 
+def atoms_ratio(a: Atoms, b: Atoms) -> float:
+    """``min over t`` of (mass of ``a`` on [0, t]) / (mass of ``b`` on [0, t]), over the ``t``
+    where ``b`` has mass (``inf`` when ``b`` has none): the largest ``r`` with
+    ``E_a[f] >= r E_b[f]`` for every non-increasing ``f >= 0`` (such an ``f`` is a non-negative
+    combination of the indicators of [0, t], and the ratio of two such combinations is at
+    least the smallest ratio of their terms; between ``b``'s atoms its mass is constant and
+    ``a``'s can only grow, so ``b``'s atoms are the only ``t`` to check).
+    :func:`atoms_dominate` is ``atoms_ratio >= 1`` up to its tolerance."""
+    ia, fa, fb, r = 0, 0.0, 0.0, math.inf
+    for e, m in b:
+        fb += m
+        while ia < len(a) and a[ia][0] <= e:
+            fa += a[ia][1]
+            ia += 1
+        q = fa / fb
+        if q < r:
+            r = q
+    return r
+
+
 # -- route probabilities -----------------------------------------------------------------------
 def exact_probability(instance: Instance, route: Sequence[int], ids: bool = True) -> float:
     """The true success probability of ``route`` (0 when it is infeasible without failures)."""

@@ -1,0 +1,119 @@
+"""The label solver's chance-constraint pruning (issue 32's speed work) keeps it exact.
+
+Two pieces, each checked on its own and then against the solver with it switched off:
+``LegGraph.survival_limits`` (a failure pattern whose error on leaving a node is above the
+bound breaks on every route from there: the exact model drops its atom, the paper model
+counts its lone failure as breaking, at once) and ``atoms_ratio`` (the cross-axis dominance
+of the exact model: a shortfall on one axis made up on the other).
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import numpy as np
+import pytest
+from reference_instances import small_instance
+
+import baselines.labels as labels
+from baselines.bruteforce import enumerate_routes
+from uavgbs_env.generator import with_reliability
+from uavgbs_env.probability import atoms_dominate, atoms_ratio
+from uavgbs_env.route import simulate
+
+
+def _instances():
+    """(instance, its elementary feasible routes): six small instances few enough routes to
+    enumerate, each with the scalar p and with per-station p_j."""
+    out, seed = [], 0
+    while len(out) < 12:
+        inst = small_instance(seed)
+        seed += 1
+        try:
+            routes = enumerate_routes(inst, max_routes=3_000)
+        except RuntimeError:  # too many routes for a test
+            continue
+        out.append((inst, routes))
+        out.append((with_reliability(inst, "uniform:0.4,0.95", seed), routes))
+    return out
+
+
+CASES = _instances()
+INSTANCES = [inst for inst, _ in CASES]
+
+
+@pytest.mark.parametrize("k", range(0, len(CASES), 2))  # the bound does not read p: the scalar copies
+def test_survival_limits_bound_every_succeeding_failure_pattern(k):
+    """Brute force: on 300 elementary feasible routes (every one where there are fewer), under
+    every failure pattern of up to 4 of its problem stations that still reaches B, the errors
+    on leaving each node are within the bound (so no pattern that can succeed is ever
+    dropped); and the bound is not vacuous."""
+    inst, routes = CASES[k]
+    surv = inst.rules.graph.survival_limits() + labels.SURVIVAL_SLACK
+    checked = 0
+    for route in routes[:: max(1, len(routes) // 300)]:
+        risky = [j for j in route if inst.rules.can_fail(j)]
+        for m in range(min(len(risky), 4) + 1):
+            for failed in itertools.combinations(risky, m):
+                tr = simulate(inst, route, failed=failed, ids=False)
+                if not tr.feasible:
+                    continue
+                for i, leg in zip(route[1:-1], tr.legs[:-1]):
+                    assert leg.v_after <= surv[0, i] and leg.h_after <= surv[1, i], (route, failed, i)
+                    checked += 1
+    stations = inst.is_station
+    lim = np.stack([inst.rules.lim_v, inst.rules.lim_h])[:, stations]
+    assert (surv[:, stations] < lim).any()  # tighter than the arrival limits somewhere
+    assert checked > 0 or not routes
+
+
+def test_atoms_ratio_is_the_tight_expectation_bound():
+    """``E_a[f] >= r E_b[f]`` for every non-increasing ``f >= 0``, with equality at an indicator;
+    ``r >= 1`` exactly where ``atoms_dominate`` holds."""
+    rng = np.random.default_rng(0)
+    for _ in range(300):
+        def atoms():
+            vals = np.unique(np.round(rng.uniform(0, 10, rng.integers(1, 5)), 1))
+            return tuple((float(e), float(m)) for e, m in zip(vals, rng.uniform(0.05, 0.5, vals.size)))
+        a, b = atoms(), atoms()
+        r = atoms_ratio(a, b)
+        grid = sorted({e for e, _ in a} | {e for e, _ in b})
+        for _ in range(20):
+            f = np.sort(rng.uniform(0, 1, len(grid)))[::-1]
+            fv = dict(zip(grid, f))
+            ea, eb = sum(m * fv[e] for e, m in a), sum(m * fv[e] for e, m in b)
+            assert ea >= r * eb - 1e-12
+        tight = min(sum(m for e, m in a if e <= t) / sum(m for e, m in b if e <= t) for t, _ in b)
+        assert r == pytest.approx(tight)
+        assert (r >= 1.0) == atoms_dominate(a, b, eps=0.0) or abs(r - 1.0) < 1e-9
+
+
+def _solve_all(monkeypatch, on: bool):
+    with monkeypatch.context() as mp:
+        if not on:
+            mp.setattr(labels, "SURVIVAL_SLACK", math.inf)
+            mp.setattr(labels, "atoms_ratio", lambda a, b: 0.0)
+        out = {}
+        for k, inst in enumerate(INSTANCES):
+            for order in ("count-first", "length-first"):
+                for p_min in (0.95, 0.8, 0.64, 0.5, 0.3):
+                    for model in ("exact", "paper"):
+                        plan = labels.solve(inst, order=order, p_min=p_min, prob_model=model)
+                        out[k, order, p_min, model] = (plan.status, plan.count, plan.length, plan.stats["labels"])
+        return out
+
+
+def test_optimum_unchanged_with_the_pruning_on_or_off(monkeypatch):
+    """Same status, count and length (to 1e-6 m) with both pieces on as with both off, over
+    the 12 instances (scalar and per-station p), both orders, five p_min and both models; and they
+    do prune: fewer labels in all, and on some cases."""
+    on, off = _solve_all(monkeypatch, True), _solve_all(monkeypatch, False)
+    fewer = 0
+    for case, (status, count, length, n_labels) in on.items():
+        s0, c0, l0, n0 = off[case]
+        assert (status, count) == (s0, c0), case
+        assert (length is None and l0 is None) or abs(length - l0) < 1e-6, case
+        fewer += n_labels < n0
+    assert fewer > 0
+    assert sum(v[3] for v in on.values()) < sum(v[3] for v in off.values())
