@@ -21,11 +21,17 @@ hop bound (fewest stations from the node to B in a relaxed leg graph, by BFS) an
 straight-line distance to B. Both bounds are consistent (they satisfy the triangle
 inequality along every leg), so ``g + h`` never decreases along a route, in the
 lexicographic order too; hence the first label at B that is popped is optimal for the
-search space (A* with a consistent heuristic).
+search space (A* with a consistent heuristic). Count-first under a chance constraint the
+count bound of a label is the larger of the hop bound and the stations-to-go of its error
+state (:meth:`~uavgbs_env.leggraph.LegGraph.stations_to_go` without its 2-cycle
+elimination, so a lower bound for every walk of the relaxed search space, revisits
+included; a state from which B cannot be reached is dropped); admissible, so the first
+label popped at B is still optimal.
 
 *Dominance.* A label ``a`` at a node dominates ``b`` at the same node when (i) ``a`` was
-popped first, so ``g(a) <=_lex g(b)``, which the lexicographic sum preserves under any
-common completion; (ii) ``a``'s nominal errors are <= ``b``'s on both axes, so every
+popped first and ``g(a) <=_lex g(b)`` (implied by the order when the bound depends on the
+node only, compared explicitly when it reads the error state), which the lexicographic
+sum preserves under any common completion; (ii) ``a``'s nominal errors are <= ``b``'s on both axes, so every
 completion feasible for ``b`` is feasible for ``a``; (iii) ``a``'s probability state is at
 least as good under every completion (exact model: with ``r_x`` the smallest ratio over
 ``t`` of ``a``'s to ``b``'s mass on errors ``[0, t]`` of axis ``x``
@@ -92,6 +98,7 @@ from uavgbs_env.rules import H_AXIS, V_AXIS, Rules
 from .plan import Plan, check_solve_args, check_time_limit, make_plan
 
 SURVIVAL_SLACK = 1e-9  # on LegGraph.survival_limits: rounding never drops an atom that may survive
+STATE_COUNT_BOUND = True  # count-first chance-constrained searches: the error-aware count bound (see _search)
 
 
 def hop_lower_bounds(rules: Rules) -> np.ndarray:
@@ -282,6 +289,11 @@ def _search(rules: Rules, order: str, model, critical: dict[int, int], hop: np.n
     hop_l, d_to_b_l = hop.tolist(), d_to_b.tolist()
     is_station_l = is_station.tolist()
     model_steps = not isinstance(model, _Deterministic)
+    # count-first under a chance constraint: the count bound of each new label reads its error
+    # state too (LegGraph.stations_to_go, rule 5 relaxed in full: admissible for every walk the
+    # relaxation searches); labels then leave a node in key order, not g order, so the
+    # dominance test compares g itself
+    use_stg = STATE_COUNT_BOUND and model_steps and count_first and not budgeted and origin is None
 
     def key(node, k, length):
         hk = 0 if node == dest else hop_l[node]
@@ -299,7 +311,7 @@ def _search(rules: Rules, order: str, model, critical: dict[int, int], hop: np.n
         _, _, _, lid = heapq.heappop(heap)
         node = L_node[lid]
         pops += 1
-        if pops & 1023 == 0 and time.perf_counter() > deadline:
+        if pops & 1023 == 1 and time.perf_counter() > deadline:  # from the first pop on
             stats["pops"] = stats.get("pops", 0) + pops
             return "time"
         if node == dest:
@@ -323,6 +335,7 @@ def _search(rules: Rules, order: str, model, critical: dict[int, int], hop: np.n
             for sid in reversed(settled[node]):
                 if (L_v[sid] <= v and L_h[sid] <= h and (L_mask[sid] & ~mask) == 0
                         and (not check_k or L_k[sid] <= k0)
+                        and (not use_stg or L_k[sid] < k0 or (L_k[sid] == k0 and L_len[sid] <= L_len[lid]))
                         and model.dominates(L_extra[sid], extra, L_v[sid], L_h[sid], v, h)):
                     dominated = True
                     break
@@ -360,6 +373,15 @@ def _search(rules: Rules, order: str, model, critical: dict[int, int], hop: np.n
             js, nv, nh, dl = js[keep], nv[keep], nh[keep], dl[keep]
             g, va, ha = g[keep], va[keep], ha[keep]
         len0 = L_len[lid]
+        if use_stg:
+            st = cj >= 0
+            stg = np.zeros(js.size)
+            if st.any():
+                # the error left on the axis a station does not correct (slack: rounding never
+                # lifts the bound); prev -1: no 2-cycle elimination
+                eo = np.where(cj[st] == V_AXIS, nh[st], nv[st]) - SURVIVAL_SLACK
+                stg[st] = graph.stations_to_go(-1, js[st], eo)
+            hk_l = np.maximum(hop[js], stg).tolist()
         js_l, nv_l, nh_l, dl_l = js.tolist(), nv.tolist(), nh.tolist(), dl.tolist()
         if model_steps:
             g_l, va_l, ha_l = g.tolist(), va.tolist(), ha.tolist()
@@ -378,7 +400,12 @@ def _search(rules: Rules, order: str, model, critical: dict[int, int], hop: np.n
                 m |= 1 << critical[j]
             nid = add(j, kj, lj, vj, hj, new_extra, m, lid)
             seq += 1
-            heapq.heappush(heap, (*key(j, kj, lj), seq, nid))
+            if use_stg:
+                if hk_l[t] == math.inf:  # B unreachable from this state even with revisits
+                    continue
+                heapq.heappush(heap, (kj + hk_l[t], lj + d_to_b_l[j], seq, nid))
+            else:
+                heapq.heappush(heap, (*key(j, kj, lj), seq, nid))
     stats["pops"] = stats.get("pops", 0) + pops
     stats["labels"] = stats.get("labels", 0) + len(L_node)
     return None

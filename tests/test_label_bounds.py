@@ -1,10 +1,11 @@
 """The label solver's chance-constraint pruning (issue 32's speed work) keeps it exact.
 
-Two pieces, each checked on its own and then against the solver with it switched off:
+Three pieces, each checked on its own and then against the solver with them switched off:
 ``LegGraph.survival_limits`` (a failure pattern whose error on leaving a node is above the
 bound breaks on every route from there: the exact model drops its atom, the paper model
 counts its lone failure as breaking, at once) and ``atoms_ratio`` (the cross-axis dominance
-of the exact model: a shortfall on one axis made up on the other).
+of the exact model: a shortfall on one axis made up on the other) and the error-aware count
+bound of count-first chance-constrained searches (``STATE_COUNT_BOUND``).
 """
 
 from __future__ import annotations
@@ -68,6 +69,25 @@ def test_survival_limits_bound_every_succeeding_failure_pattern(k):
     assert checked > 0 or not routes
 
 
+@pytest.mark.parametrize("k", range(0, len(CASES), 2))
+def test_state_count_bound_is_below_every_route(k):
+    """The error-aware count bound of the chance-constrained search (stations_to_go without the
+    2-cycle elimination, at the error left minus the slack) is at most the stations every
+    elementary feasible route still visits after each of its stations, and above the hop
+    bound somewhere (it prunes)."""
+    inst, routes = CASES[k]
+    graph, hop = inst.rules.graph, labels.hop_lower_bounds(inst.rules)
+    above = False
+    for route in routes:
+        tr = simulate(inst, route, ids=False)
+        for pos, (j, leg) in enumerate(zip(route[1:-1], tr.legs[:-1]), start=1):
+            e = leg.h_after if inst.rules.corr_axis[j] == 0 else leg.v_after
+            bound = float(graph.stations_to_go(-1, [j], [e - labels.SURVIVAL_SLACK])[0])
+            assert bound <= len(route) - 2 - pos, (route, j)
+            above |= bound > hop[j]
+    assert above or not routes
+
+
 def test_atoms_ratio_is_the_tight_expectation_bound():
     """``E_a[f] >= r E_b[f]`` for every non-increasing ``f >= 0``, with equality at an indicator;
     ``r >= 1`` exactly where ``atoms_dominate`` holds."""
@@ -93,6 +113,7 @@ def _solve_all(monkeypatch, on: bool):
     with monkeypatch.context() as mp:
         if not on:
             mp.setattr(labels, "SURVIVAL_SLACK", math.inf)
+            mp.setattr(labels, "STATE_COUNT_BOUND", False)
             mp.setattr(labels, "atoms_ratio", lambda a, b: 0.0)
         out = {}
         for k, inst in enumerate(INSTANCES):
@@ -105,7 +126,7 @@ def _solve_all(monkeypatch, on: bool):
 
 
 def test_optimum_unchanged_with_the_pruning_on_or_off(monkeypatch):
-    """Same status, count and length (to 1e-6 m) with both pieces on as with both off, over
+    """Same status, count and length (to 1e-6 m) with the three pieces on as with all off, over
     the 12 instances (scalar and per-station p), both orders, five p_min and both models; and they
     do prune: fewer labels in all, and on some cases."""
     on, off = _solve_all(monkeypatch, True), _solve_all(monkeypatch, False)
