@@ -28,6 +28,7 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices,
 
 from uavgbs_env.distribution import InstanceDistribution
 from uavgbs_env.env import UAVGBSEnv
+from uavgbs_env.errors import ArgumentError
 from uavgbs_env.instance import Instance
 
 from .envs import TRAIN_MAX_STEPS, training_reward
@@ -49,7 +50,7 @@ class MixtureVecEnv(VecEnv):
         self.episodes_per_instance = int(episodes_per_instance)
         self.failure_share = float(failure_share)
         self.max_steps = int(max_steps)
-        self.n_max = int(self.distribution.n_range[1]) + 2
+        self.n_max = int(self.distribution.max_stations) + 2  # A and B besides the stations
         self.seed_value = int(seed)
         self.rngs = [np.random.default_rng([self.seed_value, k]) for k in range(num_envs)]
         self.envs: list[UAVGBSEnv | None] = [None] * num_envs
@@ -125,33 +126,42 @@ class MixtureVecEnv(VecEnv):
         self._actions = np.asarray(actions).reshape(self.num_envs)
 
     def step_wait(self) -> VecEnvStepReturn:
+        """Each slot's env core stepped directly (``UAVGBSEnv.step`` without its per-step checks
+        and info dict: the actions come from the masks, the infos are read at episode ends)."""
         rew = np.zeros(self.num_envs, dtype=np.float32)
         done = np.zeros(self.num_envs, dtype=bool)
         infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
-        for k, env in enumerate(self.envs):
+        zero = np.zeros(1, np.int64)
+        for k, (env, j) in enumerate(zip(self.envs, self._actions.tolist())):
             assert env is not None  # reset() fills every slot
-            obs, r, term, trunc, info = env.step(int(self._actions[k]))
-            rew[k] = r
-            self._ret[k] += r
+            core = env._core
+            if not 0 <= j < core.n:
+                raise ArgumentError(f"slot {k}: action {j} out of range: its instance has {core.n} nodes")
+            r, term, trunc = core._advance(zero, np.array([j]))
+            obs = core._observe()
+            rew[k] = r[0]
+            self._ret[k] += r[0]
             self._len[k] += 1
-            if term or trunc:
+            if term[0] or trunc[0]:
                 done[k] = True
-                infos[k] = finished_info({key: info[key] for key in ("is_success", "count", "length")}, obs,
-                                         bool(trunc and not term), float(self._ret[k]), int(self._len[k]),
-                                         round(time.time() - self._t0, 6))
+                values = {"is_success": bool(core._success[0]), "count": int(core._count[0]),
+                          "length": float(core._length[0])}
+                infos[k] = finished_info(values, {key: v[0] for key, v in obs.items()}, bool(trunc[0] and not term[0]),
+                                         float(self._ret[k]), int(self._len[k]), round(time.time() - self._t0, 6))
                 self._ret[k] = 0.0
                 self._len[k] = 0
                 self._reset_slot(k)
             else:
-                self._put(k, obs)
+                for key, buf in self._obs.items():
+                    buf[k] = obs[key][0]
         return self._copy_obs(), rew, done, infos
 
     def action_masks(self) -> np.ndarray:
         m = np.zeros((self.num_envs, self.n_max), dtype=bool)
         for k, env in enumerate(self.envs):
-            assert env is not None  # reset() fills every slot
-            row = env.action_masks()
-            m[k, :len(row)] = row
+            assert env is not None  # reset() fills every slot (and resets a finished one at once)
+            row = env._core._mask[0]
+            m[k, :row.size] = row
         return m
 
     def close(self) -> None:

@@ -27,6 +27,8 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra, shortest_path
 from scipy.spatial import cKDTree
 
+from . import gridgraph
+
 if TYPE_CHECKING:  # annotations only: imports point instance -> rules -> leggraph, never back
     from .instance import Instance
     from .rules import Rules
@@ -333,9 +335,10 @@ class LegGraph:
         if hit is not None:
             return hit
         n, dest, G = self.n, self.instance.dest, int(grid)
-        step, src, d, ok, nxt, at, S = self._grid_legs(G, robust=False)
+        S = n * G
         M = 2.0 ** max(32, int(np.ceil(np.log2((S + 1) * max(self.max_leg, 1.0) + 1))))
-        key = self._from_b(d + M, ok, nxt, at, S)[:S].reshape(n, G)
+        step, key = self._from_b(G, False, M)
+        key = key[:S].reshape(n, G)
         legs = np.floor(key / M)
         reach = np.isfinite(key)
         length = np.where(reach, key - np.where(reach, legs, 0) * M, np.inf)
@@ -347,12 +350,14 @@ class LegGraph:
         self.__dict__[cache] = out
         return out
 
-    def _grid_legs(self, G: int, robust: bool):
-        """The grid relaxation's state graph (see :meth:`length_to_go`): ``(step, src, d, ok, nxt,
-        at, S)`` over the legs out of stations, ``ok`` (m, G) the admissible (leg, grid point)
-        pairs, ``at`` / ``nxt`` their state indices before / after (``S = n G``: B). With
-        ``robust`` (and ``p < 1``) a leg out of a problem station carries ``cap`` on the axis
-        that station corrects (its worst residual after a failure, :meth:`robust_length_to_go`)."""
+    def _grid_inputs(self, G: int, robust: bool):
+        """The grid relaxation's state graph (see :meth:`length_to_go`) per leg out of a station:
+        ``(step, src, dst, g, g_o, lim_o, lim_u, same, to_b, d, S)``; state ``j G + b`` is
+        "corrected at ``j``, ``b step[j]`` left on the other axis", ``S = n G`` is B. The leg
+        ``j -> k`` is admissible from grid point ``b`` iff ``g_o <= lim_o`` (the axis ``j``
+        corrects, ``k``'s limit) and ``b step[j] + g <= lim_u`` (the other axis); with ``robust``
+        (and ``p < 1``) a leg out of a problem station carries ``cap`` on the axis that station
+        corrects (``g_o``: its worst residual after a failure, :meth:`robust_length_to_go`)."""
         if G < 2:
             raise ValueError(f"the error grid needs at least 2 points, got {G}")
         rules = self.rules
@@ -372,23 +377,37 @@ class LegGraph:
             g_o = g + np.where(rules.risky[src], float(rules.cap), 0.0)
         to_b = dst == dest
         same = (corr[dst] == o) & ~to_b
+        return step, src, dst, g, g_o, lim[o, dst], lim[1 - o, dst], same, to_b, d, n * G
+
+    def _grid_legs(self, G: int, robust: bool):
+        """:meth:`_grid_inputs` as (legs, G) arrays (the numpy path): ``(step, src, d, ok, nxt, at,
+        S)``, ``ok`` the admissible (leg, grid point) pairs, ``at`` / ``nxt`` their state indices
+        before / after."""
+        step, src, dst, g, g_o, lim_o, lim_u, same, to_b, d, S = self._grid_inputs(G, robust)
         e = np.arange(G) * step[src][:, None]  # (m, G) the grid errors at each leg's source
-        ok = (g_o <= lim[o, dst])[:, None] & (e + g[:, None] <= lim[1 - o, dst][:, None])
+        ok = (g_o <= lim_o)[:, None] & (e + g[:, None] <= lim_u[:, None])
         e_next = np.where(same[:, None], e + g[:, None], g_o[:, None])
         b_next = length_bins(e_next, 1.0 / step[dst][:, None], G)
-        S = n * G  # the state index of B
         nxt = np.where(to_b[:, None], S, dst[:, None] * G + b_next)
         at = src[:, None] * G + np.arange(G)
         return step, src, d, ok, nxt, at, S
 
-    @staticmethod
-    def _from_b(weight: np.ndarray, ok: np.ndarray, nxt: np.ndarray, at: np.ndarray, S: int) -> np.ndarray:
-        """(S + 1,) float: the shortest distance from B (state ``S``) to every state of
-        :meth:`_grid_legs`'s graph, its admissible pairs ``ok`` weighing ``weight`` (m,) per
-        leg, by one Dijkstra over the reversed edges (state after -> state before)."""
-        w = np.broadcast_to(weight[:, None], ok.shape)[ok]
-        rev = csr_matrix((w, (nxt[ok], at[ok])), shape=(S + 1, S + 1))
-        return np.asarray(dijkstra(rev, directed=True, indices=S), dtype=float)
+    def _from_b(self, G: int, robust: bool, offset: float = 0.0):
+        """``(step, dist)``: ``dist`` (S + 1,) the shortest distance from B (state ``S``) to every
+        state of the grid graph, each admissible (leg, grid point) pair weighing the leg's
+        metres plus ``offset``, by one Dijkstra over the reversed edges (state after -> state
+        before). The reversed CSR comes from :func:`uavgbs_env.gridgraph.reversed_edges` when
+        compiled, else from :meth:`_grid_legs`: the same edges and weights."""
+        if gridgraph.ENABLED:
+            step, src, dst, g, g_o, lim_o, lim_u, same, to_b, d, S = self._grid_inputs(G, robust)
+            indptr, idx, w = gridgraph.reversed_edges(G, step, src, dst, g, g_o, lim_o, lim_u, same, to_b,
+                                                      d + offset, S)
+            rev = csr_matrix((w, idx, indptr), shape=(S + 1, S + 1))
+        else:
+            step, _, d, ok, nxt, at, S = self._grid_legs(G, robust)
+            w = np.broadcast_to((d + offset)[:, None], ok.shape)[ok]
+            rev = csr_matrix((w, (nxt[ok], at[ok])), shape=(S + 1, S + 1))
+        return step, np.asarray(dijkstra(rev, directed=True, indices=S), dtype=float)
 
     def robust_length_to_go(self, grid: int = ROBUST_GRID) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(after_failure, after_success, step)``, (n, grid) metres each: the shortest length
@@ -416,13 +435,17 @@ class LegGraph:
         if hit is not None:
             return hit
         n, dest, G = self.n, self.instance.dest, int(grid)
-        step, src, d, ok, nxt, at, S = self._grid_legs(G, robust=True)
-        fail = self._from_b(d, ok, nxt, at, S)  # (S + 1,): B last, 0
+        step, fail = self._from_b(G, True)  # (S + 1,): B last, 0
+        S = n * G
         # a successful correction at j: the legs out of j without j's residual, then ``fail``
-        _, src0, d0, ok0, nxt0, at0, _ = self._grid_legs(G, robust=False)
-        val = np.where(ok0, d0[:, None] + fail[nxt0], np.inf).ravel()
-        succ = fail[:S].copy()
-        np.minimum.at(succ, at0.ravel(), val)
+        if gridgraph.ENABLED:
+            _, src0, dst0, g0, _, lim_o, lim_u, same, to_b, d0, _ = self._grid_inputs(G, robust=False)
+            succ = gridgraph.success_min(G, step, src0, dst0, g0, lim_o, lim_u, same, to_b, d0, fail, S)
+        else:
+            _, src0, d0, ok0, nxt0, at0, _ = self._grid_legs(G, robust=False)
+            val = np.where(ok0, d0[:, None] + fail[nxt0], np.inf).ravel()
+            succ = fail[:S].copy()
+            np.minimum.at(succ, at0.ravel(), val)
         after_failure, after_success = fail[:S].reshape(n, G), succ.reshape(n, G)
         after_failure[dest] = after_success[dest] = 0.0
         out = (after_failure, after_success, step)
