@@ -9,6 +9,7 @@ from functools import cached_property
 import numpy as np
 
 from .errors import UAVGBSError
+from .geometry import distance, norms
 from .params import Params
 from .rules import Rules
 
@@ -42,8 +43,7 @@ def distance_matrix(xyz: np.ndarray, name: str = "instance") -> np.ndarray:
         out = np.empty((n, n))
         step = max(1, 2**22 // max(n, 1))
         for a in range(0, n, step):
-            blk = xyz[a:a + step, None, :] - xyz[None, :, :]
-            np.sqrt(np.einsum("ijk,ijk->ij", blk, blk), out=out[a:a + step])
+            out[a:a + step] = norms(xyz[a:a + step, None, :] - xyz[None, :, :])
     except MemoryError:
         raise InstanceError(f"{name}: not enough memory for the {n} x {n} distance matrix "
                             f"({need / 2**30:.1f} GiB)") from None
@@ -180,21 +180,24 @@ class Instance:
 
     def distances(self, i: int, js=None) -> np.ndarray:
         """Distances in metres from node ``i`` to the nodes ``js`` (an index array; ``None``:
-        every node), equal bit for bit to ``dist[i, js]`` (same arithmetic: ``sqrt`` of an
-        ``einsum`` of ``xyz[i] - xyz[j]``) without building :attr:`dist`."""
+        every node), equal bit for bit to ``dist[i, js]`` (the one formula,
+        :mod:`uavgbs_env.geometry`) without building :attr:`dist`."""
         xyz = self.xyz
-        diff = xyz[i] - (xyz if js is None else xyz[np.asarray(js, dtype=np.int64)])
-        return np.sqrt(np.einsum("ij,ij->i", diff, diff))
+        return norms(xyz[i] - (xyz if js is None else xyz[np.asarray(js, dtype=np.int64)]))
 
     def distance(self, i, j):
         """``d(i, j)`` in metres (``dist[i, j]`` bit for bit); ``i`` and ``j`` may be index
         arrays of one shape (pairwise)."""
         if np.ndim(i) == 0 and np.ndim(j) == 0:
-            diff = (self.xyz[int(i)] - self.xyz[int(j)])[None, :]
-            return float(np.sqrt(np.einsum("ij,ij->i", diff, diff))[0])
+            pts = self._points
+            return distance(pts[int(i)], pts[int(j)])
         i, j = np.broadcast_arrays(np.asarray(i, dtype=np.int64), np.asarray(j, dtype=np.int64))
-        diff = (self.xyz[i.ravel()] - self.xyz[j.ravel()])
-        return np.sqrt(np.einsum("ij,ij->i", diff, diff)).reshape(i.shape)
+        return norms(self.xyz[i.ravel()] - self.xyz[j.ravel()]).reshape(i.shape)
+
+    @cached_property
+    def _points(self) -> list[list[float]]:
+        """``xyz`` as Python floats, for :meth:`distance` of one pair."""
+        return self.xyz.tolist()
 
     @cached_property
     def start(self) -> int:

@@ -14,7 +14,7 @@ This is the one representation of which legs exist: the rules (``next_targets``,
 read it; nothing on those paths builds an ``n x n`` matrix.
 
 Distances are computed with the same arithmetic as :attr:`Instance.dist`
-(``sqrt`` of an ``einsum`` of the coordinate differences), so ``dist`` and ``growth``
+(:func:`uavgbs_env.geometry.norms`), so ``dist`` and ``growth``
 equal the dense matrices bit for bit (tested).
 """
 
@@ -29,6 +29,7 @@ from scipy.spatial import cKDTree
 
 from . import gridgraph
 from .errors import TooLargeError
+from .geometry import norms
 
 if TYPE_CHECKING:  # annotations only: imports point instance -> rules -> leggraph, never back
     from .instance import Instance
@@ -41,12 +42,9 @@ ROBUST_GRID = 64  # the same for the failure-robust relaxation (LegGraph.robust_
 #                   0.19 success; with 32, 736 of 800 held-out failure episodes against 766 with 64)
 
 
-# Building the graph holds about this many bytes per candidate pair from the k-d trees (pairs,
-# filtered copies, distances, the sort: 113 measured as peak RSS on generated:20000, 31.7 M
-# pairs, 3.6 GB); a graph whose estimate is over MAX_GRAPH_BYTES is refused before it is built
-# (density-preserving 100 000 stations, bench_scale: 5.6 M legs, fits).
-BYTES_PER_CANDIDATE = 120
-MAX_GRAPH_BYTES = 3 * 2**29  # 1.5 GiB: with the solver's own memory, a command stays under 2 GB
+# bytes held per candidate pair while the graph is built (113 measured: generated:20000, 31.7 M
+# pairs, 3.6 GB peak); an estimate over 1.5 GiB is refused (density-preserving 10^5 stations fit)
+BYTES_PER_CANDIDATE, MAX_GRAPH_BYTES = 120, 3 * 2**29
 ESTIMATE_SAMPLE = 1024  # source nodes sampled (evenly spaced) for the estimate; all of them below that
 
 
@@ -87,8 +85,7 @@ def gather_to_go(best: np.ndarray, via: np.ndarray, second: np.ndarray, prev, no
 
 def order_to_b(instance: Instance) -> np.ndarray:
     """Node indices closest to B first: B, then ascending ``d(j, B)`` (stable)."""
-    diff = instance.xyz - instance.xyz[instance.dest]
-    db = np.sqrt(np.einsum("ij,ij->i", diff, diff))
+    db = norms(instance.xyz - instance.xyz[instance.dest])
     order = np.argsort(db, kind="stable")
     return np.concatenate([[instance.dest], order[order != instance.dest]]).astype(np.int64)
 
@@ -158,8 +155,7 @@ class LegGraph:
             dst = np.tile(np.arange(n, dtype=np.int64), n)
         keep = (src != dst) & rules.target[dst]
         src, dst = src[keep], dst[keep]
-        diff = xyz[src] - xyz[dst]
-        dist = np.sqrt(np.einsum("ij,ij->i", diff, diff))
+        dist = norms(xyz[src] - xyz[dst])
         growth = self.delta * dist
         ok = growth <= reach[dst]
         src, dst, dist, growth = src[ok], dst[ok], dist[ok], growth[ok]
