@@ -28,6 +28,7 @@ ENABLED = AVAILABLE and os.environ.get("UAVGBS_NUMBA", "1") != "0"
 _ONE = np.float32(1.0)
 _E4 = np.float32(1e4)
 _CAP_LEN = np.float32(4.0)
+_CAP_EXCESS = np.float32(10.0)
 _BOUND = np.float32(1000.0)
 _INF = np.float32(np.inf)
 
@@ -77,11 +78,13 @@ def _before(rows, a, b, failures):
 
 @_njit
 def candidates(feas, cur, err32, base, pool, T, LF, nodef, thr, via, len_t, rob, pool32, cfg,
-               cand, cm, cf, outi, outf, mask, col, prev):
+               cand, cm, cf, outi, outf, mask, col, prev, lg):
     """See the module docstring. ``cfg``: (relaxed, failures, to_go, levels, length grid,
     robust grid); outputs ``cand, cm, cf`` (zeroed by the caller), ``outi`` (fewest, number
     feasible), ``outf`` (best relaxed length, best robust length) per slot; ``mask``/``col``
-    are the (N, n) mask and columns, ``prev`` (N, D) last step's feasible targets (-1 pad)."""
+    are the (N, n) mask and columns, ``prev`` (N, D) last step's feasible targets (-1 pad);
+    ``lg`` (N, K, 2): ``1 + |x|`` of the raw planes 25 and 29 (ones elsewhere), for
+    :func:`log_scale`."""
     N, D = feas.shape
     K = cand.shape[1]
     F = cf.shape[2]
@@ -195,6 +198,24 @@ def candidates(feas, cur, err32, base, pool, T, LF, nodef, thr, via, len_t, rob,
             cm[e, q] = 1
             for f in range(F):
                 cf[e, q, f] = rows[o, f]
+            lg[e, q, 0] = abs(rows[o, 25]) + _ONE
+            lg[e, q, 1] = abs(rows[o, 29]) + _ONE
+
+
+@_njit
+def log_scale(cf, lg):
+    """Planes 25 and 29 of ``cf`` from ``lg = log2(1 + |x|)`` (numpy's ``log2``, see the module
+    docstring) and the raw ``x`` in ``cf``: :func:`uavgbs_env.features._length_planes`'s
+    ``sign(x) log2(1 + |x|)``, non-finite -> the cap, clipped to +-cap."""
+    N, K = lg.shape[0], lg.shape[1]
+    for e in range(N):
+        for q in range(K):
+            for k in range(2):
+                f = 25 + 4 * k
+                y = np.float32(np.copysign(lg[e, q, k], cf[e, q, f]))
+                if not np.isfinite(y):
+                    y = _CAP_EXCESS
+                cf[e, q, f] = min(max(y, -_CAP_EXCESS), _CAP_EXCESS)
 
 
 @_njit

@@ -12,7 +12,6 @@ from . import kernels
 from .features import (
     FEATURE_NAMES,
     GLOBAL_NAMES,
-    LENGTH_EXCESS_CAP,
     OBS_BOUND,
     _length_planes,
     _robust_completion,
@@ -161,20 +160,13 @@ class Observer:
         cf = np.zeros((N, K, self._nf), f32)
         outi = np.zeros((2, N), np.int64)
         outf = np.zeros((2, N), f32)
+        lg = np.ones((N, K, 2), f32)
         kernels.candidates(self._feas, self._cur, err32, self._base, self._pool, self._T, self._LF, self._nodef,
                            self._thr, self._via, self._len_t, self._rob, self._pool32, self._kcfg,
-                           cand, cm, cf, outi, outf, self._mask, self._col, self._prev)
+                           cand, cm, cf, outi, outf, self._mask, self._col, self._prev, lg)
         if self.to_go_features:
-            planes = (25, 29) if self.failures else (25,)
-            x = np.ascontiguousarray(cf[:, :, planes])
-            y = np.abs(x)
-            y += f32(1.0)
-            np.log2(y, out=y)
-            np.copysign(y, x, out=y)
-            y[~np.isfinite(y)] = LENGTH_EXCESS_CAP  # no NaN left: the clip is a min and a max
-            np.maximum(y, f32(-LENGTH_EXCESS_CAP), out=y)
-            np.minimum(y, f32(LENGTH_EXCESS_CAP), out=y)
-            cf[:, :, planes] = y
+            np.log2(lg, out=lg)
+            kernels.log_scale(cf, lg)
         n_feas = outi[1]
         self._cand_trunc = n_feas > K
         return cand, cm, cf, n_feas, outi[0], outf[0], outf[1]
