@@ -29,7 +29,7 @@ import numpy as np
 
 from . import kernels
 from .errors import ArgumentError
-from .features import FEATURE_NAMES, EnvConfig, _Draws, _Static
+from .features import FEATURE_NAMES, GLOBAL_NAMES, EnvConfig, _Draws, _Static
 from .flight import fly, start_from
 from .generator import sample_reachable
 from .leggraph import LENGTH_GRID, ROBUST_GRID, TO_GO_LEVELS, leg_graph
@@ -67,37 +67,42 @@ class EnvCore(Observer):
         self.mask_in_observation = cfg.mask_in_observation
         self.reliability_feature = cfg.reliability_feature
         self._nf = F + cfg.reliability_feature  # feature columns (fail_prob last, Observer reads _nf)
-        self._set_max_steps(cfg.max_steps)
         # a spaces.Dict at run time; gymnasium types Dict as Space[dict[str, Space]], so no isinstance narrowing
         self._obs_keys = tuple(cfg.observation_space.spaces)
         s0 = _Static(cfg.first)
         self.n = n = s0.n
         self.E, self.L = s0.E, s0.L
         self._delta = s0.rules.delta
+        self._params_cap = s0.rules.cap
         self.lims_e = np.array(s0.lims_e)
         self.p, self.cap_over_e = s0.p, s0.cap_over_e
         self.start, self.dest = s0.start, s0.dest
+        self._set_max_steps(cfg.max_steps)
         self.P = N if self.generator_config is not None else 1
         self._pool = np.arange(N) if self.P > 1 else np.zeros(N, dtype=np.int64)
         self._base = self._pool * n  # flat node index offset of each slot
         self._alloc_pool(leg_graph(s0.inst).max_degree)
         for k in range(self.P):
             self._set_entry(k, s0)
-        w = self.weights
-        self._wts = np.array([w.station, w.shaping, w.success], float)
-        self._kcfg = np.array([self._relaxed, self.failures, self.to_go_features, TO_GO_LEVELS, LENGTH_GRID,
-                               ROBUST_GRID], np.int64)
         self._draws = _Draws(N)
+        self._need = np.zeros(N, bool)  # the compiled step's slots whose draw buffer is empty
         self._rows = np.arange(N)
         self._gbuf = None
-        self._gconst = None
+        self._gconst = np.array([*np.array(self.lims_e)[[0, 1, 2, 3, 4, 4]], self.p if self.failures else 1.0,
+                                 self.cap_over_e, self.E])
+        self._pending: tuple | None = None  # the compiled step's observation, not yet read
         self._init_state()
 
     def _set_max_steps(self, max_steps: int) -> None:
-        """The truncation and the failure penalty that depends on it."""
+        """The truncation and the failure penalty that depends on it (and the compiled
+        kernels' settings: :func:`uavgbs_env.kernels.step`)."""
         self.max_steps = int(max_steps)
-        w = self.weights.failure
-        self.failure_penalty = float(self.weights.station * self.max_steps + 1) if w is None else float(w)
+        w = self.weights
+        self.failure_penalty = float(w.station * self.max_steps + 1) if w.failure is None else float(w.failure)
+        self._kcfg = np.array([self._relaxed, self.failures, self.to_go_features, TO_GO_LEVELS, LENGTH_GRID,
+                               ROBUST_GRID, self.dest, self.max_steps, V_AXIS, H_AXIS], np.int64)
+        self._kcfgf = (float(self._params_cap), float(w.station), float(w.shaping), float(w.success),
+                       self.failure_penalty, float(w.failure_per_step_left))
 
     # -- per-instance tables ------------------------------------------------------------
     def _alloc_pool(self, D: int) -> None:
@@ -145,10 +150,9 @@ class EnvCore(Observer):
         self._pool32 = np.zeros((4, P), f32)
         self._l_over_ab, self._to_go_scale = self._pool32[0], self._pool32[1]
         # per flat node, float64 copies for the global features
-        self._dist_b_s64 = np.zeros(P * n)
-        self._b_reach64 = np.zeros(P * n)
+        self._node64 = np.zeros((4, P * n))  # float64 per flat node: the global features', the reward's
+        self._dist_b_s64, self._b_reach64, self._dist_b_f = self._node64[0], self._node64[1], self._node64[2]
         self._is_station_f = np.zeros(P * n, bool)
-        self._dist_b_f = np.zeros(P * n)
         self._xyz_s = np.zeros((3, P * n), f32)  # feature-major, flat node index
         self._xyz = np.zeros((P, n, 3))                      # metres (full mode's distance rows)
         self._dist_b_s = np.zeros((P, n), f32)
@@ -173,12 +177,13 @@ class EnvCore(Observer):
             if s is not None:
                 self._set_entry(k, s)
         del old
-        if hasattr(self, "_feas"):  # the per-slot feasibility of the (now wider) rows
+        if hasattr(self, "_feas"):  # the per-slot feasibility and last targets, in the wider rows
             feas = np.zeros((self.num_envs, self.D), bool)
             feas[:, :self._feas.shape[1]] = self._feas
             self._feas: np.ndarray = feas
-            self._mask[:] = False  # every row is scattered again at the next observation
-            self._prev = np.full((self.num_envs, self.D), -1, np.int64)
+            prev = np.full((self.num_envs, self.D), -1, np.int64)
+            prev[:, :self._prev.shape[1]] = self._prev  # a row keeps its columns (padding is appended)
+            self._prev = prev
 
     def _set_entry(self, k: int, s: _Static) -> None:
         n = self.n
@@ -226,6 +231,7 @@ class EnvCore(Observer):
         self._dist_b_s64[rows] = s.dist_b_s
         self._b_reach64[rows] = s.dyn[10]
         self._is_station_f[rows] = s.is_station
+        self._node64[3, rows] = s.is_station
         self._dist_b_f[rows] = s.dist_b
         self._xyz[k] = s.inst.xyz
         self._xyz_s[:, rows], self._dist_b_s[k], self._dist_b[k] = s.xyz_s, s.dist_b_s, s.dist_b
@@ -294,6 +300,7 @@ class EnvCore(Observer):
         self._observe()  # the mask (action_masks() before the first reset)
 
     def _reset_slots(self, idx: np.ndarray, draw: bool = True, feasible: bool = True) -> None:
+        self._pending = None
         if draw and self.generator_config is not None:
             assert self._params is not None  # set together with generator_config
             for e in idx:  # drawing an instance: per-slot work by nature
@@ -329,8 +336,9 @@ class EnvCore(Observer):
         (:meth:`_scatter_mask`)."""
         every = idx.size == self.num_envs  # idx is then arange(N): slices, no gathers
         if self._compiled:
-            kernels.feasible(self._GL, self._TV, self._visited, self._base, self._cur, self._v, self._h, idx,
-                             self.dest, at_dest is not None, self._feas)
+            assert at_dest is None  # the compiled step updates its own feasibility
+            st, tab = self._kernel_args()
+            kernels.feasible(idx, st, tab, self._kcfg)
             return self._feas
         row = self._base + self._cur if every else self._base[idx] + self._cur[idx]
         gl = np.take(self._GL, row, axis=0)
@@ -455,10 +463,12 @@ class EnvCore(Observer):
         the slots ``reset_idx`` are reset in the same pass (autoreset). Returns (N,) rewards,
         terminations and truncations (zeros elsewhere)."""
         N = self.num_envs
-        valid = self._mask[act, j]
         rewards = np.zeros(N)
         term = np.zeros(N, bool)
         trunc = np.zeros(N, bool)
+        if self._compiled:
+            return self._advance_compiled(act, j, reset_idx, rewards, term, trunc)
+        valid = self._mask[act, j]
         if not valid.all():
             bad = np.flatnonzero(~valid)
             if self.invalid_action == "raise":
@@ -480,6 +490,53 @@ class EnvCore(Observer):
         if moved is not None:
             e, r, at_b = moved
             self._finish(e, r, at_b, feas, rewards, term, trunc)
+        return rewards, term, trunc
+
+    def _kernel_args(self) -> tuple[tuple, tuple]:
+        """The state and the tables the compiled kernels read (:func:`uavgbs_env.kernels.step`)."""
+        r = self._rules
+        assert r is not None  # built once every slot has its entry
+        st = (self._cur, self._v, self._h, self._length, self._count, self._steps, self._last_failed, self._visited,
+              self._feas, self._mask, self._col, self._prev, self._done, self._success, self._reason,
+              self._last_invalid)
+        tab = (self._GL, self._TV, self._T, self._LF, self._nodef, self._thr, self._via, self._len_t, self._rob,
+               self._pool32, self._node64, self._pool64, self._gconst, self._base, self._pool, self._Dm,
+               self._length_w, r.corr_axis, r.problem, r.p_success, r.risky, self._pos01.reshape(-1, 3))
+        return st, tab
+
+    def _obs_buffers(self) -> tuple:
+        """Fresh outputs of :func:`uavgbs_env.kernels.observe`."""
+        N, K, f32 = self.num_envs, self.max_candidates, np.float32
+        return (np.zeros((N, K), np.int64), np.zeros((N, K), np.int8), np.zeros((N, K, self._nf), f32),
+                np.empty((N, K, 2), f32), np.empty((N, len(GLOBAL_NAMES)), f32), np.empty((N, 3), f32),
+                np.empty((N, 2), f32), np.empty((2, N), np.int64), np.empty((2, N), f32))
+
+    def _advance_compiled(self, act, j, reset_idx, rewards, term, trunc):
+        """:meth:`_advance` in :func:`uavgbs_env.kernels.step` (the slots reset here are not
+        the ones that move, so they are reset first); its observation waits in ``_pending``."""
+        if self.invalid_action == "raise":
+            bad = np.flatnonzero(~self._mask[act, j])
+            if bad.size:
+                raise ArgumentError(self._why_invalid(int(act[bad[0]]), int(j[bad[0]])))
+        if reset_idx is not None and reset_idx.size:
+            self._reset_slots(reset_idx, feasible=False)
+        st, tab = self._kernel_args()
+        d = self._draws
+        fl = np.zeros(act.size, np.int8)
+        out = self._obs_buffers()
+        while True:
+            rc = kernels.step(act, j, st, tab, self._kcfg, self._kcfgf, (d.buf, d.ptr, self._crn, self._crn_on,
+                              self._need), (rewards, term, trunc, fl), out)
+            if rc >= 0:
+                break
+            for e in np.flatnonzero(self._need).tolist():  # a failure to draw from an empty buffer
+                d.refill(e)
+            self._need[:] = False
+        self._pending = out
+        if rc & 1 or self.full_info:  # some moved slot failed a correction (1), or some action was invalid (2)
+            ok = fl >= 0 if rc & 2 else slice(None)
+            e, jm = act[ok], j[ok]
+            self._move_infos(e, jm, self._pool[e], fl[ok] > 0)
         return rewards, term, trunc
 
     def _why_invalid(self, e: int, j: int) -> str:
@@ -523,15 +580,6 @@ class EnvCore(Observer):
                 else:
                     u = self._draws.take(ed)
                 failed[draw] = rules.draw_failure(fj[draw], u)
-        if self._compiled:
-            r = np.empty(len(e))
-            kernels.move(e, j, fj, failed, self._col, self._Gr, self._Dm, self._base, self._cur, self._v, self._h,
-                         self._length, self._steps, self._visited, self._last_failed, self._count,
-                         rules.corr_axis, float(rules.cap), self._is_station_f, self._dist_b_f, self._length_w,
-                         self._ab, self._pool, self._wts, V_AXIS, H_AXIS, r)
-            self._move_infos(e, j, pool, failed)
-            at_b = j == self.dest
-            return e, np.where(at_b, r + w.success, r), at_b
         row = self._base[e] + self._cur[e]
         col = np.take(self._col, e * n + j)  # j is feasible: its column was kept with the mask
         leg = row * self.D + col
@@ -574,11 +622,6 @@ class EnvCore(Observer):
         return self.failure_penalty + self.weights.failure_per_step_left * left
 
     def _finish(self, e, r, at_b, feas, rewards, term, trunc) -> None:
-        if self._compiled:
-            kernels.finish(e, r, at_b, feas, self._steps, self.max_steps, self.failure_penalty,
-                           float(self.weights.failure_per_step_left), self._success, self._reason, self._done,
-                           rewards, term, trunc)
-            return
         any_feas = feas.any(axis=1)
         dead = ~(any_feas if e.size == self.num_envs else any_feas[e])
         dead &= ~at_b

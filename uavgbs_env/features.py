@@ -347,12 +347,16 @@ class _Draws:
             self.ptr[e] = DRAW_BLOCK
         return rng
 
+    def refill(self, e: int) -> None:
+        rng = self.rngs[e]
+        assert rng is not None  # seed() runs for every slot at reset
+        self.saved[e] = rng.bit_generator.state
+        self.buf[e] = rng.random(DRAW_BLOCK)
+        self.ptr[e] = 0
+
     def take(self, idx: np.ndarray) -> np.ndarray:
         for e in idx[self.ptr[idx] >= DRAW_BLOCK]:  # one refill per DRAW_BLOCK draws of a slot
-            rng = self.rngs[e]
-            self.saved[e] = rng.bit_generator.state
-            self.buf[e] = rng.random(DRAW_BLOCK)
-            self.ptr[e] = 0
+            self.refill(e)
         u = self.buf[idx, self.ptr[idx]]
         self.ptr[idx] += 1
         return u

@@ -1,12 +1,14 @@
-"""Compiled form of the env core's candidate kernel (numba, an optional dependency).
+"""Compiled form of the env core's step and observation (numba, an optional dependency).
 
-:func:`candidates` computes, per slot, what :meth:`uavgbs_env.observe.Observer._observe`'s
-numpy path computes for the candidates (the mask scatter, the feasible legs' feature rows,
-the stations-to-go and length planes, the relaxed ranking, the cut to K) in one call, with
-the same float32 operations in the same order, so the two paths are bit for bit equal
+:func:`step` does, in one call, what the core's numpy path does in a step for every slot
+(:meth:`EnvCore._move`, ``_update_feasible``, ``_finish``), then :func:`observe`: the mask
+scatter, the candidates' feature rows, the stations-to-go and length planes, the relaxed
+ranking, the cut to K and the global features (``Observer._observe``), with the same
+float64 / float32 operations in the same order, so the two paths are bit for bit equal
 (``tests/test_vector_env.py`` checks it). The one step left to numpy is the signed log2
 scale of planes 25 and 29 (:func:`uavgbs_env.features._length_planes`): numpy's SIMD
-``log2`` and libm's differ in the last bit, so the kernel leaves ``1e4 (est - best)`` there.
+``log2`` and libm's differ in the last bit, so the kernel leaves ``1 + |x|`` for numpy's
+``log2`` and :func:`log_scale` finishes.
 
 Without numba (or with ``UAVGBS_NUMBA=0``) the core runs its numpy path.
 """
@@ -77,129 +79,270 @@ def _before(rows, a, b, failures):
 
 
 @_njit
-def candidates(feas, cur, err32, base, pool, T, LF, nodef, thr, via, len_t, rob, pool32, cfg,
-               cand, cm, cf, outi, outf, mask, col, prev, lg):
-    """See the module docstring. ``cfg``: (relaxed, failures, to_go, levels, length grid,
-    robust grid); outputs ``cand, cm, cf`` (zeroed by the caller), ``outi`` (fewest, number
-    feasible), ``outf`` (best relaxed length, best robust length) per slot; ``mask``/``col``
-    are the (N, n) mask and columns, ``prev`` (N, D) last step's feasible targets (-1 pad);
-    ``lg`` (N, K, 2): ``1 + |x|`` of the raw planes 25 and 29 (ones elsewhere), for
-    :func:`log_scale`."""
-    N, D = feas.shape
+def _feasible(e, GL, TV, visited, base, cur, v, h, dest, clear_dest, feas):
+    """``EnvCore._update_feasible`` for slot ``e``: the exact comparison of
+    :func:`rules.leg_ok_gathered` (``g <= min(lim_v - v, lim_h - h)``) and rule 5 through
+    ``visited`` (padding legs point at A, always visited)."""
+    row = base[e] + cur[e]
+    at_dest = clear_dest and cur[e] == dest
+    for c in range(feas.shape[1]):
+        ok = GL[row, 0, c] <= min(GL[row, 1, c] - v[e], GL[row, 2, c] - h[e])
+        feas[e, c] = ok and not visited[e, TV[row, c]] and not at_dest
+
+
+@_njit
+def _slot(e, st, tab, cfg, rows, tgts, ngo, est, estr, order, out):
+    """The candidates and global features of slot ``e`` (see the module docstring)."""
+    cur, v, h, length, count, steps, last_failed, visited, feas, mask, col, prev = st[:12]
+    T, LF, nodef, thr, via, len_t, rob, pool32, node64, pool64, gconst, base, pool = tab[2:15]
+    cand, cm, cf, lg, glob, pos, err, outi, outf = out
+    D = feas.shape[1]
     K = cand.shape[1]
     F = cf.shape[2]
     relaxed, failures, to_go = cfg[0] != 0, cfg[1] != 0, cfg[2] != 0
-    levels, lgrid, rgrid = cfg[3], cfg[4], cfg[5]
+    levels, lgrid, rgrid, max_steps = cfg[3], cfg[4], cfg[5], cfg[7]
+    E = gconst[8]
     cap = pool32[3, 0]
-    rows = np.zeros((D, F), np.float32)
-    tgts = np.zeros(D, np.int64)
-    ngo = np.zeros(D, np.int64)
-    est = np.zeros(D, np.float32)
-    estr = np.zeros(D, np.float32)
-    order = np.zeros(D, np.int64)
-    for e in range(N):
-        for q in range(D):
-            t = prev[e, q]
-            if t < 0:
-                break
-            mask[e, t] = False
-            prev[e, q] = -1
-        fi = base[e] + cur[e]
-        pl = pool[e]
-        loab, scale, clip = pool32[0, pl], pool32[1, pl], pool32[2, pl] != 0
-        ve, he = err32[0, e], err32[1, e]
-        m = 0
-        nf = 0
-        for c in range(D):
-            if not feas[e, c]:
-                continue
-            t = T[fi, c]
-            mask[e, t] = True
-            col[e, t] = c
-            prev[e, nf] = t
-            nf += 1
-            if m >= K and not relaxed:
-                continue
-            row = rows[m]
-            leg = fi * D + c
-            for f in range(F):
-                row[f] = LF[leg, f]
-            node = base[e] + t
-            g = row[10]
-            av = ve + g
-            ah = he + g
-            row[10] = av * nodef[0, node]
-            row[11] = ah * nodef[1, node]
-            row[12] = nodef[2, node] - av
-            row[13] = nodef[3, node] - ah
-            row[14] = av * nodef[4, node]
-            row[15] = ah * nodef[5, node]
-            row[16] = nodef[8, node] - max(row[14], row[15])
-            row[17] = min(av, cap) * nodef[6, node] + min(ah, cap) * nodef[7, node]
-            tgts[m] = t
-            if to_go:
-                ea = max(row[14], row[15])
-                ngo[m], dead = _counts(thr, via, 0, node, cur[e], ea, levels)
-                row[21] = np.float32(ngo[m]) * scale
-                row[23] = np.float32(1.0) if dead else np.float32(0.0)
-                est[m] = len_t[node, _bin(ea * nodef[9, node], lgrid)] + row[3] * loab
-                s_go, s_dead = _counts(thr, via, 2, node, cur[e], ea, levels)
-                row[26] = np.float32(s_go) * scale
-                row[27] = np.float32(1.0) if s_dead else np.float32(0.0)
-                if failures:
-                    rb = _bin(ea * nodef[10, node], rgrid)
-                    fr, sr, pr = rob[0, node, rb], rob[1, node, rb], nodef[11, node]
-                    x = pr * sr + (_ONE - pr) * fr if pr > 0 else fr
-                    estr[m] = (_INF if dead else x) + row[3] * loab
-            m += 1
-        outi[1, e] = nf
-        fewest = levels + 1
-        best = _INF
-        best_r = _INF
+    for q in range(D):
+        t = prev[e, q]
+        if t < 0:
+            break
+        mask[e, t] = False
+        prev[e, q] = -1
+    fi = base[e] + cur[e]
+    pl = pool[e]
+    loab, scale, clip = pool32[0, pl], pool32[1, pl], pool32[2, pl] != 0
+    ve64, he64 = v[e] / E, h[e] / E
+    ve, he = np.float32(ve64), np.float32(he64)
+    m = 0
+    nf = 0
+    for c in range(D):
+        if not feas[e, c]:
+            continue
+        t = T[fi, c]
+        mask[e, t] = True
+        col[e, t] = c
+        prev[e, nf] = t
+        nf += 1
+        if m >= K and not relaxed:
+            continue
+        row = rows[m]
+        leg = fi * D + c
+        for f in range(F):
+            row[f] = LF[leg, f]
+        node = base[e] + t
+        g = row[10]
+        av = ve + g
+        ah = he + g
+        row[10] = av * nodef[0, node]
+        row[11] = ah * nodef[1, node]
+        row[12] = nodef[2, node] - av
+        row[13] = nodef[3, node] - ah
+        row[14] = av * nodef[4, node]
+        row[15] = ah * nodef[5, node]
+        row[16] = nodef[8, node] - max(row[14], row[15])
+        row[17] = min(av, cap) * nodef[6, node] + min(ah, cap) * nodef[7, node]
+        tgts[m] = t
         if to_go:
-            for q in range(m):
-                fewest = min(fewest, ngo[q])
-            for q in range(m):
-                if ngo[q] == fewest:
-                    best = min(best, est[q])
-                best_r = min(best_r, estr[q])
-            for q in range(m):
-                row = rows[q]
-                row[22] = np.float32(min(max(ngo[q] - fewest, 0), 4))
-                row[24] = min(est[q], _CAP_LEN)
-                row[25] = (est[q] - best) * _E4
-                if failures:
-                    row[28] = min(estr[q], _CAP_LEN)
-                    row[29] = (estr[q] - best_r) * _E4
-                else:
-                    row[28] = np.float32(0.0)
-                    row[29] = np.float32(0.0)
-        outi[0, e] = 0 if fewest == levels + 1 else fewest
-        outf[0, e] = best
-        outf[1, e] = best_r
-        if clip:  # planes 25 and 29 are raw here; the log scale keeps them within +-10
-            for q in range(m):
-                for f in range(F):
-                    if f != 25 and f != 29:
-                        rows[q, f] = min(max(rows[q, f], -_BOUND), _BOUND)
+            ea = max(row[14], row[15])
+            ngo[m], dead = _counts(thr, via, 0, node, cur[e], ea, levels)
+            row[21] = np.float32(ngo[m]) * scale
+            row[23] = np.float32(1.0) if dead else np.float32(0.0)
+            est[m] = len_t[node, _bin(ea * nodef[9, node], lgrid)] + row[3] * loab
+            s_go, s_dead = _counts(thr, via, 2, node, cur[e], ea, levels)
+            row[26] = np.float32(s_go) * scale
+            row[27] = np.float32(1.0) if s_dead else np.float32(0.0)
+            if failures:
+                rb = _bin(ea * nodef[10, node], rgrid)
+                fr, sr, pr = rob[0, node, rb], rob[1, node, rb], nodef[11, node]
+                x = pr * sr + (_ONE - pr) * fr if pr > 0 else fr
+                estr[m] = (_INF if dead else x) + row[3] * loab
+        m += 1
+    outi[1, e] = nf
+    fewest = levels + 1
+    best = _INF
+    best_r = _INF
+    if to_go:
         for q in range(m):
-            order[q] = q
-        if relaxed:  # np.lexsort(relaxed_keys(...)): a stable insertion sort on the same keys
-            for q in range(1, m):
-                o = order[q]
-                p = q
-                while p > 0 and _before(rows, o, order[p - 1], failures):
-                    order[p] = order[p - 1]
-                    p -= 1
-                order[p] = o
-        for q in range(min(m, K)):
-            o = order[q]
-            cand[e, q] = tgts[o]
-            cm[e, q] = 1
+            fewest = min(fewest, ngo[q])
+        for q in range(m):
+            if ngo[q] == fewest:
+                best = min(best, est[q])
+            best_r = min(best_r, estr[q])
+        for q in range(m):
+            row = rows[q]
+            row[22] = np.float32(min(max(ngo[q] - fewest, 0), 4))
+            row[24] = min(est[q], _CAP_LEN)
+            row[25] = (est[q] - best) * _E4
+            if failures:
+                row[28] = min(estr[q], _CAP_LEN)
+                row[29] = (estr[q] - best_r) * _E4
+            else:
+                row[28] = np.float32(0.0)
+                row[29] = np.float32(0.0)
+    outi[0, e] = 0 if fewest == levels + 1 else fewest
+    outf[0, e] = best
+    outf[1, e] = best_r
+    if clip:  # planes 25 and 29 are raw here; the log scale keeps them within +-10
+        for q in range(m):
             for f in range(F):
-                cf[e, q, f] = rows[o, f]
-            lg[e, q, 0] = abs(rows[o, 25]) + _ONE
-            lg[e, q, 1] = abs(rows[o, 29]) + _ONE
+                if f != 25 and f != 29:
+                    rows[q, f] = min(max(rows[q, f], -_BOUND), _BOUND)
+    for q in range(m):
+        order[q] = q
+    if relaxed:  # np.lexsort(relaxed_keys(...)): a stable insertion sort on the same keys
+        for q in range(1, m):
+            o = order[q]
+            p = q
+            while p > 0 and _before(rows, o, order[p - 1], failures):
+                order[p] = order[p - 1]
+                p -= 1
+            order[p] = o
+    for q in range(min(m, K)):
+        o = order[q]
+        cand[e, q] = tgts[o]
+        cm[e, q] = 1
+        for f in range(F):
+            cf[e, q, f] = rows[o, f]
+        lg[e, q, 0] = abs(rows[o, 25]) + _ONE
+        lg[e, q, 1] = abs(rows[o, 29]) + _ONE
+    for q in range(min(m, K), K):
+        lg[e, q, 0] = lg[e, q, 1] = _ONE
+    # the global features (Observer._global: float64, cast once)
+    for k in range(3):
+        pos[e, k] = tab[21][fi, k]
+    err[e, 0], err[e, 1] = ve, he
+    gclip = pool64[2, pl] != 0
+    g = (ve64, he64, node64[0, fi], node64[1, fi] - max(ve64, he64), steps[e] / max_steps,
+         count[e] / pool64[0, pl], length[e] / pool64[1, pl], min(nf, K) / K, 1.0 if nf > K else 0.0,
+         gconst[0] - ve64, gconst[1] - he64, gconst[2] - ve64, gconst[3] - he64, gconst[4] - ve64,
+         gconst[5] - he64, gconst[6], gconst[7], 1.0 if last_failed[e] else 0.0)
+    for k in range(18):
+        x = np.float32(g[k])
+        glob[e, k] = min(max(x, -_BOUND), _BOUND) if gclip else x
+
+
+@_njit
+def _scratch(D, F):
+    return (np.zeros((D, F), np.float32), np.zeros(D, np.int64), np.zeros(D, np.int64), np.zeros(D, np.float32),
+            np.zeros(D, np.float32), np.zeros(D, np.int64))
+
+
+@_njit
+def observe(st, tab, cfg, out):
+    """The observation of every slot (their feasibility is up to date) into ``out``."""
+    rows, tgts, ngo, est, estr, order = _scratch(st[8].shape[1], out[2].shape[2])
+    for e in range(st[0].size):
+        _slot(e, st, tab, cfg, rows, tgts, ngo, est, estr, order, out)
+
+
+@_njit
+def step(act, j, st, tab, cfg, cfgf, draws, res, out):
+    """One step of the slots ``act`` to the nodes ``j`` (in range, live), then the feasibility
+    and the observation of every slot. ``res``: (rewards, terminated, truncated, failed per
+    moving slot: 1 failed, 0 held, -1 an invalid action, ``"terminate"``'s). Returns -1
+    (nothing changed) when a slot must draw a failure from an empty buffer (``draws[4]`` marks
+    them: refill and call again), else 1 if a correction failed + 2 if an action was invalid."""
+    cur, v, h, length, count, steps, last_failed, visited, feas, mask, col, prev = st[:12]
+    done, success, reason, last_invalid = st[12:16]
+    GL, TV, T, LF, nodef, thr, via, len_t, rob, pool32, node64, pool64, gconst, base, pool, Dm, length_w = tab[:17]
+    corr_axis, problem, p_success, risky = tab[17:21]
+    buf, ptr, crn, crn_on, need = draws
+    rewards, term, trunc, failed = res
+    failures, dest, max_steps, v_axis, h_axis = cfg[1] != 0, cfg[6], cfg[7], cfg[8], cfg[9]
+    capf, w_station, w_shaping, w_success, penalty, per_left = cfgf
+    M = act.size
+    short = 0
+    for q in range(M):
+        s, t = act[q], j[q]
+        if not mask[s, t]:
+            continue
+        ft = base[s] + t
+        if failures and risky[ft] and not crn_on[s] and ptr[s] >= buf.shape[1]:
+            need[s] = True
+            short += 1
+    if short:
+        return -1
+    rc = 0
+    for q in range(M):
+        s, t = act[q], j[q]
+        if not mask[s, t]:  # invalid ("terminate"): the failure penalty, the state kept
+            steps[s] += 1
+            done[s] = True
+            reason[s] = 8
+            last_invalid[s] = t
+            rewards[s] = -(penalty + per_left * float(max(max_steps - steps[s], 0)))
+            term[s] = True
+            failed[q] = -1
+            rc |= 2
+            continue
+        ft = base[s] + t
+        fl = False
+        if failures and risky[ft]:  # Rules.draw_failure: a uniform only where it can fail
+            if crn_on[s]:
+                u = crn[s, t]
+            else:
+                u = buf[s, ptr[s]]
+                ptr[s] += 1
+            fl = problem[ft] and u >= p_success[ft]
+        failed[q] = fl
+        if fl:
+            rc |= 1
+        row = base[s] + cur[s]
+        c = col[s, t]
+        g, d = GL[row, 0, c], Dm[row, c]
+        va, ha = v[s] + g, h[s] + g
+        ax = corr_axis[ft]  # Rules.correct_batch
+        if ax == v_axis:
+            va = min(va, capf) if fl else 0.0
+        elif ax == h_axis:
+            ha = min(ha, capf) if fl else 0.0
+        v[s], h[s] = va, ha
+        length[s] += d
+        steps[s] += 1
+        cur[s] = t
+        visited[s, t] = True
+        last_failed[s] = fl
+        pl = pool[s]
+        r = -length_w[pl] * d
+        if node64[3, ft] != 0:  # a station
+            count[s] += 1
+            r = r - w_station
+        if w_shaping != 0.0:
+            r = r + w_shaping * (node64[2, row] - node64[2, ft]) / pool64[1, pl]
+        if t == dest:
+            r = r + w_success
+        rewards[s] = r
+    for e in range(cur.size):
+        _feasible(e, GL, TV, visited, base, cur, v, h, dest, True, feas)
+    for q in range(M):  # EnvCore._finish: dead ends pay the failure cost, max_steps truncates
+        s, t = act[q], j[q]
+        if not mask[s, t]:  # the mask is scattered anew only by observe() below
+            continue
+        at_b = t == dest
+        dead = not at_b
+        if dead:
+            for c in range(feas.shape[1]):
+                if feas[s, c]:
+                    dead = False
+                    break
+        if dead:
+            rewards[s] -= penalty + per_left * float(max(max_steps - steps[s], 0))
+        maxed = steps[s] >= max_steps and not at_b and not dead
+        success[s] = at_b
+        reason[s] = (1 if at_b else 0) + (2 if dead else 0) + (4 if maxed else 0)
+        term[s] = at_b or dead
+        trunc[s] = maxed
+        done[s] = at_b or dead or maxed
+    observe(st, tab, cfg, out)
+    return rc
+
+
+@_njit
+def feasible(idx, st, tab, cfg):
+    """``EnvCore._update_feasible`` for the slots ``idx`` (no B check: after a reset)."""
+    for e in idx:
+        _feasible(e, tab[0], tab[1], st[7], tab[13], st[0], st[1], st[2], cfg[6], False, st[8])
 
 
 @_njit
@@ -216,96 +359,3 @@ def log_scale(cf, lg):
                 if not np.isfinite(y):
                     y = _CAP_EXCESS
                 cf[e, q, f] = min(max(y, -_CAP_EXCESS), _CAP_EXCESS)
-
-
-@_njit
-def global_features(ve, he, fi, pool, steps, count, length, last_failed, n_feas, dist_b, b_reach, per_pool,
-                    consts, max_steps, K, out):
-    """:meth:`uavgbs_env.observe.Observer._global` (float64, cast once): ``per_pool`` (3, P):
-    legs needed, |AB| and the clip flag; ``consts`` the six limits / E (alpha1, alpha2, beta1,
-    beta2, theta, theta), ``p`` (1 without failures) and cap / E."""
-    for e in range(ve.size):
-        v, h, pl = ve[e], he[e], pool[e]
-        g = (v, h, dist_b[fi[e]], b_reach[fi[e]] - max(v, h), steps[e] / max_steps, count[e] / per_pool[0, pl],
-             length[e] / per_pool[1, pl], min(n_feas[e], K) / K, 1.0 if n_feas[e] > K else 0.0,
-             consts[0] - v, consts[1] - h, consts[2] - v, consts[3] - h, consts[4] - v, consts[5] - h,
-             consts[6], consts[7], 1.0 if last_failed[e] else 0.0)
-        clip = per_pool[2, pl] != 0
-        for k in range(18):
-            x = np.float32(g[k])
-            out[e, k] = min(max(x, -_BOUND), _BOUND) if clip else x
-
-
-@_njit
-def move(e, j, fj, failed, col, Gr, Dm, base, cur, v, h, length, steps, visited, last_failed, count, corr_axis,
-         cap, is_station, dist_b, length_w, ab, pool, weights, v_axis, h_axis, r_out):
-    """:meth:`uavgbs_env.core.EnvCore._move`'s arithmetic for the slots ``e`` flying to ``j``
-    (``fj``: flat node indices; ``failed``: drawn by the caller): rule 1, the correction
-    (:meth:`Rules.correct_batch`), the counters and the reward so far into ``r_out``.
-    ``weights``: (station, shaping, success)."""
-    D = Gr.shape[1]
-    for q in range(e.size):
-        s, t, ft = e[q], j[q], fj[q]
-        row = base[s] + cur[s]
-        leg_c = col[s, t]
-        g, d = Gr[row, leg_c], Dm[row, leg_c]
-        va, ha = v[s] + g, h[s] + g
-        ax = corr_axis[ft]
-        if ax == v_axis:
-            va = min(va, cap) if failed[q] else 0.0
-        elif ax == h_axis:
-            ha = min(ha, cap) if failed[q] else 0.0
-        v[s], h[s] = va, ha
-        length[s] += d
-        steps[s] += 1
-        cur[s] = t
-        visited[s, t] = True
-        last_failed[s] = failed[q]
-        pl = pool[s]
-        r = -length_w[pl] * d
-        if is_station[ft]:
-            count[s] += 1
-            r = r - weights[0]
-        if weights[1] != 0.0:
-            r = r + weights[1] * (dist_b[row] - dist_b[ft]) / ab[pl]
-        r_out[q] = r
-    return D
-
-
-@_njit
-def feasible(GL, TV, visited, base, cur, v, h, idx, dest, clear_dest, feas):
-    """:meth:`uavgbs_env.core.EnvCore._update_feasible` for the slots ``idx``: the exact
-    comparison of :func:`rules.leg_ok_gathered` (``g <= min(lim_v - v, lim_h - h)``) and
-    rule 5 through ``visited`` (padding legs point at A, always visited)."""
-    D = feas.shape[1]
-    for e in idx:
-        row = base[e] + cur[e]
-        at_dest = clear_dest and cur[e] == dest
-        for c in range(D):
-            ok = GL[row, 0, c] <= min(GL[row, 1, c] - v[e], GL[row, 2, c] - h[e])
-            feas[e, c] = ok and not visited[e, TV[row, c]] and not at_dest
-
-
-@_njit
-def finish(e, r, at_b, feas, steps, max_steps, penalty, per_step_left, success, reason, done, rewards, term,
-           trunc):
-    """:meth:`uavgbs_env.core.EnvCore._finish`: dead ends (no feasible leg, not at B) pay the
-    failure cost, ``max_steps`` truncates; the exclusive reason codes 1, 2, 4."""
-    for q in range(e.size):
-        s = e[q]
-        dead = not at_b[q]
-        if dead:
-            for c in range(feas.shape[1]):
-                if feas[s, c]:
-                    dead = False
-                    break
-        x = r[q]
-        if dead:
-            x = x - (penalty + per_step_left * float(max(max_steps - steps[s], 0)))
-        maxed = steps[s] >= max_steps and not at_b[q] and not dead
-        success[s] = at_b[q]
-        reason[s] = (1 if at_b[q] else 0) + (2 if dead else 0) + (4 if maxed else 0)
-        rewards[s] = x
-        term[s] = at_b[q] or dead
-        trunc[s] = maxed
-        done[s] = at_b[q] or dead or maxed

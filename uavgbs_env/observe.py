@@ -30,7 +30,6 @@ class Observer:
     _to_go: tuple[np.ndarray, np.ndarray, np.ndarray]
     _safe_to_go: tuple[np.ndarray, np.ndarray, np.ndarray]
     _gbuf: np.ndarray | None
-    _gconst: np.ndarray | None
 
     if TYPE_CHECKING:  # the other state and tables are EnvCore's
         def __getattr__(self, name: str) -> Any: ...
@@ -40,136 +39,123 @@ class Observer:
         f32 = np.float32
         pool, cur = self._pool, self._cur
         if self._compiled:
-            candidates, cmask, cfeat, n_feas, fewest, best, best_r = self._candidates_compiled()
-            ve, he = self._v / self.E, self._h / self.E
-            ve32, he32 = ve.astype(f32), he.astype(f32)
-            fi = self._base + cur
+            return self._observe_compiled()
+        # every feasible leg, row-major: per slot, in row order (targets closest to B first)
+        feas = self._feas
+        n_feas = feas.sum(axis=1)
+        self._cand_trunc = n_feas > K
+        fl = np.flatnonzero(feas)
+        r = np.repeat(self._rows, n_feas)
+        c = fl - r * D
+        fi = self._base + cur  # flat index of each slot's node
+        leg = fi[r] * D + c    # flat (row, slot) index of each feasible leg
+        tgt = np.take(self._T, leg)
+        self._scatter_mask(r, tgt, c)
+        # the candidates: the first K feasible slots of each row, at positions r * K + rank
+        # (N K, past the end, for the others)
+        NK = N * K
+        rank = np.arange(r.size) - np.repeat(np.cumsum(n_feas) - n_feas, n_feas)
+        pos = r * K + rank
+        pos[rank >= K] = NK
+        cand = np.zeros(NK + 1, np.int64)
+        cand[pos] = tgt
+        cm = np.zeros(NK + 1, np.int8)
+        cm[pos] = 1
+        candidates = cand[:NK].reshape(N, K)
+        cmask = cm[:NK].reshape(N, K)
+        ve = self._v / self.E
+        he = self._h / self.E
+        ve32 = ve.astype(f32)
+        he32 = he.astype(f32)
+        # candidate features: each candidate's leg row (every feature that does not depend
+        # on the errors), then the scalar env's float32 arithmetic (``_candidate_features``)
+        # on the error-dependent ones, contiguous per feature. Most slots filled (the
+        # training K = 16): gathered straight into the (N K, F) output, the empty slots from
+        # the zero row; few filled (K = 64): computed on the candidates only, then scattered.
+        # "relaxed" order: every feasible leg's features first (the sparse path), ranked below
+        kept = rank < K if not self._relaxed else np.ones(r.size, dtype=bool)
+        M = int(np.count_nonzero(kept))
+        dense = 5 * M >= 3 * NK and not self._relaxed
+        if dense:
+            legs = np.full(NK + 1, self._LF.shape[0] - 1)
+            legs[pos] = leg
+            legs = legs[:NK]
+            node = np.full(NK + 1, self._dyn_z.shape[1] - 1)
+            node[pos] = tgt if self.P == 1 else self._base[r] + tgt  # flat node index of each candidate
+            node = node[:NK]
+            # errors / E per slot; +0 in the empty slots (errors are >= 0, so x * 0 == +0,
+            # and every error-dependent feature of a zero row with zero errors is +0)
+            cmf = cm[:NK]
+            vs = np.repeat(ve32, K)
+            vs *= cmf
+            hs = np.repeat(he32, K)
+            hs *= cmf
         else:
-            # every feasible leg, row-major: per slot, in row order (targets closest to B first)
-            feas = self._feas
-            n_feas = feas.sum(axis=1)
-            self._cand_trunc = n_feas > K
-            fl = np.flatnonzero(feas)
-            r = np.repeat(self._rows, n_feas)
-            c = fl - r * D
-            fi = self._base + cur  # flat index of each slot's node
-            leg = fi[r] * D + c    # flat (row, slot) index of each feasible leg
-            tgt = np.take(self._T, leg)
-            self._scatter_mask(r, tgt, c)
-            # the candidates: the first K feasible slots of each row, at positions r * K + rank
-            # (N K, past the end, for the others)
-            NK = N * K
-            rank = np.arange(r.size) - np.repeat(np.cumsum(n_feas) - n_feas, n_feas)
-            pos = r * K + rank
-            pos[rank >= K] = NK
-            cand = np.zeros(NK + 1, np.int64)
-            cand[pos] = tgt
-            cm = np.zeros(NK + 1, np.int8)
-            cm[pos] = 1
-            candidates = cand[:NK].reshape(N, K)
-            cmask = cm[:NK].reshape(N, K)
-            ve = self._v / self.E
-            he = self._h / self.E
-            ve32 = ve.astype(f32)
-            he32 = he.astype(f32)
-            # candidate features: each candidate's leg row (every feature that does not depend
-            # on the errors), then the scalar env's float32 arithmetic (``_candidate_features``)
-            # on the error-dependent ones, contiguous per feature. Most slots filled (the
-            # training K = 16): gathered straight into the (N K, F) output, the empty slots from
-            # the zero row; few filled (K = 64): computed on the candidates only, then scattered.
-            # "relaxed" order: every feasible leg's features first (the sparse path), ranked below
-            kept = rank < K if not self._relaxed else np.ones(r.size, dtype=bool)
-            M = int(np.count_nonzero(kept))
-            dense = 5 * M >= 3 * NK and not self._relaxed
-            if dense:
-                legs = np.full(NK + 1, self._LF.shape[0] - 1)
-                legs[pos] = leg
-                legs = legs[:NK]
-                node = np.full(NK + 1, self._dyn_z.shape[1] - 1)
-                node[pos] = tgt if self.P == 1 else self._base[r] + tgt  # flat node index of each candidate
-                node = node[:NK]
-                # errors / E per slot; +0 in the empty slots (errors are >= 0, so x * 0 == +0,
-                # and every error-dependent feature of a zero row with zero errors is +0)
-                cmf = cm[:NK]
-                vs = np.repeat(ve32, K)
-                vs *= cmf
-                hs = np.repeat(he32, K)
-                hs *= cmf
-            else:
-                if M < r.size:
-                    r, leg, tgt, pos = r[kept], leg[kept], tgt[kept], pos[kept]
-                legs = leg
-                node = tgt if self.P == 1 else self._base[r] + tgt
-                vs = ve32[r]
-                hs = he32[r]
-            cf = np.take(self._LF, legs, axis=0)  # (slots, F); growth / E in column 10
-            np.add(vs, cf[:, 10], out=vs)  # errors on arrival / E (ge + v, as the scalar env)
-            np.add(hs, cf[:, 10], out=hs)
-            dyn = np.empty((18, cf.shape[0]), f32)  # planes 10-17 (rows 0-9 unused)
-            self._fill_dynamic(dyn, np.take(self._dyn_z, node, axis=1), vs, hs)
-            cf[:, 10:18] = dyn[10:].T
-            # stations to go (planes 21-23): the scalar env's to_go_counts on gathered thresholds
-            fewest, best, best_r = np.zeros(N, np.int64), np.full(N, np.inf, f32), np.full(N, np.inf, f32)
-            if self.to_go_features:
-                fewest, best, best_r = self._to_go_fill(cf, node, cm, r, pool, dense)
-            if self._clip_f.any():
-                clip = np.repeat(self._clip_f[pool], K) if dense else self._clip_f[pool[r]]
-                cf[clip] = np.clip(cf[clip], -OBS_BOUND, OBS_BOUND)
-            if self._relaxed and r.size:
-                # rank each slot's feasible legs (r is sorted: the slots stay grouped, and the sort
-                # is stable on the row order, closest to B first), then keep the first K per slot
-                o = np.lexsort((*relaxed_keys(cf.T, self.failures), r))
-                cf, tgt = cf[o], tgt[o]
-                cand[pos] = tgt  # `candidates` is a view of cand: it now lists them in this order
-                top = pos < NK
-                cf, pos = cf[top], pos[top]
-            if dense:
-                cfeat = cf.reshape(N, K, self._nf)
-            else:
-                cfeat = np.zeros((N, K, self._nf), f32)
-                cfeat.reshape(NK, self._nf)[pos] = cf
-        ve32 = ve32[:, None]
-        he32 = he32[:, None]
-        obs: dict[str, np.ndarray] = {}
-        if self.observation_mode == "full":
-            obs["nodes"] = self._nodes(ve32, he32, (fewest, best, best_r) if self.to_go_features else None)
-            obs["visited"] = self._visited.view(np.int8).copy()
-        obs["position"] = np.take(self._pos01.reshape(-1, 3), fi, axis=0)
+            if M < r.size:
+                r, leg, tgt, pos = r[kept], leg[kept], tgt[kept], pos[kept]
+            legs = leg
+            node = tgt if self.P == 1 else self._base[r] + tgt
+            vs = ve32[r]
+            hs = he32[r]
+        cf = np.take(self._LF, legs, axis=0)  # (slots, F); growth / E in column 10
+        np.add(vs, cf[:, 10], out=vs)  # errors on arrival / E (ge + v, as the scalar env)
+        np.add(hs, cf[:, 10], out=hs)
+        dyn = np.empty((18, cf.shape[0]), f32)  # planes 10-17 (rows 0-9 unused)
+        self._fill_dynamic(dyn, np.take(self._dyn_z, node, axis=1), vs, hs)
+        cf[:, 10:18] = dyn[10:].T
+        # stations to go (planes 21-23): the scalar env's to_go_counts on gathered thresholds
+        fewest, best, best_r = np.zeros(N, np.int64), np.full(N, np.inf, f32), np.full(N, np.inf, f32)
+        if self.to_go_features:
+            fewest, best, best_r = self._to_go_fill(cf, node, cm, r, pool, dense)
+        if self._clip_f.any():
+            clip = np.repeat(self._clip_f[pool], K) if dense else self._clip_f[pool[r]]
+            cf[clip] = np.clip(cf[clip], -OBS_BOUND, OBS_BOUND)
+        if self._relaxed and r.size:
+            # rank each slot's feasible legs (r is sorted: the slots stay grouped, and the sort
+            # is stable on the row order, closest to B first), then keep the first K per slot
+            o = np.lexsort((*relaxed_keys(cf.T, self.failures), r))
+            cf, tgt = cf[o], tgt[o]
+            cand[pos] = tgt  # `candidates` is a view of cand: it now lists them in this order
+            top = pos < NK
+            cf, pos = cf[top], pos[top]
+        if dense:
+            cfeat = cf.reshape(N, K, self._nf)
+        else:
+            cfeat = np.zeros((N, K, self._nf), f32)
+            cfeat.reshape(NK, self._nf)[pos] = cf
         err = np.empty((N, 2), f32)
         err[:, 0] = ve
         err[:, 1] = he
-        obs["errors"] = err
-        obs["candidates"] = candidates
-        obs["candidate_mask"] = cmask
-        obs["candidate_features"] = cfeat
-        obs["global"] = self._global(n_feas, ve, he)
+        obs = {"position": np.take(self._pos01.reshape(-1, 3), fi, axis=0), "errors": err, "candidates": candidates,
+               "candidate_mask": cmask, "candidate_features": cfeat, "global": self._global(n_feas, ve, he)}
+        return self._complete(obs, (fewest, best, best_r))
+
+    def _complete(self, obs: dict[str, np.ndarray], to_go) -> dict[str, np.ndarray]:
+        """The full mode's planes and the mask where asked, in the space's key order."""
+        if self.observation_mode == "full":
+            err = obs["errors"]
+            obs["nodes"] = self._nodes(err[:, :1], err[:, 1:], to_go if self.to_go_features else None)
+            obs["visited"] = self._visited.view(np.int8).copy()
         if self.mask_in_observation:
             obs["action_mask"] = self.action_masks().view(np.int8)
         return {key: obs[key] for key in self._obs_keys}
 
-    def _candidates_compiled(self):
-        """The candidates from :func:`uavgbs_env.kernels.candidates` (the same values as the
-        numpy path above), then the log scale of planes 25 and 29 in numpy."""
-        N, K = self.num_envs, self.max_candidates
-        f32 = np.float32
-        err32 = np.empty((2, N), f32)
-        err32[0] = self._v / self.E
-        err32[1] = self._h / self.E
-        cand = np.zeros((N, K), np.int64)
-        cm = np.zeros((N, K), np.int8)
-        cf = np.zeros((N, K, self._nf), f32)
-        outi = np.zeros((2, N), np.int64)
-        outf = np.zeros((2, N), f32)
-        lg = np.ones((N, K, 2), f32)
-        kernels.candidates(self._feas, self._cur, err32, self._base, self._pool, self._T, self._LF, self._nodef,
-                           self._thr, self._via, self._len_t, self._rob, self._pool32, self._kcfg,
-                           cand, cm, cf, outi, outf, self._mask, self._col, self._prev, lg)
+    def _observe_compiled(self) -> dict[str, np.ndarray]:
+        """The observation from :func:`uavgbs_env.kernels.observe` (or the step's, when it ran
+        :func:`~uavgbs_env.kernels.step`), then numpy's log2 of planes 25 and 29."""
+        out = self._pending
+        self._pending = None
+        if out is None:
+            out = self._obs_buffers()
+            kernels.observe(*self._kernel_args(), self._kcfg, out)
+        cand, cm, cf, lg, glob, pos, err, outi, outf = out
         if self.to_go_features:
             np.log2(lg, out=lg)
             kernels.log_scale(cf, lg)
-        n_feas = outi[1]
-        self._cand_trunc = n_feas > K
-        return cand, cm, cf, n_feas, outi[0], outf[0], outf[1]
+        self._cand_trunc = outi[1] > self.max_candidates
+        obs = {"position": pos, "errors": err, "candidates": cand, "candidate_mask": cm, "candidate_features": cf,
+               "global": glob}
+        return self._complete(obs, (outi[0], outf[0], outf[1]))
 
     def _to_go_fill(self, cf, node, cm, r, pool, dense) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Planes 21-29 of the candidate rows ``cf`` (``node``: their flat node indices);
@@ -310,15 +296,6 @@ class Observer:
         N, K = self.num_envs, self.max_candidates
         pool = self._pool
         fi = self._base + self._cur
-        if self._compiled:
-            out = np.empty((N, G), np.float32)
-            if self._gconst is None:
-                self._gconst = np.array([*np.array(self.lims_e)[[0, 1, 2, 3, 4, 4]],
-                                         self.p if self.failures else 1.0, self.cap_over_e])
-            kernels.global_features(ve, he, fi, pool, self._steps, self._count, self._length, self._last_failed,
-                                    np.asarray(n_feas, np.int64), self._dist_b_s64, self._b_reach64, self._pool64,
-                                    self._gconst, self.max_steps, K, out)
-            return out
         g = self._gbuf
         if g is None:
             g = self._gbuf = np.empty((G, N))
