@@ -45,6 +45,8 @@ class EnvCore(Observer):
     """``num_envs`` episodes in one batched state (see the module docstring), built from the
     validated arguments ``cfg`` (:func:`uavgbs_env.features.configure`)."""
 
+    _prev: np.ndarray
+
     def _setup(self, cfg: EnvConfig, num_envs: int, full_info: bool, compiled: bool | None = None) -> None:
         """``compiled``: run the candidate kernel compiled (:mod:`uavgbs_env.kernels`; None:
         when numba is installed and ``UAVGBS_NUMBA`` is not 0) or in numpy (False)."""
@@ -90,7 +92,7 @@ class EnvCore(Observer):
         self._gbuf = None
         self._gconst = np.array([*np.array(self.lims_e)[[0, 1, 2, 3, 4, 4]], self.p if self.failures else 1.0,
                                  self.cap_over_e, self.E])
-        self._pending: tuple | None = None  # the compiled step's observation, not yet read
+        self._pending = None  # the compiled step's observation, not yet read
         self._init_state()
 
     def _set_max_steps(self, max_steps: int) -> None:

@@ -30,6 +30,7 @@ class Observer:
     _to_go: tuple[np.ndarray, np.ndarray, np.ndarray]
     _safe_to_go: tuple[np.ndarray, np.ndarray, np.ndarray]
     _gbuf: np.ndarray | None
+    _pending: tuple | None
 
     if TYPE_CHECKING:  # the other state and tables are EnvCore's
         def __getattr__(self, name: str) -> Any: ...
