@@ -111,13 +111,13 @@ class EnvCore(Observer):
         P, n = self.P, self.n
         self.D = D = max(int(D), 1)
         self._T = np.full((P * n, D), -1, dtype=np.int64)    # targets (node index), -1 pad
-        self._Gr = np.full((P * n, D), np.inf)               # growth, inf pad
         self._Dm = np.zeros((P * n, D))                      # metres
         self._Ds = np.zeros((P * n, D), dtype=np.float32)    # distance / L
         self._Ge = np.zeros((P * n, D), dtype=np.float32)    # growth / E
-        # per row: (growth, lim_v, lim_h) of the legs (limits of the targets, tolerance in,
-        # -inf pad), one gather for the feasibility of a slot
+        # per row: (growth (inf pad), lim_v, lim_h) of the legs (limits of the targets, tolerance
+        # in, -inf pad), one gather for the feasibility of a slot
         self._GL = np.full((P * n, 3, D), -np.inf)
+        self._Gr = self._GL[:, 0]
         self._TV = np.zeros((P * n, D), dtype=np.int64)      # targets, padded with A (always visited)
         f32 = np.float32
         # per leg (row, slot): every candidate feature that does not depend on the errors
@@ -151,17 +151,14 @@ class EnvCore(Observer):
         # per instance: L / |AB|, 1 / legs needed, the clip flag, cap / E (the same at every node)
         self._pool32 = np.zeros((4, P), f32)
         self._l_over_ab, self._to_go_scale = self._pool32[0], self._pool32[1]
-        # per flat node, float64 copies for the global features
         self._node64 = np.zeros((4, P * n))  # float64 per flat node: the global features', the reward's
         self._dist_b_s64, self._b_reach64, self._dist_b_f = self._node64[0], self._node64[1], self._node64[2]
         self._is_station_f = np.zeros(P * n, bool)
         self._xyz_s = np.zeros((3, P * n), f32)  # feature-major, flat node index
         self._xyz = np.zeros((P, n, 3))                      # metres (full mode's distance rows)
         self._dist_b_s = np.zeros((P, n), f32)
-        self._dist_b = np.zeros((P, n))
         self._static = np.zeros((self._nf, P * n), f32)
         self._pos01 = np.zeros((P, n, 3), f32)
-        self._is_station = np.zeros((P, n), bool)
         self._ids = np.zeros((P, n), np.int64)
         self._pool64 = np.zeros((3, P))  # per instance: legs needed, |AB|, the global clip flag
         self._legs_needed, self._ab = self._pool64[0], self._pool64[1]
@@ -172,13 +169,11 @@ class EnvCore(Observer):
         self._rules: StackedRules | None = None
 
     def _widen(self, D: int) -> None:
-        old = (self._T, self._Gr, self._Dm, self._Ds, self._Ge)
         statics = list(self._statics)
         self._alloc_pool(D)
         for k, s in enumerate(statics):
             if s is not None:
                 self._set_entry(k, s)
-        del old
         if hasattr(self, "_feas"):  # the per-slot feasibility and last targets, in the wider rows
             feas = np.zeros((self.num_envs, self.D), bool)
             feas[:, :self._feas.shape[1]] = self._feas
@@ -202,7 +197,6 @@ class EnvCore(Observer):
         Tc = np.where(real, T, s.start)
         r = s.rules
         ok = real & r.target[Tc]
-        self._GL[rows, 0] = Gr
         self._GL[rows, 1] = np.where(ok, r.lim_v[Tc], -np.inf)
         self._GL[rows, 2] = np.where(ok, r.lim_h[Tc], -np.inf)
         self._TV[rows] = Tc
@@ -236,10 +230,10 @@ class EnvCore(Observer):
         self._node64[3, rows] = s.is_station
         self._dist_b_f[rows] = s.dist_b
         self._xyz[k] = s.inst.xyz
-        self._xyz_s[:, rows], self._dist_b_s[k], self._dist_b[k] = s.xyz_s, s.dist_b_s, s.dist_b
+        self._xyz_s[:, rows], self._dist_b_s[k] = s.xyz_s, s.dist_b_s
         self._static[:, rows] = static
         self._pos01[k] = s.pos01
-        self._is_station[k], self._ids[k] = s.is_station, s.ids
+        self._ids[k] = s.ids
         self._ab[k], self._legs_needed[k] = s.ab, s.legs_needed
         w = self.weights.length
         self._length_w[k] = self.weights.station / s.length_bound if w is None else float(w)
@@ -370,45 +364,6 @@ class EnvCore(Observer):
         flat[pos] = True
         self._mask_pos = pos
         self._col.reshape(-1)[pos] = c
-
-    def _snapshot(self, copies: dict[int, int], mask: np.ndarray, starts: dict) -> dict[int, tuple]:
-        """The state of each ``copy_from`` source, checked (see the class docstring)."""
-        N = self.num_envs
-        snap: dict[int, tuple] = {}
-        if copies and self.generator_config is not None:
-            raise ArgumentError("reset(options={'copy_from': ...}): the generator draws a new instance at every "
-                                "reset, so there is no state to copy into it")
-        for d, src in copies.items():
-            if not (0 <= d < N and mask[d]):
-                raise ArgumentError(f"reset(options={{'copy_from': ...}}): slot {d} is not reset here")
-            if any(int(k) == d for k in starts):
-                raise ArgumentError(f"reset(options=...): slot {d} has both a start route and a copy_from source")
-            if not 0 <= src < N:
-                raise ArgumentError(f"copy_from[{d}]: no slot {src} (num_envs={N})")
-            if self._done[src] or self._autoreset[src]:
-                raise ArgumentError(f"copy_from[{d}]: slot {src}'s episode is over: no state to copy")
-            if self._failed_ids[src]:
-                raise ArgumentError(f"copy_from[{d}]: slot {src} flew with a failed correction; copies start "
-                                    "from failure-free states, as start routes do")
-            if self._pool[src] != self._pool[d]:
-                raise ArgumentError(f"copy_from[{d}]: slot {src} flies another instance")
-            if src not in snap:
-                snap[src] = (int(self._cur[src]), float(self._v[src]), float(self._h[src]),
-                             self._visited[src].copy(), float(self._length[src]), int(self._count[src]),
-                             int(self._steps[src]), list(self._routes[src]))
-        return snap
-
-    def _copy_into(self, e: int, state: tuple) -> None:
-        """Slot ``e`` (just reset) at a snapshot of :meth:`_snapshot`; the caller updates the
-        feasibility."""
-        cur, v, h, visited, length, count, steps, route_ids = state
-        self._cur[e], self._v[e], self._h[e] = cur, v, h
-        self._visited[e] = visited
-        self._length[e], self._count[e], self._steps[e] = length, count, steps
-        self._routes[e] = list(route_ids)
-        s = self._statics[int(self._pool[e])]
-        assert s is not None  # every pooled slot has its entry
-        self._start_routes[e] = s.inst.indices_of(route_ids)
 
     def set_failure_draws(self, idx: np.ndarray, u) -> None:
         """The (just reset) slots ``idx`` draw their failures from ``u`` (one uniform on
@@ -584,9 +539,8 @@ class EnvCore(Observer):
                 failed[draw] = rules.draw_failure(fj[draw], u)
         row = self._base[e] + self._cur[e]
         col = np.take(self._col, e * n + j)  # j is feasible: its column was kept with the mask
-        leg = row * self.D + col
-        g = np.take(self._Gr, leg)
-        d = np.take(self._Dm, leg)
+        g = np.take(self._GL.reshape(-1), row * (3 * self.D) + col)  # _GL[row, 0, col]
+        d = np.take(self._Dm, row * self.D + col)
         va, ha = self._v[e] + g, self._h[e] + g  # rule 1 (as Rules.leg: v + growth)
         vo, ho = rules.correct_batch(fj, va, ha, failed)
         self._v[e], self._h[e] = vo, ho

@@ -176,6 +176,45 @@ class UAVGBSVectorEnv(EnvCore, VectorEnv):
             info["final_info"], info["_final_info"] = final_info, ended.copy()
         return obs, rewards, term, trunc, info
 
+    def _snapshot(self, copies: dict[int, int], mask: np.ndarray, starts: dict) -> dict[int, tuple]:
+        """The state of each ``copy_from`` source, checked (see the class docstring: ``copy_from``)."""
+        N = self.num_envs
+        snap: dict[int, tuple] = {}
+        if copies and self.generator_config is not None:
+            raise ArgumentError("reset(options={'copy_from': ...}): the generator draws a new instance at every "
+                                "reset, so there is no state to copy into it")
+        for d, src in copies.items():
+            if not (0 <= d < N and mask[d]):
+                raise ArgumentError(f"reset(options={{'copy_from': ...}}): slot {d} is not reset here")
+            if any(int(k) == d for k in starts):
+                raise ArgumentError(f"reset(options=...): slot {d} has both a start route and a copy_from source")
+            if not 0 <= src < N:
+                raise ArgumentError(f"copy_from[{d}]: no slot {src} (num_envs={N})")
+            if self._done[src] or self._autoreset[src]:
+                raise ArgumentError(f"copy_from[{d}]: slot {src}'s episode is over: no state to copy")
+            if self._failed_ids[src]:
+                raise ArgumentError(f"copy_from[{d}]: slot {src} flew with a failed correction; copies start "
+                                    "from failure-free states, as start routes do")
+            if self._pool[src] != self._pool[d]:
+                raise ArgumentError(f"copy_from[{d}]: slot {src} flies another instance")
+            if src not in snap:
+                snap[src] = (int(self._cur[src]), float(self._v[src]), float(self._h[src]),
+                             self._visited[src].copy(), float(self._length[src]), int(self._count[src]),
+                             int(self._steps[src]), list(self._routes[src]))
+        return snap
+
+    def _copy_into(self, e: int, state: tuple) -> None:
+        """Slot ``e`` (just reset) at a snapshot of :meth:`_snapshot`; the caller updates the
+        feasibility."""
+        cur, v, h, visited, length, count, steps, route_ids = state
+        self._cur[e], self._v[e], self._h[e] = cur, v, h
+        self._visited[e] = visited
+        self._length[e], self._count[e], self._steps[e] = length, count, steps
+        self._routes[e] = list(route_ids)
+        s = self._statics[int(self._pool[e])]
+        assert s is not None  # every pooled slot has its entry
+        self._start_routes[e] = s.inst.indices_of(route_ids)
+
     # -- infos ------------------------------------------------------------------------------
     def _info(self, idx: np.ndarray) -> dict[str, Any]:
         N = self.num_envs
