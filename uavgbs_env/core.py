@@ -286,7 +286,7 @@ class EnvCore(Observer):
         self._mask = np.zeros((N, n), bool)
         self._mask_pos = np.zeros(0, np.int64)
         self._prev = np.full((N, D), -1, np.int64)  # the compiled kernel's mask_pos: last feasible targets
-        self._col = np.zeros((N, n), np.int64)  # column (slot) of each feasible target in its padded row
+        self._col = np.zeros((N, n), np.int32)  # column of each feasible target in its row (int32: less memory)
         self._autoreset = np.zeros(N, bool)
         self._cand_trunc = np.zeros(N, bool)
         self._crn = np.zeros((N, n))   # reset(options={"failure_draws": u}) per slot
