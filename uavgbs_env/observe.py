@@ -19,6 +19,7 @@ from .features import (
     _to_go_planes,
     relaxed_keys,
 )
+from .geometry import norms
 from .leggraph import ROBUST_GRID, TO_GO_LEVELS, gather_to_go, length_bins, to_go_counts
 
 F, G = len(FEATURE_NAMES), len(GLOBAL_NAMES)
@@ -233,15 +234,14 @@ class Observer:
         as the scalar env's Fortran-ordered ``nodes``); ``to_go``: ``None`` without the to-go
         planes, else per slot the fewest stations to go over its candidates (0 without any)
         and the least relaxed length among those candidates (``_to_go_fill``)."""
-        N, n = self.num_envs, self.n
+        n = self.n
         pool, cur = self._pool, self._cur
         blk = (self._base[:, None] + np.arange(n)[None, :])  # (N, n) flat node indices
         out = np.take(self._static, blk, axis=1)  # (F, N, n)
         fi = self._base + cur
         np.subtract(np.take(self._xyz_s, blk, axis=1), self._xyz_s[:, fi][:, :, None], out=out[0:3])
         # (N, n) distances from each slot's node, as Instance.distances (xyz[i] - xyz[j])
-        diff = (self._xyz[pool, cur][:, None, :] - self._xyz[pool]).reshape(-1, 3)
-        dm = np.sqrt(np.einsum("ij,ij->i", diff, diff)).reshape(N, n)
+        dm = norms(self._xyz[pool, cur][:, None, :] - self._xyz[pool])  # (N, n)
         ds = (dm / self.L).astype(np.float32)
         out[3] = ds
         np.add(ds, self._dist_b_s[pool], out=out[18])
