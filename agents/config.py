@@ -96,7 +96,7 @@ class TrainConfig:
                                          "evaluation (then the best model maximises optimal-count rate + failure "
                                          "success rate)", low=0)
     eval_failure_episodes: int = opt(16, "distribution: failure episodes per such instance", low=0)
-    report_episodes: int = opt(200, "failure episodes of train.py's final report (0: failures off; -1: no report)",
+    report_episodes: int = opt(2000, "failure episodes of train.py's final report (0: failures off; -1: no report)",
                                low=-1)
     # PPO
     learning_rate: float = opt(1e-3, "learning rate", flag="--lr", low=0, low_open=True)

@@ -75,7 +75,9 @@ def print_report(rep: dict[str, Any], out: Path, log=print) -> None:
             if x["kind"] == "exact plan" or x["name"] == "random":
                 continue
             fs = x.get("failures")
-            fl = (f"; under failures {100 * fs['success_rate']:.0f}% of {fs['episodes']} episodes reach B"
+            exact = x.get("success_probability")
+            fl = (f"; under failures {fs['success_rate']:.3f} [{fs['ci_low']:.3f}, {fs['ci_high']:.3f}] of "
+                  f"{fs['episodes']} episodes reach B" + (f" (exact {exact:.4f})" if exact is not None else "")
                   if fs and fs.get("episodes") else "")
             if x["feasible"]:
                 lg = f", length gap {x['length_gap']:.2f}%" if x["length_gap"] == x["length_gap"] else ""

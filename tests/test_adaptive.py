@@ -368,6 +368,7 @@ def test_cli(data_dir, capsys):
         assert len(err) == 1 and "--" in err[0]
 
 
+@pytest.mark.slow  # run by `pytest -m slow` (.ci/run): keeps `pytest` under 3 minutes on 2 cores
 def test_a_budget_deeper_than_the_recursion_limit_is_solved():
     """The search recurses once per station of a branch: a budget capped at the station count
     (611 on dataset 1) once raised RecursionError past Python's 1 000 frames. Reproduced small:

@@ -189,6 +189,7 @@ def test_train_py_bad_input(tmp_path, capsys):
 
 
 # -- learning -----------------------------------------------------------------------------------
+@pytest.mark.slow  # run by `pytest -m slow` (.ci/run): keeps `pytest` under 3 minutes on 2 cores
 def test_short_training_beats_random(inst_file, tmp_path):
     """8k steps on an instance with a known optimum (5 stations): the trained policy, sampled,
     reaches B far more often than the uniformly random feasible policy, and its greedy

@@ -131,6 +131,7 @@ def test_fly_cli_contract_and_common_random_numbers(data_dir, tmp_path):
         assert r.returncode == 2 and msg in r.stderr and len(r.stderr.strip().splitlines()) == 1
 
 
+@pytest.mark.slow  # run by `pytest -m slow` (.ci/run): keeps `pytest` under 3 minutes on 2 cores
 def test_evaluate_takes_the_pretrained_model(tmp_path):
     r = _cli("evaluate", "--model", "pretrained", "--instance", "generated:150:1", "--episodes", "10",
              "--out", str(tmp_path / "rep"))

@@ -209,6 +209,7 @@ def test_contest_identical_with_all_default_p_column(data_dir, tmp_path, dataset
 
 
 # -- probabilities against brute force ----------------------------------------------------------
+@pytest.mark.slow  # run by `pytest -m slow` (.ci/run): keeps `pytest` under 3 minutes on 2 cores
 def test_exact_and_paper_probability_equal_brute_force(oracles):
     checked = differ = 0
     for o in oracles:
@@ -222,6 +223,7 @@ def test_exact_and_paper_probability_equal_brute_force(oracles):
     assert checked > 1500 and differ > 100  # heterogeneous probabilities, not powers of 0.8
 
 
+@pytest.mark.slow  # run by `pytest -m slow` (.ci/run): keeps `pytest` under 3 minutes on 2 cores
 @pytest.mark.parametrize("model", ["exact", "paper"])
 @pytest.mark.parametrize("order", ["count-first", "length-first"])
 def test_chance_constrained_labels_equal_brute_force(oracles, order, model):
@@ -241,6 +243,7 @@ def test_chance_constrained_labels_equal_brute_force(oracles, order, model):
     assert binding >= 10  # the constraint changes the optimum often
 
 
+@pytest.mark.slow  # run by `pytest -m slow` (.ci/run): keeps `pytest` under 3 minutes on 2 cores
 def test_milp_equals_labels_on_the_paper_model(oracles):
     for o in oracles[:8]:
         for p_min in (0.75, 0.45):
@@ -252,6 +255,7 @@ def test_milp_equals_labels_on_the_paper_model(oracles):
                 assert m.paper_probability >= p_min - 1e-12
 
 
+@pytest.mark.slow  # run by `pytest -m slow` (.ci/run): keeps `pytest` under 3 minutes on 2 cores
 def test_cli_check_and_solve_equal_brute_force(oracles, tmp_path):
     """Held-out files with a ``p`` column: ``check --json`` and ``solve --p-min P --json``."""
     held = [o for o in oracles if o.optimum("count-first", 0.6, "exact") != o.optimum("count-first", None, "exact")]

@@ -138,6 +138,7 @@ def test_revisits_are_excluded_not_hoped_away():
     assert statuses == {"optimal", "infeasible"}
 
 
+@pytest.mark.slow  # run by `pytest -m slow` (.ci/run): keeps `pytest` under 3 minutes on 2 cores
 def test_hop_bounds_are_lower_bounds(cases):
     for case in cases[:20]:
         hop = hop_lower_bounds(case.inst.rules)
@@ -184,6 +185,7 @@ def test_time_limit_status(ds1):
         solve(ds1, p_min=0.8, time_limit=0.0)
 
 
+@pytest.mark.slow  # run by `pytest -m slow` (.ci/run): keeps `pytest` under 3 minutes on 2 cores
 @pytest.mark.parametrize("p_min,model", [(None, "exact"), (0.8, "exact"), (0.64, "paper")])
 def test_station_budget_equals_brute_force(cases, p_min, model):
     """``max_stations``: the shortest route with at most K stations (length-first), and the
@@ -213,6 +215,7 @@ def test_station_budget_on_contest(ds2):
         solve(ds2, max_stations=-1)
 
 
+@pytest.mark.slow  # run by `pytest -m slow` (.ci/run): keeps `pytest` under 3 minutes on 2 cores
 def test_optimal_continuation_equals_brute_force_from_every_prefix():
     """From the state a route prefix leaves (failures off), ``optimal_continuation`` gives
     the lexicographic optimum over every elementary route that starts with that prefix

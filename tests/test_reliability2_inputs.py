@@ -178,8 +178,8 @@ def test_fly_episodes_are_bounded_and_drawn_in_blocks(monkeypatch):
 
 
 def test_fly_time_limit_stops_and_reports_the_episodes_flown():
-    # the limit counts from the start (imports included): 6 s leave time for some episodes on a loaded machine
-    code, out, err = cli("fly", "--policy", "greedy", "--episodes", "10000000", "--time-limit", "6", "--json")
+    # the limit counts from the start (imports included): 4 s leave time for some episodes
+    code, out, err = cli("fly", "--policy", "greedy", "--episodes", "10000000", "--time-limit", "4", "--json")
     assert code == EXIT_LIMIT, err
     res = json.loads(out)
     assert res["stopped"] == "time_limit" and 0 < res["episodes"] < 10_000_000 and res["episodes_asked"] == 10_000_000

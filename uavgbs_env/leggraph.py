@@ -9,13 +9,9 @@ targets listed closest to B first (B first of all, then ascending ``d(j, B)``, t
 index order): the order in which the env lists candidates, so "the first K feasible
 targets of a row" is the env's candidate list.
 
-This is the one representation of which legs exist: the rules (``next_targets``,
-``next_mask``), the route checker, the label solver, the heuristics and both envs
-read it; nothing on those paths builds an ``n x n`` matrix.
-
-Distances are computed with the same arithmetic as :attr:`Instance.dist`
-(:func:`uavgbs_env.geometry.norms`), so ``dist`` and ``growth``
-equal the dense matrices bit for bit (tested).
+This is the one representation of which legs exist: the rules, the route checker, the
+solvers, the heuristics and both envs read it; nothing on those paths builds an ``n x n``
+matrix. Distances are :func:`uavgbs_env.geometry.norms`, the dense matrices' bits (tested).
 """
 
 from __future__ import annotations
@@ -27,7 +23,6 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra, shortest_path
 from scipy.spatial import cKDTree
 
-from . import gridgraph
 from .errors import TooLargeError
 from .geometry import norms
 
@@ -90,10 +85,16 @@ def order_to_b(instance: Instance) -> np.ndarray:
     return np.concatenate([[instance.dest], order[order != instance.dest]]).astype(np.int64)
 
 
+def _compiled():
+    """:mod:`uavgbs_env.gridgraph` if compiled, else None (imported on first use: numba's 0.3 s)."""
+    from . import gridgraph
+
+    return gridgraph if gridgraph.ENABLED else None
+
+
 def _check_size(instance: Instance, xyz: np.ndarray, queries) -> None:
-    """Refuse (:class:`TooLargeError`) a graph whose candidate pairs would need more than
-    :data:`MAX_GRAPH_BYTES` to build: counted exactly on up to :data:`ESTIMATE_SAMPLE` evenly
-    spaced source nodes and scaled to all ``n`` (milliseconds; exact below the sample size)."""
+    """Refuse (:class:`TooLargeError`) a graph whose candidate pairs, counted on up to
+    :data:`ESTIMATE_SAMPLE` evenly spaced sources and scaled to ``n``, need over :data:`MAX_GRAPH_BYTES`."""
     n = len(xyz)
     sample = np.unique(np.linspace(0, n - 1, min(n, ESTIMATE_SAMPLE)).astype(np.int64))
     per = sum(int(t_tree.query_ball_point(xyz[sample], radius, return_length=True).sum())
@@ -102,9 +103,8 @@ def _check_size(instance: Instance, xyz: np.ndarray, queries) -> None:
     need = est * BYTES_PER_CANDIDATE
     if need > MAX_GRAPH_BYTES:
         raise TooLargeError(f"{instance.name}: {n:,} nodes with about {est / 1e6:,.1f} M candidate legs need about "
-                            f"{need / 2**30:.1f} GiB to build the leg graph (limit {MAX_GRAPH_BYTES / 2**30:g} GiB): "
-                            f"too dense (a smaller box or fewer stations; generated:N:SEED:contest keeps the contest's "
-                            f"density)")
+                            f"{need / 2**30:.1f} GiB to build the leg graph (limit {MAX_GRAPH_BYTES / 2**30:g} GiB): too "
+                            f"dense (a larger box or fewer stations; generated:N:SEED:contest keeps the contest's density)")
 
 
 class LegGraph:
@@ -470,7 +470,8 @@ class LegGraph:
         metres plus ``offset``, by one Dijkstra over the reversed edges (state after -> state
         before). The reversed CSR comes from :func:`uavgbs_env.gridgraph.reversed_edges` when
         compiled, else from :meth:`_grid_legs`: the same edges and weights."""
-        if gridgraph.ENABLED:
+        gridgraph = _compiled()
+        if gridgraph is not None:
             step, src, dst, g, g_o, lim_o, lim_u, same, to_b, d, S = self._grid_inputs(G, robust)
             indptr, idx, w = gridgraph.reversed_edges(G, step, src, dst, g, g_o, lim_o, lim_u, same, to_b,
                                                       d + offset, S)
@@ -510,7 +511,8 @@ class LegGraph:
         step, fail = self._from_b(G, True)  # (S + 1,): B last, 0
         S = n * G
         # a successful correction at j: the legs out of j without j's residual, then ``fail``
-        if gridgraph.ENABLED:
+        gridgraph = _compiled()
+        if gridgraph is not None:
             _, src0, dst0, g0, _, lim_o, lim_u, same, to_b, d0, _ = self._grid_inputs(G, robust=False)
             succ = gridgraph.success_min(G, step, src0, dst0, g0, lim_o, lim_u, same, to_b, d0, fail, S)
         else:
