@@ -9,7 +9,7 @@ optimum, beam 16, and the agent's best of the greedy rollout and ``--samples`` d
 (stochastic beam search) at each temperature T (every move from ``softmax(logits / T)``): per instance
 against beam 16 (count, then length), the optimal-count rate and the mean length gap at the optimal
 count. Chooses nothing by itself: it says whether a T other than 1 should be the default. Writes
-``benchmarks/results/<name>.md`` and ``.json``.
+``benchmarks/results/<name>.md`` (and, with ``--json FILE``, the raw figures as JSON).
 """
 
 from __future__ import annotations
@@ -34,6 +34,7 @@ def main(argv=None) -> int:
     ap.add_argument("--samples", type=int, default=64)
     ap.add_argument("--temperatures", default="1,0.25,0.03", metavar="T,T,...")
     ap.add_argument("--name", default="sampling_temperature", help="results file stem under benchmarks/results/")
+    ap.add_argument("--json", default=None, metavar="FILE", help="also write the raw figures as JSON to FILE")
     a = ap.parse_args(argv)
     if a.per_family < 1 or a.samples < 1:
         ap.error("--per-family and --samples must be >= 1")
@@ -80,7 +81,8 @@ def main(argv=None) -> int:
                       "| time per instance |", "|---|---|---|---|---|---|---|", *rows])
     path = write_result(a.name, "Sampling temperature: distinct samples against beam 16 on validation instances", cmd,
                         body)
-    path.with_suffix(".json").write_text(json.dumps(out, indent=1))
+    if a.json:
+        Path(a.json).write_text(json.dumps(out, indent=1))
     print(f"wrote {path}")
     return 0
 

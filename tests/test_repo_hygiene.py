@@ -64,3 +64,9 @@ def test_readme_examples_write_into_ignored_folders():
                          text=True)
     ignored = set(res.stdout.split())
     assert targets <= ignored, f"README examples write outside .gitignore: {sorted(targets - ignored)}"
+
+
+def test_benchmarks_results_keep_the_current_result_of_each_benchmark_only():
+    """At most 20 files (issue 31): the current result of each benchmark; history is in git."""
+    files = [p for p in (ROOT / "benchmarks" / "results").iterdir() if p.is_file()]
+    assert len(files) <= 20, sorted(p.name for p in files)
