@@ -2,7 +2,7 @@
 # generalist on one generated 200-station instance where half the stations are problem
 # stations, so correction failures matter (its optimum has 9 stations but succeeds with
 # probability 0.41; the shortest route with P = 1 has 11), with failures sampled in training.
-# About 3 minutes on 2 cores. Every key is an agents.config.TrainConfig field (docs/training.md).
+# About 4 minutes on 2 cores. Every key is an agents.config.TrainConfig field (docs/training.md).
 instance: generated:200:4:problem-0.5
 failures: true
 init: pretrained
