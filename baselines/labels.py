@@ -99,6 +99,11 @@ from .plan import Plan, check_solve_args, check_time_limit, make_plan
 
 SURVIVAL_SLACK = 1e-9  # on LegGraph.survival_limits: rounding never drops an atom that may survive
 STATE_COUNT_BOUND = True  # count-first chance-constrained searches: the error-aware count bound (see _search)
+# its tables (LegGraph.to_go_tables) cost a pass over the legs per level, about one level per leg
+# of the route: 65 ns per leg and level measured (30 000 stations at the contest's density, 1.66 M
+# legs, 40 hops: 4.3 s CPU; 100 000: ~60 s, past a 10 s --time-limit, as nothing stops them), so the
+# bound is used only where that estimate is at most a fifth of the time left and 2 s
+STATE_COUNT_NS_PER_LEG_LEVEL = 65.0
 
 
 def hop_lower_bounds(rules: Rules) -> np.ndarray:
@@ -294,6 +299,9 @@ def _search(rules: Rules, order: str, model, critical: dict[int, int], hop: np.n
     # relaxation searches); labels then leave a node in key order, not g order, so the
     # dominance test compares g itself
     use_stg = STATE_COUNT_BOUND and model_steps and count_first and not budgeted and origin is None
+    if use_stg:  # the tables' cost against the time left (see STATE_COUNT_NS_PER_LEG_LEVEL)
+        est = STATE_COUNT_NS_PER_LEG_LEVEL * 1e-9 * rules.graph.n_legs * max(float(hop[rules.instance.start]), 1.0)
+        use_stg = est <= min(2.0, 0.2 * (deadline - time.perf_counter()))
 
     def key(node, k, length):
         hk = 0 if node == dest else hop_l[node]
