@@ -107,26 +107,24 @@ def check_budget(k: int, option: str) -> int:
     return k
 
 
-def positive(value: str) -> int:
-    """argparse type: an integer >= 1."""
+def _integer(value: str, low: int, what: str) -> int:
     try:
         k = int(value)
     except ValueError:
         raise argparse.ArgumentTypeError(f"{value!r} is not an integer") from None
-    if k < 1:
-        raise argparse.ArgumentTypeError(f"{value!r} must be >= 1")
+    if k < low:
+        raise argparse.ArgumentTypeError(f"{value!r}{what}")
     return k
+
+
+def positive(value: str) -> int:
+    """argparse type: an integer >= 1."""
+    return _integer(value, 1, " must be >= 1")
 
 
 def seed(value: str) -> int:
     """argparse type: a non-negative integer seed."""
-    try:
-        k = int(value)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{value!r} is not an integer") from None
-    if k < 0:
-        raise argparse.ArgumentTypeError(f"{value!r}: the seed must be a non-negative integer")
-    return k
+    return _integer(value, 0, ": the seed must be a non-negative integer")
 
 
 def _seconds_type(allow_zero: bool):
