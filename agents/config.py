@@ -17,8 +17,10 @@ from dataclasses import MISSING, asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
+from uavgbs_env.distribution import InstanceDistribution
 from uavgbs_env.env import CANDIDATE_ORDERS, default_candidate_order
 from uavgbs_env.errors import ArgumentError, UsageError
+from uavgbs_env.generator import Reliability
 from uavgbs_env.params import PRESETS
 
 from .envs import TRAIN_MAX_STEPS
@@ -55,6 +57,9 @@ class TrainConfig:
                              flag="--distribution")
     episodes_per_instance: int = opt(16, "distribution: episodes before a slot draws a new instance", low=1)
     failure_share: float = opt(0.5, "distribution: share of training instances flown with failures", low=0, high=1)
+    reliability: str | None = opt(None, "distribution: each problem station's own p_j, drawn for every training "
+                                        "and evaluation instance: beta:A,B or uniform:LO,HI (uavgbs generate's "
+                                        "--reliability; None: the instance's one p)")
     failures: bool = opt(False, "sample correction failures during training", flag="--failures")
     init: str = opt("none", "start from a model's network weights: none, pretrained or a model path", flag="--init")
     # budget and run
@@ -114,6 +119,8 @@ class TrainConfig:
     to_go_features: bool = opt(True, "the observation's stations-to-go columns (off: left 0)")
     candidate_order: str | None = opt(None, "which K feasible nodes the observation keeps: relaxed or b (None: "
                                             "relaxed with to_go_features, else b)", choices=(None, *CANDIDATE_ORDERS))
+    reliability_feature: bool = opt(False, "the observation's fail_prob column (1 - p_j of each problem station; "
+                                           "off: not there, the shipped model's observation)")
     max_candidates: int = opt(16, "candidate slots K the policy scores", low=1)
     embed_dim: int = opt(64, "candidate embedding width", low=1)
     attention_layers: int = opt(0, "self-attention layers over the candidates", low=0)
@@ -152,6 +159,11 @@ class TrainConfig:
             raise ArgumentError("generator trains on fresh generated instances: give no instance")
         if self.distribution and (self.instance is not None or self.generator):
             raise ArgumentError("distribution trains on instances it draws: give no instance / generator")
+        if self.reliability is not None:
+            Reliability.parse(self.reliability)  # a bad spec: one ArgumentError naming it
+            if not self.distribution:
+                raise ArgumentError(f"reliability {self.reliability}: draws p_j for the distribution's instances: "
+                                    f"needs distribution (an instance file carries its own p column)")
         if self.bc == "none":
             for name in ("bc_replay", "bc_failures"):
                 if getattr(self, name) not in (0, "none"):
@@ -281,7 +293,14 @@ def env_settings(cfg: TrainConfig) -> dict[str, Any]:
     """The observation a model of ``cfg`` reads: ``eval_env(instance, **env_settings(cfg))``; saved
     in the model file's metadata (``uavgbs.json``'s ``env``) and read back by ``agents.load``."""
     return {"max_candidates": int(cfg.max_candidates), "to_go_features": bool(cfg.to_go_features),
-            "candidate_order": str(cfg.candidate_order)}
+            "candidate_order": str(cfg.candidate_order), "reliability_feature": bool(cfg.reliability_feature)}
+
+
+def training_distribution(cfg: TrainConfig) -> InstanceDistribution:
+    """The instances a ``distribution`` run trains, validates and is held out on: the default
+    mixture, with each problem station's own ``p_j`` drawn by ``reliability`` when set (from
+    each instance's own stream after its layout, so every split keeps its seeds apart)."""
+    return InstanceDistribution(reliability=cfg.reliability)
 
 
 # -- the model a config describes -------------------------------------------------------------------

@@ -52,11 +52,11 @@ def make_env(instance: Instance | None = None, generator: GeneratorConfig | bool
              failures: bool = False, seed: int | None = None, max_steps: int | None = TRAIN_MAX_STEPS,
              reward: dict[str, float] | None = None, max_candidates: int = 64, params=None,
              observation: str = "compact", length_weight: float = 1.0, to_go_features: bool = True,
-             candidate_order: str | None = None) -> UAVGBSEnv:
+             candidate_order: str | None = None, reliability_feature: bool = False) -> UAVGBSEnv:
     """A compact-observation env for training (training reward unless ``reward`` is given)."""
     kw = _train_kwargs(instance, generator, failures, max_steps, reward, params, length_weight)
     env = UAVGBSEnv(max_candidates=max_candidates, observation=observation, to_go_features=to_go_features,
-                    candidate_order=candidate_order, **kw)
+                    candidate_order=candidate_order, reliability_feature=reliability_feature, **kw)
     if seed is not None:
         env.reset(seed=seed)
         env.action_space.seed(seed)
@@ -67,7 +67,7 @@ def native_vec_env(num_envs: int, instance: Instance | None = None, generator: G
                    failures: bool = False, max_steps: int | None = TRAIN_MAX_STEPS,
                    reward: dict[str, float] | None = None, max_candidates: int = 64, params=None,
                    observation: str = "compact", length_weight: float = 1.0, to_go_features: bool = True,
-                   candidate_order: str | None = None):
+                   candidate_order: str | None = None, reliability_feature: bool = False):
     """The batched training env (:class:`uavgbs_env.vector_env.UAVGBSVectorEnv`) with the same
     episode cap and reward as :func:`make_env` (and without the per-slot info lists, which
     training never reads)."""
@@ -76,7 +76,7 @@ def native_vec_env(num_envs: int, instance: Instance | None = None, generator: G
     kw = _train_kwargs(instance, generator, failures, max_steps, reward, params, length_weight)
     return UAVGBSVectorEnv(num_envs=num_envs, full_info=False, max_candidates=max_candidates,
                            observation=observation, to_go_features=to_go_features,
-                           candidate_order=candidate_order, **kw)
+                           candidate_order=candidate_order, reliability_feature=reliability_feature, **kw)
 
 
 def _train_kwargs(instance, generator, failures, max_steps, reward, params, length_weight=1.0) -> dict[str, Any]:
@@ -111,9 +111,11 @@ class _Factory:
 
 
 def eval_env(instance: Instance, failures: bool = False, max_candidates: int = 64,
-             to_go_features: bool = True, candidate_order: str | None = None) -> UAVGBSEnv:
+             to_go_features: bool = True, candidate_order: str | None = None,
+             reliability_feature: bool = False) -> UAVGBSEnv:
     """An env for evaluation: the instance's own episode cap (the longest elementary route);
     pass an agent's observation (:attr:`Agent.env_kwargs`: ``max_candidates``, ``to_go_features``,
-    ``candidate_order``)."""
+    ``candidate_order``, ``reliability_feature``)."""
     return UAVGBSEnv(instance=instance, failures=failures, max_candidates=max_candidates, observation="compact",
-                     to_go_features=to_go_features, candidate_order=candidate_order)
+                     to_go_features=to_go_features, candidate_order=candidate_order,
+                     reliability_feature=reliability_feature)

@@ -48,13 +48,12 @@ from baselines.heuristics import (
     ToGoLengthChoice,
     beam_route,
 )
-from uavgbs_env.distribution import InstanceDistribution
 from uavgbs_env.env import FEATURE_NAMES, UAVGBSEnv
 from uavgbs_env.errors import ArgumentError
 from uavgbs_env.generator import GeneratorConfig
 from uavgbs_env.instance import Instance
 
-from .config import FAILURE_TEACHERS, TEACHERS
+from .config import FAILURE_TEACHERS, TEACHERS, training_distribution
 from .envs import make_env
 from .policy import REQUIRED_KEYS, CandidatePolicy
 
@@ -160,12 +159,12 @@ def collect(cfg, inst: Instance | None, gcfg: GeneratorConfig | None, episodes: 
     (``default_rng([seed, ep, 1])``, probability ``cfg.failure_share``) for that teacher."""
     dist = None
     if getattr(cfg, "distribution", False):
-        dist = InstanceDistribution()
+        dist = training_distribution(cfg)
         env = None
     else:
         env = make_env(instance=inst, generator=gcfg, failures=cfg.failures, seed=seed, max_steps=cfg.max_steps,
                        max_candidates=cfg.max_candidates, to_go_features=cfg.to_go_features,
-                       candidate_order=cfg.candidate_order)
+                       candidate_order=cfg.candidate_order, reliability_feature=cfg.reliability_feature)
     rng = np.random.default_rng(seed if first == 0 else [seed, first])
     choose = teacher(cfg.bc)
     fail_teacher = getattr(cfg, "bc_failures", "none")
@@ -182,7 +181,7 @@ def collect(cfg, inst: Instance | None, gcfg: GeneratorConfig | None, episodes: 
             failing = fail_teacher != "none" and bool(np.random.default_rng([seed, ep, 1]).random() < share)
             env = make_env(instance=drawn, failures=failing, max_steps=cfg.max_steps,
                            max_candidates=cfg.max_candidates, to_go_features=cfg.to_go_features,
-                           candidate_order=cfg.candidate_order)
+                           candidate_order=cfg.candidate_order, reliability_feature=cfg.reliability_feature)
         else:
             failing = fail_teacher != "none" and bool(cfg.failures)
         assert env is not None

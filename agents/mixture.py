@@ -48,10 +48,11 @@ class MixtureVecEnv(VecEnv):
     def __init__(self, num_envs: int, distribution: InstanceDistribution | None = None, seed: int = 0,
                  max_candidates: int = 16, episodes_per_instance: int = 4, failure_share: float = 0.5,
                  max_steps: int = TRAIN_MAX_STEPS, length_weight: float = 1.0, to_go_features: bool = True,
-                 candidate_order: str | None = None) -> None:
+                 candidate_order: str | None = None, reliability_feature: bool = False) -> None:
         self.distribution = distribution or InstanceDistribution()
         self.length_weight = float(length_weight)
         self.to_go_features = bool(to_go_features)
+        self.reliability_feature = bool(reliability_feature)
         self.candidate_order = candidate_order
         self.K = int(max_candidates)
         self.episodes_per_instance = int(episodes_per_instance)
@@ -93,7 +94,7 @@ class MixtureVecEnv(VecEnv):
         reward = training_reward(inst, ms, length_weight=self.length_weight)
         env = UAVGBSEnv(instance=inst, failures=failures, max_steps=ms, reward=reward,
                         max_candidates=self.K, observation="compact", to_go_features=self.to_go_features,
-                        candidate_order=self.candidate_order)
+                        candidate_order=self.candidate_order, reliability_feature=self.reliability_feature)
         env.reset(seed=int(self.rngs[k].integers(2**31)))
         self.left[k] = self.episodes_per_instance
         return env

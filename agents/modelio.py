@@ -7,7 +7,8 @@ zip runs arbitrary code. This module never reads ``data``. Every zip we write al
 JSON) and the step count; loading rebuilds the policy from it and takes the weights
 (``policy.pth``) and, for a resume, the optimizer state (``policy.optimizer.pth``) through
 ``torch.load(weights_only=True)``, which reads tensors only. ``uavgbs.json``'s ``env`` holds
-the observation the model reads (K, the stations-to-go columns, the candidate order):
+the observation the model reads (K, the stations-to-go columns, the candidate order, the
+``fail_prob`` column):
 :func:`load_agent` builds the :class:`~agents.rollout.Agent` with it. A zip without
 ``uavgbs.json`` (not written by this project, or by a version before this format) is
 refused with a :class:`~uavgbs_env.errors.ModelError` rather than unpickled.
@@ -221,7 +222,8 @@ class ModelFile:
     def check_features(self) -> None:
         """A model reads the feature columns of the env version it was trained with: a
         different count (a model from before a feature was added) is a clear error, not a
-        shape mismatch deep in torch."""
+        shape mismatch deep in torch. With ``reliability_feature`` (its ``env``) one more: the
+        ``fail_prob`` column."""
         from uavgbs_env.env import FEATURE_NAMES, GLOBAL_NAMES
 
         obs = self.observation_space
@@ -229,9 +231,10 @@ class ModelFile:
             return  # an MLP policy: its own spaces, checked against the env's when it trains
         shape = obs.spaces["candidate_features"].shape
         glob = obs.spaces["global"].shape if "global" in obs.spaces else None
-        if shape is None or shape[-1] != len(FEATURE_NAMES) or (glob is not None and glob[0] != len(GLOBAL_NAMES)):
+        n_feat = len(FEATURE_NAMES) + bool(self.env_settings()["reliability_feature"])
+        if shape is None or shape[-1] != n_feat or (glob is not None and glob[0] != len(GLOBAL_NAMES)):
             raise ModelError(f"{self.path}: the model reads {shape[-1] if shape else '?'} candidate features and "
-                             f"{glob[0] if glob else '?'} global ones; this version's env gives {len(FEATURE_NAMES)} "
+                             f"{glob[0] if glob else '?'} global ones; this version's env gives {n_feat} "
                              f"and {len(GLOBAL_NAMES)} (see docs/env.md): retrain it with train.py")
 
     def env_settings(self) -> dict[str, Any]:
@@ -241,15 +244,17 @@ class ModelFile:
         if env is None:
             env = env_settings(self.config())
         if not isinstance(env, dict) or env.get("candidate_order") not in CANDIDATE_ORDERS or \
-                not isinstance(env.get("to_go_features"), bool):
+                not isinstance(env.get("to_go_features"), bool) or \
+                not isinstance(env.get("reliability_feature", False), bool):
             raise ModelError(f"{self.path}: {META_NAME}: bad 'env' {env!r}")
         if env["candidate_order"] == "relaxed" and not env["to_go_features"]:
             raise ModelError(f"{self.path}: {META_NAME}: the relaxed candidate order needs the to-go features")
         feats = self.observation_space.spaces.get("candidate_features") if isinstance(
             self.observation_space, spaces.Dict) else None
         k = int(feats.shape[0]) if feats is not None and feats.shape else int(env.get("max_candidates", 0))
+        # a file written before the fail_prob column existed reads without it
         return {"max_candidates": k, "to_go_features": env["to_go_features"],
-                "candidate_order": env["candidate_order"]}
+                "candidate_order": env["candidate_order"], "reliability_feature": env.get("reliability_feature", False)}
 
     def build(self, venv=None):
         """A MaskablePPO with this file's policy and weights. With ``venv`` (a resume) the

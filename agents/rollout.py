@@ -20,7 +20,7 @@ class Agent:
     """A trained MaskablePPO candidate-scoring model as a policy on any instance (its
     :class:`CandidatePolicy` reads only the candidate slots, so it runs on instances of any
     size). ``env``: the observation it reads, ``{"max_candidates", "to_go_features",
-    "candidate_order"}`` (from the model file's metadata: :func:`agents.load`)."""
+    "candidate_order", "reliability_feature"}`` (from the model file's metadata: :func:`agents.load`)."""
 
     def __init__(self, model: Any, name: str = "agent", env: dict[str, Any] | None = None):
         if not isinstance(model.policy, CandidatePolicy):
@@ -37,7 +37,11 @@ class Agent:
             raise ArgumentError(f"candidate order {order!r}: expected one of {CANDIDATE_ORDERS}")
         if order == "relaxed" and not to_go:
             raise ArgumentError("the relaxed candidate order needs a model trained with the stations-to-go features")
-        self._env: dict[str, Any] = {"max_candidates": k, "to_go_features": to_go, "candidate_order": str(order)}
+        rel = env.get("reliability_feature", False)
+        if not isinstance(rel, (bool, np.bool_)):
+            raise ArgumentError(f"reliability_feature={rel!r}: expected True or False")
+        self._env: dict[str, Any] = {"max_candidates": k, "to_go_features": to_go, "candidate_order": str(order),
+                                     "reliability_feature": bool(rel)}
 
     @property
     def env_kwargs(self) -> dict[str, Any]:
@@ -48,6 +52,11 @@ class Agent:
     def to_go_features(self) -> bool:
         """Whether the model reads the observation's stations-to-go columns."""
         return bool(self._env["to_go_features"])
+
+    @property
+    def reliability_feature(self) -> bool:
+        """Whether the model reads the observation's ``fail_prob`` column (each station's 1 - p_j)."""
+        return bool(self._env["reliability_feature"])
 
     @property
     def candidate_order(self) -> str:

@@ -22,7 +22,7 @@ from baselines.plan import gap_to_optimum
 from uavgbs_env.distribution import InstanceDistribution
 from uavgbs_env.instance import Instance
 
-from .config import TrainConfig
+from .config import TrainConfig, training_distribution
 from .rollout import Agent, run_agent
 from .solver import fly_episodes
 
@@ -156,4 +156,4 @@ def failure_eval_instances(cfg: TrainConfig) -> list[Instance]:
     the benchmark's), flown ``eval_failure_episodes`` times each at every evaluation."""
     if not cfg.distribution or cfg.eval_failure_instances < 1 or cfg.eval_failure_episodes < 1:
         return []
-    return held_out_instances(cfg.eval_failure_instances, seed=FAILURE_EVAL_SEED)
+    return held_out_instances(cfg.eval_failure_instances, seed=FAILURE_EVAL_SEED, distribution=training_distribution(cfg))

@@ -37,7 +37,7 @@ from uavgbs_env.instance import Instance
 from uavgbs_env.loaders import resolve_instance
 from uavgbs_env.paths import atomic_write, atomic_write_text, make_output_dir
 
-from .config import TrainConfig, build_model, env_settings
+from .config import TrainConfig, build_model, env_settings, training_distribution
 from .envs import env_factory, native_vec_env
 from .imitation import behaviour_clone, replay_step
 from .mixture import MixtureVecEnv
@@ -75,7 +75,7 @@ def training_instances(cfg: TrainConfig) -> tuple[Instance | None, GeneratorConf
     """(training instance or None, generator config or None, evaluation instances)."""
     cfg.validate()
     if cfg.distribution:
-        return None, None, held_out_instances(cfg.eval_instances)
+        return None, None, held_out_instances(cfg.eval_instances, distribution=training_distribution(cfg))
     if cfg.generator:
         gcfg = GeneratorConfig(n_stations=cfg.generator_stations)
         params = resolve_instance("generated:2:0", preset=cfg.preset).params
@@ -86,7 +86,7 @@ def training_instances(cfg: TrainConfig) -> tuple[Instance | None, GeneratorConf
     return inst, None, [inst]
 
 
-def init_from(model, spec: str, to_go_features: bool = True) -> dict[str, Any]:
+def init_from(model, spec: str, to_go_features: bool = True, reliability_feature: bool = False) -> dict[str, Any]:
     """Start from another model's network weights (fine-tuning): the candidate network has
     no weight that depends on the instance size, so any candidate model with the same
     architecture and K transfers. Returns what was loaded."""
@@ -97,6 +97,10 @@ def init_from(model, spec: str, to_go_features: bool = True) -> dict[str, Any]:
         raise UsageError(f"--init {spec}: the model was trained {'with' if src.to_go_features else 'without'} the "
                          f"stations-to-go features; this run {'has' if not src.to_go_features else 'has not'} them "
                          f"(--set to_go_features={str(src.to_go_features).lower()})")
+    if src.reliability_feature != bool(reliability_feature):
+        raise UsageError(f"--init {spec}: the model was trained {'with' if src.reliability_feature else 'without'} "
+                         f"the fail_prob column; this run {'has' if reliability_feature else 'has not'} it "
+                         f"(--set reliability_feature={str(src.reliability_feature).lower()})")
     if src.max_candidates != model.policy.max_candidates:
         raise UsageError(f"--init {spec}: the model scores K={src.max_candidates} candidates, this run "
                          f"K={model.policy.max_candidates} (--set max_candidates={src.max_candidates})")
@@ -114,12 +118,13 @@ def make_vec_env(cfg: TrainConfig, inst: Instance | None, gcfg: GeneratorConfig 
     kw: dict[str, Any] = dict(instance=inst, generator=gcfg, failures=cfg.failures, max_steps=cfg.max_steps,
               max_candidates=cfg.max_candidates, params=None if inst is not None else _params(cfg),
               length_weight=cfg.length_weight, to_go_features=cfg.to_go_features,
-              candidate_order=cfg.candidate_order)
+              candidate_order=cfg.candidate_order, reliability_feature=cfg.reliability_feature)
     if cfg.distribution:
-        return MixtureVecEnv(cfg.n_envs, seed=cfg.seed, max_candidates=cfg.max_candidates,
-                             episodes_per_instance=cfg.episodes_per_instance, failure_share=cfg.failure_share,
-                             max_steps=cfg.max_steps, length_weight=cfg.length_weight,
-                             to_go_features=cfg.to_go_features, candidate_order=cfg.candidate_order)
+        return MixtureVecEnv(cfg.n_envs, distribution=training_distribution(cfg), seed=cfg.seed,
+                             max_candidates=cfg.max_candidates, episodes_per_instance=cfg.episodes_per_instance,
+                             failure_share=cfg.failure_share, max_steps=cfg.max_steps,
+                             length_weight=cfg.length_weight, to_go_features=cfg.to_go_features,
+                             candidate_order=cfg.candidate_order, reliability_feature=cfg.reliability_feature)
     if cfg.vec == "native":
         return SB3VecEnv(native_vec_env(cfg.n_envs, **kw), seed=cfg.seed * 1000)
     fns = [env_factory(cfg.seed * 1000 + k, **kw) for k in range(cfg.n_envs)]
@@ -295,7 +300,7 @@ def train(cfg: TrainConfig, log=print, given: set[str] | None = None) -> dict[st
     else:
         model = build_model(cfg, venv)
         if cfg.init != "none":
-            state["init"] = init_from(model, cfg.init, cfg.to_go_features)
+            state["init"] = init_from(model, cfg.init, cfg.to_go_features, cfg.reliability_feature)
         done = 0
     logger = configure(str(out / "logs" / f"run-{run_k}"), ["csv", "tensorboard"])
     per = cfg.n_steps * cfg.n_envs

@@ -283,7 +283,8 @@ def test_to_go_features_default_and_round_trip(ds1, tmp_path):
     venv = SB3VecEnv(native_vec_env(2, instance=ds1, max_candidates=16, to_go_features=False), seed=0)
     save_model(build_model(cfg, venv), tmp_path / "m.zip", cfg)
     agent = agents.load(tmp_path / "m.zip")
-    assert agent.env_kwargs == {"max_candidates": 16, "to_go_features": False, "candidate_order": "b"}
+    assert agent.env_kwargs == {"max_candidates": 16, "to_go_features": False, "candidate_order": "b",
+                                "reliability_feature": False}
 
     assert agents.load("pretrained").env_kwargs["to_go_features"]
 
