@@ -115,7 +115,8 @@ def run(cfg: TrainConfig, given: set[str], recipe: str) -> int:
     if cfg.resume:
         print(f"resuming the run in {out} up to {cfg.timesteps} steps")
     else:
-        what = ("the training distribution (uavgbs_env.distribution)" if cfg.distribution else
+        what = (f"the training distribution (uavgbs_env.distribution{', p_j ' + cfg.reliability if cfg.reliability else ''})"
+                if cfg.distribution else
                 f"generated instances ({cfg.generator_stations} stations, fresh each episode)" if cfg.generator
                 else (cfg.instance or "the env's generated default"))
         fails = (f"on in {100 * cfg.failure_share:g} % of the instances" if cfg.distribution

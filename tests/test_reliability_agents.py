@@ -127,9 +127,10 @@ def test_tiny_training_run_saves_loads_and_flies_with_the_column(tmp_path):
     cfg = TrainConfig(distribution=True, reliability=SPEC, reliability_feature=True, timesteps=256, n_envs=2,
                       n_steps=64, batch_size=64, n_epochs=1, eval_freq=10**9, eval_instances=1,
                       eval_failure_instances=1, eval_failure_episodes=2, out=str(tmp_path / "run"), progress=False,
-                      threads=1)
+                      threads=1, bc="to_go_length", bc_episodes=2, bc_epochs=1)
     st = train(cfg, log=lambda *a: None)
-    assert st["timesteps"] >= 256 and st["config"]["reliability"] == SPEC
+    assert st["timesteps"] >= 256 and st["config"]["reliability"] == SPEC and st["bc"]["epochs"] == 1
+    assert agents.load(str(tmp_path / "run" / "clone.zip")).reliability_feature  # the cloning data had the column
     agent = agents.load(str(tmp_path / "run"))
     assert agent.reliability_feature
     inst = generate(120, seed=5, reliability=SPEC)

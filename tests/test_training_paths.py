@@ -225,7 +225,10 @@ def test_train_py_help_and_overrides(capsys):
                       (["--set", "gamma=2"], "gamma"), (["--timesteps", "0"], "timesteps"),
                       (["--config", "missing.yaml"], "missing.yaml"),
                       (["--set", "to_go_features=false", "--set", "candidate_order=relaxed"],
-                       "relaxed needs to_go_features")):
+                       "relaxed needs to_go_features"),
+                      (["--config", str(ROOT / "recipes" / "generalist.yaml"), "--set", "reliability=beta:8"],
+                       "expected beta:A,B or uniform:LO,HI"),
+                      (["--set", "reliability=beta:8,2"], "needs distribution")):
         with pytest.raises(SystemExit) as exc:
             mod.parse_args(argv)
         err = capsys.readouterr().err
