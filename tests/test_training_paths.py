@@ -225,7 +225,10 @@ def test_train_py_help_and_overrides(capsys):
                       (["--set", "gamma=2"], "gamma"), (["--timesteps", "0"], "timesteps"),
                       (["--config", "missing.yaml"], "missing.yaml"),
                       (["--set", "to_go_features=false", "--set", "candidate_order=relaxed"],
-                       "relaxed needs to_go_features")):
+                       "relaxed needs to_go_features"),
+                      (["--config", str(ROOT / "recipes" / "generalist.yaml"), "--set", "reliability=beta:8"],
+                       "expected beta:A,B or uniform:LO,HI"),
+                      (["--set", "reliability=beta:8,2"], "needs distribution")):
         with pytest.raises(SystemExit) as exc:
             mod.parse_args(argv)
         err = capsys.readouterr().err
@@ -283,7 +286,8 @@ def test_to_go_features_default_and_round_trip(ds1, tmp_path):
     venv = SB3VecEnv(native_vec_env(2, instance=ds1, max_candidates=16, to_go_features=False), seed=0)
     save_model(build_model(cfg, venv), tmp_path / "m.zip", cfg)
     agent = agents.load(tmp_path / "m.zip")
-    assert agent.env_kwargs == {"max_candidates": 16, "to_go_features": False, "candidate_order": "b"}
+    assert agent.env_kwargs == {"max_candidates": 16, "to_go_features": False, "candidate_order": "b",
+                                "reliability_feature": False}
 
     assert agents.load("pretrained").env_kwargs["to_go_features"]
 
