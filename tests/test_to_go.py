@@ -1,7 +1,8 @@
 """The stations-to-go bound of the leg graph (``LegGraph.to_go_tables``): a lower bound on
 the stations still needed from a post-correction state, checked against the exact label
 solver from A and against a forward brute force over the relaxed states (rule 5 ignored but
-for flying straight back)."""
+for flying straight back), and its compiled levels (``uavgbs_env.gridgraph.to_go_levels``)
+against the numpy path."""
 
 from __future__ import annotations
 
@@ -9,8 +10,10 @@ import numpy as np
 import pytest
 
 from baselines.labels import solve
+from uavgbs_env import gridgraph
+from uavgbs_env.distribution import FAILURE_HEAVY, InstanceDistribution
 from uavgbs_env.generator import generate
-from uavgbs_env.leggraph import TO_GO_LEVELS, to_go_counts
+from uavgbs_env.leggraph import TO_GO_LEVELS, LegGraph, to_go_counts
 from uavgbs_env.params import PRESETS
 
 
@@ -323,3 +326,20 @@ def test_robust_columns_are_the_heuristic(ds2):
     off = UAVGBSEnv(instance=ds2, failures=False, observation="compact")
     obs, _ = off.reset(seed=0)
     assert not obs["candidate_features"][:, k28:k29 + 1].any()
+
+
+@pytest.mark.skipif(not gridgraph.ENABLED, reason="numba not installed (or UAVGBS_NUMBA=0)")
+def test_compiled_to_go_tables_are_the_numpy_path(monkeypatch, ds1, ds2):
+    """``to_go_tables`` (all legs and safe, the env's 32 levels, fewer than the levels found,
+    none, and more than ever settle) compiled and numpy, bit for bit, on the contest data and
+    drawn instances (the training distribution and the failure-heavy one)."""
+    drawn = [d.sample(np.random.default_rng([7, j])) for j, d in enumerate([InstanceDistribution()] * 6 + [FAILURE_HEAVY] * 2)]
+    for inst in [ds1, ds2, *drawn]:
+        out = {}
+        for on in (False, True):
+            monkeypatch.setattr(gridgraph, "ENABLED", on)
+            g = LegGraph(inst.rules)
+            out[on] = [a for safe in (False, True) for lv in (TO_GO_LEVELS, 2, 0, 400) for a in g.to_go_tables(lv, safe)]
+        for a, b in zip(out[False], out[True], strict=True):
+            assert a.dtype == b.dtype and a.shape == b.shape and np.array_equal(a, b), inst.name
+        assert any(np.isfinite(a).any() and not np.array_equal(a[:, 0], a[:, -1]) for a in out[True][::3]), inst.name

@@ -271,7 +271,7 @@ class LegGraph:
         ``e`` on the axis ``j`` does not correct (``-inf``: none); column ``levels`` is the
         limit ``tau_inf`` over any number of stations. ``inf`` at B (0 more stations).
         ``via[j]``: the target of ``j``'s best leg at that level (-1 where ``j`` has none).
-        Computed once per graph (cached).
+        Computed once per graph (cached; compiled: :func:`uavgbs_env.gridgraph.to_go_levels`).
 
         Why one number per leg suffices: after a correction at station ``j`` the corrected
         axis is 0, so the state is ``(j, e)``; a leg ``j -> k`` of growth ``g`` arrives with
@@ -309,11 +309,9 @@ class LegGraph:
         a lower bound on the stations a route needs from ``(j, e)`` when every later
         correction must be certain, ``e > tau_inf`` proving that none is."""
         key = f"_to_go_{levels}_{'safe' if safe else 'all'}"
-        hit = self.__dict__.get(key)
-        if hit is not None:
+        if (hit := self.__dict__.get(key)) is not None:
             return hit
-        rules = self.rules
-        n, dest = self.n, self.instance.dest
+        rules, n, dest = self.rules, self.n, self.instance.dest
         src, dst, g = self.sources, self.indices, self.growth
         corr = rules.corr_axis
         lim = np.stack([rules.lim_v, rules.lim_h])  # (2, n), tolerance folded in
@@ -326,8 +324,7 @@ class LegGraph:
             usable &= ~rules.problem[dst].astype(bool) | to_b
         base = np.where(usable, lim[u, dst] - g, -np.inf)
         has = self.out_degree > 0
-        rows = self.indptr[:-1][has]
-        pos = np.arange(dst.size)
+        rows, pos = self.indptr[:-1][has], np.arange(dst.size)
 
         def tops(val: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
             best, via, second = np.full(n, -np.inf), np.full(n, -1, np.int64), np.full(n, -np.inf)
@@ -346,24 +343,27 @@ class LegGraph:
             return best, via, second
 
         def leg_tau(t: tuple[np.ndarray, np.ndarray, np.ndarray]) -> np.ndarray:
-            best, via, second = t
-            return np.where(via[dst] == src, second[dst], best[dst])
+            return np.where(t[1][dst] == src, t[2][dst], t[0][dst])  # (best, via, second)
 
-        level = tops(np.where(to_b, base, -np.inf))
-        cols = [level]
-        for _ in range(max(4 * n, 64)):  # a level adds a station: it settles within n levels
-            tk = leg_tau(level)
-            val = np.where(same, np.minimum(base, tk - g), np.where(to_b | (g <= tk), base, -np.inf))
-            new = tops(val)
-            if all(np.array_equal(a, b) for a, b in zip(new, level)):
-                break
-            cols.append(new)
-            level = new
-        out = tuple(np.empty((n, levels + 1), dtype=a.dtype) for a in level)
-        for c in range(levels + 1):
-            src_col = cols[min(c, len(cols) - 1)] if c < levels else level
-            for a, b in zip(out, src_col):
-                a[:, c] = b
+        rounds = max(4 * n, 64)  # a level adds a station: it settles within n levels
+        gridgraph = _compiled()  # the same levels, compiled (uavgbs_env.gridgraph.to_go_levels)
+        if gridgraph is not None:
+            out = gridgraph.to_go_levels(self.indptr, dst, g, base, same, to_b, dest, int(levels), rounds)
+        else:
+            level = tops(np.where(to_b, base, -np.inf))
+            cols = [level]
+            for _ in range(rounds):
+                tk = leg_tau(level)
+                val = np.where(same, np.minimum(base, tk - g), np.where(to_b | (g <= tk), base, -np.inf))
+                new = tops(val)
+                if all(np.array_equal(a, b) for a, b in zip(new, level)):
+                    break
+                cols.append(new)
+                level = new
+            out = tuple(np.empty((n, levels + 1), dtype=a.dtype) for a in level)
+            for c in range(levels + 1):
+                for a, b in zip(out, cols[min(c, len(cols) - 1)] if c < levels else level):
+                    a[:, c] = b
         for a in out:
             a.setflags(write=False)
         self.__dict__[key] = out
