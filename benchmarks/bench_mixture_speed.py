@@ -10,7 +10,12 @@ row on dataset 1 (``--vec native``, failures off and on), the mixture row on
 :class:`agents.mixture.MixtureVecEnv` (``--distribution``'s env). ``--init`` starts both from a
 model's weights (default: the shipped generalist, so episodes are as long as a trained
 policy flies them; ``none``: from scratch). Figures are CPU seconds of the process
-(``time.process_time``) around ``learn``; the ratio is the target's (issue 29: within 1.5x).
+(``time.process_time``) around ``learn``, with the CPU seconds of the first reset (``learn``'s
+``env.reset()``: for the mixture, its 128 slots' first instances) timed apart: a real
+``--distribution`` run is 856 064 steps (``recipes/generalist.yaml``), where that reset is paid
+once, so the target figure (issue 29: within 1.5x) is the per-step ratio without it; the ratio
+with it, and both runs' CPU projected to 856 064 steps (the steps after the reset scaled, the
+reset once), are printed beside it.
 ``--profile`` adds a cProfile split of one more mixture run: PPO update, environment steps,
 and drawing instances (generation plus per-instance tables; the 128 of the first reset included). Writes
 ``benchmarks/results/NAME.md`` (``mixture_speed`` by default).
@@ -31,6 +36,8 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from common import RESULTS, machine  # noqa: E402
+
+REAL_RUN = 856_064  # steps of the shipped generalist run (recipes/generalist.yaml)
 
 
 def config(init: str, **kw):
@@ -53,6 +60,16 @@ def learn(cfg, steps: int, prof: cProfile.Profile | None = None) -> dict:
     model = build_model(cfg, venv)
     if cfg.init != "none":
         init_from(model, cfg.init, cfg.to_go_features)
+    first: list[float] = []
+    reset = venv.reset
+
+    def timed_reset():  # learn's first reset, CPU seconds (the mixture draws its slots' instances there)
+        c = time.process_time()
+        obs = reset()
+        first.append(time.process_time() - c)
+        return obs
+
+    venv.reset = timed_reset  # type: ignore[method-assign]
     load0 = os.getloadavg()[0]
     if prof is not None:
         prof.enable()
@@ -64,7 +81,7 @@ def learn(cfg, steps: int, prof: cProfile.Profile | None = None) -> dict:
     drawn = getattr(venv, "instances_drawn", None)
     venv.close()
     return {"steps": int(model.num_timesteps), "wall": wall, "cpu": cpu, "load": (load0, os.getloadavg()[0]),
-            "drawn": drawn}
+            "drawn": drawn, "reset": first[0] if first else 0.0}
 
 
 def split(prof: cProfile.Profile) -> dict[str, float]:
@@ -92,14 +109,15 @@ def main(argv=None) -> int:
     lines = ["# `train.py --distribution` throughput against single-instance training", "", machine(), "",
              f"Command: `python benchmarks/bench_mixture_speed.py --steps {a.steps} --init {a.init}"
              f"{' --profile' if a.profile else ''}{f' --name {a.name}' if a.name != 'mixture_speed' else ''}`", "",
-             "| run | steps | CPU s | env steps/s (CPU) | wall s | instances drawn | load start -> end |",
-             "|---|---|---|---|---|---|---|"]
+             "| run | steps | CPU s | of which first reset | env steps/s (CPU, after it) | wall s "
+             "| instances drawn | load start -> end |",
+             "|---|---|---|---|---|---|---|---|"]
     rows = {}
 
     def row(name, r):
         rows[name] = r
-        lines.append(f"| {name} | {r['steps']:,} | {r['cpu']:.1f} | {r['steps'] / r['cpu']:,.0f} | {r['wall']:.1f} "
-                     f"| {r['drawn'] if r['drawn'] is not None else '-'} | {r['load'][0]:.2f} -> {r['load'][1]:.2f} |")
+        lines.append(f"| {name} | {r['steps']:,} | {r['cpu']:.1f} | {r['reset']:.1f} "
+                     f"| {r['steps'] / (r['cpu'] - r['reset']):,.0f} | {r['wall']:.1f} | {r['drawn'] if r['drawn'] is not None else '-'} | {r['load'][0]:.2f} -> {r['load'][1]:.2f} |")
         print(lines[-1], flush=True)
 
     row("single instance (dataset 1, failures off)", learn(config(a.init, instance=ds1, preset="ds1"), a.steps))
@@ -108,8 +126,18 @@ def main(argv=None) -> int:
     row("--distribution (MixtureVecEnv)", learn(config(a.init, distribution=True), a.steps))
     mix = rows["--distribution (MixtureVecEnv)"]
     lines.append("")
+
+    def per_step(r) -> float:
+        return (r["cpu"] - r["reset"]) / r["steps"]
+
+    def projected(r) -> float:
+        return r["reset"] + per_step(r) * REAL_RUN
+
     for name in list(rows)[:2]:
-        lines.append(f"CPU time per step, --distribution / {name}: {mix['cpu'] / rows[name]['cpu']:.2f}x.")
+        r = rows[name]
+        lines.append(f"CPU time per step, --distribution / {name}: **{per_step(mix) / per_step(r):.2f}x** after the "
+                     f"first reset (the target figure); {mix['cpu'] / r['cpu']:.2f}x with it over these {a.steps:,} "
+                     f"steps; {projected(mix) / projected(r):.2f}x projected to a {REAL_RUN:,}-step run.")
     if a.profile:
         prof = cProfile.Profile()
         learn(config(a.init, distribution=True), a.steps, prof)
