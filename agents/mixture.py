@@ -16,8 +16,8 @@ its env's own ``np_random`` (seeded from the same stream).
 
 Speed (``benchmarks/results/mixture_speed.md``): a new instance costs its leg graph and the
 relaxation tables the observation reads (stations to go, length to go, and with failures the
-robust lengths: compiled, :mod:`uavgbs_env.gridgraph`), tens of milliseconds, about once per
-``episodes_per_instance`` episodes of a slot; a step calls each slot's env core once
+robust lengths: all compiled, :mod:`uavgbs_env.gridgraph`), tens of milliseconds, about once per
+``episodes_per_instance`` episodes of a slot (and 128 at the first reset, paid once per run); a step calls each slot's env core once
 (``tests/test_mixture.py``: the scalar env in lockstep). The slots are not one batched core:
 instances differ in node count and mission parameters, which the core keeps per env.
 """
