@@ -273,7 +273,7 @@ def test_the_deadline_of_a_whole_run_counts_from_the_package_import():
 
     assert deadline(None) is None and remaining(None) is None
     reserve = exit_reserve(10.0)
-    assert 0.5 <= reserve <= 2.0  # 0.5 s, 1.5 s once torch is imported; at most a fifth
+    assert 1.0 <= reserve <= 2.0  # 1 s, 2 s once torch is imported; at most a fifth
     assert deadline(10.0) == pytest.approx(uavgbs.STARTED + 10.0 - reserve)
     assert deadline(1.0) == pytest.approx(uavgbs.STARTED + 0.8)  # the reserve: at most a fifth
     before = time.perf_counter()

@@ -65,10 +65,11 @@ def time_limit(args: argparse.Namespace) -> float | None:
 
 # What the interpreter needs before :data:`STARTED` and after the work (start-up, printing,
 # freeing a large search, module teardown at exit): measured 0.2-0.45 s with the exact search
-# on dataset 1 and 2 (``fly --policy adaptive:<huge> --time-limit 10``), and 0.6-0.9 s more once
+# on dataset 1 and 2 (``fly --policy adaptive:<huge> --time-limit 10``) and up to 0.6 s for
+# ``fly`` / ``label`` at load 3 (5.08 s / 3.04 s with 0.5 s kept), and 0.6-0.9 s more once
 # torch is loaded (an agent run: ``import torch, sb3_contrib`` exits 0.6-0.9 s slower than with
 # ``os._exit``, load 3-4); the work stops this much early, at most a fifth of the limit.
-EXIT_RESERVE = 0.5
+EXIT_RESERVE = 1.0
 TORCH_EXIT_RESERVE = 1.0
 
 
