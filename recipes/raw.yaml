@@ -1,7 +1,7 @@
 # The raw track (issue 30, item 3): the shipped generalist's recipe (recipes/generalist.yaml,
 # same budget, seed and behaviour cloning) with to_go_features off, so the observation has no
 # stations-to-go (relaxation) columns: what learning does on geometry, errors and limits alone.
-# Not shipped; its zero-shot figures are in docs/pretrained.md beside the featured model's.
+# Not shipped; measure it as the featured model is: benchmarks/bench_generalist.py --model runs/raw.
 distribution: true
 failure_share: 0.5
 bc: optimum
