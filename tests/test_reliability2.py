@@ -125,10 +125,18 @@ def test_plot_trailing_slash_is_a_folder_not_d_png(tmp_path):
 
 
 # -- 2. the store: durable, verified, revalidated -----------------------------------------------------
+def _ctrl_c_deliverable() -> None:
+    """The child's SIGINT as a terminal gives it: a shell without job control starts background
+    jobs with SIGINT ignored, and a Python started so never raises KeyboardInterrupt (these tests
+    then failed when the suite itself ran as such a job)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _start_label(db: Path, *extra: str) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-m", "uavgbs.cli", "label", "--suite", "gen200-ds1", "--store",
                              str(db), *extra], env=ENV, cwd=str(ROOT), stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+                            stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            preexec_fn=_ctrl_c_deliverable)
 
 
 def _wait_rows(db: Path, p: subprocess.Popen, at_least: int, timeout: float = 240) -> int:
@@ -334,7 +342,8 @@ def test_ctrl_c_stops_a_sleeping_user_policy_in_a_pool_worker(tmp_path):
     p = subprocess.Popen([sys.executable, "-m", "uavgbs.cli", "benchmark", "--suite", "gen200-ds1", "--limit", "2",
                           "--workers", "2", "--batch-size", "1", "--policies", f"{pol}:Sleepy", "--store", str(db),
                           "--out", str(tmp_path / "lb"), "--decision-time-limit", "600"], env=ENV, cwd=str(ROOT),
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+                         preexec_fn=_ctrl_c_deliverable)
     try:
         _wait_rows(db, p, 2)  # the references are done: the evaluation (the sleeping policy) runs now
         time.sleep(2)
