@@ -15,13 +15,13 @@ import pickle
 import shutil
 import subprocess
 import sys
-import zipfile
 from pathlib import Path
 
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from zips import rewrite_zip
 
 from uavgbs_env.errors import EXIT_INFEASIBLE, EXIT_LIMIT, EXIT_USAGE, ModelError, OutputPathError
 from uavgbs_env.generator import GeneratorConfig, generate
@@ -224,12 +224,7 @@ def test_truncated_xlsx(tmp_path):
     good = tmp_path / "good.xlsx"
     wb.save(good)
     bad = tmp_path / "bad.xlsx"
-    with zipfile.ZipFile(good) as zin, zipfile.ZipFile(bad, "w") as zout:
-        for item in zin.infolist():
-            data = zin.read(item.filename)
-            if item.filename.startswith("xl/worksheets/sheet"):
-                data = data[: len(data) // 2]
-            zout.writestr(item, data)
+    rewrite_zip(good, bad, lambda n, d: d[: len(d) // 2] if n.startswith("xl/worksheets/sheet") else d)
     with pytest.raises(InstanceError, match="bad.xlsx.*corrupt or truncated"):
         load_instance(bad, preset="ds1")
 
@@ -444,14 +439,6 @@ def test_resume_corrupt_state_and_checkpoint(run_dir, tmp_path, capsys):
     assert "checkpoint.zip" in err and "Traceback" not in err
 
 
-def _rewrite_zip(src: Path, dst: Path, edit) -> None:
-    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dst, "w") as zout:
-        for item in zin.infolist():
-            data = edit(item.filename, zin.read(item.filename))
-            if data is not None:
-                zout.writestr(item, data)
-
-
 class _Payload:
     """Unpickling this creates a file: what a crafted model zip would do."""
 
@@ -478,11 +465,11 @@ def test_model_file_is_never_unpickled(run_dir, tmp_path):
         return data
 
     evil = tmp_path / "evil.zip"
-    _rewrite_zip(run_dir / "best_model.zip", evil, poison)
+    rewrite_zip(run_dir / "best_model.zip", evil, poison)
     agent = agents.load(evil)  # rebuilt from uavgbs.json + weights: the payload is never read
     assert agent.max_candidates == 16 and not marker.exists()
     bare = tmp_path / "bare.zip"  # a plain SB3 zip (no uavgbs.json): refused, not unpickled
-    _rewrite_zip(evil, bare, lambda n, d: None if n == "uavgbs.json" else d)
+    rewrite_zip(evil, bare, lambda n, d: None if n == "uavgbs.json" else d)
     with pytest.raises(ModelError, match="bare.zip: not a uavgbs model"):
         agents.load(bare)
     code, _, err = cli("evaluate", "--model", bare, "--instance", "generated:10:1", "--episodes", "0",
@@ -495,7 +482,7 @@ def test_model_file_is_never_unpickled(run_dir, tmp_path):
 
     th.save({"w": _Payload(str(marker))}, buf)
     pth = tmp_path / "pth.zip"
-    _rewrite_zip(run_dir / "best_model.zip", pth, lambda n, d: buf.getvalue() if n == "policy.pth" else d)
+    rewrite_zip(run_dir / "best_model.zip", pth, lambda n, d: buf.getvalue() if n == "policy.pth" else d)
     with pytest.raises(ModelError, match="policy.pth is corrupt or not plain tensors"):
         agents.load(pth)
     assert not marker.exists()
@@ -510,11 +497,11 @@ def test_corrupt_model_zips(run_dir, tmp_path):
     with pytest.raises(ModelError, match="trunc.zip"):
         agents.load(trunc)
     garbage = tmp_path / "garbage.zip"
-    _rewrite_zip(run_dir / "best_model.zip", garbage, lambda n, d: d[: len(d) // 2] if n == "policy.pth" else d)
+    rewrite_zip(run_dir / "best_model.zip", garbage, lambda n, d: d[: len(d) // 2] if n == "policy.pth" else d)
     with pytest.raises(ModelError, match="garbage.zip: policy.pth"):
         agents.load(garbage)
     meta = tmp_path / "meta.zip"
-    _rewrite_zip(run_dir / "best_model.zip", meta, lambda n, d: b"{" if n == "uavgbs.json" else d)
+    rewrite_zip(run_dir / "best_model.zip", meta, lambda n, d: b"{" if n == "uavgbs.json" else d)
     with pytest.raises(ModelError, match="meta.zip: uavgbs.json is not valid JSON"):
         agents.load(meta)
 
@@ -530,7 +517,7 @@ def test_corrupt_model_zips(run_dir, tmp_path):
         return json.dumps(m).encode()
 
     old = tmp_path / "old.zip"
-    _rewrite_zip(run_dir / "best_model.zip", old, older_features)
+    rewrite_zip(run_dir / "best_model.zip", old, older_features)
     with pytest.raises(ModelError, match=r"old.zip: the model reads 21 candidate features .* retrain"):
         agents.load(old)
 

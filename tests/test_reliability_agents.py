@@ -6,10 +6,10 @@ for every instance a distribution run draws)."""
 from __future__ import annotations
 
 import json
-import zipfile
 
 import numpy as np
 import pytest
+from zips import rewrite_zip
 
 import agents
 from agents.config import TrainConfig, build_model, env_settings, parse_set, training_distribution
@@ -96,23 +96,21 @@ def test_metadata_round_trip(tmp_path):
     assert agents.load(off).env_kwargs["reliability_feature"] is False
     assert agents.load("pretrained").env_kwargs["reliability_feature"] is False  # the shipped file has no key
     # a file whose metadata claims the column its network was not built for: refused, not a torch error
-    with zipfile.ZipFile(off) as z:
-        entries = {i.filename: z.read(i.filename) for i in z.infolist()}
-    meta = json.loads(entries[META_NAME])
-    meta["env"]["reliability_feature"] = True
-    entries[META_NAME] = json.dumps(meta).encode()
-    with zipfile.ZipFile(tmp_path / "lying.zip", "w") as z:
-        for name, data in entries.items():
-            z.writestr(name, data)
+    def claiming(value, name: str):
+        def edit(entry: str, data: bytes) -> bytes:
+            if entry != META_NAME:
+                return data
+            meta = json.loads(data)
+            meta["env"]["reliability_feature"] = value
+            return json.dumps(meta).encode()
+
+        rewrite_zip(off, tmp_path / name, edit)
+        return tmp_path / name
+
     with pytest.raises(ModelError, match="candidate features"):
-        agents.load(tmp_path / "lying.zip")
-    meta["env"]["reliability_feature"] = "yes"
-    entries[META_NAME] = json.dumps(meta).encode()
-    with zipfile.ZipFile(tmp_path / "bad.zip", "w") as z:
-        for name, data in entries.items():
-            z.writestr(name, data)
+        agents.load(claiming(True, "lying.zip"))
     with pytest.raises(ModelError, match="bad 'env'"):
-        agents.load(tmp_path / "bad.zip")
+        agents.load(claiming("yes", "bad.zip"))
 
 
 def test_fine_tuning_needs_the_same_column(tmp_path):

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 import torch as th
 from stable_baselines3.common.vec_env import DummyVecEnv
+from zips import rewrite_zip
 
 from agents.config import MAIN_JOB_INSTANCE, TrainConfig, build_model
 from agents.envs import env_factory, native_vec_env
@@ -297,7 +298,6 @@ def test_candidate_order_round_trip_and_legacy_files(ds1, tmp_path):
     model remembers it (its agent builds envs with it), and a model file saved before the option
     existed (no key in its config) reads as "b", the order it was trained on."""
     import json
-    import zipfile
 
     import agents
     from agents.modelio import META_NAME, save_model
@@ -311,14 +311,14 @@ def test_candidate_order_round_trip_and_legacy_files(ds1, tmp_path):
     venv = SB3VecEnv(native_vec_env(2, instance=ds1, max_candidates=16), seed=0)
     save_model(build_model(cfg, venv), tmp_path / "r.zip", cfg)
     assert agents.load(tmp_path / "r.zip").env_kwargs["candidate_order"] == "relaxed"
-    with zipfile.ZipFile(tmp_path / "r.zip") as z:
-        entries = {i.filename: z.read(i.filename) for i in z.infolist()}
-    meta = json.loads(entries[META_NAME])
-    del meta["config"]["candidate_order"], meta["env"]
-    entries[META_NAME] = json.dumps(meta).encode()
-    with zipfile.ZipFile(tmp_path / "legacy.zip", "w") as z:
-        for name, data in entries.items():
-            z.writestr(name, data)
+    def legacy_meta(entry: str, data: bytes) -> bytes:
+        if entry != META_NAME:
+            return data
+        meta = json.loads(data)
+        del meta["config"]["candidate_order"], meta["env"]
+        return json.dumps(meta).encode()
+
+    rewrite_zip(tmp_path / "r.zip", tmp_path / "legacy.zip", legacy_meta)
     legacy = agents.load(tmp_path / "legacy.zip")
     assert legacy.env_kwargs["candidate_order"] == "b"
     assert legacy.env_kwargs == {**agents.load(tmp_path / "r.zip").env_kwargs, "candidate_order": "b"}
