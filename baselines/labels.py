@@ -131,6 +131,13 @@ class _Deterministic:
         return True
 
 
+def _surviving(atoms, limit: float):
+    """The atoms (sorted by error) at most ``limit``: the others break on every route from here."""
+    if atoms and atoms[-1][0] > limit:
+        return tuple(x for x in atoms if x[0] <= limit)
+    return atoms
+
+
 class _Exact:
     """Probability state ``(atoms_v, atoms_h, mass_v, mass_h)``: per-axis atoms of the current
     error and their total masses (exact model)."""
@@ -154,12 +161,7 @@ class _Exact:
             av = atoms_correct(av, r, j)
         elif axis == H_AXIS:
             ah = atoms_correct(ah, r, j)
-        if av and av[-1][0] > self.surv_v[j]:  # atoms sorted by error
-            t = self.surv_v[j]
-            av = tuple(x for x in av if x[0] <= t)
-        if ah and ah[-1][0] > self.surv_h[j]:
-            t = self.surv_h[j]
-            ah = tuple(x for x in ah if x[0] <= t)
+        av, ah = _surviving(av, self.surv_v[j]), _surviving(ah, self.surv_h[j])
         mv, mh = atoms_mass(av), atoms_mass(ah)
         if mv * mh < self.p_min - EPS_P:
             return None, False

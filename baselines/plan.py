@@ -125,8 +125,10 @@ def check_time_limit(time_limit: float | None, name: str = "time_limit", allow_z
     ``None`` (no limit) or a finite number of seconds > 0; ``0``, negatives, NaN and
     infinity are refused with the same message. ``allow_zero``: 0 is accepted too (it
     means "skip", e.g. ``--adaptive-time-limit 0``)."""
-    if time_limit is None or (allow_zero and time_limit == 0 and not isinstance(time_limit, bool)):
-        return None if time_limit is None else 0.0
+    if time_limit is None:
+        return None
+    if allow_zero and time_limit == 0 and not isinstance(time_limit, bool):
+        return 0.0
     if isinstance(time_limit, bool) or not isinstance(time_limit, (int, float)) \
             or not math.isfinite(time_limit) or time_limit <= 0:
         what = ">= 0 (0: skip them)" if allow_zero else "> 0 (omit it for no limit)"

@@ -108,6 +108,14 @@ def check_budget(k: int, option: str) -> int:
     return k
 
 
+def check_seed(k, option: str = "--seed") -> int:
+    """The one rule of a seed (``fly``, ``generate``, ``evaluate``, ``solve --method agent``,
+    ``benchmark``): an integer >= 0."""
+    if isinstance(k, bool) or not isinstance(k, int) or k < 0:
+        raise UsageError(f"{option} {k}: the seed must be a non-negative integer")
+    return k
+
+
 def _integer(value: str, low: int, what: str) -> int:
     try:
         k = int(value)

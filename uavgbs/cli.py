@@ -22,6 +22,7 @@ from .args import (
     add_instance_args,
     check_budget,
     check_plot,
+    check_seed,
     instance_from_args,
     p_min_type,
     parse_route,
@@ -30,6 +31,7 @@ from .args import (
 )
 
 TEXT_TREE_BRANCHES, TEXT_TREE_DEPTH = 64, 3  # the text tree of --adaptive is cut for larger policies
+
 
 def _print_json(obj) -> None:
     from baselines.plan import strict_json
@@ -229,8 +231,7 @@ def _cmd_generate(args: argparse.Namespace) -> int:
 
     if args.stations < 0:
         raise UsageError(f"--stations {args.stations}: must be >= 0")
-    if args.seed < 0:
-        raise UsageError(f"--seed {args.seed}: the seed must be a non-negative integer")
+    check_seed(args.seed)
     out = check_output_file(args.out, "--out")
     if out.suffix.lower() not in (".csv", ".json"):
         raise UsageError(f"--out {out}: cannot write {out.suffix or 'a file without extension'!r}; use .csv or .json")

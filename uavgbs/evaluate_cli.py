@@ -9,6 +9,8 @@ from pathlib import Path
 
 from uavgbs_env.params import PRESETS
 
+from .args import check_seed
+
 
 def register(subparsers) -> None:
     p = subparsers.add_parser(
@@ -61,8 +63,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         raise UsageError(f"--episodes {args.episodes}: must be in 0..{MAX_EPISODES:,}")
     if args.model is not None and not args.model.strip():
         raise UsageError("--model '': give a model .zip, a train.py folder, or pretrained")
-    if args.seed < 0:
-        raise UsageError(f"--seed {args.seed}: the seed must be a non-negative integer")
+    check_seed(args.seed)
     check_output_dir(args.out, "--out")
     specs, preset = args.instance, args.preset
     if specs is None and args.model is not None and Path(args.model).is_dir():

@@ -31,6 +31,7 @@ from .args import (
     add_instance_args,
     check_budget,
     check_plot,
+    check_seed,
     deadline,
     instance_from_args,
     parse_route,
@@ -126,13 +127,12 @@ def fly(instance: Instance, runner: Runner, episodes: int, seed: int = 0,
     for _, block in failure_draw_chunks(instance, episodes, seed):
         lo = 0
         while lo < block.shape[0]:
-            now = time.perf_counter()
-            if deadline is not None and now > deadline:
+            t_slice = time.perf_counter()
+            if deadline is not None and t_slice > deadline:
                 stopped = "time_limit"
                 break
             chunk = block[lo:lo + step]
             lo += len(chunk)
-            t_slice = time.perf_counter()
             for out in runner.fly_many(instance, chunk):
                 flown += 1
                 if not out.success:
@@ -166,8 +166,7 @@ def _cmd_fly(args: argparse.Namespace) -> int:
 
     if not 1 <= args.episodes <= MAX_EPISODES:
         raise UsageError(f"--episodes {args.episodes}: must be in 1..{MAX_EPISODES:,}")
-    if args.seed < 0:
-        raise UsageError(f"--seed {args.seed}: the seed must be a non-negative integer")
+    check_seed(args.seed)
     tl = time_limit(args)  # of the whole run, from the start of the command line (uavgbs.args)
     plot = check_plot(args.plot)
     inst = instance_from_args(args)

@@ -55,6 +55,7 @@ from baselines.plan import check_time_limit
 from uavgbs_env.errors import UsageError
 from uavgbs_env.instance import Instance
 
+from .args import check_seed
 from .backends import batches, run_batches
 from .labelling import item_instance, items_of, label, merge_stats, worker_stats
 from .policies import DECISION_TIME_LIMIT, Outcome, make_runner
@@ -171,8 +172,7 @@ def benchmark(suite: Suite | Sequence[Instance] | str, policies: Sequence[Any], 
     policy is rejected on that instance)."""
     if isinstance(episodes, bool) or not isinstance(episodes, int) or not 0 <= episodes <= MAX_EPISODES:
         raise UsageError(f"--episodes {episodes}: must be in 0..{MAX_EPISODES:,}")
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise UsageError(f"--seed {seed}: the seed must be a non-negative integer")
+    check_seed(seed)
     decision_time_limit = check_time_limit(decision_time_limit, "--decision-time-limit")
     adaptive_time_limit = check_time_limit(adaptive_time_limit, "--adaptive-time-limit", allow_zero=True)
     if not policies:

@@ -12,6 +12,8 @@ from baselines.plan import Plan
 from uavgbs_env.errors import UsageError
 from uavgbs_env.instance import Instance
 
+from .args import check_seed
+
 
 @dataclass(frozen=True)
 class Solver:
@@ -54,8 +56,7 @@ def _agent(inst: Instance, args: argparse.Namespace, tl: float | None) -> Plan:
         raise UsageError(f"--temperature {args.temperature}: must be > 0")
     if args.multistart < 0:
         raise UsageError(f"--multistart {args.multistart}: must be >= 0 (more than the candidates at A means all)")
-    if args.seed < 0:
-        raise UsageError(f"--seed {args.seed}: the seed must be a non-negative integer")
+    check_seed(args.seed)
     if args.model is not None and not args.model.strip():
         raise UsageError("--model '': give a model .zip, a train.py folder, or pretrained")
     check_samples(inst, args.samples)

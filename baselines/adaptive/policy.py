@@ -235,7 +235,6 @@ class AdaptivePolicy:
         return cls.from_dict(d)
 
 
-
 class AdaptiveChoice:
     """An exact adaptive policy as a choice rule of :mod:`baselines.heuristics`
     (``rule(instance, state) -> next node index or None``), so it flies the same failure
