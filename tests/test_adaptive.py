@@ -68,6 +68,7 @@ def solved():
     return out
 
 
+@pytest.mark.slow
 def test_equals_backward_induction_over_histories(solved):
     for case, _inst, K, res, (P, L, LS), _ in solved:
         got = res.success_probability
@@ -80,12 +81,14 @@ def test_equals_backward_induction_over_histories(solved):
             assert res.status == "infeasible" and res.expected_length == 0.0
 
 
+@pytest.mark.slow
 def test_cases_exercise_dssr_and_adaptivity(solved):
     # the test above would be weak if no case needed a DSSR round or adaptivity never helped
     assert sum(res.stats["dssr_iterations"] > 1 for *_, res, _b, _f in solved) >= 10
     assert sum(f is not None and res.success_probability > f[0] + 1e-9 for *_, res, _b, f in solved) >= 10
 
 
+@pytest.mark.slow
 def test_never_below_best_fixed_route(solved):
     for case, _inst, K, res, _, fixed in solved:
         if fixed is None:
@@ -96,6 +99,7 @@ def test_never_below_best_fixed_route(solved):
             assert res.expected_length <= fixed[1] + 1e-6, (case, K)
 
 
+@pytest.mark.slow
 def test_sure_success_needs_as_many_stations_as_a_fixed_route(solved):
     first_fixed, first_adaptive = {}, {}
     for case, _inst, K, res, _, fixed in solved:
@@ -106,6 +110,7 @@ def test_sure_success_needs_as_many_stations_as_a_fixed_route(solved):
     assert first_fixed == first_adaptive
 
 
+@pytest.mark.slow
 def test_policies_are_elementary_within_budget_and_rechecked(solved):
     for _case, inst, K, res, _, _ in solved:
         if res.policy is None:

@@ -536,7 +536,7 @@ def test_gymnasium_vector_env(kind):
         venv.close()
 
 
-@pytest.mark.parametrize("kind", ["dummy", "subproc"])
+@pytest.mark.parametrize("kind", ["dummy", pytest.param("subproc", marks=pytest.mark.slow)])
 def test_sb3_vec_env_and_masks(kind):
     from sb3_contrib.common.maskable.utils import get_action_masks
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv

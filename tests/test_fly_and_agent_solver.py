@@ -75,6 +75,7 @@ def test_pretrained_sha_is_checked(tmp_path, monkeypatch):
         pretrained.model_path()
 
 
+@pytest.mark.slow
 def test_solve_method_agent_json_contract(data_dir):
     r = _cli("solve", "--instance", str(data_dir / "contest2019_dataset1.csv"), "--preset", "ds1", "--method",
              "agent", "--model", "pretrained", "--samples", "4", "--json")

@@ -42,6 +42,7 @@ def folder(tmp_path_factory):
     return d
 
 
+@pytest.mark.slow
 def test_benchmark_folder_references_equal_solve(folder, tmp_path):
     code, out, err = cli("benchmark", "--suite", folder, "--policies", "greedy,to_go_greedy", "--store",
                          tmp_path / "s.sqlite", "--out", tmp_path / "lb", "--adaptive-time-limit", 0, "--json")
@@ -92,6 +93,7 @@ def test_csv_takes_preset_and_set_and_suite_yaml(tmp_path):
             load_folder_suite(tmp_path, preset="ds1")
 
 
+@pytest.mark.slow
 def test_bad_file_is_one_line_and_skip_bad_runs_the_others(folder, tmp_path):
     d = tmp_path / "mixed"
     d.mkdir()

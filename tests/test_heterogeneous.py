@@ -135,12 +135,14 @@ def test_p_column_errors_name_row_and_column(tmp_path):
     ok = int(np.flatnonzero(inst.is_station & ~inst.problem)[0])
     cases = [(ok, "0.5", "problem = 0"), (pb, "0", "(0, 1]"), (pb, "1.5", "(0, 1]"), (pb, "abc", "not a number"),
              (pb, "-0.2", "(0, 1]"), (inst.start, "0.9", "problem = 0")]
-    for k, cell, needle in cases:
+    for i, (k, cell, needle) in enumerate(cases):
         path = _write(tmp_path / "bad.csv", _rows(inst, lambda m, k=k, cell=cell: cell if m == k else ""))
         with pytest.raises(InstanceError) as e:
             load_instance(path, preset="ds1")
         msg = str(e.value)
         assert f"row {k + 2}, column 'p'" in msg and needle in msg and "\n" not in msg, msg
+        if i not in (0, 3):  # the command line on one range error and one unreadable cell: the loader's message
+            continue
         code, out, err = cli("check", "--instance", path, "--preset", "ds1", "--route", "0 1")
         assert code == 2 and len(err.strip().splitlines()) == 1 and "Traceback" not in err
         assert f"row {k + 2}, column 'p'" in err

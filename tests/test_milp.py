@@ -56,6 +56,7 @@ def assert_same(instance, m, ref):
 
 
 # -- against the label solver ---------------------------------------------------------------
+@pytest.mark.slow
 @pytest.mark.parametrize("order", ORDERS)
 def test_small_instances_match_labels(order):
     feasible = infeasible = 0

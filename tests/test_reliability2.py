@@ -334,6 +334,7 @@ def test_schema_1_store_is_migrated_in_place(tmp_path):
     assert again["computed"] == 0 and again["hashes"] == first["hashes"]
 
 
+@pytest.mark.slow
 def test_ctrl_c_stops_a_sleeping_user_policy_in_a_pool_worker(tmp_path):
     """Before: a policy sleeping in a pool worker ignored Ctrl-C and the run went on."""
     pol = tmp_path / "sleepy.py"
@@ -396,6 +397,7 @@ def test_edited_contest_data_gets_its_own_reference_and_the_benchmark_runs(tmp_p
     assert board["meta"]["instances"] == 2
 
 
+@pytest.mark.slow
 def test_folder_suite_gets_the_same_checks(tmp_path):
     """The hostile inputs of the built-in suites, on a folder suite (``--suite DIR``): a tampered
     reference is recomputed, a link planted in the export folder is refused."""

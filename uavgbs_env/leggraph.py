@@ -19,10 +19,8 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy.sparse import csr_matrix
-from scipy.sparse.csgraph import dijkstra, shortest_path
-from scipy.spatial import cKDTree
 
+# scipy (about 0.35 s to import) is imported where a graph is built, so a command that fails on its input answers at once
 from .errors import TooLargeError
 from .geometry import norms
 
@@ -137,6 +135,7 @@ class LegGraph:
         elif self.delta > 0:
             # candidate pairs from k-d trees, one query per distinct reach (one per node kind:
             # V, H, B), each with its own radius; generous radii, the exact test below decides
+            from scipy.spatial import cKDTree
             tree = cKDTree(xyz)
             queries = []
             for r in np.unique(reach[np.isfinite(reach) & (reach >= 0)]):
@@ -206,9 +205,9 @@ class LegGraph:
         hops = self.__dict__.get("_hops")
         if hops is None:
             n = self.n
-            # reversed legs j -> i with unit weights: distances from B = legs to B
+            from scipy.sparse import csgraph, csr_matrix  # reversed legs j -> i, unit weights: legs to B
             rev = csr_matrix((np.ones(self.n_legs), (self.indices, self.sources)), shape=(n, n))
-            hops = shortest_path(rev, method="D", directed=True, unweighted=True, indices=self.instance.dest)
+            hops = csgraph.shortest_path(rev, method="D", directed=True, unweighted=True, indices=self.instance.dest)
             hops = np.asarray(hops, dtype=float).reshape(n)
             hops[self.instance.dest] = 0.0
             hops.setflags(write=False)
@@ -470,6 +469,7 @@ class LegGraph:
         metres plus ``offset``, by one Dijkstra over the reversed edges (state after -> state
         before). The reversed CSR comes from :func:`uavgbs_env.gridgraph.reversed_edges` when
         compiled, else from :meth:`_grid_legs`: the same edges and weights."""
+        from scipy.sparse import csgraph, csr_matrix
         gridgraph = _compiled()
         if gridgraph is not None:
             step, src, dst, g, g_o, lim_o, lim_u, same, to_b, d, S = self._grid_inputs(G, robust)
@@ -480,7 +480,7 @@ class LegGraph:
             step, _, d, ok, nxt, at, S = self._grid_legs(G, robust)
             w = np.broadcast_to((d + offset)[:, None], ok.shape)[ok]
             rev = csr_matrix((w, (nxt[ok], at[ok])), shape=(S + 1, S + 1))
-        return step, np.asarray(dijkstra(rev, directed=True, indices=S), dtype=float)
+        return step, np.asarray(csgraph.dijkstra(rev, directed=True, indices=S), dtype=float)
 
     def robust_length_to_go(self, grid: int = ROBUST_GRID) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(after_failure, after_success, step)``, (n, grid) metres each: the shortest length
