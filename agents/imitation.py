@@ -123,18 +123,30 @@ def adaptive_teacher(instance: Instance, time_limit: float) -> tuple[Callable[[I
 
 
 def collect_parallel(cfg, inst: Instance | None, gcfg: GeneratorConfig | None, episodes: int, workers: int,
-                     seed: int = 12345) -> dict[str, Any]:
+                     seed: int = 12345, progress: bool = False) -> dict[str, Any]:
     """:func:`collect` split over ``workers`` processes (contiguous episode ranges, each with
-    its own exploration stream); the same data for the same ``workers``."""
-    if workers <= 1 or episodes < 2:
-        return collect(cfg, inst, gcfg, episodes, seed)
-    import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor
+    its own exploration stream); the same data for the same ``workers``. With ``progress`` a
+    bar counts the labelled episodes of all workers (on stderr)."""
+    from tqdm.auto import tqdm
 
+    bar = tqdm(total=episodes, unit="episode", desc="labelling", disable=not progress, mininterval=1.0)
+    if workers <= 1 or episodes < 2:
+        with bar:
+            return collect(cfg, inst, gcfg, episodes, seed, tick=bar.update)
+    import multiprocessing as mp
+    from concurrent.futures import FIRST_EXCEPTION, ProcessPoolExecutor, wait
+
+    global _DONE
+    ctx = mp.get_context("fork")
+    _DONE = ctx.Value("i", 0)  # inherited by the forked workers, which count their episodes in it
     cuts = np.linspace(0, episodes, min(workers, episodes) + 1).astype(int)
-    with ProcessPoolExecutor(len(cuts) - 1, mp_context=mp.get_context("fork")) as pool:
-        parts = list(pool.map(_collect_part, [(cfg, inst, gcfg, int(b - a), seed, int(a))
-                                              for a, b in zip(cuts[:-1], cuts[1:])]))
+    with bar, ProcessPoolExecutor(len(cuts) - 1, mp_context=ctx) as pool:
+        futures = [pool.submit(_collect_part, (cfg, inst, gcfg, int(b - a), seed, int(a)))
+                   for a, b in zip(cuts[:-1], cuts[1:])]
+        while wait(futures, timeout=1.0, return_when=FIRST_EXCEPTION).not_done:
+            bar.update(_DONE.value - bar.n)
+        parts = [f.result() for f in futures]
+        bar.update(_DONE.value - bar.n)
     return {"obs": {k: np.concatenate([p["obs"][k] for p in parts]) for k in REQUIRED_KEYS},
             "slot": np.concatenate([p["slot"] for p in parts]),
             "return": np.concatenate([p["return"] for p in parts]),
@@ -142,21 +154,30 @@ def collect_parallel(cfg, inst: Instance | None, gcfg: GeneratorConfig | None, e
             "failures": {k: sum(p["failures"][k] for p in parts) for k in parts[0]["failures"]}}
 
 
+_DONE: Any = None  # collect_parallel's shared episode counter (a multiprocessing Value)
+
+
+def _count_episode() -> None:
+    with _DONE.get_lock():
+        _DONE.value += 1
+
+
 def _collect_part(args) -> dict[str, Any]:
     th.set_num_threads(1)
     cfg, inst, gcfg, episodes, seed, first = args
-    return collect(cfg, inst, gcfg, episodes, seed, first)
+    return collect(cfg, inst, gcfg, episodes, seed, first, tick=_count_episode)
 
 
 def collect(cfg, inst: Instance | None, gcfg: GeneratorConfig | None, episodes: int,
-            seed: int = 12345, first: int = 0) -> dict[str, Any]:
+            seed: int = 12345, first: int = 0, tick: Callable[[], None] | None = None) -> dict[str, Any]:
     """Teacher-labelled states: observation arrays, teacher slot, return-to-go, for the
     episodes ``first, ..., first + episodes - 1`` (and ``"failures"``: what the failure
     teacher did: episodes, states, and for the adaptive one the instances solved). With
     ``cfg.distribution`` every episode flies its own instance of the training distribution
     (``default_rng([seed, ep])``); failures off, the teacher plans the deterministic problem,
     unless ``cfg.bc_failures`` is set and draws the episode as a failure one
-    (``default_rng([seed, ep, 1])``, probability ``cfg.failure_share``) for that teacher."""
+    (``default_rng([seed, ep, 1])``, probability ``cfg.failure_share``) for that teacher.
+    ``tick`` is called after each episode (a progress bar's counter)."""
     dist = None
     if getattr(cfg, "distribution", False):
         dist = training_distribution(cfg)
@@ -195,14 +216,14 @@ def collect(cfg, inst: Instance | None, gcfg: GeneratorConfig | None, episodes: 
                 single = adaptive_teacher(instance, budget_s)
                 ad["seconds"] += single[1]["seconds"]
                 ad["solved"] += single[0] is not None
-            rule = single[0]
-            if rule is None:
-                continue  # the teacher could not settle this instance in time: it teaches nothing
-            for r in range(ADAPTIVE_REPEATS):
+            rule = single[0]  # None: the teacher could not settle this instance in time, it teaches nothing
+            for r in range(ADAPTIVE_REPEATS if rule is not None else 0):
                 ad["states"] += _episode(env, rule, seed + ep * ADAPTIVE_REPEATS + r, rng, 0.0, cfg, out, ep)
                 ad["episodes"] += 1
         else:
             _episode(env, choose, seed + ep, rng, EXPLORE, cfg, out, ep)
+        if tick is not None:
+            tick()
     if not out["slot"]:  # nothing labelled (e.g. every state a dead end): empty arrays of the right shapes
         spaces = env.observation_space.spaces if env is not None else {}  # type: ignore[attr-defined]
         empty = {k: np.zeros((0, *spaces[k].shape), dtype=spaces[k].dtype) for k in REQUIRED_KEYS if k in spaces}
@@ -274,7 +295,8 @@ def behaviour_clone(model, cfg, inst: Instance | None, gcfg: GeneratorConfig | N
     if not isinstance(policy, CandidatePolicy):
         raise ArgumentError("--bc needs the candidate policy")
     epochs = int(getattr(cfg, "bc_epochs", 100) if epochs is None else epochs)
-    data = collect_parallel(cfg, inst, gcfg, cfg.bc_episodes, getattr(cfg, "bc_workers", 1))
+    progress = bool(getattr(cfg, "progress", False))
+    data = collect_parallel(cfg, inst, gcfg, cfg.bc_episodes, getattr(cfg, "bc_workers", 1), progress=progress)
     held = validation_split(data["episode"], float(getattr(cfg, "bc_validation", 0.0)))
     fit = np.flatnonzero(~held)
     n = len(fit)
@@ -288,7 +310,7 @@ def behaviour_clone(model, cfg, inst: Instance | None, gcfg: GeneratorConfig | N
     ret = th.as_tensor(data["return"])[ix_fit]
     if keep is not None:
         keep.update(obs=obs, slot=slot)
-    tot, acc = _fit(policy, obs, slot, ret, epochs, batch, lr, int(getattr(cfg, "bc_workers", 1)))
+    tot, acc = _fit(policy, obs, slot, ret, epochs, batch, lr, int(getattr(cfg, "bc_workers", 1)), progress)
     val = _held_out_fit(policy, obs_all, slot_all, np.flatnonzero(held), batch)
     stats = {"samples": n, "teacher": cfg.bc, "episodes": cfg.bc_episodes, "epochs": epochs, "final_ce": tot / n,
              "train_accuracy": acc / n, **val}
@@ -307,10 +329,13 @@ def behaviour_clone(model, cfg, inst: Instance | None, gcfg: GeneratorConfig | N
 
 
 def _fit(policy, obs: dict[str, th.Tensor], slot: th.Tensor, ret: th.Tensor, epochs: int, batch: int, lr: float,
-         threads_fit: int = 1) -> tuple[float, float]:
+         threads_fit: int = 1, progress: bool = False) -> tuple[float, float]:
     """``epochs`` passes of Adam (fresh, ``lr``) over the states: cross-entropy on the teacher's
-    slot plus half the value regression on the return-to-go, on ``threads_fit`` torch threads;
-    returns the last pass's summed cross-entropy and correct count."""
+    slot plus half the value regression on the return-to-go, on ``threads_fit`` torch threads
+    (with ``progress``, a bar over the passes); returns the last pass's summed cross-entropy and
+    correct count."""
+    from tqdm.auto import trange
+
     n = len(slot)
     threads = th.get_num_threads()
     th.set_num_threads(max(threads, threads_fit))
@@ -319,7 +344,7 @@ def _fit(policy, obs: dict[str, th.Tensor], slot: th.Tensor, ret: th.Tensor, epo
     policy.set_training_mode(True)
     tot, acc = 0.0, 0.0
     try:
-        for _ep in range(epochs):
+        for _ep in trange(epochs, unit="epoch", desc="cloning", disable=not progress, mininterval=1.0):
             perm = th.randperm(n, generator=g)
             tot, acc = 0.0, 0.0
             for b in range(0, n, batch):

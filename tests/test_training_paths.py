@@ -337,7 +337,7 @@ def test_candidate_order_round_trip_and_legacy_files(ds1, tmp_path):
 
 
 @pytest.mark.slow  # run by `pytest -m slow` (.ci/run)
-def test_behaviour_cloning_data_and_fit():
+def test_behaviour_cloning_data_and_fit(capsys):
     """--bc: the labelled states split over workers are the same episodes as in one process
     (contiguous ranges), every label is a real candidate slot, the fit learns the teacher
     (training accuracy well above chance), and states whose candidates are all dead ends
@@ -350,7 +350,9 @@ def test_behaviour_cloning_data_and_fit():
     from uavgbs_env.generator import generate
 
     inst = generate(150, 4)
-    both = collect_parallel(cfg, inst, None, 12, 2)
+    both = collect_parallel(cfg, inst, None, 12, 2, progress=True)
+    err = capsys.readouterr().err  # the bar counts the episodes of both workers
+    assert "labelling: 100%" in err and "12/12" in err, err
     parts = [collect(cfg, inst, None, 6, 12345, 0), collect(cfg, inst, None, 6, 12345, 6)]
     assert np.array_equal(both["slot"], np.concatenate([p["slot"] for p in parts]))
     for k in both["obs"]:
