@@ -22,11 +22,14 @@ straight-line distance to B. Both bounds are consistent (they satisfy the triang
 inequality along every leg), so ``g + h`` never decreases along a route, in the
 lexicographic order too; hence the first label at B that is popped is optimal for the
 search space (A* with a consistent heuristic). Count-first under a chance constraint the
-count bound of a label is the larger of the hop bound and the stations-to-go of its error
-state (:meth:`~uavgbs_env.leggraph.LegGraph.stations_to_go` without its 2-cycle
-elimination, so a lower bound for every walk of the relaxed search space, revisits
-included; a state from which B cannot be reached is dropped); admissible, so the first
-label popped at B is still optimal.
+count bound of a label at a station is the larger of the hop bound and the chance-aware
+stations-to-go of its state (:mod:`baselines.chance_bounds`: the failure patterns the
+constraint forces to survive, its own and those of the later stations whose failure it
+cannot afford, must be flown too; rule 5 relaxed in full, so a lower bound for every walk
+of the relaxed search space, revisits included; tested by brute force; a state from which
+no completion meets the constraint is dropped; where its tables cost too much, the plain
+error-aware bound :meth:`~uavgbs_env.leggraph.LegGraph.stations_to_go` without its
+2-cycle elimination); admissible, so the first label popped at B is still optimal.
 
 *Dominance.* A label ``a`` at a node dominates ``b`` at the same node when (i) ``a`` was
 popped first and ``g(a) <=_lex g(b)`` (implied by the order when the bound depends on the
@@ -95,6 +98,7 @@ from uavgbs_env.probability import (
 )
 from uavgbs_env.rules import H_AXIS, V_AXIS, Rules
 
+from .chance_bounds import ChanceCount
 from .plan import Plan, check_solve_args, check_time_limit, make_plan
 
 SURVIVAL_SLACK = 1e-9  # on LegGraph.survival_limits: rounding never drops an atom that may survive
@@ -145,6 +149,7 @@ class _Exact:
     def __init__(self, rules: Rules, p_min: float):
         self.rules, self.p_min = rules, p_min
         self.initial = (((0.0, 1.0),), ((0.0, 1.0),), 1.0, 1.0)
+        self.log_need = math.log(p_min - EPS_P) if p_min > EPS_P else -math.inf
         # Python scalars of the per-node limits and axes (the same values; faster per label)
         self.lim_v, self.lim_h, self.corr = rules.lim_v.tolist(), rules.lim_h.tolist(), rules.corr_axis.tolist()
         # atoms above these on leaving a node break on every route from there: dropped at once
@@ -181,6 +186,27 @@ class _Exact:
 
     def probability(self, extra) -> float:
         return extra[2] * extra[3]
+
+    def chance_state(self, extra, axis: int) -> tuple[float, float, float]:
+        """After a correction of ``axis`` (:mod:`baselines.chance_bounds`): per axis the smallest
+        atom ``e`` with (the other axis' mass) x (this axis' mass on [0, e]) ``>= p_min``, which
+        every completion meeting the constraint flies (this axis' corrected one first), and the
+        budget ``log M - log p_min`` a later failure that surely breaks may not exceed."""
+        mv, mh = extra[2], extra[3]
+        need = self.p_min - EPS_P
+        out = []
+        for atoms, other in ((extra[0], mh), (extra[1], mv)):
+            c, at = 0.0, 0.0
+            for e, m in atoms:
+                c += m
+                if other * c >= need:
+                    at = e
+                    break
+            out.append(at)
+        own, far = (out[0], out[1]) if axis == V_AXIS else (out[1], out[0])
+        if self.log_need == -math.inf:  # p_min within EPS_P of 0: nothing is ever short of it
+            return own, far, math.inf
+        return own, far, math.log(mv * mh) - self.log_need  # mv mh >= p_min - EPS_P > 0 (else pruned)
 
 
 class _Paper:
@@ -244,6 +270,15 @@ class _Paper:
             return a[2] + a[3] + a[4] >= b[2] + b[3] + b[4]
         return True
 
+    def chance_state(self, extra, axis: int) -> tuple[float, float, float]:
+        """After a correction of ``axis`` (:mod:`baselines.chance_bounds`): per axis the error of
+        the pending scenario when its break alone would take the route below the floor (it must
+        survive; 0: none must), the corrected axis first, and the budget ``logp - floor``."""
+        pv, ph, lp, lv, lh = extra
+        ev = pv if pv >= 0 and lp + lv < self.floor else 0.0
+        eh = ph if ph >= 0 and lp + lh < self.floor else 0.0
+        return (ev, eh, lp - self.floor) if axis == V_AXIS else (eh, ev, lp - self.floor)
+
 
 def _search(rules: Rules, order: str, model, critical: dict[int, int], hop: np.ndarray,
             deadline: float, stats: dict[str, int], max_stations: float = math.inf,
@@ -296,14 +331,16 @@ def _search(rules: Rules, order: str, model, critical: dict[int, int], hop: np.n
     hop_l, d_to_b_l = hop.tolist(), d_to_b.tolist()
     is_station_l = is_station.tolist()
     model_steps = not isinstance(model, _Deterministic)
-    # count-first under a chance constraint: the count bound of each new label reads its error
-    # state too (LegGraph.stations_to_go, rule 5 relaxed in full: admissible for every walk the
+    # count-first under a chance constraint: the count bound of each new label reads its state
+    # too (chance_bounds.ChanceCount, rule 5 relaxed in full: admissible for every walk the
     # relaxation searches); labels then leave a node in key order, not g order, so the
     # dominance test compares g itself
     use_stg = STATE_COUNT_BOUND and model_steps and count_first and not budgeted and origin is None
     if use_stg:  # the tables' cost against the time left (see STATE_COUNT_NS_PER_LEG_LEVEL)
         est = STATE_COUNT_NS_PER_LEG_LEVEL * 1e-9 * rules.graph.n_legs * max(float(hop[rules.instance.start]), 1.0)
         use_stg = est <= min(2.0, 0.2 * (deadline - time.perf_counter()))
+    # its tables against the same time (ChanceCount falls back to the plain bound)
+    chance = ChanceCount(rules, model.p_min, min(2.0, 0.2 * (deadline - time.perf_counter()))) if use_stg else None
 
     def key(node, k, length):
         hk = 0 if node == dest else hop_l[node]
@@ -384,14 +421,8 @@ def _search(rules: Rules, order: str, model, critical: dict[int, int], hop: np.n
             g, va, ha = g[keep], va[keep], ha[keep]
         len0 = L_len[lid]
         if use_stg:
-            st = cj >= 0
-            stg = np.zeros(js.size)
-            if st.any():
-                # the error left on the axis a station does not correct (slack: rounding never
-                # lifts the bound); prev -1: no 2-cycle elimination
-                eo = np.where(cj[st] == V_AXIS, nh[st], nv[st]) - SURVIVAL_SLACK
-                stg[st] = graph.stations_to_go(-1, js[st], eo)
-            hk_l = np.maximum(hop[js], stg).tolist()
+            hk_l = hop[js].tolist()
+            cj_l = cj.tolist()
         js_l, nv_l, nh_l, dl_l = js.tolist(), nv.tolist(), nh.tolist(), dl.tolist()
         if model_steps:
             g_l, va_l, ha_l = g.tolist(), va.tolist(), ha.tolist()
@@ -411,9 +442,16 @@ def _search(rules: Rules, order: str, model, critical: dict[int, int], hop: np.n
             nid = add(j, kj, lj, vj, hj, new_extra, m, lid)
             seq += 1
             if use_stg:
-                if hk_l[t] == math.inf:  # B unreachable from this state even with revisits
+                hk = hk_l[t]
+                if cj_l[t] >= 0:  # a station: the count bound reads the label's state (see chance_bounds)
+                    assert chance is not None  # set whenever use_stg
+                    pe, we, budget = model.chance_state(new_extra, cj_l[t])
+                    we = max(we, hj if cj_l[t] == V_AXIS else vj)
+                    # slack: rounding never lifts the bound
+                    hk = max(hk, chance.bound(budget, j, pe - SURVIVAL_SLACK, we - SURVIVAL_SLACK))
+                if hk == math.inf:  # B unreachable from this state (meeting p_min) even with revisits
                     continue
-                heapq.heappush(heap, (kj + hk_l[t], lj + d_to_b_l[j], seq, nid))
+                heapq.heappush(heap, (kj + hk, lj + d_to_b_l[j], seq, nid))
             else:
                 heapq.heappush(heap, (*key(j, kj, lj), seq, nid))
     stats["pops"] = stats.get("pops", 0) + pops

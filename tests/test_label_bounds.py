@@ -138,3 +138,55 @@ def test_optimum_unchanged_with_the_pruning_on_or_off(monkeypatch):
         fewer += n_labels < n0
     assert fewer > 0
     assert sum(v[3] for v in on.values()) < sum(v[3] for v in off.values())
+
+
+def _walk(inst, route, model):
+    """The chance-constrained label search's states along ``route``: per station on it (its
+    position, node, corrected axis, the model's state and the nominal error on the other axis
+    on leaving), or ``None`` where the search would prune the route (below ``p_min``)."""
+    rules = inst.rules
+    tr = simulate(inst, route, ids=False)
+    extra, out = model.initial, []
+    for pos, (i, j, leg) in enumerate(zip(route, route[1:], tr.legs), start=1):
+        extra, ok = model.step(extra, i, j, float(rules.leg_growth(i, j)), leg.v_arrival, leg.h_arrival,
+                               leg.v_after, leg.h_after)
+        if not ok:
+            return None
+        if rules.corr_axis[j] >= 0:
+            out.append((pos, j, int(rules.corr_axis[j]), extra, leg.h_after if rules.corr_axis[j] == 0 else leg.v_after))
+    return out
+
+
+@pytest.mark.parametrize("k", range(len(CASES)))
+def test_chance_count_bound_is_below_every_route_meeting_p_min(k):
+    """Brute force on the enumerated routes (scalar p and per-station p_j, cap 5 and 15), both
+    models, four p_min: at every station of every route the search keeps to B (all its steps above p_min),
+    the chance-aware count bound (baselines.chance_bounds, from the state the search carries
+    there) is at most the stations the route still visits; a route whose probability clears
+    p_min is kept; and the bound is above the plain error-aware one somewhere (it prunes)."""
+    from uavgbs_env.probability import exact_probability, paper_probability
+
+    base, routes = CASES[k]
+    above = checked = 0
+    # and with cap 15: failures leave more than the growth of most legs (the same routes: cap
+    # does not change which routes fly without failures)
+    for inst, p_min in itertools.product((base, base.with_params(base.params.with_overrides({"cap": 15.0}))),
+                                         (0.95, 0.8, 0.64, 0.5)):
+        graph, slack = inst.rules.graph, labels.SURVIVAL_SLACK
+        for name, cls, prob in (("exact", labels._Exact, exact_probability), ("paper", labels._Paper, paper_probability)):
+            model, chance = cls(inst.rules, p_min), labels.ChanceCount(inst.rules, p_min)
+            for route in routes[:: max(1, len(routes) // 200)]:
+                states = _walk(inst, route, model)
+                if states is None:
+                    assert prob(inst, route, ids=False) < p_min + 1e-9, (name, p_min, route)
+                    continue
+                stations = len(route) - 2
+                for pos, j, axis, extra, nominal in states:
+                    own, other, budget = model.chance_state(extra, axis)
+                    bound = chance.bound(budget, j, own - slack, max(other, nominal) - slack)
+                    assert bound <= stations - pos, (name, p_min, route, j)
+                    plain = float(graph.stations_to_go(-1, [j], [nominal - slack])[0])
+                    above += bound > plain
+                    checked += 1
+    assert checked > 0 or not routes
+    assert above > 0 or not routes
