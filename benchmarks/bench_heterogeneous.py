@@ -57,7 +57,9 @@ def run(scalar, spec: str, seed: int, repeat: int) -> tuple[str, list[float]]:
     body = (f"## p_j ~ {spec}\n\nDataset 2 (ds2), {int(het.problem.sum())} problem stations, each with its own "
             f"p_j ~ {spec} (seed {seed}): range {rp.min():.3f}..{rp.max():.3f}, mean {rp.mean():.3f}.\n\n"
             + md_table(headers, rows)
-            + f"\n\nMedian CPU time (time.process_time) of {repeat} interleaved runs per case. Largest ratio: {max(ratios):.2f}; "
+            + f"\n\nMedian CPU time (time.process_time) of {repeat} interleaved runs per case (the first chance-constrained "
+              "run of each instance at each p_min also builds the count bound's tables, baselines/chance_bounds.py, "
+              f"kept per leg graph: the median is of the others). Largest ratio: {max(ratios):.2f}; "
               f"geometric mean {statistics.geometric_mean(ratios):.2f}.")
     return body, ratios
 
@@ -72,12 +74,13 @@ def main() -> None:
     args = ap.parse_args()
     scalar = contest_instance(2, args.data)
     solve(scalar)  # warm caches (rules, leg graph) outside the timing
-    bodies, worst = [], 0.0
+    bodies, every = [], []
     for spec in args.reliability or ["beta:8,2", "uniform:0.75,0.85"]:
         body, ratios = run(scalar, spec, args.seed, args.repeat)
         bodies.append(body)
-        worst = max(worst, max(ratios))
-    body = "\n\n".join(bodies) + f"\n\nLargest ratio over all specs: {worst:.2f} (target: within 1.5)."
+        every += ratios
+    body = "\n\n".join(bodies) + (f"\n\nLargest ratio over all specs: {max(every):.2f}, geometric mean "
+                                  f"{statistics.geometric_mean(every):.2f} (target: every case within 1.5).")
     path = write_result("heterogeneous", "Label solver: per-station reliability p_j vs the scalar p (dataset 2)",
                         "python benchmarks/bench_heterogeneous.py", body)
     print(body)
