@@ -157,7 +157,8 @@ def _walk(inst, route, model):
     return out
 
 
-@pytest.mark.parametrize("k", range(len(CASES)))
+# two cases (one scalar, one per-station p) in the plain run, all twelve in the slow one
+@pytest.mark.parametrize("k", [k if k < 2 else pytest.param(k, marks=pytest.mark.slow) for k in range(len(CASES))])
 def test_chance_count_bound_is_below_every_route_meeting_p_min(k):
     """Brute force on the enumerated routes (scalar p and per-station p_j, cap 5 and 15), both
     models, four p_min: at every station of every route the search keeps to B (all its steps above p_min),
@@ -190,3 +191,29 @@ def test_chance_count_bound_is_below_every_route_meeting_p_min(k):
                     checked += 1
     assert checked > 0 or not routes
     assert above > 0 or not routes
+
+
+def test_tables_and_their_plain_fallback_give_the_same_optimum(monkeypatch, data_dir):
+    """Where the chance-aware tables would cost too much the solver falls back to the plain
+    error-aware count bound: the same status, count and length either way (count-first, both
+    models, three p_min, the 12 small instances and dataset 2 with scalar and per-station p),
+    and the tables prune more in all."""
+    from baselines import chance_bounds
+    from uavgbs_env.loaders import contest_instance
+
+    ds2 = contest_instance(2, data_dir)
+    cases = [*INSTANCES, ds2, with_reliability(ds2, "beta:8,2", 0)]
+
+    def run(plain: bool):
+        with monkeypatch.context() as mp:
+            if plain:
+                mp.setattr(chance_bounds, "NS_PER_LEG_PASS", math.inf)
+            return {(k, p_min, model): labels.solve(inst, p_min=p_min, prob_model=model)
+                    for k, inst in enumerate(cases) for p_min in (0.8, 0.64, 0.512) for model in ("exact", "paper")}
+
+    tables, plain = run(False), run(True)
+    for case, a in tables.items():
+        b = plain[case]
+        assert (a.status, a.count) == (b.status, b.count), case
+        assert (a.length is None and b.length is None) or abs(a.length - b.length) < 1e-6, case
+    assert sum(a.stats["labels"] for a in tables.values()) < sum(b.stats["labels"] for b in plain.values())
