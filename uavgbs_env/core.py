@@ -29,7 +29,7 @@ import numpy as np
 
 from . import kernels
 from .errors import ArgumentError
-from .features import FEATURE_NAMES, GLOBAL_NAMES, EnvConfig, _Draws, _Static
+from .features import DRAW_BLOCK, FEATURE_NAMES, GLOBAL_NAMES, EnvConfig, _Draws, _Static
 from .flight import fly, start_from
 from .generator import sample_reachable
 from .leggraph import LENGTH_GRID, ROBUST_GRID, TO_GO_LEVELS, leg_graph
@@ -72,7 +72,7 @@ class EnvCore(Observer):
         # a spaces.Dict at run time; gymnasium types Dict as Space[dict[str, Space]], so no isinstance narrowing
         self._obs_keys = tuple(cfg.observation_space.spaces)
         s0 = _Static(cfg.first)
-        self.n = n = s0.n
+        self.n = s0.n
         self.E, self.L = s0.E, s0.L
         self._delta = s0.rules.delta
         self._params_cap = s0.rules.cap
@@ -81,17 +81,12 @@ class EnvCore(Observer):
         self.start, self.dest = s0.start, s0.dest
         self._set_max_steps(cfg.max_steps)
         self.P = N if self.generator_config is not None else 1
-        self._pool = np.arange(N) if self.P > 1 else np.zeros(N, dtype=np.int64)
-        self._base = self._pool * n  # flat node index offset of each slot
         self._alloc_pool(leg_graph(s0.inst).max_degree)
         for k in range(self.P):
             self._set_entry(k, s0)
         self._draws = _Draws(N)
-        self._need = np.zeros(N, bool)  # the compiled step's slots whose draw buffer is empty
         self._rows = np.arange(N)
         self._gbuf = None
-        self._gconst = np.array([*np.array(self.lims_e)[[0, 1, 2, 3, 4, 4]], self.p if self.failures else 1.0,
-                                 self.cap_over_e, self.E])
         self._pending = None  # the compiled step's observation, not yet read
         self._init_state()
 
@@ -103,66 +98,66 @@ class EnvCore(Observer):
         self.failure_penalty = float(w.station * self.max_steps + 1) if w.failure is None else float(w.failure)
         self._kcfg = np.array([self._relaxed, self.failures, self.to_go_features, TO_GO_LEVELS, LENGTH_GRID,
                                ROBUST_GRID, self.dest, self.max_steps, V_AXIS, H_AXIS], np.int64)
-        self._kcfgf = (float(self._params_cap), float(w.station), float(w.shaping), float(w.success),
-                       self.failure_penalty, float(w.failure_per_step_left))
+        self._kcfgf = np.array([self._params_cap, w.station, w.shaping, w.success, self.failure_penalty,
+                                w.failure_per_step_left], float)
 
     # -- per-instance tables ------------------------------------------------------------
     def _alloc_pool(self, D: int) -> None:
-        P, n = self.P, self.n
+        P, n, N, f32 = self.P, self.n, self.num_envs, np.float32
         self.D = D = max(int(D), 1)
-        self._T = np.full((P * n, D), -1, dtype=np.int64)    # targets (node index), -1 pad
-        self._Dm = np.zeros((P * n, D))                      # metres
-        self._Ds = np.zeros((P * n, D), dtype=np.float32)    # distance / L
-        self._Ge = np.zeros((P * n, D), dtype=np.float32)    # growth / E
-        # per row: (growth (inf pad), lim_v, lim_h) of the legs (limits of the targets, tolerance
-        # in, -inf pad), one gather for the feasibility of a slot
-        self._GL = np.full((P * n, 3, D), -np.inf)
+        R, rows, L1 = P * n, P * n + 1, TO_GO_LEVELS + 1  # rows: one more (zero / inf) row for the empty slots
+        # the tables of the compiled kernels, in one buffer (kernels.arena); per flat node row, D legs:
+        self._tarena, views = kernels.arena(kernels.TABLES, {
+            "_T": ((R, D), -1), "_TV": ((R, D), 0),  # targets (node index), padded -1 / with A (always visited)
+            "_Dm": ((R, D), 0),  # metres
+            # (growth (inf pad), lim_v, lim_h) of the legs (limits of the targets, tolerance in,
+            # -inf pad): one gather for the feasibility of a slot
+            "_GL": ((R, 3, D), -np.inf),
+            # per leg (row, slot): every candidate feature that does not depend on the errors
+            # (float32, as the scalar env computes them), growth / E in the place of feature 10
+            # (overwritten), so a candidate's row is one gather; the last row is zeros
+            "_LF": ((R * D + 1, self._nf), 0),
+            # per flat node: the planes of ``_Static.dyn`` the error-dependent features need (0-8),
+            # E / grid step of the relaxed (9) and robust (10) lengths, the robust mixing probability (11)
+            "_nodef": ((12, rows), 0),
+            # the stations-to-go tables (``_Static.to_go_e``: best / E, via in the instance's own
+            # numbering, second / E; plain, then safe); the extra row (empty slots) is +inf, via -1:
+            # 0 stations to go, no dead end, so zeros as features
+            "_thr": ((4, rows, L1), np.inf), "_via": ((2, rows, L1), -1),
+            # the relaxed lengths to B / |AB| (``_Static.length_to_go``); the extra row 0: the empty
+            # slots' to_go_length is 0 (their excess is zeroed)
+            "_len_t": ((rows, LENGTH_GRID), 0),
+            # failures on: the robust tables (``_Static.robust_length``, after failure / success)
+            "_rob": ((2, rows if self.failures else 1, ROBUST_GRID), 0),
+            # per instance: L / |AB|, 1 / legs needed, the clip flag, cap / E (float32); legs
+            # needed, |AB|, the global clip flag (float64); the penalty per metre
+            "_pool32": ((4, P), 0), "_pool64": ((3, P), 0), "_length_w": ((P,), 0),
+            # float64 per flat node: the global features', the reward's, the rules' (corr_axis,
+            # problem, p_success, risky: StackedRules')
+            "_node64": ((8, R), 0),
+            "_gconst": ((9,), 0), "_base": ((N,), 0), "_pool": ((N,), 0),  # the slot's instance and its first row
+            "_pos01": ((R, 3), 0), "_ids": ((P, n), 0)})
+        self.__dict__.update(views)
+        self._pool[:] = np.arange(N) if P > 1 else 0
+        self._base[:] = self._pool * n
+        self._gconst[:] = [*np.array(self.lims_e)[[0, 1, 2, 3, 4, 4]], self.p if self.failures else 1.0,
+                           self.cap_over_e, self.E]
         self._Gr = self._GL[:, 0]
-        self._TV = np.zeros((P * n, D), dtype=np.int64)      # targets, padded with A (always visited)
-        f32 = np.float32
-        # per leg (row, slot): every candidate feature that does not depend on the errors
-        # (float32, as the scalar env computes them), growth / E in the place of feature 10
-        # (overwritten), so a candidate's row is one gather; per node, the planes of
-        # ``_Static.dyn`` the error-dependent features need. One more all-zero row / column
-        # each: the empty candidate slots gather zeros.
-        self._LF = np.zeros((P * n * D + 1, self._nf), f32)
-        # Packed per flat node (the compiled kernels take few arguments; the names are views):
-        # the planes of ``_Static.dyn`` the error-dependent features need (0-8), E / grid step of
-        # the relaxed (9) and robust (10) lengths, the robust mixing probability (11).
-        rows = P * n + 1
-        self._nodef = np.zeros((12, rows), f32)
+        self._Ds = np.zeros((R, D), dtype=f32)    # distance / L
+        self._Ge = np.zeros((R, D), dtype=f32)    # growth / E
         self._dyn_z = self._nodef[:9]
         self._len_inv, self._rob_inv, self._rob_pr = self._nodef[9], self._nodef[10], self._nodef[11]
-        # per flat node, the stations-to-go tables (``_Static.to_go_e``: best / E, via in the
-        # instance's own numbering, second / E; plain, then safe); the extra row (empty slots)
-        # is +inf, via -1: 0 stations to go, no dead end, so zeros as features
-        L1 = TO_GO_LEVELS + 1
-        self._thr = np.full((4, rows, L1), np.inf, f32)
-        self._via = np.full((2, rows, L1), -1, np.int32)  # node numbers: int32 halves the gathers
         self._to_go = (self._thr[0], self._via[0], self._thr[1])
         self._safe_to_go = (self._thr[2], self._via[1], self._thr[3])
-        # per flat node, the relaxed lengths to B / |AB| (``_Static.length_to_go``); the extra
-        # row is 0: the empty slots' to_go_length is 0 (their excess is zeroed)
-        self._len_t = np.zeros((rows, LENGTH_GRID), f32)
-        # failures on: the robust tables (``_Static.robust_length``, after failure / success),
-        # the extra row 0 as above (failures off never reads them: one row)
-        self._rob = np.zeros((2, rows if self.failures else 1, ROBUST_GRID), f32)
         self._rob_f, self._rob_s = self._rob[0], self._rob[1]
-        # per instance: L / |AB|, 1 / legs needed, the clip flag, cap / E (the same at every node)
-        self._pool32 = np.zeros((4, P), f32)
         self._l_over_ab, self._to_go_scale = self._pool32[0], self._pool32[1]
-        self._node64 = np.zeros((4, P * n))  # float64 per flat node: the global features', the reward's
         self._dist_b_s64, self._b_reach64, self._dist_b_f = self._node64[0], self._node64[1], self._node64[2]
-        self._is_station_f = np.zeros(P * n, bool)
-        self._xyz_s = np.zeros((3, P * n), f32)  # feature-major, flat node index
+        self._legs_needed, self._ab = self._pool64[0], self._pool64[1]
+        self._is_station_f = np.zeros(R, bool)
+        self._xyz_s = np.zeros((3, R), f32)  # feature-major, flat node index
         self._xyz = np.zeros((P, n, 3))                      # metres (full mode's distance rows)
         self._dist_b_s = np.zeros((P, n), f32)
-        self._static = np.zeros((self._nf, P * n), f32)
-        self._pos01 = np.zeros((P, n, 3), f32)
-        self._ids = np.zeros((P, n), np.int64)
-        self._pool64 = np.zeros((3, P))  # per instance: legs needed, |AB|, the global clip flag
-        self._legs_needed, self._ab = self._pool64[0], self._pool64[1]
-        self._length_w = np.zeros(P)
+        self._static = np.zeros((self._nf, R), f32)
         self._clip_f = np.zeros(P, bool)
         self._clip_g = np.zeros(P, bool)
         self._statics: list[_Static | None] = [None] * P
@@ -174,13 +169,8 @@ class EnvCore(Observer):
         for k, s in enumerate(statics):
             if s is not None:
                 self._set_entry(k, s)
-        if hasattr(self, "_feas"):  # the per-slot feasibility and last targets, in the wider rows
-            feas = np.zeros((self.num_envs, self.D), bool)
-            feas[:, :self._feas.shape[1]] = self._feas
-            self._feas: np.ndarray = feas
-            prev = np.full((self.num_envs, self.D), -1, np.int64)
-            prev[:, :self._prev.shape[1]] = self._prev  # a row keeps its columns (padding is appended)
-            self._prev = prev
+        if hasattr(self, "_sarena"):  # the per-slot feasibility and last targets, in the wider rows
+            self._alloc_state(keep=True)
 
     def _set_entry(self, k: int, s: _Static) -> None:
         n = self.n
@@ -232,7 +222,8 @@ class EnvCore(Observer):
         self._xyz[k] = s.inst.xyz
         self._xyz_s[:, rows], self._dist_b_s[k] = s.xyz_s, s.dist_b_s
         self._static[:, rows] = static
-        self._pos01[k] = s.pos01
+        self._pos01[rows] = s.pos01
+        self._node64[4:8, rows] = r.corr_axis, r.problem, r.p_success, r.risky
         self._ids[k] = s.ids
         self._ab[k], self._legs_needed[k] = s.ab, s.legs_needed
         w = self.weights.length
@@ -266,32 +257,39 @@ class EnvCore(Observer):
         return out
 
     # -- state ----------------------------------------------------------------------------
+    def _alloc_state(self, keep: bool = False) -> None:
+        """The per-slot state (and the compiled kernels' outputs) in one buffer (kernels.arena);
+        ``keep``: copy the state over (a row keeps its columns, padding is appended: ``_widen``)."""
+        N, n, D, K = self.num_envs, self.n, self.D, self.max_candidates
+        old = {name: getattr(self, name) for name, _, _ in kernels.STATE} if keep else {}
+        self._sarena, views = kernels.arena(kernels.STATE, {
+            "_cur": ((N,), self.start), "_v": ((N,), 0), "_h": ((N,), 0), "_length": ((N,), 0),
+            "_count": ((N,), 0), "_steps": ((N,), 0), "_last_failed": ((N,), 0), "_visited": ((N, n), 0),
+            "_feas": ((N, D), 0), "_mask": ((N, n), 0),
+            "_col": ((N, n), 0),  # column of each feasible target in its row (int32: less memory)
+            "_prev": ((N, D), -1),  # the compiled kernel's mask_pos: last feasible targets
+            "_done": ((N,), 0), "_success": ((N,), 0), "_reason": ((N,), 0), "_last_invalid": ((N,), -1),
+            "_dbuf": ((N, DRAW_BLOCK), 0), "_dptr": ((N,), DRAW_BLOCK),  # the _Draws' blocks
+            "_crn": ((N, n), 0), "_crn_on": ((N,), 0),  # reset(options={"failure_draws": u}) per slot
+            "_need": ((N,), 0),  # the compiled step's slots whose draw buffer is empty
+            # the step's outputs: rewards, terminated, truncated; per moving slot the failure flag and the id
+            "_rew": ((N,), 0), "_term": ((N,), 0), "_trunc": ((N,), 0), "_fl": ((N,), 0), "_mid": ((N,), 0),
+            # the observation's: candidates_truncated, 1 + |x| of planes 25 and 29, the to-go summaries
+            "_cand_trunc": ((N,), 0), "_lg": ((N, K, 2), 0), "_outi": ((2, N), 0), "_outf": ((2, N), 0)})
+        for name, v in views.items():
+            if name in old:
+                v[tuple(slice(0, x) for x in old[name].shape)] = old[name]
+        self.__dict__.update(views)
+        self._draws.buf, self._draws.ptr = self._dbuf, self._dptr
+
     def _init_state(self) -> None:
-        N, n, D = self.num_envs, self.n, self.D
-        self._cur = np.full(N, self.start, dtype=np.int64)
-        self._v = np.zeros(N)
-        self._h = np.zeros(N)
-        self._visited = np.zeros((N, n), bool)
-        self._length = np.zeros(N)
-        self._count = np.zeros(N, np.int64)
-        self._steps = np.zeros(N, np.int64)
-        self._done = np.zeros(N, bool)
-        self._success = np.zeros(N, bool)
-        self._reason = np.zeros(N, np.int8)
-        self._last_failed = np.zeros(N, bool)
+        N = self.num_envs
+        self._alloc_state()
         self._routes: list[list[int]] = [[] for _ in range(N)]  # node ids, as the scalar env's info
         self._failed_ids: list[list[int]] = [[] for _ in range(N)]
         self._start_routes: list[list[int]] = [[self.start] for _ in range(N)]
-        self._feas = np.zeros((N, D), bool)
-        self._mask = np.zeros((N, n), bool)
         self._mask_pos = np.zeros(0, np.int64)
-        self._prev = np.full((N, D), -1, np.int64)  # the compiled kernel's mask_pos: last feasible targets
-        self._col = np.zeros((N, n), np.int32)  # column of each feasible target in its row (int32: less memory)
         self._autoreset = np.zeros(N, bool)
-        self._cand_trunc = np.zeros(N, bool)
-        self._crn = np.zeros((N, n))   # reset(options={"failure_draws": u}) per slot
-        self._crn_on = np.zeros(N, bool)
-        self._last_invalid = np.full(N, -1, np.int64)
         self._reset_slots(np.arange(N), draw=False)  # as the scalar env: instances are drawn at reset
         self._observe()  # the mask (action_masks() before the first reset)
 
@@ -333,8 +331,7 @@ class EnvCore(Observer):
         every = idx.size == self.num_envs  # idx is then arange(N): slices, no gathers
         if self._compiled:
             assert at_dest is None  # the compiled step updates its own feasibility
-            st, tab = self._kernel_args()
-            kernels.feasible(idx, st, tab, self._kcfg)
+            kernels.feasible(idx, *self._sarena, *self._tarena, self._kcfg)
             return self._feas
         row = self._base + self._cur if every else self._base[idx] + self._cur[idx]
         gl = np.take(self._GL, row, axis=0)
@@ -348,7 +345,7 @@ class EnvCore(Observer):
         if at_dest is not None and at_dest.any():
             feas[at_dest] = False
         if every:
-            self._feas = feas
+            self._feas[...] = feas
         else:
             self._feas[idx] = feas
         return feas
@@ -418,13 +415,14 @@ class EnvCore(Observer):
     def _advance(self, act: np.ndarray, j: np.ndarray, reset_idx: np.ndarray | None = None):
         """One step of the slots ``act`` to the nodes ``j`` (in range, their episodes live);
         the slots ``reset_idx`` are reset in the same pass (autoreset). Returns (N,) rewards,
-        terminations and truncations (zeros elsewhere)."""
-        N = self.num_envs
-        rewards = np.zeros(N)
-        term = np.zeros(N, bool)
-        trunc = np.zeros(N, bool)
+        terminations and truncations (zeros elsewhere): the core's buffers, which the next step
+        overwrites."""
         if self._compiled:
-            return self._advance_compiled(act, j, reset_idx, rewards, term, trunc)
+            return self._advance_compiled(act, j, reset_idx)
+        rewards, term, trunc = self._rew, self._term, self._trunc
+        rewards[:] = 0.0
+        term[:] = False
+        trunc[:] = False
         valid = self._mask[act, j]
         if not valid.all():
             bad = np.flatnonzero(~valid)
@@ -449,26 +447,13 @@ class EnvCore(Observer):
             self._finish(e, r, at_b, feas, rewards, term, trunc)
         return rewards, term, trunc
 
-    def _kernel_args(self) -> tuple[tuple, tuple]:
-        """The state and the tables the compiled kernels read (:func:`uavgbs_env.kernels.step`)."""
-        r = self._rules
-        assert r is not None  # built once every slot has its entry
-        st = (self._cur, self._v, self._h, self._length, self._count, self._steps, self._last_failed, self._visited,
-              self._feas, self._mask, self._col, self._prev, self._done, self._success, self._reason,
-              self._last_invalid)
-        tab = (self._GL, self._TV, self._T, self._LF, self._nodef, self._thr, self._via, self._len_t, self._rob,
-               self._pool32, self._node64, self._pool64, self._gconst, self._base, self._pool, self._Dm,
-               self._length_w, r.corr_axis, r.problem, r.p_success, r.risky, self._pos01.reshape(-1, 3))
-        return st, tab
-
     def _obs_buffers(self) -> tuple:
-        """Fresh outputs of :func:`uavgbs_env.kernels.observe`."""
+        """Fresh outputs of :func:`uavgbs_env.kernels.observe` (the observation's arrays)."""
         N, K, f32 = self.num_envs, self.max_candidates, np.float32
         return (np.zeros((N, K), np.int64), np.zeros((N, K), np.int8), np.zeros((N, K, self._nf), f32),
-                np.empty((N, K, 2), f32), np.empty((N, len(GLOBAL_NAMES)), f32), np.empty((N, 3), f32),
-                np.empty((N, 2), f32), np.empty((2, N), np.int64), np.empty((2, N), f32))
+                np.empty((N, len(GLOBAL_NAMES)), f32), np.empty((N, 3), f32), np.empty((N, 2), f32))
 
-    def _advance_compiled(self, act, j, reset_idx, rewards, term, trunc):
+    def _advance_compiled(self, act, j, reset_idx):
         """:meth:`_advance` in :func:`uavgbs_env.kernels.step` (the slots reset here are not
         the ones that move, so they are reset first); its observation waits in ``_pending``."""
         if self.invalid_action == "raise":
@@ -477,24 +462,16 @@ class EnvCore(Observer):
                 raise ArgumentError(self._why_invalid(int(act[bad[0]]), int(j[bad[0]])))
         if reset_idx is not None and reset_idx.size:
             self._reset_slots(reset_idx, feasible=False)
-        st, tab = self._kernel_args()
-        d = self._draws
-        fl = np.zeros(act.size, np.int8)
         out = self._obs_buffers()
-        while True:
-            rc = kernels.step(act, j, st, tab, self._kcfg, self._kcfgf, (d.buf, d.ptr, self._crn, self._crn_on,
-                              self._need), (rewards, term, trunc, fl), out)
-            if rc >= 0:
-                break
+        while (rc := kernels.step(act, j, *self._sarena, *self._tarena, self._kcfg, self._kcfgf, *out)) < 0:
             for e in np.flatnonzero(self._need).tolist():  # a failure to draw from an empty buffer
-                d.refill(e)
+                self._draws.refill(e)
             self._need[:] = False
         self._pending = out
-        if rc & 1 or self.full_info:  # some moved slot failed a correction (1), or some action was invalid (2)
-            ok = fl >= 0 if rc & 2 else slice(None)
-            e, jm = act[ok], j[ok]
-            self._move_infos(e, jm, self._pool[e], fl[ok] > 0)
-        return rewards, term, trunc
+        if rc & 1 or self.full_info:  # some moved slot failed a correction (1); -1 ids: invalid actions (2)
+            M = act.size
+            self._move_infos(act, self._mid[:M], self._fl[:M] > 0 if rc & 1 else None)
+        return self._rew, self._term, self._trunc
 
     def _why_invalid(self, e: int, j: int) -> str:
         """Why node ``j`` is not a valid action of slot ``e`` (the strict mode's message)."""
@@ -548,7 +525,7 @@ class EnvCore(Observer):
         self._steps[e] += 1
         self._cur[e] = j
         self._visited.reshape(-1)[e * n + j] = True
-        self._move_infos(e, j, pool, failed)
+        self._move_infos(e, self._ids[pool, j], failed)
         self._last_failed[e] = failed
         lw = self._length_w[0] if self.P == 1 else self._length_w[pool]
         r = -lw * d
@@ -562,14 +539,16 @@ class EnvCore(Observer):
         r = np.where(at_b, r + w.success, r)
         return e, r, at_b
 
-    def _move_infos(self, e: np.ndarray, j: np.ndarray, pool: np.ndarray, failed: np.ndarray) -> None:
-        """The info's Python lists: an append per moving slot (the route only with full_info)."""
+    def _move_infos(self, e: np.ndarray, ids: np.ndarray, failed: np.ndarray | None) -> None:
+        """The info's Python lists: an append per slot ``e`` that moved to the node id ``ids``
+        (-1: it did not; the route only with full_info), ``failed``: its correction failed."""
         if self.full_info:
             routes = self._routes
-            for k, x in zip(e.tolist(), self._ids[pool, j].tolist()):
-                routes[k].append(x)
-        if failed.any():
-            for k, x in zip(e[failed].tolist(), self._ids[pool[failed], j[failed]].tolist()):
+            for k, x in zip(e.tolist(), ids.tolist()):
+                if x >= 0:
+                    routes[k].append(x)
+        if failed is not None and failed.any():
+            for k, x in zip(e[failed].tolist(), ids[failed].tolist()):
                 self._failed_ids[k].append(x)
 
     def _failure_cost(self, steps: np.ndarray) -> np.ndarray:

@@ -39,6 +39,101 @@ def _njit(f):
     return numba.njit(cache=True, nogil=True)(f) if numba is not None else f
 
 
+# The kernels' arrays, each in one of two byte buffers (:func:`arena`; numba unboxes every array
+# argument on each call, ~0.1 us each and more inside tuples: at N = 1 that was most of a step):
+# (attribute of EnvCore, dtype, ndim), in the order :func:`_state` and :func:`_tables` read them.
+_B, _I8, _I32, _I64, _F32, _F64 = np.bool_, np.int8, np.int32, np.int64, np.float32, np.float64
+STATE = (("_cur", _I64, 1), ("_v", _F64, 1), ("_h", _F64, 1), ("_length", _F64, 1), ("_count", _I64, 1),
+         ("_steps", _I64, 1), ("_last_failed", _B, 1), ("_visited", _B, 2), ("_feas", _B, 2), ("_mask", _B, 2),
+         ("_col", _I32, 2), ("_prev", _I64, 2), ("_done", _B, 1), ("_success", _B, 1), ("_reason", _I8, 1),
+         ("_last_invalid", _I64, 1), ("_dbuf", _F64, 2), ("_dptr", _I64, 1), ("_crn", _F64, 2), ("_crn_on", _B, 1),
+         ("_need", _B, 1), ("_rew", _F64, 1), ("_term", _B, 1), ("_trunc", _B, 1), ("_fl", _I8, 1),
+         ("_mid", _I64, 1), ("_cand_trunc", _B, 1), ("_lg", _F32, 3), ("_outi", _I64, 2), ("_outf", _F32, 2))
+TABLES = (("_GL", _F64, 3), ("_TV", _I64, 2), ("_T", _I64, 2), ("_LF", _F32, 2), ("_nodef", _F32, 2),
+          ("_thr", _F32, 3), ("_via", _I32, 3), ("_len_t", _F32, 2), ("_rob", _F32, 3), ("_pool32", _F32, 2),
+          ("_node64", _F64, 2), ("_pool64", _F64, 2), ("_gconst", _F64, 1), ("_base", _I64, 1), ("_pool", _I64, 1),
+          ("_Dm", _F64, 2), ("_length_w", _F64, 1), ("_pos01", _F32, 2), ("_ids", _I64, 2))
+
+
+def arena(layout: tuple, specs: dict) -> tuple[tuple[np.ndarray, np.ndarray], dict[str, np.ndarray]]:
+    """One zeroed byte buffer holding the arrays ``specs`` (name: (shape, fill)) of ``layout``
+    (:data:`STATE` or :data:`TABLES`, every name, in order), each 64-byte aligned: ``((buffer,
+    lay), views)``, ``lay`` (k, 5): byte offset, bytes, shape (padded with 1). The views are
+    the arrays (``EnvCore`` keeps them as attributes and writes them in place)."""
+    lay = np.ones((len(layout), 5), np.int64)
+    off = 0
+    for k, (name, dt, nd) in enumerate(layout):
+        shape = specs[name][0]
+        assert len(shape) == nd, name
+        lay[k, :2] = off, int(np.prod(shape)) * np.dtype(dt).itemsize
+        lay[k, 2:2 + nd] = shape
+        off += -(-int(lay[k, 1]) // 64) * 64
+    buf = np.zeros(max(off, 64), np.uint8)
+    views = {}
+    for k, (name, dt, _) in enumerate(layout):
+        v = views[name] = buf[lay[k, 0]:lay[k, 0] + lay[k, 1]].view(dt).reshape(specs[name][0])
+        if specs[name][1]:
+            v[...] = specs[name][1]
+    return (buf, lay), views
+
+
+if numba is not None:  # pragma: no branch
+    from numba.core import cgutils, types
+    from numba.extending import intrinsic
+
+    @intrinsic
+    def _ptr(typingctx, addr):
+        """An address (int) as a pointer, for ``numba.carray``: a view that costs nothing (a
+        sliced, viewed and reshaped buffer costs ~0.1 us per array, most of a small step)."""
+        def codegen(context, builder, sig, args):
+            return builder.inttoptr(args[0], cgutils.voidptr_t)
+        return types.voidptr(addr), codegen
+
+
+@_njit
+def _v1(p, lay, k, dt):
+    return numba.carray(_ptr(p + lay[k, 0]), lay[k, 2], dt)
+
+
+@_njit
+def _v2(p, lay, k, dt):
+    return numba.carray(_ptr(p + lay[k, 0]), (lay[k, 2], lay[k, 3]), dt)
+
+
+@_njit
+def _v3(p, lay, k, dt):
+    return numba.carray(_ptr(p + lay[k, 0]), (lay[k, 2], lay[k, 3], lay[k, 4]), dt)
+
+
+@_njit
+def _state(buf, lay):
+    """The views of :data:`STATE` (the same order; ``buf`` is alive for the whole call)."""
+    b = buf.ctypes.data
+    return (_v1(b, lay, 0, np.int64), _v1(b, lay, 1, np.float64), _v1(b, lay, 2, np.float64),
+            _v1(b, lay, 3, np.float64), _v1(b, lay, 4, np.int64), _v1(b, lay, 5, np.int64),
+            _v1(b, lay, 6, np.bool_), _v2(b, lay, 7, np.bool_), _v2(b, lay, 8, np.bool_), _v2(b, lay, 9, np.bool_),
+            _v2(b, lay, 10, np.int32), _v2(b, lay, 11, np.int64), _v1(b, lay, 12, np.bool_),
+            _v1(b, lay, 13, np.bool_), _v1(b, lay, 14, np.int8), _v1(b, lay, 15, np.int64),
+            _v2(b, lay, 16, np.float64), _v1(b, lay, 17, np.int64), _v2(b, lay, 18, np.float64),
+            _v1(b, lay, 19, np.bool_), _v1(b, lay, 20, np.bool_), _v1(b, lay, 21, np.float64),
+            _v1(b, lay, 22, np.bool_), _v1(b, lay, 23, np.bool_), _v1(b, lay, 24, np.int8),
+            _v1(b, lay, 25, np.int64), _v1(b, lay, 26, np.bool_), _v3(b, lay, 27, np.float32),
+            _v2(b, lay, 28, np.int64), _v2(b, lay, 29, np.float32))
+
+
+@_njit
+def _tables(buf, lay):
+    """The views of :data:`TABLES` (the same order)."""
+    b = buf.ctypes.data
+    return (_v3(b, lay, 0, np.float64), _v2(b, lay, 1, np.int64), _v2(b, lay, 2, np.int64),
+            _v2(b, lay, 3, np.float32), _v2(b, lay, 4, np.float32), _v3(b, lay, 5, np.float32),
+            _v3(b, lay, 6, np.int32), _v2(b, lay, 7, np.float32), _v3(b, lay, 8, np.float32),
+            _v2(b, lay, 9, np.float32), _v2(b, lay, 10, np.float64), _v2(b, lay, 11, np.float64),
+            _v1(b, lay, 12, np.float64), _v1(b, lay, 13, np.int64), _v1(b, lay, 14, np.int64),
+            _v2(b, lay, 15, np.float64), _v1(b, lay, 16, np.float64), _v2(b, lay, 17, np.float32),
+            _v2(b, lay, 18, np.int64))
+
+
 @_njit
 def _counts(thr, via, k, node, prev, e, levels):
     """:func:`leggraph.to_go_counts` of :func:`leggraph.gather_to_go` for one leg."""
@@ -159,6 +254,7 @@ def _slot(e, st, tab, cfg, rows, tgts, ngo, est, estr, order, out):
                 estr[m] = (_INF if dead else x) + row[3] * loab
         m += 1
     outi[1, e] = nf
+    st[26][e] = nf > K  # candidates_truncated
     fewest = levels + 1
     best = _INF
     best_r = _INF
@@ -210,7 +306,7 @@ def _slot(e, st, tab, cfg, rows, tgts, ngo, est, estr, order, out):
         lg[e, q, 0] = lg[e, q, 1] = _ONE
     # the global features (Observer._global: float64, cast once)
     for k in range(3):
-        pos[e, k] = tab[21][fi, k]
+        pos[e, k] = tab[17][fi, k]
     err[e, 0], err[e, 1] = ve, he
     gclip = pool64[2, pl] != 0
     g = (ve64, he64, node64[0, fi], node64[1, fi] - max(ve64, he64), steps[e] / max_steps,
@@ -229,28 +325,37 @@ def _scratch(D, F):
 
 
 @_njit
-def observe(st, tab, cfg, out):
-    """The observation of every slot (their feasibility is up to date) into ``out``."""
-    rows, tgts, ngo, est, estr, order = _scratch(st[8].shape[1], out[2].shape[2])
+def _observe(st, tab, cfg, cand, cm, cf, glob, pos, err):
+    out = (cand, cm, cf, st[27], glob, pos, err, st[28], st[29])
+    rows, tgts, ngo, est, estr, order = _scratch(st[8].shape[1], cf.shape[2])
     for e in range(st[0].size):
         _slot(e, st, tab, cfg, rows, tgts, ngo, est, estr, order, out)
 
 
 @_njit
-def step(act, j, st, tab, cfg, cfgf, draws, res, out):
+def observe(sb, sl, tb, tl, cfg, cand, cm, cf, glob, pos, err):
+    """The observation of every slot (their feasibility is up to date): the candidates,
+    their mask and features, the global features, the position and the errors (N, ...) into
+    the last six arrays, the log planes, the truncation flags and the to-go summaries into the
+    state's ``_lg``, ``_cand_trunc``, ``_outi`` and ``_outf``."""
+    _observe(_state(sb, sl), _tables(tb, tl), cfg, cand, cm, cf, glob, pos, err)
+
+
+@_njit
+def step(act, j, sb, sl, tb, tl, cfg, cfgf, cand, cm, cf, glob, pos, err):
     """One step of the slots ``act`` to the nodes ``j`` (in range, live), then the feasibility
-    and the observation of every slot. ``res``: (rewards, terminated, truncated, failed per
-    moving slot: 1 failed, 0 held, -1 an invalid action, ``"terminate"``'s). Returns -1
-    (nothing changed) when a slot must draw a failure from an empty buffer (``draws[4]`` marks
+    and the observation of every slot (:func:`observe`). Writes the state's ``_rew``, ``_term``,
+    ``_trunc`` (every slot) and, per moving slot ``q``, ``_fl`` (1 failed, 0 held, -1 an invalid
+    action, ``"terminate"``'s) and ``_mid`` (the node id flown to, -1 if invalid). Returns -1
+    (nothing changed) when a slot must draw a failure from an empty buffer (``_need`` marks
     them: refill and call again), else 1 if a correction failed + 2 if an action was invalid."""
+    st, tab = _state(sb, sl), _tables(tb, tl)
     cur, v, h, length, count, steps, last_failed, visited, feas, mask, col, prev = st[:12]
-    done, success, reason, last_invalid = st[12:16]
+    done, success, reason, last_invalid, buf, ptr, crn, crn_on, need, rewards, term, trunc, failed, mid = st[12:26]
     GL, TV, T, LF, nodef, thr, via, len_t, rob, pool32, node64, pool64, gconst, base, pool, Dm, length_w = tab[:17]
-    corr_axis, problem, p_success, risky = tab[17:21]
-    buf, ptr, crn, crn_on, need = draws
-    rewards, term, trunc, failed = res
+    ids = tab[18]
     failures, dest, max_steps, v_axis, h_axis = cfg[1] != 0, cfg[6], cfg[7], cfg[8], cfg[9]
-    capf, w_station, w_shaping, w_success, penalty, per_left = cfgf
+    capf, w_station, w_shaping, w_success, penalty, per_left = cfgf[0], cfgf[1], cfgf[2], cfgf[3], cfgf[4], cfgf[5]
     M = act.size
     short = 0
     for q in range(M):
@@ -258,11 +363,14 @@ def step(act, j, st, tab, cfg, cfgf, draws, res, out):
         if not mask[s, t]:
             continue
         ft = base[s] + t
-        if failures and risky[ft] and not crn_on[s] and ptr[s] >= buf.shape[1]:
+        if failures and node64[7, ft] != 0 and not crn_on[s] and ptr[s] >= buf.shape[1]:
             need[s] = True
             short += 1
     if short:
         return -1
+    rewards[:] = 0.0
+    term[:] = False
+    trunc[:] = False
     rc = 0
     for q in range(M):
         s, t = act[q], j[q]
@@ -274,25 +382,27 @@ def step(act, j, st, tab, cfg, cfgf, draws, res, out):
             rewards[s] = -(penalty + per_left * float(max(max_steps - steps[s], 0)))
             term[s] = True
             failed[q] = -1
+            mid[q] = -1
             rc |= 2
             continue
         ft = base[s] + t
         fl = False
-        if failures and risky[ft]:  # Rules.draw_failure: a uniform only where it can fail
+        if failures and node64[7, ft] != 0:  # Rules.draw_failure: a uniform only where it can fail
             if crn_on[s]:
                 u = crn[s, t]
             else:
                 u = buf[s, ptr[s]]
                 ptr[s] += 1
-            fl = problem[ft] and u >= p_success[ft]
+            fl = node64[5, ft] != 0 and u >= node64[6, ft]
         failed[q] = fl
+        mid[q] = ids[pool[s], t]
         if fl:
             rc |= 1
         row = base[s] + cur[s]
         c = col[s, t]
         g, d = GL[row, 0, c], Dm[row, c]
         va, ha = v[s] + g, h[s] + g
-        ax = corr_axis[ft]  # Rules.correct_batch
+        ax = node64[4, ft]  # Rules.correct_batch
         if ax == v_axis:
             va = min(va, capf) if fl else 0.0
         elif ax == h_axis:
@@ -334,13 +444,14 @@ def step(act, j, st, tab, cfg, cfgf, draws, res, out):
         term[s] = at_b or dead
         trunc[s] = maxed
         done[s] = at_b or dead or maxed
-    observe(st, tab, cfg, out)
+    _observe(st, tab, cfg, cand, cm, cf, glob, pos, err)
     return rc
 
 
 @_njit
-def feasible(idx, st, tab, cfg):
+def feasible(idx, sb, sl, tb, tl, cfg):
     """``EnvCore._update_feasible`` for the slots ``idx`` (no B check: after a reset)."""
+    st, tab = _state(sb, sl), _tables(tb, tl)
     for e in idx:
         _feasible(e, tab[0], tab[1], st[7], tab[13], st[0], st[1], st[2], cfg[6], False, st[8])
 

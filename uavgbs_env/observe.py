@@ -45,7 +45,7 @@ class Observer:
         # every feasible leg, row-major: per slot, in row order (targets closest to B first)
         feas = self._feas
         n_feas = feas.sum(axis=1)
-        self._cand_trunc = n_feas > K
+        np.greater(n_feas, K, out=self._cand_trunc)
         fl = np.flatnonzero(feas)
         r = np.repeat(self._rows, n_feas)
         c = fl - r * D
@@ -128,7 +128,7 @@ class Observer:
         err = np.empty((N, 2), f32)
         err[:, 0] = ve
         err[:, 1] = he
-        obs = {"position": np.take(self._pos01.reshape(-1, 3), fi, axis=0), "errors": err, "candidates": candidates,
+        obs = {"position": np.take(self._pos01, fi, axis=0), "errors": err, "candidates": candidates,
                "candidate_mask": cmask, "candidate_features": cfeat, "global": self._global(n_feas, ve, he)}
         return self._complete(obs, (fewest, best, best_r))
 
@@ -149,15 +149,15 @@ class Observer:
         self._pending = None
         if out is None:
             out = self._obs_buffers()
-            kernels.observe(*self._kernel_args(), self._kcfg, out)
-        cand, cm, cf, lg, glob, pos, err, outi, outf = out
+            kernels.observe(*self._sarena, *self._tarena, self._kcfg, *out)
+        cand, cm, cf, glob, pos, err = out
         if self.to_go_features:
+            lg = self._lg
             np.log2(lg, out=lg)
             kernels.log_scale(cf, lg)
-        self._cand_trunc = outi[1] > self.max_candidates
         obs = {"position": pos, "errors": err, "candidates": cand, "candidate_mask": cm, "candidate_features": cf,
                "global": glob}
-        return self._complete(obs, (outi[0], outf[0], outf[1]))
+        return self._complete(obs, (self._outi[0], self._outf[0], self._outf[1]))
 
     def _to_go_fill(self, cf, node, cm, r, pool, dense) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Planes 21-29 of the candidate rows ``cf`` (``node``: their flat node indices);

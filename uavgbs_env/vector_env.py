@@ -155,7 +155,7 @@ class UAVGBSVectorEnv(EnvCore, VectorEnv):
         if out.any():
             bad = int(act[np.flatnonzero(out)[0]])
             raise ArgumentError(f"env {bad}: action {j_all[bad]!r} out of range: expected a node index in 0..{n - 1}")
-        rewards, term, trunc = self._advance(act, j, np.flatnonzero(ar))
+        rewards, term, trunc = (x.copy() for x in self._advance(act, j, np.flatnonzero(ar)))
         ended = term | trunc
         self._autoreset = ended.copy()
         obs = self._observe()
