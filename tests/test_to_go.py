@@ -27,8 +27,9 @@ def test_contest_datasets_bound_is_the_optimum(ds1, ds2):
             assert np.all(t[:, 1:] >= t[:, :-1])  # more stations allowed: a larger admissible error
             assert np.all(t[inst.dest] == np.inf)
         assert np.all(second <= best)
-        legs = g.to_go_thresholds(g.sources, g.indices)  # every leg's own thresholds
-        assert np.all(legs[:, 1:] >= legs[:, :-1])
+        for safe in (False, True):  # every leg's own thresholds grow with the level: the compiled
+            legs = g.to_go_thresholds(g.sources, g.indices, safe=safe)  # reader stops at the first >= e
+            assert np.all(legs[:, 1:] >= legs[:, :-1])
 
 
 @pytest.mark.parametrize("preset", ["ds1", "ds2"])

@@ -312,6 +312,7 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
         self.action_space = cfg.action_space  # type: ignore[assignment]
         self._renderer = None
         self._rng_seen: np.random.Generator | None = None
+        self._slot0, self._j1 = np.zeros(1, np.int64), np.zeros(1, np.int64)  # step()'s slot and action
 
     # -- the core's settings and state, as the scalar env's attributes -----------------------
     def __getattr__(self, name: str):
@@ -442,7 +443,8 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
         j = node_index(action)
         if not 0 <= j < core.n:
             raise ArgumentError(f"action {j} out of range: expected a node index in 0..{core.n - 1}")
-        rewards, term, trunc = core._advance(np.zeros(1, np.int64), np.array([j]))
+        self._j1[0] = j
+        rewards, term, trunc = core._advance(self._slot0, self._j1)
         obs = self._unbatch(core._observe())
         if self.render_mode == "human":
             self.render()
@@ -454,17 +456,18 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
             return {"length": core._length[0].copy(), "count": core._count[0].copy(),
                     "is_success": core._success[0].copy(), "reason_code": np.int64(core._reason[0]),
                     "action_mask": self.action_masks(), "candidates_truncated": core._cand_trunc[0].copy()}
+        reason = core._reason.item(0)  # item(): the Python float / int / bool, not a numpy scalar
         return {
             "route": list(core._routes[0]),
-            "length": float(core._length[0]),
-            "count": int(core._count[0]),
-            "errors": (float(core._v[0]), float(core._h[0])),
+            "length": core._length.item(0),
+            "count": core._count.item(0),
+            "errors": (core._v.item(0), core._h.item(0)),
             "failed": list(core._failed_ids[0]),
-            "is_success": bool(core._success[0]),
-            "reason": str(REASONS[core._reason[0]]),
-            "reason_code": int(core._reason[0]),
+            "is_success": core._success.item(0),
+            "reason": REASONS[reason],
+            "reason_code": reason,
             "action_mask": self.action_masks(),
-            "candidates_truncated": bool(core._cand_trunc[0]),
+            "candidates_truncated": core._cand_trunc.item(0),
         }
 
     # -- rendering ---------------------------------------------------------------------------

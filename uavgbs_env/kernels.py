@@ -136,15 +136,17 @@ def _tables(buf, lay):
 
 @_njit
 def _counts(thr, via, k, node, prev, e, levels):
-    """:func:`leggraph.to_go_counts` of :func:`leggraph.gather_to_go` for one leg."""
+    """:func:`leggraph.to_go_counts` of :func:`leggraph.gather_to_go` for one leg: a leg's
+    thresholds grow with the level (``LegGraph.to_go_tables``; tests/test_to_go.py checks every
+    leg's), so the count of those below ``e`` is the first level at or above it."""
     best, second, back = thr[k, node], thr[k + 1, node], via[k // 2, node]
-    n_go = 0
-    for lv in range(levels):
-        t = second[lv] if back[lv] == prev else best[lv]
-        n_go += t < e
     t = second[levels] if back[levels] == prev else best[levels]
-    dead = e > t
-    return (levels if dead else n_go), dead
+    if e > t:
+        return levels, True
+    n_go = 0
+    while n_go < levels and (second[n_go] if back[n_go] == prev else best[n_go]) < e:
+        n_go += 1
+    return n_go, False
 
 
 @_njit

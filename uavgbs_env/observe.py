@@ -37,11 +37,11 @@ class Observer:
         def __getattr__(self, name: str) -> Any: ...
 
     def _observe(self) -> dict[str, np.ndarray]:
+        if self._compiled:
+            return self._observe_compiled()
         N, K, D = self.num_envs, self.max_candidates, self.D
         f32 = np.float32
         pool, cur = self._pool, self._cur
-        if self._compiled:
-            return self._observe_compiled()
         # every feasible leg, row-major: per slot, in row order (targets closest to B first)
         feas = self._feas
         n_feas = feas.sum(axis=1)
@@ -134,6 +134,8 @@ class Observer:
 
     def _complete(self, obs: dict[str, np.ndarray], to_go) -> dict[str, np.ndarray]:
         """The full mode's planes and the mask where asked, in the space's key order."""
+        if len(obs) == len(self._obs_keys):  # compact: built in that order
+            return obs
         if self.observation_mode == "full":
             err = obs["errors"]
             obs["nodes"] = self._nodes(err[:, :1], err[:, 1:], to_go if self.to_go_features else None)
