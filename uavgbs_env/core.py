@@ -106,50 +106,37 @@ class EnvCore(Observer):
         P, n, N, f32 = self.P, self.n, self.num_envs, np.float32
         self.D = D = max(int(D), 1)
         R, rows, L1 = P * n, P * n + 1, TO_GO_LEVELS + 1  # rows: one more (zero / inf) row for the empty slots
-        # the tables of the compiled kernels, in one buffer (kernels.arena); per flat node row, D legs:
+        # the compiled kernels' tables, in one buffer (kernels.arena); per flat node row, D legs: targets
+        # (padded -1 / with A, always visited), metres, (growth (inf pad), lim_v, lim_h) of the targets
+        # (tolerance in, -inf pad: one gather for a slot's feasibility); per leg, every candidate feature
+        # that does not depend on the errors (float32, growth / E in the place of feature 10: a candidate's
+        # row is one gather; the last row zeros). Node-major per flat node (a leg reads one cache line):
+        # the planes of _Static.dyn the error-dependent features need (0-8), E / grid step of the relaxed
+        # (9) and robust (10) lengths, the robust mixing p (11); the stations-to-go tables (_Static.to_go_e:
+        # best / E, second / E, plain then safe; via in the instance's numbering), the relaxed lengths to
+        # B / |AB| and (failures on) the robust ones after failure / success; the extra row (empty slots):
+        # inf, via -1, lengths 0 (zeros as features). Per instance: L / |AB|, 1 / legs needed, the clip
+        # flag, cap / E (float32), legs needed, |AB|, the global clip flag (float64), the penalty per metre.
+        # Per flat node, float64: the global features', the reward's, StackedRules' corr_axis, problem,
+        # p_success, risky. Per slot: its instance and first row.
         self._tarena, views = kernels.arena(kernels.TABLES, {
-            "_T": ((R, D), -1), "_TV": ((R, D), 0),  # targets (node index), padded -1 / with A (always visited)
-            "_Dm": ((R, D), 0),  # metres
-            # (growth (inf pad), lim_v, lim_h) of the legs (limits of the targets, tolerance in,
-            # -inf pad): one gather for the feasibility of a slot
-            "_GL": ((R, 3, D), -np.inf),
-            # per leg (row, slot): every candidate feature that does not depend on the errors
-            # (float32, as the scalar env computes them), growth / E in the place of feature 10
-            # (overwritten), so a candidate's row is one gather; the last row is zeros
-            "_LF": ((R * D + 1, self._nf), 0),
-            # per flat node: the planes of ``_Static.dyn`` the error-dependent features need (0-8),
-            # E / grid step of the relaxed (9) and robust (10) lengths, the robust mixing probability (11)
-            "_nodef": ((12, rows), 0),
-            # the stations-to-go tables (``_Static.to_go_e``: best / E, via in the instance's own
-            # numbering, second / E; plain, then safe); the extra row (empty slots) is +inf, via -1:
-            # 0 stations to go, no dead end, so zeros as features
-            "_thr": ((4, rows, L1), np.inf), "_via": ((2, rows, L1), -1),
-            # the relaxed lengths to B / |AB| (``_Static.length_to_go``); the extra row 0: the empty
-            # slots' to_go_length is 0 (their excess is zeroed)
-            "_len_t": ((rows, LENGTH_GRID), 0),
-            # failures on: the robust tables (``_Static.robust_length``, after failure / success)
-            "_rob": ((2, rows if self.failures else 1, ROBUST_GRID), 0),
-            # per instance: L / |AB|, 1 / legs needed, the clip flag, cap / E (float32); legs
-            # needed, |AB|, the global clip flag (float64); the penalty per metre
-            "_pool32": ((4, P), 0), "_pool64": ((3, P), 0), "_length_w": ((P,), 0),
-            # float64 per flat node: the global features', the reward's, the rules' (corr_axis,
-            # problem, p_success, risky: StackedRules')
-            "_node64": ((8, R), 0),
-            "_gconst": ((9,), 0), "_base": ((N,), 0), "_pool": ((N,), 0),  # the slot's instance and its first row
-            "_pos01": ((R, 3), 0), "_ids": ((P, n), 0)})
+            "_T": ((R, D), -1), "_TV": ((R, D), 0), "_Dm": ((R, D), 0), "_GL": ((R, 3, D), -np.inf),
+            "_LF": ((R * D + 1, self._nf), 0), "_nodef": ((rows, 12), 0), "_thr": ((rows, L1, 4), np.inf),
+            "_via": ((rows, L1, 2), -1), "_len_t": ((rows, LENGTH_GRID), 0),
+            "_rob": ((rows if self.failures else 1, ROBUST_GRID, 2), 0), "_pool32": ((4, P), 0),
+            "_pool64": ((3, P), 0), "_length_w": ((P,), 0), "_node64": ((8, R), 0), "_gconst": ((9,), 0),
+            "_base": ((N,), 0), "_pool": ((N,), 0), "_pos01": ((R, 3), 0), "_ids": ((P, n), 0)})
         self.__dict__.update(views)
         self._pool[:] = np.arange(N) if P > 1 else 0
         self._base[:] = self._pool * n
         self._gconst[:] = [*np.array(self.lims_e)[[0, 1, 2, 3, 4, 4]], self.p if self.failures else 1.0,
                            self.cap_over_e, self.E]
         self._Gr = self._GL[:, 0]
-        self._Ds = np.zeros((R, D), dtype=f32)    # distance / L
-        self._Ge = np.zeros((R, D), dtype=f32)    # growth / E
-        self._dyn_z = self._nodef[:9]
-        self._len_inv, self._rob_inv, self._rob_pr = self._nodef[9], self._nodef[10], self._nodef[11]
-        self._to_go = (self._thr[0], self._via[0], self._thr[1])
-        self._safe_to_go = (self._thr[2], self._via[1], self._thr[3])
-        self._rob_f, self._rob_s = self._rob[0], self._rob[1]
+        self._dyn_z = self._nodef[:, :9].T
+        self._len_inv, self._rob_inv, self._rob_pr = self._nodef[:, 9], self._nodef[:, 10], self._nodef[:, 11]
+        self._to_go = (self._thr[..., 0], self._via[..., 0], self._thr[..., 1])
+        self._safe_to_go = (self._thr[..., 2], self._via[..., 1], self._thr[..., 3])
+        self._rob_f, self._rob_s = self._rob[..., 0], self._rob[..., 1]
         self._l_over_ab, self._to_go_scale = self._pool32[0], self._pool32[1]
         self._dist_b_s64, self._b_reach64, self._dist_b_f = self._node64[0], self._node64[1], self._node64[2]
         self._legs_needed, self._ab = self._pool64[0], self._pool64[1]
@@ -182,8 +169,8 @@ class EnvCore(Observer):
         self._T[rows], self._Gr[rows], self._Dm[rows] = T, Gr, Dm
         real = T >= 0
         # the dense (dist / L) and (growth / E) float32 values, per leg (bit for bit)
-        self._Ds[rows] = np.where(real, (Dm / s.L).astype(np.float32), 0)
-        self._Ge[rows] = np.where(real, (np.where(real, Gr, 0.0) / s.E).astype(np.float32), 0)
+        ds = np.where(real, (Dm / s.L).astype(np.float32), 0)  # distance / L, growth / E
+        ge = np.where(real, (np.where(real, Gr, 0.0) / s.E).astype(np.float32), 0)
         Tc = np.where(real, T, s.start)
         r = s.rules
         ok = real & r.target[Tc]
@@ -196,11 +183,11 @@ class EnvCore(Observer):
         lf[...] = cand_static.T[Tc]
         for a in range(3):
             np.subtract(s.xyz_s[a][Tc], s.xyz_s[a][:, None], out=lf[:, :, a])
-        lf[:, :, 3] = self._Ds[rows]
-        det = np.add(self._Ds[rows], s.dist_b_s[Tc])
+        lf[:, :, 3] = ds
+        det = np.add(ds, s.dist_b_s[Tc])
         det -= s.dist_b_s[:, None]
         lf[:, :, 18] = det
-        lf[:, :, 10] = self._Ge[rows]
+        lf[:, :, 10] = ge
         self._dyn_z[:, rows] = s.dyn[[0, 1, 2, 3, 4, 5, 6, 7, 10]]
         # cap / E is the same for every node: a float32 scalar in the minimum (exact)
         assert np.all(s.dyn[8:10] == s.dyn[8, 0])

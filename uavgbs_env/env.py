@@ -75,60 +75,9 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
       instance's bounding box (largest side = 1), in [0, 1].
     - ``errors`` (2,): ``(v, h) / E``.
     - ``visited`` (n,) ``MultiBinary`` (int8): 1 for A and the stations flown to ("full" only).
-    - ``nodes`` (n, F): per-node features, columns named by :attr:`feature_names`
-      ("full" only; a fresh array each step, stored feature-major, i.e. Fortran order:
-      ``np.ascontiguousarray`` it if C order matters):
-
-      ========================  ============================================================
-      ``dx, dy, dz``            position relative to the current node / L
-      ``dist``                  distance from the current node / L
-      ``dist_to_b``             distance to B / L
-      ``is_v, is_h, is_b``      kind one-hot (A: all zeros)
-      ``problem``               1 at problem stations
-      ``feasible``              1 where the action mask is true
-      ``v_arr_ratio``           v on arrival / that node's v limit (0 at A)
-      ``h_arr_ratio``           h on arrival / that node's h limit (0 at A)
-      ``slack_v, slack_h``      (limit - arrival error) / E; >= 0 iff that axis admits
-      ``v_after, h_after``      errors after a *successful* correction there / E
-      ``b_margin_after``        (theta - max(v_after, h_after) - delta d(j, B)) / E: >= 0 iff
-                                B is reachable straight from j after a successful correction
-      ``fail_residual``         the corrected axis after a *failed* correction / E (0 if j cannot fail)
-      ``detour``                (d(cur, j) + d(j, B) - d(cur, B)) / L
-      ``visited``               1 for nodes already on the route
-      ``is_current``            1 for the current node
-      ``to_go``                 stations still needed after a successful correction there,
-                                ``LegGraph.stations_to_go`` (an exact backward relaxation that
-                                ignores rule 5 but for flying straight back, so a lower bound;
-                                saturated at 32) / (|AB| / L)
-      ``to_go_excess``          ``to_go`` (in stations) minus the fewest over the candidates,
-                                capped at 4: 0 on the candidates that keep the count bound
-      ``dead_end``              1 where B is unreachable after a correction there, even with
-                                rule 5 relaxed as in ``to_go`` (a proof, unlike a low ``to_go``)
-      ``to_go_length``          (d(cur, j) + the relaxed length from j to B) / |AB|, capped at
-                                4 (also where the relaxation has no route): the length of
-                                ``LegGraph.length_to_go`` (rule 5 ignored, the errors rounded
-                                down to a 16-point grid), a lower bound at its own count
-      ``to_go_length_excess``   ``to_go_length`` minus the least over the candidates with the
-                                fewest ``to_go``, x in % of |AB|, as sign(x) log2(1 + 100 |x|)
-                                clipped to +-10: 0 on the candidate the relaxation would fly
-                                next, 1 at 0.01 %, 3.5 at 0.1 %, 6.7 at 1 %
-      ``safe_to_go``            as ``to_go``, but over routes whose later stations are never
-                                problem stations (``to_go_tables(safe=True)``): every
-                                later correction certain
-      ``safe_dead_end``         1 where no such route exists (rule 5 relaxed): from there on
-                                some correction must risk failing
-      ``robust_length``         failures on only (else 0): ``d(cur, j)`` plus the
-                                failure-robust completion after ``j``
-                                (``LegGraph.robust_length_at``: later problem corrections
-                                may all fail and leave ``cap``; at a problem ``j`` the
-                                expectation over its own outcome), / |AB|, capped at 4
-                                (also where ``dead_end``)
-      ``robust_length_excess``  failures on only: that minus the least over the candidates,
-                                on ``to_go_length_excess``'s signed log2 scale
-      ``fail_prob``             ``reliability_feature=True`` only (the last column): 1 - p_j
-                                at problem stations with failures on, else 0
-      ========================  ============================================================
-
+    - ``nodes`` (n, F): per-node features, columns named by :attr:`feature_names` (the table
+      in docs/env.md, "Spaces"; "full" only; a fresh array each step, stored feature-major,
+      i.e. Fortran order: ``np.ascontiguousarray`` it if C order matters).
     - ``candidates`` (K,) int64, ``K = max_candidates``: the feasible next nodes (node
       indices, i.e. actions) in the ``candidate_order`` (B first when feasible), padded with
       0. ``"relaxed"``: then (failures on) the shortest ``robust_length``, the proven dead
@@ -171,19 +120,8 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
     start at >= 0). Per-step rewards are O(1) (about ``-1`` per station) except the one
     failure penalty.
 
-    *Ranking (count-first lexicographic), undiscounted returns.* Shaping telescopes to
-    ``Phi(end) - Phi(A)``: the same ``S = w_shaping * d(A, B) / |AB|`` for every success
-    (``Phi(B) = 0``) and at most ``S`` for any episode (``Phi <= 0``). A success with
-    ``c`` stations and length ``l`` returns ``R = w_success + S - w_station * c -
-    w_length * l`` with ``0 < w_length * l <= w_station``. (i) Successes with ``c1 <
-    c2``: ``R1 - R2 = w_station (c2 - c1) - w_length (l1 - l2) >= w_station - w_length
-    l1 + w_length l2 > 0`` since ``l1 <= Lbound`` and ``l2 >= |AB| > 0``. (ii) Equal
-    counts: the shorter has the larger return. (iii) A success has ``c <= max_steps - 1``
-    stations (``c + 1`` legs within ``max_steps``), so ``R >= w_success + S - w_station
-    * max_steps``, while a failure returns at most ``S - w_failure = S - w_station *
-    max_steps - 1``, less. Multiplying all weights by one positive factor keeps the
-    ranking; :meth:`reward_ranking_holds` checks (i) and (iii) for any weights. With
-    ``failures=True`` the same holds per realisation of the failures.
+    *Ranking*: complete episodes rank count-first lexicographically, every success above every
+    failure (the proof: docs/env.md, "Reward"); :meth:`reward_ranking_holds` checks it for any weights.
 
     ## Starting State
 
@@ -262,27 +200,7 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
 
     ## Version History
 
-    - v0: initial version (unreleased). The stations-to-go features ``to_go``,
-      ``to_go_excess`` and ``dead_end`` were added before the first release (F 21 -> 24);
-      a model saved with the older observation is refused with a message
-      (:meth:`agents.modelio.ModelFile.check_features`). The length-to-go features
-      ``to_go_length``, ``to_go_length_excess``, ``safe_to_go`` and ``safe_dead_end``
-      followed (F 24 -> 28), likewise, then the failure-aware ``robust_length`` and
-      ``robust_length_excess`` (F 28 -> 30). The stations-to-go columns (``to_go``,
-      ``to_go_excess``, ``dead_end``, ``safe_to_go``, ``safe_dead_end``) then gained
-      2-cycle elimination (``LegGraph.to_go_tables``): the same features, tighter values
-      (a model trained before reads them unchanged in form). ``candidate_order`` followed
-      (default ``"relaxed"``; before, always ``"b"``, and a model saved before it reads
-      ``"b"``).
-    - v1: one env core (:mod:`uavgbs_env.core`): this env is the batched core at N = 1, so
-      its steps equal the vector env's. The default observation became ``"compact"``
-      (``UAVGBS-v0`` is still registered, with ``observation="full"``, its old default);
-      ``mask_in_observation``, ``info["reason_code"]``, ``candidate_order="distance"`` (the
-      same order as ``"b"``) and, in the vector env, ``autoreset_mode``, ``failure_draws``
-      and ``max_episode_steps`` were added. Observations,
-      rewards and episode ends are unchanged for the same arguments. Later,
-      ``reliability_feature`` (opt-in, default off: the default observation is unchanged)
-      added the per-station ``fail_prob`` column.
+    v0 (unreleased), v1 (one env core, compact by default): docs/env.md, "Versions".
     """
     metadata = {"render_modes": ["human", "rgb_array", "ansi"], "render_fps": 4}
 

@@ -28,6 +28,7 @@ AVAILABLE = numba is not None
 ENABLED = AVAILABLE and os.environ.get("UAVGBS_NUMBA", "1") != "0"
 
 _ONE = np.float32(1.0)
+_ZERO = np.float32(0.0)
 _E4 = np.float32(1e4)
 _CAP_LEN = np.float32(4.0)
 _CAP_EXCESS = np.float32(10.0)
@@ -109,29 +110,25 @@ def _v3(p, lay, k, dt):
 def _state(buf, lay):
     """The views of :data:`STATE` (the same order; ``buf`` is alive for the whole call)."""
     b = buf.ctypes.data
-    return (_v1(b, lay, 0, np.int64), _v1(b, lay, 1, np.float64), _v1(b, lay, 2, np.float64),
-            _v1(b, lay, 3, np.float64), _v1(b, lay, 4, np.int64), _v1(b, lay, 5, np.int64),
-            _v1(b, lay, 6, np.bool_), _v2(b, lay, 7, np.bool_), _v2(b, lay, 8, np.bool_), _v2(b, lay, 9, np.bool_),
-            _v2(b, lay, 10, np.int32), _v2(b, lay, 11, np.int64), _v1(b, lay, 12, np.bool_),
-            _v1(b, lay, 13, np.bool_), _v1(b, lay, 14, np.int8), _v1(b, lay, 15, np.int64),
-            _v2(b, lay, 16, np.float64), _v1(b, lay, 17, np.int64), _v2(b, lay, 18, np.float64),
-            _v1(b, lay, 19, np.bool_), _v1(b, lay, 20, np.bool_), _v1(b, lay, 21, np.float64),
-            _v1(b, lay, 22, np.bool_), _v1(b, lay, 23, np.bool_), _v1(b, lay, 24, np.int8),
-            _v1(b, lay, 25, np.int64), _v1(b, lay, 26, np.bool_), _v3(b, lay, 27, np.float32),
-            _v2(b, lay, 28, np.int64), _v2(b, lay, 29, np.float32))
+    return (_v1(b, lay, 0, _I64), _v1(b, lay, 1, _F64), _v1(b, lay, 2, _F64), _v1(b, lay, 3, _F64),
+            _v1(b, lay, 4, _I64), _v1(b, lay, 5, _I64), _v1(b, lay, 6, _B), _v2(b, lay, 7, _B), _v2(b, lay, 8, _B),
+            _v2(b, lay, 9, _B), _v2(b, lay, 10, _I32), _v2(b, lay, 11, _I64), _v1(b, lay, 12, _B),
+            _v1(b, lay, 13, _B), _v1(b, lay, 14, _I8), _v1(b, lay, 15, _I64), _v2(b, lay, 16, _F64),
+            _v1(b, lay, 17, _I64), _v2(b, lay, 18, _F64), _v1(b, lay, 19, _B), _v1(b, lay, 20, _B),
+            _v1(b, lay, 21, _F64), _v1(b, lay, 22, _B), _v1(b, lay, 23, _B), _v1(b, lay, 24, _I8),
+            _v1(b, lay, 25, _I64), _v1(b, lay, 26, _B), _v3(b, lay, 27, _F32), _v2(b, lay, 28, _I64),
+            _v2(b, lay, 29, _F32))
 
 
 @_njit
 def _tables(buf, lay):
     """The views of :data:`TABLES` (the same order)."""
     b = buf.ctypes.data
-    return (_v3(b, lay, 0, np.float64), _v2(b, lay, 1, np.int64), _v2(b, lay, 2, np.int64),
-            _v2(b, lay, 3, np.float32), _v2(b, lay, 4, np.float32), _v3(b, lay, 5, np.float32),
-            _v3(b, lay, 6, np.int32), _v2(b, lay, 7, np.float32), _v3(b, lay, 8, np.float32),
-            _v2(b, lay, 9, np.float32), _v2(b, lay, 10, np.float64), _v2(b, lay, 11, np.float64),
-            _v1(b, lay, 12, np.float64), _v1(b, lay, 13, np.int64), _v1(b, lay, 14, np.int64),
-            _v2(b, lay, 15, np.float64), _v1(b, lay, 16, np.float64), _v2(b, lay, 17, np.float32),
-            _v2(b, lay, 18, np.int64))
+    return (_v3(b, lay, 0, _F64), _v2(b, lay, 1, _I64), _v2(b, lay, 2, _I64), _v2(b, lay, 3, _F32),
+            _v2(b, lay, 4, _F32), _v3(b, lay, 5, _F32), _v3(b, lay, 6, _I32), _v2(b, lay, 7, _F32),
+            _v3(b, lay, 8, _F32), _v2(b, lay, 9, _F32), _v2(b, lay, 10, _F64), _v2(b, lay, 11, _F64),
+            _v1(b, lay, 12, _F64), _v1(b, lay, 13, _I64), _v1(b, lay, 14, _I64), _v2(b, lay, 15, _F64),
+            _v1(b, lay, 16, _F64), _v2(b, lay, 17, _F32), _v2(b, lay, 18, _I64))
 
 
 @_njit
@@ -139,12 +136,11 @@ def _counts(thr, via, k, node, prev, e, levels):
     """:func:`leggraph.to_go_counts` of :func:`leggraph.gather_to_go` for one leg: a leg's
     thresholds grow with the level (``LegGraph.to_go_tables``; tests/test_to_go.py checks every
     leg's), so the count of those below ``e`` is the first level at or above it."""
-    best, second, back = thr[k, node], thr[k + 1, node], via[k // 2, node]
-    t = second[levels] if back[levels] == prev else best[levels]
-    if e > t:
+    t, back = thr[node], via[node, :, k // 2]  # (levels + 1, 4): best, second (plain), the same (safe)
+    if e > (t[levels, k + 1] if back[levels] == prev else t[levels, k]):
         return levels, True
     n_go = 0
-    while n_go < levels and (second[n_go] if back[n_go] == prev else best[n_go]) < e:
+    while n_go < levels and (t[n_go, k + 1] if back[n_go] == prev else t[n_go, k]) < e:
         n_go += 1
     return n_go, False
 
@@ -161,21 +157,6 @@ def _bin(x, grid):
 
 
 @_njit
-def _before(rows, a, b, failures):
-    """Whether leg row ``a`` ranks strictly before ``b`` in the relaxed order
-    (:func:`uavgbs_env.features.relaxed_keys`, most significant key first)."""
-    ka, kb = _ONE - rows[a, 7], _ONE - rows[b, 7]
-    if ka != kb:
-        return ka < kb
-    if failures and rows[a, 28] != rows[b, 28]:
-        return rows[a, 28] < rows[b, 28]
-    for f in (23, 21, 24):
-        if rows[a, f] != rows[b, f]:
-            return rows[a, f] < rows[b, f]
-    return False
-
-
-@_njit
 def _feasible(e, GL, TV, visited, base, cur, v, h, dest, clear_dest, feas):
     """``EnvCore._update_feasible`` for slot ``e``: the exact comparison of
     :func:`rules.leg_ok_gathered` (``g <= min(lim_v - v, lim_h - h)``) and rule 5 through
@@ -188,7 +169,7 @@ def _feasible(e, GL, TV, visited, base, cur, v, h, dest, clear_dest, feas):
 
 
 @_njit
-def _slot(e, st, tab, cfg, rows, tgts, ngo, est, estr, order, out):
+def _slot(e, st, tab, cfg, rows, tgts, ngo, est, estr, order, keys, bits, out):
     """The candidates and global features of slot ``e`` (see the module docstring)."""
     cur, v, h, length, count, steps, last_failed, visited, feas, mask, col, prev = st[:12]
     T, LF, nodef, thr, via, len_t, rob, pool32, node64, pool64, gconst, base, pool = tab[2:15]
@@ -231,27 +212,27 @@ def _slot(e, st, tab, cfg, rows, tgts, ngo, est, estr, order, out):
         g = row[10]
         av = ve + g
         ah = he + g
-        row[10] = av * nodef[0, node]
-        row[11] = ah * nodef[1, node]
-        row[12] = nodef[2, node] - av
-        row[13] = nodef[3, node] - ah
-        row[14] = av * nodef[4, node]
-        row[15] = ah * nodef[5, node]
-        row[16] = nodef[8, node] - max(row[14], row[15])
-        row[17] = min(av, cap) * nodef[6, node] + min(ah, cap) * nodef[7, node]
+        row[10] = av * nodef[node, 0]
+        row[11] = ah * nodef[node, 1]
+        row[12] = nodef[node, 2] - av
+        row[13] = nodef[node, 3] - ah
+        row[14] = av * nodef[node, 4]
+        row[15] = ah * nodef[node, 5]
+        row[16] = nodef[node, 8] - max(row[14], row[15])
+        row[17] = min(av, cap) * nodef[node, 6] + min(ah, cap) * nodef[node, 7]
         tgts[m] = t
         if to_go:
             ea = max(row[14], row[15])
             ngo[m], dead = _counts(thr, via, 0, node, cur[e], ea, levels)
             row[21] = np.float32(ngo[m]) * scale
             row[23] = np.float32(1.0) if dead else np.float32(0.0)
-            est[m] = len_t[node, _bin(ea * nodef[9, node], lgrid)] + row[3] * loab
+            est[m] = len_t[node, _bin(ea * nodef[node, 9], lgrid)] + row[3] * loab
             s_go, s_dead = _counts(thr, via, 2, node, cur[e], ea, levels)
             row[26] = np.float32(s_go) * scale
             row[27] = np.float32(1.0) if s_dead else np.float32(0.0)
             if failures:
-                rb = _bin(ea * nodef[10, node], rgrid)
-                fr, sr, pr = rob[0, node, rb], rob[1, node, rb], nodef[11, node]
+                rb = _bin(ea * nodef[node, 10], rgrid)
+                fr, sr, pr = rob[node, rb, 0], rob[node, rb, 1], nodef[node, 11]
                 x = pr * sr + (_ONE - pr) * fr if pr > 0 else fr
                 estr[m] = (_INF if dead else x) + row[3] * loab
         m += 1
@@ -288,11 +269,18 @@ def _slot(e, st, tab, cfg, rows, tgts, ngo, est, estr, order, out):
                     rows[q, f] = min(max(rows[q, f], -_BOUND), _BOUND)
     for q in range(m):
         order[q] = q
-    if relaxed:  # np.lexsort(relaxed_keys(...)): a stable insertion sort on the same keys
+    if relaxed:  # np.lexsort(relaxed_keys(...)): a stable insertion sort on the same keys, most
+        ib = bits.view(np.int32)  # significant first, packed in two ints (keys >= +0: their bits order as they do)
+        for q in range(m):
+            bits[0], bits[1], bits[2] = rows[q, 28] + _ZERO, rows[q, 21] + _ZERO, rows[q, 24] + _ZERO
+            keys[q, 0] = ((0 if rows[q, 7] == _ONE else 1 << 62) + ((np.int64(ib[0]) << 1) if failures else 0)
+                          + (1 if rows[q, 23] != 0 else 0))  # B first, [robust_length], dead_end
+            keys[q, 1] = (np.int64(ib[1]) << 31) + ib[2]  # to_go, to_go_length
         for q in range(1, m):
             o = order[q]
             p = q
-            while p > 0 and _before(rows, o, order[p - 1], failures):
+            while p > 0 and (keys[o, 0] < keys[order[p - 1], 0]
+                             or (keys[o, 0] == keys[order[p - 1], 0] and keys[o, 1] < keys[order[p - 1], 1])):
                 order[p] = order[p - 1]
                 p -= 1
             order[p] = o
@@ -323,15 +311,15 @@ def _slot(e, st, tab, cfg, rows, tgts, ngo, est, estr, order, out):
 @_njit
 def _scratch(D, F):
     return (np.zeros((D, F), np.float32), np.zeros(D, np.int64), np.zeros(D, np.int64), np.zeros(D, np.float32),
-            np.zeros(D, np.float32), np.zeros(D, np.int64))
+            np.zeros(D, np.float32), np.zeros(D, np.int64), np.zeros((D, 2), np.int64), np.zeros(4, np.float32))
 
 
 @_njit
 def _observe(st, tab, cfg, cand, cm, cf, glob, pos, err):
     out = (cand, cm, cf, st[27], glob, pos, err, st[28], st[29])
-    rows, tgts, ngo, est, estr, order = _scratch(st[8].shape[1], cf.shape[2])
+    scratch = _scratch(st[8].shape[1], cf.shape[2])
     for e in range(st[0].size):
-        _slot(e, st, tab, cfg, rows, tgts, ngo, est, estr, order, out)
+        _slot(e, st, tab, cfg, *scratch, out)
 
 
 @_njit
