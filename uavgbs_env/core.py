@@ -79,7 +79,6 @@ class EnvCore(Observer):
         self.lims_e = np.array(s0.lims_e)
         self.p, self.cap_over_e = s0.p, s0.cap_over_e
         self.start, self.dest = s0.start, s0.dest
-        self._set_max_steps(cfg.max_steps)
         self.P = N if self.generator_config is not None else 1
         self._alloc_pool(leg_graph(s0.inst).max_degree)
         for k in range(self.P):
@@ -96,10 +95,10 @@ class EnvCore(Observer):
         self.max_steps = int(max_steps)
         w = self.weights
         self.failure_penalty = float(w.station * self.max_steps + 1) if w.failure is None else float(w.failure)
-        self._kcfg = np.array([self._relaxed, self.failures, self.to_go_features, TO_GO_LEVELS, LENGTH_GRID,
-                               ROBUST_GRID, self.dest, self.max_steps, V_AXIS, H_AXIS], np.int64)
-        self._kcfgf = np.array([self._params_cap, w.station, w.shaping, w.success, self.failure_penalty,
-                                w.failure_per_step_left], float)
+        self._kcfg[:] = [self._relaxed, self.failures, self.to_go_features, TO_GO_LEVELS, LENGTH_GRID, ROBUST_GRID,
+                         self.dest, self.max_steps, V_AXIS, H_AXIS]
+        self._kcfgf[:] = [self._params_cap, w.station, w.shaping, w.success, self.failure_penalty,
+                          w.failure_per_step_left]
 
     # -- per-instance tables ------------------------------------------------------------
     def _alloc_pool(self, D: int) -> None:
@@ -125,8 +124,10 @@ class EnvCore(Observer):
             "_via": ((rows, L1, 2), -1), "_len_t": ((rows, LENGTH_GRID), 0),
             "_rob": ((rows if self.failures else 1, ROBUST_GRID, 2), 0), "_pool32": ((4, P), 0),
             "_pool64": ((3, P), 0), "_length_w": ((P,), 0), "_node64": ((8, R), 0), "_gconst": ((9,), 0),
-            "_base": ((N,), 0), "_pool": ((N,), 0), "_pos01": ((R, 3), 0), "_ids": ((P, n), 0)})
+            "_base": ((N,), 0), "_pool": ((N,), 0), "_pos01": ((R, 3), 0), "_ids": ((P, n), 0),
+            "_kcfg": ((10,), 0), "_kcfgf": ((6,), 0)})  # the kernels' settings (_set_max_steps)
         self.__dict__.update(views)
+        self._set_max_steps(self.max_steps)
         self._pool[:] = np.arange(N) if P > 1 else 0
         self._base[:] = self._pool * n
         self._gconst[:] = [*np.array(self.lims_e)[[0, 1, 2, 3, 4, 4]], self.p if self.failures else 1.0,
@@ -262,7 +263,9 @@ class EnvCore(Observer):
             # the step's outputs: rewards, terminated, truncated; per moving slot the failure flag and the id
             "_rew": ((N,), 0), "_term": ((N,), 0), "_trunc": ((N,), 0), "_fl": ((N,), 0), "_mid": ((N,), 0),
             # the observation's: candidates_truncated, 1 + |x| of planes 25 and 29, the to-go summaries
-            "_cand_trunc": ((N,), 0), "_lg": ((N, K, 2), 0), "_outi": ((2, N), 0), "_outf": ((2, N), 0)})
+            "_cand_trunc": ((N,), 0), "_lg": ((N, K, 2), 0), "_outi": ((2, N), 0), "_outf": ((2, N), 0),
+            # observe()'s scratch: the feasible legs' rows, lengths, (target, to go, order, two keys), key bits
+            "_krows": ((D, self._nf), 0), "_kest": ((2, D), 0), "_kint": ((5, D), 0), "_kbits": ((4,), 0)})
         for name, v in views.items():
             if name in old:
                 v[tuple(slice(0, x) for x in old[name].shape)] = old[name]
@@ -318,7 +321,7 @@ class EnvCore(Observer):
         every = idx.size == self.num_envs  # idx is then arange(N): slices, no gathers
         if self._compiled:
             assert at_dest is None  # the compiled step updates its own feasibility
-            kernels.feasible(idx, *self._sarena, *self._tarena, self._kcfg)
+            kernels.feasible(idx, *self._sarena, *self._tarena)
             return self._feas
         row = self._base + self._cur if every else self._base[idx] + self._cur[idx]
         gl = np.take(self._GL, row, axis=0)
@@ -450,7 +453,7 @@ class EnvCore(Observer):
         if reset_idx is not None and reset_idx.size:
             self._reset_slots(reset_idx, feasible=False)
         out = self._obs_buffers()
-        while (rc := kernels.step(act, j, *self._sarena, *self._tarena, self._kcfg, self._kcfgf, *out)) < 0:
+        while (rc := kernels.step(act, j, *self._sarena, *self._tarena, *out)) < 0:
             for e in np.flatnonzero(self._need).tolist():  # a failure to draw from an empty buffer
                 self._draws.refill(e)
             self._need[:] = False

@@ -49,11 +49,13 @@ STATE = (("_cur", _I64, 1), ("_v", _F64, 1), ("_h", _F64, 1), ("_length", _F64, 
          ("_col", _I32, 2), ("_prev", _I64, 2), ("_done", _B, 1), ("_success", _B, 1), ("_reason", _I8, 1),
          ("_last_invalid", _I64, 1), ("_dbuf", _F64, 2), ("_dptr", _I64, 1), ("_crn", _F64, 2), ("_crn_on", _B, 1),
          ("_need", _B, 1), ("_rew", _F64, 1), ("_term", _B, 1), ("_trunc", _B, 1), ("_fl", _I8, 1),
-         ("_mid", _I64, 1), ("_cand_trunc", _B, 1), ("_lg", _F32, 3), ("_outi", _I64, 2), ("_outf", _F32, 2))
+         ("_mid", _I64, 1), ("_cand_trunc", _B, 1), ("_lg", _F32, 3), ("_outi", _I64, 2), ("_outf", _F32, 2),
+         ("_krows", _F32, 2), ("_kest", _F32, 2), ("_kint", _I64, 2), ("_kbits", _F32, 1))  # observe()'s scratch
 TABLES = (("_GL", _F64, 3), ("_TV", _I64, 2), ("_T", _I64, 2), ("_LF", _F32, 2), ("_nodef", _F32, 2),
           ("_thr", _F32, 3), ("_via", _I32, 3), ("_len_t", _F32, 2), ("_rob", _F32, 3), ("_pool32", _F32, 2),
           ("_node64", _F64, 2), ("_pool64", _F64, 2), ("_gconst", _F64, 1), ("_base", _I64, 1), ("_pool", _I64, 1),
-          ("_Dm", _F64, 2), ("_length_w", _F64, 1), ("_pos01", _F32, 2), ("_ids", _I64, 2))
+          ("_Dm", _F64, 2), ("_length_w", _F64, 1), ("_pos01", _F32, 2), ("_ids", _I64, 2), ("_kcfg", _I64, 1),
+          ("_kcfgf", _F64, 1))
 
 
 def arena(layout: tuple, specs: dict) -> tuple[tuple[np.ndarray, np.ndarray], dict[str, np.ndarray]]:
@@ -117,7 +119,8 @@ def _state(buf, lay):
             _v1(b, lay, 17, _I64), _v2(b, lay, 18, _F64), _v1(b, lay, 19, _B), _v1(b, lay, 20, _B),
             _v1(b, lay, 21, _F64), _v1(b, lay, 22, _B), _v1(b, lay, 23, _B), _v1(b, lay, 24, _I8),
             _v1(b, lay, 25, _I64), _v1(b, lay, 26, _B), _v3(b, lay, 27, _F32), _v2(b, lay, 28, _I64),
-            _v2(b, lay, 29, _F32))
+            _v2(b, lay, 29, _F32), _v2(b, lay, 30, _F32), _v2(b, lay, 31, _F32), _v2(b, lay, 32, _I64),
+            _v1(b, lay, 33, _F32))
 
 
 @_njit
@@ -128,7 +131,8 @@ def _tables(buf, lay):
             _v2(b, lay, 4, _F32), _v3(b, lay, 5, _F32), _v3(b, lay, 6, _I32), _v2(b, lay, 7, _F32),
             _v3(b, lay, 8, _F32), _v2(b, lay, 9, _F32), _v2(b, lay, 10, _F64), _v2(b, lay, 11, _F64),
             _v1(b, lay, 12, _F64), _v1(b, lay, 13, _I64), _v1(b, lay, 14, _I64), _v2(b, lay, 15, _F64),
-            _v1(b, lay, 16, _F64), _v2(b, lay, 17, _F32), _v2(b, lay, 18, _I64))
+            _v1(b, lay, 16, _F64), _v2(b, lay, 17, _F32), _v2(b, lay, 18, _I64), _v1(b, lay, 19, _I64),
+            _v1(b, lay, 20, _F64))
 
 
 @_njit
@@ -169,11 +173,12 @@ def _feasible(e, GL, TV, visited, base, cur, v, h, dest, clear_dest, feas):
 
 
 @_njit
-def _slot(e, st, tab, cfg, rows, tgts, ngo, est, estr, order, keys, bits, out):
+def _slot(e, st, tab, cfg, out):
     """The candidates and global features of slot ``e`` (see the module docstring)."""
     cur, v, h, length, count, steps, last_failed, visited, feas, mask, col, prev = st[:12]
     T, LF, nodef, thr, via, len_t, rob, pool32, node64, pool64, gconst, base, pool = tab[2:15]
     cand, cm, cf, lg, glob, pos, err, outi, outf = out
+    rows, (est, estr), (tgts, ngo, order, key0, key1), bits = st[30], st[31], st[32], st[33]
     D = feas.shape[1]
     K = cand.shape[1]
     F = cf.shape[2]
@@ -273,16 +278,17 @@ def _slot(e, st, tab, cfg, rows, tgts, ngo, est, estr, order, keys, bits, out):
         ib = bits.view(np.int32)  # significant first, packed in two ints (keys >= +0: their bits order as they do)
         for q in range(m):
             bits[0], bits[1], bits[2] = rows[q, 28] + _ZERO, rows[q, 21] + _ZERO, rows[q, 24] + _ZERO
-            keys[q, 0] = ((0 if rows[q, 7] == _ONE else 1 << 62) + ((np.int64(ib[0]) << 1) if failures else 0)
-                          + (1 if rows[q, 23] != 0 else 0))  # B first, [robust_length], dead_end
-            keys[q, 1] = (np.int64(ib[1]) << 31) + ib[2]  # to_go, to_go_length
+            key0[q] = ((0 if rows[q, 7] == _ONE else 1 << 62) + ((np.int64(ib[0]) << 1) if failures else 0)
+                       + (1 if rows[q, 23] != 0 else 0))  # B first, [robust_length], dead_end
+            key1[q] = (np.int64(ib[1]) << 31) + ib[2]  # to_go, to_go_length
         for q in range(1, m):
             o = order[q]
             p = q
-            while p > 0 and (keys[o, 0] < keys[order[p - 1], 0]
-                             or (keys[o, 0] == keys[order[p - 1], 0] and keys[o, 1] < keys[order[p - 1], 1])):
-                order[p] = order[p - 1]
+            b = order[p - 1] if p > 0 else 0
+            while p > 0 and (key0[o] < key0[b] or (key0[o] == key0[b] and key1[o] < key1[b])):
+                order[p] = b
                 p -= 1
+                b = order[p - 1] if p > 0 else 0
             order[p] = o
     for q in range(min(m, K)):
         o = order[q]
@@ -309,30 +315,23 @@ def _slot(e, st, tab, cfg, rows, tgts, ngo, est, estr, order, keys, bits, out):
 
 
 @_njit
-def _scratch(D, F):
-    return (np.zeros((D, F), np.float32), np.zeros(D, np.int64), np.zeros(D, np.int64), np.zeros(D, np.float32),
-            np.zeros(D, np.float32), np.zeros(D, np.int64), np.zeros((D, 2), np.int64), np.zeros(4, np.float32))
-
-
-@_njit
-def _observe(st, tab, cfg, cand, cm, cf, glob, pos, err):
+def _observe(st, tab, cand, cm, cf, glob, pos, err):
     out = (cand, cm, cf, st[27], glob, pos, err, st[28], st[29])
-    scratch = _scratch(st[8].shape[1], cf.shape[2])
     for e in range(st[0].size):
-        _slot(e, st, tab, cfg, *scratch, out)
+        _slot(e, st, tab, tab[19], out)
 
 
 @_njit
-def observe(sb, sl, tb, tl, cfg, cand, cm, cf, glob, pos, err):
+def observe(sb, sl, tb, tl, cand, cm, cf, glob, pos, err):
     """The observation of every slot (their feasibility is up to date): the candidates,
     their mask and features, the global features, the position and the errors (N, ...) into
     the last six arrays, the log planes, the truncation flags and the to-go summaries into the
     state's ``_lg``, ``_cand_trunc``, ``_outi`` and ``_outf``."""
-    _observe(_state(sb, sl), _tables(tb, tl), cfg, cand, cm, cf, glob, pos, err)
+    _observe(_state(sb, sl), _tables(tb, tl), cand, cm, cf, glob, pos, err)
 
 
 @_njit
-def step(act, j, sb, sl, tb, tl, cfg, cfgf, cand, cm, cf, glob, pos, err):
+def step(act, j, sb, sl, tb, tl, cand, cm, cf, glob, pos, err):
     """One step of the slots ``act`` to the nodes ``j`` (in range, live), then the feasibility
     and the observation of every slot (:func:`observe`). Writes the state's ``_rew``, ``_term``,
     ``_trunc`` (every slot) and, per moving slot ``q``, ``_fl`` (1 failed, 0 held, -1 an invalid
@@ -343,7 +342,7 @@ def step(act, j, sb, sl, tb, tl, cfg, cfgf, cand, cm, cf, glob, pos, err):
     cur, v, h, length, count, steps, last_failed, visited, feas, mask, col, prev = st[:12]
     done, success, reason, last_invalid, buf, ptr, crn, crn_on, need, rewards, term, trunc, failed, mid = st[12:26]
     GL, TV, T, LF, nodef, thr, via, len_t, rob, pool32, node64, pool64, gconst, base, pool, Dm, length_w = tab[:17]
-    ids = tab[18]
+    ids, cfg, cfgf = tab[18], tab[19], tab[20]
     failures, dest, max_steps, v_axis, h_axis = cfg[1] != 0, cfg[6], cfg[7], cfg[8], cfg[9]
     capf, w_station, w_shaping, w_success, penalty, per_left = cfgf[0], cfgf[1], cfgf[2], cfgf[3], cfgf[4], cfgf[5]
     M = act.size
@@ -434,16 +433,16 @@ def step(act, j, sb, sl, tb, tl, cfg, cfgf, cand, cm, cf, glob, pos, err):
         term[s] = at_b or dead
         trunc[s] = maxed
         done[s] = at_b or dead or maxed
-    _observe(st, tab, cfg, cand, cm, cf, glob, pos, err)
+    _observe(st, tab, cand, cm, cf, glob, pos, err)
     return rc
 
 
 @_njit
-def feasible(idx, sb, sl, tb, tl, cfg):
+def feasible(idx, sb, sl, tb, tl):
     """``EnvCore._update_feasible`` for the slots ``idx`` (no B check: after a reset)."""
     st, tab = _state(sb, sl), _tables(tb, tl)
     for e in idx:
-        _feasible(e, tab[0], tab[1], st[7], tab[13], st[0], st[1], st[2], cfg[6], False, st[8])
+        _feasible(e, tab[0], tab[1], st[7], tab[13], st[0], st[1], st[2], tab[19][6], False, st[8])
 
 
 @_njit

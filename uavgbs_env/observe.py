@@ -151,7 +151,7 @@ class Observer:
         self._pending = None
         if out is None:
             out = self._obs_buffers()
-            kernels.observe(*self._sarena, *self._tarena, self._kcfg, *out)
+            kernels.observe(*self._sarena, *self._tarena, *out)
         cand, cm, cf, glob, pos, err = out
         if self.to_go_features:
             lg = self._lg
