@@ -87,11 +87,11 @@ class EnvCore(Observer):
         self._rows = np.arange(N)
         self._gbuf = None
         self._pending = None  # the compiled step's observation, not yet read
+        self._obs_k = self._obs_steps = 0  # the next step of the observation pool (_obs_buffers), its size
         self._init_state()
 
     def _set_max_steps(self, max_steps: int) -> None:
-        """The truncation and the failure penalty that depends on it (and the compiled
-        kernels' settings: :func:`uavgbs_env.kernels.step`)."""
+        """The truncation, the failure penalty that depends on it and the kernels' settings."""
         self.max_steps = int(max_steps)
         w = self.weights
         self.failure_penalty = float(w.station * self.max_steps + 1) if w.failure is None else float(w.failure)
@@ -237,12 +237,7 @@ class EnvCore(Observer):
         return s.inst
 
     def instances(self) -> list:
-        out = []
-        for k in self._pool:
-            s = self._statics[int(k)]
-            assert s is not None  # every pooled slot has its entry
-            out.append(s.inst)
-        return out
+        return [s.inst for s in (self._statics[k] for k in self._pool.tolist()) if s is not None]  # all there
 
     # -- state ----------------------------------------------------------------------------
     def _alloc_state(self, keep: bool = False) -> None:
@@ -278,8 +273,7 @@ class EnvCore(Observer):
         self._routes: list[list[int]] = [[] for _ in range(N)]  # node ids, as the scalar env's info
         self._failed_ids: list[list[int]] = [[] for _ in range(N)]
         self._start_routes: list[list[int]] = [[self.start] for _ in range(N)]
-        self._mask_pos = np.zeros(0, np.int64)
-        self._autoreset = np.zeros(N, bool)
+        self._mask_pos, self._autoreset = np.zeros(0, np.int64), np.zeros(N, bool)
         self._reset_slots(np.arange(N), draw=False)  # as the scalar env: instances are drawn at reset
         self._observe()  # the mask (action_masks() before the first reset)
 
@@ -438,10 +432,18 @@ class EnvCore(Observer):
         return rewards, term, trunc
 
     def _obs_buffers(self) -> tuple:
-        """Fresh outputs of :func:`uavgbs_env.kernels.observe` (the observation's arrays)."""
-        N, K, f32 = self.num_envs, self.max_candidates, np.float32
-        return (np.zeros((N, K), np.int64), np.zeros((N, K), np.int8), np.zeros((N, K, self._nf), f32),
-                np.empty((N, len(GLOBAL_NAMES)), f32), np.empty((N, 3), f32), np.empty((N, 2), f32))
+        """``(k, arrays)``: the next step of a pool of zeroed observation arrays (kernels.OBS) of S
+        steps, allocated at once (the six allocations per step cost ~3 us of a ~35 us single env
+        step) and never written again once handed out: a held observation keeps its pool alive."""
+        k, N, K = self._obs_k, self.num_envs, self.max_candidates
+        if k == self._obs_steps:  # S: the steps in ~4 MB (1 at N = 1024), at most 256
+            S = self._obs_steps = int(np.clip(2 ** 22 // (N * (K * (9 + 4 * self._nf) + 92)), 1, 256))
+            self._oarena, pool = kernels.arena(kernels.OBS, {
+                "cand": ((S, N, K), 0), "cm": ((S, N, K), 0), "cf": ((S, N, K, self._nf), 0),
+                "glob": ((S, N, len(GLOBAL_NAMES)), 0), "pos": ((S, N, 3), 0), "err": ((S, N, 2), 0)})
+            self._opool, k = tuple(pool.values()), 0
+        self._obs_k = k + 1
+        return k, tuple(p[k] for p in self._opool)
 
     def _advance_compiled(self, act, j, reset_idx):
         """:meth:`_advance` in :func:`uavgbs_env.kernels.step` (the slots reset here are not
@@ -452,8 +454,8 @@ class EnvCore(Observer):
                 raise ArgumentError(self._why_invalid(int(act[bad[0]]), int(j[bad[0]])))
         if reset_idx is not None and reset_idx.size:
             self._reset_slots(reset_idx, feasible=False)
-        out = self._obs_buffers()
-        while (rc := kernels.step(act, j, *self._sarena, *self._tarena, *out)) < 0:
+        k, out = self._obs_buffers()
+        while (rc := kernels.step(act, j, *self._sarena, *self._tarena, *self._oarena, k)) < 0:
             for e in np.flatnonzero(self._need).tolist():  # a failure to draw from an empty buffer
                 self._draws.refill(e)
             self._need[:] = False
@@ -534,7 +536,7 @@ class EnvCore(Observer):
         (-1: it did not; the route only with full_info), ``failed``: its correction failed."""
         if self.full_info:
             routes = self._routes
-            for k, x in zip(e.tolist(), ids.tolist()):
+            for k, x in zip(e.tolist(), ids.tolist()) if e.size != 1 else ((e.item(0), ids.item(0)),):
                 if x >= 0:
                     routes[k].append(x)
         if failed is not None and failed.any():

@@ -173,30 +173,22 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
     - ``max_steps``: truncation (default ``n_stations + 1``).
     - ``reward``: a :class:`RewardWeights` or a mapping of its fields.
     - ``max_candidates``: ``K`` (default 64).
-    - ``candidate_order``: ``"relaxed"`` (the default with ``to_go_features``) or ``"b"``
-      (closest to B first; ``"distance"`` is the same order; the default without the to-go
-      features, the only order they allow): which K feasible nodes the
-      candidate list keeps and in which order (see the Observation Space).
+    - ``candidate_order``: ``"relaxed"`` (the default with ``to_go_features``) or ``"b"`` (also
+      ``"distance"``: closest to B first, the only order without them); see the Observation Space.
     - ``observation``: ``"compact"`` (default) or ``"full"``.
     - ``mask_in_observation``: add ``action_mask`` to the observation (default False).
-    - ``full_info``: ``False`` keeps only the fixed-shape numeric infos (``length``, ``count``,
-      ``is_success``, ``reason_code``, ``action_mask``, ``candidates_truncated``, numpy
-      scalars), what TorchRL's info readers and Tianshou's replay buffers store.
-    - ``compiled``: run the core's candidate kernel compiled by numba (``None``, the default:
-      when numba is installed and ``UAVGBS_NUMBA`` is not ``0``) or in numpy (``False``); the
-      two are bit for bit equal (:mod:`uavgbs_env.kernels`).
+    - ``full_info``: ``False`` keeps only the fixed-shape numeric infos (numpy scalars: below).
+    - ``compiled``: the core's numba kernels (``None``: when numba is installed and ``UAVGBS_NUMBA``
+      is not ``0``) or its numpy path (``False``), bit for bit equal (:mod:`uavgbs_env.kernels`).
     - ``render_mode``: ``None``, ``"human"``, ``"rgb_array"`` or ``"ansi"``.
     - ``to_go_features``: fill ``to_go``, ``to_go_excess``, ``dead_end``, ``to_go_length``,
       ``to_go_length_excess``, ``safe_to_go``, ``safe_dead_end`` and (failures on)
       ``robust_length``, ``robust_length_excess`` (default True; False leaves those nine
       columns 0, the observation of a policy trained without them).
-    - ``reliability_feature``: append one column, ``fail_prob``, to ``nodes`` and
-      ``candidate_features`` (F 30 -> 31; default False, the observation of the shipped
-      model): ``1 - p_j`` at problem stations (``Instance.reliability``, the chance that
-      the correction there fails, :meth:`Rules.draw_failure`), 0 at every other node; with
-      ``failures=False`` nothing can fail, so it is 0 everywhere (as ``global``'s ``p`` is
-      1). A per-instance constant, so it reads heterogeneous reliability per station where
-      ``global``'s ``p`` is the instance's scalar ``p`` only.
+    - ``reliability_feature``: append the column ``fail_prob`` to ``nodes`` and
+      ``candidate_features`` (F 30 -> 31; default False, the shipped model's observation):
+      ``1 - p_j`` at problem stations (:meth:`Rules.draw_failure`'s chance), 0 elsewhere and
+      with ``failures=False``: per-station reliability, where ``global``'s ``p`` is the scalar.
 
     ## Version History
 
@@ -366,7 +358,7 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
         obs = self._unbatch(core._observe())
         if self.render_mode == "human":
             self.render()
-        return obs, float(rewards[0]), bool(term[0]), bool(trunc[0]), self._info()
+        return obs, rewards.item(0), term.item(0), trunc.item(0), self._info()
 
     def _info(self) -> dict[str, Any]:
         core = self._core

@@ -5,12 +5,10 @@
 scatter, the candidates' feature rows, the stations-to-go and length planes, the relaxed
 ranking, the cut to K and the global features (``Observer._observe``), with the same
 float64 / float32 operations in the same order, so the two paths are bit for bit equal
-(``tests/test_vector_env.py`` checks it). The one step left to numpy is the signed log2
-scale of planes 25 and 29 (:func:`uavgbs_env.features._length_planes`): numpy's SIMD
-``log2`` and libm's differ in the last bit, so the kernel leaves ``1 + |x|`` for numpy's
-``log2`` and :func:`log_scale` finishes.
-
-Without numba (or with ``UAVGBS_NUMBA=0``) the core runs its numpy path.
+(``tests/test_vector_env.py`` checks it). Left to numpy: the log2 of planes 25 and 29
+(:func:`uavgbs_env.features._length_planes`; numpy's SIMD ``log2`` and libm's differ in the
+last bit): the kernel leaves ``1 + |x|``, :func:`log_scale` finishes. Without numba (or with
+``UAVGBS_NUMBA=0``) the core runs its numpy path.
 """
 
 from __future__ import annotations
@@ -56,14 +54,16 @@ TABLES = (("_GL", _F64, 3), ("_TV", _I64, 2), ("_T", _I64, 2), ("_LF", _F32, 2),
           ("_node64", _F64, 2), ("_pool64", _F64, 2), ("_gconst", _F64, 1), ("_base", _I64, 1), ("_pool", _I64, 1),
           ("_Dm", _F64, 2), ("_length_w", _F64, 1), ("_pos01", _F32, 2), ("_ids", _I64, 2), ("_kcfg", _I64, 1),
           ("_kcfgf", _F64, 1))
+# the observations of S steps (S, N, ...): candidates, their mask and features, global, position, errors
+OBS = (("cand", _I64, 3), ("cm", _I8, 3), ("cf", _F32, 4), ("glob", _F32, 3), ("pos", _F32, 3), ("err", _F32, 3))
 
 
 def arena(layout: tuple, specs: dict) -> tuple[tuple[np.ndarray, np.ndarray], dict[str, np.ndarray]]:
     """One zeroed byte buffer holding the arrays ``specs`` (name: (shape, fill)) of ``layout``
-    (:data:`STATE` or :data:`TABLES`, every name, in order), each 64-byte aligned: ``((buffer,
-    lay), views)``, ``lay`` (k, 5): byte offset, bytes, shape (padded with 1). The views are
+    (:data:`STATE`, :data:`TABLES` or :data:`OBS`, every name, in order), each 64-byte aligned:
+    ``((buffer, lay), views)``, ``lay`` (k, 6): byte offset, bytes, shape (padded with 1). The views are
     the arrays (``EnvCore`` keeps them as attributes and writes them in place)."""
-    lay = np.ones((len(layout), 5), np.int64)
+    lay = np.ones((len(layout), 6), np.int64)
     off = 0
     for k, (name, dt, nd) in enumerate(layout):
         shape = specs[name][0]
@@ -106,6 +106,19 @@ def _v2(p, lay, k, dt):
 @_njit
 def _v3(p, lay, k, dt):
     return numba.carray(_ptr(p + lay[k, 0]), (lay[k, 2], lay[k, 3], lay[k, 4]), dt)
+
+
+@_njit
+def _v4(p, lay, k, dt):
+    return numba.carray(_ptr(p + lay[k, 0]), (lay[k, 2], lay[k, 3], lay[k, 4], lay[k, 5]), dt)
+
+
+@_njit
+def _obs(buf, lay, k):
+    """Step ``k``'s arrays of :data:`OBS`."""
+    b = buf.ctypes.data
+    return (_v3(b, lay, 0, _I64)[k], _v3(b, lay, 1, _I8)[k], _v4(b, lay, 2, _F32)[k], _v3(b, lay, 3, _F32)[k],
+            _v3(b, lay, 4, _F32)[k], _v3(b, lay, 5, _F32)[k])
 
 
 @_njit
@@ -315,23 +328,24 @@ def _slot(e, st, tab, cfg, out):
 
 
 @_njit
-def _observe(st, tab, cand, cm, cf, glob, pos, err):
+def _observe(st, tab, obs):
+    cand, cm, cf, glob, pos, err = obs
     out = (cand, cm, cf, st[27], glob, pos, err, st[28], st[29])
     for e in range(st[0].size):
         _slot(e, st, tab, tab[19], out)
 
 
 @_njit
-def observe(sb, sl, tb, tl, cand, cm, cf, glob, pos, err):
+def observe(sb, sl, tb, tl, ob, ol, k):
     """The observation of every slot (their feasibility is up to date): the candidates,
     their mask and features, the global features, the position and the errors (N, ...) into
-    the last six arrays, the log planes, the truncation flags and the to-go summaries into the
-    state's ``_lg``, ``_cand_trunc``, ``_outi`` and ``_outf``."""
-    _observe(_state(sb, sl), _tables(tb, tl), cand, cm, cf, glob, pos, err)
+    step ``k`` of the :data:`OBS` buffer ``ob``, the log planes, the truncation flags and the
+    to-go summaries into the state's ``_lg``, ``_cand_trunc``, ``_outi`` and ``_outf``."""
+    _observe(_state(sb, sl), _tables(tb, tl), _obs(ob, ol, k))
 
 
 @_njit
-def step(act, j, sb, sl, tb, tl, cand, cm, cf, glob, pos, err):
+def step(act, j, sb, sl, tb, tl, ob, ol, k):
     """One step of the slots ``act`` to the nodes ``j`` (in range, live), then the feasibility
     and the observation of every slot (:func:`observe`). Writes the state's ``_rew``, ``_term``,
     ``_trunc`` (every slot) and, per moving slot ``q``, ``_fl`` (1 failed, 0 held, -1 an invalid
@@ -433,7 +447,7 @@ def step(act, j, sb, sl, tb, tl, cand, cm, cf, glob, pos, err):
         term[s] = at_b or dead
         trunc[s] = maxed
         done[s] = at_b or dead or maxed
-    _observe(st, tab, cand, cm, cf, glob, pos, err)
+    _observe(st, tab, _obs(ob, ol, k))
     return rc
 
 

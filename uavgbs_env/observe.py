@@ -134,8 +134,6 @@ class Observer:
 
     def _complete(self, obs: dict[str, np.ndarray], to_go) -> dict[str, np.ndarray]:
         """The full mode's planes and the mask where asked, in the space's key order."""
-        if len(obs) == len(self._obs_keys):  # compact: built in that order
-            return obs
         if self.observation_mode == "full":
             err = obs["errors"]
             obs["nodes"] = self._nodes(err[:, :1], err[:, 1:], to_go if self.to_go_features else None)
@@ -150,8 +148,8 @@ class Observer:
         out = self._pending
         self._pending = None
         if out is None:
-            out = self._obs_buffers()
-            kernels.observe(*self._sarena, *self._tarena, *out)
+            k, out = self._obs_buffers()
+            kernels.observe(*self._sarena, *self._tarena, *self._oarena, k)
         cand, cm, cf, glob, pos, err = out
         if self.to_go_features:
             lg = self._lg
@@ -159,7 +157,9 @@ class Observer:
             kernels.log_scale(cf, lg)
         obs = {"position": pos, "errors": err, "candidates": cand, "candidate_mask": cm, "candidate_features": cf,
                "global": glob}
-        return self._complete(obs, (self._outi[0], self._outf[0], self._outf[1]))
+        if len(obs) == len(self._obs_keys):  # compact: built in that order
+            return obs
+        return self._complete(obs, (self._outi[0], *self._outf))
 
     def _to_go_fill(self, cf, node, cm, r, pool, dense) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Planes 21-29 of the candidate rows ``cf`` (``node``: their flat node indices);
