@@ -435,8 +435,8 @@ class EnvCore(Observer):
         """``(k, arrays)``: step k of a pool of zeroed observation arrays (kernels.OBS) allocated at once (six
         allocations a step were ~3 us of a ~35 us single-env step), never written again once handed out."""
         k, N, K = self._obs_k, self.num_envs, self.max_candidates
-        if k == self._obs_steps:  # S: the steps in 64 KB (7 at N = 1, K = 64; 1 from N = 8), at most 256
-            S = self._obs_steps = int(np.clip(2 ** 16 // (N * (K * (9 + 4 * self._nf) + 92)), 1, 256))
+        if k == self._obs_steps:  # S: the steps in 4 MB (at most 256; 1 at N = 1024); 64 KB measured slower
+            S = self._obs_steps = int(np.clip(2 ** 22 // (N * (K * (9 + 4 * self._nf) + 92)), 1, 256))
             self._oarena, pool = kernels.arena(kernels.OBS, {
                 "cand": ((S, N, K), 0), "cm": ((S, N, K), 0), "cf": ((S, N, K, self._nf), 0),
                 "glob": ((S, N, len(GLOBAL_NAMES)), 0), "pos": ((S, N, 3), 0), "err": ((S, N, 2), 0)})
