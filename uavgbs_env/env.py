@@ -75,60 +75,9 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
       instance's bounding box (largest side = 1), in [0, 1].
     - ``errors`` (2,): ``(v, h) / E``.
     - ``visited`` (n,) ``MultiBinary`` (int8): 1 for A and the stations flown to ("full" only).
-    - ``nodes`` (n, F): per-node features, columns named by :attr:`feature_names`
-      ("full" only; a fresh array each step, stored feature-major, i.e. Fortran order:
-      ``np.ascontiguousarray`` it if C order matters):
-
-      ========================  ============================================================
-      ``dx, dy, dz``            position relative to the current node / L
-      ``dist``                  distance from the current node / L
-      ``dist_to_b``             distance to B / L
-      ``is_v, is_h, is_b``      kind one-hot (A: all zeros)
-      ``problem``               1 at problem stations
-      ``feasible``              1 where the action mask is true
-      ``v_arr_ratio``           v on arrival / that node's v limit (0 at A)
-      ``h_arr_ratio``           h on arrival / that node's h limit (0 at A)
-      ``slack_v, slack_h``      (limit - arrival error) / E; >= 0 iff that axis admits
-      ``v_after, h_after``      errors after a *successful* correction there / E
-      ``b_margin_after``        (theta - max(v_after, h_after) - delta d(j, B)) / E: >= 0 iff
-                                B is reachable straight from j after a successful correction
-      ``fail_residual``         the corrected axis after a *failed* correction / E (0 if j cannot fail)
-      ``detour``                (d(cur, j) + d(j, B) - d(cur, B)) / L
-      ``visited``               1 for nodes already on the route
-      ``is_current``            1 for the current node
-      ``to_go``                 stations still needed after a successful correction there,
-                                ``LegGraph.stations_to_go`` (an exact backward relaxation that
-                                ignores rule 5 but for flying straight back, so a lower bound;
-                                saturated at 32) / (|AB| / L)
-      ``to_go_excess``          ``to_go`` (in stations) minus the fewest over the candidates,
-                                capped at 4: 0 on the candidates that keep the count bound
-      ``dead_end``              1 where B is unreachable after a correction there, even with
-                                rule 5 relaxed as in ``to_go`` (a proof, unlike a low ``to_go``)
-      ``to_go_length``          (d(cur, j) + the relaxed length from j to B) / |AB|, capped at
-                                4 (also where the relaxation has no route): the length of
-                                ``LegGraph.length_to_go`` (rule 5 ignored, the errors rounded
-                                down to a 16-point grid), a lower bound at its own count
-      ``to_go_length_excess``   ``to_go_length`` minus the least over the candidates with the
-                                fewest ``to_go``, x in % of |AB|, as sign(x) log2(1 + 100 |x|)
-                                clipped to +-10: 0 on the candidate the relaxation would fly
-                                next, 1 at 0.01 %, 3.5 at 0.1 %, 6.7 at 1 %
-      ``safe_to_go``            as ``to_go``, but over routes whose later stations are never
-                                problem stations (``to_go_tables(safe=True)``): every
-                                later correction certain
-      ``safe_dead_end``         1 where no such route exists (rule 5 relaxed): from there on
-                                some correction must risk failing
-      ``robust_length``         failures on only (else 0): ``d(cur, j)`` plus the
-                                failure-robust completion after ``j``
-                                (``LegGraph.robust_length_at``: later problem corrections
-                                may all fail and leave ``cap``; at a problem ``j`` the
-                                expectation over its own outcome), / |AB|, capped at 4
-                                (also where ``dead_end``)
-      ``robust_length_excess``  failures on only: that minus the least over the candidates,
-                                on ``to_go_length_excess``'s signed log2 scale
-      ``fail_prob``             ``reliability_feature=True`` only (the last column): 1 - p_j
-                                at problem stations with failures on, else 0
-      ========================  ============================================================
-
+    - ``nodes`` (n, F): per-node features, columns named by :attr:`feature_names` (the table
+      in docs/env.md, "Spaces"; "full" only; a fresh array each step, stored feature-major,
+      i.e. Fortran order: ``np.ascontiguousarray`` it if C order matters).
     - ``candidates`` (K,) int64, ``K = max_candidates``: the feasible next nodes (node
       indices, i.e. actions) in the ``candidate_order`` (B first when feasible), padded with
       0. ``"relaxed"``: then (failures on) the shortest ``robust_length``, the proven dead
@@ -171,19 +120,8 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
     start at >= 0). Per-step rewards are O(1) (about ``-1`` per station) except the one
     failure penalty.
 
-    *Ranking (count-first lexicographic), undiscounted returns.* Shaping telescopes to
-    ``Phi(end) - Phi(A)``: the same ``S = w_shaping * d(A, B) / |AB|`` for every success
-    (``Phi(B) = 0``) and at most ``S`` for any episode (``Phi <= 0``). A success with
-    ``c`` stations and length ``l`` returns ``R = w_success + S - w_station * c -
-    w_length * l`` with ``0 < w_length * l <= w_station``. (i) Successes with ``c1 <
-    c2``: ``R1 - R2 = w_station (c2 - c1) - w_length (l1 - l2) >= w_station - w_length
-    l1 + w_length l2 > 0`` since ``l1 <= Lbound`` and ``l2 >= |AB| > 0``. (ii) Equal
-    counts: the shorter has the larger return. (iii) A success has ``c <= max_steps - 1``
-    stations (``c + 1`` legs within ``max_steps``), so ``R >= w_success + S - w_station
-    * max_steps``, while a failure returns at most ``S - w_failure = S - w_station *
-    max_steps - 1``, less. Multiplying all weights by one positive factor keeps the
-    ranking; :meth:`reward_ranking_holds` checks (i) and (iii) for any weights. With
-    ``failures=True`` the same holds per realisation of the failures.
+    *Ranking*: complete episodes rank count-first lexicographically, every success above every
+    failure (the proof: docs/env.md, "Reward"); :meth:`reward_ranking_holds` checks it for any weights.
 
     ## Starting State
 
@@ -235,54 +173,26 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
     - ``max_steps``: truncation (default ``n_stations + 1``).
     - ``reward``: a :class:`RewardWeights` or a mapping of its fields.
     - ``max_candidates``: ``K`` (default 64).
-    - ``candidate_order``: ``"relaxed"`` (the default with ``to_go_features``) or ``"b"``
-      (closest to B first; ``"distance"`` is the same order; the default without the to-go
-      features, the only order they allow): which K feasible nodes the
-      candidate list keeps and in which order (see the Observation Space).
+    - ``candidate_order``: ``"relaxed"`` (the default with ``to_go_features``) or ``"b"`` (also
+      ``"distance"``: closest to B first, the only order without them); see the Observation Space.
     - ``observation``: ``"compact"`` (default) or ``"full"``.
     - ``mask_in_observation``: add ``action_mask`` to the observation (default False).
-    - ``full_info``: ``False`` keeps only the fixed-shape numeric infos (``length``, ``count``,
-      ``is_success``, ``reason_code``, ``action_mask``, ``candidates_truncated``, numpy
-      scalars), what TorchRL's info readers and Tianshou's replay buffers store.
-    - ``compiled``: run the core's candidate kernel compiled by numba (``None``, the default:
-      when numba is installed and ``UAVGBS_NUMBA`` is not ``0``) or in numpy (``False``); the
-      two are bit for bit equal (:mod:`uavgbs_env.kernels`).
+    - ``full_info``: ``False`` keeps only the fixed-shape numeric infos (numpy scalars: below).
+    - ``compiled``: the core's numba kernels (``None``: when numba is installed and ``UAVGBS_NUMBA``
+      is not ``0``) or its numpy path (``False``), bit for bit equal (:mod:`uavgbs_env.kernels`).
     - ``render_mode``: ``None``, ``"human"``, ``"rgb_array"`` or ``"ansi"``.
     - ``to_go_features``: fill ``to_go``, ``to_go_excess``, ``dead_end``, ``to_go_length``,
       ``to_go_length_excess``, ``safe_to_go``, ``safe_dead_end`` and (failures on)
       ``robust_length``, ``robust_length_excess`` (default True; False leaves those nine
       columns 0, the observation of a policy trained without them).
-    - ``reliability_feature``: append one column, ``fail_prob``, to ``nodes`` and
-      ``candidate_features`` (F 30 -> 31; default False, the observation of the shipped
-      model): ``1 - p_j`` at problem stations (``Instance.reliability``, the chance that
-      the correction there fails, :meth:`Rules.draw_failure`), 0 at every other node; with
-      ``failures=False`` nothing can fail, so it is 0 everywhere (as ``global``'s ``p`` is
-      1). A per-instance constant, so it reads heterogeneous reliability per station where
-      ``global``'s ``p`` is the instance's scalar ``p`` only.
+    - ``reliability_feature``: append the column ``fail_prob`` to ``nodes`` and
+      ``candidate_features`` (F 30 -> 31; default False, the shipped model's observation):
+      ``1 - p_j`` at problem stations (:meth:`Rules.draw_failure`'s chance), 0 elsewhere and
+      with ``failures=False``: per-station reliability, where ``global``'s ``p`` is the scalar.
 
     ## Version History
 
-    - v0: initial version (unreleased). The stations-to-go features ``to_go``,
-      ``to_go_excess`` and ``dead_end`` were added before the first release (F 21 -> 24);
-      a model saved with the older observation is refused with a message
-      (:meth:`agents.modelio.ModelFile.check_features`). The length-to-go features
-      ``to_go_length``, ``to_go_length_excess``, ``safe_to_go`` and ``safe_dead_end``
-      followed (F 24 -> 28), likewise, then the failure-aware ``robust_length`` and
-      ``robust_length_excess`` (F 28 -> 30). The stations-to-go columns (``to_go``,
-      ``to_go_excess``, ``dead_end``, ``safe_to_go``, ``safe_dead_end``) then gained
-      2-cycle elimination (``LegGraph.to_go_tables``): the same features, tighter values
-      (a model trained before reads them unchanged in form). ``candidate_order`` followed
-      (default ``"relaxed"``; before, always ``"b"``, and a model saved before it reads
-      ``"b"``).
-    - v1: one env core (:mod:`uavgbs_env.core`): this env is the batched core at N = 1, so
-      its steps equal the vector env's. The default observation became ``"compact"``
-      (``UAVGBS-v0`` is still registered, with ``observation="full"``, its old default);
-      ``mask_in_observation``, ``info["reason_code"]``, ``candidate_order="distance"`` (the
-      same order as ``"b"``) and, in the vector env, ``autoreset_mode``, ``failure_draws``
-      and ``max_episode_steps`` were added. Observations,
-      rewards and episode ends are unchanged for the same arguments. Later,
-      ``reliability_feature`` (opt-in, default off: the default observation is unchanged)
-      added the per-station ``fail_prob`` column.
+    v0 (unreleased), v1 (one env core, compact by default): docs/env.md, "Versions".
     """
     metadata = {"render_modes": ["human", "rgb_array", "ansi"], "render_fps": 4}
 
@@ -312,6 +222,7 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
         self.action_space = cfg.action_space  # type: ignore[assignment]
         self._renderer = None
         self._rng_seen: np.random.Generator | None = None
+        self._slot0, self._j1 = np.zeros(1, np.int64), np.zeros(1, np.int64)  # step()'s slot and action
 
     # -- the core's settings and state, as the scalar env's attributes -----------------------
     def __getattr__(self, name: str):
@@ -442,11 +353,12 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
         j = node_index(action)
         if not 0 <= j < core.n:
             raise ArgumentError(f"action {j} out of range: expected a node index in 0..{core.n - 1}")
-        rewards, term, trunc = core._advance(np.zeros(1, np.int64), np.array([j]))
+        self._j1[0] = j
+        rewards, term, trunc = core._advance(self._slot0, self._j1)
         obs = self._unbatch(core._observe())
         if self.render_mode == "human":
             self.render()
-        return obs, float(rewards[0]), bool(term[0]), bool(trunc[0]), self._info()
+        return obs, rewards.item(0), term.item(0), trunc.item(0), self._info()
 
     def _info(self) -> dict[str, Any]:
         core = self._core
@@ -454,17 +366,18 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
             return {"length": core._length[0].copy(), "count": core._count[0].copy(),
                     "is_success": core._success[0].copy(), "reason_code": np.int64(core._reason[0]),
                     "action_mask": self.action_masks(), "candidates_truncated": core._cand_trunc[0].copy()}
+        reason = core._reason.item(0)  # item(): the Python float / int / bool, not a numpy scalar
         return {
             "route": list(core._routes[0]),
-            "length": float(core._length[0]),
-            "count": int(core._count[0]),
-            "errors": (float(core._v[0]), float(core._h[0])),
+            "length": core._length.item(0),
+            "count": core._count.item(0),
+            "errors": (core._v.item(0), core._h.item(0)),
             "failed": list(core._failed_ids[0]),
-            "is_success": bool(core._success[0]),
-            "reason": str(REASONS[core._reason[0]]),
-            "reason_code": int(core._reason[0]),
+            "is_success": core._success.item(0),
+            "reason": REASONS[reason],
+            "reason_code": reason,
             "action_mask": self.action_masks(),
-            "candidates_truncated": bool(core._cand_trunc[0]),
+            "candidates_truncated": core._cand_trunc.item(0),
         }
 
     # -- rendering ---------------------------------------------------------------------------

@@ -5,12 +5,10 @@
 scatter, the candidates' feature rows, the stations-to-go and length planes, the relaxed
 ranking, the cut to K and the global features (``Observer._observe``), with the same
 float64 / float32 operations in the same order, so the two paths are bit for bit equal
-(``tests/test_vector_env.py`` checks it). The one step left to numpy is the signed log2
-scale of planes 25 and 29 (:func:`uavgbs_env.features._length_planes`): numpy's SIMD
-``log2`` and libm's differ in the last bit, so the kernel leaves ``1 + |x|`` for numpy's
-``log2`` and :func:`log_scale` finishes.
-
-Without numba (or with ``UAVGBS_NUMBA=0``) the core runs its numpy path.
+(``tests/test_vector_env.py`` checks it). Left to numpy: the log2 of planes 25 and 29
+(:func:`uavgbs_env.features._length_planes`; numpy's SIMD ``log2`` and libm's differ in the
+last bit): the kernel leaves ``1 + |x|``, :func:`log_scale` finishes. Without numba (or with
+``UAVGBS_NUMBA=0``) the core runs its numpy path.
 """
 
 from __future__ import annotations
@@ -28,6 +26,7 @@ AVAILABLE = numba is not None
 ENABLED = AVAILABLE and os.environ.get("UAVGBS_NUMBA", "1") != "0"
 
 _ONE = np.float32(1.0)
+_ZERO = np.float32(0.0)
 _E4 = np.float32(1e4)
 _CAP_LEN = np.float32(4.0)
 _CAP_EXCESS = np.float32(10.0)
@@ -39,17 +38,128 @@ def _njit(f):
     return numba.njit(cache=True, nogil=True)(f) if numba is not None else f
 
 
+# The kernels' arrays, each in one of two byte buffers (:func:`arena`; numba unboxes every array
+# argument on each call, ~0.1 us each and more inside tuples: at N = 1 that was most of a step):
+# (attribute of EnvCore, dtype, ndim), in the order :func:`_state` and :func:`_tables` read them.
+_B, _I8, _I32, _I64, _F32, _F64 = np.bool_, np.int8, np.int32, np.int64, np.float32, np.float64
+STATE = (("_cur", _I64, 1), ("_v", _F64, 1), ("_h", _F64, 1), ("_length", _F64, 1), ("_count", _I64, 1),
+         ("_steps", _I64, 1), ("_last_failed", _B, 1), ("_visited", _B, 2), ("_feas", _B, 2), ("_mask", _B, 2),
+         ("_col", _I32, 2), ("_prev", _I64, 2), ("_done", _B, 1), ("_success", _B, 1), ("_reason", _I8, 1),
+         ("_last_invalid", _I64, 1), ("_dbuf", _F64, 2), ("_dptr", _I64, 1), ("_crn", _F64, 2), ("_crn_on", _B, 1),
+         ("_need", _B, 1), ("_rew", _F64, 1), ("_term", _B, 1), ("_trunc", _B, 1), ("_fl", _I8, 1),
+         ("_mid", _I64, 1), ("_cand_trunc", _B, 1), ("_lg", _F32, 3), ("_outi", _I64, 2), ("_outf", _F32, 2),
+         ("_krows", _F32, 2), ("_kest", _F32, 2), ("_kint", _I64, 2), ("_kbits", _F32, 1))  # observe()'s scratch
+TABLES = (("_GL", _F64, 3), ("_TV", _I64, 2), ("_T", _I64, 2), ("_LF", _F32, 2), ("_nodef", _F32, 2),
+          ("_thr", _F32, 3), ("_via", _I32, 3), ("_len_t", _F32, 2), ("_rob", _F32, 3), ("_pool32", _F32, 2),
+          ("_node64", _F64, 2), ("_pool64", _F64, 2), ("_gconst", _F64, 1), ("_base", _I64, 1), ("_pool", _I64, 1),
+          ("_Dm", _F64, 2), ("_length_w", _F64, 1), ("_pos01", _F32, 2), ("_ids", _I64, 2), ("_kcfg", _I64, 1),
+          ("_kcfgf", _F64, 1))
+# the observations of S steps (S, N, ...): candidates, their mask and features, global, position, errors
+OBS = (("cand", _I64, 3), ("cm", _I8, 3), ("cf", _F32, 4), ("glob", _F32, 3), ("pos", _F32, 3), ("err", _F32, 3))
+
+
+def arena(layout: tuple, specs: dict) -> tuple[tuple[np.ndarray, np.ndarray], dict[str, np.ndarray]]:
+    """One zeroed byte buffer holding the arrays ``specs`` (name: (shape, fill)) of ``layout``
+    (:data:`STATE`, :data:`TABLES` or :data:`OBS`, every name, in order), each 64-byte aligned:
+    ``((buffer, lay), views)``, ``lay`` (k, 6): byte offset, bytes, shape (padded with 1). The views are
+    the arrays (``EnvCore`` keeps them as attributes and writes them in place)."""
+    lay = np.ones((len(layout), 6), np.int64)
+    off = 0
+    for k, (name, dt, nd) in enumerate(layout):
+        shape = specs[name][0]
+        assert len(shape) == nd, name
+        lay[k, :2] = off, int(np.prod(shape)) * np.dtype(dt).itemsize
+        lay[k, 2:2 + nd] = shape
+        off += -(-int(lay[k, 1]) // 64) * 64
+    buf = np.zeros(max(off, 64), np.uint8)
+    views = {}
+    for k, (name, dt, _) in enumerate(layout):
+        v = views[name] = buf[lay[k, 0]:lay[k, 0] + lay[k, 1]].view(dt).reshape(specs[name][0])
+        if specs[name][1]:
+            v[...] = specs[name][1]
+    return (buf, lay), views
+
+
+if numba is not None:  # pragma: no branch
+    from numba.core import cgutils, types
+    from numba.extending import intrinsic
+
+    @intrinsic
+    def _ptr(typingctx, addr):
+        """An address (int) as a pointer, for ``numba.carray``: a view that costs nothing (a
+        sliced, viewed and reshaped buffer costs ~0.1 us per array, most of a small step)."""
+        def codegen(context, builder, sig, args):
+            return builder.inttoptr(args[0], cgutils.voidptr_t)
+        return types.voidptr(addr), codegen
+
+
+@_njit
+def _v1(p, lay, k, dt):
+    return numba.carray(_ptr(p + lay[k, 0]), lay[k, 2], dt)
+
+
+@_njit
+def _v2(p, lay, k, dt):
+    return numba.carray(_ptr(p + lay[k, 0]), (lay[k, 2], lay[k, 3]), dt)
+
+
+@_njit
+def _v3(p, lay, k, dt):
+    return numba.carray(_ptr(p + lay[k, 0]), (lay[k, 2], lay[k, 3], lay[k, 4]), dt)
+
+
+@_njit
+def _v4(p, lay, k, dt):
+    return numba.carray(_ptr(p + lay[k, 0]), (lay[k, 2], lay[k, 3], lay[k, 4], lay[k, 5]), dt)
+
+
+@_njit
+def _obs(buf, lay, k):
+    """Step ``k``'s arrays of :data:`OBS`."""
+    b = buf.ctypes.data
+    return (_v3(b, lay, 0, _I64)[k], _v3(b, lay, 1, _I8)[k], _v4(b, lay, 2, _F32)[k], _v3(b, lay, 3, _F32)[k],
+            _v3(b, lay, 4, _F32)[k], _v3(b, lay, 5, _F32)[k])
+
+
+@_njit
+def _state(buf, lay):
+    """The views of :data:`STATE` (the same order; ``buf`` is alive for the whole call)."""
+    b = buf.ctypes.data
+    return (_v1(b, lay, 0, _I64), _v1(b, lay, 1, _F64), _v1(b, lay, 2, _F64), _v1(b, lay, 3, _F64),
+            _v1(b, lay, 4, _I64), _v1(b, lay, 5, _I64), _v1(b, lay, 6, _B), _v2(b, lay, 7, _B), _v2(b, lay, 8, _B),
+            _v2(b, lay, 9, _B), _v2(b, lay, 10, _I32), _v2(b, lay, 11, _I64), _v1(b, lay, 12, _B),
+            _v1(b, lay, 13, _B), _v1(b, lay, 14, _I8), _v1(b, lay, 15, _I64), _v2(b, lay, 16, _F64),
+            _v1(b, lay, 17, _I64), _v2(b, lay, 18, _F64), _v1(b, lay, 19, _B), _v1(b, lay, 20, _B),
+            _v1(b, lay, 21, _F64), _v1(b, lay, 22, _B), _v1(b, lay, 23, _B), _v1(b, lay, 24, _I8),
+            _v1(b, lay, 25, _I64), _v1(b, lay, 26, _B), _v3(b, lay, 27, _F32), _v2(b, lay, 28, _I64),
+            _v2(b, lay, 29, _F32), _v2(b, lay, 30, _F32), _v2(b, lay, 31, _F32), _v2(b, lay, 32, _I64),
+            _v1(b, lay, 33, _F32))
+
+
+@_njit
+def _tables(buf, lay):
+    """The views of :data:`TABLES` (the same order)."""
+    b = buf.ctypes.data
+    return (_v3(b, lay, 0, _F64), _v2(b, lay, 1, _I64), _v2(b, lay, 2, _I64), _v2(b, lay, 3, _F32),
+            _v2(b, lay, 4, _F32), _v3(b, lay, 5, _F32), _v3(b, lay, 6, _I32), _v2(b, lay, 7, _F32),
+            _v3(b, lay, 8, _F32), _v2(b, lay, 9, _F32), _v2(b, lay, 10, _F64), _v2(b, lay, 11, _F64),
+            _v1(b, lay, 12, _F64), _v1(b, lay, 13, _I64), _v1(b, lay, 14, _I64), _v2(b, lay, 15, _F64),
+            _v1(b, lay, 16, _F64), _v2(b, lay, 17, _F32), _v2(b, lay, 18, _I64), _v1(b, lay, 19, _I64),
+            _v1(b, lay, 20, _F64))
+
+
 @_njit
 def _counts(thr, via, k, node, prev, e, levels):
-    """:func:`leggraph.to_go_counts` of :func:`leggraph.gather_to_go` for one leg."""
-    best, second, back = thr[k, node], thr[k + 1, node], via[k // 2, node]
+    """:func:`leggraph.to_go_counts` of :func:`leggraph.gather_to_go` for one leg: a leg's
+    thresholds grow with the level (``LegGraph.to_go_tables``; tests/test_to_go.py checks every
+    leg's), so the count of those below ``e`` is the first level at or above it."""
+    t, back = thr[node], via[node, :, k // 2]  # (levels + 1, 4): best, second (plain), the same (safe)
+    if e > (t[levels, k + 1] if back[levels] == prev else t[levels, k]):
+        return levels, True
     n_go = 0
-    for lv in range(levels):
-        t = second[lv] if back[lv] == prev else best[lv]
-        n_go += t < e
-    t = second[levels] if back[levels] == prev else best[levels]
-    dead = e > t
-    return (levels if dead else n_go), dead
+    while n_go < levels and (t[n_go, k + 1] if back[n_go] == prev else t[n_go, k]) < e:
+        n_go += 1
+    return n_go, False
 
 
 @_njit
@@ -61,21 +171,6 @@ def _bin(x, grid):
     if b > grid - 1:
         return grid - 1
     return int(b)
-
-
-@_njit
-def _before(rows, a, b, failures):
-    """Whether leg row ``a`` ranks strictly before ``b`` in the relaxed order
-    (:func:`uavgbs_env.features.relaxed_keys`, most significant key first)."""
-    ka, kb = _ONE - rows[a, 7], _ONE - rows[b, 7]
-    if ka != kb:
-        return ka < kb
-    if failures and rows[a, 28] != rows[b, 28]:
-        return rows[a, 28] < rows[b, 28]
-    for f in (23, 21, 24):
-        if rows[a, f] != rows[b, f]:
-            return rows[a, f] < rows[b, f]
-    return False
 
 
 @_njit
@@ -91,11 +186,12 @@ def _feasible(e, GL, TV, visited, base, cur, v, h, dest, clear_dest, feas):
 
 
 @_njit
-def _slot(e, st, tab, cfg, rows, tgts, ngo, est, estr, order, out):
+def _slot(e, st, tab, cfg, out):
     """The candidates and global features of slot ``e`` (see the module docstring)."""
     cur, v, h, length, count, steps, last_failed, visited, feas, mask, col, prev = st[:12]
     T, LF, nodef, thr, via, len_t, rob, pool32, node64, pool64, gconst, base, pool = tab[2:15]
     cand, cm, cf, lg, glob, pos, err, outi, outf = out
+    rows, (est, estr), (tgts, ngo, order, key0, key1), bits = st[30], st[31], st[32], st[33]
     D = feas.shape[1]
     K = cand.shape[1]
     F = cf.shape[2]
@@ -134,31 +230,32 @@ def _slot(e, st, tab, cfg, rows, tgts, ngo, est, estr, order, out):
         g = row[10]
         av = ve + g
         ah = he + g
-        row[10] = av * nodef[0, node]
-        row[11] = ah * nodef[1, node]
-        row[12] = nodef[2, node] - av
-        row[13] = nodef[3, node] - ah
-        row[14] = av * nodef[4, node]
-        row[15] = ah * nodef[5, node]
-        row[16] = nodef[8, node] - max(row[14], row[15])
-        row[17] = min(av, cap) * nodef[6, node] + min(ah, cap) * nodef[7, node]
+        row[10] = av * nodef[node, 0]
+        row[11] = ah * nodef[node, 1]
+        row[12] = nodef[node, 2] - av
+        row[13] = nodef[node, 3] - ah
+        row[14] = av * nodef[node, 4]
+        row[15] = ah * nodef[node, 5]
+        row[16] = nodef[node, 8] - max(row[14], row[15])
+        row[17] = min(av, cap) * nodef[node, 6] + min(ah, cap) * nodef[node, 7]
         tgts[m] = t
         if to_go:
             ea = max(row[14], row[15])
             ngo[m], dead = _counts(thr, via, 0, node, cur[e], ea, levels)
             row[21] = np.float32(ngo[m]) * scale
             row[23] = np.float32(1.0) if dead else np.float32(0.0)
-            est[m] = len_t[node, _bin(ea * nodef[9, node], lgrid)] + row[3] * loab
+            est[m] = len_t[node, _bin(ea * nodef[node, 9], lgrid)] + row[3] * loab
             s_go, s_dead = _counts(thr, via, 2, node, cur[e], ea, levels)
             row[26] = np.float32(s_go) * scale
             row[27] = np.float32(1.0) if s_dead else np.float32(0.0)
             if failures:
-                rb = _bin(ea * nodef[10, node], rgrid)
-                fr, sr, pr = rob[0, node, rb], rob[1, node, rb], nodef[11, node]
+                rb = _bin(ea * nodef[node, 10], rgrid)
+                fr, sr, pr = rob[node, rb, 0], rob[node, rb, 1], nodef[node, 11]
                 x = pr * sr + (_ONE - pr) * fr if pr > 0 else fr
                 estr[m] = (_INF if dead else x) + row[3] * loab
         m += 1
     outi[1, e] = nf
+    st[26][e] = nf > K  # candidates_truncated
     fewest = levels + 1
     best = _INF
     best_r = _INF
@@ -190,13 +287,21 @@ def _slot(e, st, tab, cfg, rows, tgts, ngo, est, estr, order, out):
                     rows[q, f] = min(max(rows[q, f], -_BOUND), _BOUND)
     for q in range(m):
         order[q] = q
-    if relaxed:  # np.lexsort(relaxed_keys(...)): a stable insertion sort on the same keys
+    if relaxed:  # np.lexsort(relaxed_keys(...)): a stable insertion sort on the same keys, most
+        ib = bits.view(np.int32)  # significant first, packed in two ints (keys >= +0: their bits order as they do)
+        for q in range(m):
+            bits[0], bits[1], bits[2] = rows[q, 28] + _ZERO, rows[q, 21] + _ZERO, rows[q, 24] + _ZERO
+            key0[q] = ((0 if rows[q, 7] == _ONE else 1 << 62) + ((np.int64(ib[0]) << 1) if failures else 0)
+                       + (1 if rows[q, 23] != 0 else 0))  # B first, [robust_length], dead_end
+            key1[q] = (np.int64(ib[1]) << 31) + ib[2]  # to_go, to_go_length
         for q in range(1, m):
             o = order[q]
             p = q
-            while p > 0 and _before(rows, o, order[p - 1], failures):
-                order[p] = order[p - 1]
+            b = order[p - 1] if p > 0 else 0
+            while p > 0 and (key0[o] < key0[b] or (key0[o] == key0[b] and key1[o] < key1[b])):
+                order[p] = b
                 p -= 1
+                b = order[p - 1] if p > 0 else 0
             order[p] = o
     for q in range(min(m, K)):
         o = order[q]
@@ -210,7 +315,7 @@ def _slot(e, st, tab, cfg, rows, tgts, ngo, est, estr, order, out):
         lg[e, q, 0] = lg[e, q, 1] = _ONE
     # the global features (Observer._global: float64, cast once)
     for k in range(3):
-        pos[e, k] = tab[21][fi, k]
+        pos[e, k] = tab[17][fi, k]
     err[e, 0], err[e, 1] = ve, he
     gclip = pool64[2, pl] != 0
     g = (ve64, he64, node64[0, fi], node64[1, fi] - max(ve64, he64), steps[e] / max_steps,
@@ -223,34 +328,37 @@ def _slot(e, st, tab, cfg, rows, tgts, ngo, est, estr, order, out):
 
 
 @_njit
-def _scratch(D, F):
-    return (np.zeros((D, F), np.float32), np.zeros(D, np.int64), np.zeros(D, np.int64), np.zeros(D, np.float32),
-            np.zeros(D, np.float32), np.zeros(D, np.int64))
-
-
-@_njit
-def observe(st, tab, cfg, out):
-    """The observation of every slot (their feasibility is up to date) into ``out``."""
-    rows, tgts, ngo, est, estr, order = _scratch(st[8].shape[1], out[2].shape[2])
+def _observe(st, tab, obs):
+    cand, cm, cf, glob, pos, err = obs
+    out = (cand, cm, cf, st[27], glob, pos, err, st[28], st[29])
     for e in range(st[0].size):
-        _slot(e, st, tab, cfg, rows, tgts, ngo, est, estr, order, out)
+        _slot(e, st, tab, tab[19], out)
 
 
 @_njit
-def step(act, j, st, tab, cfg, cfgf, draws, res, out):
+def observe(sb, sl, tb, tl, ob, ol, k):
+    """The observation of every slot (their feasibility is up to date): the candidates,
+    their mask and features, the global features, the position and the errors (N, ...) into
+    step ``k`` of the :data:`OBS` buffer ``ob``, the log planes, the truncation flags and the
+    to-go summaries into the state's ``_lg``, ``_cand_trunc``, ``_outi`` and ``_outf``."""
+    _observe(_state(sb, sl), _tables(tb, tl), _obs(ob, ol, k))
+
+
+@_njit
+def step(act, j, sb, sl, tb, tl, ob, ol, k):
     """One step of the slots ``act`` to the nodes ``j`` (in range, live), then the feasibility
-    and the observation of every slot. ``res``: (rewards, terminated, truncated, failed per
-    moving slot: 1 failed, 0 held, -1 an invalid action, ``"terminate"``'s). Returns -1
-    (nothing changed) when a slot must draw a failure from an empty buffer (``draws[4]`` marks
+    and the observation of every slot (:func:`observe`). Writes the state's ``_rew``, ``_term``,
+    ``_trunc`` (every slot) and, per moving slot ``q``, ``_fl`` (1 failed, 0 held, -1 an invalid
+    action, ``"terminate"``'s) and ``_mid`` (the node id flown to, -1 if invalid). Returns -1
+    (nothing changed) when a slot must draw a failure from an empty buffer (``_need`` marks
     them: refill and call again), else 1 if a correction failed + 2 if an action was invalid."""
+    st, tab = _state(sb, sl), _tables(tb, tl)
     cur, v, h, length, count, steps, last_failed, visited, feas, mask, col, prev = st[:12]
-    done, success, reason, last_invalid = st[12:16]
+    done, success, reason, last_invalid, buf, ptr, crn, crn_on, need, rewards, term, trunc, failed, mid = st[12:26]
     GL, TV, T, LF, nodef, thr, via, len_t, rob, pool32, node64, pool64, gconst, base, pool, Dm, length_w = tab[:17]
-    corr_axis, problem, p_success, risky = tab[17:21]
-    buf, ptr, crn, crn_on, need = draws
-    rewards, term, trunc, failed = res
+    ids, cfg, cfgf = tab[18], tab[19], tab[20]
     failures, dest, max_steps, v_axis, h_axis = cfg[1] != 0, cfg[6], cfg[7], cfg[8], cfg[9]
-    capf, w_station, w_shaping, w_success, penalty, per_left = cfgf
+    capf, w_station, w_shaping, w_success, penalty, per_left = cfgf[0], cfgf[1], cfgf[2], cfgf[3], cfgf[4], cfgf[5]
     M = act.size
     short = 0
     for q in range(M):
@@ -258,11 +366,14 @@ def step(act, j, st, tab, cfg, cfgf, draws, res, out):
         if not mask[s, t]:
             continue
         ft = base[s] + t
-        if failures and risky[ft] and not crn_on[s] and ptr[s] >= buf.shape[1]:
+        if failures and node64[7, ft] != 0 and not crn_on[s] and ptr[s] >= buf.shape[1]:
             need[s] = True
             short += 1
     if short:
         return -1
+    rewards[:] = 0.0
+    term[:] = False
+    trunc[:] = False
     rc = 0
     for q in range(M):
         s, t = act[q], j[q]
@@ -274,25 +385,27 @@ def step(act, j, st, tab, cfg, cfgf, draws, res, out):
             rewards[s] = -(penalty + per_left * float(max(max_steps - steps[s], 0)))
             term[s] = True
             failed[q] = -1
+            mid[q] = -1
             rc |= 2
             continue
         ft = base[s] + t
         fl = False
-        if failures and risky[ft]:  # Rules.draw_failure: a uniform only where it can fail
+        if failures and node64[7, ft] != 0:  # Rules.draw_failure: a uniform only where it can fail
             if crn_on[s]:
                 u = crn[s, t]
             else:
                 u = buf[s, ptr[s]]
                 ptr[s] += 1
-            fl = problem[ft] and u >= p_success[ft]
+            fl = node64[5, ft] != 0 and u >= node64[6, ft]
         failed[q] = fl
+        mid[q] = ids[pool[s], t]
         if fl:
             rc |= 1
         row = base[s] + cur[s]
         c = col[s, t]
         g, d = GL[row, 0, c], Dm[row, c]
         va, ha = v[s] + g, h[s] + g
-        ax = corr_axis[ft]  # Rules.correct_batch
+        ax = node64[4, ft]  # Rules.correct_batch
         if ax == v_axis:
             va = min(va, capf) if fl else 0.0
         elif ax == h_axis:
@@ -334,15 +447,16 @@ def step(act, j, st, tab, cfg, cfgf, draws, res, out):
         term[s] = at_b or dead
         trunc[s] = maxed
         done[s] = at_b or dead or maxed
-    observe(st, tab, cfg, out)
+    _observe(st, tab, _obs(ob, ol, k))
     return rc
 
 
 @_njit
-def feasible(idx, st, tab, cfg):
+def feasible(idx, sb, sl, tb, tl):
     """``EnvCore._update_feasible`` for the slots ``idx`` (no B check: after a reset)."""
+    st, tab = _state(sb, sl), _tables(tb, tl)
     for e in idx:
-        _feasible(e, tab[0], tab[1], st[7], tab[13], st[0], st[1], st[2], cfg[6], False, st[8])
+        _feasible(e, tab[0], tab[1], st[7], tab[13], st[0], st[1], st[2], tab[19][6], False, st[8])
 
 
 @_njit
