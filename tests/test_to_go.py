@@ -344,3 +344,16 @@ def test_compiled_to_go_tables_are_the_numpy_path(monkeypatch, ds1, ds2):
         for a, b in zip(out[False], out[True], strict=True):
             assert a.dtype == b.dtype and a.shape == b.shape and np.array_equal(a, b), inst.name
         assert any(np.isfinite(a).any() and not np.array_equal(a[:, 0], a[:, -1]) for a in out[True][::3]), inst.name
+
+
+def test_leg_thresholds_grow_with_the_level_on_drawn_instances():
+    """The compiled stations-to-go reader stops at a leg's first threshold >= e, which is exact
+    only if every leg's thresholds grow with the level: on instances of every family of the
+    training distribution and the failure-heavy one (the contest datasets: the test above)."""
+    rng = np.random.default_rng(11)
+    for dist in (InstanceDistribution(), FAILURE_HEAVY):
+        for _ in range(4):
+            g = dist.sample_routable(rng).rules.graph
+            for safe in (False, True):
+                legs = g.to_go_thresholds(g.sources, g.indices, safe=safe)
+                assert np.all(legs[:, 1:] >= legs[:, :-1])

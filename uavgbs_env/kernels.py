@@ -38,6 +38,10 @@ def _njit(f):
     return numba.njit(cache=True, nogil=True)(f) if numba is not None else f
 
 
+def _njit_inline(f):  # the array views below: inlined, first-use compile of the kernels 33 -> 24 CPU s
+    return numba.njit(cache=True, nogil=True, inline="always")(f) if numba is not None else f
+
+
 # The kernels' arrays, each in one of two byte buffers (:func:`arena`; numba unboxes every array
 # argument on each call, ~0.1 us each and more inside tuples: at N = 1 that was most of a step):
 # (attribute of EnvCore, dtype, ndim), in the order :func:`_state` and :func:`_tables` read them.
@@ -93,22 +97,22 @@ if numba is not None:  # pragma: no branch
         return types.voidptr(addr), codegen
 
 
-@_njit
+@_njit_inline
 def _v1(p, lay, k, dt):
     return numba.carray(_ptr(p + lay[k, 0]), lay[k, 2], dt)
 
 
-@_njit
+@_njit_inline
 def _v2(p, lay, k, dt):
     return numba.carray(_ptr(p + lay[k, 0]), (lay[k, 2], lay[k, 3]), dt)
 
 
-@_njit
+@_njit_inline
 def _v3(p, lay, k, dt):
     return numba.carray(_ptr(p + lay[k, 0]), (lay[k, 2], lay[k, 3], lay[k, 4]), dt)
 
 
-@_njit
+@_njit_inline
 def _v4(p, lay, k, dt):
     return numba.carray(_ptr(p + lay[k, 0]), (lay[k, 2], lay[k, 3], lay[k, 4], lay[k, 5]), dt)
 
