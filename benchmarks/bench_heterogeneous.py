@@ -82,7 +82,8 @@ def main() -> None:
     body = "\n\n".join(bodies) + (f"\n\nLargest ratio over all specs: {max(every):.2f}, geometric mean "
                                   f"{statistics.geometric_mean(every):.2f} (target: every case within 1.5).")
     path = write_result("heterogeneous", "Label solver: per-station reliability p_j vs the scalar p (dataset 2)",
-                        "python benchmarks/bench_heterogeneous.py", body)
+                        "python benchmarks/bench_heterogeneous.py" + (f" --repeat {args.repeat}" if args.repeat != 5 else "")
+                        + "".join(f" --reliability {r}" for r in args.reliability or []), body)  # --data: a path, left out
     print(body)
     print(f"written to {path}")
 
