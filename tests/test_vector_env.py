@@ -348,3 +348,43 @@ def test_lockstep_without_to_go_features(ds1):
 
 
 # -- exploring starts -------------------------------------------------------------------------
+
+
+@pytest.mark.skipif(not kernels.AVAILABLE, reason="needs numba")
+def test_compiled_views_are_the_arenas_arrays():
+    """The kernels read their arrays through views they build from the arenas' layouts
+    (kernels._state, _tables, _obs, dtype and rank written out per entry): each is the very
+    array the core keeps under that name (dtype, shape, address), so a layout entry edited on
+    one side only fails here, not as garbage read by the kernels."""
+    env = UAVGBSVectorEnv(instance=generate(60, 1), num_envs=3, max_candidates=8)
+    env.reset(seed=0)
+    core = env  # the vector env is the core
+    for layout, views, (buf, lay) in ((kernels.STATE, kernels._state, core._sarena),
+                                      (kernels.TABLES, kernels._tables, core._tarena)):
+        got = views(buf, lay)
+        assert len(got) == len(layout)
+        for (name, dt, nd), a in zip(layout, got):
+            want = getattr(core, name)
+            assert (a.dtype, a.ndim, a.shape, a.ctypes.data) == (np.dtype(dt), nd, want.shape, want.ctypes.data), name
+    buf, lay = core._oarena
+    for k in (0, core._obs_steps - 1):
+        for (name, dt, nd), a, pool in zip(kernels.OBS, kernels._obs(buf, lay, k), core._opool):
+            assert (a.dtype, a.ndim + 1, a.shape, a.ctypes.data) == (np.dtype(dt), nd, pool[k].shape,
+                                                                     pool[k].ctypes.data), name
+
+
+@pytest.mark.parametrize("compiled", [False, pytest.param(True, marks=pytest.mark.skipif(
+    not kernels.AVAILABLE, reason="needs numba"))])
+@pytest.mark.parametrize("kw", [{}, {"observation": "full"}, {"mask_in_observation": True}])
+def test_observation_keys_in_the_space_order(compiled, kw):
+    """Before: the compiled compact observation came in the order it was built in, not the
+    space's (the numpy path's); a consumer iterating the dict got the columns in another order."""
+    env = UAVGBSVectorEnv(instance=generate(60, 1), num_envs=2, compiled=compiled, **kw)
+    keys = tuple(env.single_observation_space.spaces)
+    obs, _ = env.reset(seed=0)
+    assert tuple(obs) == keys
+    obs, *_ = env.step(np.array([int(np.flatnonzero(m)[0]) for m in env.action_masks()]))
+    assert tuple(obs) == keys
+    scalar = uavgbs_env.UAVGBSEnv(instance=generate(60, 1), compiled=compiled, **kw)
+    obs, _ = scalar.reset(seed=0)
+    assert tuple(obs) == tuple(scalar.observation_space.spaces)

@@ -461,7 +461,7 @@ class EnvCore(Observer):
             self._need[:] = False
         self._pending = out
         if rc & 1 or self.full_info:  # some moved slot failed a correction (1); -1 ids: invalid actions (2)
-            mid, fl = (self._mid, self._fl) if act.size == self.num_envs else (self._mid[:act.size], self._fl[:act.size])
+            mid, fl = self._mid[:act.size], self._fl[:act.size]
             self._move_infos(act, mid, fl > 0 if rc & 1 else None)
         return self._rew, self._term, self._trunc
 

@@ -157,8 +157,6 @@ class Observer:
             kernels.log_scale(cf, lg)
         obs = {"position": pos, "errors": err, "candidates": cand, "candidate_mask": cm, "candidate_features": cf,
                "global": glob}
-        if len(obs) == len(self._obs_keys):  # compact: built in that order
-            return obs
         return self._complete(obs, (self._outi[0], *self._outf))
 
     def _to_go_fill(self, cf, node, cm, r, pool, dense) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
