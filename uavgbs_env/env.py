@@ -120,8 +120,19 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
     start at >= 0). Per-step rewards are O(1) (about ``-1`` per station) except the one
     failure penalty.
 
-    *Ranking*: complete episodes rank count-first lexicographically, every success above every
-    failure (the proof: docs/env.md, "Reward"); :meth:`reward_ranking_holds` checks it for any weights.
+    *Ranking (count-first lexicographic), undiscounted returns.* Shaping telescopes to
+    ``Phi(end) - Phi(A)``: the same ``S = w_shaping * d(A, B) / |AB|`` for every success
+    (``Phi(B) = 0``) and at most ``S`` for any episode (``Phi <= 0``). A success with
+    ``c`` stations and length ``l`` returns ``R = w_success + S - w_station * c -
+    w_length * l`` with ``0 < w_length * l <= w_station``. (i) Successes with ``c1 <
+    c2``: ``R1 - R2 = w_station (c2 - c1) - w_length (l1 - l2) >= w_station - w_length
+    l1 + w_length l2 > 0`` since ``l1 <= Lbound`` and ``l2 >= |AB| > 0``. (ii) Equal
+    counts: the shorter has the larger return. (iii) A success has ``c <= max_steps - 1``
+    stations (``c + 1`` legs within ``max_steps``), so ``R >= w_success + S - w_station
+    * max_steps``, while a failure returns at most ``S - w_failure = S - w_station *
+    max_steps - 1``, less. Multiplying all weights by one positive factor keeps the
+    ranking; :meth:`reward_ranking_holds` checks (i) and (iii) for any weights. With
+    ``failures=True`` the same holds per realisation of the failures.
 
     ## Starting State
 
@@ -192,7 +203,27 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
 
     ## Version History
 
-    v0 (unreleased), v1 (one env core, compact by default): docs/env.md, "Versions".
+    - v0: initial version (unreleased). The stations-to-go features ``to_go``,
+      ``to_go_excess`` and ``dead_end`` were added before the first release (F 21 -> 24);
+      a model saved with the older observation is refused with a message
+      (:meth:`agents.modelio.ModelFile.check_features`). The length-to-go features
+      ``to_go_length``, ``to_go_length_excess``, ``safe_to_go`` and ``safe_dead_end``
+      followed (F 24 -> 28), likewise, then the failure-aware ``robust_length`` and
+      ``robust_length_excess`` (F 28 -> 30). The stations-to-go columns (``to_go``,
+      ``to_go_excess``, ``dead_end``, ``safe_to_go``, ``safe_dead_end``) then gained
+      2-cycle elimination (``LegGraph.to_go_tables``): the same features, tighter values
+      (a model trained before reads them unchanged in form). ``candidate_order`` followed
+      (default ``"relaxed"``; before, always ``"b"``, and a model saved before it reads
+      ``"b"``).
+    - v1: one env core (:mod:`uavgbs_env.core`): this env is the batched core at N = 1, so
+      its steps equal the vector env's. The default observation became ``"compact"``
+      (``UAVGBS-v0`` is still registered, with ``observation="full"``, its old default);
+      ``mask_in_observation``, ``info["reason_code"]``, ``candidate_order="distance"`` (the
+      same order as ``"b"``) and, in the vector env, ``autoreset_mode``, ``failure_draws``
+      and ``max_episode_steps`` were added. Observations,
+      rewards and episode ends are unchanged for the same arguments. Later,
+      ``reliability_feature`` (opt-in, default off: the default observation is unchanged)
+      added the per-station ``fail_prob`` column.
     """
     metadata = {"render_modes": ["human", "rgb_array", "ansi"], "render_fps": 4}
 
