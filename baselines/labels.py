@@ -336,11 +336,12 @@ def _search(rules: Rules, order: str, model, critical: dict[int, int], hop: np.n
     # relaxation searches); labels then leave a node in key order, not g order, so the
     # dominance test compares g itself
     use_stg = STATE_COUNT_BOUND and model_steps and count_first and not budgeted and origin is None
-    if use_stg:  # the tables' cost against the time left (see STATE_COUNT_NS_PER_LEG_LEVEL)
+    allow = min(2.0, 0.2 * (deadline - time.perf_counter()))  # what the bounds' tables may cost
+    if use_stg:  # the plain tables' cost (see STATE_COUNT_NS_PER_LEG_LEVEL): ChanceCount's fallback
         est = STATE_COUNT_NS_PER_LEG_LEVEL * 1e-9 * rules.graph.n_legs * max(float(hop[rules.instance.start]), 1.0)
-        use_stg = est <= min(2.0, 0.2 * (deadline - time.perf_counter()))
-    # its tables against the same time (ChanceCount falls back to the plain bound)
-    chance = ChanceCount(rules, model.p_min, min(2.0, 0.2 * (deadline - time.perf_counter()))) if use_stg else None
+        use_stg = est <= allow
+    # the chance-aware tables against the same allowance (ChanceCount falls back to the plain bound)
+    chance = ChanceCount(rules, model.p_min, allow) if use_stg else None
 
     def key(node, k, length):
         hk = 0 if node == dest else hop_l[node]
