@@ -3,7 +3,8 @@ its routes share with the heuristics, and one attempt to learn the closed loop f
 
     PYTHONPATH=. python benchmarks/bench_closed_loop.py [--episodes 400] [--agreement-per-family 25]
         [--clone-instances 12] [--clone-time 20] [--clone-repeats 16] [--validation-instances 8]
-        [--validation-episodes 100] [--parts agreement,clone,search,suite] [--append] [--store FILE]
+        [--validation-episodes 100] [--parts agreement,clone,search,suite] [--suite-search] [--append]
+        [--store FILE]
 
 1. **Heuristic agreement** on the agent's own held-out sets (``bench_generalist.held_out``: the
    first ``--agreement-per-family`` instances of each family of the training distribution):
@@ -21,8 +22,12 @@ its routes share with the heuristics, and one attempt to learn the closed loop f
    one thread). The clone and the shipped agent are compared on
    ``--validation-instances`` instances of the ``validation`` split (``--validation-episodes``
    episodes each, common random numbers), then flown on the held-out suite below.
-3. **The failure-heavy suite** (``failure-heavy``, held out): ``robust_length_greedy``,
-   ``to_go_length_greedy``, ``agent:pretrained`` (and the clone) with ``--episodes`` failure
+3. **Decision-time search** (``--parts search``): ``agent+search:pretrained``
+   (:class:`agents.search.RolloutSearch`, ``--search-top`` candidates, ``--search-rollouts``
+   continuations each) beside the shipped agent on the same validation instances.
+4. **The failure-heavy suite** (``failure-heavy``, held out): ``robust_length_greedy``,
+   ``to_go_length_greedy``, ``agent:pretrained`` (``--suite-search``: and ``agent+search:pretrained``;
+   and the clone) with ``--episodes`` failure
    episodes per instance, scored by the leaderboard against the ceiling held in the references.
 
 Writes ``benchmarks/results/closed_loop.md`` (one file).
@@ -44,8 +49,6 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from common import RESULTS, machine  # noqa: E402
-
-from uavgbs.policies import Outcome, Runner  # noqa: E402
 
 HEURISTICS = ("robust_length_greedy", "to_go_length_greedy")
 
@@ -124,63 +127,6 @@ def _fit_choices(policy, obs, slot, epochs: int, lr: float, batch: int = 256) ->
     return acc
 
 
-class SearchAtFailures(Runner):
-    """Decision-time search after a failed correction: the agent flies, and at every state just
-    after a failure its ``top`` most likely candidates are each tried in ``rollouts`` simulated
-    continuations (fresh failure draws from its own stream, never the episode's: ``robust_length_greedy``
-    flies the rest from the true state); the candidate with the most successes, then the shortest
-    mean length, is flown."""
-
-    def __init__(self, agent, top: int = 3, rollouts: int = 8, seed: int = 0, name: str = "agent+search"):
-        self.agent, self.top, self.rollouts, self.seed, self.name = agent, top, rollouts, seed, name
-        self.searches = 0
-
-    def fly(self, instance, u, episode: int = -1):
-        import torch as th
-
-        from agents.envs import eval_env
-        from agents.policy import REQUIRED_KEYS, candidate_logits
-        from baselines.heuristics import RobustLengthChoice, advance, fly_closed_loop
-
-        t0 = time.perf_counter()
-        # the rollouts' own stream, seeded per episode by A's draw (A never corrects: it tells nothing of the failures)
-        rng = np.random.default_rng([self.seed, int(2**32 * float(u[0])) if u is not None else 0])
-        env = eval_env(instance, failures=u is not None, **self.agent.env_kwargs)
-        obs, info = env.reset(seed=0, options={"failure_draws": u} if u is not None else None)
-        rule, rules = RobustLengthChoice(), instance.rules
-        n_failed = 0
-        for _ in range(instance.n + 1):
-            if len(info["failed"]) > n_failed:  # a correction just failed: search from the true state
-                n_failed = len(info["failed"])
-                logits, idx, mask = candidate_logits(self.agent.policy, {k: np.asarray(obs[k])[None]
-                                                                         for k in REQUIRED_KEYS})
-                order = [int(idx[0, k]) for k in th.argsort(logits[0], descending=True).tolist() if bool(mask[0, k])]
-                s = env.unwrapped.flight_state()
-                best = None
-                for j in order[: self.top]:
-                    ok, lens = 0, []
-                    for _r in range(self.rollouts):
-                        fail = bool(rules.draw_failure(j, rng.random())) if j != instance.dest else False
-                        s1 = advance(instance, s, j, fail)
-                        ep = fly_closed_loop(instance, rule, rng.random(instance.n), state=s1) \
-                            if j != instance.dest else None
-                        if ep is None or ep.success:
-                            ok += 1
-                            lens.append(ep.length if ep is not None else s1.length)
-                    key = (ok, -float(np.mean(lens)) if lens else -math.inf)
-                    if best is None or key > best[0]:
-                        best = (key, j)
-                self.searches += 1
-                a = best[1] if best is not None else int(self.agent.predict(obs, deterministic=True)[0])
-            else:
-                a = int(self.agent.predict(obs, deterministic=True)[0])
-            obs, _, term, trunc, info = env.step(a)
-            if term or trunc:
-                break
-        return Outcome(bool(info["is_success"]), list(info["route"]), list(info["failed"]), info["reason"],
-                       time.perf_counter() - t0)
-
-
 def validation(runners, count: int, episodes: int) -> dict:
     """Pooled success rate and mean length of the successes (metres) per runner on the first
     ``count`` instances of the failure-heavy validation split (common random numbers)."""
@@ -220,8 +166,9 @@ def main(argv=None) -> int:
     ap.add_argument("--clone-lr", type=float, default=1e-4)
     ap.add_argument("--clone-loss", choices=("ce+value", "ce"), default="ce+value",
                     help="the fit: cross-entropy plus the value regression (agents.imitation's), or the cross-entropy alone")
-    ap.add_argument("--search-top", type=int, default=3)
-    ap.add_argument("--search-rollouts", type=int, default=8)
+    ap.add_argument("--search-top", type=int, default=4)
+    ap.add_argument("--search-rollouts", type=int, default=32)
+    ap.add_argument("--suite-search", action="store_true", help="fly agent+search:pretrained on the suite too")
     ap.add_argument("--validation-instances", type=int, default=8)
     ap.add_argument("--validation-episodes", type=int, default=100)
     ap.add_argument("--store", default=None, help="reference store (default: uavgbs's)")
@@ -278,19 +225,23 @@ def main(argv=None) -> int:
             extra.append(cr)
             print(f"clone done ({time.perf_counter() - t0:.0f} s)", flush=True)
         if "search" in parts:
-            srch = SearchAtFailures(agents.load("pretrained"), a.search_top, a.search_rollouts)
+            srch = AgentRunner(agents.load("pretrained"), "agent+search:pretrained", search=True)
+            assert srch.search is not None
+            srch.search.top, srch.search.rollouts = a.search_top, a.search_rollouts
             t1 = time.perf_counter()
             val = validation([shipped, srch, make_runner("robust_length_greedy")], a.validation_instances,
                              a.validation_episodes)
-            lines += ["## Experiment: decision-time search after each failure (the shipped agent as prior)", "",
-                      f"After every failed correction the agent's {a.search_top} most likely candidates are each "
-                      f"tried in {a.search_rollouts} simulated continuations from the true state "
-                      "(`robust_length_greedy` flies the rest, fresh failure draws); the most successes, then the "
-                      f"shortest mean, is flown. {srch.searches} searches, {time.perf_counter() - t1:.0f} s for "
-                      "the whole validation run below.", "", *_validation_lines(a, val)]
-            extra.append(srch)
+            lines += ["## Decision-time search at every move (the shipped agent as prior and as the continuation)", "",
+                      f"`agent+search:pretrained` (`agents.search.RolloutSearch`): at every move the network's "
+                      f"{a.search_top} most likely candidates are each flown {a.search_rollouts} times to the end "
+                      "from the true state in the batched env (the network flies the continuations; fresh failure "
+                      "draws, the same under every candidate); the network's own choice is kept unless another "
+                      f"beats it significantly, on success, then on length. {srch.search.searches} searches, "
+                      f"{time.perf_counter() - t1:.0f} s for the whole validation run below.", "",
+                      *_validation_lines(a, val)]
         if "suite" in parts:
-            b = benchmark("failure-heavy", [*HEURISTICS, "agent:pretrained", *extra], episodes=a.episodes, store=st)
+            pols = [*HEURISTICS, "agent:pretrained", *(["agent+search:pretrained"] if a.suite_search else []), *extra]
+            b = benchmark("failure-heavy", pols, episodes=a.episodes, store=st)
             lines += _suite_lines(a, b, agreement_table, table)
     lines += [f"Total {time.perf_counter() - t0:.0f} s.", ""]
     RESULTS.mkdir(exist_ok=True)

@@ -206,7 +206,7 @@ def register(subparsers) -> None:
     p = subparsers.add_parser("fly", help="closed-loop episodes of a policy under random correction failures")
     add_instance_args(p)
     p.add_argument("--policy", required=True,
-                   help='route:"0 503 ... 612", agent:pretrained, agent:PATH, greedy, slack_greedy, to_go_greedy, to_go_length_greedy, robust_length_greedy, replan_optimum, beamN, adaptive:K')
+                   help='route:"0 503 ... 612", agent:pretrained, agent:PATH, agent+search:PATH, greedy, slack_greedy, to_go_greedy, to_go_length_greedy, robust_length_greedy, replan_optimum, beamN, adaptive:K')
     p.add_argument("--episodes", type=int, default=1000, help="episodes (default 1000)")
     p.add_argument("--seed", type=int, default=0, help="seed of the failure draws (the same for every policy)")
     p.add_argument("--time-limit", type=float, default=600.0, metavar="S",

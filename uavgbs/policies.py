@@ -28,6 +28,9 @@ Specs (``--policies`` on the command line, or strings given to ``evaluate_policy
   (:class:`baselines.heuristics.OptimumChoice`);
 - ``agent:PATH``: a MaskablePPO model file or training folder (:class:`agents.rollout.Agent`);
   ``agent:pretrained``: the project's pretrained model through ``agents.load("pretrained")``;
+  ``agent+search:PATH``: the same network with decision-time search at every move
+  (:class:`agents.search.RolloutSearch`: its top candidates tried in simulated continuations
+  from the true state);
 - ``module.path:Name`` or ``file.py:Name``: a class (instantiated without arguments), a
   factory function, or an object with ``act``.
 """
@@ -168,13 +171,19 @@ class HeuristicRunner(Runner):
 
 
 class AgentRunner(Runner):
-    """A trained MaskablePPO model (deterministic actions)."""
+    """A trained MaskablePPO model (deterministic actions); ``search=True``: with decision-time
+    search at every move (:class:`agents.search.RolloutSearch`, its defaults)."""
 
-    def __init__(self, agent, name: str):
+    def __init__(self, agent, name: str, search: bool = False):
         import agents
 
         agents.use_inference_threads()
         self.agent, self.name = agent, name
+        self.search = None
+        if search:
+            from agents.search import RolloutSearch
+
+            self.search = RolloutSearch(agent)
         self._envs: dict[tuple[int, bool], Any] = {}
         self._venvs: dict[tuple[int, int, bool], Any] = {}  # fly_many's batched envs, per size
 
@@ -188,7 +197,12 @@ class AgentRunner(Runner):
             self._envs = {k: v for k, v in self._envs.items() if v.unwrapped.instance is instance}
             env = self._envs[key] = eval_env(instance, failures=u is not None, **self.agent.env_kwargs)
         t0 = time.perf_counter()
-        ep = run_agent(self.agent, instance, u, env=env)
+        if self.search is not None:
+            from agents.search import fly_with_search
+
+            ep = fly_with_search(self.search, instance, u, env=env)
+        else:
+            ep = run_agent(self.agent, instance, u, env=env)
         return Outcome(ep.success, list(ep.route), list(ep.failed), ep.reason, time.perf_counter() - t0)
 
 
@@ -197,6 +211,8 @@ class AgentRunner(Runner):
         (:func:`agents.solver.fly_episodes`): the same outcomes as :meth:`fly` one by one."""
         from agents.solver import fly_episodes
 
+        if self.search is not None:  # one episode at a time: the searches are cached per true state
+            return [self.fly(instance, x) for x in u]
         t0 = time.perf_counter()
         eps = fly_episodes(self.agent, instance, u, envs=self._venvs)
         per = (time.perf_counter() - t0) / max(len(eps), 1)
@@ -325,18 +341,19 @@ def make_runner(policy: Any, name: str | None = None,
     spec = policy.strip()
     if not spec:
         raise UsageError("empty policy name")
-    if spec.startswith("agent:"):
+    if spec.startswith(("agent:", "agent+search:")):
         import agents
 
-        target = spec[len("agent:"):]
+        kind, target = spec.split(":", 1)
+        search = kind == "agent+search"
         if not target.strip():
-            raise UsageError(f"policy {spec!r}: give a model, e.g. agent:pretrained or agent:runs/x/best_model.zip")
+            raise UsageError(f"policy {spec!r}: give a model, e.g. {kind}:pretrained or {kind}:runs/x/best_model.zip")
         if target == "pretrained" and not Path(target).exists():
-            return AgentRunner(load_pretrained(), name or spec)
+            return AgentRunner(load_pretrained(), name or spec, search)
         p = Path(target)
         if not p.exists():
             raise UsageError(f"policy {one_line(repr(spec))}: no such model file or folder {one_line(p)}")
-        return AgentRunner(agents.load(p, name=spec), name or spec)  # a bad file: ModelError (agents.modelio)
+        return AgentRunner(agents.load(p, name=spec), name or spec, search)  # a bad file: ModelError (agents.modelio)
     if ":" in spec:
         try:
             obj = _import_object(spec)

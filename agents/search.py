@@ -1,0 +1,188 @@
+"""Decision-time search: the agent's next move chosen by simulated continuations.
+
+At a true state (the route flown so far and which of its corrections failed),
+:class:`RolloutSearch` takes the network's ``top`` most likely candidates and flies
+each of them ``rollouts`` times to the end in the batched
+:class:`~uavgbs_env.vector_env.UAVGBSVectorEnv`, the network itself (greedy) flying
+the continuation. The rollouts see the true state exactly: every slot replays the
+route with its stations' outcomes forced (a held correction draws ``u = 0``, a failed
+one ``u`` just below 1: :meth:`Rules.draw_failure` fails iff ``u >= p_j``), and draws
+fresh uniforms for the stations not yet visited, from a stream of its own seeded by
+the state (the episode's own draws are never read). Rollout ``m`` uses the same draws
+under every candidate (common random numbers), so candidates are compared on paired
+outcomes.
+
+The rule is lexicographic, as the closed-loop objective (success first, then length),
+and conservative: the network's own choice ``a0`` is kept unless a candidate beats it
+significantly, on success (McNemar's paired sign: ``wins - losses >= z * sqrt(wins +
+losses)`` and at least ``min_wins`` more), or, at no loss of success in any rollout,
+on the mean length of the rollouts both reach B in (paired difference below ``-z``
+standard errors, or every paired difference negative). With failures off the
+continuations are deterministic, so one rollout per candidate is exact and any strict
+improvement counts.
+
+This is the rollout algorithm (Bertsekas, *Rollout, Policy Iteration, and
+Distributed Reinforcement Learning*, 2020): with exact values it is never worse than
+the base policy it rolls out (policy improvement); with sampled values the margin
+``z`` keeps sampling noise from replacing the network's choice by chance.
+
+Decisions are cached per true state (route and failed stations), and the rollout
+stream is seeded by that state, so the chosen move is a function of the state:
+episodes that share a prefix share its searches, and a run is reproducible.
+"""
+
+from __future__ import annotations
+
+import zlib
+from typing import Any
+
+import numpy as np
+import torch as th
+
+from uavgbs_env.instance import Instance
+
+from .policy import REQUIRED_KEYS, candidate_logits
+from .rollout import Agent
+
+U_FAIL = float(np.nextafter(1.0, 0.0))  # the largest uniform below 1: a problem station's correction fails
+
+
+class RolloutSearch:
+    """Decision-time search over the ``top`` candidates with ``rollouts`` continuations each
+    (see the module docstring). ``choose(instance, route, failed, obs)`` returns the node
+    index to fly to next from the true state; ``searches`` counts the searches run (cache
+    misses with more than one candidate)."""
+
+    def __init__(self, agent: Agent, top: int = 4, rollouts: int = 32, z: float = 2.0, min_wins: int = 2,
+                 seed: int = 0) -> None:
+        if top < 1 or rollouts < 1:
+            raise ValueError(f"top={top}, rollouts={rollouts}: both must be >= 1")
+        self.agent, self.top, self.rollouts, self.z, self.min_wins, self.seed = agent, top, rollouts, z, min_wins, seed
+        self.searches = 0
+        self._cache: dict[tuple, int] = {}
+        self._venvs: dict[tuple[int, int, bool], Any] = {}
+        self._instance: Instance | None = None
+
+    def _reset(self, instance: Instance) -> None:
+        """Another instance: its own cache and batched envs."""
+        for v in self._venvs.values():
+            v.close()
+        self._venvs, self._cache, self._instance = {}, {}, instance
+
+    def _venv(self, instance: Instance, N: int, failures: bool):
+        from uavgbs_env.vector_env import UAVGBSVectorEnv
+
+        key = (id(instance), N, failures)
+        if key not in self._venvs:
+            self._venvs[key] = UAVGBSVectorEnv(num_envs=N, instance=instance, failures=failures,
+                                               observation="compact", full_info=False, **self.agent.env_kwargs)
+        return self._venvs[key]
+
+    def choose(self, instance: Instance, route: list[int], failed: list[int], obs: dict[str, np.ndarray],
+               failures: bool) -> int:
+        """The next node from the true state: ``route`` (node indices, A first) flown with the
+        corrections at ``failed`` (node indices) failed; ``obs`` is that state's observation."""
+        if instance is not self._instance:
+            self._reset(instance)
+        key = (tuple(route), tuple(sorted(failed)), failures)
+        hit = self._cache.get(key)
+        if hit is not None:
+            return hit
+        logits, idx, mask = candidate_logits(self.agent.policy, {k: np.asarray(obs[k])[None] for k in REQUIRED_KEYS})
+        order = [int(idx[0, k]) for k in th.argsort(logits[0], descending=True).tolist() if bool(mask[0, k])]
+        if not order:
+            raise ValueError("no feasible candidate in this observation")
+        cands = order[: self.top]
+        choice = cands[0] if len(cands) == 1 else self._search(instance, route, failed, cands, failures, key)
+        self._cache[key] = choice
+        return choice
+
+    def _search(self, instance: Instance, route: list[int], failed: list[int], cands: list[int], failures: bool,
+                key: tuple) -> int:
+        self.searches += 1
+        C, M = len(cands), (self.rollouts if failures else 1)
+        ok, count, length = (x.reshape(C, M) for x in self.continuations(instance, route, failed, cands, M,
+                                                                           failures, key))
+        if not failures:  # deterministic: the lexicographic objective of the plan, reach B, fewest, shortest
+            keys = [(not ok[c, 0], count[c, 0], length[c, 0]) for c in range(C)]
+            best = min(range(C), key=lambda c: (keys[c], c))
+            return cands[best] if keys[best] < keys[0] else cands[0]
+        best = 0
+        for c in range(1, C):
+            if self._better(ok[c], length[c], ok[best], length[best]):
+                best = c
+        return cands[best]
+
+    def _better(self, ok_c, len_c, ok_b, len_b) -> bool:
+        """Whether the candidate with outcomes ``(ok_c, len_c)`` beats the one with ``(ok_b, len_b)``
+        (paired rollouts, failures on)."""
+        wins, losses = int(np.sum(ok_c & ~ok_b)), int(np.sum(ok_b & ~ok_c))
+        if wins - losses >= max(self.min_wins, self.z * np.sqrt(wins + losses)):
+            return True
+        if losses > 0 or wins < losses:
+            return False
+        both = ok_c & ok_b
+        if not both.any():
+            return False
+        d = len_c[both] - len_b[both]
+        if np.all(d < 0):
+            return True
+        se = float(np.std(d, ddof=1) / np.sqrt(d.size)) if d.size > 1 else 0.0
+        return bool(d.mean() < 0 and d.mean() < -self.z * se)
+
+    def continuations(self, instance: Instance, route: list[int], failed: list[int], cands: list[int], M: int,
+                      failures: bool, key: tuple) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Success flags, station counts and lengths (metres) of ``M`` continuations per candidate, candidate-major
+        (slot ``c * M + m``: candidate ``c``, draws ``m``)."""
+        C, n = len(cands), instance.n
+        N = C * M
+        venv = self._venv(instance, N, failures)
+        opts: dict[str, Any] = {}
+        if failures:
+            salt = zlib.crc32(repr(key).encode())
+            u = np.random.default_rng([self.seed, salt]).random((M, n))
+            u[:, route] = 0.0
+            u[:, failed] = U_FAIL
+            opts["failure_draws"] = np.tile(u, (C, 1))
+        obs, _ = venv.reset(seed=0, options=opts or None)
+        live = np.ones(N, dtype=bool)
+        ok, count, length = np.zeros(N, dtype=bool), np.zeros(N, dtype=np.int64), np.zeros(N)
+        forced = [np.full(N, j, dtype=np.int64) for j in route[1:]] + [np.repeat(np.asarray(cands, np.int64), M)]
+        for t in range(n + 1):
+            if t < len(forced):
+                actions = forced[t]
+            else:
+                rows = np.flatnonzero(live)
+                logits, idx, _ = candidate_logits(self.agent.policy, {k: obs[k][rows] for k in REQUIRED_KEYS})
+                actions = np.zeros(N, dtype=np.int64)
+                actions[rows] = idx.gather(1, th.argmax(logits, dim=1)[:, None]).squeeze(1).numpy()
+            obs, _, term, trunc, info = venv.step(actions)
+            end = (term | trunc) & live
+            ok[end] = info["is_success"][end]
+            length[end] = info["length"][end]
+            count[end] = info["count"][end]
+            live &= ~(term | trunc)
+            if not live.any():
+                break
+        if live.any():
+            raise RuntimeError("a continuation did not end within n + 1 steps")
+        return ok, count, length
+
+
+def fly_with_search(search: RolloutSearch, instance: Instance, u: np.ndarray | None, env=None):
+    """One episode of the agent with decision-time search at every move (failures from ``u`` as
+    :func:`agents.rollout.run_agent`); an :class:`~baselines.heuristics.Episode`."""
+    from baselines.heuristics import Episode
+
+    from .envs import eval_env
+
+    env = env if env is not None else eval_env(instance, failures=u is not None, **search.agent.env_kwargs)
+    obs, info = env.reset(seed=0, options={"failure_draws": u} if u is not None else None)
+    core = env.unwrapped
+    for _ in range(instance.n + 1):
+        a = search.choose(instance, list(core.route), list(core.failed), obs, u is not None)
+        obs, _, term, trunc, info = env.step(int(a))
+        if term or trunc:
+            break
+    return Episode(bool(info["is_success"]), list(info["route"]), float(info["length"]), int(info["count"]),
+                   list(info["failed"]), info["reason"])
