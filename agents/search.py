@@ -53,7 +53,7 @@ class RolloutSearch:
     index to fly to next from the true state; ``searches`` counts the searches run (cache
     misses with more than one candidate)."""
 
-    def __init__(self, agent: Agent, top: int = 4, rollouts: int = 32, z: float = 2.0, min_wins: int = 2,
+    def __init__(self, agent: Agent, top: int = 8, rollouts: int = 64, z: float = 2.0, min_wins: int = 2,
                  seed: int = 0) -> None:
         if top < 1 or rollouts < 1:
             raise ValueError(f"top={top}, rollouts={rollouts}: both must be >= 1")
@@ -131,16 +131,18 @@ class RolloutSearch:
         return bool(d.mean() < 0 and d.mean() < -self.z * se)
 
     def continuations(self, instance: Instance, route: list[int], failed: list[int], cands: list[int], M: int,
-                      failures: bool, key: tuple) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Success flags, station counts and lengths (metres) of ``M`` continuations per candidate, candidate-major
-        (slot ``c * M + m``: candidate ``c``, draws ``m``)."""
+                      failures: bool, key: tuple, u: np.ndarray | None = None) -> tuple[np.ndarray, ...]:
+        """Success flags, station counts and lengths (metres) of ``M`` continuations per candidate,
+        candidate-major (slot ``c * M + m``: candidate ``c``, draws ``m``); ``u`` (M, n): the
+        draws of the stations not visited yet (default: the search's stream seeded by ``key``)."""
         C, n = len(cands), instance.n
         N = C * M
         venv = self._venv(instance, N, failures)
         opts: dict[str, Any] = {}
         if failures:
-            salt = zlib.crc32(repr(key).encode())
-            u = np.random.default_rng([self.seed, salt]).random((M, n))
+            if u is None:
+                u = np.random.default_rng([self.seed, zlib.crc32(repr(key).encode())]).random((M, n))
+            u = np.array(u, dtype=float).reshape(M, n)
             u[:, route] = 0.0
             u[:, failed] = U_FAIL
             opts["failure_draws"] = np.tile(u, (C, 1))
@@ -152,10 +154,8 @@ class RolloutSearch:
             if t < len(forced):
                 actions = forced[t]
             else:
-                rows = np.flatnonzero(live)
-                logits, idx, _ = candidate_logits(self.agent.policy, {k: obs[k][rows] for k in REQUIRED_KEYS})
                 actions = np.zeros(N, dtype=np.int64)
-                actions[rows] = idx.gather(1, th.argmax(logits, dim=1)[:, None]).squeeze(1).numpy()
+                actions[live] = self._greedy(obs, np.flatnonzero(live))
             obs, _, term, trunc, info = venv.step(actions)
             end = (term | trunc) & live
             ok[end] = info["is_success"][end]
@@ -167,6 +167,17 @@ class RolloutSearch:
         if live.any():
             raise RuntimeError("a continuation did not end within n + 1 steps")
         return ok, count, length
+
+    def _greedy(self, obs: dict[str, np.ndarray], rows: np.ndarray) -> np.ndarray:
+        """The network's greedy node at each of ``rows``, one network call per distinct observation
+        (the rollouts of a candidate share their state until a failure sets them apart)."""
+        flat = np.ascontiguousarray(np.concatenate([obs[k][rows].reshape(len(rows), -1).astype(np.float32)
+                                                    for k in REQUIRED_KEYS], axis=1))
+        _, first, inverse = np.unique(flat.view(np.dtype((np.void, flat.shape[1] * 4))).ravel(),
+                                      return_index=True, return_inverse=True)
+        sel = rows[first]
+        logits, idx, _ = candidate_logits(self.agent.policy, {k: obs[k][sel] for k in REQUIRED_KEYS})
+        return idx.gather(1, th.argmax(logits, dim=1)[:, None]).squeeze(1).numpy()[inverse.ravel()]
 
 
 def fly_with_search(search: RolloutSearch, instance: Instance, u: np.ndarray | None, env=None):

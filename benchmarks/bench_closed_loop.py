@@ -166,8 +166,8 @@ def main(argv=None) -> int:
     ap.add_argument("--clone-lr", type=float, default=1e-4)
     ap.add_argument("--clone-loss", choices=("ce+value", "ce"), default="ce+value",
                     help="the fit: cross-entropy plus the value regression (agents.imitation's), or the cross-entropy alone")
-    ap.add_argument("--search-top", type=int, default=4)
-    ap.add_argument("--search-rollouts", type=int, default=32)
+    ap.add_argument("--search-top", type=int, default=8)
+    ap.add_argument("--search-rollouts", type=int, default=64)
     ap.add_argument("--suite-search", action="store_true", help="fly agent+search:pretrained on the suite too")
     ap.add_argument("--validation-instances", type=int, default=8)
     ap.add_argument("--validation-episodes", type=int, default=100)

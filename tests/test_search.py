@@ -1,0 +1,81 @@
+"""Decision-time search (agents.search): its continuations start from the true state, and
+with failures off it is never worse than the network it rolls out (the rollout algorithm's
+policy improvement, exact when the continuations are deterministic)."""
+
+from __future__ import annotations
+
+import pytest
+
+import agents
+from agents.rollout import run_agent
+from agents.search import RolloutSearch, fly_with_search
+from baselines.heuristics import failure_draws
+from baselines.labels import is_feasible
+from uavgbs.policies import make_runner
+from uavgbs.suites import get_suite
+from uavgbs_env.distribution import failure_heavy_instance
+from uavgbs_env.errors import UsageError
+
+
+@pytest.fixture(scope="module")
+def agent():
+    return agents.load("pretrained")
+
+
+@pytest.fixture(scope="module")
+def tight():
+    return failure_heavy_instance("validation", 5, require=is_feasible)
+
+
+def test_continuations_replay_the_true_state_with_its_failures(agent, tight):
+    inst = tight
+    u = failure_draws(inst, 30, 0)
+    search = RolloutSearch(agent)
+    checked = 0
+    for e in range(len(u)):
+        ep = run_agent(agent, inst, u[e])
+        route = inst.indices_of(ep.route)
+        failed = set(inst.indices_of(ep.failed))
+        first = next((t for t, j in enumerate(route) if j in failed), None)
+        if first is None or first + 2 >= len(route):
+            continue
+        for t in (first + 1, len(route) - 1):  # just after the first failure, and the last move
+            ok, count, length = search.continuations(inst, route[:t], [j for j in route[:t] if j in failed],
+                                                     [route[t]], 1, True, ("test", e, t), u=u[e][None])
+            assert (bool(ok[0]), int(count[0])) == (ep.success, ep.count)
+            assert length[0] == pytest.approx(ep.length, rel=1e-12)
+        checked += 1
+    assert checked >= 3  # episodes with a failure and moves after it
+
+
+def test_search_without_failures_is_never_worse_than_the_network(agent):
+    suite = get_suite("gen200-ds2")
+    search = RolloutSearch(agent)
+    for k in range(3):
+        inst = suite.instance(k)
+        base, ep = run_agent(agent, inst), fly_with_search(search, inst, None)
+        kb = (not base.success, base.count, round(base.length, 6))
+        ks = (not ep.success, ep.count, round(ep.length, 6))
+        assert ks <= kb
+    assert search.searches > 0
+
+
+def test_search_decisions_are_a_function_of_the_state(agent, tight):
+    u = failure_draws(tight, 4, 1)
+    first = [fly_with_search(RolloutSearch(agent, rollouts=8), tight, x) for x in u]
+    again = RolloutSearch(agent, rollouts=8)
+    for x, ep in zip(u, first):
+        e2 = fly_with_search(again, tight, x)
+        assert (e2.route, e2.failed, e2.success) == (ep.route, ep.failed, ep.success)
+
+
+def test_agent_search_spec():
+    r = make_runner("agent+search:pretrained")
+    assert r.name == "agent+search:pretrained" and r.search is not None
+    assert make_runner("agent:pretrained").search is None
+    with pytest.raises(UsageError, match="agent\\+search:pretrained"):
+        make_runner("agent+search:")
+    with pytest.raises(UsageError, match="no such model"):
+        make_runner("agent+search:no/such/model.zip")
+    with pytest.raises(ValueError):
+        RolloutSearch(r.agent, top=0)
