@@ -21,6 +21,11 @@ standard errors, or every paired difference negative). With failures off the
 continuations are deterministic, so one rollout per candidate is exact and any strict
 improvement counts.
 
+The rollouts come in two stages: a quarter of them for every candidate, then the rest
+only for the candidates that may still beat ``a0`` (more wins than losses so far, or
+none lost and shorter): the others are dropped, and a state where none is left costs a
+quarter of the search.
+
 This is the rollout algorithm (Bertsekas, *Rollout, Policy Iteration, and
 Distributed Reinforcement Learning*, 2020): with exact values it is never worse than
 the base policy it rolls out (policy improvement); with sampled values the margin
@@ -100,18 +105,41 @@ class RolloutSearch:
     def _search(self, instance: Instance, route: list[int], failed: list[int], cands: list[int], failures: bool,
                 key: tuple) -> int:
         self.searches += 1
-        C, M = len(cands), (self.rollouts if failures else 1)
-        ok, count, length = (x.reshape(C, M) for x in self.continuations(instance, route, failed, cands, M,
-                                                                           failures, key))
-        if not failures:  # deterministic: the lexicographic objective of the plan, reach B, fewest, shortest
-            keys = [(not ok[c, 0], count[c, 0], length[c, 0]) for c in range(C)]
+        C = len(cands)
+        if not failures:  # deterministic: one continuation each, and the plan's own order: reach B, fewest, shortest
+            ok, count, length = self.continuations(instance, route, failed, cands, 1, False, key)
+            keys = [(not ok[c], count[c], length[c]) for c in range(C)]
             best = min(range(C), key=lambda c: (keys[c], c))
             return cands[best] if keys[best] < keys[0] else cands[0]
+        M, M1 = self.rollouts, max(1, self.rollouts // 4)
+        u = np.random.default_rng([self.seed, zlib.crc32(repr(key).encode())]).random((M, instance.n))
+        ok, _, length = (x.reshape(C, M1) for x in self.continuations(instance, route, failed, cands, M1, True, key,
+                                                                      u=u[:M1]))
+        keep = [0] + [c for c in range(1, C) if self._promising(ok[c], length[c], ok[0], length[0])]
+        if len(keep) == 1:
+            return cands[0]
+        if M > M1:  # the survivors' remaining rollouts, on the same draws for each of them
+            ok2, _, len2 = (x.reshape(len(keep), M - M1) for x in self.continuations(
+                instance, route, failed, [cands[c] for c in keep], M - M1, True, key, u=u[M1:]))
+            ok = np.concatenate([ok[keep], ok2], axis=1)
+            length = np.concatenate([length[keep], len2], axis=1)
+        else:
+            ok, length = ok[keep], length[keep]
         best = 0
-        for c in range(1, C):
+        for c in range(1, len(keep)):
             if self._better(ok[c], length[c], ok[best], length[best]):
                 best = c
-        return cands[best]
+        return cands[keep[best]]
+
+    @staticmethod
+    def _promising(ok_c, len_c, ok_b, len_b) -> bool:
+        """After the first quarter of the rollouts: whether a candidate may still beat the
+        network's choice (more wins than losses, or none lost and shorter on the paired successes)."""
+        wins, losses = int(np.sum(ok_c & ~ok_b)), int(np.sum(ok_b & ~ok_c))
+        if wins > losses:
+            return True
+        both = ok_c & ok_b
+        return bool(losses == 0 and both.any() and np.mean(len_c[both] - len_b[both]) < 0)
 
     def _better(self, ok_c, len_c, ok_b, len_b) -> bool:
         """Whether the candidate with outcomes ``(ok_c, len_c)`` beats the one with ``(ok_b, len_b)``
@@ -142,7 +170,7 @@ class RolloutSearch:
         if failures:
             if u is None:
                 u = np.random.default_rng([self.seed, zlib.crc32(repr(key).encode())]).random((M, n))
-            u = np.array(u, dtype=float).reshape(M, n)
+            u = np.array(u, dtype=float).reshape(M, n)  # a copy: the visited stations' outcomes are forced below
             u[:, route] = 0.0
             u[:, failed] = U_FAIL
             opts["failure_draws"] = np.tile(u, (C, 1))
