@@ -3,7 +3,7 @@ its routes share with the heuristics, and one attempt to learn the closed loop f
 
     PYTHONPATH=. python benchmarks/bench_closed_loop.py [--episodes 400] [--agreement-per-family 25]
         [--clone-instances 12] [--clone-time 20] [--clone-repeats 16] [--validation-instances 8]
-        [--validation-episodes 100] [--parts agreement,clone,search,suite] [--suite-search] [--append]
+        [--validation-episodes 100] [--parts agreement,clone,search,suite,families] [--suite-search] [--append]
         [--store FILE]
 
 1. **Heuristic agreement** on the agent's own held-out sets (``bench_generalist.held_out``: the
@@ -29,6 +29,8 @@ its routes share with the heuristics, and one attempt to learn the closed loop f
    ``to_go_length_greedy``, ``agent:pretrained`` (``--suite-search``: and ``agent+search:pretrained``;
    and the clone) with ``--episodes`` failure
    episodes per instance, scored by the leaderboard against the ceiling held in the references.
+5. **The held-out families** (``--parts families``): the model card's closed-loop table
+   (``bench_generalist.failure_held_out``) for ``agent:pretrained`` and ``agent+search:pretrained``.
 
 Writes ``benchmarks/results/closed_loop.md`` (one file).
 """
@@ -151,7 +153,7 @@ def validation(runners, count: int, episodes: int) -> dict:
                 "mean_length": float(np.mean(v["lengths"])) if v["lengths"] else math.nan} for k, v in res.items()}
 
 
-PARTS = ("agreement", "clone", "search", "suite")
+PARTS = ("agreement", "clone", "search", "suite", "families")
 
 
 def main(argv=None) -> int:
@@ -171,6 +173,8 @@ def main(argv=None) -> int:
     ap.add_argument("--suite-search", action="store_true", help="fly agent+search:pretrained on the suite too")
     ap.add_argument("--validation-instances", type=int, default=8)
     ap.add_argument("--validation-episodes", type=int, default=100)
+    ap.add_argument("--family-instances", type=int, default=25)
+    ap.add_argument("--family-episodes", type=int, default=20)
     ap.add_argument("--store", default=None, help="reference store (default: uavgbs's)")
     ap.add_argument("--name", default="closed_loop")
     ap.add_argument("--append", action="store_true", help="add this run's sections (with its command) to the file")
@@ -243,6 +247,24 @@ def main(argv=None) -> int:
             pols = [*HEURISTICS, "agent:pretrained", *(["agent+search:pretrained"] if a.suite_search else []), *extra]
             b = benchmark("failure-heavy", pols, episodes=a.episodes, store=st)
             lines += _suite_lines(a, b, agreement_table, table)
+    if "families" in parts:  # the model card's closed-loop table, with and without the search
+        from bench_generalist import failure_held_out
+
+        lines += [f"## The agent's held-out families, failures on ({a.family_instances} instances per family x "
+                  f"{a.family_episodes} episodes, `bench_generalist.failure_held_out`)", "",
+                  "| family | policy | success | instances with every episode at B | mean length / AB |",
+                  "|---|---|---|---|---|"]
+        rows = {spec: failure_held_out(spec, a.family_instances, a.family_episodes)
+                for spec in ("agent:pretrained", "agent+search:pretrained")}
+        for fam in rows["agent:pretrained"]:
+            seen = set()
+            for spec in rows:
+                for r in rows[spec][fam]:
+                    if r["policy"] not in seen:
+                        seen.add(r["policy"])
+                        lines.append(f"| {fam} | {r['policy']} | {r['success_rate']:.3f} | {r['all_success']} / "
+                                     f"{r['instances']} | {r['mean_length_ratio']:.4f} |")
+        lines.append("")
     lines += [f"Total {time.perf_counter() - t0:.0f} s.", ""]
     RESULTS.mkdir(exist_ok=True)
     out = RESULTS / f"{a.name}.md"
