@@ -291,22 +291,22 @@ def _slot(e, st, tab, cfg, out):
                     rows[q, f] = min(max(rows[q, f], -_BOUND), _BOUND)
     for q in range(m):
         order[q] = q
-    if relaxed:  # np.lexsort(relaxed_keys(...)): a stable insertion sort on the same keys, most
-        ib = bits.view(np.int32)  # significant first, packed in two ints (keys >= +0: their bits order as they do)
+    if relaxed:  # np.lexsort(relaxed_keys(...)) cut to K: a stable insertion into the best K on the same
+        ib = bits.view(np.int32)  # keys, most significant first, in two ints (keys >= +0: their bits order as they do)
+        n = 0
         for q in range(m):
             bits[0], bits[1], bits[2] = rows[q, 28] + _ZERO, rows[q, 21] + _ZERO, rows[q, 24] + _ZERO
-            key0[q] = ((0 if rows[q, 7] == _ONE else 1 << 62) + ((np.int64(ib[0]) << 1) if failures else 0)
-                       + (1 if rows[q, 23] != 0 else 0))  # B first, [robust_length], dead_end
-            key1[q] = (np.int64(ib[1]) << 31) + ib[2]  # to_go, to_go_length
-        for q in range(1, m):
-            o = order[q]
-            p = q
-            b = order[p - 1] if p > 0 else 0
-            while p > 0 and (key0[o] < key0[b] or (key0[o] == key0[b] and key1[o] < key1[b])):
-                order[p] = b
+            k0 = key0[q] = ((0 if rows[q, 7] == _ONE else 1 << 62) + ((np.int64(ib[0]) << 1) if failures else 0)
+                            + (1 if rows[q, 23] != 0 else 0))  # B first, [robust_length], dead_end
+            k1 = key1[q] = (np.int64(ib[1]) << 31) + ib[2]  # to_go, to_go_length
+            p = min(n, K - 1)  # p < n: the best K are in; this one goes in only before the last, which drops out
+            if p < n and not (k0 < key0[order[p]] or (k0 == key0[order[p]] and k1 < key1[order[p]])):
+                continue
+            n = min(n + 1, K)
+            while p > 0 and (k0 < key0[order[p - 1]] or (k0 == key0[order[p - 1]] and k1 < key1[order[p - 1]])):
+                order[p] = order[p - 1]
                 p -= 1
-                b = order[p - 1] if p > 0 else 0
-            order[p] = o
+            order[p] = q
     for q in range(min(m, K)):
         o = order[q]
         cand[e, q] = tgts[o]
