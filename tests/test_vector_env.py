@@ -373,6 +373,39 @@ def test_compiled_views_are_the_arenas_arrays():
                                                                      pool[k].ctypes.data), name
 
 
+@pytest.mark.skipif(not kernels.AVAILABLE, reason="needs numba")
+def test_compiled_observation_pools_are_reused_only_when_nothing_holds_them():
+    """The compiled path writes each step's observation into a pool of steps (core._obs_buffers)
+    that it takes again once nothing else holds any of its arrays: a dropped observation's pool
+    is reused (the one buffer, every entry written again: the lockstep tests check the values),
+    a held observation is never written again."""
+    import copy
+    import weakref
+
+    env = UAVGBSVectorEnv(instance=generate(60, 1), num_envs=2, max_candidates=8, failures=False)
+    env.reset(seed=0)
+    rng = np.random.default_rng(0)
+
+    def step():
+        m = env.action_masks()
+        return env.step(np.array([rng.choice(np.flatnonzero(r)) if r.any() else 0 for r in m]))[0]
+
+    first = weakref.ref(env._oarena[0])  # no reference of the test's own
+    for _ in range(2 * env._obs_steps + 1):
+        step()
+    assert env._oarena[0] is first()
+    held = step()
+    kept = copy.deepcopy(held)
+    for _ in range(2 * env._obs_steps + 1):
+        step()
+    _cmp(held, kept, "held")
+    assert env._oarena[0] is not first() and first() is not None
+    del held
+    for _ in range(2 * env._obs_steps + 1):
+        step()
+    assert env._oarena[0] is first() or env._opools[0][0][0] is first()
+
+
 @pytest.mark.parametrize("compiled", [False, pytest.param(True, marks=pytest.mark.skipif(
     not kernels.AVAILABLE, reason="needs numba"))])
 @pytest.mark.parametrize("kw", [{}, {"observation": "full"}, {"mask_in_observation": True}])

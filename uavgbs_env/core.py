@@ -25,6 +25,8 @@ out-degree. Nothing is ``n x n``.
 
 from __future__ import annotations
 
+import sys
+
 import numpy as np
 
 from . import kernels
@@ -88,6 +90,7 @@ class EnvCore(Observer):
         self._gbuf = None
         self._pending = None  # the compiled step's observation, not yet read
         self._obs_k = self._obs_steps = 0  # the next step of the observation pool (_obs_buffers), its size
+        self._opools: list[tuple] = []
         self._init_state()
 
     def _set_max_steps(self, max_steps: int) -> None:
@@ -432,15 +435,23 @@ class EnvCore(Observer):
         return rewards, term, trunc
 
     def _obs_buffers(self) -> tuple:
-        """``(k, arrays)``: step k of a pool of zeroed observation arrays (kernels.OBS) allocated at once (six
-        allocations a step were ~3 us of a ~35 us single-env step), never written again once handed out."""
+        """``(k, arrays)``: step k of a pool of observation arrays (kernels.OBS) allocated at once (six
+        allocations a step were ~3 us of a ~35 us single-env step), never written again while handed out: a
+        used-up pool (of the last two) is taken again, hot in the cache (the kernels write every entry of a
+        step), only once nothing else holds any of its arrays (its buffer's reference count is the pool's own)."""
         k, N, K = self._obs_k, self.num_envs, self.max_candidates
         if k == self._obs_steps:  # S: the steps in 4 MB (at most 256; 1 at N = 1024); 64 KB measured slower
-            S = self._obs_steps = int(np.clip(2 ** 22 // (N * (K * (9 + 4 * self._nf) + 92)), 1, 256))
-            self._oarena, pool = kernels.arena(kernels.OBS, {
-                "cand": ((S, N, K), 0), "cm": ((S, N, K), 0), "cf": ((S, N, K, self._nf), 0),
-                "glob": ((S, N, len(GLOBAL_NAMES)), 0), "pos": ((S, N, 3), 0), "err": ((S, N, 2), 0)})
-            self._opool, k = tuple(pool.values()), 0
+            free = [p for p in self._opools if sys.getrefcount(p[0][0]) == p[2]]
+            if free:
+                pool = free[-1]
+            else:
+                S = self._obs_steps = int(np.clip(2 ** 22 // (N * (K * (9 + 4 * self._nf) + 92)), 1, 256))
+                arena, views = kernels.arena(kernels.OBS, {
+                    "cand": ((S, N, K), 0), "cm": ((S, N, K), 0), "cf": ((S, N, K, self._nf), 0),
+                    "glob": ((S, N, len(GLOBAL_NAMES)), 0), "pos": ((S, N, 3), 0), "err": ((S, N, 2), 0)})
+                pool = (arena, tuple(views.values()), sys.getrefcount(arena[0]))
+            self._opools = [p for p in self._opools if p is not pool][-1:] + [pool]
+            self._oarena, self._opool, k = pool[0], pool[1], 0
         self._obs_k = k + 1
         c, m, f, g, p, e = self._opool
         return k, (c[k], m[k], f[k], g[k], p[k], e[k])

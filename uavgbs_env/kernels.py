@@ -315,7 +315,9 @@ def _slot(e, st, tab, cfg, out):
             cf[e, q, f] = rows[o, f]
         lg[e, q, 0] = abs(rows[o, 25]) + _ONE
         lg[e, q, 1] = abs(rows[o, 29]) + _ONE
-    for q in range(min(m, K), K):
+    for q in range(min(m, K), K):  # the empty places (the pools are reused: core._obs_buffers)
+        cand[e, q] = cm[e, q] = 0
+        cf[e, q, :] = _ZERO
         lg[e, q, 0] = lg[e, q, 1] = _ONE
     # the global features (Observer._global: float64, cast once)
     for k in range(3):
