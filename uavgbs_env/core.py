@@ -441,10 +441,8 @@ class EnvCore(Observer):
         step), only once nothing else holds any of its arrays (its buffer's reference count is the pool's own)."""
         k, N, K = self._obs_k, self.num_envs, self.max_candidates
         if k == self._obs_steps:  # S: the steps in 4 MB (at most 256; 1 at N = 1024); 64 KB measured slower
-            free = [p for p in self._opools if sys.getrefcount(p[0][0]) == p[2]]
-            if free:
-                pool = free[-1]
-            else:
+            pool = next((p for p in self._opools[::-1] if sys.getrefcount(p[0][0]) == p[2]), None)
+            if pool is None:
                 S = self._obs_steps = int(np.clip(2 ** 22 // (N * (K * (9 + 4 * self._nf) + 92)), 1, 256))
                 arena, views = kernels.arena(kernels.OBS, {
                     "cand": ((S, N, K), 0), "cm": ((S, N, K), 0), "cf": ((S, N, K, self._nf), 0),

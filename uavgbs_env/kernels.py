@@ -275,12 +275,8 @@ def _slot(e, st, tab, cfg, out):
             row[22] = np.float32(min(max(ngo[q] - fewest, 0), 4))
             row[24] = min(est[q], _CAP_LEN)
             row[25] = (est[q] - best) * _E4
-            if failures:
-                row[28] = min(estr[q], _CAP_LEN)
-                row[29] = (estr[q] - best_r) * _E4
-            else:
-                row[28] = np.float32(0.0)
-                row[29] = np.float32(0.0)
+            row[28] = min(estr[q], _CAP_LEN) if failures else _ZERO
+            row[29] = (estr[q] - best_r) * _E4 if failures else _ZERO
     outi[0, e] = 0 if fewest == levels + 1 else fewest
     outf[0, e] = best
     outf[1, e] = best_r
@@ -385,13 +381,9 @@ def step(act, j, sb, sl, tb, tl, ob, ol, k):
         s, t = act[q], j[q]
         if not mask[s, t]:  # invalid ("terminate"): the failure penalty, the state kept
             steps[s] += 1
-            done[s] = True
-            reason[s] = 8
-            last_invalid[s] = t
+            done[s], reason[s], last_invalid[s], term[s] = True, 8, t, True
             rewards[s] = -(penalty + per_left * float(max(max_steps - steps[s], 0)))
-            term[s] = True
-            failed[q] = -1
-            mid[q] = -1
+            failed[q] = mid[q] = -1
             rc |= 2
             continue
         ft = base[s] + t
@@ -416,12 +408,9 @@ def step(act, j, sb, sl, tb, tl, ob, ol, k):
             va = min(va, capf) if fl else 0.0
         elif ax == h_axis:
             ha = min(ha, capf) if fl else 0.0
-        v[s], h[s] = va, ha
+        v[s], h[s], cur[s], visited[s, t], last_failed[s] = va, ha, t, True, fl
         length[s] += d
         steps[s] += 1
-        cur[s] = t
-        visited[s, t] = True
-        last_failed[s] = fl
         pl = pool[s]
         r = -length_w[pl] * d
         if node64[3, ft] != 0:  # a station
@@ -448,11 +437,8 @@ def step(act, j, sb, sl, tb, tl, ob, ol, k):
         if dead:
             rewards[s] -= penalty + per_left * float(max(max_steps - steps[s], 0))
         maxed = steps[s] >= max_steps and not at_b and not dead
-        success[s] = at_b
+        success[s], term[s], trunc[s], done[s] = at_b, at_b or dead, maxed, at_b or dead or maxed
         reason[s] = (1 if at_b else 0) + (2 if dead else 0) + (4 if maxed else 0)
-        term[s] = at_b or dead
-        trunc[s] = maxed
-        done[s] = at_b or dead or maxed
     _observe(st, tab, _obs(ob, ol, k))
     return rc
 
