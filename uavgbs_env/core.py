@@ -252,7 +252,6 @@ class EnvCore(Observer):
             "_cur": ((N,), self.start), "_v": ((N,), 0), "_h": ((N,), 0), "_length": ((N,), 0),
             "_count": ((N,), 0), "_steps": ((N,), 0), "_last_failed": ((N,), 0), "_visited": ((N, n), 0),
             "_feas": ((N, D), 0), "_mask": ((N, n), 0),
-            "_col": ((N, n), 0),  # column of each feasible target in its row (int32: less memory)
             "_prev": ((N, D), -1),  # the compiled kernel's mask_pos: last feasible targets
             "_done": ((N,), 0), "_success": ((N,), 0), "_reason": ((N,), 0), "_last_invalid": ((N,), -1),
             "_dbuf": ((N, DRAW_BLOCK), 0), "_dptr": ((N,), DRAW_BLOCK),  # the _Draws' blocks
@@ -337,17 +336,15 @@ class EnvCore(Observer):
             self._feas[idx] = feas
         return feas
 
-    def _scatter_mask(self, r: np.ndarray, tgt: np.ndarray, c: np.ndarray) -> None:
+    def _scatter_mask(self, r: np.ndarray, tgt: np.ndarray) -> None:
         """The raw (N, n) mask (feasible next nodes, finished rows included, as the scalar
-        env's ``_mask``) from the feasible (slot, target, column) triples: the previous
-        step's entries are cleared, so the work is O(feasible legs), not O(N n). The column
-        of each feasible target is kept for :meth:`_move`."""
+        env's ``_mask``) from the feasible (slot, target) pairs: the previous step's entries
+        are cleared, so the work is O(feasible legs), not O(N n)."""
         flat = self._mask.reshape(-1)
         flat[self._mask_pos] = False
         pos = r * self.n + tgt
         flat[pos] = True
         self._mask_pos = pos
-        self._col.reshape(-1)[pos] = c
 
     def set_failure_draws(self, idx: np.ndarray, u) -> None:
         """The (just reset) slots ``idx`` draw their failures from ``u`` (one uniform on
@@ -516,7 +513,7 @@ class EnvCore(Observer):
                     u = self._draws.take(ed)
                 failed[draw] = rules.draw_failure(fj[draw], u)
         row = self._base[e] + self._cur[e]
-        col = np.take(self._col, e * n + j)  # j is feasible: its column was kept with the mask
+        col = (np.take(self._T, row, axis=0) == j[:, None]).argmax(axis=1)  # j's leg (feasible: it is there)
         g = np.take(self._GL.reshape(-1), row * (3 * self.D) + col)  # _GL[row, 0, col]
         d = np.take(self._Dm, row * self.D + col)
         va, ha = self._v[e] + g, self._h[e] + g  # rule 1 (as Rules.leg: v + growth)

@@ -48,8 +48,7 @@ def _njit_inline(f):  # the array views below: inlined, first-use compile of the
 _B, _I8, _I32, _I64, _F32, _F64 = np.bool_, np.int8, np.int32, np.int64, np.float32, np.float64
 STATE = (("_cur", _I64, 1), ("_v", _F64, 1), ("_h", _F64, 1), ("_length", _F64, 1), ("_count", _I64, 1),
          ("_steps", _I64, 1), ("_last_failed", _B, 1), ("_visited", _B, 2), ("_feas", _B, 2), ("_mask", _B, 2),
-         ("_col", _I32, 2), ("_prev", _I64, 2), ("_done", _B, 1), ("_success", _B, 1), ("_reason", _I8, 1),
-         ("_last_invalid", _I64, 1), ("_dbuf", _F64, 2), ("_dptr", _I64, 1), ("_crn", _F64, 2), ("_crn_on", _B, 1),
+         ("_prev", _I64, 2), ("_done", _B, 1), ("_success", _B, 1), ("_reason", _I8, 1), ("_last_invalid", _I64, 1), ("_dbuf", _F64, 2), ("_dptr", _I64, 1), ("_crn", _F64, 2), ("_crn_on", _B, 1),
          ("_need", _B, 1), ("_rew", _F64, 1), ("_term", _B, 1), ("_trunc", _B, 1), ("_fl", _I8, 1),
          ("_mid", _I64, 1), ("_cand_trunc", _B, 1), ("_lg", _F32, 3), ("_outi", _I64, 2), ("_outf", _F32, 2),
          ("_krows", _F32, 2), ("_kest", _F32, 2), ("_kint", _I64, 2), ("_kbits", _F32, 1))  # observe()'s scratch
@@ -131,13 +130,12 @@ def _state(buf, lay):
     b = buf.ctypes.data
     return (_v1(b, lay, 0, _I64), _v1(b, lay, 1, _F64), _v1(b, lay, 2, _F64), _v1(b, lay, 3, _F64),
             _v1(b, lay, 4, _I64), _v1(b, lay, 5, _I64), _v1(b, lay, 6, _B), _v2(b, lay, 7, _B), _v2(b, lay, 8, _B),
-            _v2(b, lay, 9, _B), _v2(b, lay, 10, _I32), _v2(b, lay, 11, _I64), _v1(b, lay, 12, _B),
-            _v1(b, lay, 13, _B), _v1(b, lay, 14, _I8), _v1(b, lay, 15, _I64), _v2(b, lay, 16, _F64),
-            _v1(b, lay, 17, _I64), _v2(b, lay, 18, _F64), _v1(b, lay, 19, _B), _v1(b, lay, 20, _B),
-            _v1(b, lay, 21, _F64), _v1(b, lay, 22, _B), _v1(b, lay, 23, _B), _v1(b, lay, 24, _I8),
-            _v1(b, lay, 25, _I64), _v1(b, lay, 26, _B), _v3(b, lay, 27, _F32), _v2(b, lay, 28, _I64),
-            _v2(b, lay, 29, _F32), _v2(b, lay, 30, _F32), _v2(b, lay, 31, _F32), _v2(b, lay, 32, _I64),
-            _v1(b, lay, 33, _F32))
+            _v2(b, lay, 9, _B), _v2(b, lay, 10, _I64), _v1(b, lay, 11, _B), _v1(b, lay, 12, _B),
+            _v1(b, lay, 13, _I8), _v1(b, lay, 14, _I64), _v2(b, lay, 15, _F64), _v1(b, lay, 16, _I64),
+            _v2(b, lay, 17, _F64), _v1(b, lay, 18, _B), _v1(b, lay, 19, _B), _v1(b, lay, 20, _F64),
+            _v1(b, lay, 21, _B), _v1(b, lay, 22, _B), _v1(b, lay, 23, _I8), _v1(b, lay, 24, _I64),
+            _v1(b, lay, 25, _B), _v3(b, lay, 26, _F32), _v2(b, lay, 27, _I64), _v2(b, lay, 28, _F32),
+            _v2(b, lay, 29, _F32), _v2(b, lay, 30, _F32), _v2(b, lay, 31, _I64), _v1(b, lay, 32, _F32))
 
 
 @_njit
@@ -192,10 +190,10 @@ def _feasible(e, GL, TV, visited, base, cur, v, h, dest, clear_dest, feas):
 @_njit
 def _slot(e, st, tab, cfg, out):
     """The candidates and global features of slot ``e`` (see the module docstring)."""
-    cur, v, h, length, count, steps, last_failed, visited, feas, mask, col, prev = st[:12]
+    cur, v, h, length, count, steps, last_failed, visited, feas, mask, prev = st[:11]
     T, LF, nodef, thr, via, len_t, rob, pool32, node64, pool64, gconst, base, pool = tab[2:15]
     cand, cm, cf, lg, glob, pos, err, outi, outf = out
-    rows, (est, estr), (tgts, ngo, order, key0, key1), bits = st[30], st[31], st[32], st[33]
+    rows, (est, estr), (tgts, ngo, order, key0, key1), bits = st[29], st[30], st[31], st[32]
     D = feas.shape[1]
     K = cand.shape[1]
     F = cf.shape[2]
@@ -221,7 +219,6 @@ def _slot(e, st, tab, cfg, out):
             continue
         t = T[fi, c]
         mask[e, t] = True
-        col[e, t] = c
         prev[e, nf] = t
         nf += 1
         if m >= K and not relaxed:
@@ -259,7 +256,7 @@ def _slot(e, st, tab, cfg, out):
                 estr[m] = (_INF if dead else x) + row[3] * loab
         m += 1
     outi[1, e] = nf
-    st[26][e] = nf > K  # candidates_truncated
+    st[25][e] = nf > K  # candidates_truncated
     fewest = levels + 1
     best = _INF
     best_r = _INF
@@ -332,7 +329,7 @@ def _slot(e, st, tab, cfg, out):
 @_njit
 def _observe(st, tab, obs):
     cand, cm, cf, glob, pos, err = obs
-    out = (cand, cm, cf, st[27], glob, pos, err, st[28], st[29])
+    out = (cand, cm, cf, st[26], glob, pos, err, st[27], st[28])
     for e in range(st[0].size):
         _slot(e, st, tab, tab[19], out)
 
@@ -355,8 +352,8 @@ def step(act, j, sb, sl, tb, tl, ob, ol, k):
     (nothing changed) when a slot must draw a failure from an empty buffer (``_need`` marks
     them: refill and call again), else 1 if a correction failed + 2 if an action was invalid."""
     st, tab = _state(sb, sl), _tables(tb, tl)
-    cur, v, h, length, count, steps, last_failed, visited, feas, mask, col, prev = st[:12]
-    done, success, reason, last_invalid, buf, ptr, crn, crn_on, need, rewards, term, trunc, failed, mid = st[12:26]
+    cur, v, h, length, count, steps, last_failed, visited, feas, mask, prev = st[:11]
+    done, success, reason, last_invalid, buf, ptr, crn, crn_on, need, rewards, term, trunc, failed, mid = st[11:25]
     GL, TV, T, LF, nodef, thr, via, len_t, rob, pool32, node64, pool64, gconst, base, pool, Dm, length_w = tab[:17]
     ids, cfg, cfgf = tab[18], tab[19], tab[20]
     failures, dest, max_steps, v_axis, h_axis = cfg[1] != 0, cfg[6], cfg[7], cfg[8], cfg[9]
@@ -400,7 +397,9 @@ def step(act, j, sb, sl, tb, tl, ob, ol, k):
         if fl:
             rc |= 1
         row = base[s] + cur[s]
-        c = col[s, t]
+        c = 0
+        while T[row, c] != t:  # the leg to t (t is feasible: it is there)
+            c += 1
         g, d = GL[row, 0, c], Dm[row, c]
         va, ha = v[s] + g, h[s] + g
         ax = node64[4, ft]  # Rules.correct_batch

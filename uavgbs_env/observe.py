@@ -52,7 +52,7 @@ class Observer:
         fi = self._base + cur  # flat index of each slot's node
         leg = fi[r] * D + c    # flat (row, slot) index of each feasible leg
         tgt = np.take(self._T, leg)
-        self._scatter_mask(r, tgt, c)
+        self._scatter_mask(r, tgt)
         # the candidates: the first K feasible slots of each row, at positions r * K + rank
         # (N K, past the end, for the others)
         NK = N * K
