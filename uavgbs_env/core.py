@@ -25,6 +25,8 @@ out-degree. Nothing is ``n x n``.
 
 from __future__ import annotations
 
+import sys
+
 import numpy as np
 
 from . import kernels
@@ -88,6 +90,7 @@ class EnvCore(Observer):
         self._gbuf = None
         self._pending = None  # the compiled step's observation, not yet read
         self._obs_k = self._obs_steps = 0  # the next step of the observation pool (_obs_buffers), its size
+        self._opools: list[tuple] = []
         self._init_state()
 
     def _set_max_steps(self, max_steps: int) -> None:
@@ -249,7 +252,6 @@ class EnvCore(Observer):
             "_cur": ((N,), self.start), "_v": ((N,), 0), "_h": ((N,), 0), "_length": ((N,), 0),
             "_count": ((N,), 0), "_steps": ((N,), 0), "_last_failed": ((N,), 0), "_visited": ((N, n), 0),
             "_feas": ((N, D), 0), "_mask": ((N, n), 0),
-            "_col": ((N, n), 0),  # column of each feasible target in its row (int32: less memory)
             "_prev": ((N, D), -1),  # the compiled kernel's mask_pos: last feasible targets
             "_done": ((N,), 0), "_success": ((N,), 0), "_reason": ((N,), 0), "_last_invalid": ((N,), -1),
             "_dbuf": ((N, DRAW_BLOCK), 0), "_dptr": ((N,), DRAW_BLOCK),  # the _Draws' blocks
@@ -334,17 +336,15 @@ class EnvCore(Observer):
             self._feas[idx] = feas
         return feas
 
-    def _scatter_mask(self, r: np.ndarray, tgt: np.ndarray, c: np.ndarray) -> None:
+    def _scatter_mask(self, r: np.ndarray, tgt: np.ndarray) -> None:
         """The raw (N, n) mask (feasible next nodes, finished rows included, as the scalar
-        env's ``_mask``) from the feasible (slot, target, column) triples: the previous
-        step's entries are cleared, so the work is O(feasible legs), not O(N n). The column
-        of each feasible target is kept for :meth:`_move`."""
+        env's ``_mask``) from the feasible (slot, target) pairs: the previous step's entries
+        are cleared, so the work is O(feasible legs), not O(N n)."""
         flat = self._mask.reshape(-1)
         flat[self._mask_pos] = False
         pos = r * self.n + tgt
         flat[pos] = True
         self._mask_pos = pos
-        self._col.reshape(-1)[pos] = c
 
     def set_failure_draws(self, idx: np.ndarray, u) -> None:
         """The (just reset) slots ``idx`` draw their failures from ``u`` (one uniform on
@@ -432,15 +432,21 @@ class EnvCore(Observer):
         return rewards, term, trunc
 
     def _obs_buffers(self) -> tuple:
-        """``(k, arrays)``: step k of a pool of zeroed observation arrays (kernels.OBS) allocated at once (six
-        allocations a step were ~3 us of a ~35 us single-env step), never written again once handed out."""
+        """``(k, arrays)``: step k of a pool of observation arrays (kernels.OBS) allocated at once (six
+        allocations a step were ~3 us of a ~35 us single-env step), never written again while handed out: a
+        used-up pool (of the last two) is taken again, hot in the cache (the kernels write every entry of a
+        step), only once nothing else holds any of its arrays (its buffer's reference count is the pool's own)."""
         k, N, K = self._obs_k, self.num_envs, self.max_candidates
         if k == self._obs_steps:  # S: the steps in 4 MB (at most 256; 1 at N = 1024); 64 KB measured slower
-            S = self._obs_steps = int(np.clip(2 ** 22 // (N * (K * (9 + 4 * self._nf) + 92)), 1, 256))
-            self._oarena, pool = kernels.arena(kernels.OBS, {
-                "cand": ((S, N, K), 0), "cm": ((S, N, K), 0), "cf": ((S, N, K, self._nf), 0),
-                "glob": ((S, N, len(GLOBAL_NAMES)), 0), "pos": ((S, N, 3), 0), "err": ((S, N, 2), 0)})
-            self._opool, k = tuple(pool.values()), 0
+            pool = next((p for p in self._opools[::-1] if sys.getrefcount(p[0][0]) == p[2]), None)
+            if pool is None:
+                S = self._obs_steps = int(np.clip(2 ** 22 // (N * (K * (9 + 4 * self._nf) + 92)), 1, 256))
+                arena, views = kernels.arena(kernels.OBS, {
+                    "cand": ((S, N, K), 0), "cm": ((S, N, K), 0), "cf": ((S, N, K, self._nf), 0),
+                    "glob": ((S, N, len(GLOBAL_NAMES)), 0), "pos": ((S, N, 3), 0), "err": ((S, N, 2), 0)})
+                pool = (arena, tuple(views.values()), sys.getrefcount(arena[0]))
+            self._opools = [p for p in self._opools if p is not pool][-1:] + [pool]
+            self._oarena, self._opool, k = pool[0], pool[1], 0
         self._obs_k = k + 1
         c, m, f, g, p, e = self._opool
         return k, (c[k], m[k], f[k], g[k], p[k], e[k])
@@ -507,7 +513,7 @@ class EnvCore(Observer):
                     u = self._draws.take(ed)
                 failed[draw] = rules.draw_failure(fj[draw], u)
         row = self._base[e] + self._cur[e]
-        col = np.take(self._col, e * n + j)  # j is feasible: its column was kept with the mask
+        col = (np.take(self._T, row, axis=0) == j[:, None]).argmax(axis=1)  # j's leg (feasible: it is there)
         g = np.take(self._GL.reshape(-1), row * (3 * self.D) + col)  # _GL[row, 0, col]
         d = np.take(self._Dm, row * self.D + col)
         va, ha = self._v[e] + g, self._h[e] + g  # rule 1 (as Rules.leg: v + growth)
