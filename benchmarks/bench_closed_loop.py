@@ -9,7 +9,7 @@ its routes share with the heuristics, and one attempt to learn the closed loop f
 1. **Heuristic agreement** on the agent's own held-out sets (``bench_generalist.held_out``: the
    first ``--agreement-per-family`` instances of each family of the training distribution):
    the leaderboard's agreement table (the share of instances where the nominal route is each
-   heuristic's route, node for node) for ``agent:pretrained`` beside ``to_go_length_greedy`` and
+   heuristic's route, node for node) for ``agent-net:pretrained`` beside ``to_go_length_greedy`` and
    ``robust_length_greedy``.
 2. **Clone of the ceiling**: the exact closed-loop ceiling
    (:func:`baselines.adaptive.closed_loop_ceiling`, ``--clone-time`` s per instance) of the
@@ -22,15 +22,15 @@ its routes share with the heuristics, and one attempt to learn the closed loop f
    one thread). The clone and the shipped agent are compared on
    ``--validation-instances`` instances of the ``validation`` split (``--validation-episodes``
    episodes each, common random numbers), then flown on the held-out suite below.
-3. **Decision-time search** (``--parts search``): ``agent+search:pretrained``
+3. **Decision-time search** (``--parts search``): ``agent:pretrained``
    (:class:`agents.search.RolloutSearch`, ``--search-top`` candidates, ``--search-rollouts``
    continuations each) beside the shipped agent on the same validation instances.
 4. **The failure-heavy suite** (``failure-heavy``, held out): ``robust_length_greedy``,
-   ``to_go_length_greedy``, ``agent:pretrained`` (``--suite-search``: and ``agent+search:pretrained``;
+   ``to_go_length_greedy``, ``agent-net:pretrained`` (``--suite-search``: and ``agent:pretrained``;
    and the clone) with ``--episodes`` failure
    episodes per instance, scored by the leaderboard against the ceiling held in the references.
 5. **The held-out families** (``--parts families``): the model card's closed-loop table
-   (``bench_generalist.failure_held_out``) for ``agent:pretrained`` and ``agent+search:pretrained``.
+   (``bench_generalist.failure_held_out``) for ``agent-net:pretrained`` and ``agent:pretrained``.
 
 Writes ``benchmarks/results/closed_loop.md`` (one file).
 """
@@ -170,7 +170,7 @@ def main(argv=None) -> int:
                     help="the fit: cross-entropy plus the value regression (agents.imitation's), or the cross-entropy alone")
     ap.add_argument("--search-top", type=int, default=8)
     ap.add_argument("--search-rollouts", type=int, default=64)
-    ap.add_argument("--suite-search", action="store_true", help="fly agent+search:pretrained on the suite too")
+    ap.add_argument("--suite-search", action="store_true", help="fly agent:pretrained on the suite too")
     ap.add_argument("--validation-instances", type=int, default=8)
     ap.add_argument("--validation-episodes", type=int, default=100)
     ap.add_argument("--family-instances", type=int, default=25)
@@ -208,11 +208,11 @@ def main(argv=None) -> int:
                       "failures off): the share of instances where the nominal route is each heuristic's, node for "
                       "node.", ""]
             for fam in FAMILIES:
-                b = benchmark(held_out(fam, a.agreement_per_family), ["agent:pretrained", *HEURISTICS], store=st,
+                b = benchmark(held_out(fam, a.agreement_per_family), ["agent-net:pretrained", *HEURISTICS], store=st,
                               adaptive_time_limit=0)  # the agreement needs the optimum's route, not the adaptive P
                 lines += [f"**{fam}**", "", agreement_table(b), ""]
                 print(f"agreement {fam} done ({time.perf_counter() - t0:.0f} s)", flush=True)
-        shipped = make_runner("agent:pretrained")
+        shipped = make_runner("agent-net:pretrained")
         if "clone" in parts:
             clone, cs = clone_of_the_ceiling(a)
             cr = AgentRunner(clone, "clone-of-ceiling")
@@ -229,14 +229,14 @@ def main(argv=None) -> int:
             extra.append(cr)
             print(f"clone done ({time.perf_counter() - t0:.0f} s)", flush=True)
         if "search" in parts:
-            srch = AgentRunner(agents.load("pretrained"), "agent+search:pretrained", search=True)
+            srch = AgentRunner(agents.load("pretrained"), "agent:pretrained", search=True)
             assert srch.search is not None
             srch.search.top, srch.search.rollouts = a.search_top, a.search_rollouts
             t1 = time.perf_counter()
             val = validation([shipped, srch, make_runner("robust_length_greedy")], a.validation_instances,
                              a.validation_episodes)
             lines += ["## Decision-time search at every move (the shipped agent as prior and as the continuation)", "",
-                      f"`agent+search:pretrained` (`agents.search.RolloutSearch`): at every move the network's "
+                      f"`agent:pretrained` (`agents.search.RolloutSearch`): at every move the network's "
                       f"{a.search_top} most likely candidates are each flown {a.search_rollouts} times to the end "
                       "from the true state in the batched env (the network flies the continuations; fresh failure "
                       "draws, the same under every candidate); the network's own choice is kept unless another "
@@ -244,7 +244,7 @@ def main(argv=None) -> int:
                       f"{time.perf_counter() - t1:.0f} s for the whole validation run below.", "",
                       *_validation_lines(a, val)]
         if "suite" in parts:
-            pols = [*HEURISTICS, "agent:pretrained", *(["agent+search:pretrained"] if a.suite_search else []), *extra]
+            pols = [*HEURISTICS, "agent-net:pretrained", *(["agent:pretrained"] if a.suite_search else []), *extra]
             b = benchmark("failure-heavy", pols, episodes=a.episodes, store=st)
             lines += _suite_lines(a, b, agreement_table, table)
     if "families" in parts:  # the model card's closed-loop table, with and without the search
@@ -255,8 +255,8 @@ def main(argv=None) -> int:
                   "| family | policy | success | instances with every episode at B | mean length / AB |",
                   "|---|---|---|---|---|"]
         rows = {spec: failure_held_out(spec, a.family_instances, a.family_episodes)
-                for spec in ("agent:pretrained", "agent+search:pretrained")}
-        for fam in rows["agent:pretrained"]:
+                for spec in ("agent-net:pretrained", "agent:pretrained")}
+        for fam in rows["agent-net:pretrained"]:
             seen = set()
             for spec in rows:
                 for r in rows[spec][fam]:

@@ -156,7 +156,7 @@ def main(argv=None) -> int:
     agent = agents.load(a.model)
     if a.candidate_order:
         agent = agent.with_candidate_order(a.candidate_order)
-    agent_runner = AgentRunner(agent, "agent:" + a.model)  # the loaded agent, in its candidate order
+    agent_runner = AgentRunner(agent, "agent-net:" + a.model)  # the loaded network alone, in its candidate order
     lines = ["# The generalist, zero-shot", "", machine(), "",
              f"Command: `python benchmarks/bench_generalist.py --per-family {a.per_family} --episodes {a.episodes} "
              f"--samples {a.samples} --multistart {a.multistart} --failure-per-family {a.failure_per_family} "
@@ -235,13 +235,13 @@ def main(argv=None) -> int:
                   "|---|---|---|---|---|"]
         for ds, inst in contest.items():
             p1 = solve(inst, p_min=1.0)
-            specs = [("agent:" + a.model, None), ("route:" + " ".join(map(str, p1.route)), "best fixed route, P = 1"),
+            specs = [("agent-net:" + a.model, None), ("route:" + " ".join(map(str, p1.route)), "best fixed route, P = 1"),
                      (f"adaptive:{p1.count}", None), ("to_go_greedy", "to_go_greedy re-planning"),
                      ("to_go_length_greedy", "to_go_length_greedy re-planning"),
                      ("robust_length_greedy", "robust_length_greedy (the failure-aware heuristic; the features alone)"),
                      ("beam16", "beam16 re-planning")]
             for spec, label in specs:
-                runner = agent_runner if spec == "agent:" + a.model else make_fly_runner(spec, inst, 600.0)
+                runner = agent_runner if spec == "agent-net:" + a.model else make_fly_runner(spec, inst, 600.0)
                 r = fly(inst, runner, a.episodes, seed=0)
                 ml = f"{r['mean_length']:,.0f} m" if r["mean_length"] is not None else "-"
                 ms = f"{r['mean_stations']:.2f}" if r["mean_stations"] is not None else "-"

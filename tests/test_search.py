@@ -70,12 +70,14 @@ def test_search_decisions_are_a_function_of_the_state(agent, tight):
 
 
 def test_agent_search_spec():
-    r = make_runner("agent+search:pretrained")
-    assert r.name == "agent+search:pretrained" and r.search is not None
-    assert make_runner("agent:pretrained").search is None
-    with pytest.raises(UsageError, match="agent\\+search:pretrained"):
-        make_runner("agent+search:")
+    r = make_runner("agent:pretrained")  # the shipped agent flies with its search
+    assert r.name == "agent:pretrained" and r.search is not None
+    assert make_runner("agent-net:pretrained").search is None
+    with pytest.raises(UsageError, match="agent-net:pretrained"):
+        make_runner("agent-net:")
     with pytest.raises(UsageError, match="no such model"):
-        make_runner("agent+search:no/such/model.zip")
+        make_runner("agent-net:no/such/model.zip")
+    with pytest.raises(UsageError, match="agent:PATH flies with the search now"):
+        make_runner("agent+search:pretrained")
     with pytest.raises(ValueError):
         RolloutSearch(r.agent, top=0)

@@ -161,7 +161,7 @@ def test_failure_evaluation_flies_the_draws_fly_does(ds1):
 
     agent = agents.load("pretrained")
     ev = evaluate_failures(agent, [ds1], 40, seed=3)
-    r = fly(ds1, make_runner("agent:pretrained"), 40, seed=3)
+    r = fly(ds1, make_runner("agent-net:pretrained"), 40, seed=3)
     assert ev["failure_success_rate"] == r["successes"] / 40
     assert ev["failure_mean_length"] == pytest.approx(r["mean_length"], rel=1e-12)
 

@@ -67,7 +67,7 @@ def register(subparsers) -> None:
 
     p = subparsers.add_parser(
         "benchmark", help="leaderboard of any policies on a suite against its certified optima",
-        description="Score policies (built-ins greedy, slack_greedy, to_go_greedy, to_go_length_greedy, robust_length_greedy, random, beamN; agent:PATH or agent:pretrained; "
+        description="Score policies (built-ins greedy, slack_greedy, to_go_greedy, to_go_length_greedy, robust_length_greedy, random, beamN; agent:PATH or agent:pretrained (with decision-time search), agent-net:PATH (the network alone); "
                     "module.path:Class or file.py:Class with act(obs, info)) on a suite; write leaderboard.md, "
                     "leaderboard.json, per_instance.csv and figures.")
     _add_run_args(p)

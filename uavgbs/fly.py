@@ -3,7 +3,8 @@
     uavgbs fly --policy agent:pretrained --instance data.csv --preset ds1 --episodes 1000 --seed 0
 
 ``--policy``: ``route:"0 503 ... 612"`` (a fixed route flown open loop: it stops where a
-failure breaks it), ``agent:pretrained`` / ``agent:PATH``, ``greedy``, ``slack_greedy``, ``to_go_greedy``, ``to_go_length_greedy``, ``robust_length_greedy``,
+failure breaks it), ``agent:pretrained`` / ``agent:PATH`` (the network with decision-time search,
+:class:`agents.search.RolloutSearch`; ``agent-net:PATH``: the network alone), ``greedy``, ``slack_greedy``, ``to_go_greedy``, ``to_go_length_greedy``, ``robust_length_greedy``,
 ``replan_optimum`` (the exact optimum re-solved after each failure), ``beamN`` (e.g. ``beam16``), ``adaptive:K`` (the exact closed-loop optimum with budget K,
 :mod:`baselines.adaptive`). Episode ``e`` draws its failures from
 :func:`baselines.heuristics.failure_draws` with ``--seed``, so every policy flown with the
@@ -206,7 +207,7 @@ def register(subparsers) -> None:
     p = subparsers.add_parser("fly", help="closed-loop episodes of a policy under random correction failures")
     add_instance_args(p)
     p.add_argument("--policy", required=True,
-                   help='route:"0 503 ... 612", agent:pretrained, agent:PATH, agent+search:PATH, greedy, slack_greedy, to_go_greedy, to_go_length_greedy, robust_length_greedy, replan_optimum, beamN, adaptive:K')
+                   help='route:"0 503 ... 612", agent:pretrained, agent:PATH, agent-net:PATH, greedy, slack_greedy, to_go_greedy, to_go_length_greedy, robust_length_greedy, replan_optimum, beamN, adaptive:K')
     p.add_argument("--episodes", type=int, default=1000, help="episodes (default 1000)")
     p.add_argument("--seed", type=int, default=0, help="seed of the failure draws (the same for every policy)")
     p.add_argument("--time-limit", type=float, default=600.0, metavar="S",

@@ -26,11 +26,12 @@ Specs (``--policies`` on the command line, or strings given to ``evaluate_policy
   :mod:`baselines.heuristics`, flown closed loop by their own choice rules; ``replan_optimum``: the exact
   deterministic optimum, re-solved from the true state after every failed correction
   (:class:`baselines.heuristics.OptimumChoice`);
-- ``agent:PATH``: a MaskablePPO model file or training folder (:class:`agents.rollout.Agent`);
-  ``agent:pretrained``: the project's pretrained model through ``agents.load("pretrained")``;
-  ``agent+search:PATH``: the same network with decision-time search at every move
-  (:class:`agents.search.RolloutSearch`: its top candidates tried in simulated continuations
-  from the true state);
+- ``agent:PATH``: a MaskablePPO model file or training folder (:class:`agents.rollout.Agent`)
+  as the shipped agent flies: with decision-time search at every move
+  (:class:`agents.search.RolloutSearch`: the network's top candidates tried in simulated
+  continuations from the true state); ``agent:pretrained``: the project's pretrained model
+  through ``agents.load("pretrained")``; ``agent-net:PATH``: the network alone (its greedy
+  move, no search: what ``uavgbs solve --method agent`` and ``evaluate`` decode);
 - ``module.path:Name`` or ``file.py:Name``: a class (instantiated without arguments), a
   factory function, or an object with ``act``.
 """
@@ -341,11 +342,15 @@ def make_runner(policy: Any, name: str | None = None,
     spec = policy.strip()
     if not spec:
         raise UsageError("empty policy name")
-    if spec.startswith(("agent:", "agent+search:")):
+    kind = spec.split(":", 1)[0]
+    if kind == "agent+search":  # the name of the search before it became how agent: flies
+        raise UsageError(f"policy {one_line(repr(spec))}: agent:PATH flies with the search now; "
+                         f"agent-net:PATH flies the network alone")
+    if kind in ("agent", "agent-net"):
         import agents
 
-        kind, target = spec.split(":", 1)
-        search = kind == "agent+search"
+        target = spec.split(":", 1)[1]
+        search = kind == "agent"
         if not target.strip():
             raise UsageError(f"policy {spec!r}: give a model, e.g. {kind}:pretrained or {kind}:runs/x/best_model.zip")
         if target == "pretrained" and not Path(target).exists():
