@@ -3,8 +3,8 @@ its routes share with the heuristics, and one attempt to learn the closed loop f
 
     PYTHONPATH=. python benchmarks/bench_closed_loop.py [--episodes 400] [--agreement-per-family 25]
         [--clone-instances 12] [--clone-time 20] [--clone-repeats 16] [--validation-instances 8]
-        [--validation-episodes 100] [--parts agreement,clone,search,suite,families] [--suite-search] [--append]
-        [--store FILE]
+        [--validation-episodes 100] [--parts agreement,clone,search,suite,families,ranks] [--suite-search]
+        [--ranks-instances 4,8,9] [--ranks-episodes 40] [--append] [--store FILE]
 
 1. **Heuristic agreement** on the agent's own held-out sets (``bench_generalist.held_out``: the
    first ``--agreement-per-family`` instances of each family of the training distribution):
@@ -31,6 +31,11 @@ its routes share with the heuristics, and one attempt to learn the closed loop f
    episodes per instance, scored by the leaderboard against the ceiling held in the references.
 5. **The held-out families** (``--parts families``): the model card's closed-loop table
    (``bench_generalist.failure_held_out``) for ``agent-net:pretrained`` and ``agent:pretrained``.
+6. **Where the ceiling's moves rank** (``--parts ranks``): on the suite instances
+   ``--ranks-instances``, the ceiling policy (recomputed, ``--clone-time`` x 3 s) flown
+   ``--ranks-episodes`` times in the agent's env; at every state, the rank of the ceiling's move
+   in the network's order of its candidates: whether the search's candidate set (its top 8)
+   holds it, and how often greedy decoding picks it.
 
 Writes ``benchmarks/results/closed_loop.md`` (one file).
 """
@@ -129,6 +134,50 @@ def _fit_choices(policy, obs, slot, epochs: int, lr: float, batch: int = 256) ->
     return acc
 
 
+def ceiling_ranks(k: int, time_limit: float, episodes: int) -> dict:
+    """Suite instance ``k``'s ceiling policy flown ``episodes`` times (common random numbers, seed
+    0) in the shipped agent's env: per state, the rank of the ceiling's move in the network's
+    order of its feasible candidates (``None``: not among them)."""
+    import torch as th
+
+    import agents
+    from agents.envs import make_env
+    from agents.policy import REQUIRED_KEYS, candidate_logits
+    from baselines.adaptive import AdaptiveChoice, closed_loop_ceiling
+    from baselines.heuristics import failure_draws
+    from uavgbs.suites import get_suite
+
+    agent = agents.load("pretrained")
+    inst = get_suite("failure-heavy").instance(k)
+    c = closed_loop_ceiling(inst, 10, time_limit, keep_policy=True)
+    out: dict = {"name": inst.name, "status": c["status"], "budget": c["budget"], "P": c["success_probability"],
+                 "ranks": [], "success": 0}
+    if "policy" not in c:
+        return out
+    rule = AdaptiveChoice(c["policy"])
+    env = make_env(instance=inst, failures=True, max_steps=inst.n + 1, **agent.env_kwargs)
+    for u in failure_draws(inst, episodes, 0):
+        obs, _ = env.reset(seed=0, options={"failure_draws": u})
+        for _ in range(inst.n + 1):
+            move = rule(inst, env.unwrapped.flight_state())
+            if move is None:
+                break
+            logits, idx, mask = candidate_logits(agent.policy, {q: np.asarray(obs[q])[None] for q in REQUIRED_KEYS})
+            order = [int(idx[0, j]) for j in th.argsort(logits[0], descending=True).tolist() if bool(mask[0, j])]
+            out["ranks"].append(order.index(move) if move in order else None)
+            obs, _, term, trunc, info = env.step(move)
+            if term or trunc:
+                out["success"] += bool(info["is_success"])
+                break
+    return out
+
+
+def _share(ranks: list, top: int | None) -> str:
+    """The share of ``ranks`` below ``top`` (``None``: ranked at all)."""
+    hit = sum(1 for x in ranks if x is not None and (top is None or x < top))
+    return f"{100 * hit / max(len(ranks), 1):.1f} %"
+
+
 def validation(runners, count: int, episodes: int) -> dict:
     """Pooled success rate and mean length of the successes (metres) per runner on the first
     ``count`` instances of the failure-heavy validation split (common random numbers)."""
@@ -153,7 +202,7 @@ def validation(runners, count: int, episodes: int) -> dict:
                 "mean_length": float(np.mean(v["lengths"])) if v["lengths"] else math.nan} for k, v in res.items()}
 
 
-PARTS = ("agreement", "clone", "search", "suite", "families")
+PARTS = ("agreement", "clone", "search", "suite", "families", "ranks")
 
 
 def main(argv=None) -> int:
@@ -175,6 +224,8 @@ def main(argv=None) -> int:
     ap.add_argument("--validation-episodes", type=int, default=100)
     ap.add_argument("--family-instances", type=int, default=25)
     ap.add_argument("--family-episodes", type=int, default=20)
+    ap.add_argument("--ranks-instances", default="4,8,9", help="suite instances of --parts ranks (comma-separated)")
+    ap.add_argument("--ranks-episodes", type=int, default=40)
     ap.add_argument("--store", default=None, help="reference store (default: uavgbs's)")
     ap.add_argument("--name", default="closed_loop")
     ap.add_argument("--append", action="store_true", help="add this run's sections (with its command) to the file")
@@ -264,6 +315,21 @@ def main(argv=None) -> int:
                         seen.add(r["policy"])
                         lines.append(f"| {fam} | {r['policy']} | {r['success_rate']:.3f} | {r['all_success']} / "
                                      f"{r['instances']} | {r['mean_length_ratio']:.4f} |")
+        lines.append("")
+    if "ranks" in parts:
+        lines += ["## Where the ceiling's moves rank in the network's order", "",
+                  f"The ceiling policy ({3 * a.clone_time:g} s per instance) flown {a.ranks_episodes} times (common "
+                  "random numbers, seed 0) in the shipped agent's env; at each of its states, the rank of its move "
+                  "among the network's candidates (most likely first; the search tries the first 8).", "",
+                  "| instance | ceiling (budget) | episodes at B | states | rank 1 | rank <= 2 | rank <= 4 | rank <= 8 | "
+                  "among the candidates |", "|---|---|---|---|---|---|---|---|---|"]
+        for k in (int(x) for x in a.ranks_instances.split(",") if x.strip()):
+            r = ceiling_ranks(k, 3 * a.clone_time, a.ranks_episodes)
+            rk = r["ranks"]
+            lines.append(f"| {r['name']} ({r['status']}) | {r['P']:.4f} ({r['budget']}) | {r['success']} / "
+                         f"{a.ranks_episodes} | {len(rk)} | " + " | ".join(_share(rk, t) for t in (1, 2, 4, 8, None))
+                         + " |")
+            print(lines[-1], flush=True)
         lines.append("")
     lines += [f"Total {time.perf_counter() - t0:.0f} s.", ""]
     RESULTS.mkdir(exist_ok=True)
