@@ -67,6 +67,9 @@ def _rates(steps: int, start: tuple[float, float]) -> tuple[float, float]:
     return steps / wall, steps / max(cpu, 1e-9)
 
 
+YARDSTICK_STEPS = 20_000  # CartPole steps per yardstick run (at ~95k steps/s: 0.2 s)
+
+
 # -- single env loops --------------------------------------------------------------------
 def run_cartpole(steps: int) -> tuple[float, int]:
     env = gym.make("CartPole-v1")
@@ -256,7 +259,7 @@ def main(argv=None) -> int:
         print(f"{name:<62} {wall:>10,.0f} wall {cpu_txt} cpu steps/s  {ratio:.3f}x CartPole  {note}", flush=True)
 
     print(f"instance: {inst.summary()}  ({inst.n} nodes); load average before: {load_before}")
-    r, ep = best(lambda: run_cartpole(args.steps), args.repeat)
+    r, ep = best(lambda: run_cartpole(max(args.steps, YARDSTICK_STEPS)), args.repeat)
     add("CartPole-v1, gym.make, single env (yardstick)", r, f"{ep} episodes")
     cart, cart_cpu = rows[0][1], rows[0][2]
     for obs in ("full", "compact"):
@@ -337,6 +340,14 @@ def main(argv=None) -> int:
                                                                candidate_order=order, **tkw), args.repeat)
             add(f"candidate_order={order}: training kwargs, UAVGBSVectorEnv x256, full_info=False", r,
                 f"{steps // 256} steps of 256, {ep} episodes")
+    # the yardstick again at the end (a short CartPole run at the start can meet a slow spell of the
+    # shared host: 55-98k steps/s seen in runs minutes apart); the faster of the two divides, which
+    # makes every ratio the smaller (conservative) one
+    r_end, _ = best(lambda: run_cartpole(max(args.steps, YARDSTICK_STEPS)), args.repeat)
+    print(f"CartPole-v1 again at the end: {r_end[0]:,.0f} wall {r_end[1]:,.0f} cpu steps/s", flush=True)
+    cart_start = rows[0][2]
+    if r_end[1] > cart_cpu:
+        cart, cart_cpu = r_end
     load_after = load_average()
     print(f"load average after: {load_after}")
 
@@ -384,6 +395,9 @@ def main(argv=None) -> int:
             "",
             "- 'x CartPole' = steps per CPU second / CartPole's steps per CPU second in the same run (per wall "
             "second where the work is in other processes): the load of the shared machine moves the wall rates",
+            f"- the yardstick ({max(args.steps, YARDSTICK_STEPS)} CartPole steps, best of {args.repeat}) runs at the "
+            f"start ({cart_start:,.0f} steps per CPU s) and again at the end ({r_end[1]:,.0f}); the faster, "
+            f"{cart_cpu:,.0f}, divides every row (the first row shows the start's)",
             "",
             "| setting | steps/s (wall) | steps/s (cpu) | x CartPole | note |",
             "|---|---:|---:|---:|---|",
