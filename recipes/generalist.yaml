@@ -19,6 +19,9 @@ eval_instances: 128
 eval_failure_instances: 32
 eval_failure_episodes: 16
 length_weight: 3.0
+# trained in the b order (closest to B: the default when run 27 trained; the default is relaxed now), decoded
+# in the relaxed order as shipped (the model card's selection)
+candidate_order: b
 embed_dim: 64
 attention_layers: 1
 max_steps: 64

@@ -201,9 +201,14 @@ def test_main_job_defaults(tmp_path):
     assert (cfg.embed_dim, cfg.attention_layers) == (shipped["embed_dim"], shipped["attention_layers"])
     assert mod.parse_args(["--set", "attention_layers=2"])[0].attention_layers == 2
     gen, _, _ = mod.parse_args(["--config", "recipes/generalist.yaml"])
-    for key in ("distribution", "bc", "bc_episodes", "bc_failures", "bc_replay", "length_weight", "seed",
-                "attention_layers", "eval_freq", "eval_instances", "eval_failure_instances", "max_steps"):
+    # the recipe is the shipped run's configuration: every field TrainConfig still has, but the
+    # output folder and the budget (then a wall-time limit, now its update count in steps)
+    import dataclasses
+
+    fields = {f.name for f in dataclasses.fields(TrainConfig)}
+    for key in sorted(fields & set(shipped) - {"out", "timesteps", "time_limit"}):
         assert getattr(gen, key) == shipped[key], key
+    assert gen.candidate_order == (shipped.get("candidate_order") or "b")  # run 27 predates the key: b then
     assert gen.time_limit is None and gen.timesteps == 209 * gen.n_envs * gen.n_steps
     single, _, _ = mod.parse_args(["--config", "recipes/single.yaml", "--instance", "generated:50:1"])
     assert not single.failures and single.init == "none" and not single.to_go_features
