@@ -4,7 +4,8 @@ its routes share with the heuristics, and one attempt to learn the closed loop f
     PYTHONPATH=. python benchmarks/bench_closed_loop.py [--episodes 400] [--agreement-per-family 25]
         [--clone-instances 12] [--clone-time 20] [--clone-repeats 16] [--validation-instances 8]
         [--validation-episodes 100] [--parts agreement,clone,search,suite,families,ranks] [--suite-search]
-        [--ranks-instances 4,8,9] [--ranks-episodes 40] [--append] [--store FILE]
+        [--ranks-instances 4,8,9] [--ranks-episodes 40] [--exit-instances 24] [--exit-episodes 24]
+        [--append] [--store FILE]
 
 1. **Heuristic agreement** on the agent's own held-out sets (``bench_generalist.held_out``: the
    first ``--agreement-per-family`` instances of each family of the training distribution):
@@ -36,6 +37,12 @@ its routes share with the heuristics, and one attempt to learn the closed loop f
    ``--ranks-episodes`` times in the agent's env; at every state, the rank of the ceiling's move
    in the network's order of its candidates: whether the search's candidate set (its top 8)
    holds it, and how often greedy decoding picks it.
+7. **Expert iteration, one round** (``--parts exit``): ``agent:pretrained`` (the search) flies
+   ``--exit-episodes`` failure episodes on each of the first ``--exit-instances`` instances of the
+   failure-heavy ``train`` split; every distinct state it meets is labelled with the search's move,
+   and a copy of the shipped weights is fitted to those labels (the cross-entropy alone,
+   ``--clone-epochs`` passes, lr ``--clone-lr``). The distilled network, alone and with the search over
+   it, beside the shipped one on the validation split.
 
 Writes ``benchmarks/results/closed_loop.md`` (one file).
 """
@@ -172,6 +179,63 @@ def ceiling_ranks(k: int, time_limit: float, episodes: int) -> dict:
     return out
 
 
+def distil_the_search(a, log=print) -> tuple[object, dict]:
+    """One round of expert iteration: the search's moves on the failure-heavy training split,
+    fitted into a copy of the shipped weights (see the module docstring, part 7)."""
+    import torch as th
+
+    import agents
+    from agents.envs import eval_env
+    from agents.policy import REQUIRED_KEYS
+    from agents.rollout import Agent
+    from agents.search import RolloutSearch
+    from baselines.heuristics import failure_draws
+    from baselines.labels import is_feasible
+    from uavgbs_env.distribution import failure_heavy_instance
+
+    base = agents.load("pretrained")
+    model = agents.load("pretrained").model  # a second copy: the one fitted
+    search = RolloutSearch(base, top=a.search_top, rollouts=a.search_rollouts)
+    obs_l: dict = {k: [] for k in REQUIRED_KEYS}
+    slots: list[int] = []
+    stats = {"episodes": 0, "states": 0, "success": 0}
+    t0 = time.perf_counter()
+    for j in range(a.exit_instances):
+        inst = failure_heavy_instance("train", j, require=is_feasible)
+        env = eval_env(inst, failures=True, **base.env_kwargs)
+        seen: set = set()
+        for u in failure_draws(inst, a.exit_episodes, 0):
+            obs, info = env.reset(seed=0, options={"failure_draws": u})
+            core = env.unwrapped
+            for _ in range(inst.n + 1):
+                route, failed = list(core.route), list(core.failed)
+                move = search.choose(inst, route, failed, obs, True)
+                key = (tuple(route), tuple(sorted(failed)))
+                cand, cm = obs["candidates"], obs["candidate_mask"].astype(bool)
+                hit = np.flatnonzero((cand == move) & cm)
+                if key not in seen and hit.size:
+                    seen.add(key)
+                    for k in REQUIRED_KEYS:
+                        obs_l[k].append(np.array(obs[k]))
+                    slots.append(int(hit[0]))
+                obs, _, term, trunc, info = env.step(int(move))
+                if term or trunc:
+                    break
+            stats["episodes"] += 1
+            stats["success"] += bool(info["is_success"])
+        log(f"exit: {inst.name}: {len(slots)} states so far ({time.perf_counter() - t0:.0f} s)")
+    stats["states"] = len(slots)
+    stats["label_seconds"] = time.perf_counter() - t0
+    obs = {k: th.as_tensor(np.stack(v)) for k, v in obs_l.items()}
+    slot = th.as_tensor(np.array(slots, dtype=np.int64))
+    with th.no_grad():
+        stats["agree_before"] = float((model.policy.masked_scores(obs)[0].argmax(1) == slot).float().mean())
+    t1 = time.perf_counter()
+    acc = _fit_choices(model.policy, obs, slot, a.clone_epochs, a.clone_lr)
+    stats.update(fit_seconds=time.perf_counter() - t1, agree_after=acc / max(len(slots), 1))
+    return Agent(model, "distilled", env=base.env_kwargs), stats
+
+
 def _share(ranks: list, top: int | None) -> str:
     """The share of ``ranks`` below ``top`` (``None``: ranked at all)."""
     hit = sum(1 for x in ranks if x is not None and (top is None or x < top))
@@ -202,7 +266,7 @@ def validation(runners, count: int, episodes: int) -> dict:
                 "mean_length": float(np.mean(v["lengths"])) if v["lengths"] else math.nan} for k, v in res.items()}
 
 
-PARTS = ("agreement", "clone", "search", "suite", "families", "ranks")
+PARTS = ("agreement", "clone", "search", "suite", "families", "ranks", "exit")
 
 
 def main(argv=None) -> int:
@@ -226,6 +290,8 @@ def main(argv=None) -> int:
     ap.add_argument("--family-episodes", type=int, default=20)
     ap.add_argument("--ranks-instances", default="4,8,9", help="suite instances of --parts ranks (comma-separated)")
     ap.add_argument("--ranks-episodes", type=int, default=40)
+    ap.add_argument("--exit-instances", type=int, default=24)
+    ap.add_argument("--exit-episodes", type=int, default=24)
     ap.add_argument("--store", default=None, help="reference store (default: uavgbs's)")
     ap.add_argument("--name", default="closed_loop")
     ap.add_argument("--append", action="store_true", help="add this run's sections (with its command) to the file")
@@ -294,6 +360,24 @@ def main(argv=None) -> int:
                       f"beats it significantly, on success, then on length. {srch.search.searches} searches, "
                       f"{time.perf_counter() - t1:.0f} s for the whole validation run below.", "",
                       *_validation_lines(a, val)]
+        if "exit" in parts:
+            dist, es = distil_the_search(a)
+            srch = AgentRunner(agents.load("pretrained"), "agent:pretrained", search=True)
+            dsrch = AgentRunner(dist, "distilled with search", search=True)
+            for r in (srch, dsrch):
+                assert r.search is not None
+                r.search.top, r.search.rollouts = a.search_top, a.search_rollouts
+            t1 = time.perf_counter()
+            val = validation([shipped, AgentRunner(dist, "distilled"), srch, dsrch], a.validation_instances,
+                             a.validation_episodes)
+            lines += ["## Experiment: expert iteration, one round (the search distilled into the network)", "",
+                      f"`agent:pretrained` flew {es['episodes']} failure episodes on the first {a.exit_instances} "
+                      f"instances of the failure-heavy `train` split (success {es['success'] / max(es['episodes'], 1):.3f}); "
+                      f"its move at each of the {es['states']} distinct states it met is the label "
+                      f"({es['label_seconds']:.0f} s). The shipped network chose that move on "
+                      f"{100 * es['agree_before']:.1f} % of them before the fit and {100 * es['agree_after']:.1f} % "
+                      f"after ({a.clone_epochs} epochs, lr {a.clone_lr:g}, cross-entropy, {es['fit_seconds']:.0f} s, "
+                      f"one thread). Validation {time.perf_counter() - t1:.0f} s.", "", *_validation_lines(a, val)]
         if "suite" in parts:
             pols = [*HEURISTICS, "agent-net:pretrained", *(["agent:pretrained"] if a.suite_search else []), *extra]
             b = benchmark("failure-heavy", pols, episodes=a.episodes, store=st)
