@@ -41,7 +41,8 @@ its routes share with the heuristics, and one attempt to learn the closed loop f
    ``--exit-episodes`` failure episodes on each of the first ``--exit-instances`` instances of the
    failure-heavy ``train`` split; every distinct state it meets is labelled with the search's move,
    and a copy of the shipped weights is fitted to those labels (the cross-entropy alone,
-   ``--clone-epochs`` passes, lr ``--clone-lr``). The distilled network, alone and with the search over
+   ``--clone-epochs`` passes, lr ``--clone-lr``; the states where the search overrode the network
+   ``--exit-weight`` times each). The distilled network, alone and with the search over
    it, beside the shipped one on the validation split.
 
 Writes ``benchmarks/results/closed_loop.md`` (one file).
@@ -229,10 +230,16 @@ def distil_the_search(a, log=print) -> tuple[object, dict]:
     obs = {k: th.as_tensor(np.stack(v)) for k, v in obs_l.items()}
     slot = th.as_tensor(np.array(slots, dtype=np.int64))
     with th.no_grad():
-        stats["agree_before"] = float((model.policy.masked_scores(obs)[0].argmax(1) == slot).float().mean())
+        agree = model.policy.masked_scores(obs)[0].argmax(1) == slot
+    stats["agree_before"] = float(agree.float().mean())
+    # the states where the search overrode the network, --exit-weight times each (the rest once)
+    rows = th.cat([th.arange(len(slots))] + [th.nonzero(~agree).squeeze(1)] * max(a.exit_weight - 1, 0))
     t1 = time.perf_counter()
-    acc = _fit_choices(model.policy, obs, slot, a.clone_epochs, a.clone_lr)
-    stats.update(fit_seconds=time.perf_counter() - t1, agree_after=acc / max(len(slots), 1))
+    _fit_choices(model.policy, {k: v[rows] for k, v in obs.items()}, slot[rows], a.clone_epochs, a.clone_lr)
+    with th.no_grad():
+        after = model.policy.masked_scores(obs)[0].argmax(1) == slot
+    stats.update(fit_seconds=time.perf_counter() - t1, agree_after=float(after.float().mean()),
+                 overridden=int((~agree).sum()), overridden_after=float(after[~agree].float().mean()))
     return Agent(model, "distilled", env=base.env_kwargs), stats
 
 
@@ -292,6 +299,7 @@ def main(argv=None) -> int:
     ap.add_argument("--ranks-episodes", type=int, default=40)
     ap.add_argument("--exit-instances", type=int, default=24)
     ap.add_argument("--exit-episodes", type=int, default=24)
+    ap.add_argument("--exit-weight", type=int, default=1, help="copies of each state where the search overrode the network")
     ap.add_argument("--store", default=None, help="reference store (default: uavgbs's)")
     ap.add_argument("--name", default="closed_loop")
     ap.add_argument("--append", action="store_true", help="add this run's sections (with its command) to the file")
@@ -376,8 +384,10 @@ def main(argv=None) -> int:
                       f"its move at each of the {es['states']} distinct states it met is the label "
                       f"({es['label_seconds']:.0f} s). The shipped network chose that move on "
                       f"{100 * es['agree_before']:.1f} % of them before the fit and {100 * es['agree_after']:.1f} % "
-                      f"after ({a.clone_epochs} epochs, lr {a.clone_lr:g}, cross-entropy, {es['fit_seconds']:.0f} s, "
-                      f"one thread). Validation {time.perf_counter() - t1:.0f} s.", "", *_validation_lines(a, val)]
+                      f"after; on the {es['overridden']} states where the search overrode it, "
+                      f"{100 * es['overridden_after']:.1f} % after ({a.clone_epochs} epochs, lr {a.clone_lr:g}, "
+                      f"cross-entropy, those states {a.exit_weight} times each, {es['fit_seconds']:.0f} s, one thread). "
+                      f"Validation {time.perf_counter() - t1:.0f} s.", "", *_validation_lines(a, val)]
         if "suite" in parts:
             pols = [*HEURISTICS, "agent-net:pretrained", *(["agent:pretrained"] if a.suite_search else []), *extra]
             b = benchmark("failure-heavy", pols, episodes=a.episodes, store=st)
