@@ -240,6 +240,13 @@ def candidate_logits(policy: CandidatePolicy, obs: dict[str, np.ndarray]) -> tup
     return logits, idx, mask
 
 
+def ranked_candidates(policy: CandidatePolicy, obs: dict[str, np.ndarray]) -> list[int]:
+    """The node indices of the real candidates of one (unbatched) observation, the policy's most
+    likely first."""
+    logits, idx, mask = candidate_logits(policy, {k: np.asarray(obs[k])[None] for k in REQUIRED_KEYS})
+    return [int(idx[0, k]) for k in th.argsort(logits[0], descending=True).tolist() if bool(mask[0, k])]
+
+
 def pick_candidate(policy: CandidatePolicy, obs: dict[str, np.ndarray], deterministic: bool = True,
                    rng: np.random.Generator | None = None) -> int:
     """The node index the policy chooses for one (unbatched) observation, reading only the

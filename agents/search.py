@@ -39,6 +39,7 @@ episodes that share a prefix share its searches, and a run is reproducible.
 from __future__ import annotations
 
 import zlib
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -46,7 +47,7 @@ import torch as th
 
 from uavgbs_env.instance import Instance
 
-from .policy import REQUIRED_KEYS, candidate_logits
+from .policy import REQUIRED_KEYS, candidate_logits, ranked_candidates
 from .rollout import Agent
 
 U_FAIL = float(np.nextafter(1.0, 0.0))  # the largest uniform below 1: a problem station's correction fails
@@ -93,8 +94,7 @@ class RolloutSearch:
         hit = self._cache.get(key)
         if hit is not None:
             return hit
-        logits, idx, mask = candidate_logits(self.agent.policy, {k: np.asarray(obs[k])[None] for k in REQUIRED_KEYS})
-        order = [int(idx[0, k]) for k in th.argsort(logits[0], descending=True).tolist() if bool(mask[0, k])]
+        order = ranked_candidates(self.agent.policy, obs)
         if not order:
             raise ValueError("no feasible candidate in this observation")
         cands = order[: self.top]
@@ -112,7 +112,7 @@ class RolloutSearch:
             best = min(range(C), key=lambda c: (keys[c], c))
             return cands[best] if keys[best] < keys[0] else cands[0]
         M, M1 = self.rollouts, max(1, self.rollouts // 4)
-        u = np.random.default_rng([self.seed, zlib.crc32(repr(key).encode())]).random((M, instance.n))
+        u = self._stream(key, M, instance.n)
         ok, _, length = (x.reshape(C, M1) for x in self.continuations(instance, route, failed, cands, M1, True, key,
                                                                       u=u[:M1]))
         keep = [0] + [c for c in range(1, C) if self._promising(ok[c], length[c], ok[0], length[0])]
@@ -147,7 +147,7 @@ class RolloutSearch:
         wins, losses = int(np.sum(ok_c & ~ok_b)), int(np.sum(ok_b & ~ok_c))
         if wins - losses >= max(self.min_wins, self.z * np.sqrt(wins + losses)):
             return True
-        if losses > 0 or wins < losses:
+        if losses > 0:
             return False
         both = ok_c & ok_b
         if not both.any():
@@ -157,6 +157,10 @@ class RolloutSearch:
             return True
         se = float(np.std(d, ddof=1) / np.sqrt(d.size)) if d.size > 1 else 0.0
         return bool(d.mean() < 0 and d.mean() < -self.z * se)
+
+    def _stream(self, key: tuple, M: int, n: int) -> np.ndarray:
+        """The (M, n) uniforms of the state ``key``'s rollouts (a stream seeded by the state)."""
+        return np.random.default_rng([self.seed, zlib.crc32(repr(key).encode())]).random((M, n))
 
     def continuations(self, instance: Instance, route: list[int], failed: list[int], cands: list[int], M: int,
                       failures: bool, key: tuple, u: np.ndarray | None = None) -> tuple[np.ndarray, ...]:
@@ -168,9 +172,7 @@ class RolloutSearch:
         venv = self._venv(instance, N, failures)
         opts: dict[str, Any] = {}
         if failures:
-            if u is None:
-                u = np.random.default_rng([self.seed, zlib.crc32(repr(key).encode())]).random((M, n))
-            u = np.array(u, dtype=float).reshape(M, n)  # a copy: the visited stations' outcomes are forced below
+            u = np.array(self._stream(key, M, n) if u is None else u, dtype=float).reshape(M, n)  # a copy: the visited stations' outcomes are forced below
             u[:, route] = 0.0
             u[:, failed] = U_FAIL
             opts["failure_draws"] = np.tile(u, (C, 1))
@@ -208,9 +210,11 @@ class RolloutSearch:
         return idx.gather(1, th.argmax(logits, dim=1)[:, None]).squeeze(1).numpy()[inverse.ravel()]
 
 
-def fly_with_search(search: RolloutSearch, instance: Instance, u: np.ndarray | None, env=None):
+def fly_with_search(search: RolloutSearch, instance: Instance, u: np.ndarray | None, env=None,
+                    on_move: Callable[[list[int], list[int], dict[str, np.ndarray], int], None] | None = None):
     """One episode of the agent with decision-time search at every move (failures from ``u`` as
-    :func:`agents.rollout.run_agent`); an :class:`~baselines.heuristics.Episode`."""
+    :func:`agents.rollout.run_agent`); an :class:`~baselines.heuristics.Episode`. ``on_move(route,
+    failed, obs, move)``, if given, sees each state (node indices) and the move chosen there."""
     from baselines.heuristics import Episode
 
     from .envs import eval_env
@@ -219,7 +223,10 @@ def fly_with_search(search: RolloutSearch, instance: Instance, u: np.ndarray | N
     obs, info = env.reset(seed=0, options={"failure_draws": u} if u is not None else None)
     core = env.unwrapped
     for _ in range(instance.n + 1):
-        a = search.choose(instance, list(core.route), list(core.failed), obs, u is not None)
+        route, failed = list(core.route), list(core.failed)
+        a = search.choose(instance, route, failed, obs, u is not None)
+        if on_move is not None:
+            on_move(route, failed, obs, a)
         obs, _, term, trunc, info = env.step(int(a))
         if term or trunc:
             break

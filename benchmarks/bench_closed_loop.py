@@ -146,11 +146,9 @@ def ceiling_ranks(k: int, time_limit: float, episodes: int) -> dict:
     """Suite instance ``k``'s ceiling policy flown ``episodes`` times (common random numbers, seed
     0) in the shipped agent's env: per state, the rank of the ceiling's move in the network's
     order of its feasible candidates (``None``: not among them)."""
-    import torch as th
-
     import agents
     from agents.envs import make_env
-    from agents.policy import REQUIRED_KEYS, candidate_logits
+    from agents.policy import ranked_candidates
     from baselines.adaptive import AdaptiveChoice, closed_loop_ceiling
     from baselines.heuristics import failure_draws
     from uavgbs.suites import get_suite
@@ -170,8 +168,7 @@ def ceiling_ranks(k: int, time_limit: float, episodes: int) -> dict:
             move = rule(inst, env.unwrapped.flight_state())
             if move is None:
                 break
-            logits, idx, mask = candidate_logits(agent.policy, {q: np.asarray(obs[q])[None] for q in REQUIRED_KEYS})
-            order = [int(idx[0, j]) for j in th.argsort(logits[0], descending=True).tolist() if bool(mask[0, j])]
+            order = ranked_candidates(agent.policy, obs)
             out["ranks"].append(order.index(move) if move in order else None)
             obs, _, term, trunc, info = env.step(move)
             if term or trunc:
@@ -189,7 +186,7 @@ def distil_the_search(a, log=print) -> tuple[object, dict]:
     from agents.envs import eval_env
     from agents.policy import REQUIRED_KEYS
     from agents.rollout import Agent
-    from agents.search import RolloutSearch
+    from agents.search import RolloutSearch, fly_with_search
     from baselines.heuristics import failure_draws
     from baselines.labels import is_feasible
     from uavgbs_env.distribution import failure_heavy_instance
@@ -205,25 +202,20 @@ def distil_the_search(a, log=print) -> tuple[object, dict]:
         inst = failure_heavy_instance("train", j, require=is_feasible)
         env = eval_env(inst, failures=True, **base.env_kwargs)
         seen: set = set()
+
+        def label(route, failed, obs, move, seen=seen):  # each distinct state once, with the search's move
+            key = (tuple(route), tuple(sorted(failed)))
+            hit = np.flatnonzero((obs["candidates"] == move) & obs["candidate_mask"].astype(bool))
+            if key not in seen and hit.size:
+                seen.add(key)
+                for k in REQUIRED_KEYS:
+                    obs_l[k].append(np.array(obs[k]))
+                slots.append(int(hit[0]))
+
         for u in failure_draws(inst, a.exit_episodes, 0):
-            obs, info = env.reset(seed=0, options={"failure_draws": u})
-            core = env.unwrapped
-            for _ in range(inst.n + 1):
-                route, failed = list(core.route), list(core.failed)
-                move = search.choose(inst, route, failed, obs, True)
-                key = (tuple(route), tuple(sorted(failed)))
-                cand, cm = obs["candidates"], obs["candidate_mask"].astype(bool)
-                hit = np.flatnonzero((cand == move) & cm)
-                if key not in seen and hit.size:
-                    seen.add(key)
-                    for k in REQUIRED_KEYS:
-                        obs_l[k].append(np.array(obs[k]))
-                    slots.append(int(hit[0]))
-                obs, _, term, trunc, info = env.step(int(move))
-                if term or trunc:
-                    break
+            ep = fly_with_search(search, inst, u, env=env, on_move=label)
             stats["episodes"] += 1
-            stats["success"] += bool(info["is_success"])
+            stats["success"] += ep.success
         log(f"exit: {inst.name}: {len(slots)} states so far ({time.perf_counter() - t0:.0f} s)")
     stats["states"] = len(slots)
     stats["label_seconds"] = time.perf_counter() - t0
