@@ -5,7 +5,7 @@ its routes share with the heuristics, and one attempt to learn the closed loop f
         [--clone-instances 12] [--clone-time 20] [--clone-repeats 16] [--validation-instances 8]
         [--validation-episodes 100] [--parts agreement,clone,search,suite,families,ranks] [--suite-search]
         [--ranks-instances 4,8,9] [--ranks-episodes 40] [--exit-instances 24] [--exit-episodes 24]
-        [--append] [--store FILE]
+        [--contest-episodes 1000] [--append] [--store FILE]
 
 1. **Heuristic agreement** on the agent's own held-out sets (``bench_generalist.held_out``: the
    first ``--agreement-per-family`` instances of each family of the training distribution):
@@ -44,6 +44,9 @@ its routes share with the heuristics, and one attempt to learn the closed loop f
    ``--clone-epochs`` passes, lr ``--clone-lr``; the states where the search overrode the network
    ``--exit-weight`` times each). The distilled network, alone and with the search over
    it, beside the shipped one on the validation split.
+8. **The contest data** (``--parts contest``): ``agent:pretrained`` (with its search),
+   ``agent-net:pretrained`` and the two heuristics flown ``--contest-episodes`` times on each
+   contest dataset (common random numbers, seed 0), with the wall time of each run.
 
 Writes ``benchmarks/results/closed_loop.md`` (one file).
 """
@@ -265,7 +268,7 @@ def validation(runners, count: int, episodes: int) -> dict:
                 "mean_length": float(np.mean(v["lengths"])) if v["lengths"] else math.nan} for k, v in res.items()}
 
 
-PARTS = ("agreement", "clone", "search", "suite", "families", "ranks", "exit")
+PARTS = ("agreement", "clone", "search", "suite", "families", "ranks", "exit", "contest")
 
 
 def main(argv=None) -> int:
@@ -292,6 +295,7 @@ def main(argv=None) -> int:
     ap.add_argument("--exit-instances", type=int, default=24)
     ap.add_argument("--exit-episodes", type=int, default=24)
     ap.add_argument("--exit-weight", type=int, default=1, help="copies of each state where the search overrode the network")
+    ap.add_argument("--contest-episodes", type=int, default=1000)
     ap.add_argument("--store", default=None, help="reference store (default: uavgbs's)")
     ap.add_argument("--name", default="closed_loop")
     ap.add_argument("--append", action="store_true", help="add this run's sections (with its command) to the file")
@@ -401,6 +405,24 @@ def main(argv=None) -> int:
                         seen.add(r["policy"])
                         lines.append(f"| {fam} | {r['policy']} | {r['success_rate']:.3f} | {r['all_success']} / "
                                      f"{r['instances']} | {r['mean_length_ratio']:.4f} |")
+        lines.append("")
+    if "contest" in parts:
+        from uavgbs.fly import fly
+        from uavgbs_env.loaders import contest_instance
+
+        lines += [f"## The contest data, failures on ({a.contest_episodes} episodes, common random numbers, seed 0)", "",
+                  "| dataset | policy | success [Wilson 95 %] | mean length of the successes | wall s |",
+                  "|---|---|---|---|---|"]
+        runners = [make_runner(spec) for spec in ("agent:pretrained", "agent-net:pretrained", *HEURISTICS)]
+        for ds in (1, 2):
+            inst = contest_instance(ds)
+            for r in runners:
+                t1 = time.perf_counter()
+                f = fly(inst, r, a.contest_episodes, seed=0)
+                ml = "-" if f["mean_length"] is None else f"{f['mean_length']:,.0f} m"
+                lines.append(f"| {ds} | {r.name} | {f['success_rate']:.3f} [{f['ci_low']:.3f}, {f['ci_high']:.3f}] "
+                             f"| {ml} | {time.perf_counter() - t1:.1f} |")
+                print(lines[-1], flush=True)
         lines.append("")
     if "ranks" in parts:
         lines += ["## Where the ceiling's moves rank in the network's order", "",
