@@ -406,6 +406,40 @@ def test_compiled_observation_pools_are_reused_only_when_nothing_holds_them():
     assert env._oarena[0] is first() or env._opools[0][0][0] is first()
 
 
+@pytest.mark.skipif(not kernels.AVAILABLE, reason="needs numba")
+def test_scalar_env_observations_held_are_never_written_again():
+    """The scalar env hands out cached views of the pool's steps (core._obs_buffers): an observation
+    held (the dict, or one array of it) keeps its values while the pool turns over, and a pool
+    nothing holds is taken again (no new buffer)."""
+    import copy
+
+    from uavgbs_env.env import UAVGBSEnv
+
+    env = UAVGBSEnv(generate(60, 1), max_candidates=8)
+    env.reset(seed=0)
+    core, rng = env._core, np.random.default_rng(0)
+
+    def step():
+        a = rng.choice(np.flatnonzero(env.action_masks()))
+        o, _, term, trunc, _ = env.step(a)
+        return env.reset()[0] if term or trunc else o
+
+    turns = 2 * core._obs_steps + 1
+    held, one = step(), step()["candidate_features"]
+    kept, kept_one = copy.deepcopy(held), one.copy()
+    for _ in range(turns):
+        step()
+    _cmp(held, kept, "held")
+    assert np.array_equal(one, kept_one)
+    del held, one
+    for _ in range(turns):
+        step()
+    buffers = {id(p[0][0]) for p in core._opools}
+    for _ in range(3 * turns):
+        step()
+    assert {id(p[0][0]) for p in core._opools} <= buffers  # no new pool once nothing is held
+
+
 @pytest.mark.parametrize("compiled", [False, pytest.param(True, marks=pytest.mark.skipif(
     not kernels.AVAILABLE, reason="needs numba"))])
 @pytest.mark.parametrize("kw", [{}, {"observation": "full"}, {"mask_in_observation": True}])

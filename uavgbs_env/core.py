@@ -43,6 +43,17 @@ REASONS = np.array(["", "success", "dead_end", "", "max_steps", "", "", "", "inv
 R_NONE, R_SUCCESS, R_DEAD, R_MAXSTEPS, R_INVALID = 0, 1, 2, 4, 8
 
 
+def _pool_free(pool: tuple) -> bool:
+    """Whether nothing but the pool holds an observation pool's buffer (a view made from it) or its cached
+    views (the observations handed out)."""
+    for hit in pool[3]:
+        for views in hit or ():
+            for a in views or ():
+                if sys.getrefcount(a) > 3:  # the cache's tuple, ``a`` and the call's argument
+                    return False
+    return sys.getrefcount(pool[0][0]) == pool[2] + pool[4][0]
+
+
 class EnvCore(Observer):
     """``num_envs`` episodes in one batched state (see the module docstring), built from the
     validated arguments ``cfg`` (:func:`uavgbs_env.features.configure`)."""
@@ -130,6 +141,8 @@ class EnvCore(Observer):
             "_base": ((N,), 0), "_pool": ((N,), 0), "_pos01": ((R, 3), 0), "_ids": ((P, n), 0),
             "_kcfg": ((10,), 0), "_kcfgf": ((6,), 0)})  # the kernels' settings (_set_max_steps)
         self.__dict__.update(views)
+        if hasattr(self, "_sarena"):
+            self._kargs = (*self._sarena, *self._tarena)
         self._set_max_steps(self.max_steps)
         self._pool[:] = np.arange(N) if P > 1 else 0
         self._base[:] = self._pool * n
@@ -268,6 +281,7 @@ class EnvCore(Observer):
                 v[tuple(slice(0, x) for x in old[name].shape)] = old[name]
         self.__dict__.update(views)
         self._draws.buf, self._draws.ptr = self._dbuf, self._dptr
+        self._kargs = (*self._sarena, *self._tarena)  # the kernels' state and table arguments
 
     def _init_state(self) -> None:
         N = self.num_envs
@@ -317,7 +331,7 @@ class EnvCore(Observer):
         every = idx.size == self.num_envs  # idx is then arange(N): slices, no gathers
         if self._compiled:
             assert at_dest is None  # the compiled step updates its own feasibility
-            kernels.feasible(idx, *self._sarena, *self._tarena)
+            kernels.feasible(idx, *self._kargs)
             return self._feas
         row = self._base + self._cur if every else self._base[idx] + self._cur[idx]
         gl = np.take(self._GL, row, axis=0)
@@ -432,24 +446,30 @@ class EnvCore(Observer):
         return rewards, term, trunc
 
     def _obs_buffers(self) -> tuple:
-        """``(k, arrays)``: step k of a pool of observation arrays (kernels.OBS) allocated at once (six
+        """``(k, arrays, squeezed)``: step k of a pool of observation arrays (kernels.OBS) allocated at once (six
         allocations a step were ~3 us of a ~35 us single-env step), never written again while handed out: a
         used-up pool (of the last two) is taken again, hot in the cache (the kernels write every entry of a
-        step), only once nothing else holds any of its arrays (its buffer's reference count is the pool's own)."""
+        step), only once nothing else holds any of its arrays (its buffer's reference count is the pool's own
+        and its cached views'). A step's views (and, at N = 1, the slot's: ``squeezed``, else None) are made
+        once per pool, on first use (twelve views a step were ~2.5 us of a single-env step)."""
         k, N, K = self._obs_k, self.num_envs, self.max_candidates
         if k == self._obs_steps:  # S: the steps in 4 MB (at most 256; 1 at N = 1024); 64 KB measured slower
-            pool = next((p for p in self._opools[::-1] if sys.getrefcount(p[0][0]) == p[2]), None)
+            pool = next((p for p in self._opools[::-1] if _pool_free(p)), None)
             if pool is None:
                 S = self._obs_steps = int(np.clip(2 ** 22 // (N * (K * (9 + 4 * self._nf) + 92)), 1, 256))
                 arena, views = kernels.arena(kernels.OBS, {
                     "cand": ((S, N, K), 0), "cm": ((S, N, K), 0), "cf": ((S, N, K, self._nf), 0),
                     "glob": ((S, N, len(GLOBAL_NAMES)), 0), "pos": ((S, N, 3), 0), "err": ((S, N, 2), 0)})
-                pool = (arena, tuple(views.values()), sys.getrefcount(arena[0]))
+                pool = (arena, tuple(views.values()), sys.getrefcount(arena[0]), [None] * S, [0])
             self._opools = [p for p in self._opools if p is not pool][-1:] + [pool]
-            self._oarena, self._opool, k = pool[0], pool[1], 0
+            self._oarena, self._opool, self._ocache, self._onviews, k = pool[0], pool[1], pool[3], pool[4], 0
         self._obs_k = k + 1
-        c, m, f, g, p, e = self._opool
-        return k, (c[k], m[k], f[k], g[k], p[k], e[k])
+        hit = self._ocache[k]
+        if hit is None:
+            out = tuple(a[k] for a in self._opool)
+            hit = self._ocache[k] = (out, tuple(a[0] for a in out) if N == 1 else None)
+            self._onviews[0] += 12 if N == 1 else 6
+        return k, hit[0], hit[1]
 
     def _advance_compiled(self, act, j, reset_idx):
         """:meth:`_advance` in :func:`uavgbs_env.kernels.step` (the slots reset here are not
@@ -460,13 +480,20 @@ class EnvCore(Observer):
                 raise ArgumentError(self._why_invalid(int(act[bad[0]]), int(j[bad[0]])))
         if reset_idx is not None and reset_idx.size:
             self._reset_slots(reset_idx, feasible=False)
-        k, out = self._obs_buffers()
-        while (rc := kernels.step(act, j, *self._sarena, *self._tarena, *self._oarena, k)) < 0:
+        k, out, out0 = self._obs_buffers()
+        while (rc := kernels.step(act, j, *self._kargs, *self._oarena, k)) < 0:
             for e in np.flatnonzero(self._need).tolist():  # a failure to draw from an empty buffer
                 self._draws.refill(e)
             self._need[:] = False
-        self._pending = out
-        if rc & 1 or self.full_info:  # some moved slot failed a correction (1); -1 ids: invalid actions (2)
+        self._pending = (out, out0)
+        if act.size == 1:  # the scalar env's step: _move_infos without arrays
+            x = self._mid.item(0)
+            if x >= 0:
+                if self.full_info:
+                    self._routes[act.item(0)].append(x)
+                if rc & 1:
+                    self._failed_ids[act.item(0)].append(x)
+        elif rc & 1 or self.full_info:  # some moved slot failed a correction (1); -1 ids: invalid actions (2)
             mid, fl = self._mid[:act.size], self._fl[:act.size]
             self._move_infos(act, mid, fl > 0 if rc & 1 else None)
         return self._rew, self._term, self._trunc

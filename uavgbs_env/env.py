@@ -354,14 +354,10 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
         if start_route is not None:
             core._start_from(0, [int(j) for j in start_route], branch, "reset(options={'start_route': ...})")
         core._update_feasible(idx)
-        obs = self._unbatch(core._observe())
+        obs = core._observe(True)
         if self.render_mode == "human":
             self.render()
         return obs, self._info()
-
-    @staticmethod
-    def _unbatch(obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        return {k: v[0] for k, v in obs.items()}
 
     def flight_state(self) -> FlightState:
         """The UAV's state as the flight model's :class:`uavgbs_env.flight.FlightState`
@@ -381,12 +377,12 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
         core = self._core
         if core._done[0]:
             raise RuntimeError("step() called on a finished episode; call reset()")
-        j = node_index(action)
+        j = int(action) if type(action) in _INT_TYPES else node_index(action)
         if not 0 <= j < core.n:
             raise ArgumentError(f"action {j} out of range: expected a node index in 0..{core.n - 1}")
         self._j1[0] = j
         rewards, term, trunc = core._advance(self._slot0, self._j1)
-        obs = self._unbatch(core._observe())
+        obs = core._observe(True)
         if self.render_mode == "human":
             self.render()
         return obs, rewards.item(0), term.item(0), trunc.item(0), self._info()
@@ -461,6 +457,7 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
             self._renderer = None
 
 
+_INT_TYPES = frozenset({int, np.int64, np.int32, np.intp})  # node_index's fast path (bool is not int's type)
 _CORE_ATTRS = frozenset({"weights", "failures", "invalid_action", "observation_mode", "max_candidates",
                          "to_go_features", "candidate_order", "max_steps", "generator_config", "failure_penalty",
                          "mask_in_observation", "reliability_feature", "_params"})

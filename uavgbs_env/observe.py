@@ -36,9 +36,12 @@ class Observer:
     if TYPE_CHECKING:  # the other state and tables are EnvCore's
         def __getattr__(self, name: str) -> Any: ...
 
-    def _observe(self) -> dict[str, np.ndarray]:
+    def _observe(self, squeeze: bool = False) -> dict[str, np.ndarray]:
+        """Every slot's observation ((N, ...) arrays); ``squeeze`` (N = 1): the slot's own."""
         if self._compiled:
-            return self._observe_compiled()
+            return self._observe_compiled(squeeze)
+        if squeeze:
+            return {k: v[0] for k, v in self._observe().items()}
         N, K, D = self.num_envs, self.max_candidates, self.D
         f32 = np.float32
         pool, cur = self._pool, self._cur
@@ -142,22 +145,29 @@ class Observer:
             obs["action_mask"] = self.action_masks().view(np.int8)
         return {key: obs[key] for key in self._obs_keys}
 
-    def _observe_compiled(self) -> dict[str, np.ndarray]:
+    def _observe_compiled(self, squeeze: bool = False) -> dict[str, np.ndarray]:
         """The observation from :func:`uavgbs_env.kernels.observe` (or the step's, when it ran
         :func:`~uavgbs_env.kernels.step`), then numpy's log2 of planes 25 and 29."""
-        out = self._pending
+        pending = self._pending
         self._pending = None
-        if out is None:
-            k, out = self._obs_buffers()
-            kernels.observe(*self._sarena, *self._tarena, *self._oarena, k)
-        cand, cm, cf, glob, pos, err = out
+        if pending is None:
+            k, out, out0 = self._obs_buffers()
+            kernels.observe(*self._kargs, *self._oarena, k)
+        else:
+            out, out0 = pending
         if self.to_go_features:
             lg = self._lg
             np.log2(lg, out=lg)
-            kernels.log_scale(cf, lg)
-        obs = {"position": pos, "errors": err, "candidates": cand, "candidate_mask": cm, "candidate_features": cf,
-               "global": glob}
-        return self._complete(obs, (self._outi[0], *self._outf))
+            kernels.log_scale(out[2], lg)
+        fast = self.observation_mode == "compact" and not self.mask_in_observation  # nothing to add
+        cand, cm, cf, glob, pos, err = out0 if squeeze and fast else out
+        # the space's key order (gymnasium's Dict sorts them)
+        obs = {"candidate_features": cf, "candidate_mask": cm, "candidates": cand, "errors": err, "global": glob,
+               "position": pos}
+        if fast:
+            return obs
+        obs = self._complete(obs, (self._outi[0], *self._outf))
+        return {k: v[0] for k, v in obs.items()} if squeeze else obs
 
     def _to_go_fill(self, cf, node, cm, r, pool, dense) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Planes 21-29 of the candidate rows ``cf`` (``node``: their flat node indices);
