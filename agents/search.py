@@ -13,7 +13,7 @@ under every candidate (common random numbers), so candidates are compared on pai
 outcomes.
 
 The rule is lexicographic, as the closed-loop objective (success first, then length),
-and conservative: the network's own choice ``a0`` is kept unless a candidate beats it
+and conservative: the incumbent ``a0`` (the network's own choice, see below) is kept unless a candidate beats it
 significantly, on success (McNemar's paired sign: ``wins - losses >= z * sqrt(wins +
 losses)`` and at least ``min_wins`` more), or, at no loss of success in any rollout,
 on the mean length of the rollouts both reach B in (paired difference below ``-z``
@@ -31,6 +31,22 @@ Distributed Reinforcement Learning*, 2020): with exact values it is never worse 
 the base policy it rolls out (policy improvement); with sampled values the margin
 ``z`` keeps sampling noise from replacing the network's choice by chance.
 
+**Several base policies** (``bases``, Bertsekas' rollout with multiple heuristics): the
+continuations can also be flown by a ranking of the env's own over the candidate rows
+(:data:`RULES`; ``"safe"``, :func:`uavgbs_env.features.safe_keys`: B reachable without a
+problem station first, the fewest such stations to go, then the shortest relaxed
+length). A candidate's value is its best base's (most successes in the first quarter of
+the rollouts, then the shortest), and its later rollouts are flown by that base. Which
+bases an instance's searches use is decided once, at A: the first (the network) and each
+rule whose own flights from A reach B more often (4 x ``rollouts`` paired draws). A rule
+that is worse from A is never rolled out there: measured on the failure-heavy suite, a
+weaker base's continuations mislead the choice more than they help. The search is
+**fortified**: at the next state the incumbent is the move of the base whose
+continuation won the last move (it is added to the candidates if the network does not
+rank it among its ``top``), so a plan is followed until something beats it, not dropped
+for the network's choice. With one base (``bases=("net",)``) the search is the plain
+rollout of the network.
+
 Decisions are cached per true state (route and failed stations), and the rollout
 stream is seeded by that state, so the chosen move is a function of the state:
 episodes that share a prefix share its searches, and a run is reproducible.
@@ -45,12 +61,24 @@ from typing import Any
 import numpy as np
 import torch as th
 
+from uavgbs_env.features import relaxed_keys, safe_keys
 from uavgbs_env.instance import Instance
 
 from .policy import REQUIRED_KEYS, candidate_logits, ranked_candidates
 from .rollout import Agent
 
 U_FAIL = float(np.nextafter(1.0, 0.0))  # the largest uniform below 1: a problem station's correction fails
+
+# The base policies a continuation can be flown by: the network (greedy) or a ranking of the env's own
+# (uavgbs_env.features) over the candidate rows of the relaxed list (K = 64): its first candidate.
+# "to_go": relaxed_keys without failures, to_go_length_greedy's ranking; "safe": safe_keys.
+RULES: dict[str, Callable[[np.ndarray], tuple[np.ndarray, ...]]] = {
+    "to_go": lambda planes: relaxed_keys(planes, False),
+    "safe": safe_keys,
+}
+BASES = ("net", *RULES)
+DEFAULT_BASES = ("net", "safe")  # the network, and the one ranking its features do not make it follow
+_RULE_ENV = {"max_candidates": 64, "to_go_features": True, "candidate_order": "relaxed", "reliability_feature": False}
 
 
 class RolloutSearch:
@@ -60,28 +88,33 @@ class RolloutSearch:
     misses with more than one candidate)."""
 
     def __init__(self, agent: Agent, top: int = 8, rollouts: int = 64, z: float = 2.0, min_wins: int = 2,
-                 seed: int = 0) -> None:
+                 seed: int = 0, bases: tuple[str, ...] = DEFAULT_BASES) -> None:
         if top < 1 or rollouts < 1:
             raise ValueError(f"top={top}, rollouts={rollouts}: both must be >= 1")
+        if not bases or any(b not in BASES for b in bases):
+            raise ValueError(f"bases={bases!r}: expected some of {BASES}")
         self.agent, self.top, self.rollouts, self.z, self.min_wins, self.seed = agent, top, rollouts, z, min_wins, seed
+        self.bases = tuple(bases)
         self.searches = 0
-        self._cache: dict[tuple, int] = {}
-        self._venvs: dict[tuple[int, int, bool], Any] = {}
+        self._cache: dict[tuple, tuple[int, int]] = {}  # state -> (move, index of the base that won it)
+        self._venvs: dict[tuple[int, int, bool, bool], Any] = {}
         self._instance: Instance | None = None
+        self._active: dict[bool, tuple[int, ...]] = {}  # failures -> the bases this instance's searches use
 
     def _reset(self, instance: Instance) -> None:
         """Another instance: its own cache and batched envs."""
         for v in self._venvs.values():
             v.close()
-        self._venvs, self._cache, self._instance = {}, {}, instance
+        self._venvs, self._cache, self._instance, self._active = {}, {}, instance, {}
 
-    def _venv(self, instance: Instance, N: int, failures: bool):
+    def _venv(self, instance: Instance, N: int, failures: bool, base: str = "net"):
         from uavgbs_env.vector_env import UAVGBSVectorEnv
 
-        key = (id(instance), N, failures)
+        key = (id(instance), N, failures, base == "net")
         if key not in self._venvs:
+            kw = self.agent.env_kwargs if base == "net" else _RULE_ENV
             self._venvs[key] = UAVGBSVectorEnv(num_envs=N, instance=instance, failures=failures,
-                                               observation="compact", full_info=False, **self.agent.env_kwargs)
+                                               observation="compact", full_info=False, **kw)
         return self._venvs[key]
 
     def choose(self, instance: Instance, route: list[int], failed: list[int], obs: dict[str, np.ndarray],
@@ -93,34 +126,84 @@ class RolloutSearch:
         key = (tuple(route), tuple(sorted(failed)), failures)
         hit = self._cache.get(key)
         if hit is not None:
-            return hit
+            return hit[0]
+        # fortified: the base whose continuation won the last move is the incumbent here (its move first)
+        last = route[-1]
+        parent = self._cache.get((key[0][:-1], tuple(f for f in key[1] if f != last), failures))
+        inc = parent[1] if parent is not None else 0
         order = ranked_candidates(self.agent.policy, obs)
         if not order:
             raise ValueError("no feasible candidate in this observation")
         cands = order[: self.top]
-        choice = cands[0] if len(cands) == 1 else self._search(instance, route, failed, cands, failures, key)
-        self._cache[key] = choice
-        return choice
+        if inc:
+            m = self._move(instance, route, failed, failures, self.bases[inc])
+            cands = [m] + [c for c in cands if c != m]
+        active = self.active_bases(instance, failures)
+        hit = ((cands[0], inc) if len(cands) == 1 else
+               self._search(instance, route, failed, cands, failures, key, active))
+        self._cache[key] = hit
+        return hit[0]
+
+    def active_bases(self, instance: Instance, failures: bool) -> tuple[int, ...]:
+        """The bases (indices into ``bases``) this instance's searches roll out: the first, and each other
+        one whose own flights from A reach B more often than the first's (4 x ``rollouts`` paired draws;
+        failures off: a better plan key), decided once per instance."""
+        hit = self._active.get(failures)
+        if hit is None:
+            A, key = [instance.start], ((instance.start,), (), failures, "bases")
+            M = 4 * self.rollouts if failures else 1
+            runs = [self.continuations(instance, A, [], [self._move(instance, A, [], failures, b)], M, failures, key,
+                                       base=b) for b in self.bases]
+            if failures:
+                hit = (0, *(b for b in range(1, len(runs)) if runs[b][0].sum() > runs[0][0].sum()))
+            else:
+                plan = [(not r[0][0], r[1][0], r[2][0]) for r in runs]
+                hit = (0, *(b for b in range(1, len(runs)) if plan[b] < plan[0]))
+            self._active[failures] = hit
+        return hit
+
+    def _move(self, instance: Instance, route: list[int], failed: list[int], failures: bool, base: str) -> int:
+        """The move of the base ``base`` at the true state (the route replayed in its env)."""
+        venv = self._venv(instance, 1, failures, base)
+        u = np.zeros((1, instance.n))
+        u[:, failed] = U_FAIL
+        obs, _ = venv.reset(seed=0, options={"failure_draws": u} if failures else None)
+        for j in route[1:]:
+            obs = venv.step(np.array([j]))[0]
+        rows = np.zeros(1, np.int64)
+        return int((self._greedy(obs, rows) if base == "net" else _rule(obs, rows, base))[0])
 
     def _search(self, instance: Instance, route: list[int], failed: list[int], cands: list[int], failures: bool,
-                key: tuple) -> int:
+                key: tuple, active: tuple[int, ...]) -> tuple[int, int]:
+        """The move among ``cands`` (the incumbent first) and the base that won it."""
         self.searches += 1
         C = len(cands)
-        if not failures:  # deterministic: one continuation each, and the plan's own order: reach B, fewest, shortest
-            ok, count, length = self.continuations(instance, route, failed, cands, 1, False, key)
-            keys = [(not ok[c], count[c], length[c]) for c in range(C)]
-            best = min(range(C), key=lambda c: (keys[c], c))
-            return cands[best] if keys[best] < keys[0] else cands[0]
+        if not failures:  # deterministic: one continuation per candidate and base, the plan's order: reach B, fewest, shortest
+            runs = [(b, self.continuations(instance, route, failed, cands, 1, False, key, base=self.bases[b]))
+                    for b in active]
+            keys = [min(((not ok[c], count[c], length[c]), b) for b, (ok, count, length) in runs) for c in range(C)]
+            best = min(range(C), key=lambda c: (keys[c][0], c))
+            best = best if keys[best][0] < keys[0][0] else 0
+            return cands[best], keys[best][1]
         M, M1 = self.rollouts, max(1, self.rollouts // 4)
         u = self._stream(key, M, instance.n)
-        ok, _, length = (x.reshape(C, M1) for x in self.continuations(instance, route, failed, cands, M1, True, key,
-                                                                      u=u[:M1]))
+        # a quarter of the rollouts of every candidate under every base; a candidate is then its best base's
+        first = {b: [x.reshape(C, M1) for x in self.continuations(instance, route, failed, cands, M1, True, key,
+                                                                 u=u[:M1], base=self.bases[b])] for b in active}
+        pick = [max(active, key=lambda b: _score(first[b][0][c], first[b][2][c])) for c in range(C)]
+        ok = np.stack([first[pick[c]][0][c] for c in range(C)])
+        length = np.stack([first[pick[c]][2][c] for c in range(C)])
         keep = [0] + [c for c in range(1, C) if self._promising(ok[c], length[c], ok[0], length[0])]
         if len(keep) == 1:
-            return cands[0]
-        if M > M1:  # the survivors' remaining rollouts, on the same draws for each of them
-            ok2, _, len2 = (x.reshape(len(keep), M - M1) for x in self.continuations(
-                instance, route, failed, [cands[c] for c in keep], M - M1, True, key, u=u[M1:]))
+            return cands[0], pick[0]
+        if M > M1:  # the survivors' remaining rollouts under their bases, on the same draws for each of them
+            ok2, len2 = np.zeros((len(keep), M - M1), bool), np.zeros((len(keep), M - M1))
+            for b in sorted({pick[c] for c in keep}):
+                rows = [i for i, c in enumerate(keep) if pick[c] == b]
+                o, _, ln = (x.reshape(len(rows), M - M1) for x in self.continuations(
+                    instance, route, failed, [cands[keep[i]] for i in rows], M - M1, True, key, u=u[M1:],
+                    base=self.bases[b]))
+                ok2[rows], len2[rows] = o, ln
             ok = np.concatenate([ok[keep], ok2], axis=1)
             length = np.concatenate([length[keep], len2], axis=1)
         else:
@@ -129,7 +212,7 @@ class RolloutSearch:
         for c in range(1, len(keep)):
             if self._better(ok[c], length[c], ok[best], length[best]):
                 best = c
-        return cands[keep[best]]
+        return cands[keep[best]], pick[keep[best]]
 
     @staticmethod
     def _promising(ok_c, len_c, ok_b, len_b) -> bool:
@@ -163,13 +246,14 @@ class RolloutSearch:
         return np.random.default_rng([self.seed, zlib.crc32(repr(key).encode())]).random((M, n))
 
     def continuations(self, instance: Instance, route: list[int], failed: list[int], cands: list[int], M: int,
-                      failures: bool, key: tuple, u: np.ndarray | None = None) -> tuple[np.ndarray, ...]:
+                      failures: bool, key: tuple, u: np.ndarray | None = None, base: str = "net") -> tuple[np.ndarray, ...]:
         """Success flags, station counts and lengths (metres) of ``M`` continuations per candidate,
-        candidate-major (slot ``c * M + m``: candidate ``c``, draws ``m``); ``u`` (M, n): the
-        draws of the stations not visited yet (default: the search's stream seeded by ``key``)."""
+        candidate-major (slot ``c * M + m``: candidate ``c``, draws ``m``), flown by ``base`` (of
+        :data:`BASES`); ``u`` (M, n): the draws of the stations not visited yet (default: the
+        search's stream seeded by ``key``)."""
         C, n = len(cands), instance.n
         N = C * M
-        venv = self._venv(instance, N, failures)
+        venv = self._venv(instance, N, failures, base)
         opts: dict[str, Any] = {}
         if failures:
             u = np.array(self._stream(key, M, n) if u is None else u, dtype=float).reshape(M, n)  # a copy: the visited stations' outcomes are forced below
@@ -185,7 +269,8 @@ class RolloutSearch:
                 actions = forced[t]
             else:
                 actions = np.zeros(N, dtype=np.int64)
-                actions[live] = self._greedy(obs, np.flatnonzero(live))
+                rows = np.flatnonzero(live)
+                actions[live] = self._greedy(obs, rows) if base == "net" else _rule(obs, rows, base)
             obs, _, term, trunc, info = venv.step(actions)
             end = (term | trunc) & live
             ok[end] = info["is_success"][end]
@@ -208,6 +293,19 @@ class RolloutSearch:
         sel = rows[first]
         logits, idx, _ = candidate_logits(self.agent.policy, {k: obs[k][sel] for k in REQUIRED_KEYS})
         return idx.gather(1, th.argmax(logits, dim=1)[:, None]).squeeze(1).numpy()[inverse.ravel()]
+
+
+def _score(ok: np.ndarray, length: np.ndarray) -> tuple[int, float]:
+    """A base's rollouts of one candidate, larger is better: successes, then the shorter mean length of them."""
+    return int(ok.sum()), -float(length[ok].mean()) if ok.any() else 0.0
+
+
+def _rule(obs: dict[str, np.ndarray], rows: np.ndarray, base: str) -> np.ndarray:
+    """The node :data:`RULES`' ``base`` ranks first among each of ``rows``' candidates."""
+    cm = obs["candidate_mask"][rows] == 0
+    keys = RULES[base](np.moveaxis(obs["candidate_features"][rows], -1, 0))
+    first = np.lexsort((*keys, cm), axis=-1)[:, 0]  # the empty places last
+    return obs["candidates"][rows, first]
 
 
 def fly_with_search(search: RolloutSearch, instance: Instance, u: np.ndarray | None, env=None,

@@ -81,3 +81,68 @@ def test_agent_search_spec():
         make_runner("agent+search:pretrained")
     with pytest.raises(ValueError):
         RolloutSearch(r.agent, top=0)
+
+
+def test_rule_bases_are_the_envs_rankings():
+    """The continuation rules rank the env's own candidate rows: "to_go" is the relaxed order's
+    ranking without failures (its first candidate), "safe" never picks a node after which B needs
+    a problem station when some candidate does not."""
+    import numpy as np
+
+    from agents.search import _rule
+    from uavgbs_env.features import FEATURE_NAMES
+    from uavgbs_env.vector_env import UAVGBSVectorEnv
+
+    inst = get_suite("failure-heavy").instance(8)
+    rows = np.arange(16)
+    rng = np.random.default_rng(0)
+    sd = FEATURE_NAMES.index("safe_dead_end")
+    for failures in (False, True):
+        env = UAVGBSVectorEnv(num_envs=16, instance=inst, failures=failures, candidate_order="relaxed",
+                              max_candidates=64, full_info=False)
+        obs, _ = env.reset(seed=0)
+        checked = 0
+        for _ in range(12):
+            live = obs["candidate_mask"].any(axis=1)
+            if not failures:
+                assert np.array_equal(_rule(obs, rows, "to_go")[live], obs["candidates"][live, 0])
+            pick = _rule(obs, rows, "safe")
+            for e in np.flatnonzero(live):
+                real = obs["candidate_mask"][e] > 0
+                safe_dead = obs["candidate_features"][e, real, sd]
+                at = np.flatnonzero(obs["candidates"][e, real] == pick[e])[0]
+                assert safe_dead[at] == safe_dead.min() or obs["candidate_features"][e, real, 7][at] == 1  # or B
+                checked += 1
+            m = env.action_masks()
+            obs = env.step(np.array([rng.choice(np.flatnonzero(r)) if r.any() else 0 for r in m]))[0]
+        assert checked > 50
+
+
+def test_bases_are_chosen_at_a_and_the_winning_base_is_followed(agent, monkeypatch):
+    """The safe ranking is rolled out only where it beats the network from A (suite instance 8: it
+    does, 0.61 against 0.30 from A; instance 4: it does not), and after a move it won, its next move
+    is the incumbent (first) of the next search."""
+    suite = get_suite("failure-heavy")
+    s = RolloutSearch(agent)
+    assert s.active_bases(suite.instance(4), True) == (0,)
+    inst = suite.instance(8)
+    s = RolloutSearch(agent)
+    assert s.active_bases(inst, True) == (0, 1)
+    assert RolloutSearch(agent, bases=("net",)).active_bases(inst, True) == (0,)
+    seen = []
+    real = RolloutSearch._search
+
+    def spy(self, instance, route, failed, cands, failures, key, active):
+        out = real(self, instance, route, failed, cands, failures, key, active)
+        seen.append((list(route), list(failed), cands, out))
+        return out
+
+    monkeypatch.setattr(RolloutSearch, "_search", spy)
+    for x in failure_draws(inst, 3, 0):
+        fly_with_search(s, inst, x)
+    followed = 0
+    for (route, _f, _, (move, base)), (route2, failed2, cands2, _) in zip(seen, seen[1:]):
+        if base == 1 and route2 == route + [move]:
+            assert cands2[0] == s._move(inst, route2, failed2, True, "safe")
+            followed += 1
+    assert followed >= 1

@@ -125,6 +125,7 @@ OBS_BOUND = 1000.0
 _F = {name: k for k, name in enumerate(FEATURE_NAMES)}
 _F_LEN, _F_TO_GO, _F_DEAD, _F_IS_B = _F["to_go_length"], _F["to_go"], _F["dead_end"], _F["is_b"]
 _F_ROBUST = _F["robust_length"]
+_F_SAFE, _F_SAFE_DEAD = _F["safe_to_go"], _F["safe_dead_end"]
 
 CANDIDATE_ORDERS = ("relaxed", "b")  # "b": closest to B first; "distance" is read as "b"
 
@@ -145,6 +146,14 @@ def relaxed_keys(planes: np.ndarray, failures: bool) -> tuple[np.ndarray, ...]:
     if failures:
         keys += (planes[_F_ROBUST],)
     return (*keys, np.float32(1.0) - planes[_F_IS_B])
+
+
+def safe_keys(planes: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Sort keys as :func:`relaxed_keys`' for the failure-averse ranking: B first, then the nodes
+    after which B stays reachable without a problem station (``safe_dead_end`` last), the fewest
+    ``safe_to_go``, the shortest ``to_go_length``. No built-in heuristic flies it; the decision-time
+    search (:mod:`agents.search`) rolls it out as one of its continuations."""
+    return planes[_F_LEN], planes[_F_SAFE], planes[_F_SAFE_DEAD], np.float32(1.0) - planes[_F_IS_B]
 
 
 COMPACT_KEYS = ("position", "errors", "candidates", "candidate_mask", "candidate_features", "global")
