@@ -61,7 +61,7 @@ from typing import Any
 import numpy as np
 import torch as th
 
-from uavgbs_env.features import relaxed_keys, safe_keys
+from uavgbs_env.features import safe_keys
 from uavgbs_env.instance import Instance
 
 from .policy import REQUIRED_KEYS, candidate_logits, ranked_candidates
@@ -70,14 +70,12 @@ from .rollout import Agent
 U_FAIL = float(np.nextafter(1.0, 0.0))  # the largest uniform below 1: a problem station's correction fails
 
 # The base policies a continuation can be flown by: the network (greedy) or a ranking of the env's own
-# (uavgbs_env.features) over the candidate rows of the relaxed list (K = 64): its first candidate.
-# "to_go": relaxed_keys without failures, to_go_length_greedy's ranking; "safe": safe_keys.
-RULES: dict[str, Callable[[np.ndarray], tuple[np.ndarray, ...]]] = {
-    "to_go": lambda planes: relaxed_keys(planes, False),
-    "safe": safe_keys,
-}
+# (uavgbs_env.features) over the candidate rows of the relaxed list (K = 64), its first candidate: "safe",
+# safe_keys. (to_go_length_greedy's ranking, relaxed_keys without failures, was tried as a third base: the search
+# then reached B less often on failure-heavy suite instance 9, 0.72-0.76 against 0.80-0.82 in 100 episodes; the
+# network already flies robust_length_greedy's.)
+RULES: dict[str, Callable[[np.ndarray], tuple[np.ndarray, ...]]] = {"safe": safe_keys}
 BASES = ("net", *RULES)
-DEFAULT_BASES = ("net", "safe")  # the network, and the one ranking its features do not make it follow
 _RULE_ENV = {"max_candidates": 64, "to_go_features": True, "candidate_order": "relaxed", "reliability_feature": False}
 
 
@@ -88,7 +86,7 @@ class RolloutSearch:
     misses with more than one candidate)."""
 
     def __init__(self, agent: Agent, top: int = 8, rollouts: int = 64, z: float = 2.0, min_wins: int = 2,
-                 seed: int = 0, bases: tuple[str, ...] = DEFAULT_BASES) -> None:
+                 seed: int = 0, bases: tuple[str, ...] = BASES) -> None:
         if top < 1 or rollouts < 1:
             raise ValueError(f"top={top}, rollouts={rollouts}: both must be >= 1")
         if not bases or any(b not in BASES for b in bases):

@@ -83,10 +83,9 @@ def test_agent_search_spec():
         RolloutSearch(r.agent, top=0)
 
 
-def test_rule_bases_are_the_envs_rankings():
-    """The continuation rules rank the env's own candidate rows: "to_go" is the relaxed order's
-    ranking without failures (its first candidate), "safe" never picks a node after which B needs
-    a problem station when some candidate does not."""
+def test_safe_base_is_the_envs_ranking():
+    """The continuation rule ranks the env's own candidate rows: "safe" never picks a node after
+    which B needs a problem station when some candidate does not (or B)."""
     import numpy as np
 
     from agents.search import _rule
@@ -104,8 +103,6 @@ def test_rule_bases_are_the_envs_rankings():
         checked = 0
         for _ in range(12):
             live = obs["candidate_mask"].any(axis=1)
-            if not failures:
-                assert np.array_equal(_rule(obs, rows, "to_go")[live], obs["candidates"][live, 0])
             pick = _rule(obs, rows, "safe")
             for e in np.flatnonzero(live):
                 real = obs["candidate_mask"][e] > 0
