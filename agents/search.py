@@ -71,9 +71,8 @@ U_FAIL = float(np.nextafter(1.0, 0.0))  # the largest uniform below 1: a problem
 
 # The base policies a continuation can be flown by: the network (greedy) or a ranking of the env's own
 # (uavgbs_env.features) over the candidate rows of the relaxed list (K = 64), its first candidate: "safe",
-# safe_keys. (to_go_length_greedy's ranking, relaxed_keys without failures, was tried as a third base: the search
-# then reached B less often on failure-heavy suite instance 9, 0.72-0.76 against 0.80-0.82 in 100 episodes; the
-# network already flies robust_length_greedy's.)
+# safe_keys. (The network already flies robust_length_greedy's ranking; to_go_length_greedy's, tried as a third
+# base in development, did not help on the failure-heavy suite.)
 RULES: dict[str, Callable[[np.ndarray], tuple[np.ndarray, ...]]] = {"safe": safe_keys}
 BASES = ("net", *RULES)
 _RULE_ENV = {"max_candidates": 64, "to_go_features": True, "candidate_order": "relaxed", "reliability_feature": False}
