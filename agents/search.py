@@ -39,7 +39,7 @@ length). A candidate's value is its best base's (most successes in the first qua
 the rollouts, then the shortest), and its later rollouts are flown by that base. Which
 bases an instance's searches use is decided once, at A: the first (the network) and each
 rule whose own flights from A reach B more often (4 x ``rollouts`` paired draws). A rule
-that is worse from A is never rolled out there: measured on the failure-heavy suite, a
+that is worse from A is never rolled out there: in development, on a failure-heavy suite instance, a
 weaker base's continuations mislead the choice more than they help. The search is
 **fortified**: at the next state the incumbent is the move of the base whose
 continuation won the last move (it is added to the candidates if the network does not
