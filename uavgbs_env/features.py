@@ -149,11 +149,13 @@ def relaxed_keys(planes: np.ndarray, failures: bool) -> tuple[np.ndarray, ...]:
 
 
 def safe_keys(planes: np.ndarray) -> tuple[np.ndarray, ...]:
-    """Sort keys as :func:`relaxed_keys`' for the failure-averse ranking: B first, then the nodes
-    after which B stays reachable without a problem station (``safe_dead_end`` last), the fewest
-    ``safe_to_go``, the shortest ``to_go_length``. No built-in heuristic flies it; the decision-time
-    search (:mod:`agents.search`) rolls it out as one of its continuations."""
-    return planes[_F_LEN], planes[_F_SAFE], planes[_F_SAFE_DEAD], np.float32(1.0) - planes[_F_IS_B]
+    """Sort keys as :func:`relaxed_keys`' for the failure-averse ranking: B first, the proven dead
+    ends last, then the nodes after which B stays reachable without a problem station
+    (``safe_dead_end`` last), the fewest ``safe_to_go``, the shortest ``to_go_length``. No built-in
+    heuristic flies it; the decision-time search (:mod:`agents.search`) rolls it out as one of its
+    continuations."""
+    return (planes[_F_LEN], planes[_F_SAFE], planes[_F_SAFE_DEAD], planes[_F_DEAD],
+            np.float32(1.0) - planes[_F_IS_B])
 
 
 COMPACT_KEYS = ("position", "errors", "candidates", "candidate_mask", "candidate_features", "global")
