@@ -305,6 +305,17 @@ def _rule(obs: dict[str, np.ndarray], rows: np.ndarray, base: str) -> np.ndarray
     return obs["candidates"][rows, first]
 
 
+class SafeRanking:
+    """The failure-averse ranking alone (:func:`uavgbs_env.features.safe_keys`, the search's rule base) as a
+    leaderboard policy (``act(obs, info)`` on the compact observation, whose default candidate list is the
+    relaxed one the search's rule env reads): ``uavgbs benchmark --policies agents.search:SafeRanking``."""
+
+    observation = "compact"
+
+    def act(self, obs: dict[str, np.ndarray], info: dict[str, Any]) -> int:
+        return int(_rule({k: v[None] for k, v in obs.items()}, np.zeros(1, np.int64), "safe")[0])
+
+
 def fly_with_search(search: RolloutSearch, instance: Instance, u: np.ndarray | None, env=None,
                     on_move: Callable[[list[int], list[int], dict[str, np.ndarray], int], None] | None = None):
     """One episode of the agent with decision-time search at every move (failures from ``u`` as

@@ -143,3 +143,24 @@ def test_bases_are_chosen_at_a_and_the_winning_base_is_followed(agent, monkeypat
             assert cands2[0] == s._move(inst, route2, failed2, True, "safe")
             followed += 1
     assert followed >= 1
+
+
+def test_safe_ranking_policy_flies_the_search_rule(agent):
+    """agents.search:SafeRanking (a leaderboard policy, in the scalar env the leaderboard drives) flies
+    the episodes the search's rule base flies from A in the batched env, draw for draw."""
+    import numpy as np
+
+    from agents.search import SafeRanking
+    from uavgbs.policies import make_runner
+
+    inst = get_suite("failure-heavy").instance(8)
+    u = failure_draws(inst, 24, 0)
+    runner = make_runner("agents.search:SafeRanking")
+    assert isinstance(runner.policy, SafeRanking)
+    eps = [runner.fly(inst, x) for x in u]
+    s = RolloutSearch(agent)
+    A = [inst.start]
+    ok, _, _ = s.continuations(inst, A, [], [s._move(inst, A, [], True, "safe")], len(u), True, ("t",), u=u,
+                               base="safe")
+    assert np.array_equal(ok, [e.success for e in eps])
+    assert 0 < ok.sum() < len(u)  # both outcomes occur
