@@ -33,9 +33,9 @@ the base policy it rolls out (policy improvement); with sampled values the margi
 
 **Several base policies** (``bases``, Bertsekas' rollout with multiple heuristics): the
 continuations can also be flown by a ranking of the env's own over the candidate rows
-(:data:`RULES`; ``"safe"``, :func:`uavgbs_env.features.safe_keys`: B reachable without a
-problem station first, the fewest such stations to go, then the shortest relaxed
-length). A candidate's value is its best base's (most successes in the first quarter of
+(:data:`RULES`; ``"safe"``, :func:`uavgbs_env.features.safe_keys`: B first, proven dead ends
+last, then B reachable without a problem station, the fewest such stations to go, the
+shortest relaxed length). A candidate's value is its best base's (most successes in the first quarter of
 the rollouts, then the shortest), and its later rollouts are flown by that base. Which
 bases an instance's searches use is decided once, at A: the first (the network) and each
 rule whose own flights from A reach B more often (4 x ``rollouts`` paired draws). A rule
