@@ -162,8 +162,7 @@ class RolloutSearch:
     def _move(self, instance: Instance, route: list[int], failed: list[int], failures: bool, base: str) -> int:
         """The move of the base ``base`` at the true state (the route replayed in its env)."""
         venv = self._venv(instance, 1, failures, base)
-        u = np.zeros((1, instance.n))
-        u[:, failed] = U_FAIL
+        u = _true_state_draws(np.zeros((1, instance.n)), route, failed)
         obs, _ = venv.reset(seed=0, options={"failure_draws": u} if failures else None)
         for j in route[1:]:
             obs = venv.step(np.array([j]))[0]
@@ -253,9 +252,7 @@ class RolloutSearch:
         venv = self._venv(instance, N, failures, base)
         opts: dict[str, Any] = {}
         if failures:
-            u = np.array(self._stream(key, M, n) if u is None else u, dtype=float).reshape(M, n)  # a copy: the visited stations' outcomes are forced below
-            u[:, route] = 0.0
-            u[:, failed] = U_FAIL
+            u = _true_state_draws(np.reshape(self._stream(key, M, n) if u is None else u, (M, n)), route, failed)
             opts["failure_draws"] = np.tile(u, (C, 1))
         obs, _ = venv.reset(seed=0, options=opts or None)
         live = np.ones(N, dtype=bool)
@@ -290,6 +287,15 @@ class RolloutSearch:
         sel = rows[first]
         logits, idx, _ = candidate_logits(self.agent.policy, {k: obs[k][sel] for k in REQUIRED_KEYS})
         return idx.gather(1, th.argmax(logits, dim=1)[:, None]).squeeze(1).numpy()[inverse.ravel()]
+
+
+def _true_state_draws(u: np.ndarray, route: list[int], failed: list[int]) -> np.ndarray:
+    """A copy of the draws ``u`` (M, n) with the true state's outcomes forced: the route's corrections held
+    (``u = 0``), those at ``failed`` failed (:data:`U_FAIL`)."""
+    u = np.array(u, dtype=float)
+    u[:, route] = 0.0
+    u[:, failed] = U_FAIL
+    return u
 
 
 def _score(ok: np.ndarray, length: np.ndarray) -> tuple[int, float]:

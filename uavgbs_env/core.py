@@ -46,12 +46,14 @@ R_NONE, R_SUCCESS, R_DEAD, R_MAXSTEPS, R_INVALID = 0, 1, 2, 4, 8
 def _pool_free(pool: tuple) -> bool:
     """Whether nothing but the pool holds an observation pool's buffer (a view made from it) or its cached
     views (the observations handed out)."""
+    cached = 0  # each cached view holds the buffer once
     for hit in pool[3]:
         for views in hit or ():
             for a in views or ():
                 if sys.getrefcount(a) > 3:  # the cache's tuple, ``a`` and the call's argument
                     return False
-    return sys.getrefcount(pool[0][0]) == pool[2] + pool[4][0]
+                cached += 1
+    return sys.getrefcount(pool[0][0]) == pool[2] + cached
 
 
 class EnvCore(Observer):
@@ -80,6 +82,7 @@ class EnvCore(Observer):
         self.generator_config = cfg.generator_config
         self._params = cfg.params
         self.mask_in_observation = cfg.mask_in_observation
+        self._obs_plain = cfg.observation_mode == "compact" and not cfg.mask_in_observation  # nothing to add
         self.reliability_feature = cfg.reliability_feature
         self._nf = F + cfg.reliability_feature  # feature columns (fail_prob last, Observer reads _nf)
         # a spaces.Dict at run time; gymnasium types Dict as Space[dict[str, Space]], so no isinstance narrowing
@@ -141,8 +144,6 @@ class EnvCore(Observer):
             "_base": ((N,), 0), "_pool": ((N,), 0), "_pos01": ((R, 3), 0), "_ids": ((P, n), 0),
             "_kcfg": ((10,), 0), "_kcfgf": ((6,), 0)})  # the kernels' settings (_set_max_steps)
         self.__dict__.update(views)
-        if hasattr(self, "_sarena"):
-            self._kargs = (*self._sarena, *self._tarena)
         self._set_max_steps(self.max_steps)
         self._pool[:] = np.arange(N) if P > 1 else 0
         self._base[:] = self._pool * n
@@ -281,7 +282,7 @@ class EnvCore(Observer):
                 v[tuple(slice(0, x) for x in old[name].shape)] = old[name]
         self.__dict__.update(views)
         self._draws.buf, self._draws.ptr = self._dbuf, self._dptr
-        self._kargs = (*self._sarena, *self._tarena)  # the kernels' state and table arguments
+        self._kargs = (*self._sarena, *self._tarena)  # the kernels' arguments (_widen calls this after _alloc_pool)
 
     def _init_state(self) -> None:
         N = self.num_envs
@@ -460,15 +461,14 @@ class EnvCore(Observer):
                 arena, views = kernels.arena(kernels.OBS, {
                     "cand": ((S, N, K), 0), "cm": ((S, N, K), 0), "cf": ((S, N, K, self._nf), 0),
                     "glob": ((S, N, len(GLOBAL_NAMES)), 0), "pos": ((S, N, 3), 0), "err": ((S, N, 2), 0)})
-                pool = (arena, tuple(views.values()), sys.getrefcount(arena[0]), [None] * S, [0])
+                pool = (arena, tuple(views.values()), sys.getrefcount(arena[0]), [None] * S)
             self._opools = [p for p in self._opools if p is not pool][-1:] + [pool]
-            self._oarena, self._opool, self._ocache, self._onviews, k = pool[0], pool[1], pool[3], pool[4], 0
+            self._oarena, self._opool, self._ocache, k = pool[0], pool[1], pool[3], 0
         self._obs_k = k + 1
         hit = self._ocache[k]
         if hit is None:
             out = tuple(a[k] for a in self._opool)
             hit = self._ocache[k] = (out, tuple(a[0] for a in out) if N == 1 else None)
-            self._onviews[0] += 12 if N == 1 else 6
         return k, hit[0], hit[1]
 
     def _advance_compiled(self, act, j, reset_idx):

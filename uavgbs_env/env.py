@@ -377,7 +377,7 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
         core = self._core
         if core._done[0]:
             raise RuntimeError("step() called on a finished episode; call reset()")
-        j = int(action) if type(action) in _INT_TYPES else node_index(action)
+        j = node_index(action)
         if not 0 <= j < core.n:
             raise ArgumentError(f"action {j} out of range: expected a node index in 0..{core.n - 1}")
         self._j1[0] = j
@@ -457,7 +457,6 @@ class UAVGBSEnv(gym.Env[dict[str, np.ndarray], int]):
             self._renderer = None
 
 
-_INT_TYPES = frozenset({int, np.int64, np.int32, np.intp})  # node_index's fast path (bool is not int's type)
 _CORE_ATTRS = frozenset({"weights", "failures", "invalid_action", "observation_mode", "max_candidates",
                          "to_go_features", "candidate_order", "max_steps", "generator_config", "failure_penalty",
                          "mask_in_observation", "reliability_feature", "_params"})

@@ -373,10 +373,15 @@ class _Draws:
         return u
 
 
+_INT_TYPES = frozenset({int, np.int64, np.int32, np.intp})
+
+
 def node_index(action) -> int:
     """The action as an int: integer types only (a Python/NumPy int or a 0-d / one-element
     integer array); a bool, a float such as 1.5, a string or anything else is an
     :class:`ArgumentError` (a ``ValueError``). The one rule of both envs."""
+    if type(action) in _INT_TYPES:  # the common case, first (bool's type is not int)
+        return int(action)
     a = action
     if isinstance(a, np.ndarray) and a.size == 1:
         a = a.reshape(()).item() if np.issubdtype(a.dtype, np.integer) else a.reshape(())[()]

@@ -32,6 +32,7 @@ class Observer:
     _safe_to_go: tuple[np.ndarray, np.ndarray, np.ndarray]
     _gbuf: np.ndarray | None
     _pending: tuple | None
+    _obs_plain: bool  # compact, no mask: the kernels' arrays are the whole observation
 
     if TYPE_CHECKING:  # the other state and tables are EnvCore's
         def __getattr__(self, name: str) -> Any: ...
@@ -159,7 +160,7 @@ class Observer:
             lg = self._lg
             np.log2(lg, out=lg)
             kernels.log_scale(out[2], lg)
-        fast = self.observation_mode == "compact" and not self.mask_in_observation  # nothing to add
+        fast = self._obs_plain
         cand, cm, cf, glob, pos, err = out0 if squeeze and fast else out
         # the space's key order (gymnasium's Dict sorts them)
         obs = {"candidate_features": cf, "candidate_mask": cm, "candidates": cand, "errors": err, "global": glob,
