@@ -202,12 +202,16 @@ def test_main_job_defaults(tmp_path):
     assert mod.parse_args(["--set", "attention_layers=2"])[0].attention_layers == 2
     gen, _, _ = mod.parse_args(["--config", "recipes/generalist.yaml"])
     # the recipe is the shipped run's configuration: every field TrainConfig still has, but the
-    # output folder and the budget (then a wall-time limit, now its update count in steps)
+    # output folder, the budget (then a wall-time limit, now its update count in steps) and the two
+    # settings that make a re-run fit 30 minutes (docs/pretrained.md: half the cloning passes, two
+    # learner threads), which must be exactly these
     import dataclasses
 
+    speed = {"bc_epochs": (50, 100), "threads": (2, 1)}  # recipe, shipped
     fields = {f.name for f in dataclasses.fields(TrainConfig)}
     for key in sorted(fields & set(shipped) - {"out", "timesteps", "time_limit"}):
-        assert getattr(gen, key) == shipped[key], key
+        want = speed[key] if key in speed else (shipped[key], shipped[key])
+        assert (getattr(gen, key), shipped[key]) == want, key
     assert gen.candidate_order == (shipped.get("candidate_order") or "b")  # run 27 predates the key: b then
     assert gen.time_limit is None and gen.timesteps == 209 * gen.n_envs * gen.n_steps
     single, _, _ = mod.parse_args(["--config", "recipes/single.yaml", "--instance", "generated:50:1"])
