@@ -6,7 +6,8 @@
 # shipped run, seed 2, stopped there on a 1800 s wall-time limit on 2 cores; this recipe stops
 # at the same update count anywhere). The shipped model is that run's final checkpoint, trained
 # with bc_epochs 100 and one learner thread; with 50 epochs and two threads (below) the recipe
-# re-runs in 29 min 10 s on 2 idle cores (34 min with 100 epochs, 37 with one thread) and its
+# re-runs in 29 min 10 s on 2 idle cores (34 min with 100 epochs; 37 with one thread, the
+# other core partly busy) and its
 # final model scores 1.9734 on the selection key against the shipped 1.9766
 # (benchmarks/results/selection.md). Two threads assume the second core is idle.
 distribution: true
